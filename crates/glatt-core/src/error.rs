@@ -1,0 +1,75 @@
+//! The one error type of glatt's core.
+
+use thiserror::Error;
+
+/// Everything that can go wrong in glatt's core: bad input, ill-posed problems, failed solves.
+///
+/// Each variant carries the figures needed to print one clear line.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum GlattError {
+    /// The domain has no unknowns (empty mask, empty mesh).
+    #[error("empty domain: {0}")]
+    EmptyDomain(String),
+    /// The smoothing weight must lie strictly between 0 and 1.
+    #[error("alpha must lie in the open interval (0, 1), got {0}")]
+    InvalidAlpha(f64),
+    /// The tolerance must be positive and finite.
+    #[error("tolerance must be positive and finite, got {0}")]
+    InvalidTolerance(f64),
+    /// A number that must be finite is NaN or infinite.
+    #[error("{what} {index} is not finite ({value})")]
+    NonFinite {
+        /// What the number is (for example "data value", "x coordinate of vertex").
+        what: String,
+        /// Its index.
+        index: usize,
+        /// The offending value.
+        value: f64,
+    },
+    /// Two sizes that must agree do not.
+    #[error("{what}: expected {expected}, got {got}")]
+    LengthMismatch {
+        /// What was counted.
+        what: String,
+        /// The size required.
+        expected: usize,
+        /// The size given.
+        got: usize,
+    },
+    /// An index lies outside its range.
+    #[error("{what} {index} is out of range (there are {len})")]
+    IndexOutOfRange {
+        /// What the index refers to.
+        what: String,
+        /// The offending index.
+        index: usize,
+        /// The number of valid indices.
+        len: usize,
+    },
+    /// Malformed input that is none of the above.
+    #[error("invalid input: {0}")]
+    InvalidInput(String),
+    /// The problem has no unique solution (for example interpolation with too few constraints).
+    #[error("ill-posed problem: {0}")]
+    IllPosed(String),
+    /// An iterative solver stopped before meeting the tolerance.
+    #[error(
+        "solver {solver} did not converge: relative residual {relative_residual:.3e} > tolerance {tol:.1e} after {iterations} iterations"
+    )]
+    NotConverged {
+        /// The solver that failed.
+        solver: String,
+        /// Iterations performed.
+        iterations: usize,
+        /// The f64 relative residual `||b - A u|| / ||b||` reached.
+        relative_residual: f64,
+        /// The tolerance asked for.
+        tol: f64,
+    },
+    /// The direct factorisation failed (the matrix is not numerically positive definite).
+    #[error("factorisation failed: {0}")]
+    Factorization(String),
+}
+
+/// Result alias used throughout glatt.
+pub type Result<T, E = GlattError> = std::result::Result<T, E>;

@@ -1,0 +1,429 @@
+//! Compressed sparse row (CSR) matrices in f64.
+//!
+//! The one sparse type of glatt: operators are assembled into it, the GPU path uploads its three
+//! arrays as they are, and the direct solver hands its pattern to faer. Column indices within a
+//! row are always sorted and unique.
+
+use crate::error::{GlattError, Result};
+
+/// A sparse matrix in CSR form with sorted, unique column indices in every row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CsrMatrix {
+    nrows: usize,
+    ncols: usize,
+    row_ptr: Vec<usize>,
+    col_idx: Vec<usize>,
+    values: Vec<f64>,
+}
+
+impl CsrMatrix {
+    /// Builds `A` from `(row, col, value)` triplets; duplicates are summed (as in libigl and scipy).
+    ///
+    /// Errors if an index lies outside `nrows x ncols`. Runs in O(nnz + nrows) plus the sort of
+    /// each row.
+    pub fn from_triplets(nrows: usize, ncols: usize, triplets: &[(usize, usize, f64)]) -> Result<Self> {
+        let mut counts = vec![0usize; nrows + 1];
+        for &(r, c, _) in triplets {
+            if r >= nrows {
+                return Err(GlattError::IndexOutOfRange { what: "row".into(), index: r, len: nrows });
+            }
+            if c >= ncols {
+                return Err(GlattError::IndexOutOfRange { what: "column".into(), index: c, len: ncols });
+            }
+            counts[r + 1] += 1;
+        }
+        for i in 0..nrows {
+            counts[i + 1] += counts[i];
+        }
+        let mut next = counts.clone();
+        let mut cols = vec![0usize; triplets.len()];
+        let mut vals = vec![0.0f64; triplets.len()];
+        for &(r, c, v) in triplets {
+            let k = next[r];
+            cols[k] = c;
+            vals[k] = v;
+            next[r] += 1;
+        }
+        // Sort each row and merge duplicates.
+        let mut row_ptr = Vec::with_capacity(nrows + 1);
+        row_ptr.push(0);
+        let mut col_idx = Vec::with_capacity(triplets.len());
+        let mut values = Vec::with_capacity(triplets.len());
+        let mut scratch: Vec<(usize, f64)> = Vec::new();
+        for r in 0..nrows {
+            scratch.clear();
+            scratch.extend((counts[r]..counts[r + 1]).map(|k| (cols[k], vals[k])));
+            scratch.sort_unstable_by_key(|&(c, _)| c);
+            let mut last: Option<usize> = None;
+            for &(c, v) in &scratch {
+                if last == Some(c) {
+                    if let Some(x) = values.last_mut() {
+                        *x += v;
+                    }
+                } else {
+                    col_idx.push(c);
+                    values.push(v);
+                    last = Some(c);
+                }
+            }
+            row_ptr.push(col_idx.len());
+        }
+        Ok(Self { nrows, ncols, row_ptr, col_idx, values })
+    }
+
+    /// Builds a matrix from raw CSR arrays, checking every invariant (monotone `row_ptr`, sorted
+    /// unique in-range columns, matching lengths).
+    pub fn from_csr(
+        nrows: usize,
+        ncols: usize,
+        row_ptr: Vec<usize>,
+        col_idx: Vec<usize>,
+        values: Vec<f64>,
+    ) -> Result<Self> {
+        if row_ptr.len() != nrows + 1 {
+            return Err(GlattError::LengthMismatch { what: "CSR row pointer".into(), expected: nrows + 1, got: row_ptr.len() });
+        }
+        if col_idx.len() != values.len() || row_ptr[nrows] != col_idx.len() || row_ptr[0] != 0 {
+            return Err(GlattError::InvalidInput("CSR arrays have inconsistent lengths".into()));
+        }
+        for r in 0..nrows {
+            if row_ptr[r] > row_ptr[r + 1] {
+                return Err(GlattError::InvalidInput(format!("CSR row pointer decreases at row {r}")));
+            }
+            let row = &col_idx[row_ptr[r]..row_ptr[r + 1]];
+            for (k, &c) in row.iter().enumerate() {
+                if c >= ncols {
+                    return Err(GlattError::IndexOutOfRange { what: "column".into(), index: c, len: ncols });
+                }
+                if k > 0 && row[k - 1] >= c {
+                    return Err(GlattError::InvalidInput(format!("CSR columns of row {r} are not sorted and unique")));
+                }
+            }
+        }
+        Ok(Self { nrows, ncols, row_ptr, col_idx, values })
+    }
+
+    /// The `n x n` diagonal matrix with the given diagonal.
+    pub fn from_diagonal(diag: &[f64]) -> Self {
+        let n = diag.len();
+        Self { nrows: n, ncols: n, row_ptr: (0..=n).collect(), col_idx: (0..n).collect(), values: diag.to_vec() }
+    }
+
+    /// The `n x n` identity.
+    pub fn identity(n: usize) -> Self {
+        Self::from_diagonal(&vec![1.0; n])
+    }
+
+    /// Number of rows.
+    pub fn nrows(&self) -> usize {
+        self.nrows
+    }
+    /// Number of columns.
+    pub fn ncols(&self) -> usize {
+        self.ncols
+    }
+    /// Number of stored entries.
+    pub fn nnz(&self) -> usize {
+        self.values.len()
+    }
+    /// Row pointer: the entries of row `r` are `row_ptr[r]..row_ptr[r+1]`.
+    pub fn row_ptr(&self) -> &[usize] {
+        &self.row_ptr
+    }
+    /// Column index of every stored entry.
+    pub fn col_idx(&self) -> &[usize] {
+        &self.col_idx
+    }
+    /// Value of every stored entry.
+    pub fn values(&self) -> &[f64] {
+        &self.values
+    }
+    /// Mutable values: the pattern stays fixed, so this is how numeric updates are made.
+    pub fn values_mut(&mut self) -> &mut [f64] {
+        &mut self.values
+    }
+
+    /// Iterates over the `(col, value)` pairs of row `r`.
+    pub fn row(&self, r: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let range = self.row_ptr[r]..self.row_ptr[r + 1];
+        self.col_idx[range.clone()].iter().copied().zip(self.values[range].iter().copied())
+    }
+
+    /// Position of entry `(r, c)` in the value array, if it is stored.
+    pub fn position(&self, r: usize, c: usize) -> Option<usize> {
+        if r >= self.nrows {
+            return None;
+        }
+        let start = self.row_ptr[r];
+        self.col_idx[start..self.row_ptr[r + 1]].binary_search(&c).ok().map(|k| start + k)
+    }
+
+    /// Entry `(r, c)`, zero where not stored.
+    pub fn get(&self, r: usize, c: usize) -> f64 {
+        self.position(r, c).map_or(0.0, |k| self.values[k])
+    }
+
+    /// The diagonal `A_ii` (zero where not stored).
+    pub fn diagonal(&self) -> Vec<f64> {
+        (0..self.nrows.min(self.ncols)).map(|i| self.get(i, i)).collect()
+    }
+
+    /// `y = A x`. Panics only on a length mismatch, which is a programming error.
+    pub fn mul_vec_into(&self, x: &[f64], y: &mut [f64]) {
+        assert_eq!(x.len(), self.ncols, "x has the wrong length");
+        assert_eq!(y.len(), self.nrows, "y has the wrong length");
+        for (r, yr) in y.iter_mut().enumerate() {
+            let mut s = 0.0;
+            for k in self.row_ptr[r]..self.row_ptr[r + 1] {
+                s += self.values[k] * x[self.col_idx[k]];
+            }
+            *yr = s;
+        }
+    }
+
+    /// Returns `A x`.
+    pub fn mul_vec(&self, x: &[f64]) -> Vec<f64> {
+        let mut y = vec![0.0; self.nrows];
+        self.mul_vec_into(x, &mut y);
+        y
+    }
+
+    /// `A^T`.
+    pub fn transpose(&self) -> Self {
+        let mut counts = vec![0usize; self.ncols + 1];
+        for &c in &self.col_idx {
+            counts[c + 1] += 1;
+        }
+        for i in 0..self.ncols {
+            counts[i + 1] += counts[i];
+        }
+        let mut next = counts.clone();
+        let mut col_idx = vec![0usize; self.nnz()];
+        let mut values = vec![0.0; self.nnz()];
+        for r in 0..self.nrows {
+            for k in self.row_ptr[r]..self.row_ptr[r + 1] {
+                let c = self.col_idx[k];
+                let dst = next[c];
+                col_idx[dst] = r;
+                values[dst] = self.values[k];
+                next[c] += 1;
+            }
+        }
+        Self { nrows: self.ncols, ncols: self.nrows, row_ptr: counts, col_idx, values }
+    }
+
+    /// The product `A B` (Gustavson's algorithm, O(flops)). Errors on a shape mismatch.
+    pub fn matmul(&self, other: &Self) -> Result<Self> {
+        if self.ncols != other.nrows {
+            return Err(GlattError::LengthMismatch {
+                what: "inner dimension of a matrix product".into(),
+                expected: self.ncols,
+                got: other.nrows,
+            });
+        }
+        let n = other.ncols;
+        let mut marker = vec![usize::MAX; n];
+        let mut acc = vec![0.0f64; n];
+        let mut row_ptr = Vec::with_capacity(self.nrows + 1);
+        row_ptr.push(0);
+        let mut col_idx = Vec::new();
+        let mut values = Vec::new();
+        let mut cols: Vec<usize> = Vec::new();
+        for r in 0..self.nrows {
+            cols.clear();
+            for (k, a) in self.row(r) {
+                for (c, b) in other.row(k) {
+                    if marker[c] != r {
+                        marker[c] = r;
+                        acc[c] = 0.0;
+                        cols.push(c);
+                    }
+                    acc[c] += a * b;
+                }
+            }
+            cols.sort_unstable();
+            for &c in &cols {
+                col_idx.push(c);
+                values.push(acc[c]);
+            }
+            row_ptr.push(col_idx.len());
+        }
+        Ok(Self { nrows: self.nrows, ncols: n, row_ptr, col_idx, values })
+    }
+
+    /// `A^T diag(w) A`, the form of every energy here (`H^T M^-1 H`, `L^T M^-1 L`).
+    pub fn transpose_weighted_product(&self, weights: &[f64]) -> Result<Self> {
+        if weights.len() != self.nrows {
+            return Err(GlattError::LengthMismatch { what: "row weights".into(), expected: self.nrows, got: weights.len() });
+        }
+        let mut scaled = self.clone();
+        for r in 0..self.nrows {
+            for k in self.row_ptr[r]..self.row_ptr[r + 1] {
+                scaled.values[k] *= weights[r];
+            }
+        }
+        self.transpose().matmul(&scaled)
+    }
+
+    /// `a A + b B` over the union of both patterns. Errors on a shape mismatch.
+    pub fn add_scaled(&self, a: f64, other: &Self, b: f64) -> Result<Self> {
+        if self.nrows != other.nrows || self.ncols != other.ncols {
+            return Err(GlattError::InvalidInput(format!(
+                "cannot add a {}x{} and a {}x{} matrix",
+                self.nrows, self.ncols, other.nrows, other.ncols
+            )));
+        }
+        let mut row_ptr = Vec::with_capacity(self.nrows + 1);
+        row_ptr.push(0);
+        let mut col_idx = Vec::with_capacity(self.nnz() + other.nnz());
+        let mut values = Vec::with_capacity(self.nnz() + other.nnz());
+        for r in 0..self.nrows {
+            let (mut i, ie) = (self.row_ptr[r], self.row_ptr[r + 1]);
+            let (mut j, je) = (other.row_ptr[r], other.row_ptr[r + 1]);
+            while i < ie || j < je {
+                let ci = if i < ie { self.col_idx[i] } else { usize::MAX };
+                let cj = if j < je { other.col_idx[j] } else { usize::MAX };
+                if ci == cj {
+                    col_idx.push(ci);
+                    values.push(a * self.values[i] + b * other.values[j]);
+                    i += 1;
+                    j += 1;
+                } else if ci < cj {
+                    col_idx.push(ci);
+                    values.push(a * self.values[i]);
+                    i += 1;
+                } else {
+                    col_idx.push(cj);
+                    values.push(b * other.values[j]);
+                    j += 1;
+                }
+            }
+            row_ptr.push(col_idx.len());
+        }
+        Ok(Self { nrows: self.nrows, ncols: self.ncols, row_ptr, col_idx, values })
+    }
+
+    /// Returns `s A`.
+    pub fn scaled(&self, s: f64) -> Self {
+        let mut m = self.clone();
+        m.values.iter_mut().for_each(|v| *v *= s);
+        m
+    }
+
+    /// The submatrix `A(rows, cols)`, for index lists given in increasing or any order.
+    pub fn select(&self, rows: &[usize], cols: &[usize]) -> Result<Self> {
+        let mut col_map = vec![usize::MAX; self.ncols];
+        for (j, &c) in cols.iter().enumerate() {
+            if c >= self.ncols {
+                return Err(GlattError::IndexOutOfRange { what: "column".into(), index: c, len: self.ncols });
+            }
+            col_map[c] = j;
+        }
+        let mut triplets = Vec::new();
+        for (i, &r) in rows.iter().enumerate() {
+            if r >= self.nrows {
+                return Err(GlattError::IndexOutOfRange { what: "row".into(), index: r, len: self.nrows });
+            }
+            for (c, v) in self.row(r) {
+                if col_map[c] != usize::MAX {
+                    triplets.push((i, col_map[c], v));
+                }
+            }
+        }
+        Self::from_triplets(rows.len(), cols.len(), &triplets)
+    }
+
+    /// Drops stored entries with `|a_ij| <= threshold`.
+    pub fn pruned(&self, threshold: f64) -> Self {
+        let mut row_ptr = Vec::with_capacity(self.nrows + 1);
+        row_ptr.push(0);
+        let mut col_idx = Vec::new();
+        let mut values = Vec::new();
+        for r in 0..self.nrows {
+            for (c, v) in self.row(r) {
+                if v.abs() > threshold {
+                    col_idx.push(c);
+                    values.push(v);
+                }
+            }
+            row_ptr.push(col_idx.len());
+        }
+        Self { nrows: self.nrows, ncols: self.ncols, row_ptr, col_idx, values }
+    }
+
+    /// Frobenius norm `sqrt(sum a_ij^2)`.
+    pub fn frobenius_norm(&self) -> f64 {
+        self.values.iter().map(|v| v * v).sum::<f64>().sqrt()
+    }
+
+    /// `||A - B||_F`, over the union of patterns. Errors on a shape mismatch.
+    pub fn frobenius_distance(&self, other: &Self) -> Result<f64> {
+        Ok(self.add_scaled(1.0, other, -1.0)?.frobenius_norm())
+    }
+
+    /// Largest `|a_ij - a_ji|`; zero for a symmetric matrix.
+    pub fn asymmetry(&self) -> f64 {
+        let t = self.transpose();
+        self.add_scaled(1.0, &t, -1.0).map_or(f64::INFINITY, |d| d.values.iter().fold(0.0, |m, v| m.max(v.abs())))
+    }
+
+    /// Dense row-major copy (for tests and small problems).
+    pub fn to_dense(&self) -> Vec<Vec<f64>> {
+        let mut d = vec![vec![0.0; self.ncols]; self.nrows];
+        for (r, row) in d.iter_mut().enumerate() {
+            for (c, v) in self.row(r) {
+                row[c] = v;
+            }
+        }
+        d
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> CsrMatrix {
+        CsrMatrix::from_triplets(3, 4, &[(0, 1, 2.0), (2, 3, 1.0), (0, 1, 1.0), (1, 0, -1.0), (2, 0, 4.0)]).unwrap()
+    }
+
+    #[test]
+    fn triplets_sum_duplicates_and_sort() {
+        let a = sample();
+        assert_eq!(a.nnz(), 4);
+        assert_eq!(a.get(0, 1), 3.0);
+        assert_eq!(a.col_idx(), &[1, 0, 0, 3]);
+        assert!(CsrMatrix::from_triplets(2, 2, &[(2, 0, 1.0)]).is_err());
+    }
+
+    #[test]
+    fn transpose_matmul_add() {
+        let a = sample();
+        let at = a.transpose();
+        assert_eq!(at.get(3, 2), 1.0);
+        let ata = at.matmul(&a).unwrap();
+        let dense = a.to_dense();
+        for i in 0..4 {
+            for j in 0..4 {
+                let e: f64 = (0..3).map(|k| dense[k][i] * dense[k][j]).sum();
+                assert_eq!(ata.get(i, j), e);
+            }
+        }
+        assert_eq!(ata.asymmetry(), 0.0);
+        let w = a.transpose_weighted_product(&[1.0, 2.0, 3.0]).unwrap();
+        assert_eq!(w.get(0, 0), 2.0 + 3.0 * 16.0);
+        let s = ata.add_scaled(2.0, &CsrMatrix::identity(4), -1.0).unwrap();
+        assert_eq!(s.get(0, 0), 2.0 * ata.get(0, 0) - 1.0);
+        assert_eq!(s.get(1, 2), 0.0);
+        assert!(a.matmul(&a).is_err());
+    }
+
+    #[test]
+    fn select_and_matvec() {
+        let a = sample();
+        let s = a.select(&[2, 0], &[3, 1]).unwrap();
+        assert_eq!(s.to_dense(), vec![vec![1.0, 0.0], vec![0.0, 3.0]]);
+        assert_eq!(a.mul_vec(&[1.0, 2.0, 3.0, 4.0]), vec![6.0, -1.0, 8.0]);
+        assert!(CsrMatrix::from_csr(1, 2, vec![0, 2], vec![1, 0], vec![1.0, 1.0]).is_err());
+    }
+}
