@@ -69,6 +69,18 @@ pub enum GlattError {
     /// The direct factorisation failed (the matrix is not numerically positive definite).
     #[error("factorisation failed: {0}")]
     Factorization(String),
+    /// A triangle mesh violates a requirement (which vertex, which face is in the message).
+    #[error("invalid mesh: {0}")]
+    InvalidMesh(String),
+    /// The GPU path failed: no adapter, a device limit exceeded, device loss, a validation error.
+    #[error("gpu: {0}")]
+    Gpu(String),
+    /// The caller cancelled the solve.
+    #[error("solve cancelled after {iterations} iterations")]
+    Cancelled {
+        /// Iterations performed before the cancellation was seen.
+        iterations: usize,
+    },
 }
 
 /// Result alias used throughout glatt.

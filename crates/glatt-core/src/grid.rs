@@ -27,12 +27,20 @@ impl GridDomain {
     /// Errors on a mask of the wrong length, a non-positive or non-finite spacing, an empty mask,
     /// or more than `u32::MAX - 1` nodes.
     pub fn new(rows: usize, cols: usize, h: f64, mask: Vec<bool>) -> Result<Self> {
-        let total = rows.checked_mul(cols).ok_or_else(|| GlattError::InvalidInput("grid size overflows".into()))?;
+        let total = rows
+            .checked_mul(cols)
+            .ok_or_else(|| GlattError::InvalidInput("grid size overflows".into()))?;
         if mask.len() != total {
-            return Err(GlattError::LengthMismatch { what: "mask entries (rows x cols)".into(), expected: total, got: mask.len() });
+            return Err(GlattError::LengthMismatch {
+                what: "mask entries (rows x cols)".into(),
+                expected: total,
+                got: mask.len(),
+            });
         }
         if !(h.is_finite() && h > 0.0) {
-            return Err(GlattError::InvalidInput(format!("grid spacing must be positive and finite, got {h}")));
+            return Err(GlattError::InvalidInput(format!(
+                "grid spacing must be positive and finite, got {h}"
+            )));
         }
         if total >= OUTSIDE as usize {
             return Err(GlattError::InvalidInput(format!("grid of {total} nodes is too large")));
@@ -50,7 +58,14 @@ impl GridDomain {
         if nodes.is_empty() {
             return Err(GlattError::EmptyDomain("the mask selects no grid node".into()));
         }
-        Ok(Self { rows, cols, h, mask, index, nodes })
+        Ok(Self {
+            rows,
+            cols,
+            h,
+            mask,
+            index,
+            nodes,
+        })
     }
 
     /// Builds the domain from a predicate on the node position `(x, y) = (c h, r h)`.
@@ -134,17 +149,23 @@ impl GridDomain {
     /// `laplacian-natural`).
     pub fn is_laplacian_interior(&self, k: usize) -> bool {
         let (r, c) = (self.nodes[k].0 as isize, self.nodes[k].1 as isize);
-        [(-1, 0), (1, 0), (0, -1), (0, 1)].iter().all(|&(dr, dc)| self.unknown(r + dr, c + dc).is_some())
+        [(-1, 0), (1, 0), (0, -1), (0, 1)]
+            .iter()
+            .all(|&(dr, dc)| self.unknown(r + dr, c + dc).is_some())
     }
 
     /// The Hessian-interior unknowns in row-major order (the rows of each block of `H`).
     pub fn hessian_interior(&self) -> Vec<usize> {
-        (0..self.num_unknowns()).filter(|&k| self.is_hessian_interior(k)).collect()
+        (0..self.num_unknowns())
+            .filter(|&k| self.is_hessian_interior(k))
+            .collect()
     }
 
     /// The 4-neighbour-interior unknowns in row-major order.
     pub fn laplacian_interior(&self) -> Vec<usize> {
-        (0..self.num_unknowns()).filter(|&k| self.is_laplacian_interior(k)).collect()
+        (0..self.num_unknowns())
+            .filter(|&k| self.is_laplacian_interior(k))
+            .collect()
     }
 
     /// Scatters values defined on the unknowns into a full row-major `rows x cols` raster, with
@@ -178,7 +199,10 @@ mod tests {
 
     #[test]
     fn bad_masks_are_errors() {
-        assert!(matches!(GridDomain::new(2, 2, 1.0, vec![false; 4]), Err(GlattError::EmptyDomain(_))));
+        assert!(matches!(
+            GridDomain::new(2, 2, 1.0, vec![false; 4]),
+            Err(GlattError::EmptyDomain(_))
+        ));
         assert!(GridDomain::new(2, 2, 1.0, vec![true; 3]).is_err());
         assert!(GridDomain::new(2, 2, f64::NAN, vec![true; 4]).is_err());
     }

@@ -25,10 +25,18 @@ impl CsrMatrix {
         let mut counts = vec![0usize; nrows + 1];
         for &(r, c, _) in triplets {
             if r >= nrows {
-                return Err(GlattError::IndexOutOfRange { what: "row".into(), index: r, len: nrows });
+                return Err(GlattError::IndexOutOfRange {
+                    what: "row".into(),
+                    index: r,
+                    len: nrows,
+                });
             }
             if c >= ncols {
-                return Err(GlattError::IndexOutOfRange { what: "column".into(), index: c, len: ncols });
+                return Err(GlattError::IndexOutOfRange {
+                    what: "column".into(),
+                    index: c,
+                    len: ncols,
+                });
             }
             counts[r + 1] += 1;
         }
@@ -68,7 +76,13 @@ impl CsrMatrix {
             }
             row_ptr.push(col_idx.len());
         }
-        Ok(Self { nrows, ncols, row_ptr, col_idx, values })
+        Ok(Self {
+            nrows,
+            ncols,
+            row_ptr,
+            col_idx,
+            values,
+        })
     }
 
     /// Builds a matrix from raw CSR arrays, checking every invariant (monotone `row_ptr`, sorted
@@ -81,32 +95,56 @@ impl CsrMatrix {
         values: Vec<f64>,
     ) -> Result<Self> {
         if row_ptr.len() != nrows + 1 {
-            return Err(GlattError::LengthMismatch { what: "CSR row pointer".into(), expected: nrows + 1, got: row_ptr.len() });
+            return Err(GlattError::LengthMismatch {
+                what: "CSR row pointer".into(),
+                expected: nrows + 1,
+                got: row_ptr.len(),
+            });
         }
         if col_idx.len() != values.len() || row_ptr[nrows] != col_idx.len() || row_ptr[0] != 0 {
             return Err(GlattError::InvalidInput("CSR arrays have inconsistent lengths".into()));
         }
         for r in 0..nrows {
             if row_ptr[r] > row_ptr[r + 1] {
-                return Err(GlattError::InvalidInput(format!("CSR row pointer decreases at row {r}")));
+                return Err(GlattError::InvalidInput(format!(
+                    "CSR row pointer decreases at row {r}"
+                )));
             }
             let row = &col_idx[row_ptr[r]..row_ptr[r + 1]];
             for (k, &c) in row.iter().enumerate() {
                 if c >= ncols {
-                    return Err(GlattError::IndexOutOfRange { what: "column".into(), index: c, len: ncols });
+                    return Err(GlattError::IndexOutOfRange {
+                        what: "column".into(),
+                        index: c,
+                        len: ncols,
+                    });
                 }
                 if k > 0 && row[k - 1] >= c {
-                    return Err(GlattError::InvalidInput(format!("CSR columns of row {r} are not sorted and unique")));
+                    return Err(GlattError::InvalidInput(format!(
+                        "CSR columns of row {r} are not sorted and unique"
+                    )));
                 }
             }
         }
-        Ok(Self { nrows, ncols, row_ptr, col_idx, values })
+        Ok(Self {
+            nrows,
+            ncols,
+            row_ptr,
+            col_idx,
+            values,
+        })
     }
 
     /// The `n x n` diagonal matrix with the given diagonal.
     pub fn from_diagonal(diag: &[f64]) -> Self {
         let n = diag.len();
-        Self { nrows: n, ncols: n, row_ptr: (0..=n).collect(), col_idx: (0..n).collect(), values: diag.to_vec() }
+        Self {
+            nrows: n,
+            ncols: n,
+            row_ptr: (0..=n).collect(),
+            col_idx: (0..n).collect(),
+            values: diag.to_vec(),
+        }
     }
 
     /// The `n x n` identity.
@@ -146,7 +184,10 @@ impl CsrMatrix {
     /// Iterates over the `(col, value)` pairs of row `r`.
     pub fn row(&self, r: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
         let range = self.row_ptr[r]..self.row_ptr[r + 1];
-        self.col_idx[range.clone()].iter().copied().zip(self.values[range].iter().copied())
+        self.col_idx[range.clone()]
+            .iter()
+            .copied()
+            .zip(self.values[range].iter().copied())
     }
 
     /// Position of entry `(r, c)` in the value array, if it is stored.
@@ -155,7 +196,10 @@ impl CsrMatrix {
             return None;
         }
         let start = self.row_ptr[r];
-        self.col_idx[start..self.row_ptr[r + 1]].binary_search(&c).ok().map(|k| start + k)
+        self.col_idx[start..self.row_ptr[r + 1]]
+            .binary_search(&c)
+            .ok()
+            .map(|k| start + k)
     }
 
     /// Entry `(r, c)`, zero where not stored.
@@ -209,7 +253,13 @@ impl CsrMatrix {
                 next[c] += 1;
             }
         }
-        Self { nrows: self.ncols, ncols: self.nrows, row_ptr: counts, col_idx, values }
+        Self {
+            nrows: self.ncols,
+            ncols: self.nrows,
+            row_ptr: counts,
+            col_idx,
+            values,
+        }
     }
 
     /// The product `A B` (Gustavson's algorithm, O(flops)). Errors on a shape mismatch.
@@ -248,13 +298,23 @@ impl CsrMatrix {
             }
             row_ptr.push(col_idx.len());
         }
-        Ok(Self { nrows: self.nrows, ncols: n, row_ptr, col_idx, values })
+        Ok(Self {
+            nrows: self.nrows,
+            ncols: n,
+            row_ptr,
+            col_idx,
+            values,
+        })
     }
 
     /// `A^T diag(w) A`, the form of every energy here (`H^T M^-1 H`, `L^T M^-1 L`).
     pub fn transpose_weighted_product(&self, weights: &[f64]) -> Result<Self> {
         if weights.len() != self.nrows {
-            return Err(GlattError::LengthMismatch { what: "row weights".into(), expected: self.nrows, got: weights.len() });
+            return Err(GlattError::LengthMismatch {
+                what: "row weights".into(),
+                expected: self.nrows,
+                got: weights.len(),
+            });
         }
         let mut scaled = self.clone();
         for r in 0..self.nrows {
@@ -300,7 +360,13 @@ impl CsrMatrix {
             }
             row_ptr.push(col_idx.len());
         }
-        Ok(Self { nrows: self.nrows, ncols: self.ncols, row_ptr, col_idx, values })
+        Ok(Self {
+            nrows: self.nrows,
+            ncols: self.ncols,
+            row_ptr,
+            col_idx,
+            values,
+        })
     }
 
     /// Returns `s A`.
@@ -315,14 +381,22 @@ impl CsrMatrix {
         let mut col_map = vec![usize::MAX; self.ncols];
         for (j, &c) in cols.iter().enumerate() {
             if c >= self.ncols {
-                return Err(GlattError::IndexOutOfRange { what: "column".into(), index: c, len: self.ncols });
+                return Err(GlattError::IndexOutOfRange {
+                    what: "column".into(),
+                    index: c,
+                    len: self.ncols,
+                });
             }
             col_map[c] = j;
         }
         let mut triplets = Vec::new();
         for (i, &r) in rows.iter().enumerate() {
             if r >= self.nrows {
-                return Err(GlattError::IndexOutOfRange { what: "row".into(), index: r, len: self.nrows });
+                return Err(GlattError::IndexOutOfRange {
+                    what: "row".into(),
+                    index: r,
+                    len: self.nrows,
+                });
             }
             for (c, v) in self.row(r) {
                 if col_map[c] != usize::MAX {
@@ -348,7 +422,13 @@ impl CsrMatrix {
             }
             row_ptr.push(col_idx.len());
         }
-        Self { nrows: self.nrows, ncols: self.ncols, row_ptr, col_idx, values }
+        Self {
+            nrows: self.nrows,
+            ncols: self.ncols,
+            row_ptr,
+            col_idx,
+            values,
+        }
     }
 
     /// Frobenius norm `sqrt(sum a_ij^2)`.
@@ -364,7 +444,8 @@ impl CsrMatrix {
     /// Largest `|a_ij - a_ji|`; zero for a symmetric matrix.
     pub fn asymmetry(&self) -> f64 {
         let t = self.transpose();
-        self.add_scaled(1.0, &t, -1.0).map_or(f64::INFINITY, |d| d.values.iter().fold(0.0, |m, v| m.max(v.abs())))
+        self.add_scaled(1.0, &t, -1.0)
+            .map_or(f64::INFINITY, |d| d.values.iter().fold(0.0, |m, v| m.max(v.abs())))
     }
 
     /// Dense row-major copy (for tests and small problems).
@@ -384,7 +465,12 @@ mod tests {
     use super::*;
 
     fn sample() -> CsrMatrix {
-        CsrMatrix::from_triplets(3, 4, &[(0, 1, 2.0), (2, 3, 1.0), (0, 1, 1.0), (1, 0, -1.0), (2, 0, 4.0)]).unwrap()
+        CsrMatrix::from_triplets(
+            3,
+            4,
+            &[(0, 1, 2.0), (2, 3, 1.0), (0, 1, 1.0), (1, 0, -1.0), (2, 0, 4.0)],
+        )
+        .unwrap()
     }
 
     #[test]

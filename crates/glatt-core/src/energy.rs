@@ -1,0 +1,83 @@
+//! The three smoothness energies and the interface every discretisation implements.
+//!
+//! An energy is a quadratic form `E(u) = u^T Q u` (no factor 1/2, as in libigl) together with a
+//! lumped mass matrix `M`. Grids ([`crate::GridDomain`]) and triangle meshes implement
+//! [`Discretization`]; the problems of [`crate::problem`] only talk to this trait.
+
+use crate::error::{GlattError, Result};
+use crate::sparse::CsrMatrix;
+use std::fmt;
+use std::str::FromStr;
+
+/// Which smoothness energy to minimise (paper sections 3-5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Energy {
+    /// The squared Hessian energy `∫ ||∇²u||_F^2` with its natural boundary conditions
+    /// (paper eq. (11); grids: `Q_H = h^2 H^T H`, meshes: eq. (26)/(31)). Null space: affine functions.
+    Hessian,
+    /// The squared Laplacian `∫ (Δu)^2` with zero-Neumann boundary conditions (paper eq. (22)):
+    /// `Q_L = L^T M^-1 L`. Null space: constants.
+    Laplacian,
+    /// The squared Laplacian with its true natural boundary conditions (paper eq. (23)):
+    /// `Q_Ln = L(i,:)^T M(i,i)^-1 L(i,:)`. Null space: the discrete harmonic functions.
+    LaplacianNatural,
+}
+
+impl Energy {
+    /// All energies, in the order the CLI and the demo list them.
+    pub const ALL: [Energy; 3] = [Energy::Hessian, Energy::Laplacian, Energy::LaplacianNatural];
+
+    /// The name used by the API, the CLI and the demo: `hessian`, `laplacian`, `laplacian-natural`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Energy::Hessian => "hessian",
+            Energy::Laplacian => "laplacian",
+            Energy::LaplacianNatural => "laplacian-natural",
+        }
+    }
+}
+
+impl fmt::Display for Energy {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Energy {
+    type Err = GlattError;
+
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "hessian" => Ok(Energy::Hessian),
+            "laplacian" => Ok(Energy::Laplacian),
+            "laplacian-natural" => Ok(Energy::LaplacianNatural),
+            other => Err(GlattError::InvalidInput(format!(
+                "unknown energy '{other}' (expected hessian, laplacian or laplacian-natural)"
+            ))),
+        }
+    }
+}
+
+/// A discretised domain on which the energies can be assembled.
+///
+/// Implemented by [`crate::GridDomain`] (finite differences, paper Appendix A) and by triangle
+/// meshes (mixed finite elements, paper section 5 and Appendix B).
+pub trait Discretization {
+    /// Number of unknowns `n` (domain nodes / mesh vertices that take part in the system).
+    fn num_unknowns(&self) -> usize;
+
+    /// The diagonal of the lumped mass matrix `M` (length `n`, all entries positive).
+    fn mass_diagonal(&self) -> Vec<f64>;
+
+    /// The symmetric positive semidefinite energy matrix `Q` (`n x n`) of `energy`.
+    fn energy_matrix(&self, energy: Energy) -> Result<CsrMatrix>;
+
+    /// Planar positions of the unknowns, when the domain is planar (grids, planar meshes).
+    ///
+    /// Used to detect ill-posed `hessian` interpolation (all fixed nodes collinear): on planar
+    /// domains the null space of `Q_H` is exactly the affine functions. `None` for surfaces.
+    fn planar_positions(&self) -> Option<Vec<[f64; 2]>>;
+
+    /// A short description for messages and statistics, e.g. `grid 24x20 (231 unknowns)`.
+    fn describe(&self) -> String;
+}

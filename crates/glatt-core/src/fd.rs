@@ -1,0 +1,1 @@
+//! Finite differences (being written).

@@ -1,0 +1,1 @@
+//! Triangle meshes and their mixed finite-element operators (being written).

@@ -1,0 +1,582 @@
+//! Solvers for the symmetric positive definite systems `A u = b` of glatt's problems.
+//!
+//! One vocabulary for the CPU and GPU paths:
+//! - a [`LinearOperator`] applies `y = A x` (an assembled [`CsrMatrix`] or a matrix-free stencil),
+//! - a [`Preconditioner`] applies `z = P^-1 r` ([`Jacobi`], [`IdentityPreconditioner`]),
+//! - a solver ([`pcg`], [`DirectSolver`]) produces values and [`SolveStats`],
+//!   chosen by [`SolverKind`] and configured by [`SolveOptions`].
+//!
+//! Whatever the solver, convergence is judged by the relative residual
+//! `||b - A u||_2 / ||b||_2` computed in f64 ([`relative_residual`]); a solve that misses the
+//! tolerance is an error ([`GlattError::NotConverged`]), never a silent answer.
+
+use crate::error::{GlattError, Result};
+use crate::sparse::CsrMatrix;
+use faer::linalg::solvers::SolveCore;
+use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use faer::{Conj, MatMut, Side};
+use std::fmt;
+use std::str::FromStr;
+use std::time::Instant;
+
+/// A symmetric linear operator `x -> A x` on vectors of length [`LinearOperator::dim`].
+pub trait LinearOperator {
+    /// The dimension `n` of the square operator.
+    fn dim(&self) -> usize;
+    /// `y = A x`; `x` and `y` have length `n` and do not alias.
+    fn apply(&self, x: &[f64], y: &mut [f64]);
+}
+
+impl LinearOperator for CsrMatrix {
+    fn dim(&self) -> usize {
+        self.nrows()
+    }
+    fn apply(&self, x: &[f64], y: &mut [f64]) {
+        self.mul_vec_into(x, y);
+    }
+}
+
+/// An approximate inverse `r -> z = P^-1 r` used by preconditioned conjugate gradients.
+pub trait Preconditioner {
+    /// A short name reported in statistics (`jacobi`, `none`, `multigrid`, ...).
+    fn name(&self) -> &str;
+    /// `z = P^-1 r`.
+    fn apply(&self, r: &[f64], z: &mut [f64]);
+}
+
+/// No preconditioning: `z = r`.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct IdentityPreconditioner;
+
+impl Preconditioner for IdentityPreconditioner {
+    fn name(&self) -> &str {
+        "none"
+    }
+    fn apply(&self, r: &[f64], z: &mut [f64]) {
+        z.copy_from_slice(r);
+    }
+}
+
+/// Jacobi (diagonal) preconditioner `P = diag(A)`.
+#[derive(Debug, Clone)]
+pub struct Jacobi {
+    inv_diag: Vec<f64>,
+}
+
+impl Jacobi {
+    /// Builds `P^-1 = diag(A)^-1`; rows with a zero or non-finite diagonal are left unscaled.
+    pub fn new(a: &CsrMatrix) -> Self {
+        Self::from_diagonal(&a.diagonal())
+    }
+
+    /// Builds the preconditioner from a diagonal already at hand.
+    pub fn from_diagonal(diag: &[f64]) -> Self {
+        let inv_diag = diag
+            .iter()
+            .map(|&d| if d > 0.0 && d.is_finite() { 1.0 / d } else { 1.0 })
+            .collect();
+        Self { inv_diag }
+    }
+
+    /// The entries of `diag(A)^-1`.
+    pub fn inverse_diagonal(&self) -> &[f64] {
+        &self.inv_diag
+    }
+}
+
+impl Preconditioner for Jacobi {
+    fn name(&self) -> &str {
+        "jacobi"
+    }
+    fn apply(&self, r: &[f64], z: &mut [f64]) {
+        for ((zi, ri), di) in z.iter_mut().zip(r).zip(&self.inv_diag) {
+            *zi = ri * di;
+        }
+    }
+}
+
+/// Euclidean dot product.
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Euclidean norm.
+pub fn norm(a: &[f64]) -> f64 {
+    dot(a, a).sqrt()
+}
+
+/// The f64 relative residual `||b - A u||_2 / ||b||_2` (the residual norm itself when `b = 0`).
+pub fn relative_residual(a: &dyn LinearOperator, u: &[f64], b: &[f64]) -> f64 {
+    let mut au = vec![0.0; b.len()];
+    a.apply(u, &mut au);
+    let r: f64 = au.iter().zip(b).map(|(x, y)| (y - x) * (y - x)).sum::<f64>().sqrt();
+    let nb = norm(b);
+    if nb > 0.0 {
+        r / nb
+    } else {
+        r
+    }
+}
+
+/// Which solver a problem uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SolverKind {
+    /// Let glatt choose: on the CPU this is currently always [`SolverKind::Direct`].
+    #[default]
+    Auto,
+    /// Sparse Cholesky factorisation (faer), followed by iterative refinement.
+    Direct,
+    /// Jacobi-preconditioned conjugate gradients in f64.
+    Pcg,
+}
+
+impl SolverKind {
+    /// `auto`, `direct` or `pcg`.
+    pub fn name(self) -> &'static str {
+        match self {
+            SolverKind::Auto => "auto",
+            SolverKind::Direct => "direct",
+            SolverKind::Pcg => "pcg",
+        }
+    }
+}
+
+impl fmt::Display for SolverKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for SolverKind {
+    type Err = GlattError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "auto" => Ok(SolverKind::Auto),
+            "direct" => Ok(SolverKind::Direct),
+            "pcg" => Ok(SolverKind::Pcg),
+            other => Err(GlattError::InvalidInput(format!(
+                "unknown solver '{other}' (expected auto, direct or pcg)"
+            ))),
+        }
+    }
+}
+
+/// Progress of an iterative solve, passed to the caller's callback.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    /// Which right-hand side (0-based) is being solved.
+    pub rhs: usize,
+    /// Iterations done so far.
+    pub iterations: usize,
+    /// Current relative residual estimate.
+    pub relative_residual: f64,
+}
+
+/// Options shared by every solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SolveOptions {
+    /// Which solver to use.
+    pub solver: SolverKind,
+    /// Required f64 relative residual `||b - A u|| / ||b||` (default `1e-8`).
+    pub tol: f64,
+    /// Iteration cap for iterative solvers (`None`: `max(1000, 10 n)`).
+    pub max_iterations: Option<usize>,
+}
+
+impl Default for SolveOptions {
+    fn default() -> Self {
+        Self {
+            solver: SolverKind::Auto,
+            tol: 1e-8,
+            max_iterations: None,
+        }
+    }
+}
+
+impl SolveOptions {
+    /// Checks that the tolerance is positive and finite.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.tol > 0.0 && self.tol.is_finite()) {
+            return Err(GlattError::InvalidTolerance(self.tol));
+        }
+        Ok(())
+    }
+}
+
+/// What a solve did: the figures `--stats-json` reports.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolveStats {
+    /// `cpu` or `gpu`.
+    pub backend: String,
+    /// The GPU adapter's name, `None` on the CPU.
+    pub adapter: Option<String>,
+    /// Arithmetic precision of the kernels (`f64`, or `f32+refinement` on some GPUs).
+    pub precision: String,
+    /// The solver actually used (`direct`, `pcg`).
+    pub solver: String,
+    /// The preconditioner (`cholesky` for the direct solver, `jacobi`, ...).
+    pub preconditioner: String,
+    /// Iterations (summed over right-hand sides; refinement steps for the direct solver).
+    pub iterations: usize,
+    /// The largest f64 relative residual `||b - A u|| / ||b||` over the right-hand sides.
+    pub relative_residual: f64,
+    /// Seconds spent on set-up (assembly of the system, analysis, factorisation).
+    pub setup_seconds: f64,
+    /// Seconds spent solving.
+    pub solve_seconds: f64,
+    /// Number of unknowns of the system solved.
+    pub unknowns: usize,
+}
+
+impl SolveStats {
+    /// Empty CPU statistics for a system of `unknowns` unknowns.
+    pub fn cpu(solver: &str, preconditioner: &str, unknowns: usize) -> Self {
+        Self {
+            backend: "cpu".into(),
+            adapter: None,
+            precision: "f64".into(),
+            solver: solver.into(),
+            preconditioner: preconditioner.into(),
+            iterations: 0,
+            relative_residual: 0.0,
+            setup_seconds: 0.0,
+            solve_seconds: 0.0,
+            unknowns,
+        }
+    }
+}
+
+/// Outcome of one conjugate-gradient solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CgInfo {
+    /// Iterations performed.
+    pub iterations: usize,
+    /// The f64 relative residual of the returned iterate, recomputed from `b - A x`.
+    pub relative_residual: f64,
+}
+
+/// Preconditioned conjugate gradients for SPD `A`, in f64.
+///
+/// `x` holds the initial guess on entry and the solution on return. The recurrence residual is
+/// trusted only to decide when to stop; the true residual `b - A x` is then recomputed and, if it
+/// misses `tol` (round-off drift), the iteration restarts from it. `progress` is called every
+/// 10 iterations and may return `false` to cancel ([`GlattError::Cancelled`]).
+/// Returns [`GlattError::NotConverged`] with the figures when `max_iterations` is reached.
+pub fn pcg(
+    a: &dyn LinearOperator,
+    precond: &dyn Preconditioner,
+    b: &[f64],
+    x: &mut [f64],
+    tol: f64,
+    max_iterations: usize,
+    progress: &mut dyn FnMut(Progress) -> bool,
+) -> Result<CgInfo> {
+    let n = a.dim();
+    if b.len() != n || x.len() != n {
+        return Err(GlattError::LengthMismatch {
+            what: "right-hand side / initial guess length".into(),
+            expected: n,
+            got: if b.len() != n { b.len() } else { x.len() },
+        });
+    }
+    if !(tol > 0.0 && tol.is_finite()) {
+        return Err(GlattError::InvalidTolerance(tol));
+    }
+    let nb = norm(b);
+    if nb == 0.0 {
+        x.iter_mut().for_each(|v| *v = 0.0);
+        return Ok(CgInfo {
+            iterations: 0,
+            relative_residual: 0.0,
+        });
+    }
+    let mut r = vec![0.0; n];
+    let mut z = vec![0.0; n];
+    let mut p = vec![0.0; n];
+    let mut ap = vec![0.0; n];
+    let mut it = 0usize;
+    loop {
+        // (Re)start from the true residual.
+        a.apply(x, &mut ap);
+        for i in 0..n {
+            r[i] = b[i] - ap[i];
+        }
+        let true_rel = norm(&r) / nb;
+        if true_rel <= tol {
+            return Ok(CgInfo {
+                iterations: it,
+                relative_residual: true_rel,
+            });
+        }
+        if it >= max_iterations {
+            return Err(GlattError::NotConverged {
+                solver: format!("pcg ({})", precond.name()),
+                iterations: it,
+                relative_residual: true_rel,
+                tol,
+            });
+        }
+        precond.apply(&r, &mut z);
+        p.copy_from_slice(&z);
+        let mut rz = dot(&r, &z);
+        // Aim a little below tol so that the recomputed residual usually passes first time.
+        let target = 0.5 * tol * nb;
+        while it < max_iterations {
+            a.apply(&p, &mut ap);
+            let pap = dot(&p, &ap);
+            if !(pap > 0.0) || !pap.is_finite() {
+                // Breakdown: A is not positive definite along p (or p vanished).
+                break;
+            }
+            let step = rz / pap;
+            for i in 0..n {
+                x[i] += step * p[i];
+                r[i] -= step * ap[i];
+            }
+            it += 1;
+            let rn = norm(&r);
+            if it % 10 == 0
+                && !progress(Progress {
+                    rhs: 0,
+                    iterations: it,
+                    relative_residual: rn / nb,
+                })
+            {
+                return Err(GlattError::Cancelled { iterations: it });
+            }
+            if rn <= target {
+                break;
+            }
+            precond.apply(&r, &mut z);
+            let rz_new = dot(&r, &z);
+            let beta = rz_new / rz;
+            rz = rz_new;
+            for i in 0..n {
+                p[i] = z[i] + beta * p[i];
+            }
+        }
+        if !x.iter().all(|v| v.is_finite()) {
+            return Err(GlattError::NotConverged {
+                solver: format!("pcg ({})", precond.name()),
+                iterations: it,
+                relative_residual: f64::NAN,
+                tol,
+            });
+        }
+    }
+}
+
+/// Sparse Cholesky solver (faer) for SPD systems whose sparsity pattern is fixed.
+///
+/// [`DirectSolver::analyze`] computes the fill-reducing ordering and symbolic factor once per
+/// pattern; [`DirectSolver::factorize`] computes the numeric factor for new values on the same
+/// pattern (for example a new alpha), and [`DirectSolver::solve`] solves with a few steps of
+/// iterative refinement so that the f64 residual contract is met whenever the factor allows.
+#[derive(Debug, Clone)]
+pub struct DirectSolver {
+    n: usize,
+    row_ptr: Vec<usize>,
+    col_idx: Vec<usize>,
+    symbolic: SymbolicLlt<usize>,
+    numeric: Option<Llt<usize, f64>>,
+}
+
+impl DirectSolver {
+    /// Symbolic analysis of the (structurally symmetric) pattern of `a`.
+    pub fn analyze(a: &CsrMatrix) -> Result<Self> {
+        let n = a.nrows();
+        if a.ncols() != n {
+            return Err(GlattError::InvalidInput(format!(
+                "direct solver needs a square matrix, got {}x{}",
+                a.nrows(),
+                a.ncols()
+            )));
+        }
+        let row_ptr = a.row_ptr().to_vec();
+        let col_idx = a.col_idx().to_vec();
+        // A symmetric matrix in CSR is the same arrays read as CSC.
+        let sym = SymbolicSparseColMatRef::new_checked(n, n, &row_ptr, None, &col_idx);
+        let symbolic = SymbolicLlt::try_new(sym, Side::Lower)
+            .map_err(|e| GlattError::Factorization(format!("symbolic analysis failed: {e:?}")))?;
+        Ok(Self {
+            n,
+            row_ptr,
+            col_idx,
+            symbolic,
+            numeric: None,
+        })
+    }
+
+    /// Numeric Cholesky factorisation of `a`, which must have the analysed pattern.
+    pub fn factorize(&mut self, a: &CsrMatrix) -> Result<()> {
+        if a.nrows() != self.n || a.row_ptr() != self.row_ptr.as_slice() || a.col_idx() != self.col_idx.as_slice() {
+            return Err(GlattError::InvalidInput(
+                "matrix pattern differs from the analysed one".into(),
+            ));
+        }
+        self.numeric = None;
+        let sym = SymbolicSparseColMatRef::new_checked(self.n, self.n, &self.row_ptr, None, &self.col_idx);
+        let mat = SparseColMatRef::new(sym, a.values());
+        let llt = Llt::try_new_with_symbolic(self.symbolic.clone(), mat, Side::Lower).map_err(|e| {
+            GlattError::Factorization(format!(
+                "Cholesky factorisation failed ({e:?}): the system matrix is not positive definite"
+            ))
+        })?;
+        self.numeric = Some(llt);
+        Ok(())
+    }
+
+    /// Whether a numeric factor is present.
+    pub fn is_factorized(&self) -> bool {
+        self.numeric.is_some()
+    }
+
+    /// Overwrites `rhs` (length `n`) with `L^-T L^-1 rhs`, one application of the factor.
+    pub fn apply_inverse(&self, rhs: &mut [f64]) -> Result<()> {
+        let llt = self
+            .numeric
+            .as_ref()
+            .ok_or_else(|| GlattError::Factorization("solve before factorisation".into()))?;
+        if rhs.len() != self.n {
+            return Err(GlattError::LengthMismatch {
+                what: "right-hand side length".into(),
+                expected: self.n,
+                got: rhs.len(),
+            });
+        }
+        let n = self.n;
+        let m = MatMut::from_column_major_slice_mut(rhs, n, 1);
+        llt.solve_in_place_with_conj(Conj::No, m);
+        Ok(())
+    }
+
+    /// Solves `a u = b` with the current factor of `a` plus up to 3 steps of iterative
+    /// refinement; returns `u` and the number of refinement steps, or
+    /// [`GlattError::NotConverged`] if the f64 relative residual still exceeds `tol`.
+    pub fn solve(&self, a: &CsrMatrix, b: &[f64], tol: f64) -> Result<(Vec<f64>, usize, f64)> {
+        let mut u = b.to_vec();
+        self.apply_inverse(&mut u)?;
+        let nb = norm(b);
+        let mut steps = 0;
+        let mut rel;
+        let mut r = vec![0.0; self.n];
+        loop {
+            a.mul_vec_into(&u, &mut r);
+            for (ri, bi) in r.iter_mut().zip(b) {
+                *ri = bi - *ri;
+            }
+            let rn = norm(&r);
+            rel = if nb > 0.0 { rn / nb } else { rn };
+            if !rel.is_finite() {
+                break;
+            }
+            if rel <= tol * 0.01 || steps >= 3 {
+                break;
+            }
+            self.apply_inverse(&mut r)?;
+            for (ui, di) in u.iter_mut().zip(&r) {
+                *ui += di;
+            }
+            steps += 1;
+        }
+        if !(rel <= tol) {
+            return Err(GlattError::NotConverged {
+                solver: "direct (cholesky)".into(),
+                iterations: steps,
+                relative_residual: rel,
+                tol,
+            });
+        }
+        Ok((u, steps, rel))
+    }
+}
+
+/// Seconds elapsed since `t`.
+pub(crate) fn seconds_since(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn laplacian_1d(n: usize, shift: f64) -> CsrMatrix {
+        let mut t = Vec::new();
+        for i in 0..n {
+            t.push((i, i, 2.0 + shift));
+            if i > 0 {
+                t.push((i, i - 1, -1.0));
+            }
+            if i + 1 < n {
+                t.push((i, i + 1, -1.0));
+            }
+        }
+        CsrMatrix::from_triplets(n, n, &t).expect("valid triplets")
+    }
+
+    #[test]
+    fn pcg_and_direct_agree() {
+        let a = laplacian_1d(57, 0.01);
+        let b: Vec<f64> = (0..57).map(|i| (i as f64 * 0.3).sin()).collect();
+        let mut x = vec![0.0; 57];
+        let info = pcg(&a, &Jacobi::new(&a), &b, &mut x, 1e-12, 1000, &mut |_| true).expect("converges");
+        assert!(info.relative_residual <= 1e-12);
+        assert!(relative_residual(&a, &x, &b) <= 1e-12);
+        let mut d = DirectSolver::analyze(&a).expect("analysis");
+        d.factorize(&a).expect("spd");
+        let (u, _, rel) = d.solve(&a, &b, 1e-12).expect("solve");
+        assert!(rel <= 1e-12);
+        let diff: f64 = u.iter().zip(&x).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+        assert!(diff < 1e-8, "diff {diff}");
+    }
+
+    #[test]
+    fn pcg_reports_non_convergence() {
+        let a = laplacian_1d(200, 0.0);
+        let b = vec![1.0; 200];
+        let mut x = vec![0.0; 200];
+        let err = pcg(&a, &IdentityPreconditioner, &b, &mut x, 1e-10, 5, &mut |_| true).unwrap_err();
+        match err {
+            GlattError::NotConverged {
+                iterations,
+                relative_residual,
+                ..
+            } => {
+                assert_eq!(iterations, 5);
+                assert!(relative_residual > 1e-10);
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+
+    #[test]
+    fn pcg_can_be_cancelled() {
+        let a = laplacian_1d(300, 0.0);
+        let b = vec![1.0; 300];
+        let mut x = vec![0.0; 300];
+        let err = pcg(&a, &IdentityPreconditioner, &b, &mut x, 1e-14, 10_000, &mut |p| {
+            p.iterations < 20
+        })
+        .unwrap_err();
+        assert_eq!(err, GlattError::Cancelled { iterations: 20 });
+    }
+
+    #[test]
+    fn direct_rejects_indefinite() {
+        let mut a = laplacian_1d(10, 0.0);
+        let p = a.position(3, 3).expect("diagonal");
+        a.values_mut()[p] = -5.0;
+        let mut d = DirectSolver::analyze(&a).expect("analysis");
+        assert!(matches!(d.factorize(&a), Err(GlattError::Factorization(_))));
+    }
+
+    #[test]
+    fn zero_rhs_gives_zero() {
+        let a = laplacian_1d(5, 0.1);
+        let mut x = vec![1.0; 5];
+        let info = pcg(&a, &Jacobi::new(&a), &[0.0; 5], &mut x, 1e-8, 10, &mut |_| true).expect("ok");
+        assert_eq!(info.iterations, 0);
+        assert!(x.iter().all(|&v| v == 0.0));
+    }
+}
