@@ -1,0 +1,1 @@
+//! GPU solver (being written).
