@@ -1,1 +1,353 @@
-//! Finite differences (being written).
+//! Finite-difference energies on masked grids (paper Appendix A).
+//!
+//! With `n` domain nodes (row-major over the mask) and spacing `h`:
+//! - [`fd_hessian`]: `H` (`3 n_i x n`), three blocks of rows over the `n_i` Hessian-interior nodes
+//!   (all 8 neighbours in the domain): `Hxx`, `Hyy`, `sqrt(2) Hxy` with
+//!   `Hxx u = (u[r,c-1] - 2u[r,c] + u[r,c+1]) / h^2`, `Hyy` along `r`, and
+//!   `Hxy u = (u[r+1,c+1] + u[r-1,c-1] - u[r+1,c-1] - u[r-1,c+1]) / (4h^2)`,
+//!   so that `|H u|^2 = |Hxx u|^2 + |Hyy u|^2 + 2|Hxy u|^2`, the discrete `||∇²u||_F^2`.
+//! - [`fd_graph_laplacian`]: `K`, the 5-point graph Laplacian of the mask (`K_ij = 1` per pair of
+//!   4-neighbours in the domain, `K_ii = -deg(i)`): zero Neumann by construction.
+//! - the mass `M = h^2 I`,
+//! - the energies `Q_H = h^2 H^T H` ([`hessian_energy`]), `Q_L = K^T M^-1 K`
+//!   ([`laplacian_energy_neumann`]), and `Q_Ln = K_i^T M_i^-1 K_i` with `K_i` the rows of `K` whose
+//!   4 neighbours are all in the domain ([`laplacian_energy_natural`]).
+//!
+//! [`GridStencil`] applies the same operators matrix-free, as the GPU kernels do.
+
+use crate::energy::{Discretization, Energy};
+use crate::error::Result;
+use crate::grid::GridDomain;
+use crate::solver::LinearOperator;
+use crate::sparse::CsrMatrix;
+
+/// The 8-neighbour offsets `(dr, dc)` with their coefficients in `Hxx`, `Hyy`, `Hxy`
+/// (before the `1/h^2` scaling). Used by both the assembly and the matrix-free operator.
+const HXX: [(isize, isize, f64); 3] = [(0, -1, 1.0), (0, 0, -2.0), (0, 1, 1.0)];
+const HYY: [(isize, isize, f64); 3] = [(-1, 0, 1.0), (0, 0, -2.0), (1, 0, 1.0)];
+const HXY: [(isize, isize, f64); 4] = [(1, 1, 0.25), (-1, -1, 0.25), (1, -1, -0.25), (-1, 1, -0.25)];
+const NEIGHBOURS4: [(isize, isize); 4] = [(-1, 0), (0, -1), (0, 1), (1, 0)];
+
+fn neighbour(g: &GridDomain, k: usize, dr: isize, dc: isize) -> Option<usize> {
+    let (r, c) = g.nodes()[k];
+    g.unknown(r as isize + dr, c as isize + dc)
+}
+
+/// The finite-difference Hessian `H` of paper Appendix A (`3 n_i x n`): rows `0..n_i` are
+/// `Hxx`, `n_i..2n_i` are `Hyy`, `2n_i..3n_i` are `sqrt(2) Hxy`, each over the Hessian-interior
+/// nodes in row-major order.
+pub fn fd_hessian(g: &GridDomain) -> Result<CsrMatrix> {
+    let interior = g.hessian_interior();
+    let ni = interior.len();
+    let n = g.num_unknowns();
+    let s = 1.0 / (g.spacing() * g.spacing());
+    let sqrt2 = std::f64::consts::SQRT_2;
+    let mut triplets = Vec::with_capacity(ni * 10);
+    for (row, &k) in interior.iter().enumerate() {
+        for (block, stencil, scale) in [(0, &HXX[..], s), (1, &HYY[..], s), (2, &HXY[..], sqrt2 * s)] {
+            for &(dr, dc, w) in stencil {
+                if let Some(j) = neighbour(g, k, dr, dc) {
+                    triplets.push((block * ni + row, j, w * scale));
+                }
+            }
+        }
+    }
+    CsrMatrix::from_triplets(3 * ni, n, &triplets)
+}
+
+/// The 5-point graph Laplacian `K` (`n x n`) of the mask: `(K u)_i = sum_j (u_j - u_i)` over the
+/// 4-neighbours `j` of `i` that lie in the domain. Symmetric, negative semidefinite.
+pub fn fd_graph_laplacian(g: &GridDomain) -> Result<CsrMatrix> {
+    laplacian_rows(g, &(0..g.num_unknowns()).collect::<Vec<_>>())
+}
+
+/// The rows of [`fd_graph_laplacian`] at the nodes whose 4 neighbours all lie in the domain
+/// (`K_i`, used by `laplacian-natural`).
+pub fn fd_graph_laplacian_interior(g: &GridDomain) -> Result<CsrMatrix> {
+    laplacian_rows(g, &g.laplacian_interior())
+}
+
+fn laplacian_rows(g: &GridDomain, rows: &[usize]) -> Result<CsrMatrix> {
+    let n = g.num_unknowns();
+    let mut triplets = Vec::with_capacity(rows.len() * 5);
+    for (row, &k) in rows.iter().enumerate() {
+        let mut deg = 0.0;
+        for &(dr, dc) in &NEIGHBOURS4 {
+            if let Some(j) = neighbour(g, k, dr, dc) {
+                triplets.push((row, j, 1.0));
+                deg += 1.0;
+            }
+        }
+        triplets.push((row, k, -deg));
+    }
+    CsrMatrix::from_triplets(rows.len(), n, &triplets)
+}
+
+/// The lumped mass diagonal `h^2` per domain node.
+pub fn fd_mass_diagonal(g: &GridDomain) -> Vec<f64> {
+    vec![g.spacing() * g.spacing(); g.num_unknowns()]
+}
+
+/// `Q_H = h^2 H^T H`, the squared Hessian energy with natural boundary conditions
+/// (paper eq. (11) discretised as in Appendix A).
+pub fn hessian_energy(g: &GridDomain) -> Result<CsrMatrix> {
+    let h = fd_hessian(g)?;
+    let w = vec![g.spacing() * g.spacing(); h.nrows()];
+    h.transpose_weighted_product(&w)
+}
+
+/// `Q_L = K^T M^-1 K = K^T K / h^2`, the squared Laplacian with zero-Neumann boundary
+/// (paper eq. (22)).
+pub fn laplacian_energy_neumann(g: &GridDomain) -> Result<CsrMatrix> {
+    let k = fd_graph_laplacian(g)?;
+    let w = vec![1.0 / (g.spacing() * g.spacing()); k.nrows()];
+    k.transpose_weighted_product(&w)
+}
+
+/// `Q_Ln = K_i^T M_i^-1 K_i`, the squared Laplacian with its natural boundary conditions
+/// (paper eq. (23)); its null space holds every discrete harmonic function.
+pub fn laplacian_energy_natural(g: &GridDomain) -> Result<CsrMatrix> {
+    let k = fd_graph_laplacian_interior(g)?;
+    let w = vec![1.0 / (g.spacing() * g.spacing()); k.nrows()];
+    k.transpose_weighted_product(&w)
+}
+
+impl Discretization for GridDomain {
+    fn num_unknowns(&self) -> usize {
+        GridDomain::num_unknowns(self)
+    }
+    fn mass_diagonal(&self) -> Vec<f64> {
+        fd_mass_diagonal(self)
+    }
+    fn energy_matrix(&self, energy: Energy) -> Result<CsrMatrix> {
+        match energy {
+            Energy::Hessian => hessian_energy(self),
+            Energy::Laplacian => laplacian_energy_neumann(self),
+            Energy::LaplacianNatural => laplacian_energy_natural(self),
+        }
+    }
+    fn planar_positions(&self) -> Option<Vec<[f64; 2]>> {
+        Some(self.positions())
+    }
+    fn describe(&self) -> String {
+        format!(
+            "grid {}x{} (h = {:.6}, {} unknowns)",
+            self.rows(),
+            self.cols(),
+            self.spacing(),
+            GridDomain::num_unknowns(self)
+        )
+    }
+}
+
+/// Matrix-free application of `y = a Q u + b M u` for a grid energy `Q` and `M = h^2 I`.
+///
+/// Reads only the mask and `u`: the Hessian energy is applied as `h^2 H^T (H u)` by gathering
+/// the three second differences at each Hessian-interior node and scattering them back with the
+/// transposed stencils; the Laplacian energies as `K^T (K u) / h^2`. This is the CPU twin of the
+/// GPU stencil kernels. With `a = 1, b = 0` it equals [`Discretization::energy_matrix`]; with
+/// `a = alpha, b = 1 - alpha` it is the smoothing system matrix.
+#[derive(Debug, Clone)]
+pub struct GridStencil<'g> {
+    grid: &'g GridDomain,
+    energy: Energy,
+    a: f64,
+    b: f64,
+    /// Indices of the rows evaluated (Hessian- or Laplacian-interior nodes, or all).
+    rows: Vec<usize>,
+}
+
+impl<'g> GridStencil<'g> {
+    /// The operator `a Q + b M` of `energy` on `grid`.
+    pub fn new(grid: &'g GridDomain, energy: Energy, a: f64, b: f64) -> Self {
+        let rows = match energy {
+            Energy::Hessian => grid.hessian_interior(),
+            Energy::Laplacian => (0..grid.num_unknowns()).collect(),
+            Energy::LaplacianNatural => grid.laplacian_interior(),
+        };
+        Self {
+            grid,
+            energy,
+            a,
+            b,
+            rows,
+        }
+    }
+
+    /// Changes the weights `a`, `b` without touching the stencil structure.
+    pub fn set_weights(&mut self, a: f64, b: f64) {
+        self.a = a;
+        self.b = b;
+    }
+
+    /// The energy applied.
+    pub fn energy(&self) -> Energy {
+        self.energy
+    }
+
+    /// The diagonal of `a Q + b M` (for Jacobi preconditioning), computed from the stencils.
+    pub fn diagonal(&self) -> Vec<f64> {
+        let g = self.grid;
+        let h2 = g.spacing() * g.spacing();
+        let mut d = vec![self.b * h2; g.num_unknowns()];
+        match self.energy {
+            Energy::Hessian => {
+                let s = self.a / (h2 * h2) * h2;
+                for &k in &self.rows {
+                    for &(dr, dc, w) in &HXX {
+                        if let Some(j) = neighbour(g, k, dr, dc) {
+                            d[j] += s * w * w;
+                        }
+                    }
+                    for &(dr, dc, w) in &HYY {
+                        if let Some(j) = neighbour(g, k, dr, dc) {
+                            d[j] += s * w * w;
+                        }
+                    }
+                    for &(dr, dc, w) in &HXY {
+                        if let Some(j) = neighbour(g, k, dr, dc) {
+                            d[j] += 2.0 * s * w * w;
+                        }
+                    }
+                }
+            }
+            Energy::Laplacian | Energy::LaplacianNatural => {
+                let s = self.a / h2;
+                for &k in &self.rows {
+                    let mut deg = 0.0;
+                    for &(dr, dc) in &NEIGHBOURS4 {
+                        if let Some(j) = neighbour(g, k, dr, dc) {
+                            d[j] += s;
+                            deg += 1.0;
+                        }
+                    }
+                    d[k] += s * deg * deg;
+                }
+            }
+        }
+        d
+    }
+}
+
+impl LinearOperator for GridStencil<'_> {
+    fn dim(&self) -> usize {
+        self.grid.num_unknowns()
+    }
+
+    fn apply(&self, u: &[f64], y: &mut [f64]) {
+        let g = self.grid;
+        let h2 = g.spacing() * g.spacing();
+        for (yi, ui) in y.iter_mut().zip(u) {
+            *yi = self.b * h2 * ui;
+        }
+        let mut nb = [0usize; 9];
+        match self.energy {
+            Energy::Hessian => {
+                // y += a h^2 H^T H u, with H u gathered per interior node.
+                let s = self.a / h2;
+                for &k in &self.rows {
+                    // All 8 neighbours exist for interior rows; gather their indices once.
+                    let mut idx = 0;
+                    for dr in -1..=1 {
+                        for dc in -1..=1 {
+                            nb[idx] = neighbour(g, k, dr, dc).unwrap_or(k);
+                            idx += 1;
+                        }
+                    }
+                    let at = |dr: isize, dc: isize| nb[((dr + 1) * 3 + dc + 1) as usize];
+                    let hxx: f64 = HXX.iter().map(|&(dr, dc, w)| w * u[at(dr, dc)]).sum();
+                    let hyy: f64 = HYY.iter().map(|&(dr, dc, w)| w * u[at(dr, dc)]).sum();
+                    let hxy: f64 = HXY.iter().map(|&(dr, dc, w)| w * u[at(dr, dc)]).sum();
+                    for &(dr, dc, w) in &HXX {
+                        y[at(dr, dc)] += s * w * hxx;
+                    }
+                    for &(dr, dc, w) in &HYY {
+                        y[at(dr, dc)] += s * w * hyy;
+                    }
+                    for &(dr, dc, w) in &HXY {
+                        y[at(dr, dc)] += 2.0 * s * w * hxy;
+                    }
+                }
+            }
+            Energy::Laplacian | Energy::LaplacianNatural => {
+                let s = self.a / h2;
+                for &k in &self.rows {
+                    let mut count = 0;
+                    let mut ku = 0.0;
+                    for &(dr, dc) in &NEIGHBOURS4 {
+                        if let Some(j) = neighbour(g, k, dr, dc) {
+                            nb[count] = j;
+                            count += 1;
+                            ku += u[j] - u[k];
+                        }
+                    }
+                    for &j in &nb[..count] {
+                        y[j] += s * ku;
+                    }
+                    y[k] -= s * count as f64 * ku;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn blob() -> GridDomain {
+        GridDomain::from_fn(17, 13, 0.1, |x, y| {
+            let (dx, dy) = (x - 0.6, y - 0.8);
+            dx * dx + 0.6 * dy * dy < 0.35 && (dx - 0.2).powi(2) + dy * dy > 0.02
+        })
+        .expect("non-empty")
+    }
+
+    #[test]
+    fn stencils_are_exact_on_quadratics() {
+        let g = blob();
+        let h = fd_hessian(&g).expect("assembles");
+        let ni = h.nrows() / 3;
+        assert!(ni > 10);
+        let (a, b, c) = (0.7, -1.3, 2.1);
+        let u: Vec<f64> = g.positions().iter().map(|p| a * p[0] * p[0] + b * p[0] * p[1] + c * p[1] * p[1] + p[0] - 3.0).collect();
+        let hu = h.mul_vec(&u);
+        for i in 0..ni {
+            assert!((hu[i] - 2.0 * a).abs() < 1e-9, "Hxx {}", hu[i]);
+            assert!((hu[ni + i] - 2.0 * c).abs() < 1e-9, "Hyy {}", hu[ni + i]);
+            assert!((hu[2 * ni + i] - std::f64::consts::SQRT_2 * b).abs() < 1e-9, "Hxy {}", hu[2 * ni + i]);
+        }
+        // K u / h^2 = Laplacian at 4-neighbour interior nodes.
+        let k = fd_graph_laplacian_interior(&g).expect("assembles");
+        let ku = k.mul_vec(&u);
+        let h2 = g.spacing() * g.spacing();
+        for v in ku {
+            assert!((v / h2 - 2.0 * (a + c)).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn matrix_free_equals_assembled() {
+        let g = blob();
+        let n = g.num_unknowns();
+        let u: Vec<f64> = (0..n).map(|i| ((i * 7919) % 101) as f64 / 50.0 - 1.0).collect();
+        for e in Energy::ALL {
+            let q = g.energy_matrix(e).expect("assembles");
+            let (a, b) = (0.3, 0.7);
+            let sys = q.add_scaled(a, &CsrMatrix::from_diagonal(&fd_mass_diagonal(&g)), b).expect("same shape");
+            let st = GridStencil::new(&g, e, a, b);
+            let mut y = vec![0.0; n];
+            st.apply(&u, &mut y);
+            let yref = sys.mul_vec(&u);
+            let err = y.iter().zip(&yref).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+            let scale = yref.iter().map(|v| v.abs()).fold(0.0, f64::max);
+            assert!(err <= 1e-12 * scale, "{e}: {err} vs {scale}");
+            let d = st.diagonal();
+            let dref = sys.diagonal();
+            for (p, q) in d.iter().zip(&dref) {
+                assert!((p - q).abs() <= 1e-12 * q.abs());
+            }
+            assert!(q.asymmetry() <= 1e-12 * q.frobenius_norm());
+        }
+    }
+}

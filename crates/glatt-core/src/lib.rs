@@ -23,3 +23,4 @@ pub use solver::{
     SolverKind,
 };
 pub use sparse::CsrMatrix;
+pub use mesh::{MassType, MeshDefect, MeshWarning, TriMesh};
