@@ -18,9 +18,9 @@ pub mod sparse;
 pub use energy::{Discretization, Energy};
 pub use error::{GlattError, Result};
 pub use grid::GridDomain;
+pub use mesh::{MassType, MeshDefect, MeshWarning, TriMesh};
 pub use solver::{
     DirectSolver, IdentityPreconditioner, Jacobi, LinearOperator, Preconditioner, Progress, SolveOptions, SolveStats,
     SolverKind,
 };
 pub use sparse::CsrMatrix;
-pub use mesh::{MassType, MeshDefect, MeshWarning, TriMesh};

@@ -1,1 +1,0 @@
-//! Triangle meshes and their mixed finite-element operators (being written).
