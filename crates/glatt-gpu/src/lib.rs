@@ -1,1 +1,22 @@
-//! GPU solver (being written).
+//! glatt's wgpu runtime: WGSL compute kernels and a GPU-resident preconditioned conjugate
+//! gradient solver for the systems of Stein et al. 2018 ("Natural Boundary Conditions for
+//! Smoothing in Geometry Processing").
+//!
+//! - [`GpuContext`]: the device (own, chosen by `WGPU_ADAPTER_NAME` / `WGPU_BACKEND`, or the
+//!   caller's), with `SHADER_F64` / subgroup detection.
+//! - [`GpuSystem`]: one SPD system resident on the device: an assembled CSR matrix
+//!   ([`GpuSystem::from_csr`]) or the matrix-free grid operators of Appendix A
+//!   ([`GpuSystem::grid_smoothing`], [`GpuSystem::grid_interpolation`]), solved for several
+//!   right-hand sides at once to an f64 relative residual ([`GpuSystem::solve`]).
+//! - [`shaders`]: the WGSL sources (`shaders/*.wgsl`, one kernel per file); [`cpu`]: their CPU
+//!   twins; [`layout`]: host mirrors of the WGSL uniform structs.
+
+pub mod context;
+pub mod cpu;
+pub mod layout;
+pub mod shaders;
+pub mod system;
+
+pub use context::{GpuContext, GpuOptions};
+pub use cpu::{GridOperator, PcgState, Stage};
+pub use system::{GpuSystem, Precision};

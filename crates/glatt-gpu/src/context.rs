@@ -1,0 +1,293 @@
+//! Device and queue: adapter choice, feature detection, error scopes, readback.
+
+use glatt_core::GlattError;
+use std::sync::{Arc, Mutex};
+
+/// How to pick the adapter when glatt creates its own device.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct GpuOptions {
+    /// Case-insensitive substring of the adapter name (e.g. `llvmpipe`). `None`: take
+    /// `WGPU_ADAPTER_NAME` from the environment, and if that is unset prefer a discrete GPU, then
+    /// an integrated one, then anything else. Backends follow `WGPU_BACKEND` (e.g. `vulkan`).
+    pub adapter_name: Option<String>,
+}
+
+/// A wgpu device and queue with what glatt needs to know about them.
+///
+/// Cheap to clone (wgpu handles are reference counted). Build one with [`GpuContext::new`], or
+/// wrap a device the application already has (e.g. eframe's) with [`GpuContext::from_device`].
+#[derive(Clone)]
+pub struct GpuContext {
+    pub(crate) device: wgpu::Device,
+    pub(crate) queue: wgpu::Queue,
+    info: wgpu::AdapterInfo,
+    has_f64: bool,
+    has_subgroups: bool,
+    lost: Arc<Mutex<Option<String>>>,
+}
+
+impl std::fmt::Debug for GpuContext {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuContext")
+            .field("adapter", &self.info.name)
+            .field("backend", &self.info.backend)
+            .field("has_f64", &self.has_f64)
+            .field("has_subgroups", &self.has_subgroups)
+            .finish()
+    }
+}
+
+fn gpu_err(msg: impl Into<String>) -> GlattError {
+    GlattError::Gpu(msg.into())
+}
+
+fn rank(t: wgpu::DeviceType) -> u32 {
+    match t {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Cpu => 3,
+        wgpu::DeviceType::Other => 4,
+    }
+}
+
+impl GpuContext {
+    /// Creates a device on the chosen adapter (see [`GpuOptions`]), requesting `SHADER_F64` and
+    /// subgroups where the adapter has them and the adapter's own buffer limits.
+    ///
+    /// Errors ([`GlattError::Gpu`]) when no adapter exists, when the requested name matches none
+    /// (the message lists those found), or when the device cannot be created.
+    pub fn new(options: &GpuOptions) -> Result<Self, GlattError> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+        let wanted = options
+            .adapter_name
+            .clone()
+            .or_else(|| std::env::var("WGPU_ADAPTER_NAME").ok())
+            .filter(|s| !s.is_empty())
+            .map(|s| s.to_lowercase());
+        let names: Vec<String> = adapters
+            .iter()
+            .map(|a| {
+                let i = a.get_info();
+                format!("{} ({:?})", i.name, i.backend)
+            })
+            .collect();
+        let adapter = match &wanted {
+            Some(w) => adapters
+                .into_iter()
+                .find(|a| a.get_info().name.to_lowercase().contains(w.as_str()))
+                .ok_or_else(|| {
+                    gpu_err(format!(
+                        "no GPU adapter named like '{w}' (found: {})",
+                        if names.is_empty() { "none".to_string() } else { names.join(", ") }
+                    ))
+                })?,
+            None => adapters
+                .into_iter()
+                .min_by_key(|a| rank(a.get_info().device_type))
+                .ok_or_else(|| gpu_err("no GPU adapter found (check WGPU_BACKEND and the installed drivers)"))?,
+        };
+        let info = adapter.get_info();
+        let mut features = wgpu::Features::empty();
+        for f in [wgpu::Features::SHADER_F64, wgpu::Features::SUBGROUP] {
+            if adapter.features().contains(f) {
+                features |= f;
+            }
+        }
+        let desc = wgpu::DeviceDescriptor {
+            label: Some("glatt"),
+            required_features: features,
+            required_limits: adapter.limits(),
+            ..Default::default()
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&desc))
+            .map_err(|e| gpu_err(format!("cannot create a device on {}: {e}", info.name)))?;
+        let lost = Arc::new(Mutex::new(None));
+        {
+            let lost = lost.clone();
+            device.set_device_lost_callback(move |reason, msg| {
+                if let Ok(mut l) = lost.lock() {
+                    *l = Some(format!("device lost ({reason:?}): {msg}"));
+                }
+            });
+        }
+        {
+            let lost = lost.clone();
+            device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+                if let Ok(mut l) = lost.lock() {
+                    if l.is_none() {
+                        *l = Some(format!("uncaptured GPU error: {e}"));
+                    }
+                }
+            }));
+        }
+        Ok(Self::with_parts(device, queue, info, lost))
+    }
+
+    /// Wraps a device and queue created elsewhere (e.g. by eframe). `SHADER_F64` and subgroup
+    /// support are read from the device's enabled features. The caller's device-lost and
+    /// uncaptured-error handlers are left untouched; glatt checks its own work with error scopes.
+    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, adapter_info: wgpu::AdapterInfo) -> Self {
+        Self::with_parts(device, queue, adapter_info, Arc::new(Mutex::new(None)))
+    }
+
+    fn with_parts(
+        device: wgpu::Device,
+        queue: wgpu::Queue,
+        info: wgpu::AdapterInfo,
+        lost: Arc<Mutex<Option<String>>>,
+    ) -> Self {
+        let f = device.features();
+        Self {
+            has_f64: f.contains(wgpu::Features::SHADER_F64),
+            has_subgroups: f.contains(wgpu::Features::SUBGROUP),
+            device,
+            queue,
+            info,
+            lost,
+        }
+    }
+
+    /// The adapter's name, as reported in [`glatt_core::SolveStats::adapter`].
+    pub fn adapter_name(&self) -> &str {
+        &self.info.name
+    }
+
+    /// The adapter's full description.
+    pub fn adapter_info(&self) -> &wgpu::AdapterInfo {
+        &self.info
+    }
+
+    /// Whether f64 kernels can run (`Features::SHADER_F64` enabled on the device).
+    pub fn has_f64(&self) -> bool {
+        self.has_f64
+    }
+
+    /// Whether subgroup operations are enabled on the device (detected; the kernels do not need them).
+    pub fn has_subgroups(&self) -> bool {
+        self.has_subgroups
+    }
+
+    /// The device.
+    pub fn device(&self) -> &wgpu::Device {
+        &self.device
+    }
+
+    /// The queue.
+    pub fn queue(&self) -> &wgpu::Queue {
+        &self.queue
+    }
+
+    /// Errors if the device was lost or reported an uncaptured error.
+    pub(crate) fn check_lost(&self) -> Result<(), GlattError> {
+        match self.lost.lock() {
+            Ok(l) => match &*l {
+                Some(msg) => Err(gpu_err(msg.clone())),
+                None => Ok(()),
+            },
+            Err(_) => Err(gpu_err("device state lock poisoned")),
+        }
+    }
+
+    /// Runs `f` inside validation and out-of-memory error scopes; any error becomes
+    /// [`GlattError::Gpu`] naming `what`.
+    pub(crate) fn scoped<T>(&self, what: &str, f: impl FnOnce() -> T) -> Result<T, GlattError> {
+        self.check_lost()?;
+        let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let val = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let out = f();
+        let v = pollster::block_on(val.pop());
+        let m = pollster::block_on(oom.pop());
+        if let Some(e) = v {
+            return Err(gpu_err(format!("{what}: validation error: {e}")));
+        }
+        if let Some(e) = m {
+            return Err(gpu_err(format!("{what}: out of GPU memory: {e}")));
+        }
+        self.check_lost()?;
+        Ok(out)
+    }
+
+    /// Checks that a buffer of `bytes` fits the device limits (`max_buffer_size`, and
+    /// `max_storage_buffer_binding_size` when bound as storage); the error names both sizes.
+    pub(crate) fn check_buffer_size(&self, what: &str, bytes: u64, storage: bool) -> Result<(), GlattError> {
+        let l = self.device.limits();
+        if bytes > l.max_buffer_size {
+            return Err(gpu_err(format!(
+                "problem too large for {}: {what} needs {bytes} bytes, max_buffer_size is {}",
+                self.info.name, l.max_buffer_size
+            )));
+        }
+        if storage && bytes > u64::from(l.max_storage_buffer_binding_size) {
+            return Err(gpu_err(format!(
+                "problem too large for {}: {what} needs {bytes} bytes, max_storage_buffer_binding_size is {}",
+                self.info.name, l.max_storage_buffer_binding_size
+            )));
+        }
+        Ok(())
+    }
+
+    /// Creates a buffer after [`Self::check_buffer_size`] (at least 16 bytes, rounded up to 4).
+    pub(crate) fn buffer(&self, label: &str, bytes: u64, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer, GlattError> {
+        let size = bytes.max(16).div_ceil(16) * 16;
+        self.check_buffer_size(label, size, usage.contains(wgpu::BufferUsages::STORAGE))?;
+        self.scoped(label, || {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage,
+                mapped_at_creation: false,
+            })
+        })
+    }
+
+    /// Waits for all submitted work; a poll failure (device lost, timeout) is an error.
+    pub(crate) fn wait(&self) -> Result<(), GlattError> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| gpu_err(format!("waiting for the GPU failed: {e}")))?;
+        self.check_lost()
+    }
+
+    /// Copies `bytes` from the start of `src` into `staging` (a `MAP_READ | COPY_DST` buffer),
+    /// maps it and returns the bytes: copy -> map_async -> poll, as in wgpu's compute examples.
+    pub(crate) fn read_back(
+        &self,
+        mut encoder: wgpu::CommandEncoder,
+        copies: &[(&wgpu::Buffer, u64, u64)],
+        staging: &wgpu::Buffer,
+    ) -> Result<Vec<u8>, GlattError> {
+        let mut total = 0u64;
+        for &(src, offset, bytes) in copies {
+            encoder.copy_buffer_to_buffer(src, offset, staging, total, bytes);
+            total += bytes;
+        }
+        self.scoped("submit", || {
+            self.queue.submit(Some(encoder.finish()));
+        })?;
+        if total == 0 {
+            self.wait()?;
+            return Ok(Vec::new());
+        }
+        let slice = staging.slice(0..total);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.wait()?;
+        match rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(gpu_err(format!("mapping the readback buffer failed: {e}"))),
+            Err(_) => return Err(gpu_err("mapping the readback buffer never completed")),
+        }
+        let data = {
+            let view = slice
+                .get_mapped_range()
+                .map_err(|e| gpu_err(format!("reading the mapped buffer failed: {e}")))?;
+            view.to_vec()
+        };
+        staging.unmap();
+        Ok(data)
+    }
+}

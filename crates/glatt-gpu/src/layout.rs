@@ -1,0 +1,56 @@
+//! Host mirrors of the WGSL uniform structs (checked against naga's layout in the tests).
+
+use bytemuck::{Pod, Zeroable};
+
+/// Mirror of `struct Params` in `shaders/shared/params.wgsl`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct Params {
+    /// Unknowns `n`.
+    pub n: u32,
+    /// `n` rounded up to a multiple of 4: the stride between right-hand sides.
+    pub n_pad: u32,
+    /// Right-hand sides.
+    pub nrhs: u32,
+    /// Grid rows (matrix-free operators).
+    pub rows: u32,
+    /// Grid columns.
+    pub cols: u32,
+    /// Bit 0: `laplacian-natural`.
+    pub flags: u32,
+    /// Workgroups of the operator kernel per right-hand side.
+    pub op_groups: u32,
+    /// Workgroups of the vector kernels per right-hand side.
+    pub vec_groups: u32,
+    /// Stride between the partial sums of consecutive right-hand sides.
+    pub partial_stride: u32,
+    /// Padding.
+    pub pad0: u32,
+    /// Padding.
+    pub pad1: u32,
+    /// Padding.
+    pub pad2: u32,
+}
+
+/// Mirror of `struct Stream` in `shaders/stream_vec4.wgsl` and `stream_scalar.wgsl`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct Stream {
+    /// Items (vec4 or scalars) to process.
+    pub len: u32,
+    /// Padding.
+    pub pad0: u32,
+    /// Padding.
+    pub pad1: u32,
+    /// Padding.
+    pub pad2: u32,
+}
+
+/// Slots of the per-right-hand-side scalars (`S_*` in params.wgsl).
+pub const S_STRIDE: usize = 8;
+/// Slots of the per-right-hand-side status words (`T_*` in params.wgsl).
+pub const T_STRIDE: usize = 4;
+/// Workgroup size of the 1D kernels (`WG` in params.wgsl).
+pub const WG: u32 = 256;
+/// Output tile edge of the grid kernels.
+pub const TILE: u32 = 16;

@@ -1,0 +1,116 @@
+//! The WGSL sources (`shaders/`, one kernel per file, entry point `main`) and their composition.
+//!
+//! Kernels are written against the type aliases `real`, `real2`, `real4` and pull shared snippets
+//! from `shaders/shared/` with `// #import NAME` lines. [`compose`] prepends the precision prelude
+//! (`real_f64.wgsl` or `real_f32.wgsl`) and replaces each import by the snippet, so the same file
+//! gives the f64 and the f32 kernel. The naga test validates every kernel in both precisions.
+
+/// Arithmetic precision of the compiled kernels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Real {
+    /// `real = f64` (needs `Features::SHADER_F64`).
+    F64,
+    /// `real = f32`.
+    F32,
+}
+
+impl Real {
+    /// Bytes per scalar.
+    pub fn size(self) -> usize {
+        match self {
+            Real::F64 => 8,
+            Real::F32 => 4,
+        }
+    }
+}
+
+/// A kernel source file: its name (file stem) and text.
+#[derive(Debug, Clone, Copy)]
+pub struct KernelSource {
+    /// File stem, e.g. `grid_hessian`.
+    pub name: &'static str,
+    /// The WGSL text as stored in `shaders/NAME.wgsl`.
+    pub text: &'static str,
+    /// Whether the kernel uses the `real` aliases (compiled once per precision).
+    pub generic: bool,
+}
+
+macro_rules! kernel {
+    ($name:literal, $generic:expr) => {
+        KernelSource {
+            name: $name,
+            text: include_str!(concat!("../../../shaders/", $name, ".wgsl")),
+            generic: $generic,
+        }
+    };
+}
+
+/// CSR sparse matrix-vector product `q = A p` with partial sums of `p . q`.
+pub const CSR_SPMV: KernelSource = kernel!("csr_spmv", true);
+/// Matrix-free Hessian energy operator on a masked grid.
+pub const GRID_HESSIAN: KernelSource = kernel!("grid_hessian", true);
+/// Matrix-free squared-Laplacian operators (Neumann and natural) on a masked grid.
+pub const GRID_LAPLACIAN: KernelSource = kernel!("grid_laplacian", true);
+/// PCG update `x += alpha p, r -= alpha q` with partial sums of `r . z`, `r . r`.
+pub const PCG_UPDATE: KernelSource = kernel!("pcg_update", true);
+/// PCG convergence test and `beta`.
+pub const PCG_BETA: KernelSource = kernel!("pcg_beta", true);
+/// PCG direction `p = D^-1 r + beta p`.
+pub const PCG_DIRECTION: KernelSource = kernel!("pcg_direction", true);
+/// PCG step length `alpha = rz / pq`.
+pub const PCG_ALPHA: KernelSource = kernel!("pcg_alpha", true);
+/// Benchmark probe `y = 2x + 1` over `vec4<f32>`.
+pub const STREAM_VEC4: KernelSource = kernel!("stream_vec4", false);
+/// Benchmark probe `y = 2x + 1` over scalar `f32`.
+pub const STREAM_SCALAR: KernelSource = kernel!("stream_scalar", false);
+
+/// Every kernel, for validation.
+pub const ALL_KERNELS: [KernelSource; 9] = [
+    CSR_SPMV,
+    GRID_HESSIAN,
+    GRID_LAPLACIAN,
+    PCG_UPDATE,
+    PCG_BETA,
+    PCG_DIRECTION,
+    PCG_ALPHA,
+    STREAM_VEC4,
+    STREAM_SCALAR,
+];
+
+/// Shared snippets by import name.
+const SHARED: [(&str, &str); 2] = [
+    ("params", include_str!("../../../shaders/shared/params.wgsl")),
+    ("reduce", include_str!("../../../shaders/shared/reduce.wgsl")),
+];
+
+const PRELUDE_F64: &str = include_str!("../../../shaders/shared/real_f64.wgsl");
+const PRELUDE_F32: &str = include_str!("../../../shaders/shared/real_f32.wgsl");
+
+/// The complete WGSL module of `kernel` in precision `real`: prelude, imported snippets, kernel.
+///
+/// Errors name an unknown `// #import`.
+pub fn compose(kernel: &KernelSource, real: Real) -> Result<String, String> {
+    let mut out = String::new();
+    if kernel.generic {
+        out.push_str(match real {
+            Real::F64 => PRELUDE_F64,
+            Real::F32 => PRELUDE_F32,
+        });
+        out.push('\n');
+    }
+    for line in kernel.text.lines() {
+        if let Some(name) = line.trim().strip_prefix("// #import ") {
+            let name = name.trim();
+            let snippet = SHARED
+                .iter()
+                .find(|(n, _)| *n == name)
+                .map(|(_, s)| *s)
+                .ok_or_else(|| format!("shader {}: unknown import '{name}'", kernel.name))?;
+            out.push_str(snippet);
+        } else {
+            out.push_str(line);
+        }
+        out.push('\n');
+    }
+    Ok(out)
+}

@@ -1,0 +1,1066 @@
+//! [`GpuSystem`]: one SPD system `A u = b` resident on the GPU, solved by Jacobi-preconditioned
+//! conjugate gradients that run entirely on the device.
+//!
+//! Per problem, pipelines, bind groups and buffers are built once; per solve only the right-hand
+//! sides go up and the solutions come down. One PCG iteration is five dispatches (direction,
+//! operator with partial `p . q`, `alpha`, update with partial `r . z` and `r . r`, `beta` and the
+//! convergence test); the scalars never leave the device, many iterations go into one submission,
+//! and the host reads back only the small status block between submissions.
+//!
+//! Precision: the contract is the f64 relative residual `||b - A u|| / ||b|| <= tol`, always
+//! computed on the host in f64 against the CPU operator (the assembled [`CsrMatrix`] or the stencil
+//! twin [`GridOperator`]). The device iterations run in f64 ([`Precision::F64`]) or in f32 inside an
+//! f64 iterative-refinement loop ([`Precision::F32Refined`]): `r = b - A u` in f64, the device
+//! solves `A d = r / ||r||` to a modest relative accuracy, `u += ||r|| d`, repeat.
+
+use crate::context::GpuContext;
+use crate::cpu::{GridOperator, PcgState, Stage};
+use crate::layout::{Params, S_STRIDE, TILE, T_STRIDE, WG};
+use crate::shaders::{self, KernelSource, Real};
+use glatt_core::{CsrMatrix, Energy, GlattError, GridDomain, LinearOperator, Progress, SolveStats};
+use std::borrow::Cow;
+use std::sync::Mutex;
+use std::time::Instant;
+
+/// Which arithmetic the device iterations use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// f64 where the adapter has `SHADER_F64`, otherwise f32 with f64 refinement.
+    #[default]
+    Auto,
+    /// f64 kernels (an error on adapters without `SHADER_F64`).
+    F64,
+    /// f32 kernels inside f64 iterative refinement (works on every adapter).
+    F32Refined,
+}
+
+impl Precision {
+    /// The name reported in [`SolveStats::precision`]: `f64` or `f32+refinement`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F64 => "f64",
+            Precision::F32Refined => "f32+refinement",
+            Precision::Auto => "auto",
+        }
+    }
+}
+
+fn gpu_err(msg: impl Into<String>) -> GlattError {
+    GlattError::Gpu(msg.into())
+}
+
+/// Bytes of `v` as `real`s.
+fn to_bytes(v: &[f64], real: Real) -> Vec<u8> {
+    match real {
+        Real::F64 => bytemuck::cast_slice(v).to_vec(),
+        Real::F32 => {
+            let f: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+            bytemuck::cast_slice(&f).to_vec()
+        }
+    }
+}
+
+/// `real`s in `bytes` as f64 (unaligned-safe).
+fn from_bytes(bytes: &[u8], real: Real) -> Vec<f64> {
+    match real {
+        Real::F64 => bytes
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
+            .collect(),
+        Real::F32 => bytes
+            .chunks_exact(4)
+            .map(|c| f64::from(f32::from_le_bytes([c[0], c[1], c[2], c[3]])))
+            .collect(),
+    }
+}
+
+fn words(bytes: &[u8]) -> Vec<u32> {
+    bytes
+        .chunks_exact(4)
+        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+fn inverse_diagonal(d: &[f64], n_pad: usize) -> Vec<f64> {
+    let mut v: Vec<f64> = d
+        .iter()
+        .map(|&x| if x > 0.0 && x.is_finite() { 1.0 / x } else { 1.0 })
+        .collect();
+    v.resize(n_pad, 0.0);
+    v
+}
+
+fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+/// The CPU operator used for the f64 residual.
+#[derive(Debug, Clone)]
+enum HostOp {
+    Csr(CsrMatrix),
+    Grid(GridOperator),
+}
+
+impl HostOp {
+    fn op(&self) -> &dyn LinearOperator {
+        match self {
+            HostOp::Csr(a) => a,
+            HostOp::Grid(g) => g,
+        }
+    }
+}
+
+/// Binding numbers: 0 params, 1 x, 2 r, 3 p, 4 q, 5 inv_diag, 6 partials, 7 scalars, 8 status,
+/// 9-11 operator data (CSR row_ptr / col_idx / values, or the index grid), 12 coefficients.
+const B_CSR: &[u32] = &[0, 3, 4, 6, 8, 9, 10, 11];
+const B_GRID: &[u32] = &[0, 3, 4, 6, 8, 9, 12];
+const B_UPDATE: &[u32] = &[0, 1, 2, 3, 4, 5, 6, 7, 8];
+const B_BETA: &[u32] = &[0, 6, 7, 8];
+const B_DIRECTION: &[u32] = &[0, 2, 3, 5, 7, 8];
+const B_ALPHA: &[u32] = &[0, 6, 7, 8];
+
+struct Kernel {
+    pipeline: wgpu::ComputePipeline,
+    bindings: &'static [u32],
+}
+
+/// Buffers that depend on the number of right-hand sides `m`.
+struct RhsBuffers {
+    m: usize,
+    params: wgpu::Buffer,
+    x: wgpu::Buffer,
+    r: wgpu::Buffer,
+    p: wgpu::Buffer,
+    q: wgpu::Buffer,
+    partials: wgpu::Buffer,
+    scalars: wgpu::Buffer,
+    status: wgpu::Buffer,
+    staging_small: wgpu::Buffer,
+    staging_vec: wgpu::Buffer,
+    /// Bind groups of direction, operator, alpha, update, beta.
+    groups: Vec<wgpu::BindGroup>,
+}
+
+/// One SPD system resident on the GPU. See the module documentation.
+pub struct GpuSystem {
+    ctx: GpuContext,
+    real: Real,
+    precision: Precision,
+    n: usize,
+    n_pad: usize,
+    host: HostOp,
+    rows: u32,
+    cols: u32,
+    flags: u32,
+    /// Operator dispatch per right-hand side (x, y) and workgroups counted for the partial sums.
+    op_dispatch: (u32, u32),
+    op_groups: u32,
+    vec_groups: u32,
+    kernels: Vec<Kernel>,
+    inv_diag: wgpu::Buffer,
+    op_a: wgpu::Buffer,
+    op_b: wgpu::Buffer,
+    op_c: wgpu::Buffer,
+    coef: wgpu::Buffer,
+    state: Mutex<Option<RhsBuffers>>,
+    setup_seconds: f64,
+    /// For grid interpolation: the fixed unknowns and an unmasked operator (`c_m = 0`) for the rhs.
+    fixed: Vec<usize>,
+    unmasked: Option<GridOperator>,
+    /// `h^2` of grid systems (0 for matrices).
+    h2: f64,
+}
+
+impl std::fmt::Debug for GpuSystem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuSystem")
+            .field("adapter", &self.ctx.adapter_name())
+            .field("precision", &self.precision)
+            .field("unknowns", &self.n)
+            .finish()
+    }
+}
+
+fn resolve_precision(ctx: &GpuContext, precision: Precision) -> Result<(Precision, Real), GlattError> {
+    match precision {
+        Precision::Auto if ctx.has_f64() => Ok((Precision::F64, Real::F64)),
+        Precision::Auto | Precision::F32Refined => Ok((Precision::F32Refined, Real::F32)),
+        Precision::F64 if ctx.has_f64() => Ok((Precision::F64, Real::F64)),
+        Precision::F64 => Err(gpu_err(format!(
+            "adapter {} has no SHADER_F64; use the f32+refinement precision",
+            ctx.adapter_name()
+        ))),
+    }
+}
+
+fn split_groups(groups: u32, max_dim: u32) -> (u32, u32) {
+    if groups <= max_dim {
+        (groups.max(1), 1)
+    } else {
+        (max_dim, groups.div_ceil(max_dim))
+    }
+}
+
+impl GpuSystem {
+    /// The system `A u = b` for an assembled symmetric positive definite `A` (mesh energies such as
+    /// `alpha Q + (1 - alpha) M`, reduced interpolation systems): CSR kernel `csr_spmv.wgsl`.
+    ///
+    /// Errors if `A` is not square, exceeds the device limits (the message names the sizes), or
+    /// `precision` is [`Precision::F64`] on an adapter without f64.
+    pub fn from_csr(ctx: &GpuContext, a: &CsrMatrix, precision: Precision) -> Result<Self, GlattError> {
+        let t0 = Instant::now();
+        if a.nrows() != a.ncols() {
+            return Err(GlattError::InvalidInput(format!(
+                "GPU system needs a square matrix, got {}x{}",
+                a.nrows(),
+                a.ncols()
+            )));
+        }
+        let (precision, real) = resolve_precision(ctx, precision)?;
+        let n = a.nrows();
+        if a.nnz() >= u32::MAX as usize || n >= (u32::MAX / 2) as usize {
+            return Err(gpu_err(format!(
+                "matrix too large for 32-bit GPU indices: {n} rows, {} non-zeros",
+                a.nnz()
+            )));
+        }
+        let row_ptr: Vec<u32> = a.row_ptr().iter().map(|&v| v as u32).collect();
+        let col_idx: Vec<u32> = a.col_idx().iter().map(|&v| v as u32).collect();
+        let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
+        let op_a = ctx.buffer("csr row_ptr", (row_ptr.len() * 4) as u64, storage)?;
+        let op_b = ctx.buffer("csr col_idx", (col_idx.len() * 4) as u64, storage)?;
+        let op_c = ctx.buffer("csr values", (a.nnz() * real.size()) as u64, storage)?;
+        ctx.queue.write_buffer(&op_a, 0, bytemuck::cast_slice(&row_ptr));
+        ctx.queue.write_buffer(&op_b, 0, bytemuck::cast_slice(&col_idx));
+        ctx.queue.write_buffer(&op_c, 0, &to_bytes(a.values(), real));
+        let op_groups = (n as u32).div_ceil(WG);
+        let max_dim = ctx.device.limits().max_compute_workgroups_per_dimension;
+        let op_dispatch = split_groups(op_groups, max_dim);
+        let kernel = shaders::CSR_SPMV;
+        let mut sys = Self::build(
+            ctx,
+            precision,
+            real,
+            n,
+            HostOp::Csr(a.clone()),
+            (0, 0, 0),
+            (op_dispatch, op_groups),
+            (kernel, B_CSR),
+            [op_a, op_b, op_c],
+            (1.0, 0.0),
+            &a.diagonal(),
+        )?;
+        sys.setup_seconds = t0.elapsed().as_secs_f64();
+        Ok(sys)
+    }
+
+    /// Matrix-free smoothing system on a masked grid: `A = alpha Q + (1 - alpha) M`, `M = h^2 I`,
+    /// `Q` the energy of Appendix A (`hessian`: `h^2 H^T H`; `laplacian`: `K^T K / h^2`;
+    /// `laplacian-natural`: `K_i^T K_i / h^2`), applied by `grid_hessian.wgsl` /
+    /// `grid_laplacian.wgsl` from the index grid and `u` only. Solve it with
+    /// `b = (1 - alpha) h^2 f`.
+    pub fn grid_smoothing(
+        ctx: &GpuContext,
+        domain: &GridDomain,
+        energy: Energy,
+        alpha: f64,
+        precision: Precision,
+    ) -> Result<Self, GlattError> {
+        if !(alpha > 0.0 && alpha < 1.0) {
+            return Err(GlattError::InvalidAlpha(alpha));
+        }
+        let h = domain.spacing();
+        Self::grid(ctx, domain, energy, (alpha / (h * h), (1.0 - alpha) * h * h), &[], precision)
+    }
+
+    /// Matrix-free interpolation system on a masked grid: minimise `u^T Q u` subject to `u_k = g_k`
+    /// at the `fixed` unknowns, solved on the operator `P Q P + (I - P)` (`P` keeps the free
+    /// unknowns) whose free block is `Q_ff`. Use [`GpuSystem::solve_interpolation`] with the fixed
+    /// values; the problem must be well posed (see conventions.md), otherwise PCG breaks down and
+    /// the solve reports [`GlattError::NotConverged`].
+    pub fn grid_interpolation(
+        ctx: &GpuContext,
+        domain: &GridDomain,
+        energy: Energy,
+        fixed: &[usize],
+        precision: Precision,
+    ) -> Result<Self, GlattError> {
+        let n = domain.num_unknowns();
+        let mut flags = vec![false; n];
+        for &k in fixed {
+            if k >= n {
+                return Err(GlattError::IndexOutOfRange {
+                    what: "fixed unknown".into(),
+                    index: k,
+                    len: n,
+                });
+            }
+            flags[k] = true;
+        }
+        let h = domain.spacing();
+        let mut sys = Self::grid(ctx, domain, energy, (1.0 / (h * h), 0.0), &flags, precision)?;
+        sys.fixed = fixed.to_vec();
+        sys.unmasked = Some(GridOperator::new(domain, energy, 1.0 / (h * h), 0.0, &[]));
+        Ok(sys)
+    }
+
+    fn grid(
+        ctx: &GpuContext,
+        domain: &GridDomain,
+        energy: Energy,
+        (c_q, c_m): (f64, f64),
+        fixed: &[bool],
+        precision: Precision,
+    ) -> Result<Self, GlattError> {
+        let t0 = Instant::now();
+        let (precision, real) = resolve_precision(ctx, precision)?;
+        let n = domain.num_unknowns();
+        if n >= 0x7fff_ffff {
+            return Err(gpu_err(format!("grid with {n} unknowns exceeds the 31-bit GPU index")));
+        }
+        let op = GridOperator::new(domain, energy, c_q, c_m, fixed);
+        let index = op.device_index_grid();
+        let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
+        let op_a = ctx.buffer("index grid", (index.len() * 4) as u64, storage)?;
+        ctx.queue.write_buffer(&op_a, 0, bytemuck::cast_slice(&index));
+        let op_b = ctx.buffer("unused", 16, storage)?;
+        let op_c = ctx.buffer("unused", 16, storage)?;
+        let (rows, cols) = (domain.rows() as u32, domain.cols() as u32);
+        let tiles = (cols.div_ceil(TILE), rows.div_ceil(TILE));
+        let max_dim = ctx.device.limits().max_compute_workgroups_per_dimension;
+        if tiles.0 > max_dim || tiles.1 > max_dim {
+            return Err(gpu_err(format!(
+                "grid {rows}x{cols} needs {}x{} workgroups, the device allows {max_dim} per dimension",
+                tiles.1, tiles.0
+            )));
+        }
+        let kernel = match energy {
+            Energy::Hessian => shaders::GRID_HESSIAN,
+            _ => shaders::GRID_LAPLACIAN,
+        };
+        let flags = u32::from(energy == Energy::LaplacianNatural);
+        let diag = op.diagonal();
+        let mut sys = Self::build(
+            ctx,
+            precision,
+            real,
+            n,
+            HostOp::Grid(op),
+            (rows, cols, flags),
+            (tiles, tiles.0 * tiles.1),
+            (kernel, B_GRID),
+            [op_a, op_b, op_c],
+            (c_q, c_m),
+            &diag,
+        )?;
+        sys.h2 = domain.spacing() * domain.spacing();
+        sys.setup_seconds = t0.elapsed().as_secs_f64();
+        Ok(sys)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn build(
+        ctx: &GpuContext,
+        precision: Precision,
+        real: Real,
+        n: usize,
+        host: HostOp,
+        (rows, cols, flags): (u32, u32, u32),
+        (op_dispatch, op_groups): ((u32, u32), u32),
+        (op_kernel, op_bindings): (KernelSource, &'static [u32]),
+        [op_a, op_b, op_c]: [wgpu::Buffer; 3],
+        (c_q, c_m): (f64, f64),
+        diag: &[f64],
+    ) -> Result<Self, GlattError> {
+        let n_pad = n.div_ceil(4) * 4;
+        let vec_groups = ((n_pad / 4) as u32).div_ceil(WG);
+        let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
+        let inv_diag = ctx.buffer("inverse diagonal", (n_pad * real.size()) as u64, storage)?;
+        ctx.queue.write_buffer(&inv_diag, 0, &to_bytes(&inverse_diagonal(diag, n_pad), real));
+        let coef = ctx.buffer("coefficients", (2 * real.size()) as u64, storage)?;
+        ctx.queue.write_buffer(&coef, 0, &to_bytes(&[c_q, c_m], real));
+        let mut kernels = Vec::new();
+        for (src, bindings) in [
+            (shaders::PCG_DIRECTION, B_DIRECTION),
+            (op_kernel, op_bindings),
+            (shaders::PCG_ALPHA, B_ALPHA),
+            (shaders::PCG_UPDATE, B_UPDATE),
+            (shaders::PCG_BETA, B_BETA),
+        ] {
+            kernels.push(Kernel {
+                pipeline: pipeline(ctx, &src, real)?,
+                bindings,
+            });
+        }
+        Ok(Self {
+            ctx: ctx.clone(),
+            real,
+            precision,
+            n,
+            n_pad,
+            host,
+            rows,
+            cols,
+            flags,
+            op_dispatch,
+            op_groups,
+            vec_groups,
+            kernels,
+            inv_diag,
+            op_a,
+            op_b,
+            op_c,
+            coef,
+            state: Mutex::new(None),
+            setup_seconds: 0.0,
+            fixed: Vec::new(),
+            unmasked: None,
+            h2: 0.0,
+        })
+    }
+
+    /// Number of unknowns `n`.
+    pub fn unknowns(&self) -> usize {
+        self.n
+    }
+
+    /// The precision the device iterations use (never [`Precision::Auto`]).
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// The context the system lives on.
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+
+    /// The CPU operator (f64) the residuals are checked against.
+    pub fn host_operator(&self) -> &dyn LinearOperator {
+        self.host.op()
+    }
+
+    /// The Jacobi preconditioner `D^-1` uploaded to the device (length `n`): `1 / A_ii`, or 1
+    /// where `A_ii` is not positive and finite.
+    pub fn inverse_diagonal(&self) -> Vec<f64> {
+        let d = match &self.host {
+            HostOp::Csr(a) => a.diagonal(),
+            HostOp::Grid(g) => g.diagonal(),
+        };
+        inverse_diagonal(&d, self.n)
+    }
+
+    /// Seconds spent building the system (uploads, pipelines).
+    pub fn setup_seconds(&self) -> f64 {
+        self.setup_seconds
+    }
+
+    /// Bytes the operator kernel must at least move per application and right-hand side: read `u`
+    /// and write `y` (`2 n` reals) plus the operator data (index grid, or CSR arrays).
+    pub fn operator_min_bytes(&self) -> u64 {
+        let rs = self.real.size() as u64;
+        let vec = 2 * self.n as u64 * rs;
+        match &self.host {
+            HostOp::Grid(_) => vec + u64::from(self.rows) * u64::from(self.cols) * 4,
+            HostOp::Csr(a) => vec + (a.nnz() as u64) * (4 + rs) + (a.nrows() as u64 + 1) * 4,
+        }
+    }
+
+    /// For grid smoothing systems: changes `alpha`, uploading only the two coefficients and the
+    /// Jacobi diagonal. Errors on other systems or `alpha` outside (0, 1).
+    pub fn update_alpha(&mut self, alpha: f64) -> Result<(), GlattError> {
+        if !(alpha > 0.0 && alpha < 1.0) {
+            return Err(GlattError::InvalidAlpha(alpha));
+        }
+        let HostOp::Grid(op) = &mut self.host else {
+            return Err(GlattError::InvalidInput(
+                "update_alpha applies to grid smoothing systems; use update_values for matrices".into(),
+            ));
+        };
+        if self.unmasked.is_some() {
+            return Err(GlattError::InvalidInput("interpolation systems have no alpha".into()));
+        }
+        let (c_q, c_m) = (alpha / self.h2, (1.0 - alpha) * self.h2);
+        op.set_coefficients(c_q, c_m);
+        let inv = inverse_diagonal(&op.diagonal(), self.n_pad);
+        self.ctx.queue.write_buffer(&self.coef, 0, &to_bytes(&[c_q, c_m], self.real));
+        self.ctx.queue.write_buffer(&self.inv_diag, 0, &to_bytes(&inv, self.real));
+        Ok(())
+    }
+}
+
+fn pipeline(ctx: &GpuContext, src: &KernelSource, real: Real) -> Result<wgpu::ComputePipeline, GlattError> {
+    let text = shaders::compose(src, real).map_err(gpu_err)?;
+    ctx.scoped(&format!("compiling shader {}", src.name), || {
+        let module = ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(src.name),
+            source: wgpu::ShaderSource::Wgsl(Cow::Owned(text)),
+        });
+        ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(src.name),
+            layout: None,
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        })
+    })
+}
+
+/// The outcome of the device iterations of one refinement step.
+struct InnerOutcome {
+    iterations: Vec<usize>,
+    breakdown: Vec<bool>,
+}
+
+impl GpuSystem {
+    /// For matrix systems: new values on the same sparsity pattern (e.g. a new alpha in
+    /// `alpha Q + (1 - alpha) M`); uploads only the values and the Jacobi diagonal.
+    pub fn update_values(&mut self, a: &CsrMatrix) -> Result<(), GlattError> {
+        let HostOp::Csr(old) = &mut self.host else {
+            return Err(GlattError::InvalidInput(
+                "update_values applies to matrix systems; use update_alpha for grids".into(),
+            ));
+        };
+        if old.nrows() != a.nrows() || old.row_ptr() != a.row_ptr() || old.col_idx() != a.col_idx() {
+            return Err(GlattError::InvalidInput(
+                "update_values needs the sparsity pattern the system was built with".into(),
+            ));
+        }
+        *old = a.clone();
+        let inv = inverse_diagonal(&a.diagonal(), self.n_pad);
+        self.ctx.queue.write_buffer(&self.op_c, 0, &to_bytes(a.values(), self.real));
+        self.ctx.queue.write_buffer(&self.inv_diag, 0, &to_bytes(&inv, self.real));
+        Ok(())
+    }
+
+    fn partial_stride(&self) -> u32 {
+        self.op_groups.max(2 * self.vec_groups).max(1)
+    }
+
+    fn make_buffers(&self, m: usize) -> Result<RhsBuffers, GlattError> {
+        let ctx = &self.ctx;
+        let rs = self.real.size() as u64;
+        let max_dim = ctx.device.limits().max_compute_workgroups_per_dimension;
+        if m as u64 > u64::from(max_dim) {
+            return Err(gpu_err(format!("{m} right-hand sides exceed the device's {max_dim} workgroups per dimension")));
+        }
+        let vec_bytes = (m * self.n_pad) as u64 * rs;
+        let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC;
+        let stride = u64::from(self.partial_stride());
+        let small = (m * S_STRIDE) as u64 * rs + (m * T_STRIDE * 4) as u64;
+        let params = ctx.buffer(
+            "params",
+            std::mem::size_of::<Params>() as u64,
+            wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        )?;
+        let p = Params {
+            n: self.n as u32,
+            n_pad: self.n_pad as u32,
+            nrhs: m as u32,
+            rows: self.rows,
+            cols: self.cols,
+            flags: self.flags,
+            op_groups: self.op_groups,
+            vec_groups: self.vec_groups,
+            partial_stride: stride as u32,
+            ..Default::default()
+        };
+        ctx.queue.write_buffer(&params, 0, bytemuck::bytes_of(&p));
+        let b = RhsBuffers {
+            m,
+            params,
+            x: ctx.buffer("x", vec_bytes, storage)?,
+            r: ctx.buffer("r", vec_bytes, storage)?,
+            p: ctx.buffer("p", vec_bytes, storage)?,
+            q: ctx.buffer("q", vec_bytes, storage)?,
+            partials: ctx.buffer("partial sums", m as u64 * stride * rs, storage)?,
+            scalars: ctx.buffer("scalars", (m * S_STRIDE) as u64 * rs, storage)?,
+            status: ctx.buffer("status", (m * T_STRIDE * 4) as u64, storage)?,
+            staging_small: ctx.buffer(
+                "status readback",
+                small,
+                wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            )?,
+            staging_vec: ctx.buffer(
+                "vector readback",
+                vec_bytes.max(small),
+                wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            )?,
+            groups: Vec::new(),
+        };
+        let mut groups = Vec::new();
+        for k in &self.kernels {
+            let entries: Vec<wgpu::BindGroupEntry> = k
+                .bindings
+                .iter()
+                .map(|&binding| {
+                    let buf = match binding {
+                        0 => &b.params,
+                        1 => &b.x,
+                        2 => &b.r,
+                        3 => &b.p,
+                        4 => &b.q,
+                        5 => &self.inv_diag,
+                        6 => &b.partials,
+                        7 => &b.scalars,
+                        8 => &b.status,
+                        9 => &self.op_a,
+                        10 => &self.op_b,
+                        11 => &self.op_c,
+                        _ => &self.coef,
+                    };
+                    wgpu::BindGroupEntry {
+                        binding,
+                        resource: buf.as_entire_binding(),
+                    }
+                })
+                .collect();
+            let layout = k.pipeline.get_bind_group_layout(0);
+            groups.push(ctx.scoped("creating bind groups", || {
+                ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: None,
+                    layout: &layout,
+                    entries: &entries,
+                })
+            })?);
+        }
+        Ok(RhsBuffers { groups, ..b })
+    }
+
+    /// Runs `f` on the buffers for `m` right-hand sides, (re)building them only when `m` changes.
+    fn with_buffers<T>(
+        &self,
+        m: usize,
+        f: impl FnOnce(&RhsBuffers) -> Result<T, GlattError>,
+    ) -> Result<T, GlattError> {
+        let mut guard = self.state.lock().map_err(|_| gpu_err("GPU system state lock poisoned"))?;
+        if guard.as_ref().is_none_or(|b| b.m != m) {
+            *guard = None;
+            *guard = Some(self.make_buffers(m)?);
+        }
+        match guard.as_ref() {
+            Some(b) => f(b),
+            None => Err(gpu_err("GPU buffers missing")),
+        }
+    }
+
+    fn dispatch(&self, pass: &mut wgpu::ComputePass<'_>, b: &RhsBuffers, stage: Stage) {
+        let (k, (x, y)) = match stage {
+            Stage::Direction => (0, self.vec_dispatch()),
+            Stage::Operator => (1, self.op_dispatch),
+            Stage::Alpha => (2, (1, 1)),
+            Stage::Update => (3, self.vec_dispatch()),
+            Stage::Beta => (4, (1, 1)),
+        };
+        pass.set_pipeline(&self.kernels[k].pipeline);
+        pass.set_bind_group(0, &b.groups[k], &[]);
+        pass.dispatch_workgroups(x, y, b.m as u32);
+    }
+
+    fn vec_dispatch(&self) -> (u32, u32) {
+        split_groups(self.vec_groups, self.ctx.device.limits().max_compute_workgroups_per_dimension)
+    }
+
+    fn encode(&self, b: &RhsBuffers, stages: &[Stage], repeat: usize) -> wgpu::CommandEncoder {
+        let mut enc = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("pcg") });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("pcg"),
+                timestamp_writes: None,
+            });
+            for _ in 0..repeat {
+                for &s in stages {
+                    self.dispatch(&mut pass, b, s);
+                }
+            }
+        }
+        enc
+    }
+
+    fn pad_vectors(&self, v: &[Vec<f64>]) -> Vec<f64> {
+        let mut out = vec![0.0; v.len() * self.n_pad];
+        for (j, vj) in v.iter().enumerate() {
+            out[j * self.n_pad..j * self.n_pad + vj.len().min(self.n)].copy_from_slice(&vj[..vj.len().min(self.n)]);
+        }
+        out
+    }
+
+    fn unpad(&self, flat: &[f64], m: usize) -> Vec<Vec<f64>> {
+        (0..m)
+            .map(|j| flat[j * self.n_pad..j * self.n_pad + self.n].to_vec())
+            .collect()
+    }
+
+    fn write_small(&self, b: &RhsBuffers, scalars: &[[f64; 8]], status: &[[u32; 4]]) {
+        let sc: Vec<f64> = scalars.iter().flatten().copied().collect();
+        let st: Vec<u32> = status.iter().flatten().copied().collect();
+        self.ctx.queue.write_buffer(&b.scalars, 0, &to_bytes(&sc, self.real));
+        self.ctx.queue.write_buffer(&b.status, 0, bytemuck::cast_slice(&st));
+    }
+
+    fn read_small(&self, b: &RhsBuffers, enc: wgpu::CommandEncoder) -> Result<(Vec<[f64; 8]>, Vec<[u32; 4]>), GlattError> {
+        let rs = self.real.size() as u64;
+        let sb = (b.m * S_STRIDE) as u64 * rs;
+        let tb = (b.m * T_STRIDE * 4) as u64;
+        let bytes = self
+            .ctx
+            .read_back(enc, &[(&b.scalars, 0, sb), (&b.status, 0, tb)], &b.staging_small)?;
+        let sc = from_bytes(&bytes[..sb as usize], self.real);
+        let st = words(&bytes[sb as usize..]);
+        let scalars = sc.chunks_exact(S_STRIDE).map(|c| std::array::from_fn(|i| c[i])).collect();
+        let status = st.chunks_exact(T_STRIDE).map(|c| std::array::from_fn(|i| c[i])).collect();
+        Ok((scalars, status))
+    }
+
+    fn read_vectors(&self, b: &RhsBuffers, src: &wgpu::Buffer) -> Result<Vec<Vec<f64>>, GlattError> {
+        let enc = self.ctx.device.create_command_encoder(&Default::default());
+        let bytes = (b.m * self.n_pad * self.real.size()) as u64;
+        let data = self.ctx.read_back(enc, &[(src, 0, bytes)], &b.staging_vec)?;
+        Ok(self.unpad(&from_bytes(&data, self.real), b.m))
+    }
+
+    fn check_rhs(&self, v: &[Vec<f64>], what: &str) -> Result<(), GlattError> {
+        for vj in v {
+            if vj.len() != self.n {
+                return Err(GlattError::LengthMismatch {
+                    what: what.into(),
+                    expected: self.n,
+                    got: vj.len(),
+                });
+            }
+            if let Some((i, &x)) = vj.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+                return Err(GlattError::NonFinite {
+                    what: what.into(),
+                    index: i,
+                    value: x,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// `y = A x` for each vector of `x` on the device (the operator kernel alone), in the
+    /// system's precision.
+    pub fn apply(&self, x: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, GlattError> {
+        self.check_rhs(x, "operator input")?;
+        if x.is_empty() || self.n == 0 {
+            return Ok(vec![vec![0.0; self.n]; x.len()]);
+        }
+        let m = x.len();
+        let mut s = PcgState {
+            x: vec![vec![0.0; self.n]; m],
+            r: vec![vec![0.0; self.n]; m],
+            p: x.to_vec(),
+            q: vec![vec![0.0; self.n]; m],
+            scalars: vec![[0.0; 8]; m],
+            status: vec![[1, 0, 0, 0]; m],
+        };
+        self.run_stages(&mut s, &[Stage::Operator])?;
+        Ok(s.q)
+    }
+
+    /// Uploads `state`, runs the kernels of `stages` once each in order on the device, and
+    /// downloads the state again: the hook the kernel tests use to compare every kernel with its
+    /// CPU twin ([`crate::cpu::run_stage`]). Vectors must have length `n`.
+    pub fn run_stages(&self, state: &mut PcgState, stages: &[Stage]) -> Result<(), GlattError> {
+        let m = state.x.len();
+        for v in [&state.x, &state.r, &state.p, &state.q] {
+            if v.len() != m {
+                return Err(GlattError::InvalidInput("PCG state vectors disagree in count".into()));
+            }
+            self.check_rhs(v, "PCG state vector")?;
+        }
+        if state.scalars.len() != m || state.status.len() != m {
+            return Err(GlattError::InvalidInput("PCG state scalars disagree in count".into()));
+        }
+        if m == 0 || self.n == 0 {
+            for s in stages {
+                crate::cpu::run_stage(self.host.op(), &[], state, *s);
+            }
+            return Ok(());
+        }
+        self.with_buffers(m, |b| {
+            let q = &self.ctx.queue;
+            q.write_buffer(&b.x, 0, &to_bytes(&self.pad_vectors(&state.x), self.real));
+            q.write_buffer(&b.r, 0, &to_bytes(&self.pad_vectors(&state.r), self.real));
+            q.write_buffer(&b.p, 0, &to_bytes(&self.pad_vectors(&state.p), self.real));
+            q.write_buffer(&b.q, 0, &to_bytes(&self.pad_vectors(&state.q), self.real));
+            self.write_small(b, &state.scalars, &state.status);
+            let enc = self.encode(b, stages, 1);
+            let (sc, st) = self.read_small(b, enc)?;
+            state.scalars = sc;
+            state.status = st;
+            state.x = self.read_vectors(b, &b.x)?;
+            state.r = self.read_vectors(b, &b.r)?;
+            state.p = self.read_vectors(b, &b.p)?;
+            state.q = self.read_vectors(b, &b.q)?;
+            Ok(())
+        })
+    }
+
+    /// Device PCG on `A d = r` for the right-hand sides in `b` (already uploaded to `r`), from
+    /// `d = 0`, until `||r_j|| <= eta_j ||r_j(0)||` or `budget[j]` iterations.
+    #[allow(clippy::too_many_arguments)]
+    fn inner_solve(
+        &self,
+        b: &RhsBuffers,
+        targets: &[f64],
+        active: &[bool],
+        budget: usize,
+        report: &mut dyn FnMut(usize, &[usize], &[f64]) -> bool,
+    ) -> Result<InnerOutcome, GlattError> {
+        let m = b.m;
+        let scalars: Vec<[f64; 8]> = targets.iter().map(|&t| [0.0, 0.0, 0.0, 0.0, t, 0.0, 0.0, 0.0]).collect();
+        let status: Vec<[u32; 4]> = active.iter().map(|&a| [u32::from(a), 0, 0, 0]).collect();
+        self.write_small(b, &scalars, &status);
+        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        enc.clear_buffer(&b.x, 0, None);
+        enc.clear_buffer(&b.p, 0, None);
+        self.ctx.scoped("submitting PCG start", || self.ctx.queue.submit(Some(enc.finish())))?;
+        let start = self.encode(b, &[Stage::Update, Stage::Beta], 1);
+        let (_, mut st) = self.read_small(b, start)?;
+        let mut done = 0usize;
+        let mut chunk = 16usize;
+        let iteration = [Stage::Direction, Stage::Operator, Stage::Alpha, Stage::Update, Stage::Beta];
+        while st.iter().any(|s| s[0] != 0) && done < budget {
+            let k = chunk.min(budget - done);
+            let enc = self.encode(b, &iteration, k);
+            let (sc, st_now) = self.read_small(b, enc)?;
+            st = st_now;
+            done += k;
+            chunk = (chunk * 2).min(512);
+            let its: Vec<usize> = st.iter().map(|s| s[1] as usize).collect();
+            let rr: Vec<f64> = sc.iter().map(|s| s[3].max(0.0).sqrt()).collect();
+            if !report(m, &its, &rr) {
+                return Err(GlattError::Cancelled {
+                    iterations: its.iter().sum(),
+                });
+            }
+        }
+        Ok(InnerOutcome {
+            iterations: st.iter().map(|s| s[1] as usize).collect(),
+            breakdown: st.iter().map(|s| s[2] != 0).collect(),
+        })
+    }
+
+    /// Solves `A u_j = b_j` for every right-hand side `b_j` together on the device.
+    ///
+    /// Converged only when every f64 relative residual `||b_j - A u_j|| / ||b_j|| <= tol`, computed
+    /// on the host in f64 against the CPU operator. `max_iterations` caps the device PCG
+    /// iterations per right-hand side (summed over refinement steps). `progress` is called after
+    /// every submission with the residual estimate of each right-hand side; returning `false`
+    /// cancels ([`GlattError::Cancelled`]). Statistics: backend `gpu`, the adapter name, precision
+    /// `f64` or `f32+refinement`, solver `pcg`, preconditioner `jacobi`, iterations summed over the
+    /// right-hand sides, the largest relative residual.
+    ///
+    /// Errors: [`GlattError::NotConverged`] with the figures, [`GlattError::Gpu`] for device
+    /// failures, input errors for wrong lengths or non-finite values.
+    pub fn solve(
+        &self,
+        rhs: &[Vec<f64>],
+        tol: f64,
+        max_iterations: usize,
+        progress: &mut dyn FnMut(Progress) -> bool,
+    ) -> Result<(Vec<Vec<f64>>, SolveStats), GlattError> {
+        let t0 = Instant::now();
+        if !(tol > 0.0 && tol.is_finite()) {
+            return Err(GlattError::InvalidTolerance(tol));
+        }
+        self.check_rhs(rhs, "right-hand side")?;
+        let m = rhs.len();
+        let mut stats = SolveStats {
+            backend: "gpu".into(),
+            adapter: Some(self.ctx.adapter_name().to_string()),
+            precision: self.precision.name().into(),
+            solver: "pcg".into(),
+            preconditioner: "jacobi".into(),
+            iterations: 0,
+            relative_residual: 0.0,
+            setup_seconds: self.setup_seconds,
+            solve_seconds: 0.0,
+            unknowns: self.n,
+        };
+        let mut u = vec![vec![0.0; self.n]; m];
+        if m == 0 || self.n == 0 {
+            return Ok((u, stats));
+        }
+        let nb: Vec<f64> = rhs.iter().map(|b| norm(b)).collect();
+        let mut its = vec![0usize; m];
+        let op = self.host.op();
+        // Inner relative accuracy asked of an f32 solve: beyond ~1e-4 f32 round-off dominates.
+        let eta_floor = match self.real {
+            Real::F64 => 1e-15,
+            Real::F32 => 1e-4,
+        };
+        let mut outer = 0usize;
+        let mut last_rel = vec![f64::INFINITY; m];
+        let mut stalled = 0usize;
+        self.with_buffers(m, |b| loop {
+            // f64 residual on the host.
+            let mut r = vec![vec![0.0; self.n]; m];
+            let mut rel = vec![0.0; m];
+            let mut rn = vec![0.0; m];
+            for j in 0..m {
+                op.apply(&u[j], &mut r[j]);
+                for (ri, bi) in r[j].iter_mut().zip(&rhs[j]) {
+                    *ri = bi - *ri;
+                }
+                rn[j] = norm(&r[j]);
+                rel[j] = if nb[j] > 0.0 { rn[j] / nb[j] } else { rn[j] };
+            }
+            let worst = rel.iter().copied().fold(0.0, f64::max);
+            stats.relative_residual = worst;
+            stats.iterations = its.iter().sum();
+            stats.solve_seconds = t0.elapsed().as_secs_f64();
+            if worst <= tol {
+                return Ok(());
+            }
+            let improved = rel.iter().zip(&last_rel).any(|(a, b)| *a > tol && *a < 0.5 * b);
+            stalled = if improved { 0 } else { stalled + 1 };
+            let budget = (0..m)
+                .filter(|&j| rel[j] > tol)
+                .map(|j| max_iterations.saturating_sub(its[j]))
+                .min()
+                .unwrap_or(0);
+            if budget == 0 || stalled >= 3 || outer >= 100 || !worst.is_finite() {
+                return Err(GlattError::NotConverged {
+                    solver: format!("gpu pcg (jacobi, {})", self.precision.name()),
+                    iterations: stats.iterations,
+                    relative_residual: worst,
+                    tol,
+                });
+            }
+            last_rel = rel.clone();
+            outer += 1;
+            let active: Vec<bool> = rel.iter().map(|&x| x > tol).collect();
+            let scale: Vec<f64> = rn.iter().map(|&x| if x > 0.0 { 1.0 / x } else { 1.0 }).collect();
+            let targets: Vec<f64> = (0..m)
+                .map(|j| {
+                    let eta = (0.5 * tol * nb[j] * scale[j]).max(eta_floor);
+                    eta * eta
+                })
+                .collect();
+            let mut scaled = r;
+            for j in 0..m {
+                if active[j] {
+                    scaled[j].iter_mut().for_each(|v| *v *= scale[j]);
+                } else {
+                    scaled[j].iter_mut().for_each(|v| *v = 0.0);
+                }
+            }
+            self.ctx
+                .queue
+                .write_buffer(&b.r, 0, &to_bytes(&self.pad_vectors(&scaled), self.real));
+            let base = its.clone();
+            let outcome = self.inner_solve(b, &targets, &active, budget, &mut |_, inner, rr| {
+                (0..m).all(|j| {
+                    progress(Progress {
+                        rhs: j,
+                        iterations: base[j] + inner[j],
+                        relative_residual: if nb[j] > 0.0 { rr[j] * rn[j] / nb[j] } else { 0.0 },
+                    })
+                })
+            })?;
+            let d = self.read_vectors(b, &b.x)?;
+            for j in 0..m {
+                if active[j] {
+                    its[j] += outcome.iterations[j];
+                    for (ui, di) in u[j].iter_mut().zip(&d[j]) {
+                        *ui += di * rn[j];
+                    }
+                }
+            }
+            if outcome.breakdown.iter().any(|&x| x) && outcome.iterations.iter().all(|&k| k == 0) {
+                stalled = 3;
+            }
+        })?;
+        stats.solve_seconds = t0.elapsed().as_secs_f64();
+        Ok((u, stats))
+    }
+
+    /// Solves a grid interpolation system (see [`GpuSystem::grid_interpolation`]): `values[j]`
+    /// holds `g` at the fixed unknowns (in the order they were given), the result is the full `u_j`
+    /// with `u_k = g_k` at fixed nodes and `Q_ff u_f = -Q_fk g` on the free ones. The system solved
+    /// is `(P Q P + I - P) u = b` with `b = g` at fixed and `-(Q g)` at free nodes.
+    pub fn solve_interpolation(
+        &self,
+        values: &[Vec<f64>],
+        tol: f64,
+        max_iterations: usize,
+        progress: &mut dyn FnMut(Progress) -> bool,
+    ) -> Result<(Vec<Vec<f64>>, SolveStats), GlattError> {
+        let Some(q) = &self.unmasked else {
+            return Err(GlattError::InvalidInput("not a grid interpolation system".into()));
+        };
+        let mut rhs = Vec::with_capacity(values.len());
+        for g in values {
+            if g.len() != self.fixed.len() {
+                return Err(GlattError::LengthMismatch {
+                    what: "fixed values".into(),
+                    expected: self.fixed.len(),
+                    got: g.len(),
+                });
+            }
+            let mut ext = vec![0.0; self.n];
+            for (&k, &v) in self.fixed.iter().zip(g) {
+                ext[k] = v;
+            }
+            let mut qg = vec![0.0; self.n];
+            q.apply(&ext, &mut qg);
+            let mut b: Vec<f64> = qg.iter().map(|v| -v).collect();
+            for &k in &self.fixed {
+                b[k] = ext[k];
+            }
+            rhs.push(b);
+        }
+        self.solve(&rhs, tol, max_iterations, progress)
+    }
+
+    /// Benchmark helper: seconds per operator application on `m` right-hand sides, averaged over
+    /// `reps` dispatches in one submission (after one warm-up submission).
+    pub fn time_operator(&self, m: usize, reps: usize) -> Result<f64, GlattError> {
+        let m = m.max(1);
+        self.with_buffers(m, |b| {
+            self.write_small(b, &vec![[0.0; 8]; m], &vec![[1, 0, 0, 0]; m]);
+            let ones = vec![vec![1.0; self.n]; m];
+            self.ctx.queue.write_buffer(&b.p, 0, &to_bytes(&self.pad_vectors(&ones), self.real));
+            let warm = self.encode(b, &[Stage::Operator], 1);
+            self.ctx.scoped("operator warm-up", || self.ctx.queue.submit(Some(warm.finish())))?;
+            self.ctx.wait()?;
+            let enc = self.encode(b, &[Stage::Operator], reps.max(1));
+            let t = Instant::now();
+            self.ctx.scoped("operator timing", || self.ctx.queue.submit(Some(enc.finish())))?;
+            self.ctx.wait()?;
+            Ok(t.elapsed().as_secs_f64() / reps.max(1) as f64)
+        })
+    }
+
+    /// Benchmark helper: seconds per PCG iteration (all five kernels) for one right-hand side of
+    /// ones, timing `iterations` iterations in one submission with the stopping test disabled.
+    pub fn time_iterations(&self, iterations: usize) -> Result<f64, GlattError> {
+        self.with_buffers(1, |b| {
+            let ones = vec![vec![1.0 / (self.n.max(1) as f64).sqrt(); self.n]];
+            self.ctx.queue.write_buffer(&b.r, 0, &to_bytes(&self.pad_vectors(&ones), self.real));
+            self.write_small(b, &[[0.0; 8]], &[[1, 0, 0, 0]]);
+            let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+            enc.clear_buffer(&b.x, 0, None);
+            enc.clear_buffer(&b.p, 0, None);
+            self.ctx.scoped("iteration warm-up", || self.ctx.queue.submit(Some(enc.finish())))?;
+            let start = self.encode(b, &[Stage::Update, Stage::Beta], 1);
+            self.read_small(b, start)?;
+            let iteration = [Stage::Direction, Stage::Operator, Stage::Alpha, Stage::Update, Stage::Beta];
+            let enc = self.encode(b, &iteration, iterations.max(1));
+            let t = Instant::now();
+            let (_, st) = self.read_small(b, enc)?;
+            let dt = t.elapsed().as_secs_f64();
+            let done = st[0][1] as usize;
+            if done == 0 {
+                return Err(gpu_err("timing run performed no iteration"));
+            }
+            Ok(dt / iterations.max(1) as f64)
+        })
+    }
+}

@@ -1,0 +1,124 @@
+//! Every `.wgsl` kernel parsed and validated by naga in both precisions, and the host uniform
+//! structs checked against the layouts naga computes for the WGSL structs.
+
+use glatt_gpu::layout::{Params, Stream};
+use glatt_gpu::shaders::{self, Real, ALL_KERNELS};
+use std::collections::BTreeSet;
+
+fn validate(name: &str, text: &str) -> (naga::Module, naga::valid::ModuleInfo) {
+    let module = naga::front::wgsl::parse_str(text).unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(text)));
+    let mut v = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all());
+    let info = v
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(text)));
+    (module, info)
+}
+
+#[test]
+fn every_kernel_validates_in_both_precisions() {
+    for k in ALL_KERNELS {
+        for real in [Real::F64, Real::F32] {
+            let text = shaders::compose(&k, real).expect("imports resolve");
+            let (module, _) = validate(k.name, &text);
+            assert!(
+                module.entry_points.iter().any(|e| e.name == "main"),
+                "{}: no entry point main",
+                k.name
+            );
+        }
+    }
+}
+
+#[test]
+fn every_wgsl_file_is_a_listed_kernel_or_snippet() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shaders");
+    let on_disk: BTreeSet<String> = std::fs::read_dir(dir)
+        .expect("shaders dir")
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .filter(|n| n.ends_with(".wgsl"))
+        .collect();
+    let listed: BTreeSet<String> = ALL_KERNELS.iter().map(|k| format!("{}.wgsl", k.name)).collect();
+    assert_eq!(on_disk, listed, "shaders/*.wgsl and ALL_KERNELS differ");
+    // Each kernel file on disk is the one compiled in.
+    for k in ALL_KERNELS {
+        let text = std::fs::read_to_string(format!("{dir}/{}.wgsl", k.name)).expect("read");
+        assert_eq!(text, k.text, "{} differs from the embedded copy", k.name);
+    }
+}
+
+#[test]
+fn f64_kernels_need_the_float64_capability() {
+    let text = shaders::compose(&shaders::PCG_UPDATE, Real::F64).expect("compose");
+    let module = naga::front::wgsl::parse_str(&text).expect("parse");
+    let mut v = naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::all() - naga::valid::Capabilities::FLOAT64,
+    );
+    assert!(v.validate(&module).is_err(), "f64 kernel validated without FLOAT64");
+}
+
+#[test]
+fn unknown_import_is_an_error() {
+    let bad = shaders::KernelSource {
+        name: "bad",
+        text: "// #import nothing\n",
+        generic: true,
+    };
+    assert!(shaders::compose(&bad, Real::F32).is_err());
+}
+
+/// (member name, offset) of struct `name` as naga lays it out, and its size.
+fn naga_layout(module: &naga::Module, name: &str) -> (Vec<(String, u32)>, u32) {
+    let mut layouter = naga::proc::Layouter::default();
+    layouter.update(module.to_ctx()).expect("layout");
+    for (h, ty) in module.types.iter() {
+        if ty.name.as_deref() == Some(name) {
+            if let naga::TypeInner::Struct { members, span } = &ty.inner {
+                let m = members
+                    .iter()
+                    .map(|m| (m.name.clone().unwrap_or_default(), m.offset))
+                    .collect();
+                assert_eq!(layouter[h].size, *span);
+                return (m, *span);
+            }
+        }
+    }
+    panic!("struct {name} not found");
+}
+
+#[test]
+fn host_uniform_structs_match_wgsl_layouts() {
+    for real in [Real::F64, Real::F32] {
+        let text = shaders::compose(&shaders::PCG_UPDATE, real).expect("compose");
+        let (module, _) = validate("pcg_update", &text);
+        let (members, size) = naga_layout(&module, "Params");
+        assert_eq!(size as usize, std::mem::size_of::<Params>());
+        let host = [
+            ("n", std::mem::offset_of!(Params, n)),
+            ("n_pad", std::mem::offset_of!(Params, n_pad)),
+            ("nrhs", std::mem::offset_of!(Params, nrhs)),
+            ("rows", std::mem::offset_of!(Params, rows)),
+            ("cols", std::mem::offset_of!(Params, cols)),
+            ("flags", std::mem::offset_of!(Params, flags)),
+            ("op_groups", std::mem::offset_of!(Params, op_groups)),
+            ("vec_groups", std::mem::offset_of!(Params, vec_groups)),
+            ("partial_stride", std::mem::offset_of!(Params, partial_stride)),
+            ("pad0", std::mem::offset_of!(Params, pad0)),
+            ("pad1", std::mem::offset_of!(Params, pad1)),
+            ("pad2", std::mem::offset_of!(Params, pad2)),
+        ];
+        assert_eq!(members.len(), host.len());
+        for ((wn, wo), (hn, ho)) in members.iter().zip(host) {
+            assert_eq!((wn.as_str(), *wo as usize), (hn, ho));
+        }
+    }
+    for k in [shaders::STREAM_VEC4, shaders::STREAM_SCALAR] {
+        let text = shaders::compose(&k, Real::F32).expect("compose");
+        let (module, _) = validate(k.name, &text);
+        let (members, size) = naga_layout(&module, "Stream");
+        assert_eq!(size as usize, std::mem::size_of::<Stream>());
+        assert_eq!(members[0], ("len".to_string(), std::mem::offset_of!(Stream, len) as u32));
+        assert_eq!(members.len(), 4);
+    }
+}
