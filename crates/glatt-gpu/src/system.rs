@@ -1016,7 +1016,14 @@ impl GpuSystem {
             }
             rhs.push(b);
         }
-        self.solve(&rhs, tol, max_iterations, progress)
+        let (mut u, stats) = self.solve(&rhs, tol, max_iterations, progress)?;
+        // Fixed rows are the identity: set them exactly (the f32 path reaches them to ~1e-9 only).
+        for (uj, g) in u.iter_mut().zip(values) {
+            for (&k, &v) in self.fixed.iter().zip(g) {
+                uj[k] = v;
+            }
+        }
+        Ok((u, stats))
     }
 
     /// Benchmark helper: seconds per operator application on `m` right-hand sides, averaged over
