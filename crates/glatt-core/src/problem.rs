@@ -1,1 +1,622 @@
-//! Problems (being written).
+//! The problems built on the energies: smoothing (denoising) and interpolation.
+//!
+//! - [`SmoothingProblem`]: `minimise alpha E(u) + (1 - alpha) (u - f)^T M (u - f)`, i.e. solve
+//!   `(alpha Q + (1 - alpha) M) u = (1 - alpha) M f` (paper eq. (2), section 6.1).
+//! - [`InterpolationProblem`]: `minimise E(u)` subject to `u_k = g_k` at fixed nodes `k`, solved by
+//!   eliminating the fixed unknowns: `Q_ff u_f = -Q_fk g` (paper section 6.2).
+//!
+//! Both take any [`Discretization`] (grids, meshes), accept several right-hand sides at once, keep
+//! the sparsity pattern and the symbolic factorisation across solves, and reject ill-posed
+//! requests with [`GlattError::IllPosed`] instead of returning garbage.
+
+use crate::energy::{Discretization, Energy};
+use crate::error::{GlattError, Result};
+use crate::solver::{
+    norm, pcg, relative_residual, DirectSolver, Jacobi, Progress, SolveOptions, SolveStats, SolverKind,
+};
+use crate::sparse::CsrMatrix;
+use std::time::Instant;
+
+/// The values computed by a solve, one vector per right-hand side, and what the solve did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Solution {
+    /// One vector of length `n` (all unknowns of the discretisation) per right-hand side.
+    pub values: Vec<Vec<f64>>,
+    /// Solver statistics.
+    pub stats: SolveStats,
+}
+
+/// Checks that every entry of every vector is finite, naming the first that is not.
+fn check_finite(what: &str, vectors: &[Vec<f64>]) -> Result<()> {
+    for v in vectors {
+        if let Some((i, &x)) = v.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+            return Err(GlattError::NonFinite {
+                what: what.into(),
+                index: i,
+                value: x,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Solves the SPD system `a x = b` for every right-hand side with the chosen solver.
+///
+/// `direct` caches the symbolic analysis (and the numeric factor, which `fresh_values`
+/// invalidates). `guesses` are initial iterates for PCG (ignored by the direct solver).
+#[allow(clippy::too_many_arguments)]
+fn solve_spd(
+    a: &CsrMatrix,
+    rhs: &[Vec<f64>],
+    guesses: Option<&[Vec<f64>]>,
+    opts: &SolveOptions,
+    direct: &mut Option<DirectSolver>,
+    factor_stale: &mut bool,
+    progress: &mut dyn FnMut(Progress) -> bool,
+) -> Result<(Vec<Vec<f64>>, SolveStats)> {
+    opts.validate()?;
+    let n = a.nrows();
+    let mut out = Vec::with_capacity(rhs.len());
+    match opts.solver {
+        SolverKind::Auto | SolverKind::Direct => {
+            let mut stats = SolveStats::cpu("direct", "cholesky", n);
+            let t = Instant::now();
+            if direct.is_none() {
+                *direct = Some(DirectSolver::analyze(a)?);
+                *factor_stale = true;
+            }
+            let solver = direct
+                .as_mut()
+                .ok_or_else(|| GlattError::Factorization("no symbolic analysis".into()))?;
+            if *factor_stale || !solver.is_factorized() {
+                solver.factorize(a)?;
+                *factor_stale = false;
+            }
+            stats.setup_seconds = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            for b in rhs {
+                let (u, steps, rel) = solver.solve(a, b, opts.tol)?;
+                stats.iterations += steps;
+                stats.relative_residual = stats.relative_residual.max(rel);
+                out.push(u);
+            }
+            stats.solve_seconds = t.elapsed().as_secs_f64();
+            Ok((out, stats))
+        }
+        SolverKind::Pcg => {
+            let mut stats = SolveStats::cpu("pcg", "jacobi", n);
+            let t = Instant::now();
+            let jacobi = Jacobi::new(a);
+            stats.setup_seconds = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let max_it = opts.max_iterations.unwrap_or_else(|| (10 * n).max(1000));
+            for (j, b) in rhs.iter().enumerate() {
+                let mut x = match guesses.and_then(|g| g.get(j)) {
+                    Some(g) if g.len() == n => g.clone(),
+                    _ => vec![0.0; n],
+                };
+                let info = pcg(a, &jacobi, b, &mut x, opts.tol, max_it, &mut |p| {
+                    progress(Progress { rhs: j, ..p })
+                })?;
+                stats.iterations += info.iterations;
+                stats.relative_residual = stats.relative_residual.max(info.relative_residual);
+                out.push(x);
+            }
+            stats.solve_seconds = t.elapsed().as_secs_f64();
+            Ok((out, stats))
+        }
+    }
+}
+
+/// Smoothing (denoising) of data `f`: `(alpha Q + (1 - alpha) M) u = (1 - alpha) M f`.
+///
+/// The energy `Q`, the mass `M` and the sparsity pattern of the system are built once by
+/// [`SmoothingProblem::new`]; [`SmoothingProblem::set_alpha`] only refills numeric values, and the
+/// direct solver's symbolic analysis is reused for every alpha, so interactive re-solves are cheap.
+#[derive(Debug, Clone)]
+pub struct SmoothingProblem {
+    energy: Energy,
+    n: usize,
+    mass: Vec<f64>,
+    /// The system matrix on the union pattern of `Q` and the diagonal.
+    system: CsrMatrix,
+    /// `Q` values aligned with the system pattern (0 where `Q` has no entry).
+    q_values: Vec<f64>,
+    /// Mass values aligned with the system pattern (nonzero on the diagonal only).
+    m_values: Vec<f64>,
+    alpha: Option<f64>,
+    assembly_seconds: f64,
+    direct: Option<DirectSolver>,
+    factor_stale: bool,
+    last: Option<Vec<Vec<f64>>>,
+}
+
+impl SmoothingProblem {
+    /// Assembles `Q` of `energy` and `M` on `domain` and the pattern of the smoothing system.
+    pub fn new(domain: &dyn Discretization, energy: Energy) -> Result<Self> {
+        let t = Instant::now();
+        let n = domain.num_unknowns();
+        if n == 0 {
+            return Err(GlattError::EmptyDomain(domain.describe()));
+        }
+        let q = domain.energy_matrix(energy)?;
+        let mass = domain.mass_diagonal();
+        if mass.len() != n {
+            return Err(GlattError::LengthMismatch {
+                what: "mass diagonal".into(),
+                expected: n,
+                got: mass.len(),
+            });
+        }
+        if let Some((i, &m)) = mass.iter().enumerate().find(|(_, m)| !(m.is_finite() && **m > 0.0)) {
+            return Err(GlattError::InvalidInput(format!(
+                "mass of unknown {i} is {m}; every unknown needs a positive mass"
+            )));
+        }
+        let m = CsrMatrix::from_diagonal(&mass);
+        // Union pattern with Q's values, then the mass values on the same pattern.
+        let system = q.add_scaled(1.0, &m, 0.0)?;
+        let q_values = system.values().to_vec();
+        let mut m_values = vec![0.0; system.nnz()];
+        for (i, &mi) in mass.iter().enumerate() {
+            let p = system
+                .position(i, i)
+                .ok_or_else(|| GlattError::InvalidInput("system pattern lacks a diagonal".into()))?;
+            m_values[p] = mi;
+        }
+        Ok(Self {
+            energy,
+            n,
+            mass,
+            system,
+            q_values,
+            m_values,
+            alpha: None,
+            assembly_seconds: t.elapsed().as_secs_f64(),
+            direct: None,
+            factor_stale: true,
+            last: None,
+        })
+    }
+
+    /// The energy smoothed with.
+    pub fn energy(&self) -> Energy {
+        self.energy
+    }
+
+    /// Number of unknowns.
+    pub fn num_unknowns(&self) -> usize {
+        self.n
+    }
+
+    /// The lumped mass diagonal `M`.
+    pub fn mass(&self) -> &[f64] {
+        &self.mass
+    }
+
+    /// The current alpha, if set.
+    pub fn alpha(&self) -> Option<f64> {
+        self.alpha
+    }
+
+    /// Sets alpha in (0, 1): refills the system values `alpha Q + (1 - alpha) M` on the fixed
+    /// pattern (the symbolic factorisation is kept).
+    pub fn set_alpha(&mut self, alpha: f64) -> Result<()> {
+        if !(alpha > 0.0 && alpha < 1.0) {
+            return Err(GlattError::InvalidAlpha(alpha));
+        }
+        if self.alpha == Some(alpha) {
+            return Ok(());
+        }
+        let beta = 1.0 - alpha;
+        for ((v, q), m) in self
+            .system
+            .values_mut()
+            .iter_mut()
+            .zip(&self.q_values)
+            .zip(&self.m_values)
+        {
+            *v = alpha * q + beta * m;
+        }
+        self.alpha = Some(alpha);
+        self.factor_stale = true;
+        Ok(())
+    }
+
+    /// The system matrix `alpha Q + (1 - alpha) M` for the current alpha (`Q` itself before
+    /// [`SmoothingProblem::set_alpha`]).
+    pub fn system_matrix(&self) -> &CsrMatrix {
+        &self.system
+    }
+
+    /// The energy matrix `Q` on the system pattern (explicit zeros where only `M` has entries).
+    pub fn energy_values(&self) -> &[f64] {
+        &self.q_values
+    }
+
+    /// The right-hand side `(1 - alpha) M f`.
+    pub fn rhs(&self, f: &[f64]) -> Result<Vec<f64>> {
+        let alpha = self.alpha.ok_or(GlattError::InvalidAlpha(f64::NAN))?;
+        if f.len() != self.n {
+            return Err(GlattError::LengthMismatch {
+                what: "data values (one per unknown)".into(),
+                expected: self.n,
+                got: f.len(),
+            });
+        }
+        Ok(f.iter()
+            .zip(&self.mass)
+            .map(|(fi, mi)| (1.0 - alpha) * mi * fi)
+            .collect())
+    }
+
+    /// Smooths every data vector in `data` (each of length `n`) at `alpha`.
+    ///
+    /// PCG starts from the previous solution when there is one (warm start), else from `f`.
+    pub fn solve(
+        &mut self,
+        alpha: f64,
+        data: &[Vec<f64>],
+        opts: &SolveOptions,
+        progress: &mut dyn FnMut(Progress) -> bool,
+    ) -> Result<Solution> {
+        self.set_alpha(alpha)?;
+        check_finite("data value", data)?;
+        let rhs = data.iter().map(|f| self.rhs(f)).collect::<Result<Vec<_>>>()?;
+        let guesses = match &self.last {
+            Some(last) if last.len() == data.len() => last.clone(),
+            _ => data.to_vec(),
+        };
+        let (values, mut stats) = solve_spd(
+            &self.system,
+            &rhs,
+            Some(&guesses),
+            opts,
+            &mut self.direct,
+            &mut self.factor_stale,
+            progress,
+        )?;
+        stats.setup_seconds += std::mem::take(&mut self.assembly_seconds);
+        self.last = Some(values.clone());
+        Ok(Solution { values, stats })
+    }
+}
+
+/// Interpolation: `minimise E(u)` subject to `u_k = g_k` at the fixed nodes `k`.
+///
+/// With free nodes `f`, the minimiser solves `Q_ff u_f = -Q_fk g`. Construction checks that the
+/// problem is well posed: fixed indices in range and distinct, for `laplacian` a fixed node in
+/// every connected part, for `hessian` on planar domains fixed nodes that are not all collinear
+/// in every part (its null space is the affine functions), no free node without energy coupling,
+/// and finally, numerically, that `Q_ff` is not singular (which catches `laplacian-natural`
+/// without values on every piece of boundary, whose null space holds all harmonic functions).
+#[derive(Debug, Clone)]
+pub struct InterpolationProblem {
+    energy: Energy,
+    n: usize,
+    fixed: Vec<usize>,
+    free: Vec<usize>,
+    a_ff: CsrMatrix,
+    a_fk: CsrMatrix,
+    setup_seconds: f64,
+    direct: Option<DirectSolver>,
+    factor_stale: bool,
+    checked: bool,
+}
+
+impl InterpolationProblem {
+    /// Sets up the problem for `energy` on `domain` with the given fixed unknowns.
+    pub fn new(domain: &dyn Discretization, energy: Energy, fixed: &[usize]) -> Result<Self> {
+        let t = Instant::now();
+        let n = domain.num_unknowns();
+        if n == 0 {
+            return Err(GlattError::EmptyDomain(domain.describe()));
+        }
+        let mut is_fixed = vec![false; n];
+        for &k in fixed {
+            if k >= n {
+                return Err(GlattError::IndexOutOfRange {
+                    what: "fixed node".into(),
+                    index: k,
+                    len: n,
+                });
+            }
+            if is_fixed[k] {
+                return Err(GlattError::InvalidInput(format!(
+                    "fixed node {k} is given more than once"
+                )));
+            }
+            is_fixed[k] = true;
+        }
+        if fixed.is_empty() {
+            return Err(GlattError::IllPosed(format!(
+                "interpolation with {energy} needs fixed values, none were given"
+            )));
+        }
+        let q = domain.energy_matrix(energy)?;
+        let free: Vec<usize> = (0..n).filter(|&i| !is_fixed[i]).collect();
+        check_well_posed(domain, energy, &q, &is_fixed)?;
+        let a_ff = q.select(&free, &free)?;
+        let a_fk = q.select(&free, fixed)?;
+        Ok(Self {
+            energy,
+            n,
+            fixed: fixed.to_vec(),
+            free,
+            a_ff,
+            a_fk,
+            setup_seconds: t.elapsed().as_secs_f64(),
+            direct: None,
+            factor_stale: true,
+            checked: false,
+        })
+    }
+
+    /// The energy minimised.
+    pub fn energy(&self) -> Energy {
+        self.energy
+    }
+
+    /// The fixed unknowns, in the order their values are expected.
+    pub fn fixed(&self) -> &[usize] {
+        &self.fixed
+    }
+
+    /// The free unknowns (ascending).
+    pub fn free(&self) -> &[usize] {
+        &self.free
+    }
+
+    /// The reduced system matrix `Q_ff`.
+    pub fn reduced_matrix(&self) -> &CsrMatrix {
+        &self.a_ff
+    }
+
+    /// The reduced right-hand side `-Q_fk g` for fixed values `g` (one per fixed node).
+    pub fn reduced_rhs(&self, g: &[f64]) -> Result<Vec<f64>> {
+        if g.len() != self.fixed.len() {
+            return Err(GlattError::LengthMismatch {
+                what: "fixed values (one per fixed node)".into(),
+                expected: self.fixed.len(),
+                got: g.len(),
+            });
+        }
+        Ok(self.a_fk.mul_vec(g).into_iter().map(|v| -v).collect())
+    }
+
+    /// Expands free values `u_f` and fixed values `g` into a full vector of length `n`.
+    pub fn expand(&self, u_free: &[f64], g: &[f64]) -> Vec<f64> {
+        let mut u = vec![0.0; self.n];
+        for (&i, &v) in self.free.iter().zip(u_free) {
+            u[i] = v;
+        }
+        for (&k, &v) in self.fixed.iter().zip(g) {
+            u[k] = v;
+        }
+        u
+    }
+
+    /// Solves for every vector of fixed values in `values` (each of length `fixed().len()`).
+    pub fn solve(
+        &mut self,
+        values: &[Vec<f64>],
+        opts: &SolveOptions,
+        progress: &mut dyn FnMut(Progress) -> bool,
+    ) -> Result<Solution> {
+        check_finite("fixed value", values)?;
+        let rhs = values.iter().map(|g| self.reduced_rhs(g)).collect::<Result<Vec<_>>>()?;
+        if self.free.is_empty() {
+            let mut stats = SolveStats::cpu("none", "none", 0);
+            stats.setup_seconds = self.setup_seconds;
+            return Ok(Solution {
+                values: values.iter().map(|g| self.expand(&[], g)).collect(),
+                stats,
+            });
+        }
+        let t = Instant::now();
+        if !self.checked {
+            // Factor once here so singularity can be detected with the factor itself.
+            if self.direct.is_none() {
+                self.direct = Some(DirectSolver::analyze(&self.a_ff)?);
+            }
+            let solver = self
+                .direct
+                .as_mut()
+                .ok_or_else(|| GlattError::Factorization("no symbolic analysis".into()))?;
+            match solver.factorize(&self.a_ff) {
+                Ok(()) => {}
+                Err(GlattError::Factorization(_)) => {
+                    return Err(GlattError::IllPosed(format!(
+                        "{}: the reduced system is singular (the fixed values do not determine the \
+                         {} interpolant)",
+                        self.energy, self.energy
+                    )))
+                }
+                Err(e) => return Err(e),
+            }
+            self.factor_stale = false;
+            check_numerically_regular(&self.a_ff, solver, self.energy)?;
+            self.checked = true;
+        }
+        let extra_setup = t.elapsed().as_secs_f64();
+        let (u_free, mut stats) = solve_spd(
+            &self.a_ff,
+            &rhs,
+            None,
+            opts,
+            &mut self.direct,
+            &mut self.factor_stale,
+            progress,
+        )?;
+        stats.setup_seconds += std::mem::take(&mut self.setup_seconds) + extra_setup;
+        let values = u_free.iter().zip(values).map(|(uf, g)| self.expand(uf, g)).collect();
+        Ok(Solution { values, stats })
+    }
+}
+
+/// Connected components of the graph of `q` (nodes coupled by a nonzero off-diagonal entry).
+fn components(q: &CsrMatrix) -> Vec<usize> {
+    let n = q.nrows();
+    let mut comp = vec![usize::MAX; n];
+    let mut next = 0;
+    let mut stack = Vec::new();
+    for s in 0..n {
+        if comp[s] != usize::MAX {
+            continue;
+        }
+        comp[s] = next;
+        stack.push(s);
+        while let Some(i) = stack.pop() {
+            for (j, v) in q.row(i) {
+                if v != 0.0 && comp[j] == usize::MAX {
+                    comp[j] = next;
+                    stack.push(j);
+                }
+            }
+        }
+        next += 1;
+    }
+    comp
+}
+
+fn check_well_posed(domain: &dyn Discretization, energy: Energy, q: &CsrMatrix, is_fixed: &[bool]) -> Result<()> {
+    let n = is_fixed.len();
+    // A free node that no energy term touches is undetermined.
+    let diag = q.diagonal();
+    if let Some(i) = (0..n).find(|&i| !is_fixed[i] && diag[i] <= 0.0) {
+        return Err(GlattError::IllPosed(format!(
+            "node {i} is free but the {energy} energy does not involve it (no stencil/element reaches \
+             it); fix its value or enlarge the domain"
+        )));
+    }
+    let comp = components(q);
+    let ncomp = comp.iter().copied().max().map_or(0, |m| m + 1);
+    let mut fixed_in: Vec<Vec<usize>> = vec![Vec::new(); ncomp];
+    let mut has_free = vec![false; ncomp];
+    for i in 0..n {
+        if is_fixed[i] {
+            fixed_in[comp[i]].push(i);
+        } else {
+            has_free[comp[i]] = true;
+        }
+    }
+    let positions = domain.planar_positions();
+    for c in 0..ncomp {
+        if !has_free[c] {
+            continue;
+        }
+        let example = (0..n).find(|&i| comp[i] == c && !is_fixed[i]).unwrap_or(0);
+        let fx = &fixed_in[c];
+        match energy {
+            Energy::Laplacian | Energy::LaplacianNatural => {
+                if fx.is_empty() {
+                    return Err(GlattError::IllPosed(format!(
+                        "{energy} interpolation needs at least one fixed node in every connected part; the part \
+                         containing node {example} has none (its null space contains the constants)"
+                    )));
+                }
+            }
+            Energy::Hessian => {
+                let enough = match &positions {
+                    Some(p) => !collinear(fx.iter().map(|&i| p[i])),
+                    None => fx.len() >= 3,
+                };
+                if !enough {
+                    return Err(GlattError::IllPosed(format!(
+                        "hessian interpolation needs fixed nodes that are not all collinear in every connected \
+                         part; the part containing node {example} has {} fixed node(s){} (the null space of the \
+                         Hessian energy is the affine functions)",
+                        fx.len(),
+                        if fx.len() >= 2 { ", all on one line" } else { "" }
+                    )));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Whether all points lie on one line (relative tolerance on the spread).
+fn collinear(points: impl Iterator<Item = [f64; 2]>) -> bool {
+    let pts: Vec<[f64; 2]> = points.collect();
+    if pts.len() < 3 {
+        return true;
+    }
+    // Farthest pair from the first point defines the line; any point off it breaks collinearity.
+    let p0 = pts[0];
+    let far = pts
+        .iter()
+        .copied()
+        .max_by(|a, b| {
+            let da = (a[0] - p0[0]).hypot(a[1] - p0[1]);
+            let db = (b[0] - p0[0]).hypot(b[1] - p0[1]);
+            da.total_cmp(&db)
+        })
+        .unwrap_or(p0);
+    let d = [far[0] - p0[0], far[1] - p0[1]];
+    let len = d[0].hypot(d[1]);
+    if len == 0.0 {
+        return true;
+    }
+    pts.iter().all(|p| {
+        let cross = (p[0] - p0[0]) * d[1] - (p[1] - p0[1]) * d[0];
+        (cross / len).abs() <= 1e-9 * len
+    })
+}
+
+/// Rejects a numerically singular `a` (a non-trivial null vector that survived the structural
+/// checks) by comparing the smallest eigenvalue, estimated by inverse iteration with the
+/// Cholesky factor, with the largest, estimated by power iteration.
+fn check_numerically_regular(a: &CsrMatrix, solver: &DirectSolver, energy: Energy) -> Result<()> {
+    let n = a.nrows();
+    // Power iteration for lambda_max.
+    let mut v: Vec<f64> = (0..n)
+        .map(|i| 1.0 + ((i * 2_654_435_761) % 1000) as f64 / 1000.0)
+        .collect();
+    let mut lmax = 0.0;
+    for _ in 0..20 {
+        let nv = norm(&v);
+        v.iter_mut().for_each(|x| *x /= nv);
+        let w = a.mul_vec(&v);
+        lmax = crate::solver::dot(&v, &w);
+        v = w;
+    }
+    // Inverse iteration for lambda_min.
+    let mut x: Vec<f64> = (0..n).map(|i| 1.0 + ((i * 40_503) % 997) as f64 / 997.0).collect();
+    let mut lmin = f64::INFINITY;
+    for _ in 0..6 {
+        let nx = norm(&x);
+        if !(nx.is_finite() && nx > 0.0) {
+            lmin = 0.0;
+            break;
+        }
+        x.iter_mut().for_each(|v| *v /= nx);
+        let ax = a.mul_vec(&x);
+        lmin = crate::solver::dot(&x, &ax);
+        solver.apply_inverse(&mut x)?;
+    }
+    if !(lmin > SINGULAR_RATIO * lmax) {
+        return Err(GlattError::IllPosed(format!(
+            "{energy} interpolation: the fixed values do not determine the interpolant (the reduced system is \
+             singular: smallest/largest eigenvalue {:.1e}); fix more nodes{}",
+            (lmin / lmax).max(0.0),
+            if energy == Energy::LaplacianNatural {
+                ", laplacian-natural needs values along every piece of boundary"
+            } else {
+                ""
+            }
+        )));
+    }
+    Ok(())
+}
+
+/// Below this ratio of smallest to largest eigenvalue `Q_ff` counts as singular. Well-posed grid
+/// problems have ratios of order `h^4` (about `1e-12` at 1024^2); exact null vectors give round-off
+/// level ratios near `1e-16`.
+const SINGULAR_RATIO: f64 = 1e-14;
+
+/// Relative residual of a problem's full solution, for tests and diagnostics.
+pub fn smoothing_residual(problem: &SmoothingProblem, u: &[f64], f: &[f64]) -> Result<f64> {
+    let b = problem.rhs(f)?;
+    Ok(relative_residual(problem.system_matrix(), u, &b))
+}

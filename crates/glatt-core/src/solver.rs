@@ -18,7 +18,6 @@ use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Conj, MatMut, Side};
 use std::fmt;
 use std::str::FromStr;
-use std::time::Instant;
 
 /// A symmetric linear operator `x -> A x` on vectors of length [`LinearOperator::dim`].
 pub trait LinearOperator {
@@ -490,11 +489,6 @@ impl DirectSolver {
         }
         Ok((u, steps, rel))
     }
-}
-
-/// Seconds elapsed since `t`.
-pub(crate) fn seconds_since(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64()
 }
 
 #[cfg(test)]
