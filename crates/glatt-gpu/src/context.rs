@@ -80,7 +80,11 @@ impl GpuContext {
                 .ok_or_else(|| {
                     gpu_err(format!(
                         "no GPU adapter named like '{w}' (found: {})",
-                        if names.is_empty() { "none".to_string() } else { names.join(", ") }
+                        if names.is_empty() {
+                            "none".to_string()
+                        } else {
+                            names.join(", ")
+                        }
                     ))
                 })?,
             None => adapters
@@ -219,7 +223,7 @@ impl GpuContext {
                 self.info.name, l.max_buffer_size
             )));
         }
-        if storage && bytes > u64::from(l.max_storage_buffer_binding_size) {
+        if storage && bytes > l.max_storage_buffer_binding_size {
             return Err(gpu_err(format!(
                 "problem too large for {}: {what} needs {bytes} bytes, max_storage_buffer_binding_size is {}",
                 self.info.name, l.max_storage_buffer_binding_size
@@ -229,7 +233,12 @@ impl GpuContext {
     }
 
     /// Creates a buffer after [`Self::check_buffer_size`] (at least 16 bytes, rounded up to 4).
-    pub(crate) fn buffer(&self, label: &str, bytes: u64, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer, GlattError> {
+    pub(crate) fn buffer(
+        &self,
+        label: &str,
+        bytes: u64,
+        usage: wgpu::BufferUsages,
+    ) -> Result<wgpu::Buffer, GlattError> {
         let size = bytes.max(16).div_ceil(16) * 16;
         self.check_buffer_size(label, size, usage.contains(wgpu::BufferUsages::STORAGE))?;
         self.scoped(label, || {

@@ -36,7 +36,11 @@ impl GridOperator {
             rows: domain.rows(),
             cols: domain.cols(),
             index: domain.index_grid().to_vec(),
-            fixed: if fixed.is_empty() { vec![false; n] } else { fixed.to_vec() },
+            fixed: if fixed.is_empty() {
+                vec![false; n]
+            } else {
+                fixed.to_vec()
+            },
             energy,
             c_q,
             c_m,
@@ -81,11 +85,12 @@ impl GridOperator {
             .collect()
     }
 
-    /// The rows of `S` at node `(r, c)` as lists of `(unknown, coefficient)`, each with its weight
-    /// in `S^T W S` (1, or 2 for the `Sxy` row of the Hessian).
-    fn stencil_rows(&self, r: isize, c: isize) -> Vec<(f64, Vec<(usize, f64)>)> {
+    /// Calls `f(weight, row)` for each row of `S` at node `(r, c)`, `row` listing
+    /// `(unknown, coefficient)`; `weight` is the row's factor in `S^T W S` (1, or 2 for the `Sxy`
+    /// row of the Hessian). No allocation: this runs once per node per application.
+    fn for_each_row(&self, r: isize, c: isize, mut f: impl FnMut(f64, &[(usize, f64)])) {
         let Some(center) = self.at(r, c) else {
-            return Vec::new();
+            return;
         };
         match self.energy {
             Energy::Hessian => {
@@ -94,30 +99,31 @@ impl GridOperator {
                     for (j, dc) in (-1..=1).enumerate() {
                         match self.at(r + dr, c + dc) {
                             Some(k) => nb[i][j] = k,
-                            None => return Vec::new(),
+                            None => return,
                         }
                     }
                 }
-                vec![
-                    (1.0, vec![(nb[1][0], 1.0), (center, -2.0), (nb[1][2], 1.0)]),
-                    (1.0, vec![(nb[0][1], 1.0), (center, -2.0), (nb[2][1], 1.0)]),
-                    (
-                        2.0,
-                        vec![(nb[2][2], 0.25), (nb[0][0], 0.25), (nb[2][0], -0.25), (nb[0][2], -0.25)],
-                    ),
-                ]
+                f(1.0, &[(nb[1][0], 1.0), (center, -2.0), (nb[1][2], 1.0)]);
+                f(1.0, &[(nb[0][1], 1.0), (center, -2.0), (nb[2][1], 1.0)]);
+                f(
+                    2.0,
+                    &[(nb[2][2], 0.25), (nb[0][0], 0.25), (nb[2][0], -0.25), (nb[0][2], -0.25)],
+                );
             }
             Energy::Laplacian | Energy::LaplacianNatural => {
-                let nbs: Vec<Option<usize>> = [(0, -1), (0, 1), (-1, 0), (1, 0)]
-                    .iter()
-                    .map(|&(dr, dc)| self.at(r + dr, c + dc))
-                    .collect();
-                if self.energy == Energy::LaplacianNatural && nbs.iter().any(|k| k.is_none()) {
-                    return Vec::new();
+                let mut row = [(center, 0.0); 5];
+                let mut len = 1;
+                for (dr, dc) in [(0, -1), (0, 1), (-1, 0), (1, 0)] {
+                    if let Some(k) = self.at(r + dr, c + dc) {
+                        row[len] = (k, 1.0);
+                        len += 1;
+                    }
                 }
-                let mut row = vec![(center, -(nbs.iter().flatten().count() as f64))];
-                row.extend(nbs.iter().flatten().map(|&k| (k, 1.0)));
-                vec![(1.0, row)]
+                if self.energy == Energy::LaplacianNatural && len < 5 {
+                    return;
+                }
+                row[0].1 = -((len - 1) as f64);
+                f(1.0, &row[..len]);
             }
         }
     }
@@ -129,11 +135,11 @@ impl GridOperator {
         let mut d = vec![0.0; n];
         for r in 0..self.rows as isize {
             for c in 0..self.cols as isize {
-                for (w, row) in self.stencil_rows(r, c) {
-                    for (k, s) in row {
+                self.for_each_row(r, c, |w, row| {
+                    for &(k, s) in row {
                         d[k] += w * s * s;
                     }
-                }
+                });
             }
         }
         for (k, dk) in d.iter_mut().enumerate() {
@@ -152,19 +158,23 @@ impl LinearOperator for GridOperator {
         y.iter_mut().for_each(|v| *v = 0.0);
         for r in 0..self.rows as isize {
             for c in 0..self.cols as isize {
-                for (w, row) in self.stencil_rows(r, c) {
+                self.for_each_row(r, c, |w, row| {
                     let a: f64 = row
                         .iter()
                         .map(|&(k, s)| if self.fixed[k] { 0.0 } else { s * x[k] })
                         .sum();
-                    for &(k, s) in &row {
+                    for &(k, s) in row {
                         y[k] += w * s * a;
                     }
-                }
+                });
             }
         }
         for k in 0..y.len() {
-            y[k] = if self.fixed[k] { x[k] } else { self.c_q * y[k] + self.c_m * x[k] };
+            y[k] = if self.fixed[k] {
+                x[k]
+            } else {
+                self.c_q * y[k] + self.c_m * x[k]
+            };
         }
     }
 }
@@ -215,8 +225,8 @@ pub fn run_stage(a: &dyn LinearOperator, inv_diag: &[f64], s: &mut PcgState, sta
         let st = &mut s.status[j];
         match stage {
             Stage::Direction => {
-                for i in 0..inv_diag.len() {
-                    s.p[j][i] = inv_diag[i] * s.r[j][i] + sc[2] * s.p[j][i];
+                for ((p, r), d) in s.p[j].iter_mut().zip(&s.r[j]).zip(inv_diag) {
+                    *p = d * r + sc[2] * *p;
                 }
             }
             Stage::Operator => a.apply(&s.p[j], &mut s.q[j]),
@@ -233,9 +243,11 @@ pub fn run_stage(a: &dyn LinearOperator, inv_diag: &[f64], s: &mut PcgState, sta
                 }
             }
             Stage::Update => {
-                for i in 0..inv_diag.len() {
-                    s.x[j][i] += sc[1] * s.p[j][i];
-                    s.r[j][i] -= sc[1] * s.q[j][i];
+                for (x, p) in s.x[j].iter_mut().zip(&s.p[j]) {
+                    *x += sc[1] * p;
+                }
+                for (r, q) in s.r[j].iter_mut().zip(&s.q[j]) {
+                    *r -= sc[1] * q;
                 }
             }
             Stage::Beta => {
@@ -244,7 +256,7 @@ pub fn run_stage(a: &dyn LinearOperator, inv_diag: &[f64], s: &mut PcgState, sta
                 sc[3] = rr;
                 if rr <= sc[4] {
                     st[0] = 0;
-                } else if !(rz > 0.0) || !(rr < 3.0e38) {
+                } else if rz.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) || rr.is_nan() || rr >= 3.0e38 {
                     st[0] = 0;
                     st[2] = 1;
                 } else {

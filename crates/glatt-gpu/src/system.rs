@@ -270,7 +270,14 @@ impl GpuSystem {
             return Err(GlattError::InvalidAlpha(alpha));
         }
         let h = domain.spacing();
-        Self::grid(ctx, domain, energy, (alpha / (h * h), (1.0 - alpha) * h * h), &[], precision)
+        Self::grid(
+            ctx,
+            domain,
+            energy,
+            (alpha / (h * h), (1.0 - alpha) * h * h),
+            &[],
+            precision,
+        )
     }
 
     /// Matrix-free interpolation system on a masked grid: minimise `u^T Q u` subject to `u_k = g_k`
@@ -376,7 +383,8 @@ impl GpuSystem {
         let vec_groups = ((n_pad / 4) as u32).div_ceil(WG);
         let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
         let inv_diag = ctx.buffer("inverse diagonal", (n_pad * real.size()) as u64, storage)?;
-        ctx.queue.write_buffer(&inv_diag, 0, &to_bytes(&inverse_diagonal(diag, n_pad), real));
+        ctx.queue
+            .write_buffer(&inv_diag, 0, &to_bytes(&inverse_diagonal(diag, n_pad), real));
         let coef = ctx.buffer("coefficients", (2 * real.size()) as u64, storage)?;
         ctx.queue.write_buffer(&coef, 0, &to_bytes(&[c_q, c_m], real));
         let mut kernels = Vec::new();
@@ -482,8 +490,12 @@ impl GpuSystem {
         let (c_q, c_m) = (alpha / self.h2, (1.0 - alpha) * self.h2);
         op.set_coefficients(c_q, c_m);
         let inv = inverse_diagonal(&op.diagonal(), self.n_pad);
-        self.ctx.queue.write_buffer(&self.coef, 0, &to_bytes(&[c_q, c_m], self.real));
-        self.ctx.queue.write_buffer(&self.inv_diag, 0, &to_bytes(&inv, self.real));
+        self.ctx
+            .queue
+            .write_buffer(&self.coef, 0, &to_bytes(&[c_q, c_m], self.real));
+        self.ctx
+            .queue
+            .write_buffer(&self.inv_diag, 0, &to_bytes(&inv, self.real));
         Ok(())
     }
 }
@@ -505,6 +517,11 @@ fn pipeline(ctx: &GpuContext, src: &KernelSource, real: Real) -> Result<wgpu::Co
         })
     })
 }
+
+/// Per right-hand side scalars and status words read back from the device.
+type SmallState = (Vec<[f64; 8]>, Vec<[u32; 4]>);
+/// Progress hook of the inner solve: (right-hand sides, iterations, residual-norm estimates).
+type ReportFn<'a> = dyn FnMut(usize, &[usize], &[f64]) -> bool + 'a;
 
 /// The outcome of the device iterations of one refinement step.
 struct InnerOutcome {
@@ -528,8 +545,12 @@ impl GpuSystem {
         }
         *old = a.clone();
         let inv = inverse_diagonal(&a.diagonal(), self.n_pad);
-        self.ctx.queue.write_buffer(&self.op_c, 0, &to_bytes(a.values(), self.real));
-        self.ctx.queue.write_buffer(&self.inv_diag, 0, &to_bytes(&inv, self.real));
+        self.ctx
+            .queue
+            .write_buffer(&self.op_c, 0, &to_bytes(a.values(), self.real));
+        self.ctx
+            .queue
+            .write_buffer(&self.inv_diag, 0, &to_bytes(&inv, self.real));
         Ok(())
     }
 
@@ -542,7 +563,9 @@ impl GpuSystem {
         let rs = self.real.size() as u64;
         let max_dim = ctx.device.limits().max_compute_workgroups_per_dimension;
         if m as u64 > u64::from(max_dim) {
-            return Err(gpu_err(format!("{m} right-hand sides exceed the device's {max_dim} workgroups per dimension")));
+            return Err(gpu_err(format!(
+                "{m} right-hand sides exceed the device's {max_dim} workgroups per dimension"
+            )));
         }
         let vec_bytes = (m * self.n_pad) as u64 * rs;
         let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC;
@@ -628,12 +651,11 @@ impl GpuSystem {
     }
 
     /// Runs `f` on the buffers for `m` right-hand sides, (re)building them only when `m` changes.
-    fn with_buffers<T>(
-        &self,
-        m: usize,
-        f: impl FnOnce(&RhsBuffers) -> Result<T, GlattError>,
-    ) -> Result<T, GlattError> {
-        let mut guard = self.state.lock().map_err(|_| gpu_err("GPU system state lock poisoned"))?;
+    fn with_buffers<T>(&self, m: usize, f: impl FnOnce(&RhsBuffers) -> Result<T, GlattError>) -> Result<T, GlattError> {
+        let mut guard = self
+            .state
+            .lock()
+            .map_err(|_| gpu_err("GPU system state lock poisoned"))?;
         if guard.as_ref().is_none_or(|b| b.m != m) {
             *guard = None;
             *guard = Some(self.make_buffers(m)?);
@@ -658,7 +680,10 @@ impl GpuSystem {
     }
 
     fn vec_dispatch(&self) -> (u32, u32) {
-        split_groups(self.vec_groups, self.ctx.device.limits().max_compute_workgroups_per_dimension)
+        split_groups(
+            self.vec_groups,
+            self.ctx.device.limits().max_compute_workgroups_per_dimension,
+        )
     }
 
     fn encode(&self, b: &RhsBuffers, stages: &[Stage], repeat: usize) -> wgpu::CommandEncoder {
@@ -701,7 +726,11 @@ impl GpuSystem {
         self.ctx.queue.write_buffer(&b.status, 0, bytemuck::cast_slice(&st));
     }
 
-    fn read_small(&self, b: &RhsBuffers, enc: wgpu::CommandEncoder) -> Result<(Vec<[f64; 8]>, Vec<[u32; 4]>), GlattError> {
+    fn read_small(
+        &self,
+        b: &RhsBuffers,
+        enc: wgpu::CommandEncoder,
+    ) -> Result<SmallState, GlattError> {
         let rs = self.real.size() as u64;
         let sb = (b.m * S_STRIDE) as u64 * rs;
         let tb = (b.m * T_STRIDE * 4) as u64;
@@ -710,8 +739,14 @@ impl GpuSystem {
             .read_back(enc, &[(&b.scalars, 0, sb), (&b.status, 0, tb)], &b.staging_small)?;
         let sc = from_bytes(&bytes[..sb as usize], self.real);
         let st = words(&bytes[sb as usize..]);
-        let scalars = sc.chunks_exact(S_STRIDE).map(|c| std::array::from_fn(|i| c[i])).collect();
-        let status = st.chunks_exact(T_STRIDE).map(|c| std::array::from_fn(|i| c[i])).collect();
+        let scalars = sc
+            .chunks_exact(S_STRIDE)
+            .map(|c| std::array::from_fn(|i| c[i]))
+            .collect();
+        let status = st
+            .chunks_exact(T_STRIDE)
+            .map(|c| std::array::from_fn(|i| c[i]))
+            .collect();
         Ok((scalars, status))
     }
 
@@ -810,21 +845,31 @@ impl GpuSystem {
         targets: &[f64],
         active: &[bool],
         budget: usize,
-        report: &mut dyn FnMut(usize, &[usize], &[f64]) -> bool,
+        report: &mut ReportFn<'_>,
     ) -> Result<InnerOutcome, GlattError> {
         let m = b.m;
-        let scalars: Vec<[f64; 8]> = targets.iter().map(|&t| [0.0, 0.0, 0.0, 0.0, t, 0.0, 0.0, 0.0]).collect();
+        let scalars: Vec<[f64; 8]> = targets
+            .iter()
+            .map(|&t| [0.0, 0.0, 0.0, 0.0, t, 0.0, 0.0, 0.0])
+            .collect();
         let status: Vec<[u32; 4]> = active.iter().map(|&a| [u32::from(a), 0, 0, 0]).collect();
         self.write_small(b, &scalars, &status);
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
         enc.clear_buffer(&b.x, 0, None);
         enc.clear_buffer(&b.p, 0, None);
-        self.ctx.scoped("submitting PCG start", || self.ctx.queue.submit(Some(enc.finish())))?;
+        self.ctx
+            .scoped("submitting PCG start", || self.ctx.queue.submit(Some(enc.finish())))?;
         let start = self.encode(b, &[Stage::Update, Stage::Beta], 1);
         let (_, mut st) = self.read_small(b, start)?;
         let mut done = 0usize;
         let mut chunk = 16usize;
-        let iteration = [Stage::Direction, Stage::Operator, Stage::Alpha, Stage::Update, Stage::Beta];
+        let iteration = [
+            Stage::Direction,
+            Stage::Operator,
+            Stage::Alpha,
+            Stage::Update,
+            Stage::Beta,
+        ];
         while st.iter().any(|s| s[0] != 0) && done < budget {
             let k = chunk.min(budget - done);
             let enc = self.encode(b, &iteration, k);
@@ -1033,13 +1078,17 @@ impl GpuSystem {
         self.with_buffers(m, |b| {
             self.write_small(b, &vec![[0.0; 8]; m], &vec![[1, 0, 0, 0]; m]);
             let ones = vec![vec![1.0; self.n]; m];
-            self.ctx.queue.write_buffer(&b.p, 0, &to_bytes(&self.pad_vectors(&ones), self.real));
+            self.ctx
+                .queue
+                .write_buffer(&b.p, 0, &to_bytes(&self.pad_vectors(&ones), self.real));
             let warm = self.encode(b, &[Stage::Operator], 1);
-            self.ctx.scoped("operator warm-up", || self.ctx.queue.submit(Some(warm.finish())))?;
+            self.ctx
+                .scoped("operator warm-up", || self.ctx.queue.submit(Some(warm.finish())))?;
             self.ctx.wait()?;
             let enc = self.encode(b, &[Stage::Operator], reps.max(1));
             let t = Instant::now();
-            self.ctx.scoped("operator timing", || self.ctx.queue.submit(Some(enc.finish())))?;
+            self.ctx
+                .scoped("operator timing", || self.ctx.queue.submit(Some(enc.finish())))?;
             self.ctx.wait()?;
             Ok(t.elapsed().as_secs_f64() / reps.max(1) as f64)
         })
@@ -1050,15 +1099,24 @@ impl GpuSystem {
     pub fn time_iterations(&self, iterations: usize) -> Result<f64, GlattError> {
         self.with_buffers(1, |b| {
             let ones = vec![vec![1.0 / (self.n.max(1) as f64).sqrt(); self.n]];
-            self.ctx.queue.write_buffer(&b.r, 0, &to_bytes(&self.pad_vectors(&ones), self.real));
+            self.ctx
+                .queue
+                .write_buffer(&b.r, 0, &to_bytes(&self.pad_vectors(&ones), self.real));
             self.write_small(b, &[[0.0; 8]], &[[1, 0, 0, 0]]);
             let mut enc = self.ctx.device.create_command_encoder(&Default::default());
             enc.clear_buffer(&b.x, 0, None);
             enc.clear_buffer(&b.p, 0, None);
-            self.ctx.scoped("iteration warm-up", || self.ctx.queue.submit(Some(enc.finish())))?;
+            self.ctx
+                .scoped("iteration warm-up", || self.ctx.queue.submit(Some(enc.finish())))?;
             let start = self.encode(b, &[Stage::Update, Stage::Beta], 1);
             self.read_small(b, start)?;
-            let iteration = [Stage::Direction, Stage::Operator, Stage::Alpha, Stage::Update, Stage::Beta];
+            let iteration = [
+                Stage::Direction,
+                Stage::Operator,
+                Stage::Alpha,
+                Stage::Update,
+                Stage::Beta,
+            ];
             let enc = self.encode(b, &iteration, iterations.max(1));
             let t = Instant::now();
             let (_, st) = self.read_small(b, enc)?;

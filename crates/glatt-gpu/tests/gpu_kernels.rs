@@ -23,7 +23,18 @@ fn random_state(n: usize, m: usize, rng: &mut Rng) -> PcgState {
         p: (0..m).map(|_| rng.vec(n)).collect(),
         q: (0..m).map(|_| rng.vec(n)).collect(),
         scalars: (0..m)
-            .map(|_| [1.0 + rng.uniform().abs(), 0.3 * rng.uniform(), 0.5 * rng.uniform(), 0.0, 1e-30, 0.0, 0.0, 0.0])
+            .map(|_| {
+                [
+                    1.0 + rng.uniform().abs(),
+                    0.3 * rng.uniform(),
+                    0.5 * rng.uniform(),
+                    0.0,
+                    1e-30,
+                    0.0,
+                    0.0,
+                    0.0,
+                ]
+            })
             .collect(),
         // The last right-hand side is inactive: every kernel must leave it untouched.
         status: (0..m).map(|j| [u32::from(j + 1 < m || m == 1), 7, 0, 0]).collect(),
@@ -40,7 +51,12 @@ fn compare(sys: &GpuSystem, state: &PcgState, stages: &[Stage], tol: f64, what: 
         run_stage(sys.host_operator(), &inv, &mut cpu, s);
     }
     assert_eq!(gpu.status, cpu.status, "{what} {stages:?}: status");
-    for (name, g, c) in [("x", &gpu.x, &cpu.x), ("r", &gpu.r, &cpu.r), ("p", &gpu.p, &cpu.p), ("q", &gpu.q, &cpu.q)] {
+    for (name, g, c) in [
+        ("x", &gpu.x, &cpu.x),
+        ("r", &gpu.r, &cpu.r),
+        ("p", &gpu.p, &cpu.p),
+        ("q", &gpu.q, &cpu.q),
+    ] {
         for j in 0..g.len() {
             let d = rel_max_diff(&g[j], &c[j]);
             assert!(d <= tol, "{what} {stages:?}: {name}[{j}] differs by {d:e}");
@@ -121,11 +137,22 @@ fn grid_kernels_match_cpu_twins() {
         for e in Energy::ALL {
             for (prec, tol) in precisions(&ctx) {
                 let sys = GpuSystem::grid_smoothing(&ctx, d, e, 0.3, prec).expect("system");
-                check_all_stages(&sys, tol, &format!("grid {}x{} {e} {prec:?}", d.rows(), d.cols()), &mut rng);
+                check_all_stages(
+                    &sys,
+                    tol,
+                    &format!("grid {}x{} {e} {prec:?}", d.rows(), d.cols()),
+                    &mut rng,
+                );
                 let fixed: Vec<usize> = (0..d.num_unknowns()).filter(|k| k % 7 == 3).collect();
                 let sys = GpuSystem::grid_interpolation(&ctx, d, e, &fixed, prec).expect("system");
                 let s = random_state(d.num_unknowns(), 2, &mut rng);
-                compare(&sys, &s, &[Stage::Operator, Stage::Alpha], tol, &format!("interp {e} {prec:?}"));
+                compare(
+                    &sys,
+                    &s,
+                    &[Stage::Operator, Stage::Alpha],
+                    tol,
+                    &format!("interp {e} {prec:?}"),
+                );
             }
         }
     }
@@ -157,9 +184,15 @@ fn laplacian_twins_match_assembled_k() {
     let d = random_grid(23, 31, &mut rng);
     let (k, keep) = common::assembled_k(&d);
     let h = d.spacing();
-    for (e, w) in [(Energy::Laplacian, vec![1.0; keep.len()]), (Energy::LaplacianNatural, keep.clone())] {
+    for (e, w) in [
+        (Energy::Laplacian, vec![1.0; keep.len()]),
+        (Energy::LaplacianNatural, keep.clone()),
+    ] {
         let q = k.transpose_weighted_product(&w).expect("KtWK").scaled(1.0 / (h * h));
-        let a = q.scaled(0.4).add_scaled(1.0, &CsrMatrix::identity(q.nrows()), 0.6 * h * h).expect("A");
+        let a = q
+            .scaled(0.4)
+            .add_scaled(1.0, &CsrMatrix::identity(q.nrows()), 0.6 * h * h)
+            .expect("A");
         let op = glatt_gpu::GridOperator::new(&d, e, 0.4 / (h * h), 0.6 * h * h, &[]);
         let x = rng.vec(d.num_unknowns());
         let mut y = vec![0.0; x.len()];
@@ -184,5 +217,25 @@ fn device_reductions_are_deterministic() {
         sys.run_stages(&mut again, &[Stage::Operator, Stage::Alpha, Stage::Update, Stage::Beta])
             .expect("run");
         assert_eq!(again.scalars, first.scalars, "reductions differ between runs");
+    }
+}
+
+#[test]
+fn grid_twin_matches_core_energy_matrices() {
+    use glatt_core::Discretization;
+    let mut rng = Rng::new(6);
+    for d in [common::grid24x20(), random_grid(29, 41, &mut rng)] {
+        let h = d.spacing();
+        for e in Energy::ALL {
+            let q = d.energy_matrix(e).expect("assembled energy");
+            let a = q.scaled(0.25).add_scaled(1.0, &CsrMatrix::identity(q.nrows()), 0.75 * h * h).expect("A");
+            let op = glatt_gpu::GridOperator::new(&d, e, 0.25 / (h * h), 0.75 * h * h, &[]);
+            let x = rng.vec(d.num_unknowns());
+            let mut y = vec![0.0; x.len()];
+            op.apply(&x, &mut y);
+            let diff = rel_max_diff(&y, &a.mul_vec(&x));
+            assert!(diff < 1e-12, "{e}: twin differs from energy_matrix by {diff:e}");
+            assert!(rel_max_diff(&op.diagonal(), &a.diagonal()) < 1e-12, "{e} diagonal");
+        }
     }
 }

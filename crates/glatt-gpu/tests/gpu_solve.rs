@@ -36,7 +36,11 @@ fn assembled_grid_energy(d: &GridDomain, e: Energy) -> CsrMatrix {
         Energy::Hessian => read_mtx("grid24x20.hessian_energy.mtx"),
         _ => {
             let (k, keep) = common::assembled_k(d);
-            let w = if e == Energy::Laplacian { vec![1.0; keep.len()] } else { keep };
+            let w = if e == Energy::Laplacian {
+                vec![1.0; keep.len()]
+            } else {
+                keep
+            };
             k.transpose_weighted_product(&w).expect("KtWK").scaled(1.0 / (h * h))
         }
     }
@@ -68,7 +72,11 @@ fn grid_smoothing_matches_reference_and_direct() {
             direct(&a, &b)
         };
         // A second right-hand side solved together with the first.
-        let b2: Vec<f64> = b.iter().enumerate().map(|(i, v)| v * (1.0 + 0.01 * i as f64) - 1e-4).collect();
+        let b2: Vec<f64> = b
+            .iter()
+            .enumerate()
+            .map(|(i, v)| v * (1.0 + 0.01 * i as f64) - 1e-4)
+            .collect();
         let reference2 = direct(&a, &b2);
         for prec in precisions(&ctx) {
             let sys = GpuSystem::grid_smoothing(&ctx, &d, e, alpha, prec).expect("system");
@@ -76,9 +84,15 @@ fn grid_smoothing_matches_reference_and_direct() {
                 .solve(&[b.clone(), b2.clone()], TOL, 200_000, &mut |_| true)
                 .expect("converges");
             check_stats(&stats, &ctx, sys.precision());
-            assert!(relative_residual(&a, &u[0], &b) <= TOL, "{e} {prec:?}: assembled residual");
+            assert!(
+                relative_residual(&a, &u[0], &b) <= TOL,
+                "{e} {prec:?}: assembled residual"
+            );
             let err = rel_l2(&u[0], &reference);
-            assert!(err < 1e-6, "{e} {prec:?}: solution differs from the reference by {err:e}");
+            assert!(
+                err < 1e-6,
+                "{e} {prec:?}: solution differs from the reference by {err:e}"
+            );
             let err2 = rel_l2(&u[1], &reference2);
             assert!(err2 < 1e-6, "{e} {prec:?}: second rhs differs by {err2:e}");
         }
@@ -94,9 +108,12 @@ fn update_alpha_gives_the_fresh_system() {
     let b: Vec<f64> = f.iter().map(|v| 0.9 * h * h * v).collect();
     let a = smoothing_matrix(&assembled_grid_energy(&d, Energy::Hessian), 0.1, h);
     let mut sys = GpuSystem::grid_smoothing(&ctx, &d, Energy::Hessian, 0.5, Precision::Auto).expect("system");
-    sys.solve(std::slice::from_ref(&b), TOL, 100_000, &mut |_| true).expect("first");
+    sys.solve(std::slice::from_ref(&b), TOL, 100_000, &mut |_| true)
+        .expect("first");
     sys.update_alpha(0.1).expect("update");
-    let (u, _) = sys.solve(std::slice::from_ref(&b), TOL, 100_000, &mut |_| true).expect("second");
+    let (u, _) = sys
+        .solve(std::slice::from_ref(&b), TOL, 100_000, &mut |_| true)
+        .expect("second");
     assert!(rel_l2(&u[0], &direct(&a, &b)) < 1e-6);
     assert!(sys.update_alpha(1.5).is_err());
 }
@@ -163,7 +180,10 @@ fn mesh_smoothing_matches_reference() {
                 .expect("converges");
             check_stats(&stats, &ctx, sys.precision());
             let err = rel_l2(&u[0], &reference);
-            assert!(err < 1e-6, "{stem} {energy} {prec:?}: differs from the reference by {err:e}");
+            assert!(
+                err < 1e-6,
+                "{stem} {energy} {prec:?}: differs from the reference by {err:e}"
+            );
         }
     }
 }
@@ -177,7 +197,13 @@ fn mesh_interpolation_matches_direct() {
     let free: Vec<usize> = (0..n).filter(|k| k % 9 != 0).collect();
     let g: Vec<f64> = fixed.iter().map(|&k| (k as f64 * 0.37).cos()).collect();
     let qff = q.select(&free, &free).expect("Qff");
-    let rhs: Vec<f64> = q.select(&free, &fixed).expect("Qfk").mul_vec(&g).iter().map(|v| -v).collect();
+    let rhs: Vec<f64> = q
+        .select(&free, &fixed)
+        .expect("Qfk")
+        .mul_vec(&g)
+        .iter()
+        .map(|v| -v)
+        .collect();
     let reference = direct(&qff, &rhs);
     for prec in precisions(&ctx) {
         let sys = GpuSystem::from_csr(&ctx, &qff, prec).expect("system");
@@ -208,7 +234,10 @@ fn failures_are_errors() {
     ));
     let mut bad = b.clone();
     bad[4] = f64::NAN;
-    assert!(matches!(sys.solve(&[bad], TOL, 10, &mut |_| true), Err(GlattError::NonFinite { .. })));
+    assert!(matches!(
+        sys.solve(&[bad], TOL, 10, &mut |_| true),
+        Err(GlattError::NonFinite { .. })
+    ));
     assert!(matches!(
         sys.solve(std::slice::from_ref(&b), 0.0, 10, &mut |_| true),
         Err(GlattError::InvalidTolerance(_))

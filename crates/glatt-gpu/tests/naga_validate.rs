@@ -118,7 +118,10 @@ fn host_uniform_structs_match_wgsl_layouts() {
         let (module, _) = validate(k.name, &text);
         let (members, size) = naga_layout(&module, "Stream");
         assert_eq!(size as usize, std::mem::size_of::<Stream>());
-        assert_eq!(members[0], ("len".to_string(), std::mem::offset_of!(Stream, len) as u32));
+        assert_eq!(
+            members[0],
+            ("len".to_string(), std::mem::offset_of!(Stream, len) as u32)
+        );
         assert_eq!(members.len(), 4);
     }
 }
