@@ -310,12 +310,20 @@ mod tests {
         let ni = h.nrows() / 3;
         assert!(ni > 10);
         let (a, b, c) = (0.7, -1.3, 2.1);
-        let u: Vec<f64> = g.positions().iter().map(|p| a * p[0] * p[0] + b * p[0] * p[1] + c * p[1] * p[1] + p[0] - 3.0).collect();
+        let u: Vec<f64> = g
+            .positions()
+            .iter()
+            .map(|p| a * p[0] * p[0] + b * p[0] * p[1] + c * p[1] * p[1] + p[0] - 3.0)
+            .collect();
         let hu = h.mul_vec(&u);
         for i in 0..ni {
             assert!((hu[i] - 2.0 * a).abs() < 1e-9, "Hxx {}", hu[i]);
             assert!((hu[ni + i] - 2.0 * c).abs() < 1e-9, "Hyy {}", hu[ni + i]);
-            assert!((hu[2 * ni + i] - std::f64::consts::SQRT_2 * b).abs() < 1e-9, "Hxy {}", hu[2 * ni + i]);
+            assert!(
+                (hu[2 * ni + i] - std::f64::consts::SQRT_2 * b).abs() < 1e-9,
+                "Hxy {}",
+                hu[2 * ni + i]
+            );
         }
         // K u / h^2 = Laplacian at 4-neighbour interior nodes.
         let k = fd_graph_laplacian_interior(&g).expect("assembles");
@@ -334,7 +342,9 @@ mod tests {
         for e in Energy::ALL {
             let q = g.energy_matrix(e).expect("assembles");
             let (a, b) = (0.3, 0.7);
-            let sys = q.add_scaled(a, &CsrMatrix::from_diagonal(&fd_mass_diagonal(&g)), b).expect("same shape");
+            let sys = q
+                .add_scaled(a, &CsrMatrix::from_diagonal(&fd_mass_diagonal(&g)), b)
+                .expect("same shape");
             let st = GridStencil::new(&g, e, a, b);
             let mut y = vec![0.0; n];
             st.apply(&u, &mut y);
