@@ -14,6 +14,7 @@
 pub mod context;
 pub mod cpu;
 pub mod layout;
+pub mod probe;
 pub mod shaders;
 pub mod system;
 

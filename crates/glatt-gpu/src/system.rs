@@ -726,11 +726,7 @@ impl GpuSystem {
         self.ctx.queue.write_buffer(&b.status, 0, bytemuck::cast_slice(&st));
     }
 
-    fn read_small(
-        &self,
-        b: &RhsBuffers,
-        enc: wgpu::CommandEncoder,
-    ) -> Result<SmallState, GlattError> {
+    fn read_small(&self, b: &RhsBuffers, enc: wgpu::CommandEncoder) -> Result<SmallState, GlattError> {
         let rs = self.real.size() as u64;
         let sb = (b.m * S_STRIDE) as u64 * rs;
         let tb = (b.m * T_STRIDE * 4) as u64;

@@ -228,7 +228,10 @@ fn grid_twin_matches_core_energy_matrices() {
         let h = d.spacing();
         for e in Energy::ALL {
             let q = d.energy_matrix(e).expect("assembled energy");
-            let a = q.scaled(0.25).add_scaled(1.0, &CsrMatrix::identity(q.nrows()), 0.75 * h * h).expect("A");
+            let a = q
+                .scaled(0.25)
+                .add_scaled(1.0, &CsrMatrix::identity(q.nrows()), 0.75 * h * h)
+                .expect("A");
             let op = glatt_gpu::GridOperator::new(&d, e, 0.25 / (h * h), 0.75 * h * h, &[]);
             let x = rng.vec(d.num_unknowns());
             let mut y = vec![0.0; x.len()];
