@@ -129,8 +129,8 @@ impl TriMesh {
             let g = self.face_gradients(f);
             let face = &self.faces[f];
             for c in 0..self.dim {
-                for k in 0..3 {
-                    t.push((c * m + f, face[k], g[k][c]));
+                for (k, gk) in g.iter().enumerate() {
+                    t.push((c * m + f, face[k], gk[c]));
                 }
             }
         }

@@ -127,13 +127,13 @@ impl Topology {
         let mut label = vec![usize::MAX; n];
         let mut component = vec![0usize; n];
         let mut num_components = 0;
-        for v in 0..n {
+        for (v, comp) in component.iter_mut().enumerate() {
             let r = find(&mut parent, v);
             if label[r] == usize::MAX {
                 label[r] = num_components;
                 num_components += 1;
             }
-            component[v] = label[r];
+            *comp = label[r];
         }
         Self {
             adj_ptr,

@@ -219,7 +219,7 @@ pub(crate) fn check(positions: &[[f64; 3]], faces: &[[usize; 3]]) -> Result<Chec
         }
         let l = [l2[0].sqrt(), l2[1].sqrt(), l2[2].sqrt()];
         let kahan = kahan_double_area(l);
-        if !(dbl > ZERO_AREA_REL * lmax2) || !(kahan > 0.0) {
+        if dbl <= ZERO_AREA_REL * lmax2 || kahan.is_nan() || kahan <= 0.0 {
             return Err(MeshDefect::ZeroArea {
                 face: fi,
                 a: f[0],
