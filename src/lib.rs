@@ -1,1 +1,283 @@
-//! x
+//! **glatt**: the smoothness energies of geometry processing — the squared Hessian energy with
+//! its natural boundary conditions, and the squared Laplacian with zero-Neumann or natural
+//! boundary conditions — on masked 2D grids and triangle meshes, solved on the GPU (wgpu, WGSL)
+//! or the CPU.
+//!
+//! The specification is Stein, Grinspun, Wardetzky, Jacobson 2018, "Natural Boundary Conditions
+//! for Smoothing in Geometry Processing". Matrices follow libigl's conventions.
+//!
+//! This facade re-exports the workspace crates ([`core`], [`io`], [`gpu`]) and adds
+//! [`Session`], which runs the problems on the backend the user asked for
+//! ([`Backend::Auto`]: the GPU when an adapter exists, the CPU otherwise).
+//!
+//! ```
+//! use glatt::prelude::*;
+//!
+//! // A disk on a 32x32 grid, noisy data, Hessian smoothing on the CPU.
+//! let grid = GridDomain::from_fn(32, 32, 1.0 / 31.0, |x, y| (x - 0.5).hypot(y - 0.5) < 0.45)?;
+//! let data: Vec<f64> = grid.positions().iter().map(|p| p[0] + 0.1 * (40.0 * p[1]).sin()).collect();
+//! let session = Session::new(Backend::Cpu)?;
+//! let solution = session.smooth(Domain::Grid(&grid), Energy::Hessian, 1e-3, &[data], &SolveOptions::default())?;
+//! assert!(solution.stats.relative_residual <= 1e-8);
+//! # Ok::<(), glatt::GlattError>(())
+//! ```
+
+pub use glatt_core as core;
+pub use glatt_core::{
+    CsrMatrix, Discretization, Energy, GlattError, GridDomain, Progress, Result, SolveOptions, SolveStats,
+    SolverKind,
+};
+pub use glatt_gpu as gpu;
+pub use glatt_io as io;
+
+use glatt_core::mesh::TriMesh;
+use glatt_core::problem::{InterpolationProblem, Solution, SmoothingProblem};
+use glatt_gpu::{GpuContext, GpuOptions, GpuSystem, Precision};
+use std::fmt;
+use std::str::FromStr;
+
+/// The names most programs need.
+pub mod prelude {
+    pub use crate::{Backend, Domain, Session};
+    pub use glatt_core::mesh::TriMesh;
+    pub use glatt_core::problem::{InterpolationProblem, Solution, SmoothingProblem};
+    pub use glatt_core::{
+        CsrMatrix, Discretization, Energy, GlattError, GridDomain, Progress, SolveOptions, SolveStats, SolverKind,
+    };
+}
+
+/// Where solves run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Backend {
+    /// The GPU when an adapter exists, else the CPU (with a one-line warning).
+    #[default]
+    Auto,
+    /// The GPU; no adapter is an error.
+    Gpu,
+    /// The CPU (sparse Cholesky or f64 PCG).
+    Cpu,
+}
+
+impl Backend {
+    /// `auto`, `gpu` or `cpu`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Auto => "auto",
+            Backend::Gpu => "gpu",
+            Backend::Cpu => "cpu",
+        }
+    }
+}
+
+impl fmt::Display for Backend {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Backend {
+    type Err = GlattError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "auto" => Ok(Backend::Auto),
+            "gpu" => Ok(Backend::Gpu),
+            "cpu" => Ok(Backend::Cpu),
+            other => Err(GlattError::InvalidInput(format!(
+                "unknown backend '{other}' (expected auto, gpu or cpu)"
+            ))),
+        }
+    }
+}
+
+/// The domain a problem lives on.
+#[derive(Debug, Clone, Copy)]
+pub enum Domain<'a> {
+    /// A masked grid (finite differences, paper Appendix A).
+    Grid(&'a GridDomain),
+    /// A triangle mesh (mixed finite elements, paper section 5).
+    Mesh(&'a TriMesh),
+}
+
+impl Domain<'_> {
+    fn discretization(&self) -> &dyn Discretization {
+        match self {
+            Domain::Grid(g) => *g,
+            Domain::Mesh(m) => *m,
+        }
+    }
+
+    /// Number of unknowns.
+    pub fn num_unknowns(&self) -> usize {
+        self.discretization().num_unknowns()
+    }
+}
+
+/// A backend choice made once (creating the GPU device if needed) and used for many solves.
+pub struct Session {
+    gpu: Option<GpuContext>,
+    precision: Precision,
+    warning: Option<String>,
+}
+
+impl fmt::Debug for Session {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Session")
+            .field("adapter", &self.adapter_name())
+            .field("warning", &self.warning)
+            .finish()
+    }
+}
+
+impl Session {
+    /// Chooses the backend: for [`Backend::Auto`] and [`Backend::Gpu`] a GPU device is created
+    /// (honouring `WGPU_ADAPTER_NAME` / `WGPU_BACKEND`); `Auto` falls back to the CPU and records
+    /// a warning ([`Session::warning`]) when no adapter exists, `Gpu` returns the error.
+    pub fn new(backend: Backend) -> Result<Self> {
+        let gpu = match backend {
+            Backend::Cpu => {
+                return Ok(Self {
+                    gpu: None,
+                    precision: Precision::Auto,
+                    warning: None,
+                })
+            }
+            Backend::Gpu | Backend::Auto => GpuContext::new(&GpuOptions::default()),
+        };
+        match (gpu, backend) {
+            (Ok(ctx), _) => Ok(Self::with_gpu(ctx)),
+            (Err(e), Backend::Auto) => Ok(Self {
+                gpu: None,
+                precision: Precision::Auto,
+                warning: Some(format!("no usable GPU ({e}); solving on the CPU")),
+            }),
+            (Err(e), _) => Err(e),
+        }
+    }
+
+    /// Uses an existing GPU context (for example one wrapping the demo's eframe device).
+    pub fn with_gpu(ctx: GpuContext) -> Self {
+        Self {
+            gpu: Some(ctx),
+            precision: Precision::Auto,
+            warning: None,
+        }
+    }
+
+    /// Sets the GPU arithmetic (`Auto`: f64 when the adapter has `SHADER_F64`).
+    pub fn set_precision(&mut self, precision: Precision) {
+        self.precision = precision;
+    }
+
+    /// Why `Auto` fell back to the CPU, if it did.
+    pub fn warning(&self) -> Option<&str> {
+        self.warning.as_deref()
+    }
+
+    /// The GPU adapter in use, `None` on the CPU.
+    pub fn adapter_name(&self) -> Option<&str> {
+        self.gpu.as_ref().map(|g| g.adapter_name())
+    }
+
+    /// The GPU context, if solves run on the GPU.
+    pub fn gpu(&self) -> Option<&GpuContext> {
+        self.gpu.as_ref()
+    }
+
+    /// Smoothing `(alpha Q + (1 - alpha) M) u = (1 - alpha) M f` for every data vector.
+    pub fn smooth(
+        &self,
+        domain: Domain<'_>,
+        energy: Energy,
+        alpha: f64,
+        data: &[Vec<f64>],
+        opts: &SolveOptions,
+    ) -> Result<Solution> {
+        self.smooth_with_progress(domain, energy, alpha, data, opts, &mut |_| true)
+    }
+
+    /// [`Session::smooth`] with a progress callback (return `false` to cancel).
+    pub fn smooth_with_progress(
+        &self,
+        domain: Domain<'_>,
+        energy: Energy,
+        alpha: f64,
+        data: &[Vec<f64>],
+        opts: &SolveOptions,
+        progress: &mut dyn FnMut(Progress) -> bool,
+    ) -> Result<Solution> {
+        opts.validate()?;
+        let mut problem = SmoothingProblem::new(domain.discretization(), energy)?;
+        let Some(ctx) = &self.gpu else {
+            return problem.solve(alpha, data, opts, progress);
+        };
+        problem.set_alpha(alpha)?;
+        let rhs = data.iter().map(|f| problem.rhs(f)).collect::<Result<Vec<_>>>()?;
+        let n = problem.num_unknowns();
+        let system = match domain {
+            Domain::Grid(g) => GpuSystem::grid_smoothing(ctx, g, energy, alpha, self.precision)?,
+            Domain::Mesh(_) => GpuSystem::from_csr(ctx, problem.system_matrix(), self.precision)?,
+        };
+        let (values, mut stats) = system.solve(&rhs, opts.tol, max_iterations(opts, n), progress)?;
+        stats.setup_seconds = system.setup_seconds();
+        Ok(Solution { values, stats })
+    }
+
+    /// Interpolation: minimise `E(u)` subject to `u_k = g_k` at `fixed`, for every vector of
+    /// fixed values in `values` (each of length `fixed.len()`).
+    pub fn interpolate(
+        &self,
+        domain: Domain<'_>,
+        energy: Energy,
+        fixed: &[usize],
+        values: &[Vec<f64>],
+        opts: &SolveOptions,
+    ) -> Result<Solution> {
+        self.interpolate_with_progress(domain, energy, fixed, values, opts, &mut |_| true)
+    }
+
+    /// [`Session::interpolate`] with a progress callback (return `false` to cancel).
+    pub fn interpolate_with_progress(
+        &self,
+        domain: Domain<'_>,
+        energy: Energy,
+        fixed: &[usize],
+        values: &[Vec<f64>],
+        opts: &SolveOptions,
+        progress: &mut dyn FnMut(Progress) -> bool,
+    ) -> Result<Solution> {
+        opts.validate()?;
+        let mut problem = InterpolationProblem::new(domain.discretization(), energy, fixed)?;
+        let Some(ctx) = &self.gpu else {
+            return problem.solve(values, opts, progress);
+        };
+        if problem.free().is_empty() {
+            return problem.solve(values, opts, progress);
+        }
+        if !problem.structurally_settled() {
+            problem.check_regular()?;
+        }
+        let n_free = problem.free().len();
+        match domain {
+            Domain::Grid(g) => {
+                let system = GpuSystem::grid_interpolation(ctx, g, energy, fixed, self.precision)?;
+                let (values, mut stats) =
+                    system.solve_interpolation(values, opts.tol, max_iterations(opts, n_free), progress)?;
+                stats.setup_seconds = system.setup_seconds();
+                Ok(Solution { values, stats })
+            }
+            Domain::Mesh(_) => {
+                let rhs = values.iter().map(|g| problem.reduced_rhs(g)).collect::<Result<Vec<_>>>()?;
+                let system = GpuSystem::from_csr(ctx, problem.reduced_matrix(), self.precision)?;
+                let (u_free, mut stats) = system.solve(&rhs, opts.tol, max_iterations(opts, n_free), progress)?;
+                stats.setup_seconds = system.setup_seconds();
+                let values = u_free.iter().zip(values).map(|(uf, g)| problem.expand(uf, g)).collect();
+                Ok(Solution { values, stats })
+            }
+        }
+    }
+}
+
+/// The iteration cap of GPU PCG: the caller's, else `max(2000, 20 n)`.
+fn max_iterations(opts: &SolveOptions, n: usize) -> usize {
+    opts.max_iterations.unwrap_or_else(|| (20 * n).max(2000))
+}

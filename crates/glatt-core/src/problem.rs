@@ -302,6 +302,7 @@ pub struct InterpolationProblem {
     direct: Option<DirectSolver>,
     factor_stale: bool,
     checked: bool,
+    planar: bool,
 }
 
 impl InterpolationProblem {
@@ -349,6 +350,7 @@ impl InterpolationProblem {
             direct: None,
             factor_stale: true,
             checked: false,
+            planar: domain.planar_positions().is_some(),
         })
     }
 
@@ -396,6 +398,49 @@ impl InterpolationProblem {
         u
     }
 
+    /// Checks numerically that `Q_ff` is not singular, by factoring it once (the factor is kept
+    /// for the direct solver) and estimating its extreme eigenvalues.
+    ///
+    /// [`InterpolationProblem::solve`] calls this itself; other solvers (the GPU) call it before
+    /// solving when the structural checks of [`InterpolationProblem::new`] cannot decide (for
+    /// `laplacian-natural`, and for `hessian` on surfaces). Done once per problem.
+    pub fn check_regular(&mut self) -> Result<()> {
+        if self.checked || self.free.is_empty() {
+            return Ok(());
+        }
+        if self.direct.is_none() {
+            self.direct = Some(DirectSolver::analyze(&self.a_ff)?);
+        }
+        let solver = self
+            .direct
+            .as_mut()
+            .ok_or_else(|| GlattError::Factorization("no symbolic analysis".into()))?;
+        match solver.factorize(&self.a_ff) {
+            Ok(()) => {}
+            Err(GlattError::Factorization(_)) => {
+                return Err(GlattError::IllPosed(format!(
+                    "{}: the reduced system is singular (the fixed values do not determine the {} interpolant)",
+                    self.energy, self.energy
+                )))
+            }
+            Err(e) => return Err(e),
+        }
+        self.factor_stale = false;
+        check_numerically_regular(&self.a_ff, solver, self.energy)?;
+        self.checked = true;
+        Ok(())
+    }
+
+    /// Whether the structural checks alone settle well-posedness (`laplacian`, and `hessian` on
+    /// planar domains); otherwise [`InterpolationProblem::check_regular`] is needed.
+    pub fn structurally_settled(&self) -> bool {
+        match self.energy {
+            Energy::Laplacian => true,
+            Energy::Hessian => self.planar,
+            Energy::LaplacianNatural => false,
+        }
+    }
+
     /// Solves for every vector of fixed values in `values` (each of length `fixed().len()`).
     pub fn solve(
         &mut self,
@@ -414,30 +459,7 @@ impl InterpolationProblem {
             });
         }
         let t = Instant::now();
-        if !self.checked {
-            // Factor once here so singularity can be detected with the factor itself.
-            if self.direct.is_none() {
-                self.direct = Some(DirectSolver::analyze(&self.a_ff)?);
-            }
-            let solver = self
-                .direct
-                .as_mut()
-                .ok_or_else(|| GlattError::Factorization("no symbolic analysis".into()))?;
-            match solver.factorize(&self.a_ff) {
-                Ok(()) => {}
-                Err(GlattError::Factorization(_)) => {
-                    return Err(GlattError::IllPosed(format!(
-                        "{}: the reduced system is singular (the fixed values do not determine the \
-                         {} interpolant)",
-                        self.energy, self.energy
-                    )))
-                }
-                Err(e) => return Err(e),
-            }
-            self.factor_stale = false;
-            check_numerically_regular(&self.a_ff, solver, self.energy)?;
-            self.checked = true;
-        }
+        self.check_regular()?;
         let extra_setup = t.elapsed().as_secs_f64();
         let (u_free, mut stats) = solve_spd(
             &self.a_ff,
