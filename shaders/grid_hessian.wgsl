@@ -1,121 +1,146 @@
-// Matrix-free q = c_q S^T S p + c_m p on a masked grid, the Hessian energy of Appendix A:
-// S = [Sxx; Syy; sqrt(2) Sxy] are the integer 3x3 stencils (H = S / h^2), so with c_q = alpha / h^2
-// and c_m = (1 - alpha) h^2 this is (alpha Q_H + (1 - alpha) M) p with Q_H = h^2 H^T H, M = h^2 I.
-// Rows of S exist only at Hessian-interior nodes (all 8 neighbours in the domain).
-// Fixed (Dirichlet) nodes are flagged in the index grid: their p enters as 0 and their row is the
-// identity (q = p), giving the SPD reduced interpolation system on the free nodes.
-// One 16x16 tile of output nodes per workgroup: p is read once with a 2-node halo into workgroup
-// memory, S p is formed on the 18x18 inner region, then S^T (S p) on the 16x16 tile. Only the index
-// grid and p are read; no matrix exists. Also writes the workgroup's partial sum of p . q.
+// Matrix-free q = c_q S^T I S p + c_m p on a masked grid, the Hessian energy of Appendix A:
+// S = [Sxx; Syy; sqrt(2) Sxy] are the integer 3x3 stencils (H = S / h^2), I keeps the rows of S at
+// Hessian-interior nodes (all 8 neighbours in the domain), so with c_q = alpha / h^2 and
+// c_m = (1 - alpha) h^2 this is (alpha Q_H + (1 - alpha) M) p with Q_H = h^2 H^T H, M = h^2 I.
+// Fixed (Dirichlet) nodes enter as 0 and their row is the identity (q = p), giving the SPD reduced
+// interpolation system on the free nodes.
+//
+// Vectors live on the padded raster of `glatt_gpu::raster`: row s of the grid (s = -2 .. rows + 1)
+// starts at vec4 (s + 2) * stride4, node (s, c) sits at element 4 + c of its row, every node outside
+// the domain holds 0. One invocation owns a strip of 4 nodes along x (vec4 column j + 1) and sweeps
+// `sweep` rows down: per row it loads the 3 vec4 of p two rows below (12 nodes, columns 4j - 4 ..
+// 4j + 7), forms S p on the 6 nodes 4j - 1 .. 4j + 4 of the row below, and with the two S rows kept
+// in registers writes q for its 4 nodes. No workgroup memory, no barrier, no index indirection.
+// Per strip and row one code word (`codes`, (rows + 2) x strips) says which of the 6 S nodes are
+// Hessian-interior (bits 0-5) and which of the 4 nodes are fixed (bits 6-9).
+// The invocation's partial sum of p . q goes to `partials[gid]` (finished by pcg_alpha.wgsl).
+// With FIXED the stencil reads `pm` = p with the fixed nodes zeroed (grid_mask.wgsl); otherwise
+// `pm` is bound to p itself.
 // #import params
-// #import reduce
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(3) var<storage, read> p: array<real>;
-@group(0) @binding(4) var<storage, read_write> q: array<real>;
+@group(0) @binding(3) var<storage, read> p: array<real4>;
+@group(0) @binding(4) var<storage, read_write> q: array<real4>;
 @group(0) @binding(6) var<storage, read_write> partials: array<real>;
 @group(0) @binding(8) var<storage, read> status: array<u32>;
-@group(0) @binding(9) var<storage, read> index_grid: array<u32>;
+@group(0) @binding(9) var<storage, read> codes: array<u32>;
 @group(0) @binding(12) var<storage, read> coef: array<real>;
+@group(0) @binding(13) var<storage, read> pm: array<real4>;
 
-const TILE: u32 = 16u;
-const LOAD: u32 = 20u;  // TILE + 2 * 2
-const MID: u32 = 18u;   // TILE + 2 * 1
+// Whether the system has fixed nodes (set at pipeline creation).
+override FIXED: bool = false;
 
-var<workgroup> wg_active: u32;
-var<workgroup> su: array<real, 400>;
-var<workgroup> sin: array<u32, 400>;
-var<workgroup> axx: array<real, 324>;
-var<workgroup> ayy: array<real, 324>;
-var<workgroup> axy: array<real, 324>;
+// 12 consecutive nodes of one raster row: columns 4j - 4 .. 4j + 7.
+struct Row {
+    a: real4,
+    b: real4,
+    c: real4,
+}
 
-@compute @workgroup_size(16, 16)
+// S p on one row: xx, yy, xy at the 4 strip nodes, xx and xy at the nodes left (4j - 1) and right
+// (4j + 4) of the strip (Syy is not needed there).
+struct SRow {
+    xx: real4,
+    yy: real4,
+    xy: real4,
+    lxx: real,
+    lxy: real,
+    rxx: real,
+    rxy: real,
+}
+
+fn load_row(o: u32) -> Row {
+    return Row(pm[o], pm[o + 1u], pm[o + 2u]);
+}
+
+fn bits4(code: u32, first: u32) -> vec4<bool> {
+    let s = vec4<u32>(first, first + 1u, first + 2u, first + 3u);
+    return ((vec4<u32>(code) >> s) & vec4<u32>(1u)) != vec4<u32>(0u);
+}
+
+// S p on row m (u above, d below), kept only at the Hessian-interior nodes flagged in `code`.
+fn s_row(u: Row, m: Row, d: Row, code: u32) -> SRow {
+    let ml = real4(m.a.w, m.b.xyz);
+    let mr = real4(m.b.yzw, m.c.x);
+    let dl = real4(d.a.w, d.b.xyz);
+    let dr = real4(d.b.yzw, d.c.x);
+    let ul = real4(u.a.w, u.b.xyz);
+    let ur = real4(u.b.yzw, u.c.x);
+    let xx = ml - 2.0 * m.b + mr;
+    let yy = u.b - 2.0 * m.b + d.b;
+    let xy = 0.25 * (dr + ul - dl - ur);
+    let lxx = m.a.z - 2.0 * m.a.w + m.b.x;
+    let lxy = 0.25 * (d.b.x + u.a.z - d.a.z - u.b.x);
+    let rxx = m.b.w - 2.0 * m.c.x + m.c.y;
+    let rxy = 0.25 * (d.c.y + u.b.w - d.b.w - u.c.y);
+    let k = bits4(code, 1u);
+    let z = real4(0.0);
+    let kl = (code & 1u) != 0u;
+    let kr = (code & 32u) != 0u;
+    return SRow(
+        select(z, xx, k),
+        select(z, yy, k),
+        select(z, xy, k),
+        select(0.0, lxx, kl),
+        select(0.0, lxy, kl),
+        select(0.0, rxx, kr),
+        select(0.0, rxy, kr),
+    );
+}
+
+@compute @workgroup_size(64)
 fn main(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_id) lid3: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
     let rhs = wid.z;
-    if lid == 0u {
-        wg_active = status[rhs * T_STRIDE + T_ACTIVE];
-    }
-    if workgroupUniformLoad(&wg_active) == 0u {
+    if status[rhs * T_STRIDE + T_ACTIVE] == 0u {
         return;
     }
-    let base = rhs * params.n_pad;
-    let rows = i32(params.rows);
-    let cols = i32(params.cols);
-    let r0 = i32(wid.y * TILE) - 2;
-    let c0 = i32(wid.x * TILE) - 2;
-
-    // Stage 0: p over the tile and its 2-node halo; 0 outside the domain and at fixed nodes.
-    for (var k = lid; k < LOAD * LOAD; k = k + WG) {
-        let gr = r0 + i32(k / LOAD);
-        let gc = c0 + i32(k % LOAD);
-        var v: real = 0.0;
-        var inside = 0u;
-        if gr >= 0 && gr < rows && gc >= 0 && gc < cols {
-            let id = index_grid[u32(gr) * params.cols + u32(gc)];
-            if id != OUTSIDE {
-                inside = 1u;
-                if (id & FIXED_BIT) == 0u {
-                    v = p[base + id];
-                }
-            }
-        }
-        su[k] = v;
-        sin[k] = inside;
+    let gid = (wid.x + wid.y * nwg.x) * 64u + lid;
+    if gid >= params.op_groups {
+        return;
     }
-    workgroupBarrier();
-
-    // Stage 1: S p at the Hessian-interior nodes of the 18x18 region, 0 elsewhere.
-    for (var k = lid; k < MID * MID; k = k + WG) {
-        let c = (k / MID + 1u) * LOAD + (k % MID + 1u);
-        var ok = 1u;
-        for (var dr = 0u; dr < 3u; dr = dr + 1u) {
-            for (var dc = 0u; dc < 3u; dc = dc + 1u) {
-                ok = ok & sin[c + dr * LOAD + dc - LOAD - 1u];
-            }
-        }
-        var xx: real = 0.0;
-        var yy: real = 0.0;
-        var xy: real = 0.0;
-        if ok == 1u {
-            let u0 = su[c];
-            xx = su[c - 1u] - 2.0 * u0 + su[c + 1u];
-            yy = su[c - LOAD] - 2.0 * u0 + su[c + LOAD];
-            xy = 0.25 * (su[c + LOAD + 1u] + su[c - LOAD - 1u] - su[c + LOAD - 1u] - su[c - LOAD + 1u]);
-        }
-        axx[k] = xx;
-        ayy[k] = yy;
-        axy[k] = xy;
-    }
-    workgroupBarrier();
-
-    // Stage 2: S^T (S p) on the tile.
-    let gr = wid.y * TILE + lid3.y;
-    let gc = wid.x * TILE + lid3.x;
+    let strips = params.strips;
+    let stride = params.stride4;
+    let j = gid % strips;
+    let r0 = (gid / strips) * params.sweep;
+    let r1 = min(r0 + params.sweep, params.rows);
+    let cq = coef[0];
+    let cm = coef[1];
+    // Vec4 index of (row r0 - 2, column 4j - 4), and the code of (row r0 - 1, strip j).
+    var o = rhs * (params.n_pad / 4u) + r0 * stride + j;
+    var k = r0 * strips + j;
+    let m0 = load_row(o);
+    let m1 = load_row(o + stride);
+    var cu = load_row(o + 2u * stride);
+    var cd = load_row(o + 3u * stride);
+    var sa = s_row(m0, m1, cu, codes[k]);
+    var sb = s_row(m1, cu, cd, codes[k + strips]);
     var part: real = 0.0;
-    if gr < params.rows && gc < params.cols {
-        let id = index_grid[gr * params.cols + gc];
-        if id != OUTSIDE {
-            let idx = id & ~FIXED_BIT;
-            let pv = p[base + idx];
-            var y = pv;
-            if (id & FIXED_BIT) == 0u {
-                let m = (lid3.y + 1u) * MID + lid3.x + 1u;
-                let sxx = axx[m - 1u] - 2.0 * axx[m] + axx[m + 1u];
-                let syy = ayy[m - MID] - 2.0 * ayy[m] + ayy[m + MID];
-                let sxy = 0.5 * (axy[m + MID + 1u] + axy[m - MID - 1u] - axy[m + MID - 1u] - axy[m - MID + 1u]);
-                y = coef[0] * (sxx + syy + sxy) + coef[1] * pv;
-            }
-            q[base + idx] = y;
-            part = pv * y;
+    for (var r = r0; r < r1; r = r + 1u) {
+        let nx = load_row(o + 4u * stride);
+        let code = codes[k + strips];
+        let sc = s_row(cu, cd, nx, codes[k + 2u * strips]);
+        let yxx = real4(sb.lxx, sb.xx.xyz) - 2.0 * sb.xx + real4(sb.xx.yzw, sb.rxx);
+        let yyy = sa.yy - 2.0 * sb.yy + sc.yy;
+        let yxy = 0.5 * (real4(sc.xy.yzw, sc.rxy) + real4(sa.lxy, sa.xy.xyz) - real4(sc.lxy, sc.xy.xyz)
+            - real4(sa.xy.yzw, sa.rxy));
+        var pc = cu.b;
+        var y = cq * (yxx + yyy + yxy) + cm * pc;
+        if FIXED {
+            pc = p[o + 2u * stride + 1u];
+            y = select(y, pc, bits4(code, 6u));
         }
+        q[o + 2u * stride + 1u] = y;
+        part = part + dot(pc, y);
+        sa = sb;
+        sb = sc;
+        cu = cd;
+        cd = nx;
+        o = o + stride;
+        k = k + strips;
     }
-    let total = wg_sum(lid, part);
-    if lid == 0u {
-        partials[rhs * params.partial_stride + wid.x + wid.y * nwg.x] = total;
-    }
+    partials[rhs * params.partial_stride + gid] = part;
 }

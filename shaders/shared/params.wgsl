@@ -16,9 +16,11 @@ struct Params {
     vec_groups: u32,
     // Stride, in reals, between the partial sums of consecutive right-hand sides.
     partial_stride: u32,
-    pad0: u32,
-    pad1: u32,
-    pad2: u32,
+    // Grid operators on the padded raster (glatt_gpu::raster): vec4 per raster row, strips of 4
+    // nodes per grid row, grid rows swept by one invocation of the operator kernel.
+    stride4: u32,
+    strips: u32,
+    sweep: u32,
 }
 
 // Per right-hand side, `scalars[8 j + k]`.

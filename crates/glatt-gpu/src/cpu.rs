@@ -63,6 +63,21 @@ impl GridOperator {
         &self.fixed
     }
 
+    /// Grid `(rows, cols)`.
+    pub fn shape(&self) -> (usize, usize) {
+        (self.rows, self.cols)
+    }
+
+    /// The energy.
+    pub fn energy(&self) -> Energy {
+        self.energy
+    }
+
+    /// The unknown at grid node `(r, c)`; `None` outside the grid or the domain.
+    pub fn unknown_at(&self, r: isize, c: isize) -> Option<usize> {
+        self.at(r, c)
+    }
+
     fn at(&self, r: isize, c: isize) -> Option<usize> {
         if r < 0 || c < 0 || r as usize >= self.rows || c as usize >= self.cols {
             return None;

@@ -24,12 +24,12 @@ pub struct Params {
     pub vec_groups: u32,
     /// Stride between the partial sums of consecutive right-hand sides.
     pub partial_stride: u32,
-    /// Padding.
-    pub pad0: u32,
-    /// Padding.
-    pub pad1: u32,
-    /// Padding.
-    pub pad2: u32,
+    /// Grid operators: vec4 per row of the padded raster.
+    pub stride4: u32,
+    /// Grid operators: strips of 4 nodes per grid row.
+    pub strips: u32,
+    /// Grid operators: grid rows swept by one invocation of the operator kernel.
+    pub sweep: u32,
 }
 
 /// Mirror of `struct Stream` in `shaders/stream_vec4.wgsl` and `stream_scalar.wgsl`.

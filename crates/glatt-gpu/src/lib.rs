@@ -9,12 +9,14 @@
 //!   ([`GpuSystem::grid_smoothing`], [`GpuSystem::grid_interpolation`]), solved for several
 //!   right-hand sides at once to an f64 relative residual ([`GpuSystem::solve`]).
 //! - [`shaders`]: the WGSL sources (`shaders/*.wgsl`, one kernel per file); [`cpu`]: their CPU
-//!   twins; [`layout`]: host mirrors of the WGSL uniform structs.
+//!   twins; [`layout`]: host mirrors of the WGSL uniform structs; [`raster`]: the padded raster
+//!   and code words of the matrix-free grid kernels.
 
 pub mod context;
 pub mod cpu;
 pub mod layout;
 pub mod probe;
+pub mod raster;
 pub mod shaders;
 pub mod system;
 

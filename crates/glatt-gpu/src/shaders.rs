@@ -51,6 +51,8 @@ pub const CSR_SPMV: KernelSource = kernel!("csr_spmv", true);
 pub const GRID_HESSIAN: KernelSource = kernel!("grid_hessian", true);
 /// Matrix-free squared-Laplacian operators (Neumann and natural) on a masked grid.
 pub const GRID_LAPLACIAN: KernelSource = kernel!("grid_laplacian", true);
+/// Fixed-node masking `pm = free * p` of the grid operators of interpolation systems.
+pub const GRID_MASK: KernelSource = kernel!("grid_mask", true);
 /// PCG update `x += alpha p, r -= alpha q` with partial sums of `r . z`, `r . r`.
 pub const PCG_UPDATE: KernelSource = kernel!("pcg_update", true);
 /// PCG convergence test and `beta`.
@@ -65,10 +67,11 @@ pub const STREAM_VEC4: KernelSource = kernel!("stream_vec4", false);
 pub const STREAM_SCALAR: KernelSource = kernel!("stream_scalar", false);
 
 /// Every kernel, for validation.
-pub const ALL_KERNELS: [KernelSource; 9] = [
+pub const ALL_KERNELS: [KernelSource; 10] = [
     CSR_SPMV,
     GRID_HESSIAN,
     GRID_LAPLACIAN,
+    GRID_MASK,
     PCG_UPDATE,
     PCG_BETA,
     PCG_DIRECTION,

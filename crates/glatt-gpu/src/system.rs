@@ -15,7 +15,8 @@
 
 use crate::context::GpuContext;
 use crate::cpu::{GridOperator, PcgState, Stage};
-use crate::layout::{Params, S_STRIDE, TILE, T_STRIDE, WG};
+use crate::layout::{Params, S_STRIDE, T_STRIDE, WG};
+use crate::raster::{self, Raster};
 use crate::shaders::{self, KernelSource, Real};
 use glatt_core::{CsrMatrix, Energy, GlattError, GridDomain, LinearOperator, Progress, SolveStats};
 use std::borrow::Cow;
@@ -81,14 +82,30 @@ fn words(bytes: &[u8]) -> Vec<u32> {
         .collect()
 }
 
-fn inverse_diagonal(d: &[f64], n_pad: usize) -> Vec<f64> {
-    let mut v: Vec<f64> = d
-        .iter()
+fn inverse_diagonal(d: &[f64]) -> Vec<f64> {
+    d.iter()
         .map(|&x| if x > 0.0 && x.is_finite() { 1.0 / x } else { 1.0 })
-        .collect();
-    v.resize(n_pad, 0.0);
-    v
+        .collect()
 }
+
+/// The device layout (length `n_pad`) of the unknown vector `v`: zero-padded, or scattered to the
+/// raster of a grid system.
+fn device_layout(raster: Option<&Raster>, v: &[f64], n_pad: usize) -> Vec<f64> {
+    let mut out = vec![0.0; n_pad];
+    match raster {
+        Some(g) => g.scatter(v, &mut out),
+        None => {
+            let k = v.len().min(n_pad);
+            out[..k].copy_from_slice(&v[..k]);
+        }
+    }
+    out
+}
+
+/// Rows of the grid swept by one invocation of the grid operator kernels.
+const SWEEP: u32 = 8;
+/// Workgroup size of the grid operator kernels.
+const OP_WG: u32 = 64;
 
 fn norm(v: &[f64]) -> f64 {
     v.iter().map(|x| x * x).sum::<f64>().sqrt()
@@ -111,9 +128,11 @@ impl HostOp {
 }
 
 /// Binding numbers: 0 params, 1 x, 2 r, 3 p, 4 q, 5 inv_diag, 6 partials, 7 scalars, 8 status,
-/// 9-11 operator data (CSR row_ptr / col_idx / values, or the index grid), 12 coefficients.
+/// 9-11 operator data (CSR row_ptr / col_idx / values, or the grid code words and free mask),
+/// 12 coefficients, 13 the masked `p` of grid interpolation systems (`p` itself otherwise).
 const B_CSR: &[u32] = &[0, 3, 4, 6, 8, 9, 10, 11];
-const B_GRID: &[u32] = &[0, 3, 4, 6, 8, 9, 12];
+const B_GRID: &[u32] = &[0, 3, 4, 6, 8, 9, 12, 13];
+const B_MASK: &[u32] = &[0, 3, 8, 10, 13];
 const B_UPDATE: &[u32] = &[0, 1, 2, 3, 4, 5, 6, 7, 8];
 const B_BETA: &[u32] = &[0, 6, 7, 8];
 const B_DIRECTION: &[u32] = &[0, 2, 3, 5, 7, 8];
@@ -137,6 +156,8 @@ struct RhsBuffers {
     status: wgpu::Buffer,
     staging_small: wgpu::Buffer,
     staging_vec: wgpu::Buffer,
+    /// `p` with the fixed nodes zeroed (grid interpolation systems).
+    pm: Option<wgpu::Buffer>,
     /// Bind groups of direction, operator, alpha, update, beta.
     groups: Vec<wgpu::BindGroup>,
 }
@@ -147,12 +168,15 @@ pub struct GpuSystem {
     real: Real,
     precision: Precision,
     n: usize,
+    /// Length of one device vector: `n` rounded up to 4, or the raster length of grid systems.
     n_pad: usize,
+    /// The padded raster of grid systems.
+    raster: Option<Raster>,
     host: HostOp,
     rows: u32,
     cols: u32,
     flags: u32,
-    /// Operator dispatch per right-hand side (x, y) and workgroups counted for the partial sums.
+    /// Operator dispatch per right-hand side (x, y) and the partial sums it writes.
     op_dispatch: (u32, u32),
     op_groups: u32,
     vec_groups: u32,
@@ -249,6 +273,7 @@ impl GpuSystem {
             [op_a, op_b, op_c],
             (1.0, 0.0),
             &a.diagonal(),
+            None,
         )?;
         sys.setup_seconds = t0.elapsed().as_secs_f64();
         Ok(sys)
@@ -326,19 +351,35 @@ impl GpuSystem {
             return Err(gpu_err(format!("grid with {n} unknowns exceeds the 31-bit GPU index")));
         }
         let op = GridOperator::new(domain, energy, c_q, c_m, fixed);
-        let index = op.device_index_grid();
+        let grid = Raster::new(&op);
+        if grid.len() >= 0x7fff_ffff || (grid.len() / 4).div_ceil(WG as usize) >= 1 << 31 {
+            return Err(gpu_err(format!(
+                "grid {}x{} exceeds the 32-bit GPU indices",
+                domain.rows(),
+                domain.cols()
+            )));
+        }
+        let codes = raster::codes(&op, &grid);
         let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
-        let op_a = ctx.buffer("index grid", (index.len() * 4) as u64, storage)?;
-        ctx.queue.write_buffer(&op_a, 0, bytemuck::cast_slice(&index));
-        let op_b = ctx.buffer("unused", 16, storage)?;
+        let op_a = ctx.buffer("grid codes", (codes.len() * 4) as u64, storage)?;
+        ctx.queue.write_buffer(&op_a, 0, bytemuck::cast_slice(&codes));
+        let has_fixed = op.fixed().iter().any(|&f| f);
+        let op_b = if has_fixed {
+            let free = grid.free_mask(op.fixed());
+            let b = ctx.buffer("free mask", (free.len() * real.size()) as u64, storage)?;
+            ctx.queue.write_buffer(&b, 0, &to_bytes(&free, real));
+            b
+        } else {
+            ctx.buffer("unused", 16, storage)?
+        };
         let op_c = ctx.buffer("unused", 16, storage)?;
         let (rows, cols) = (domain.rows() as u32, domain.cols() as u32);
-        let tiles = (cols.div_ceil(TILE), rows.div_ceil(TILE));
+        let invocations = grid.strips() as u64 * u64::from(rows.div_ceil(SWEEP));
         let max_dim = ctx.device.limits().max_compute_workgroups_per_dimension;
-        if tiles.0 > max_dim || tiles.1 > max_dim {
+        let op_dispatch = split_groups(invocations.div_ceil(u64::from(OP_WG)) as u32, max_dim);
+        if invocations >= 1 << 31 || op_dispatch.1 > max_dim {
             return Err(gpu_err(format!(
-                "grid {rows}x{cols} needs {}x{} workgroups, the device allows {max_dim} per dimension",
-                tiles.1, tiles.0
+                "grid {rows}x{cols} needs {invocations} operator invocations, more than the device's dispatch limits"
             )));
         }
         let kernel = match energy {
@@ -354,11 +395,12 @@ impl GpuSystem {
             n,
             HostOp::Grid(op),
             (rows, cols, flags),
-            (tiles, tiles.0 * tiles.1),
+            (op_dispatch, invocations as u32),
             (kernel, B_GRID),
             [op_a, op_b, op_c],
             (c_q, c_m),
             &diag,
+            Some((grid, has_fixed)),
         )?;
         sys.h2 = domain.spacing() * domain.spacing();
         sys.setup_seconds = t0.elapsed().as_secs_f64();
@@ -378,25 +420,37 @@ impl GpuSystem {
         [op_a, op_b, op_c]: [wgpu::Buffer; 3],
         (c_q, c_m): (f64, f64),
         diag: &[f64],
+        grid: Option<(Raster, bool)>,
     ) -> Result<Self, GlattError> {
-        let n_pad = n.div_ceil(4) * 4;
+        let has_fixed = grid.as_ref().is_some_and(|g| g.1);
+        let raster = grid.map(|g| g.0);
+        let n_pad = raster.as_ref().map_or(n.div_ceil(4) * 4, Raster::len);
         let vec_groups = ((n_pad / 4) as u32).div_ceil(WG);
         let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
         let inv_diag = ctx.buffer("inverse diagonal", (n_pad * real.size()) as u64, storage)?;
-        ctx.queue
-            .write_buffer(&inv_diag, 0, &to_bytes(&inverse_diagonal(diag, n_pad), real));
+        let inv = device_layout(raster.as_ref(), &inverse_diagonal(diag), n_pad);
+        ctx.queue.write_buffer(&inv_diag, 0, &to_bytes(&inv, real));
         let coef = ctx.buffer("coefficients", (2 * real.size()) as u64, storage)?;
         ctx.queue.write_buffer(&coef, 0, &to_bytes(&[c_q, c_m], real));
+        let fixed_constant = [("FIXED", if has_fixed { 1.0 } else { 0.0 })];
+        let mut list = vec![
+            (shaders::PCG_DIRECTION, B_DIRECTION, &[][..]),
+            (
+                op_kernel,
+                op_bindings,
+                if raster.is_some() { &fixed_constant[..] } else { &[][..] },
+            ),
+            (shaders::PCG_ALPHA, B_ALPHA, &[][..]),
+            (shaders::PCG_UPDATE, B_UPDATE, &[][..]),
+            (shaders::PCG_BETA, B_BETA, &[][..]),
+        ];
+        if has_fixed {
+            list.push((shaders::GRID_MASK, B_MASK, &[][..]));
+        }
         let mut kernels = Vec::new();
-        for (src, bindings) in [
-            (shaders::PCG_DIRECTION, B_DIRECTION),
-            (op_kernel, op_bindings),
-            (shaders::PCG_ALPHA, B_ALPHA),
-            (shaders::PCG_UPDATE, B_UPDATE),
-            (shaders::PCG_BETA, B_BETA),
-        ] {
+        for (src, bindings, constants) in list {
             kernels.push(Kernel {
-                pipeline: pipeline(ctx, &src, real)?,
+                pipeline: pipeline(ctx, &src, real, constants)?,
                 bindings,
             });
         }
@@ -406,6 +460,7 @@ impl GpuSystem {
             precision,
             n,
             n_pad,
+            raster,
             host,
             rows,
             cols,
@@ -454,7 +509,7 @@ impl GpuSystem {
             HostOp::Csr(a) => a.diagonal(),
             HostOp::Grid(g) => g.diagonal(),
         };
-        inverse_diagonal(&d, self.n)
+        inverse_diagonal(&d)
     }
 
     /// Seconds spent building the system (uploads, pipelines).
@@ -463,12 +518,13 @@ impl GpuSystem {
     }
 
     /// Bytes the operator kernel must at least move per application and right-hand side: read `u`
-    /// and write `y` (`2 n` reals) plus the operator data (index grid, or CSR arrays).
+    /// and write `y` (`2 n` reals) plus the operator data (the domain mask at one byte per grid
+    /// node, or the CSR arrays).
     pub fn operator_min_bytes(&self) -> u64 {
         let rs = self.real.size() as u64;
         let vec = 2 * self.n as u64 * rs;
         match &self.host {
-            HostOp::Grid(_) => vec + u64::from(self.rows) * u64::from(self.cols) * 4,
+            HostOp::Grid(_) => vec + u64::from(self.rows) * u64::from(self.cols),
             HostOp::Csr(a) => vec + (a.nnz() as u64) * (4 + rs) + (a.nrows() as u64 + 1) * 4,
         }
     }
@@ -489,7 +545,7 @@ impl GpuSystem {
         }
         let (c_q, c_m) = (alpha / self.h2, (1.0 - alpha) * self.h2);
         op.set_coefficients(c_q, c_m);
-        let inv = inverse_diagonal(&op.diagonal(), self.n_pad);
+        let inv = device_layout(self.raster.as_ref(), &inverse_diagonal(&op.diagonal()), self.n_pad);
         self.ctx
             .queue
             .write_buffer(&self.coef, 0, &to_bytes(&[c_q, c_m], self.real));
@@ -500,7 +556,12 @@ impl GpuSystem {
     }
 }
 
-fn pipeline(ctx: &GpuContext, src: &KernelSource, real: Real) -> Result<wgpu::ComputePipeline, GlattError> {
+fn pipeline(
+    ctx: &GpuContext,
+    src: &KernelSource,
+    real: Real,
+    constants: &[(&str, f64)],
+) -> Result<wgpu::ComputePipeline, GlattError> {
     let text = shaders::compose(src, real).map_err(gpu_err)?;
     ctx.scoped(&format!("compiling shader {}", src.name), || {
         let module = ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -512,7 +573,10 @@ fn pipeline(ctx: &GpuContext, src: &KernelSource, real: Real) -> Result<wgpu::Co
             layout: None,
             module: &module,
             entry_point: Some("main"),
-            compilation_options: Default::default(),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants,
+                ..Default::default()
+            },
             cache: None,
         })
     })
@@ -544,7 +608,7 @@ impl GpuSystem {
             ));
         }
         *old = a.clone();
-        let inv = inverse_diagonal(&a.diagonal(), self.n_pad);
+        let inv = device_layout(None, &inverse_diagonal(&a.diagonal()), self.n_pad);
         self.ctx
             .queue
             .write_buffer(&self.op_c, 0, &to_bytes(a.values(), self.real));
@@ -586,7 +650,9 @@ impl GpuSystem {
             op_groups: self.op_groups,
             vec_groups: self.vec_groups,
             partial_stride: stride as u32,
-            ..Default::default()
+            stride4: self.raster.as_ref().map_or(0, |g| g.stride4() as u32),
+            strips: self.raster.as_ref().map_or(0, |g| g.strips() as u32),
+            sweep: SWEEP,
         };
         ctx.queue.write_buffer(&params, 0, bytemuck::bytes_of(&p));
         let b = RhsBuffers {
@@ -609,6 +675,11 @@ impl GpuSystem {
                 vec_bytes.max(small),
                 wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             )?,
+            pm: if self.kernels.len() > 5 {
+                Some(ctx.buffer("masked p", vec_bytes, storage)?)
+            } else {
+                None
+            },
             groups: Vec::new(),
         };
         let mut groups = Vec::new();
@@ -630,6 +701,7 @@ impl GpuSystem {
                         9 => &self.op_a,
                         10 => &self.op_b,
                         11 => &self.op_c,
+                        13 => b.pm.as_ref().unwrap_or(&b.p),
                         _ => &self.coef,
                     };
                     wgpu::BindGroupEntry {
@@ -667,6 +739,12 @@ impl GpuSystem {
     }
 
     fn dispatch(&self, pass: &mut wgpu::ComputePass<'_>, b: &RhsBuffers, stage: Stage) {
+        if stage == Stage::Operator && self.kernels.len() > 5 {
+            let (x, y) = self.vec_dispatch();
+            pass.set_pipeline(&self.kernels[5].pipeline);
+            pass.set_bind_group(0, &b.groups[5], &[]);
+            pass.dispatch_workgroups(x, y, b.m as u32);
+        }
         let (k, (x, y)) = match stage {
             Stage::Direction => (0, self.vec_dispatch()),
             Stage::Operator => (1, self.op_dispatch),
@@ -706,16 +784,26 @@ impl GpuSystem {
     }
 
     fn pad_vectors(&self, v: &[Vec<f64>]) -> Vec<f64> {
-        let mut out = vec![0.0; v.len() * self.n_pad];
-        for (j, vj) in v.iter().enumerate() {
-            out[j * self.n_pad..j * self.n_pad + vj.len().min(self.n)].copy_from_slice(&vj[..vj.len().min(self.n)]);
+        let mut out = Vec::with_capacity(v.len() * self.n_pad);
+        for vj in v {
+            out.extend(device_layout(
+                self.raster.as_ref(),
+                &vj[..vj.len().min(self.n)],
+                self.n_pad,
+            ));
         }
         out
     }
 
     fn unpad(&self, flat: &[f64], m: usize) -> Vec<Vec<f64>> {
         (0..m)
-            .map(|j| flat[j * self.n_pad..j * self.n_pad + self.n].to_vec())
+            .map(|j| {
+                let v = &flat[j * self.n_pad..(j + 1) * self.n_pad];
+                match &self.raster {
+                    Some(g) => g.gather(v),
+                    None => v[..self.n].to_vec(),
+                }
+            })
             .collect()
     }
 

@@ -242,3 +242,47 @@ fn grid_twin_matches_core_energy_matrices() {
         }
     }
 }
+
+#[test]
+fn raster_code_twin_matches_grid_operator() {
+    // The code words and the strip-sweep arithmetic of the grid kernels (CPU twin on the raster)
+    // against the reference stencil twin, with and without fixed nodes; every raster position that
+    // is not an unknown must come out 0 (the kernels write whole strips).
+    use glatt_gpu::raster::{apply_codes, codes, Raster};
+    let mut rng = Rng::new(7);
+    let domains = [
+        random_grid(37, 29, &mut rng),
+        random_grid(5, 3, &mut rng),
+        GridDomain::new(1, 1, 1.0, vec![true]).expect("single"),
+        GridDomain::new(3, 9, 0.5, vec![true; 27]).expect("thin"),
+        GridDomain::new(17, 33, 0.05, vec![true; 17 * 33]).expect("full"),
+    ];
+    for d in &domains {
+        let n = d.num_unknowns();
+        for e in Energy::ALL {
+            for with_fixed in [false, true] {
+                let fixed: Vec<bool> = if with_fixed {
+                    (0..n).map(|k| k % 5 == 2).collect()
+                } else {
+                    Vec::new()
+                };
+                let op = glatt_gpu::GridOperator::new(d, e, 0.7, 0.2, &fixed);
+                let g = Raster::new(&op);
+                let cw = codes(&op, &g);
+                let x = rng.vec(n);
+                let mut px = vec![0.0; g.len()];
+                g.scatter(&x, &mut px);
+                let mut q = vec![0.0; g.len()];
+                let free = with_fixed.then(|| g.free_mask(op.fixed()));
+                apply_codes(e, &g, &cw, (0.7, 0.2), free.as_deref(), &px, &mut q);
+                let mut y = vec![0.0; n];
+                op.apply(&x, &mut y);
+                let what = format!("{}x{} {e} fixed={with_fixed}", d.rows(), d.cols());
+                assert!(rel_max_diff(&g.gather(&q), &y) < 1e-14, "{what}: raster twin differs");
+                let mut back = vec![0.0; g.len()];
+                g.scatter(&g.gather(&q), &mut back);
+                assert_eq!(back, q, "{what}: non-zero outside the unknowns");
+            }
+        }
+    }
+}

@@ -104,9 +104,9 @@ fn host_uniform_structs_match_wgsl_layouts() {
             ("op_groups", std::mem::offset_of!(Params, op_groups)),
             ("vec_groups", std::mem::offset_of!(Params, vec_groups)),
             ("partial_stride", std::mem::offset_of!(Params, partial_stride)),
-            ("pad0", std::mem::offset_of!(Params, pad0)),
-            ("pad1", std::mem::offset_of!(Params, pad1)),
-            ("pad2", std::mem::offset_of!(Params, pad2)),
+            ("stride4", std::mem::offset_of!(Params, stride4)),
+            ("strips", std::mem::offset_of!(Params, strips)),
+            ("sweep", std::mem::offset_of!(Params, sweep)),
         ];
         assert_eq!(members.len(), host.len());
         for ((wn, wo), (hn, ho)) in members.iter().zip(host) {
