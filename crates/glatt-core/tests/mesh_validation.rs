@@ -257,3 +257,15 @@ fn annulus_has_two_boundary_loops_and_closed_tetrahedron_none() {
     assert!(tet.boundary_vertices().is_empty() && tet.boundary_components().is_empty());
     assert_eq!(tet.describe(), "surface triangle mesh (4 vertices, 4 faces)");
 }
+
+#[test]
+fn needles_below_1e_7_radians_are_numerically_zero_area() {
+    // Apex angle about 2e-10 radians: the Voronoi mass of the apex would round to 0.
+    let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 4.0e9, 0.0]];
+    assert!(matches!(defect(&p, &[[0, 1, 2]]), MeshDefect::ZeroArea { face: 0, .. }));
+    // Apex angle 1e-6 radians is accepted (a sliver) with positive masses.
+    let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 1.0e6, 0.0]];
+    let mesh = TriMesh::from_xyz(&p, &[[0, 1, 2]]).expect("accepted");
+    assert!(mesh.mass_diagonal().iter().all(|&m| m > 0.0));
+    assert!(matches!(mesh.warnings(), [MeshWarning::SliverTriangles { .. }]));
+}

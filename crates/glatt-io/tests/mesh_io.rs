@@ -545,3 +545,25 @@ fn colour_map_is_viridis_with_isolines() {
     assert!((half[3] - (1.0 - 0.8 * (1.0 - 1.5 / 2.0))).abs() < 1e-12, "{half:?}");
     assert_eq!(half[7], 1.0);
 }
+
+/// Found by fuzzing: gltf-json 1.4.1 panics validating a POSITION accessor index that does not
+/// exist; the loader checks it first and reports it.
+#[test]
+fn position_accessor_out_of_range_is_an_error_not_a_panic() {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fuzz/regressions/glb-position-accessor-out-of-range.gltf");
+    let bytes = std::fs::read(path).expect("regression file");
+    let e = parse_gltf(&bytes, "r.gltf", None).expect_err("must fail");
+    assert!(e.to_string().contains("refers to accessor 5"), "{e}");
+}
+
+/// Found by fuzzing: a needle triangle (apex angle 2e-10 rad) gave its apex a Voronoi mass of
+/// exactly 0 (the law of cosines loses all accuracy); it is rejected as numerically zero-area.
+#[test]
+fn numerically_degenerate_needles_are_rejected() {
+    let path =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/off-needle-zero-voronoi-mass.off");
+    let loaded = parse_off(&std::fs::read(path).expect("regression file"), "r.off").expect("parses");
+    let e = loaded.to_trimesh().expect_err("degenerate");
+    assert!(e.to_string().contains("zero area"), "{e}");
+}

@@ -10,9 +10,11 @@ use thiserror::Error;
 /// Triangles whose smallest angle is below this many degrees are reported as slivers.
 pub const SLIVER_ANGLE_DEGREES: f64 = 5.0;
 
-/// Relative threshold below which a face counts as having zero area: `2 area <= ZERO_AREA_REL * l_max^2`
-/// (an angle of about `1e-14` radians, far below anything a mesh means on purpose).
-const ZERO_AREA_REL: f64 = 1e-14;
+/// A face whose smallest angle has a sine below this is numerically degenerate and rejected as
+/// zero-area: the law of cosines behind the Voronoi mass loses relative accuracy like
+/// `eps / θ²`, so near `θ ≈ 1e-8` the mass of a corner can come out zero or negative. At `1e-7`
+/// radians (6e-6 degrees) the error is still below a few percent; no mesh means such a needle.
+const DEGENERATE_SIN: f64 = 1e-7;
 
 /// Why a mesh is rejected. Indices are those of the input (file) numbering.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -51,8 +53,9 @@ pub enum MeshDefect {
         /// The repeated vertex.
         index: usize,
     },
-    /// A face has (numerically) zero area: its corners are collinear or coincide.
-    #[error("face {face} (vertices {a}, {b}, {c}) has zero area")]
+    /// A face has (numerically) zero area: its corners are collinear or coincide, or it is a
+    /// needle with an angle below 1e-7 radians, beyond what f64 formulas for it can resolve.
+    #[error("face {face} (vertices {a}, {b}, {c}) has zero area (or an angle below 1e-7 radians)")]
     ZeroArea {
         /// The face.
         face: usize,
@@ -213,13 +216,16 @@ pub(crate) fn check(positions: &[[f64; 3]], faces: &[[usize; 3]]) -> Result<Chec
         let (p0, p1, p2) = (&positions[f[0]], &positions[f[1]], &positions[f[2]]);
         let l2 = [norm2(&sub(p1, p2)), norm2(&sub(p2, p0)), norm2(&sub(p0, p1))];
         let dbl = norm2(&cross(&sub(p1, p0), &sub(p2, p0))).sqrt();
-        let lmax2 = l2[0].max(l2[1]).max(l2[2]);
-        if !(lmax2.is_finite() && dbl.is_finite()) {
+        if !(l2.iter().all(|x| x.is_finite()) && dbl.is_finite()) {
             return Err(MeshDefect::NonFiniteGeometry { face: fi });
         }
         let l = [l2[0].sqrt(), l2[1].sqrt(), l2[2].sqrt()];
         let kahan = kahan_double_area(l);
-        if dbl <= ZERO_AREA_REL * lmax2 || kahan.is_nan() || kahan <= 0.0 {
+        // Smallest angle: between the two longest edges, sin = 2A / (l_i l_j).
+        let mut s = l;
+        s.sort_unstable_by(|x, y| y.total_cmp(x));
+        let sin_min = (dbl / (s[0] * s[1])).min(1.0);
+        if sin_min.is_nan() || sin_min < DEGENERATE_SIN || kahan.is_nan() || kahan <= 0.0 {
             return Err(MeshDefect::ZeroArea {
                 face: fi,
                 a: f[0],
@@ -227,10 +233,6 @@ pub(crate) fn check(positions: &[[f64; 3]], faces: &[[usize; 3]]) -> Result<Chec
                 c: f[2],
             });
         }
-        // Smallest angle: between the two longest edges, sin = 2A / (l_i l_j).
-        let mut s = l;
-        s.sort_unstable_by(|x, y| y.total_cmp(x));
-        let sin_min = (dbl / (s[0] * s[1])).min(1.0);
         if sin_min < sliver_sin {
             slivers += 1;
         }

@@ -72,7 +72,25 @@ fn parse_gltf_inner(bytes: &[u8], name: &str, base: Option<&Path>) -> Result<Loa
         path: name.to_string(),
         message,
     };
-    let gltf::Gltf { document, blob } = gltf::Gltf::from_slice(bytes).map_err(|e| gerr(e.to_string()))?;
+    let gltf::Gltf { document, blob } =
+        gltf::Gltf::from_slice_without_validation(bytes).map_err(|e| gerr(e.to_string()))?;
+    // gltf-json 1.4.1's validation indexes the POSITION accessor without a bounds check (found
+    // by cargo fuzz, see fuzz/regressions/glb-position-accessor-out-of-range): check first.
+    {
+        let root = document.as_json();
+        for (mi, mesh) in root.meshes.iter().enumerate() {
+            for (pi, prim) in mesh.primitives.iter().enumerate() {
+                let refs = prim.attributes.values().chain(prim.indices.iter());
+                if let Some(bad) = refs.map(|i| i.value()).find(|&i| i >= root.accessors.len()) {
+                    return Err(gerr(format!(
+                        "mesh {mi} primitive {pi} refers to accessor {bad}, but there are {}",
+                        root.accessors.len()
+                    )));
+                }
+            }
+        }
+    }
+    let document = gltf::Document::from_json(document.into_json()).map_err(|e| gerr(e.to_string()))?;
     let buffers = gltf::import_buffers(&document, base, blob).map_err(|e| gerr(e.to_string()))?;
     // Roots and their world transforms, depth first, nodes in document order.
     let mut stack: Vec<(gltf::Node, Mat4)> = Vec::new();
