@@ -12,7 +12,9 @@
 // 4j + 7), forms S p on the 6 nodes 4j - 1 .. 4j + 4 of the row below, and with the two S rows kept
 // in registers writes q for its 4 nodes. No workgroup memory, no barrier, no index indirection.
 // Per strip and row one code word (`codes`, (rows + 2) x strips) says which of the 6 S nodes are
-// Hessian-interior (bits 0-5) and which of the 4 nodes are fixed (bits 6-9).
+// Hessian-interior (bits 0-5) and which of the 4 nodes are fixed (bits 6-9). After the codes, per
+// strip the span [first, last + 1) of grid rows holding unknowns in its 4 columns: rows outside it
+// are neither read nor written (q stays 0 there).
 // The invocation's partial sum of p . q goes to `partials[gid]` (finished by pcg_alpha.wgsl).
 // With FIXED the stencil reads `pm` = p with the fixed nodes zeroed (grid_mask.wgsl); otherwise
 // `pm` is bound to p itself.
@@ -26,6 +28,8 @@
 @group(0) @binding(9) var<storage, read> codes: array<u32>;
 @group(0) @binding(12) var<storage, read> coef: array<real>;
 @group(0) @binding(13) var<storage, read> pm: array<real4>;
+// The same buffer as pm, read by element for the 2-node halos left and right of a strip.
+@group(0) @binding(14) var<storage, read> pms: array<real>;
 
 // Whether the system has fixed nodes (set at pipeline creation).
 override FIXED: bool = false;
@@ -49,8 +53,11 @@ struct SRow {
     rxy: real,
 }
 
+// Only the nodes 4j - 2 .. 4j + 5 are used: the halos are loaded as scalars (on CPU adapters every
+// loaded component costs a per-lane memory access).
 fn load_row(o: u32) -> Row {
-    return Row(pm[o], pm[o + 1u], pm[o + 2u]);
+    let e = 4u * o;
+    return Row(real4(0.0, 0.0, pms[e + 2u], pms[e + 3u]), pm[o + 1u], real4(pms[e + 8u], pms[e + 9u], 0.0, 0.0));
 }
 
 fn bits4(code: u32, first: u32) -> vec4<bool> {
@@ -105,8 +112,15 @@ fn main(
     let strips = params.strips;
     let stride = params.stride4;
     let j = gid % strips;
-    let r0 = (gid / strips) * params.sweep;
-    let r1 = min(r0 + params.sweep, params.rows);
+    // Rows of this invocation's block that hold unknowns in strip j (span words after the codes).
+    let span = (params.rows + 2u) * strips + 2u * j;
+    let b0 = (gid / strips) * params.sweep;
+    let r0 = max(b0, codes[span]);
+    let r1 = min(min(b0 + params.sweep, params.rows), codes[span + 1u]);
+    if r0 >= r1 {
+        partials[rhs * params.partial_stride + gid] = 0.0;
+        return;
+    }
     let cq = coef[0];
     let cm = coef[1];
     // Vec4 index of (row r0 - 2, column 4j - 4), and the code of (row r0 - 1, strip j).

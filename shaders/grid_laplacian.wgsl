@@ -10,7 +10,8 @@
 // invocation sweeping `sweep` rows, no workgroup memory, no barrier. The code word of a strip and
 // row holds per node of the columns 4j - 1 .. 4j + 4 a nibble (bits 0-2: deg, the in-domain
 // 4-neighbours; bit 3: row of K kept, i.e. in the domain and, for `laplacian-natural`, deg = 4),
-// then bits 24-27 "in the domain" and bits 28-31 "fixed" of the 4 strip nodes.
+// then bits 24-27 "in the domain" and bits 28-31 "fixed" of the 4 strip nodes; then the per-strip
+// row spans of grid_hessian.wgsl.
 // The invocation's partial sum of p . q goes to `partials[gid]`.
 // #import params
 
@@ -22,6 +23,8 @@
 @group(0) @binding(9) var<storage, read> codes: array<u32>;
 @group(0) @binding(12) var<storage, read> coef: array<real>;
 @group(0) @binding(13) var<storage, read> pm: array<real4>;
+// The same buffer as pm, read by element for the 2-node halos left and right of a strip.
+@group(0) @binding(14) var<storage, read> pms: array<real>;
 
 // Whether the system has fixed nodes (set at pipeline creation).
 override FIXED: bool = false;
@@ -40,8 +43,11 @@ struct KRow {
     r: real,
 }
 
+// Only the nodes 4j - 2 .. 4j + 5 are used: the halos are loaded as scalars (on CPU adapters every
+// loaded component costs a per-lane memory access).
 fn load_row(o: u32) -> Row {
-    return Row(pm[o], pm[o + 1u], pm[o + 2u]);
+    let e = 4u * o;
+    return Row(real4(0.0, 0.0, pms[e + 2u], pms[e + 3u]), pm[o + 1u], real4(pms[e + 8u], pms[e + 9u], 0.0, 0.0));
 }
 
 fn bits4(code: u32, first: u32) -> vec4<bool> {
@@ -85,8 +91,15 @@ fn main(
     let strips = params.strips;
     let stride = params.stride4;
     let j = gid % strips;
-    let r0 = (gid / strips) * params.sweep;
-    let r1 = min(r0 + params.sweep, params.rows);
+    // Rows of this invocation's block that hold unknowns in strip j (span words after the codes).
+    let span = (params.rows + 2u) * strips + 2u * j;
+    let b0 = (gid / strips) * params.sweep;
+    let r0 = max(b0, codes[span]);
+    let r1 = min(min(b0 + params.sweep, params.rows), codes[span + 1u]);
+    if r0 >= r1 {
+        partials[rhs * params.partial_stride + gid] = 0.0;
+        return;
+    }
     let cq = coef[0];
     let cm = coef[1];
     var o = rhs * (params.n_pad / 4u) + r0 * stride + j;

@@ -1,8 +1,11 @@
 // PCG update, per right-hand side j (vec4 loads):  x += alpha_j p,  r -= alpha_j q,
-// then with the Jacobi preconditioner z = D^-1 r the per-workgroup partial sums of r . z and r . r
-// (finished by pcg_beta.wgsl). With alpha = 0 this only computes the partial sums (start-up).
+// then with the Jacobi preconditioner z = D^-1 r the partial sums of r . z and r . r (finished by
+// pcg_beta.wgsl). With alpha = 0 this only computes the partial sums (start-up).
+// Barrier-free: each invocation handles UPDATE_CHUNK vec4s (workgroup w, lane l: vec4s
+// w * WG * UPDATE_CHUNK + k * WG + l) and writes its own pair of partial sums, so no workgroup
+// memory or barrier is needed (both are costly on CPU adapters); the fixed order keeps the sums
+// deterministic. `params.vec_groups` is the number of invocations, i.e. of partial pairs.
 // #import params
-// #import reduce
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read_write> x: array<real4>;
@@ -14,8 +17,6 @@
 @group(0) @binding(7) var<storage, read> scalars: array<real>;
 @group(0) @binding(8) var<storage, read> status: array<u32>;
 
-var<workgroup> wg_active: u32;
-
 @compute @workgroup_size(256)
 fn main(
     @builtin(workgroup_id) wid: vec3<u32>,
@@ -23,29 +24,28 @@ fn main(
     @builtin(local_invocation_index) lid: u32,
 ) {
     let rhs = wid.z;
-    if lid == 0u {
-        wg_active = status[rhs * T_STRIDE + T_ACTIVE];
-    }
-    if workgroupUniformLoad(&wg_active) == 0u {
+    if status[rhs * T_STRIDE + T_ACTIVE] == 0u {
         return;
     }
     let group = wid.x + wid.y * nwg.x;
-    let i = group * WG + lid;
+    let inv = group * WG + lid;
+    if inv >= params.vec_groups {
+        return;
+    }
     let n4 = params.n_pad / 4u;
+    let alpha = scalars[rhs * S_STRIDE + S_ALPHA];
     var part = real2(0.0, 0.0);
-    if i < n4 {
+    let first = group * WG * UPDATE_CHUNK + lid;
+    let last = min(first + UPDATE_CHUNK * WG, n4);
+    for (var i = first; i < last; i = i + WG) {
         let k = rhs * n4 + i;
-        let alpha = scalars[rhs * S_STRIDE + S_ALPHA];
         x[k] = x[k] + alpha * p[k];
         let rk = r[k] - alpha * q[k];
         r[k] = rk;
         let zk = inv_diag[i] * rk;
-        part = real2(dot(rk, zk), dot(rk, rk));
+        part = part + real2(dot(rk, zk), dot(rk, rk));
     }
-    let total = wg_sum2(lid, part);
-    if lid == 0u && group < params.vec_groups {
-        let o = rhs * params.partial_stride + group;
-        partials[o] = total.x;
-        partials[o + params.vec_groups] = total.y;
-    }
+    let o = rhs * params.partial_stride + inv;
+    partials[o] = part.x;
+    partials[o + params.vec_groups] = part.y;
 }

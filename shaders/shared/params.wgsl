@@ -11,7 +11,7 @@ struct Params {
     cols: u32,
     // Bit 0: laplacian-natural (keep only rows of K whose 4 neighbours are in the domain).
     flags: u32,
-    // Workgroups of the operator kernel and of the vector kernels (per right-hand side).
+    // Partial sums written by the operator kernel and partial pairs by pcg_update (per right-hand side).
     op_groups: u32,
     vec_groups: u32,
     // Stride, in reals, between the partial sums of consecutive right-hand sides.
@@ -40,6 +40,8 @@ const T_STRIDE: u32 = 4u;
 
 // Workgroup size of the 1D kernels.
 const WG: u32 = 256u;
+// vec4s per invocation of pcg_update.wgsl.
+const UPDATE_CHUNK: u32 = 16u;
 // Index-grid value of a node outside the domain, and the bit marking a fixed (Dirichlet) node.
 const OUTSIDE: u32 = 0xffffffffu;
 const FIXED_BIT: u32 = 0x80000000u;

@@ -18,9 +18,9 @@ pub struct Params {
     pub cols: u32,
     /// Bit 0: `laplacian-natural`.
     pub flags: u32,
-    /// Workgroups of the operator kernel per right-hand side.
+    /// Partial sums the operator kernel writes per right-hand side.
     pub op_groups: u32,
-    /// Workgroups of the vector kernels per right-hand side.
+    /// Invocations of `pcg_update.wgsl` (pairs of partial sums) per right-hand side.
     pub vec_groups: u32,
     /// Stride between the partial sums of consecutive right-hand sides.
     pub partial_stride: u32,
@@ -52,5 +52,7 @@ pub const S_STRIDE: usize = 8;
 pub const T_STRIDE: usize = 4;
 /// Workgroup size of the 1D kernels (`WG` in params.wgsl).
 pub const WG: u32 = 256;
+/// vec4s per invocation of `pcg_update.wgsl` (`UPDATE_CHUNK` in params.wgsl).
+pub const UPDATE_CHUNK: u32 = 16;
 /// Output tile edge of the grid kernels.
 pub const TILE: u32 = 16;

@@ -130,10 +130,20 @@ fn node(op: &GridOperator, r: isize, c: isize) -> Node {
 }
 
 /// The code words of `op` (`(rows + 2) * strips`, grid row `s` at `(s + 1) * strips`), in the
-/// layout of `grid_hessian.wgsl` or `grid_laplacian.wgsl` by `op`'s energy.
+/// layout of `grid_hessian.wgsl` or `grid_laplacian.wgsl` by `op`'s energy, followed per strip by
+/// its span: the first grid row holding an unknown in the strip's 4 columns and the last plus 1
+/// (`0, 0` for an empty strip).
 pub fn codes(op: &GridOperator, raster: &Raster) -> Vec<u32> {
     let (rows, strips) = (raster.rows, raster.strips);
-    let mut out = vec![0u32; (rows + 2) * strips];
+    let mut out = vec![0u32; (rows + 2) * strips + 2 * strips];
+    for j in 0..strips {
+        let has = |r: usize| (0..4).any(|t| op.unknown_at(r as isize, (4 * j + t) as isize).is_some());
+        if let Some(lo) = (0..rows).find(|&r| has(r)) {
+            let hi = (0..rows).rev().find(|&r| has(r)).unwrap_or(lo);
+            out[(rows + 2) * strips + 2 * j] = lo as u32;
+            out[(rows + 2) * strips + 2 * j + 1] = hi as u32 + 1;
+        }
+    }
     for s in -1..=rows as isize {
         for j in 0..strips {
             let mut w = 0u32;
@@ -185,8 +195,12 @@ pub fn apply_codes(
     let at = |s: isize, c: isize| pm[((s + 2) * w + 4 + c) as usize];
     let strips = raster.strips;
     let code = |s: isize, j: usize| codes[(s + 1) as usize * strips + j];
+    let spans = &codes[(raster.rows + 2) * strips..];
     for r in 0..raster.rows as isize {
         for j in 0..strips {
+            if r < spans[2 * j] as isize || r >= spans[2 * j + 1] as isize {
+                continue;
+            }
             let c0 = 4 * j as isize;
             let own = code(r, j);
             let mut y = [0.0; 4];

@@ -15,7 +15,7 @@
 
 use crate::context::GpuContext;
 use crate::cpu::{GridOperator, PcgState, Stage};
-use crate::layout::{Params, S_STRIDE, T_STRIDE, WG};
+use crate::layout::{Params, S_STRIDE, T_STRIDE, UPDATE_CHUNK, WG};
 use crate::raster::{self, Raster};
 use crate::shaders::{self, KernelSource, Real};
 use glatt_core::{CsrMatrix, Energy, GlattError, GridDomain, LinearOperator, Progress, SolveStats};
@@ -103,7 +103,7 @@ fn device_layout(raster: Option<&Raster>, v: &[f64], n_pad: usize) -> Vec<f64> {
 }
 
 /// Rows of the grid swept by one invocation of the grid operator kernels.
-const SWEEP: u32 = 8;
+const SWEEP: u32 = 16;
 /// Workgroup size of the grid operator kernels.
 const OP_WG: u32 = 64;
 
@@ -129,9 +129,9 @@ impl HostOp {
 
 /// Binding numbers: 0 params, 1 x, 2 r, 3 p, 4 q, 5 inv_diag, 6 partials, 7 scalars, 8 status,
 /// 9-11 operator data (CSR row_ptr / col_idx / values, or the grid code words and free mask),
-/// 12 coefficients, 13 the masked `p` of grid interpolation systems (`p` itself otherwise).
+/// 12 coefficients, 13 and 14 the masked `p` of grid interpolation systems (`p` itself otherwise).
 const B_CSR: &[u32] = &[0, 3, 4, 6, 8, 9, 10, 11];
-const B_GRID: &[u32] = &[0, 3, 4, 6, 8, 9, 12, 13];
+const B_GRID: &[u32] = &[0, 3, 4, 6, 8, 9, 12, 13, 14];
 const B_MASK: &[u32] = &[0, 3, 8, 10, 13];
 const B_UPDATE: &[u32] = &[0, 1, 2, 3, 4, 5, 6, 7, 8];
 const B_BETA: &[u32] = &[0, 6, 7, 8];
@@ -619,7 +619,7 @@ impl GpuSystem {
     }
 
     fn partial_stride(&self) -> u32 {
-        self.op_groups.max(2 * self.vec_groups).max(1)
+        self.op_groups.max(2 * self.update_invocations()).max(1)
     }
 
     fn make_buffers(&self, m: usize) -> Result<RhsBuffers, GlattError> {
@@ -648,7 +648,7 @@ impl GpuSystem {
             cols: self.cols,
             flags: self.flags,
             op_groups: self.op_groups,
-            vec_groups: self.vec_groups,
+            vec_groups: self.update_invocations(),
             partial_stride: stride as u32,
             stride4: self.raster.as_ref().map_or(0, |g| g.stride4() as u32),
             strips: self.raster.as_ref().map_or(0, |g| g.strips() as u32),
@@ -701,7 +701,7 @@ impl GpuSystem {
                         9 => &self.op_a,
                         10 => &self.op_b,
                         11 => &self.op_c,
-                        13 => b.pm.as_ref().unwrap_or(&b.p),
+                        13 | 14 => b.pm.as_ref().unwrap_or(&b.p),
                         _ => &self.coef,
                     };
                     wgpu::BindGroupEntry {
@@ -749,12 +749,27 @@ impl GpuSystem {
             Stage::Direction => (0, self.vec_dispatch()),
             Stage::Operator => (1, self.op_dispatch),
             Stage::Alpha => (2, (1, 1)),
-            Stage::Update => (3, self.vec_dispatch()),
+            Stage::Update => (
+                3,
+                split_groups(
+                    self.update_groups(),
+                    self.ctx.device.limits().max_compute_workgroups_per_dimension,
+                ),
+            ),
             Stage::Beta => (4, (1, 1)),
         };
         pass.set_pipeline(&self.kernels[k].pipeline);
         pass.set_bind_group(0, &b.groups[k], &[]);
         pass.dispatch_workgroups(x, y, b.m as u32);
+    }
+
+    /// Workgroups of `pcg_update.wgsl` (each invocation handles `UPDATE_CHUNK` vec4s).
+    fn update_groups(&self) -> u32 {
+        self.vec_groups.div_ceil(UPDATE_CHUNK)
+    }
+
+    fn update_invocations(&self) -> u32 {
+        self.update_groups() * WG
     }
 
     fn vec_dispatch(&self) -> (u32, u32) {
