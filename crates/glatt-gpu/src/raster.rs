@@ -2,10 +2,11 @@
 //! and the per-strip code words that replace the index grid, with CPU twins of both kernels.
 //!
 //! On the device every vector of a grid system is a raster of `rows + 4` rows of `4 * stride4`
-//! nodes (`stride4 = strips + 2`, `strips = ceil(cols / 4)`): node `(r, c)` sits at
+//! nodes (`stride4 = strips * width / 4 + 2`, `strips = ceil(cols / width)`, `width` = 8 nodes per
+//! strip for the Hessian kernel, 4 for the Laplacian ones): node `(r, c)` sits at
 //! `(r + 2) * 4 * stride4 + 4 + c`, every position that is not an unknown holds 0. So the kernels
 //! read any neighbour within 2 rows and 4 columns of a strip without bounds checks or index
-//! indirection, and the 4 nodes `4j .. 4j + 3` of strip `j` are one aligned `vec4`.
+//! indirection, and the nodes `width j .. width (j + 1) - 1` of strip `j` are aligned `vec4`s.
 //! The code words (one `u32` per strip and grid row `-1 ..= rows`) tell the kernels which stencil
 //! rows exist there; see the kernel headers for the bit layout.
 
@@ -16,6 +17,7 @@ use glatt_core::Energy;
 #[derive(Debug, Clone)]
 pub struct Raster {
     rows: usize,
+    width: usize,
     strips: usize,
     /// Raster position of each unknown.
     slots: Vec<usize>,
@@ -25,10 +27,12 @@ impl Raster {
     /// The raster of `op`'s grid.
     pub fn new(op: &GridOperator) -> Self {
         let (rows, cols) = op.shape();
-        let strips = cols.div_ceil(4);
+        let width = if op.energy() == Energy::Hessian { 8 } else { 4 };
+        let strips = cols.div_ceil(width);
         let mut slots = vec![0; op.fixed().len()];
         let mut raster = Self {
             rows,
+            width,
             strips,
             slots: Vec::new(),
         };
@@ -43,14 +47,19 @@ impl Raster {
         raster
     }
 
-    /// Strips of 4 nodes per grid row.
+    /// Strips per grid row.
     pub fn strips(&self) -> usize {
         self.strips
     }
 
+    /// Nodes per strip (8 for the Hessian kernel, 4 for the Laplacian ones).
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
     /// `vec4`s per raster row.
     pub fn stride4(&self) -> usize {
-        self.strips + 2
+        self.strips * self.width / 4 + 2
     }
 
     /// Nodes in the raster (a multiple of 4).
@@ -134,10 +143,10 @@ fn node(op: &GridOperator, r: isize, c: isize) -> Node {
 /// its span: the first grid row holding an unknown in the strip's 4 columns and the last plus 1
 /// (`0, 0` for an empty strip).
 pub fn codes(op: &GridOperator, raster: &Raster) -> Vec<u32> {
-    let (rows, strips) = (raster.rows, raster.strips);
+    let (rows, strips, w) = (raster.rows, raster.strips, raster.width);
     let mut out = vec![0u32; (rows + 2) * strips + 2 * strips];
     for j in 0..strips {
-        let has = |r: usize| (0..4).any(|t| op.unknown_at(r as isize, (4 * j + t) as isize).is_some());
+        let has = |r: usize| (0..w).any(|t| op.unknown_at(r as isize, (w * j + t) as isize).is_some());
         if let Some(lo) = (0..rows).find(|&r| has(r)) {
             let hi = (0..rows).rev().find(|&r| has(r)).unwrap_or(lo);
             out[(rows + 2) * strips + 2 * j] = lo as u32;
@@ -146,27 +155,28 @@ pub fn codes(op: &GridOperator, raster: &Raster) -> Vec<u32> {
     }
     for s in -1..=rows as isize {
         for j in 0..strips {
-            let mut w = 0u32;
-            for t in 0..6u32 {
-                let n = node(op, s, 4 * j as isize - 1 + t as isize);
+            let mut code = 0u32;
+            let c0 = (w * j) as isize;
+            for t in 0..w as u32 + 2 {
+                let n = node(op, s, c0 - 1 + t as isize);
                 match op.energy() {
-                    Energy::Hessian => w |= u32::from(n.interior) << t,
+                    Energy::Hessian => code |= u32::from(n.interior) << t,
                     Energy::Laplacian | Energy::LaplacianNatural => {
                         let keep = n.inside && (op.energy() == Energy::Laplacian || n.deg == 4);
-                        w |= (n.deg | u32::from(keep) << 3) << (4 * t);
+                        code |= (n.deg | u32::from(keep) << 3) << (4 * t);
                     }
                 }
             }
-            for t in 0..4u32 {
-                let n = node(op, s, 4 * j as isize + t as isize);
+            for t in 0..w as u32 {
+                let n = node(op, s, c0 + t as isize);
                 match op.energy() {
-                    Energy::Hessian => w |= u32::from(n.fixed) << (6 + t),
+                    Energy::Hessian => code |= u32::from(n.fixed) << (w as u32 + 2 + t),
                     Energy::Laplacian | Energy::LaplacianNatural => {
-                        w |= u32::from(n.inside) << (24 + t) | u32::from(n.fixed) << (28 + t);
+                        code |= u32::from(n.inside) << (24 + t) | u32::from(n.fixed) << (28 + t);
                     }
                 }
             }
-            out[(s + 1) as usize * strips + j] = w;
+            out[(s + 1) as usize * strips + j] = code;
         }
     }
     out
@@ -201,13 +211,14 @@ pub fn apply_codes(
             if r < spans[2 * j] as isize || r >= spans[2 * j + 1] as isize {
                 continue;
             }
-            let c0 = 4 * j as isize;
+            let wd = raster.width;
+            let c0 = (wd * j) as isize;
             let own = code(r, j);
-            let mut y = [0.0; 4];
+            let mut y = vec![0.0; wd];
             match energy {
                 Energy::Hessian => {
-                    // S at rows r - 1 ..= r + 1, nodes c0 - 1 ..= c0 + 4: (xx, yy, xy).
-                    let mut sv = [[[0.0; 3]; 6]; 3];
+                    // S at rows r - 1 ..= r + 1, nodes c0 - 1 ..= c0 + width: (xx, yy, xy).
+                    let mut sv = vec![vec![[0.0; 3]; wd + 2]; 3];
                     for (i, row) in sv.iter_mut().enumerate() {
                         let s = r - 1 + i as isize;
                         let cw = code(s, j);
@@ -254,7 +265,7 @@ pub fn apply_codes(
                     }
                 }
             }
-            let fixed_bit = if energy == Energy::Hessian { 6 } else { 28 };
+            let fixed_bit = if energy == Energy::Hessian { wd + 2 } else { 28 };
             for (t, yt) in y.iter().enumerate() {
                 let pos = raster.position(r as usize, 0) as isize + c0 + t as isize;
                 let pos = pos as usize;
