@@ -1,0 +1,583 @@
+//! Argument parsing and the three commands.
+
+use clap::{Args, Parser, Subcommand};
+use glatt::core::mesh::TriMesh;
+use glatt::core::problem::Solution;
+use glatt::gpu::Precision;
+use glatt::io::mesh::{read_trimesh, write_glb, GlbOptions, LoadedMesh};
+use glatt::io::{GridImage, IoError};
+use glatt::{Backend, CsrMatrix, Discretization, Domain, Energy, GlattError, GridDomain, Session, SolveOptions};
+use glatt::{SolveStats, SolverKind};
+use std::ffi::OsString;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "glatt",
+    version,
+    about = "Smoothing and interpolation with the Hessian and Laplacian energies (Stein et al. 2018)",
+    after_help = "Exit status: 0 success, 1 bad input, 2 bad command line, 3 ill-posed problem or no convergence."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Smooth data: solve (alpha Q + (1-alpha) M) u = (1-alpha) M f.
+    Smooth(SmoothArgs),
+    /// Interpolate fixed values: minimise u^T Q u subject to u_k = g_k.
+    Interpolate(InterpolateArgs),
+    /// Write the energy matrix Q (and the mass matrix M) as Matrix Market.
+    Operator(OperatorArgs),
+}
+
+#[derive(Args, Debug)]
+#[group(required = true, multiple = false)]
+struct Input {
+    /// Triangle mesh (.obj, .off, .gltf, .glb).
+    #[arg(long, value_name = "FILE")]
+    mesh: Option<PathBuf>,
+    /// PNG image: alpha > 0 is the domain, luminance the data.
+    #[arg(long, value_name = "FILE.png")]
+    image: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+struct Common {
+    /// hessian, laplacian or laplacian-natural.
+    #[arg(long, value_name = "E")]
+    energy: String,
+    /// Where to solve: auto (GPU if an adapter exists), gpu or cpu.
+    #[arg(long, default_value = "auto", value_name = "auto|gpu|cpu")]
+    backend: String,
+    /// Solver: auto, direct (sparse Cholesky, CPU) or pcg.
+    #[arg(long, default_value = "auto", value_name = "auto|direct|pcg")]
+    solver: String,
+    /// GPU arithmetic: auto (f64 where the adapter has it), f64, or f32 (with f64 refinement).
+    #[arg(long, default_value = "auto", value_name = "auto|f64|f32")]
+    precision: String,
+    /// Required relative residual ||b - A u|| / ||b||, measured in f64.
+    #[arg(long, default_value_t = 1e-8, value_name = "T")]
+    tol: f64,
+    /// Iteration cap for iterative solvers.
+    #[arg(long, value_name = "N")]
+    max_iterations: Option<usize>,
+    /// Grid spacing for images (default 1/(max(rows, cols) - 1)).
+    #[arg(long, value_name = "H")]
+    spacing: Option<f64>,
+    /// Write solver statistics as one JSON object.
+    #[arg(long, value_name = "FILE")]
+    stats_json: Option<PathBuf>,
+    /// No progress and no warnings on stderr.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(Args, Debug)]
+#[command(allow_negative_numbers = true)]
+struct SmoothArgs {
+    #[command(flatten)]
+    input: Input,
+    /// Smoothing weight in (0, 1).
+    #[arg(long, value_name = "A")]
+    alpha: f64,
+    /// Data, one value per line per unknown (default for images: the luminance).
+    #[arg(long, value_name = "FILE")]
+    values: Option<PathBuf>,
+    /// Result: text (one value per line), .png for images, .glb/.gltf for meshes; default stdout.
+    #[arg(long, value_name = "FILE")]
+    out: Option<PathBuf>,
+    #[command(flatten)]
+    common: Common,
+}
+
+#[derive(Args, Debug)]
+#[command(allow_negative_numbers = true)]
+struct InterpolateArgs {
+    #[command(flatten)]
+    input: Input,
+    /// Fixed values: lines 'index value' (0-based unknown / vertex index).
+    #[arg(long, value_name = "FILE")]
+    fixed: PathBuf,
+    /// Result: text (one value per line), .png for images, .glb/.gltf for meshes; default stdout.
+    #[arg(long, value_name = "FILE")]
+    out: Option<PathBuf>,
+    #[command(flatten)]
+    common: Common,
+}
+
+#[derive(Args, Debug)]
+#[command(allow_negative_numbers = true)]
+struct OperatorArgs {
+    #[command(flatten)]
+    input: Input,
+    /// The energy matrix Q (Matrix Market).
+    #[arg(long, value_name = "Q.mtx")]
+    out: PathBuf,
+    /// The lumped mass matrix M (Matrix Market).
+    #[arg(long, value_name = "M.mtx")]
+    mass: Option<PathBuf>,
+    #[command(flatten)]
+    common: Common,
+}
+
+/// A failure: the one line to print and the exit status.
+#[derive(Debug)]
+struct Failure {
+    message: String,
+    code: u8,
+}
+
+impl Failure {
+    fn input(message: impl Into<String>) -> Self {
+        Self {
+            message: message.into(),
+            code: 1,
+        }
+    }
+}
+
+impl From<GlattError> for Failure {
+    fn from(e: GlattError) -> Self {
+        let code = match e {
+            GlattError::IllPosed(_)
+            | GlattError::NotConverged { .. }
+            | GlattError::Factorization(_)
+            | GlattError::Cancelled { .. } => 3,
+            _ => 1,
+        };
+        Self {
+            message: e.to_string(),
+            code,
+        }
+    }
+}
+
+impl From<IoError> for Failure {
+    fn from(e: IoError) -> Self {
+        Failure::input(e.to_string())
+    }
+}
+
+impl From<glatt::io::mesh::MeshIoError> for Failure {
+    fn from(e: glatt::io::mesh::MeshIoError) -> Self {
+        Failure::input(e.to_string())
+    }
+}
+
+/// Parses `args` (including the program name), runs the command and returns the exit status.
+pub fn main_with_args(args: Vec<OsString>) -> ExitCode {
+    let cli = match Cli::try_parse_from(args) {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
+                print!("{e}");
+                return ExitCode::SUCCESS;
+            }
+            if matches!(e.kind(), ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand) {
+                eprint!("{e}");
+                return ExitCode::from(2);
+            }
+            // One line: clap's first line ("error: ...") without the usage block.
+            let text = e.to_string();
+            let line = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("error: bad command line");
+            eprintln!("{} (see glatt --help)", line.trim_end());
+            return ExitCode::from(2);
+        }
+    };
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(f) => {
+            let msg = f.message.lines().collect::<Vec<_>>().join(" ");
+            eprintln!("glatt: error: {msg}");
+            ExitCode::from(f.code)
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<(), Failure> {
+    match cli.command {
+        Command::Smooth(a) => smooth(a),
+        Command::Interpolate(a) => interpolate(a),
+        Command::Operator(a) => operator(a),
+    }
+}
+
+/// The loaded domain of a command.
+enum Loaded {
+    Image { image: GridImage, grid: GridDomain },
+    Mesh { mesh: TriMesh, file: LoadedMesh },
+}
+
+impl Loaded {
+    fn domain(&self) -> Domain<'_> {
+        match self {
+            Loaded::Image { grid, .. } => Domain::Grid(grid),
+            Loaded::Mesh { mesh, .. } => Domain::Mesh(mesh),
+        }
+    }
+
+    fn discretization(&self) -> &dyn Discretization {
+        match self {
+            Loaded::Image { grid, .. } => grid,
+            Loaded::Mesh { mesh, .. } => mesh,
+        }
+    }
+
+    /// Number of values a `--values` file must have: domain pixels, or the mesh's vertices.
+    fn num_file_values(&self) -> usize {
+        match self {
+            Loaded::Image { grid, .. } => grid.num_unknowns(),
+            Loaded::Mesh { mesh, .. } => mesh.num_file_vertices(),
+        }
+    }
+
+    /// Per-file-vertex values -> unknowns.
+    fn restrict(&self, values: &[f64]) -> Result<Vec<f64>, Failure> {
+        match self {
+            Loaded::Image { .. } => Ok(values.to_vec()),
+            Loaded::Mesh { mesh, .. } => Ok(mesh.restrict(values)?),
+        }
+    }
+
+    /// Values on the unknowns -> per-file-vertex values (`fill` where a vertex is unreferenced).
+    fn expand(&self, values: &[f64], fill: &[f64]) -> Result<Vec<f64>, Failure> {
+        match self {
+            Loaded::Image { .. } => Ok(values.to_vec()),
+            Loaded::Mesh { mesh, .. } => {
+                let mut out = mesh.expand(values, f64::NAN)?;
+                for v in mesh.unreferenced_vertices() {
+                    out[v] = fill.get(v).copied().unwrap_or(f64::NAN);
+                }
+                Ok(out)
+            }
+        }
+    }
+}
+
+fn load(input: &Input, common: &Common) -> Result<Loaded, Failure> {
+    if let Some(path) = &input.image {
+        let image = glatt::io::read_png(path)?;
+        if let Some(h) = common.spacing {
+            if !(h.is_finite() && h > 0.0) {
+                return Err(Failure::input(format!("--spacing must be positive and finite, got {h}")));
+            }
+        }
+        let grid = image
+            .domain(common.spacing)
+            .map_err(|e| Failure::input(format!("{}: {e}", path.display())))?;
+        return Ok(Loaded::Image { image, grid });
+    }
+    if let Some(path) = &input.mesh {
+        if common.spacing.is_some() {
+            warn(common, "--spacing applies to images only; ignored for meshes");
+        }
+        let (mesh, file) = read_trimesh(path)?;
+        for w in &file.warnings {
+            warn(common, &format!("{}: {w}", path.display()));
+        }
+        for w in mesh.warnings() {
+            warn(common, &format!("{}: {w}", path.display()));
+        }
+        return Ok(Loaded::Mesh { mesh, file });
+    }
+    Err(Failure {
+        message: "one of --mesh or --image is required".into(),
+        code: 2,
+    })
+}
+
+fn warn(common: &Common, message: &str) {
+    if !common.quiet {
+        eprintln!("glatt: warning: {message}");
+    }
+}
+
+fn parse_energy(common: &Common) -> Result<Energy, Failure> {
+    common.energy.parse::<Energy>().map_err(|e| Failure {
+        message: e.to_string(),
+        code: 2,
+    })
+}
+
+fn options(common: &Common) -> Result<SolveOptions, Failure> {
+    let solver: SolverKind = common.solver.parse().map_err(|e: GlattError| Failure {
+        message: e.to_string(),
+        code: 2,
+    })?;
+    let opts = SolveOptions {
+        solver,
+        tol: common.tol,
+        max_iterations: common.max_iterations,
+    };
+    opts.validate().map_err(|e| Failure {
+        message: e.to_string(),
+        code: 2,
+    })?;
+    Ok(opts)
+}
+
+fn session(common: &Common, opts: &SolveOptions) -> Result<Session, Failure> {
+    let mut backend: Backend = common.backend.parse().map_err(|e: GlattError| Failure {
+        message: e.to_string(),
+        code: 2,
+    })?;
+    let precision = match common.precision.as_str() {
+        "auto" => Precision::Auto,
+        "f64" => Precision::F64,
+        "f32" => Precision::F32Refined,
+        other => {
+            return Err(Failure {
+                message: format!("unknown precision '{other}' (expected auto, f64 or f32)"),
+                code: 2,
+            })
+        }
+    };
+    if opts.solver == SolverKind::Direct {
+        match backend {
+            Backend::Gpu => {
+                return Err(Failure {
+                    message: "--solver direct runs on the CPU; use --backend cpu or --solver pcg".into(),
+                    code: 2,
+                })
+            }
+            Backend::Auto => backend = Backend::Cpu,
+            Backend::Cpu => {}
+        }
+    }
+    let mut s = Session::new(backend)?;
+    s.set_precision(precision);
+    if let Some(w) = s.warning() {
+        warn(common, w);
+    }
+    Ok(s)
+}
+
+/// Progress on stderr: only when it is a terminal, not with `--quiet`, and only once a solve has
+/// taken longer than a moment.
+struct ProgressLine {
+    enabled: bool,
+    start: Instant,
+    shown: bool,
+}
+
+impl ProgressLine {
+    fn new(common: &Common) -> Self {
+        Self {
+            enabled: !common.quiet && std::io::stderr().is_terminal(),
+            start: Instant::now(),
+            shown: false,
+        }
+    }
+
+    fn update(&mut self, p: glatt::Progress) -> bool {
+        if self.enabled && self.start.elapsed() > Duration::from_millis(300) {
+            let mut err = std::io::stderr();
+            let _ = write!(
+                err,
+                "\rglatt: rhs {} iteration {} relative residual {:.3e}   ",
+                p.rhs + 1,
+                p.iterations,
+                p.relative_residual
+            );
+            let _ = err.flush();
+            self.shown = true;
+        }
+        true
+    }
+
+    fn finish(&self) {
+        if self.shown {
+            eprintln!();
+        }
+    }
+}
+
+fn write_stats(common: &Common, command: &str, energy: Energy, alpha: Option<f64>, stats: &SolveStats) -> Result<(), Failure> {
+    let Some(path) = &common.stats_json else {
+        return Ok(());
+    };
+    let json = serde_json::json!({
+        "command": command,
+        "energy": energy.name(),
+        "alpha": alpha,
+        "backend": stats.backend,
+        "adapter": stats.adapter,
+        "precision": stats.precision,
+        "solver": stats.solver,
+        "preconditioner": stats.preconditioner,
+        "iterations": stats.iterations,
+        "relative_residual": stats.relative_residual,
+        "setup_seconds": stats.setup_seconds,
+        "solve_seconds": stats.solve_seconds,
+        "unknowns": stats.unknowns,
+    });
+    let text = serde_json::to_string_pretty(&json).map_err(|e| Failure::input(e.to_string()))?;
+    std::fs::write(path, text + "\n").map_err(|e| Failure::input(format!("{}: {e}", path.display())))
+}
+
+fn write_result(loaded: &Loaded, out: Option<&Path>, values: &[f64]) -> Result<(), Failure> {
+    let Some(path) = out else {
+        let mut stdout = std::io::stdout().lock();
+        for v in values {
+            if writeln!(stdout, "{v:?}").is_err() {
+                // A closed pipe (e.g. `| head`) is not an error worth a message.
+                return Ok(());
+            }
+        }
+        return Ok(());
+    };
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase())
+        .unwrap_or_default();
+    match (ext.as_str(), loaded) {
+        ("png", Loaded::Image { grid, .. }) => Ok(glatt::io::write_png(path, grid, values)?),
+        ("png", Loaded::Mesh { .. }) => Err(Failure::input(format!(
+            "{}: PNG output is for images; write .glb, .gltf or text for meshes",
+            path.display()
+        ))),
+        ("glb", Loaded::Mesh { file, .. }) => {
+            let opts = GlbOptions::default();
+            Ok(write_glb(path, &file.positions, &file.faces, values, &opts)?)
+        }
+        ("gltf", Loaded::Mesh { .. }) => Err(Failure::input(format!(
+            "{}: write the binary form .glb (the same glTF 2.0 content in one file)",
+            path.display()
+        ))),
+        ("glb" | "gltf", Loaded::Image { .. }) => Err(Failure::input(format!(
+            "{}: glTF output is for meshes; write .png or text for images",
+            path.display()
+        ))),
+        _ => Ok(glatt::io::write_values(path, values)?),
+    }
+}
+
+fn smooth(a: SmoothArgs) -> Result<(), Failure> {
+    let energy = parse_energy(&a.common)?;
+    let opts = options(&a.common)?;
+    if !(a.alpha > 0.0 && a.alpha < 1.0) {
+        return Err(Failure {
+            message: GlattError::InvalidAlpha(a.alpha).to_string(),
+            code: 2,
+        });
+    }
+    let loaded = load(&a.input, &a.common)?;
+    let file_values = match (&a.values, &loaded) {
+        (Some(path), _) => glatt::io::read_values(path)?,
+        (None, Loaded::Image { image, .. }) => image.data(),
+        (None, Loaded::Mesh { .. }) => {
+            return Err(Failure {
+                message: "--values is required for meshes (one value per vertex)".into(),
+                code: 2,
+            })
+        }
+    };
+    if file_values.len() != loaded.num_file_values() {
+        return Err(Failure::input(format!(
+            "{}: {} values, but the {} has {} {}",
+            a.values.as_deref().unwrap_or(Path::new("data")).display(),
+            file_values.len(),
+            if matches!(loaded, Loaded::Image { .. }) { "image domain" } else { "mesh" },
+            loaded.num_file_values(),
+            if matches!(loaded, Loaded::Image { .. }) { "pixels" } else { "vertices" },
+        )));
+    }
+    let data = loaded.restrict(&file_values)?;
+    let session = session(&a.common, &opts)?;
+    let mut progress = ProgressLine::new(&a.common);
+    let result = session.smooth_with_progress(loaded.domain(), energy, a.alpha, &[data], &opts, &mut |p| {
+        progress.update(p)
+    });
+    progress.finish();
+    let Solution { values, stats } = result?;
+    let u = values.into_iter().next().unwrap_or_default();
+    let out = loaded.expand(&u, &file_values)?;
+    write_result(&loaded, a.out.as_deref(), &out)?;
+    write_stats(&a.common, "smooth", energy, Some(a.alpha), &stats)
+}
+
+fn interpolate(a: InterpolateArgs) -> Result<(), Failure> {
+    let energy = parse_energy(&a.common)?;
+    let opts = options(&a.common)?;
+    let loaded = load(&a.input, &a.common)?;
+    let pairs = glatt::io::read_fixed(&a.fixed)?;
+    let n_file = loaded.num_file_values();
+    let mut fixed = Vec::with_capacity(pairs.len());
+    let mut values = Vec::with_capacity(pairs.len());
+    let mut file_fixed = vec![f64::NAN; n_file];
+    for &(k, v) in &pairs {
+        if k >= n_file {
+            return Err(Failure::input(format!(
+                "{}: fixed index {k} is out of range (there are {n_file} {})",
+                a.fixed.display(),
+                if matches!(loaded, Loaded::Image { .. }) { "domain pixels" } else { "vertices" }
+            )));
+        }
+        let unknown = match &loaded {
+            Loaded::Image { .. } => k,
+            Loaded::Mesh { mesh, .. } => mesh.system_index(k).ok_or_else(|| {
+                Failure::input(format!(
+                    "{}: fixed vertex {k} belongs to no triangle and takes no part in the system",
+                    a.fixed.display()
+                ))
+            })?,
+        };
+        file_fixed[k] = v;
+        fixed.push(unknown);
+        values.push(v);
+    }
+    let session = session(&a.common, &opts)?;
+    let mut progress = ProgressLine::new(&a.common);
+    let result = session.interpolate_with_progress(loaded.domain(), energy, &fixed, &[values], &opts, &mut |p| {
+        progress.update(p)
+    });
+    progress.finish();
+    let Solution { values, stats } = result?;
+    let u = values.into_iter().next().unwrap_or_default();
+    let out = loaded.expand(&u, &file_fixed)?;
+    write_result(&loaded, a.out.as_deref(), &out)?;
+    write_stats(&a.common, "interpolate", energy, None, &stats)
+}
+
+/// Expands a matrix on the unknowns to the mesh file's vertex numbering (zero rows and columns
+/// at unreferenced vertices), as libigl would produce it.
+fn expand_matrix(loaded: &Loaded, a: &CsrMatrix) -> Result<CsrMatrix, Failure> {
+    match loaded {
+        Loaded::Image { .. } => Ok(a.clone()),
+        Loaded::Mesh { mesh, .. } => {
+            let map = mesh.referenced_vertices();
+            if map.len() == mesh.num_file_vertices() {
+                return Ok(a.clone());
+            }
+            let mut t = Vec::with_capacity(a.nnz());
+            for r in 0..a.nrows() {
+                for (c, v) in a.row(r) {
+                    t.push((map[r], map[c], v));
+                }
+            }
+            let n = mesh.num_file_vertices();
+            Ok(CsrMatrix::from_triplets(n, n, &t)?)
+        }
+    }
+}
+
+fn operator(a: OperatorArgs) -> Result<(), Failure> {
+    let energy = parse_energy(&a.common)?;
+    let loaded = load(&a.input, &a.common)?;
+    let d = loaded.discretization();
+    let q = expand_matrix(&loaded, &d.energy_matrix(energy)?)?;
+    glatt::io::write_mtx(&a.out, &q)?;
+    if let Some(path) = &a.mass {
+        let m = expand_matrix(&loaded, &CsrMatrix::from_diagonal(&d.mass_diagonal()))?;
+        glatt::io::write_mtx(path, &m)?;
+    }
+    Ok(())
+}
