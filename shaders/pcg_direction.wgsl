@@ -1,5 +1,6 @@
 // PCG search direction, per right-hand side j (vec4 loads):  p = D^-1 r + beta_j p
-// (Jacobi preconditioner D = diag(A), stored as its inverse).
+// (Jacobi preconditioner D = diag(A), stored as its inverse), on the vec4s of the work list
+// (see pcg_update.wgsl), one item per invocation.
 // #import params
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -8,6 +9,7 @@
 @group(0) @binding(5) var<storage, read> inv_diag: array<real4>;
 @group(0) @binding(7) var<storage, read> scalars: array<real>;
 @group(0) @binding(8) var<storage, read> status: array<u32>;
+@group(0) @binding(15) var<storage, read> work: array<u32>;
 
 @compute @workgroup_size(256)
 fn main(
@@ -19,11 +21,16 @@ fn main(
     if status[rhs * T_STRIDE + T_ACTIVE] == 0u {
         return;
     }
-    let i = (wid.x + wid.y * nwg.x) * WG + lid;
+    let inv = (wid.x + wid.y * nwg.x) * WG + lid;
+    if inv >= params.vec_groups {
+        return;
+    }
     let n4 = params.n_pad / 4u;
-    if i < n4 {
+    let beta = scalars[rhs * S_STRIDE + S_BETA];
+    let first = work[2u * inv];
+    let last = first + work[2u * inv + 1u];
+    for (var i = first; i < last; i = i + 1u) {
         let k = rhs * n4 + i;
-        let beta = scalars[rhs * S_STRIDE + S_BETA];
         p[k] = inv_diag[i] * r[k] + beta * p[k];
     }
 }

@@ -1,10 +1,11 @@
 // PCG update, per right-hand side j (vec4 loads):  x += alpha_j p,  r -= alpha_j q,
 // then with the Jacobi preconditioner z = D^-1 r the partial sums of r . z and r . r (finished by
 // pcg_beta.wgsl). With alpha = 0 this only computes the partial sums (start-up).
-// Barrier-free: each invocation handles UPDATE_CHUNK vec4s (workgroup w, lane l: vec4s
-// w * WG * UPDATE_CHUNK + k * WG + l) and writes its own pair of partial sums, so no workgroup
-// memory or barrier is needed (both are costly on CPU adapters); the fixed order keeps the sums
-// deterministic. `params.vec_groups` is the number of invocations, i.e. of partial pairs.
+// Barrier-free: invocation i handles item i of the work list (`work[2i]` = first vec4,
+// `work[2i + 1]` = count <= UPDATE_CHUNK; `glatt_gpu::raster::work_list`, which skips the raster
+// positions outside the domain) and writes its own pair of partial sums, so no workgroup memory or
+// barrier is needed (both are costly on CPU adapters); the fixed order keeps the sums
+// deterministic. `params.vec_groups` is the number of items, i.e. of partial pairs.
 // #import params
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -16,6 +17,7 @@
 @group(0) @binding(6) var<storage, read_write> partials: array<real>;
 @group(0) @binding(7) var<storage, read> scalars: array<real>;
 @group(0) @binding(8) var<storage, read> status: array<u32>;
+@group(0) @binding(15) var<storage, read> work: array<u32>;
 
 @compute @workgroup_size(256)
 fn main(
@@ -27,17 +29,16 @@ fn main(
     if status[rhs * T_STRIDE + T_ACTIVE] == 0u {
         return;
     }
-    let group = wid.x + wid.y * nwg.x;
-    let inv = group * WG + lid;
+    let inv = (wid.x + wid.y * nwg.x) * WG + lid;
     if inv >= params.vec_groups {
         return;
     }
     let n4 = params.n_pad / 4u;
     let alpha = scalars[rhs * S_STRIDE + S_ALPHA];
     var part = real2(0.0, 0.0);
-    let first = group * WG * UPDATE_CHUNK + lid;
-    let last = min(first + UPDATE_CHUNK * WG, n4);
-    for (var i = first; i < last; i = i + WG) {
+    let first = work[2u * inv];
+    let last = first + work[2u * inv + 1u];
+    for (var i = first; i < last; i = i + 1u) {
         let k = rhs * n4 + i;
         x[k] = x[k] + alpha * p[k];
         let rk = r[k] - alpha * q[k];

@@ -23,6 +23,38 @@ pub struct Raster {
     slots: Vec<usize>,
 }
 
+/// The work list of the vector kernels (`pcg_direction`, `pcg_update`, `grid_mask`): pairs
+/// `(first vec4, count)` with `count <= UPDATE_CHUNK`, covering every `vec4` of a device vector of
+/// `n_pad` reals that holds an unknown; the kernels touch nothing else (those positions stay 0).
+/// For a grid raster, per grid row the `vec4`s from its first to its last unknown.
+pub fn work_list(raster: Option<&Raster>, n_pad: usize) -> Vec<u32> {
+    let chunk = crate::layout::UPDATE_CHUNK as usize;
+    let mut ranges = Vec::new();
+    match raster {
+        None => ranges.push((0, n_pad / 4)),
+        Some(g) => {
+            let mut row = vec![(usize::MAX, 0usize); g.rows];
+            let w = 4 * g.stride4();
+            for &s in &g.slots {
+                let (r, v) = (s / w - 2, s / 4);
+                row[r] = (row[r].0.min(v), row[r].1.max(v + 1));
+            }
+            ranges.extend(row.into_iter().filter(|&(a, b)| a < b));
+        }
+    }
+    let mut out = Vec::new();
+    for (a, b) in ranges {
+        let mut i = a;
+        while i < b {
+            let k = chunk.min(b - i);
+            out.push(i as u32);
+            out.push(k as u32);
+            i += k;
+        }
+    }
+    out
+}
+
 impl Raster {
     /// The raster of `op`'s grid.
     pub fn new(op: &GridOperator) -> Self {

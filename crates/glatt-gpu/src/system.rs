@@ -15,7 +15,7 @@
 
 use crate::context::GpuContext;
 use crate::cpu::{GridOperator, PcgState, Stage};
-use crate::layout::{Params, S_STRIDE, T_STRIDE, UPDATE_CHUNK, WG};
+use crate::layout::{Params, S_STRIDE, T_STRIDE, WG};
 use crate::raster::{self, Raster};
 use crate::shaders::{self, KernelSource, Real};
 use glatt_core::{CsrMatrix, Energy, GlattError, GridDomain, LinearOperator, Progress, SolveStats};
@@ -129,13 +129,14 @@ impl HostOp {
 
 /// Binding numbers: 0 params, 1 x, 2 r, 3 p, 4 q, 5 inv_diag, 6 partials, 7 scalars, 8 status,
 /// 9-11 operator data (CSR row_ptr / col_idx / values, or the grid code words and free mask),
-/// 12 coefficients, 13 and 14 the masked `p` of grid interpolation systems (`p` itself otherwise).
+/// 12 coefficients, 13 and 14 the masked `p` of grid interpolation systems (`p` itself otherwise),
+/// 15 the work list of the vector kernels.
 const B_CSR: &[u32] = &[0, 3, 4, 6, 8, 9, 10, 11];
 const B_GRID: &[u32] = &[0, 3, 4, 6, 8, 9, 12, 13, 14];
-const B_MASK: &[u32] = &[0, 3, 8, 10, 13];
-const B_UPDATE: &[u32] = &[0, 1, 2, 3, 4, 5, 6, 7, 8];
+const B_MASK: &[u32] = &[0, 3, 8, 10, 13, 15];
+const B_UPDATE: &[u32] = &[0, 1, 2, 3, 4, 5, 6, 7, 8, 15];
 const B_BETA: &[u32] = &[0, 6, 7, 8];
-const B_DIRECTION: &[u32] = &[0, 2, 3, 5, 7, 8];
+const B_DIRECTION: &[u32] = &[0, 2, 3, 5, 7, 8, 15];
 const B_ALPHA: &[u32] = &[0, 6, 7, 8];
 
 struct Kernel {
@@ -179,7 +180,9 @@ pub struct GpuSystem {
     /// Operator dispatch per right-hand side (x, y) and the partial sums it writes.
     op_dispatch: (u32, u32),
     op_groups: u32,
+    /// Items of the vector kernels' work list (`raster::work_list`).
     vec_groups: u32,
+    work: wgpu::Buffer,
     kernels: Vec<Kernel>,
     inv_diag: wgpu::Buffer,
     op_a: wgpu::Buffer,
@@ -425,8 +428,11 @@ impl GpuSystem {
         let has_fixed = grid.as_ref().is_some_and(|g| g.1);
         let raster = grid.map(|g| g.0);
         let n_pad = raster.as_ref().map_or(n.div_ceil(4) * 4, Raster::len);
-        let vec_groups = ((n_pad / 4) as u32).div_ceil(WG);
         let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
+        let list = raster::work_list(raster.as_ref(), n_pad);
+        let vec_groups = (list.len() / 2) as u32;
+        let work = ctx.buffer("work list", (list.len() * 4).max(8) as u64, storage)?;
+        ctx.queue.write_buffer(&work, 0, bytemuck::cast_slice(&list));
         let inv_diag = ctx.buffer("inverse diagonal", (n_pad * real.size()) as u64, storage)?;
         let inv = device_layout(raster.as_ref(), &inverse_diagonal(diag), n_pad);
         ctx.queue.write_buffer(&inv_diag, 0, &to_bytes(&inv, real));
@@ -468,6 +474,7 @@ impl GpuSystem {
             op_dispatch,
             op_groups,
             vec_groups,
+            work,
             kernels,
             inv_diag,
             op_a,
@@ -619,7 +626,7 @@ impl GpuSystem {
     }
 
     fn partial_stride(&self) -> u32 {
-        self.op_groups.max(2 * self.update_invocations()).max(1)
+        self.op_groups.max(2 * self.vec_groups).max(1)
     }
 
     fn make_buffers(&self, m: usize) -> Result<RhsBuffers, GlattError> {
@@ -648,7 +655,7 @@ impl GpuSystem {
             cols: self.cols,
             flags: self.flags,
             op_groups: self.op_groups,
-            vec_groups: self.update_invocations(),
+            vec_groups: self.vec_groups,
             partial_stride: stride as u32,
             stride4: self.raster.as_ref().map_or(0, |g| g.stride4() as u32),
             strips: self.raster.as_ref().map_or(0, |g| g.strips() as u32),
@@ -702,6 +709,7 @@ impl GpuSystem {
                         10 => &self.op_b,
                         11 => &self.op_c,
                         13 | 14 => b.pm.as_ref().unwrap_or(&b.p),
+                        15 => &self.work,
                         _ => &self.coef,
                     };
                     wgpu::BindGroupEntry {
@@ -749,13 +757,7 @@ impl GpuSystem {
             Stage::Direction => (0, self.vec_dispatch()),
             Stage::Operator => (1, self.op_dispatch),
             Stage::Alpha => (2, (1, 1)),
-            Stage::Update => (
-                3,
-                split_groups(
-                    self.update_groups(),
-                    self.ctx.device.limits().max_compute_workgroups_per_dimension,
-                ),
-            ),
+            Stage::Update => (3, self.vec_dispatch()),
             Stage::Beta => (4, (1, 1)),
         };
         pass.set_pipeline(&self.kernels[k].pipeline);
@@ -763,18 +765,9 @@ impl GpuSystem {
         pass.dispatch_workgroups(x, y, b.m as u32);
     }
 
-    /// Workgroups of `pcg_update.wgsl` (each invocation handles `UPDATE_CHUNK` vec4s).
-    fn update_groups(&self) -> u32 {
-        self.vec_groups.div_ceil(UPDATE_CHUNK)
-    }
-
-    fn update_invocations(&self) -> u32 {
-        self.update_groups() * WG
-    }
-
     fn vec_dispatch(&self) -> (u32, u32) {
         split_groups(
-            self.vec_groups,
+            self.vec_groups.div_ceil(WG),
             self.ctx.device.limits().max_compute_workgroups_per_dimension,
         )
     }

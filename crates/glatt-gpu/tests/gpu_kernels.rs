@@ -282,6 +282,25 @@ fn raster_code_twin_matches_grid_operator() {
                 let mut back = vec![0.0; g.len()];
                 g.scatter(&g.gather(&q), &mut back);
                 assert_eq!(back, q, "{what}: non-zero outside the unknowns");
+                // The vector kernels' work list covers each unknown's vec4 exactly once.
+                let list = glatt_gpu::raster::work_list(Some(&g), g.len());
+                let mut seen = vec![0u32; g.len() / 4];
+                for item in list.chunks_exact(2) {
+                    assert!(
+                        item[1] >= 1 && item[1] <= glatt_gpu::layout::UPDATE_CHUNK,
+                        "{what}: item size"
+                    );
+                    for v in item[0]..item[0] + item[1] {
+                        seen[v as usize] += 1;
+                    }
+                }
+                assert!(seen.iter().all(|&c| c <= 1), "{what}: work list overlaps");
+                let mut ones = vec![0.0; g.len()];
+                g.scatter(&vec![1.0; n], &mut ones);
+                for (v, &c) in seen.iter().enumerate() {
+                    let has = ones[4 * v..4 * v + 4].iter().any(|&x| x != 0.0);
+                    assert!(!has || c == 1, "{what}: vec4 {v} with unknowns not in the work list");
+                }
             }
         }
     }
