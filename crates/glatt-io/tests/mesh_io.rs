@@ -567,3 +567,13 @@ fn numerically_degenerate_needles_are_rejected() {
     let e = loaded.to_trimesh().expect_err("degenerate");
     assert!(e.to_string().contains("zero area"), "{e}");
 }
+
+/// Found by cargo fuzz: `indices` naming a float accessor made the gltf crate's reader reach
+/// `unreachable!()`; the loader rejects non-integer indices first.
+#[test]
+fn float_indices_are_an_error_not_a_panic() {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/glb-float-indices.glb");
+    let bytes = std::fs::read(path).expect("regression file");
+    let e = parse_gltf(&bytes, "r.glb", None).expect_err("must fail");
+    assert!(e.to_string().contains("indices must be u8, u16 or u32"), "{e}");
+}

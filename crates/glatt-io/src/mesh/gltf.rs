@@ -5,6 +5,7 @@
 //! position afterwards (see [`super::LoadedMesh`]), as exporters split them at UV and normal seams.
 
 use super::{LoadedMesh, MeshFormat, MeshIoError, SourcePrimitive};
+use gltf::accessor::{DataType, Dimensions};
 use gltf::mesh::Mode;
 use std::path::Path;
 
@@ -138,6 +139,29 @@ fn parse_gltf_inner(bytes: &[u8], name: &str, base: Option<&Path>) -> Result<Loa
                             mode: mode_name(other).to_string(),
                         })
                     }
+                }
+                // The gltf reader hits `unreachable!()` on float indices (found by cargo fuzz, see
+                // fuzz/regressions/glb-float-indices.glb): check the accessor types first.
+                if let Some(acc) = prim.indices() {
+                    let int = matches!(acc.data_type(), DataType::U8 | DataType::U16 | DataType::U32);
+                    if !int || acc.dimensions() != Dimensions::Scalar {
+                        return Err(gerr(format!(
+                            "mesh {mi} primitive {pi}: indices must be u8, u16 or u32 scalars, found {:?} {:?}",
+                            acc.data_type(),
+                            acc.dimensions()
+                        )));
+                    }
+                }
+                match prim.get(&gltf::Semantic::Positions) {
+                    Some(acc) if acc.data_type() == DataType::F32 && acc.dimensions() == Dimensions::Vec3 => {}
+                    Some(acc) => {
+                        return Err(gerr(format!(
+                            "mesh {mi} primitive {pi}: POSITION must be f32 VEC3, found {:?} {:?}",
+                            acc.data_type(),
+                            acc.dimensions()
+                        )))
+                    }
+                    None => return Err(gerr(format!("mesh {mi} primitive {pi} has no POSITION attribute"))),
                 }
                 let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
                 let pos = reader
