@@ -1,0 +1,326 @@
+//! Solves off the UI thread: one worker thread takes jobs from a channel, reports progress
+//! through shared state and sends results back; stale jobs are skipped, running ones cancelled.
+
+use glatt::prelude::*;
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::{Arc, Mutex};
+
+/// The backend the user picked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum BackendChoice {
+    /// CPU sparse Cholesky (fast for these 4th-order systems): the default.
+    Cpu,
+    /// The GPU (the demo's own wgpu device when it has one), Jacobi PCG.
+    Gpu,
+    /// The GPU when an adapter exists, else the CPU.
+    Auto,
+}
+
+impl BackendChoice {
+    /// All choices, in UI order.
+    pub const ALL: [BackendChoice; 3] = [BackendChoice::Cpu, BackendChoice::Gpu, BackendChoice::Auto];
+
+    /// UI label.
+    pub fn label(self) -> &'static str {
+        match self {
+            BackendChoice::Cpu => "cpu (direct)",
+            BackendChoice::Gpu => "gpu (pcg)",
+            BackendChoice::Auto => "auto",
+        }
+    }
+}
+
+/// What to solve.
+#[derive(Debug, Clone)]
+pub enum Problem {
+    /// Smoothing data on a grid.
+    GridSmooth {
+        /// The domain.
+        domain: Arc<GridDomain>,
+        /// One value per unknown.
+        data: Arc<Vec<f64>>,
+    },
+    /// Interpolating fixed values on a grid.
+    GridInterpolate {
+        /// The domain.
+        domain: Arc<GridDomain>,
+        /// Fixed unknowns.
+        fixed: Vec<usize>,
+        /// Their values.
+        values: Vec<f64>,
+    },
+    /// Smoothing one or more fields (three for fairing) on a mesh.
+    MeshSmooth {
+        /// The mesh.
+        mesh: Arc<TriMesh>,
+        /// Right-hand sides, one value per vertex each.
+        data: Arc<Vec<Vec<f64>>>,
+    },
+}
+
+/// A solve request.
+#[derive(Debug, Clone)]
+pub struct Job {
+    /// Which pane (0: left energy, 1: right energy).
+    pub slot: usize,
+    /// The app's generation when the job was made; results of older generations are dropped.
+    pub generation: u64,
+    /// The problem.
+    pub problem: Problem,
+    /// The energy.
+    pub energy: Energy,
+    /// Smoothing weight.
+    pub alpha: f64,
+    /// The backend.
+    pub backend: BackendChoice,
+}
+
+/// A finished (or failed) solve.
+#[derive(Debug, Clone)]
+pub struct JobResult {
+    /// The pane.
+    pub slot: usize,
+    /// The job's generation.
+    pub generation: u64,
+    /// The energy solved with.
+    pub energy: Energy,
+    /// The values (one vector per right-hand side) and statistics, or the error's line.
+    pub outcome: Result<(Arc<Vec<Vec<f64>>>, SolveStats), String>,
+    /// A note from the backend choice (for example: no GPU adapter, solved on the CPU).
+    pub note: Option<String>,
+}
+
+/// The running job's progress.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Running {
+    /// The pane.
+    pub slot: usize,
+    /// Iterations so far (0 for the direct solver until it is done).
+    pub iterations: usize,
+    /// The residual estimate.
+    pub relative_residual: f64,
+    /// Seconds since the job started.
+    pub seconds: f64,
+}
+
+/// The GPU device the demo renders with, shared with the solver.
+#[derive(Clone)]
+pub struct SharedDevice {
+    /// Device.
+    pub device: eframe::wgpu::Device,
+    /// Queue.
+    pub queue: eframe::wgpu::Queue,
+    /// Adapter information.
+    pub info: eframe::wgpu::AdapterInfo,
+}
+
+/// The handle the UI keeps: submit jobs, poll results, read progress, cancel.
+pub struct Worker {
+    jobs: Sender<Job>,
+    results: Receiver<JobResult>,
+    current: Arc<AtomicU64>,
+    cancel: Arc<AtomicBool>,
+    running: Arc<Mutex<Option<Running>>>,
+    pending: usize,
+}
+
+impl Worker {
+    /// Starts the worker thread; `repaint` is called whenever something changed.
+    pub fn start(shared: Option<SharedDevice>, repaint: impl Fn() + Send + 'static) -> Self {
+        let (job_tx, job_rx) = channel::<Job>();
+        let (res_tx, res_rx) = channel::<JobResult>();
+        let current = Arc::new(AtomicU64::new(0));
+        let cancel = Arc::new(AtomicBool::new(false));
+        let running = Arc::new(Mutex::new(None));
+        let (cur, can, run) = (current.clone(), cancel.clone(), running.clone());
+        std::thread::Builder::new()
+            .name("glatt-demo-solver".into())
+            .spawn(move || worker_loop(job_rx, res_tx, cur, can, run, shared, repaint))
+            .ok();
+        Self {
+            jobs: job_tx,
+            results: res_rx,
+            current,
+            cancel,
+            running,
+            pending: 0,
+        }
+    }
+
+    /// Starts a new generation: older queued jobs are skipped and a running one is cancelled.
+    pub fn new_generation(&mut self, generation: u64) {
+        self.current.store(generation, Ordering::SeqCst);
+        self.cancel.store(true, Ordering::SeqCst);
+    }
+
+    /// Queues a job (of the current generation).
+    pub fn submit(&mut self, job: Job) {
+        if self.jobs.send(job).is_ok() {
+            self.pending += 1;
+        }
+    }
+
+    /// Cancels the running job and everything queued (until the next generation).
+    pub fn cancel_all(&mut self) {
+        self.current.fetch_add(1 << 40, Ordering::SeqCst);
+        self.cancel.store(true, Ordering::SeqCst);
+    }
+
+    /// Results that arrived since the last call.
+    pub fn poll(&mut self) -> Vec<JobResult> {
+        let out: Vec<JobResult> = self.results.try_iter().collect();
+        self.pending = self.pending.saturating_sub(out.len());
+        out
+    }
+
+    /// Jobs submitted whose results have not been polled.
+    pub fn pending(&self) -> usize {
+        self.pending
+    }
+
+    /// The running job, if any.
+    pub fn running(&self) -> Option<Running> {
+        self.running.lock().ok().and_then(|r| *r)
+    }
+}
+
+fn session_for<'a>(
+    sessions: &'a mut HashMap<BackendChoice, Result<Session, String>>,
+    choice: BackendChoice,
+    shared: &Option<SharedDevice>,
+) -> (Option<&'a Session>, Option<String>) {
+    let entry = sessions.entry(choice).or_insert_with(|| match (choice, shared) {
+        (BackendChoice::Cpu, _) => Session::new(Backend::Cpu).map_err(|e| e.to_string()),
+        (_, Some(d)) => Ok(Session::with_gpu(glatt::gpu::GpuContext::from_device(
+            d.device.clone(),
+            d.queue.clone(),
+            d.info.clone(),
+        ))),
+        (BackendChoice::Gpu, None) => Session::new(Backend::Gpu).map_err(|e| e.to_string()),
+        (BackendChoice::Auto, None) => Session::new(Backend::Auto).map_err(|e| e.to_string()),
+    });
+    match entry {
+        Ok(s) => (Some(&*s), s.warning().map(str::to_owned)),
+        Err(e) => (None, Some(e.clone())),
+    }
+}
+
+fn worker_loop(
+    jobs: Receiver<Job>,
+    results: Sender<JobResult>,
+    current: Arc<AtomicU64>,
+    cancel: Arc<AtomicBool>,
+    running: Arc<Mutex<Option<Running>>>,
+    shared: Option<SharedDevice>,
+    repaint: impl Fn(),
+) {
+    let mut sessions: HashMap<BackendChoice, Result<Session, String>> = HashMap::new();
+    let mut cpu_fallback: HashMap<BackendChoice, Result<Session, String>> = HashMap::new();
+    for job in jobs {
+        let stale = job.generation != current.load(Ordering::SeqCst);
+        let result = if stale {
+            JobResult {
+                slot: job.slot,
+                generation: job.generation,
+                energy: job.energy,
+                outcome: Err("cancelled".into()),
+                note: None,
+            }
+        } else {
+            cancel.store(false, Ordering::SeqCst);
+            let start = std::time::Instant::now();
+            if let Ok(mut r) = running.lock() {
+                *r = Some(Running {
+                    slot: job.slot,
+                    iterations: 0,
+                    relative_residual: f64::NAN,
+                    seconds: 0.0,
+                });
+            }
+            repaint();
+            let (session, mut note) = session_for(&mut sessions, job.backend, &shared);
+            let session = match session {
+                Some(s) => Some(s),
+                None => {
+                    // No GPU: say so and use the CPU.
+                    note = Some(format!("{}; solving on the CPU", note.unwrap_or_default()));
+                    session_for(&mut cpu_fallback, BackendChoice::Cpu, &None).0
+                }
+            };
+            let mut progress = |p: Progress| {
+                if let Ok(mut r) = running.lock() {
+                    *r = Some(Running {
+                        slot: job.slot,
+                        iterations: p.iterations,
+                        relative_residual: p.relative_residual,
+                        seconds: start.elapsed().as_secs_f64(),
+                    });
+                }
+                if p.iterations % 50 == 0 {
+                    repaint();
+                }
+                !cancel.load(Ordering::SeqCst)
+            };
+            let opts = SolveOptions {
+                solver: if job.backend == BackendChoice::Cpu {
+                    SolverKind::Direct
+                } else {
+                    SolverKind::Auto
+                },
+                ..SolveOptions::default()
+            };
+            let outcome = match session {
+                None => Err("no solver backend could be created".to_owned()),
+                Some(session) => run_problem(session, &job, &opts, &mut progress),
+            };
+            if let Ok(mut r) = running.lock() {
+                *r = None;
+            }
+            JobResult {
+                slot: job.slot,
+                generation: job.generation,
+                energy: job.energy,
+                outcome,
+                note,
+            }
+        };
+        if results.send(result).is_err() {
+            break;
+        }
+        repaint();
+    }
+}
+
+fn run_problem(
+    session: &Session,
+    job: &Job,
+    opts: &SolveOptions,
+    progress: &mut dyn FnMut(Progress) -> bool,
+) -> Result<(Arc<Vec<Vec<f64>>>, SolveStats), String> {
+    let solution = match &job.problem {
+        Problem::GridSmooth { domain, data } => session.smooth_with_progress(
+            Domain::Grid(domain),
+            job.energy,
+            job.alpha,
+            std::slice::from_ref(data.as_ref()),
+            opts,
+            progress,
+        ),
+        Problem::GridInterpolate { domain, fixed, values } => session.interpolate_with_progress(
+            Domain::Grid(domain),
+            job.energy,
+            fixed,
+            std::slice::from_ref(values),
+            opts,
+            progress,
+        ),
+        Problem::MeshSmooth { mesh, data } => {
+            session.smooth_with_progress(Domain::Mesh(mesh), job.energy, job.alpha, data, opts, progress)
+        }
+    };
+    solution
+        .map(|s| (Arc::new(s.values), s.stats))
+        .map_err(|e| e.to_string())
+}
