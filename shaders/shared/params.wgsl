@@ -40,7 +40,7 @@ const T_STRIDE: u32 = 4u;
 
 // Workgroup size of the 1D kernels.
 const WG: u32 = 256u;
-// vec4s per invocation of pcg_update.wgsl.
+// Most vec4s per work-list item of the vector kernels (one item per invocation).
 const UPDATE_CHUNK: u32 = 16u;
 // Index-grid value of a node outside the domain, and the bit marking a fixed (Dirichlet) node.
 const OUTSIDE: u32 = 0xffffffffu;

@@ -6,8 +6,8 @@
 //! Problems: the disk with two holes of `solver-evidence.md` on n x n grids (Hessian smoothing,
 //! alpha = 1e-3, matrix-free) and the shared meshes (`alpha Q_H + (1 - alpha) M`, CSR).
 //! Bytes are counted as the minimum each operation must move: read `u` and write `y` plus the
-//! operator data (the index grid, or the CSR arrays); per PCG iteration add the 11 vector
-//! reads/writes of the direction and update kernels.
+//! operator data (the domain mask at one byte per grid node, or the CSR arrays); per PCG iteration
+//! add the 11 vector reads/writes of the direction and update kernels.
 //!
 //! `cargo run -p glatt-gpu --release --example bench -- [n ...]` (default 256 512 1024).
 

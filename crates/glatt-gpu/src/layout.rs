@@ -52,7 +52,5 @@ pub const S_STRIDE: usize = 8;
 pub const T_STRIDE: usize = 4;
 /// Workgroup size of the 1D kernels (`WG` in params.wgsl).
 pub const WG: u32 = 256;
-/// vec4s per invocation of `pcg_update.wgsl` (`UPDATE_CHUNK` in params.wgsl).
+/// Most vec4s per work-list item of the vector kernels (`UPDATE_CHUNK` in params.wgsl).
 pub const UPDATE_CHUNK: u32 = 16;
-/// Output tile edge of the grid kernels.
-pub const TILE: u32 = 16;

@@ -285,7 +285,7 @@ impl GpuSystem {
     /// Matrix-free smoothing system on a masked grid: `A = alpha Q + (1 - alpha) M`, `M = h^2 I`,
     /// `Q` the energy of Appendix A (`hessian`: `h^2 H^T H`; `laplacian`: `K^T K / h^2`;
     /// `laplacian-natural`: `K_i^T K_i / h^2`), applied by `grid_hessian.wgsl` /
-    /// `grid_laplacian.wgsl` from the index grid and `u` only. Solve it with
+    /// `grid_laplacian.wgsl` from per-strip code words and `u` only (no assembled matrix). Solve it with
     /// `b = (1 - alpha) h^2 f`.
     pub fn grid_smoothing(
         ctx: &GpuContext,

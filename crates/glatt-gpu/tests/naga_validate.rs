@@ -125,3 +125,23 @@ fn host_uniform_structs_match_wgsl_layouts() {
         assert_eq!(members.len(), 4);
     }
 }
+
+#[test]
+fn host_constants_match_wgsl_constants() {
+    // Sizes the host relies on when it builds work lists and dispatches.
+    let text = shaders::compose(&shaders::PCG_UPDATE, Real::F32).expect("compose");
+    let (module, _) = validate("pcg_update", &text);
+    let value = |name: &str| -> u32 {
+        let (_, c) = module
+            .constants
+            .iter()
+            .find(|(_, c)| c.name.as_deref() == Some(name))
+            .unwrap_or_else(|| panic!("constant {name} not found"));
+        match module.global_expressions[c.init] {
+            naga::Expression::Literal(naga::Literal::U32(v)) => v,
+            ref e => panic!("{name}: unexpected initializer {e:?}"),
+        }
+    };
+    assert_eq!(value("WG"), glatt_gpu::layout::WG);
+    assert_eq!(value("UPDATE_CHUNK"), glatt_gpu::layout::UPDATE_CHUNK);
+}
