@@ -95,7 +95,10 @@ fn demo_energy_radio_and_alpha_slider_resolve() {
     let natural = h.state().results[0].as_ref().expect("solved");
     assert_eq!(natural.energy, Energy::LaplacianNatural);
     assert!(natural.values[0].iter().zip(&before).any(|(a, b)| (a - b).abs() > 1e-4));
-    let rough_small_alpha = roughness(&h.state().grid, &natural.values[0]);
+    let misfit = |u: &[f64], f: &[f64]| u.iter().zip(f).map(|(a, b)| (a - b).powi(2)).sum::<f64>();
+    let data = h.state().grid_data.clone();
+    let natural_values = natural.values[0].clone();
+    let misfit_small_alpha = misfit(&natural.values[0], &data);
 
     h.get_by_role_and_label(egui::accesskit::Role::Slider, "alpha").set_value_accesskit(0.05);
     h.run_steps(2);
@@ -103,7 +106,12 @@ fn demo_energy_radio_and_alpha_slider_resolve() {
     assert!((alpha - 0.05).abs() < 1e-3 * 0.05 + 1e-9, "alpha {alpha}");
     settle(&mut h);
     let smoother = h.state().results[0].as_ref().expect("solved");
-    assert!(roughness(&h.state().grid, &smoother.values[0]) < rough_small_alpha, "larger alpha is smoother");
+    assert_eq!(smoother.energy, Energy::LaplacianNatural);
+    // Tikhonov: the distance to the data grows with the smoothing weight
+    let misfit_large_alpha = misfit(&smoother.values[0], &data);
+    assert!(misfit_large_alpha > misfit_small_alpha, "{misfit_large_alpha} vs {misfit_small_alpha}");
+    let change = smoother.values[0].iter().zip(&natural_values).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    assert!(change > 1e-3, "the result changed with alpha ({change})");
 
     h.get_by_label("no comparison").click();
     h.run_steps(2);
