@@ -19,7 +19,7 @@ mod screenshot;
 #[path = "../examples/demo/solver.rs"]
 mod solver;
 
-use app::{DemoApp, GridTask, Mode, MeshTask};
+use app::{DemoApp, GridTask, MeshTask, Mode};
 use eframe::egui;
 use egui_kittest::kittest::Queryable;
 use egui_kittest::Harness;
@@ -69,14 +69,28 @@ fn demo_default_scene_solves_hessian_beside_laplacian() {
         let r = app.results[slot].as_ref().expect("both panes solved");
         assert_eq!(r.stats.backend, "cpu");
         assert_eq!(r.stats.unknowns, n);
-        assert!(r.stats.relative_residual < 1e-8, "residual {}", r.stats.relative_residual);
+        assert!(
+            r.stats.relative_residual < 1e-8,
+            "residual {}",
+            r.stats.relative_residual
+        );
         assert_eq!(r.values[0].len(), n);
-        assert!(roughness(&app.grid, &r.values[0]) < 0.2 * data_roughness, "smoothing removes noise");
+        assert!(
+            roughness(&app.grid, &r.values[0]) < 0.2 * data_roughness,
+            "smoothing removes noise"
+        );
         results.push(r.values[0].clone());
     }
     // the energies differ (mostly near the boundary)
-    let diff = results[0].iter().zip(&results[1]).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-    assert!(diff > 1e-3, "hessian and laplacian results differ, max |difference| {diff}");
+    let diff = results[0]
+        .iter()
+        .zip(&results[1])
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        diff > 1e-3,
+        "hessian and laplacian results differ, max |difference| {diff}"
+    );
     // the stats panel shows the backend
     h.get_by_label("Solver statistics");
     assert!(!h.query_all_by_label("cpu").collect::<Vec<_>>().is_empty());
@@ -100,7 +114,8 @@ fn demo_energy_radio_and_alpha_slider_resolve() {
     let natural_values = natural.values[0].clone();
     let misfit_small_alpha = misfit(&natural.values[0], &data);
 
-    h.get_by_role_and_label(egui::accesskit::Role::Slider, "alpha").set_value_accesskit(0.05);
+    h.get_by_role_and_label(egui::accesskit::Role::Slider, "alpha")
+        .set_value_accesskit(0.05);
     h.run_steps(2);
     let alpha = h.state().alpha;
     assert!((alpha - 0.05).abs() < 1e-3 * 0.05 + 1e-9, "alpha {alpha}");
@@ -109,8 +124,15 @@ fn demo_energy_radio_and_alpha_slider_resolve() {
     assert_eq!(smoother.energy, Energy::LaplacianNatural);
     // Tikhonov: the distance to the data grows with the smoothing weight
     let misfit_large_alpha = misfit(&smoother.values[0], &data);
-    assert!(misfit_large_alpha > misfit_small_alpha, "{misfit_large_alpha} vs {misfit_small_alpha}");
-    let change = smoother.values[0].iter().zip(&natural_values).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    assert!(
+        misfit_large_alpha > misfit_small_alpha,
+        "{misfit_large_alpha} vs {misfit_small_alpha}"
+    );
+    let change = smoother.values[0]
+        .iter()
+        .zip(&natural_values)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
     assert!(change > 1e-3, "the result changed with alpha ({change})");
 
     h.get_by_label("no comparison").click();
@@ -185,7 +207,13 @@ fn demo_mesh_mode_samples_fairing_and_export() {
         assert_eq!(r.values.len(), 3, "three right-hand sides");
         // fairing moves the noisy vertices
         let moved: f64 = (0..3)
-            .map(|d| r.values[d].iter().zip(&noisy[d]).map(|(a, b)| (a - b).powi(2)).sum::<f64>())
+            .map(|d| {
+                r.values[d]
+                    .iter()
+                    .zip(&noisy[d])
+                    .map(|(a, b)| (a - b).powi(2))
+                    .sum::<f64>()
+            })
             .sum();
         assert!(moved > 0.0 && moved.is_finite());
     }
@@ -202,7 +230,8 @@ fn demo_mesh_mode_samples_fairing_and_export() {
 #[test]
 fn demo_bad_files_show_a_message() {
     let mut h = cpu_harness();
-    h.state_mut().open_path(std::path::Path::new("/nonexistent/missing.obj"));
+    h.state_mut()
+        .open_path(std::path::Path::new("/nonexistent/missing.obj"));
     h.run_steps(1);
     assert!(h.state().message_is_error);
     let msg = h.state().message.clone().unwrap_or_default();
@@ -304,7 +333,10 @@ fn demo_snapshot_mesh_pane_gpu_surface() {
     let image = h.render().expect("render");
     let bg = image.get_pixel(2, 2).0;
     let covered = image.pixels().filter(|p| p.0 != bg).count();
-    assert!(covered > 192 * 192 / 20, "the surface covers part of the pane ({covered} pixels)");
+    assert!(
+        covered > 192 * 192 / 20,
+        "the surface covers part of the pane ({covered} pixels)"
+    );
     h.snapshot("demo_mesh_pane");
 }
 
@@ -325,7 +357,10 @@ fn demo_screenshot_flag_writes_png() {
     levels.sort_unstable();
     levels.dedup();
     assert!(levels.len() > 50, "{} distinct grey levels", levels.len());
-    assert!(screenshot::write_screenshot(&path, [640, 480]).is_err(), "below 1280x720 is refused");
+    assert!(
+        screenshot::write_screenshot(&path, [640, 480]).is_err(),
+        "below 1280x720 is refused"
+    );
 }
 
 fn main_args(args: &[&str]) -> Result<(Option<std::path::PathBuf>, Option<[u32; 2]>), String> {

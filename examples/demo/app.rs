@@ -64,6 +64,9 @@ pub struct SlotResult {
     pub picture: Option<MeshPicture>,
 }
 
+/// One row of the statistics table: name and how to print it.
+type StatRow = (&'static str, fn(&SolveStats) -> String);
+
 /// Things the window reads back from other threads.
 enum Notice {
     Info(String),
@@ -408,7 +411,9 @@ impl DemoApp {
             }
             MeshTask::Fairing => {
                 let xyz = scene::mesh_noisy_positions(mesh, self.noise, 5);
-                let pos: Vec<[f64; 3]> = (0..mesh.num_vertices()).map(|i| [xyz[0][i], xyz[1][i], xyz[2][i]]).collect();
+                let pos: Vec<[f64; 3]> = (0..mesh.num_vertices())
+                    .map(|i| [xyz[0][i], xyz[1][i], xyz[2][i]])
+                    .collect();
                 self.mesh_data_picture = Some(MeshPicture::new(&pos, mesh.faces(), &boundary, None));
                 self.mesh_data = Arc::new(xyz);
             }
@@ -507,12 +512,19 @@ impl DemoApp {
         let mesh = &asset.mesh;
         let boundary = mesh.boundary_edges();
         match self.mesh_task {
-            MeshTask::Scalar => Some(MeshPicture::new(mesh.positions(), mesh.faces(), &boundary, values.first().map(|v| v.as_slice()))),
+            MeshTask::Scalar => Some(MeshPicture::new(
+                mesh.positions(),
+                mesh.faces(),
+                &boundary,
+                values.first().map(|v| v.as_slice()),
+            )),
             MeshTask::Fairing => {
                 if values.len() != 3 {
                     return None;
                 }
-                let pos: Vec<[f64; 3]> = (0..mesh.num_vertices()).map(|i| [values[0][i], values[1][i], values[2][i]]).collect();
+                let pos: Vec<[f64; 3]> = (0..mesh.num_vertices())
+                    .map(|i| [values[0][i], values[1][i], values[2][i]])
+                    .collect();
                 // colour: distance moved from the original surface
                 let moved: Vec<f64> = pos
                     .iter()
@@ -530,7 +542,10 @@ impl DemoApp {
         let result = self.results[0].as_ref().ok_or("no result yet")?;
         let mesh = &asset.mesh;
         let (positions, values): (Vec<[f64; 3]>, Vec<f64>) = match self.mesh_task {
-            MeshTask::Scalar => (mesh.positions().to_vec(), result.values.first().cloned().unwrap_or_default()),
+            MeshTask::Scalar => (
+                mesh.positions().to_vec(),
+                result.values.first().cloned().unwrap_or_default(),
+            ),
             MeshTask::Fairing => {
                 let v = &result.values;
                 if v.len() != 3 {
@@ -545,8 +560,14 @@ impl DemoApp {
                 (pos, moved)
             }
         };
-        glatt::io::mesh::write_glb(path, &positions, mesh.faces(), &values, &glatt::io::mesh::GlbOptions::default())
-            .map_err(|e| e.to_string())
+        glatt::io::mesh::write_glb(
+            path,
+            &positions,
+            mesh.faces(),
+            &values,
+            &glatt::io::mesh::GlbOptions::default(),
+        )
+        .map_err(|e| e.to_string())
     }
 
     /// Asks the integration for a screenshot and writes the result panes' region as a PNG.
@@ -625,7 +646,11 @@ impl DemoApp {
             }
             ui.radio_value(&mut self.compare, None, "no comparison");
         });
-        ui.add(egui::Slider::new(&mut self.alpha, 1e-7..=0.5).logarithmic(true).text("alpha"));
+        ui.add(
+            egui::Slider::new(&mut self.alpha, 1e-7..=0.5)
+                .logarithmic(true)
+                .text("alpha"),
+        );
         ui.label("Backend");
         ui.horizontal_wrapped(|ui| {
             for b in BackendChoice::ALL {
@@ -664,7 +689,9 @@ impl DemoApp {
                 ui.radio_value(&mut self.shape, s, s.label());
             }
             if let Some((name, _)) = &self.image {
-                let short = Path::new(name).file_name().map_or(name.clone(), |n| n.to_string_lossy().into_owned());
+                let short = Path::new(name)
+                    .file_name()
+                    .map_or(name.clone(), |n| n.to_string_lossy().into_owned());
                 ui.radio_value(&mut self.shape, Shape::Image, short);
             }
         });
@@ -675,9 +702,13 @@ impl DemoApp {
         }
         let mut rebuild = self.shape != before;
         if self.shape != Shape::Image {
-            rebuild |= ui.add(egui::Slider::new(&mut self.resolution, 32..=256).text("resolution")).changed();
+            rebuild |= ui
+                .add(egui::Slider::new(&mut self.resolution, 32..=256).text("resolution"))
+                .changed();
         }
-        rebuild |= ui.add(egui::Slider::new(&mut self.noise, 0.0..=0.5).text("noise")).changed();
+        rebuild |= ui
+            .add(egui::Slider::new(&mut self.noise, 0.0..=0.5).text("noise"))
+            .changed();
         if rebuild {
             self.rebuild_grid();
         }
@@ -696,7 +727,10 @@ impl DemoApp {
             ui.label(format!("{} constraint points", self.constraints.len()));
             if let Some(i) = self.selected.filter(|&i| i < self.constraints.len()) {
                 let mut v = self.constraints[i].value;
-                if ui.add(egui::Slider::new(&mut v, -2.0..=2.0).text("point value")).changed() {
+                if ui
+                    .add(egui::Slider::new(&mut v, -2.0..=2.0).text("point value"))
+                    .changed()
+                {
                     self.constraints[i].value = v;
                     self.invalidate();
                 }
@@ -742,13 +776,19 @@ impl DemoApp {
             ui.radio_value(&mut self.mesh_task, MeshTask::Scalar, "scalar field");
             ui.radio_value(&mut self.mesh_task, MeshTask::Fairing, "fairing");
         });
-        let noise_changed = ui.add(egui::Slider::new(&mut self.noise, 0.0..=0.5).text("noise")).changed();
+        let noise_changed = ui
+            .add(egui::Slider::new(&mut self.noise, 0.0..=0.5).text("noise"))
+            .changed();
         if task != self.mesh_task || noise_changed {
             self.rebuild_mesh();
         }
         ui.horizontal(|ui| {
             if ui.button("Export glTF…").clicked() {
-                if let Some(path) = rfd::FileDialog::new().add_filter("glTF binary", &["glb"]).set_file_name("result.glb").save_file() {
+                if let Some(path) = rfd::FileDialog::new()
+                    .add_filter("glTF binary", &["glb"])
+                    .set_file_name("result.glb")
+                    .save_file()
+                {
                     match self.export_glb(&path) {
                         Ok(()) => self.set_info(format!("wrote {}", path.display())),
                         Err(e) => self.set_error(e),
@@ -756,7 +796,11 @@ impl DemoApp {
                 }
             }
             if ui.button("Export PNG…").clicked() {
-                if let Some(path) = rfd::FileDialog::new().add_filter("PNG", &["png"]).set_file_name("view.png").save_file() {
+                if let Some(path) = rfd::FileDialog::new()
+                    .add_filter("PNG", &["png"])
+                    .set_file_name("view.png")
+                    .save_file()
+                {
                     self.export_view_png(ui.ctx(), path);
                 }
             }
@@ -799,7 +843,7 @@ impl DemoApp {
                 ui.strong(r.energy.name());
             }
             ui.end_row();
-            let rows: [(&str, fn(&SolveStats) -> String); 9] = [
+            let rows: [StatRow; 9] = [
                 ("backend", |s| s.backend.clone()),
                 ("adapter", |s| s.adapter.clone().unwrap_or_else(|| "-".into())),
                 ("precision", |s| s.precision.clone()),
@@ -880,7 +924,10 @@ impl DemoApp {
                     heading = format!("{title}: {e}");
                 }
             }
-            ui.put(title_rect, egui::Label::new(egui::RichText::new(heading).strong()).truncate());
+            ui.put(
+                title_rect,
+                egui::Label::new(egui::RichText::new(heading).strong()).truncate(),
+            );
             match self.mode {
                 Mode::Grid => self.grid_pane(ui, pane, slot, body, range),
                 Mode::Mesh => self.mesh_pane(ui, pane, slot, body),
@@ -898,7 +945,16 @@ impl DemoApp {
         self.pane_rects.push((pane, rect));
         let response = ui.allocate_rect(rect, egui::Sense::click_and_drag());
         if slot.is_none() || self.results[slot.unwrap_or(0)].is_some() {
-            render_grid::paint_field(ui, rect, pane, &shown, range, self.isolines, self.gpu_panes, &mut self.cpu_textures);
+            render_grid::paint_field(
+                ui,
+                rect,
+                pane,
+                &shown,
+                range,
+                self.isolines,
+                self.gpu_panes,
+                &mut self.cpu_textures,
+            );
         } else {
             ui.painter().rect_filled(rect, 4.0, ui.visuals().faint_bg_color);
         }
@@ -973,7 +1029,11 @@ impl DemoApp {
             let rgb = glatt::io::mesh::viridis((c.value - range.0) / span);
             let col = egui::Color32::from_rgb((rgb[0] * 255.0) as u8, (rgb[1] * 255.0) as u8, (rgb[2] * 255.0) as u8);
             let p = to_screen(c.row, c.col);
-            let stroke = if self.selected == Some(i) { egui::Color32::RED } else { egui::Color32::WHITE };
+            let stroke = if self.selected == Some(i) {
+                egui::Color32::RED
+            } else {
+                egui::Color32::WHITE
+            };
             ui.painter().circle(p, 6.0, col, egui::Stroke::new(2.0, stroke));
         }
     }
@@ -1027,11 +1087,9 @@ impl eframe::App for DemoApp {
             }
         }
         self.handle_dropped_files(&ctx);
-        egui::Panel::left("controls")
-            .default_size(330.0)
-            .show(ui, |ui| {
-                egui::ScrollArea::vertical().show(ui, |ui| self.controls(ui));
-            });
+        egui::Panel::left("controls").default_size(330.0).show(ui, |ui| {
+            egui::ScrollArea::vertical().show(ui, |ui| self.controls(ui));
+        });
         egui::CentralPanel::default_margins().show(ui, |ui| self.panes(ui));
         self.submit_solves();
         if !self.is_idle() {

@@ -20,8 +20,13 @@ pub fn parse_args(args: impl IntoIterator<Item = String>) -> Result<Args, String
             "--screenshot" => out.screenshot = Some(it.next().ok_or("--screenshot needs a file name")?.into()),
             "--size" => {
                 let s = it.next().ok_or("--size needs WIDTHxHEIGHT")?;
-                let (w, h) = s.split_once('x').ok_or_else(|| format!("--size {s}: expected WIDTHxHEIGHT"))?;
-                let parse = |v: &str| v.parse::<u32>().map_err(|_| format!("--size {s}: expected WIDTHxHEIGHT"));
+                let (w, h) = s
+                    .split_once('x')
+                    .ok_or_else(|| format!("--size {s}: expected WIDTHxHEIGHT"))?;
+                let parse = |v: &str| {
+                    v.parse::<u32>()
+                        .map_err(|_| format!("--size {s}: expected WIDTHxHEIGHT"))
+                };
                 out.size = Some([parse(w)?, parse(h)?]);
             }
             "-h" | "--help" => {

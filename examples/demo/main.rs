@@ -42,7 +42,11 @@ fn main() -> ExitCode {
             .with_inner_size([1500.0, 860.0]),
         ..Default::default()
     };
-    match eframe::run_native("glatt demo", options, Box::new(|cc| Ok(Box::new(app::DemoApp::new(cc))))) {
+    match eframe::run_native(
+        "glatt demo",
+        options,
+        Box::new(|cc| Ok(Box::new(app::DemoApp::new(cc)))),
+    ) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("could not open a window ({e}); without a display use --screenshot FILE.png");

@@ -34,7 +34,13 @@ impl Field {
         let texels = raster
             .iter()
             .zip(grid.mask())
-            .map(|(v, &m)| if m && v.is_finite() { [*v as f32, 1.0] } else { [0.0, 0.0] })
+            .map(|(v, &m)| {
+                if m && v.is_finite() {
+                    [*v as f32, 1.0]
+                } else {
+                    [0.0, 0.0]
+                }
+            })
             .collect();
         Self {
             rows: grid.rows(),
@@ -69,10 +75,19 @@ struct Params {
 
 impl Params {
     fn bytes(&self) -> Vec<u8> {
-        [self.vmin, self.vmax, self.steps, self.srgb_target, self.size[0], self.size[1], 0.0, 0.0]
-            .iter()
-            .flat_map(|x| x.to_le_bytes())
-            .collect()
+        [
+            self.vmin,
+            self.vmax,
+            self.steps,
+            self.srgb_target,
+            self.size[0],
+            self.size[1],
+            0.0,
+            0.0,
+        ]
+        .iter()
+        .flat_map(|x| x.to_le_bytes())
+        .collect()
     }
 }
 
@@ -239,7 +254,13 @@ impl egui_wgpu::CallbackTrait for GridCallback {
             return Vec::new();
         };
         if pane.version != self.field.version {
-            let bytes: Vec<u8> = self.field.texels.iter().flat_map(|t| [t[0].to_le_bytes(), t[1].to_le_bytes()]).flatten().collect();
+            let bytes: Vec<u8> = self
+                .field
+                .texels
+                .iter()
+                .flat_map(|t| [t[0].to_le_bytes(), t[1].to_le_bytes()])
+                .flatten()
+                .collect();
             queue.write_texture(
                 wgpu::TexelCopyTextureInfo {
                     texture: &pane.texture,
@@ -305,6 +326,7 @@ pub fn pane_rect(available: egui::Rect, field: &Field) -> egui::Rect {
 
 /// Paints a field into `rect`: on the GPU when `gpu` (the resources were registered), else as a
 /// CPU-coloured texture cached in `cpu_cache`.
+#[allow(clippy::too_many_arguments)]
 pub fn paint_field(
     ui: &mut egui::Ui,
     rect: egui::Rect,
@@ -332,7 +354,9 @@ pub fn paint_field(
         Some((v, tex)) if *v == field.version => tex.clone(),
         _ => {
             let image = cpu_image(field, range, steps);
-            let tex = ui.ctx().load_texture(format!("glatt-demo-pane-{pane}"), image, egui::TextureOptions::LINEAR);
+            let tex = ui
+                .ctx()
+                .load_texture(format!("glatt-demo-pane-{pane}"), image, egui::TextureOptions::LINEAR);
             cpu_cache.insert(pane, (field.version, tex.clone()));
             tex
         }

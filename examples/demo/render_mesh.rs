@@ -89,11 +89,21 @@ impl OrbitCamera {
             self.pitch.sin(),
             self.pitch.cos() * self.yaw.cos(),
         ];
-        let eye = [self.center[0] + d * dir[0], self.center[1] + d * dir[1], self.center[2] + d * dir[2]];
+        let eye = [
+            self.center[0] + d * dir[0],
+            self.center[1] + d * dir[1],
+            self.center[2] + d * dir[2],
+        ];
         // right-handed look-at, y up
         let f = [-dir[0], -dir[1], -dir[2]];
         let up = [0.0, 1.0, 0.0];
-        let cross = |a: [f32; 3], b: [f32; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+        let cross = |a: [f32; 3], b: [f32; 3]| {
+            [
+                a[1] * b[2] - a[2] * b[1],
+                a[2] * b[0] - a[0] * b[2],
+                a[0] * b[1] - a[1] * b[0],
+            ]
+        };
         let norm = |a: [f32; 3]| {
             let l = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt().max(1e-12);
             [a[0] / l, a[1] / l, a[2] / l]
@@ -154,7 +164,9 @@ impl MeshPicture {
             let (lo, hi) = v
                 .iter()
                 .filter(|x| x.is_finite())
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| (lo.min(x), hi.max(x)));
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
+                    (lo.min(x), hi.max(x))
+                });
             (lo <= hi).then_some((lo, hi))
         });
         Self {
@@ -380,7 +392,12 @@ impl egui_wgpu::CallbackTrait for MeshCallback {
         let needs_upload = res.panes.get(&self.pane).is_none_or(|p| p.version != pic.version);
         if needs_upload {
             let old_target = res.panes.remove(&self.pane).and_then(|p| p.target);
-            let vertices = buffer_init(device, queue, &f32_bytes(pic.vertices.iter().flatten().copied()), wgpu::BufferUsages::VERTEX);
+            let vertices = buffer_init(
+                device,
+                queue,
+                &f32_bytes(pic.vertices.iter().flatten().copied()),
+                wgpu::BufferUsages::VERTEX,
+            );
             let idx: Vec<u8> = pic.indices.iter().flat_map(|i| i.to_le_bytes()).collect();
             let indices = buffer_init(device, queue, &idx, wgpu::BufferUsages::INDEX);
             let lines = (!pic.lines.is_empty()).then(|| {
@@ -556,7 +573,14 @@ impl egui_wgpu::CallbackTrait for MeshCallback {
 
 /// Paints a mesh picture into `rect` with the camera: on the GPU when `gpu`, else with egui
 /// triangles sorted back to front.
-pub fn paint_mesh(ui: &mut egui::Ui, rect: egui::Rect, pane: u64, picture: &MeshPicture, camera: &OrbitCamera, gpu: bool) {
+pub fn paint_mesh(
+    ui: &mut egui::Ui,
+    rect: egui::Rect,
+    pane: u64,
+    picture: &MeshPicture,
+    camera: &OrbitCamera,
+    gpu: bool,
+) {
     let bg = ui.visuals().extreme_bg_color;
     if gpu {
         let to_f = |c: u8| c as f32 / 255.0;
@@ -617,7 +641,10 @@ pub fn cpu_mesh(rect: egui::Rect, picture: &MeshPicture, camera: &OrbitCamera) -
             };
             let px = |c: f64| (c * shade as f64 * 255.0).round().clamp(0.0, 255.0) as u8;
             let s = screen[i as usize];
-            mesh.colored_vertex(egui::pos2(s[0], s[1]), egui::Color32::from_rgb(px(rgb[0]), px(rgb[1]), px(rgb[2])));
+            mesh.colored_vertex(
+                egui::pos2(s[0], s[1]),
+                egui::Color32::from_rgb(px(rgb[0]), px(rgb[1]), px(rgb[2])),
+            );
         }
         let base = mesh.vertices.len() as u32 - 3;
         mesh.add_triangle(base, base + 1, base + 2);

@@ -122,13 +122,34 @@ pub struct SampleMesh {
 
 /// The bundled sample meshes, smallest first.
 pub const SAMPLE_MESHES: [SampleMesh; 7] = [
-    SampleMesh { name: "knight", file: "decimated-knight.off" },
-    SampleMesh { name: "snail", file: "snail.obj" },
-    SampleMesh { name: "bunny", file: "bunny.off" },
-    SampleMesh { name: "bump domain", file: "bump-domain.obj" },
-    SampleMesh { name: "two parts", file: "two-parts.glb" },
-    SampleMesh { name: "beetle", file: "beetle.off" },
-    SampleMesh { name: "face", file: "face.obj" },
+    SampleMesh {
+        name: "knight",
+        file: "decimated-knight.off",
+    },
+    SampleMesh {
+        name: "snail",
+        file: "snail.obj",
+    },
+    SampleMesh {
+        name: "bunny",
+        file: "bunny.off",
+    },
+    SampleMesh {
+        name: "bump domain",
+        file: "bump-domain.obj",
+    },
+    SampleMesh {
+        name: "two parts",
+        file: "two-parts.glb",
+    },
+    SampleMesh {
+        name: "beetle",
+        file: "beetle.off",
+    },
+    SampleMesh {
+        name: "face",
+        file: "face.obj",
+    },
 ];
 
 /// The folder of the bundled meshes.
@@ -151,7 +172,9 @@ pub struct MeshAsset {
 pub fn load_mesh_file(path: &Path) -> Result<MeshAsset, String> {
     let (mesh, loaded) = glatt::io::mesh::read_trimesh(path).map_err(|e| e.to_string())?;
     Ok(MeshAsset {
-        name: path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned()),
+        name: path
+            .file_name()
+            .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned()),
         mesh,
         loaded,
     })
@@ -210,7 +233,7 @@ pub fn mesh_noisy_positions(mesh: &TriMesh, noise: f64, seed: u64) -> Vec<Vec<f6
     let normals = vertex_normals(mesh.positions(), mesh.faces());
     let mut rng = Rng::new(seed);
     let amp = 0.02 * r * noise / 0.15;
-    let mut xyz = vec![Vec::with_capacity(mesh.num_vertices()); 3];
+    let mut xyz: Vec<Vec<f64>> = (0..3).map(|_| Vec::with_capacity(mesh.num_vertices())).collect();
     for (p, n) in mesh.positions().iter().zip(&normals) {
         let s = amp * rng.normal();
         for i in 0..3 {
@@ -227,7 +250,11 @@ pub fn vertex_normals(positions: &[[f64; 3]], faces: &[[usize; 3]]) -> Vec<[f32;
         let (a, b, c) = (positions[f[0]], positions[f[1]], positions[f[2]]);
         let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
         let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-        let n = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+        let n = [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ];
         for &i in f {
             for k in 0..3 {
                 acc[i][k] += n[k];

@@ -77,6 +77,9 @@ pub struct Job {
     pub backend: BackendChoice,
 }
 
+/// Values (one vector per right-hand side) and statistics of a solve.
+pub type Solved = (Arc<Vec<Vec<f64>>>, SolveStats);
+
 /// A finished (or failed) solve.
 #[derive(Debug, Clone)]
 pub struct JobResult {
@@ -87,7 +90,7 @@ pub struct JobResult {
     /// The energy solved with.
     pub energy: Energy,
     /// The values (one vector per right-hand side) and statistics, or the error's line.
-    pub outcome: Result<(Arc<Vec<Vec<f64>>>, SolveStats), String>,
+    pub outcome: Result<Solved, String>,
     /// A note from the backend choice (for example: no GPU adapter, solved on the CPU).
     pub note: Option<String>,
 }
@@ -298,7 +301,7 @@ fn run_problem(
     job: &Job,
     opts: &SolveOptions,
     progress: &mut dyn FnMut(Progress) -> bool,
-) -> Result<(Arc<Vec<Vec<f64>>>, SolveStats), String> {
+) -> Result<Solved, String> {
     let solution = match &job.problem {
         Problem::GridSmooth { domain, data } => session.smooth_with_progress(
             Domain::Grid(domain),
