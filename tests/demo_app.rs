@@ -366,3 +366,24 @@ fn demo_screenshot_flag_writes_png() {
 fn main_args(args: &[&str]) -> Result<(Option<std::path::PathBuf>, Option<[u32; 2]>), String> {
     cli::parse_args(args.iter().map(|s| s.to_string())).map(|a| (a.screenshot, a.size))
 }
+
+#[test]
+fn demo_gpu_backend_solves_on_a_gpu_adapter() {
+    let mut h = screenshot::harness([1280, 720]);
+    h.state_mut().resolution = 32;
+    h.state_mut().rebuild_grid();
+    h.get_by_label("gpu (pcg)").click();
+    h.run_steps(2);
+    settle(&mut h);
+    let app = h.state();
+    let r = app.results[0]
+        .as_ref()
+        .unwrap_or_else(|| panic!("no GPU result: {:?} / {:?}", app.slot_errors, app.message));
+    assert_eq!(r.stats.backend, "gpu");
+    assert!(r.stats.adapter.is_some(), "the stats name the adapter");
+    assert!(
+        r.stats.relative_residual < 1e-6,
+        "residual {}",
+        r.stats.relative_residual
+    );
+}

@@ -196,13 +196,13 @@ fn session_for<'a>(
 ) -> (Option<&'a Session>, Option<String>) {
     let entry = sessions.entry(choice).or_insert_with(|| match (choice, shared) {
         (BackendChoice::Cpu, _) => Session::new(Backend::Cpu).map_err(|e| e.to_string()),
-        (_, Some(d)) => Ok(Session::with_gpu(glatt::gpu::GpuContext::from_device(
-            d.device.clone(),
-            d.queue.clone(),
-            d.info.clone(),
-        ))),
-        (BackendChoice::Gpu, None) => Session::new(Backend::Gpu).map_err(|e| e.to_string()),
-        (BackendChoice::Auto, None) => Session::new(Backend::Auto).map_err(|e| e.to_string()),
+        // glatt's PCG kernels bind more storage buffers than wgpu's default limits allow; a
+        // render device created with the defaults cannot run them, so the solver gets its own.
+        (_, Some(d)) if d.device.limits().max_storage_buffers_per_shader_stage >= 10 => Ok(Session::with_gpu(
+            glatt::gpu::GpuContext::from_device(d.device.clone(), d.queue.clone(), d.info.clone()),
+        )),
+        (BackendChoice::Gpu, _) => Session::new(Backend::Gpu).map_err(|e| e.to_string()),
+        (BackendChoice::Auto, _) => Session::new(Backend::Auto).map_err(|e| e.to_string()),
     });
     match entry {
         Ok(s) => (Some(&*s), s.warning().map(str::to_owned)),
