@@ -24,14 +24,13 @@
 
 pub use glatt_core as core;
 pub use glatt_core::{
-    CsrMatrix, Discretization, Energy, GlattError, GridDomain, Progress, Result, SolveOptions, SolveStats,
-    SolverKind,
+    CsrMatrix, Discretization, Energy, GlattError, GridDomain, Progress, Result, SolveOptions, SolveStats, SolverKind,
 };
 pub use glatt_gpu as gpu;
 pub use glatt_io as io;
 
 use glatt_core::mesh::TriMesh;
-use glatt_core::problem::{InterpolationProblem, Solution, SmoothingProblem};
+use glatt_core::problem::{InterpolationProblem, SmoothingProblem, Solution};
 use glatt_gpu::{GpuContext, GpuOptions, GpuSystem, Precision};
 use std::fmt;
 use std::str::FromStr;
@@ -40,7 +39,7 @@ use std::str::FromStr;
 pub mod prelude {
     pub use crate::{Backend, Domain, Session};
     pub use glatt_core::mesh::TriMesh;
-    pub use glatt_core::problem::{InterpolationProblem, Solution, SmoothingProblem};
+    pub use glatt_core::problem::{InterpolationProblem, SmoothingProblem, Solution};
     pub use glatt_core::{
         CsrMatrix, Discretization, Energy, GlattError, GridDomain, Progress, SolveOptions, SolveStats, SolverKind,
     };
@@ -266,7 +265,10 @@ impl Session {
                 Ok(Solution { values, stats })
             }
             Domain::Mesh(_) => {
-                let rhs = values.iter().map(|g| problem.reduced_rhs(g)).collect::<Result<Vec<_>>>()?;
+                let rhs = values
+                    .iter()
+                    .map(|g| problem.reduced_rhs(g))
+                    .collect::<Result<Vec<_>>>()?;
                 let system = GpuSystem::from_csr(ctx, problem.reduced_matrix(), self.precision)?;
                 let (u_free, mut stats) = system.solve(&rhs, opts.tol, max_iterations(opts, n_free), progress)?;
                 stats.setup_seconds = system.setup_seconds();
@@ -281,3 +283,8 @@ impl Session {
 fn max_iterations(opts: &SolveOptions, n: usize) -> usize {
     opts.max_iterations.unwrap_or_else(|| (20 * n).max(2000))
 }
+
+/// The README's examples, compiled and run as doctests.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

@@ -186,7 +186,10 @@ pub fn main_with_args(args: Vec<OsString>) -> ExitCode {
             }
             // One line: clap's first line ("error: ...") without the usage block.
             let text = e.to_string();
-            let line = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("error: bad command line");
+            let line = text
+                .lines()
+                .find(|l| !l.trim().is_empty())
+                .unwrap_or("error: bad command line");
             eprintln!("{} (see glatt --help)", line.trim_end());
             return ExitCode::from(2);
         }
@@ -212,21 +215,21 @@ fn run(cli: Cli) -> Result<(), Failure> {
 /// The loaded domain of a command.
 enum Loaded {
     Image { image: GridImage, grid: GridDomain },
-    Mesh { mesh: TriMesh, file: LoadedMesh },
+    Mesh { mesh: Box<TriMesh>, file: Box<LoadedMesh> },
 }
 
 impl Loaded {
     fn domain(&self) -> Domain<'_> {
         match self {
             Loaded::Image { grid, .. } => Domain::Grid(grid),
-            Loaded::Mesh { mesh, .. } => Domain::Mesh(mesh),
+            Loaded::Mesh { mesh, .. } => Domain::Mesh(mesh.as_ref()),
         }
     }
 
     fn discretization(&self) -> &dyn Discretization {
         match self {
             Loaded::Image { grid, .. } => grid,
-            Loaded::Mesh { mesh, .. } => mesh,
+            Loaded::Mesh { mesh, .. } => mesh.as_ref(),
         }
     }
 
@@ -266,7 +269,9 @@ fn load(input: &Input, common: &Common) -> Result<Loaded, Failure> {
         let image = glatt::io::read_png(path)?;
         if let Some(h) = common.spacing {
             if !(h.is_finite() && h > 0.0) {
-                return Err(Failure::input(format!("--spacing must be positive and finite, got {h}")));
+                return Err(Failure::input(format!(
+                    "--spacing must be positive and finite, got {h}"
+                )));
             }
         }
         let grid = image
@@ -285,7 +290,10 @@ fn load(input: &Input, common: &Common) -> Result<Loaded, Failure> {
         for w in mesh.warnings() {
             warn(common, &format!("{}: {w}", path.display()));
         }
-        return Ok(Loaded::Mesh { mesh, file });
+        return Ok(Loaded::Mesh {
+            mesh: Box::new(mesh),
+            file: Box::new(file),
+        });
     }
     Err(Failure {
         message: "one of --mesh or --image is required".into(),
@@ -399,7 +407,13 @@ impl ProgressLine {
     }
 }
 
-fn write_stats(common: &Common, command: &str, energy: Energy, alpha: Option<f64>, stats: &SolveStats) -> Result<(), Failure> {
+fn write_stats(
+    common: &Common,
+    command: &str,
+    energy: Energy,
+    alpha: Option<f64>,
+    stats: &SolveStats,
+) -> Result<(), Failure> {
     let Some(path) = &common.stats_json else {
         return Ok(());
     };
@@ -485,9 +499,17 @@ fn smooth(a: SmoothArgs) -> Result<(), Failure> {
             "{}: {} values, but the {} has {} {}",
             a.values.as_deref().unwrap_or(Path::new("data")).display(),
             file_values.len(),
-            if matches!(loaded, Loaded::Image { .. }) { "image domain" } else { "mesh" },
+            if matches!(loaded, Loaded::Image { .. }) {
+                "image domain"
+            } else {
+                "mesh"
+            },
             loaded.num_file_values(),
-            if matches!(loaded, Loaded::Image { .. }) { "pixels" } else { "vertices" },
+            if matches!(loaded, Loaded::Image { .. }) {
+                "pixels"
+            } else {
+                "vertices"
+            },
         )));
     }
     let data = loaded.restrict(&file_values)?;
@@ -518,7 +540,11 @@ fn interpolate(a: InterpolateArgs) -> Result<(), Failure> {
             return Err(Failure::input(format!(
                 "{}: fixed index {k} is out of range (there are {n_file} {})",
                 a.fixed.display(),
-                if matches!(loaded, Loaded::Image { .. }) { "domain pixels" } else { "vertices" }
+                if matches!(loaded, Loaded::Image { .. }) {
+                    "domain pixels"
+                } else {
+                    "vertices"
+                }
             )));
         }
         let unknown = match &loaded {

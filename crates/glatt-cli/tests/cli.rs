@@ -6,17 +6,24 @@ use std::process::{Command, Output};
 fn glatt(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_glatt"))
         .args(args)
-        .env("WGPU_BACKEND", std::env::var("WGPU_BACKEND").unwrap_or_else(|_| "vulkan".into()))
+        .env(
+            "WGPU_BACKEND",
+            std::env::var("WGPU_BACKEND").unwrap_or_else(|_| "vulkan".into()),
+        )
         .output()
         .expect("runs the binary")
 }
 
 fn data(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/data").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/data")
+        .join(name)
 }
 
 fn mesh(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets/meshes").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../assets/meshes")
+        .join(name)
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -68,9 +75,25 @@ fn smooth_image_matches_the_cholmod_fixture_and_writes_stats() {
     let out = tmp("smooth.txt");
     let stats = tmp("stats.json");
     let o = glatt(&[
-        "smooth", "--image", s(&png), "--energy", "hessian", "--alpha", "0.001", "--values",
-        s(&data("grid24x20.data.txt")), "--spacing", &format!("{}", 1.0 / 19.0), "--backend", "cpu", "--tol", "1e-12",
-        "--out", s(&out), "--stats-json", s(&stats),
+        "smooth",
+        "--image",
+        s(&png),
+        "--energy",
+        "hessian",
+        "--alpha",
+        "0.001",
+        "--values",
+        s(&data("grid24x20.data.txt")),
+        "--spacing",
+        &format!("{}", 1.0 / 19.0),
+        "--backend",
+        "cpu",
+        "--tol",
+        "1e-12",
+        "--out",
+        s(&out),
+        "--stats-json",
+        s(&stats),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let u = read_values(&out);
@@ -80,13 +103,25 @@ fn smooth_image_matches_the_cholmod_fixture_and_writes_stats() {
         .map(|t| t.parse().expect("number"))
         .collect();
     assert_eq!(u.len(), reference.len());
-    let num: f64 = u.iter().zip(&reference).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+    let num: f64 = u
+        .iter()
+        .zip(&reference)
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum::<f64>()
+        .sqrt();
     let den: f64 = reference.iter().map(|b| b * b).sum::<f64>().sqrt();
     assert!(num / den < 1e-10, "relative difference {}", num / den);
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats).expect("stats")).expect("json");
     for field in [
-        "backend", "adapter", "solver", "preconditioner", "iterations", "relative_residual", "setup_seconds",
-        "solve_seconds", "unknowns",
+        "backend",
+        "adapter",
+        "solver",
+        "preconditioner",
+        "iterations",
+        "relative_residual",
+        "setup_seconds",
+        "solve_seconds",
+        "unknowns",
     ] {
         assert!(json.get(field).is_some(), "missing {field} in {json}");
     }
@@ -108,15 +143,40 @@ fn png_in_png_out_and_default_luminance_data() {
     let png = tmp("ramp.png");
     glatt::io::write_png(&png, &grid, &ramp).expect("png");
     let out = tmp("ramp-out.png");
-    let o = glatt(&["smooth", "--image", s(&png), "--energy", "hessian", "--alpha", "0.5", "--backend", "cpu", "--out", s(&out)]);
+    let o = glatt(&[
+        "smooth",
+        "--image",
+        s(&png),
+        "--energy",
+        "hessian",
+        "--alpha",
+        "0.5",
+        "--backend",
+        "cpu",
+        "--out",
+        s(&out),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let img = glatt::io::read_png(&out).expect("output png");
     assert_eq!(img.mask, grid.mask());
     for (a, b) in img.data().iter().zip(&ramp) {
-        assert!((a - b).abs() < 2e-4, "affine data is in the Hessian's null space: {a} vs {b}");
+        assert!(
+            (a - b).abs() < 2e-4,
+            "affine data is in the Hessian's null space: {a} vs {b}"
+        );
     }
     // Text to stdout when --out is absent.
-    let o = glatt(&["smooth", "--image", s(&png), "--energy", "laplacian", "--alpha", "0.1", "--backend", "cpu"]);
+    let o = glatt(&[
+        "smooth",
+        "--image",
+        s(&png),
+        "--energy",
+        "laplacian",
+        "--alpha",
+        "0.1",
+        "--backend",
+        "cpu",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let lines = String::from_utf8_lossy(&o.stdout).lines().count();
     assert_eq!(lines, grid.num_unknowns());
@@ -129,14 +189,38 @@ fn interpolate_and_operator_on_an_image() {
     // Three non-collinear nodes with affine values: the Hessian interpolant is that affine function.
     std::fs::write(&fixed, "0 1.0\n115 2.0\n230 -1.0\n").expect("write");
     let out = tmp("interp.txt");
-    let o = glatt(&["interpolate", "--image", s(&png), "--energy", "laplacian", "--fixed", s(&fixed), "--backend", "cpu", "--out", s(&out)]);
+    let o = glatt(&[
+        "interpolate",
+        "--image",
+        s(&png),
+        "--energy",
+        "laplacian",
+        "--fixed",
+        s(&fixed),
+        "--backend",
+        "cpu",
+        "--out",
+        s(&out),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let u = read_values(&out);
     assert_eq!(u.len(), 231);
     assert_eq!((u[0], u[115], u[230]), (1.0, 2.0, -1.0));
     let q = tmp("q.mtx");
     let m = tmp("m.mtx");
-    let o = glatt(&["operator", "--image", s(&png), "--energy", "hessian", "--spacing", &format!("{}", 1.0 / 19.0), "--out", s(&q), "--mass", s(&m)]);
+    let o = glatt(&[
+        "operator",
+        "--image",
+        s(&png),
+        "--energy",
+        "hessian",
+        "--spacing",
+        &format!("{}", 1.0 / 19.0),
+        "--out",
+        s(&q),
+        "--mass",
+        s(&m),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let qm = glatt::io::read_mtx(&q).expect("mtx");
     let reference = glatt::io::read_mtx(&data("grid24x20.hessian_energy.mtx")).expect("fixture");
@@ -150,19 +234,57 @@ fn interpolate_and_operator_on_an_image() {
 fn mesh_smoothing_writes_text_and_glb() {
     let values = data("planexy.data.txt");
     let out = tmp("planexy.txt");
-    let o = glatt(&["smooth", "--mesh", s(&mesh("planexy.off")), "--energy", "laplacian-natural", "--alpha", "0.01", "--values", s(&values), "--backend", "cpu", "--tol", "1e-12", "--out", s(&out)]);
+    let o = glatt(&[
+        "smooth",
+        "--mesh",
+        s(&mesh("planexy.off")),
+        "--energy",
+        "laplacian-natural",
+        "--alpha",
+        "0.01",
+        "--values",
+        s(&values),
+        "--backend",
+        "cpu",
+        "--tol",
+        "1e-12",
+        "--out",
+        s(&out),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let u = read_values(&out);
     let reference = read_values(&data("planexy.smooth.laplacian-natural.alpha0.01.txt"));
     let err = u.iter().zip(&reference).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
     assert!(err < 1e-9, "{err}");
     let glb = tmp("planexy.glb");
-    let o = glatt(&["smooth", "--mesh", s(&mesh("planexy.off")), "--energy", "hessian", "--alpha", "0.01", "--values", s(&values), "--backend", "cpu", "--out", s(&glb)]);
+    let o = glatt(&[
+        "smooth",
+        "--mesh",
+        s(&mesh("planexy.off")),
+        "--energy",
+        "hessian",
+        "--alpha",
+        "0.01",
+        "--values",
+        s(&values),
+        "--backend",
+        "cpu",
+        "--out",
+        s(&glb),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let (doc, _, _) = gltf::import(&glb).expect("valid glb");
-    let prim = doc.meshes().next().expect("mesh").primitives().next().expect("primitive");
+    let prim = doc
+        .meshes()
+        .next()
+        .expect("mesh")
+        .primitives()
+        .next()
+        .expect("primitive");
     assert!(prim.attributes().any(|(s, _)| s == gltf::Semantic::Colors(0)));
-    assert!(prim.attributes().any(|(s, _)| matches!(s, gltf::Semantic::Extras(ref n) if n == "_VALUE" || n == "VALUE")));
+    assert!(prim
+        .attributes()
+        .any(|(s, _)| matches!(s, gltf::Semantic::Extras(ref n) if n == "_VALUE" || n == "VALUE")));
 }
 
 #[test]
@@ -178,19 +300,149 @@ fn bad_input_gives_one_clear_line_and_nonzero_exit() {
     std::fs::write(&collinear, "100 1\n101 2\n102 3\n").expect("write");
     let planexy = mesh("planexy.off");
     let cases: Vec<(Vec<&str>, &str, i32)> = vec![
-        (vec!["smooth", "--image", "/nonexistent/file.png", "--energy", "hessian", "--alpha", "0.1"], "/nonexistent/file.png", 1),
-        (vec!["smooth", "--image", s(&garbage), "--energy", "hessian", "--alpha", "0.1"], "not a readable PNG", 1),
-        (vec!["smooth", "--image", s(&png), "--energy", "hessian", "--alpha", "0.1", "--values", s(&short)], "3 values", 1),
-        (vec!["interpolate", "--image", s(&png), "--energy", "hessian", "--fixed", s(&bad_fixed)], "9999", 1),
-        (vec!["interpolate", "--image", s(&png), "--energy", "hessian", "--fixed", s(&collinear), "--backend", "cpu"], "collinear", 3),
-        (vec!["smooth", "--image", s(&png), "--energy", "hessian", "--alpha", "1.5"], "alpha", 2),
-        (vec!["smooth", "--image", s(&png), "--energy", "biharmonic", "--alpha", "0.1"], "unknown energy", 2),
-        (vec!["smooth", "--image", s(&png), "--mesh", "x.obj", "--energy", "hessian", "--alpha", "0.1"], "cannot be used with", 2),
+        (
+            vec![
+                "smooth",
+                "--image",
+                "/nonexistent/file.png",
+                "--energy",
+                "hessian",
+                "--alpha",
+                "0.1",
+            ],
+            "/nonexistent/file.png",
+            1,
+        ),
+        (
+            vec![
+                "smooth",
+                "--image",
+                s(&garbage),
+                "--energy",
+                "hessian",
+                "--alpha",
+                "0.1",
+            ],
+            "not a readable PNG",
+            1,
+        ),
+        (
+            vec![
+                "smooth",
+                "--image",
+                s(&png),
+                "--energy",
+                "hessian",
+                "--alpha",
+                "0.1",
+                "--values",
+                s(&short),
+            ],
+            "3 values",
+            1,
+        ),
+        (
+            vec![
+                "interpolate",
+                "--image",
+                s(&png),
+                "--energy",
+                "hessian",
+                "--fixed",
+                s(&bad_fixed),
+            ],
+            "9999",
+            1,
+        ),
+        (
+            vec![
+                "interpolate",
+                "--image",
+                s(&png),
+                "--energy",
+                "hessian",
+                "--fixed",
+                s(&collinear),
+                "--backend",
+                "cpu",
+            ],
+            "collinear",
+            3,
+        ),
+        (
+            vec!["smooth", "--image", s(&png), "--energy", "hessian", "--alpha", "1.5"],
+            "alpha",
+            2,
+        ),
+        (
+            vec!["smooth", "--image", s(&png), "--energy", "biharmonic", "--alpha", "0.1"],
+            "unknown energy",
+            2,
+        ),
+        (
+            vec![
+                "smooth",
+                "--image",
+                s(&png),
+                "--mesh",
+                "x.obj",
+                "--energy",
+                "hessian",
+                "--alpha",
+                "0.1",
+            ],
+            "cannot be used with",
+            2,
+        ),
         (vec!["smooth", "--energy", "hessian", "--alpha", "0.1"], "required", 2),
-        (vec!["smooth", "--image", s(&png), "--energy", "hessian", "--alpha", "0.1", "--backend", "tpu"], "unknown backend", 2),
-        (vec!["smooth", "--image", s(&png), "--energy", "hessian", "--alpha", "0.1", "--tol", "-1"], "tolerance", 2),
-        (vec!["smooth", "--mesh", s(&planexy), "--energy", "hessian", "--alpha", "0.1"], "--values", 2),
-        (vec!["operator", "--mesh", "/nonexistent/m.obj", "--energy", "hessian", "--out", "q.mtx"], "/nonexistent/m.obj", 1),
+        (
+            vec![
+                "smooth",
+                "--image",
+                s(&png),
+                "--energy",
+                "hessian",
+                "--alpha",
+                "0.1",
+                "--backend",
+                "tpu",
+            ],
+            "unknown backend",
+            2,
+        ),
+        (
+            vec![
+                "smooth",
+                "--image",
+                s(&png),
+                "--energy",
+                "hessian",
+                "--alpha",
+                "0.1",
+                "--tol",
+                "-1",
+            ],
+            "tolerance",
+            2,
+        ),
+        (
+            vec!["smooth", "--mesh", s(&planexy), "--energy", "hessian", "--alpha", "0.1"],
+            "--values",
+            2,
+        ),
+        (
+            vec![
+                "operator",
+                "--mesh",
+                "/nonexistent/m.obj",
+                "--energy",
+                "hessian",
+                "--out",
+                "q.mtx",
+            ],
+            "/nonexistent/m.obj",
+            1,
+        ),
     ];
     for (args, needle, code) in cases {
         let o = glatt(&args);
@@ -206,8 +458,23 @@ fn gpu_backend_agrees_with_the_cpu_and_names_its_adapter() {
     let values = data("grid24x20.data.txt");
     let run = |backend: &str, out: &Path, stats: &Path| {
         glatt(&[
-            "smooth", "--image", s(&png), "--energy", "hessian", "--alpha", "0.01", "--values", s(&values), "--spacing",
-            &spacing, "--backend", backend, "--out", s(out), "--stats-json", s(stats),
+            "smooth",
+            "--image",
+            s(&png),
+            "--energy",
+            "hessian",
+            "--alpha",
+            "0.01",
+            "--values",
+            s(&values),
+            "--spacing",
+            &spacing,
+            "--backend",
+            backend,
+            "--out",
+            s(out),
+            "--stats-json",
+            s(stats),
         ])
     };
     let (gpu_out, gpu_stats) = (tmp("gpu.txt"), tmp("gpu.json"));
@@ -226,7 +493,8 @@ fn gpu_backend_agrees_with_the_cpu_and_names_its_adapter() {
     let num: f64 = g.iter().zip(&c).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
     let den: f64 = c.iter().map(|b| b * b).sum::<f64>().sqrt();
     assert!(num / den < 1e-6, "gpu vs cpu {}", num / den);
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&gpu_stats).expect("stats")).expect("json");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&gpu_stats).expect("stats")).expect("json");
     assert_eq!(json["backend"], "gpu");
     assert!(json["adapter"].as_str().is_some_and(|a| !a.is_empty()), "{json}");
     assert!(json["relative_residual"].as_f64().expect("number") <= 1e-8);

@@ -617,7 +617,7 @@ fn check_numerically_regular(a: &CsrMatrix, solver: &DirectSolver, energy: Energ
         lmin = crate::solver::dot(&x, &ax);
         solver.apply_inverse(&mut x)?;
     }
-    if !(lmin > SINGULAR_RATIO * lmax) {
+    if lmin.partial_cmp(&(SINGULAR_RATIO * lmax)) != Some(std::cmp::Ordering::Greater) {
         return Err(GlattError::IllPosed(format!(
             "{energy} interpolation: the fixed values do not determine the interpolant (the reduced system is \
              singular: smallest/largest eigenvalue {:.1e}); fix more nodes{}",

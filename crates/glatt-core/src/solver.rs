@@ -324,7 +324,7 @@ pub fn pcg(
         while it < max_iterations {
             a.apply(&p, &mut ap);
             let pap = dot(&p, &ap);
-            if !(pap > 0.0) || !pap.is_finite() {
+            if pap.is_nan() || pap <= 0.0 || pap.is_infinite() {
                 // Breakdown: A is not positive definite along p (or p vanished).
                 break;
             }
@@ -479,7 +479,7 @@ impl DirectSolver {
             }
             steps += 1;
         }
-        if !(rel <= tol) {
+        if rel.is_nan() || rel > tol {
             return Err(GlattError::NotConverged {
                 solver: "direct (cholesky)".into(),
                 iterations: steps,

@@ -317,9 +317,9 @@ impl CsrMatrix {
             });
         }
         let mut scaled = self.clone();
-        for r in 0..self.nrows {
-            for k in self.row_ptr[r]..self.row_ptr[r + 1] {
-                scaled.values[k] *= weights[r];
+        for (r, w) in weights.iter().enumerate() {
+            for v in &mut scaled.values[self.row_ptr[r]..self.row_ptr[r + 1]] {
+                *v *= w;
             }
         }
         self.transpose().matmul(&scaled)

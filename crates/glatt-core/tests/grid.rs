@@ -99,7 +99,9 @@ fn smoothing_matches_cholmod_solution_with_both_solvers() {
             tol: 1e-12,
             max_iterations: Some(100_000),
         };
-        let sol = p.solve(1e-3, &[f.clone()], &opts, &mut no_progress()).expect("solves");
+        let sol = p
+            .solve(1e-3, std::slice::from_ref(&f), &opts, &mut no_progress())
+            .expect("solves");
         assert!(sol.stats.relative_residual <= 1e-12);
         let d = rel_vec(&sol.values[0], &reference);
         assert!(d <= 1e-11, "{solver}: relative difference {d}");
@@ -293,7 +295,7 @@ fn heavy_smoothing_tends_to_the_null_space_projections() {
     let alpha = 0.999;
     let solve = |e: Energy| {
         let mut p = SmoothingProblem::new(&g, e).expect("set up");
-        p.solve(alpha, &[f.clone()], &opts, &mut no_progress())
+        p.solve(alpha, std::slice::from_ref(&f), &opts, &mut no_progress())
             .expect("solves")
             .values
             .remove(0)
@@ -353,7 +355,9 @@ fn smoothing_solves_several_right_hand_sides_and_reuses_the_pattern() {
     let expect: Vec<f64> = a.values[0].iter().map(|v| 2.0 * v - 1.0).collect();
     assert!(max_abs_diff(&a.values[1], &expect) < 1e-7);
     let nnz = p.system_matrix().nnz();
-    let b = p.solve(1e-4, &[f.clone()], &opts, &mut no_progress()).expect("solves");
+    let b = p
+        .solve(1e-4, std::slice::from_ref(&f), &opts, &mut no_progress())
+        .expect("solves");
     assert_eq!(p.system_matrix().nnz(), nnz);
     assert!(b.stats.relative_residual <= 1e-8);
     // Smaller alpha stays closer to the data.
@@ -368,7 +372,9 @@ fn ill_posed_requests_are_errors() {
     let mut p = SmoothingProblem::new(&g, Energy::Hessian).expect("set up");
     let opts = SolveOptions::default();
     for alpha in [0.0, 1.0, -0.5, f64::NAN] {
-        let e = p.solve(alpha, &[f.clone()], &opts, &mut no_progress()).unwrap_err();
+        let e = p
+            .solve(alpha, std::slice::from_ref(&f), &opts, &mut no_progress())
+            .unwrap_err();
         assert!(matches!(e, GlattError::InvalidAlpha(_)), "{e}");
     }
     let mut bad = f.clone();
@@ -446,7 +452,9 @@ fn hessian_interpolation_reproduces_affine_data_from_three_points() {
             tol: 1e-12,
             max_iterations: Some(200_000),
         };
-        let sol = p.solve(&[vals.clone()], &opts, &mut no_progress()).expect("solves");
+        let sol = p
+            .solve(std::slice::from_ref(&vals), &opts, &mut no_progress())
+            .expect("solves");
         for (k, v) in sol.values[0].iter().enumerate() {
             assert!((v - f(g.position(k))).abs() < 1e-6, "{solver} at {k}: {v}");
         }

@@ -131,17 +131,17 @@ pub fn write_png(path: &Path, domain: &GridDomain, values: &[f64]) -> Result<(),
     if values.len() != domain.num_unknowns() {
         return Err(IoError::invalid(
             path,
-            format!(
-                "{} values for {} domain pixels",
-                values.len(),
-                domain.num_unknowns()
-            ),
+            format!("{} values for {} domain pixels", values.len(), domain.num_unknowns()),
         ));
     }
     let raster = domain.to_raster(values, f64::NAN);
     let mut data = Vec::with_capacity(raster.len() * 4);
     for (v, inside) in raster.iter().zip(domain.mask()) {
-        let g = if v.is_finite() { (v.clamp(0.0, 1.0) * 65535.0).round() as u16 } else { 0 };
+        let g = if v.is_finite() {
+            (v.clamp(0.0, 1.0) * 65535.0).round() as u16
+        } else {
+            0
+        };
         let a: u16 = if *inside { 65535 } else { 0 };
         data.extend_from_slice(&g.to_be_bytes());
         data.extend_from_slice(&a.to_be_bytes());

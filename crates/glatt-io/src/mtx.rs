@@ -71,10 +71,17 @@ pub fn parse_mtx(text: &str, path: &Path) -> Result<CsrMatrix, IoError> {
                 if f.len() != 3 {
                     return Err(IoError::parse(path, ln, "expected 'rows cols entries'"));
                 }
-                let p = |s: &str| s.parse::<usize>().map_err(|_| IoError::parse(path, ln, format!("bad size '{s}'")));
+                let p = |s: &str| {
+                    s.parse::<usize>()
+                        .map_err(|_| IoError::parse(path, ln, format!("bad size '{s}'")))
+                };
                 let (r, c, nnz) = (p(f[0])?, p(f[1])?, p(f[2])?);
                 if nnz > r.saturating_mul(c) || nnz > 1 << 31 {
-                    return Err(IoError::parse(path, ln, format!("{nnz} entries do not fit a {r}x{c} matrix")));
+                    return Err(IoError::parse(
+                        path,
+                        ln,
+                        format!("{nnz} entries do not fit a {r}x{c} matrix"),
+                    ));
                 }
                 triplets.reserve(nnz);
                 size = Some((r, c, nnz));
@@ -83,11 +90,21 @@ pub fn parse_mtx(text: &str, path: &Path) -> Result<CsrMatrix, IoError> {
                 if f.len() != 3 {
                     return Err(IoError::parse(path, ln, "expected 'row col value'"));
                 }
-                let r: usize = f[0].parse().map_err(|_| IoError::parse(path, ln, format!("bad row '{}'", f[0])))?;
-                let c: usize = f[1].parse().map_err(|_| IoError::parse(path, ln, format!("bad column '{}'", f[1])))?;
-                let v: f64 = f[2].parse().map_err(|_| IoError::parse(path, ln, format!("bad value '{}'", f[2])))?;
+                let r: usize = f[0]
+                    .parse()
+                    .map_err(|_| IoError::parse(path, ln, format!("bad row '{}'", f[0])))?;
+                let c: usize = f[1]
+                    .parse()
+                    .map_err(|_| IoError::parse(path, ln, format!("bad column '{}'", f[1])))?;
+                let v: f64 = f[2]
+                    .parse()
+                    .map_err(|_| IoError::parse(path, ln, format!("bad value '{}'", f[2])))?;
                 if r == 0 || c == 0 || r > nr || c > nc {
-                    return Err(IoError::parse(path, ln, format!("entry ({r}, {c}) outside the {nr}x{nc} matrix")));
+                    return Err(IoError::parse(
+                        path,
+                        ln,
+                        format!("entry ({r}, {c}) outside the {nr}x{nc} matrix"),
+                    ));
                 }
                 if !v.is_finite() {
                     return Err(IoError::parse(path, ln, format!("value {v} is not finite")));
@@ -106,7 +123,10 @@ pub fn parse_mtx(text: &str, path: &Path) -> Result<CsrMatrix, IoError> {
         triplets.len()
     };
     if stored != nnz {
-        return Err(IoError::invalid(path, format!("header announces {nnz} entries, file has {stored}")));
+        return Err(IoError::invalid(
+            path,
+            format!("header announces {nnz} entries, file has {stored}"),
+        ));
     }
     CsrMatrix::from_triplets(nr, nc, &triplets).map_err(|e| IoError::invalid(path, e.to_string()))
 }

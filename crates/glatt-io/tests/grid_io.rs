@@ -28,7 +28,9 @@ fn encode(width: u32, height: u32, color: png::ColorType, depth: png::BitDepth, 
 #[test]
 fn png_round_trip_keeps_mask_and_values_to_16_bits() {
     let g = GridDomain::from_fn(9, 7, 0.125, |x, y| (x - 0.4).hypot(y - 0.5) < 0.45).expect("disk");
-    let values: Vec<f64> = (0..g.num_unknowns()).map(|k| (k as f64 * 0.37).sin() * 0.5 + 0.5).collect();
+    let values: Vec<f64> = (0..g.num_unknowns())
+        .map(|k| (k as f64 * 0.37).sin() * 0.5 + 0.5)
+        .collect();
     let path = tmp("round.png");
     write_png(&path, &g, &values).expect("writes");
     let img = read_png(&path).expect("reads");
@@ -40,13 +42,22 @@ fn png_round_trip_keeps_mask_and_values_to_16_bits() {
         assert!((a - b).abs() <= 0.5 / 65535.0 + 1e-12, "{a} vs {b}");
     }
     let d = img.domain(None).expect("domain");
-    assert!((d.spacing() - 1.0 / 8.0).abs() < 1e-15, "default spacing 1/(max(rows, cols) - 1)");
+    assert!(
+        (d.spacing() - 1.0 / 8.0).abs() < 1e-15,
+        "default spacing 1/(max(rows, cols) - 1)"
+    );
 }
 
 #[test]
 fn png_colour_uses_rec709_luminance_and_alpha_mask() {
     // 2x1 RGBA 8-bit: pure red opaque, pure green transparent.
-    let bytes = encode(2, 1, png::ColorType::Rgba, png::BitDepth::Eight, &[255, 0, 0, 255, 0, 255, 0, 0]);
+    let bytes = encode(
+        2,
+        1,
+        png::ColorType::Rgba,
+        png::BitDepth::Eight,
+        &[255, 0, 0, 255, 0, 255, 0, 0],
+    );
     let img = decode_png_bytes(&bytes, Path::new("mem.png")).expect("decodes");
     assert_eq!(img.mask, vec![true, false]);
     assert!((img.luminance[0] - 0.2126).abs() < 1e-12);
@@ -112,12 +123,21 @@ fn malformed_matrix_market_is_an_error_with_a_line() {
 #[test]
 fn values_and_fixed_files() {
     let p = Path::new("v.txt");
-    assert_eq!(parse_values("1\n# comment\n\n-2.5e-3\n", p).expect("parses"), vec![1.0, -2.5e-3]);
+    assert_eq!(
+        parse_values("1\n# comment\n\n-2.5e-3\n", p).expect("parses"),
+        vec![1.0, -2.5e-3]
+    );
     assert!(matches!(parse_values("1\nx\n", p), Err(IoError::Parse { line: 2, .. })));
     assert!(matches!(parse_values("1 2\n", p), Err(IoError::Parse { line: 1, .. })));
     assert!(matches!(parse_values("nan\n", p), Err(IoError::Parse { line: 1, .. })));
-    assert_eq!(parse_fixed("3 0.5\n10 -1\n", p).expect("parses"), vec![(3, 0.5), (10, -1.0)]);
-    assert!(matches!(parse_fixed("-1 0.5\n", p), Err(IoError::Parse { line: 1, .. })));
+    assert_eq!(
+        parse_fixed("3 0.5\n10 -1\n", p).expect("parses"),
+        vec![(3, 0.5), (10, -1.0)]
+    );
+    assert!(matches!(
+        parse_fixed("-1 0.5\n", p),
+        Err(IoError::Parse { line: 1, .. })
+    ));
     assert!(matches!(parse_fixed("3\n", p), Err(IoError::Parse { line: 1, .. })));
     assert!(matches!(parse_fixed("# nothing\n", p), Err(IoError::Invalid { .. })));
     let path = tmp("values.txt");
