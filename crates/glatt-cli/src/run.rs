@@ -4,7 +4,7 @@ use clap::{Args, Parser, Subcommand};
 use glatt::core::mesh::TriMesh;
 use glatt::core::problem::Solution;
 use glatt::gpu::Precision;
-use glatt::io::mesh::{read_trimesh, write_glb, GlbOptions, LoadedMesh};
+use glatt::io::mesh::{read_trimesh, write_gltf_or_glb, GlbOptions, LoadedMesh};
 use glatt::io::{GridImage, IoError};
 use glatt::{Backend, CsrMatrix, Discretization, Domain, Energy, GlattError, GridDomain, Session, SolveOptions};
 use glatt::{SolveStats, SolverKind};
@@ -458,14 +458,10 @@ fn write_result(loaded: &Loaded, out: Option<&Path>, values: &[f64]) -> Result<(
             "{}: PNG output is for images; write .glb, .gltf or text for meshes",
             path.display()
         ))),
-        ("glb", Loaded::Mesh { file, .. }) => {
+        ("glb" | "gltf", Loaded::Mesh { file, .. }) => {
             let opts = GlbOptions::default();
-            Ok(write_glb(path, &file.positions, &file.faces, values, &opts)?)
+            Ok(write_gltf_or_glb(path, &file.positions, &file.faces, values, &opts)?)
         }
-        ("gltf", Loaded::Mesh { .. }) => Err(Failure::input(format!(
-            "{}: write the binary form .glb (the same glTF 2.0 content in one file)",
-            path.display()
-        ))),
         ("glb" | "gltf", Loaded::Image { .. }) => Err(Failure::input(format!(
             "{}: glTF output is for meshes; write .png or text for images",
             path.display()

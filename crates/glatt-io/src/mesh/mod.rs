@@ -28,7 +28,7 @@ pub use self::gltf::parse_gltf;
 pub use colormap::{isoline_darkening, srgb_to_linear, value_colors, viridis};
 pub use obj::parse_obj;
 pub use off::parse_off;
-pub use write_gltf::{glb_bytes, write_glb, GlbOptions};
+pub use write_gltf::{glb_bytes, gltf_json, write_glb, write_gltf_or_glb, GlbOptions};
 
 use glatt_core::{GlattError, TriMesh};
 use std::collections::HashMap;

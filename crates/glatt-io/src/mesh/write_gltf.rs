@@ -158,3 +158,115 @@ pub fn write_glb(
         source,
     })
 }
+
+/// Standard base64 (RFC 4648, with padding).
+fn base64(bytes: &[u8]) -> String {
+    const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for chunk in bytes.chunks(3) {
+        let b = [chunk[0], *chunk.get(1).unwrap_or(&0), *chunk.get(2).unwrap_or(&0)];
+        let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
+        out.push(T[(n >> 18) as usize & 63] as char);
+        out.push(T[(n >> 12) as usize & 63] as char);
+        out.push(if chunk.len() > 1 {
+            T[(n >> 6) as usize & 63] as char
+        } else {
+            '='
+        });
+        out.push(if chunk.len() > 2 {
+            T[n as usize & 63] as char
+        } else {
+            '='
+        });
+    }
+    out
+}
+
+/// The same content as [`glb_bytes`] as a self-contained `.gltf` JSON document, the buffer
+/// embedded as a base64 data URI.
+pub fn gltf_json(
+    positions: &[[f64; 3]],
+    faces: &[[usize; 3]],
+    values: &[f64],
+    options: &GlbOptions,
+) -> Result<String, MeshIoError> {
+    let glb = glb_bytes(positions, faces, values, options)?;
+    let bad = || MeshIoError::Invalid("internal GLB layout".into());
+    let word = |at: usize| -> Result<usize, MeshIoError> {
+        let b = glb.get(at..at + 4).ok_or_else(bad)?;
+        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+    };
+    let json_len = word(12)?;
+    let json = glb.get(20..20 + json_len).ok_or_else(bad)?;
+    let bin_len = word(20 + json_len)?;
+    let bin_start = 28 + json_len;
+    let bin = glb.get(bin_start..bin_start + bin_len).ok_or_else(bad)?;
+    let mut doc: serde_json::Value = serde_json::from_slice(json).map_err(|e| MeshIoError::Invalid(e.to_string()))?;
+    doc["buffers"][0]["uri"] =
+        serde_json::Value::String(format!("data:application/octet-stream;base64,{}", base64(bin)));
+    serde_json::to_string(&doc).map_err(|e| MeshIoError::Invalid(e.to_string()))
+}
+
+/// Writes a `.glb` or, when `path` ends in `.gltf`, a self-contained `.gltf` (see [`gltf_json`]).
+pub fn write_gltf_or_glb(
+    path: &Path,
+    positions: &[[f64; 3]],
+    faces: &[[usize; 3]],
+    values: &[f64],
+    options: &GlbOptions,
+) -> Result<(), MeshIoError> {
+    let is_text = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("gltf"));
+    if !is_text {
+        return write_glb(path, positions, faces, values, options);
+    }
+    let text = gltf_json(positions, faces, values, options)?;
+    std::fs::write(path, text).map_err(|source| MeshIoError::Io {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn base64_matches_rfc4648_vectors() {
+        for (input, expected) in [
+            ("", ""),
+            ("f", "Zg=="),
+            ("fo", "Zm8="),
+            ("foo", "Zm9v"),
+            ("foob", "Zm9vYg=="),
+            ("fooba", "Zm9vYmE="),
+            ("foobar", "Zm9vYmFy"),
+        ] {
+            assert_eq!(base64(input.as_bytes()), expected);
+        }
+    }
+
+    #[test]
+    fn gltf_text_reimports_with_the_same_values() {
+        let positions = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.5]];
+        let faces = [[0, 1, 2], [1, 3, 2]];
+        let values = [0.0, 0.25, 0.5, 1.0];
+        let text = gltf_json(&positions, &faces, &values, &GlbOptions::default()).expect("writes");
+        let (doc, buffers, _) = gltf::import_slice(text.as_bytes()).expect("valid glTF");
+        let prim = doc
+            .meshes()
+            .next()
+            .expect("mesh")
+            .primitives()
+            .next()
+            .expect("primitive");
+        let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
+        let pos: Vec<[f32; 3]> = reader.read_positions().expect("positions").collect();
+        assert_eq!(pos.len(), 4);
+        assert_eq!(pos[3], [1.0, 1.0, 0.5]);
+        let idx: Vec<u32> = reader.read_indices().expect("indices").into_u32().collect();
+        assert_eq!(idx, vec![0, 1, 2, 1, 3, 2]);
+    }
+}
