@@ -6,9 +6,11 @@
 //! Conventions follow libigl: energies are `E(u) = u^T Q u` without a factor 1/2, mass matrices
 //! are lumped, unknowns of grids are the domain nodes in row-major order.
 
+pub mod amg;
 pub mod energy;
 pub mod error;
 pub mod fd;
+pub mod gmg;
 pub mod grid;
 pub mod mesh;
 pub mod problem;

@@ -1,0 +1,668 @@
+//! Galerkin geometric multigrid for masked grids, used as the preconditioner of [`crate::solver::pcg`].
+//!
+//! # Hierarchy
+//! Level 0 is the system to solve, `A_0 u = b`, whose unknowns are a set of nodes of a
+//! `rows x cols` grid in row-major order (all domain nodes for smoothing; only the free nodes for
+//! interpolation's reduced system `Q_ff`). Level `l + 1` lives on the coarse grid of
+//! `ceil(rows/2) x ceil(cols/2)` nodes; fine node `i` (per axis) sits on coarse node `i/2` when
+//! `i` is even. The prolongation `P_l` (`n_l x n_{l+1}`) is the tensor product of 1D weights:
+//! - even fine `i = 2I`: weight 1 on `I`;
+//! - odd fine `i = 2I + 1`, **cubic** (4-point): `-1/16, 9/16, 9/16, -1/16` on `I-1, I, I+1, I+2`,
+//!   falling back to **linear** `1/2, 1/2` on `I, I+1` where `I - 1 < 0` or `I + 2` lies past the
+//!   grid edge (and to the single in-range node at the very edge).
+//!
+//! Only the rows of the level's unknowns are kept; the coarse unknowns are the coarse nodes
+//! reached by them (a nonzero column), so irregular masks and natural boundaries need no special
+//! code. Coarse operators are Galerkin products `A_{l+1} = P_l^T A_l P_l`. Coarsening stops at
+//! [`MultigridOptions::coarsest_size`] unknowns; the coarsest system is factored by
+//! [`DirectSolver`] (sparse Cholesky).
+//!
+//! Fourth-order operators need interpolation order + restriction order > 4: linear transfer
+//! (2 + 2) gives iteration counts that grow with the grid, cubic (4 + 4) keeps them nearly flat
+//! (`/work/shared/design/solver-evidence.md`).
+//!
+//! # V-cycle
+//! [`GridMultigrid::vcycle`] applies `z = B r` with `B` symmetric positive definite: on each level
+//! the pre-smoothing sweeps of Gauss-Seidel ([`Sweep`]) start from zero, the residual is restricted
+//! by `P^T`, the coarse correction is prolongated by `P`, and the post-smoothing applies the
+//! adjoint sweeps in reverse order (a forward sweep's adjoint is the backward sweep). With an
+//! exact coarsest solve this makes `B` symmetric, so it is a valid PCG preconditioner.
+//!
+//! # Numeric rebuild
+//! When `A_0 = sum_k w_k C_k` on a fixed pattern (smoothing: `alpha Q + (1 - alpha) M`), the
+//! Galerkin products of the components are kept per level, and
+//! [`GridMultigrid::set_weights`] rebuilds every level as `A_l = sum_k w_k P^T C_k P` in
+//! O(nnz) plus one refactorisation of the tiny coarsest system; patterns and `P` are kept.
+
+use crate::error::{GlattError, Result};
+use crate::solver::{DirectSolver, Preconditioner};
+use crate::sparse::CsrMatrix;
+use std::time::Instant;
+
+/// The interpolation used between levels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Prolongation {
+    /// 4-point cubic weights `-1/16, 9/16, 9/16, -1/16`, linear where they do not fit.
+    #[default]
+    Cubic,
+    /// Linear weights `1/2, 1/2` everywhere (for comparison: iteration counts grow with the grid).
+    Linear,
+}
+
+/// One Gauss-Seidel sweep over the unknowns of a level.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sweep {
+    /// `x_i += (b_i - (A x)_i) / a_ii` for `i = 0, 1, ..., n-1`.
+    Forward,
+    /// The same for `i = n-1, ..., 0` (the adjoint of [`Sweep::Forward`] in the `A` inner product).
+    Backward,
+}
+
+impl Sweep {
+    fn adjoint(self) -> Self {
+        match self {
+            Sweep::Forward => Sweep::Backward,
+            Sweep::Backward => Sweep::Forward,
+        }
+    }
+}
+
+/// Options of the hierarchy and of the V-cycle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MultigridOptions {
+    /// Transfer between levels (default [`Prolongation::Cubic`]).
+    pub prolongation: Prolongation,
+    /// Pre-smoothing sweeps, in order; post-smoothing applies their adjoints in reverse order.
+    /// Default: one symmetric Gauss-Seidel sweep (forward, backward).
+    pub pre_smoothing: Vec<Sweep>,
+    /// Coarsening stops once a level has at most this many unknowns (default 400).
+    pub coarsest_size: usize,
+    /// At most this many levels, the finest included (default 24).
+    pub max_levels: usize,
+}
+
+impl Default for MultigridOptions {
+    fn default() -> Self {
+        Self {
+            prolongation: Prolongation::Cubic,
+            pre_smoothing: vec![Sweep::Forward, Sweep::Backward],
+            coarsest_size: 400,
+            max_levels: 24,
+        }
+    }
+}
+
+/// One level below the finest: its operator and the prolongation into the level above.
+#[derive(Debug, Clone)]
+struct CoarseLevel {
+    /// `P` from this level to the level above (`n_above x n_this`).
+    p: CsrMatrix,
+    /// `A = P^T A_above P`.
+    a: CsrMatrix,
+    /// Galerkin products of the components on the pattern of `a` (empty without components).
+    components: Vec<Vec<f64>>,
+    /// `1 / a_ii`.
+    inv_diag: Vec<f64>,
+}
+
+/// A Galerkin geometric multigrid hierarchy over a masked grid (see the module docs).
+///
+/// The finest operator `A_0` is not stored: [`GridMultigrid::vcycle`] and
+/// [`GridMultigrid::preconditioner`] take it, so the problem's own system matrix is used.
+#[derive(Debug, Clone)]
+pub struct GridMultigrid {
+    options: MultigridOptions,
+    n0: usize,
+    nnz0: usize,
+    fine_inv_diag: Vec<f64>,
+    levels: Vec<CoarseLevel>,
+    coarse: DirectSolver,
+    setup_seconds: f64,
+    rebuild_seconds: f64,
+}
+
+/// 1D prolongation weights of fine index `i` onto a coarse axis of `nc` nodes.
+fn weights_1d(i: usize, nc: usize, kind: Prolongation, out: &mut Vec<(usize, f64)>) {
+    out.clear();
+    let c = i / 2;
+    if i % 2 == 0 {
+        out.push((c, 1.0));
+        return;
+    }
+    if kind == Prolongation::Cubic && c >= 1 && c + 2 < nc {
+        out.extend_from_slice(&[
+            (c - 1, -1.0 / 16.0),
+            (c, 9.0 / 16.0),
+            (c + 1, 9.0 / 16.0),
+            (c + 2, -1.0 / 16.0),
+        ]);
+    } else {
+        out.push((c, 0.5));
+        if c + 1 < nc {
+            out.push((c + 1, 0.5));
+        }
+    }
+}
+
+/// The prolongation from the coarse grid of `(rows, cols)` into the given fine nodes
+/// (row-major `(r, c)`, ascending), restricted to the coarse nodes it reaches.
+///
+/// Returns `P` (`nodes.len() x n_coarse`), the coarse grid size, and the coarse nodes.
+fn prolongation(
+    rows: usize,
+    cols: usize,
+    nodes: &[(usize, usize)],
+    kind: Prolongation,
+) -> Result<(CsrMatrix, (usize, usize), Vec<(usize, usize)>)> {
+    let (cr, cc) = (rows.div_ceil(2), cols.div_ceil(2));
+    let mut triplets = Vec::with_capacity(nodes.len() * 9);
+    let (mut wr, mut wc) = (Vec::new(), Vec::new());
+    let mut used = vec![u32::MAX; cr * cc];
+    for (k, &(r, c)) in nodes.iter().enumerate() {
+        weights_1d(r, cr, kind, &mut wr);
+        weights_1d(c, cc, kind, &mut wc);
+        for &(ci, a) in &wr {
+            for &(cj, b) in &wc {
+                let g = ci * cc + cj;
+                used[g] = 0;
+                triplets.push((k, g, a * b));
+            }
+        }
+    }
+    let mut coarse_nodes = Vec::new();
+    for (g, u) in used.iter_mut().enumerate() {
+        if *u == 0 {
+            *u = coarse_nodes.len() as u32;
+            coarse_nodes.push((g / cc, g % cc));
+        }
+    }
+    for t in &mut triplets {
+        t.1 = used[t.1] as usize;
+    }
+    let p = CsrMatrix::from_triplets(nodes.len(), coarse_nodes.len(), &triplets)?;
+    Ok((p, (cr, cc), coarse_nodes))
+}
+
+/// `P^T A P`.
+fn galerkin(p: &CsrMatrix, pt: &CsrMatrix, a: &CsrMatrix) -> Result<CsrMatrix> {
+    pt.matmul(&a.matmul(p)?)
+}
+
+fn inverse_diagonal(a: &CsrMatrix) -> Result<Vec<f64>> {
+    a.diagonal()
+        .into_iter()
+        .enumerate()
+        .map(|(i, d)| {
+            if d > 0.0 && d.is_finite() {
+                Ok(1.0 / d)
+            } else {
+                Err(GlattError::Factorization(format!(
+                    "multigrid: diagonal entry {i} of a level operator is {d}; the operator is not positive definite"
+                )))
+            }
+        })
+        .collect()
+}
+
+/// One Gauss-Seidel sweep for `a x = b`.
+fn gauss_seidel(a: &CsrMatrix, inv_diag: &[f64], b: &[f64], x: &mut [f64], sweep: Sweep) {
+    let (rp, ci, v) = (a.row_ptr(), a.col_idx(), a.values());
+    let mut relax = |i: usize| {
+        let mut s = b[i];
+        for k in rp[i]..rp[i + 1] {
+            s -= v[k] * x[ci[k]];
+        }
+        x[i] += s * inv_diag[i];
+    };
+    match sweep {
+        Sweep::Forward => (0..a.nrows()).for_each(&mut relax),
+        Sweep::Backward => (0..a.nrows()).rev().for_each(&mut relax),
+    }
+}
+
+impl GridMultigrid {
+    /// Builds the hierarchy for `a0`, whose unknowns are the grid nodes `nodes` (row-major
+    /// `(row, col)`, ascending) of a `rows x cols` grid.
+    pub fn new(
+        rows: usize,
+        cols: usize,
+        nodes: &[(usize, usize)],
+        a0: &CsrMatrix,
+        options: &MultigridOptions,
+    ) -> Result<Self> {
+        Self::build(rows, cols, nodes, a0, &[], options)
+    }
+
+    /// Builds the hierarchy for `a0 = sum_k w_k C_k`, where `components[k]` holds the values of
+    /// `C_k` on the pattern of `a0`, keeping the Galerkin product of every component per level so
+    /// that [`GridMultigrid::set_weights`] rebuilds the numeric values in O(nnz).
+    pub fn with_components(
+        rows: usize,
+        cols: usize,
+        nodes: &[(usize, usize)],
+        a0: &CsrMatrix,
+        components: &[&[f64]],
+        options: &MultigridOptions,
+    ) -> Result<Self> {
+        if let Some(c) = components.iter().find(|c| c.len() != a0.nnz()) {
+            return Err(GlattError::LengthMismatch {
+                what: "multigrid component values (one per non-zero of the system)".into(),
+                expected: a0.nnz(),
+                got: c.len(),
+            });
+        }
+        Self::build(rows, cols, nodes, a0, components, options)
+    }
+
+    fn build(
+        rows: usize,
+        cols: usize,
+        nodes: &[(usize, usize)],
+        a0: &CsrMatrix,
+        components: &[&[f64]],
+        options: &MultigridOptions,
+    ) -> Result<Self> {
+        let t = Instant::now();
+        let n0 = a0.nrows();
+        if nodes.len() != n0 || a0.ncols() != n0 {
+            return Err(GlattError::LengthMismatch {
+                what: "multigrid grid nodes (one per unknown of a square system)".into(),
+                expected: n0,
+                got: nodes.len(),
+            });
+        }
+        if let Some(&(r, c)) = nodes.iter().find(|&&(r, c)| r >= rows || c >= cols) {
+            return Err(GlattError::InvalidInput(format!(
+                "multigrid: node ({r}, {c}) lies outside the {rows}x{cols} grid"
+            )));
+        }
+        if nodes.windows(2).any(|w| (w[0].0, w[0].1) >= (w[1].0, w[1].1)) {
+            return Err(GlattError::InvalidInput(
+                "multigrid: grid nodes must be distinct and in row-major order".into(),
+            ));
+        }
+        let fine_inv_diag = inverse_diagonal(a0)?;
+        let mut levels: Vec<CoarseLevel> = Vec::new();
+        let (mut r, mut c) = (rows, cols);
+        let mut cur_nodes = nodes.to_vec();
+        loop {
+            let (a, comps): (&CsrMatrix, Vec<&[f64]>) = match levels.last() {
+                None => (a0, components.to_vec()),
+                Some(l) => (&l.a, l.components.iter().map(|v| v.as_slice()).collect()),
+            };
+            let n = a.nrows();
+            if n <= options.coarsest_size || levels.len() + 1 >= options.max_levels.max(1) || (r <= 2 && c <= 2) {
+                break;
+            }
+            let (p, (cr, cc), coarse_nodes) = prolongation(r, c, &cur_nodes, options.prolongation)?;
+            if coarse_nodes.len() * 10 > n * 9 {
+                break; // no longer coarsening
+            }
+            let pt = p.transpose();
+            let ac = galerkin(&p, &pt, a)?;
+            let mut cvals = Vec::with_capacity(comps.len());
+            for vals in comps {
+                let ck = CsrMatrix::from_csr(n, n, a.row_ptr().to_vec(), a.col_idx().to_vec(), vals.to_vec())?;
+                let gk = galerkin(&p, &pt, &ck)?;
+                if gk.nnz() != ac.nnz() {
+                    return Err(GlattError::InvalidInput(
+                        "multigrid: component pattern differs from the system pattern".into(),
+                    ));
+                }
+                cvals.push(gk.values().to_vec());
+            }
+            let inv_diag = inverse_diagonal(&ac)?;
+            levels.push(CoarseLevel {
+                p,
+                a: ac,
+                components: cvals,
+                inv_diag,
+            });
+            (r, c) = (cr, cc);
+            cur_nodes = coarse_nodes;
+        }
+        let coarsest = levels.last().map_or(a0, |l| &l.a);
+        let mut coarse = DirectSolver::analyze(coarsest)?;
+        coarse.factorize(coarsest)?;
+        Ok(Self {
+            options: options.clone(),
+            n0,
+            nnz0: a0.nnz(),
+            fine_inv_diag,
+            levels,
+            coarse,
+            setup_seconds: t.elapsed().as_secs_f64(),
+            rebuild_seconds: 0.0,
+        })
+    }
+
+    /// Numeric rebuild for new values of `a0` on the pattern the hierarchy was built for, given as
+    /// the weights `w_k` of the components (`a0 = sum_k w_k C_k`). `P` and all patterns are kept.
+    pub fn set_weights(&mut self, a0: &CsrMatrix, weights: &[f64]) -> Result<()> {
+        let t = Instant::now();
+        self.check_fine(a0)?;
+        if self.levels.first().is_some_and(|l| l.components.len() != weights.len()) {
+            return Err(GlattError::LengthMismatch {
+                what: "multigrid component weights".into(),
+                expected: self.levels.first().map_or(0, |l| l.components.len()),
+                got: weights.len(),
+            });
+        }
+        self.fine_inv_diag = inverse_diagonal(a0)?;
+        for l in &mut self.levels {
+            let vals = l.a.values_mut();
+            vals.iter_mut().for_each(|v| *v = 0.0);
+            for (w, comp) in weights.iter().zip(&l.components) {
+                for (v, c) in vals.iter_mut().zip(comp) {
+                    *v += w * c;
+                }
+            }
+            l.inv_diag = inverse_diagonal(&l.a)?;
+        }
+        self.refactor(a0)?;
+        self.rebuild_seconds = t.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    /// Numeric rebuild for new values of `a0` (same pattern) by recomputing the Galerkin
+    /// products with the kept `P`.
+    pub fn rebuild(&mut self, a0: &CsrMatrix) -> Result<()> {
+        let t = Instant::now();
+        self.check_fine(a0)?;
+        self.fine_inv_diag = inverse_diagonal(a0)?;
+        for k in 0..self.levels.len() {
+            let (above, rest) = self.levels.split_at_mut(k);
+            let l = &mut rest[0];
+            let a = above.last().map_or(a0, |u| &u.a);
+            let ac = galerkin(&l.p, &l.p.transpose(), a)?;
+            if ac.nnz() != l.a.nnz() {
+                return Err(GlattError::InvalidInput("multigrid rebuild: pattern changed".into()));
+            }
+            l.a.values_mut().copy_from_slice(ac.values());
+            l.inv_diag = inverse_diagonal(&l.a)?;
+        }
+        self.refactor(a0)?;
+        self.rebuild_seconds = t.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    fn check_fine(&self, a0: &CsrMatrix) -> Result<()> {
+        if a0.nrows() != self.n0 || a0.nnz() != self.nnz0 {
+            return Err(GlattError::InvalidInput(
+                "multigrid: the system's pattern differs from the hierarchy's".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    fn refactor(&mut self, a0: &CsrMatrix) -> Result<()> {
+        let coarsest = self.levels.last().map_or(a0, |l| &l.a);
+        self.coarse.factorize(coarsest)
+    }
+
+    /// Number of levels, the finest included.
+    pub fn num_levels(&self) -> usize {
+        self.levels.len() + 1
+    }
+
+    /// Unknowns per level, finest first.
+    pub fn level_sizes(&self) -> Vec<usize> {
+        std::iter::once(self.n0).chain(self.levels.iter().map(|l| l.a.nrows())).collect()
+    }
+
+    /// Non-zeros of the operator per level, finest first.
+    pub fn level_nnz(&self) -> Vec<usize> {
+        std::iter::once(self.nnz0).chain(self.levels.iter().map(|l| l.a.nnz())).collect()
+    }
+
+    /// The options the hierarchy was built with.
+    pub fn options(&self) -> &MultigridOptions {
+        &self.options
+    }
+
+    /// Seconds the set-up took (prolongations, Galerkin products, coarsest factorisation).
+    pub fn setup_seconds(&self) -> f64 {
+        self.setup_seconds
+    }
+
+    /// Seconds the last numeric rebuild took (0 before any).
+    pub fn rebuild_seconds(&self) -> f64 {
+        self.rebuild_seconds
+    }
+
+    /// The coarse operators `A_1, A_2, ...` (coarsest last).
+    pub fn coarse_operators(&self) -> impl Iterator<Item = &CsrMatrix> {
+        self.levels.iter().map(|l| &l.a)
+    }
+
+    /// The prolongations `P_0, P_1, ...` (`P_l` maps level `l + 1` into level `l`).
+    pub fn prolongations(&self) -> impl Iterator<Item = &CsrMatrix> {
+        self.levels.iter().map(|l| &l.p)
+    }
+
+    /// Bytes held by the hierarchy beyond the finest operator: per coarse level the CSR operator
+    /// (8-byte indices, f64 values), its component values, the diagonal, and `P`; plus the finest
+    /// diagonal. The coarsest Cholesky factor (at most `coarsest_size` unknowns) is not counted.
+    pub fn memory_bytes(&self) -> usize {
+        let csr = |m: &CsrMatrix| m.nnz() * 16 + (m.nrows() + 1) * 8;
+        self.fine_inv_diag.len() * 8
+            + self
+                .levels
+                .iter()
+                .map(|l| csr(&l.a) + csr(&l.p) + l.components.len() * l.a.nnz() * 8 + l.inv_diag.len() * 8)
+                .sum::<usize>()
+    }
+
+    /// One V-cycle `z = B r` for the finest operator `a0` (see the module docs). `r` and `z` have
+    /// length `n_0`.
+    pub fn vcycle(&self, a0: &CsrMatrix, r: &[f64], z: &mut [f64]) {
+        self.cycle(0, a0, r, z);
+    }
+
+    fn cycle(&self, l: usize, a0: &CsrMatrix, b: &[f64], x: &mut [f64]) {
+        if l == self.levels.len() {
+            x.copy_from_slice(b);
+            if self.coarse.apply_inverse(x).is_err() {
+                // Cannot happen after a successful factorisation; PCG's f64 check would catch it.
+                x.iter_mut().for_each(|v| *v = f64::NAN);
+            }
+            return;
+        }
+        let (a, inv_diag) = if l == 0 {
+            (a0, &self.fine_inv_diag)
+        } else {
+            (&self.levels[l - 1].a, &self.levels[l - 1].inv_diag)
+        };
+        x.iter_mut().for_each(|v| *v = 0.0);
+        for &s in &self.options.pre_smoothing {
+            gauss_seidel(a, inv_diag, b, x, s);
+        }
+        // Residual, restricted by P^T.
+        let mut res = vec![0.0; b.len()];
+        a.mul_vec_into(x, &mut res);
+        for (ri, bi) in res.iter_mut().zip(b) {
+            *ri = bi - *ri;
+        }
+        let p = &self.levels[l].p;
+        let mut rc = vec![0.0; p.ncols()];
+        for (i, ri) in res.iter().enumerate() {
+            for (j, w) in p.row(i) {
+                rc[j] += w * ri;
+            }
+        }
+        let mut xc = vec![0.0; p.ncols()];
+        self.cycle(l + 1, a0, &rc, &mut xc);
+        for (i, xi) in x.iter_mut().enumerate() {
+            *xi += p.row(i).map(|(j, w)| w * xc[j]).sum::<f64>();
+        }
+        for &s in self.options.pre_smoothing.iter().rev() {
+            gauss_seidel(a, inv_diag, b, x, s.adjoint());
+        }
+    }
+
+    /// The V-cycle as a [`Preconditioner`] for `a0`.
+    pub fn preconditioner<'a>(&'a self, a0: &'a CsrMatrix) -> MultigridPreconditioner<'a> {
+        MultigridPreconditioner { mg: self, a0 }
+    }
+}
+
+/// [`GridMultigrid::vcycle`] for a fixed finest operator, as a PCG [`Preconditioner`]
+/// (name `multigrid`).
+#[derive(Debug, Clone, Copy)]
+pub struct MultigridPreconditioner<'a> {
+    mg: &'a GridMultigrid,
+    a0: &'a CsrMatrix,
+}
+
+impl Preconditioner for MultigridPreconditioner<'_> {
+    fn name(&self) -> &str {
+        "multigrid"
+    }
+    fn apply(&self, r: &[f64], z: &mut [f64]) {
+        self.mg.vcycle(self.a0, r, z);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::energy::{Discretization, Energy};
+    use crate::grid::GridDomain;
+    use crate::solver::{dot, pcg, relative_residual};
+
+    /// The benchmark domain: a disk with two round holes on an `n x n` grid.
+    fn disk_two_holes(n: usize) -> GridDomain {
+        let h = 1.0 / (n - 1) as f64;
+        GridDomain::from_fn(n, n, h, |x, y| {
+            (x - 0.5).hypot(y - 0.5) < 0.45 && (x - 0.35).hypot(y - 0.6) > 0.08 && (x - 0.65).hypot(y - 0.4) > 0.06
+        })
+        .expect("domain")
+    }
+
+    fn smoothing_system(g: &GridDomain, energy: Energy, alpha: f64) -> (CsrMatrix, Vec<f64>) {
+        let q = g.energy_matrix(energy).expect("Q");
+        let m = CsrMatrix::from_diagonal(&g.mass_diagonal());
+        let a = q.add_scaled(alpha, &m, 1.0 - alpha).expect("A");
+        let b = g
+            .positions()
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let noise = ((i * 2_654_435_761) % 1000) as f64 / 1000.0 - 0.5;
+                (1.0 - alpha) * g.spacing().powi(2) * ((6.0 * p[0]).sin() * (4.0 * p[1]).cos() + 0.3 * noise)
+            })
+            .collect();
+        (a, b)
+    }
+
+    fn iterations(n: usize, kind: Prolongation) -> usize {
+        let g = disk_two_holes(n);
+        let (a, b) = smoothing_system(&g, Energy::Hessian, 1e-3);
+        let opts = MultigridOptions {
+            prolongation: kind,
+            ..Default::default()
+        };
+        let mg = GridMultigrid::new(n, n, g.nodes(), &a, &opts).expect("hierarchy");
+        let mut x = vec![0.0; a.nrows()];
+        let info = pcg(&a, &mg.preconditioner(&a), &b, &mut x, 1e-8, 500, &mut |_| true).expect("converges");
+        assert!(relative_residual(&a, &x, &b) <= 1e-8);
+        info.iterations
+    }
+
+    #[test]
+    fn cubic_iterations_stay_flat_linear_do_not() {
+        let c64 = iterations(64, Prolongation::Cubic);
+        let c128 = iterations(128, Prolongation::Cubic);
+        let l128 = iterations(128, Prolongation::Linear);
+        eprintln!("cubic 64: {c64}, cubic 128: {c128}, linear 128: {l128}");
+        // Measured: cubic 13 and 19, linear 32 at 128^2 (one symmetric Gauss-Seidel sweep).
+        assert!(c64 <= 16 && c128 <= 22, "cubic iterations {c64}, {c128}");
+        assert!(c128 <= c64 + 8, "cubic iterations grow: {c64} -> {c128}");
+        assert!(l128 > c128 + 8, "linear {l128} vs cubic {c128}");
+    }
+
+    #[test]
+    fn vcycle_is_symmetric_and_positive() {
+        let g = disk_two_holes(40);
+        let (a, _) = smoothing_system(&g, Energy::Laplacian, 1e-2);
+        let opts = MultigridOptions {
+            coarsest_size: 30,
+            ..Default::default()
+        };
+        let mg = GridMultigrid::new(40, 40, g.nodes(), &a, &opts).expect("hierarchy");
+        assert!(mg.num_levels() >= 3);
+        let n = a.nrows();
+        let x: Vec<f64> = (0..n).map(|i| ((i * 7919) % 101) as f64 - 50.0).collect();
+        let y: Vec<f64> = (0..n).map(|i| ((i * 104_729) % 97) as f64 - 48.0).collect();
+        let (mut bx, mut by) = (vec![0.0; n], vec![0.0; n]);
+        mg.vcycle(&a, &x, &mut bx);
+        mg.vcycle(&a, &y, &mut by);
+        let (s1, s2) = (dot(&y, &bx), dot(&x, &by));
+        assert!((s1 - s2).abs() <= 1e-10 * s1.abs().max(s2.abs()), "{s1} vs {s2}");
+        assert!(dot(&x, &bx) > 0.0);
+    }
+
+    #[test]
+    fn weights_rebuild_equals_fresh_build() {
+        let g = disk_two_holes(48);
+        let q = g.energy_matrix(Energy::Hessian).expect("Q");
+        let m = CsrMatrix::from_diagonal(&g.mass_diagonal());
+        let a = q.add_scaled(1.0, &m, 0.0).expect("pattern");
+        let qv = a.values().to_vec();
+        let h2 = g.spacing() * g.spacing();
+        let mv: Vec<f64> = (0..a.nrows())
+            .flat_map(|i| a.row(i).map(move |(j, _)| if i == j { h2 } else { 0.0 }))
+            .collect();
+        let opts = MultigridOptions {
+            coarsest_size: 50,
+            ..Default::default()
+        };
+        let set = |w: [f64; 2]| {
+            let mut s = a.clone();
+            for ((v, q), m) in s.values_mut().iter_mut().zip(&qv).zip(&mv) {
+                *v = w[0] * q + w[1] * m;
+            }
+            s
+        };
+        let a1 = set([1e-2, 0.99]);
+        let mut mg = GridMultigrid::with_components(48, 48, g.nodes(), &a1, &[&qv, &mv], &opts).expect("mg");
+        let a2 = set([1e-4, 1.0 - 1e-4]);
+        mg.set_weights(&a2, &[1e-4, 1.0 - 1e-4]).expect("rebuild");
+        let fresh = GridMultigrid::new(48, 48, g.nodes(), &a2, &opts).expect("fresh");
+        let mut general = GridMultigrid::new(48, 48, g.nodes(), &a1, &opts).expect("general");
+        general.rebuild(&a2).expect("rebuild");
+        for ((x, y), z) in mg.coarse_operators().zip(fresh.coarse_operators()).zip(general.coarse_operators()) {
+            let scale = y.frobenius_norm();
+            assert!(x.frobenius_distance(y).expect("same shape") <= 1e-12 * scale);
+            assert!(z.frobenius_distance(y).expect("same shape") <= 1e-12 * scale);
+        }
+    }
+
+    #[test]
+    fn prolongation_reproduces_cubics_in_the_interior() {
+        // On a full grid, P applied to coarse samples of a cubic reproduces it where the 4-point
+        // stencil fits in both directions.
+        let (rows, cols) = (17, 15);
+        let nodes: Vec<(usize, usize)> = (0..rows).flat_map(|r| (0..cols).map(move |c| (r, c))).collect();
+        let (p, (cr, cc), coarse) = prolongation(rows, cols, &nodes, Prolongation::Cubic).expect("P");
+        assert_eq!((cr, cc), (9, 8));
+        assert_eq!(coarse.len(), cr * cc);
+        let f = |r: f64, c: f64| r * r * r - 2.0 * c * c * c + r * c * c + 3.0;
+        let xc: Vec<f64> = coarse.iter().map(|&(r, c)| f(2.0 * r as f64, 2.0 * c as f64)).collect();
+        let xf = p.mul_vec(&xc);
+        for (k, &(r, c)) in nodes.iter().enumerate() {
+            let fits = |i: usize, n: usize| i % 2 == 0 || (i >= 3 && i / 2 + 2 < n);
+            if fits(r, cr) && fits(c, cc) {
+                assert!((xf[k] - f(r as f64, c as f64)).abs() < 1e-9, "node ({r}, {c})");
+            }
+        }
+        // Constants are reproduced everywhere except at the last odd column (single coarse node).
+        let ones = p.mul_vec(&vec![1.0; coarse.len()]);
+        for (k, &(r, c)) in nodes.iter().enumerate() {
+            let edge = (c % 2 == 1 && c / 2 + 1 >= cc) || (r % 2 == 1 && r / 2 + 1 >= cr);
+            if !edge {
+                assert!((ones[k] - 1.0).abs() < 1e-12);
+            }
+        }
+    }
+}
