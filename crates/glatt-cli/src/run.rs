@@ -55,8 +55,8 @@ struct Common {
     /// Where to solve: auto (GPU if an adapter exists), gpu or cpu.
     #[arg(long, default_value = "auto", value_name = "auto|gpu|cpu")]
     backend: String,
-    /// Solver: auto, direct (sparse Cholesky, CPU) or pcg.
-    #[arg(long, default_value = "auto", value_name = "auto|direct|pcg")]
+    /// Solver: auto, direct (sparse Cholesky, CPU), pcg (Jacobi) or multigrid (geometric multigrid PCG; grids, CPU).
+    #[arg(long, default_value = "auto", value_name = "auto|direct|pcg|multigrid")]
     solver: String,
     /// GPU arithmetic: auto (f64 where the adapter has it), f64, or f32 (with f64 refinement).
     #[arg(long, default_value = "auto", value_name = "auto|f64|f32")]
@@ -347,11 +347,15 @@ fn session(common: &Common, opts: &SolveOptions) -> Result<Session, Failure> {
             })
         }
     };
-    if opts.solver == SolverKind::Direct {
+    // The direct solver and (until the GPU V-cycle is wired into the facade) multigrid run on the CPU.
+    if matches!(opts.solver, SolverKind::Direct | SolverKind::Multigrid) {
         match backend {
             Backend::Gpu => {
                 return Err(Failure {
-                    message: "--solver direct runs on the CPU; use --backend cpu or --solver pcg".into(),
+                    message: format!(
+                        "--solver {} runs on the CPU; use --backend cpu or --solver pcg",
+                        opts.solver
+                    ),
                     code: 2,
                 })
             }
@@ -431,6 +435,7 @@ fn write_stats(
         "setup_seconds": stats.setup_seconds,
         "solve_seconds": stats.solve_seconds,
         "unknowns": stats.unknowns,
+        "levels": stats.levels,
     });
     let text = serde_json::to_string_pretty(&json).map_err(|e| Failure::input(e.to_string()))?;
     std::fs::write(path, text + "\n").map_err(|e| Failure::input(format!("{}: {e}", path.display())))

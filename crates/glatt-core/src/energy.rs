@@ -80,4 +80,9 @@ pub trait Discretization {
 
     /// A short description for messages and statistics, e.g. `grid 24x20 (231 unknowns)`.
     fn describe(&self) -> String;
+
+    /// The grid, when the domain is a masked grid (enables geometric multigrid, [`crate::gmg`]).
+    fn as_grid(&self) -> Option<&crate::grid::GridDomain> {
+        None
+    }
 }

@@ -129,6 +129,9 @@ impl Discretization for GridDomain {
     fn planar_positions(&self) -> Option<Vec<[f64; 2]>> {
         Some(self.positions())
     }
+    fn as_grid(&self) -> Option<&GridDomain> {
+        Some(self)
+    }
     fn describe(&self) -> String {
         format!(
             "grid {}x{} (h = {:.6}, {} unknowns)",

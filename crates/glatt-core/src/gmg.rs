@@ -121,6 +121,9 @@ pub struct GridMultigrid {
     rebuild_seconds: f64,
 }
 
+/// A prolongation, the coarse grid's `(rows, cols)`, and the coarse nodes.
+type Transfer = (CsrMatrix, (usize, usize), Vec<(usize, usize)>);
+
 /// 1D prolongation weights of fine index `i` onto a coarse axis of `nc` nodes.
 fn weights_1d(i: usize, nc: usize, kind: Prolongation, out: &mut Vec<(usize, f64)>) {
     out.clear();
@@ -148,12 +151,7 @@ fn weights_1d(i: usize, nc: usize, kind: Prolongation, out: &mut Vec<(usize, f64
 /// (row-major `(r, c)`, ascending), restricted to the coarse nodes it reaches.
 ///
 /// Returns `P` (`nodes.len() x n_coarse`), the coarse grid size, and the coarse nodes.
-fn prolongation(
-    rows: usize,
-    cols: usize,
-    nodes: &[(usize, usize)],
-    kind: Prolongation,
-) -> Result<(CsrMatrix, (usize, usize), Vec<(usize, usize)>)> {
+fn prolongation(rows: usize, cols: usize, nodes: &[(usize, usize)], kind: Prolongation) -> Result<Transfer> {
     let (cr, cc) = (rows.div_ceil(2), cols.div_ceil(2));
     let mut triplets = Vec::with_capacity(nodes.len() * 9);
     let (mut wr, mut wc) = (Vec::new(), Vec::new());
@@ -407,12 +405,16 @@ impl GridMultigrid {
 
     /// Unknowns per level, finest first.
     pub fn level_sizes(&self) -> Vec<usize> {
-        std::iter::once(self.n0).chain(self.levels.iter().map(|l| l.a.nrows())).collect()
+        std::iter::once(self.n0)
+            .chain(self.levels.iter().map(|l| l.a.nrows()))
+            .collect()
     }
 
     /// Non-zeros of the operator per level, finest first.
     pub fn level_nnz(&self) -> Vec<usize> {
-        std::iter::once(self.nnz0).chain(self.levels.iter().map(|l| l.a.nnz())).collect()
+        std::iter::once(self.nnz0)
+            .chain(self.levels.iter().map(|l| l.a.nnz()))
+            .collect()
     }
 
     /// The options the hierarchy was built with.
@@ -631,7 +633,11 @@ mod tests {
         let fresh = GridMultigrid::new(48, 48, g.nodes(), &a2, &opts).expect("fresh");
         let mut general = GridMultigrid::new(48, 48, g.nodes(), &a1, &opts).expect("general");
         general.rebuild(&a2).expect("rebuild");
-        for ((x, y), z) in mg.coarse_operators().zip(fresh.coarse_operators()).zip(general.coarse_operators()) {
+        for ((x, y), z) in mg
+            .coarse_operators()
+            .zip(fresh.coarse_operators())
+            .zip(general.coarse_operators())
+        {
             let scale = y.frobenius_norm();
             assert!(x.frobenius_distance(y).expect("same shape") <= 1e-12 * scale);
             assert!(z.frobenius_distance(y).expect("same shape") <= 1e-12 * scale);

@@ -11,6 +11,7 @@
 
 use crate::energy::{Discretization, Energy};
 use crate::error::{GlattError, Result};
+use crate::gmg::{GridMultigrid, MultigridOptions};
 use crate::solver::{
     norm, pcg, relative_residual, DirectSolver, Jacobi, Progress, SolveOptions, SolveStats, SolverKind,
 };
@@ -40,10 +41,31 @@ fn check_finite(what: &str, vectors: &[Vec<f64>]) -> Result<()> {
     Ok(())
 }
 
-/// Solves the SPD system `a x = b` for every right-hand side with the chosen solver.
+/// Default iteration cap of multigrid-PCG (it needs 10-30 iterations where the tolerance is
+/// attainable; the cap bounds the time spent when round-off makes it unattainable).
+pub const MULTIGRID_MAX_ITERATIONS: usize = 100;
+
+/// Where the unknowns of a system sit on a grid, for geometric multigrid.
+#[derive(Debug, Clone)]
+struct GridLayout {
+    rows: usize,
+    cols: usize,
+    /// `(row, col)` of every unknown of the system, row-major ascending.
+    nodes: Vec<(usize, usize)>,
+}
+
+fn multigrid_unavailable(what: &str) -> GlattError {
+    GlattError::InvalidInput(format!(
+        "the multigrid solver needs a grid domain; {what} is not one (use --solver direct or pcg)"
+    ))
+}
+
+/// Solves the SPD system `a x = b` for every right-hand side with the chosen solver
+/// (`opts.solver` already resolved: `Auto` is treated as `Direct`).
 ///
 /// `direct` caches the symbolic analysis (and the numeric factor, which `fresh_values`
 /// invalidates). `guesses` are initial iterates for PCG (ignored by the direct solver).
+/// `mg` is the multigrid hierarchy for [`SolverKind::Multigrid`].
 #[allow(clippy::too_many_arguments)]
 fn solve_spd(
     a: &CsrMatrix,
@@ -52,12 +74,35 @@ fn solve_spd(
     opts: &SolveOptions,
     direct: &mut Option<DirectSolver>,
     factor_stale: &mut bool,
+    mg: Option<&GridMultigrid>,
     progress: &mut dyn FnMut(Progress) -> bool,
 ) -> Result<(Vec<Vec<f64>>, SolveStats)> {
     opts.validate()?;
     let n = a.nrows();
     let mut out = Vec::with_capacity(rhs.len());
     match opts.solver {
+        SolverKind::Multigrid => {
+            let mg = mg.ok_or_else(|| multigrid_unavailable("this system"))?;
+            let mut stats = SolveStats::cpu("multigrid", "multigrid", n);
+            stats.levels = Some(mg.num_levels());
+            let precond = mg.preconditioner(a);
+            let t = Instant::now();
+            let max_it = opts.max_iterations.unwrap_or(MULTIGRID_MAX_ITERATIONS);
+            for (j, b) in rhs.iter().enumerate() {
+                let mut x = match guesses.and_then(|g| g.get(j)) {
+                    Some(g) if g.len() == n => g.clone(),
+                    _ => vec![0.0; n],
+                };
+                let info = pcg(a, &precond, b, &mut x, opts.tol, max_it, &mut |p| {
+                    progress(Progress { rhs: j, ..p })
+                })?;
+                stats.iterations += info.iterations;
+                stats.relative_residual = stats.relative_residual.max(info.relative_residual);
+                out.push(x);
+            }
+            stats.solve_seconds = t.elapsed().as_secs_f64();
+            Ok((out, stats))
+        }
         SolverKind::Auto | SolverKind::Direct => {
             let mut stats = SolveStats::cpu("direct", "cholesky", n);
             let t = Instant::now();
@@ -129,6 +174,9 @@ pub struct SmoothingProblem {
     direct: Option<DirectSolver>,
     factor_stale: bool,
     last: Option<Vec<Vec<f64>>>,
+    grid: Option<GridLayout>,
+    mg: Option<GridMultigrid>,
+    mg_stale: bool,
 }
 
 impl SmoothingProblem {
@@ -176,6 +224,13 @@ impl SmoothingProblem {
             direct: None,
             factor_stale: true,
             last: None,
+            grid: domain.as_grid().map(|g| GridLayout {
+                rows: g.rows(),
+                cols: g.cols(),
+                nodes: g.nodes().to_vec(),
+            }),
+            mg: None,
+            mg_stale: true,
         })
     }
 
@@ -220,6 +275,7 @@ impl SmoothingProblem {
         }
         self.alpha = Some(alpha);
         self.factor_stale = true;
+        self.mg_stale = true;
         Ok(())
     }
 
@@ -253,6 +309,11 @@ impl SmoothingProblem {
     /// Smooths every data vector in `data` (each of length `n`) at `alpha`.
     ///
     /// PCG starts from the previous solution when there is one (warm start), else from `f`.
+    /// [`SolverKind::Auto`] resolves by [`SolverKind::resolve`]: multigrid-PCG for `hessian` on
+    /// grids from [`crate::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`] unknowns on, else the direct
+    /// solver (always for `laplacian` and `laplacian-natural`, see that constant). The
+    /// multigrid hierarchy is built on first use (its time counted in `setup_seconds`); a new
+    /// alpha only rebuilds its numeric values (`alpha P^T Q P + (1 - alpha) P^T M P` per level).
     pub fn solve(
         &mut self,
         alpha: f64,
@@ -267,18 +328,66 @@ impl SmoothingProblem {
             Some(last) if last.len() == data.len() => last.clone(),
             _ => data.to_vec(),
         };
+        // Auto: multigrid only for large grid `hessian` systems (AUTO_MULTIGRID_MIN_UNKNOWNS). For
+        // laplacian-natural the near-null space of Q_Ln (all discrete harmonic functions) is not
+        // captured by the coarse grids and multigrid-PCG stalls; for laplacian its iteration count
+        // grows with the grid (measured, see solver.rs).
+        let multigrid_fits = self.grid.is_some() && self.energy == Energy::Hessian;
+        let kind = opts.solver.resolve(self.n, multigrid_fits);
+        let mg_setup = if kind == SolverKind::Multigrid {
+            self.prepare_multigrid(alpha)?
+        } else {
+            0.0
+        };
+        let opts = SolveOptions { solver: kind, ..*opts };
         let (values, mut stats) = solve_spd(
             &self.system,
             &rhs,
             Some(&guesses),
-            opts,
+            &opts,
             &mut self.direct,
             &mut self.factor_stale,
+            self.mg.as_ref(),
             progress,
         )?;
-        stats.setup_seconds += std::mem::take(&mut self.assembly_seconds);
+        stats.setup_seconds += std::mem::take(&mut self.assembly_seconds) + mg_setup;
         self.last = Some(values.clone());
         Ok(Solution { values, stats })
+    }
+}
+
+impl SmoothingProblem {
+    /// Builds the multigrid hierarchy (first use) or rebuilds its numeric values for a new alpha;
+    /// returns the seconds spent.
+    fn prepare_multigrid(&mut self, alpha: f64) -> Result<f64> {
+        let layout = self.grid.as_ref().ok_or_else(|| multigrid_unavailable("this domain"))?;
+        match &mut self.mg {
+            None => {
+                let mg = GridMultigrid::with_components(
+                    layout.rows,
+                    layout.cols,
+                    &layout.nodes,
+                    &self.system,
+                    &[&self.q_values, &self.m_values],
+                    &MultigridOptions::default(),
+                )?;
+                let t = mg.setup_seconds();
+                self.mg = Some(mg);
+                self.mg_stale = false;
+                Ok(t)
+            }
+            Some(mg) if self.mg_stale => {
+                mg.set_weights(&self.system, &[alpha, 1.0 - alpha])?;
+                self.mg_stale = false;
+                Ok(mg.rebuild_seconds())
+            }
+            Some(_) => Ok(0.0),
+        }
+    }
+
+    /// The multigrid hierarchy, once a multigrid solve has built it.
+    pub fn multigrid(&self) -> Option<&GridMultigrid> {
+        self.mg.as_ref()
     }
 }
 
@@ -303,6 +412,8 @@ pub struct InterpolationProblem {
     factor_stale: bool,
     checked: bool,
     planar: bool,
+    grid: Option<GridLayout>,
+    mg: Option<GridMultigrid>,
 }
 
 impl InterpolationProblem {
@@ -339,6 +450,11 @@ impl InterpolationProblem {
         check_well_posed(domain, energy, &q, &is_fixed)?;
         let a_ff = q.select(&free, &free)?;
         let a_fk = q.select(&free, fixed)?;
+        let grid = domain.as_grid().map(|g| GridLayout {
+            rows: g.rows(),
+            cols: g.cols(),
+            nodes: free.iter().map(|&i| g.nodes()[i]).collect(),
+        });
         Ok(Self {
             energy,
             n,
@@ -351,6 +467,8 @@ impl InterpolationProblem {
             factor_stale: true,
             checked: false,
             planar: domain.planar_positions().is_some(),
+            grid,
+            mg: None,
         })
     }
 
@@ -442,6 +560,11 @@ impl InterpolationProblem {
     }
 
     /// Solves for every vector of fixed values in `values` (each of length `fixed().len()`).
+    ///
+    /// [`SolverKind::Multigrid`] builds a hierarchy over the free nodes (`P`'s fine side restricted
+    /// to them) on first use. [`SolverKind::Auto`] uses it for `hessian` on grids from
+    /// [`crate::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`] free nodes on (where the structural checks
+    /// settle well-posedness, so no factor is needed); else the direct solver.
     pub fn solve(
         &mut self,
         values: &[Vec<f64>],
@@ -459,15 +582,36 @@ impl InterpolationProblem {
             });
         }
         let t = Instant::now();
-        self.check_regular()?;
+        // Auto picks multigrid only where the structural checks settle well-posedness: otherwise
+        // the regularity check factors `Q_ff` anyway and the direct solve is then nearly free.
+        let settled = self.structurally_settled();
+        let kind = opts.solver.resolve(
+            self.free.len(),
+            self.grid.is_some() && settled && self.energy == Energy::Hessian,
+        );
+        if kind != SolverKind::Multigrid || !settled {
+            self.check_regular()?;
+        }
+        if kind == SolverKind::Multigrid && self.mg.is_none() {
+            let layout = self.grid.as_ref().ok_or_else(|| multigrid_unavailable("this domain"))?;
+            self.mg = Some(GridMultigrid::new(
+                layout.rows,
+                layout.cols,
+                &layout.nodes,
+                &self.a_ff,
+                &MultigridOptions::default(),
+            )?);
+        }
         let extra_setup = t.elapsed().as_secs_f64();
+        let opts = SolveOptions { solver: kind, ..*opts };
         let (u_free, mut stats) = solve_spd(
             &self.a_ff,
             &rhs,
             None,
-            opts,
+            &opts,
             &mut self.direct,
             &mut self.factor_stale,
+            self.mg.as_ref(),
             progress,
         )?;
         stats.setup_seconds += std::mem::take(&mut self.setup_seconds) + extra_setup;

@@ -121,22 +121,51 @@ pub fn relative_residual(a: &dyn LinearOperator, u: &[f64], b: &[f64]) -> f64 {
 /// Which solver a problem uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum SolverKind {
-    /// Let glatt choose: on the CPU this is currently always [`SolverKind::Direct`].
+    /// Let glatt choose: [`SolverKind::Multigrid`] for grid `hessian` systems of at least
+    /// [`AUTO_MULTIGRID_MIN_UNKNOWNS`] unknowns, else [`SolverKind::Direct`]
+    /// (see [`SolverKind::resolve`]).
     #[default]
     Auto,
     /// Sparse Cholesky factorisation (faer), followed by iterative refinement.
     Direct,
     /// Jacobi-preconditioned conjugate gradients in f64.
     Pcg,
+    /// Conjugate gradients in f64 preconditioned by one V-cycle of Galerkin geometric multigrid
+    /// ([`crate::gmg`]); grids only.
+    Multigrid,
 }
 
+/// [`SolverKind::Auto`] uses multigrid-PCG from this many unknowns on (grid `hessian` systems
+/// only), the direct solver below. Measured (`examples/gmg_bench.rs`, disk with two holes,
+/// alpha = 1e-3, hessian, 2-core CPU, f64): faer factor + solve vs multigrid set-up + solve
+/// 0.04 vs 0.07 s at 128^2, 0.26 vs 0.59 s at 256^2, 2.6 vs 10.4 s at 512^2 (run beside a
+/// build), 15.9 vs 16.7 s at 1024^2 (632,837 unknowns) — where the factor takes 1.7 GB and the
+/// hierarchy 0.41 GB. So the direct solve stays the faster choice up to about 1024^2 and
+/// multigrid takes over where the factor's memory (growing like `n log n` and beyond) decides.
+/// `laplacian` and `laplacian-natural` keep the direct solver: multigrid's iteration counts grow
+/// with the grid for them (28 / 52 / >60 at 128^2 / 256^2 / 512^2 for `laplacian`; no
+/// convergence for `laplacian-natural`).
+pub const AUTO_MULTIGRID_MIN_UNKNOWNS: usize = 600_000;
+
 impl SolverKind {
-    /// `auto`, `direct` or `pcg`.
+    /// `auto`, `direct`, `pcg` or `multigrid`.
     pub fn name(self) -> &'static str {
         match self {
             SolverKind::Auto => "auto",
             SolverKind::Direct => "direct",
             SolverKind::Pcg => "pcg",
+            SolverKind::Multigrid => "multigrid",
+        }
+    }
+
+    /// The solver [`SolverKind::Auto`] stands for on a system of `unknowns` unknowns
+    /// (`grid`: whether multigrid fits the system: a grid `hessian` system); other kinds are returned
+    /// unchanged.
+    pub fn resolve(self, unknowns: usize, grid: bool) -> SolverKind {
+        match self {
+            SolverKind::Auto if grid && unknowns >= AUTO_MULTIGRID_MIN_UNKNOWNS => SolverKind::Multigrid,
+            SolverKind::Auto => SolverKind::Direct,
+            other => other,
         }
     }
 }
@@ -154,8 +183,9 @@ impl FromStr for SolverKind {
             "auto" => Ok(SolverKind::Auto),
             "direct" => Ok(SolverKind::Direct),
             "pcg" => Ok(SolverKind::Pcg),
+            "multigrid" => Ok(SolverKind::Multigrid),
             other => Err(GlattError::InvalidInput(format!(
-                "unknown solver '{other}' (expected auto, direct or pcg)"
+                "unknown solver '{other}' (expected auto, direct, pcg or multigrid)"
             ))),
         }
     }
@@ -212,9 +242,9 @@ pub struct SolveStats {
     pub adapter: Option<String>,
     /// Arithmetic precision of the kernels (`f64`, or `f32+refinement` on some GPUs).
     pub precision: String,
-    /// The solver actually used (`direct`, `pcg`).
+    /// The solver actually used (`direct`, `pcg`, `multigrid`).
     pub solver: String,
-    /// The preconditioner (`cholesky` for the direct solver, `jacobi`, ...).
+    /// The preconditioner (`cholesky` for the direct solver, `jacobi`, `multigrid`, ...).
     pub preconditioner: String,
     /// Iterations (summed over right-hand sides; refinement steps for the direct solver).
     pub iterations: usize,
@@ -226,6 +256,8 @@ pub struct SolveStats {
     pub solve_seconds: f64,
     /// Number of unknowns of the system solved.
     pub unknowns: usize,
+    /// Levels of the multigrid hierarchy (the finest included), `None` without multigrid.
+    pub levels: Option<usize>,
 }
 
 impl SolveStats {
@@ -242,6 +274,7 @@ impl SolveStats {
             setup_seconds: 0.0,
             solve_seconds: 0.0,
             unknowns,
+            levels: None,
         }
     }
 }

@@ -1019,6 +1019,7 @@ impl GpuSystem {
             setup_seconds: self.setup_seconds,
             solve_seconds: 0.0,
             unknowns: self.n,
+            levels: None,
         };
         let mut u = vec![vec![0.0; self.n]; m];
         if m == 0 || self.n == 0 {

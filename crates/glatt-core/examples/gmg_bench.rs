@@ -1,0 +1,210 @@
+//! Benchmark: Galerkin geometric multigrid PCG against the faer direct solve (CPU, f64).
+//!
+//! Problem: smoothing `(alpha Q + (1 - alpha) M) u = (1 - alpha) M f` on the disk with two holes
+//! of `solver-evidence.md` (n x n grid), alpha = 1e-3, `f` smooth plus deterministic noise.
+//! Prints one JSON line per (energy, n) with: iterations to the f64 relative residual `tol`
+//! (or, when PCG stalls, the residual reached after `--max-it` iterations), set-up and solve
+//! seconds, hierarchy memory, the direct solve's time, factor memory and residual, and an
+//! estimate of the attainable residual `eps ||A||_2 ||u|| / ||b||`; and one line for the
+//! interactive re-solve (alpha change at 256^2: numeric rebuild + warm-started PCG).
+//!
+//! Usage: `cargo run --release -p glatt-core --example gmg_bench -- [--sizes 128,256,512,1024]
+//! [--energies hessian,laplacian,laplacian-natural] [--no-direct] [--sweeps fb|f|fbfb] [--max-it 60]`
+
+use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, CholeskySymbolicParams};
+use faer::sparse::SymbolicSparseColMatRef;
+use faer::Side;
+use glatt_core::gmg::{GridMultigrid, MultigridOptions, Sweep};
+use glatt_core::problem::SmoothingProblem;
+use glatt_core::solver::{norm, pcg, relative_residual, DirectSolver};
+use glatt_core::{CsrMatrix, Discretization, Energy, GlattError, GridDomain, SolveOptions, SolverKind};
+use std::time::Instant;
+
+fn domain(n: usize) -> Result<GridDomain, GlattError> {
+    let h = 1.0 / (n - 1) as f64;
+    GridDomain::from_fn(n, n, h, |x, y| {
+        (x - 0.5).hypot(y - 0.5) < 0.45 && (x - 0.35).hypot(y - 0.6) > 0.08 && (x - 0.65).hypot(y - 0.4) > 0.06
+    })
+}
+
+fn data(g: &GridDomain) -> Vec<f64> {
+    g.positions()
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let noise = ((i.wrapping_mul(2_654_435_761)) % 1000) as f64 / 1000.0 - 0.5;
+            (6.0 * p[0]).sin() * (4.0 * p[1]).cos() + 0.3 * noise
+        })
+        .collect()
+}
+
+fn lambda_max(a: &CsrMatrix) -> f64 {
+    let n = a.nrows();
+    let mut v: Vec<f64> = (0..n).map(|i| 1.0 + ((i * 7919) % 13) as f64).collect();
+    let mut l = 0.0;
+    for _ in 0..30 {
+        let nv = norm(&v);
+        v.iter_mut().for_each(|x| *x /= nv);
+        let w = a.mul_vec(&v);
+        l = glatt_core::solver::dot(&v, &w);
+        v = w;
+    }
+    l
+}
+
+fn arg(args: &[String], name: &str) -> Option<String> {
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1).cloned())
+}
+
+fn main() -> Result<(), GlattError> {
+    let args: Vec<String> = std::env::args().collect();
+    let sizes: Vec<usize> = arg(&args, "--sizes")
+        .unwrap_or_else(|| "128,256,512,1024".into())
+        .split(',')
+        .filter_map(|s| s.parse().ok())
+        .collect();
+    let energies: Vec<Energy> = arg(&args, "--energies")
+        .unwrap_or_else(|| "hessian,laplacian,laplacian-natural".into())
+        .split(',')
+        .map(|s| s.parse())
+        .collect::<Result<_, _>>()?;
+    let direct = !args.iter().any(|a| a == "--no-direct");
+    let max_it: usize = arg(&args, "--max-it").and_then(|s| s.parse().ok()).unwrap_or(60);
+    let tol: f64 = 1e-8;
+    let sweeps = arg(&args, "--sweeps").unwrap_or_else(|| "fb".into());
+    let pre_smoothing: Vec<Sweep> = sweeps
+        .chars()
+        .map(|c| if c == 'f' { Sweep::Forward } else { Sweep::Backward })
+        .collect();
+    let options = MultigridOptions {
+        pre_smoothing,
+        ..Default::default()
+    };
+    let alpha = 1e-3;
+    for &energy in &energies {
+        for &n in &sizes {
+            let g = domain(n)?;
+            let q = g.energy_matrix(energy)?;
+            let m = CsrMatrix::from_diagonal(&g.mass_diagonal());
+            let a = q.add_scaled(alpha, &m, 1.0 - alpha)?;
+            let f = data(&g);
+            let b: Vec<f64> = f
+                .iter()
+                .zip(g.mass_diagonal())
+                .map(|(fi, mi)| (1.0 - alpha) * mi * fi)
+                .collect();
+            let nodes = g.nodes();
+            let mut line = format!(
+                "{{\"kind\":\"smoothing\",\"energy\":\"{energy}\",\"n\":{n},\"unknowns\":{},\"alpha\":{alpha},\"sweeps\":\"{sweeps}\"",
+                a.nrows()
+            );
+            // Direct first: its residual is what an f64 factorisation attains here.
+            let mut direct_u = None;
+            let mut direct_res = 0.0f64;
+            if direct {
+                let sym = SymbolicSparseColMatRef::new_checked(a.nrows(), a.nrows(), a.row_ptr(), None, a.col_idx());
+                let factor_nnz = factorize_symbolic_cholesky(
+                    sym,
+                    Side::Lower,
+                    Default::default(),
+                    CholeskySymbolicParams::default(),
+                )
+                .map(|s| s.len_val())
+                .unwrap_or(0);
+                let t = Instant::now();
+                let mut d = DirectSolver::analyze(&a)?;
+                d.factorize(&a)?;
+                let factor_s = t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                // tol 1: report whatever residual the factor (with refinement) reaches.
+                let (u, steps, rel) = d.solve(&a, &b, 1.0)?;
+                let dsolve_s = t.elapsed().as_secs_f64();
+                line += &format!(
+                    ",\"direct_factor_s\":{factor_s:.4},\"direct_solve_s\":{dsolve_s:.4},\"direct_refinement_steps\":{steps},\
+                     \"direct_residual\":{rel:.3e},\"direct_factor_nnz\":{factor_nnz},\"direct_factor_bytes\":{}",
+                    factor_nnz * 8
+                );
+                direct_u = Some(u);
+                direct_res = rel;
+            }
+            let mg = GridMultigrid::new(n, n, nodes, &a, &options)?;
+            // Target: 1e-8, or the direct solve's residual where 1e-8 is below what f64 attains.
+            let target = tol.max(direct_res);
+            let mut x = vec![0.0; a.nrows()];
+            let t = Instant::now();
+            let res = pcg(&a, &mg.preconditioner(&a), &b, &mut x, target, max_it, &mut |_| true);
+            let solve_s = t.elapsed().as_secs_f64();
+            let (iters, converged) = match &res {
+                Ok(info) => (info.iterations, true),
+                Err(GlattError::NotConverged { iterations, .. }) => (*iterations, false),
+                Err(e) => return Err(e.clone()),
+            };
+            let reached = relative_residual(&a, &x, &b);
+            let attainable = f64::EPSILON * lambda_max(&a) * norm(&x) / norm(&b);
+            line += &format!(
+                ",\"levels\":{},\"level_sizes\":{:?},\"mg_target\":{target:.3e},\"converged\":{converged},\
+                 \"iterations\":{iters},\"residual_reached\":{reached:.3e},\"attainable_estimate\":{attainable:.3e},\
+                 \"mg_setup_s\":{:.4},\"mg_solve_s\":{solve_s:.4},\"mg_total_s\":{:.4},\"mg_memory_bytes\":{},\"system_bytes\":{}",
+                mg.num_levels(),
+                mg.level_sizes(),
+                mg.setup_seconds(),
+                mg.setup_seconds() + solve_s,
+                mg.memory_bytes(),
+                a.nnz() * 16 + (a.nrows() + 1) * 8
+            );
+            if let Some(u) = direct_u {
+                let diff = u.iter().zip(&x).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max)
+                    / u.iter().fold(0.0f64, |s, v| s.max(v.abs()));
+                line += &format!(",\"max_rel_diff_mg_vs_direct\":{diff:.3e}");
+            }
+            println!("{line}}}");
+        }
+    }
+    // Interactive figure: 256^2, first solve, then alpha changes (numeric rebuild + warm start),
+    // through the problem API with the multigrid solver.
+    for &energy in &energies {
+        let g = domain(256)?;
+        let f = data(&g);
+        let mut p = SmoothingProblem::new(&g, energy)?;
+        let opts = SolveOptions {
+            solver: SolverKind::Multigrid,
+            ..Default::default()
+        };
+        let t = Instant::now();
+        let first = match p.solve(1e-3, std::slice::from_ref(&f), &opts, &mut |_| true) {
+            Ok(s) => s,
+            Err(e) => {
+                println!("{{\"kind\":\"interactive\",\"energy\":\"{energy}\",\"alpha\":0.001,\"error\":\"{e}\"}}");
+                continue;
+            }
+        };
+        let first_s = t.elapsed().as_secs_f64();
+        for new_alpha in [1.2e-3, 2e-3, 5e-4] {
+            let t = Instant::now();
+            let s = match p.solve(new_alpha, std::slice::from_ref(&f), &opts, &mut |_| true) {
+                Ok(s) => s,
+                Err(e) => {
+                    println!(
+                        "{{\"kind\":\"interactive\",\"energy\":\"{energy}\",\"alpha\":{new_alpha},\"error\":\"{e}\"}}"
+                    );
+                    continue;
+                }
+            };
+            let wall = t.elapsed().as_secs_f64();
+            println!(
+                "{{\"kind\":\"interactive\",\"energy\":\"{energy}\",\"n\":256,\"first_solve_wall_s\":{first_s:.4},\
+                 \"first_iterations\":{},\"alpha\":{new_alpha},\"resolve_wall_s\":{wall:.4},\"iterations\":{},\
+                 \"residual\":{:.3e},\"setup_s\":{:.4},\"solve_s\":{:.4},\"levels\":{:?}}}",
+                first.stats.iterations,
+                s.stats.iterations,
+                s.stats.relative_residual,
+                s.stats.setup_seconds,
+                s.stats.solve_seconds,
+                s.stats.levels
+            );
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,172 @@
+//! Multigrid-PCG through the problem API: residual contract, agreement with the direct solver,
+//! numeric rebuild and warm start on an alpha change, interpolation's reduced systems, Auto.
+
+use glatt_core::problem::{smoothing_residual, InterpolationProblem, SmoothingProblem};
+use glatt_core::solver::relative_residual;
+use glatt_core::{Energy, GlattError, GridDomain, SolveOptions, SolverKind};
+
+/// The disk with two holes of `solver-evidence.md` on an `n x n` grid.
+fn domain(n: usize) -> GridDomain {
+    let h = 1.0 / (n - 1) as f64;
+    GridDomain::from_fn(n, n, h, |x, y| {
+        (x - 0.5).hypot(y - 0.5) < 0.45 && (x - 0.35).hypot(y - 0.6) > 0.08 && (x - 0.65).hypot(y - 0.4) > 0.06
+    })
+    .expect("domain")
+}
+
+fn data(g: &GridDomain) -> Vec<f64> {
+    g.positions()
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            (6.0 * p[0]).sin() * (4.0 * p[1]).cos() + 0.3 * (((i * 2_654_435_761) % 1000) as f64 / 1000.0 - 0.5)
+        })
+        .collect()
+}
+
+fn opts(solver: SolverKind) -> SolveOptions {
+    SolveOptions {
+        solver,
+        ..Default::default()
+    }
+}
+
+/// Max-norm difference relative to the max norm of `b`.
+fn rel_diff(a: &[f64], b: &[f64]) -> f64 {
+    let scale = b.iter().fold(0.0f64, |s, v| s.max(v.abs()));
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max) / scale
+}
+
+#[test]
+fn multigrid_smoothing_meets_the_contract_and_matches_direct() {
+    for energy in [Energy::Hessian, Energy::Laplacian] {
+        for n in [48, 80] {
+            let g = domain(n);
+            let f = data(&g);
+            let mut mg = SmoothingProblem::new(&g, energy).expect("problem");
+            let mut direct = SmoothingProblem::new(&g, energy).expect("problem");
+            let s = mg.solve(
+                1e-3,
+                std::slice::from_ref(&f),
+                &opts(SolverKind::Multigrid),
+                &mut |_| true,
+            );
+            let s = s.expect("multigrid converges");
+            assert_eq!(s.stats.solver, "multigrid");
+            assert_eq!(s.stats.preconditioner, "multigrid");
+            assert!(s.stats.levels.is_some_and(|l| l >= 3), "{:?}", s.stats.levels);
+            let res = smoothing_residual(&mg, &s.values[0], &f).expect("residual");
+            assert!(res <= 1e-8 && s.stats.relative_residual <= 1e-8, "{energy} {n}: {res}");
+            assert!(
+                s.stats.iterations <= 40,
+                "{energy} {n}: {} iterations",
+                s.stats.iterations
+            );
+            let d = direct
+                .solve(1e-3, std::slice::from_ref(&f), &opts(SolverKind::Direct), &mut |_| true)
+                .expect("direct");
+            assert!(d.stats.levels.is_none());
+            let diff = rel_diff(&s.values[0], &d.values[0]);
+            assert!(diff <= 1e-8, "{energy} {n}: multigrid vs direct {diff:e}");
+
+            // A new alpha: numeric rebuild only, warm start from the previous solution.
+            let first_setup = s.stats.setup_seconds;
+            let s2 = mg
+                .solve(
+                    2e-3,
+                    std::slice::from_ref(&f),
+                    &opts(SolverKind::Multigrid),
+                    &mut |_| true,
+                )
+                .expect("re-solve");
+            let res2 = smoothing_residual(&mg, &s2.values[0], &f).expect("residual");
+            assert!(res2 <= 1e-8, "{energy} {n}: {res2}");
+            assert!(s2.stats.setup_seconds < first_setup, "rebuild is cheaper than set-up");
+            let d2 = direct
+                .solve(2e-3, std::slice::from_ref(&f), &opts(SolverKind::Direct), &mut |_| true)
+                .expect("direct");
+            let diff2 = rel_diff(&s2.values[0], &d2.values[0]);
+            assert!(diff2 <= 1e-8, "{energy} {n}: after alpha change {diff2:e}");
+        }
+    }
+}
+
+#[test]
+fn multigrid_interpolation_matches_direct() {
+    let g = domain(72);
+    let n = g.num_unknowns();
+    // Fixed: every 23rd node plus the first and last (not collinear).
+    let fixed: Vec<usize> = (0..n).filter(|i| i % 23 == 0 || *i == n - 1).collect();
+    let values: Vec<f64> = fixed
+        .iter()
+        .map(|&k| {
+            let p = g.position(k);
+            (3.0 * p[0]).cos() + p[1] * p[1]
+        })
+        .collect();
+    // Q_ff is far worse conditioned than the smoothing system: solve to 1e-11 (attainable here) so
+    // that the two solutions agree to 1e-8.
+    let tight = |solver| SolveOptions {
+        tol: 1e-11,
+        ..opts(solver)
+    };
+    for energy in [Energy::Hessian, Energy::Laplacian] {
+        let mut mg = InterpolationProblem::new(&g, energy, &fixed).expect("well posed");
+        let s = mg
+            .solve(
+                std::slice::from_ref(&values),
+                &tight(SolverKind::Multigrid),
+                &mut |_| true,
+            )
+            .expect("multigrid converges");
+        assert_eq!(s.stats.solver, "multigrid");
+        let u_free: Vec<f64> = mg.free().iter().map(|&i| s.values[0][i]).collect();
+        let b = mg.reduced_rhs(&values).expect("rhs");
+        let res = relative_residual(mg.reduced_matrix(), &u_free, &b);
+        assert!(res <= 1e-11, "{energy}: {res}");
+        let mut direct = InterpolationProblem::new(&g, energy, &fixed).expect("well posed");
+        let d = direct
+            .solve(std::slice::from_ref(&values), &tight(SolverKind::Direct), &mut |_| true)
+            .expect("direct");
+        let diff = rel_diff(&s.values[0], &d.values[0]);
+        assert!(diff <= 1e-8, "{energy}: multigrid vs direct {diff:e}");
+    }
+}
+
+#[test]
+fn auto_uses_multigrid_on_large_grids_only() {
+    let small = domain(24);
+    let f = data(&small);
+    let mut p = SmoothingProblem::new(&small, Energy::Hessian).expect("problem");
+    let s = p
+        .solve(1e-3, &[f], &opts(SolverKind::Auto), &mut |_| true)
+        .expect("solve");
+    assert_eq!(s.stats.solver, "direct");
+    assert_eq!(SolverKind::Auto.resolve(10, true), SolverKind::Direct);
+    assert_eq!(
+        SolverKind::Auto.resolve(glatt_core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS, true),
+        SolverKind::Multigrid
+    );
+    assert_eq!(SolverKind::Auto.resolve(usize::MAX, false), SolverKind::Direct);
+    assert_eq!(
+        "multigrid".parse::<SolverKind>().expect("parses"),
+        SolverKind::Multigrid
+    );
+}
+
+#[test]
+fn multigrid_reports_unreachable_tolerance() {
+    // 1e-15 is below the f64 floor: an honest NotConverged, never a false success.
+    let g = domain(40);
+    let f = data(&g);
+    let mut p = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
+    let o = SolveOptions {
+        solver: SolverKind::Multigrid,
+        tol: 1e-15,
+        max_iterations: Some(60),
+    };
+    match p.solve(1e-3, &[f], &o, &mut |_| true) {
+        Err(GlattError::NotConverged { relative_residual, .. }) => assert!(relative_residual > 1e-15),
+        other => panic!("expected NotConverged, got {other:?}"),
+    }
+}
