@@ -33,7 +33,9 @@ fn system(mesh: &glatt_core::TriMesh, q: &CsrMatrix, alpha: f64) -> (CsrMatrix, 
         .iter()
         .map(|p| p[2] + 0.5 * p[1] + p[1] * p[1] + p[2].powi(3))
         .collect();
-    let (lo, hi) = z.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+    let (lo, hi) = z
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
     let mut s: u64 = 5;
     let b = z
         .iter()
@@ -80,8 +82,8 @@ fn main() {
         smoother,
         power_iterations: env("AMG_POWER", 30.0) as usize,
         prolongator_omega: env("AMG_OMEGA", 4.0 / 3.0),
-        strength_theta: env("AMG_THETA", 0.1),
-        coarse_strength_theta: env("AMG_CTHETA", 0.05),
+        strength_theta: env("AMG_THETA", 0.2),
+        coarse_strength_theta: env("AMG_CTHETA", 0.3),
         max_coarse: env("AMG_COARSE", 300.0) as usize,
         ..AmgOptions::default()
     };
@@ -134,7 +136,7 @@ fn main() {
                      \"smoother\":\"{:?}\",\"iterations\":{iters},\"converged\":{converged},\"residual\":{rel:.2e},\
                      \"rel_diff_direct\":{diff:.2e},\"levels\":{},\"sizes\":{:?},\"operator_complexity\":{:.3},\
                      \"setup_s\":{setup_s:.4},\"rebuild_s\":{rebuild_s:.4},\"solve_s\":{solve_s:.4},\
-                     \"trial_predicted\":{:.1},\"trial_recommends_amg\":{},\"trial_s\":{trial_s:.4},\
+                     \"trial_predicted\":{},\"trial_recommends_amg\":{},\"trial_s\":{trial_s:.4},\
                      \"direct_s\":{direct_s:.4}}}",
                     a.nrows(),
                     if constant_only { "constant" } else { "affine" },
@@ -142,7 +144,11 @@ fn main() {
                     amg.levels(),
                     amg.level_sizes(),
                     amg.operator_complexity(),
-                    trial.predicted_iterations,
+                    if trial.predicted_iterations.is_finite() {
+                        format!("{:.1}", trial.predicted_iterations)
+                    } else {
+                        "null".to_string()
+                    },
                     trial.recommended,
                 );
             }

@@ -7,8 +7,12 @@
 //! `1, x, y (, z)`, see [`affine_near_null_space`]). Going from level `l` to `l + 1`:
 //! 1. **Strength of connection.** Unknowns are grouped into *nodes* (one unknown per node on the
 //!    finest level, the up-to-`k` coarse unknowns of one aggregate on coarser levels). With
-//!    `N_ab = ||A_l[a, b]||_F` the block norm, nodes `a != b` are strongly connected when
-//!    `N_ab >= theta sqrt(N_aa N_bb)` (symmetric strength; `theta = 0` keeps the whole pattern).
+//!    `N_ab = ||A_l[a, b]||_F` the block norm and `m_a = max_{b != a} N_ab`, nodes `a != b` are
+//!    strongly connected when `N_ab >= theta sqrt(m_a m_b)` (`theta = 0` keeps the whole pattern).
+//!    The test ignores the diagonal, so on the finest level of `alpha Q + (1 - alpha) M` (`M`
+//!    diagonal) it does not depend on alpha: the aggregates are those of `Q`.
+//!    If a level would then coarsen by less than 20% (no strong connections: `A ~ M` for tiny
+//!    alpha), it is aggregated again with `theta = 0`.
 //! 2. **Aggregation** (the three passes of standard aggregation): (i) every node whose strong
 //!    neighbours are all free forms an aggregate with them; (ii) the remaining nodes join an
 //!    aggregate of a strong neighbour; (iii) what is left forms aggregates with its free neighbours.
@@ -33,12 +37,14 @@
 //! positive definite operator `B ≈ A^-1`, as conjugate gradients requires.
 //!
 //! # Cost of a new alpha
-//! The strength graph, the aggregates and the tentative prolongators depend only on the sparsity
-//! pattern of `A` (for `theta = 0`) and on `B`; [`AggregationAmg::rebuild`] keeps them and redoes
-//! the numeric part: diagonals, spectral radii, `P = (I - w D^-1 A) T`, the Galerkin products and
-//! the coarse numeric Cholesky factor (its symbolic analysis is kept). For `theta = 0` the result
-//! is identical to a fresh [`AggregationAmg::new`]; the measured saving is reported by the
-//! `amg_bench` example.
+//! [`AggregationAmg::rebuild`] keeps the strength graph, the aggregates and the tentative
+//! prolongators (the symbolic part: it depends on the values of `A` only through the strength
+//! test) and redoes the numeric part: diagonals, spectral radii, `P = (I - w D^-1 A) T`, the
+//! Galerkin products and the coarse numeric Cholesky factor (its symbolic analysis is kept).
+//! Aggregates chosen for one alpha serve another (tested: from alpha 1e-4 to 1e-2 on bump-domain
+//! the rebuilt hierarchy needs the same 31 iterations as a fresh one). Measured on bump-domain
+//! (4k) and face (26k), a rebuild costs 60-85% of a fresh set-up: the Galerkin products dominate
+//! (`rebuild_s` against `setup_s` in `amg_bench`).
 
 use crate::error::{GlattError, Result};
 use crate::solver::{dot, Preconditioner};
@@ -66,14 +72,14 @@ pub enum AmgSmoother {
 /// Parameters of [`AggregationAmg::new`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct AmgOptions {
-    /// Strength threshold `theta` in `N_ab >= theta sqrt(N_aa N_bb)` on the finest level; `0`
-    /// keeps every connection. Default `0.1`: with `0` the aggregates of the two-ring stencils of
+    /// Strength threshold `theta` in `N_ab >= theta sqrt(m_a m_b)` on the finest level; `0`
+    /// keeps every connection. Default `0.2`: with `0` the aggregates of the two-ring stencils of
     /// the mesh energies hold about 40 vertices and PCG needs 60-90 iterations on bump-domain and
-    /// face at alpha 1e-2; `0.1` gives 33 on both (measured with `amg_bench`).
+    /// face at alpha 1e-2; `0.2` (with coarse `0.3`) gives 33 and 28 (measured with `amg_bench`).
     pub strength_theta: f64,
     /// Strength threshold on the coarser levels, whose Galerkin operators are denser and need
-    /// a different threshold than the finite-element stencil of the finest level. Default `0.05`
-    /// (`0` coarsens the second level too aggressively, larger values stall coarsening).
+    /// a different threshold than the finite-element stencil of the finest level. Default `0.3`
+    /// (`0` or `0.05` coarsen the second level too aggressively: 49-87 iterations on bump-domain).
     pub coarse_strength_theta: f64,
     /// Stop coarsening once a level has at most this many unknowns (it is solved directly).
     pub max_coarse: usize,
@@ -90,8 +96,8 @@ pub struct AmgOptions {
 impl Default for AmgOptions {
     fn default() -> Self {
         Self {
-            strength_theta: 0.1,
-            coarse_strength_theta: 0.05,
+            strength_theta: 0.2,
+            coarse_strength_theta: 0.3,
             max_coarse: 300,
             max_levels: 10,
             prolongator_omega: 4.0 / 3.0,
@@ -273,13 +279,20 @@ fn strength_graph(a: &CsrMatrix, node_of: &[usize], num_nodes: usize, theta: f64
         }
     }
     let nrm = CsrMatrix::from_triplets(num_nodes, num_nodes, &trip)?;
-    let diag: Vec<f64> = nrm.diagonal().iter().map(|d| d.sqrt()).collect();
+    // Largest off-diagonal block norm of every node row.
+    let rowmax: Vec<f64> = (0..num_nodes)
+        .map(|a| {
+            nrm.row(a)
+                .filter(|&(b, _)| b != a)
+                .fold(0.0f64, |m, (_, v2)| m.max(v2.sqrt()))
+        })
+        .collect();
     let mut ptr = Vec::with_capacity(num_nodes + 1);
     ptr.push(0);
     let mut adj = Vec::new();
     for a_node in 0..num_nodes {
         for (b_node, v2) in nrm.row(a_node) {
-            if b_node != a_node && v2.sqrt() >= theta * (diag[a_node] * diag[b_node]).sqrt() && v2 > 0.0 {
+            if b_node != a_node && v2.sqrt() >= theta * (rowmax[a_node] * rowmax[b_node]).sqrt() && v2 > 0.0 {
                 adj.push(b_node);
             }
         }
@@ -384,7 +397,9 @@ impl AggregationAmg {
             )));
         }
         if near_null.is_empty() {
-            return Err(GlattError::InvalidInput("AMG needs at least one near-null-space vector".into()));
+            return Err(GlattError::InvalidInput(
+                "AMG needs at least one near-null-space vector".into(),
+            ));
         }
         for v in near_null {
             if v.len() != n {
@@ -395,7 +410,11 @@ impl AggregationAmg {
                 });
             }
         }
-        if !(options.strength_theta >= 0.0 && options.coarse_strength_theta >= 0.0 && options.prolongator_omega > 0.0 && options.max_levels >= 1) {
+        if !(options.strength_theta >= 0.0
+            && options.coarse_strength_theta >= 0.0
+            && options.prolongator_omega > 0.0
+            && options.max_levels >= 1)
+        {
             return Err(GlattError::InvalidInput(format!("invalid AMG options {options:?}")));
         }
         let mut levels = Vec::new();
@@ -425,8 +444,15 @@ impl AggregationAmg {
                 options.coarse_strength_theta
             };
             let (ptr, adj) = strength_graph(&cur, &node_of, num_nodes, theta)?;
-            let (agg, naggs) = aggregate(&ptr, &adj);
-            let (t, bc, coarse_node) = tentative_prolongator(&node_of, &agg, naggs, &b)?;
+            let (mut agg, mut naggs) = aggregate(&ptr, &adj);
+            let (mut t, mut bc, mut coarse_node) = tentative_prolongator(&node_of, &agg, naggs, &b)?;
+            if 5 * t.ncols() > 4 * nl && theta > 0.0 {
+                // Nearly diagonal matrices (tiny alpha: A ~ M) have no strong connections at
+                // `theta > 0`; aggregate the whole pattern instead (the smoother does the rest).
+                let (ptr, adj) = strength_graph(&cur, &node_of, num_nodes, 0.0)?;
+                (agg, naggs) = aggregate(&ptr, &adj);
+                (t, bc, coarse_node) = tentative_prolongator(&node_of, &agg, naggs, &b)?;
+            }
             if 5 * t.ncols() > 4 * nl {
                 // Coarsening stalls (fewer than 20% fewer unknowns): this is the coarsest level.
                 levels.push(Level {
