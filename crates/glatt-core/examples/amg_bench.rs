@@ -102,7 +102,9 @@ fn main() {
                 let t0 = Instant::now();
                 let mut direct = DirectSolver::analyze(&a).expect("analysis");
                 direct.factorize(&a).expect("factorisation");
-                let (u_direct, _, _) = direct.solve(&a, &b, tol).expect("direct solve");
+                // The factor does not always reach 1e-8 (beetle at alpha 1e-4: 1.3e-8 after refinement), so
+                // accept 1e-6 here and report the residual reached.
+                let (u_direct, _, direct_res) = direct.solve(&a, &b, 1e-6).expect("direct solve");
                 let direct_s = t0.elapsed().as_secs_f64();
                 // AMG set-up, numeric rebuild (what a new alpha costs), PCG solve.
                 let t0 = Instant::now();
@@ -116,7 +118,7 @@ fn main() {
                 let trial_s = t0.elapsed().as_secs_f64();
                 let mut x = vec![0.0; a.nrows()];
                 let t0 = Instant::now();
-                let res = pcg(&a, &amg, &b, &mut x, tol, 3000, &mut |_| true);
+                let res = pcg(&a, &amg, &b, &mut x, tol, 1000, &mut |_| true);
                 let solve_s = t0.elapsed().as_secs_f64();
                 let (iters, converged) = match &res {
                     Ok(info) => (info.iterations, true),
@@ -137,7 +139,7 @@ fn main() {
                      \"rel_diff_direct\":{diff:.2e},\"levels\":{},\"sizes\":{:?},\"operator_complexity\":{:.3},\
                      \"setup_s\":{setup_s:.4},\"rebuild_s\":{rebuild_s:.4},\"solve_s\":{solve_s:.4},\
                      \"trial_predicted\":{},\"trial_recommends_amg\":{},\"trial_s\":{trial_s:.4},\
-                     \"direct_s\":{direct_s:.4}}}",
+                     \"direct_s\":{direct_s:.4},\"direct_residual\":{direct_res:.2e}}}",
                     a.nrows(),
                     if constant_only { "constant" } else { "affine" },
                     options.smoother,

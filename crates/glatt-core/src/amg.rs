@@ -42,9 +42,9 @@
 //! test) and redoes the numeric part: diagonals, spectral radii, `P = (I - w D^-1 A) T`, the
 //! Galerkin products and the coarse numeric Cholesky factor (its symbolic analysis is kept).
 //! Aggregates chosen for one alpha serve another (tested: from alpha 1e-4 to 1e-2 on bump-domain
-//! the rebuilt hierarchy needs the same 31 iterations as a fresh one). Measured on bump-domain
-//! (4k) and face (26k), a rebuild costs 60-85% of a fresh set-up: the Galerkin products dominate
-//! (`rebuild_s` against `setup_s` in `amg_bench`).
+//! the rebuilt hierarchy needs the same 31 iterations as a fresh one). The saving is small: on
+//! bump-domain (4k) and face (26k) a rebuild took 0.65-1.0x the time of a fresh set-up, because
+//! the Galerkin products dominate (`rebuild_s` against `setup_s` in `amg_bench`, 2 shared cores).
 
 use crate::error::{GlattError, Result};
 use crate::solver::{dot, Preconditioner};
@@ -681,6 +681,8 @@ pub struct TrialOptions {
     pub iterations: usize,
     /// AMG is recommended when the predicted iteration count to `tol` is at most this.
     pub max_predicted_iterations: f64,
+    /// AMG is refused without a trial when [`AggregationAmg::operator_complexity`] exceeds this.
+    pub max_operator_complexity: f64,
 }
 
 impl Default for TrialOptions {
@@ -688,6 +690,7 @@ impl Default for TrialOptions {
         Self {
             iterations: 30,
             max_predicted_iterations: 150.0,
+            max_operator_complexity: 6.0,
         }
     }
 }
@@ -715,9 +718,19 @@ pub struct TrialVerdict {
 /// iterations to the relative residual `tol` as `k + ln(tol / r_k) / ln q`, and recommends AMG
 /// when that is at most [`TrialOptions::max_predicted_iterations`].
 ///
-/// Measured (`amg_bench`, alpha 1e-6..1e-2, `tol = 1e-8`): bump-domain and face need 7-40
-/// iterations, beetle (sliver triangles) several hundred; the default threshold 150 separates them
-/// by a wide margin on both sides. The trial costs at most `iterations` V-cycles.
+/// Measured (`amg_bench`, alpha 1e-6..1e-2, `tol = 1e-8`): on bump-domain and face all three
+/// energies need 6-48 iterations (trial predictions within 2 of the truth) except
+/// `laplacian-natural` on bump-domain at alpha 1e-2 (445 iterations, predicted 679: refused), whose
+/// null space (harmonic functions) the affine vectors do not capture; beetle (sliver triangles)
+/// needs hundreds at alpha >= 1e-4. The default threshold 150 leaves a wide margin on both sides.
+/// The trial costs at most `iterations` V-cycles plus matrix products.
+///
+/// **The trial alone is not enough:** on beetle at alpha 1e-4 the 30-iteration trial predicted 80
+/// iterations, PCG then needed 804 (fast early reduction, then stagnation). Hence the first test:
+/// AMG is refused outright when the operator complexity exceeds
+/// [`TrialOptions::max_operator_complexity`] (default 6). Measured complexities: bump-domain
+/// 2.7-3.3, face 3.6-4.7, beetle 8.7 (its slivers make the coarse operators dense). This rests on
+/// three meshes; a mesh-quality test (minimum angle) would be the next thing to measure.
 pub fn amg_trial(
     a: &CsrMatrix,
     amg: &AggregationAmg,
@@ -725,6 +738,15 @@ pub fn amg_trial(
     tol: f64,
     options: &TrialOptions,
 ) -> Result<TrialVerdict> {
+    if amg.operator_complexity() > options.max_operator_complexity {
+        return Ok(TrialVerdict {
+            iterations: 0,
+            converged: false,
+            convergence_factor: f64::NAN,
+            predicted_iterations: f64::INFINITY,
+            recommended: false,
+        });
+    }
     let k = options.iterations.max(20).div_ceil(10) * 10;
     let mut x = vec![0.0; a.nrows()];
     let mut history: Vec<(usize, f64)> = Vec::new();

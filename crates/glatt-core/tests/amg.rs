@@ -171,6 +171,12 @@ fn trial_recommends_amg_on_bump_domain() {
         ..TrialOptions::default()
     };
     assert!(!amg_trial(&a, &amg, &b, 1e-8, &strict).expect("trial").recommended);
+    let dense = TrialOptions {
+        max_operator_complexity: 1.5,
+        ..TrialOptions::default()
+    };
+    let refused = amg_trial(&a, &amg, &b, 1e-8, &dense).expect("trial");
+    assert!(!refused.recommended && refused.iterations == 0, "{refused:?}");
 }
 
 #[test]
