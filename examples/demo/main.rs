@@ -37,6 +37,7 @@ fn main() -> ExitCode {
     }
     let options = eframe::NativeOptions {
         renderer: eframe::Renderer::Wgpu,
+        wgpu_options: shared_device_configuration(),
         viewport: eframe::egui::ViewportBuilder::default()
             .with_title("glatt demo")
             .with_inner_size([1500.0, 860.0]),
@@ -52,5 +53,32 @@ fn main() -> ExitCode {
             eprintln!("could not open a window ({e}); without a display use --screenshot FILE.png");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// eframe's wgpu device, created with the adapter's own limits and (where present) `SHADER_F64`
+/// and subgroups, so that glatt's solver kernels (which bind more storage buffers than wgpu's
+/// default limits allow) can run on the very device that draws the UI.
+fn shared_device_configuration() -> eframe::egui_wgpu::WgpuConfiguration {
+    use eframe::egui_wgpu::{wgpu, WgpuConfiguration, WgpuSetup, WgpuSetupCreateNew};
+    let mut setup = WgpuSetupCreateNew::without_display_handle();
+    setup.device_descriptor = std::sync::Arc::new(|adapter: &wgpu::Adapter| {
+        let mut features = wgpu::Features::empty();
+        for f in [wgpu::Features::SHADER_F64, wgpu::Features::SUBGROUP] {
+            if adapter.features().contains(f) {
+                features |= f;
+            }
+        }
+        let limits = adapter.limits();
+        wgpu::DeviceDescriptor {
+            label: Some("glatt demo device (UI and solver)"),
+            required_features: features,
+            required_limits: limits,
+            ..Default::default()
+        }
+    });
+    WgpuConfiguration {
+        wgpu_setup: WgpuSetup::CreateNew(setup),
+        ..Default::default()
     }
 }
