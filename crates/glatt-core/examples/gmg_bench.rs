@@ -196,13 +196,13 @@ fn main() -> Result<(), GlattError> {
             println!(
                 "{{\"kind\":\"interactive\",\"energy\":\"{energy}\",\"n\":256,\"first_solve_wall_s\":{first_s:.4},\
                  \"first_iterations\":{},\"alpha\":{new_alpha},\"resolve_wall_s\":{wall:.4},\"iterations\":{},\
-                 \"residual\":{:.3e},\"setup_s\":{:.4},\"solve_s\":{:.4},\"levels\":{:?}}}",
+                 \"residual\":{:.3e},\"setup_s\":{:.4},\"solve_s\":{:.4},\"levels\":{}}}",
                 first.stats.iterations,
                 s.stats.iterations,
                 s.stats.relative_residual,
                 s.stats.setup_seconds,
                 s.stats.solve_seconds,
-                s.stats.levels
+                s.stats.levels.map_or("null".to_string(), |l| l.to_string())
             );
         }
     }
