@@ -85,4 +85,10 @@ pub trait Discretization {
     fn as_grid(&self) -> Option<&crate::grid::GridDomain> {
         None
     }
+
+    /// 3D positions of the unknowns for unstructured domains (meshes): they span the affine
+    /// near-null space of the aggregation multigrid ([`crate::amg`]). `None` by default.
+    fn vertex_positions(&self) -> Option<Vec<[f64; 3]>> {
+        None
+    }
 }

@@ -9,9 +9,11 @@
 //! the sparsity pattern and the symbolic factorisation across solves, and reject ill-posed
 //! requests with [`GlattError::IllPosed`] instead of returning garbage.
 
+use crate::amg::{affine_near_null_space, AggregationAmg, AmgOptions};
 use crate::energy::{Discretization, Energy};
 use crate::error::{GlattError, Result};
 use crate::gmg::{GridMultigrid, MultigridOptions};
+use crate::solver::Preconditioner;
 use crate::solver::{
     norm, pcg, relative_residual, DirectSolver, Jacobi, Progress, SolveOptions, SolveStats, SolverKind,
 };
@@ -54,9 +56,41 @@ struct GridLayout {
     nodes: Vec<(usize, usize)>,
 }
 
+/// The multigrid hierarchy a solve uses: geometric on grids, aggregation AMG on meshes.
+#[derive(Clone, Copy)]
+enum MgRef<'a> {
+    Grid(&'a GridMultigrid),
+    Mesh(&'a AggregationAmg),
+}
+
+/// Unstructured-domain data for aggregation AMG: positions and planarity.
+#[derive(Debug, Clone)]
+struct AmgLayout {
+    positions: Vec<[f64; 3]>,
+    planar: bool,
+}
+
+impl AmgLayout {
+    fn of(domain: &dyn Discretization) -> Option<Self> {
+        domain.vertex_positions().map(|positions| AmgLayout {
+            positions,
+            planar: domain.planar_positions().is_some(),
+        })
+    }
+
+    /// The affine near-null space on the given unknowns (all when `subset` is `None`).
+    fn near_null(&self, subset: Option<&[usize]>) -> Vec<Vec<f64>> {
+        let pos: Vec<[f64; 3]> = match subset {
+            Some(s) => s.iter().map(|&i| self.positions[i]).collect(),
+            None => self.positions.clone(),
+        };
+        affine_near_null_space(&pos, self.planar)
+    }
+}
+
 fn multigrid_unavailable(what: &str) -> GlattError {
     GlattError::InvalidInput(format!(
-        "the multigrid solver needs a grid domain; {what} is not one (use --solver direct or pcg)"
+        "the multigrid solver needs a grid or a mesh; {what} is neither (use --solver direct or pcg)"
     ))
 }
 
@@ -74,7 +108,7 @@ fn solve_spd(
     opts: &SolveOptions,
     direct: &mut Option<DirectSolver>,
     factor_stale: &mut bool,
-    mg: Option<&GridMultigrid>,
+    mg: Option<MgRef<'_>>,
     progress: &mut dyn FnMut(Progress) -> bool,
 ) -> Result<(Vec<Vec<f64>>, SolveStats)> {
     opts.validate()?;
@@ -83,9 +117,16 @@ fn solve_spd(
     match opts.solver {
         SolverKind::Multigrid => {
             let mg = mg.ok_or_else(|| multigrid_unavailable("this system"))?;
-            let mut stats = SolveStats::cpu("multigrid", "multigrid", n);
-            stats.levels = Some(mg.num_levels());
-            let precond = mg.preconditioner(a);
+            let grid_precond;
+            let (precond, levels, name): (&dyn Preconditioner, usize, &str) = match mg {
+                MgRef::Grid(g) => {
+                    grid_precond = g.preconditioner(a);
+                    (&grid_precond, g.num_levels(), "multigrid")
+                }
+                MgRef::Mesh(m) => (m, m.levels(), "amg"),
+            };
+            let mut stats = SolveStats::cpu("multigrid", name, n);
+            stats.levels = Some(levels);
             let t = Instant::now();
             let max_it = opts.max_iterations.unwrap_or(MULTIGRID_MAX_ITERATIONS);
             for (j, b) in rhs.iter().enumerate() {
@@ -93,7 +134,7 @@ fn solve_spd(
                     Some(g) if g.len() == n => g.clone(),
                     _ => vec![0.0; n],
                 };
-                let info = pcg(a, &precond, b, &mut x, opts.tol, max_it, &mut |p| {
+                let info = pcg(a, precond, b, &mut x, opts.tol, max_it, &mut |p| {
                     progress(Progress { rhs: j, ..p })
                 })?;
                 stats.iterations += info.iterations;
@@ -177,6 +218,8 @@ pub struct SmoothingProblem {
     grid: Option<GridLayout>,
     mg: Option<GridMultigrid>,
     mg_stale: bool,
+    mesh: Option<AmgLayout>,
+    amg: Option<AggregationAmg>,
 }
 
 impl SmoothingProblem {
@@ -231,6 +274,8 @@ impl SmoothingProblem {
             }),
             mg: None,
             mg_stale: true,
+            mesh: AmgLayout::of(domain),
+            amg: None,
         })
     }
 
@@ -332,10 +377,16 @@ impl SmoothingProblem {
         // laplacian-natural the near-null space of Q_Ln (all discrete harmonic functions) is not
         // captured by the coarse grids and multigrid-PCG stalls; for laplacian its iteration count
         // grows with the grid (measured, see solver.rs).
+        // Meshes: aggregation AMG is used only when asked for (--solver multigrid); on the CPU it
+        // loses to the direct solve on every mesh measured (see crate::amg).
         let multigrid_fits = self.grid.is_some() && self.energy == Energy::Hessian;
         let kind = opts.solver.resolve(self.n, multigrid_fits);
         let mg_setup = if kind == SolverKind::Multigrid {
-            self.prepare_multigrid(alpha)?
+            if self.grid.is_some() {
+                self.prepare_multigrid(alpha)?
+            } else {
+                self.prepare_amg()?
+            }
         } else {
             0.0
         };
@@ -347,7 +398,7 @@ impl SmoothingProblem {
             &opts,
             &mut self.direct,
             &mut self.factor_stale,
-            self.mg.as_ref(),
+            self.mg.as_ref().map(MgRef::Grid).or(self.amg.as_ref().map(MgRef::Mesh)),
             progress,
         )?;
         stats.setup_seconds += std::mem::take(&mut self.assembly_seconds) + mg_setup;
@@ -357,6 +408,26 @@ impl SmoothingProblem {
 }
 
 impl SmoothingProblem {
+    /// Builds the aggregation AMG hierarchy of a mesh system (first use) or rebuilds it for a new
+    /// alpha (aggregates and tentative prolongators kept); returns the seconds spent.
+    fn prepare_amg(&mut self) -> Result<f64> {
+        let layout = self.mesh.as_ref().ok_or_else(|| multigrid_unavailable("this domain"))?;
+        let t = Instant::now();
+        match &mut self.amg {
+            None => {
+                self.amg = Some(AggregationAmg::new(
+                    &self.system,
+                    &layout.near_null(None),
+                    &AmgOptions::default(),
+                )?);
+            }
+            Some(amg) if self.mg_stale => amg.rebuild(&self.system)?,
+            Some(_) => return Ok(0.0),
+        }
+        self.mg_stale = false;
+        Ok(t.elapsed().as_secs_f64())
+    }
+
     /// Builds the multigrid hierarchy (first use) or rebuilds its numeric values for a new alpha;
     /// returns the seconds spent.
     fn prepare_multigrid(&mut self, alpha: f64) -> Result<f64> {
@@ -414,6 +485,8 @@ pub struct InterpolationProblem {
     planar: bool,
     grid: Option<GridLayout>,
     mg: Option<GridMultigrid>,
+    mesh: Option<AmgLayout>,
+    amg: Option<AggregationAmg>,
 }
 
 impl InterpolationProblem {
@@ -469,6 +542,8 @@ impl InterpolationProblem {
             planar: domain.planar_positions().is_some(),
             grid,
             mg: None,
+            mesh: AmgLayout::of(domain),
+            amg: None,
         })
     }
 
@@ -592,7 +667,12 @@ impl InterpolationProblem {
         if kind != SolverKind::Multigrid || !settled {
             self.check_regular()?;
         }
-        if kind == SolverKind::Multigrid && self.mg.is_none() {
+        if kind == SolverKind::Multigrid && self.grid.is_none() && self.amg.is_none() {
+            let layout = self.mesh.as_ref().ok_or_else(|| multigrid_unavailable("this domain"))?;
+            let near_null = layout.near_null(Some(&self.free));
+            self.amg = Some(AggregationAmg::new(&self.a_ff, &near_null, &AmgOptions::default())?);
+        }
+        if kind == SolverKind::Multigrid && self.grid.is_some() && self.mg.is_none() {
             let layout = self.grid.as_ref().ok_or_else(|| multigrid_unavailable("this domain"))?;
             self.mg = Some(GridMultigrid::new(
                 layout.rows,
@@ -611,7 +691,7 @@ impl InterpolationProblem {
             &opts,
             &mut self.direct,
             &mut self.factor_stale,
-            self.mg.as_ref(),
+            self.mg.as_ref().map(MgRef::Grid).or(self.amg.as_ref().map(MgRef::Mesh)),
             progress,
         )?;
         stats.setup_seconds += std::mem::take(&mut self.setup_seconds) + extra_setup;

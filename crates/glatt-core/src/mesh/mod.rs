@@ -283,6 +283,10 @@ impl Discretization for TriMesh {
         }
     }
 
+    fn vertex_positions(&self) -> Option<Vec<[f64; 3]>> {
+        Some(self.positions().to_vec())
+    }
+
     fn planar_positions(&self) -> Option<Vec<[f64; 2]>> {
         (self.dim == 2).then(|| self.positions.iter().map(|p| [p[0], p[1]]).collect())
     }
