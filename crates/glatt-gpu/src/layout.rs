@@ -54,3 +54,25 @@ pub const T_STRIDE: usize = 4;
 pub const WG: u32 = 256;
 /// Most vec4s per work-list item of the vector kernels (`UPDATE_CHUNK` in params.wgsl).
 pub const UPDATE_CHUNK: u32 = 16;
+
+/// Mirror of `struct Refine` in `shaders/shared/refine.wgsl` (the refinement kernels).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct Refine {
+    /// Unknowns (grid slots or CSR rows).
+    pub n: u32,
+    /// Length of one device vector (stride between right-hand sides).
+    pub n_pad: u32,
+    /// Grid systems: vec4 per raster row (0 for CSR).
+    pub stride4: u32,
+    /// Grid systems: strips per grid row (0 for CSR).
+    pub strips: u32,
+    /// Workgroups of the residual kernels per right-hand side.
+    pub groups: u32,
+    /// `1.0f32.to_bits()`: the run-time 1.0 that guards the double-single error terms.
+    pub one_bits: u32,
+    /// Padding.
+    pub pad1: u32,
+    /// Padding.
+    pub pad2: u32,
+}

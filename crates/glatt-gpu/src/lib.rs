@@ -17,6 +17,7 @@ pub mod cpu;
 pub mod layout;
 pub mod probe;
 pub mod raster;
+pub mod refine;
 pub mod shaders;
 pub mod system;
 

@@ -94,6 +94,11 @@ impl Raster {
         self.strips * self.width / 4 + 2
     }
 
+    /// Raster position of each unknown.
+    pub fn slots(&self) -> &[usize] {
+        &self.slots
+    }
+
     /// Nodes in the raster (a multiple of 4).
     pub fn len(&self) -> usize {
         (self.rows + 4) * 4 * self.stride4()

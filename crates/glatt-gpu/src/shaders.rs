@@ -61,13 +61,19 @@ pub const PCG_BETA: KernelSource = kernel!("pcg_beta", true);
 pub const PCG_DIRECTION: KernelSource = kernel!("pcg_direction", true);
 /// PCG step length `alpha = rz / pq`.
 pub const PCG_ALPHA: KernelSource = kernel!("pcg_alpha", true);
+/// Outer residual `r = b - A x` of grid systems in extended precision (f32 + refinement path).
+pub const REFINE_GRID: KernelSource = kernel!("refine_grid", false);
+/// Outer residual `r = b - A x` of CSR systems in extended precision (f32 + refinement path).
+pub const REFINE_CSR: KernelSource = kernel!("refine_csr", false);
+/// Refinement vector steps: `r *= f` and `x += c d` with `x` in extended precision.
+pub const REFINE_UPDATE: KernelSource = kernel!("refine_update", false);
 /// Benchmark probe `y = 2x + 1` over `vec4<f32>`.
 pub const STREAM_VEC4: KernelSource = kernel!("stream_vec4", false);
 /// Benchmark probe `y = 2x + 1` over scalar `f32`.
 pub const STREAM_SCALAR: KernelSource = kernel!("stream_scalar", false);
 
 /// Every kernel, for validation.
-pub const ALL_KERNELS: [KernelSource; 10] = [
+pub const ALL_KERNELS: [KernelSource; 13] = [
     CSR_SPMV,
     GRID_HESSIAN,
     GRID_LAPLACIAN,
@@ -78,19 +84,30 @@ pub const ALL_KERNELS: [KernelSource; 10] = [
     PCG_ALPHA,
     STREAM_VEC4,
     STREAM_SCALAR,
+    REFINE_GRID,
+    REFINE_CSR,
+    REFINE_UPDATE,
 ];
 
 /// Shared snippets by import name.
-const SHARED: [(&str, &str); 2] = [
+const SHARED: [(&str, &str); 3] = [
     ("params", include_str!("../../../shaders/shared/params.wgsl")),
     ("reduce", include_str!("../../../shaders/shared/reduce.wgsl")),
+    ("refine", include_str!("../../../shaders/shared/refine.wgsl")),
 ];
+
+/// The extended-precision type `dd` of the refinement kernels (`// #import dd`): native f64 when
+/// composed with [`Real::F64`], emulated double-single (f32 pairs) with [`Real::F32`].
+const DD_F64: &str = include_str!("../../../shaders/shared/dd_f64.wgsl");
+const DD_DS: &str = include_str!("../../../shaders/shared/dd_ds.wgsl");
 
 const PRELUDE_F64: &str = include_str!("../../../shaders/shared/real_f64.wgsl");
 const PRELUDE_F32: &str = include_str!("../../../shaders/shared/real_f32.wgsl");
 
 /// The complete WGSL module of `kernel` in precision `real`: prelude, imported snippets, kernel.
 ///
+/// `// #import dd` gives the refinement kernels' extended type by `real`: f64, or double-single
+/// for [`Real::F32`] (kernels that import it are not `generic`: their inner vectors are f32).
 /// Errors name an unknown `// #import`.
 pub fn compose(kernel: &KernelSource, real: Real) -> Result<String, String> {
     let mut out = String::new();
@@ -104,6 +121,11 @@ pub fn compose(kernel: &KernelSource, real: Real) -> Result<String, String> {
     for line in kernel.text.lines() {
         if let Some(name) = line.trim().strip_prefix("// #import ") {
             let name = name.trim();
+            if name == "dd" {
+                out.push_str(if real == Real::F64 { DD_F64 } else { DD_DS });
+                out.push('\n');
+                continue;
+            }
             let snippet = SHARED
                 .iter()
                 .find(|(n, _)| *n == name)

@@ -10,8 +10,10 @@
 //! Precision: the contract is the f64 relative residual `||b - A u|| / ||b|| <= tol`, always
 //! computed on the host in f64 against the CPU operator (the assembled [`CsrMatrix`] or the stencil
 //! twin [`GridOperator`]). The device iterations run in f64 ([`Precision::F64`]) or in f32 inside an
-//! f64 iterative-refinement loop ([`Precision::F32Refined`]): `r = b - A u` in f64, the device
-//! solves `A d = r / ||r||` to a modest relative accuracy, `u += ||r|| d`, repeat.
+//! iterative-refinement loop ([`Precision::F32Refined`], [`Precision::F32DoubleSingle`]) that also
+//! runs on the device: `r = b - A u` in f64 or emulated double-single with `u` and `b` kept in that
+//! precision on the device, the f32 PCG solves `A d = r / ||r||` to a modest relative accuracy,
+//! `u += ||r|| d`, repeat (see `outer.rs`); `u` comes down for the host check only.
 
 use crate::context::GpuContext;
 use crate::cpu::{GridOperator, PcgState, Stage};
@@ -23,6 +25,8 @@ use std::borrow::Cow;
 use std::sync::Mutex;
 use std::time::Instant;
 
+mod outer;
+
 /// Which arithmetic the device iterations use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Precision {
@@ -31,8 +35,12 @@ pub enum Precision {
     Auto,
     /// f64 kernels (an error on adapters without `SHADER_F64`).
     F64,
-    /// f32 kernels inside f64 iterative refinement (works on every adapter).
+    /// f32 kernels inside iterative refinement with the outer residual on the device, in f64 where
+    /// the adapter has `SHADER_F64` and in emulated double-single otherwise (works on every adapter).
     F32Refined,
+    /// [`Precision::F32Refined`] with the outer residual in emulated double-single even where the
+    /// adapter has f64 (what adapters without `SHADER_F64` run; for tests and comparisons).
+    F32DoubleSingle,
 }
 
 impl Precision {
@@ -41,6 +49,7 @@ impl Precision {
         match self {
             Precision::F64 => "f64",
             Precision::F32Refined => "f32+refinement",
+            Precision::F32DoubleSingle => "f32+double-single",
             Precision::Auto => "auto",
         }
     }
@@ -191,6 +200,8 @@ pub struct GpuSystem {
     coef: wgpu::Buffer,
     state: Mutex<Option<RhsBuffers>>,
     setup_seconds: f64,
+    /// The device refinement kernels of the f32 path (built at its first solve).
+    outer: Mutex<Option<outer::Outer>>,
     /// For grid interpolation: the fixed unknowns and an unmasked operator (`c_m = 0`) for the rhs.
     fixed: Vec<usize>,
     unmasked: Option<GridOperator>,
@@ -212,6 +223,7 @@ fn resolve_precision(ctx: &GpuContext, precision: Precision) -> Result<(Precisio
     match precision {
         Precision::Auto if ctx.has_f64() => Ok((Precision::F64, Real::F64)),
         Precision::Auto | Precision::F32Refined => Ok((Precision::F32Refined, Real::F32)),
+        Precision::F32DoubleSingle => Ok((Precision::F32DoubleSingle, Real::F32)),
         Precision::F64 if ctx.has_f64() => Ok((Precision::F64, Real::F64)),
         Precision::F64 => Err(gpu_err(format!(
             "adapter {} has no SHADER_F64; use the f32+refinement precision",
@@ -482,6 +494,7 @@ impl GpuSystem {
             op_c,
             coef,
             state: Mutex::new(None),
+            outer: Mutex::new(None),
             setup_seconds: 0.0,
             fixed: Vec::new(),
             unmasked: None,
@@ -559,6 +572,7 @@ impl GpuSystem {
         self.ctx
             .queue
             .write_buffer(&self.inv_diag, 0, &to_bytes(&inv, self.real));
+        self.refresh_outer();
         Ok(())
     }
 }
@@ -622,6 +636,7 @@ impl GpuSystem {
         self.ctx
             .queue
             .write_buffer(&self.inv_diag, 0, &to_bytes(&inv, self.real));
+        self.refresh_outer();
         Ok(())
     }
 
@@ -1023,6 +1038,11 @@ impl GpuSystem {
         };
         let mut u = vec![vec![0.0; self.n]; m];
         if m == 0 || self.n == 0 {
+            return Ok((u, stats));
+        }
+        if self.real == Real::F32 {
+            let u = self.solve_outer(rhs, tol, max_iterations, progress, &mut stats, t0)?;
+            stats.solve_seconds = t0.elapsed().as_secs_f64();
             return Ok((u, stats));
         }
         let nb: Vec<f64> = rhs.iter().map(|b| norm(b)).collect();

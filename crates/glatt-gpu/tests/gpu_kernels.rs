@@ -305,3 +305,88 @@ fn raster_code_twin_matches_grid_operator() {
         }
     }
 }
+
+/// `||a - b|| / ||b||` (every vector of the lists together).
+fn rel_err(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
+    let (mut num, mut den) = (0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        for (u, v) in x.iter().zip(y) {
+            num += (u - v) * (u - v);
+            den += v * v;
+        }
+    }
+    (num / den).sqrt()
+}
+
+/// The device outer residual of the f32 path against the f64 twin on random x and b: ~1e-14 in
+/// double-single (forced) and f64 (where the adapter has it); the f32 operator kernel does not
+/// come close; the device's residual norms (f32 partial sums) to 1e-5.
+fn check_refinement_residual(sys: &GpuSystem, what: &str, rng: &mut Rng) {
+    use glatt_gpu::refine::{residual, Extended};
+    let n = sys.unknowns();
+    let x: Vec<Vec<f64>> = (0..2).map(|_| rng.vec(n).iter().map(|v| v - 0.5).collect()).collect();
+    let b: Vec<Vec<f64>> = (0..2).map(|_| rng.vec(n)).collect();
+    let twin: Vec<Vec<f64>> = x
+        .iter()
+        .zip(&b)
+        .map(|(x, b)| residual(sys.host_operator(), x, b))
+        .collect();
+    let (r, rel) = sys.device_residual(&x, &b).expect("device residual");
+    let err = rel_err(&r, &twin);
+    let tol = match sys.outer_precision() {
+        Extended::DoubleSingle => 1e-13,
+        Extended::F64 => 1e-14,
+    };
+    assert!(err <= tol, "{what} {:?}: residual error {err:e}", sys.outer_precision());
+    for j in 0..2 {
+        let nr = twin[j].iter().map(|v| v * v).sum::<f64>().sqrt();
+        let nb = b[j].iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert!(
+            (rel[j] - nr / nb).abs() <= 1e-5 * nr / nb,
+            "{what}: norm {} vs {}",
+            rel[j],
+            nr / nb
+        );
+    }
+    // A plain f32 residual (the f32 operator kernel on x rounded to f32) misses the tolerance.
+    let y = sys.apply(&x).expect("f32 operator");
+    let plain: Vec<Vec<f64>> = y
+        .iter()
+        .zip(&b)
+        .map(|(y, b)| b.iter().zip(y).map(|(b, y)| b - y).collect())
+        .collect();
+    let plain_err = rel_err(&plain, &twin);
+    assert!(
+        plain_err > 1e3 * tol,
+        "{what}: the f32 residual is already accurate ({plain_err:e})"
+    );
+}
+
+#[test]
+fn refinement_residual_matches_f64_twin() {
+    let Some(ctx) = context() else { return };
+    let mut rng = Rng::new(11);
+    let mut modes = vec![Precision::F32DoubleSingle];
+    if ctx.has_f64() {
+        modes.push(Precision::F32Refined);
+    }
+    let domains = [random_grid(37, 29, &mut rng), common::grid24x20()];
+    for prec in modes {
+        for d in &domains {
+            for e in Energy::ALL {
+                let sys = GpuSystem::grid_smoothing(&ctx, d, e, 0.01, prec).expect("grid");
+                check_refinement_residual(&sys, &format!("grid smoothing {e}"), &mut rng);
+                let n = d.num_unknowns();
+                let fixed: Vec<usize> = (0..n).filter(|k| k % 7 == 3).collect();
+                let sys = GpuSystem::grid_interpolation(&ctx, d, e, &fixed, prec).expect("grid");
+                check_refinement_residual(&sys, &format!("grid interpolation {e}"), &mut rng);
+            }
+        }
+        let a = random_spd(301, &mut rng);
+        let sys = GpuSystem::from_csr(&ctx, &a, prec).expect("csr");
+        check_refinement_residual(&sys, "csr", &mut rng);
+        let planexy = common::read_mtx("planexy.hessian_energy.mtx");
+        let sys = GpuSystem::from_csr(&ctx, &planexy, prec).expect("csr");
+        check_refinement_residual(&sys, "planexy", &mut rng);
+    }
+}

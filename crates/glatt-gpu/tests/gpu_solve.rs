@@ -11,7 +11,8 @@ use glatt_gpu::{GpuContext, GpuSystem, Precision};
 const TOL: f64 = 1e-8;
 
 fn precisions(ctx: &GpuContext) -> Vec<Precision> {
-    let mut v = vec![Precision::F32Refined];
+    // F32DoubleSingle: the outer residual in emulated double-single, as on adapters without f64.
+    let mut v = vec![Precision::F32Refined, Precision::F32DoubleSingle];
     if ctx.has_f64() {
         v.push(Precision::F64);
     }

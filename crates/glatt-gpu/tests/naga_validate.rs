@@ -145,3 +145,35 @@ fn host_constants_match_wgsl_constants() {
     assert_eq!(value("WG"), glatt_gpu::layout::WG);
     assert_eq!(value("UPDATE_CHUNK"), glatt_gpu::layout::UPDATE_CHUNK);
 }
+
+#[test]
+fn refinement_structs_match_the_host_layout() {
+    use glatt_gpu::layout::Refine;
+    for real in [Real::F64, Real::F32] {
+        for k in [shaders::REFINE_GRID, shaders::REFINE_CSR, shaders::REFINE_UPDATE] {
+            let text = shaders::compose(&k, real).expect("compose");
+            let (module, _) = validate(k.name, &text);
+            let (members, size) = naga_layout(&module, "Refine");
+            assert_eq!(size as usize, std::mem::size_of::<Refine>());
+            let host = [
+                ("n", std::mem::offset_of!(Refine, n)),
+                ("n_pad", std::mem::offset_of!(Refine, n_pad)),
+                ("stride4", std::mem::offset_of!(Refine, stride4)),
+                ("strips", std::mem::offset_of!(Refine, strips)),
+                ("groups", std::mem::offset_of!(Refine, groups)),
+                ("one_bits", std::mem::offset_of!(Refine, one_bits)),
+            ];
+            for ((wn, wo), (hn, ho)) in members.iter().zip(host) {
+                assert_eq!((wn.as_str(), *wo as usize), (hn, ho));
+            }
+            // Per right-hand side coefficients: c (8 bytes), sb at 8, f at 12 (glatt_gpu::refine::RHS_COEF_BYTES).
+            let (members, size) = naga_layout(&module, "RhsCoef");
+            assert_eq!(size as usize, glatt_gpu::refine::RHS_COEF_BYTES);
+            let offsets: Vec<u32> = members.iter().map(|m| m.1).collect();
+            assert_eq!(offsets, [0, 8, 12], "{}", k.name);
+        }
+        // The double-single type is an f32 pair, the f64 one a scalar: both 8 bytes per value.
+        let text = shaders::compose(&shaders::REFINE_CSR, real).expect("compose");
+        assert_eq!(text.contains("alias dd = vec2<f32>;"), real == Real::F32);
+    }
+}
