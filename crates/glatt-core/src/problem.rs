@@ -113,7 +113,6 @@ fn solve_spd(
 ) -> Result<(Vec<Vec<f64>>, SolveStats)> {
     opts.validate()?;
     let n = a.nrows();
-    let mut out = Vec::with_capacity(rhs.len());
     match opts.solver {
         SolverKind::Multigrid => {
             let mg = mg.ok_or_else(|| multigrid_unavailable("this system"))?;
@@ -127,22 +126,8 @@ fn solve_spd(
             };
             let mut stats = SolveStats::cpu("multigrid", name, n);
             stats.levels = Some(levels);
-            let t = Instant::now();
             let max_it = opts.max_iterations.unwrap_or(MULTIGRID_MAX_ITERATIONS);
-            for (j, b) in rhs.iter().enumerate() {
-                let mut x = match guesses.and_then(|g| g.get(j)) {
-                    Some(g) if g.len() == n => g.clone(),
-                    _ => vec![0.0; n],
-                };
-                let info = pcg(a, precond, b, &mut x, opts.tol, max_it, &mut |p| {
-                    progress(Progress { rhs: j, ..p })
-                })?;
-                stats.iterations += info.iterations;
-                stats.relative_residual = stats.relative_residual.max(info.relative_residual);
-                out.push(x);
-            }
-            stats.solve_seconds = t.elapsed().as_secs_f64();
-            Ok((out, stats))
+            pcg_each(a, precond, rhs, guesses, opts.tol, max_it, progress, &mut stats)
         }
         SolverKind::Auto | SolverKind::Direct => {
             let mut stats = SolveStats::cpu("direct", "cholesky", n);
@@ -160,6 +145,7 @@ fn solve_spd(
             }
             stats.setup_seconds = t.elapsed().as_secs_f64();
             let t = Instant::now();
+            let mut out = Vec::with_capacity(rhs.len());
             for b in rhs {
                 let (u, steps, rel) = solver.solve(a, b, opts.tol)?;
                 stats.iterations += steps;
@@ -174,24 +160,42 @@ fn solve_spd(
             let t = Instant::now();
             let jacobi = Jacobi::new(a);
             stats.setup_seconds = t.elapsed().as_secs_f64();
-            let t = Instant::now();
             let max_it = opts.max_iterations.unwrap_or_else(|| (10 * n).max(1000));
-            for (j, b) in rhs.iter().enumerate() {
-                let mut x = match guesses.and_then(|g| g.get(j)) {
-                    Some(g) if g.len() == n => g.clone(),
-                    _ => vec![0.0; n],
-                };
-                let info = pcg(a, &jacobi, b, &mut x, opts.tol, max_it, &mut |p| {
-                    progress(Progress { rhs: j, ..p })
-                })?;
-                stats.iterations += info.iterations;
-                stats.relative_residual = stats.relative_residual.max(info.relative_residual);
-                out.push(x);
-            }
-            stats.solve_seconds = t.elapsed().as_secs_f64();
-            Ok((out, stats))
+            pcg_each(a, &jacobi, rhs, guesses, opts.tol, max_it, progress, &mut stats)
         }
     }
+}
+
+/// PCG with `precond` for every right-hand side (starting from `guesses` where given), adding
+/// iterations, the largest f64 residual and the solve time to `stats`.
+#[allow(clippy::too_many_arguments)]
+fn pcg_each(
+    a: &CsrMatrix,
+    precond: &dyn Preconditioner,
+    rhs: &[Vec<f64>],
+    guesses: Option<&[Vec<f64>]>,
+    tol: f64,
+    max_iterations: usize,
+    progress: &mut dyn FnMut(Progress) -> bool,
+    stats: &mut SolveStats,
+) -> Result<(Vec<Vec<f64>>, SolveStats)> {
+    let n = a.nrows();
+    let t = Instant::now();
+    let mut out = Vec::with_capacity(rhs.len());
+    for (j, b) in rhs.iter().enumerate() {
+        let mut x = match guesses.and_then(|g| g.get(j)) {
+            Some(g) if g.len() == n => g.clone(),
+            _ => vec![0.0; n],
+        };
+        let info = pcg(a, precond, b, &mut x, tol, max_iterations, &mut |p| {
+            progress(Progress { rhs: j, ..p })
+        })?;
+        stats.iterations += info.iterations;
+        stats.relative_residual = stats.relative_residual.max(info.relative_residual);
+        out.push(x);
+    }
+    stats.solve_seconds = t.elapsed().as_secs_f64();
+    Ok((out, stats.clone()))
 }
 
 /// Smoothing (denoising) of data `f`: `(alpha Q + (1 - alpha) M) u = (1 - alpha) M f`.
