@@ -58,8 +58,16 @@ impl GpuContext {
     /// Errors ([`GlattError::Gpu`]) when no adapter exists, when the requested name matches none
     /// (the message lists those found), or when the device cannot be created.
     pub fn new(options: &GpuOptions) -> Result<Self, GlattError> {
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-        let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+        // Compute-capable backends (Vulkan, Metal, DX12) unless WGPU_BACKEND names others: the GL
+        // backend lacks f64 and storage-buffer limits, and probing it prints EGL noise.
+        let desc = wgpu::InstanceDescriptor {
+            backends: wgpu::Backends::PRIMARY,
+            ..wgpu::InstanceDescriptor::new_without_display_handle()
+        }
+        .with_env();
+        let backends = desc.backends;
+        let instance = wgpu::Instance::new(desc);
+        let adapters = pollster::block_on(instance.enumerate_adapters(backends));
         let wanted = options
             .adapter_name
             .clone()
