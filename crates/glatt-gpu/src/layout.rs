@@ -76,3 +76,31 @@ pub struct Refine {
     /// Padding.
     pub pad2: u32,
 }
+
+/// Mirror of `struct MgParams` in `shaders/shared/mg_params.wgsl` composed with `real = f64`
+/// (the multigrid kernels run in f64 only).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
+pub struct MgParams {
+    /// Rows of the output vector.
+    pub n: u32,
+    /// `MG_X_ZERO` (bit 0), `MG_DIAG` (bit 1).
+    pub flags: u32,
+    /// Padding.
+    pub pad0: u32,
+    /// Padding.
+    pub pad1: u32,
+    /// First coefficient.
+    pub c0: f64,
+    /// Second coefficient.
+    pub c1: f64,
+    /// Third coefficient.
+    pub c2: f64,
+    /// Fourth coefficient (unused by the current kernels).
+    pub c3: f64,
+}
+
+/// `MG_X_ZERO` in mg_params.wgsl: the input `x` is zero.
+pub const MG_X_ZERO: u32 = 1;
+/// `MG_DIAG` in mg_params.wgsl: scale the residual by the inverse diagonal.
+pub const MG_DIAG: u32 = 2;

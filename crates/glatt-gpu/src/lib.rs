@@ -8,6 +8,8 @@
 //!   ([`GpuSystem::from_csr`]) or the matrix-free grid operators of Appendix A
 //!   ([`GpuSystem::grid_smoothing`], [`GpuSystem::grid_interpolation`]), solved for several
 //!   right-hand sides at once to an f64 relative residual ([`GpuSystem::solve`]).
+//! - [`multigrid`]: the grid multigrid V-cycle ([`glatt_core::gmg::GridMultigrid`]) applied on
+//!   the device with a Chebyshev smoother, and a PCG preconditioned by it.
 //! - [`shaders`]: the WGSL sources (`shaders/*.wgsl`, one kernel per file); [`cpu`]: their CPU
 //!   twins; [`layout`]: host mirrors of the WGSL uniform structs; [`raster`]: the padded raster
 //!   and code words of the matrix-free grid kernels.
@@ -15,6 +17,7 @@
 pub mod context;
 pub mod cpu;
 pub mod layout;
+pub mod multigrid;
 pub mod probe;
 pub mod raster;
 pub mod refine;

@@ -67,13 +67,21 @@ pub const REFINE_GRID: KernelSource = kernel!("refine_grid", false);
 pub const REFINE_CSR: KernelSource = kernel!("refine_csr", false);
 /// Refinement vector steps: `r *= f` and `x += c d` with `x` in extended precision.
 pub const REFINE_UPDATE: KernelSource = kernel!("refine_update", false);
+/// Multigrid smoother step `out = c0 x + c1 xprev + c2 D (b - A x)` (CSR).
+pub const MG_SMOOTH: KernelSource = kernel!("mg_smooth", true);
+/// Multigrid CSR product `y = c0 y + c1 A x` (transfers, coarsest solve, PCG operator).
+pub const MG_SPMV: KernelSource = kernel!("mg_spmv", true);
+/// Multigrid PCG vector update `y = c0 y + c1 x`.
+pub const MG_AXPY: KernelSource = kernel!("mg_axpy", true);
+/// Multigrid PCG per-workgroup partial sums of `u . v`.
+pub const MG_DOT: KernelSource = kernel!("mg_dot", true);
 /// Benchmark probe `y = 2x + 1` over `vec4<f32>`.
 pub const STREAM_VEC4: KernelSource = kernel!("stream_vec4", false);
 /// Benchmark probe `y = 2x + 1` over scalar `f32`.
 pub const STREAM_SCALAR: KernelSource = kernel!("stream_scalar", false);
 
 /// Every kernel, for validation.
-pub const ALL_KERNELS: [KernelSource; 13] = [
+pub const ALL_KERNELS: [KernelSource; 17] = [
     CSR_SPMV,
     GRID_HESSIAN,
     GRID_LAPLACIAN,
@@ -87,13 +95,18 @@ pub const ALL_KERNELS: [KernelSource; 13] = [
     REFINE_GRID,
     REFINE_CSR,
     REFINE_UPDATE,
+    MG_SMOOTH,
+    MG_SPMV,
+    MG_AXPY,
+    MG_DOT,
 ];
 
 /// Shared snippets by import name.
-const SHARED: [(&str, &str); 3] = [
+const SHARED: [(&str, &str); 4] = [
     ("params", include_str!("../../../shaders/shared/params.wgsl")),
     ("reduce", include_str!("../../../shaders/shared/reduce.wgsl")),
     ("refine", include_str!("../../../shaders/shared/refine.wgsl")),
+    ("mg_params", include_str!("../../../shaders/shared/mg_params.wgsl")),
 ];
 
 /// The extended-precision type `dd` of the refinement kernels (`// #import dd`): native f64 when

@@ -177,3 +177,41 @@ fn refinement_structs_match_the_host_layout() {
         assert_eq!(text.contains("alias dd = vec2<f32>;"), real == Real::F32);
     }
 }
+
+#[test]
+fn multigrid_struct_matches_the_host_layout() {
+    use glatt_gpu::layout::MgParams;
+    for k in [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT] {
+        let text = shaders::compose(&k, Real::F64).expect("compose");
+        let (module, _) = validate(k.name, &text);
+        let (members, size) = naga_layout(&module, "MgParams");
+        assert_eq!(size as usize, std::mem::size_of::<MgParams>(), "{}", k.name);
+        let host = [
+            ("n", std::mem::offset_of!(MgParams, n)),
+            ("flags", std::mem::offset_of!(MgParams, flags)),
+            ("pad0", std::mem::offset_of!(MgParams, pad0)),
+            ("pad1", std::mem::offset_of!(MgParams, pad1)),
+            ("c0", std::mem::offset_of!(MgParams, c0)),
+            ("c1", std::mem::offset_of!(MgParams, c1)),
+            ("c2", std::mem::offset_of!(MgParams, c2)),
+            ("c3", std::mem::offset_of!(MgParams, c3)),
+        ];
+        assert_eq!(members.len(), host.len());
+        for ((wn, wo), (hn, ho)) in members.iter().zip(host) {
+            assert_eq!((wn.as_str(), *wo as usize), (hn, ho), "{}", k.name);
+        }
+        let flag = |name: &str| -> u32 {
+            let (_, c) = module
+                .constants
+                .iter()
+                .find(|(_, c)| c.name.as_deref() == Some(name))
+                .unwrap_or_else(|| panic!("constant {name} not found"));
+            match module.global_expressions[c.init] {
+                naga::Expression::Literal(naga::Literal::U32(v)) => v,
+                ref e => panic!("{name}: unexpected initializer {e:?}"),
+            }
+        };
+        assert_eq!(flag("MG_X_ZERO"), glatt_gpu::layout::MG_X_ZERO);
+        assert_eq!(flag("MG_DIAG"), glatt_gpu::layout::MG_DIAG);
+    }
+}

@@ -1,0 +1,1043 @@
+//! The grid multigrid V-cycle applied on the device, as the preconditioner of a PCG whose vectors
+//! stay on the device.
+//!
+//! # V-cycle
+//! [`VcyclePlan`] holds the hierarchy of a [`GridMultigrid`] (or any list of CSR level operators
+//! `A_l` and prolongations `P_l`): per level `A_l`, `D_l^-1`, `P_l` and `P_l^T`, the Chebyshev
+//! coefficients of the smoother, and the dense inverse of the coarsest operator (stored as CSR).
+//! On every level but the coarsest, `z = V(b)`:
+//! 1. pre-smoothing: `degree` Chebyshev steps for `D^-1 A` on `[lambda_max / 30, 1.1 lambda_max]`
+//!    from `x = 0` (`lambda_max` by power iterations on the host);
+//! 2. residual `r = b - A x`, restricted by `P^T`;
+//! 3. the coarse correction (recursively; on the coarsest level the dense inverse) prolongated by
+//!    `P` and added to `x`;
+//! 4. post-smoothing: the same Chebyshev polynomial from the current `x`.
+//!
+//! The error propagation of the smoother is a polynomial in `D^-1 A`, self-adjoint in the `A`
+//! inner product, and pre- and post-smoothing use the same polynomial, so the V-cycle is symmetric;
+//! it is positive definite while the polynomial contracts on the spectrum (the `1.1` margin over
+//! the estimated `lambda_max`).
+//!
+//! The plan is a list of [`Op`]s on named level vectors. [`VcyclePlan::apply`] runs it on the host
+//! (the CPU twin); [`GpuVcycle`] runs the same list with the kernels `mg_smooth.wgsl` and
+//! `mg_spmv.wgsl`, one dispatch per op, all in one compute pass.
+//!
+//! # PCG
+//! [`GpuVcycle::solve`] is a host-driven PCG for `A_0 u = b`: `q = A_0 p`, the vector updates and
+//! the V-cycle run on the device (`mg_spmv`, `mg_axpy`, `mg_dot`); per iteration only the
+//! per-workgroup partial sums of the three dot products come back (two readbacks).
+
+use crate::context::GpuContext;
+use crate::layout::{MgParams, MG_DIAG, MG_X_ZERO};
+use crate::shaders::{self, KernelSource, Real};
+use glatt_core::gmg::GridMultigrid;
+use glatt_core::{CsrMatrix, GlattError};
+use std::borrow::Cow;
+
+fn gpu_err(msg: impl Into<String>) -> GlattError {
+    GlattError::Gpu(msg.into())
+}
+
+/// Options of the V-cycle's smoother.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VcycleOptions {
+    /// Chebyshev steps per pre- and per post-smoothing (default 3).
+    pub degree: usize,
+    /// The smoothed interval is `[lambda_max / lower_ratio, upper_factor * lambda_max]` (default 30).
+    pub lower_ratio: f64,
+    /// Safety factor over the estimated `lambda_max` (default 1.1).
+    pub upper_factor: f64,
+    /// Power iterations for `lambda_max` of `D^-1 A` per level (default 30).
+    pub power_iterations: usize,
+}
+
+impl Default for VcycleOptions {
+    fn default() -> Self {
+        Self {
+            degree: 3,
+            lower_ratio: 30.0,
+            upper_factor: 1.1,
+            power_iterations: 30,
+        }
+    }
+}
+
+/// A vector of the V-cycle: level and slot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Vector {
+    /// Level (0 finest).
+    pub level: usize,
+    /// Which vector of the level.
+    pub slot: Slot,
+}
+
+/// The vectors of one level.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Slot {
+    /// Right-hand side (level 0: the input `r`).
+    B,
+    /// Solution (level 0: the output `z`).
+    X,
+    /// Chebyshev scratch.
+    T1,
+    /// Chebyshev scratch.
+    T2,
+    /// Residual `b - A x`.
+    R,
+}
+
+fn slot_index(s: Slot) -> usize {
+    match s {
+        Slot::B => 0,
+        Slot::X => 1,
+        Slot::T1 => 2,
+        Slot::T2 => 3,
+        Slot::R => 4,
+    }
+}
+
+/// A matrix of the V-cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Matrix {
+    /// `A_l`.
+    A(usize),
+    /// `P_l` (level `l + 1` into level `l`).
+    P(usize),
+    /// `P_l^T`.
+    Pt(usize),
+    /// Dense inverse of the coarsest operator.
+    CoarseInverse,
+}
+
+/// One step of the V-cycle (see `mg_smooth.wgsl`, `mg_spmv.wgsl`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Op {
+    /// `out = c[0] x + c[1] xprev + c[2] D (b - A_level x)`; `x = None` is zero, a zero
+    /// coefficient skips its term, `D = D_level^-1` when `diag`, else `I`.
+    Smooth {
+        /// Level of `A` and `D`.
+        level: usize,
+        /// Current iterate (`None`: zero).
+        x: Option<Vector>,
+        /// Previous iterate.
+        xprev: Option<Vector>,
+        /// Right-hand side.
+        b: Vector,
+        /// Output.
+        out: Vector,
+        /// Coefficients.
+        c: [f64; 3],
+        /// Scale the residual by the inverse diagonal.
+        diag: bool,
+    },
+    /// `y = c0 y + c1 M x`.
+    Spmv {
+        /// The matrix.
+        m: Matrix,
+        /// Input.
+        x: Vector,
+        /// Output (read when `c0 != 0`).
+        y: Vector,
+        /// Factor of the old `y`.
+        c0: f64,
+        /// Factor of `M x`.
+        c1: f64,
+    },
+}
+
+/// The host side of the V-cycle: matrices, diagonals, smoother coefficients and the op list; its
+/// [`VcyclePlan::apply`] is the CPU twin of [`GpuVcycle::apply`].
+#[derive(Debug, Clone)]
+pub struct VcyclePlan {
+    ops: Vec<CsrMatrix>,
+    inv_diag: Vec<Vec<f64>>,
+    lambda_max: Vec<f64>,
+    p: Vec<CsrMatrix>,
+    pt: Vec<CsrMatrix>,
+    coarse_inverse: CsrMatrix,
+    program: Vec<Op>,
+    options: VcycleOptions,
+}
+
+/// `y = A x` in the row order of the kernels.
+fn spmv(a: &CsrMatrix, x: &[f64], y: &mut [f64]) {
+    let (rp, ci, v) = (a.row_ptr(), a.col_idx(), a.values());
+    for (i, yi) in y.iter_mut().enumerate() {
+        let mut s = 0.0;
+        for k in rp[i]..rp[i + 1] {
+            s += v[k] * x[ci[k]];
+        }
+        *yi = s;
+    }
+}
+
+/// Largest eigenvalue of `D^-1 A` by power iterations (Rayleigh quotient in the `D` inner product).
+fn lambda_max(a: &CsrMatrix, inv_diag: &[f64], iterations: usize) -> f64 {
+    let n = a.nrows();
+    let mut x: Vec<f64> = (0..n).map(|i| 1.0 + 0.5 * ((i as f64) * 0.7391).sin()).collect();
+    let mut y = vec![0.0; n];
+    let mut lambda = 0.0;
+    for _ in 0..iterations.max(1) {
+        spmv(a, &x, &mut y);
+        let xax: f64 = x.iter().zip(&y).map(|(a, b)| a * b).sum();
+        let xdx: f64 = x.iter().zip(inv_diag).map(|(a, d)| a * a / d).sum();
+        lambda = xax / xdx;
+        for (yi, d) in y.iter_mut().zip(inv_diag) {
+            *yi *= d;
+        }
+        let norm = y.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if !(norm > 0.0 && norm.is_finite()) {
+            break;
+        }
+        x.iter_mut().zip(&y).for_each(|(xi, yi)| *xi = yi / norm);
+    }
+    lambda
+}
+
+/// Dense inverse of the SPD `a` (Cholesky), as a full CSR matrix.
+fn dense_inverse(a: &CsrMatrix) -> Result<CsrMatrix, GlattError> {
+    let n = a.nrows();
+    let mut l = vec![0.0; n * n];
+    for (i, j, v) in (0..n).flat_map(|i| a.row(i).map(move |(j, v)| (i, j, v))) {
+        l[i * n + j] = v;
+    }
+    // In-place Cholesky, lower triangle.
+    for j in 0..n {
+        let mut d = l[j * n + j];
+        for k in 0..j {
+            d -= l[j * n + k] * l[j * n + k];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return Err(GlattError::Factorization(format!(
+                "GPU multigrid: the coarsest operator is not positive definite (pivot {j} is {d})"
+            )));
+        }
+        let d = d.sqrt();
+        l[j * n + j] = d;
+        for i in j + 1..n {
+            let mut s = l[i * n + j];
+            for k in 0..j {
+                s -= l[i * n + k] * l[j * n + k];
+            }
+            l[i * n + j] = s / d;
+        }
+    }
+    // Columns of A^-1 by two triangular solves.
+    let mut inv = vec![0.0; n * n];
+    let mut col = vec![0.0; n];
+    for c in 0..n {
+        col.iter_mut()
+            .enumerate()
+            .for_each(|(i, v)| *v = f64::from(u8::from(i == c)));
+        for i in 0..n {
+            let mut s = col[i];
+            for k in 0..i {
+                s -= l[i * n + k] * col[k];
+            }
+            col[i] = s / l[i * n + i];
+        }
+        for i in (0..n).rev() {
+            let mut s = col[i];
+            for k in i + 1..n {
+                s -= l[k * n + i] * col[k];
+            }
+            col[i] = s / l[i * n + i];
+        }
+        for i in 0..n {
+            inv[i * n + c] = col[i];
+        }
+    }
+    // Symmetrise (the two triangles differ by rounding).
+    for i in 0..n {
+        for j in 0..i {
+            let m = 0.5 * (inv[i * n + j] + inv[j * n + i]);
+            inv[i * n + j] = m;
+            inv[j * n + i] = m;
+        }
+    }
+    let row_ptr = (0..=n).map(|i| i * n).collect();
+    let col_idx = (0..n * n).map(|k| k % n).collect();
+    CsrMatrix::from_csr(n, n, row_ptr, col_idx, inv)
+}
+
+impl VcyclePlan {
+    /// The plan for the hierarchy of `mg` with finest operator `a0` (the system matrix).
+    pub fn from_multigrid(a0: &CsrMatrix, mg: &GridMultigrid, options: &VcycleOptions) -> Result<Self, GlattError> {
+        let mut ops = vec![a0.clone()];
+        ops.extend(mg.coarse_operators().cloned());
+        Self::from_levels(ops, mg.prolongations().cloned().collect(), options)
+    }
+
+    /// The plan for level operators `ops` (finest first) and prolongations `p` (`p[l]` maps level
+    /// `l + 1` into level `l`, `ops.len() - 1` of them).
+    pub fn from_levels(ops: Vec<CsrMatrix>, p: Vec<CsrMatrix>, options: &VcycleOptions) -> Result<Self, GlattError> {
+        if ops.is_empty() || p.len() + 1 != ops.len() {
+            return Err(GlattError::InvalidInput(format!(
+                "GPU multigrid: {} level operators need {} prolongations, got {}",
+                ops.len(),
+                ops.len().saturating_sub(1),
+                p.len()
+            )));
+        }
+        for (l, pl) in p.iter().enumerate() {
+            if pl.nrows() != ops[l].nrows() || pl.ncols() != ops[l + 1].nrows() {
+                return Err(GlattError::InvalidInput(format!(
+                    "GPU multigrid: prolongation {l} is {}x{}, levels have {} and {} unknowns",
+                    pl.nrows(),
+                    pl.ncols(),
+                    ops[l].nrows(),
+                    ops[l + 1].nrows()
+                )));
+            }
+        }
+        if options.degree == 0 || options.lower_ratio <= 1.0 || options.upper_factor < 1.0 {
+            return Err(GlattError::InvalidInput(format!(
+                "GPU multigrid: invalid smoother options {options:?}"
+            )));
+        }
+        let mut inv_diag = Vec::with_capacity(ops.len());
+        for (l, a) in ops.iter().enumerate() {
+            if a.nrows() != a.ncols() {
+                return Err(GlattError::InvalidInput(format!(
+                    "GPU multigrid: operator {l} is not square"
+                )));
+            }
+            let d = a
+                .diagonal()
+                .into_iter()
+                .map(|d| {
+                    if d > 0.0 && d.is_finite() {
+                        Ok(1.0 / d)
+                    } else {
+                        Err(GlattError::Factorization(format!(
+                            "GPU multigrid: operator {l} has the diagonal entry {d}"
+                        )))
+                    }
+                })
+                .collect::<Result<Vec<f64>, GlattError>>()?;
+            inv_diag.push(d);
+        }
+        let coarsest = ops.len() - 1;
+        let lambda_max = ops[..coarsest]
+            .iter()
+            .zip(&inv_diag)
+            .map(|(a, d)| lambda_max(a, d, options.power_iterations))
+            .collect::<Vec<_>>();
+        let coarse_inverse = dense_inverse(&ops[coarsest])?;
+        let pt = p.iter().map(|m| m.transpose()).collect();
+        let mut plan = Self {
+            ops,
+            inv_diag,
+            lambda_max,
+            p,
+            pt,
+            coarse_inverse,
+            program: Vec::new(),
+            options: options.clone(),
+        };
+        plan.program = plan.build_program();
+        Ok(plan)
+    }
+
+    /// Chebyshev coefficients `(c0, c1, c2)` of the smoothing steps of `level`.
+    fn chebyshev(&self, level: usize) -> Vec<[f64; 3]> {
+        let lmax = self.options.upper_factor * self.lambda_max[level];
+        let lmin = self.lambda_max[level] / self.options.lower_ratio;
+        let theta = 0.5 * (lmax + lmin);
+        let delta = 0.5 * (lmax - lmin);
+        let sigma = theta / delta;
+        let mut out = vec![[1.0, 0.0, 1.0 / theta]];
+        let mut rho_prev = 1.0 / sigma;
+        for _ in 1..self.options.degree {
+            let rho = 1.0 / (2.0 * sigma - rho_prev);
+            let m = rho * rho_prev;
+            out.push([1.0 + m, -m, 2.0 * rho / delta]);
+            rho_prev = rho;
+        }
+        out
+    }
+
+    /// Chebyshev smoothing of level `l` from `x` (`None`: zero) into `X`.
+    fn smooth(&self, l: usize, from_zero: bool, prog: &mut Vec<Op>) {
+        let v = |slot| Vector { level: l, slot };
+        let b = v(Slot::B);
+        let mut cur = if from_zero { None } else { Some(v(Slot::X)) };
+        let mut prev: Option<Vector> = None;
+        for c in self.chebyshev(l) {
+            let out = [Slot::X, Slot::T1, Slot::T2]
+                .into_iter()
+                .map(v)
+                .find(|o| Some(*o) != cur && Some(*o) != prev)
+                .unwrap_or(v(Slot::T1));
+            // With a zero previous iterate its term vanishes.
+            let c = if prev.is_none() { [c[0], 0.0, c[2]] } else { c };
+            prog.push(Op::Smooth {
+                level: l,
+                x: cur,
+                xprev: prev,
+                b,
+                out,
+                c,
+                diag: true,
+            });
+            prev = cur;
+            cur = Some(out);
+        }
+        if let Some(c) = cur.filter(|c| *c != v(Slot::X)) {
+            prog.push(Op::Smooth {
+                level: l,
+                x: Some(c),
+                xprev: None,
+                b,
+                out: v(Slot::X),
+                c: [1.0, 0.0, 0.0],
+                diag: false,
+            });
+        }
+    }
+
+    fn build_program(&self) -> Vec<Op> {
+        let coarsest = self.ops.len() - 1;
+        let v = |level, slot| Vector { level, slot };
+        let mut prog = Vec::new();
+        for l in 0..coarsest {
+            self.smooth(l, true, &mut prog);
+            prog.push(Op::Smooth {
+                level: l,
+                x: Some(v(l, Slot::X)),
+                xprev: None,
+                b: v(l, Slot::B),
+                out: v(l, Slot::R),
+                c: [0.0, 0.0, 1.0],
+                diag: false,
+            });
+            prog.push(Op::Spmv {
+                m: Matrix::Pt(l),
+                x: v(l, Slot::R),
+                y: v(l + 1, Slot::B),
+                c0: 0.0,
+                c1: 1.0,
+            });
+        }
+        prog.push(Op::Spmv {
+            m: Matrix::CoarseInverse,
+            x: v(coarsest, Slot::B),
+            y: v(coarsest, Slot::X),
+            c0: 0.0,
+            c1: 1.0,
+        });
+        for l in (0..coarsest).rev() {
+            prog.push(Op::Spmv {
+                m: Matrix::P(l),
+                x: v(l + 1, Slot::X),
+                y: v(l, Slot::X),
+                c0: 1.0,
+                c1: 1.0,
+            });
+            self.smooth(l, false, &mut prog);
+        }
+        prog
+    }
+
+    /// Number of levels, the finest included.
+    pub fn num_levels(&self) -> usize {
+        self.ops.len()
+    }
+
+    /// Unknowns per level, finest first.
+    pub fn level_sizes(&self) -> Vec<usize> {
+        self.ops.iter().map(|a| a.nrows()).collect()
+    }
+
+    /// The estimated `lambda_max` of `D^-1 A` per level (all but the coarsest).
+    pub fn lambda_max(&self) -> &[f64] {
+        &self.lambda_max
+    }
+
+    /// The op list of one V-cycle.
+    pub fn program(&self) -> &[Op] {
+        &self.program
+    }
+
+    /// The finest operator `A_0`.
+    pub fn fine_operator(&self) -> &CsrMatrix {
+        &self.ops[0]
+    }
+
+    fn matrix(&self, m: Matrix) -> &CsrMatrix {
+        match m {
+            Matrix::A(l) => &self.ops[l],
+            Matrix::P(l) => &self.p[l],
+            Matrix::Pt(l) => &self.pt[l],
+            Matrix::CoarseInverse => &self.coarse_inverse,
+        }
+    }
+
+    /// The CPU twin: `z = V(r)` with the same ops, in the same order, as the device.
+    pub fn apply(&self, r: &[f64], z: &mut [f64]) -> Result<(), GlattError> {
+        let n0 = self.ops[0].nrows();
+        if r.len() != n0 || z.len() != n0 {
+            return Err(GlattError::LengthMismatch {
+                what: "V-cycle vectors".into(),
+                expected: n0,
+                got: r.len().min(z.len()),
+            });
+        }
+        let mut vecs: Vec<[Vec<f64>; 5]> = self
+            .ops
+            .iter()
+            .map(|a| std::array::from_fn(|_| vec![0.0; a.nrows()]))
+            .collect();
+        vecs[0][0].copy_from_slice(r);
+        let get = |vecs: &[[Vec<f64>; 5]], v: Vector| vecs[v.level][slot_index(v.slot)].clone();
+        for op in &self.program {
+            match *op {
+                Op::Smooth {
+                    level,
+                    x,
+                    xprev,
+                    b,
+                    out,
+                    c,
+                    diag,
+                } => {
+                    let x = x.map(|x| get(&vecs, x));
+                    let xp = xprev.map(|x| get(&vecs, x));
+                    let b = get(&vecs, b);
+                    let a = &self.ops[level];
+                    let mut ax = vec![0.0; a.nrows()];
+                    if let Some(x) = &x {
+                        spmv(a, x, &mut ax);
+                    }
+                    let o = &mut vecs[out.level][slot_index(out.slot)];
+                    for (i, oi) in o.iter_mut().enumerate() {
+                        let mut s = 0.0;
+                        if c[0] != 0.0 {
+                            if let Some(x) = &x {
+                                s = c[0] * x[i];
+                            }
+                        }
+                        if c[1] != 0.0 {
+                            if let Some(xp) = &xp {
+                                s += c[1] * xp[i];
+                            }
+                        }
+                        if c[2] != 0.0 {
+                            let mut res = b[i] - ax[i];
+                            if diag {
+                                res *= self.inv_diag[level][i];
+                            }
+                            s += c[2] * res;
+                        }
+                        *oi = s;
+                    }
+                }
+                Op::Spmv { m, x, y, c0, c1 } => {
+                    let x = get(&vecs, x);
+                    let mat = self.matrix(m);
+                    let mut mx = vec![0.0; mat.nrows()];
+                    spmv(mat, &x, &mut mx);
+                    let yv = &mut vecs[y.level][slot_index(y.slot)];
+                    for (yi, mi) in yv.iter_mut().zip(&mx) {
+                        let mut o = c1 * mi;
+                        if c0 != 0.0 {
+                            o += c0 * *yi;
+                        }
+                        *yi = o;
+                    }
+                }
+            }
+        }
+        z.copy_from_slice(&vecs[0][1]);
+        Ok(())
+    }
+}
+
+/// A CSR matrix on the device (u32 indices, f64 values).
+struct DeviceCsr {
+    row_ptr: wgpu::Buffer,
+    col_idx: wgpu::Buffer,
+    values: wgpu::Buffer,
+    nrows: usize,
+}
+
+/// One prepared dispatch.
+struct Dispatch {
+    pipeline: usize,
+    bind_group: wgpu::BindGroup,
+    groups: u32,
+}
+
+const STORAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
+    .union(wgpu::BufferUsages::COPY_DST)
+    .union(wgpu::BufferUsages::COPY_SRC);
+const UNIFORM: wgpu::BufferUsages = wgpu::BufferUsages::UNIFORM.union(wgpu::BufferUsages::COPY_DST);
+
+const P_SMOOTH: usize = 0;
+const P_SPMV: usize = 1;
+const P_AXPY: usize = 2;
+const P_DOT: usize = 3;
+
+fn groups(n: usize) -> u32 {
+    n.div_ceil(256) as u32
+}
+
+/// PCG vectors beyond the V-cycle's (`r` is level 0's `B`, `z` its `X`).
+struct PcgBuffers {
+    x: wgpu::Buffer,
+    partials: [wgpu::Buffer; 2],
+    staging: wgpu::Buffer,
+    /// Uniforms rewritten per iteration: `x += alpha p`, `r -= alpha q`, `p = beta p + z`.
+    u_x: wgpu::Buffer,
+    u_r: wgpu::Buffer,
+    u_p: wgpu::Buffer,
+    op_q: Dispatch,
+    dot_pq: Dispatch,
+    dot_rz: Dispatch,
+    dot_rr: Dispatch,
+    axpy_x: Dispatch,
+    axpy_r: Dispatch,
+    axpy_p: Dispatch,
+}
+
+/// The outcome of [`GpuVcycle::solve`].
+#[derive(Debug, Clone)]
+pub struct VcycleSolve {
+    /// The solution.
+    pub x: Vec<f64>,
+    /// PCG iterations.
+    pub iterations: usize,
+    /// `|r| / |b|` of the recursive device residual at exit.
+    pub residual_estimate: f64,
+    /// Seconds of the iterations (upload to readback of `x`).
+    pub seconds: f64,
+}
+
+/// The V-cycle of a [`VcyclePlan`] on the device, and a PCG preconditioned by it.
+pub struct GpuVcycle {
+    ctx: GpuContext,
+    plan: VcyclePlan,
+    pipelines: Vec<wgpu::ComputePipeline>,
+    vectors: Vec<[wgpu::Buffer; 5]>,
+    program: Vec<Dispatch>,
+    pcg: PcgBuffers,
+    /// Every device buffer (the bind groups reference them), for [`GpuVcycle::device_bytes`].
+    resident: Vec<wgpu::Buffer>,
+    setup_seconds: f64,
+}
+
+impl std::fmt::Debug for GpuVcycle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuVcycle")
+            .field("levels", &self.plan.level_sizes())
+            .field("dispatches", &self.program.len())
+            .finish()
+    }
+}
+
+fn pipeline(ctx: &GpuContext, src: &KernelSource) -> Result<wgpu::ComputePipeline, GlattError> {
+    let text = shaders::compose(src, Real::F64).map_err(gpu_err)?;
+    ctx.scoped(&format!("compiling shader {}", src.name), || {
+        let module = ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(src.name),
+            source: wgpu::ShaderSource::Wgsl(Cow::Owned(text)),
+        });
+        ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(src.name),
+            layout: None,
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        })
+    })
+}
+
+fn f64_bytes(v: &[f64]) -> Vec<u8> {
+    bytemuck::cast_slice(v).to_vec()
+}
+
+fn from_f64_bytes(bytes: &[u8]) -> Vec<f64> {
+    bytes
+        .chunks_exact(8)
+        .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
+        .collect()
+}
+
+impl GpuVcycle {
+    /// Uploads the hierarchy of `mg` (finest operator `a0`) and builds the V-cycle and PCG
+    /// dispatches. Needs `SHADER_F64`.
+    pub fn from_multigrid(
+        ctx: &GpuContext,
+        a0: &CsrMatrix,
+        mg: &GridMultigrid,
+        options: &VcycleOptions,
+    ) -> Result<Self, GlattError> {
+        Self::new(ctx, VcyclePlan::from_multigrid(a0, mg, options)?)
+    }
+
+    /// Uploads `plan` and builds the V-cycle and PCG dispatches. Needs `SHADER_F64`.
+    pub fn new(ctx: &GpuContext, plan: VcyclePlan) -> Result<Self, GlattError> {
+        let t = std::time::Instant::now();
+        if !ctx.has_f64() {
+            return Err(gpu_err(format!(
+                "the GPU multigrid needs SHADER_F64, which {} lacks",
+                ctx.adapter_name()
+            )));
+        }
+        let pipelines = [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT]
+            .iter()
+            .map(|k| pipeline(ctx, k))
+            .collect::<Result<Vec<_>, _>>()?;
+        let storage = |label: &str, bytes: &[u8]| -> Result<wgpu::Buffer, GlattError> {
+            let b = ctx.buffer(label, bytes.len() as u64, STORAGE)?;
+            ctx.queue.write_buffer(&b, 0, bytes);
+            Ok(b)
+        };
+        let csr = |label: &str, m: &CsrMatrix| -> Result<DeviceCsr, GlattError> {
+            let to_u32 = |v: &[usize]| -> Result<Vec<u32>, GlattError> {
+                v.iter()
+                    .map(|&i| u32::try_from(i).map_err(|_| gpu_err(format!("{label}: index {i} exceeds u32"))))
+                    .collect()
+            };
+            Ok(DeviceCsr {
+                row_ptr: storage(label, bytemuck::cast_slice(&to_u32(m.row_ptr())?))?,
+                col_idx: storage(label, bytemuck::cast_slice(&to_u32(m.col_idx())?))?,
+                values: storage(label, &f64_bytes(m.values()))?,
+                nrows: m.nrows(),
+            })
+        };
+        let a: Vec<DeviceCsr> = plan
+            .ops
+            .iter()
+            .map(|m| csr("multigrid A", m))
+            .collect::<Result<_, _>>()?;
+        let p: Vec<DeviceCsr> = plan.p.iter().map(|m| csr("multigrid P", m)).collect::<Result<_, _>>()?;
+        let pt: Vec<DeviceCsr> = plan
+            .pt
+            .iter()
+            .map(|m| csr("multigrid P^T", m))
+            .collect::<Result<_, _>>()?;
+        let coarse = csr("multigrid coarsest inverse", &plan.coarse_inverse)?;
+        let diag: Vec<wgpu::Buffer> = plan
+            .inv_diag
+            .iter()
+            .map(|d| storage("multigrid D^-1", &f64_bytes(d)))
+            .collect::<Result<_, _>>()?;
+        let vectors: Vec<[wgpu::Buffer; 5]> = plan
+            .ops
+            .iter()
+            .map(|m| {
+                let z = vec![0u8; m.nrows() * 8];
+                Ok([
+                    storage("multigrid b", &z)?,
+                    storage("multigrid x", &z)?,
+                    storage("multigrid t1", &z)?,
+                    storage("multigrid t2", &z)?,
+                    storage("multigrid r", &z)?,
+                ])
+            })
+            .collect::<Result<_, GlattError>>()?;
+        let buf = |v: Vector| &vectors[v.level][slot_index(v.slot)];
+        let uniform = |params: MgParams| -> Result<wgpu::Buffer, GlattError> {
+            let b = ctx.buffer("multigrid params", std::mem::size_of::<MgParams>() as u64, UNIFORM)?;
+            ctx.queue.write_buffer(&b, 0, bytemuck::bytes_of(&params));
+            Ok(b)
+        };
+        let bind = |pipe: usize, entries: &[&wgpu::Buffer]| -> wgpu::BindGroup {
+            let layout = pipelines[pipe].get_bind_group_layout(0);
+            let e: Vec<wgpu::BindGroupEntry<'_>> = entries
+                .iter()
+                .enumerate()
+                .map(|(i, b)| wgpu::BindGroupEntry {
+                    binding: i as u32,
+                    resource: b.as_entire_binding(),
+                })
+                .collect();
+            ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("multigrid"),
+                layout: &layout,
+                entries: &e,
+            })
+        };
+        let matrix = |m: Matrix| match m {
+            Matrix::A(l) => &a[l],
+            Matrix::P(l) => &p[l],
+            Matrix::Pt(l) => &pt[l],
+            Matrix::CoarseInverse => &coarse,
+        };
+        let spmv_dispatch = |m: &DeviceCsr, x: &wgpu::Buffer, y: &wgpu::Buffer, u: &wgpu::Buffer| Dispatch {
+            pipeline: P_SPMV,
+            bind_group: bind(P_SPMV, &[u, &m.row_ptr, &m.col_idx, &m.values, x, y]),
+            groups: groups(m.nrows),
+        };
+        let mut uniforms = Vec::new();
+        let program = ctx.scoped("multigrid bind groups", || -> Result<Vec<Dispatch>, GlattError> {
+            let mut out = Vec::new();
+            for op in &plan.program {
+                match *op {
+                    Op::Smooth {
+                        level,
+                        x,
+                        xprev,
+                        b,
+                        out: o,
+                        c,
+                        diag: use_diag,
+                    } => {
+                        let n = plan.ops[level].nrows();
+                        let flags = if x.is_none() { MG_X_ZERO } else { 0 } | if use_diag { MG_DIAG } else { 0 };
+                        let u = uniform(MgParams {
+                            n: n as u32,
+                            flags,
+                            c0: c[0],
+                            c1: if xprev.is_some() { c[1] } else { 0.0 },
+                            c2: c[2],
+                            ..Default::default()
+                        })?;
+                        let bb = buf(b);
+                        let xb = x.map_or(bb, buf);
+                        let xpb = xprev.map_or(xb, buf);
+                        let m = &a[level];
+                        out.push(Dispatch {
+                            pipeline: P_SMOOTH,
+                            bind_group: bind(
+                                P_SMOOTH,
+                                &[&u, &m.row_ptr, &m.col_idx, &m.values, &diag[level], bb, xb, xpb, buf(o)],
+                            ),
+                            groups: groups(n),
+                        });
+                        uniforms.push(u);
+                    }
+                    Op::Spmv { m, x, y, c0, c1 } => {
+                        let mm = matrix(m);
+                        let u = uniform(MgParams {
+                            n: mm.nrows as u32,
+                            c0,
+                            c1,
+                            ..Default::default()
+                        })?;
+                        out.push(spmv_dispatch(mm, buf(x), buf(y), &u));
+                        uniforms.push(u);
+                    }
+                }
+            }
+            Ok(out)
+        })??;
+        // PCG.
+        let n0 = plan.ops[0].nrows();
+        let zero = vec![0u8; n0 * 8];
+        let g0 = groups(n0) as usize;
+        let xv = storage("pcg x", &zero)?;
+        let pv = storage("pcg p", &zero)?;
+        let qv = storage("pcg q", &zero)?;
+        let partials = [
+            storage("pcg partials", &vec![0u8; g0 * 8])?,
+            storage("pcg partials", &vec![0u8; g0 * 8])?,
+        ];
+        let staging = ctx.buffer(
+            "pcg staging",
+            ((2 * g0).max(n0) * 8) as u64,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        )?;
+        let vec_params = |c0: f64, c1: f64| MgParams {
+            n: n0 as u32,
+            c0,
+            c1,
+            ..Default::default()
+        };
+        let u_q = uniform(vec_params(0.0, 1.0))?;
+        let u_dot = uniform(vec_params(0.0, 0.0))?;
+        let u_x = uniform(vec_params(1.0, 0.0))?;
+        let u_r = uniform(vec_params(1.0, 0.0))?;
+        let u_p = uniform(vec_params(0.0, 1.0))?;
+        let r = &vectors[0][slot_index(Slot::B)];
+        let z = &vectors[0][slot_index(Slot::X)];
+        let pcg = ctx.scoped("multigrid PCG bind groups", || {
+            let dot = |u: &wgpu::Buffer, v: &wgpu::Buffer, part: &wgpu::Buffer| Dispatch {
+                pipeline: P_DOT,
+                bind_group: bind(P_DOT, &[&u_dot, u, v, part]),
+                groups: g0 as u32,
+            };
+            let axpy = |u: &wgpu::Buffer, x: &wgpu::Buffer, y: &wgpu::Buffer| Dispatch {
+                pipeline: P_AXPY,
+                bind_group: bind(P_AXPY, &[u, x, y]),
+                groups: g0 as u32,
+            };
+            PcgBuffers {
+                op_q: spmv_dispatch(&a[0], &pv, &qv, &u_q),
+                dot_pq: dot(&pv, &qv, &partials[0]),
+                dot_rz: dot(r, z, &partials[0]),
+                dot_rr: dot(r, r, &partials[1]),
+                axpy_x: axpy(&u_x, &pv, &xv),
+                axpy_r: axpy(&u_r, &qv, r),
+                axpy_p: axpy(&u_p, z, &pv),
+                x: xv.clone(),
+                partials: partials.clone(),
+                staging: staging.clone(),
+                u_x: u_x.clone(),
+                u_r: u_r.clone(),
+                u_p: u_p.clone(),
+            }
+        })?;
+        ctx.wait()?;
+        let mut resident = Vec::new();
+        for m in a.into_iter().chain(p).chain(pt).chain(std::iter::once(coarse)) {
+            resident.extend([m.row_ptr, m.col_idx, m.values]);
+        }
+        resident.extend(diag);
+        resident.extend(vectors.iter().flatten().cloned());
+        resident.extend(uniforms);
+        resident.extend([xv, pv, qv, u_q, u_dot, u_x, u_r, u_p, staging]);
+        resident.extend(partials);
+        Ok(Self {
+            ctx: ctx.clone(),
+            plan,
+            pipelines,
+            vectors,
+            program,
+            pcg,
+            resident,
+            setup_seconds: t.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// The host plan (whose [`VcyclePlan::apply`] is the CPU twin).
+    pub fn plan(&self) -> &VcyclePlan {
+        &self.plan
+    }
+
+    /// Bytes of all device buffers (matrices, diagonals, vectors, uniforms, staging).
+    pub fn device_bytes(&self) -> u64 {
+        self.resident.iter().map(|b| b.size()).sum()
+    }
+
+    /// Seconds of [`GpuVcycle::new`] (uploads, pipelines, bind groups).
+    pub fn setup_seconds(&self) -> f64 {
+        self.setup_seconds
+    }
+
+    fn run(&self, pass: &mut wgpu::ComputePass<'_>, d: &Dispatch) {
+        pass.set_pipeline(&self.pipelines[d.pipeline]);
+        pass.set_bind_group(0, &d.bind_group, &[]);
+        pass.dispatch_workgroups(d.groups, 1, 1);
+    }
+
+    /// One compute pass: `dispatches` in order, with the V-cycle before `dispatches[i]` for
+    /// `vcycle_before = Some(i)` (`i = len`: at the end).
+    fn encode(&self, dispatches: &[&Dispatch], vcycle_before: Option<usize>) -> wgpu::CommandEncoder {
+        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            for i in 0..=dispatches.len() {
+                if vcycle_before == Some(i) {
+                    self.program.iter().for_each(|v| self.run(&mut pass, v));
+                }
+                if let Some(d) = dispatches.get(i) {
+                    self.run(&mut pass, d);
+                }
+            }
+        }
+        enc
+    }
+
+    fn check_len(&self, v: &[f64]) -> Result<(), GlattError> {
+        let n0 = self.plan.ops[0].nrows();
+        if v.len() != n0 {
+            return Err(GlattError::LengthMismatch {
+                what: "GPU multigrid vector".into(),
+                expected: n0,
+                got: v.len(),
+            });
+        }
+        Ok(())
+    }
+
+    /// `z = V(r)` on the device (uploads `r`, reads back `z`).
+    pub fn apply(&self, r: &[f64]) -> Result<Vec<f64>, GlattError> {
+        self.check_len(r)?;
+        let r_buf = &self.vectors[0][slot_index(Slot::B)];
+        self.ctx.queue.write_buffer(r_buf, 0, &f64_bytes(r));
+        let enc = self.encode(&[], Some(0));
+        let z = &self.vectors[0][slot_index(Slot::X)];
+        let bytes = (r.len() * 8) as u64;
+        let data = self.ctx.read_back(enc, &[(z, 0, bytes)], &self.pcg.staging)?;
+        Ok(from_f64_bytes(&data))
+    }
+
+    fn write_params(&self, u: &wgpu::Buffer, c0: f64, c1: f64) {
+        let p = MgParams {
+            n: self.plan.ops[0].nrows() as u32,
+            c0,
+            c1,
+            ..Default::default()
+        };
+        self.ctx.queue.write_buffer(u, 0, bytemuck::bytes_of(&p));
+    }
+
+    /// Submits `enc` and sums the partials of the dots (one or two).
+    fn read_dots(&self, enc: wgpu::CommandEncoder, count: usize) -> Result<Vec<f64>, GlattError> {
+        let bytes = (groups(self.plan.ops[0].nrows()) as u64) * 8;
+        let copies: Vec<(&wgpu::Buffer, u64, u64)> = self.pcg.partials[..count].iter().map(|b| (b, 0, bytes)).collect();
+        let data = self.ctx.read_back(enc, &copies, &self.pcg.staging)?;
+        Ok(data
+            .chunks_exact(bytes as usize)
+            .map(|c| from_f64_bytes(c).iter().sum())
+            .collect())
+    }
+
+    /// PCG for `A_0 x = b` from `x = 0`, preconditioned by the device V-cycle, until the recursive
+    /// residual satisfies `|r| <= tol |b|` or `max_iterations`. Errors on a breakdown
+    /// (`p . A p <= 0` or a non-finite value).
+    pub fn solve(&self, b: &[f64], tol: f64, max_iterations: usize) -> Result<VcycleSolve, GlattError> {
+        self.check_len(b)?;
+        let t = std::time::Instant::now();
+        let n0 = b.len();
+        let b_norm = b.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if b_norm == 0.0 {
+            return Ok(VcycleSolve {
+                x: vec![0.0; n0],
+                iterations: 0,
+                residual_estimate: 0.0,
+                seconds: t.elapsed().as_secs_f64(),
+            });
+        }
+        let pc = &self.pcg;
+        let r_buf = &self.vectors[0][slot_index(Slot::B)];
+        self.ctx.queue.write_buffer(r_buf, 0, &f64_bytes(b));
+        self.ctx.queue.write_buffer(&pc.x, 0, &vec![0u8; n0 * 8]);
+        // z = V(r), rz, rr; the first direction is p = 0 p + z.
+        let enc = self.encode(&[&pc.dot_rz, &pc.dot_rr], Some(0));
+        let d = self.read_dots(enc, 2)?;
+        let (mut rz, mut rr) = (d[0], d[1]);
+        self.write_params(&pc.u_p, 0.0, 1.0);
+        let mut iterations = 0;
+        while rr.sqrt() > tol * b_norm && iterations < max_iterations {
+            // p = beta p + z, q = A p, p . q.
+            let enc = self.encode(&[&pc.axpy_p, &pc.op_q, &pc.dot_pq], None);
+            let pq = self.read_dots(enc, 1)?[0];
+            if !(pq > 0.0 && pq.is_finite() && rz.is_finite()) {
+                return Err(gpu_err(format!(
+                    "GPU multigrid PCG broke down at iteration {iterations}: p . A p = {pq}, r . z = {rz}"
+                )));
+            }
+            let alpha = rz / pq;
+            self.write_params(&pc.u_x, 1.0, alpha);
+            self.write_params(&pc.u_r, 1.0, -alpha);
+            let enc = self.encode(&[&pc.axpy_x, &pc.axpy_r, &pc.dot_rz, &pc.dot_rr], Some(2));
+            let d = self.read_dots(enc, 2)?;
+            iterations += 1;
+            let beta = d[0] / rz;
+            (rz, rr) = (d[0], d[1]);
+            self.write_params(&pc.u_p, beta, 1.0);
+        }
+        let enc = self.ctx.device.create_command_encoder(&Default::default());
+        let data = self.ctx.read_back(enc, &[(&pc.x, 0, (n0 * 8) as u64)], &pc.staging)?;
+        Ok(VcycleSolve {
+            x: from_f64_bytes(&data),
+            iterations,
+            residual_estimate: rr.max(0.0).sqrt() / b_norm,
+            seconds: t.elapsed().as_secs_f64(),
+        })
+    }
+}

@@ -1,0 +1,29 @@
+// y = c0 y + c1 A x for a CSR matrix A (one row per invocation); y is not read when c0 = 0.
+// Restriction (A = P^T), prolongation (A = P) and the coarsest solve (A = dense inverse, stored
+// as CSR) of the multigrid V-cycle, and q = A p of its PCG. CPU twin: glatt_gpu::multigrid::cpu_spmv.
+// #import mg_params
+
+@group(0) @binding(0) var<uniform> params: MgParams;
+@group(0) @binding(1) var<storage, read> row_ptr: array<u32>;
+@group(0) @binding(2) var<storage, read> col_idx: array<u32>;
+@group(0) @binding(3) var<storage, read> values: array<real>;
+@group(0) @binding(4) var<storage, read> x: array<real>;
+@group(0) @binding(5) var<storage, read_write> y: array<real>;
+
+@compute @workgroup_size(256)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if i >= params.n {
+        return;
+    }
+    var s: real = 0.0;
+    let end = row_ptr[i + 1u];
+    for (var k = row_ptr[i]; k < end; k = k + 1u) {
+        s = s + values[k] * x[col_idx[k]];
+    }
+    var o = params.c1 * s;
+    if params.c0 != 0.0 {
+        o = o + params.c0 * y[i];
+    }
+    y[i] = o;
+}

@@ -1,0 +1,20 @@
+// Uniform block of the multigrid kernels (`glatt_gpu::multigrid`): one per dispatch.
+// Mirrored on the host by `glatt_gpu::layout::MgParams` (checked against naga's layout in a test).
+struct MgParams {
+    // Rows of the output vector (and of the matrix).
+    n: u32,
+    // Bit 0 (MG_X_ZERO): the input x is zero (skip A x and x). Bit 1 (MG_DIAG): scale the
+    // residual by the inverse diagonal.
+    flags: u32,
+    pad0: u32,
+    pad1: u32,
+    // Coefficients; their meaning is per kernel.
+    c0: real,
+    c1: real,
+    c2: real,
+    c3: real,
+}
+
+const MG_X_ZERO: u32 = 1u;
+const MG_DIAG: u32 = 2u;
+const MG_WG: u32 = 256u;
