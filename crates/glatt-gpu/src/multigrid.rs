@@ -607,9 +607,11 @@ pub struct VcycleSolve {
     pub x: Vec<f64>,
     /// PCG iterations.
     pub iterations: usize,
-    /// `|r| / |b|` of the recursive device residual at exit.
-    pub residual_estimate: f64,
-    /// Seconds of the iterations (upload to readback of `x`).
+    /// `|b - A_0 x| / |b|`, recomputed on the host in f64.
+    pub relative_residual: f64,
+    /// Restarts from the true residual (see [`GpuVcycle::solve`]).
+    pub restarts: usize,
+    /// Seconds of the solve (uploads, iterations, readback of `x`, host residual checks).
     pub seconds: f64,
 }
 
@@ -986,58 +988,84 @@ impl GpuVcycle {
             .collect())
     }
 
-    /// PCG for `A_0 x = b` from `x = 0`, preconditioned by the device V-cycle, until the recursive
-    /// residual satisfies `|r| <= tol |b|` or `max_iterations`. Errors on a breakdown
-    /// (`p . A p <= 0` or a non-finite value).
+    /// PCG for `A_0 x = b` from `x = 0`, preconditioned by the device V-cycle, to an f64
+    /// relative residual `|b - A_0 x| / |b| <= tol` recomputed on the host from the CPU matrix.
+    /// The device iterates until its recursive residual meets `tol`; if the true residual misses
+    /// it (round-off drift), PCG restarts from `x` with the true residual (at most 3 restarts).
+    /// Errors on a breakdown (`p . A p <= 0` or a non-finite value) and with
+    /// [`GlattError::NotConverged`] after `max_iterations` in all.
     pub fn solve(&self, b: &[f64], tol: f64, max_iterations: usize) -> Result<VcycleSolve, GlattError> {
         self.check_len(b)?;
         let t = std::time::Instant::now();
         let n0 = b.len();
         let b_norm = b.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let mut x = vec![0.0; n0];
         if b_norm == 0.0 {
             return Ok(VcycleSolve {
-                x: vec![0.0; n0],
+                x,
                 iterations: 0,
-                residual_estimate: 0.0,
+                relative_residual: 0.0,
+                restarts: 0,
                 seconds: t.elapsed().as_secs_f64(),
             });
         }
         let pc = &self.pcg;
         let r_buf = &self.vectors[0][slot_index(Slot::B)];
-        self.ctx.queue.write_buffer(r_buf, 0, &f64_bytes(b));
-        self.ctx.queue.write_buffer(&pc.x, 0, &vec![0u8; n0 * 8]);
-        // z = V(r), rz, rr; the first direction is p = 0 p + z.
-        let enc = self.encode(&[&pc.dot_rz, &pc.dot_rr], Some(0));
-        let d = self.read_dots(enc, 2)?;
-        let (mut rz, mut rr) = (d[0], d[1]);
-        self.write_params(&pc.u_p, 0.0, 1.0);
+        let a0 = &self.plan.ops[0];
+        let mut r = b.to_vec();
         let mut iterations = 0;
-        while rr.sqrt() > tol * b_norm && iterations < max_iterations {
-            // p = beta p + z, q = A p, p . q.
-            let enc = self.encode(&[&pc.axpy_p, &pc.op_q, &pc.dot_pq], None);
-            let pq = self.read_dots(enc, 1)?[0];
-            if !(pq > 0.0 && pq.is_finite() && rz.is_finite()) {
-                return Err(gpu_err(format!(
-                    "GPU multigrid PCG broke down at iteration {iterations}: p . A p = {pq}, r . z = {rz}"
-                )));
-            }
-            let alpha = rz / pq;
-            self.write_params(&pc.u_x, 1.0, alpha);
-            self.write_params(&pc.u_r, 1.0, -alpha);
-            let enc = self.encode(&[&pc.axpy_x, &pc.axpy_r, &pc.dot_rz, &pc.dot_rr], Some(2));
+        let mut restarts = 0;
+        loop {
+            self.ctx.queue.write_buffer(r_buf, 0, &f64_bytes(&r));
+            self.ctx.queue.write_buffer(&pc.x, 0, &f64_bytes(&x));
+            // z = V(r), rz, rr; the first direction is p = 0 p + z.
+            let enc = self.encode(&[&pc.dot_rz, &pc.dot_rr], Some(0));
             let d = self.read_dots(enc, 2)?;
-            iterations += 1;
-            let beta = d[0] / rz;
-            (rz, rr) = (d[0], d[1]);
-            self.write_params(&pc.u_p, beta, 1.0);
+            let (mut rz, mut rr) = (d[0], d[1]);
+            self.write_params(&pc.u_p, 0.0, 1.0);
+            while rr.sqrt() > tol * b_norm && iterations < max_iterations {
+                // p = beta p + z, q = A p, p . q.
+                let enc = self.encode(&[&pc.axpy_p, &pc.op_q, &pc.dot_pq], None);
+                let pq = self.read_dots(enc, 1)?[0];
+                if !(pq > 0.0 && pq.is_finite() && rz.is_finite()) {
+                    return Err(gpu_err(format!(
+                        "GPU multigrid PCG broke down at iteration {iterations}: p . A p = {pq}, r . z = {rz}"
+                    )));
+                }
+                let alpha = rz / pq;
+                self.write_params(&pc.u_x, 1.0, alpha);
+                self.write_params(&pc.u_r, 1.0, -alpha);
+                let enc = self.encode(&[&pc.axpy_x, &pc.axpy_r, &pc.dot_rz, &pc.dot_rr], Some(2));
+                let d = self.read_dots(enc, 2)?;
+                iterations += 1;
+                let beta = d[0] / rz;
+                (rz, rr) = (d[0], d[1]);
+                self.write_params(&pc.u_p, beta, 1.0);
+            }
+            let enc = self.ctx.device.create_command_encoder(&Default::default());
+            let data = self.ctx.read_back(enc, &[(&pc.x, 0, (n0 * 8) as u64)], &pc.staging)?;
+            x = from_f64_bytes(&data);
+            a0.mul_vec_into(&x, &mut r);
+            r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
+            let res = r.iter().map(|v| v * v).sum::<f64>().sqrt() / b_norm;
+            if res <= tol {
+                return Ok(VcycleSolve {
+                    x,
+                    iterations,
+                    relative_residual: res,
+                    restarts,
+                    seconds: t.elapsed().as_secs_f64(),
+                });
+            }
+            if iterations >= max_iterations || restarts >= 3 || !res.is_finite() {
+                return Err(GlattError::NotConverged {
+                    solver: "gpu multigrid pcg".into(),
+                    iterations,
+                    relative_residual: res,
+                    tol,
+                });
+            }
+            restarts += 1;
         }
-        let enc = self.ctx.device.create_command_encoder(&Default::default());
-        let data = self.ctx.read_back(enc, &[(&pc.x, 0, (n0 * 8) as u64)], &pc.staging)?;
-        Ok(VcycleSolve {
-            x: from_f64_bytes(&data),
-            iterations,
-            residual_estimate: rr.max(0.0).sqrt() / b_norm,
-            seconds: t.elapsed().as_secs_f64(),
-        })
     }
 }

@@ -102,12 +102,14 @@ fn gpu_multigrid_pcg_solves_hessian_smoothing() {
     let out = gpu.solve(&b, 1e-8, 200).expect("solve");
     let res = relative_residual(&a, &out.x, &b);
     eprintln!(
-        "64x64 hessian alpha 1e-3: {} unknowns, levels {:?}, {} iterations, host residual {res:e}, estimate {:e}",
+        "64x64 hessian alpha 1e-3: {} unknowns, levels {:?}, {} iterations, host residual {res:e} (reported {:e}), {} restarts",
         a.nrows(),
         gpu.plan().level_sizes(),
         out.iterations,
-        out.residual_estimate
+        out.relative_residual,
+        out.restarts
     );
+    assert!((res - out.relative_residual).abs() <= 1e-3 * res);
     assert!(res <= 1e-8, "host relative residual {res:e}");
     assert!(out.iterations <= 40, "{} iterations", out.iterations);
     let mut d = DirectSolver::analyze(&a).expect("analyze");

@@ -1,0 +1,128 @@
+//! Benchmark of the device multigrid PCG (prints JSON lines): Hessian smoothing (alpha = 1e-3) on
+//! the disk with two holes of `solver-evidence.md`, n x n grids, assembled CSR. Per grid: the
+//! device V-cycle PCG (`glatt_gpu::multigrid`, f64), the CPU multigrid PCG (`GridMultigrid`,
+//! Gauss-Seidel), and the CPU Jacobi PCG (iterations capped, default 20000), each to an f64
+//! relative residual of 1e-8 recomputed on the host.
+//!
+//! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [n ...]` (default 256 512).
+
+use glatt_core::gmg::{GridMultigrid, MultigridOptions};
+use glatt_core::solver::{pcg, relative_residual};
+use glatt_core::{CsrMatrix, Discretization, Energy, GlattError, GridDomain, Jacobi};
+use glatt_gpu::multigrid::{GpuVcycle, VcycleOptions};
+use glatt_gpu::{GpuContext, GpuOptions};
+use std::time::Instant;
+
+fn disk_with_two_holes(n: usize) -> Result<GridDomain, GlattError> {
+    let h = 1.0 / (n as f64 - 1.0);
+    GridDomain::from_fn(n, n, h, |x, y| {
+        (x - 0.5).hypot(y - 0.5) < 0.45 && (x - 0.35).hypot(y - 0.6) > 0.08 && (x - 0.65).hypot(y - 0.4) > 0.06
+    })
+}
+
+fn json(fields: &[(&str, String)]) {
+    let body: Vec<String> = fields.iter().map(|(k, v)| format!("\"{k}\":{v}")).collect();
+    println!("{{{}}}", body.join(","));
+}
+
+fn s(v: &str) -> String {
+    format!("\"{v}\"")
+}
+
+fn main() -> Result<(), GlattError> {
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    let mut jacobi_cap = 20000;
+    if let Some(i) = args.iter().position(|a| a == "--jacobi-cap") {
+        jacobi_cap = args
+            .get(i + 1)
+            .and_then(|v| v.parse().ok())
+            .ok_or_else(|| GlattError::InvalidInput("--jacobi-cap needs a number".into()))?;
+        args.drain(i..i + 2);
+    }
+    let sizes: Vec<usize> = if args.is_empty() {
+        vec![256, 512]
+    } else {
+        args.iter()
+            .map(|a| a.parse().map_err(|_| GlattError::InvalidInput(format!("bad size {a}"))))
+            .collect::<Result<_, _>>()?
+    };
+    let ctx = GpuContext::new(&GpuOptions::default())?;
+    let alpha = 1e-3;
+    let tol = 1e-8;
+    for n in sizes {
+        let g = disk_with_two_holes(n)?;
+        let q = g.energy_matrix(Energy::Hessian)?;
+        let a = q.add_scaled(alpha, &CsrMatrix::from_diagonal(&g.mass_diagonal()), 1.0 - alpha)?;
+        let b: Vec<f64> = g
+            .positions()
+            .iter()
+            .map(|p| (1.0 - alpha) * g.spacing().powi(2) * (6.0 * p[0]).sin() * (4.0 * p[1]).cos())
+            .collect();
+        let mg = GridMultigrid::new(n, n, g.nodes(), &a, &MultigridOptions::default())?;
+        let common = |solver: &str| {
+            vec![
+                ("n", n.to_string()),
+                ("unknowns", a.nrows().to_string()),
+                ("solver", s(solver)),
+            ]
+        };
+        // Device V-cycle PCG.
+        let gpu = GpuVcycle::from_multigrid(&ctx, &a, &mg, &VcycleOptions::default())?;
+        let _warm = gpu.solve(&b, tol, 200)?;
+        let out = gpu.solve(&b, tol, 200)?;
+        let res = relative_residual(&a, &out.x, &b);
+        let mut f = common("gpu-multigrid-pcg");
+        f.extend([
+            ("adapter", s(ctx.adapter_name())),
+            ("levels", format!("{:?}", gpu.plan().level_sizes())),
+            ("iterations", out.iterations.to_string()),
+            ("relative_residual", format!("{res:e}")),
+            ("restarts", out.restarts.to_string()),
+            ("setup_seconds", format!("{:.4}", gpu.setup_seconds())),
+            ("solve_seconds", format!("{:.4}", out.seconds)),
+            (
+                "seconds_per_iteration",
+                format!("{:.5}", out.seconds / out.iterations.max(1) as f64),
+            ),
+            ("device_bytes", gpu.device_bytes().to_string()),
+        ]);
+        json(&f);
+        // CPU multigrid PCG.
+        let mut x = vec![0.0; a.nrows()];
+        let t = Instant::now();
+        let info = pcg(&a, &mg.preconditioner(&a), &b, &mut x, tol, 500, &mut |_| true)?;
+        let mut f = common("cpu-multigrid-pcg");
+        f.extend([
+            ("iterations", info.iterations.to_string()),
+            ("relative_residual", format!("{:e}", info.relative_residual)),
+            ("setup_seconds", format!("{:.4}", mg.setup_seconds())),
+            ("solve_seconds", format!("{:.4}", t.elapsed().as_secs_f64())),
+        ]);
+        json(&f);
+        // CPU Jacobi PCG (capped).
+        let mut x = vec![0.0; a.nrows()];
+        let t = Instant::now();
+        let r = pcg(&a, &Jacobi::new(&a), &b, &mut x, tol, jacobi_cap, &mut |_| true);
+        let mut f = common("cpu-jacobi-pcg");
+        match r {
+            Ok(info) => f.extend([
+                ("converged", "true".to_string()),
+                ("iterations", info.iterations.to_string()),
+                ("relative_residual", format!("{:e}", info.relative_residual)),
+            ]),
+            Err(GlattError::NotConverged {
+                iterations,
+                relative_residual,
+                ..
+            }) => f.extend([
+                ("converged", "false".to_string()),
+                ("iterations", iterations.to_string()),
+                ("relative_residual", format!("{relative_residual:e}")),
+            ]),
+            Err(e) => return Err(e),
+        }
+        f.push(("solve_seconds", format!("{:.4}", t.elapsed().as_secs_f64())));
+        json(&f);
+    }
+    Ok(())
+}
