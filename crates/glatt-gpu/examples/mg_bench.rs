@@ -2,9 +2,10 @@
 //! the disk with two holes of `solver-evidence.md`, n x n grids, assembled CSR. Per grid: the
 //! device V-cycle PCG (`glatt_gpu::multigrid`, f64), the CPU multigrid PCG (`GridMultigrid`,
 //! Gauss-Seidel), and the CPU Jacobi PCG (iterations capped, default 20000), each to an f64
-//! relative residual of 1e-8 recomputed on the host.
+//! relative residual of `--tol` (default 1e-8) recomputed on the host; a solve that misses it prints
+//! `"converged":false` with the residual reached.
 //!
-//! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [n ...]` (default 256 512).
+//! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T] [n ...]` (default 256 512).
 
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
 use glatt_core::solver::{pcg, relative_residual};
@@ -29,6 +30,26 @@ fn s(v: &str) -> String {
     format!("\"{v}\"")
 }
 
+/// Adds `converged`, `iterations` and `relative_residual` (host f64) of a solve that met the
+/// tolerance or stopped with [`GlattError::NotConverged`]; other errors are returned.
+fn outcome(f: &mut Vec<(&str, String)>, r: Result<(usize, f64), &GlattError>) -> Result<usize, GlattError> {
+    let (converged, iterations, res) = match r {
+        Ok((i, res)) => (true, i, res),
+        Err(GlattError::NotConverged {
+            iterations,
+            relative_residual,
+            ..
+        }) => (false, *iterations, *relative_residual),
+        Err(e) => return Err(e.clone()),
+    };
+    f.extend([
+        ("converged", converged.to_string()),
+        ("iterations", iterations.to_string()),
+        ("relative_residual", format!("{res:e}")),
+    ]);
+    Ok(iterations)
+}
+
 fn main() -> Result<(), GlattError> {
     let mut args: Vec<String> = std::env::args().skip(1).collect();
     let mut jacobi_cap = 20000;
@@ -37,6 +58,14 @@ fn main() -> Result<(), GlattError> {
             .get(i + 1)
             .and_then(|v| v.parse().ok())
             .ok_or_else(|| GlattError::InvalidInput("--jacobi-cap needs a number".into()))?;
+        args.drain(i..i + 2);
+    }
+    let mut tol = 1e-8;
+    if let Some(i) = args.iter().position(|a| a == "--tol") {
+        tol = args
+            .get(i + 1)
+            .and_then(|v| v.parse().ok())
+            .ok_or_else(|| GlattError::InvalidInput("--tol needs a number".into()))?;
         args.drain(i..i + 2);
     }
     let sizes: Vec<usize> = if args.is_empty() {
@@ -48,15 +77,19 @@ fn main() -> Result<(), GlattError> {
     };
     let ctx = GpuContext::new(&GpuOptions::default())?;
     let alpha = 1e-3;
-    let tol = 1e-8;
     for n in sizes {
         let g = disk_with_two_holes(n)?;
         let q = g.energy_matrix(Energy::Hessian)?;
         let a = q.add_scaled(alpha, &CsrMatrix::from_diagonal(&g.mass_diagonal()), 1.0 - alpha)?;
+        // The right-hand side of glatt-core's multigrid tests: smooth plus deterministic noise.
         let b: Vec<f64> = g
             .positions()
             .iter()
-            .map(|p| (1.0 - alpha) * g.spacing().powi(2) * (6.0 * p[0]).sin() * (4.0 * p[1]).cos())
+            .enumerate()
+            .map(|(i, p)| {
+                let noise = ((i * 2_654_435_761) % 1000) as f64 / 1000.0 - 0.5;
+                (1.0 - alpha) * g.spacing().powi(2) * ((6.0 * p[0]).sin() * (4.0 * p[1]).cos() + 0.3 * noise)
+            })
             .collect();
         let mg = GridMultigrid::new(n, n, g.nodes(), &a, &MultigridOptions::default())?;
         let common = |solver: &str| {
@@ -64,25 +97,33 @@ fn main() -> Result<(), GlattError> {
                 ("n", n.to_string()),
                 ("unknowns", a.nrows().to_string()),
                 ("solver", s(solver)),
+                ("tol", format!("{tol:e}")),
             ]
         };
         // Device V-cycle PCG.
         let gpu = GpuVcycle::from_multigrid(&ctx, &a, &mg, &VcycleOptions::default())?;
-        let _warm = gpu.solve(&b, tol, 200)?;
-        let out = gpu.solve(&b, tol, 200)?;
-        let res = relative_residual(&a, &out.x, &b);
+        let _warm = gpu.solve(&b, tol, 200);
+        let t = Instant::now();
+        let r = gpu.solve(&b, tol, 200);
+        let seconds = t.elapsed().as_secs_f64();
         let mut f = common("gpu-multigrid-pcg");
         f.extend([
             ("adapter", s(ctx.adapter_name())),
             ("levels", format!("{:?}", gpu.plan().level_sizes())),
-            ("iterations", out.iterations.to_string()),
-            ("relative_residual", format!("{res:e}")),
-            ("restarts", out.restarts.to_string()),
+        ]);
+        let iterations = outcome(
+            &mut f,
+            r.as_ref().map(|o| (o.iterations, relative_residual(&a, &o.x, &b))),
+        )?;
+        if let Ok(o) = &r {
+            f.push(("restarts", o.restarts.to_string()));
+        }
+        f.extend([
             ("setup_seconds", format!("{:.4}", gpu.setup_seconds())),
-            ("solve_seconds", format!("{:.4}", out.seconds)),
+            ("solve_seconds", format!("{seconds:.4}")),
             (
                 "seconds_per_iteration",
-                format!("{:.5}", out.seconds / out.iterations.max(1) as f64),
+                format!("{:.5}", seconds / iterations.max(1) as f64),
             ),
             ("device_bytes", gpu.device_bytes().to_string()),
         ]);
@@ -90,11 +131,10 @@ fn main() -> Result<(), GlattError> {
         // CPU multigrid PCG.
         let mut x = vec![0.0; a.nrows()];
         let t = Instant::now();
-        let info = pcg(&a, &mg.preconditioner(&a), &b, &mut x, tol, 500, &mut |_| true)?;
+        let r = pcg(&a, &mg.preconditioner(&a), &b, &mut x, tol, 200, &mut |_| true);
         let mut f = common("cpu-multigrid-pcg");
+        outcome(&mut f, r.as_ref().map(|i| (i.iterations, i.relative_residual)))?;
         f.extend([
-            ("iterations", info.iterations.to_string()),
-            ("relative_residual", format!("{:e}", info.relative_residual)),
             ("setup_seconds", format!("{:.4}", mg.setup_seconds())),
             ("solve_seconds", format!("{:.4}", t.elapsed().as_secs_f64())),
         ]);
@@ -104,23 +144,7 @@ fn main() -> Result<(), GlattError> {
         let t = Instant::now();
         let r = pcg(&a, &Jacobi::new(&a), &b, &mut x, tol, jacobi_cap, &mut |_| true);
         let mut f = common("cpu-jacobi-pcg");
-        match r {
-            Ok(info) => f.extend([
-                ("converged", "true".to_string()),
-                ("iterations", info.iterations.to_string()),
-                ("relative_residual", format!("{:e}", info.relative_residual)),
-            ]),
-            Err(GlattError::NotConverged {
-                iterations,
-                relative_residual,
-                ..
-            }) => f.extend([
-                ("converged", "false".to_string()),
-                ("iterations", iterations.to_string()),
-                ("relative_residual", format!("{relative_residual:e}")),
-            ]),
-            Err(e) => return Err(e),
-        }
+        outcome(&mut f, r.as_ref().map(|i| (i.iterations, i.relative_residual)))?;
         f.push(("solve_seconds", format!("{:.4}", t.elapsed().as_secs_f64())));
         json(&f);
     }

@@ -194,12 +194,15 @@ fn lambda_max(a: &CsrMatrix, inv_diag: &[f64], iterations: usize) -> f64 {
     lambda
 }
 
-/// Dense inverse of the SPD `a` (Cholesky), as a full CSR matrix.
+/// Dense inverse of the SPD `a` as a full CSR matrix: Cholesky of the Jacobi-scaled
+/// `S^-1/2 A S^-1/2` (`S = diag A`; coarse Galerkin operators of masked grids have rows with tiny
+/// diagonals), then `A^-1 = S^-1/2 (S^-1/2 A S^-1/2)^-1 S^-1/2`.
 fn dense_inverse(a: &CsrMatrix) -> Result<CsrMatrix, GlattError> {
     let n = a.nrows();
+    let s: Vec<f64> = a.diagonal().iter().map(|d| 1.0 / d.sqrt()).collect();
     let mut l = vec![0.0; n * n];
     for (i, j, v) in (0..n).flat_map(|i| a.row(i).map(move |(j, v)| (i, j, v))) {
-        l[i * n + j] = v;
+        l[i * n + j] = s[i] * v * s[j];
     }
     // In-place Cholesky, lower triangle.
     for j in 0..n {
@@ -247,10 +250,10 @@ fn dense_inverse(a: &CsrMatrix) -> Result<CsrMatrix, GlattError> {
             inv[i * n + c] = col[i];
         }
     }
-    // Symmetrise (the two triangles differ by rounding).
+    // Symmetrise (the two triangles differ by rounding) and undo the scaling.
     for i in 0..n {
-        for j in 0..i {
-            let m = 0.5 * (inv[i * n + j] + inv[j * n + i]);
+        for j in 0..=i {
+            let m = 0.5 * (inv[i * n + j] + inv[j * n + i]) * s[i] * s[j];
             inv[i * n + j] = m;
             inv[j * n + i] = m;
         }
@@ -685,6 +688,12 @@ impl GpuVcycle {
             return Err(gpu_err(format!(
                 "the GPU multigrid needs SHADER_F64, which {} lacks",
                 ctx.adapter_name()
+            )));
+        }
+        let max_rows = ctx.device.limits().max_compute_workgroups_per_dimension as usize * 256;
+        if let Some(n) = plan.level_sizes().into_iter().find(|&n| n > max_rows) {
+            return Err(gpu_err(format!(
+                "the GPU multigrid dispatches one row per invocation in x: {n} unknowns exceed {max_rows}"
             )));
         }
         let pipelines = [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT]
