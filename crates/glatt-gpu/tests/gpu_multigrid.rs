@@ -133,3 +133,24 @@ fn mismatched_levels_are_errors() {
     )
     .is_err());
 }
+
+#[test]
+fn one_level_is_the_exact_inverse() {
+    let Some(ctx) = common::context() else { return };
+    if !ctx.has_f64() {
+        eprintln!("note: skipping, adapter lacks SHADER_F64");
+        return;
+    }
+    let g = disk_two_holes(20);
+    let (a, b) = hessian_system(&g, 1e-2);
+    assert!(a.nrows() <= 400, "{} unknowns", a.nrows());
+    let plan = VcyclePlan::from_levels(vec![a.clone()], vec![], &VcycleOptions::default()).expect("plan");
+    assert_eq!(plan.program().len(), 1);
+    let gpu = GpuVcycle::new(&ctx, plan).expect("upload");
+    let z = gpu.apply(&b).expect("apply");
+    let res = relative_residual(&a, &z, &b);
+    assert!(res <= 1e-9, "A V(b) - b: {res:e}");
+    let out = gpu.solve(&b, 1e-10, 10).expect("solve");
+    assert!(out.iterations <= 2, "{} iterations", out.iterations);
+    assert!(out.relative_residual <= 1e-10);
+}
