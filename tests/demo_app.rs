@@ -387,3 +387,39 @@ fn demo_gpu_backend_solves_on_a_gpu_adapter() {
         r.stats.relative_residual
     );
 }
+
+/// A file dropped on the window, as the native integration delivers it.
+#[derive(Debug)]
+struct Dropped(std::path::PathBuf);
+
+impl egui::DroppedFile for Dropped {
+    fn path(&self) -> &std::path::Path {
+        &self.0
+    }
+    fn bytes(&self) -> Result<Vec<u8>, String> {
+        std::fs::read(&self.0).map_err(|e| e.to_string())
+    }
+}
+
+#[test]
+fn demo_drag_and_drop_loads_meshes_and_reports_bad_files() {
+    let mut h = cpu_harness();
+    h.get_by_label("Mesh").click();
+    h.run_steps(2);
+    settle(&mut h);
+    let face = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/meshes/face.obj");
+    let expected = glatt::io::mesh::read_trimesh(&face).expect("face.obj").0.num_vertices();
+    h.input_mut().dropped_files.push(std::sync::Arc::new(Dropped(face)));
+    h.run_steps(2);
+    settle(&mut h);
+    let asset = h.state().mesh.clone().expect("dropped mesh loaded");
+    assert_eq!(asset.mesh.num_vertices(), expected);
+    assert!(!h.state().message_is_error, "{:?}", h.state().message);
+    // A broken file dropped on the window: a message, the previous mesh kept, no panic.
+    let bad = std::env::temp_dir().join(format!("glatt-demo-bad-{}.off", std::process::id()));
+    std::fs::write(&bad, "OFF\n3 1 0\n0 0 0\n1 0 0\n").expect("write");
+    h.input_mut().dropped_files.push(std::sync::Arc::new(Dropped(bad)));
+    h.run_steps(2);
+    assert!(h.state().message_is_error);
+    assert_eq!(h.state().mesh.as_ref().expect("kept").mesh.num_vertices(), expected);
+}
