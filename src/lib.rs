@@ -29,8 +29,10 @@ pub use glatt_core::{
 pub use glatt_gpu as gpu;
 pub use glatt_io as io;
 
+use glatt_core::gmg::{GridMultigrid, MultigridOptions};
 use glatt_core::mesh::TriMesh;
 use glatt_core::problem::{InterpolationProblem, SmoothingProblem, Solution};
+use glatt_gpu::multigrid::{GpuVcycle, VcycleOptions};
 use glatt_gpu::{GpuContext, GpuOptions, GpuSystem, Precision};
 use std::fmt;
 use std::str::FromStr;
@@ -206,12 +208,23 @@ impl Session {
     ) -> Result<Solution> {
         opts.validate()?;
         let mut problem = SmoothingProblem::new(domain.discretization(), energy)?;
-        let Some(ctx) = &self.gpu else {
+        // The direct solver is a CPU solver whatever the backend.
+        let Some(ctx) = self.gpu.as_ref().filter(|_| opts.solver != SolverKind::Direct) else {
             return problem.solve(alpha, data, opts, progress);
         };
         problem.set_alpha(alpha)?;
         let rhs = data.iter().map(|f| problem.rhs(f)).collect::<Result<Vec<_>>>()?;
         let n = problem.num_unknowns();
+        if opts.solver == SolverKind::Multigrid {
+            let Domain::Grid(g) = domain else {
+                return Err(gpu_multigrid_needs_grid());
+            };
+            let values = gpu_multigrid_solve(ctx, g, g.nodes(), problem.system_matrix(), &rhs, opts)?;
+            return Ok(Solution {
+                values: values.0,
+                stats: values.1,
+            });
+        }
         let system = match domain {
             Domain::Grid(g) => GpuSystem::grid_smoothing(ctx, g, energy, alpha, self.precision)?,
             Domain::Mesh(_) => GpuSystem::from_csr(ctx, problem.system_matrix(), self.precision)?,
@@ -246,7 +259,8 @@ impl Session {
     ) -> Result<Solution> {
         opts.validate()?;
         let mut problem = InterpolationProblem::new(domain.discretization(), energy, fixed)?;
-        let Some(ctx) = &self.gpu else {
+        // The direct solver is a CPU solver whatever the backend.
+        let Some(ctx) = self.gpu.as_ref().filter(|_| opts.solver != SolverKind::Direct) else {
             return problem.solve(values, opts, progress);
         };
         if problem.free().is_empty() {
@@ -256,6 +270,19 @@ impl Session {
             problem.check_regular()?;
         }
         let n_free = problem.free().len();
+        if opts.solver == SolverKind::Multigrid {
+            let Domain::Grid(g) = domain else {
+                return Err(gpu_multigrid_needs_grid());
+            };
+            let rhs = values
+                .iter()
+                .map(|v| problem.reduced_rhs(v))
+                .collect::<Result<Vec<_>>>()?;
+            let nodes: Vec<(usize, usize)> = problem.free().iter().map(|&k| g.nodes()[k]).collect();
+            let (u_free, stats) = gpu_multigrid_solve(ctx, g, &nodes, problem.reduced_matrix(), &rhs, opts)?;
+            let values = u_free.iter().zip(values).map(|(uf, v)| problem.expand(uf, v)).collect();
+            return Ok(Solution { values, stats });
+        }
         match domain {
             Domain::Grid(g) => {
                 let system = GpuSystem::grid_interpolation(ctx, g, energy, fixed, self.precision)?;
@@ -277,6 +304,51 @@ impl Session {
             }
         }
     }
+}
+
+fn gpu_multigrid_needs_grid() -> GlattError {
+    GlattError::InvalidInput(
+        "the GPU multigrid is for grids; for meshes use the CPU backend (aggregation AMG) or --solver pcg".into(),
+    )
+}
+
+/// PCG preconditioned by the geometric multigrid V-cycle on the GPU (Chebyshev smoother, f64
+/// kernels) for the grid system `a` over the unknowns `nodes` (all domain nodes for smoothing, the
+/// free nodes for interpolation): one solve per right-hand side, the f64 residual checked on the
+/// host.
+fn gpu_multigrid_solve(
+    ctx: &GpuContext,
+    grid: &GridDomain,
+    nodes: &[(usize, usize)],
+    a: &CsrMatrix,
+    rhs: &[Vec<f64>],
+    opts: &SolveOptions,
+) -> Result<(Vec<Vec<f64>>, SolveStats)> {
+    let mg = GridMultigrid::new(grid.rows(), grid.cols(), nodes, a, &MultigridOptions::default())?;
+    let vcycle = GpuVcycle::from_multigrid(ctx, a, &mg, &VcycleOptions::default())?;
+    let mut stats = SolveStats::cpu("multigrid", "multigrid (chebyshev, gpu)", a.nrows());
+    stats.backend = "gpu".into();
+    stats.adapter = Some(ctx.adapter_name().to_string());
+    stats.levels = Some(mg.num_levels());
+    stats.setup_seconds = mg.setup_seconds() + vcycle.setup_seconds();
+    let max_it = opts.max_iterations.unwrap_or(200);
+    let mut values = Vec::with_capacity(rhs.len());
+    for b in rhs {
+        let s = vcycle.solve(b, opts.tol, max_it)?;
+        if s.relative_residual.is_nan() || s.relative_residual > opts.tol {
+            return Err(GlattError::NotConverged {
+                solver: "gpu multigrid-pcg".into(),
+                iterations: s.iterations,
+                relative_residual: s.relative_residual,
+                tol: opts.tol,
+            });
+        }
+        stats.iterations += s.iterations;
+        stats.relative_residual = stats.relative_residual.max(s.relative_residual);
+        stats.solve_seconds += s.seconds;
+        values.push(s.x);
+    }
+    Ok((values, stats))
 }
 
 /// The iteration cap of GPU PCG: the caller's, else `max(2000, 20 n)`.

@@ -347,8 +347,12 @@ fn session(common: &Common, opts: &SolveOptions) -> Result<Session, Failure> {
             })
         }
     };
-    // The direct solver and (until the GPU V-cycle is wired into the facade) multigrid run on the CPU.
-    if matches!(opts.solver, SolverKind::Direct | SolverKind::Multigrid) {
+    // The direct solver runs on the CPU; multigrid runs on the CPU unless --backend gpu asks for the
+    // GPU V-cycle (grids only; on lavapipe the CPU V-cycle is faster).
+    if opts.solver == SolverKind::Multigrid && backend == Backend::Auto {
+        backend = Backend::Cpu;
+    }
+    if opts.solver == SolverKind::Direct {
         match backend {
             Backend::Gpu => {
                 return Err(Failure {

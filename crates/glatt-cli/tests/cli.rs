@@ -499,3 +499,64 @@ fn gpu_backend_agrees_with_the_cpu_and_names_its_adapter() {
     assert!(json["adapter"].as_str().is_some_and(|a| !a.is_empty()), "{json}");
     assert!(json["relative_residual"].as_f64().expect("number") <= 1e-8);
 }
+
+#[test]
+fn gpu_multigrid_agrees_with_cpu_multigrid() {
+    // A 48x48 disk with a hole, Hessian smoothing through the GPU V-cycle and the CPU one.
+    let n = 48;
+    let grid = glatt::GridDomain::from_fn(n, n, 1.0 / 47.0, |x, y| {
+        (x - 0.5).hypot(y - 0.5) < 0.46 && (x - 0.62).hypot(y - 0.45) > 0.1
+    })
+    .expect("disk");
+    let data: Vec<f64> = (0..grid.num_unknowns())
+        .map(|k| ((k * 7919) % 97) as f64 / 97.0)
+        .collect();
+    let png = tmp("mg-disk.png");
+    glatt::io::write_png(&png, &grid, &data).expect("png");
+    let run = |backend: &str, out: &Path, stats: &Path| {
+        glatt(&[
+            "smooth",
+            "--image",
+            s(&png),
+            "--energy",
+            "hessian",
+            "--alpha",
+            "0.001",
+            "--solver",
+            "multigrid",
+            "--backend",
+            backend,
+            "--out",
+            s(out),
+            "--stats-json",
+            s(stats),
+        ])
+    };
+    let (gpu_out, gpu_stats) = (tmp("mg-gpu.txt"), tmp("mg-gpu.json"));
+    let o = run("gpu", &gpu_out, &gpu_stats);
+    if !o.status.success() {
+        let err = stderr(&o);
+        assert!(std::env::var("GLATT_REQUIRE_GPU").is_err(), "GPU required but: {err}");
+        eprintln!("skipping: {err}");
+        return;
+    }
+    let (cpu_out, cpu_stats) = (tmp("mg-cpu.txt"), tmp("mg-cpu.json"));
+    let o = run("cpu", &cpu_out, &cpu_stats);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (g, c) = (read_values(&gpu_out), read_values(&cpu_out));
+    let num: f64 = g.iter().zip(&c).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+    let den: f64 = c.iter().map(|b| b * b).sum::<f64>().sqrt();
+    assert!(num / den < 1e-6, "gpu vs cpu multigrid {}", num / den);
+    for (path, backend) in [(&gpu_stats, "gpu"), (&cpu_stats, "cpu")] {
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(path).expect("stats")).expect("json");
+        assert_eq!(json["backend"], backend);
+        assert_eq!(json["solver"], "multigrid");
+        assert!(json["levels"].as_u64().is_some_and(|l| l >= 2), "{json}");
+        assert!(
+            json["iterations"].as_u64().is_some_and(|i| (1..=40).contains(&i)),
+            "{json}"
+        );
+        assert!(json["relative_residual"].as_f64().expect("number") <= 1e-8);
+    }
+}

@@ -1,0 +1,90 @@
+//! `Session` with the GPU backend and `SolverKind::Multigrid`: the V-cycle on the device for grid
+//! smoothing and interpolation agrees with the CPU direct solver.
+
+use glatt::prelude::*;
+
+fn gpu_session() -> Option<Session> {
+    match Session::new(Backend::Gpu) {
+        Ok(s) if s.gpu().is_some_and(|g| g.has_f64()) => Some(s),
+        Ok(_) | Err(_) if std::env::var("GLATT_REQUIRE_GPU").is_err() => {
+            eprintln!("skipping: no GPU adapter with SHADER_F64");
+            None
+        }
+        Ok(_) => panic!("GPU required but the adapter lacks SHADER_F64"),
+        Err(e) => panic!("GPU required: {e}"),
+    }
+}
+
+fn disk(n: usize) -> GridDomain {
+    GridDomain::from_fn(n, n, 1.0 / (n - 1) as f64, |x, y| {
+        (x - 0.5).hypot(y - 0.5) < 0.46 && (x - 0.35).hypot(y - 0.55) > 0.08
+    })
+    .expect("disk")
+}
+
+fn rel(a: &[f64], b: &[f64]) -> f64 {
+    let d: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
+    d / b.iter().map(|y| y * y).sum::<f64>().sqrt()
+}
+
+#[test]
+fn gpu_multigrid_smoothing_and_interpolation_match_the_direct_solver() {
+    let Some(gpu) = gpu_session() else { return };
+    let cpu = Session::new(Backend::Cpu).expect("cpu");
+    let g = disk(40);
+    let f: Vec<f64> = g
+        .positions()
+        .iter()
+        .map(|p| (5.0 * p[0]).sin() * p[1] + 0.1 * (37.0 * p[0]).cos())
+        .collect();
+    let mg = SolveOptions {
+        solver: SolverKind::Multigrid,
+        ..SolveOptions::default()
+    };
+    let direct = SolveOptions {
+        solver: SolverKind::Direct,
+        ..SolveOptions::default()
+    };
+    let a = gpu
+        .smooth(Domain::Grid(&g), Energy::Hessian, 1e-3, std::slice::from_ref(&f), &mg)
+        .expect("gpu mg");
+    assert_eq!(a.stats.backend, "gpu");
+    assert!(a.stats.levels.is_some_and(|l| l >= 2));
+    assert!(a.stats.relative_residual <= 1e-8);
+    let b = cpu
+        .smooth(
+            Domain::Grid(&g),
+            Energy::Hessian,
+            1e-3,
+            std::slice::from_ref(&f),
+            &direct,
+        )
+        .expect("direct");
+    assert!(rel(&a.values[0], &b.values[0]) < 1e-6);
+
+    let fixed: Vec<usize> = (0..g.num_unknowns()).filter(|&k| !g.is_hessian_interior(k)).collect();
+    let vals: Vec<f64> = fixed.iter().map(|&k| f[k]).collect();
+    let a = gpu
+        .interpolate(
+            Domain::Grid(&g),
+            Energy::Hessian,
+            &fixed,
+            std::slice::from_ref(&vals),
+            &mg,
+        )
+        .expect("gpu mg interpolation");
+    assert_eq!(a.stats.backend, "gpu");
+    let b = cpu
+        .interpolate(
+            Domain::Grid(&g),
+            Energy::Hessian,
+            &fixed,
+            std::slice::from_ref(&vals),
+            &direct,
+        )
+        .expect("direct");
+    assert!(rel(&a.values[0], &b.values[0]) < 1e-6);
+    for &k in &fixed {
+        assert_eq!(a.values[0][k], f[k], "fixed values are kept");
+    }
+}
