@@ -39,7 +39,7 @@ use std::str::FromStr;
 
 /// The names most programs need.
 pub mod prelude {
-    pub use crate::{Backend, Domain, Session};
+    pub use crate::{Backend, Domain, Session, Smoother};
     pub use glatt_core::mesh::TriMesh;
     pub use glatt_core::problem::{InterpolationProblem, SmoothingProblem, Solution};
     pub use glatt_core::{
@@ -206,32 +206,20 @@ impl Session {
         opts: &SolveOptions,
         progress: &mut dyn FnMut(Progress) -> bool,
     ) -> Result<Solution> {
-        opts.validate()?;
-        let mut problem = SmoothingProblem::new(domain.discretization(), energy)?;
-        // The direct solver is a CPU solver whatever the backend.
-        let Some(ctx) = self.gpu.as_ref().filter(|_| opts.solver != SolverKind::Direct) else {
-            return problem.solve(alpha, data, opts, progress);
-        };
-        problem.set_alpha(alpha)?;
-        let rhs = data.iter().map(|f| problem.rhs(f)).collect::<Result<Vec<_>>>()?;
-        let n = problem.num_unknowns();
-        if opts.solver == SolverKind::Multigrid {
-            let Domain::Grid(g) = domain else {
-                return Err(gpu_multigrid_needs_grid());
-            };
-            let values = gpu_multigrid_solve(ctx, g, g.nodes(), problem.system_matrix(), &rhs, opts)?;
-            return Ok(Solution {
-                values: values.0,
-                stats: values.1,
-            });
-        }
-        let system = match domain {
-            Domain::Grid(g) => GpuSystem::grid_smoothing(ctx, g, energy, alpha, self.precision)?,
-            Domain::Mesh(_) => GpuSystem::from_csr(ctx, problem.system_matrix(), self.precision)?,
-        };
-        let (values, mut stats) = system.solve(&rhs, opts.tol, max_iterations(opts, n), progress)?;
-        stats.setup_seconds = system.setup_seconds();
-        Ok(Solution { values, stats })
+        self.smoother(domain, energy)?.solve(alpha, data, opts, progress)
+    }
+
+    /// A smoothing problem kept for repeated solves (for example while a user drags an alpha
+    /// slider): `Q`, `M`, the sparsity pattern and the symbolic factorisation are built once, and
+    /// the GPU system (pipelines, bind groups, buffers) on its first GPU solve; a new alpha then
+    /// only refills numeric values and uploads what changed.
+    pub fn smoother<'a>(&'a self, domain: Domain<'a>, energy: Energy) -> Result<Smoother<'a>> {
+        Ok(Smoother {
+            session: self,
+            domain,
+            problem: SmoothingProblem::new(domain.discretization(), energy)?,
+            gpu_system: None,
+        })
     }
 
     /// Interpolation: minimise `E(u)` subject to `u_k = g_k` at `fixed`, for every vector of
@@ -349,6 +337,77 @@ fn gpu_multigrid_solve(
         values.push(s.x);
     }
     Ok((values, stats))
+}
+
+/// Smoothing `(alpha Q + (1 - alpha) M) u = (1 - alpha) M f` on one domain and energy, solved
+/// repeatedly on the backend of its [`Session`] (see [`Session::smoother`]).
+pub struct Smoother<'a> {
+    session: &'a Session,
+    domain: Domain<'a>,
+    problem: SmoothingProblem,
+    /// The Jacobi-PCG system on the GPU and the alpha its values were uploaded for.
+    gpu_system: Option<(GpuSystem, f64)>,
+}
+
+impl Smoother<'_> {
+    /// The CPU problem (pattern, `Q`, `M`, the current system matrix).
+    pub fn problem(&self) -> &SmoothingProblem {
+        &self.problem
+    }
+
+    /// Smooths every data vector at `alpha` (progress callback: return `false` to cancel).
+    pub fn solve(
+        &mut self,
+        alpha: f64,
+        data: &[Vec<f64>],
+        opts: &SolveOptions,
+        progress: &mut dyn FnMut(Progress) -> bool,
+    ) -> Result<Solution> {
+        opts.validate()?;
+        let session = self.session;
+        // The direct solver is a CPU solver whatever the backend.
+        let Some(ctx) = session.gpu.as_ref().filter(|_| opts.solver != SolverKind::Direct) else {
+            return self.problem.solve(alpha, data, opts, progress);
+        };
+        let problem = &mut self.problem;
+        problem.set_alpha(alpha)?;
+        let rhs = data.iter().map(|f| problem.rhs(f)).collect::<Result<Vec<_>>>()?;
+        let n = problem.num_unknowns();
+        if opts.solver == SolverKind::Multigrid {
+            let Domain::Grid(g) = self.domain else {
+                return Err(gpu_multigrid_needs_grid());
+            };
+            let (values, stats) = gpu_multigrid_solve(ctx, g, g.nodes(), problem.system_matrix(), &rhs, opts)?;
+            return Ok(Solution { values, stats });
+        }
+        let fresh = self.gpu_system.is_none();
+        match (&mut self.gpu_system, self.domain) {
+            (Some((_, a)), _) if *a == alpha => {}
+            (Some((system, a)), Domain::Grid(_)) => {
+                system.update_alpha(alpha)?;
+                *a = alpha;
+            }
+            (Some((system, a)), Domain::Mesh(_)) => {
+                system.update_values(problem.system_matrix())?;
+                *a = alpha;
+            }
+            (None, Domain::Grid(g)) => {
+                let system = GpuSystem::grid_smoothing(ctx, g, problem.energy(), alpha, session.precision)?;
+                self.gpu_system = Some((system, alpha));
+            }
+            (None, Domain::Mesh(_)) => {
+                let system = GpuSystem::from_csr(ctx, problem.system_matrix(), session.precision)?;
+                self.gpu_system = Some((system, alpha));
+            }
+        }
+        let (system, _) = self
+            .gpu_system
+            .as_ref()
+            .ok_or_else(|| GlattError::Gpu("GPU system missing after set-up".into()))?;
+        let (values, mut stats) = system.solve(&rhs, opts.tol, max_iterations(opts, n), progress)?;
+        stats.setup_seconds = if fresh { system.setup_seconds() } else { 0.0 };
+        Ok(Solution { values, stats })
+    }
 }
 
 /// The iteration cap of GPU PCG: the caller's, else `max(2000, 20 n)`.

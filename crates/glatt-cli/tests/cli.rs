@@ -40,6 +40,12 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// `||a - b|| / ||b||`.
+fn rel_l2(a: &[f64], b: &[f64]) -> f64 {
+    let num: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
+    num / b.iter().map(|y| y * y).sum::<f64>().sqrt()
+}
+
 fn read_values(p: &Path) -> Vec<f64> {
     std::fs::read_to_string(p)
         .expect("output")
@@ -103,14 +109,8 @@ fn smooth_image_matches_the_cholmod_fixture_and_writes_stats() {
         .map(|t| t.parse().expect("number"))
         .collect();
     assert_eq!(u.len(), reference.len());
-    let num: f64 = u
-        .iter()
-        .zip(&reference)
-        .map(|(a, b)| (a - b) * (a - b))
-        .sum::<f64>()
-        .sqrt();
-    let den: f64 = reference.iter().map(|b| b * b).sum::<f64>().sqrt();
-    assert!(num / den < 1e-10, "relative difference {}", num / den);
+    let d = rel_l2(&u, &reference);
+    assert!(d < 1e-10, "relative difference {d}");
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats).expect("stats")).expect("json");
     for field in [
         "backend",
@@ -490,9 +490,8 @@ fn gpu_backend_agrees_with_the_cpu_and_names_its_adapter() {
     let (cpu_out, cpu_stats) = (tmp("cpu.txt"), tmp("cpu.json"));
     assert!(run("cpu", &cpu_out, &cpu_stats).status.success());
     let (g, c) = (read_values(&gpu_out), read_values(&cpu_out));
-    let num: f64 = g.iter().zip(&c).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
-    let den: f64 = c.iter().map(|b| b * b).sum::<f64>().sqrt();
-    assert!(num / den < 1e-6, "gpu vs cpu {}", num / den);
+    let d = rel_l2(&g, &c);
+    assert!(d < 1e-6, "gpu vs cpu {d}");
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&gpu_stats).expect("stats")).expect("json");
     assert_eq!(json["backend"], "gpu");
@@ -544,9 +543,8 @@ fn gpu_multigrid_agrees_with_cpu_multigrid() {
     let o = run("cpu", &cpu_out, &cpu_stats);
     assert!(o.status.success(), "{}", stderr(&o));
     let (g, c) = (read_values(&gpu_out), read_values(&cpu_out));
-    let num: f64 = g.iter().zip(&c).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
-    let den: f64 = c.iter().map(|b| b * b).sum::<f64>().sqrt();
-    assert!(num / den < 1e-6, "gpu vs cpu multigrid {}", num / den);
+    let d = rel_l2(&g, &c);
+    assert!(d < 1e-6, "gpu vs cpu multigrid {d}");
     for (path, backend) in [(&gpu_stats, "gpu"), (&cpu_stats, "cpu")] {
         let json: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(path).expect("stats")).expect("json");
