@@ -208,19 +208,8 @@ fn spectral_radius(a: &CsrMatrix, inv_diag: &[f64], iterations: usize) -> f64 {
 }
 
 fn inverse_diagonal(a: &CsrMatrix) -> Result<Vec<f64>> {
-    a.diagonal()
-        .into_iter()
-        .enumerate()
-        .map(|(i, d)| {
-            if d > 0.0 && d.is_finite() {
-                Ok(1.0 / d)
-            } else {
-                Err(GlattError::InvalidInput(format!(
-                    "AMG needs a positive diagonal, A[{i},{i}] = {d}"
-                )))
-            }
-        })
-        .collect()
+    a.positive_inverse_diagonal()
+        .map_err(|(i, d)| GlattError::InvalidInput(format!("AMG needs a positive diagonal, A[{i},{i}] = {d}")))
 }
 
 /// Standard aggregation of the nodes of the strength graph `(ptr, adj)` (no self loops).

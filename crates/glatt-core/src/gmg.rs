@@ -187,19 +187,11 @@ fn galerkin(p: &CsrMatrix, pt: &CsrMatrix, a: &CsrMatrix) -> Result<CsrMatrix> {
 }
 
 fn inverse_diagonal(a: &CsrMatrix) -> Result<Vec<f64>> {
-    a.diagonal()
-        .into_iter()
-        .enumerate()
-        .map(|(i, d)| {
-            if d > 0.0 && d.is_finite() {
-                Ok(1.0 / d)
-            } else {
-                Err(GlattError::Factorization(format!(
-                    "multigrid: diagonal entry {i} of a level operator is {d}; the operator is not positive definite"
-                )))
-            }
-        })
-        .collect()
+    a.positive_inverse_diagonal().map_err(|(i, d)| {
+        GlattError::Factorization(format!(
+            "multigrid: diagonal entry {i} of a level operator is {d}; the operator is not positive definite"
+        ))
+    })
 }
 
 /// One Gauss-Seidel sweep for `a x = b`.

@@ -373,10 +373,6 @@ impl SmoothingProblem {
         self.set_alpha(alpha)?;
         check_finite("data value", data)?;
         let rhs = data.iter().map(|f| self.rhs(f)).collect::<Result<Vec<_>>>()?;
-        let guesses = match &self.last {
-            Some(last) if last.len() == data.len() => last.clone(),
-            _ => data.to_vec(),
-        };
         // Auto: multigrid only for large grid `hessian` systems (AUTO_MULTIGRID_MIN_UNKNOWNS). For
         // laplacian-natural the near-null space of Q_Ln (all discrete harmonic functions) is not
         // captured by the coarse grids and multigrid-PCG stalls; for laplacian its iteration count
@@ -395,10 +391,15 @@ impl SmoothingProblem {
             0.0
         };
         let opts = SolveOptions { solver: kind, ..*opts };
+        // PCG warm-starts from the previous solution when there is one, else from the data.
+        let guesses: &[Vec<f64>] = match &self.last {
+            Some(last) if last.len() == data.len() => last,
+            _ => data,
+        };
         let (values, mut stats) = solve_spd(
             &self.system,
             &rhs,
-            Some(&guesses),
+            Some(guesses),
             &opts,
             &mut self.direct,
             &mut self.factor_stale,

@@ -207,6 +207,22 @@ impl CsrMatrix {
         self.position(r, c).map_or(0.0, |k| self.values[k])
     }
 
+    /// `1 / a_ii` for every row, or `(i, a_ii)` of the first row whose diagonal is not positive
+    /// and finite (the matrix is then not positive definite): the smoothers' scaling.
+    pub fn positive_inverse_diagonal(&self) -> std::result::Result<Vec<f64>, (usize, f64)> {
+        self.diagonal()
+            .into_iter()
+            .enumerate()
+            .map(|(i, d)| {
+                if d > 0.0 && d.is_finite() {
+                    Ok(1.0 / d)
+                } else {
+                    Err((i, d))
+                }
+            })
+            .collect()
+    }
+
     /// The diagonal `A_ii` (zero where not stored).
     pub fn diagonal(&self) -> Vec<f64> {
         (0..self.nrows.min(self.ncols)).map(|i| self.get(i, i)).collect()
