@@ -34,39 +34,32 @@
 // Whether the system has fixed nodes (set at pipeline creation).
 override FIXED: bool = false;
 
-// One raster row around a strip: nodes 8j - 2, 8j - 1 (l), 8j .. 8j + 7 (b0, b1), 8j + 8, 8j + 9 (r).
+// One raster row around a strip: nodes 8j - 2, 8j - 1 (l), 8j .. 8j + 7 (b0, b1), 8j + 8, 8j + 9 (r),
+// and its central differences along x, v(i + 1) - v(i - 1), at the nodes 8j - 1 (dl), 8j .. 8j + 7
+// (d0, d1) and 8j + 8 (dr): each row takes part in three S rows, whose Sxy all need them.
 struct Row {
     l: real2,
     b0: real4,
     b1: real4,
     r: real2,
+    dl: real,
+    d0: real4,
+    d1: real4,
+    dr: real,
 }
 
-// S p on one row at the 8 strip nodes (xx, yy, xy in two vec4 each) and xx, xy at the nodes left
-// (8j - 1) and right (8j + 8) of the strip (Syy is not needed there).
+// S p on one row at the 8 strip nodes and Sxx at the nodes left (8j - 1) and right (8j + 8) of
+// the strip; instead of 4 Sxy itself, its central differences along x at the 8 strip nodes (e0,
+// e1), which is all that S^T needs of it.
 struct SRow {
     xx0: real4,
     xx1: real4,
     yy0: real4,
     yy1: real4,
-    xy0: real4,
-    xy1: real4,
+    e0: real4,
+    e1: real4,
     lxx: real,
-    lxy: real,
     rxx: real,
-    rxy: real,
-}
-
-// Only the nodes 8j - 2 .. 8j + 9 are used: the halos are loaded as scalars (on CPU adapters every
-// loaded component costs a per-lane memory access).
-fn load_row(o: u32) -> Row {
-    let e = 4u * o;
-    return Row(real2(pms[e + 2u], pms[e + 3u]), pm[o + 1u], pm[o + 2u], real2(pms[e + 12u], pms[e + 13u]));
-}
-
-fn bits4(code: u32, first: u32) -> vec4<bool> {
-    let s = vec4<u32>(first, first + 1u, first + 2u, first + 3u);
-    return ((vec4<u32>(code) >> s) & vec4<u32>(1u)) != vec4<u32>(0u);
 }
 
 // The 4 nodes left / right of each node of b, given the scalars left of b.x and right of b.w.
@@ -78,34 +71,49 @@ fn right(b: real4, r: real) -> real4 {
     return real4(b.yzw, r);
 }
 
-// S p on row m (u above, d below), kept only at the Hessian-interior nodes flagged in `code`.
+// Only the nodes 8j - 2 .. 8j + 9 are used: the halos are loaded as scalars (on CPU adapters every
+// loaded component costs a per-lane memory access).
+fn load_row(o: u32) -> Row {
+    let e = 4u * o;
+    let l = real2(pms[e + 2u], pms[e + 3u]);
+    let b0 = pm[o + 1u];
+    let b1 = pm[o + 2u];
+    let r = real2(pms[e + 12u], pms[e + 13u]);
+    let d0 = right(b0, b1.x) - left(l.y, b0);
+    let d1 = right(b1, r.x) - left(b0.w, b1);
+    return Row(l, b0, b1, r, b0.x - l.x, d0, d1, r.y - b1.w);
+}
+
+// Bits first .. first + 3 of `code`.
+fn bits4(code: u32, first: u32) -> vec4<bool> {
+    return (vec4<u32>(code) & (vec4<u32>(1u, 2u, 4u, 8u) << vec4<u32>(first))) != vec4<u32>(0u);
+}
+
+// S p on row m (u above, d below), kept only at the Hessian-interior nodes flagged in `code`
+// (4 Sxy is d.d - u.d).
 fn s_row(u: Row, m: Row, d: Row, code: u32) -> SRow {
     let z = real4(0.0);
     let k0 = bits4(code, 1u);
     let k1 = bits4(code, 5u);
+    let kl = (code & 1u) != 0u;
+    let kr = (code & 0x200u) != 0u;
     let xx0 = left(m.l.y, m.b0) - 2.0 * m.b0 + right(m.b0, m.b1.x);
     let xx1 = left(m.b0.w, m.b1) - 2.0 * m.b1 + right(m.b1, m.r.x);
     let yy0 = u.b0 - 2.0 * m.b0 + d.b0;
     let yy1 = u.b1 - 2.0 * m.b1 + d.b1;
-    let xy0 = 0.25 * (right(d.b0, d.b1.x) + left(u.l.y, u.b0) - left(d.l.y, d.b0) - right(u.b0, u.b1.x));
-    let xy1 = 0.25 * (right(d.b1, d.r.x) + left(u.b0.w, u.b1) - left(d.b0.w, d.b1) - right(u.b1, u.r.x));
-    let lxx = m.l.x - 2.0 * m.l.y + m.b0.x;
-    let lxy = 0.25 * (d.b0.x + u.l.x - d.l.x - u.b0.x);
-    let rxx = m.b1.w - 2.0 * m.r.x + m.r.y;
-    let rxy = 0.25 * (d.r.y + u.b1.w - d.b1.w - u.r.y);
-    let kl = (code & 1u) != 0u;
-    let kr = (code & 0x200u) != 0u;
+    let xy0 = select(z, d.d0 - u.d0, k0);
+    let xy1 = select(z, d.d1 - u.d1, k1);
+    let lxy = select(0.0, d.dl - u.dl, kl);
+    let rxy = select(0.0, d.dr - u.dr, kr);
     return SRow(
         select(z, xx0, k0),
         select(z, xx1, k1),
         select(z, yy0, k0),
         select(z, yy1, k1),
-        select(z, xy0, k0),
-        select(z, xy1, k1),
-        select(0.0, lxx, kl),
-        select(0.0, lxy, kl),
-        select(0.0, rxx, kr),
-        select(0.0, rxy, kr),
+        right(xy0, xy1.x) - left(lxy, xy0),
+        right(xy1, rxy) - left(xy0.w, xy1),
+        select(0.0, m.l.x - 2.0 * m.l.y + m.b0.x, kl),
+        select(0.0, m.b1.w - 2.0 * m.r.x + m.r.y, kr),
     );
 }
 
@@ -155,10 +163,9 @@ fn main(
         let yxx1 = left(sb.xx0.w, sb.xx1) - 2.0 * sb.xx1 + right(sb.xx1, sb.rxx);
         let yyy0 = sa.yy0 - 2.0 * sb.yy0 + sc.yy0;
         let yyy1 = sa.yy1 - 2.0 * sb.yy1 + sc.yy1;
-        let yxy0 = 0.5 * (right(sc.xy0, sc.xy1.x) + left(sa.lxy, sa.xy0) - left(sc.lxy, sc.xy0)
-            - right(sa.xy0, sa.xy1.x));
-        let yxy1 = 0.5 * (right(sc.xy1, sc.rxy) + left(sa.xy0.w, sa.xy1) - left(sc.xy0.w, sc.xy1)
-            - right(sa.xy1, sa.rxy));
+        // 2 Sxy^T (Sxy p) with Sxy = (d.d - u.d) / 4 on both sides.
+        let yxy0 = 0.125 * (sc.e0 - sa.e0);
+        let yxy1 = 0.125 * (sc.e1 - sa.e1);
         var pc0 = cu.b0;
         var pc1 = cu.b1;
         var y0 = cq * (yxx0 + yyy0 + yxy0) + cm * pc0;

@@ -9,7 +9,8 @@
 //! operator data (the domain mask at one byte per grid node, or the CSR arrays); per PCG iteration
 //! add the 11 vector reads/writes of the direction and update kernels.
 //!
-//! `cargo run -p glatt-gpu --release --example bench -- [n ...]` (default 256 512 1024).
+//! `cargo run -p glatt-gpu --release --example bench -- [--rounds R] [--grids-only] [n ...]`
+//! (default 7 rounds, grids 256 512 1024 and the meshes).
 
 use glatt_core::fd::GridStencil;
 use glatt_core::solver::pcg;
@@ -95,28 +96,50 @@ fn time_cpu_pcg(op: &dyn LinearOperator, diag: &[f64], iterations: usize) -> f64
     dt / done.max(1) as f64
 }
 
-/// GPU rows for one system: operator and PCG iteration in each precision the device offers.
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// GPU rows for one system: operator and PCG iteration in each precision the device offers,
+/// beside the device's copy and streaming limits over the bytes of the f32 operator. The operator
+/// and the limits are timed alternately in `rounds` rounds (the machine's load drifts between
+/// runs); each row gives the median over the rounds, and `of_stream_vec4` is the median of the
+/// per-round ratios of the operator's GB/s to the streaming kernel's.
 fn gpu_rows(
     ctx: &GpuContext,
     name: &str,
     build: &dyn Fn(Precision) -> Result<GpuSystem, GlattError>,
     reps: usize,
     iterations: usize,
-) -> Result<u64, GlattError> {
-    let mut f32_bytes = 0;
+    rounds: usize,
+) -> Result<(), GlattError> {
     let mut precs = vec![Precision::F32Refined];
     if ctx.has_f64() {
         precs.push(Precision::F64);
     }
-    for prec in precs {
-        let sys = build(prec)?;
-        let n = sys.unknowns() as u64;
-        let rs = if prec == Precision::F64 { 8 } else { 4 };
-        let op_bytes = sys.operator_min_bytes();
-        if prec == Precision::F32Refined {
-            f32_bytes = op_bytes;
+    let systems = precs.iter().map(|&p| build(p)).collect::<Result<Vec<_>, _>>()?;
+    let f32_bytes = systems[0].operator_min_bytes();
+    let mut op_t = vec![Vec::new(); systems.len()];
+    let mut ratio = vec![Vec::new(); systems.len()];
+    let (mut copy, mut vec4, mut scalar) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..rounds.max(1) {
+        let probe = bandwidth_probe(ctx, f32_bytes, reps)?;
+        copy.push(probe.copy_seconds);
+        vec4.push(probe.stream_vec4_seconds);
+        scalar.push(probe.stream_scalar_seconds);
+        let stream_gbs = probe.bytes as f64 / probe.stream_vec4_seconds;
+        for (k, sys) in systems.iter().enumerate() {
+            let t = sys.time_operator(1, reps)?;
+            op_t[k].push(t);
+            ratio[k].push(sys.operator_min_bytes() as f64 / t / stream_gbs);
         }
-        let t = sys.time_operator(1, reps)?;
+    }
+    for (k, (sys, prec)) in systems.iter().zip(&precs).enumerate() {
+        let n = sys.unknowns() as u64;
+        let rs = if *prec == Precision::F64 { 8 } else { 4 };
+        let op_bytes = sys.operator_min_bytes();
+        let t = median(&mut op_t[k]);
         json(&[
             ("problem", s(name)),
             ("path", s("gpu")),
@@ -126,6 +149,8 @@ fn gpu_rows(
             ("bytes", op_bytes.to_string()),
             ("seconds", format!("{t:.6e}")),
             ("gb_per_s", gbs(op_bytes, t)),
+            ("of_stream_vec4", format!("{:.3}", median(&mut ratio[k]))),
+            ("rounds", rounds.to_string()),
         ]);
         let it_bytes = op_bytes + 11 * n * rs;
         let t = sys.time_iterations(iterations)?;
@@ -140,7 +165,24 @@ fn gpu_rows(
             ("gb_per_s", gbs(it_bytes, t)),
         ]);
     }
-    Ok(f32_bytes)
+    let bytes = 2 * (f32_bytes / 2).max(16).div_ceil(16) * 16;
+    for (what, v) in [
+        ("copy_buffer_to_buffer", &mut copy),
+        ("stream_vec4_f32", &mut vec4),
+        ("stream_scalar_f32", &mut scalar),
+    ] {
+        let t = median(v);
+        json(&[
+            ("problem", s(name)),
+            ("path", s("gpu")),
+            ("what", s(what)),
+            ("bytes", bytes.to_string()),
+            ("seconds", format!("{t:.6e}")),
+            ("gb_per_s", gbs(bytes, t)),
+            ("rounds", rounds.to_string()),
+        ]);
+    }
+    Ok(())
 }
 
 fn cpu_rows(name: &str, op: &dyn LinearOperator, diag: &[f64], op_bytes: u64, reps: usize, iterations: usize) {
@@ -170,27 +212,29 @@ fn cpu_rows(name: &str, op: &dyn LinearOperator, diag: &[f64], op_bytes: u64, re
     ]);
 }
 
-fn limits(ctx: &GpuContext, name: &str, bytes: u64, reps: usize) -> Result<(), GlattError> {
-    let p = bandwidth_probe(ctx, bytes, reps)?;
-    for (what, t) in [
-        ("copy_buffer_to_buffer", p.copy_seconds),
-        ("stream_vec4_f32", p.stream_vec4_seconds),
-        ("stream_scalar_f32", p.stream_scalar_seconds),
-    ] {
-        json(&[
-            ("problem", s(name)),
-            ("path", s("gpu")),
-            ("what", s(what)),
-            ("bytes", p.bytes.to_string()),
-            ("seconds", format!("{t:.6e}")),
-            ("gb_per_s", gbs(p.bytes, t)),
-        ]);
-    }
-    Ok(())
-}
-
 fn run() -> Result<(), GlattError> {
-    let sizes: Vec<usize> = std::env::args().skip(1).filter_map(|a| a.parse().ok()).collect();
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let mut sizes = Vec::new();
+    let mut rounds = 7;
+    let mut meshes = true;
+    let mut i = 0;
+    while i < args.len() {
+        match args[i].as_str() {
+            "--rounds" => {
+                i += 1;
+                rounds = args
+                    .get(i)
+                    .and_then(|a| a.parse().ok())
+                    .ok_or_else(|| GlattError::InvalidInput("--rounds needs a positive integer".into()))?;
+            }
+            "--grids-only" => meshes = false,
+            a => sizes.push(
+                a.parse()
+                    .map_err(|_| GlattError::InvalidInput(format!("unknown argument {a:?}")))?,
+            ),
+        }
+        i += 1;
+    }
     let sizes = if sizes.is_empty() { vec![256, 512, 1024] } else { sizes };
     let ctx = GpuContext::new(&GpuOptions::default())?;
     json(&[
@@ -204,19 +248,22 @@ fn run() -> Result<(), GlattError> {
         let d = disk_with_two_holes(n)?;
         let name = format!("grid{n}-disk-two-holes");
         let reps = (20_000_000 / d.num_unknowns()).clamp(5, 200);
-        let bytes = gpu_rows(
+        gpu_rows(
             &ctx,
             &name,
             &|p| GpuSystem::grid_smoothing(&ctx, &d, Energy::Hessian, alpha, p),
             reps,
             reps,
+            rounds,
         )?;
-        limits(&ctx, &name, bytes, reps)?;
         let op = GridStencil::new(&d, Energy::Hessian, alpha, 1.0 - alpha);
         let diag = op.diagonal();
         // f64 CPU bytes: u and y in f64 plus the mask (1 byte per node).
         let cpu_bytes = 16 * d.num_unknowns() as u64 + (d.rows() * d.cols()) as u64;
         cpu_rows(&name, &op, &diag, cpu_bytes, reps.min(50), reps.min(50));
+    }
+    if !meshes {
+        return Ok(());
     }
     let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/data");
     for stem in ["bump-domain", "decimated-knight", "snail", "grid", "planexy"] {
@@ -225,8 +272,7 @@ fn run() -> Result<(), GlattError> {
         let a = q.add_scaled(alpha, &m, 1.0 - alpha)?;
         let name = format!("mesh-{stem}");
         let reps = (5_000_000 / a.nnz().max(1)).clamp(10, 500);
-        let bytes = gpu_rows(&ctx, &name, &|p| GpuSystem::from_csr(&ctx, &a, p), reps, reps)?;
-        limits(&ctx, &name, bytes, reps)?;
+        gpu_rows(&ctx, &name, &|p| GpuSystem::from_csr(&ctx, &a, p), reps, reps, rounds)?;
         let cpu_bytes = 16 * a.nrows() as u64 + 12 * a.nnz() as u64 + 8 * (a.nrows() as u64 + 1);
         cpu_rows(&name, &a, &a.diagonal(), cpu_bytes, reps, reps);
     }

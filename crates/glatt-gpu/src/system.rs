@@ -112,7 +112,7 @@ fn device_layout(raster: Option<&Raster>, v: &[f64], n_pad: usize) -> Vec<f64> {
 }
 
 /// Rows of the grid swept by one invocation of the grid operator kernels.
-const SWEEP: u32 = 16;
+const SWEEP: u32 = 32;
 /// Workgroup size of the grid operator kernels.
 const OP_WG: u32 = 64;
 
