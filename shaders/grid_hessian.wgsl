@@ -7,14 +7,15 @@
 //
 // Vectors live on the padded raster of `glatt_gpu::raster`: row s of the grid (s = -2 .. rows + 1)
 // starts at vec4 (s + 2) * stride4, node (s, c) sits at element 4 + c of its row, every node outside
-// the domain holds 0. One invocation owns a strip of 8 nodes along x (vec4 columns 2j + 1, 2j + 2)
-// and sweeps `sweep` rows down: per row it loads p two rows below (2 vec4 and 2 + 2 halo scalars,
-// columns 8j - 2 .. 8j + 9), forms S p on the 10 nodes 8j - 1 .. 8j + 8 of the row below, and with
-// the two S rows kept in registers writes q for its 8 nodes. No workgroup memory, no barrier, no
-// index indirection. Per strip and row one code word (`codes`, (rows + 2) x strips) says which of
-// the 10 S nodes are Hessian-interior (bits 0-9) and which of the 8 nodes are fixed (bits 10-17).
-// After the codes, per strip the span [first, last + 1) of grid rows holding unknowns in its 8
-// columns: rows outside it are neither read nor written (q stays 0 there).
+// the domain holds 0. One invocation owns a strip of 16 nodes along x (vec4 columns 4j + 1 ..
+// 4j + 4) and sweeps `sweep` rows down: per row it loads p two rows below (4 vec4 and 2 + 2 halo
+// scalars, columns 16j - 2 .. 16j + 17), forms S p on the 18 nodes 16j - 1 .. 16j + 16 of the row
+// below, and with the two S rows kept in registers writes q for its 16 nodes. No workgroup memory,
+// no barrier, no index indirection. Per strip and row one code word (`codes`, (rows + 2) x strips)
+// says which of the 18 S nodes are Hessian-interior (bits 0-17); a second array of as many words
+// follows, saying which of the 16 nodes are fixed (bits 0-15). After the codes, per strip the span
+// [first, last + 1) of grid rows holding unknowns in its 16 columns: rows outside it are neither
+// read nor written (q stays 0 there).
 // The invocation's partial sum of p . q goes to `partials[gid]` (finished by pcg_alpha.wgsl).
 // With FIXED the stencil reads `pm` = p with the fixed nodes zeroed (grid_mask.wgsl); otherwise
 // `pm` is bound to p itself.
@@ -34,54 +35,80 @@
 // Whether the system has fixed nodes (set at pipeline creation).
 override FIXED: bool = false;
 
-// One raster row around a strip: nodes 8j - 2, 8j - 1 (l), 8j .. 8j + 7 (b0, b1), 8j + 8, 8j + 9 (r),
-// and its central differences along x, v(i + 1) - v(i - 1), at the nodes 8j - 1 (dl), 8j .. 8j + 7
-// (d0, d1) and 8j + 8 (dr): each row takes part in three S rows, whose Sxy all need them.
+// One raster row around a strip: nodes 16j - 2, 16j - 1 (l), 16j .. 16j + 15 (b0 .. b3), 16j + 16,
+// 16j + 17 (r), and its central differences along x, v(i + 1) - v(i - 1), at the nodes 16j - 1
+// (dl), 16j .. 16j + 15 (d0 .. d3) and 16j + 16 (dr): each row takes part in three S rows, whose
+// Sxy all need them.
 struct Row {
     l: real2,
     b0: real4,
     b1: real4,
+    b2: real4,
+    b3: real4,
     r: real2,
     dl: real,
     d0: real4,
     d1: real4,
+    d2: real4,
+    d3: real4,
     dr: real,
 }
 
-// S p on one row at the 8 strip nodes and Sxx at the nodes left (8j - 1) and right (8j + 8) of
-// the strip; instead of 4 Sxy itself, its central differences along x at the 8 strip nodes (e0,
-// e1), which is all that S^T needs of it.
+// S p on one row at the 16 strip nodes and Sxx at the nodes left (16j - 1) and right (16j + 16)
+// of the strip; instead of 4 Sxy itself, its central differences along x at the 16 strip nodes
+// (e0 .. e3), which is all that S^T needs of it.
 struct SRow {
     xx0: real4,
     xx1: real4,
+    xx2: real4,
+    xx3: real4,
     yy0: real4,
     yy1: real4,
+    yy2: real4,
+    yy3: real4,
     e0: real4,
     e1: real4,
+    e2: real4,
+    e3: real4,
     lxx: real,
     rxx: real,
 }
 
-// The 4 nodes left / right of each node of b, given the scalars left of b.x and right of b.w.
-fn left(l: real, b: real4) -> real4 {
-    return real4(l, b.xyz);
+// Second difference v(i - 1) - 2 v(i) + v(i + 1) at the 4 nodes of b, given the scalars left of
+// b.x and right of b.w.
+fn dd(l: real, b: real4, r: real) -> real4 {
+    return real4(l, b.xyz) - 2.0 * b + real4(b.yzw, r);
 }
 
-fn right(b: real4, r: real) -> real4 {
-    return real4(b.yzw, r);
+// Central difference v(i + 1) - v(i - 1) at the 4 nodes of b.
+fn dc(l: real, b: real4, r: real) -> real4 {
+    return real4(b.yzw, r) - real4(l, b.xyz);
 }
 
-// Only the nodes 8j - 2 .. 8j + 9 are used: the halos are loaded as scalars (on CPU adapters every
-// loaded component costs a per-lane memory access).
+// Only the nodes 16j - 2 .. 16j + 17 are used: the halos are loaded as scalars (on CPU adapters
+// every loaded component costs a per-lane memory access).
 fn load_row(o: u32) -> Row {
     let e = 4u * o;
     let l = real2(pms[e + 2u], pms[e + 3u]);
     let b0 = pm[o + 1u];
     let b1 = pm[o + 2u];
-    let r = real2(pms[e + 12u], pms[e + 13u]);
-    let d0 = right(b0, b1.x) - left(l.y, b0);
-    let d1 = right(b1, r.x) - left(b0.w, b1);
-    return Row(l, b0, b1, r, b0.x - l.x, d0, d1, r.y - b1.w);
+    let b2 = pm[o + 3u];
+    let b3 = pm[o + 4u];
+    let r = real2(pms[e + 20u], pms[e + 21u]);
+    return Row(
+        l,
+        b0,
+        b1,
+        b2,
+        b3,
+        r,
+        b0.x - l.x,
+        dc(l.y, b0, b1.x),
+        dc(b0.w, b1, b2.x),
+        dc(b1.w, b2, b3.x),
+        dc(b2.w, b3, r.x),
+        r.y - b3.w,
+    );
 }
 
 // Bits first .. first + 3 of `code`.
@@ -95,26 +122,39 @@ fn s_row(u: Row, m: Row, d: Row, code: u32) -> SRow {
     let z = real4(0.0);
     let k0 = bits4(code, 1u);
     let k1 = bits4(code, 5u);
+    let k2 = bits4(code, 9u);
+    let k3 = bits4(code, 13u);
     let kl = (code & 1u) != 0u;
-    let kr = (code & 0x200u) != 0u;
-    let xx0 = left(m.l.y, m.b0) - 2.0 * m.b0 + right(m.b0, m.b1.x);
-    let xx1 = left(m.b0.w, m.b1) - 2.0 * m.b1 + right(m.b1, m.r.x);
-    let yy0 = u.b0 - 2.0 * m.b0 + d.b0;
-    let yy1 = u.b1 - 2.0 * m.b1 + d.b1;
+    let kr = (code & 0x20000u) != 0u;
     let xy0 = select(z, d.d0 - u.d0, k0);
     let xy1 = select(z, d.d1 - u.d1, k1);
+    let xy2 = select(z, d.d2 - u.d2, k2);
+    let xy3 = select(z, d.d3 - u.d3, k3);
     let lxy = select(0.0, d.dl - u.dl, kl);
     let rxy = select(0.0, d.dr - u.dr, kr);
     return SRow(
-        select(z, xx0, k0),
-        select(z, xx1, k1),
-        select(z, yy0, k0),
-        select(z, yy1, k1),
-        right(xy0, xy1.x) - left(lxy, xy0),
-        right(xy1, rxy) - left(xy0.w, xy1),
+        select(z, dd(m.l.y, m.b0, m.b1.x), k0),
+        select(z, dd(m.b0.w, m.b1, m.b2.x), k1),
+        select(z, dd(m.b1.w, m.b2, m.b3.x), k2),
+        select(z, dd(m.b2.w, m.b3, m.r.x), k3),
+        select(z, u.b0 - 2.0 * m.b0 + d.b0, k0),
+        select(z, u.b1 - 2.0 * m.b1 + d.b1, k1),
+        select(z, u.b2 - 2.0 * m.b2 + d.b2, k2),
+        select(z, u.b3 - 2.0 * m.b3 + d.b3, k3),
+        dc(lxy, xy0, xy1.x),
+        dc(xy0.w, xy1, xy2.x),
+        dc(xy1.w, xy2, xy3.x),
+        dc(xy2.w, xy3, rxy),
         select(0.0, m.l.x - 2.0 * m.l.y + m.b0.x, kl),
-        select(0.0, m.b1.w - 2.0 * m.r.x + m.r.y, kr),
+        select(0.0, m.b3.w - 2.0 * m.r.x + m.r.y, kr),
     );
+}
+
+// q at 4 strip nodes: (Sxx^T + Syy^T + 2 Sxy^T) S p from the x-second difference of the middle S
+// row, the y-second difference of the three, and the Sxy differences of the rows above and below
+// (Sxy = (d.d - u.d) / 4 on both sides), plus the mass term.
+fn out4(xx: real4, yy: real4, e: real4, pc: real4, cq: real, cm: real) -> real4 {
+    return cq * (xx + yy + 0.125 * e) + cm * pc;
 }
 
 @compute @workgroup_size(64)
@@ -134,8 +174,9 @@ fn main(
     let strips = params.strips;
     let stride = params.stride4;
     let j = gid % strips;
+    let words = (params.rows + 2u) * strips;
     // Rows of this invocation's block that hold unknowns in strip j (span words after the codes).
-    let span = (params.rows + 2u) * strips + 2u * j;
+    let span = 2u * words + 2u * j;
     let b0 = (gid / strips) * params.sweep;
     let r0 = max(b0, codes[span]);
     let r1 = min(min(b0 + params.sweep, params.rows), codes[span + 1u]);
@@ -145,8 +186,8 @@ fn main(
     }
     let cq = coef[0];
     let cm = coef[1];
-    // Vec4 index of (row r0 - 2, column 8j - 4), and the code of (row r0 - 1, strip j).
-    var o = rhs * (params.n_pad / 4u) + r0 * stride + 2u * j;
+    // Vec4 index of (row r0 - 2, column 16j - 4), and the code of (row r0 - 1, strip j).
+    var o = rhs * (params.n_pad / 4u) + r0 * stride + 4u * j;
     var k = r0 * strips + j;
     let m0 = load_row(o);
     let m1 = load_row(o + stride);
@@ -157,29 +198,32 @@ fn main(
     var part: real = 0.0;
     for (var r = r0; r < r1; r = r + 1u) {
         let nx = load_row(o + 4u * stride);
-        let code = codes[k + strips];
         let sc = s_row(cu, cd, nx, codes[k + 2u * strips]);
-        let yxx0 = left(sb.lxx, sb.xx0) - 2.0 * sb.xx0 + right(sb.xx0, sb.xx1.x);
-        let yxx1 = left(sb.xx0.w, sb.xx1) - 2.0 * sb.xx1 + right(sb.xx1, sb.rxx);
-        let yyy0 = sa.yy0 - 2.0 * sb.yy0 + sc.yy0;
-        let yyy1 = sa.yy1 - 2.0 * sb.yy1 + sc.yy1;
-        // 2 Sxy^T (Sxy p) with Sxy = (d.d - u.d) / 4 on both sides.
-        let yxy0 = 0.125 * (sc.e0 - sa.e0);
-        let yxy1 = 0.125 * (sc.e1 - sa.e1);
         var pc0 = cu.b0;
         var pc1 = cu.b1;
-        var y0 = cq * (yxx0 + yyy0 + yxy0) + cm * pc0;
-        var y1 = cq * (yxx1 + yyy1 + yxy1) + cm * pc1;
+        var pc2 = cu.b2;
+        var pc3 = cu.b3;
+        var y0 = out4(dd(sb.lxx, sb.xx0, sb.xx1.x), sa.yy0 - 2.0 * sb.yy0 + sc.yy0, sc.e0 - sa.e0, pc0, cq, cm);
+        var y1 = out4(dd(sb.xx0.w, sb.xx1, sb.xx2.x), sa.yy1 - 2.0 * sb.yy1 + sc.yy1, sc.e1 - sa.e1, pc1, cq, cm);
+        var y2 = out4(dd(sb.xx1.w, sb.xx2, sb.xx3.x), sa.yy2 - 2.0 * sb.yy2 + sc.yy2, sc.e2 - sa.e2, pc2, cq, cm);
+        var y3 = out4(dd(sb.xx2.w, sb.xx3, sb.rxx), sa.yy3 - 2.0 * sb.yy3 + sc.yy3, sc.e3 - sa.e3, pc3, cq, cm);
         let out = o + 2u * stride + 1u;
         if FIXED {
+            let fixed = codes[words + k + strips];
             pc0 = p[out];
             pc1 = p[out + 1u];
-            y0 = select(y0, pc0, bits4(code, 10u));
-            y1 = select(y1, pc1, bits4(code, 14u));
+            pc2 = p[out + 2u];
+            pc3 = p[out + 3u];
+            y0 = select(y0, pc0, bits4(fixed, 0u));
+            y1 = select(y1, pc1, bits4(fixed, 4u));
+            y2 = select(y2, pc2, bits4(fixed, 8u));
+            y3 = select(y3, pc3, bits4(fixed, 12u));
         }
         q[out] = y0;
         q[out + 1u] = y1;
-        part = part + dot(pc0, y0) + dot(pc1, y1);
+        q[out + 2u] = y2;
+        q[out + 3u] = y3;
+        part = part + dot(pc0, y0) + dot(pc1, y1) + dot(pc2, y2) + dot(pc3, y3);
         sa = sb;
         sb = sc;
         cu = cd;

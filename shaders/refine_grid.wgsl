@@ -27,7 +27,7 @@ alias real2 = vec2<f32>;
 
 // Whether the system has fixed nodes (stencils read x with them zeroed; their rows are identity).
 override FIXED: bool = false;
-// 0: Hessian (strips of 8 nodes, interior bits), 1: Laplacian or natural (strips of 4, nibbles).
+// 0: Hessian (strips of 16 nodes, interior bits), 1: Laplacian or natural (strips of 4, nibbles).
 override ENERGY: u32 = 0u;
 
 var<private> base: u32;
@@ -109,7 +109,7 @@ fn main(
         let p = slot & 0x7fffffffu;
         let row = p / w - 2u;
         let col = p % w - 4u;
-        let width = select(4u, 8u, ENERGY == 0u);
+        let width = select(4u, 16u, ENERGY == 0u);
         let j = col / width;
         let t = col - width * j + 1u;
         let ku = codes[row * rp.strips + j];

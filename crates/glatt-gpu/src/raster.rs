@@ -2,13 +2,13 @@
 //! and the per-strip code words that replace the index grid, with CPU twins of both kernels.
 //!
 //! On the device every vector of a grid system is a raster of `rows + 4` rows of `4 * stride4`
-//! nodes (`stride4 = strips * width / 4 + 2`, `strips = ceil(cols / width)`, `width` = 8 nodes per
+//! nodes (`stride4 = strips * width / 4 + 2`, `strips = ceil(cols / width)`, `width` = 16 nodes per
 //! strip for the Hessian kernel, 4 for the Laplacian ones): node `(r, c)` sits at
 //! `(r + 2) * 4 * stride4 + 4 + c`, every position that is not an unknown holds 0. So the kernels
 //! read any neighbour within 2 rows and 4 columns of a strip without bounds checks or index
 //! indirection, and the nodes `width j .. width (j + 1) - 1` of strip `j` are aligned `vec4`s.
-//! The code words (one `u32` per strip and grid row `-1 ..= rows`) tell the kernels which stencil
-//! rows exist there; see the kernel headers for the bit layout.
+//! The code words (one `u32` per strip and grid row `-1 ..= rows`; two for the Hessian kernel)
+//! tell the kernels which stencil rows exist there; see the kernel headers for the bit layout.
 
 use crate::cpu::GridOperator;
 use glatt_core::Energy;
@@ -59,7 +59,7 @@ impl Raster {
     /// The raster of `op`'s grid.
     pub fn new(op: &GridOperator) -> Self {
         let (rows, cols) = op.shape();
-        let width = if op.energy() == Energy::Hessian { 8 } else { 4 };
+        let width = if op.energy() == Energy::Hessian { 16 } else { 4 };
         let strips = cols.div_ceil(width);
         let mut slots = vec![0; op.fixed().len()];
         let mut raster = Self {
@@ -84,7 +84,7 @@ impl Raster {
         self.strips
     }
 
-    /// Nodes per strip (8 for the Hessian kernel, 4 for the Laplacian ones).
+    /// Nodes per strip (16 for the Hessian kernel, 4 for the Laplacian ones).
     pub fn width(&self) -> usize {
         self.width
     }
@@ -175,24 +175,44 @@ fn node(op: &GridOperator, r: isize, c: isize) -> Node {
     }
 }
 
-/// The code words of `op` (`(rows + 2) * strips`, grid row `s` at `(s + 1) * strips`), in the
-/// layout of `grid_hessian.wgsl` or `grid_laplacian.wgsl` by `op`'s energy, followed per strip by
-/// its span: the first grid row holding an unknown in the strip's 4 columns and the last plus 1
-/// (`0, 0` for an empty strip).
+/// Code words per strip and grid row (`(rows + 2) * strips`) before the spans: two arrays of them
+/// for the Hessian kernel (interior bits, then fixed bits), one for the Laplacian ones.
+pub fn code_words(energy: Energy, raster: &Raster) -> usize {
+    let words = (raster.rows + 2) * raster.strips;
+    if energy == Energy::Hessian {
+        2 * words
+    } else {
+        words
+    }
+}
+
+/// The code words of `op` (grid row `s` of strip `j` at `(s + 1) * strips + j`), in the layout of
+/// `grid_hessian.wgsl` or `grid_laplacian.wgsl` by `op`'s energy, followed (at
+/// [`code_words`]) per strip by its span: the first grid row holding an unknown in the strip's
+/// columns and the last plus 1 (`0, 0` for an empty strip).
+///
+/// Hessian: word `(s + 1) * strips + j` has bit `t` set when node `(s, width j - 1 + t)` is
+/// Hessian-interior (`t = 0 ..= width + 1`); the word `(rows + 2) * strips` further has bit `t`
+/// set when node `(s, width j + t)` is fixed. Laplacian: per node `t = 0 ..= 5` (columns `4j - 1
+/// ..= 4j + 4`) a nibble `deg | keep << 3` at bit `4t`, then bit `24 + t` for the 4 strip nodes
+/// inside the domain and bit `28 + t` for the fixed ones.
 pub fn codes(op: &GridOperator, raster: &Raster) -> Vec<u32> {
     let (rows, strips, w) = (raster.rows, raster.strips, raster.width);
-    let mut out = vec![0u32; (rows + 2) * strips + 2 * strips];
+    let words = (rows + 2) * strips;
+    let spans = code_words(op.energy(), raster);
+    let mut out = vec![0u32; spans + 2 * strips];
     for j in 0..strips {
         let has = |r: usize| (0..w).any(|t| op.unknown_at(r as isize, (w * j + t) as isize).is_some());
         if let Some(lo) = (0..rows).find(|&r| has(r)) {
             let hi = (0..rows).rev().find(|&r| has(r)).unwrap_or(lo);
-            out[(rows + 2) * strips + 2 * j] = lo as u32;
-            out[(rows + 2) * strips + 2 * j + 1] = hi as u32 + 1;
+            out[spans + 2 * j] = lo as u32;
+            out[spans + 2 * j + 1] = hi as u32 + 1;
         }
     }
     for s in -1..=rows as isize {
         for j in 0..strips {
             let mut code = 0u32;
+            let mut fixed = 0u32;
             let c0 = (w * j) as isize;
             for t in 0..w as u32 + 2 {
                 let n = node(op, s, c0 - 1 + t as isize);
@@ -207,13 +227,17 @@ pub fn codes(op: &GridOperator, raster: &Raster) -> Vec<u32> {
             for t in 0..w as u32 {
                 let n = node(op, s, c0 + t as isize);
                 match op.energy() {
-                    Energy::Hessian => code |= u32::from(n.fixed) << (w as u32 + 2 + t),
+                    Energy::Hessian => fixed |= u32::from(n.fixed) << t,
                     Energy::Laplacian | Energy::LaplacianNatural => {
                         code |= u32::from(n.inside) << (24 + t) | u32::from(n.fixed) << (28 + t);
                     }
                 }
             }
-            out[(s + 1) as usize * strips + j] = code;
+            let k = (s + 1) as usize * strips + j;
+            out[k] = code;
+            if op.energy() == Energy::Hessian {
+                out[words + k] = fixed;
+            }
         }
     }
     out
@@ -242,7 +266,8 @@ pub fn apply_codes(
     let at = |s: isize, c: isize| pm[((s + 2) * w + 4 + c) as usize];
     let strips = raster.strips;
     let code = |s: isize, j: usize| codes[(s + 1) as usize * strips + j];
-    let spans = &codes[(raster.rows + 2) * strips..];
+    let spans = &codes[code_words(energy, raster)..];
+    let words = (raster.rows + 2) * strips;
     for r in 0..raster.rows as isize {
         for j in 0..strips {
             if r < spans[2 * j] as isize || r >= spans[2 * j + 1] as isize {
@@ -302,11 +327,15 @@ pub fn apply_codes(
                     }
                 }
             }
-            let fixed_bit = if energy == Energy::Hessian { wd + 2 } else { 28 };
+            let (fixed_word, fixed_bit) = if energy == Energy::Hessian {
+                (codes[words + (r + 1) as usize * strips + j], 0)
+            } else {
+                (own, 28)
+            };
             for (t, yt) in y.iter().enumerate() {
                 let pos = raster.position(r as usize, 0) as isize + c0 + t as isize;
                 let pos = pos as usize;
-                q[pos] = if free.is_some() && own >> (fixed_bit + t) & 1 == 1 {
+                q[pos] = if free.is_some() && fixed_word >> (fixed_bit + t) & 1 == 1 {
                     p[pos]
                 } else {
                     *yt
