@@ -10,7 +10,7 @@
 // the domain holds 0. One invocation owns a strip of 16 nodes along x (vec4 columns 4j + 1 ..
 // 4j + 4) and sweeps `sweep` rows down: per row it loads p two rows below (4 vec4 and 2 + 2 halo
 // scalars, columns 16j - 2 .. 16j + 17), forms S p on the 18 nodes 16j - 1 .. 16j + 16 of the row
-// below, and with the two S rows kept in registers writes q for its 16 nodes. No workgroup memory,
+// below, and from the partial sums of the two output rows it carries writes q for its 16 nodes. No workgroup memory,
 // no barrier, no index indirection. Per strip and row one code word (`codes`, (rows + 2) x strips)
 // says which of the 18 S nodes are Hessian-interior (bits 0-17); a second array of as many words
 // follows, saying which of the 16 nodes are fixed (bits 0-15). After the codes, per strip the span
@@ -54,24 +54,25 @@ struct Row {
     dr: real,
 }
 
-// S p on one row at the 16 strip nodes and Sxx at the nodes left (16j - 1) and right (16j + 16)
-// of the strip; instead of 4 Sxy itself, its central differences along x at the 16 strip nodes
-// (e0 .. e3), which is all that S^T needs of it.
-struct SRow {
-    xx0: real4,
-    xx1: real4,
-    xx2: real4,
-    xx3: real4,
-    yy0: real4,
-    yy1: real4,
-    yy2: real4,
-    yy3: real4,
-    e0: real4,
-    e1: real4,
-    e2: real4,
-    e3: real4,
-    lxx: real,
-    rxx: real,
+// What one S row s contributes to q (before the factor c_q) at the 16 strip nodes of the rows
+// above (up), at (mid) and below (down) it: with xx, yy, xy the S p of row s kept at the
+// Hessian-interior nodes, Sxx^T xx lands on row s, Syy^T yy on rows s - 1, s, s + 1 with weights
+// 1, -2, 1, and 2 Sxy^T (sqrt(2) factors included) on rows s - 1 and s + 1 as +e and -e, e the
+// central x-differences of xy / 8 (Sxy = (d.d - u.d) / 4 on both sides). So each row of q is
+// down(s - 1) + mid(s) + up(s + 1), and the sweep carries two partial rows instead of S rows.
+struct Contrib {
+    up0: real4,
+    up1: real4,
+    up2: real4,
+    up3: real4,
+    mid0: real4,
+    mid1: real4,
+    mid2: real4,
+    mid3: real4,
+    down0: real4,
+    down1: real4,
+    down2: real4,
+    down3: real4,
 }
 
 // Second difference v(i - 1) - 2 v(i) + v(i + 1) at the 4 nodes of b, given the scalars left of
@@ -116,9 +117,9 @@ fn bits4(code: u32, first: u32) -> vec4<bool> {
     return (vec4<u32>(code) & (vec4<u32>(1u, 2u, 4u, 8u) << vec4<u32>(first))) != vec4<u32>(0u);
 }
 
-// S p on row m (u above, d below), kept only at the Hessian-interior nodes flagged in `code`
-// (4 Sxy is d.d - u.d).
-fn s_row(u: Row, m: Row, d: Row, code: u32) -> SRow {
+// The contributions of S p on row m (u above, d below), S kept only at the Hessian-interior
+// nodes flagged in `code`.
+fn s_row(u: Row, m: Row, d: Row, code: u32) -> Contrib {
     let z = real4(0.0);
     let k0 = bits4(code, 1u);
     let k1 = bits4(code, 5u);
@@ -126,35 +127,40 @@ fn s_row(u: Row, m: Row, d: Row, code: u32) -> SRow {
     let k3 = bits4(code, 13u);
     let kl = (code & 1u) != 0u;
     let kr = (code & 0x20000u) != 0u;
+    let xx0 = select(z, dd(m.l.y, m.b0, m.b1.x), k0);
+    let xx1 = select(z, dd(m.b0.w, m.b1, m.b2.x), k1);
+    let xx2 = select(z, dd(m.b1.w, m.b2, m.b3.x), k2);
+    let xx3 = select(z, dd(m.b2.w, m.b3, m.r.x), k3);
+    let lxx = select(0.0, m.l.x - 2.0 * m.l.y + m.b0.x, kl);
+    let rxx = select(0.0, m.b3.w - 2.0 * m.r.x + m.r.y, kr);
+    let yy0 = select(z, u.b0 - 2.0 * m.b0 + d.b0, k0);
+    let yy1 = select(z, u.b1 - 2.0 * m.b1 + d.b1, k1);
+    let yy2 = select(z, u.b2 - 2.0 * m.b2 + d.b2, k2);
+    let yy3 = select(z, u.b3 - 2.0 * m.b3 + d.b3, k3);
     let xy0 = select(z, d.d0 - u.d0, k0);
     let xy1 = select(z, d.d1 - u.d1, k1);
     let xy2 = select(z, d.d2 - u.d2, k2);
     let xy3 = select(z, d.d3 - u.d3, k3);
     let lxy = select(0.0, d.dl - u.dl, kl);
     let rxy = select(0.0, d.dr - u.dr, kr);
-    return SRow(
-        select(z, dd(m.l.y, m.b0, m.b1.x), k0),
-        select(z, dd(m.b0.w, m.b1, m.b2.x), k1),
-        select(z, dd(m.b1.w, m.b2, m.b3.x), k2),
-        select(z, dd(m.b2.w, m.b3, m.r.x), k3),
-        select(z, u.b0 - 2.0 * m.b0 + d.b0, k0),
-        select(z, u.b1 - 2.0 * m.b1 + d.b1, k1),
-        select(z, u.b2 - 2.0 * m.b2 + d.b2, k2),
-        select(z, u.b3 - 2.0 * m.b3 + d.b3, k3),
-        dc(lxy, xy0, xy1.x),
-        dc(xy0.w, xy1, xy2.x),
-        dc(xy1.w, xy2, xy3.x),
-        dc(xy2.w, xy3, rxy),
-        select(0.0, m.l.x - 2.0 * m.l.y + m.b0.x, kl),
-        select(0.0, m.b3.w - 2.0 * m.r.x + m.r.y, kr),
+    let e0 = 0.125 * dc(lxy, xy0, xy1.x);
+    let e1 = 0.125 * dc(xy0.w, xy1, xy2.x);
+    let e2 = 0.125 * dc(xy1.w, xy2, xy3.x);
+    let e3 = 0.125 * dc(xy2.w, xy3, rxy);
+    return Contrib(
+        yy0 + e0,
+        yy1 + e1,
+        yy2 + e2,
+        yy3 + e3,
+        dd(lxx, xx0, xx1.x) - 2.0 * yy0,
+        dd(xx0.w, xx1, xx2.x) - 2.0 * yy1,
+        dd(xx1.w, xx2, xx3.x) - 2.0 * yy2,
+        dd(xx2.w, xx3, rxx) - 2.0 * yy3,
+        yy0 - e0,
+        yy1 - e1,
+        yy2 - e2,
+        yy3 - e3,
     );
-}
-
-// q at 4 strip nodes: (Sxx^T + Syy^T + 2 Sxy^T) S p from the x-second difference of the middle S
-// row, the y-second difference of the three, and the Sxy differences of the rows above and below
-// (Sxy = (d.d - u.d) / 4 on both sides), plus the mass term.
-fn out4(xx: real4, yy: real4, e: real4, pc: real4, cq: real, cm: real) -> real4 {
-    return cq * (xx + yy + 0.125 * e) + cm * pc;
 }
 
 @compute @workgroup_size(64)
@@ -193,20 +199,29 @@ fn main(
     let m1 = load_row(o + stride);
     var cu = load_row(o + 2u * stride);
     var cd = load_row(o + 3u * stride);
-    var sa = s_row(m0, m1, cu, codes[k]);
-    var sb = s_row(m1, cu, cd, codes[k + strips]);
+    // Partial rows r (a: from S rows r - 1, r) and r + 1 (b: from S row r), for r = r0.
+    let s0 = s_row(m0, m1, cu, codes[k]);
+    let s1 = s_row(m1, cu, cd, codes[k + strips]);
+    var a0 = s0.down0 + s1.mid0;
+    var a1 = s0.down1 + s1.mid1;
+    var a2 = s0.down2 + s1.mid2;
+    var a3 = s0.down3 + s1.mid3;
+    var c0 = s1.down0;
+    var c1 = s1.down1;
+    var c2 = s1.down2;
+    var c3 = s1.down3;
     var part: real = 0.0;
     for (var r = r0; r < r1; r = r + 1u) {
         let nx = load_row(o + 4u * stride);
-        let sc = s_row(cu, cd, nx, codes[k + 2u * strips]);
+        let s2 = s_row(cu, cd, nx, codes[k + 2u * strips]);
         var pc0 = cu.b0;
         var pc1 = cu.b1;
         var pc2 = cu.b2;
         var pc3 = cu.b3;
-        var y0 = out4(dd(sb.lxx, sb.xx0, sb.xx1.x), sa.yy0 - 2.0 * sb.yy0 + sc.yy0, sc.e0 - sa.e0, pc0, cq, cm);
-        var y1 = out4(dd(sb.xx0.w, sb.xx1, sb.xx2.x), sa.yy1 - 2.0 * sb.yy1 + sc.yy1, sc.e1 - sa.e1, pc1, cq, cm);
-        var y2 = out4(dd(sb.xx1.w, sb.xx2, sb.xx3.x), sa.yy2 - 2.0 * sb.yy2 + sc.yy2, sc.e2 - sa.e2, pc2, cq, cm);
-        var y3 = out4(dd(sb.xx2.w, sb.xx3, sb.rxx), sa.yy3 - 2.0 * sb.yy3 + sc.yy3, sc.e3 - sa.e3, pc3, cq, cm);
+        var y0 = cq * (a0 + s2.up0) + cm * pc0;
+        var y1 = cq * (a1 + s2.up1) + cm * pc1;
+        var y2 = cq * (a2 + s2.up2) + cm * pc2;
+        var y3 = cq * (a3 + s2.up3) + cm * pc3;
         let out = o + 2u * stride + 1u;
         if FIXED {
             let fixed = codes[words + k + strips];
@@ -224,8 +239,14 @@ fn main(
         q[out + 2u] = y2;
         q[out + 3u] = y3;
         part = part + dot(pc0, y0) + dot(pc1, y1) + dot(pc2, y2) + dot(pc3, y3);
-        sa = sb;
-        sb = sc;
+        a0 = c0 + s2.mid0;
+        a1 = c1 + s2.mid1;
+        a2 = c2 + s2.mid2;
+        a3 = c3 + s2.mid3;
+        c0 = s2.down0;
+        c1 = s2.down1;
+        c2 = s2.down2;
+        c3 = s2.down3;
         cu = cd;
         cd = nx;
         o = o + stride;
