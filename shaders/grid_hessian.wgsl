@@ -81,6 +81,11 @@ fn dd(l: real, b: real4, r: real) -> real4 {
     return real4(l, b.xyz) - 2.0 * b + real4(b.yzw, r);
 }
 
+// Sxx^T xx + (-2) yy at the 4 nodes of xx (neighbours l, r), the middle row's contribution.
+fn mid(l: real, xx: real4, r: real, yy: real4) -> real4 {
+    return (real4(l, xx.xyz) + real4(xx.yzw, r)) - 2.0 * (xx + yy);
+}
+
 // Central difference v(i + 1) - v(i - 1) at the 4 nodes of b.
 fn dc(l: real, b: real4, r: real) -> real4 {
     return real4(b.yzw, r) - real4(l, b.xyz);
@@ -152,10 +157,10 @@ fn s_row(u: Row, m: Row, d: Row, code: u32) -> Contrib {
         yy1 + e1,
         yy2 + e2,
         yy3 + e3,
-        dd(lxx, xx0, xx1.x) - 2.0 * yy0,
-        dd(xx0.w, xx1, xx2.x) - 2.0 * yy1,
-        dd(xx1.w, xx2, xx3.x) - 2.0 * yy2,
-        dd(xx2.w, xx3, rxx) - 2.0 * yy3,
+        mid(lxx, xx0, xx1.x, yy0),
+        mid(xx0.w, xx1, xx2.x, yy1),
+        mid(xx1.w, xx2, xx3.x, yy2),
+        mid(xx2.w, xx3, rxx, yy3),
         yy0 - e0,
         yy1 - e1,
         yy2 - e2,
@@ -210,7 +215,7 @@ fn main(
     var c1 = s1.down1;
     var c2 = s1.down2;
     var c3 = s1.down3;
-    var part: real = 0.0;
+    var part = real4(0.0);
     for (var r = r0; r < r1; r = r + 1u) {
         let nx = load_row(o + 4u * stride);
         let s2 = s_row(cu, cd, nx, codes[k + 2u * strips]);
@@ -238,7 +243,7 @@ fn main(
         q[out + 1u] = y1;
         q[out + 2u] = y2;
         q[out + 3u] = y3;
-        part = part + dot(pc0, y0) + dot(pc1, y1) + dot(pc2, y2) + dot(pc3, y3);
+        part = part + pc0 * y0 + pc1 * y1 + pc2 * y2 + pc3 * y3;
         a0 = c0 + s2.mid0;
         a1 = c1 + s2.mid1;
         a2 = c2 + s2.mid2;
@@ -252,5 +257,5 @@ fn main(
         o = o + stride;
         k = k + strips;
     }
-    partials[rhs * params.partial_stride + gid] = part;
+    partials[rhs * params.partial_stride + gid] = (part.x + part.y) + (part.z + part.w);
 }

@@ -247,7 +247,7 @@ fn run() -> Result<(), GlattError> {
     for &n in &sizes {
         let d = disk_with_two_holes(n)?;
         let name = format!("grid{n}-disk-two-holes");
-        let reps = (20_000_000 / d.num_unknowns()).clamp(5, 200);
+        let reps = (60_000_000 / d.num_unknowns()).clamp(5, 500);
         gpu_rows(
             &ctx,
             &name,
