@@ -10,8 +10,9 @@
 // the domain holds 0. One invocation owns a strip of 16 nodes along x (vec4 columns 4j + 1 ..
 // 4j + 4) and sweeps `sweep` rows down: per row it loads p two rows below (4 vec4 and 2 + 2 halo
 // scalars, columns 16j - 2 .. 16j + 17), forms S p on the 18 nodes 16j - 1 .. 16j + 16 of the row
-// below, and from the partial sums of the two output rows it carries writes q for its 16 nodes. No workgroup memory,
-// no barrier, no index indirection. Per strip and row one code word (`codes`, (rows + 2) x strips)
+// below, adds what that S row contributes to the two partial output rows it carries (`Contrib`)
+// and writes q for the 16 nodes of the row that is complete. No workgroup memory, no barrier, no
+// index indirection. Per strip and row one code word (`codes`, (rows + 2) x strips)
 // says which of the 18 S nodes are Hessian-interior (bits 0-17); a second array of as many words
 // follows, saying which of the 16 nodes are fixed (bits 0-15). After the codes, per strip the span
 // [first, last + 1) of grid rows holding unknowns in its 16 columns: rows outside it are neither

@@ -10,7 +10,7 @@
 //! add the 11 vector reads/writes of the direction and update kernels.
 //!
 //! `cargo run -p glatt-gpu --release --example bench -- [--rounds R] [--grids-only] [n ...]`
-//! (default 7 rounds, grids 256 512 1024 and the meshes).
+//! (default 15 rounds, grids 256 512 1024 and the meshes).
 
 use glatt_core::fd::GridStencil;
 use glatt_core::solver::pcg;
@@ -215,7 +215,7 @@ fn cpu_rows(name: &str, op: &dyn LinearOperator, diag: &[f64], op_bytes: u64, re
 fn run() -> Result<(), GlattError> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut sizes = Vec::new();
-    let mut rounds = 7;
+    let mut rounds = 15;
     let mut meshes = true;
     let mut i = 0;
     while i < args.len() {
