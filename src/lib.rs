@@ -39,7 +39,7 @@ use std::str::FromStr;
 
 /// The names most programs need.
 pub mod prelude {
-    pub use crate::{Backend, Domain, Session, Smoother};
+    pub use crate::{Backend, Domain, Route, Session, Smoother};
     pub use glatt_core::mesh::TriMesh;
     pub use glatt_core::problem::{InterpolationProblem, SmoothingProblem, Solution};
     pub use glatt_core::{
@@ -113,9 +113,23 @@ impl Domain<'_> {
     }
 }
 
+/// Where and how one solve runs, as [`Session::route`] chooses it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Route {
+    /// A CPU solver of glatt-core: [`SolverKind::Direct`], [`SolverKind::Pcg`] or
+    /// [`SolverKind::Multigrid`] (geometric multigrid on grids, aggregation AMG on meshes).
+    Cpu(SolverKind),
+    /// Jacobi-preconditioned CG on the GPU ([`GpuSystem`]: matrix-free on grids, CSR on meshes).
+    GpuPcg,
+    /// CG preconditioned by the geometric-multigrid V-cycle on the GPU ([`GpuVcycle`]; grids).
+    GpuMultigrid,
+}
+
 /// A backend choice made once (creating the GPU device if needed) and used for many solves.
 pub struct Session {
     gpu: Option<GpuContext>,
+    /// The GPU was asked for ([`Backend::Gpu`], [`Session::with_gpu`]), not merely found.
+    gpu_requested: bool,
     precision: Precision,
     warning: Option<String>,
 }
@@ -138,6 +152,7 @@ impl Session {
             Backend::Cpu => {
                 return Ok(Self {
                     gpu: None,
+                    gpu_requested: false,
                     precision: Precision::Auto,
                     warning: None,
                 })
@@ -145,9 +160,11 @@ impl Session {
             Backend::Gpu | Backend::Auto => GpuContext::new(&GpuOptions::default()),
         };
         match (gpu, backend) {
+            (Ok(ctx), Backend::Auto) => Ok(Self::auto_with_gpu(ctx)),
             (Ok(ctx), _) => Ok(Self::with_gpu(ctx)),
             (Err(e), Backend::Auto) => Ok(Self {
                 gpu: None,
+                gpu_requested: false,
                 precision: Precision::Auto,
                 warning: Some(format!("no usable GPU ({e}); solving on the CPU")),
             }),
@@ -155,13 +172,67 @@ impl Session {
         }
     }
 
-    /// Uses an existing GPU context (for example one wrapping the demo's eframe device).
+    /// Uses an existing GPU context (for example one wrapping the demo's eframe device) as
+    /// [`Backend::Gpu`] does: [`SolverKind::Auto`] picks a GPU solver.
     pub fn with_gpu(ctx: GpuContext) -> Self {
         Self {
             gpu: Some(ctx),
+            gpu_requested: true,
             precision: Precision::Auto,
             warning: None,
         }
+    }
+
+    /// Uses an existing GPU context as [`Backend::Auto`] does: [`SolverKind::Auto`] uses it only
+    /// where a GPU solver is the better choice (see [`Session::route`]).
+    pub fn auto_with_gpu(ctx: GpuContext) -> Self {
+        Self {
+            gpu_requested: false,
+            ..Self::with_gpu(ctx)
+        }
+    }
+
+    /// Where a solve of `energy` on `domain` with `solver` runs.
+    ///
+    /// - No GPU in the session: the CPU, with [`SolverKind::resolve`] for `Auto` (multigrid-PCG
+    ///   for grid `hessian` systems of at least [`glatt_core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`]
+    ///   unknowns, the direct solver otherwise).
+    /// - `Direct` always runs on the CPU; `Pcg` runs Jacobi-PCG on the GPU.
+    /// - `Multigrid` on a grid runs the GPU V-cycle when the GPU was asked for or is a hardware
+    ///   adapter, the CPU multigrid on a software adapter (lavapipe: an iteration of the CPU
+    ///   Gauss-Seidel V-cycle is 3-5x faster than the device V-cycle there); on a mesh the CPU's
+    ///   aggregation AMG (there is no GPU AMG), an error if the GPU was asked for.
+    /// - `Auto` with the GPU asked for: the GPU V-cycle for grid `hessian` systems, GPU Jacobi-PCG
+    ///   for everything else (the only GPU solver there; thousands of iterations on large
+    ///   problems). `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except
+    ///   that its multigrid runs as the GPU V-cycle on a hardware adapter. Jacobi-PCG is never an
+    ///   automatic choice: it needs more than 20,000 iterations on a 256^2 `hessian` grid.
+    pub fn route(&self, domain: Domain<'_>, energy: Energy, solver: SolverKind) -> Result<Route> {
+        let grid = matches!(domain, Domain::Grid(_));
+        let mg_fits = grid && energy == Energy::Hessian;
+        let n = domain.num_unknowns();
+        let Some(ctx) = &self.gpu else {
+            return Ok(Route::Cpu(solver.resolve(n, mg_fits)));
+        };
+        let gpu_mg_wanted = self.gpu_requested || !ctx.is_software();
+        Ok(match solver {
+            SolverKind::Direct => Route::Cpu(SolverKind::Direct),
+            SolverKind::Pcg => Route::GpuPcg,
+            SolverKind::Multigrid if grid && gpu_mg_wanted => Route::GpuMultigrid,
+            SolverKind::Multigrid if !grid && self.gpu_requested => return Err(gpu_multigrid_needs_grid()),
+            SolverKind::Multigrid => Route::Cpu(SolverKind::Multigrid),
+            SolverKind::Auto if self.gpu_requested => {
+                if mg_fits {
+                    Route::GpuMultigrid
+                } else {
+                    Route::GpuPcg
+                }
+            }
+            SolverKind::Auto => match solver.resolve(n, mg_fits) {
+                SolverKind::Multigrid if grid && gpu_mg_wanted => Route::GpuMultigrid,
+                kind => Route::Cpu(kind),
+            },
+        })
     }
 
     /// Sets the GPU arithmetic (`Auto`: f64 when the adapter has `SHADER_F64`).
@@ -247,8 +318,8 @@ impl Session {
     ) -> Result<Solution> {
         opts.validate()?;
         let mut problem = InterpolationProblem::new(domain.discretization(), energy, fixed)?;
-        // The direct solver is a CPU solver whatever the backend.
-        let Some(ctx) = self.gpu.as_ref().filter(|_| opts.solver != SolverKind::Direct) else {
+        let route = self.route(domain, energy, opts.solver)?;
+        let Some(ctx) = self.gpu.as_ref().filter(|_| !matches!(route, Route::Cpu(_))) else {
             return problem.solve(values, opts, progress);
         };
         if problem.free().is_empty() {
@@ -258,7 +329,7 @@ impl Session {
             problem.check_regular()?;
         }
         let n_free = problem.free().len();
-        if opts.solver == SolverKind::Multigrid {
+        if route == Route::GpuMultigrid {
             let Domain::Grid(g) = domain else {
                 return Err(gpu_multigrid_needs_grid());
             };
@@ -365,15 +436,15 @@ impl Smoother<'_> {
     ) -> Result<Solution> {
         opts.validate()?;
         let session = self.session;
-        // The direct solver is a CPU solver whatever the backend.
-        let Some(ctx) = session.gpu.as_ref().filter(|_| opts.solver != SolverKind::Direct) else {
+        let route = session.route(self.domain, self.problem.energy(), opts.solver)?;
+        let Some(ctx) = session.gpu.as_ref().filter(|_| !matches!(route, Route::Cpu(_))) else {
             return self.problem.solve(alpha, data, opts, progress);
         };
         let problem = &mut self.problem;
         problem.set_alpha(alpha)?;
         let rhs = data.iter().map(|f| problem.rhs(f)).collect::<Result<Vec<_>>>()?;
         let n = problem.num_unknowns();
-        if opts.solver == SolverKind::Multigrid {
+        if route == Route::GpuMultigrid {
             let Domain::Grid(g) = self.domain else {
                 return Err(gpu_multigrid_needs_grid());
             };

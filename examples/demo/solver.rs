@@ -198,9 +198,14 @@ fn session_for<'a>(
         (BackendChoice::Cpu, _) => Session::new(Backend::Cpu).map_err(|e| e.to_string()),
         // glatt's PCG kernels bind more storage buffers than wgpu's default limits allow; a
         // render device created with the defaults cannot run them, so the solver gets its own.
-        (_, Some(d)) if d.device.limits().max_storage_buffers_per_shader_stage >= 10 => Ok(Session::with_gpu(
-            glatt::gpu::GpuContext::from_device(d.device.clone(), d.queue.clone(), d.info.clone()),
-        )),
+        (_, Some(d)) if d.device.limits().max_storage_buffers_per_shader_stage >= 10 => {
+            let ctx = glatt::gpu::GpuContext::from_device(d.device.clone(), d.queue.clone(), d.info.clone());
+            Ok(if choice == BackendChoice::Gpu {
+                Session::with_gpu(ctx)
+            } else {
+                Session::auto_with_gpu(ctx)
+            })
+        }
         (BackendChoice::Gpu, _) => Session::new(Backend::Gpu).map_err(|e| e.to_string()),
         (BackendChoice::Auto, _) => Session::new(Backend::Auto).map_err(|e| e.to_string()),
     });

@@ -347,11 +347,8 @@ fn session(common: &Common, opts: &SolveOptions) -> Result<Session, Failure> {
             })
         }
     };
-    // The direct solver runs on the CPU; multigrid runs on the CPU unless --backend gpu asks for the
-    // GPU V-cycle (grids only; on lavapipe the CPU V-cycle is faster).
-    if opts.solver == SolverKind::Multigrid && backend == Backend::Auto {
-        backend = Backend::Cpu;
-    }
+    // The direct solver runs on the CPU (no device needed); where the others run is
+    // `Session::route`'s choice.
     if opts.solver == SolverKind::Direct {
         match backend {
             Backend::Gpu => {

@@ -171,6 +171,12 @@ impl GpuContext {
         &self.info
     }
 
+    /// Whether the adapter is a software rasteriser running on the CPU (lavapipe, WARP, SwiftShader:
+    /// `wgpu::DeviceType::Cpu`), where the CPU solvers are faster than the GPU kernels.
+    pub fn is_software(&self) -> bool {
+        self.info.device_type == wgpu::DeviceType::Cpu
+    }
+
     /// Whether f64 kernels can run (`Features::SHADER_F64` enabled on the device).
     pub fn has_f64(&self) -> bool {
         self.has_f64

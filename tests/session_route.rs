@@ -1,0 +1,170 @@
+//! `Session::route`: where each solver choice runs, and that `SolverKind::Auto` on a GPU session
+//! never falls to Jacobi-PCG where a faster solver exists.
+
+use glatt::prelude::*;
+
+fn disk(n: usize) -> GridDomain {
+    GridDomain::from_fn(n, n, 1.0 / (n - 1) as f64, |x, y| (x - 0.5).hypot(y - 0.5) < 0.46).expect("disk")
+}
+
+fn strip_mesh() -> TriMesh {
+    // A 4x3 vertex grid in the plane, two triangles per cell.
+    let (nx, ny) = (4, 3);
+    let v: Vec<[f64; 2]> = (0..ny)
+        .flat_map(|j| (0..nx).map(move |i| [i as f64, j as f64]))
+        .collect();
+    let mut f = Vec::new();
+    for j in 0..ny - 1 {
+        for i in 0..nx - 1 {
+            let a = j * nx + i;
+            f.push([a, a + 1, a + nx + 1]);
+            f.push([a, a + nx + 1, a + nx]);
+        }
+    }
+    TriMesh::new_planar(&v, &f).expect("mesh")
+}
+
+fn gpu_session(backend: Backend) -> Option<Session> {
+    match Session::new(backend) {
+        Ok(s) if s.gpu().is_some() => Some(s),
+        Ok(_) | Err(_) if std::env::var("GLATT_REQUIRE_GPU").is_err() => {
+            eprintln!("skipping: no GPU adapter");
+            None
+        }
+        Ok(_) => panic!("GPU required but Backend::Auto found none"),
+        Err(e) => panic!("GPU required: {e}"),
+    }
+}
+
+#[test]
+fn cpu_session_routes_follow_solver_resolve() {
+    let cpu = Session::new(Backend::Cpu).expect("cpu");
+    let small = disk(40);
+    let mesh = strip_mesh();
+    let r = |d: Domain<'_>, e: Energy, s: SolverKind| cpu.route(d, e, s).expect("route");
+    assert_eq!(
+        r(Domain::Grid(&small), Energy::Hessian, SolverKind::Auto),
+        Route::Cpu(SolverKind::Direct)
+    );
+    assert_eq!(
+        r(Domain::Grid(&small), Energy::Hessian, SolverKind::Pcg),
+        Route::Cpu(SolverKind::Pcg)
+    );
+    assert_eq!(
+        r(Domain::Mesh(&mesh), Energy::Hessian, SolverKind::Multigrid),
+        Route::Cpu(SolverKind::Multigrid)
+    );
+    // 900^2 * pi * 0.46^2 ~ 538k unknowns: below the multigrid threshold; 1000^2: ~665k, above.
+    let below = disk(900);
+    assert!(below.num_unknowns() < glatt::core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS);
+    assert_eq!(
+        r(Domain::Grid(&below), Energy::Hessian, SolverKind::Auto),
+        Route::Cpu(SolverKind::Direct)
+    );
+    let large = disk(1000);
+    assert!(large.num_unknowns() >= glatt::core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS);
+    assert_eq!(
+        r(Domain::Grid(&large), Energy::Hessian, SolverKind::Auto),
+        Route::Cpu(SolverKind::Multigrid)
+    );
+    // Multigrid does not converge fast for the Laplacian energies: auto keeps the direct solve.
+    assert_eq!(
+        r(Domain::Grid(&large), Energy::LaplacianNatural, SolverKind::Auto),
+        Route::Cpu(SolverKind::Direct)
+    );
+}
+
+#[test]
+fn requested_gpu_keeps_auto_on_the_gpu_without_jacobi_for_grid_hessian() {
+    let Some(gpu) = gpu_session(Backend::Gpu) else { return };
+    let g = disk(40);
+    let mesh = strip_mesh();
+    let r = |d: Domain<'_>, e: Energy, s: SolverKind| gpu.route(d, e, s);
+    assert_eq!(
+        r(Domain::Grid(&g), Energy::Hessian, SolverKind::Auto).expect("route"),
+        Route::GpuMultigrid
+    );
+    assert_eq!(
+        r(Domain::Grid(&g), Energy::Laplacian, SolverKind::Auto).expect("route"),
+        Route::GpuPcg
+    );
+    assert_eq!(
+        r(Domain::Mesh(&mesh), Energy::Hessian, SolverKind::Auto).expect("route"),
+        Route::GpuPcg
+    );
+    assert_eq!(
+        r(Domain::Grid(&g), Energy::Hessian, SolverKind::Direct).expect("route"),
+        Route::Cpu(SolverKind::Direct)
+    );
+    assert_eq!(
+        r(Domain::Grid(&g), Energy::Hessian, SolverKind::Multigrid).expect("route"),
+        Route::GpuMultigrid
+    );
+    // There is no GPU AMG: asking for the GPU and multigrid on a mesh is an error, not a CPU solve.
+    let e = r(Domain::Mesh(&mesh), Energy::Hessian, SolverKind::Multigrid).expect_err("no GPU AMG");
+    assert!(e.to_string().contains("grids"), "{e}");
+
+    // And the automatic choice solves: the V-cycle, to the tolerance, equal to the direct solve.
+    if !gpu.gpu().is_some_and(|c| c.has_f64()) {
+        return;
+    }
+    let f: Vec<f64> = g.positions().iter().map(|p| (4.0 * p[0]).sin() + p[1] * p[1]).collect();
+    let a = gpu
+        .smooth(
+            Domain::Grid(&g),
+            Energy::Hessian,
+            1e-3,
+            std::slice::from_ref(&f),
+            &SolveOptions::default(),
+        )
+        .expect("auto on the gpu");
+    assert_eq!(a.stats.backend, "gpu");
+    assert_eq!(a.stats.solver, "multigrid");
+    assert!(a.stats.iterations < 60, "{} iterations", a.stats.iterations);
+    assert!(a.stats.relative_residual <= 1e-8);
+    let cpu = Session::new(Backend::Cpu).expect("cpu");
+    let b = cpu
+        .smooth(
+            Domain::Grid(&g),
+            Energy::Hessian,
+            1e-3,
+            std::slice::from_ref(&f),
+            &SolveOptions::default(),
+        )
+        .expect("direct");
+    let d: f64 = a.values[0]
+        .iter()
+        .zip(&b.values[0])
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt()
+        / b.values[0].iter().map(|y| y * y).sum::<f64>().sqrt();
+    assert!(d < 1e-6, "relative difference {d}");
+}
+
+#[test]
+fn found_software_gpu_leaves_auto_and_multigrid_on_the_cpu() {
+    let Some(auto) = gpu_session(Backend::Auto) else { return };
+    let software = auto.gpu().is_some_and(|c| c.is_software());
+    let g = disk(40);
+    let r = |s: SolverKind| auto.route(Domain::Grid(&g), Energy::Hessian, s).expect("route");
+    assert_eq!(r(SolverKind::Auto), Route::Cpu(SolverKind::Direct));
+    assert_eq!(r(SolverKind::Pcg), Route::GpuPcg);
+    let expected = if software {
+        Route::Cpu(SolverKind::Multigrid)
+    } else {
+        Route::GpuMultigrid
+    };
+    assert_eq!(r(SolverKind::Multigrid), expected);
+    let s = auto
+        .smooth(
+            Domain::Grid(&g),
+            Energy::Hessian,
+            1e-3,
+            &[g.positions().iter().map(|p| p[0]).collect()],
+            &SolveOptions::default(),
+        )
+        .expect("auto");
+    assert_eq!(s.stats.backend, "cpu");
+    assert_eq!(s.stats.solver, "direct");
+}
