@@ -17,8 +17,53 @@ use faer::Side;
 use glatt_core::gmg::{GridMultigrid, MultigridOptions, Sweep};
 use glatt_core::problem::SmoothingProblem;
 use glatt_core::solver::{norm, pcg, relative_residual, DirectSolver};
-use glatt_core::{CsrMatrix, Discretization, Energy, GlattError, GridDomain, SolveOptions, SolverKind};
+use glatt_core::{
+    CsrMatrix, Discretization, Energy, GlattError, GridDomain, LinearOperator, Preconditioner, SolveOptions, SolverKind,
+};
 use std::time::Instant;
+
+/// Plain PCG from x = 0 (no restarts): per threshold the first iteration whose recursive
+/// residual `||r_k|| / ||b||` is at or below it.
+fn recursive_history(
+    a: &dyn LinearOperator,
+    m: &dyn Preconditioner,
+    b: &[f64],
+    thresholds: &[f64],
+    max_it: usize,
+) -> Vec<Option<usize>> {
+    let n = b.len();
+    let nb = norm(b);
+    let mut first = vec![None; thresholds.len()];
+    let mut r = b.to_vec();
+    let mut z = vec![0.0; n];
+    m.apply(&r, &mut z);
+    let mut p = z.clone();
+    let mut ap = vec![0.0; n];
+    let mut rz: f64 = r.iter().zip(&z).map(|(x, y)| x * y).sum();
+    for it in 1..=max_it {
+        a.apply(&p, &mut ap);
+        let step = rz / p.iter().zip(&ap).map(|(x, y)| x * y).sum::<f64>();
+        for (ri, ai) in r.iter_mut().zip(&ap) {
+            *ri -= step * ai;
+        }
+        let rel = norm(&r) / nb;
+        for (slot, &th) in first.iter_mut().zip(thresholds) {
+            if slot.is_none() && rel <= th {
+                *slot = Some(it);
+            }
+        }
+        if first.iter().all(Option::is_some) {
+            break;
+        }
+        m.apply(&r, &mut z);
+        let rz_new: f64 = r.iter().zip(&z).map(|(x, y)| x * y).sum();
+        for (pi, zi) in p.iter_mut().zip(&z) {
+            *pi = zi + rz_new / rz * *pi;
+        }
+        rz = rz_new;
+    }
+    first
+}
 
 fn domain(n: usize) -> Result<GridDomain, GlattError> {
     let h = 1.0 / (n - 1) as f64;
@@ -136,6 +181,18 @@ fn main() -> Result<(), GlattError> {
             let t = Instant::now();
             let res = pcg(&a, &mg.preconditioner(&a), &b, &mut x, target, max_it, &mut |_| true);
             let solve_s = t.elapsed().as_secs_f64();
+            // First iteration at which the recursive residual of a plain PCG run (same
+            // preconditioner, no restarts) fell below 1e-5 .. 1e-8 of ||b||: how fast multigrid
+            // converges, also below the attainable residual where the true residual
+            // (`residual_reached` of the solve above) stalls.
+            let thresholds = [1e-5, 1e-6, 1e-7, 1e-8];
+            let first_below = recursive_history(&a, &mg.preconditioner(&a), &b, &thresholds, max_it);
+            let below: Vec<String> = thresholds
+                .iter()
+                .zip(&first_below)
+                .map(|(th, it)| format!("\"{th:e}\":{}", it.map_or("null".to_string(), |i| i.to_string())))
+                .collect();
+            line += &format!(",\"recursive_first_below\":{{{}}}", below.join(","));
             let (iters, converged) = match &res {
                 Ok(info) => (info.iterations, true),
                 Err(GlattError::NotConverged { iterations, .. }) => (*iterations, false),
