@@ -290,6 +290,8 @@ impl Session {
             domain,
             problem: SmoothingProblem::new(domain.discretization(), energy)?,
             gpu_system: None,
+            gpu_vcycle: None,
+            gpu_vcycle_last: None,
         })
     }
 
@@ -338,7 +340,7 @@ impl Session {
                 .map(|v| problem.reduced_rhs(v))
                 .collect::<Result<Vec<_>>>()?;
             let nodes: Vec<(usize, usize)> = problem.free().iter().map(|&k| g.nodes()[k]).collect();
-            let (u_free, stats) = gpu_multigrid_solve(ctx, g, &nodes, problem.reduced_matrix(), &rhs, opts)?;
+            let (u_free, stats) = gpu_multigrid_solve(ctx, g, &nodes, problem.reduced_matrix(), &rhs, opts, progress)?;
             let values = u_free.iter().zip(values).map(|(uf, v)| problem.expand(uf, v)).collect();
             return Ok(Solution { values, stats });
         }
@@ -373,8 +375,7 @@ fn gpu_multigrid_needs_grid() -> GlattError {
 
 /// PCG preconditioned by the geometric multigrid V-cycle on the GPU (Chebyshev smoother, f64
 /// kernels) for the grid system `a` over the unknowns `nodes` (all domain nodes for smoothing, the
-/// free nodes for interpolation): one solve per right-hand side, the f64 residual checked on the
-/// host.
+/// free nodes for interpolation): hierarchy and device V-cycle built for this one solve.
 fn gpu_multigrid_solve(
     ctx: &GpuContext,
     grid: &GridDomain,
@@ -382,18 +383,37 @@ fn gpu_multigrid_solve(
     a: &CsrMatrix,
     rhs: &[Vec<f64>],
     opts: &SolveOptions,
+    progress: &mut dyn FnMut(Progress) -> bool,
 ) -> Result<(Vec<Vec<f64>>, SolveStats)> {
     let mg = GridMultigrid::new(grid.rows(), grid.cols(), nodes, a, &MultigridOptions::default())?;
+    let t = std::time::Instant::now();
     let vcycle = GpuVcycle::from_multigrid(ctx, a, &mg, &VcycleOptions::default())?;
-    let mut stats = SolveStats::cpu("multigrid", "multigrid (chebyshev, gpu)", a.nrows());
+    let upload = t.elapsed().as_secs_f64();
+    let (values, mut stats) = vcycle_solve(&vcycle, rhs, None, opts, progress)?;
+    stats.setup_seconds = mg.setup_seconds() + upload;
+    Ok((values, stats))
+}
+
+/// One device V-cycle PCG solve per right-hand side (warm-started from `guesses` when given), the
+/// f64 residual checked on the host; `setup_seconds` is left 0 for the caller.
+fn vcycle_solve(
+    vcycle: &GpuVcycle,
+    rhs: &[Vec<f64>],
+    guesses: Option<&[Vec<f64>]>,
+    opts: &SolveOptions,
+    progress: &mut dyn FnMut(Progress) -> bool,
+) -> Result<(Vec<Vec<f64>>, SolveStats)> {
+    let n = vcycle.plan().fine_operator().nrows();
+    let mut stats = SolveStats::cpu("multigrid", "multigrid (chebyshev, gpu)", n);
     stats.backend = "gpu".into();
-    stats.adapter = Some(ctx.adapter_name().to_string());
-    stats.levels = Some(mg.num_levels());
-    stats.setup_seconds = mg.setup_seconds() + vcycle.setup_seconds();
+    stats.adapter = Some(vcycle.adapter_name().to_string());
+    stats.levels = Some(vcycle.plan().num_levels());
     let max_it = opts.max_iterations.unwrap_or(200);
     let mut values = Vec::with_capacity(rhs.len());
-    for b in rhs {
-        let s = vcycle.solve(b, opts.tol, max_it)?;
+    for (k, b) in rhs.iter().enumerate() {
+        let x0 = guesses.and_then(|g| g.get(k)).map(Vec::as_slice);
+        let mut report = |p: Progress| progress(Progress { rhs: k, ..p });
+        let s = vcycle.solve_from(b, x0, opts.tol, max_it, &mut report)?;
         if s.relative_residual.is_nan() || s.relative_residual > opts.tol {
             return Err(GlattError::NotConverged {
                 solver: "gpu multigrid-pcg".into(),
@@ -418,6 +438,10 @@ pub struct Smoother<'a> {
     problem: SmoothingProblem,
     /// The Jacobi-PCG system on the GPU and the alpha its values were uploaded for.
     gpu_system: Option<(GpuSystem, f64)>,
+    /// The device V-cycle (grids) and the alpha its values were uploaded for.
+    gpu_vcycle: Option<(GpuVcycle, f64)>,
+    /// The last device V-cycle solution, the next solve's initial guess.
+    gpu_vcycle_last: Option<Vec<Vec<f64>>>,
 }
 
 impl Smoother<'_> {
@@ -445,10 +469,39 @@ impl Smoother<'_> {
         let rhs = data.iter().map(|f| problem.rhs(f)).collect::<Result<Vec<_>>>()?;
         let n = problem.num_unknowns();
         if route == Route::GpuMultigrid {
-            let Domain::Grid(g) = self.domain else {
+            if !matches!(self.domain, Domain::Grid(_)) {
                 return Err(gpu_multigrid_needs_grid());
-            };
-            let (values, stats) = gpu_multigrid_solve(ctx, g, g.nodes(), problem.system_matrix(), &rhs, opts)?;
+            }
+            // The CPU hierarchy: built once, numeric values rebuilt for a new alpha; the device
+            // V-cycle: uploaded once, its values rewritten for a new alpha.
+            let mut setup = problem.grid_multigrid_at(alpha)?.1;
+            let mg = problem
+                .multigrid()
+                .ok_or_else(|| GlattError::Gpu("multigrid hierarchy missing after set-up".into()))?;
+            let a = problem.system_matrix();
+            match &mut self.gpu_vcycle {
+                Some((_, a_old)) if *a_old == alpha => {}
+                Some((vcycle, a_old)) => {
+                    let t = std::time::Instant::now();
+                    vcycle.update(vcycle.plan().with_operators(a, mg)?)?;
+                    *a_old = alpha;
+                    setup += t.elapsed().as_secs_f64();
+                }
+                None => {
+                    let t = std::time::Instant::now();
+                    let vcycle = GpuVcycle::from_multigrid(ctx, a, mg, &VcycleOptions::default())?;
+                    setup += t.elapsed().as_secs_f64();
+                    self.gpu_vcycle = Some((vcycle, alpha));
+                }
+            }
+            let (vcycle, _) = self
+                .gpu_vcycle
+                .as_ref()
+                .ok_or_else(|| GlattError::Gpu("GPU V-cycle missing after set-up".into()))?;
+            let guesses = self.gpu_vcycle_last.as_deref().filter(|g| g.len() == rhs.len());
+            let (values, mut stats) = vcycle_solve(vcycle, &rhs, guesses, opts, progress)?;
+            stats.setup_seconds = setup;
+            self.gpu_vcycle_last = Some(values.clone());
             return Ok(Solution { values, stats });
         }
         let fresh = self.gpu_system.is_none();

@@ -57,3 +57,82 @@ fn smoother_reuses_its_set_up_across_alphas() {
         }
     }
 }
+
+#[test]
+fn gpu_multigrid_smoother_updates_values_and_warm_starts() {
+    let session = match Session::new(Backend::Gpu) {
+        Ok(s) if s.gpu().is_some_and(|c| c.has_f64()) => s,
+        Ok(_) | Err(_) if std::env::var("GLATT_REQUIRE_GPU").is_err() => {
+            eprintln!("skipping: no GPU adapter with SHADER_F64");
+            return;
+        }
+        Ok(_) => panic!("GPU required but the adapter lacks SHADER_F64"),
+        Err(e) => panic!("GPU required: {e}"),
+    };
+    let cpu = Session::new(Backend::Cpu).expect("cpu");
+    let g = GridDomain::from_fn(64, 64, 1.0 / 63.0, |x, y| {
+        (x - 0.5).hypot(y - 0.5) < 0.46 && (x - 0.4).hypot(y - 0.55) > 0.1
+    })
+    .expect("domain");
+    let f: Vec<f64> = g
+        .positions()
+        .iter()
+        .map(|p| (3.0 * p[0]).sin() * p[1] + 0.1 * (41.0 * p[1]).cos())
+        .collect();
+    // Auto on a requested GPU: the device V-cycle for grid hessian.
+    let opts = SolveOptions::default();
+    let mut smoother = session.smoother(Domain::Grid(&g), Energy::Hessian).expect("set up");
+    let first = smoother
+        .solve(1e-3, std::slice::from_ref(&f), &opts, &mut |_| true)
+        .expect("first");
+    assert_eq!(first.stats.backend, "gpu");
+    assert_eq!(first.stats.solver, "multigrid");
+    let mut iterations = Vec::new();
+    for alpha in [1.5e-3, 1.5e-3, 3e-3] {
+        let a = smoother
+            .solve(alpha, std::slice::from_ref(&f), &opts, &mut |_| true)
+            .expect("re-solve");
+        assert!(a.stats.relative_residual <= 1e-8);
+        assert!(
+            a.stats.setup_seconds < first.stats.setup_seconds,
+            "re-solve set-up {} vs first {}",
+            a.stats.setup_seconds,
+            first.stats.setup_seconds
+        );
+        let direct = cpu
+            .smooth(
+                Domain::Grid(&g),
+                Energy::Hessian,
+                alpha,
+                std::slice::from_ref(&f),
+                &SolveOptions {
+                    solver: SolverKind::Direct,
+                    ..SolveOptions::default()
+                },
+            )
+            .expect("direct");
+        assert!(rel(&a.values[0], &direct.values[0]) < 1e-6, "alpha {alpha}");
+        iterations.push(a.stats.iterations);
+    }
+    // The same alpha again starts from its own solution: (almost) nothing left to do.
+    assert!(
+        iterations[1] < iterations[0] && iterations[1] <= 3,
+        "iterations {iterations:?}"
+    );
+    // A cold solve at the new alpha needs more iterations than the warm-started one.
+    let cold = session
+        .smooth(
+            Domain::Grid(&g),
+            Energy::Hessian,
+            1.5e-3,
+            std::slice::from_ref(&f),
+            &opts,
+        )
+        .expect("cold");
+    assert!(
+        iterations[0] < cold.stats.iterations,
+        "warm {} vs cold {}",
+        iterations[0],
+        cold.stats.iterations
+    );
+}

@@ -465,6 +465,17 @@ impl SmoothingProblem {
     pub fn multigrid(&self) -> Option<&GridMultigrid> {
         self.mg.as_ref()
     }
+
+    /// Sets `alpha` and returns the grid multigrid hierarchy of the system at it, with the
+    /// seconds spent: built on first use, afterwards only its numeric values are rebuilt
+    /// (`alpha P^T Q P + (1 - alpha) P^T M P` per level) when alpha changed (0 when it did not).
+    /// For a GPU V-cycle kept across alphas. Errors on meshes.
+    pub fn grid_multigrid_at(&mut self, alpha: f64) -> Result<(&GridMultigrid, f64)> {
+        self.set_alpha(alpha)?;
+        let seconds = self.prepare_multigrid(alpha)?;
+        let mg = self.mg.as_ref().ok_or_else(|| multigrid_unavailable("this domain"))?;
+        Ok((mg, seconds))
+    }
 }
 
 /// Interpolation: `minimise E(u)` subject to `u_k = g_k` at the fixed nodes `k`.

@@ -31,7 +31,7 @@ use crate::context::GpuContext;
 use crate::layout::{MgParams, MG_DIAG, MG_X_ZERO};
 use crate::shaders::{self, KernelSource, Real};
 use glatt_core::gmg::GridMultigrid;
-use glatt_core::{CsrMatrix, GlattError};
+use glatt_core::{CsrMatrix, GlattError, Progress};
 use std::borrow::Cow;
 
 fn gpu_err(msg: impl Into<String>) -> GlattError {
@@ -271,6 +271,23 @@ impl VcyclePlan {
         Self::from_levels(ops, mg.prolongations().cloned().collect(), options)
     }
 
+    /// The plan for the same hierarchy with new numeric values (a new alpha): the level operators
+    /// of `mg` and `a0` with this plan's prolongations, restrictions and options (the transposes
+    /// are not recomputed). Errors when the levels do not match this plan's.
+    pub fn with_operators(&self, a0: &CsrMatrix, mg: &GridMultigrid) -> Result<Self, GlattError> {
+        let mut ops = vec![a0.clone()];
+        ops.extend(mg.coarse_operators().cloned());
+        if ops.len() != self.ops.len() || ops.iter().zip(&self.ops).any(|(a, b)| a.nrows() != b.nrows()) {
+            return Err(GlattError::InvalidInput(format!(
+                "GPU multigrid: levels {:?} do not match the plan's {:?}",
+                ops.iter().map(CsrMatrix::nrows).collect::<Vec<_>>(),
+                self.level_sizes()
+            )));
+        }
+        let (p, pt) = (self.p.clone(), self.pt.clone());
+        Self::assemble(ops, p, pt, &self.options)
+    }
+
     /// The plan for level operators `ops` (finest first) and prolongations `p` (`p[l]` maps level
     /// `l + 1` into level `l`, `ops.len() - 1` of them).
     pub fn from_levels(ops: Vec<CsrMatrix>, p: Vec<CsrMatrix>, options: &VcycleOptions) -> Result<Self, GlattError> {
@@ -298,6 +315,17 @@ impl VcyclePlan {
                 "GPU multigrid: invalid smoother options {options:?}"
             )));
         }
+        let pt = p.iter().map(|m| m.transpose()).collect();
+        Self::assemble(ops, p, pt, options)
+    }
+
+    /// Diagonals, smoother bounds, coarsest inverse and op list for checked levels.
+    fn assemble(
+        ops: Vec<CsrMatrix>,
+        p: Vec<CsrMatrix>,
+        pt: Vec<CsrMatrix>,
+        options: &VcycleOptions,
+    ) -> Result<Self, GlattError> {
         let mut inv_diag = Vec::with_capacity(ops.len());
         for (l, a) in ops.iter().enumerate() {
             if a.nrows() != a.ncols() {
@@ -327,7 +355,6 @@ impl VcyclePlan {
             .map(|(a, d)| lambda_max(a, d, options.power_iterations))
             .collect::<Vec<_>>();
         let coarse_inverse = dense_inverse(&ops[coarsest])?;
-        let pt = p.iter().map(|m| m.transpose()).collect();
         let mut plan = Self {
             ops,
             inv_diag,
@@ -564,6 +591,14 @@ struct DeviceCsr {
     nrows: usize,
 }
 
+/// The device buffers holding numeric values that depend on the level operators.
+struct NumericBuffers {
+    a_values: Vec<wgpu::Buffer>,
+    diag: Vec<wgpu::Buffer>,
+    coarse_values: wgpu::Buffer,
+    op_uniforms: Vec<wgpu::Buffer>,
+}
+
 /// One prepared dispatch.
 struct Dispatch {
     pipeline: usize,
@@ -580,6 +615,66 @@ const P_SMOOTH: usize = 0;
 const P_SPMV: usize = 1;
 const P_AXPY: usize = 2;
 const P_DOT: usize = 3;
+
+/// Whether two ops read and write the same vectors and matrices (their coefficients may differ).
+fn same_shape(a: &Op, b: &Op) -> bool {
+    match (a, b) {
+        (
+            Op::Smooth {
+                level,
+                x,
+                xprev,
+                b: rhs,
+                out,
+                diag,
+                ..
+            },
+            Op::Smooth {
+                level: l2,
+                x: x2,
+                xprev: p2,
+                b: b2,
+                out: o2,
+                diag: d2,
+                ..
+            },
+        ) => level == l2 && x == x2 && xprev == p2 && rhs == b2 && out == o2 && diag == d2,
+        (
+            Op::Spmv { m, x, y, .. },
+            Op::Spmv {
+                m: m2, x: x2, y: y2, ..
+            },
+        ) => m == m2 && x == x2 && y == y2,
+        _ => false,
+    }
+}
+
+/// The uniform parameters of one V-cycle op.
+fn op_params(plan: &VcyclePlan, op: &Op) -> MgParams {
+    match *op {
+        Op::Smooth {
+            level,
+            x,
+            xprev,
+            c,
+            diag,
+            ..
+        } => MgParams {
+            n: plan.ops[level].nrows() as u32,
+            flags: if x.is_none() { MG_X_ZERO } else { 0 } | if diag { MG_DIAG } else { 0 },
+            c0: c[0],
+            c1: if xprev.is_some() { c[1] } else { 0.0 },
+            c2: c[2],
+            ..Default::default()
+        },
+        Op::Spmv { m, c0, c1, .. } => MgParams {
+            n: plan.matrix(m).nrows() as u32,
+            c0,
+            c1,
+            ..Default::default()
+        },
+    }
+}
 
 fn groups(n: usize) -> u32 {
     n.div_ceil(256) as u32
@@ -625,6 +720,9 @@ pub struct GpuVcycle {
     pipelines: Vec<wgpu::ComputePipeline>,
     vectors: Vec<[wgpu::Buffer; 5]>,
     program: Vec<Dispatch>,
+    /// What a new alpha rewrites: the level operators' values, the inverse diagonals, the
+    /// coarsest inverse and one uniform per op of the program.
+    values: NumericBuffers,
     pcg: PcgBuffers,
     /// Every device buffer (the bind groups reference them), for [`GpuVcycle::device_bytes`].
     resident: Vec<wgpu::Buffer>,
@@ -793,19 +891,10 @@ impl GpuVcycle {
                         xprev,
                         b,
                         out: o,
-                        c,
-                        diag: use_diag,
+                        ..
                     } => {
                         let n = plan.ops[level].nrows();
-                        let flags = if x.is_none() { MG_X_ZERO } else { 0 } | if use_diag { MG_DIAG } else { 0 };
-                        let u = uniform(MgParams {
-                            n: n as u32,
-                            flags,
-                            c0: c[0],
-                            c1: if xprev.is_some() { c[1] } else { 0.0 },
-                            c2: c[2],
-                            ..Default::default()
-                        })?;
+                        let u = uniform(op_params(&plan, op))?;
                         let bb = buf(b);
                         let xb = x.map_or(bb, buf);
                         let xpb = xprev.map_or(xb, buf);
@@ -820,14 +909,9 @@ impl GpuVcycle {
                         });
                         uniforms.push(u);
                     }
-                    Op::Spmv { m, x, y, c0, c1 } => {
+                    Op::Spmv { m, x, y, .. } => {
                         let mm = matrix(m);
-                        let u = uniform(MgParams {
-                            n: mm.nrows as u32,
-                            c0,
-                            c1,
-                            ..Default::default()
-                        })?;
+                        let u = uniform(op_params(&plan, op))?;
                         out.push(spmv_dispatch(mm, buf(x), buf(y), &u));
                         uniforms.push(u);
                     }
@@ -892,6 +976,12 @@ impl GpuVcycle {
             }
         })?;
         ctx.wait()?;
+        let values = NumericBuffers {
+            a_values: a.iter().map(|m| m.values.clone()).collect(),
+            diag: diag.clone(),
+            coarse_values: coarse.values.clone(),
+            op_uniforms: uniforms.clone(),
+        };
         let mut resident = Vec::new();
         for m in a.into_iter().chain(p).chain(pt).chain(std::iter::once(coarse)) {
             resident.extend([m.row_ptr, m.col_idx, m.values]);
@@ -907,10 +997,57 @@ impl GpuVcycle {
             pipelines,
             vectors,
             program,
+            values,
             pcg,
             resident,
             setup_seconds: t.elapsed().as_secs_f64(),
         })
+    }
+
+    /// Replaces the numeric values by those of `plan` (a new alpha: level operators, their
+    /// diagonals, Chebyshev coefficients, coarsest inverse) without rebuilding pipelines, bind
+    /// groups or index buffers. `plan` must have the sparsity patterns and the op list of the
+    /// current plan (the same hierarchy with other values), else this is an error and nothing
+    /// changes.
+    pub fn update(&mut self, plan: VcyclePlan) -> Result<(), GlattError> {
+        let same_pattern = |a: &CsrMatrix, b: &CsrMatrix| {
+            a.nrows() == b.nrows() && a.row_ptr() == b.row_ptr() && a.col_idx() == b.col_idx()
+        };
+        let old = &self.plan;
+        let compatible = plan.ops.len() == old.ops.len()
+            && plan.ops.iter().zip(&old.ops).all(|(a, b)| same_pattern(a, b))
+            && plan
+                .p
+                .iter()
+                .zip(&old.p)
+                .all(|(a, b)| same_pattern(a, b) && a.values() == b.values())
+            && same_pattern(&plan.coarse_inverse, &old.coarse_inverse)
+            && plan.program.len() == old.program.len()
+            && plan.program.iter().zip(&old.program).all(|(a, b)| same_shape(a, b));
+        if !compatible {
+            return Err(GlattError::InvalidInput(
+                "GPU multigrid update: the new hierarchy differs in structure from the uploaded one".into(),
+            ));
+        }
+        let q = &self.ctx.queue;
+        for (buf, m) in self.values.a_values.iter().zip(&plan.ops) {
+            q.write_buffer(buf, 0, &f64_bytes(m.values()));
+        }
+        for (buf, d) in self.values.diag.iter().zip(&plan.inv_diag) {
+            q.write_buffer(buf, 0, &f64_bytes(d));
+        }
+        q.write_buffer(&self.values.coarse_values, 0, &f64_bytes(plan.coarse_inverse.values()));
+        for (buf, op) in self.values.op_uniforms.iter().zip(&plan.program) {
+            q.write_buffer(buf, 0, bytemuck::bytes_of(&op_params(&plan, op)));
+        }
+        self.ctx.scoped("multigrid update", || ())?;
+        self.plan = plan;
+        Ok(())
+    }
+
+    /// The adapter the V-cycle runs on.
+    pub fn adapter_name(&self) -> &str {
+        self.ctx.adapter_name()
     }
 
     /// The host plan (whose [`VcyclePlan::apply`] is the CPU twin).
@@ -1004,7 +1141,24 @@ impl GpuVcycle {
     /// Errors on a breakdown (`p . A p <= 0` or a non-finite value) and with
     /// [`GlattError::NotConverged`] after `max_iterations` in all.
     pub fn solve(&self, b: &[f64], tol: f64, max_iterations: usize) -> Result<VcycleSolve, GlattError> {
+        self.solve_from(b, None, tol, max_iterations, &mut |_| true)
+    }
+
+    /// [`GpuVcycle::solve`] from the initial guess `x0` (`None`: zero; for example the previous
+    /// alpha's solution), reporting each iteration to `progress` (return `false` to cancel:
+    /// [`GlattError::Cancelled`]).
+    pub fn solve_from(
+        &self,
+        b: &[f64],
+        x0: Option<&[f64]>,
+        tol: f64,
+        max_iterations: usize,
+        progress: &mut dyn FnMut(Progress) -> bool,
+    ) -> Result<VcycleSolve, GlattError> {
         self.check_len(b)?;
+        if let Some(x0) = x0 {
+            self.check_len(x0)?;
+        }
         let t = std::time::Instant::now();
         let n0 = b.len();
         let b_norm = b.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -1022,6 +1176,11 @@ impl GpuVcycle {
         let r_buf = &self.vectors[0][slot_index(Slot::B)];
         let a0 = &self.plan.ops[0];
         let mut r = b.to_vec();
+        if let Some(x0) = x0.filter(|v| v.iter().all(|e| e.is_finite())) {
+            x.copy_from_slice(x0);
+            a0.mul_vec_into(&x, &mut r);
+            r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
+        }
         let mut iterations = 0;
         let mut restarts = 0;
         loop {
@@ -1047,6 +1206,13 @@ impl GpuVcycle {
                 let enc = self.encode(&[&pc.axpy_x, &pc.axpy_r, &pc.dot_rz, &pc.dot_rr], Some(2));
                 let d = self.read_dots(enc, 2)?;
                 iterations += 1;
+                if !progress(Progress {
+                    rhs: 0,
+                    iterations,
+                    relative_residual: d[1].sqrt() / b_norm,
+                }) {
+                    return Err(GlattError::Cancelled { iterations });
+                }
                 let beta = d[0] / rz;
                 (rz, rr) = (d[0], d[1]);
                 self.write_params(&pc.u_p, beta, 1.0);

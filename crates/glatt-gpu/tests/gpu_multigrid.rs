@@ -154,3 +154,92 @@ fn one_level_is_the_exact_inverse() {
     assert!(out.iterations <= 2, "{} iterations", out.iterations);
     assert!(out.relative_residual <= 1e-10);
 }
+
+#[test]
+fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() {
+    let Some(ctx) = common::context() else { return };
+    if !ctx.has_f64() {
+        eprintln!("note: skipping, adapter lacks SHADER_F64");
+        return;
+    }
+    let g = disk_two_holes(48);
+    let mut prob = glatt_core::problem::SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
+    let plan_at = |prob: &mut glatt_core::problem::SmoothingProblem, alpha: f64| {
+        prob.grid_multigrid_at(alpha).expect("hierarchy");
+        VcyclePlan::from_multigrid(
+            prob.system_matrix(),
+            prob.multigrid().expect("built"),
+            &VcycleOptions::default(),
+        )
+        .expect("plan")
+    };
+    let plan1 = plan_at(&mut prob, 1e-3);
+    let mut gpu = GpuVcycle::new(&ctx, plan1).expect("upload");
+    let plan2 = plan_at(&mut prob, 0.2);
+    // The plan of the new values from the old plan (prolongations reused) is the fresh plan.
+    let via = gpu
+        .plan()
+        .with_operators(prob.system_matrix(), prob.multigrid().expect("built"))
+        .expect("with_operators");
+    let probe = Rng::new(9).vec(g.num_unknowns());
+    let (mut z1, mut z2) = (vec![0.0; probe.len()], vec![0.0; probe.len()]);
+    via.apply(&probe, &mut z1).expect("apply");
+    plan2.apply(&probe, &mut z2).expect("apply");
+    assert_eq!(z1, z2);
+    let fresh = GpuVcycle::new(&ctx, plan2.clone()).expect("fresh upload");
+    gpu.update(plan2.clone()).expect("update");
+    let n = g.num_unknowns();
+    let r = Rng::new(5).vec(n);
+    let (updated, reference) = (gpu.apply(&r).expect("apply"), fresh.apply(&r).expect("apply"));
+    assert_eq!(updated, reference, "updated V-cycle differs from a fresh upload");
+    let mut twin = vec![0.0; n];
+    plan2.apply(&r, &mut twin).expect("twin");
+    let d = rel_max_diff(&updated, &twin);
+    assert!(d <= 1e-10, "updated V-cycle vs CPU twin: {d}");
+    // The old alpha's V-cycle is a different operator (the update did something).
+    let old = GpuVcycle::new(&ctx, plan_at(&mut prob, 1e-3)).expect("upload");
+    assert!(rel_l2(&old.apply(&r).expect("apply"), &updated) > 1e-3);
+
+    // Another grid's hierarchy does not fit: an error, and the V-cycle is unchanged.
+    let other = disk_two_holes(40);
+    let mut p2 = glatt_core::problem::SmoothingProblem::new(&other, Energy::Hessian).expect("problem");
+    let e = gpu.update(plan_at(&mut p2, 0.2)).expect_err("structure differs");
+    assert!(e.to_string().contains("structure"), "{e}");
+    assert_eq!(gpu.apply(&r).expect("apply"), reference);
+}
+
+#[test]
+fn warm_started_solve_from_the_previous_alpha_converges_in_fewer_iterations_and_cancels() {
+    let Some(ctx) = common::context() else { return };
+    if !ctx.has_f64() {
+        eprintln!("note: skipping, adapter lacks SHADER_F64");
+        return;
+    }
+    let g = disk_two_holes(48);
+    let (a1, b) = hessian_system(&g, 1e-3);
+    let (a2, _) = hessian_system(&g, 1.2e-3);
+    let v1 = GpuVcycle::from_multigrid(&ctx, &a1, &hierarchy(&g, &a1), &VcycleOptions::default()).expect("upload");
+    let s1 = v1.solve(&b, 1e-9, 100).expect("first solve");
+    let v2 = GpuVcycle::from_multigrid(&ctx, &a2, &hierarchy(&g, &a2), &VcycleOptions::default()).expect("upload");
+    let cold = v2.solve(&b, 1e-9, 100).expect("cold");
+    let mut seen = Vec::new();
+    let warm = v2
+        .solve_from(&b, Some(&s1.x), 1e-9, 100, &mut |p| {
+            seen.push(p.iterations);
+            true
+        })
+        .expect("warm");
+    assert!(warm.relative_residual <= 1e-9);
+    assert!(relative_residual(&a2, &warm.x, &b) <= 1e-9);
+    assert!(
+        warm.iterations < cold.iterations,
+        "warm {} vs cold {}",
+        warm.iterations,
+        cold.iterations
+    );
+    assert_eq!(seen, (1..=warm.iterations).collect::<Vec<_>>());
+    let e = v2
+        .solve_from(&b, None, 1e-9, 100, &mut |p| p.iterations < 3)
+        .expect_err("cancelled");
+    assert!(matches!(e, glatt_core::GlattError::Cancelled { iterations: 3 }), "{e}");
+}
