@@ -1,0 +1,117 @@
+//! Benchmark of interactive re-solves (prints JSON lines): a [`Smoother`] on the disk with two
+//! holes of `solver-evidence.md` (n x n grid, default 256), first solve at alpha = 1e-3, then the
+//! alpha changes a slider would make (1.2e-3, 2e-3, 5e-4), each re-solve timed wall-clock from
+//! the call to the returned solution, to an f64 relative residual of 1e-8.
+//!
+//! Paths, side by side in one run: the CPU direct solve (numeric refactorisation per alpha), the
+//! CPU multigrid PCG (numeric hierarchy rebuild, warm start), and, when a GPU adapter exists, the
+//! GPU route that `--backend gpu --solver auto` takes (the device V-cycle for `hessian`, with
+//! value updates and warm start; Jacobi-PCG for the Laplacian energies, capped by `--max-it`; the CPU multigrid is capped at 200).
+//! A path that cannot meet the tolerance prints `"converged":false` and the error.
+//!
+//! `cargo run --release --example interactive_bench -- [--n 256] [--energies hessian,laplacian,laplacian-natural] [--max-it 5000]`
+
+use glatt::prelude::*;
+use std::time::Instant;
+
+fn domain(n: usize) -> Result<GridDomain, GlattError> {
+    let h = 1.0 / (n - 1) as f64;
+    GridDomain::from_fn(n, n, h, |x, y| {
+        (x - 0.5).hypot(y - 0.5) < 0.45 && (x - 0.35).hypot(y - 0.6) > 0.08 && (x - 0.65).hypot(y - 0.4) > 0.06
+    })
+}
+
+fn data(g: &GridDomain) -> Vec<f64> {
+    g.positions()
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let noise = ((i.wrapping_mul(2_654_435_761)) % 1000) as f64 / 1000.0 - 0.5;
+            (6.0 * p[0]).sin() * (4.0 * p[1]).cos() + 0.3 * noise
+        })
+        .collect()
+}
+
+fn arg(args: &[String], name: &str) -> Option<String> {
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1).cloned())
+}
+
+fn run(
+    path: &str,
+    session: &Session,
+    g: &GridDomain,
+    energy: Energy,
+    opts: &SolveOptions,
+    f: &[f64],
+) -> Result<(), GlattError> {
+    let mut smoother = session.smoother(Domain::Grid(g), energy)?;
+    let mut first = None;
+    for alpha in [1e-3, 1.2e-3, 2e-3, 5e-4] {
+        let t = Instant::now();
+        let r = smoother.solve(alpha, &[f.to_vec()], opts, &mut |_| true);
+        let wall = t.elapsed().as_secs_f64();
+        let kind = if first.is_none() { "first" } else { "resolve" };
+        let head = format!(
+            "{{\"path\":\"{path}\",\"energy\":\"{energy}\",\"unknowns\":{},\"alpha\":{alpha},\"kind\":\"{kind}\",\"wall_s\":{wall:.4}",
+            g.num_unknowns()
+        );
+        match r {
+            Ok(s) => {
+                let st = &s.stats;
+                println!(
+                    "{head},\"converged\":true,\"backend\":\"{}\",\"solver\":\"{}\",\"preconditioner\":\"{}\",\"iterations\":{},\"relative_residual\":{:.3e},\"setup_s\":{:.4},\"solve_s\":{:.4}}}",
+                    st.backend, st.solver, st.preconditioner, st.iterations, st.relative_residual, st.setup_seconds, st.solve_seconds
+                );
+            }
+            Err(e) => {
+                let msg = e.to_string().replace('"', "'");
+                println!("{head},\"converged\":false,\"error\":\"{msg}\"}}");
+            }
+        }
+        first.get_or_insert(wall);
+    }
+    Ok(())
+}
+
+fn main() -> Result<(), GlattError> {
+    let args: Vec<String> = std::env::args().collect();
+    let n: usize = arg(&args, "--n").and_then(|s| s.parse().ok()).unwrap_or(256);
+    let max_it: usize = arg(&args, "--max-it").and_then(|s| s.parse().ok()).unwrap_or(5000);
+    let energies: Vec<Energy> = arg(&args, "--energies")
+        .unwrap_or_else(|| "hessian,laplacian,laplacian-natural".into())
+        .split(',')
+        .map(str::parse)
+        .collect::<Result<_, _>>()?;
+    let g = domain(n)?;
+    let f = data(&g);
+    let cpu = Session::new(Backend::Cpu)?;
+    let gpu = match Session::new(Backend::Gpu) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            eprintln!("interactive_bench: no GPU path ({e})");
+            None
+        }
+    };
+    if let Some(name) = gpu.as_ref().and_then(Session::adapter_name) {
+        println!("{{\"adapter\":\"{name}\"}}");
+    }
+    for energy in energies {
+        let with = |solver| SolveOptions {
+            solver,
+            max_iterations: Some(max_it),
+            ..SolveOptions::default()
+        };
+        run("cpu-direct", &cpu, &g, energy, &with(SolverKind::Direct), &f)?;
+        let multigrid = SolveOptions {
+            max_iterations: Some(200),
+            ..with(SolverKind::Multigrid)
+        };
+        run("cpu-multigrid", &cpu, &g, energy, &multigrid, &f)?;
+        if let Some(gpu) = &gpu {
+            run("gpu-auto", gpu, &g, energy, &with(SolverKind::Auto), &f)?;
+        }
+    }
+    Ok(())
+}
