@@ -32,7 +32,7 @@ pub use glatt_io as io;
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
 use glatt_core::mesh::TriMesh;
 use glatt_core::problem::{InterpolationProblem, SmoothingProblem, Solution};
-use glatt_gpu::multigrid::{GpuVcycle, VcycleOptions};
+use glatt_gpu::multigrid::{GpuVcycle, VcycleKind, VcycleOptions, VcyclePlan};
 use glatt_gpu::{GpuContext, GpuOptions, GpuSystem, Precision};
 use std::fmt;
 use std::str::FromStr;
@@ -198,13 +198,13 @@ impl Session {
     ///   for grid `hessian` systems of at least [`glatt_core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`]
     ///   unknowns, the direct solver otherwise).
     /// - `Direct` always runs on the CPU; `Pcg` runs Jacobi-PCG on the GPU.
-    /// - `Multigrid` on a grid runs the GPU V-cycle when the GPU was asked for or is a hardware
-    ///   adapter, the CPU multigrid on a software adapter (lavapipe: an iteration of the CPU
-    ///   Gauss-Seidel V-cycle is 3-5x faster than the device V-cycle there); on a mesh the CPU's
-    ///   aggregation AMG (there is no GPU AMG), an error if the GPU was asked for.
-    /// - `Auto` with the GPU asked for: the GPU V-cycle for grid `hessian` systems, GPU Jacobi-PCG
-    ///   for everything else (the only GPU solver there; thousands of iterations on large
-    ///   problems). `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except
+    /// - `Multigrid` runs the GPU V-cycle (geometric multigrid on grids, aggregation AMG on
+    ///   meshes, Chebyshev smoothing) when the GPU was asked for or is a hardware adapter, the CPU
+    ///   multigrid (Gauss-Seidel) on a software adapter (lavapipe: an iteration of the CPU
+    ///   V-cycle is 3-5x faster than the device V-cycle there).
+    /// - `Auto` with the GPU asked for: the GPU V-cycle for grid `hessian` systems and for meshes
+    ///   (AMG), GPU Jacobi-PCG for the Laplacian energies on grids (multigrid does not converge
+    ///   for them; Jacobi-PCG needs thousands of iterations on large problems). `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except
     ///   that its multigrid runs as the GPU V-cycle on a hardware adapter. Jacobi-PCG is never an
     ///   automatic choice: it needs more than 20,000 iterations on a 256^2 `hessian` grid.
     pub fn route(&self, domain: Domain<'_>, energy: Energy, solver: SolverKind) -> Result<Route> {
@@ -218,11 +218,10 @@ impl Session {
         Ok(match solver {
             SolverKind::Direct => Route::Cpu(SolverKind::Direct),
             SolverKind::Pcg => Route::GpuPcg,
-            SolverKind::Multigrid if grid && gpu_mg_wanted => Route::GpuMultigrid,
-            SolverKind::Multigrid if !grid && self.gpu_requested => return Err(gpu_multigrid_needs_grid()),
+            SolverKind::Multigrid if gpu_mg_wanted => Route::GpuMultigrid,
             SolverKind::Multigrid => Route::Cpu(SolverKind::Multigrid),
             SolverKind::Auto if self.gpu_requested => {
-                if mg_fits {
+                if mg_fits || !grid {
                     Route::GpuMultigrid
                 } else {
                     Route::GpuPcg
@@ -332,15 +331,30 @@ impl Session {
         }
         let n_free = problem.free().len();
         if route == Route::GpuMultigrid {
-            let Domain::Grid(g) = domain else {
-                return Err(gpu_multigrid_needs_grid());
-            };
             let rhs = values
                 .iter()
                 .map(|v| problem.reduced_rhs(v))
                 .collect::<Result<Vec<_>>>()?;
-            let nodes: Vec<(usize, usize)> = problem.free().iter().map(|&k| g.nodes()[k]).collect();
-            let (u_free, stats) = gpu_multigrid_solve(ctx, g, &nodes, problem.reduced_matrix(), &rhs, opts, progress)?;
+            let t = std::time::Instant::now();
+            let (vcycle, hierarchy_seconds) = match domain {
+                Domain::Grid(g) => {
+                    let nodes: Vec<(usize, usize)> = problem.free().iter().map(|&k| g.nodes()[k]).collect();
+                    let a = problem.reduced_matrix();
+                    let mg = GridMultigrid::new(g.rows(), g.cols(), &nodes, a, &MultigridOptions::default())?;
+                    let plan = VcyclePlan::from_multigrid(a, &mg, &VcycleOptions::default())?;
+                    (GpuVcycle::new(ctx, plan)?, mg.setup_seconds())
+                }
+                Domain::Mesh(_) => {
+                    let (amg, seconds) = problem.mesh_amg()?;
+                    (
+                        GpuVcycle::new(ctx, VcyclePlan::from_amg(amg, &VcycleOptions::default())?)?,
+                        seconds,
+                    )
+                }
+            };
+            let upload = t.elapsed().as_secs_f64() - hierarchy_seconds;
+            let (u_free, mut stats) = vcycle_solve(&vcycle, &rhs, None, opts, progress)?;
+            stats.setup_seconds = hierarchy_seconds + upload;
             let values = u_free.iter().zip(values).map(|(uf, v)| problem.expand(uf, v)).collect();
             return Ok(Solution { values, stats });
         }
@@ -367,33 +381,6 @@ impl Session {
     }
 }
 
-fn gpu_multigrid_needs_grid() -> GlattError {
-    GlattError::InvalidInput(
-        "the GPU multigrid is for grids; for meshes use the CPU backend (aggregation AMG) or --solver pcg".into(),
-    )
-}
-
-/// PCG preconditioned by the geometric multigrid V-cycle on the GPU (Chebyshev smoother, f64
-/// kernels) for the grid system `a` over the unknowns `nodes` (all domain nodes for smoothing, the
-/// free nodes for interpolation): hierarchy and device V-cycle built for this one solve.
-fn gpu_multigrid_solve(
-    ctx: &GpuContext,
-    grid: &GridDomain,
-    nodes: &[(usize, usize)],
-    a: &CsrMatrix,
-    rhs: &[Vec<f64>],
-    opts: &SolveOptions,
-    progress: &mut dyn FnMut(Progress) -> bool,
-) -> Result<(Vec<Vec<f64>>, SolveStats)> {
-    let mg = GridMultigrid::new(grid.rows(), grid.cols(), nodes, a, &MultigridOptions::default())?;
-    let t = std::time::Instant::now();
-    let vcycle = GpuVcycle::from_multigrid(ctx, a, &mg, &VcycleOptions::default())?;
-    let upload = t.elapsed().as_secs_f64();
-    let (values, mut stats) = vcycle_solve(&vcycle, rhs, None, opts, progress)?;
-    stats.setup_seconds = mg.setup_seconds() + upload;
-    Ok((values, stats))
-}
-
 /// One device V-cycle PCG solve per right-hand side (warm-started from `guesses` when given), the
 /// f64 residual checked on the host; `setup_seconds` is left 0 for the caller.
 fn vcycle_solve(
@@ -404,11 +391,17 @@ fn vcycle_solve(
     progress: &mut dyn FnMut(Progress) -> bool,
 ) -> Result<(Vec<Vec<f64>>, SolveStats)> {
     let n = vcycle.plan().fine_operator().nrows();
-    let mut stats = SolveStats::cpu("multigrid", "multigrid (chebyshev, gpu)", n);
+    // Geometric multigrid (grids) or aggregation AMG (meshes: `Domain::Mesh`, more iterations
+    // on sliver-rich meshes, hence the larger default cap).
+    let (name, default_cap) = match vcycle.kind() {
+        VcycleKind::Geometric => ("multigrid (chebyshev, gpu)", 200),
+        VcycleKind::Aggregation => ("amg (chebyshev, gpu)", 1000),
+    };
+    let mut stats = SolveStats::cpu("multigrid", name, n);
     stats.backend = "gpu".into();
     stats.adapter = Some(vcycle.adapter_name().to_string());
     stats.levels = Some(vcycle.plan().num_levels());
-    let max_it = opts.max_iterations.unwrap_or(200);
+    let max_it = opts.max_iterations.unwrap_or(default_cap);
     let mut values = Vec::with_capacity(rhs.len());
     for (k, b) in rhs.iter().enumerate() {
         let x0 = guesses.and_then(|g| g.get(k)).map(Vec::as_slice);
@@ -469,27 +462,43 @@ impl Smoother<'_> {
         let rhs = data.iter().map(|f| problem.rhs(f)).collect::<Result<Vec<_>>>()?;
         let n = problem.num_unknowns();
         if route == Route::GpuMultigrid {
-            if !matches!(self.domain, Domain::Grid(_)) {
-                return Err(gpu_multigrid_needs_grid());
-            }
             // The CPU hierarchy: built once, numeric values rebuilt for a new alpha; the device
             // V-cycle: uploaded once, its values rewritten for a new alpha.
-            let mut setup = problem.grid_multigrid_at(alpha)?.1;
-            let mg = problem
-                .multigrid()
-                .ok_or_else(|| GlattError::Gpu("multigrid hierarchy missing after set-up".into()))?;
-            let a = problem.system_matrix();
+            let grid = matches!(self.domain, Domain::Grid(_));
+            let mut setup = if grid {
+                problem.grid_multigrid_at(alpha)?.1
+            } else {
+                problem.mesh_amg_at(alpha)?.1
+            };
+            let plan = |old: Option<&VcyclePlan>| -> Result<VcyclePlan> {
+                let a = problem.system_matrix();
+                let missing = || GlattError::Gpu("multigrid hierarchy missing after set-up".into());
+                match (grid, old) {
+                    (true, Some(old)) => old.with_operators(a, problem.multigrid().ok_or_else(missing)?),
+                    (true, None) => VcyclePlan::from_multigrid(
+                        a,
+                        problem.multigrid().ok_or_else(missing)?,
+                        &VcycleOptions::default(),
+                    ),
+                    (false, _) => VcyclePlan::from_amg(problem.amg().ok_or_else(missing)?, &VcycleOptions::default()),
+                }
+            };
+            let t = std::time::Instant::now();
             match &mut self.gpu_vcycle {
                 Some((_, a_old)) if *a_old == alpha => {}
                 Some((vcycle, a_old)) => {
-                    let t = std::time::Instant::now();
-                    vcycle.update(vcycle.plan().with_operators(a, mg)?)?;
+                    let next = plan(Some(vcycle.plan()))?;
+                    if vcycle.fits(&next) {
+                        vcycle.update(next)?;
+                    } else {
+                        // An AMG rebuild can change a pattern (exact cancellation): upload anew.
+                        *vcycle = GpuVcycle::new(ctx, next)?;
+                    }
                     *a_old = alpha;
                     setup += t.elapsed().as_secs_f64();
                 }
                 None => {
-                    let t = std::time::Instant::now();
-                    let vcycle = GpuVcycle::from_multigrid(ctx, a, mg, &VcycleOptions::default())?;
+                    let vcycle = GpuVcycle::new(ctx, plan(None)?)?;
                     setup += t.elapsed().as_secs_f64();
                     self.gpu_vcycle = Some((vcycle, alpha));
                 }

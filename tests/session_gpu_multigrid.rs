@@ -88,3 +88,68 @@ fn gpu_multigrid_smoothing_and_interpolation_match_the_direct_solver() {
         assert_eq!(a.values[0][k], f[k], "fixed values are kept");
     }
 }
+
+#[test]
+fn gpu_amg_smooths_and_interpolates_meshes_like_the_direct_solver() {
+    let Some(gpu) = gpu_session() else { return };
+    let cpu = Session::new(Backend::Cpu).expect("cpu");
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/meshes/bump-domain.obj");
+    let (mesh, _) = glatt::io::mesh::read_trimesh(&path).expect("bump-domain.obj");
+    let f: Vec<f64> = mesh
+        .positions()
+        .iter()
+        .map(|p| p[2] + 0.3 * (17.0 * p[0]).sin())
+        .collect();
+    let mg = SolveOptions {
+        solver: SolverKind::Multigrid,
+        ..SolveOptions::default()
+    };
+    let direct = SolveOptions {
+        solver: SolverKind::Direct,
+        ..SolveOptions::default()
+    };
+    // A smoother across two alphas: the device AMG is rebuilt in place, answers match direct.
+    let mut smoother = gpu.smoother(Domain::Mesh(&mesh), Energy::Hessian).expect("set up");
+    for alpha in [1e-2, 2e-2] {
+        let a = smoother
+            .solve(alpha, std::slice::from_ref(&f), &mg, &mut |_| true)
+            .expect("gpu amg");
+        assert_eq!(a.stats.backend, "gpu");
+        assert!(a.stats.preconditioner.starts_with("amg"), "{}", a.stats.preconditioner);
+        assert!(a.stats.iterations <= 60, "{} iterations", a.stats.iterations);
+        assert!(a.stats.relative_residual <= 1e-8);
+        let b = cpu
+            .smooth(
+                Domain::Mesh(&mesh),
+                Energy::Hessian,
+                alpha,
+                std::slice::from_ref(&f),
+                &direct,
+            )
+            .expect("direct");
+        assert!(rel(&a.values[0], &b.values[0]) < 1e-6, "alpha {alpha}");
+    }
+    // Interpolation: boundary values fixed, the reduced system on the device.
+    let fixed: Vec<usize> = mesh.boundary_vertices();
+    let vals: Vec<f64> = fixed.iter().map(|&k| f[k]).collect();
+    let a = gpu
+        .interpolate(
+            Domain::Mesh(&mesh),
+            Energy::Hessian,
+            &fixed,
+            std::slice::from_ref(&vals),
+            &mg,
+        )
+        .expect("gpu amg interpolation");
+    assert_eq!(a.stats.backend, "gpu");
+    let b = cpu
+        .interpolate(
+            Domain::Mesh(&mesh),
+            Energy::Hessian,
+            &fixed,
+            std::slice::from_ref(&vals),
+            &direct,
+        )
+        .expect("direct interpolation");
+    assert!(rel(&a.values[0], &b.values[0]) < 1e-6);
+}

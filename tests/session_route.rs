@@ -75,7 +75,7 @@ fn cpu_session_routes_follow_solver_resolve() {
 }
 
 #[test]
-fn requested_gpu_keeps_auto_on_the_gpu_without_jacobi_for_grid_hessian() {
+fn requested_gpu_keeps_auto_on_the_gpu_without_jacobi_for_grid_hessian_and_meshes() {
     let Some(gpu) = gpu_session(Backend::Gpu) else { return };
     let g = disk(40);
     let mesh = strip_mesh();
@@ -90,7 +90,7 @@ fn requested_gpu_keeps_auto_on_the_gpu_without_jacobi_for_grid_hessian() {
     );
     assert_eq!(
         r(Domain::Mesh(&mesh), Energy::Hessian, SolverKind::Auto).expect("route"),
-        Route::GpuPcg
+        Route::GpuMultigrid
     );
     assert_eq!(
         r(Domain::Grid(&g), Energy::Hessian, SolverKind::Direct).expect("route"),
@@ -100,9 +100,11 @@ fn requested_gpu_keeps_auto_on_the_gpu_without_jacobi_for_grid_hessian() {
         r(Domain::Grid(&g), Energy::Hessian, SolverKind::Multigrid).expect("route"),
         Route::GpuMultigrid
     );
-    // There is no GPU AMG: asking for the GPU and multigrid on a mesh is an error, not a CPU solve.
-    let e = r(Domain::Mesh(&mesh), Energy::Hessian, SolverKind::Multigrid).expect_err("no GPU AMG");
-    assert!(e.to_string().contains("grids"), "{e}");
+    // Meshes: the aggregation AMG V-cycle on the device.
+    assert_eq!(
+        r(Domain::Mesh(&mesh), Energy::LaplacianNatural, SolverKind::Multigrid).expect("route"),
+        Route::GpuMultigrid
+    );
 
     // And the automatic choice solves: the V-cycle, to the tolerance, equal to the direct solve.
     if !gpu.gpu().is_some_and(|c| c.has_f64()) {

@@ -466,6 +466,21 @@ impl SmoothingProblem {
         self.mg.as_ref()
     }
 
+    /// The aggregation AMG hierarchy (meshes), once a multigrid solve has built it.
+    pub fn amg(&self) -> Option<&AggregationAmg> {
+        self.amg.as_ref()
+    }
+
+    /// Sets `alpha` and returns the aggregation AMG hierarchy of a mesh system at it, with the
+    /// seconds spent: built on first use, rebuilt (aggregates kept) when alpha changed. For a GPU
+    /// V-cycle kept across alphas. Errors on grids.
+    pub fn mesh_amg_at(&mut self, alpha: f64) -> Result<(&AggregationAmg, f64)> {
+        self.set_alpha(alpha)?;
+        let seconds = self.prepare_amg()?;
+        let amg = self.amg.as_ref().ok_or_else(|| multigrid_unavailable("this domain"))?;
+        Ok((amg, seconds))
+    }
+
     /// Sets `alpha` and returns the grid multigrid hierarchy of the system at it, with the
     /// seconds spent: built on first use, afterwards only its numeric values are rebuilt
     /// (`alpha P^T Q P + (1 - alpha) P^T M P` per level) when alpha changed (0 when it did not).
@@ -578,6 +593,21 @@ impl InterpolationProblem {
         &self.free
     }
 
+    /// The aggregation AMG hierarchy of the reduced system `Q_ff` (meshes; affine near-null
+    /// space on the free vertices), built on first use, with the seconds spent (0 when it
+    /// existed). Errors on grids.
+    pub fn mesh_amg(&mut self) -> Result<(&AggregationAmg, f64)> {
+        let t = Instant::now();
+        if self.amg.is_none() {
+            let layout = self.mesh.as_ref().ok_or_else(|| multigrid_unavailable("this domain"))?;
+            let near_null = layout.near_null(Some(&self.free));
+            self.amg = Some(AggregationAmg::new(&self.a_ff, &near_null, &AmgOptions::default())?);
+        }
+        let seconds = t.elapsed().as_secs_f64();
+        let amg = self.amg.as_ref().ok_or_else(|| multigrid_unavailable("this domain"))?;
+        Ok((amg, seconds))
+    }
+
     /// The reduced system matrix `Q_ff`.
     pub fn reduced_matrix(&self) -> &CsrMatrix {
         &self.a_ff
@@ -683,10 +713,8 @@ impl InterpolationProblem {
         if kind != SolverKind::Multigrid || !settled {
             self.check_regular()?;
         }
-        if kind == SolverKind::Multigrid && self.grid.is_none() && self.amg.is_none() {
-            let layout = self.mesh.as_ref().ok_or_else(|| multigrid_unavailable("this domain"))?;
-            let near_null = layout.near_null(Some(&self.free));
-            self.amg = Some(AggregationAmg::new(&self.a_ff, &near_null, &AmgOptions::default())?);
+        if kind == SolverKind::Multigrid && self.grid.is_none() {
+            self.mesh_amg()?;
         }
         if kind == SolverKind::Multigrid && self.grid.is_some() && self.mg.is_none() {
             let layout = self.grid.as_ref().ok_or_else(|| multigrid_unavailable("this domain"))?;

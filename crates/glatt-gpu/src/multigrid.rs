@@ -30,6 +30,7 @@
 use crate::context::GpuContext;
 use crate::layout::{MgParams, MG_DIAG, MG_X_ZERO};
 use crate::shaders::{self, KernelSource, Real};
+use glatt_core::amg::AggregationAmg;
 use glatt_core::gmg::GridMultigrid;
 use glatt_core::{CsrMatrix, GlattError, Progress};
 use std::borrow::Cow;
@@ -145,10 +146,20 @@ pub enum Op {
     },
 }
 
+/// Where a [`VcyclePlan`]'s hierarchy comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VcycleKind {
+    /// Geometric multigrid of a grid ([`GridMultigrid`]) or levels given directly.
+    Geometric,
+    /// Smoothed-aggregation AMG of a mesh ([`AggregationAmg`]).
+    Aggregation,
+}
+
 /// The host side of the V-cycle: matrices, diagonals, smoother coefficients and the op list; its
 /// [`VcyclePlan::apply`] is the CPU twin of [`GpuVcycle::apply`].
 #[derive(Debug, Clone)]
 pub struct VcyclePlan {
+    kind: VcycleKind,
     ops: Vec<CsrMatrix>,
     inv_diag: Vec<Vec<f64>>,
     lambda_max: Vec<f64>,
@@ -277,6 +288,29 @@ impl VcyclePlan {
     pub fn with_operators(&self, a0: &CsrMatrix, mg: &GridMultigrid) -> Result<Self, GlattError> {
         let mut ops = vec![a0.clone()];
         ops.extend(mg.coarse_operators().cloned());
+        self.with_levels(ops)
+    }
+
+    /// The plan of an aggregation AMG hierarchy (meshes): its level matrices, smoothed
+    /// prolongators and their transposes, with the Chebyshev smoother of `options` (the same
+    /// degree-3 polynomial on `[rho / 30, 1.1 rho]` as the CPU AMG's Chebyshev option).
+    pub fn from_amg(amg: &AggregationAmg, options: &VcycleOptions) -> Result<Self, GlattError> {
+        let mut plan = Self::from_levels(
+            amg.level_matrices().into_iter().cloned().collect(),
+            amg.prolongators().into_iter().cloned().collect(),
+            options,
+        )?;
+        plan.kind = VcycleKind::Aggregation;
+        Ok(plan)
+    }
+
+    /// Where the hierarchy comes from.
+    pub fn kind(&self) -> VcycleKind {
+        self.kind
+    }
+
+    /// This plan's transfers with new level operators `ops` (finest first, the same sizes).
+    fn with_levels(&self, ops: Vec<CsrMatrix>) -> Result<Self, GlattError> {
         if ops.len() != self.ops.len() || ops.iter().zip(&self.ops).any(|(a, b)| a.nrows() != b.nrows()) {
             return Err(GlattError::InvalidInput(format!(
                 "GPU multigrid: levels {:?} do not match the plan's {:?}",
@@ -285,7 +319,9 @@ impl VcyclePlan {
             )));
         }
         let (p, pt) = (self.p.clone(), self.pt.clone());
-        Self::assemble(ops, p, pt, &self.options)
+        let mut plan = Self::assemble(ops, p, pt, &self.options)?;
+        plan.kind = self.kind;
+        Ok(plan)
     }
 
     /// The plan for level operators `ops` (finest first) and prolongations `p` (`p[l]` maps level
@@ -356,6 +392,7 @@ impl VcyclePlan {
             .collect::<Vec<_>>();
         let coarse_inverse = dense_inverse(&ops[coarsest])?;
         let mut plan = Self {
+            kind: VcycleKind::Geometric,
             ops,
             inv_diag,
             lambda_max,
@@ -594,6 +631,8 @@ struct DeviceCsr {
 /// The device buffers holding numeric values that depend on the level operators.
 struct NumericBuffers {
     a_values: Vec<wgpu::Buffer>,
+    p_values: Vec<wgpu::Buffer>,
+    pt_values: Vec<wgpu::Buffer>,
     diag: Vec<wgpu::Buffer>,
     coarse_values: wgpu::Buffer,
     op_uniforms: Vec<wgpu::Buffer>,
@@ -978,6 +1017,8 @@ impl GpuVcycle {
         ctx.wait()?;
         let values = NumericBuffers {
             a_values: a.iter().map(|m| m.values.clone()).collect(),
+            p_values: p.iter().map(|m| m.values.clone()).collect(),
+            pt_values: pt.iter().map(|m| m.values.clone()).collect(),
             diag: diag.clone(),
             coarse_values: coarse.values.clone(),
             op_uniforms: uniforms.clone(),
@@ -1004,33 +1045,41 @@ impl GpuVcycle {
         })
     }
 
-    /// Replaces the numeric values by those of `plan` (a new alpha: level operators, their
+    /// Whether `plan` has the structure of the uploaded plan (levels, sparsity patterns, op
+    /// list), so that [`GpuVcycle::update`] can take it.
+    pub fn fits(&self, plan: &VcyclePlan) -> bool {
+        let same_pattern = |a: &CsrMatrix, b: &CsrMatrix| {
+            a.nrows() == b.nrows() && a.row_ptr() == b.row_ptr() && a.col_idx() == b.col_idx()
+        };
+        let old = &self.plan;
+        plan.ops.len() == old.ops.len()
+            && plan.ops.iter().zip(&old.ops).all(|(a, b)| same_pattern(a, b))
+            && plan.p.iter().zip(&old.p).all(|(a, b)| same_pattern(a, b))
+            && plan.pt.iter().zip(&old.pt).all(|(a, b)| same_pattern(a, b))
+            && same_pattern(&plan.coarse_inverse, &old.coarse_inverse)
+            && plan.program.len() == old.program.len()
+            && plan.program.iter().zip(&old.program).all(|(a, b)| same_shape(a, b))
+    }
+
+    /// Replaces the numeric values by those of `plan` (a new alpha: level operators, transfers,
     /// diagonals, Chebyshev coefficients, coarsest inverse) without rebuilding pipelines, bind
     /// groups or index buffers. `plan` must have the sparsity patterns and the op list of the
     /// current plan (the same hierarchy with other values), else this is an error and nothing
     /// changes.
     pub fn update(&mut self, plan: VcyclePlan) -> Result<(), GlattError> {
-        let same_pattern = |a: &CsrMatrix, b: &CsrMatrix| {
-            a.nrows() == b.nrows() && a.row_ptr() == b.row_ptr() && a.col_idx() == b.col_idx()
-        };
-        let old = &self.plan;
-        let compatible = plan.ops.len() == old.ops.len()
-            && plan.ops.iter().zip(&old.ops).all(|(a, b)| same_pattern(a, b))
-            && plan
-                .p
-                .iter()
-                .zip(&old.p)
-                .all(|(a, b)| same_pattern(a, b) && a.values() == b.values())
-            && same_pattern(&plan.coarse_inverse, &old.coarse_inverse)
-            && plan.program.len() == old.program.len()
-            && plan.program.iter().zip(&old.program).all(|(a, b)| same_shape(a, b));
-        if !compatible {
+        if !self.fits(&plan) {
             return Err(GlattError::InvalidInput(
                 "GPU multigrid update: the new hierarchy differs in structure from the uploaded one".into(),
             ));
         }
         let q = &self.ctx.queue;
         for (buf, m) in self.values.a_values.iter().zip(&plan.ops) {
+            q.write_buffer(buf, 0, &f64_bytes(m.values()));
+        }
+        for (buf, m) in self.values.p_values.iter().zip(&plan.p) {
+            q.write_buffer(buf, 0, &f64_bytes(m.values()));
+        }
+        for (buf, m) in self.values.pt_values.iter().zip(&plan.pt) {
             q.write_buffer(buf, 0, &f64_bytes(m.values()));
         }
         for (buf, d) in self.values.diag.iter().zip(&plan.inv_diag) {
@@ -1043,6 +1092,11 @@ impl GpuVcycle {
         self.ctx.scoped("multigrid update", || ())?;
         self.plan = plan;
         Ok(())
+    }
+
+    /// Where the hierarchy comes from (grid multigrid or mesh AMG).
+    pub fn kind(&self) -> VcycleKind {
+        self.plan.kind
     }
 
     /// The adapter the V-cycle runs on.

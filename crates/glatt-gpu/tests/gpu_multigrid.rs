@@ -243,3 +243,78 @@ fn warm_started_solve_from_the_previous_alpha_converges_in_fewer_iterations_and_
         .expect_err("cancelled");
     assert!(matches!(e, glatt_core::GlattError::Cancelled { iterations: 3 }), "{e}");
 }
+
+/// A planar disk mesh: a jittered triangulated grid clipped to a disk, `n x n` vertices before
+/// clipping.
+fn disk_mesh(n: usize) -> glatt_core::TriMesh {
+    let mut rng = Rng::new(21);
+    let mut index = vec![usize::MAX; n * n];
+    let mut pos = Vec::new();
+    for j in 0..n {
+        for i in 0..n {
+            let (x, y) = (i as f64 / (n - 1) as f64, j as f64 / (n - 1) as f64);
+            if (x - 0.5).hypot(y - 0.5) < 0.48 {
+                index[j * n + i] = pos.len();
+                let h = 0.2 / (n - 1) as f64;
+                pos.push([x + h * (rng.uniform() - 0.5), y + h * (rng.uniform() - 0.5)]);
+            }
+        }
+    }
+    let mut faces = Vec::new();
+    for j in 0..n - 1 {
+        for i in 0..n - 1 {
+            let [a, b, c, d] = [j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i].map(|k| index[k]);
+            if [a, b, c].iter().all(|&k| k != usize::MAX) {
+                faces.push([a, b, c]);
+            }
+            if [a, c, d].iter().all(|&k| k != usize::MAX) {
+                faces.push([a, c, d]);
+            }
+        }
+    }
+    glatt_core::TriMesh::new_planar(&pos, &faces).expect("mesh")
+}
+
+#[test]
+fn gpu_amg_vcycle_equals_its_cpu_twin_and_preconditions_mesh_smoothing() {
+    use glatt_core::amg::{affine_near_null_space, AggregationAmg, AmgOptions};
+    let Some(ctx) = common::context() else { return };
+    if !ctx.has_f64() {
+        eprintln!("note: skipping, adapter lacks SHADER_F64");
+        return;
+    }
+    let mesh = disk_mesh(40);
+    let alpha = 1e-2;
+    let q = mesh.energy_matrix(Energy::Hessian).expect("Q");
+    let m = mesh.mass_diagonal();
+    let a = q
+        .add_scaled(alpha, &CsrMatrix::from_diagonal(&m), 1.0 - alpha)
+        .expect("A");
+    let near_null = affine_near_null_space(mesh.positions(), true);
+    let amg = AggregationAmg::new(&a, &near_null, &AmgOptions::default()).expect("AMG");
+    assert!(amg.levels() >= 2, "levels {:?}", amg.level_sizes());
+    let plan = VcyclePlan::from_amg(&amg, &VcycleOptions::default()).expect("plan");
+    assert_eq!(plan.kind(), glatt_gpu::multigrid::VcycleKind::Aggregation);
+    let gpu = GpuVcycle::new(&ctx, plan.clone()).expect("upload");
+    let n = a.nrows();
+    let mut rng = Rng::new(4);
+    let r = rng.vec(n);
+    let mut twin = vec![0.0; n];
+    plan.apply(&r, &mut twin).expect("twin");
+    let d = rel_max_diff(&gpu.apply(&r).expect("apply"), &twin);
+    assert!(d <= 1e-10, "GPU AMG V-cycle vs CPU twin: {d}");
+    // PCG with it: converges fast and agrees with the direct solve.
+    let b: Vec<f64> = mesh
+        .positions()
+        .iter()
+        .zip(&m)
+        .map(|(p, mi)| (1.0 - alpha) * mi * ((5.0 * p[0]).sin() + 0.2 * (rng.uniform() - 0.5)))
+        .collect();
+    let s = gpu.solve(&b, 1e-8, 200).expect("solve");
+    assert!(s.iterations <= 60, "{} iterations", s.iterations);
+    assert!(relative_residual(&a, &s.x, &b) <= 1e-8);
+    let mut direct = DirectSolver::analyze(&a).expect("analyze");
+    direct.factorize(&a).expect("factorize");
+    let (u, _, _) = direct.solve(&a, &b, 1e-10).expect("direct");
+    assert!(rel_l2(&s.x, &u) < 1e-6);
+}
