@@ -75,8 +75,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let f = data(&mesh);
         for &energy in &energies {
             for &alpha in &alphas {
-                let mut paths: Vec<(&str, &Session, SolverKind)> =
-                    vec![("cpu-direct", &cpu, SolverKind::Direct), ("cpu-amg", &cpu, SolverKind::Multigrid)];
+                let mut paths: Vec<(&str, &Session, SolverKind)> = vec![
+                    ("cpu-direct", &cpu, SolverKind::Direct),
+                    ("cpu-amg", &cpu, SolverKind::Multigrid),
+                ];
                 if let Some(g) = &gpu {
                     paths.push(("gpu-amg", g, SolverKind::Multigrid));
                 }

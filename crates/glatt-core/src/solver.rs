@@ -399,6 +399,9 @@ pub fn pcg(
     }
 }
 
+/// The most iterative-refinement steps [`DirectSolver::solve`] takes.
+pub const MAX_REFINEMENT_STEPS: usize = 20;
+
 /// Sparse Cholesky solver (faer) for SPD systems whose sparsity pattern is fixed.
 ///
 /// [`DirectSolver::analyze`] computes the fill-reducing ordering and symbolic factor once per
@@ -483,9 +486,13 @@ impl DirectSolver {
         Ok(())
     }
 
-    /// Solves `a u = b` with the current factor of `a` plus up to 3 steps of iterative
-    /// refinement; returns `u` and the number of refinement steps, or
-    /// [`GlattError::NotConverged`] if the f64 relative residual still exceeds `tol`.
+    /// Solves `a u = b` with the current factor of `a` plus iterative refinement
+    /// (`u += L^-T L^-1 (b - a u)`, residual in f64): at least 3 steps unless `tol / 100` is met,
+    /// and on while each step at least halves the residual (an ill-conditioned factor, as on
+    /// sliver meshes, converges slowly but steadily), at most [`MAX_REFINEMENT_STEPS`]; the
+    /// iterate with the smallest residual is returned. Returns `u`, the number of refinement
+    /// steps and the relative residual, or [`GlattError::NotConverged`] if the f64 relative
+    /// residual still exceeds `tol`.
     pub fn solve(&self, a: &CsrMatrix, b: &[f64], tol: f64) -> Result<(Vec<f64>, usize, f64)> {
         let mut u = b.to_vec();
         self.apply_inverse(&mut u)?;
@@ -493,6 +500,7 @@ impl DirectSolver {
         let mut steps = 0;
         let mut rel;
         let mut r = vec![0.0; self.n];
+        let mut best: Option<(f64, Vec<f64>)> = None;
         loop {
             a.mul_vec_into(&u, &mut r);
             for (ri, bi) in r.iter_mut().zip(b) {
@@ -503,7 +511,12 @@ impl DirectSolver {
             if !rel.is_finite() {
                 break;
             }
-            if rel <= tol * 0.01 || steps >= 3 {
+            let previous = best.as_ref().map_or(f64::INFINITY, |(p, _)| *p);
+            if rel < previous {
+                best = Some((rel, u.clone()));
+            }
+            let stalled = rel > 0.5 * previous;
+            if rel <= tol * 0.01 || steps >= MAX_REFINEMENT_STEPS || (steps >= 3 && stalled) {
                 break;
             }
             self.apply_inverse(&mut r)?;
@@ -511,6 +524,10 @@ impl DirectSolver {
                 *ui += di;
             }
             steps += 1;
+        }
+        if let Some((best_rel, best_u)) = best.filter(|(p, _)| !(rel <= *p)) {
+            rel = best_rel;
+            u = best_u;
         }
         if rel.is_nan() || rel > tol {
             return Err(GlattError::NotConverged {
@@ -540,6 +557,30 @@ mod tests {
             }
         }
         CsrMatrix::from_triplets(n, n, &t).expect("valid triplets")
+    }
+
+    #[test]
+    fn refinement_continues_while_it_converges_and_keeps_the_best_iterate() {
+        // Factor a perturbed matrix (same pattern), solve the original: each refinement step
+        // contracts the error by about ||I - B^-1 A|| ~ 0.3, so 1e-10 needs more than 3 steps.
+        let a = laplacian_1d(50, 0.1);
+        let b_mat = laplacian_1d(50, 0.16);
+        let mut d = DirectSolver::analyze(&a).expect("analyze");
+        d.factorize(&b_mat).expect("factorize");
+        let rhs: Vec<f64> = (0..50).map(|i| (i as f64 * 0.3).sin()).collect();
+        let (u, steps, rel) = d.solve(&a, &rhs, 1e-10).expect("refinement converges");
+        assert!(steps > 3 && steps <= MAX_REFINEMENT_STEPS, "{steps} steps");
+        assert!(rel <= 1e-10 && relative_residual(&a, &u, &rhs) <= 1e-10);
+        // A factor of a very different matrix: refinement contracts by only ~0.98 per step, so it
+        // stops once a step no longer halves the residual and reports the best residual seen.
+        let far = laplacian_1d(50, 5.0);
+        d.factorize(&far).expect("factorize");
+        match d.solve(&a, &rhs, 1e-10) {
+            Err(GlattError::NotConverged {
+                relative_residual: r, ..
+            }) => assert!(r.is_finite() && r < 1.0, "{r}"),
+            other => panic!("expected NotConverged, got {other:?}"),
+        }
     }
 
     #[test]

@@ -1,9 +1,10 @@
-//! The grid multigrid V-cycle applied on the device, as the preconditioner of a PCG whose vectors
-//! stay on the device.
+//! The multigrid V-cycle applied on the device, as the preconditioner of a PCG whose vectors stay
+//! on the device: geometric multigrid for grids, smoothed-aggregation AMG for meshes.
 //!
 //! # V-cycle
-//! [`VcyclePlan`] holds the hierarchy of a [`GridMultigrid`] (or any list of CSR level operators
-//! `A_l` and prolongations `P_l`): per level `A_l`, `D_l^-1`, `P_l` and `P_l^T`, the Chebyshev
+//! [`VcyclePlan`] holds the hierarchy of a [`GridMultigrid`] ([`VcyclePlan::from_multigrid`]),
+//! of an [`AggregationAmg`] ([`VcyclePlan::from_amg`]), or any list of CSR level operators `A_l`
+//! and prolongations `P_l`: per level `A_l`, `D_l^-1`, `P_l` and `P_l^T`, the Chebyshev
 //! coefficients of the smoother, and the dense inverse of the coarsest operator (stored as CSR).
 //! On every level but the coarsest, `z = V(b)`:
 //! 1. pre-smoothing: `degree` Chebyshev steps for `D^-1 A` on `[lambda_max / 30, 1.1 lambda_max]`
@@ -21,6 +22,13 @@
 //! The plan is a list of [`Op`]s on named level vectors. [`VcyclePlan::apply`] runs it on the host
 //! (the CPU twin); [`GpuVcycle`] runs the same list with the kernels `mg_smooth.wgsl` and
 //! `mg_spmv.wgsl`, one dispatch per op, all in one compute pass.
+//!
+//! # New values
+//! For a new alpha the hierarchy keeps its structure: [`VcyclePlan::with_operators`] (grids) or a
+//! fresh [`VcyclePlan::from_amg`] of the rebuilt AMG gives the plan of the new values, and
+//! [`GpuVcycle::update`] rewrites the value buffers and the smoother uniforms only (pipelines,
+//! bind groups and index buffers stay); [`GpuVcycle::solve_from`] warm-starts from the previous
+//! solution.
 //!
 //! # PCG
 //! [`GpuVcycle::solve`] is a host-driven PCG for `A_0 u = b`: `q = A_0 p`, the vector updates and
