@@ -204,7 +204,10 @@ impl Session {
     ///   V-cycle is 3-5x faster than the device V-cycle there).
     /// - `Auto` with the GPU asked for: the GPU V-cycle for grid `hessian` systems and for meshes
     ///   (AMG), GPU Jacobi-PCG for the Laplacian energies on grids (multigrid does not converge
-    ///   for them; Jacobi-PCG needs thousands of iterations on large problems). `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except
+    ///   for them; Jacobi-PCG needs thousands of iterations on large problems).
+    /// - The device V-cycle needs `SHADER_F64`: without it `Multigrid` runs on the CPU (an error
+    ///   if the GPU was asked for) and `Auto` with the GPU asked for runs Jacobi-PCG (f32 with
+    ///   refinement). `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except
     ///   that its multigrid runs as the GPU V-cycle on a hardware adapter. Jacobi-PCG is never an
     ///   automatic choice: it needs more than 20,000 iterations on a 256^2 `hessian` grid.
     pub fn route(&self, domain: Domain<'_>, energy: Energy, solver: SolverKind) -> Result<Route> {
@@ -214,14 +217,22 @@ impl Session {
         let Some(ctx) = &self.gpu else {
             return Ok(Route::Cpu(solver.resolve(n, mg_fits)));
         };
-        let gpu_mg_wanted = self.gpu_requested || !ctx.is_software();
+        // The device V-cycle runs in f64 only.
+        let gpu_mg_possible = ctx.has_f64();
+        let gpu_mg_wanted = gpu_mg_possible && (self.gpu_requested || !ctx.is_software());
         Ok(match solver {
             SolverKind::Direct => Route::Cpu(SolverKind::Direct),
             SolverKind::Pcg => Route::GpuPcg,
             SolverKind::Multigrid if gpu_mg_wanted => Route::GpuMultigrid,
+            SolverKind::Multigrid if self.gpu_requested => {
+                return Err(GlattError::Gpu(format!(
+                    "the GPU multigrid needs SHADER_F64, which {} lacks; use --backend cpu or --solver pcg",
+                    ctx.adapter_name()
+                )))
+            }
             SolverKind::Multigrid => Route::Cpu(SolverKind::Multigrid),
             SolverKind::Auto if self.gpu_requested => {
-                if mg_fits || !grid {
+                if (mg_fits || !grid) && gpu_mg_possible {
                     Route::GpuMultigrid
                 } else {
                     Route::GpuPcg

@@ -170,3 +170,56 @@ fn found_software_gpu_leaves_auto_and_multigrid_on_the_cpu() {
     assert_eq!(s.stats.backend, "cpu");
     assert_eq!(s.stats.solver, "direct");
 }
+
+/// A device on the configured adapter without `SHADER_F64` (as most consumer GPUs are).
+fn device_without_f64() -> Option<glatt::gpu::GpuContext> {
+    use eframe::wgpu;
+    let probe = glatt::gpu::GpuContext::new(&glatt::gpu::GpuOptions::default()).ok()?;
+    let name = probe.adapter_name().to_string();
+    let desc = wgpu::InstanceDescriptor {
+        backends: wgpu::Backends::PRIMARY,
+        ..wgpu::InstanceDescriptor::new_without_display_handle()
+    }
+    .with_env();
+    let backends = desc.backends;
+    let instance = wgpu::Instance::new(desc);
+    let adapter = pollster::block_on(instance.enumerate_adapters(backends))
+        .into_iter()
+        .find(|a| a.get_info().name == name)?;
+    let desc = wgpu::DeviceDescriptor {
+        label: Some("no f64"),
+        required_features: wgpu::Features::empty(),
+        required_limits: adapter.limits(),
+        ..Default::default()
+    };
+    let (device, queue) = pollster::block_on(adapter.request_device(&desc)).ok()?;
+    Some(glatt::gpu::GpuContext::from_device(device, queue, adapter.get_info()))
+}
+
+#[test]
+fn without_shader_f64_the_gpu_routes_avoid_the_f64_vcycle() {
+    let Some(ctx) = device_without_f64() else {
+        assert!(std::env::var("GLATT_REQUIRE_GPU").is_err(), "GPU required");
+        eprintln!("skipping: no GPU adapter");
+        return;
+    };
+    assert!(!ctx.has_f64());
+    let g = disk(24);
+    let requested = Session::with_gpu(ctx.clone());
+    let r = |s: &Session, k: SolverKind| s.route(Domain::Grid(&g), Energy::Hessian, k);
+    assert_eq!(r(&requested, SolverKind::Auto).expect("route"), Route::GpuPcg);
+    let e = r(&requested, SolverKind::Multigrid).expect_err("no f64 V-cycle");
+    assert!(e.to_string().contains("SHADER_F64"), "{e}");
+    let found = Session::auto_with_gpu(ctx);
+    assert_eq!(
+        r(&found, SolverKind::Multigrid).expect("route"),
+        Route::Cpu(SolverKind::Multigrid)
+    );
+    // And auto on the requested f32 device solves (Jacobi-PCG in f32 with f64 refinement).
+    let f: Vec<f64> = g.positions().iter().map(|p| p[0] * p[1]).collect();
+    let s = requested
+        .smooth(Domain::Grid(&g), Energy::Hessian, 1e-2, &[f], &SolveOptions::default())
+        .expect("f32 solve");
+    assert_eq!(s.stats.backend, "gpu");
+    assert!(s.stats.relative_residual <= 1e-8);
+}

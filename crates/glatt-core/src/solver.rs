@@ -525,7 +525,7 @@ impl DirectSolver {
             }
             steps += 1;
         }
-        if let Some((best_rel, best_u)) = best.filter(|(p, _)| !(rel <= *p)) {
+        if let Some((best_rel, best_u)) = best.filter(|(p, _)| rel.is_nan() || rel > *p) {
             rel = best_rel;
             u = best_u;
         }
