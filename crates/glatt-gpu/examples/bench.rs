@@ -3,14 +3,16 @@
 //! on the same device in the same run (`copy_buffer_to_buffer` of the same bytes, and `y = 2x + 1`
 //! over `vec4<f32>` / `f32`).
 //!
-//! Problems: the disk with two holes of `solver-evidence.md` on n x n grids (Hessian smoothing,
-//! alpha = 1e-3, matrix-free) and the shared meshes (`alpha Q_H + (1 - alpha) M`, CSR).
+//! Problems: the disk with two holes of `solver-evidence.md` on n x n grids (smoothing with the
+//! Hessian energy, or those of `--energies`; alpha = 1e-3, matrix-free) and the shared meshes
+//! (`alpha Q_H + (1 - alpha) M`, CSR).
 //! Bytes are counted as the minimum each operation must move: read `u` and write `y` plus the
 //! operator data (the domain mask at one byte per grid node, or the CSR arrays); per PCG iteration
 //! add the 11 vector reads/writes of the direction and update kernels.
 //!
-//! `cargo run -p glatt-gpu --release --example bench -- [--rounds R] [--grids-only] [n ...]`
-//! (default 15 rounds, grids 256 512 1024 and the meshes).
+//! `cargo run -p glatt-gpu --release --example bench -- [--rounds R] [--grids-only]
+//! [--energies hessian,laplacian,laplacian-natural] [n ...]` (default 15 rounds, grids 256 512
+//! 1024 with the Hessian energy, and the meshes).
 
 use glatt_core::fd::GridStencil;
 use glatt_core::solver::pcg;
@@ -217,6 +219,7 @@ fn run() -> Result<(), GlattError> {
     let mut sizes = Vec::new();
     let mut rounds = 15;
     let mut meshes = true;
+    let mut energies = vec![Energy::Hessian];
     let mut i = 0;
     while i < args.len() {
         match args[i].as_str() {
@@ -228,6 +231,15 @@ fn run() -> Result<(), GlattError> {
                     .ok_or_else(|| GlattError::InvalidInput("--rounds needs a positive integer".into()))?;
             }
             "--grids-only" => meshes = false,
+            "--energies" => {
+                i += 1;
+                energies = args
+                    .get(i)
+                    .ok_or_else(|| GlattError::InvalidInput("--energies needs a list".into()))?
+                    .split(',')
+                    .map(str::parse)
+                    .collect::<Result<_, _>>()?;
+            }
             a => sizes.push(
                 a.parse()
                     .map_err(|_| GlattError::InvalidInput(format!("unknown argument {a:?}")))?,
@@ -246,21 +258,27 @@ fn run() -> Result<(), GlattError> {
     let alpha = 1e-3;
     for &n in &sizes {
         let d = disk_with_two_holes(n)?;
-        let name = format!("grid{n}-disk-two-holes");
         let reps = (60_000_000 / d.num_unknowns()).clamp(5, 500);
-        gpu_rows(
-            &ctx,
-            &name,
-            &|p| GpuSystem::grid_smoothing(&ctx, &d, Energy::Hessian, alpha, p),
-            reps,
-            reps,
-            rounds,
-        )?;
-        let op = GridStencil::new(&d, Energy::Hessian, alpha, 1.0 - alpha);
-        let diag = op.diagonal();
-        // f64 CPU bytes: u and y in f64 plus the mask (1 byte per node).
-        let cpu_bytes = 16 * d.num_unknowns() as u64 + (d.rows() * d.cols()) as u64;
-        cpu_rows(&name, &op, &diag, cpu_bytes, reps.min(50), reps.min(50));
+        for &energy in &energies {
+            // The Hessian rows keep their historical names; the others name their energy.
+            let name = match energy {
+                Energy::Hessian => format!("grid{n}-disk-two-holes"),
+                e => format!("grid{n}-disk-two-holes-{e}"),
+            };
+            gpu_rows(
+                &ctx,
+                &name,
+                &|p| GpuSystem::grid_smoothing(&ctx, &d, energy, alpha, p),
+                reps,
+                reps,
+                rounds,
+            )?;
+            let op = GridStencil::new(&d, energy, alpha, 1.0 - alpha);
+            let diag = op.diagonal();
+            // f64 CPU bytes: u and y in f64 plus the mask (1 byte per node).
+            let cpu_bytes = 16 * d.num_unknowns() as u64 + (d.rows() * d.cols()) as u64;
+            cpu_rows(&name, &op, &diag, cpu_bytes, reps.min(50), reps.min(50));
+        }
     }
     if !meshes {
         return Ok(());

@@ -60,7 +60,12 @@ impl Raster {
     pub fn new(op: &GridOperator) -> Self {
         let (rows, cols) = op.shape();
         let width = if op.energy() == Energy::Hessian { 16 } else { 4 };
-        let strips = cols.div_ceil(width);
+        // The Laplacian kernels run 4 adjacent strips per invocation: pad to a multiple of 4.
+        let strips = if op.energy() == Energy::Hessian {
+            cols.div_ceil(width)
+        } else {
+            cols.div_ceil(width).div_ceil(4) * 4
+        };
         let mut slots = vec![0; op.fixed().len()];
         let mut raster = Self {
             rows,
@@ -82,6 +87,17 @@ impl Raster {
     /// Strips per grid row.
     pub fn strips(&self) -> usize {
         self.strips
+    }
+
+    /// Strips one kernel invocation sweeps side by side: 1 for the Hessian kernel (16 nodes), 4 for
+    /// the Laplacian ones (4 strips of 4 nodes; `strips` is a multiple of 4 there, the padding
+    /// strips hold no unknowns).
+    pub fn strips_per_invocation(&self) -> usize {
+        if self.width == 4 {
+            4
+        } else {
+            1
+        }
     }
 
     /// Nodes per strip (16 for the Hessian kernel, 4 for the Laplacian ones).

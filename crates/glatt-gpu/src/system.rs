@@ -389,7 +389,7 @@ impl GpuSystem {
         };
         let op_c = ctx.buffer("unused", 16, storage)?;
         let (rows, cols) = (domain.rows() as u32, domain.cols() as u32);
-        let invocations = grid.strips() as u64 * u64::from(rows.div_ceil(SWEEP));
+        let invocations = (grid.strips() / grid.strips_per_invocation()) as u64 * u64::from(rows.div_ceil(SWEEP));
         let max_dim = ctx.device.limits().max_compute_workgroups_per_dimension;
         let op_dispatch = split_groups(invocations.div_ceil(u64::from(OP_WG)) as u32, max_dim);
         if invocations >= 1 << 31 || op_dispatch.1 > max_dim {
