@@ -226,6 +226,7 @@ fn worker_loop(
 ) {
     let mut sessions: HashMap<BackendChoice, Result<Session, String>> = HashMap::new();
     let mut cpu_fallback: HashMap<BackendChoice, Result<Session, String>> = HashMap::new();
+    let mut cache = ProblemCache::default();
     for job in jobs {
         let stale = job.generation != current.load(Ordering::SeqCst);
         let result = if stale {
@@ -281,7 +282,7 @@ fn worker_loop(
             };
             let outcome = match session {
                 None => Err("no solver backend could be created".to_owned()),
-                Some(session) => run_problem(session, &job, &opts, &mut progress),
+                Some(session) => run_problem(session, &mut cache, &job, &opts, &mut progress),
             };
             if let Ok(mut r) = running.lock() {
                 *r = None;
@@ -301,21 +302,95 @@ fn worker_loop(
     }
 }
 
+/// The CPU smoothing problems of the worker, one per pane, kept while the pane's domain and
+/// energy stay the same: a new alpha then refills values and refactors on the kept pattern and
+/// symbolic analysis ([`SmoothingProblem::solve`]) instead of assembling everything again.
+#[derive(Default)]
+pub struct ProblemCache {
+    slots: HashMap<usize, (CacheKey, Energy, SmoothingProblem)>,
+}
+
+/// The domain a kept problem was built for (held, so that its address stays its identity).
+#[derive(Clone)]
+enum CacheKey {
+    Grid(Arc<GridDomain>),
+    Mesh(Arc<TriMesh>),
+}
+
+impl CacheKey {
+    fn same(&self, other: &CacheKey) -> bool {
+        match (self, other) {
+            (CacheKey::Grid(a), CacheKey::Grid(b)) => Arc::ptr_eq(a, b),
+            (CacheKey::Mesh(a), CacheKey::Mesh(b)) => Arc::ptr_eq(a, b),
+            _ => false,
+        }
+    }
+}
+
+impl ProblemCache {
+    /// The kept problem of `slot` for the domain `key` and `energy`, built by `make` when there
+    /// is none or it was for another domain or energy.
+    fn problem(
+        &mut self,
+        slot: usize,
+        key: &CacheKey,
+        energy: Energy,
+        make: impl FnOnce() -> glatt::Result<SmoothingProblem>,
+    ) -> glatt::Result<&mut SmoothingProblem> {
+        let stale = !matches!(self.slots.get(&slot), Some((k, e, _)) if k.same(key) && *e == energy);
+        if stale {
+            self.slots.insert(slot, (key.clone(), energy, make()?));
+        }
+        self.slots
+            .get_mut(&slot)
+            .map(|(_, _, p)| p)
+            .ok_or_else(|| glatt::GlattError::InvalidInput("problem cache entry missing".into()))
+    }
+}
+
+/// Smoothing on the CPU through the pane's kept problem, when the session routes it to the CPU.
+#[allow(clippy::too_many_arguments)]
+fn cached_smooth(
+    cache: &mut ProblemCache,
+    session: &Session,
+    job: &Job,
+    domain: Domain<'_>,
+    key: &CacheKey,
+    data: &[Vec<f64>],
+    opts: &SolveOptions,
+    progress: &mut dyn FnMut(Progress) -> bool,
+) -> Option<glatt::Result<glatt::core::problem::Solution>> {
+    let route = session.route(domain, job.energy, opts.solver).ok()?;
+    if !matches!(route, Route::Cpu(_)) {
+        return None;
+    }
+    let make = || match domain {
+        Domain::Grid(g) => SmoothingProblem::new(g, job.energy),
+        Domain::Mesh(m) => SmoothingProblem::new(m, job.energy),
+    };
+    Some(
+        cache
+            .problem(job.slot, key, job.energy, make)
+            .and_then(|p| p.solve(job.alpha, data, opts, progress)),
+    )
+}
+
 fn run_problem(
     session: &Session,
+    cache: &mut ProblemCache,
     job: &Job,
     opts: &SolveOptions,
     progress: &mut dyn FnMut(Progress) -> bool,
 ) -> Result<Solved, String> {
     let solution = match &job.problem {
-        Problem::GridSmooth { domain, data } => session.smooth_with_progress(
-            Domain::Grid(domain),
-            job.energy,
-            job.alpha,
-            std::slice::from_ref(data.as_ref()),
-            opts,
-            progress,
-        ),
+        Problem::GridSmooth { domain, data } => {
+            let key = CacheKey::Grid(domain.clone());
+            let data = std::slice::from_ref(data.as_ref());
+            match cached_smooth(cache, session, job, Domain::Grid(domain), &key, data, opts, progress) {
+                Some(r) => r,
+                None => session.smooth_with_progress(Domain::Grid(domain), job.energy, job.alpha, data, opts, progress),
+            }
+        }
         Problem::GridInterpolate { domain, fixed, values } => session.interpolate_with_progress(
             Domain::Grid(domain),
             job.energy,
@@ -325,10 +400,79 @@ fn run_problem(
             progress,
         ),
         Problem::MeshSmooth { mesh, data } => {
-            session.smooth_with_progress(Domain::Mesh(mesh), job.energy, job.alpha, data, opts, progress)
+            let key = CacheKey::Mesh(mesh.clone());
+            match cached_smooth(cache, session, job, Domain::Mesh(mesh), &key, data, opts, progress) {
+                Some(r) => r,
+                None => session.smooth_with_progress(Domain::Mesh(mesh), job.energy, job.alpha, data, opts, progress),
+            }
         }
     };
     solution
         .map(|s| (Arc::new(s.values), s.stats))
         .map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn job(domain: &Arc<GridDomain>, data: &Arc<Vec<f64>>, alpha: f64) -> Job {
+        Job {
+            slot: 0,
+            generation: 0,
+            problem: Problem::GridSmooth {
+                domain: domain.clone(),
+                data: data.clone(),
+            },
+            energy: Energy::Hessian,
+            alpha,
+            backend: BackendChoice::Cpu,
+        }
+    }
+
+    #[test]
+    fn cpu_jobs_reuse_the_panes_problem_until_the_domain_changes() {
+        let session = Session::new(Backend::Cpu).expect("cpu");
+        let g =
+            Arc::new(GridDomain::from_fn(20, 20, 1.0 / 19.0, |x, y| (x - 0.5).hypot(y - 0.5) < 0.45).expect("disk"));
+        let f = Arc::new(
+            g.positions()
+                .iter()
+                .map(|p| p[0] * p[1] + 0.1 * (20.0 * p[0]).sin())
+                .collect::<Vec<_>>(),
+        );
+        let opts = SolveOptions {
+            solver: SolverKind::Direct,
+            ..SolveOptions::default()
+        };
+        let mut cache = ProblemCache::default();
+        for alpha in [1e-2, 1e-3] {
+            let (values, stats) =
+                run_problem(&session, &mut cache, &job(&g, &f, alpha), &opts, &mut |_| true).expect("solves");
+            let fresh = session
+                .smooth(
+                    Domain::Grid(&g),
+                    Energy::Hessian,
+                    alpha,
+                    std::slice::from_ref(f.as_ref()),
+                    &opts,
+                )
+                .expect("fresh");
+            assert!(stats.relative_residual <= 1e-8);
+            let d = values[0]
+                .iter()
+                .zip(&fresh.values[0])
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(d < 1e-12, "cached vs fresh {d}");
+            let (_, _, p) = cache.slots.get(&0).expect("kept");
+            assert_eq!(p.alpha(), Some(alpha));
+        }
+        assert_eq!(cache.slots.len(), 1);
+        // Another domain (equal content, another allocation): a new problem is built.
+        let g2 = Arc::new((*g).clone());
+        run_problem(&session, &mut cache, &job(&g2, &f, 1e-3), &opts, &mut |_| true).expect("solves");
+        let (key, _, _) = cache.slots.get(&0).expect("kept");
+        assert!(key.same(&CacheKey::Grid(g2.clone())) && !key.same(&CacheKey::Grid(g.clone())));
+    }
 }
