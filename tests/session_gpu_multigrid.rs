@@ -1,18 +1,13 @@
 //! `Session` with the GPU backend and `SolverKind::Multigrid`: the V-cycle on the device for grid
 //! smoothing and interpolation agrees with the CPU direct solver.
 
+mod common;
+
+use common::rel;
 use glatt::prelude::*;
 
 fn gpu_session() -> Option<Session> {
-    match Session::new(Backend::Gpu) {
-        Ok(s) if s.gpu().is_some_and(|g| g.has_f64()) => Some(s),
-        Ok(_) | Err(_) if std::env::var("GLATT_REQUIRE_GPU").is_err() => {
-            eprintln!("skipping: no GPU adapter with SHADER_F64");
-            None
-        }
-        Ok(_) => panic!("GPU required but the adapter lacks SHADER_F64"),
-        Err(e) => panic!("GPU required: {e}"),
-    }
+    common::gpu_session(Backend::Gpu, true)
 }
 
 fn disk(n: usize) -> GridDomain {
@@ -20,11 +15,6 @@ fn disk(n: usize) -> GridDomain {
         (x - 0.5).hypot(y - 0.5) < 0.46 && (x - 0.35).hypot(y - 0.55) > 0.08
     })
     .expect("disk")
-}
-
-fn rel(a: &[f64], b: &[f64]) -> f64 {
-    let d: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
-    d / b.iter().map(|y| y * y).sum::<f64>().sqrt()
 }
 
 #[test]

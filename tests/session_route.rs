@@ -1,6 +1,9 @@
 //! `Session::route`: where each solver choice runs, and that `SolverKind::Auto` on a GPU session
 //! never falls to Jacobi-PCG where a faster solver exists.
 
+mod common;
+
+use common::gpu_session;
 use glatt::prelude::*;
 
 fn disk(n: usize) -> GridDomain {
@@ -22,18 +25,6 @@ fn strip_mesh() -> TriMesh {
         }
     }
     TriMesh::new_planar(&v, &f).expect("mesh")
-}
-
-fn gpu_session(backend: Backend) -> Option<Session> {
-    match Session::new(backend) {
-        Ok(s) if s.gpu().is_some() => Some(s),
-        Ok(_) | Err(_) if std::env::var("GLATT_REQUIRE_GPU").is_err() => {
-            eprintln!("skipping: no GPU adapter");
-            None
-        }
-        Ok(_) => panic!("GPU required but Backend::Auto found none"),
-        Err(e) => panic!("GPU required: {e}"),
-    }
 }
 
 #[test]
@@ -76,7 +67,9 @@ fn cpu_session_routes_follow_solver_resolve() {
 
 #[test]
 fn requested_gpu_keeps_auto_on_the_gpu_without_jacobi_for_grid_hessian_and_meshes() {
-    let Some(gpu) = gpu_session(Backend::Gpu) else { return };
+    let Some(gpu) = gpu_session(Backend::Gpu, false) else {
+        return;
+    };
     let g = disk(40);
     let mesh = strip_mesh();
     let r = |d: Domain<'_>, e: Energy, s: SolverKind| gpu.route(d, e, s);
@@ -134,19 +127,15 @@ fn requested_gpu_keeps_auto_on_the_gpu_without_jacobi_for_grid_hessian_and_meshe
             &SolveOptions::default(),
         )
         .expect("direct");
-    let d: f64 = a.values[0]
-        .iter()
-        .zip(&b.values[0])
-        .map(|(x, y)| (x - y).powi(2))
-        .sum::<f64>()
-        .sqrt()
-        / b.values[0].iter().map(|y| y * y).sum::<f64>().sqrt();
+    let d = common::rel(&a.values[0], &b.values[0]);
     assert!(d < 1e-6, "relative difference {d}");
 }
 
 #[test]
 fn found_software_gpu_leaves_auto_and_multigrid_on_the_cpu() {
-    let Some(auto) = gpu_session(Backend::Auto) else { return };
+    let Some(auto) = gpu_session(Backend::Auto, false) else {
+        return;
+    };
     let software = auto.gpu().is_some_and(|c| c.is_software());
     let g = disk(40);
     let r = |s: SolverKind| auto.route(Domain::Grid(&g), Energy::Hessian, s).expect("route");

@@ -1,12 +1,10 @@
 //! `Session::smoother`: repeated solves at new alphas reuse the set-up (pattern, factorisation,
 //! GPU system) and give the same answers as fresh solves.
 
-use glatt::prelude::*;
+mod common;
 
-fn rel(a: &[f64], b: &[f64]) -> f64 {
-    let d: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
-    d / b.iter().map(|y| y * y).sum::<f64>().sqrt()
-}
+use common::rel;
+use glatt::prelude::*;
 
 fn sessions() -> Vec<Session> {
     let mut out = vec![Session::new(Backend::Cpu).expect("cpu")];
@@ -60,14 +58,8 @@ fn smoother_reuses_its_set_up_across_alphas() {
 
 #[test]
 fn gpu_multigrid_smoother_updates_values_and_warm_starts() {
-    let session = match Session::new(Backend::Gpu) {
-        Ok(s) if s.gpu().is_some_and(|c| c.has_f64()) => s,
-        Ok(_) | Err(_) if std::env::var("GLATT_REQUIRE_GPU").is_err() => {
-            eprintln!("skipping: no GPU adapter with SHADER_F64");
-            return;
-        }
-        Ok(_) => panic!("GPU required but the adapter lacks SHADER_F64"),
-        Err(e) => panic!("GPU required: {e}"),
+    let Some(session) = common::gpu_session(Backend::Gpu, true) else {
+        return;
     };
     let cpu = Session::new(Backend::Cpu).expect("cpu");
     let g = GridDomain::from_fn(64, 64, 1.0 / 63.0, |x, y| {
