@@ -21,6 +21,7 @@
 // With FIXED the stencil reads `pm` = p with the fixed nodes zeroed (grid_mask.wgsl); otherwise
 // `pm` is bound to p itself.
 // #import params
+// #import strip
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(3) var<storage, read> p: array<real4>;
@@ -116,11 +117,6 @@ fn load_row(o: u32) -> Row {
         dc(b2.w, b3, r.x),
         r.y - b3.w,
     );
-}
-
-// Bits first .. first + 3 of `code`.
-fn bits4(code: u32, first: u32) -> vec4<bool> {
-    return (vec4<u32>(code) & (vec4<u32>(1u, 2u, 4u, 8u) << vec4<u32>(first))) != vec4<u32>(0u);
 }
 
 // The contributions of S p on row m (u above, d below), S kept only at the Hessian-interior

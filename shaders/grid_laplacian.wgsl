@@ -17,6 +17,7 @@
 // 16 nodes of its row from the K rows above, at and below it.
 // The invocation's partial sum of p . q goes to `partials[gid]`.
 // #import params
+// #import strip
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(3) var<storage, read> p: array<real4>;
@@ -67,10 +68,6 @@ fn load_row(o: u32) -> Row {
     );
 }
 
-fn bits4(code: u32, first: u32) -> vec4<bool> {
-    return (vec4<u32>(code) & (vec4<u32>(1u, 2u, 4u, 8u) << vec4<u32>(first))) != vec4<u32>(0u);
-}
-
 // deg of the 4 strip nodes of a code word (nibbles 1-4).
 fn deg4(code: u32) -> real4 {
     return real4((vec4<u32>(code) >> vec4<u32>(4u, 8u, 12u, 16u)) & vec4<u32>(7u));
@@ -79,15 +76,6 @@ fn deg4(code: u32) -> real4 {
 // Rows of K kept at the 4 strip nodes of a code word (bit 3 of nibbles 1-4).
 fn keep4(code: u32) -> vec4<bool> {
     return (vec4<u32>(code) & vec4<u32>(0x80u, 0x800u, 0x8000u, 0x80000u)) != vec4<u32>(0u);
-}
-
-// The 4 nodes left / right of each node of b, given the scalars left of b.x and right of b.w.
-fn left(l: real, b: real4) -> real4 {
-    return real4(l, b.xyz);
-}
-
-fn right(b: real4, r: real) -> real4 {
-    return real4(b.yzw, r);
 }
 
 // W K p at 4 nodes of row m (u above, d below; l, r the nodes beside them; code: their strip).

@@ -239,7 +239,8 @@ impl Session {
                 }
             }
             SolverKind::Auto => match solver.resolve(n, mg_fits) {
-                SolverKind::Multigrid if grid && gpu_mg_wanted => Route::GpuMultigrid,
+                // (`resolve` picks multigrid only for grid hessian systems.)
+                SolverKind::Multigrid if gpu_mg_wanted => Route::GpuMultigrid,
                 kind => Route::Cpu(kind),
             },
         })
@@ -347,25 +348,22 @@ impl Session {
                 .map(|v| problem.reduced_rhs(v))
                 .collect::<Result<Vec<_>>>()?;
             let t = std::time::Instant::now();
-            let (vcycle, hierarchy_seconds) = match domain {
+            let vcycle = match domain {
                 Domain::Grid(g) => {
                     let nodes: Vec<(usize, usize)> = problem.free().iter().map(|&k| g.nodes()[k]).collect();
                     let a = problem.reduced_matrix();
                     let mg = GridMultigrid::new(g.rows(), g.cols(), &nodes, a, &MultigridOptions::default())?;
-                    let plan = VcyclePlan::from_multigrid(a, &mg, &VcycleOptions::default())?;
-                    (GpuVcycle::new(ctx, plan)?, mg.setup_seconds())
+                    GpuVcycle::new(ctx, VcyclePlan::from_multigrid(a, &mg, &VcycleOptions::default())?)?
                 }
                 Domain::Mesh(_) => {
-                    let (amg, seconds) = problem.mesh_amg()?;
-                    (
-                        GpuVcycle::new(ctx, VcyclePlan::from_amg(amg, &VcycleOptions::default())?)?,
-                        seconds,
-                    )
+                    let amg = problem.mesh_amg()?.0;
+                    GpuVcycle::new(ctx, VcyclePlan::from_amg(amg, &VcycleOptions::default())?)?
                 }
             };
-            let upload = t.elapsed().as_secs_f64() - hierarchy_seconds;
+            // Hierarchy, plan and upload.
+            let setup_seconds = t.elapsed().as_secs_f64();
             let (u_free, mut stats) = vcycle_solve(&vcycle, &rhs, None, opts, progress)?;
-            stats.setup_seconds = hierarchy_seconds + upload;
+            stats.setup_seconds = setup_seconds;
             let values = u_free.iter().zip(values).map(|(uf, v)| problem.expand(uf, v)).collect();
             return Ok(Solution { values, stats });
         }

@@ -349,17 +349,19 @@ impl ProblemCache {
 }
 
 /// Smoothing on the CPU through the pane's kept problem, when the session routes it to the CPU.
-#[allow(clippy::too_many_arguments)]
 fn cached_smooth(
     cache: &mut ProblemCache,
     session: &Session,
     job: &Job,
-    domain: Domain<'_>,
     key: &CacheKey,
     data: &[Vec<f64>],
     opts: &SolveOptions,
     progress: &mut dyn FnMut(Progress) -> bool,
 ) -> Option<glatt::Result<glatt::core::problem::Solution>> {
+    let domain = match key {
+        CacheKey::Grid(g) => Domain::Grid(g),
+        CacheKey::Mesh(m) => Domain::Mesh(m),
+    };
     let route = session.route(domain, job.energy, opts.solver).ok()?;
     if !matches!(route, Route::Cpu(_)) {
         return None;
@@ -386,7 +388,7 @@ fn run_problem(
         Problem::GridSmooth { domain, data } => {
             let key = CacheKey::Grid(domain.clone());
             let data = std::slice::from_ref(data.as_ref());
-            match cached_smooth(cache, session, job, Domain::Grid(domain), &key, data, opts, progress) {
+            match cached_smooth(cache, session, job, &key, data, opts, progress) {
                 Some(r) => r,
                 None => session.smooth_with_progress(Domain::Grid(domain), job.energy, job.alpha, data, opts, progress),
             }
@@ -401,7 +403,7 @@ fn run_problem(
         ),
         Problem::MeshSmooth { mesh, data } => {
             let key = CacheKey::Mesh(mesh.clone());
-            match cached_smooth(cache, session, job, Domain::Mesh(mesh), &key, data, opts, progress) {
+            match cached_smooth(cache, session, job, &key, data, opts, progress) {
                 Some(r) => r,
                 None => session.smooth_with_progress(Domain::Mesh(mesh), job.energy, job.alpha, data, opts, progress),
             }

@@ -125,8 +125,11 @@ fn gpu_rows(
     let mut op_t = vec![Vec::new(); systems.len()];
     let mut ratio = vec![Vec::new(); systems.len()];
     let (mut copy, mut vec4, mut scalar) = (Vec::new(), Vec::new(), Vec::new());
+    // Bytes the probes move (the f32 operator's, rounded to their buffer granularity).
+    let mut bytes = f32_bytes;
     for _ in 0..rounds.max(1) {
         let probe = bandwidth_probe(ctx, f32_bytes, reps)?;
+        bytes = probe.bytes;
         copy.push(probe.copy_seconds);
         vec4.push(probe.stream_vec4_seconds);
         scalar.push(probe.stream_scalar_seconds);
@@ -167,7 +170,6 @@ fn gpu_rows(
             ("gb_per_s", gbs(it_bytes, t)),
         ]);
     }
-    let bytes = 2 * (f32_bytes / 2).max(16).div_ceil(16) * 16;
     for (what, v) in [
         ("copy_buffer_to_buffer", &mut copy),
         ("stream_vec4_f32", &mut vec4),

@@ -1084,11 +1084,16 @@ impl GpuVcycle {
         for (buf, m) in self.values.a_values.iter().zip(&plan.ops) {
             q.write_buffer(buf, 0, &f64_bytes(m.values()));
         }
-        for (buf, m) in self.values.p_values.iter().zip(&plan.p) {
-            q.write_buffer(buf, 0, &f64_bytes(m.values()));
+        // Transfers change only when the hierarchy re-smooths them (AMG); a grid's P stays.
+        for (buf, (m, old)) in self.values.p_values.iter().zip(plan.p.iter().zip(&self.plan.p)) {
+            if m.values() != old.values() {
+                q.write_buffer(buf, 0, &f64_bytes(m.values()));
+            }
         }
-        for (buf, m) in self.values.pt_values.iter().zip(&plan.pt) {
-            q.write_buffer(buf, 0, &f64_bytes(m.values()));
+        for (buf, (m, old)) in self.values.pt_values.iter().zip(plan.pt.iter().zip(&self.plan.pt)) {
+            if m.values() != old.values() {
+                q.write_buffer(buf, 0, &f64_bytes(m.values()));
+            }
         }
         for (buf, d) in self.values.diag.iter().zip(&plan.inv_diag) {
             q.write_buffer(buf, 0, &f64_bytes(d));

@@ -102,11 +102,12 @@ pub const ALL_KERNELS: [KernelSource; 17] = [
 ];
 
 /// Shared snippets by import name.
-const SHARED: [(&str, &str); 4] = [
+const SHARED: [(&str, &str); 5] = [
     ("params", include_str!("../../../shaders/shared/params.wgsl")),
     ("reduce", include_str!("../../../shaders/shared/reduce.wgsl")),
     ("refine", include_str!("../../../shaders/shared/refine.wgsl")),
     ("mg_params", include_str!("../../../shaders/shared/mg_params.wgsl")),
+    ("strip", include_str!("../../../shaders/shared/strip.wgsl")),
 ];
 
 /// The extended-precision type `dd` of the refinement kernels (`// #import dd`): native f64 when
