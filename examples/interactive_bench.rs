@@ -1,7 +1,9 @@
 //! Benchmark of interactive re-solves (prints JSON lines): a [`Smoother`] on the disk with two
 //! holes of `solver-evidence.md` (n x n grid, default 256), first solve at alpha = 1e-3, then the
-//! alpha changes a slider would make (1.2e-3, 2e-3, 5e-4), each re-solve timed wall-clock from
-//! the call to the returned solution, to an f64 relative residual of 1e-8.
+//! alpha changes a slider would make (default 1.2e-3, 2e-3, 5e-4; `--alphas` gives the whole
+//! list), each re-solve timed wall-clock from the call to the returned solution, to an f64
+//! relative residual of 1e-8. The CPU direct path re-solves by PCG with the factor of an earlier
+//! alpha while that beats a refactorisation (`preconditioner` says which was used).
 //!
 //! Paths, side by side in one run: the CPU direct solve (numeric refactorisation per alpha), the
 //! CPU multigrid PCG (numeric hierarchy rebuild, warm start), and, when a GPU adapter exists, the
@@ -9,7 +11,7 @@
 //! value updates and warm start; Jacobi-PCG for the Laplacian energies, capped by `--max-it`; the CPU multigrid is capped at 200).
 //! A path that cannot meet the tolerance prints `"converged":false` and the error.
 //!
-//! `cargo run --release --example interactive_bench -- [--n 256] [--energies hessian,laplacian,laplacian-natural] [--max-it 5000]`
+//! `cargo run --release --example interactive_bench -- [--n 256] [--energies hessian,laplacian,laplacian-natural] [--max-it 5000] [--alphas 1e-3,1.2e-3,...]`
 
 use glatt::prelude::*;
 use std::time::Instant;
@@ -45,10 +47,11 @@ fn run(
     energy: Energy,
     opts: &SolveOptions,
     f: &[f64],
+    alphas: &[f64],
 ) -> Result<(), GlattError> {
     let mut smoother = session.smoother(Domain::Grid(g), energy)?;
     let mut first = None;
-    for alpha in [1e-3, 1.2e-3, 2e-3, 5e-4] {
+    for &alpha in alphas {
         let t = Instant::now();
         let r = smoother.solve(alpha, &[f.to_vec()], opts, &mut |_| true);
         let wall = t.elapsed().as_secs_f64();
@@ -84,6 +87,16 @@ fn main() -> Result<(), GlattError> {
         .split(',')
         .map(str::parse)
         .collect::<Result<_, _>>()?;
+    let alphas: Vec<f64> = match arg(&args, "--alphas") {
+        Some(list) => list
+            .split(',')
+            .map(|a| {
+                a.parse()
+                    .map_err(|_| GlattError::InvalidInput(format!("--alphas: '{a}' is not a number")))
+            })
+            .collect::<Result<_, _>>()?,
+        None => vec![1e-3, 1.2e-3, 2e-3, 5e-4],
+    };
     let g = domain(n)?;
     let f = data(&g);
     let cpu = Session::new(Backend::Cpu)?;
@@ -103,14 +116,14 @@ fn main() -> Result<(), GlattError> {
             max_iterations: Some(max_it),
             ..SolveOptions::default()
         };
-        run("cpu-direct", &cpu, &g, energy, &with(SolverKind::Direct), &f)?;
+        run("cpu-direct", &cpu, &g, energy, &with(SolverKind::Direct), &f, &alphas)?;
         let multigrid = SolveOptions {
             max_iterations: Some(200),
             ..with(SolverKind::Multigrid)
         };
-        run("cpu-multigrid", &cpu, &g, energy, &multigrid, &f)?;
+        run("cpu-multigrid", &cpu, &g, energy, &multigrid, &f, &alphas)?;
         if let Some(gpu) = &gpu {
-            run("gpu-auto", gpu, &g, energy, &with(SolverKind::Auto), &f)?;
+            run("gpu-auto", gpu, &g, energy, &with(SolverKind::Auto), &f, &alphas)?;
         }
     }
     Ok(())

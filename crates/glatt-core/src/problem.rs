@@ -94,6 +94,31 @@ fn multigrid_unavailable(what: &str) -> GlattError {
     ))
 }
 
+/// The preconditioner named in [`SolveStats`] when a direct solve was answered by PCG with the
+/// factor of earlier values (see [`SmoothingProblem::solve`]).
+pub const REUSED_FACTOR_PRECONDITIONER: &str = "cholesky of an earlier alpha";
+/// Fewest PCG iterations a reused factor is given (below this budget, refactorise at once).
+const REUSED_FACTOR_MIN_ITERATIONS: usize = 4;
+/// Most PCG iterations a reused factor is given.
+const REUSED_FACTOR_MAX_ITERATIONS: usize = 60;
+
+/// PCG iterations a reused factor gets: what a refactorisation costs (`factor_seconds`) in
+/// iterations of about 1.2 factor applications (`apply_seconds`) each, at most
+/// [`REUSED_FACTOR_MAX_ITERATIONS`]; 0 (refactorise at once) below
+/// [`REUSED_FACTOR_MIN_ITERATIONS`] or without a measured application.
+fn reused_factor_budget(factor_seconds: f64, apply_seconds: f64) -> usize {
+    let per_iteration = 1.2 * apply_seconds;
+    if !(per_iteration > 0.0 && factor_seconds.is_finite()) {
+        return 0;
+    }
+    let budget = (factor_seconds / per_iteration).min(REUSED_FACTOR_MAX_ITERATIONS as f64) as usize;
+    if budget >= REUSED_FACTOR_MIN_ITERATIONS {
+        budget
+    } else {
+        0
+    }
+}
+
 /// Solves the SPD system `a x = b` for every right-hand side with the chosen solver
 /// (`opts.solver` already resolved: `Auto` is treated as `Direct`).
 ///
@@ -139,6 +164,42 @@ fn solve_spd(
             let solver = direct
                 .as_mut()
                 .ok_or_else(|| GlattError::Factorization("no symbolic analysis".into()))?;
+            if *factor_stale && solver.is_factorized() {
+                // The factor of earlier values (another alpha) preconditions PCG from the previous
+                // solution, while that is predicted to beat a refactorisation: the iteration
+                // budget is what a factorisation costs, one iteration costing about 1.2
+                // applications of the factor (two triangular solves, plus a product with `a`).
+                // A miss costs at most one factorisation's time on top of the refactorisation.
+                let budget = reused_factor_budget(solver.factor_seconds(), solver.apply_seconds());
+                if budget > 0 {
+                    let mut reused = SolveStats::cpu("direct", REUSED_FACTOR_PRECONDITIONER, n);
+                    let mut out = Vec::with_capacity(rhs.len());
+                    let mut missed = false;
+                    for (j, b) in rhs.iter().enumerate() {
+                        let mut x = match guesses.and_then(|g| g.get(j)) {
+                            Some(g) if g.len() == n => g.clone(),
+                            _ => vec![0.0; n],
+                        };
+                        let mut report = |p: Progress| progress(Progress { rhs: j, ..p });
+                        match solver.pcg_with_factor(a, b, &mut x, opts.tol, budget, &mut report) {
+                            Ok(info) => {
+                                reused.iterations += info.iterations;
+                                reused.relative_residual = reused.relative_residual.max(info.relative_residual);
+                                out.push(x);
+                            }
+                            Err(GlattError::NotConverged { .. }) => {
+                                missed = true;
+                                break;
+                            }
+                            Err(e) => return Err(e),
+                        }
+                    }
+                    if !missed {
+                        reused.solve_seconds = t.elapsed().as_secs_f64();
+                        return Ok((out, reused));
+                    }
+                }
+            }
             if *factor_stale || !solver.is_factorized() {
                 solver.factorize(a)?;
                 *factor_stale = false;
@@ -358,6 +419,13 @@ impl SmoothingProblem {
     /// Smooths every data vector in `data` (each of length `n`) at `alpha`.
     ///
     /// PCG starts from the previous solution when there is one (warm start), else from `f`.
+    ///
+    /// Direct solves after an alpha change first try PCG preconditioned by the factor of the
+    /// previous alpha `alpha_0` (the eigenvalues of `P^-1 A` lie between `alpha / alpha_0` and
+    /// `(1 - alpha) / (1 - alpha_0)`, so a slider's small steps converge in a few iterations),
+    /// with an iteration budget of what a refactorisation would cost; only if that misses the
+    /// tolerance is the matrix refactorised. Stats then name the preconditioner
+    /// [`REUSED_FACTOR_PRECONDITIONER`] and count the PCG iterations.
     /// [`SolverKind::Auto`] resolves by [`SolverKind::resolve`]: multigrid-PCG for `hessian` on
     /// grids from [`crate::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`] unknowns on, else the direct
     /// solver (always for `laplacian` and `laplacian-natural`, see that constant). The
@@ -909,4 +977,18 @@ const SINGULAR_RATIO: f64 = 1e-14;
 pub fn smoothing_residual(problem: &SmoothingProblem, u: &[f64], f: &[f64]) -> Result<f64> {
     let b = problem.rhs(f)?;
     Ok(relative_residual(problem.system_matrix(), u, &b))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reused_factor_budget_is_a_factorisation_in_iterations() {
+        assert_eq!(reused_factor_budget(0.12, 0.01), 10);
+        assert_eq!(reused_factor_budget(10.0, 0.01), REUSED_FACTOR_MAX_ITERATIONS);
+        assert_eq!(reused_factor_budget(0.03, 0.01), 0);
+        assert_eq!(reused_factor_budget(0.12, 0.0), 0);
+        assert_eq!(reused_factor_budget(f64::NAN, 0.01), 0);
+    }
 }

@@ -399,6 +399,24 @@ pub fn pcg(
     }
 }
 
+/// A factor as a preconditioner (`z = P^-1 r` by two triangular solves); only built by
+/// [`DirectSolver::pcg_with_factor`], which checks that the factor exists and has the size.
+struct FactorPreconditioner<'a>(&'a DirectSolver);
+
+impl Preconditioner for FactorPreconditioner<'_> {
+    fn name(&self) -> &str {
+        "cholesky"
+    }
+    fn apply(&self, r: &[f64], z: &mut [f64]) {
+        z.copy_from_slice(r);
+        if self.0.apply_inverse(z).is_err() {
+            // Unreachable (factor and length checked by the constructor); a NaN direction makes
+            // PCG report non-convergence rather than a wrong answer.
+            z.fill(f64::NAN);
+        }
+    }
+}
+
 /// The most iterative-refinement steps [`DirectSolver::solve`] takes.
 pub const MAX_REFINEMENT_STEPS: usize = 20;
 
@@ -415,6 +433,10 @@ pub struct DirectSolver {
     col_idx: Vec<usize>,
     symbolic: SymbolicLlt<usize>,
     numeric: Option<Llt<usize, f64>>,
+    /// Seconds the last numeric factorisation took.
+    factor_seconds: f64,
+    /// Seconds the last application of the factor took (0 before the first).
+    apply_seconds: std::cell::Cell<f64>,
 }
 
 impl DirectSolver {
@@ -440,6 +462,8 @@ impl DirectSolver {
             col_idx,
             symbolic,
             numeric: None,
+            factor_seconds: 0.0,
+            apply_seconds: std::cell::Cell::new(0.0),
         })
     }
 
@@ -451,6 +475,7 @@ impl DirectSolver {
             ));
         }
         self.numeric = None;
+        let t = std::time::Instant::now();
         let sym = SymbolicSparseColMatRef::new_checked(self.n, self.n, &self.row_ptr, None, &self.col_idx);
         let mat = SparseColMatRef::new(sym, a.values());
         let llt = Llt::try_new_with_symbolic(self.symbolic.clone(), mat, Side::Lower).map_err(|e| {
@@ -459,7 +484,18 @@ impl DirectSolver {
             ))
         })?;
         self.numeric = Some(llt);
+        self.factor_seconds = t.elapsed().as_secs_f64();
         Ok(())
+    }
+
+    /// Seconds the last numeric factorisation took (0 before the first).
+    pub fn factor_seconds(&self) -> f64 {
+        self.factor_seconds
+    }
+
+    /// Seconds the last application of the factor ([`DirectSolver::apply_inverse`]) took.
+    pub fn apply_seconds(&self) -> f64 {
+        self.apply_seconds.get()
     }
 
     /// Whether a numeric factor is present.
@@ -481,9 +517,37 @@ impl DirectSolver {
             });
         }
         let n = self.n;
+        let t = std::time::Instant::now();
         let m = MatMut::from_column_major_slice_mut(rhs, n, 1);
         llt.solve_in_place_with_conj(Conj::No, m);
+        self.apply_seconds.set(t.elapsed().as_secs_f64());
         Ok(())
+    }
+
+    /// PCG on `a x = b` preconditioned by the current factor, which may belong to other values
+    /// on the same pattern (an earlier alpha), from the initial guess in `x`: with `P` the
+    /// factored matrix, the iterations depend on the spread of the eigenvalues of `P^-1 a`
+    /// (for smoothing systems `alpha Q + (1 - alpha) M` factored at `alpha_0`, they lie between
+    /// `alpha / alpha_0` and `(1 - alpha) / (1 - alpha_0)`), not on the grid size. At most
+    /// `max_iterations`; the result is judged by the f64 residual like every PCG solve.
+    pub fn pcg_with_factor(
+        &self,
+        a: &CsrMatrix,
+        b: &[f64],
+        x: &mut [f64],
+        tol: f64,
+        max_iterations: usize,
+        progress: &mut dyn FnMut(Progress) -> bool,
+    ) -> Result<CgInfo> {
+        if !self.is_factorized() {
+            return Err(GlattError::Factorization("solve before factorisation".into()));
+        }
+        if a.nrows() != self.n || a.row_ptr() != self.row_ptr.as_slice() || a.col_idx() != self.col_idx.as_slice() {
+            return Err(GlattError::InvalidInput(
+                "matrix pattern differs from the analysed one".into(),
+            ));
+        }
+        pcg(a, &FactorPreconditioner(self), b, x, tol, max_iterations, progress)
     }
 
     /// Solves `a u = b` with the current factor of `a` plus iterative refinement
@@ -557,6 +621,50 @@ mod tests {
             }
         }
         CsrMatrix::from_triplets(n, n, &t).expect("valid triplets")
+    }
+
+    #[test]
+    fn a_factor_of_other_values_preconditions_pcg() {
+        // Factor shift 0.1, solve shift 0.12: the eigenvalues of B^-1 A lie in [1, 1.2], so PCG
+        // converges in a few iterations where plain CG on this 1D Laplacian needs about n.
+        let n = 400;
+        let a = laplacian_1d(n, 0.0012);
+        let b_mat = laplacian_1d(n, 0.001);
+        let mut d = DirectSolver::analyze(&a).expect("analyze");
+        let rhs: Vec<f64> = (0..n).map(|i| (i as f64 * 0.05).sin()).collect();
+        let mut x = vec![0.0; n];
+        let err = d.pcg_with_factor(&a, &rhs, &mut x, 1e-10, 50, &mut |_| true);
+        assert!(matches!(err, Err(GlattError::Factorization(_))), "{err:?}");
+        d.factorize(&b_mat).expect("factorize");
+        let info = d
+            .pcg_with_factor(&a, &rhs, &mut x, 1e-10, 50, &mut |_| true)
+            .expect("converges");
+        assert!(info.iterations <= 10, "{} iterations", info.iterations);
+        assert!(relative_residual(&a, &x, &rhs) <= 1e-10);
+        let plain = pcg(
+            &a,
+            &IdentityPreconditioner,
+            &rhs,
+            &mut vec![0.0; n],
+            1e-10,
+            50,
+            &mut |_| true,
+        );
+        assert!(matches!(plain, Err(GlattError::NotConverged { .. })), "{plain:?}");
+        assert!(d.factor_seconds() > 0.0 && d.apply_seconds() > 0.0);
+        // A too small budget is an error with the figures, not an answer.
+        let far = laplacian_1d(n, 0.5);
+        let miss = d.pcg_with_factor(&far, &rhs, &mut vec![0.0; n], 1e-12, 3, &mut |_| true);
+        assert!(
+            matches!(miss, Err(GlattError::NotConverged { iterations: 3, .. })),
+            "{miss:?}"
+        );
+        // Another pattern is rejected.
+        let other = laplacian_1d(n - 1, 0.0);
+        let mut y = vec![0.0; n - 1];
+        assert!(d
+            .pcg_with_factor(&other, &rhs[1..], &mut y, 1e-10, 50, &mut |_| true)
+            .is_err());
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! Multigrid-PCG through the problem API: residual contract, agreement with the direct solver,
-//! numeric rebuild and warm start on an alpha change, interpolation's reduced systems, Auto.
+//! numeric rebuild and warm start on an alpha change, interpolation's reduced systems, Auto;
+//! direct re-solves with the factor of an earlier alpha.
 
 use glatt_core::problem::{smoothing_residual, InterpolationProblem, SmoothingProblem};
 use glatt_core::solver::relative_residual;
@@ -168,5 +169,44 @@ fn multigrid_reports_unreachable_tolerance() {
     match p.solve(1e-3, &[f], &o, &mut |_| true) {
         Err(GlattError::NotConverged { relative_residual, .. }) => assert!(relative_residual > 1e-15),
         other => panic!("expected NotConverged, got {other:?}"),
+    }
+}
+
+#[test]
+fn direct_resolves_after_an_alpha_change_match_fresh_factorisations() {
+    // One problem swept through alphas as a slider would (small steps, then large ones): each
+    // answer, whether from PCG with the factor of an earlier alpha or from a refactorisation,
+    // meets the residual and equals a fresh direct solve.
+    for energy in [Energy::Hessian, Energy::Laplacian, Energy::LaplacianNatural] {
+        let g = domain(72);
+        let f = data(&g);
+        let mut swept = SmoothingProblem::new(&g, energy).expect("problem");
+        for alpha in [1e-3, 1.05e-3, 1.1e-3, 1.2e-3, 2e-3, 5e-4, 2e-2] {
+            let s = swept
+                .solve(alpha, std::slice::from_ref(&f), &opts(SolverKind::Direct), &mut |_| {
+                    true
+                })
+                .expect("direct solve");
+            assert!(
+                s.stats.preconditioner == "cholesky"
+                    || s.stats.preconditioner == glatt_core::problem::REUSED_FACTOR_PRECONDITIONER,
+                "{}",
+                s.stats.preconditioner
+            );
+            let res = smoothing_residual(&swept, &s.values[0], &f).expect("residual");
+            assert!(res <= 1e-8, "{energy} alpha {alpha}: residual {res}");
+            let mut fresh = SmoothingProblem::new(&g, energy).expect("problem");
+            let d = fresh
+                .solve(alpha, std::slice::from_ref(&f), &opts(SolverKind::Direct), &mut |_| {
+                    true
+                })
+                .expect("direct solve");
+            let diff = rel_diff(&s.values[0], &d.values[0]);
+            assert!(
+                diff <= 1e-7,
+                "{energy} alpha {alpha}: {diff} ({})",
+                s.stats.preconditioner
+            );
+        }
     }
 }
