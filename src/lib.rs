@@ -39,7 +39,7 @@ use std::str::FromStr;
 
 /// The names most programs need.
 pub mod prelude {
-    pub use crate::{Backend, Domain, Route, Session, Smoother};
+    pub use crate::{Backend, Domain, Route, Session, Smoother, SmootherState};
     pub use glatt_core::mesh::TriMesh;
     pub use glatt_core::problem::{InterpolationProblem, SmoothingProblem, Solution};
     pub use glatt_core::{
@@ -132,6 +132,15 @@ pub struct Session {
     gpu_requested: bool,
     precision: Precision,
     warning: Option<String>,
+    /// Identity of this session (and its device), so that a [`SmootherState`] keeps its GPU
+    /// objects only when resumed by the session that made them.
+    id: u64,
+}
+
+/// A fresh [`Session`] identity.
+fn next_session_id() -> u64 {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+    NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
 }
 
 impl fmt::Debug for Session {
@@ -155,6 +164,7 @@ impl Session {
                     gpu_requested: false,
                     precision: Precision::Auto,
                     warning: None,
+                    id: next_session_id(),
                 })
             }
             Backend::Gpu | Backend::Auto => GpuContext::new(&GpuOptions::default()),
@@ -167,6 +177,7 @@ impl Session {
                 gpu_requested: false,
                 precision: Precision::Auto,
                 warning: Some(format!("no usable GPU ({e}); solving on the CPU")),
+                id: next_session_id(),
             }),
             (Err(e), _) => Err(e),
         }
@@ -180,6 +191,7 @@ impl Session {
             gpu_requested: true,
             precision: Precision::Auto,
             warning: None,
+            id: next_session_id(),
         }
     }
 
@@ -303,6 +315,26 @@ impl Session {
             gpu_system: None,
             gpu_vcycle: None,
             gpu_vcycle_last: None,
+        })
+    }
+
+    /// Continues a [`Smoother`] from the set-up [`Smoother::into_state`] detached (for example a
+    /// worker thread keeping one per view between jobs): `domain` must be the domain it was
+    /// made for. Its GPU objects are kept only if this session made them; a state made for
+    /// another domain (told apart by a hash of its description, nodes or vertex positions and
+    /// masses) starts afresh ([`Session::smoother`]).
+    pub fn resume_smoother<'a>(&'a self, domain: Domain<'a>, state: SmootherState) -> Result<Smoother<'a>> {
+        if state.domain_fingerprint != fingerprint(domain) {
+            return self.smoother(domain, state.problem.energy());
+        }
+        let same_device = state.session_id == self.id;
+        Ok(Smoother {
+            session: self,
+            domain,
+            problem: state.problem,
+            gpu_system: state.gpu_system.filter(|_| same_device),
+            gpu_vcycle: state.gpu_vcycle.filter(|_| same_device),
+            gpu_vcycle_last: state.gpu_vcycle_last,
         })
     }
 
@@ -446,7 +478,68 @@ pub struct Smoother<'a> {
     gpu_vcycle_last: Option<Vec<Vec<f64>>>,
 }
 
+/// A hash telling domains apart: description, grid nodes or mesh vertex positions, masses.
+fn fingerprint(domain: Domain<'_>) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    let d = domain.discretization();
+    d.describe().hash(&mut h);
+    d.num_unknowns().hash(&mut h);
+    match domain {
+        Domain::Grid(g) => {
+            (g.rows(), g.cols(), g.spacing().to_bits()).hash(&mut h);
+            g.nodes().hash(&mut h);
+        }
+        Domain::Mesh(_) => {
+            for p in d.vertex_positions().unwrap_or_default() {
+                p.map(f64::to_bits).hash(&mut h);
+            }
+        }
+    }
+    for m in d.mass_diagonal() {
+        m.to_bits().hash(&mut h);
+    }
+    h.finish()
+}
+
+/// The set-up of a [`Smoother`] without its borrows of the session and domain
+/// ([`Smoother::into_state`], [`Session::resume_smoother`]): the CPU problem (pattern, factor or
+/// multigrid hierarchy), the GPU system or device V-cycle, and the last solution.
+pub struct SmootherState {
+    session_id: u64,
+    domain_fingerprint: u64,
+    problem: SmoothingProblem,
+    gpu_system: Option<(GpuSystem, f64)>,
+    gpu_vcycle: Option<(GpuVcycle, f64)>,
+    gpu_vcycle_last: Option<Vec<Vec<f64>>>,
+}
+
+impl SmootherState {
+    /// The energy smoothed with.
+    pub fn energy(&self) -> Energy {
+        self.problem.energy()
+    }
+
+    /// The alpha of the last solve, if any.
+    pub fn alpha(&self) -> Option<f64> {
+        self.problem.alpha()
+    }
+}
+
 impl Smoother<'_> {
+    /// Detaches the set-up from the session and domain borrows, to resume later with
+    /// [`Session::resume_smoother`].
+    pub fn into_state(self) -> SmootherState {
+        SmootherState {
+            session_id: self.session.id,
+            domain_fingerprint: fingerprint(self.domain),
+            problem: self.problem,
+            gpu_system: self.gpu_system,
+            gpu_vcycle: self.gpu_vcycle,
+            gpu_vcycle_last: self.gpu_vcycle_last,
+        }
+    }
+
     /// The CPU problem (pattern, `Q`, `M`, the current system matrix).
     pub fn problem(&self) -> &SmoothingProblem {
         &self.problem

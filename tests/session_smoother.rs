@@ -1,5 +1,5 @@
 //! `Session::smoother`: repeated solves at new alphas reuse the set-up (pattern, factorisation,
-//! GPU system) and give the same answers as fresh solves.
+//! GPU system) and give the same answers as fresh solves; a detached `SmootherState` resumes.
 
 mod common;
 
@@ -127,4 +127,73 @@ fn gpu_multigrid_smoother_updates_values_and_warm_starts() {
         iterations[0],
         cold.stats.iterations
     );
+}
+
+#[test]
+fn a_detached_smoother_state_resumes_with_its_set_up() {
+    let Some(session) = common::gpu_session(Backend::Gpu, true) else {
+        return;
+    };
+    let g = GridDomain::from_fn(48, 48, 1.0 / 47.0, |x, y| {
+        (x - 0.5).hypot(y - 0.5) < 0.46 && (x - 0.4).hypot(y - 0.55) > 0.1
+    })
+    .expect("domain");
+    let f: Vec<f64> = g
+        .positions()
+        .iter()
+        .map(|p| (3.0 * p[0]).sin() * p[1] + 0.1 * (41.0 * p[1]).cos())
+        .collect();
+    let data = std::slice::from_ref(&f);
+    let opts = SolveOptions::default();
+    let mut smoother = session.smoother(Domain::Grid(&g), Energy::Hessian).expect("set up");
+    let first = smoother.solve(1e-3, data, &opts, &mut |_| true).expect("first");
+    assert_eq!(
+        (first.stats.backend.as_str(), first.stats.solver.as_str()),
+        ("gpu", "multigrid")
+    );
+    let state = smoother.into_state();
+    assert_eq!((state.energy(), state.alpha()), (Energy::Hessian, Some(1e-3)));
+    // Resumed by its session: the device V-cycle and the last solution are kept, so the same
+    // alpha again costs no set-up and (almost) no iterations.
+    let mut resumed = session.resume_smoother(Domain::Grid(&g), state).expect("resume");
+    let again = resumed.solve(1e-3, data, &opts, &mut |_| true).expect("again");
+    assert!(again.stats.iterations <= 3, "{} iterations", again.stats.iterations);
+    assert!(again.stats.setup_seconds < 0.5 * first.stats.setup_seconds);
+    assert!(rel(&again.values[0], &first.values[0]) < 1e-6);
+    // Resumed by another session (another device): the first device's buffers are not used
+    // there (that would be a validation error), the V-cycle is uploaded anew; answers right.
+    let cpu = Session::new(Backend::Cpu).expect("cpu");
+    let direct_opts = SolveOptions {
+        solver: SolverKind::Direct,
+        ..SolveOptions::default()
+    };
+    let other = common::gpu_session(Backend::Gpu, true).expect("second GPU session");
+    let mut moved = other
+        .resume_smoother(Domain::Grid(&g), resumed.into_state())
+        .expect("resume");
+    let there = moved.solve(2e-3, data, &opts, &mut |_| true).expect("other session");
+    let d = cpu
+        .smooth(Domain::Grid(&g), Energy::Hessian, 2e-3, data, &direct_opts)
+        .expect("direct");
+    assert!(there.stats.relative_residual <= 1e-8 && rel(&there.values[0], &d.values[0]) < 1e-6);
+    // Resumed for another domain: built afresh for that domain.
+    let h = GridDomain::from_fn(40, 40, 1.0 / 39.0, |x, y| (x - 0.5).hypot(y - 0.5) < 0.46).expect("disk");
+    let fh: Vec<f64> = h.positions().iter().map(|p| p[0] - p[1] * p[1]).collect();
+    let mut rebuilt = other
+        .resume_smoother(Domain::Grid(&h), moved.into_state())
+        .expect("resume");
+    assert_eq!(rebuilt.problem().num_unknowns(), h.num_unknowns());
+    let a = rebuilt
+        .solve(2e-3, std::slice::from_ref(&fh), &opts, &mut |_| true)
+        .expect("new domain");
+    let d = cpu
+        .smooth(
+            Domain::Grid(&h),
+            Energy::Hessian,
+            2e-3,
+            std::slice::from_ref(&fh),
+            &direct_opts,
+        )
+        .expect("direct");
+    assert!(rel(&a.values[0], &d.values[0]) < 1e-6);
 }

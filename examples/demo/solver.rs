@@ -302,15 +302,17 @@ fn worker_loop(
     }
 }
 
-/// The CPU smoothing problems of the worker, one per pane, kept while the pane's domain and
-/// energy stay the same: a new alpha then refills values and refactors on the kept pattern and
-/// symbolic analysis ([`SmoothingProblem::solve`]) instead of assembling everything again.
+/// The smoothing set-ups of the worker, one per pane, kept while the pane's domain and energy
+/// stay the same ([`glatt::SmootherState`]): a new alpha then refills values on the kept
+/// pattern (CPU: the factor of the earlier alpha preconditions the re-solve, or a refactorisation
+/// on the kept symbolic analysis; GPU: the device system or V-cycle gets new values and the
+/// previous solution as its initial guess) instead of assembling and uploading everything again.
 #[derive(Default)]
 pub struct ProblemCache {
-    slots: HashMap<usize, (CacheKey, Energy, SmoothingProblem)>,
+    slots: HashMap<usize, (CacheKey, Energy, glatt::SmootherState)>,
 }
 
-/// The domain a kept problem was built for (held, so that its address stays its identity).
+/// The domain a kept set-up was built for (held, so that its address stays its identity).
 #[derive(Clone)]
 enum CacheKey {
     Grid(Arc<GridDomain>),
@@ -325,56 +327,41 @@ impl CacheKey {
             _ => false,
         }
     }
+
+    fn domain(&self) -> Domain<'_> {
+        match self {
+            CacheKey::Grid(g) => Domain::Grid(g),
+            CacheKey::Mesh(m) => Domain::Mesh(m),
+        }
+    }
 }
 
 impl ProblemCache {
-    /// The kept problem of `slot` for the domain `key` and `energy`, built by `make` when there
-    /// is none or it was for another domain or energy.
-    fn problem(
+    /// Smooths through the pane's kept set-up (built on first use, or when the pane's domain or
+    /// energy changed), and keeps it for the next job. A set-up made by another session (the
+    /// user switched backends) keeps its CPU part only ([`Session::resume_smoother`]).
+    fn smooth(
         &mut self,
-        slot: usize,
+        session: &Session,
+        job: &Job,
         key: &CacheKey,
-        energy: Energy,
-        make: impl FnOnce() -> glatt::Result<SmoothingProblem>,
-    ) -> glatt::Result<&mut SmoothingProblem> {
-        let stale = !matches!(self.slots.get(&slot), Some((k, e, _)) if k.same(key) && *e == energy);
-        if stale {
-            self.slots.insert(slot, (key.clone(), energy, make()?));
-        }
+        data: &[Vec<f64>],
+        opts: &SolveOptions,
+        progress: &mut dyn FnMut(Progress) -> bool,
+    ) -> glatt::Result<glatt::core::problem::Solution> {
+        let kept = match self.slots.remove(&job.slot) {
+            Some((k, e, state)) if k.same(key) && e == job.energy => Some(state),
+            _ => None,
+        };
+        let mut smoother = match kept {
+            Some(state) => session.resume_smoother(key.domain(), state)?,
+            None => session.smoother(key.domain(), job.energy)?,
+        };
+        let solution = smoother.solve(job.alpha, data, opts, progress);
         self.slots
-            .get_mut(&slot)
-            .map(|(_, _, p)| p)
-            .ok_or_else(|| glatt::GlattError::InvalidInput("problem cache entry missing".into()))
+            .insert(job.slot, (key.clone(), job.energy, smoother.into_state()));
+        solution
     }
-}
-
-/// Smoothing on the CPU through the pane's kept problem, when the session routes it to the CPU.
-fn cached_smooth(
-    cache: &mut ProblemCache,
-    session: &Session,
-    job: &Job,
-    key: &CacheKey,
-    data: &[Vec<f64>],
-    opts: &SolveOptions,
-    progress: &mut dyn FnMut(Progress) -> bool,
-) -> Option<glatt::Result<glatt::core::problem::Solution>> {
-    let domain = match key {
-        CacheKey::Grid(g) => Domain::Grid(g),
-        CacheKey::Mesh(m) => Domain::Mesh(m),
-    };
-    let route = session.route(domain, job.energy, opts.solver).ok()?;
-    if !matches!(route, Route::Cpu(_)) {
-        return None;
-    }
-    let make = || match domain {
-        Domain::Grid(g) => SmoothingProblem::new(g, job.energy),
-        Domain::Mesh(m) => SmoothingProblem::new(m, job.energy),
-    };
-    Some(
-        cache
-            .problem(job.slot, key, job.energy, make)
-            .and_then(|p| p.solve(job.alpha, data, opts, progress)),
-    )
 }
 
 fn run_problem(
@@ -387,11 +374,7 @@ fn run_problem(
     let solution = match &job.problem {
         Problem::GridSmooth { domain, data } => {
             let key = CacheKey::Grid(domain.clone());
-            let data = std::slice::from_ref(data.as_ref());
-            match cached_smooth(cache, session, job, &key, data, opts, progress) {
-                Some(r) => r,
-                None => session.smooth_with_progress(Domain::Grid(domain), job.energy, job.alpha, data, opts, progress),
-            }
+            cache.smooth(session, job, &key, std::slice::from_ref(data.as_ref()), opts, progress)
         }
         Problem::GridInterpolate { domain, fixed, values } => session.interpolate_with_progress(
             Domain::Grid(domain),
@@ -403,10 +386,7 @@ fn run_problem(
         ),
         Problem::MeshSmooth { mesh, data } => {
             let key = CacheKey::Mesh(mesh.clone());
-            match cached_smooth(cache, session, job, &key, data, opts, progress) {
-                Some(r) => r,
-                None => session.smooth_with_progress(Domain::Mesh(mesh), job.energy, job.alpha, data, opts, progress),
-            }
+            cache.smooth(session, job, &key, data, opts, progress)
         }
     };
     solution
@@ -433,7 +413,7 @@ mod tests {
     }
 
     #[test]
-    fn cpu_jobs_reuse_the_panes_problem_until_the_domain_changes() {
+    fn jobs_reuse_the_panes_set_up_until_the_domain_changes() {
         let session = Session::new(Backend::Cpu).expect("cpu");
         let g =
             Arc::new(GridDomain::from_fn(20, 20, 1.0 / 19.0, |x, y| (x - 0.5).hypot(y - 0.5) < 0.45).expect("disk"));
@@ -467,8 +447,8 @@ mod tests {
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0, f64::max);
             assert!(d < 1e-12, "cached vs fresh {d}");
-            let (_, _, p) = cache.slots.get(&0).expect("kept");
-            assert_eq!(p.alpha(), Some(alpha));
+            let (_, _, state) = cache.slots.get(&0).expect("kept");
+            assert_eq!(state.alpha(), Some(alpha));
         }
         assert_eq!(cache.slots.len(), 1);
         // Another domain (equal content, another allocation): a new problem is built.
