@@ -97,26 +97,23 @@ fn multigrid_unavailable(what: &str) -> GlattError {
 /// The preconditioner named in [`SolveStats`] when a direct solve was answered by PCG with the
 /// factor of earlier values (see [`SmoothingProblem::solve`]).
 pub const REUSED_FACTOR_PRECONDITIONER: &str = "cholesky of an earlier alpha";
-/// Fewest PCG iterations a reused factor is given (below this budget, refactorise at once).
-const REUSED_FACTOR_MIN_ITERATIONS: usize = 4;
+/// Fewest PCG iterations a reused factor is given, whatever the timings say (they are noisy;
+/// a slider step of 20% needs about 5, a factor 2 about 8-9).
+const REUSED_FACTOR_MIN_ITERATIONS: usize = 8;
 /// Most PCG iterations a reused factor is given.
 const REUSED_FACTOR_MAX_ITERATIONS: usize = 60;
 
 /// PCG iterations a reused factor gets: what a refactorisation costs (`factor_seconds`) in
-/// iterations of about 1.2 factor applications (`apply_seconds`) each, at most
-/// [`REUSED_FACTOR_MAX_ITERATIONS`]; 0 (refactorise at once) below
-/// [`REUSED_FACTOR_MIN_ITERATIONS`] or without a measured application.
+/// iterations of about 1.2 factor applications (`apply_seconds`) each, clamped to
+/// [`REUSED_FACTOR_MIN_ITERATIONS`] ..= [`REUSED_FACTOR_MAX_ITERATIONS`]; 0 (refactorise at once)
+/// without measured timings.
 fn reused_factor_budget(factor_seconds: f64, apply_seconds: f64) -> usize {
     let per_iteration = 1.2 * apply_seconds;
-    if !(per_iteration > 0.0 && factor_seconds.is_finite()) {
+    if !(per_iteration > 0.0 && factor_seconds.is_finite() && factor_seconds > 0.0) {
         return 0;
     }
     let budget = (factor_seconds / per_iteration).min(REUSED_FACTOR_MAX_ITERATIONS as f64) as usize;
-    if budget >= REUSED_FACTOR_MIN_ITERATIONS {
-        budget
-    } else {
-        0
-    }
+    budget.max(REUSED_FACTOR_MIN_ITERATIONS)
 }
 
 /// Solves the SPD system `a x = b` for every right-hand side with the chosen solver
@@ -168,8 +165,9 @@ fn solve_spd(
                 // The factor of earlier values (another alpha) preconditions PCG from the previous
                 // solution, while that is predicted to beat a refactorisation: the iteration
                 // budget is what a factorisation costs, one iteration costing about 1.2
-                // applications of the factor (two triangular solves, plus a product with `a`).
-                // A miss costs at most one factorisation's time on top of the refactorisation.
+                // applications of the factor (two triangular solves, plus a product with `a`),
+                // but at least REUSED_FACTOR_MIN_ITERATIONS. A miss costs about one
+                // factorisation's time on top of the refactorisation.
                 let budget = reused_factor_budget(solver.factor_seconds(), solver.apply_seconds());
                 if budget > 0 {
                     let mut reused = SolveStats::cpu("direct", REUSED_FACTOR_PRECONDITIONER, n);
@@ -985,10 +983,11 @@ mod tests {
 
     #[test]
     fn reused_factor_budget_is_a_factorisation_in_iterations() {
-        assert_eq!(reused_factor_budget(0.12, 0.01), 10);
+        assert_eq!(reused_factor_budget(0.12, 0.005), 20);
         assert_eq!(reused_factor_budget(10.0, 0.01), REUSED_FACTOR_MAX_ITERATIONS);
-        assert_eq!(reused_factor_budget(0.03, 0.01), 0);
+        assert_eq!(reused_factor_budget(0.03, 0.01), REUSED_FACTOR_MIN_ITERATIONS);
         assert_eq!(reused_factor_budget(0.12, 0.0), 0);
+        assert_eq!(reused_factor_budget(0.0, 0.01), 0);
         assert_eq!(reused_factor_budget(f64::NAN, 0.01), 0);
     }
 }

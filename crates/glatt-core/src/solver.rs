@@ -435,7 +435,8 @@ pub struct DirectSolver {
     numeric: Option<Llt<usize, f64>>,
     /// Seconds the last numeric factorisation took.
     factor_seconds: f64,
-    /// Seconds the last application of the factor took (0 before the first).
+    /// Seconds the fastest application of the factor took (0 before the first): the least
+    /// disturbed measurement, the pattern and so the work being the same for every factor.
     apply_seconds: std::cell::Cell<f64>,
 }
 
@@ -493,7 +494,8 @@ impl DirectSolver {
         self.factor_seconds
     }
 
-    /// Seconds the last application of the factor ([`DirectSolver::apply_inverse`]) took.
+    /// Seconds the fastest application of the factor ([`DirectSolver::apply_inverse`]) took so
+    /// far (0 before the first).
     pub fn apply_seconds(&self) -> f64 {
         self.apply_seconds.get()
     }
@@ -520,7 +522,10 @@ impl DirectSolver {
         let t = std::time::Instant::now();
         let m = MatMut::from_column_major_slice_mut(rhs, n, 1);
         llt.solve_in_place_with_conj(Conj::No, m);
-        self.apply_seconds.set(t.elapsed().as_secs_f64());
+        let seconds = t.elapsed().as_secs_f64();
+        let best = self.apply_seconds.get();
+        self.apply_seconds
+            .set(if best > 0.0 { best.min(seconds) } else { seconds });
         Ok(())
     }
 
