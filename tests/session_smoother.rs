@@ -16,6 +16,21 @@ fn sessions() -> Vec<Session> {
     out
 }
 
+/// A disk with a hole on an `n x n` grid, and data: a smooth function plus an oscillation.
+fn holed_disk(n: usize) -> (GridDomain, Vec<f64>) {
+    let h = 1.0 / (n - 1) as f64;
+    let g = GridDomain::from_fn(n, n, h, |x, y| {
+        (x - 0.5).hypot(y - 0.5) < 0.46 && (x - 0.4).hypot(y - 0.55) > 0.1
+    })
+    .expect("domain");
+    let f = g
+        .positions()
+        .iter()
+        .map(|p| (3.0 * p[0]).sin() * p[1] + 0.1 * (41.0 * p[1]).cos())
+        .collect();
+    (g, f)
+}
+
 #[test]
 fn smoother_reuses_its_set_up_across_alphas() {
     let g = GridDomain::from_fn(24, 24, 1.0 / 23.0, |x, y| (x - 0.5).hypot(y - 0.5) < 0.47).expect("disk");
@@ -62,15 +77,7 @@ fn gpu_multigrid_smoother_updates_values_and_warm_starts() {
         return;
     };
     let cpu = Session::new(Backend::Cpu).expect("cpu");
-    let g = GridDomain::from_fn(64, 64, 1.0 / 63.0, |x, y| {
-        (x - 0.5).hypot(y - 0.5) < 0.46 && (x - 0.4).hypot(y - 0.55) > 0.1
-    })
-    .expect("domain");
-    let f: Vec<f64> = g
-        .positions()
-        .iter()
-        .map(|p| (3.0 * p[0]).sin() * p[1] + 0.1 * (41.0 * p[1]).cos())
-        .collect();
+    let (g, f) = holed_disk(64);
     // Auto on a requested GPU: the device V-cycle for grid hessian.
     let opts = SolveOptions::default();
     let mut smoother = session.smoother(Domain::Grid(&g), Energy::Hessian).expect("set up");
@@ -134,15 +141,7 @@ fn a_detached_smoother_state_resumes_with_its_set_up() {
     let Some(session) = common::gpu_session(Backend::Gpu, true) else {
         return;
     };
-    let g = GridDomain::from_fn(48, 48, 1.0 / 47.0, |x, y| {
-        (x - 0.5).hypot(y - 0.5) < 0.46 && (x - 0.4).hypot(y - 0.55) > 0.1
-    })
-    .expect("domain");
-    let f: Vec<f64> = g
-        .positions()
-        .iter()
-        .map(|p| (3.0 * p[0]).sin() * p[1] + 0.1 * (41.0 * p[1]).cos())
-        .collect();
+    let (g, f) = holed_disk(48);
     let data = std::slice::from_ref(&f);
     let opts = SolveOptions::default();
     let mut smoother = session.smoother(Domain::Grid(&g), Energy::Hessian).expect("set up");

@@ -470,11 +470,7 @@ impl DirectSolver {
 
     /// Numeric Cholesky factorisation of `a`, which must have the analysed pattern.
     pub fn factorize(&mut self, a: &CsrMatrix) -> Result<()> {
-        if a.nrows() != self.n || a.row_ptr() != self.row_ptr.as_slice() || a.col_idx() != self.col_idx.as_slice() {
-            return Err(GlattError::InvalidInput(
-                "matrix pattern differs from the analysed one".into(),
-            ));
-        }
+        self.check_pattern(a)?;
         self.numeric = None;
         let t = std::time::Instant::now();
         let sym = SymbolicSparseColMatRef::new_checked(self.n, self.n, &self.row_ptr, None, &self.col_idx);
@@ -498,6 +494,16 @@ impl DirectSolver {
     /// far (0 before the first).
     pub fn apply_seconds(&self) -> f64 {
         self.apply_seconds.get()
+    }
+
+    /// Errors unless `a` has the analysed pattern.
+    fn check_pattern(&self, a: &CsrMatrix) -> Result<()> {
+        if a.nrows() != self.n || a.row_ptr() != self.row_ptr.as_slice() || a.col_idx() != self.col_idx.as_slice() {
+            return Err(GlattError::InvalidInput(
+                "matrix pattern differs from the analysed one".into(),
+            ));
+        }
+        Ok(())
     }
 
     /// Whether a numeric factor is present.
@@ -547,11 +553,7 @@ impl DirectSolver {
         if !self.is_factorized() {
             return Err(GlattError::Factorization("solve before factorisation".into()));
         }
-        if a.nrows() != self.n || a.row_ptr() != self.row_ptr.as_slice() || a.col_idx() != self.col_idx.as_slice() {
-            return Err(GlattError::InvalidInput(
-                "matrix pattern differs from the analysed one".into(),
-            ));
-        }
+        self.check_pattern(a)?;
         pcg(a, &FactorPreconditioner(self), b, x, tol, max_iterations, progress)
     }
 
