@@ -7,8 +7,10 @@
 //!   chosen by [`SolverKind`] and configured by [`SolveOptions`].
 //!
 //! Whatever the solver, convergence is judged by the relative residual
-//! `||b - A u||_2 / ||b||_2` computed in f64 ([`relative_residual`]); a solve that misses the
-//! tolerance is an error ([`GlattError::NotConverged`]), never a silent answer.
+//! `||b - A u||_2 / ||b||_2` computed in f64 ([`relative_residual`]; for assembled matrices each
+//! row of `b - A u` is summed in compensated arithmetic, [`CsrMatrix::residual_into`], so the
+//! measurement itself adds no rounding); a solve that misses the tolerance is an error
+//! ([`GlattError::NotConverged`]), never a silent answer.
 
 use crate::error::{GlattError, Result};
 use crate::sparse::CsrMatrix;
@@ -25,6 +27,15 @@ pub trait LinearOperator {
     fn dim(&self) -> usize;
     /// `y = A x`; `x` and `y` have length `n` and do not alias.
     fn apply(&self, x: &[f64], y: &mut [f64]);
+    /// The residual `r = b - A x` that convergence is judged by. The default forms `A x` and
+    /// subtracts; [`CsrMatrix`] sums each row in compensated arithmetic
+    /// ([`CsrMatrix::residual_into`]), so the measurement adds no rounding of its own.
+    fn residual_into(&self, x: &[f64], b: &[f64], r: &mut [f64]) {
+        self.apply(x, r);
+        for (ri, bi) in r.iter_mut().zip(b) {
+            *ri = bi - *ri;
+        }
+    }
 }
 
 impl LinearOperator for CsrMatrix {
@@ -33,6 +44,9 @@ impl LinearOperator for CsrMatrix {
     }
     fn apply(&self, x: &[f64], y: &mut [f64]) {
         self.mul_vec_into(x, y);
+    }
+    fn residual_into(&self, x: &[f64], b: &[f64], r: &mut [f64]) {
+        CsrMatrix::residual_into(self, x, b, r);
     }
 }
 
@@ -105,11 +119,12 @@ pub fn norm(a: &[f64]) -> f64 {
     dot(a, a).sqrt()
 }
 
-/// The f64 relative residual `||b - A u||_2 / ||b||_2` (the residual norm itself when `b = 0`).
+/// The f64 relative residual `||b - A u||_2 / ||b||_2` (the residual norm itself when `b = 0`), with
+/// `b - A u` from [`LinearOperator::residual_into`] (compensated row sums for a [`CsrMatrix`]).
 pub fn relative_residual(a: &dyn LinearOperator, u: &[f64], b: &[f64]) -> f64 {
-    let mut au = vec![0.0; b.len()];
-    a.apply(u, &mut au);
-    let r: f64 = au.iter().zip(b).map(|(x, y)| (y - x) * (y - x)).sum::<f64>().sqrt();
+    let mut res = vec![0.0; b.len()];
+    a.residual_into(u, b, &mut res);
+    let r = norm(&res);
     let nb = norm(b);
     if nb > 0.0 {
         r / nb
@@ -330,10 +345,7 @@ pub fn pcg(
     let mut it = 0usize;
     loop {
         // (Re)start from the true residual.
-        a.apply(x, &mut ap);
-        for i in 0..n {
-            r[i] = b[i] - ap[i];
-        }
+        a.residual_into(x, b, &mut r);
         let true_rel = norm(&r) / nb;
         if true_rel <= tol {
             return Ok(CgInfo {
@@ -573,10 +585,7 @@ impl DirectSolver {
         let mut r = vec![0.0; self.n];
         let mut best: Option<(f64, Vec<f64>)> = None;
         loop {
-            a.mul_vec_into(&u, &mut r);
-            for (ri, bi) in r.iter_mut().zip(b) {
-                *ri = bi - *ri;
-            }
+            a.residual_into(&u, b, &mut r);
             let rn = norm(&r);
             rel = if nb > 0.0 { rn / nb } else { rn };
             if !rel.is_finite() {

@@ -241,6 +241,34 @@ impl CsrMatrix {
         }
     }
 
+    /// `r = b - A x` with every row summed in compensated arithmetic (the products split exactly
+    /// by a fused multiply-add, the sums by Knuth's two-sum, the error terms accumulated apart:
+    /// Ogita, Rump and Oishi's `Dot2`), so each entry is as accurate as if computed in twice the
+    /// working precision and then rounded. This is the residual solves are judged by: the
+    /// plain f64 product would add rounding of about `eps sum_j |a_ij x_j|` per row, as large
+    /// as the true residual of an accurate solution of these ill-conditioned systems.
+    pub fn residual_into(&self, x: &[f64], b: &[f64], r: &mut [f64]) {
+        assert_eq!(x.len(), self.ncols, "x has the wrong length");
+        assert_eq!(b.len(), self.nrows, "b has the wrong length");
+        assert_eq!(r.len(), self.nrows, "r has the wrong length");
+        for (row, (ri, &bi)) in r.iter_mut().zip(b).enumerate() {
+            let range = self.row_ptr[row]..self.row_ptr[row + 1];
+            let (mut s, mut err) = (bi, 0.0);
+            for (&c, &v) in self.col_idx[range.clone()].iter().zip(&self.values[range]) {
+                // -v x_c = p + e exactly.
+                let p = -v * x[c];
+                let e = (-v).mul_add(x[c], -p);
+                // s + p = t + d exactly.
+                let t = s + p;
+                let z = t - s;
+                let d = (s - (t - z)) + (p - z);
+                s = t;
+                err += d + e;
+            }
+            *ri = s + err;
+        }
+    }
+
     /// Returns `A x`.
     pub fn mul_vec(&self, x: &[f64]) -> Vec<f64> {
         let mut y = vec![0.0; self.nrows];
@@ -479,6 +507,29 @@ impl CsrMatrix {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn compensated_residual_is_exact_where_the_plain_one_rounds() {
+        // Row [1e16, 1, -1e16] at x = 1: A x = 1 exactly, the plain sum gives 0 (1e16 + 1
+        // rounds to 1e16); b = 0.5 so r = -0.5.
+        let a = CsrMatrix::from_triplets(1, 3, &[(0, 0, 1e16), (0, 1, 1.0), (0, 2, -1e16)]).expect("valid");
+        let x = [1.0, 1.0, 1.0];
+        let mut r = [0.0];
+        a.residual_into(&x, &[0.5], &mut r);
+        assert_eq!(r[0], -0.5);
+        let plain = 0.5 - a.mul_vec(&x)[0];
+        assert_eq!(plain, 0.5);
+        // A product that does not fit a double: 0.1 * 3 = p + e with p = fl(0.1 * 3) and the
+        // exact error e; the residual of b = 0.3 is (0.3 - p) - e (0.3 - p is exact, Sterbenz),
+        // where the plain residual loses e.
+        let a = CsrMatrix::from_triplets(1, 1, &[(0, 0, 0.1)]).expect("valid");
+        a.residual_into(&[3.0], &[0.3], &mut r);
+        let p = 0.1f64 * 3.0;
+        let e = 0.1f64.mul_add(3.0, -p);
+        assert!(e != 0.0);
+        assert_eq!(r[0], (0.3 - p) - e);
+        assert_ne!(r[0], 0.3 - a.mul_vec(&[3.0])[0]);
+    }
 
     fn sample() -> CsrMatrix {
         CsrMatrix::from_triplets(

@@ -1245,8 +1245,7 @@ impl GpuVcycle {
         let mut r = b.to_vec();
         if let Some(x0) = x0.filter(|v| v.iter().all(|e| e.is_finite())) {
             x.copy_from_slice(x0);
-            a0.mul_vec_into(&x, &mut r);
-            r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
+            a0.residual_into(&x, b, &mut r);
         }
         let mut iterations = 0;
         let mut restarts = 0;
@@ -1287,8 +1286,7 @@ impl GpuVcycle {
             let enc = self.ctx.device.create_command_encoder(&Default::default());
             let data = self.ctx.read_back(enc, &[(&pc.x, 0, (n0 * 8) as u64)], &pc.staging)?;
             x = from_f64_bytes(&data);
-            a0.mul_vec_into(&x, &mut r);
-            r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
+            a0.residual_into(&x, b, &mut r);
             let res = r.iter().map(|v| v * v).sum::<f64>().sqrt() / b_norm;
             if res <= tol {
                 return Ok(VcycleSolve {

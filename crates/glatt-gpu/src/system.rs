@@ -1062,10 +1062,7 @@ impl GpuSystem {
             let mut rel = vec![0.0; m];
             let mut rn = vec![0.0; m];
             for j in 0..m {
-                op.apply(&u[j], &mut r[j]);
-                for (ri, bi) in r[j].iter_mut().zip(&rhs[j]) {
-                    *ri = bi - *ri;
-                }
+                op.residual_into(&u[j], &rhs[j], &mut r[j]);
                 rn[j] = norm(&r[j]);
                 rel[j] = if nb[j] > 0.0 { rn[j] / nb[j] } else { rn[j] };
             }
