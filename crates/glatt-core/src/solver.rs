@@ -153,7 +153,7 @@ pub enum SolverKind {
 /// [`SolverKind::Auto`] uses multigrid-PCG from this many unknowns on (grid `hessian` systems
 /// only), the direct solver below. Measured (`examples/gmg_bench.rs`, disk with two holes,
 /// alpha = 1e-3, hessian, 2-core CPU, f64): faer factor + solve vs multigrid set-up + solve
-/// 0.04 vs 0.07 s at 128^2, 0.19 vs 0.41 s at 256^2, 1.3 vs 2.4 s at 512^2, 12.4 vs 11.0 s at
+/// 0.04 vs 0.07 s at 128^2, 0.20 vs 0.41 s at 256^2, 1.3 vs 2.4 s at 512^2, 12.4 vs 11.0 s at
 /// 1024^2 (632,837 unknowns; both to the accuracy the direct solve reaches, 2.1e-6, multigrid
 /// then at 6.3e-7 after 30 iterations) — where the factor takes 1.70 GB and the hierarchy
 /// 0.41 GB. So the direct solve stays the faster choice up to about 1024^2 and multigrid takes
