@@ -446,7 +446,9 @@ mod tests {
                 .zip(&fresh.values[0])
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0, f64::max);
-            assert!(d < 1e-12, "cached vs fresh {d}");
+            // The kept set-up re-solves by PCG with the earlier factor or refactorises: both meet
+            // the residual, so they agree with a fresh solve to far below what a user sees.
+            assert!(d < 1e-7, "cached vs fresh {d} ({})", stats.preconditioner);
             let (_, _, state) = cache.slots.get(&0).expect("kept");
             assert_eq!(state.alpha(), Some(alpha));
         }
