@@ -214,9 +214,9 @@ impl Session {
     ///   meshes, Chebyshev smoothing) when the GPU was asked for or is a hardware adapter, the CPU
     ///   multigrid (Gauss-Seidel) on a software adapter (lavapipe: an iteration of the CPU
     ///   V-cycle is 3-5x faster than the device V-cycle there).
-    /// - `Auto` with the GPU asked for: the GPU V-cycle for grid `hessian` systems and for meshes
-    ///   (AMG), GPU Jacobi-PCG for the Laplacian energies on grids (multigrid does not converge
-    ///   for them; Jacobi-PCG needs thousands of iterations on large problems).
+    /// - `Auto` with the GPU asked for: the GPU V-cycle for grid `hessian` and `laplacian`
+    ///   systems and for meshes (AMG), GPU Jacobi-PCG for `laplacian-natural` on grids (multigrid
+    ///   does not converge for it; Jacobi-PCG needs thousands of iterations on large problems).
     /// - The device V-cycle needs `SHADER_F64`: without it `Multigrid` runs on the CPU (an error
     ///   if the GPU was asked for) and `Auto` with the GPU asked for runs Jacobi-PCG (f32 with
     ///   refinement). `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except
@@ -244,7 +244,10 @@ impl Session {
             }
             SolverKind::Multigrid => Route::Cpu(SolverKind::Multigrid),
             SolverKind::Auto if self.gpu_requested => {
-                if (mg_fits || !grid) && gpu_mg_possible {
+                // The device V-cycle converges for grid `laplacian` too (46 iterations at 256^2,
+                // where Jacobi-PCG misses 1e-8 after 5000), not for `laplacian-natural`.
+                let gpu_mg_converges = mg_fits || !grid || energy == Energy::Laplacian;
+                if gpu_mg_converges && gpu_mg_possible {
                     Route::GpuMultigrid
                 } else {
                     Route::GpuPcg

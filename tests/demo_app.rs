@@ -372,7 +372,7 @@ fn demo_gpu_backend_solves_on_a_gpu_adapter() {
     let mut h = screenshot::harness([1280, 720]);
     h.state_mut().resolution = 32;
     h.state_mut().rebuild_grid();
-    h.get_by_label("gpu (pcg)").click();
+    h.get_by_label("gpu (multigrid)").click();
     h.run_steps(2);
     settle(&mut h);
     let app = h.state();

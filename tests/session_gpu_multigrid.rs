@@ -1,5 +1,6 @@
 //! `Session` with the GPU backend and `SolverKind::Multigrid`: the V-cycle on the device for grid
-//! smoothing and interpolation agrees with the CPU direct solver.
+//! smoothing and interpolation agrees with the CPU direct solver; `--solver auto` on a requested
+//! GPU takes it for grid `laplacian` too.
 
 mod common;
 
@@ -141,5 +142,42 @@ fn gpu_amg_smooths_and_interpolates_meshes_like_the_direct_solver() {
             &direct,
         )
         .expect("direct interpolation");
+    assert!(rel(&a.values[0], &b.values[0]) < 1e-6);
+}
+
+#[test]
+fn requested_gpu_smooths_grid_laplacian_with_the_device_vcycle() {
+    // `--backend gpu --solver auto` on a grid `laplacian` system: the device V-cycle (geometric
+    // multigrid), not Jacobi-PCG; same answer as the direct solve.
+    let Some(gpu) = gpu_session() else { return };
+    let cpu = Session::new(Backend::Cpu).expect("cpu");
+    let g = disk(48);
+    let f: Vec<f64> = g.positions().iter().map(|p| (4.0 * p[0]).cos() + p[1] * p[1]).collect();
+    let data = std::slice::from_ref(&f);
+    let a = gpu
+        .smooth(
+            Domain::Grid(&g),
+            Energy::Laplacian,
+            1e-3,
+            data,
+            &SolveOptions::default(),
+        )
+        .expect("gpu auto");
+    assert_eq!(
+        (a.stats.backend.as_str(), a.stats.solver.as_str()),
+        ("gpu", "multigrid")
+    );
+    assert!(
+        a.stats.relative_residual <= 1e-8 && a.stats.iterations < 200,
+        "{:?}",
+        a.stats
+    );
+    let direct = SolveOptions {
+        solver: SolverKind::Direct,
+        ..SolveOptions::default()
+    };
+    let b = cpu
+        .smooth(Domain::Grid(&g), Energy::Laplacian, 1e-3, data, &direct)
+        .expect("direct");
     assert!(rel(&a.values[0], &b.values[0]) < 1e-6);
 }

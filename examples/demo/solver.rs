@@ -12,7 +12,8 @@ use std::sync::{Arc, Mutex};
 pub enum BackendChoice {
     /// CPU sparse Cholesky (fast for these 4th-order systems): the default.
     Cpu,
-    /// The GPU (the demo's own wgpu device when it has one), Jacobi PCG.
+    /// The GPU (the demo's own wgpu device when it has one): the device V-cycle for grid
+    /// `hessian` / `laplacian` and meshes, Jacobi-PCG for grid `laplacian-natural`.
     Gpu,
     /// The GPU when an adapter exists, else the CPU.
     Auto,
@@ -26,7 +27,7 @@ impl BackendChoice {
     pub fn label(self) -> &'static str {
         match self {
             BackendChoice::Cpu => "cpu (direct)",
-            BackendChoice::Gpu => "gpu (pcg)",
+            BackendChoice::Gpu => "gpu (multigrid)",
             BackendChoice::Auto => "auto",
         }
     }
