@@ -277,7 +277,8 @@ pub struct SmoothingProblem {
     assembly_seconds: f64,
     direct: Option<DirectSolver>,
     factor_stale: bool,
-    last: Option<Vec<Vec<f64>>>,
+    /// The last two solutions with their alphas (oldest first), for warm starts.
+    history: Vec<(f64, Vec<Vec<f64>>)>,
     grid: Option<GridLayout>,
     mg: Option<GridMultigrid>,
     mg_stale: bool,
@@ -329,7 +330,7 @@ impl SmoothingProblem {
             assembly_seconds: t.elapsed().as_secs_f64(),
             direct: None,
             factor_stale: true,
-            last: None,
+            history: Vec::new(),
             grid: domain.as_grid().map(|g| GridLayout {
                 rows: g.rows(),
                 cols: g.cols(),
@@ -416,7 +417,9 @@ impl SmoothingProblem {
 
     /// Smooths every data vector in `data` (each of length `n`) at `alpha`.
     ///
-    /// PCG starts from the previous solution when there is one (warm start), else from `f`.
+    /// PCG starts from the previous solution when there is one, or from its extrapolation in
+    /// alpha through the solution before when that has the smaller residual (warm start), else
+    /// from `f`.
     ///
     /// Direct solves after an alpha change first try PCG preconditioned by the factor of the
     /// previous alpha `alpha_0` (the eigenvalues of `P^-1 A` lie between `alpha / alpha_0` and
@@ -457,11 +460,9 @@ impl SmoothingProblem {
             0.0
         };
         let opts = SolveOptions { solver: kind, ..*opts };
-        // PCG warm-starts from the previous solution when there is one, else from the data.
-        let guesses: &[Vec<f64>] = match &self.last {
-            Some(last) if last.len() == data.len() => last,
-            _ => data,
-        };
+        // PCG warm-starts from the previous solutions when there are some, else from the data.
+        let guesses = self.initial_guesses(alpha, data, &rhs);
+        let guesses: &[Vec<f64>] = guesses.as_deref().unwrap_or(data);
         let (values, mut stats) = solve_spd(
             &self.system,
             &rhs,
@@ -473,12 +474,58 @@ impl SmoothingProblem {
             progress,
         )?;
         stats.setup_seconds += std::mem::take(&mut self.assembly_seconds) + mg_setup;
-        self.last = Some(values.clone());
+        if self.history.len() == 2 {
+            self.history.remove(0);
+        }
+        self.history.push((alpha, values.clone()));
         Ok(Solution { values, stats })
     }
 }
 
 impl SmoothingProblem {
+    /// Initial iterates for a solve at `alpha` from the last solutions: per right-hand side the
+    /// last solution `u_1`, or its linear extrapolation in alpha through the one before,
+    /// `u_1 + t (u_1 - u_0)` with `t = (alpha - alpha_1) / (alpha_1 - alpha_0)` (for `|t| <= 2`),
+    /// whichever has the smaller residual for the current system (the solution is smooth in
+    /// alpha, so for a slider's steps the extrapolation's error is second order in the step).
+    /// `None` before the first solve or for another number of right-hand sides.
+    fn initial_guesses(&self, alpha: f64, data: &[Vec<f64>], rhs: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
+        let (a1, last) = self.history.last()?;
+        if last.len() != data.len() {
+            return None;
+        }
+        let older = match self.history.first() {
+            Some((a0, u0)) if self.history.len() == 2 && u0.len() == last.len() && a0 != a1 => Some((*a0, u0)),
+            _ => None,
+        };
+        let Some((a0, u0)) = older else {
+            return Some(last.clone());
+        };
+        let t = (alpha - a1) / (a1 - a0);
+        if !(t.is_finite() && t.abs() <= 2.0) {
+            return Some(last.clone());
+        }
+        let mut r = vec![0.0; self.n];
+        let mut residual = |u: &[f64], b: &[f64]| {
+            self.system.residual_into(u, b, &mut r);
+            norm(&r)
+        };
+        Some(
+            last.iter()
+                .zip(u0)
+                .zip(rhs)
+                .map(|((u1, u0), b)| {
+                    let ext: Vec<f64> = u1.iter().zip(u0).map(|(x1, x0)| x1 + t * (x1 - x0)).collect();
+                    if residual(&ext, b) < residual(u1, b) {
+                        ext
+                    } else {
+                        u1.clone()
+                    }
+                })
+                .collect(),
+        )
+    }
+
     /// Builds the aggregation AMG hierarchy of a mesh system (first use) or rebuilds it for a new
     /// alpha (aggregates and tentative prolongators kept); returns the seconds spent.
     fn prepare_amg(&mut self) -> Result<f64> {
@@ -980,6 +1027,47 @@ pub fn smoothing_residual(problem: &SmoothingProblem, u: &[f64], f: &[f64]) -> R
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn warm_starts_extrapolate_in_alpha_when_that_lowers_the_residual() {
+        let g = crate::GridDomain::from_fn(24, 24, 1.0 / 23.0, |x, y| (x - 0.5).hypot(y - 0.5) < 0.45).expect("disk");
+        let f: Vec<f64> = g.positions().iter().map(|p| (5.0 * p[0]).sin() + p[1] * p[1]).collect();
+        let data = std::slice::from_ref(&f);
+        let mut p = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
+        let opts = SolveOptions {
+            solver: SolverKind::Direct,
+            ..SolveOptions::default()
+        };
+        assert!(
+            p.initial_guesses(1e-3, data, &[]).is_none(),
+            "nothing before the first solve"
+        );
+        p.solve(1e-3, data, &opts, &mut |_| true).expect("solve");
+        let one = p.history[0].1.clone();
+        p.set_alpha(1.2e-3).expect("alpha");
+        let rhs = vec![p.rhs(&f).expect("rhs")];
+        assert_eq!(p.initial_guesses(1.2e-3, data, &rhs), Some(one), "one solution: itself");
+        p.solve(1.2e-3, data, &opts, &mut |_| true).expect("solve");
+        // Next step of the same size: the extrapolation is closer than the last solution (3.8x
+        // smaller residual here).
+        p.set_alpha(1.4e-3).expect("alpha");
+        let rhs = vec![p.rhs(&f).expect("rhs")];
+        let guess = p.initial_guesses(1.4e-3, data, &rhs).expect("guess");
+        let res = |u: &[f64]| relative_residual(p.system_matrix(), u, &rhs[0]);
+        let last = p.history[1].1[0].clone();
+        assert!(
+            res(&guess[0]) < 0.5 * res(&last),
+            "{} vs {}",
+            res(&guess[0]),
+            res(&last)
+        );
+        // Far outside the two alphas (|t| > 2): the last solution.
+        p.set_alpha(0.5).expect("alpha");
+        let rhs = vec![p.rhs(&f).expect("rhs")];
+        assert_eq!(p.initial_guesses(0.5, data, &rhs).expect("guess")[0], last);
+        // Another number of right-hand sides: none.
+        assert!(p.initial_guesses(0.5, &[f.clone(), f.clone()], &rhs).is_none());
+    }
 
     #[test]
     fn reused_factor_budget_is_a_factorisation_in_iterations() {
