@@ -517,6 +517,31 @@ pub struct SmootherState {
     gpu_vcycle_last: Option<Vec<Vec<f64>>>,
 }
 
+impl fmt::Debug for SmootherState {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("SmootherState")
+            .field("energy", &self.problem.energy())
+            .field("alpha", &self.problem.alpha())
+            .field("unknowns", &self.problem.num_unknowns())
+            .field("gpu_system", &self.gpu_system.is_some())
+            .field("gpu_vcycle", &self.gpu_vcycle.is_some())
+            .finish()
+    }
+}
+
+impl fmt::Debug for Smoother<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Smoother")
+            .field("session", self.session)
+            .field("energy", &self.problem.energy())
+            .field("alpha", &self.problem.alpha())
+            .field("unknowns", &self.problem.num_unknowns())
+            .field("gpu_system", &self.gpu_system.is_some())
+            .field("gpu_vcycle", &self.gpu_vcycle.is_some())
+            .finish()
+    }
+}
+
 impl SmootherState {
     /// The energy smoothed with.
     pub fn energy(&self) -> Energy {

@@ -152,6 +152,7 @@ fn a_detached_smoother_state_resumes_with_its_set_up() {
     );
     let state = smoother.into_state();
     assert_eq!((state.energy(), state.alpha()), (Energy::Hessian, Some(1e-3)));
+    assert!(format!("{state:?}").contains("gpu_vcycle: true"), "{state:?}");
     // Resumed by its session: the device V-cycle and the last solution are kept, so the same
     // alpha again costs no set-up and (almost) no iterations.
     let mut resumed = session.resume_smoother(Domain::Grid(&g), state).expect("resume");
