@@ -171,30 +171,10 @@ fn solve_spd(
                 let budget = reused_factor_budget(solver.factor_seconds(), solver.apply_seconds());
                 if budget > 0 {
                     let mut reused = SolveStats::cpu("direct", REUSED_FACTOR_PRECONDITIONER, n);
-                    let mut out = Vec::with_capacity(rhs.len());
-                    let mut missed = false;
-                    for (j, b) in rhs.iter().enumerate() {
-                        let mut x = match guesses.and_then(|g| g.get(j)) {
-                            Some(g) if g.len() == n => g.clone(),
-                            _ => vec![0.0; n],
-                        };
-                        let mut report = |p: Progress| progress(Progress { rhs: j, ..p });
-                        match solver.pcg_with_factor(a, b, &mut x, opts.tol, budget, &mut report) {
-                            Ok(info) => {
-                                reused.iterations += info.iterations;
-                                reused.relative_residual = reused.relative_residual.max(info.relative_residual);
-                                out.push(x);
-                            }
-                            Err(GlattError::NotConverged { .. }) => {
-                                missed = true;
-                                break;
-                            }
-                            Err(e) => return Err(e),
-                        }
-                    }
-                    if !missed {
-                        reused.solve_seconds = t.elapsed().as_secs_f64();
-                        return Ok((out, reused));
+                    let precond = solver.factor_preconditioner(a)?;
+                    match pcg_each(a, &precond, rhs, guesses, opts.tol, budget, progress, &mut reused) {
+                        Err(GlattError::NotConverged { .. }) => {}
+                        done => return done,
                     }
                 }
             }

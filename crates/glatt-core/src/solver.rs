@@ -412,9 +412,11 @@ pub fn pcg(
     }
 }
 
-/// A factor as a preconditioner (`z = P^-1 r` by two triangular solves); only built by
-/// [`DirectSolver::pcg_with_factor`], which checks that the factor exists and has the size.
-struct FactorPreconditioner<'a>(&'a DirectSolver);
+/// A factor as a preconditioner (`z = P^-1 r` by two triangular solves); built by
+/// [`DirectSolver::factor_preconditioner`], which checks that the factor exists and has the
+/// size of the system it preconditions.
+#[derive(Debug, Clone, Copy)]
+pub struct FactorPreconditioner<'a>(&'a DirectSolver);
 
 impl Preconditioner for FactorPreconditioner<'_> {
     fn name(&self) -> &str {
@@ -548,11 +550,21 @@ impl DirectSolver {
         Ok(())
     }
 
-    /// PCG on `a x = b` preconditioned by the current factor, which may belong to other values
-    /// on the same pattern (an earlier alpha), from the initial guess in `x`: with `P` the
-    /// factored matrix, the iterations depend on the spread of the eigenvalues of `P^-1 a`
-    /// (for smoothing systems `alpha Q + (1 - alpha) M` factored at `alpha_0`, they lie between
-    /// `alpha / alpha_0` and `(1 - alpha) / (1 - alpha_0)`), not on the grid size. At most
+    /// The current factor as a PCG preconditioner for `a`, which must have the analysed pattern
+    /// (its values may differ: an earlier alpha). With `P` the factored matrix, PCG's iterations
+    /// depend on the spread of the eigenvalues of `P^-1 a` (for smoothing systems
+    /// `alpha Q + (1 - alpha) M` factored at `alpha_0`, they lie between `alpha / alpha_0` and
+    /// `(1 - alpha) / (1 - alpha_0)`), not on the grid size.
+    pub fn factor_preconditioner(&self, a: &CsrMatrix) -> Result<FactorPreconditioner<'_>> {
+        if !self.is_factorized() {
+            return Err(GlattError::Factorization("solve before factorisation".into()));
+        }
+        self.check_pattern(a)?;
+        Ok(FactorPreconditioner(self))
+    }
+
+    /// PCG on `a x = b` preconditioned by the current factor
+    /// ([`DirectSolver::factor_preconditioner`]) from the initial guess in `x`, at most
     /// `max_iterations`; the result is judged by the f64 residual like every PCG solve.
     pub fn pcg_with_factor(
         &self,
@@ -563,11 +575,7 @@ impl DirectSolver {
         max_iterations: usize,
         progress: &mut dyn FnMut(Progress) -> bool,
     ) -> Result<CgInfo> {
-        if !self.is_factorized() {
-            return Err(GlattError::Factorization("solve before factorisation".into()));
-        }
-        self.check_pattern(a)?;
-        pcg(a, &FactorPreconditioner(self), b, x, tol, max_iterations, progress)
+        pcg(a, &self.factor_preconditioner(a)?, b, x, tol, max_iterations, progress)
     }
 
     /// Solves `a u = b` with the current factor of `a` plus iterative refinement
