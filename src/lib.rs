@@ -314,10 +314,14 @@ impl Session {
         Ok(Smoother {
             session: self,
             domain,
-            problem: SmoothingProblem::new(domain.discretization(), energy)?,
-            gpu_system: None,
-            gpu_vcycle: None,
-            gpu_vcycle_last: None,
+            state: SmootherState {
+                session_id: self.id,
+                domain_fingerprint: None,
+                problem: SmoothingProblem::new(domain.discretization(), energy)?,
+                gpu_system: None,
+                gpu_vcycle: None,
+                gpu_vcycle_last: None,
+            },
         })
     }
 
@@ -327,17 +331,21 @@ impl Session {
     /// another domain (told apart by a hash of its description, nodes or vertex positions and
     /// masses) starts afresh ([`Session::smoother`]).
     pub fn resume_smoother<'a>(&'a self, domain: Domain<'a>, state: SmootherState) -> Result<Smoother<'a>> {
-        if state.domain_fingerprint != fingerprint(domain) {
+        let print = fingerprint(domain);
+        if state.domain_fingerprint != Some(print) {
             return self.smoother(domain, state.problem.energy());
         }
         let same_device = state.session_id == self.id;
         Ok(Smoother {
             session: self,
             domain,
-            problem: state.problem,
-            gpu_system: state.gpu_system.filter(|_| same_device),
-            gpu_vcycle: state.gpu_vcycle.filter(|_| same_device),
-            gpu_vcycle_last: state.gpu_vcycle_last,
+            state: SmootherState {
+                session_id: self.id,
+                domain_fingerprint: Some(print),
+                gpu_system: state.gpu_system.filter(|_| same_device),
+                gpu_vcycle: state.gpu_vcycle.filter(|_| same_device),
+                ..state
+            },
         })
     }
 
@@ -472,13 +480,7 @@ fn vcycle_solve(
 pub struct Smoother<'a> {
     session: &'a Session,
     domain: Domain<'a>,
-    problem: SmoothingProblem,
-    /// The Jacobi-PCG system on the GPU and the alpha its values were uploaded for.
-    gpu_system: Option<(GpuSystem, f64)>,
-    /// The device V-cycle (grids) and the alpha its values were uploaded for.
-    gpu_vcycle: Option<(GpuVcycle, f64)>,
-    /// The last device V-cycle solution, the next solve's initial guess.
-    gpu_vcycle_last: Option<Vec<Vec<f64>>>,
+    state: SmootherState,
 }
 
 /// A hash telling domains apart: description, grid nodes or mesh vertex positions, masses.
@@ -509,11 +511,16 @@ fn fingerprint(domain: Domain<'_>) -> u64 {
 /// ([`Smoother::into_state`], [`Session::resume_smoother`]): the CPU problem (pattern, factor or
 /// multigrid hierarchy), the GPU system or device V-cycle, and the last solution.
 pub struct SmootherState {
+    /// The session whose device holds the GPU objects.
     session_id: u64,
-    domain_fingerprint: u64,
+    /// The domain's [`fingerprint`], once known (a resumed smoother's; else taken on detaching).
+    domain_fingerprint: Option<u64>,
     problem: SmoothingProblem,
+    /// The Jacobi-PCG system on the GPU and the alpha its values were uploaded for.
     gpu_system: Option<(GpuSystem, f64)>,
+    /// The device V-cycle and the alpha its values were uploaded for.
     gpu_vcycle: Option<(GpuVcycle, f64)>,
+    /// The last device V-cycle solution, the next solve's initial guess.
     gpu_vcycle_last: Option<Vec<Vec<f64>>>,
 }
 
@@ -533,11 +540,7 @@ impl fmt::Debug for Smoother<'_> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("Smoother")
             .field("session", self.session)
-            .field("energy", &self.problem.energy())
-            .field("alpha", &self.problem.alpha())
-            .field("unknowns", &self.problem.num_unknowns())
-            .field("gpu_system", &self.gpu_system.is_some())
-            .field("gpu_vcycle", &self.gpu_vcycle.is_some())
+            .field("state", &self.state)
             .finish()
     }
 }
@@ -558,19 +561,15 @@ impl Smoother<'_> {
     /// Detaches the set-up from the session and domain borrows, to resume later with
     /// [`Session::resume_smoother`].
     pub fn into_state(self) -> SmootherState {
-        SmootherState {
-            session_id: self.session.id,
-            domain_fingerprint: fingerprint(self.domain),
-            problem: self.problem,
-            gpu_system: self.gpu_system,
-            gpu_vcycle: self.gpu_vcycle,
-            gpu_vcycle_last: self.gpu_vcycle_last,
-        }
+        let domain = self.domain;
+        let mut state = self.state;
+        state.domain_fingerprint.get_or_insert_with(|| fingerprint(domain));
+        state
     }
 
     /// The CPU problem (pattern, `Q`, `M`, the current system matrix).
     pub fn problem(&self) -> &SmoothingProblem {
-        &self.problem
+        &self.state.problem
     }
 
     /// Smooths every data vector at `alpha` (progress callback: return `false` to cancel).
@@ -583,11 +582,11 @@ impl Smoother<'_> {
     ) -> Result<Solution> {
         opts.validate()?;
         let session = self.session;
-        let route = session.route(self.domain, self.problem.energy(), opts.solver)?;
+        let route = session.route(self.domain, self.state.problem.energy(), opts.solver)?;
         let Some(ctx) = session.gpu.as_ref().filter(|_| !matches!(route, Route::Cpu(_))) else {
-            return self.problem.solve(alpha, data, opts, progress);
+            return self.state.problem.solve(alpha, data, opts, progress);
         };
-        let problem = &mut self.problem;
+        let problem = &mut self.state.problem;
         problem.set_alpha(alpha)?;
         let rhs = data.iter().map(|f| problem.rhs(f)).collect::<Result<Vec<_>>>()?;
         let n = problem.num_unknowns();
@@ -614,7 +613,7 @@ impl Smoother<'_> {
                 }
             };
             let t = std::time::Instant::now();
-            match &mut self.gpu_vcycle {
+            match &mut self.state.gpu_vcycle {
                 Some((_, a_old)) if *a_old == alpha => {}
                 Some((vcycle, a_old)) => {
                     let next = plan(Some(vcycle.plan()))?;
@@ -630,21 +629,22 @@ impl Smoother<'_> {
                 None => {
                     let vcycle = GpuVcycle::new(ctx, plan(None)?)?;
                     setup += t.elapsed().as_secs_f64();
-                    self.gpu_vcycle = Some((vcycle, alpha));
+                    self.state.gpu_vcycle = Some((vcycle, alpha));
                 }
             }
             let (vcycle, _) = self
+                .state
                 .gpu_vcycle
                 .as_ref()
                 .ok_or_else(|| GlattError::Gpu("GPU V-cycle missing after set-up".into()))?;
-            let guesses = self.gpu_vcycle_last.as_deref().filter(|g| g.len() == rhs.len());
+            let guesses = self.state.gpu_vcycle_last.as_deref().filter(|g| g.len() == rhs.len());
             let (values, mut stats) = vcycle_solve(vcycle, &rhs, guesses, opts, progress)?;
             stats.setup_seconds = setup;
-            self.gpu_vcycle_last = Some(values.clone());
+            self.state.gpu_vcycle_last = Some(values.clone());
             return Ok(Solution { values, stats });
         }
-        let fresh = self.gpu_system.is_none();
-        match (&mut self.gpu_system, self.domain) {
+        let fresh = self.state.gpu_system.is_none();
+        match (&mut self.state.gpu_system, self.domain) {
             (Some((_, a)), _) if *a == alpha => {}
             (Some((system, a)), Domain::Grid(_)) => {
                 system.update_alpha(alpha)?;
@@ -656,14 +656,15 @@ impl Smoother<'_> {
             }
             (None, Domain::Grid(g)) => {
                 let system = GpuSystem::grid_smoothing(ctx, g, problem.energy(), alpha, session.precision)?;
-                self.gpu_system = Some((system, alpha));
+                self.state.gpu_system = Some((system, alpha));
             }
             (None, Domain::Mesh(_)) => {
                 let system = GpuSystem::from_csr(ctx, problem.system_matrix(), session.precision)?;
-                self.gpu_system = Some((system, alpha));
+                self.state.gpu_system = Some((system, alpha));
             }
         }
         let (system, _) = self
+            .state
             .gpu_system
             .as_ref()
             .ok_or_else(|| GlattError::Gpu("GPU system missing after set-up".into()))?;
