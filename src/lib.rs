@@ -208,12 +208,14 @@ impl Session {
     ///
     /// - No GPU in the session: the CPU, with [`SolverKind::resolve`] for `Auto` (multigrid-PCG
     ///   for grid `hessian` systems of at least [`glatt_core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`]
-    ///   unknowns, the direct solver otherwise).
+    ///   unknowns and grid `laplacian` systems of at least
+    ///   [`glatt_core::solver::AUTO_SCREENED_MIN_UNKNOWNS`], the direct solver otherwise).
     /// - `Direct` always runs on the CPU; `Pcg` runs Jacobi-PCG on the GPU.
     /// - `Multigrid` runs the GPU V-cycle (geometric multigrid on grids, aggregation AMG on
     ///   meshes, Chebyshev smoothing) when the GPU was asked for or is a hardware adapter, the CPU
     ///   multigrid (Gauss-Seidel) on a software adapter (lavapipe: an iteration of the CPU
-    ///   V-cycle is 3-5x faster than the device V-cycle there).
+    ///   V-cycle is 3-5x faster than the device V-cycle there). `laplacian` runs the CPU's screened
+    ///   Poisson preconditioner ([`glatt_core::screened`]) unless the GPU was asked for.
     /// - `Auto` with the GPU asked for: the GPU V-cycle for grid `hessian` and `laplacian`
     ///   systems and for meshes (AMG), GPU Jacobi-PCG for `laplacian-natural` on grids (multigrid
     ///   does not converge for it; Jacobi-PCG needs thousands of iterations on large problems).
@@ -224,14 +226,18 @@ impl Session {
     ///   automatic choice: it needs more than 20,000 iterations on a 256^2 `hessian` grid.
     pub fn route(&self, domain: Domain<'_>, energy: Energy, solver: SolverKind) -> Result<Route> {
         let grid = matches!(domain, Domain::Grid(_));
-        let mg_fits = grid && energy == Energy::Hessian;
+        let mg_from = glatt_core::solver::auto_multigrid_min_unknowns(grid, energy);
         let n = domain.num_unknowns();
         let Some(ctx) = &self.gpu else {
-            return Ok(Route::Cpu(solver.resolve(n, mg_fits)));
+            return Ok(Route::Cpu(solver.resolve(n, mg_from)));
         };
-        // The device V-cycle runs in f64 only.
+        // The device V-cycle runs in f64 only. It is a V-cycle of the system itself; the CPU's
+        // multigrid for `laplacian` is the screened Poisson preconditioner (about 15 iterations,
+        // flat in the grid size, where a V-cycle of the system needs 46 at 256^2 and more on
+        // finer grids), so `laplacian` uses the device only when the GPU was asked for.
         let gpu_mg_possible = ctx.has_f64();
-        let gpu_mg_wanted = gpu_mg_possible && (self.gpu_requested || !ctx.is_software());
+        let gpu_mg_wanted =
+            gpu_mg_possible && (self.gpu_requested || (!ctx.is_software() && energy != Energy::Laplacian));
         Ok(match solver {
             SolverKind::Direct => Route::Cpu(SolverKind::Direct),
             SolverKind::Pcg => Route::GpuPcg,
@@ -246,15 +252,15 @@ impl Session {
             SolverKind::Auto if self.gpu_requested => {
                 // The device V-cycle converges for grid `laplacian` too (46 iterations at 256^2,
                 // where Jacobi-PCG misses 1e-8 after 5000), not for `laplacian-natural`.
-                let gpu_mg_converges = mg_fits || !grid || energy == Energy::Laplacian;
+                let gpu_mg_converges = !grid || energy != Energy::LaplacianNatural;
                 if gpu_mg_converges && gpu_mg_possible {
                     Route::GpuMultigrid
                 } else {
                     Route::GpuPcg
                 }
             }
-            SolverKind::Auto => match solver.resolve(n, mg_fits) {
-                // (`resolve` picks multigrid only for grid hessian systems.)
+            SolverKind::Auto => match solver.resolve(n, mg_from) {
+                // (`resolve` picks multigrid only for grid hessian and laplacian systems.)
                 SolverKind::Multigrid if gpu_mg_wanted => Route::GpuMultigrid,
                 kind => Route::Cpu(kind),
             },

@@ -16,6 +16,7 @@
 mod mesh_common;
 
 use glatt_core::amg::{affine_near_null_space, amg_trial, AggregationAmg, AmgOptions, AmgSmoother, TrialOptions};
+use glatt_core::screened::{ScreenedLayout, ScreenedPoisson};
 use glatt_core::solver::{pcg, relative_residual};
 use glatt_core::{CsrMatrix, DirectSolver, Discretization, Energy};
 use std::time::Instant;
@@ -102,9 +103,9 @@ fn main() {
                 let t0 = Instant::now();
                 let mut direct = DirectSolver::analyze(&a).expect("analysis");
                 direct.factorize(&a).expect("factorisation");
-                // The factor does not always reach 1e-8 (beetle at alpha 1e-4: 1.3e-8 after refinement), so
-                // accept 1e-6 here and report the residual reached.
-                let (u_direct, _, direct_res) = direct.solve(&a, &b, 1e-6).expect("direct solve");
+                // The factor does not always reach 1e-8 (beetle: 1.3e-8 at alpha 1e-4, 1.4e-6 at
+                // 1e-2 after refinement), so tol 1: report the residual reached.
+                let (u_direct, _, direct_res) = direct.solve(&a, &b, 1.0).expect("direct solve");
                 let direct_s = t0.elapsed().as_secs_f64();
                 // AMG set-up, numeric rebuild (what a new alpha costs), PCG solve.
                 let t0 = Instant::now();
@@ -134,7 +135,7 @@ fn main() {
                     .sqrt()
                     / u_direct.iter().map(|v| v * v).sum::<f64>().sqrt();
                 println!(
-                    "{{\"mesh\":\"{name}\",\"n\":{},\"energy\":\"{energy}\",\"alpha\":{alpha:e},\"near_null\":\"{}\",\
+                    "{{\"mesh\":\"{name}\",\"n\":{},\"energy\":\"{energy}\",\"alpha\":{alpha:e},\"preconditioner\":\"amg\",\"near_null\":\"{}\",\
                      \"smoother\":\"{:?}\",\"iterations\":{iters},\"converged\":{converged},\"residual\":{rel:.2e},\
                      \"rel_diff_direct\":{diff:.2e},\"levels\":{},\"sizes\":{:?},\"operator_complexity\":{:.3},\
                      \"setup_s\":{setup_s:.4},\"rebuild_s\":{rebuild_s:.4},\"solve_s\":{solve_s:.4},\
@@ -153,6 +154,34 @@ fn main() {
                     },
                     trial.recommended,
                 );
+                if energy == Energy::Laplacian {
+                    // The screened Poisson preconditioner: two AMG V-cycles of
+                    // sqrt(1 - alpha) M - sqrt(alpha) L per iteration (glatt_core::screened).
+                    let l = mesh.cotmatrix().expect("cotangent Laplacian");
+                    let t0 = Instant::now();
+                    let layout = ScreenedLayout::Mesh { near_null: &near_null };
+                    let sp = ScreenedPoisson::new(&l, &mesh.mass_diagonal(), alpha, &layout).expect("set-up");
+                    let setup_s = t0.elapsed().as_secs_f64();
+                    let mut x = vec![0.0; a.nrows()];
+                    let t0 = Instant::now();
+                    let res = pcg(&a, &sp, &b, &mut x, tol, 1000, &mut |_| true);
+                    let solve_s = t0.elapsed().as_secs_f64();
+                    let (iters, converged) = match &res {
+                        Ok(info) => (info.iterations, true),
+                        Err(glatt_core::GlattError::NotConverged { iterations, .. }) => (*iterations, false),
+                        Err(e) => panic!("pcg failed: {e}"),
+                    };
+                    println!(
+                        "{{\"mesh\":\"{name}\",\"n\":{},\"energy\":\"{energy}\",\"alpha\":{alpha:e},\
+                         \"preconditioner\":\"{}\",\"iterations\":{iters},\"converged\":{converged},\
+                         \"residual\":{:.2e},\"levels\":{},\"setup_s\":{setup_s:.4},\"solve_s\":{solve_s:.4},\
+                         \"direct_s\":{direct_s:.4}}}",
+                        a.nrows(),
+                        ScreenedPoisson::NAME,
+                        relative_residual(&a, &x, &b),
+                        sp.levels(),
+                    );
+                }
             }
         }
     }

@@ -16,6 +16,7 @@ use faer::sparse::SymbolicSparseColMatRef;
 use faer::Side;
 use glatt_core::gmg::{GridMultigrid, MultigridOptions, Sweep};
 use glatt_core::problem::SmoothingProblem;
+use glatt_core::screened::{ScreenedLayout, ScreenedPoisson};
 use glatt_core::solver::{norm, pcg, relative_residual, DirectSolver};
 use glatt_core::{
     CsrMatrix, Discretization, Energy, GlattError, GridDomain, LinearOperator, Preconditioner, SolveOptions, SolverKind,
@@ -63,6 +64,15 @@ fn recursive_history(
         rz = rz_new;
     }
     first
+}
+
+/// One preconditioner measured: the V-cycle of the system, or the screened Poisson one.
+struct Variant<'a> {
+    precond: &'a dyn Preconditioner,
+    levels: usize,
+    level_sizes: Vec<usize>,
+    setup_s: f64,
+    memory: usize,
 }
 
 fn domain(n: usize) -> Result<GridDomain, GlattError> {
@@ -174,49 +184,85 @@ fn main() -> Result<(), GlattError> {
                 direct_u = Some(u);
                 direct_res = rel;
             }
+            // The V-cycle of the system itself for every energy; for `laplacian` also the screened
+            // Poisson preconditioner (two V-cycles of sqrt(1 - alpha) M - sqrt(alpha) K).
             let mg = GridMultigrid::new(n, n, nodes, &a, &options)?;
-            // Target: 1e-8, or the direct solve's residual where 1e-8 is below what f64 attains.
-            let target = tol.max(direct_res);
-            let mut x = vec![0.0; a.nrows()];
-            let t = Instant::now();
-            let res = pcg(&a, &mg.preconditioner(&a), &b, &mut x, target, max_it, &mut |_| true);
-            let solve_s = t.elapsed().as_secs_f64();
-            // First iteration at which the recursive residual of a plain PCG run (same
-            // preconditioner, no restarts) fell below 1e-5 .. 1e-8 of ||b||: how fast multigrid
-            // converges, also below the attainable residual where the true residual
-            // (`residual_reached` of the solve above) stalls.
-            let thresholds = [1e-5, 1e-6, 1e-7, 1e-8];
-            let first_below = recursive_history(&a, &mg.preconditioner(&a), &b, &thresholds, max_it);
-            let below: Vec<String> = thresholds
-                .iter()
-                .zip(&first_below)
-                .map(|(th, it)| format!("\"{th:e}\":{}", it.map_or("null".to_string(), |i| i.to_string())))
-                .collect();
-            line += &format!(",\"recursive_first_below\":{{{}}}", below.join(","));
-            let (iters, converged) = match &res {
-                Ok(info) => (info.iterations, true),
-                Err(GlattError::NotConverged { iterations, .. }) => (*iterations, false),
-                Err(e) => return Err(e.clone()),
+            let mg_precond = mg.preconditioner(&a);
+            let mut variants: Vec<Variant<'_>> = vec![Variant {
+                precond: &mg_precond,
+                levels: mg.num_levels(),
+                level_sizes: mg.level_sizes(),
+                setup_s: mg.setup_seconds(),
+                memory: mg.memory_bytes(),
+            }];
+            let screened = if energy == Energy::Laplacian {
+                let k = g
+                    .laplacian()
+                    .ok_or_else(|| GlattError::InvalidInput("no Laplacian".into()))??;
+                let layout = ScreenedLayout::Grid {
+                    rows: n,
+                    cols: n,
+                    nodes,
+                };
+                Some(ScreenedPoisson::new(&k, &g.mass_diagonal(), alpha, &layout)?)
+            } else {
+                None
             };
-            let reached = relative_residual(&a, &x, &b);
-            let attainable = f64::EPSILON * lambda_max(&a) * norm(&x) / norm(&b);
-            line += &format!(
-                ",\"levels\":{},\"level_sizes\":{:?},\"mg_target\":{target:.3e},\"converged\":{converged},\
-                 \"iterations\":{iters},\"residual_reached\":{reached:.3e},\"attainable_estimate\":{attainable:.3e},\
-                 \"mg_setup_s\":{:.4},\"mg_solve_s\":{solve_s:.4},\"mg_total_s\":{:.4},\"mg_memory_bytes\":{},\"system_bytes\":{}",
-                mg.num_levels(),
-                mg.level_sizes(),
-                mg.setup_seconds(),
-                mg.setup_seconds() + solve_s,
-                mg.memory_bytes(),
-                a.nnz() * 16 + (a.nrows() + 1) * 8
-            );
-            if let Some(u) = direct_u {
-                let diff = u.iter().zip(&x).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max)
-                    / u.iter().fold(0.0f64, |s, v| s.max(v.abs()));
-                line += &format!(",\"max_rel_diff_mg_vs_direct\":{diff:.3e}");
+            if let Some(sp) = &screened {
+                variants.push(Variant {
+                    precond: sp,
+                    levels: sp.levels(),
+                    level_sizes: sp.grid_multigrid().map_or_else(Vec::new, |m| m.level_sizes()),
+                    setup_s: sp.setup_seconds(),
+                    memory: sp.memory_bytes(),
+                });
             }
-            println!("{line}}}");
+            for v in &variants {
+                let mut line = line.clone();
+                line += &format!(",\"preconditioner\":\"{}\"", v.precond.name());
+                // Target: 1e-8, or the direct solve's residual where 1e-8 is below what f64 attains.
+                let target = tol.max(direct_res);
+                let mut x = vec![0.0; a.nrows()];
+                let t = Instant::now();
+                let res = pcg(&a, v.precond, &b, &mut x, target, max_it, &mut |_| true);
+                let solve_s = t.elapsed().as_secs_f64();
+                // First iteration at which the recursive residual of a plain PCG run (same
+                // preconditioner, no restarts) fell below 1e-5 .. 1e-8 of ||b||: how fast the
+                // preconditioner converges, also below the attainable residual where the true
+                // residual (`residual_reached` of the solve above) stalls.
+                let thresholds = [1e-5, 1e-6, 1e-7, 1e-8];
+                let first_below = recursive_history(&a, v.precond, &b, &thresholds, max_it);
+                let below: Vec<String> = thresholds
+                    .iter()
+                    .zip(&first_below)
+                    .map(|(th, it)| format!("\"{th:e}\":{}", it.map_or("null".to_string(), |i| i.to_string())))
+                    .collect();
+                line += &format!(",\"recursive_first_below\":{{{}}}", below.join(","));
+                let (iters, converged) = match &res {
+                    Ok(info) => (info.iterations, true),
+                    Err(GlattError::NotConverged { iterations, .. }) => (*iterations, false),
+                    Err(e) => return Err(e.clone()),
+                };
+                let reached = relative_residual(&a, &x, &b);
+                let attainable = f64::EPSILON * lambda_max(&a) * norm(&x) / norm(&b);
+                line += &format!(
+                    ",\"levels\":{},\"level_sizes\":{:?},\"mg_target\":{target:.3e},\"converged\":{converged},\
+                     \"iterations\":{iters},\"residual_reached\":{reached:.3e},\"attainable_estimate\":{attainable:.3e},\
+                     \"mg_setup_s\":{:.4},\"mg_solve_s\":{solve_s:.4},\"mg_total_s\":{:.4},\"mg_memory_bytes\":{},\"system_bytes\":{}",
+                    v.levels,
+                    v.level_sizes,
+                    v.setup_s,
+                    v.setup_s + solve_s,
+                    v.memory,
+                    a.nnz() * 16 + (a.nrows() + 1) * 8
+                );
+                if let Some(u) = &direct_u {
+                    let diff = u.iter().zip(&x).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max)
+                        / u.iter().fold(0.0f64, |s, v| s.max(v.abs()));
+                    line += &format!(",\"max_rel_diff_mg_vs_direct\":{diff:.3e}");
+                }
+                println!("{line}}}");
+            }
         }
     }
     // Interactive figure: 256^2, first solve, then alpha changes (numeric rebuild + warm start),

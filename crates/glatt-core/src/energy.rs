@@ -86,6 +86,14 @@ pub trait Discretization {
         None
     }
 
+    /// The symmetric, negative semidefinite Laplacian `L` of the zero-Neumann squared Laplacian
+    /// `Q_L = L^T M^-1 L` (paper eq. (22)), with `M` this domain's [`Discretization::mass_diagonal`]:
+    /// the grid's 5-point graph Laplacian `K`, the mesh's cotangent Laplacian. It factors the
+    /// `laplacian` smoothing system for [`crate::screened`]. `None` where the domain has none.
+    fn laplacian(&self) -> Option<Result<crate::sparse::CsrMatrix>> {
+        None
+    }
+
     /// 3D positions of the unknowns for unstructured domains (meshes): they span the affine
     /// near-null space of the aggregation multigrid ([`crate::amg`]). `None` by default.
     fn vertex_positions(&self) -> Option<Vec<[f64; 3]>> {

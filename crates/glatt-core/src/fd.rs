@@ -129,6 +129,10 @@ impl Discretization for GridDomain {
     fn planar_positions(&self) -> Option<Vec<[f64; 2]>> {
         Some(self.positions())
     }
+    fn laplacian(&self) -> Option<Result<CsrMatrix>> {
+        Some(fd_graph_laplacian(self))
+    }
+
     fn as_grid(&self) -> Option<&GridDomain> {
         Some(self)
     }

@@ -14,6 +14,7 @@ pub mod gmg;
 pub mod grid;
 pub mod mesh;
 pub mod problem;
+pub mod screened;
 pub mod solver;
 pub mod sparse;
 

@@ -13,9 +13,11 @@ use crate::amg::{affine_near_null_space, AggregationAmg, AmgOptions};
 use crate::energy::{Discretization, Energy};
 use crate::error::{GlattError, Result};
 use crate::gmg::{GridMultigrid, MultigridOptions};
+use crate::screened::{ScreenedLayout, ScreenedPoisson};
 use crate::solver::Preconditioner;
 use crate::solver::{
-    norm, pcg, relative_residual, DirectSolver, Jacobi, Progress, SolveOptions, SolveStats, SolverKind,
+    auto_multigrid_min_unknowns, norm, pcg, relative_residual, DirectSolver, Jacobi, Progress, SolveOptions,
+    SolveStats, SolverKind,
 };
 use crate::sparse::CsrMatrix;
 use std::time::Instant;
@@ -61,6 +63,7 @@ struct GridLayout {
 enum MgRef<'a> {
     Grid(&'a GridMultigrid),
     Mesh(&'a AggregationAmg),
+    Screened(&'a ScreenedPoisson),
 }
 
 /// Unstructured-domain data for aggregation AMG: positions and planarity.
@@ -145,6 +148,7 @@ fn solve_spd(
                     (&grid_precond, g.num_levels(), "multigrid")
                 }
                 MgRef::Mesh(m) => (m, m.levels(), "amg"),
+                MgRef::Screened(s) => (s, s.levels(), ScreenedPoisson::NAME),
             };
             let mut stats = SolveStats::cpu("multigrid", name, n);
             stats.levels = Some(levels);
@@ -264,6 +268,10 @@ pub struct SmoothingProblem {
     mg_stale: bool,
     mesh: Option<AmgLayout>,
     amg: Option<AggregationAmg>,
+    /// `L` of `Q_L = L^T M^-1 L` (`laplacian` only, where the domain provides it).
+    laplacian: Option<CsrMatrix>,
+    /// The screened Poisson preconditioner of `laplacian` smoothing, once multigrid used it.
+    screened: Option<ScreenedPoisson>,
 }
 
 impl SmoothingProblem {
@@ -288,6 +296,10 @@ impl SmoothingProblem {
                 "mass of unknown {i} is {m}; every unknown needs a positive mass"
             )));
         }
+        let laplacian = match energy {
+            Energy::Laplacian => domain.laplacian().transpose()?,
+            _ => None,
+        };
         let m = CsrMatrix::from_diagonal(&mass);
         // Union pattern with Q's values, then the mass values on the same pattern.
         let system = q.add_scaled(1.0, &m, 0.0)?;
@@ -320,6 +332,8 @@ impl SmoothingProblem {
             mg_stale: true,
             mesh: AmgLayout::of(domain),
             amg: None,
+            laplacian,
+            screened: None,
         })
     }
 
@@ -407,11 +421,17 @@ impl SmoothingProblem {
     /// with an iteration budget of what a refactorisation would cost; only if that misses the
     /// tolerance is the matrix refactorised. Stats then name the preconditioner
     /// [`REUSED_FACTOR_PRECONDITIONER`] and count the PCG iterations.
-    /// [`SolverKind::Auto`] resolves by [`SolverKind::resolve`]: multigrid-PCG for `hessian` on
-    /// grids from [`crate::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`] unknowns on, else the direct
-    /// solver (always for `laplacian` and `laplacian-natural`, see that constant). The
-    /// multigrid hierarchy is built on first use (its time counted in `setup_seconds`); a new
-    /// alpha only rebuilds its numeric values (`alpha P^T Q P + (1 - alpha) P^T M P` per level).
+    /// [`SolverKind::Auto`] resolves by [`SolverKind::resolve`] with
+    /// [`auto_multigrid_min_unknowns`]: multigrid-PCG for `hessian` on grids from
+    /// [`crate::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`] unknowns on and for `laplacian` on grids
+    /// from [`crate::solver::AUTO_SCREENED_MIN_UNKNOWNS`] on, else the direct solver (always for
+    /// `laplacian-natural` and on meshes). Multigrid for `hessian` (and `laplacian-natural`, where
+    /// it converges slowly if at all) is a V-cycle of the system itself: geometric on grids,
+    /// aggregation AMG on meshes; for `laplacian` it is the screened Poisson preconditioner
+    /// [`crate::screened`] (two V-cycles of `sqrt(1 - alpha) M - sqrt(alpha) L` per iteration,
+    /// grids and meshes). Hierarchies are built on first use (their time counted in
+    /// `setup_seconds`); a new alpha only rebuilds their numeric values (e.g.
+    /// `alpha P^T Q P + (1 - alpha) P^T M P` per level).
     pub fn solve(
         &mut self,
         alpha: f64,
@@ -428,10 +448,14 @@ impl SmoothingProblem {
         // grows with the grid (measured, see solver.rs).
         // Meshes: aggregation AMG is used only when asked for (--solver multigrid); on the CPU it
         // loses to the direct solve on every mesh measured (see crate::amg).
-        let multigrid_fits = self.grid.is_some() && self.energy == Energy::Hessian;
-        let kind = opts.solver.resolve(self.n, multigrid_fits);
+        let kind = opts
+            .solver
+            .resolve(self.n, auto_multigrid_min_unknowns(self.grid.is_some(), self.energy));
+        let screened = kind == SolverKind::Multigrid && self.laplacian.is_some();
         let mg_setup = if kind == SolverKind::Multigrid {
-            if self.grid.is_some() {
+            if screened {
+                self.prepare_screened(alpha)?
+            } else if self.grid.is_some() {
                 self.prepare_multigrid(alpha)?
             } else {
                 self.prepare_amg()?
@@ -450,7 +474,12 @@ impl SmoothingProblem {
             &opts,
             &mut self.direct,
             &mut self.factor_stale,
-            self.mg.as_ref().map(MgRef::Grid).or(self.amg.as_ref().map(MgRef::Mesh)),
+            match (&self.screened, &self.mg, &self.amg) {
+                (Some(s), _, _) if screened => Some(MgRef::Screened(s)),
+                (_, Some(g), _) => Some(MgRef::Grid(g)),
+                (_, _, Some(m)) => Some(MgRef::Mesh(m)),
+                _ => None,
+            },
             progress,
         )?;
         stats.setup_seconds += std::mem::take(&mut self.assembly_seconds) + mg_setup;
@@ -524,6 +553,48 @@ impl SmoothingProblem {
         }
         self.mg_stale = false;
         Ok(t.elapsed().as_secs_f64())
+    }
+
+    /// Builds the screened Poisson preconditioner of `laplacian` smoothing (first use) or refills
+    /// it for a new alpha; returns the seconds spent.
+    fn prepare_screened(&mut self, alpha: f64) -> Result<f64> {
+        let l = self
+            .laplacian
+            .as_ref()
+            .ok_or_else(|| multigrid_unavailable("this domain"))?;
+        match &mut self.screened {
+            Some(s) => {
+                if s.alpha() == alpha {
+                    return Ok(0.0);
+                }
+                s.set_alpha(alpha)?;
+                Ok(s.rebuild_seconds())
+            }
+            None => {
+                let near_null;
+                let layout = match (&self.grid, &self.mesh) {
+                    (Some(g), _) => ScreenedLayout::Grid {
+                        rows: g.rows,
+                        cols: g.cols,
+                        nodes: &g.nodes,
+                    },
+                    (None, Some(m)) => {
+                        near_null = m.near_null(None);
+                        ScreenedLayout::Mesh { near_null: &near_null }
+                    }
+                    (None, None) => return Err(multigrid_unavailable("this domain")),
+                };
+                let s = ScreenedPoisson::new(l, &self.mass, alpha, &layout)?;
+                let t = s.setup_seconds();
+                self.screened = Some(s);
+                Ok(t)
+            }
+        }
+    }
+
+    /// The screened Poisson preconditioner (`laplacian`), once a multigrid solve has built it.
+    pub fn screened_poisson(&self) -> Option<&ScreenedPoisson> {
+        self.screened.as_ref()
     }
 
     /// Builds the multigrid hierarchy (first use) or rebuilds its numeric values for a new alpha;
@@ -801,7 +872,8 @@ impl InterpolationProblem {
         let settled = self.structurally_settled();
         let kind = opts.solver.resolve(
             self.free.len(),
-            self.grid.is_some() && settled && self.energy == Energy::Hessian,
+            (self.grid.is_some() && settled && self.energy == Energy::Hessian)
+                .then_some(crate::solver::AUTO_MULTIGRID_MIN_UNKNOWNS),
         );
         if kind != SolverKind::Multigrid || !settled {
             self.check_regular()?;

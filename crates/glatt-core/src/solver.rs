@@ -12,6 +12,7 @@
 //! measurement itself adds no rounding); a solve that misses the tolerance is an error
 //! ([`GlattError::NotConverged`]), never a silent answer.
 
+use crate::energy::Energy;
 use crate::error::{GlattError, Result};
 use crate::sparse::CsrMatrix;
 use faer::linalg::solvers::SolveCore;
@@ -158,10 +159,34 @@ pub enum SolverKind {
 /// then at 6.3e-7 after 30 iterations) — where the factor takes 1.70 GB and the hierarchy
 /// 0.41 GB. So the direct solve stays the faster choice up to about 1024^2 and multigrid takes
 /// over where the factor's time and memory (growing like `n log n` and beyond) decide.
-/// `laplacian` and `laplacian-natural` keep the direct solver: multigrid's iteration counts grow
-/// with the grid for them (28 / 52 / >60 at 128^2 / 256^2 / 512^2 for `laplacian`; no
-/// convergence for `laplacian-natural`).
+/// (A V-cycle of `A` itself does not suit the other energies: for `laplacian` its iteration
+/// counts grow with the grid, 28 / 52 / >60 at 128^2 / 256^2 / 512^2, and it does not converge
+/// for `laplacian-natural`; `laplacian` uses [`crate::screened`] instead, see
+/// [`AUTO_SCREENED_MIN_UNKNOWNS`].)
 pub const AUTO_MULTIGRID_MIN_UNKNOWNS: usize = 600_000;
+
+/// [`SolverKind::Auto`] uses PCG with the screened Poisson preconditioner ([`crate::screened`])
+/// for grid `laplacian` smoothing from this many unknowns on (about a 360^2 disk). Measured
+/// (`examples/gmg_bench.rs`, disk with two holes, alpha = 1e-3, 2-core CPU, f64), set-up + solve
+/// against faer's factor + solve, both to 1e-8 or the residual the direct solve reaches:
+/// 0.025 vs 0.028 s at 128^2 (15 iterations), 0.12 vs 0.12 s at 256^2 (17), 0.72 vs 0.78 s at
+/// 512^2 (20), 4.0 vs 6.1 s at 1024^2 (22; 218 MB vs the factor's 917 MB). Below this size the
+/// direct solve is as fast, and its re-solves after an alpha change (PCG with the earlier
+/// factor, see [`crate::problem::SmoothingProblem::solve`]) are faster than multigrid's.
+pub const AUTO_SCREENED_MIN_UNKNOWNS: usize = 100_000;
+
+/// From how many unknowns on [`SolverKind::Auto`] picks multigrid-PCG for smoothing `energy` on a
+/// grid (`grid`) or a mesh: [`AUTO_MULTIGRID_MIN_UNKNOWNS`] for grid `hessian`,
+/// [`AUTO_SCREENED_MIN_UNKNOWNS`] for grid `laplacian`, never (`None`) otherwise: on meshes
+/// the direct solve wins at the sizes measured, and `laplacian-natural` has no multigrid that
+/// converges fast (its near-null space holds every discrete harmonic function).
+pub fn auto_multigrid_min_unknowns(grid: bool, energy: Energy) -> Option<usize> {
+    match (grid, energy) {
+        (true, Energy::Hessian) => Some(AUTO_MULTIGRID_MIN_UNKNOWNS),
+        (true, Energy::Laplacian) => Some(AUTO_SCREENED_MIN_UNKNOWNS),
+        _ => None,
+    }
+}
 
 impl SolverKind {
     /// `auto`, `direct`, `pcg` or `multigrid`.
@@ -174,12 +199,12 @@ impl SolverKind {
         }
     }
 
-    /// The solver [`SolverKind::Auto`] stands for on a system of `unknowns` unknowns
-    /// (`grid`: whether multigrid fits the system: a grid `hessian` system); other kinds are returned
-    /// unchanged.
-    pub fn resolve(self, unknowns: usize, grid: bool) -> SolverKind {
+    /// The solver [`SolverKind::Auto`] stands for on a system of `unknowns` unknowns, where
+    /// multigrid-PCG takes over from `multigrid_from` unknowns on (`None`: multigrid does not fit
+    /// the system; see [`auto_multigrid_min_unknowns`]); other kinds are returned unchanged.
+    pub fn resolve(self, unknowns: usize, multigrid_from: Option<usize>) -> SolverKind {
         match self {
-            SolverKind::Auto if grid && unknowns >= AUTO_MULTIGRID_MIN_UNKNOWNS => SolverKind::Multigrid,
+            SolverKind::Auto if multigrid_from.is_some_and(|m| unknowns >= m) => SolverKind::Multigrid,
             SolverKind::Auto => SolverKind::Direct,
             other => other,
         }

@@ -4,6 +4,7 @@
 mod mesh_common;
 
 use glatt_core::problem::{InterpolationProblem, SmoothingProblem};
+use glatt_core::screened::ScreenedPoisson;
 use glatt_core::{Energy, SolveOptions, SolverKind};
 
 fn opts(solver: SolverKind) -> SolveOptions {
@@ -44,6 +45,45 @@ fn mesh_smoothing_with_amg_matches_direct_and_rebuilds_for_a_new_alpha() {
             .expect("direct");
         let err = mesh_common::rel_l2(&a.values[0], &d.values[0]);
         assert!(err < 1e-8, "alpha {alpha}: {err}");
+    }
+}
+
+/// `laplacian` on meshes: PCG with two AMG V-cycles of `sqrt(1 - alpha) M - sqrt(alpha) L`.
+#[test]
+fn mesh_laplacian_smoothing_uses_the_screened_poisson_preconditioner() {
+    for name in ["bump-domain.obj", "face.obj"] {
+        let mesh = mesh_common::load(name);
+        let f: Vec<f64> = mesh
+            .positions()
+            .iter()
+            .map(|p| (4.0 * p[0]).sin() + p[1] * p[1])
+            .collect();
+        let mut p = SmoothingProblem::new(&mesh, Energy::Laplacian).expect("set up");
+        let mut direct = SmoothingProblem::new(&mesh, Energy::Laplacian).expect("set up");
+        for alpha in [1e-2, 1e-4] {
+            let a = p
+                .solve(
+                    alpha,
+                    std::slice::from_ref(&f),
+                    &opts(SolverKind::Multigrid),
+                    &mut |_| true,
+                )
+                .expect("screened Poisson PCG converges");
+            assert_eq!(a.stats.preconditioner, ScreenedPoisson::NAME);
+            assert!(
+                a.stats.iterations <= 30,
+                "{name} alpha {alpha}: {} iterations",
+                a.stats.iterations
+            );
+            assert!(a.stats.relative_residual <= 1e-10);
+            let d = direct
+                .solve(alpha, std::slice::from_ref(&f), &opts(SolverKind::Direct), &mut |_| {
+                    true
+                })
+                .expect("direct");
+            let err = mesh_common::rel_l2(&a.values[0], &d.values[0]);
+            assert!(err < 1e-8, "{name} alpha {alpha}: {err}");
+        }
     }
 }
 

@@ -3,6 +3,7 @@
 //! direct re-solves with the factor of an earlier alpha.
 
 use glatt_core::problem::{smoothing_residual, InterpolationProblem, SmoothingProblem};
+use glatt_core::screened::ScreenedPoisson;
 use glatt_core::solver::relative_residual;
 use glatt_core::{Energy, GlattError, GridDomain, SolveOptions, SolverKind};
 
@@ -54,12 +55,18 @@ fn multigrid_smoothing_meets_the_contract_and_matches_direct() {
             );
             let s = s.expect("multigrid converges");
             assert_eq!(s.stats.solver, "multigrid");
-            assert_eq!(s.stats.preconditioner, "multigrid");
-            assert!(s.stats.levels.is_some_and(|l| l >= 3), "{:?}", s.stats.levels);
+            // laplacian: PCG preconditioned by two V-cycles of the screened Poisson operator.
+            let (name, max_it) = match energy {
+                Energy::Laplacian => (ScreenedPoisson::NAME, 20),
+                _ => ("multigrid", 40),
+            };
+            assert_eq!(s.stats.preconditioner, name);
+            // (The screened Poisson hierarchy coarsens the 5-point operator to fewer nodes.)
+            assert!(s.stats.levels.is_some_and(|l| l >= 2), "{:?}", s.stats.levels);
             let res = smoothing_residual(&mg, &s.values[0], &f).expect("residual");
             assert!(res <= 1e-8 && s.stats.relative_residual <= 1e-8, "{energy} {n}: {res}");
             assert!(
-                s.stats.iterations <= 40,
+                s.stats.iterations <= max_it,
                 "{energy} {n}: {} iterations",
                 s.stats.iterations
             );
@@ -143,12 +150,43 @@ fn auto_uses_multigrid_on_large_grids_only() {
         .solve(1e-3, &[f], &opts(SolverKind::Auto), &mut |_| true)
         .expect("solve");
     assert_eq!(s.stats.solver, "direct");
-    assert_eq!(SolverKind::Auto.resolve(10, true), SolverKind::Direct);
+    // laplacian from AUTO_SCREENED_MIN_UNKNOWNS on: the screened Poisson preconditioner.
+    let large = domain(420);
+    assert!(large.num_unknowns() >= glatt_core::solver::AUTO_SCREENED_MIN_UNKNOWNS);
+    let f = data(&large);
+    let mut p = SmoothingProblem::new(&large, Energy::Laplacian).expect("problem");
+    // (1e-8 is below what any f64 vector attains at this size and alpha = 1e-3: the direct
+    // solve stops near 1e-7 at 512^2.)
+    let o = SolveOptions {
+        tol: 1e-7,
+        ..opts(SolverKind::Auto)
+    };
+    let s = p.solve(1e-3, &[f], &o, &mut |_| true).expect("solve");
     assert_eq!(
-        SolverKind::Auto.resolve(glatt_core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS, true),
+        (s.stats.solver.as_str(), s.stats.preconditioner.as_str()),
+        ("multigrid", ScreenedPoisson::NAME)
+    );
+    assert!(
+        s.stats.relative_residual <= 1e-7 && s.stats.iterations <= 25,
+        "{:?}",
+        s.stats
+    );
+    use glatt_core::solver::{auto_multigrid_min_unknowns, AUTO_MULTIGRID_MIN_UNKNOWNS, AUTO_SCREENED_MIN_UNKNOWNS};
+    let hessian = auto_multigrid_min_unknowns(true, Energy::Hessian);
+    assert_eq!(hessian, Some(AUTO_MULTIGRID_MIN_UNKNOWNS));
+    assert_eq!(SolverKind::Auto.resolve(10, hessian), SolverKind::Direct);
+    assert_eq!(
+        SolverKind::Auto.resolve(AUTO_MULTIGRID_MIN_UNKNOWNS, hessian),
         SolverKind::Multigrid
     );
-    assert_eq!(SolverKind::Auto.resolve(usize::MAX, false), SolverKind::Direct);
+    assert_eq!(SolverKind::Auto.resolve(usize::MAX, None), SolverKind::Direct);
+    assert_eq!(SolverKind::Direct.resolve(usize::MAX, hessian), SolverKind::Direct);
+    let laplacian = auto_multigrid_min_unknowns(true, Energy::Laplacian);
+    assert_eq!(laplacian, Some(AUTO_SCREENED_MIN_UNKNOWNS));
+    assert_eq!(auto_multigrid_min_unknowns(true, Energy::LaplacianNatural), None);
+    for energy in [Energy::Hessian, Energy::Laplacian, Energy::LaplacianNatural] {
+        assert_eq!(auto_multigrid_min_unknowns(false, energy), None, "{energy} on meshes");
+    }
     assert_eq!(
         "multigrid".parse::<SolverKind>().expect("parses"),
         SolverKind::Multigrid

@@ -283,6 +283,10 @@ impl Discretization for TriMesh {
         }
     }
 
+    fn laplacian(&self) -> Option<Result<CsrMatrix>> {
+        Some(self.cotmatrix())
+    }
+
     fn vertex_positions(&self) -> Option<Vec<[f64; 3]>> {
         Some(self.positions().to_vec())
     }
