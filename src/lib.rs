@@ -214,8 +214,8 @@ impl Session {
     /// - `Multigrid` runs the GPU V-cycle (geometric multigrid on grids, aggregation AMG on
     ///   meshes, Chebyshev smoothing) when the GPU was asked for or is a hardware adapter, the CPU
     ///   multigrid (Gauss-Seidel) on a software adapter (lavapipe: an iteration of the CPU
-    ///   V-cycle is 3-5x faster than the device V-cycle there). `laplacian` runs the CPU's screened
-    ///   Poisson preconditioner ([`glatt_core::screened`]) unless the GPU was asked for.
+    ///   V-cycle is 3-5x faster than the device V-cycle there). For `laplacian` the multigrid is
+    ///   the screened Poisson preconditioner ([`glatt_core::screened`]) on either side.
     /// - `Auto` with the GPU asked for: the GPU V-cycle for grid `hessian` and `laplacian`
     ///   systems and for meshes (AMG), GPU Jacobi-PCG for `laplacian-natural` on grids (multigrid
     ///   does not converge for it; Jacobi-PCG needs thousands of iterations on large problems).
@@ -231,13 +231,9 @@ impl Session {
         let Some(ctx) = &self.gpu else {
             return Ok(Route::Cpu(solver.resolve(n, mg_from)));
         };
-        // The device V-cycle runs in f64 only. It is a V-cycle of the system itself; the CPU's
-        // multigrid for `laplacian` is the screened Poisson preconditioner (about 15 iterations,
-        // flat in the grid size, where a V-cycle of the system needs 46 at 256^2 and more on
-        // finer grids), so `laplacian` uses the device only when the GPU was asked for.
+        // The device V-cycle runs in f64 only.
         let gpu_mg_possible = ctx.has_f64();
-        let gpu_mg_wanted =
-            gpu_mg_possible && (self.gpu_requested || (!ctx.is_software() && energy != Energy::Laplacian));
+        let gpu_mg_wanted = gpu_mg_possible && (self.gpu_requested || !ctx.is_software());
         Ok(match solver {
             SolverKind::Direct => Route::Cpu(SolverKind::Direct),
             SolverKind::Pcg => Route::GpuPcg,
@@ -250,8 +246,9 @@ impl Session {
             }
             SolverKind::Multigrid => Route::Cpu(SolverKind::Multigrid),
             SolverKind::Auto if self.gpu_requested => {
-                // The device V-cycle converges for grid `laplacian` too (46 iterations at 256^2,
-                // where Jacobi-PCG misses 1e-8 after 5000), not for `laplacian-natural`.
+                // The device multigrid converges for `laplacian` too (the screened Poisson
+                // preconditioner: 24 iterations at 96^2, where Jacobi-PCG misses 1e-8 after
+                // 5000 at 256^2), not for `laplacian-natural` on grids.
                 let gpu_mg_converges = !grid || energy != Energy::LaplacianNatural;
                 if gpu_mg_converges && gpu_mg_possible {
                     Route::GpuMultigrid
@@ -451,9 +448,11 @@ fn vcycle_solve(
     let n = vcycle.plan().fine_operator().nrows();
     // Geometric multigrid (grids) or aggregation AMG (meshes: `Domain::Mesh`, more iterations
     // on sliver-rich meshes, hence the larger default cap).
-    let (name, default_cap) = match vcycle.kind() {
-        VcycleKind::Geometric => ("multigrid (chebyshev, gpu)", 200),
-        VcycleKind::Aggregation => ("amg (chebyshev, gpu)", 1000),
+    let (name, default_cap) = match (vcycle.plan().is_screened(), vcycle.kind()) {
+        (false, VcycleKind::Geometric) => ("multigrid (chebyshev, gpu)", 200),
+        (false, VcycleKind::Aggregation) => ("amg (chebyshev, gpu)", 1000),
+        (true, VcycleKind::Geometric) => ("screened-poisson multigrid (chebyshev, gpu)", 200),
+        (true, VcycleKind::Aggregation) => ("screened-poisson amg (chebyshev, gpu)", 1000),
     };
     let mut stats = SolveStats::cpu("multigrid", name, n);
     stats.backend = "gpu".into();
@@ -600,7 +599,12 @@ impl Smoother<'_> {
             // The CPU hierarchy: built once, numeric values rebuilt for a new alpha; the device
             // V-cycle: uploaded once, its values rewritten for a new alpha.
             let grid = matches!(self.domain, Domain::Grid(_));
-            let mut setup = if grid {
+            // `laplacian`: the screened Poisson preconditioner, z = V(M V(r)) with V-cycles of
+            // sqrt(1 - alpha) M - sqrt(alpha) L (glatt_core::screened).
+            let screened = problem.energy() == Energy::Laplacian;
+            let mut setup = if screened {
+                problem.screened_poisson_at(alpha)?.1
+            } else if grid {
                 problem.grid_multigrid_at(alpha)?.1
             } else {
                 problem.mesh_amg_at(alpha)?.1
@@ -608,6 +612,13 @@ impl Smoother<'_> {
             let plan = |old: Option<&VcyclePlan>| -> Result<VcyclePlan> {
                 let a = problem.system_matrix();
                 let missing = || GlattError::Gpu("multigrid hierarchy missing after set-up".into());
+                if screened {
+                    let sp = problem.screened_poisson().ok_or_else(missing)?;
+                    return match old {
+                        Some(old) if old.is_screened() => old.with_screened(a, sp),
+                        _ => VcyclePlan::from_screened(a, sp, &VcycleOptions::screened()),
+                    };
+                }
                 match (grid, old) {
                     (true, Some(old)) => old.with_operators(a, problem.multigrid().ok_or_else(missing)?),
                     (true, None) => VcyclePlan::from_multigrid(

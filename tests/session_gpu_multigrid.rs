@@ -120,6 +120,30 @@ fn gpu_amg_smooths_and_interpolates_meshes_like_the_direct_solver() {
             .expect("direct");
         assert!(rel(&a.values[0], &b.values[0]) < 1e-6, "alpha {alpha}");
     }
+    // `laplacian`: the screened Poisson preconditioner with device AMG V-cycles of
+    // sqrt(1 - alpha) M - sqrt(alpha) L, refilled in place for a new alpha.
+    let mut smoother = gpu.smoother(Domain::Mesh(&mesh), Energy::Laplacian).expect("set up");
+    for alpha in [1e-2, 2e-2] {
+        let a = smoother
+            .solve(alpha, std::slice::from_ref(&f), &mg, &mut |_| true)
+            .expect("gpu screened Poisson");
+        assert_eq!(
+            (a.stats.backend.as_str(), a.stats.preconditioner.as_str()),
+            ("gpu", "screened-poisson amg (chebyshev, gpu)")
+        );
+        assert!(a.stats.iterations <= 40, "{} iterations", a.stats.iterations);
+        assert!(a.stats.relative_residual <= 1e-8);
+        let b = cpu
+            .smooth(
+                Domain::Mesh(&mesh),
+                Energy::Laplacian,
+                alpha,
+                std::slice::from_ref(&f),
+                &direct,
+            )
+            .expect("direct");
+        assert!(rel(&a.values[0], &b.values[0]) < 1e-6, "alpha {alpha}");
+    }
     // Interpolation: boundary values fixed, the reduced system on the device.
     let fixed: Vec<usize> = mesh.boundary_vertices();
     let vals: Vec<f64> = fixed.iter().map(|&k| f[k]).collect();
@@ -147,8 +171,9 @@ fn gpu_amg_smooths_and_interpolates_meshes_like_the_direct_solver() {
 
 #[test]
 fn requested_gpu_smooths_grid_laplacian_with_the_device_vcycle() {
-    // `--backend gpu --solver auto` on a grid `laplacian` system: the device V-cycle (geometric
-    // multigrid), not Jacobi-PCG; same answer as the direct solve.
+    // `--backend gpu --solver auto` on a grid `laplacian` system: the device multigrid (the
+    // screened Poisson preconditioner, two V-cycles of sqrt(1 - alpha) M - sqrt(alpha) K per
+    // iteration), not Jacobi-PCG; same answer as the direct solve.
     let Some(gpu) = gpu_session() else { return };
     let cpu = Session::new(Backend::Cpu).expect("cpu");
     let g = disk(48);
@@ -167,8 +192,9 @@ fn requested_gpu_smooths_grid_laplacian_with_the_device_vcycle() {
         (a.stats.backend.as_str(), a.stats.solver.as_str()),
         ("gpu", "multigrid")
     );
+    assert_eq!(a.stats.preconditioner, "screened-poisson multigrid (chebyshev, gpu)");
     assert!(
-        a.stats.relative_residual <= 1e-8 && a.stats.iterations < 200,
+        a.stats.relative_residual <= 1e-8 && a.stats.iterations <= 30,
         "{:?}",
         a.stats
     );

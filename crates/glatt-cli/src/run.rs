@@ -55,7 +55,7 @@ struct Common {
     /// Where to solve: auto (GPU if an adapter exists), gpu or cpu.
     #[arg(long, default_value = "auto", value_name = "auto|gpu|cpu")]
     backend: String,
-    /// Solver: auto, direct (sparse Cholesky, CPU), pcg (Jacobi) or multigrid (multigrid PCG: geometric on grids, aggregation AMG on meshes).
+    /// Solver: auto, direct (sparse Cholesky, CPU), pcg (Jacobi) or multigrid (multigrid PCG: geometric on grids, aggregation AMG on meshes, screened Poisson V-cycles for laplacian).
     #[arg(long, default_value = "auto", value_name = "auto|direct|pcg|multigrid")]
     solver: String,
     /// GPU arithmetic: auto (f64 where the adapter has it), f64, or f32 (with f64 refinement).

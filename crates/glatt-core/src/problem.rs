@@ -558,10 +558,12 @@ impl SmoothingProblem {
     /// Builds the screened Poisson preconditioner of `laplacian` smoothing (first use) or refills
     /// it for a new alpha; returns the seconds spent.
     fn prepare_screened(&mut self, alpha: f64) -> Result<f64> {
-        let l = self
-            .laplacian
-            .as_ref()
-            .ok_or_else(|| multigrid_unavailable("this domain"))?;
+        let l = self.laplacian.as_ref().ok_or_else(|| {
+            GlattError::InvalidInput(format!(
+                "the screened Poisson preconditioner is for `laplacian` smoothing, not `{}`",
+                self.energy
+            ))
+        })?;
         match &mut self.screened {
             Some(s) => {
                 if s.alpha() == alpha {
@@ -643,6 +645,19 @@ impl SmoothingProblem {
         let seconds = self.prepare_amg()?;
         let amg = self.amg.as_ref().ok_or_else(|| multigrid_unavailable("this domain"))?;
         Ok((amg, seconds))
+    }
+
+    /// Sets `alpha` and returns the screened Poisson preconditioner of the `laplacian` system at
+    /// it, with the seconds spent: built on first use, refilled when alpha changed (0 when it did
+    /// not). For a GPU V-cycle kept across alphas. Errors for the other energies.
+    pub fn screened_poisson_at(&mut self, alpha: f64) -> Result<(&ScreenedPoisson, f64)> {
+        self.set_alpha(alpha)?;
+        let seconds = self.prepare_screened(alpha)?;
+        let sp = self
+            .screened
+            .as_ref()
+            .ok_or_else(|| multigrid_unavailable("this domain"))?;
+        Ok((sp, seconds))
     }
 
     /// Sets `alpha` and returns the grid multigrid hierarchy of the system at it, with the

@@ -177,6 +177,11 @@ impl ScreenedPoisson {
         Ok(())
     }
 
+    /// The diagonal of `M`.
+    pub fn mass(&self) -> &[f64] {
+        &self.mass
+    }
+
     /// The alpha the preconditioner is built for.
     pub fn alpha(&self) -> f64 {
         self.alpha

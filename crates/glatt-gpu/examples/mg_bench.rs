@@ -5,12 +5,18 @@
 //! relative residual of `--tol` (default 1e-8) recomputed on the host; a solve that misses it prints
 //! `"converged":false` with the residual reached.
 //!
-//! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T] [n ...]` (default 256 512).
+//! `--energy laplacian` smooths with `laplacian` instead: the device and the CPU PCG then use the
+//! screened Poisson preconditioner (`glatt_core::screened`: two V-cycles of
+//! `sqrt(1 - alpha) M - sqrt(alpha) K` per iteration).
+//!
+//! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T]
+//! [--energy hessian|laplacian] [n ...]` (default 256 512).
 
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
+use glatt_core::screened::{ScreenedLayout, ScreenedPoisson};
 use glatt_core::solver::{pcg, relative_residual};
-use glatt_core::{CsrMatrix, Discretization, Energy, GlattError, GridDomain, Jacobi};
-use glatt_gpu::multigrid::{GpuVcycle, VcycleOptions};
+use glatt_core::{CsrMatrix, Discretization, Energy, GlattError, GridDomain, Jacobi, Preconditioner};
+use glatt_gpu::multigrid::{GpuVcycle, VcycleOptions, VcyclePlan};
 use glatt_gpu::{GpuContext, GpuOptions};
 use std::time::Instant;
 
@@ -19,6 +25,12 @@ fn disk_with_two_holes(n: usize) -> Result<GridDomain, GlattError> {
     GridDomain::from_fn(n, n, h, |x, y| {
         (x - 0.5).hypot(y - 0.5) < 0.45 && (x - 0.35).hypot(y - 0.6) > 0.08 && (x - 0.65).hypot(y - 0.4) > 0.06
     })
+}
+
+/// The 5-point graph Laplacian `K` of the grid (`Q_L = K^T M^-1 K`).
+fn fd_laplacian(g: &GridDomain) -> Result<CsrMatrix, GlattError> {
+    g.laplacian()
+        .ok_or_else(|| GlattError::InvalidInput("grid without a Laplacian".into()))?
 }
 
 fn json(fields: &[(&str, String)]) {
@@ -68,6 +80,14 @@ fn main() -> Result<(), GlattError> {
             .ok_or_else(|| GlattError::InvalidInput("--tol needs a number".into()))?;
         args.drain(i..i + 2);
     }
+    let mut energy = Energy::Hessian;
+    if let Some(i) = args.iter().position(|a| a == "--energy") {
+        energy = args
+            .get(i + 1)
+            .ok_or_else(|| GlattError::InvalidInput("--energy needs a name".into()))?
+            .parse()?;
+        args.drain(i..i + 2);
+    }
     let sizes: Vec<usize> = if args.is_empty() {
         vec![256, 512]
     } else {
@@ -79,7 +99,7 @@ fn main() -> Result<(), GlattError> {
     let alpha = 1e-3;
     for n in sizes {
         let g = disk_with_two_holes(n)?;
-        let q = g.energy_matrix(Energy::Hessian)?;
+        let q = g.energy_matrix(energy)?;
         let a = q.add_scaled(alpha, &CsrMatrix::from_diagonal(&g.mass_diagonal()), 1.0 - alpha)?;
         // The right-hand side of glatt-core's multigrid tests: smooth plus deterministic noise.
         let b: Vec<f64> = g
@@ -91,9 +111,25 @@ fn main() -> Result<(), GlattError> {
                 (1.0 - alpha) * g.spacing().powi(2) * ((6.0 * p[0]).sin() * (4.0 * p[1]).cos() + 0.3 * noise)
             })
             .collect();
-        let mg = GridMultigrid::new(n, n, g.nodes(), &a, &MultigridOptions::default())?;
+        // hessian: a V-cycle of `a`; laplacian: the screened Poisson preconditioner.
+        let screened = if energy == Energy::Laplacian {
+            let k = fd_laplacian(&g)?;
+            let layout = ScreenedLayout::Grid {
+                rows: n,
+                cols: n,
+                nodes: g.nodes(),
+            };
+            Some(ScreenedPoisson::new(&k, &g.mass_diagonal(), alpha, &layout)?)
+        } else {
+            None
+        };
+        let mg = match &screened {
+            None => Some(GridMultigrid::new(n, n, g.nodes(), &a, &MultigridOptions::default())?),
+            Some(_) => None,
+        };
         let common = |solver: &str| {
             vec![
+                ("energy", s(energy.name())),
                 ("n", n.to_string()),
                 ("unknowns", a.nrows().to_string()),
                 ("solver", s(solver)),
@@ -101,7 +137,12 @@ fn main() -> Result<(), GlattError> {
             ]
         };
         // Device V-cycle PCG.
-        let gpu = GpuVcycle::from_multigrid(&ctx, &a, &mg, &VcycleOptions::default())?;
+        let plan = match (&screened, &mg) {
+            (Some(sp), _) => VcyclePlan::from_screened(&a, sp, &VcycleOptions::screened())?,
+            (None, Some(mg)) => VcyclePlan::from_multigrid(&a, mg, &VcycleOptions::default())?,
+            (None, None) => return Err(GlattError::InvalidInput("no hierarchy".into())),
+        };
+        let gpu = GpuVcycle::new(&ctx, plan)?;
         let _warm = gpu.solve(&b, tol, 200);
         let t = Instant::now();
         let r = gpu.solve(&b, tol, 200);
@@ -131,11 +172,18 @@ fn main() -> Result<(), GlattError> {
         // CPU multigrid PCG.
         let mut x = vec![0.0; a.nrows()];
         let t = Instant::now();
-        let r = pcg(&a, &mg.preconditioner(&a), &b, &mut x, tol, 200, &mut |_| true);
+        let mg_pre = mg.as_ref().map(|m| m.preconditioner(&a));
+        let (cpu_pre, cpu_setup): (&dyn Preconditioner, f64) = match (&screened, &mg_pre, &mg) {
+            (Some(sp), _, _) => (sp, sp.setup_seconds()),
+            (None, Some(p), Some(m)) => (p, m.setup_seconds()),
+            _ => return Err(GlattError::InvalidInput("no hierarchy".into())),
+        };
+        let r = pcg(&a, cpu_pre, &b, &mut x, tol, 200, &mut |_| true);
         let mut f = common("cpu-multigrid-pcg");
+        f.push(("preconditioner", s(cpu_pre.name())));
         outcome(&mut f, r.as_ref().map(|i| (i.iterations, i.relative_residual)))?;
         f.extend([
-            ("setup_seconds", format!("{:.4}", mg.setup_seconds())),
+            ("setup_seconds", format!("{cpu_setup:.4}")),
             ("solve_seconds", format!("{:.4}", t.elapsed().as_secs_f64())),
         ]);
         json(&f);

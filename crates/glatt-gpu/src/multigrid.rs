@@ -23,6 +23,14 @@
 //! (the CPU twin); [`GpuVcycle`] runs the same list with the kernels `mg_smooth.wgsl` and
 //! `mg_spmv.wgsl`, one dispatch per op, all in one compute pass.
 //!
+//! # Screened Poisson programs (`laplacian`)
+//! [`VcyclePlan::from_screened`] holds the hierarchy of the screened Poisson operator
+//! `S = sqrt(1 - alpha) M - sqrt(alpha) L` of a [`ScreenedPoisson`] preconditioner
+//! ([`glatt_core::screened`]) and the smoothing system `A` separately: the program is
+//! `z = V(M V(r))` (a V-cycle from `B` into `X`, `Y = M X` with `M` stored as a diagonal CSR
+//! matrix, a V-cycle from `Y` into `X`) and PCG multiplies by `A`
+//! ([`VcyclePlan::pcg_operator`]), not by the V-cycle's finest operator.
+//!
 //! # New values
 //! For a new alpha the hierarchy keeps its structure: [`VcyclePlan::with_operators`] (grids) or a
 //! fresh [`VcyclePlan::from_amg`] of the rebuilt AMG gives the plan of the new values, and
@@ -40,6 +48,7 @@ use crate::layout::{MgParams, MG_DIAG, MG_X_ZERO};
 use crate::shaders::{self, KernelSource, Real};
 use glatt_core::amg::AggregationAmg;
 use glatt_core::gmg::GridMultigrid;
+use glatt_core::screened::ScreenedPoisson;
 use glatt_core::{CsrMatrix, GlattError, Progress};
 use std::borrow::Cow;
 
@@ -71,6 +80,21 @@ impl Default for VcycleOptions {
     }
 }
 
+impl VcycleOptions {
+    /// The smoother for the second-order screened Poisson operators of
+    /// [`VcyclePlan::from_screened`]: degree 4 on `[lambda_max / 4, 1.1 lambda_max]` (measured
+    /// with `examples/mg_bench.rs --energy laplacian` at 256^2 on lavapipe: 15 PCG iterations,
+    /// where the default's `[lambda_max / 30, ...]`, tuned for the fourth-order `hessian`
+    /// operators, needs 39 and degree 3 on `[lambda_max / 4, ...]` 18).
+    pub fn screened() -> Self {
+        Self {
+            degree: 4,
+            lower_ratio: 4.0,
+            ..Self::default()
+        }
+    }
+}
+
 /// A vector of the V-cycle: level and slot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Vector {
@@ -93,7 +117,12 @@ pub enum Slot {
     T2,
     /// Residual `b - A x`.
     R,
+    /// Level 0 only, screened Poisson programs: `M V(r)`, the second V-cycle's right-hand side.
+    Y,
 }
+
+/// Vectors per level ([`Slot`]).
+const SLOTS: usize = 6;
 
 fn slot_index(s: Slot) -> usize {
     match s {
@@ -102,6 +131,7 @@ fn slot_index(s: Slot) -> usize {
         Slot::T1 => 2,
         Slot::T2 => 3,
         Slot::R => 4,
+        Slot::Y => 5,
     }
 }
 
@@ -116,6 +146,8 @@ pub enum Matrix {
     Pt(usize),
     /// Dense inverse of the coarsest operator.
     CoarseInverse,
+    /// The mass matrix `M` as a diagonal CSR matrix (screened Poisson programs).
+    Mass,
 }
 
 /// One step of the V-cycle (see `mg_smooth.wgsl`, `mg_spmv.wgsl`).
@@ -176,6 +208,17 @@ pub struct VcyclePlan {
     coarse_inverse: CsrMatrix,
     program: Vec<Op>,
     options: VcycleOptions,
+    /// Screened Poisson programs: the PCG operator `A` and the diagonal `M`.
+    screened: Option<ScreenedParts>,
+}
+
+/// What a screened Poisson plan holds beyond the V-cycle of `S`.
+#[derive(Debug, Clone)]
+struct ScreenedParts {
+    /// The smoothing system `A` PCG multiplies by.
+    system: CsrMatrix,
+    /// `M` as a diagonal CSR matrix.
+    mass: CsrMatrix,
 }
 
 /// `y = A x` in the row order of the kernels.
@@ -282,6 +325,38 @@ fn dense_inverse(a: &CsrMatrix) -> Result<CsrMatrix, GlattError> {
     CsrMatrix::from_csr(n, n, row_ptr, col_idx, inv)
 }
 
+/// The level operators (finest: `S`), prolongations and kind of a screened Poisson hierarchy.
+fn screened_levels(sp: &ScreenedPoisson) -> Result<(Vec<CsrMatrix>, Vec<CsrMatrix>, VcycleKind), GlattError> {
+    if let Some(mg) = sp.grid_multigrid() {
+        let mut ops = vec![sp.operator().clone()];
+        ops.extend(mg.coarse_operators().cloned());
+        return Ok((ops, mg.prolongations().cloned().collect(), VcycleKind::Geometric));
+    }
+    let amg = sp
+        .amg()
+        .ok_or_else(|| gpu_err("screened Poisson preconditioner without a hierarchy"))?;
+    Ok((
+        amg.level_matrices().into_iter().cloned().collect(),
+        amg.prolongators().into_iter().cloned().collect(),
+        VcycleKind::Aggregation,
+    ))
+}
+
+fn screened_parts(system: &CsrMatrix, sp: &ScreenedPoisson) -> Result<ScreenedParts, GlattError> {
+    let n = sp.operator().nrows();
+    if system.nrows() != n || system.ncols() != n {
+        return Err(GlattError::LengthMismatch {
+            what: "GPU screened Poisson: smoothing system (one row per unknown of S)".into(),
+            expected: n,
+            got: system.nrows(),
+        });
+    }
+    Ok(ScreenedParts {
+        system: system.clone(),
+        mass: CsrMatrix::from_diagonal(sp.mass()),
+    })
+}
+
 impl VcyclePlan {
     /// The plan for the hierarchy of `mg` with finest operator `a0` (the system matrix).
     pub fn from_multigrid(a0: &CsrMatrix, mg: &GridMultigrid, options: &VcycleOptions) -> Result<Self, GlattError> {
@@ -296,7 +371,7 @@ impl VcyclePlan {
     pub fn with_operators(&self, a0: &CsrMatrix, mg: &GridMultigrid) -> Result<Self, GlattError> {
         let mut ops = vec![a0.clone()];
         ops.extend(mg.coarse_operators().cloned());
-        self.with_levels(ops)
+        self.with_levels(ops, None)
     }
 
     /// The plan of an aggregation AMG hierarchy (meshes): its level matrices, smoothed
@@ -312,13 +387,51 @@ impl VcyclePlan {
         Ok(plan)
     }
 
+    /// The plan of a screened Poisson preconditioner for the `laplacian` smoothing system
+    /// `system` (module docs): the hierarchy of `S` (grid multigrid or mesh AMG, as `sp` holds),
+    /// the program `z = V(M V(r))`, and `system` as the PCG operator.
+    pub fn from_screened(
+        system: &CsrMatrix,
+        sp: &ScreenedPoisson,
+        options: &VcycleOptions,
+    ) -> Result<Self, GlattError> {
+        let (ops, p, kind) = screened_levels(sp)?;
+        let parts = screened_parts(system, sp)?;
+        let pt = p.iter().map(|m| m.transpose()).collect();
+        Self::check_levels(&ops, &p, options)?;
+        let mut plan = Self::assemble(ops, p, pt, options, Some(parts))?;
+        plan.kind = kind;
+        Ok(plan)
+    }
+
+    /// [`VcyclePlan::from_screened`] for new values (a new alpha) of the same hierarchy: grids
+    /// keep this plan's transfers; meshes (whose AMG re-smooths its prolongators) take a fresh plan.
+    pub fn with_screened(&self, system: &CsrMatrix, sp: &ScreenedPoisson) -> Result<Self, GlattError> {
+        if self.kind == VcycleKind::Aggregation {
+            return Self::from_screened(system, sp, &self.options);
+        }
+        let (ops, _, _) = screened_levels(sp)?;
+        self.with_levels(ops, Some(screened_parts(system, sp)?))
+    }
+
     /// Where the hierarchy comes from.
     pub fn kind(&self) -> VcycleKind {
         self.kind
     }
 
+    /// Whether the program is the screened Poisson one, `z = V(M V(r))`.
+    pub fn is_screened(&self) -> bool {
+        self.screened.is_some()
+    }
+
+    /// The operator PCG multiplies by: the smoothing system of a screened Poisson plan, else the
+    /// finest level operator `A_0`.
+    pub fn pcg_operator(&self) -> &CsrMatrix {
+        self.screened.as_ref().map_or(&self.ops[0], |s| &s.system)
+    }
+
     /// This plan's transfers with new level operators `ops` (finest first, the same sizes).
-    fn with_levels(&self, ops: Vec<CsrMatrix>) -> Result<Self, GlattError> {
+    fn with_levels(&self, ops: Vec<CsrMatrix>, screened: Option<ScreenedParts>) -> Result<Self, GlattError> {
         if ops.len() != self.ops.len() || ops.iter().zip(&self.ops).any(|(a, b)| a.nrows() != b.nrows()) {
             return Err(GlattError::InvalidInput(format!(
                 "GPU multigrid: levels {:?} do not match the plan's {:?}",
@@ -327,7 +440,7 @@ impl VcyclePlan {
             )));
         }
         let (p, pt) = (self.p.clone(), self.pt.clone());
-        let mut plan = Self::assemble(ops, p, pt, &self.options)?;
+        let mut plan = Self::assemble(ops, p, pt, &self.options, screened)?;
         plan.kind = self.kind;
         Ok(plan)
     }
@@ -335,6 +448,13 @@ impl VcyclePlan {
     /// The plan for level operators `ops` (finest first) and prolongations `p` (`p[l]` maps level
     /// `l + 1` into level `l`, `ops.len() - 1` of them).
     pub fn from_levels(ops: Vec<CsrMatrix>, p: Vec<CsrMatrix>, options: &VcycleOptions) -> Result<Self, GlattError> {
+        Self::check_levels(&ops, &p, options)?;
+        let pt = p.iter().map(|m| m.transpose()).collect();
+        Self::assemble(ops, p, pt, options, None)
+    }
+
+    /// Level operators and prolongations that fit together, and valid smoother options.
+    fn check_levels(ops: &[CsrMatrix], p: &[CsrMatrix], options: &VcycleOptions) -> Result<(), GlattError> {
         if ops.is_empty() || p.len() + 1 != ops.len() {
             return Err(GlattError::InvalidInput(format!(
                 "GPU multigrid: {} level operators need {} prolongations, got {}",
@@ -359,8 +479,7 @@ impl VcyclePlan {
                 "GPU multigrid: invalid smoother options {options:?}"
             )));
         }
-        let pt = p.iter().map(|m| m.transpose()).collect();
-        Self::assemble(ops, p, pt, options)
+        Ok(())
     }
 
     /// Diagonals, smoother bounds, coarsest inverse and op list for checked levels.
@@ -369,7 +488,17 @@ impl VcyclePlan {
         p: Vec<CsrMatrix>,
         pt: Vec<CsrMatrix>,
         options: &VcycleOptions,
+        screened: Option<ScreenedParts>,
     ) -> Result<Self, GlattError> {
+        if let Some(sc) = &screened {
+            let n0 = ops[0].nrows();
+            if sc.system.nrows() != n0 || sc.system.ncols() != n0 || sc.mass.nrows() != n0 {
+                return Err(GlattError::InvalidInput(format!(
+                    "GPU multigrid: a screened Poisson system of {} unknowns for a V-cycle of {n0}",
+                    sc.system.nrows()
+                )));
+            }
+        }
         let mut inv_diag = Vec::with_capacity(ops.len());
         for (l, a) in ops.iter().enumerate() {
             if a.nrows() != a.ncols() {
@@ -409,6 +538,7 @@ impl VcyclePlan {
             coarse_inverse,
             program: Vec::new(),
             options: options.clone(),
+            screened,
         };
         plan.program = plan.build_program();
         Ok(plan)
@@ -432,10 +562,10 @@ impl VcyclePlan {
         out
     }
 
-    /// Chebyshev smoothing of level `l` from `x` (`None`: zero) into `X`.
-    fn smooth(&self, l: usize, from_zero: bool, prog: &mut Vec<Op>) {
+    /// Chebyshev smoothing of level `l` for the right-hand side `b` from `x` (`None`: zero)
+    /// into `X`.
+    fn smooth(&self, l: usize, b: Vector, from_zero: bool, prog: &mut Vec<Op>) {
         let v = |slot| Vector { level: l, slot };
-        let b = v(Slot::B);
         let mut cur = if from_zero { None } else { Some(v(Slot::X)) };
         let mut prev: Option<Vector> = None;
         for c in self.chebyshev(l) {
@@ -471,17 +601,44 @@ impl VcyclePlan {
         }
     }
 
+    /// The op list: one V-cycle from level 0's `B`, or for screened Poisson plans
+    /// `X = V(B)`, `Y = M X`, `X = V(Y)`.
     fn build_program(&self) -> Vec<Op> {
+        let mut prog = Vec::new();
+        let x0 = Vector {
+            level: 0,
+            slot: Slot::X,
+        };
+        let y0 = Vector {
+            level: 0,
+            slot: Slot::Y,
+        };
+        self.vcycle_program(Slot::B, &mut prog);
+        if self.screened.is_some() {
+            prog.push(Op::Spmv {
+                m: Matrix::Mass,
+                x: x0,
+                y: y0,
+                c0: 0.0,
+                c1: 1.0,
+            });
+            self.vcycle_program(Slot::Y, &mut prog);
+        }
+        prog
+    }
+
+    /// One V-cycle from level 0's `rhs0` into level 0's `X`.
+    fn vcycle_program(&self, rhs0: Slot, prog: &mut Vec<Op>) {
         let coarsest = self.ops.len() - 1;
         let v = |level, slot| Vector { level, slot };
-        let mut prog = Vec::new();
+        let rhs = |l: usize| v(l, if l == 0 { rhs0 } else { Slot::B });
         for l in 0..coarsest {
-            self.smooth(l, true, &mut prog);
+            self.smooth(l, rhs(l), true, prog);
             prog.push(Op::Smooth {
                 level: l,
                 x: Some(v(l, Slot::X)),
                 xprev: None,
-                b: v(l, Slot::B),
+                b: rhs(l),
                 out: v(l, Slot::R),
                 c: [0.0, 0.0, 1.0],
                 diag: false,
@@ -496,7 +653,7 @@ impl VcyclePlan {
         }
         prog.push(Op::Spmv {
             m: Matrix::CoarseInverse,
-            x: v(coarsest, Slot::B),
+            x: rhs(coarsest),
             y: v(coarsest, Slot::X),
             c0: 0.0,
             c1: 1.0,
@@ -509,9 +666,8 @@ impl VcyclePlan {
                 c0: 1.0,
                 c1: 1.0,
             });
-            self.smooth(l, false, &mut prog);
+            self.smooth(l, rhs(l), false, prog);
         }
-        prog
     }
 
     /// Number of levels, the finest included.
@@ -539,12 +695,14 @@ impl VcyclePlan {
         &self.ops[0]
     }
 
-    fn matrix(&self, m: Matrix) -> &CsrMatrix {
+    /// The matrix `m` (`None`: [`Matrix::Mass`] of a plan that is not a screened Poisson one).
+    fn matrix(&self, m: Matrix) -> Option<&CsrMatrix> {
         match m {
-            Matrix::A(l) => &self.ops[l],
-            Matrix::P(l) => &self.p[l],
-            Matrix::Pt(l) => &self.pt[l],
-            Matrix::CoarseInverse => &self.coarse_inverse,
+            Matrix::A(l) => self.ops.get(l),
+            Matrix::P(l) => self.p.get(l),
+            Matrix::Pt(l) => self.pt.get(l),
+            Matrix::CoarseInverse => Some(&self.coarse_inverse),
+            Matrix::Mass => self.screened.as_ref().map(|s| &s.mass),
         }
     }
 
@@ -558,13 +716,13 @@ impl VcyclePlan {
                 got: r.len().min(z.len()),
             });
         }
-        let mut vecs: Vec<[Vec<f64>; 5]> = self
+        let mut vecs: Vec<[Vec<f64>; SLOTS]> = self
             .ops
             .iter()
             .map(|a| std::array::from_fn(|_| vec![0.0; a.nrows()]))
             .collect();
         vecs[0][0].copy_from_slice(r);
-        let get = |vecs: &[[Vec<f64>; 5]], v: Vector| vecs[v.level][slot_index(v.slot)].clone();
+        let get = |vecs: &[[Vec<f64>; SLOTS]], v: Vector| vecs[v.level][slot_index(v.slot)].clone();
         for op in &self.program {
             match *op {
                 Op::Smooth {
@@ -609,7 +767,9 @@ impl VcyclePlan {
                 }
                 Op::Spmv { m, x, y, c0, c1 } => {
                     let x = get(&vecs, x);
-                    let mat = self.matrix(m);
+                    let mat = self
+                        .matrix(m)
+                        .ok_or_else(|| gpu_err(format!("V-cycle program names {m:?}, which the plan lacks")))?;
                     let mut mx = vec![0.0; mat.nrows()];
                     spmv(mat, &x, &mut mx);
                     let yv = &mut vecs[y.level][slot_index(y.slot)];
@@ -644,6 +804,8 @@ struct NumericBuffers {
     diag: Vec<wgpu::Buffer>,
     coarse_values: wgpu::Buffer,
     op_uniforms: Vec<wgpu::Buffer>,
+    /// The smoothing system of a screened Poisson plan.
+    system_values: Option<wgpu::Buffer>,
 }
 
 /// One prepared dispatch.
@@ -715,7 +877,7 @@ fn op_params(plan: &VcyclePlan, op: &Op) -> MgParams {
             ..Default::default()
         },
         Op::Spmv { m, c0, c1, .. } => MgParams {
-            n: plan.matrix(m).nrows() as u32,
+            n: plan.matrix(m).map_or(0, CsrMatrix::nrows) as u32,
             c0,
             c1,
             ..Default::default()
@@ -765,7 +927,7 @@ pub struct GpuVcycle {
     ctx: GpuContext,
     plan: VcyclePlan,
     pipelines: Vec<wgpu::ComputePipeline>,
-    vectors: Vec<[wgpu::Buffer; 5]>,
+    vectors: Vec<[wgpu::Buffer; SLOTS]>,
     program: Vec<Dispatch>,
     /// What a new alpha rewrites: the level operators' values, the inverse diagonals, the
     /// coarsest inverse and one uniform per op of the program.
@@ -880,17 +1042,32 @@ impl GpuVcycle {
             .iter()
             .map(|d| storage("multigrid D^-1", &f64_bytes(d)))
             .collect::<Result<_, _>>()?;
-        let vectors: Vec<[wgpu::Buffer; 5]> = plan
+        // Screened Poisson plans: the smoothing system PCG multiplies by, and the diagonal M.
+        let system = plan
+            .screened
+            .as_ref()
+            .map(|sc| csr("screened Poisson system", &sc.system))
+            .transpose()?;
+        let mass = plan
+            .screened
+            .as_ref()
+            .map(|sc| csr("screened Poisson mass", &sc.mass))
+            .transpose()?;
+        let vectors: Vec<[wgpu::Buffer; SLOTS]> = plan
             .ops
             .iter()
-            .map(|m| {
+            .enumerate()
+            .map(|(l, m)| {
                 let z = vec![0u8; m.nrows() * 8];
+                // `Y` is used on level 0 of screened Poisson plans only (8 bytes elsewhere).
+                let y = if l == 0 && plan.screened.is_some() { z.len() } else { 8 };
                 Ok([
                     storage("multigrid b", &z)?,
                     storage("multigrid x", &z)?,
                     storage("multigrid t1", &z)?,
                     storage("multigrid t2", &z)?,
                     storage("multigrid r", &z)?,
+                    storage("multigrid y", &vec![0u8; y])?,
                 ])
             })
             .collect::<Result<_, GlattError>>()?;
@@ -916,11 +1093,15 @@ impl GpuVcycle {
                 entries: &e,
             })
         };
-        let matrix = |m: Matrix| match m {
-            Matrix::A(l) => &a[l],
-            Matrix::P(l) => &p[l],
-            Matrix::Pt(l) => &pt[l],
-            Matrix::CoarseInverse => &coarse,
+        let matrix = |m: Matrix| -> Result<&DeviceCsr, GlattError> {
+            let found = match m {
+                Matrix::A(l) => a.get(l),
+                Matrix::P(l) => p.get(l),
+                Matrix::Pt(l) => pt.get(l),
+                Matrix::CoarseInverse => Some(&coarse),
+                Matrix::Mass => mass.as_ref(),
+            };
+            found.ok_or_else(|| gpu_err(format!("V-cycle program names {m:?}, which the plan lacks")))
         };
         let spmv_dispatch = |m: &DeviceCsr, x: &wgpu::Buffer, y: &wgpu::Buffer, u: &wgpu::Buffer| Dispatch {
             pipeline: P_SPMV,
@@ -957,7 +1138,7 @@ impl GpuVcycle {
                         uniforms.push(u);
                     }
                     Op::Spmv { m, x, y, .. } => {
-                        let mm = matrix(m);
+                        let mm = matrix(m)?;
                         let u = uniform(op_params(&plan, op))?;
                         out.push(spmv_dispatch(mm, buf(x), buf(y), &u));
                         uniforms.push(u);
@@ -1007,7 +1188,7 @@ impl GpuVcycle {
                 groups: g0 as u32,
             };
             PcgBuffers {
-                op_q: spmv_dispatch(&a[0], &pv, &qv, &u_q),
+                op_q: spmv_dispatch(system.as_ref().unwrap_or(&a[0]), &pv, &qv, &u_q),
                 dot_pq: dot(&pv, &qv, &partials[0]),
                 dot_rz: dot(r, z, &partials[0]),
                 dot_rr: dot(r, r, &partials[1]),
@@ -1030,9 +1211,17 @@ impl GpuVcycle {
             diag: diag.clone(),
             coarse_values: coarse.values.clone(),
             op_uniforms: uniforms.clone(),
+            system_values: system.as_ref().map(|m| m.values.clone()),
         };
         let mut resident = Vec::new();
-        for m in a.into_iter().chain(p).chain(pt).chain(std::iter::once(coarse)) {
+        for m in a
+            .into_iter()
+            .chain(p)
+            .chain(pt)
+            .chain(std::iter::once(coarse))
+            .chain(system)
+            .chain(mass)
+        {
             resident.extend([m.row_ptr, m.col_idx, m.values]);
         }
         resident.extend(diag);
@@ -1065,6 +1254,11 @@ impl GpuVcycle {
             && plan.p.iter().zip(&old.p).all(|(a, b)| same_pattern(a, b))
             && plan.pt.iter().zip(&old.pt).all(|(a, b)| same_pattern(a, b))
             && same_pattern(&plan.coarse_inverse, &old.coarse_inverse)
+            && match (&plan.screened, &old.screened) {
+                (None, None) => true,
+                (Some(a), Some(b)) => same_pattern(&a.system, &b.system) && a.mass.values() == b.mass.values(),
+                _ => false,
+            }
             && plan.program.len() == old.program.len()
             && plan.program.iter().zip(&old.program).all(|(a, b)| same_shape(a, b))
     }
@@ -1099,6 +1293,9 @@ impl GpuVcycle {
             q.write_buffer(buf, 0, &f64_bytes(d));
         }
         q.write_buffer(&self.values.coarse_values, 0, &f64_bytes(plan.coarse_inverse.values()));
+        if let (Some(buf), Some(sc)) = (&self.values.system_values, &plan.screened) {
+            q.write_buffer(buf, 0, &f64_bytes(sc.system.values()));
+        }
         for (buf, op) in self.values.op_uniforms.iter().zip(&plan.program) {
             q.write_buffer(buf, 0, bytemuck::bytes_of(&op_params(&plan, op)));
         }
@@ -1241,7 +1438,7 @@ impl GpuVcycle {
         }
         let pc = &self.pcg;
         let r_buf = &self.vectors[0][slot_index(Slot::B)];
-        let a0 = &self.plan.ops[0];
+        let a0 = self.plan.pcg_operator();
         let mut r = b.to_vec();
         if let Some(x0) = x0.filter(|v| v.iter().all(|e| e.is_finite())) {
             x.copy_from_slice(x0);

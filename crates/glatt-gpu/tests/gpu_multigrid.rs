@@ -318,3 +318,93 @@ fn gpu_amg_vcycle_equals_its_cpu_twin_and_preconditions_mesh_smoothing() {
     let (u, _, _) = direct.solve(&a, &b, 1e-10).expect("direct");
     assert!(rel_l2(&s.x, &u) < 1e-6);
 }
+
+/// `alpha Q_L + (1 - alpha) M` (`laplacian`), a right-hand side, and the screened Poisson
+/// preconditioner of the system on the grid.
+fn screened_system(g: &GridDomain, alpha: f64) -> (CsrMatrix, Vec<f64>, glatt_core::screened::ScreenedPoisson) {
+    use glatt_core::screened::{ScreenedLayout, ScreenedPoisson};
+    let q = g.energy_matrix(Energy::Laplacian).expect("Q");
+    let mass = g.mass_diagonal();
+    let a = q
+        .add_scaled(alpha, &CsrMatrix::from_diagonal(&mass), 1.0 - alpha)
+        .expect("A");
+    let (_, b) = hessian_system(g, alpha);
+    let l = g.laplacian().expect("grids have one").expect("K");
+    let layout = ScreenedLayout::Grid {
+        rows: g.rows(),
+        cols: g.cols(),
+        nodes: g.nodes(),
+    };
+    let sp = ScreenedPoisson::new(&l, &mass, alpha, &layout).expect("screened Poisson");
+    (a, b, sp)
+}
+
+#[test]
+fn gpu_screened_poisson_equals_its_cpu_twin_solves_laplacian_smoothing_and_updates() {
+    let g = disk_two_holes(96);
+    let (a, b, mut sp) = screened_system(&g, 1e-3);
+    let plan = VcyclePlan::from_screened(&a, &sp, &VcycleOptions::screened()).expect("plan");
+    assert!(
+        plan.is_screened() && plan.num_levels() >= 3,
+        "levels {:?}",
+        plan.level_sizes()
+    );
+    assert_eq!(plan.pcg_operator(), &a);
+    // The CPU twin z = V(M V(r)) is symmetric positive definite.
+    let n = a.nrows();
+    let mut rng = Rng::new(5);
+    let (u, v) = (rng.vec(n), rng.vec(n));
+    let (mut bu, mut bv) = (vec![0.0; n], vec![0.0; n]);
+    plan.apply(&u, &mut bu).expect("apply");
+    plan.apply(&v, &mut bv).expect("apply");
+    let (vbu, ubv) = (dot(&v, &bu), dot(&u, &bv));
+    assert!((vbu - ubv).abs() <= 1e-10 * vbu.abs(), "asymmetric: {vbu} vs {ubv}");
+    assert!(dot(&u, &bu) > 0.0);
+    // The mismatched system is rejected.
+    let small = disk_two_holes(40);
+    let (a_small, _, _) = screened_system(&small, 1e-3);
+    assert!(VcyclePlan::from_screened(&a_small, &sp, &VcycleOptions::default()).is_err());
+
+    let Some(ctx) = common::context() else { return };
+    if !ctx.has_f64() {
+        eprintln!("note: skipping, adapter lacks SHADER_F64");
+        return;
+    }
+    let mut gpu = GpuVcycle::new(&ctx, plan.clone()).expect("upload");
+    let d = rel_max_diff(&gpu.apply(&u).expect("device"), &bu);
+    assert!(d <= 1e-10, "GPU screened Poisson vs CPU twin: {d:e}");
+    let direct = |a: &CsrMatrix| {
+        let mut d = DirectSolver::analyze(a).expect("analyze");
+        d.factorize(a).expect("factorize");
+        d.solve(a, &b, 1e-9).expect("direct").0
+    };
+    let out = gpu.solve(&b, 1e-8, 100).expect("solve");
+    let res = relative_residual(&a, &out.x, &b);
+    eprintln!(
+        "96x96 laplacian alpha 1e-3, screened Poisson on the device: {} unknowns, levels {:?}, {} iterations, residual {res:e}",
+        n,
+        gpu.plan().level_sizes(),
+        out.iterations
+    );
+    assert!(
+        res <= 1e-8 && out.iterations <= 20,
+        "{} iterations, {res:e}",
+        out.iterations
+    );
+    assert!(rel_l2(&out.x, &direct(&a)) <= 1e-6);
+    // A new alpha: values rewritten, the result equals a fresh upload and the direct solve.
+    sp.set_alpha(4e-3).expect("new alpha");
+    let (a2, _, _) = screened_system(&g, 4e-3);
+    let next = plan.with_screened(&a2, &sp).expect("plan");
+    assert!(gpu.fits(&next));
+    gpu.update(next.clone()).expect("update");
+    let fresh = GpuVcycle::new(&ctx, next).expect("upload");
+    let d = rel_max_diff(&gpu.apply(&u).expect("updated"), &fresh.apply(&u).expect("fresh"));
+    assert!(d <= 1e-12, "updated vs fresh: {d:e}");
+    let out2 = gpu.solve(&b, 1e-8, 100).expect("solve at the new alpha");
+    assert!(relative_residual(&a2, &out2.x, &b) <= 1e-8);
+    assert!(rel_l2(&out2.x, &direct(&a2)) <= 1e-6);
+    // A plan of the plain V-cycle has another structure.
+    let plain = VcyclePlan::from_multigrid(&a, &hierarchy(&g, &a), &VcycleOptions::default()).expect("plan");
+    assert!(!gpu.fits(&plain));
+}
