@@ -215,10 +215,13 @@ impl Session {
     ///   meshes, Chebyshev smoothing) when the GPU was asked for or is a hardware adapter, the CPU
     ///   multigrid (Gauss-Seidel) on a software adapter (lavapipe: an iteration of the CPU
     ///   V-cycle is 3-5x faster than the device V-cycle there). For `laplacian` the multigrid is
-    ///   the screened Poisson preconditioner ([`glatt_core::screened`]) on either side.
+    ///   the screened Poisson preconditioner ([`glatt_core::screened`]) on either side; for
+    ///   `laplacian-natural` the CPU runs its triangular variant, the device a V-cycle of the
+    ///   system (AMG on meshes: slow, 445 iterations on `bump-domain` at alpha 1e-2).
     /// - `Auto` with the GPU asked for: the GPU V-cycle for grid `hessian` and `laplacian`
-    ///   systems and for meshes (AMG), GPU Jacobi-PCG for `laplacian-natural` on grids (multigrid
-    ///   does not converge for it; Jacobi-PCG needs thousands of iterations on large problems).
+    ///   systems and for meshes (AMG), GPU Jacobi-PCG for `laplacian-natural` on grids (the device
+    ///   has no multigrid that converges for it; Jacobi-PCG needs thousands of iterations on large
+    ///   problems).
     /// - The device V-cycle needs `SHADER_F64`: without it `Multigrid` runs on the CPU (an error
     ///   if the GPU was asked for) and `Auto` with the GPU asked for runs Jacobi-PCG (f32 with
     ///   refinement). `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except

@@ -154,13 +154,19 @@ fn main() {
                     },
                     trial.recommended,
                 );
-                if energy == Energy::Laplacian {
+                if energy != Energy::Hessian {
                     // The screened Poisson preconditioner: two AMG V-cycles of
                     // sqrt(1 - alpha) M - sqrt(alpha) L per iteration (glatt_core::screened).
                     let l = mesh.cotmatrix().expect("cotangent Laplacian");
                     let t0 = Instant::now();
                     let layout = ScreenedLayout::Mesh { near_null: &near_null };
-                    let sp = ScreenedPoisson::new(&l, &mesh.mass_diagonal(), alpha, &layout).expect("set-up");
+                    let sp = if energy == Energy::Laplacian {
+                        ScreenedPoisson::new(&l, &mesh.mass_diagonal(), alpha, &layout)
+                    } else {
+                        let interior = mesh.interior_vertices();
+                        ScreenedPoisson::natural(&l, &mesh.mass_diagonal(), &interior, alpha, &layout)
+                    }
+                    .expect("set-up");
                     let setup_s = t0.elapsed().as_secs_f64();
                     let mut x = vec![0.0; a.nrows()];
                     let t0 = Instant::now();

@@ -69,6 +69,8 @@ fn recursive_history(
 /// One preconditioner measured: the V-cycle of the system, or the screened Poisson one.
 struct Variant<'a> {
     precond: &'a dyn Preconditioner,
+    /// The triangular variant for `laplacian-natural`.
+    natural: bool,
     levels: usize,
     level_sizes: Vec<usize>,
     setup_s: f64,
@@ -185,33 +187,42 @@ fn main() -> Result<(), GlattError> {
                 direct_res = rel;
             }
             // The V-cycle of the system itself for every energy; for `laplacian` also the screened
-            // Poisson preconditioner (two V-cycles of sqrt(1 - alpha) M - sqrt(alpha) K).
+            // Poisson preconditioner (two V-cycles of sqrt(1 - alpha) M - sqrt(alpha) K), for
+            // `laplacian-natural` its triangular variant.
             let mg = GridMultigrid::new(n, n, nodes, &a, &options)?;
             let mg_precond = mg.preconditioner(&a);
             let mut variants: Vec<Variant<'_>> = vec![Variant {
                 precond: &mg_precond,
                 levels: mg.num_levels(),
+                natural: false,
                 level_sizes: mg.level_sizes(),
                 setup_s: mg.setup_seconds(),
                 memory: mg.memory_bytes(),
             }];
-            let screened = if energy == Energy::Laplacian {
-                let k = g
-                    .laplacian()
-                    .ok_or_else(|| GlattError::InvalidInput("no Laplacian".into()))??;
-                let layout = ScreenedLayout::Grid {
-                    rows: n,
-                    cols: n,
-                    nodes,
-                };
-                Some(ScreenedPoisson::new(&k, &g.mass_diagonal(), alpha, &layout)?)
-            } else {
-                None
+            let k = g
+                .laplacian()
+                .ok_or_else(|| GlattError::InvalidInput("no Laplacian".into()))??;
+            let layout = ScreenedLayout::Grid {
+                rows: n,
+                cols: n,
+                nodes,
+            };
+            let screened = match energy {
+                Energy::Laplacian => Some(ScreenedPoisson::new(&k, &g.mass_diagonal(), alpha, &layout)?),
+                Energy::LaplacianNatural => Some(ScreenedPoisson::natural(
+                    &k,
+                    &g.mass_diagonal(),
+                    &g.laplacian_interior(),
+                    alpha,
+                    &layout,
+                )?),
+                Energy::Hessian => None,
             };
             if let Some(sp) = &screened {
                 variants.push(Variant {
                     precond: sp,
                     levels: sp.levels(),
+                    natural: sp.is_natural(),
                     level_sizes: sp.grid_multigrid().map_or_else(Vec::new, |m| m.level_sizes()),
                     setup_s: sp.setup_seconds(),
                     memory: sp.memory_bytes(),
@@ -219,7 +230,12 @@ fn main() -> Result<(), GlattError> {
             }
             for v in &variants {
                 let mut line = line.clone();
-                line += &format!(",\"preconditioner\":\"{}\"", v.precond.name());
+                let name = if v.natural {
+                    format!("{} (triangular)", v.precond.name())
+                } else {
+                    v.precond.name().to_string()
+                };
+                line += &format!(",\"preconditioner\":\"{name}\"");
                 // Target: 1e-8, or the direct solve's residual where 1e-8 is below what f64 attains.
                 let target = tol.max(direct_res);
                 let mut x = vec![0.0; a.nrows()];

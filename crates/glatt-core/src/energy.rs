@@ -94,6 +94,14 @@ pub trait Discretization {
         None
     }
 
+    /// The unknowns whose rows of [`Discretization::laplacian`] the natural squared Laplacian
+    /// keeps, `Q_Ln = L_i^T M_i^-1 L_i` (paper eq. (23)), ascending: grid nodes with all four
+    /// neighbours in the domain, interior mesh vertices. `None` where the domain has no
+    /// Laplacian.
+    fn natural_rows(&self) -> Option<Vec<usize>> {
+        None
+    }
+
     /// 3D positions of the unknowns for unstructured domains (meshes): they span the affine
     /// near-null space of the aggregation multigrid ([`crate::amg`]). `None` by default.
     fn vertex_positions(&self) -> Option<Vec<[f64; 3]>> {

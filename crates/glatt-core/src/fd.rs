@@ -133,6 +133,10 @@ impl Discretization for GridDomain {
         Some(fd_graph_laplacian(self))
     }
 
+    fn natural_rows(&self) -> Option<Vec<usize>> {
+        Some(self.laplacian_interior())
+    }
+
     fn as_grid(&self) -> Option<&GridDomain> {
         Some(self)
     }

@@ -268,9 +268,12 @@ pub struct SmoothingProblem {
     mg_stale: bool,
     mesh: Option<AmgLayout>,
     amg: Option<AggregationAmg>,
-    /// `L` of `Q_L = L^T M^-1 L` (`laplacian` only, where the domain provides it).
+    /// `L` of `Q_L = L^T M^-1 L` (`laplacian` and `laplacian-natural`, where the domain provides it).
     laplacian: Option<CsrMatrix>,
-    /// The screened Poisson preconditioner of `laplacian` smoothing, once multigrid used it.
+    /// `laplacian-natural`: the unknowns whose rows of `L` `Q_Ln` keeps.
+    natural_rows: Option<Vec<usize>>,
+    /// The screened Poisson preconditioner of `laplacian` (or `laplacian-natural`) smoothing,
+    /// once multigrid used it.
     screened: Option<ScreenedPoisson>,
 }
 
@@ -297,9 +300,14 @@ impl SmoothingProblem {
             )));
         }
         let laplacian = match energy {
-            Energy::Laplacian => domain.laplacian().transpose()?,
+            Energy::Laplacian | Energy::LaplacianNatural => domain.laplacian().transpose()?,
+            Energy::Hessian => None,
+        };
+        let natural_rows = match energy {
+            Energy::LaplacianNatural => domain.natural_rows(),
             _ => None,
         };
+        let laplacian = laplacian.filter(|_| energy == Energy::Laplacian || natural_rows.is_some());
         let m = CsrMatrix::from_diagonal(&mass);
         // Union pattern with Q's values, then the mass values on the same pattern.
         let system = q.add_scaled(1.0, &m, 0.0)?;
@@ -333,6 +341,7 @@ impl SmoothingProblem {
             mesh: AmgLayout::of(domain),
             amg: None,
             laplacian,
+            natural_rows,
             screened: None,
         })
     }
@@ -425,11 +434,13 @@ impl SmoothingProblem {
     /// [`auto_multigrid_min_unknowns`]: multigrid-PCG for `hessian` on grids from
     /// [`crate::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`] unknowns on and for `laplacian` on grids
     /// from [`crate::solver::AUTO_SCREENED_MIN_UNKNOWNS`] on, else the direct solver (always for
-    /// `laplacian-natural` and on meshes). Multigrid for `hessian` (and `laplacian-natural`, where
-    /// it converges slowly if at all) is a V-cycle of the system itself: geometric on grids,
-    /// aggregation AMG on meshes; for `laplacian` it is the screened Poisson preconditioner
-    /// [`crate::screened`] (two V-cycles of `sqrt(1 - alpha) M - sqrt(alpha) L` per iteration,
-    /// grids and meshes). Hierarchies are built on first use (their time counted in
+    /// `laplacian-natural` and on meshes). Multigrid for `hessian` is a V-cycle of the system
+    /// itself: geometric on grids, aggregation AMG on meshes; for `laplacian` it is the screened
+    /// Poisson preconditioner [`crate::screened`] (two V-cycles of
+    /// `sqrt(1 - alpha) M - sqrt(alpha) L` per iteration, grids and meshes), for
+    /// `laplacian-natural` its triangular variant ([`ScreenedPoisson::natural`]: iterations grow
+    /// like `h^-1/2`, but it converges where a V-cycle of the system does not). Hierarchies are
+    /// built on first use (their time counted in
     /// `setup_seconds`); a new alpha only rebuilds their numeric values (e.g.
     /// `alpha P^T Q P + (1 - alpha) P^T M P` per level).
     pub fn solve(
@@ -555,12 +566,12 @@ impl SmoothingProblem {
         Ok(t.elapsed().as_secs_f64())
     }
 
-    /// Builds the screened Poisson preconditioner of `laplacian` smoothing (first use) or refills
+    /// Builds the screened Poisson preconditioner of `laplacian` / `laplacian-natural` smoothing (first use) or refills
     /// it for a new alpha; returns the seconds spent.
     fn prepare_screened(&mut self, alpha: f64) -> Result<f64> {
         let l = self.laplacian.as_ref().ok_or_else(|| {
             GlattError::InvalidInput(format!(
-                "the screened Poisson preconditioner is for `laplacian` smoothing, not `{}`",
+                "the screened Poisson preconditioner is for `laplacian` and `laplacian-natural` smoothing, not `{}`",
                 self.energy
             ))
         })?;
@@ -586,7 +597,10 @@ impl SmoothingProblem {
                     }
                     (None, None) => return Err(multigrid_unavailable("this domain")),
                 };
-                let s = ScreenedPoisson::new(l, &self.mass, alpha, &layout)?;
+                let s = match &self.natural_rows {
+                    Some(rows) => ScreenedPoisson::natural(l, &self.mass, rows, alpha, &layout)?,
+                    None => ScreenedPoisson::new(l, &self.mass, alpha, &layout)?,
+                };
                 let t = s.setup_seconds();
                 self.screened = Some(s);
                 Ok(t)
@@ -594,7 +608,8 @@ impl SmoothingProblem {
         }
     }
 
-    /// The screened Poisson preconditioner (`laplacian`), once a multigrid solve has built it.
+    /// The screened Poisson preconditioner (`laplacian`, `laplacian-natural`), once a multigrid
+    /// solve has built it.
     pub fn screened_poisson(&self) -> Option<&ScreenedPoisson> {
         self.screened.as_ref()
     }
@@ -647,7 +662,8 @@ impl SmoothingProblem {
         Ok((amg, seconds))
     }
 
-    /// Sets `alpha` and returns the screened Poisson preconditioner of the `laplacian` system at
+    /// Sets `alpha` and returns the screened Poisson preconditioner of the `laplacian` (or
+    /// `laplacian-natural`) system at
     /// it, with the seconds spent: built on first use, refilled when alpha changed (0 when it did
     /// not). For a GPU V-cycle kept across alphas. Errors for the other energies.
     pub fn screened_poisson_at(&mut self, alpha: f64) -> Result<(&ScreenedPoisson, f64)> {

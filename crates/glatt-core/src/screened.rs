@@ -26,6 +26,26 @@
 //! the interior rows of `L` (its null space of all harmonic functions is no null space of `B`),
 //! nor to `hessian`.
 //!
+//! # `laplacian-natural`: a triangular factor
+//! `Q_Ln = L_i^T M_i^-1 L_i` keeps only the rows `L_i` of the interior unknowns `i` (paper eq.
+//! (23)); with `b` the other (boundary) unknowns, `A = c^2 M + s^2 L_i^T M_i^-1 L_i` equals
+//! `c^2 M` on every discrete harmonic function (`L_i u = 0`), a null space of `Q_Ln` as large as
+//! the boundary. [`ScreenedPoisson::natural`] factors it approximately as `B = T^T M^-1 T` with
+//! the block-triangular
+//!
+//! `T = [gamma c M_b, 0; -s L_ib, S_ii]`, `S_ii = c M_ii - s L_ii`
+//!
+//! (the rows of `T` are those of `c M - s L` on the interior, `gamma c M` on the boundary; its
+//! interior rows make `B` agree with `A` up to the factor `gamma^2` on the boundary values of
+//! harmonic functions). `B^-1 = T^-1 M T^-T` takes two solves with the Dirichlet screened
+//! Poisson operator `S_ii` on the interior (two V-cycles each: the boundary rows amplify the
+//! inner error, and one V-cycle per solve stalls PCG; with the same symmetric inner solve on
+//! both sides `z = T~^-1 M T~^-T r` is symmetric positive definite) and products with `L` for
+//! the boundary rows. This `B` is not uniformly equivalent to `A`: the largest eigenvalues of `B^-1 A` grow like `1/h` near the
+//! boundary, and PCG needs about `h^-1/2` iterations (exact inner solves, disk with two holes,
+//! alpha = 1e-3, `gamma` = 2: 37 / 53 / 77 / 112 at 64^2 / 128^2 / 256^2 / 512^2; `gamma` = 1:
+//! 51 / 74 / 110 / 162), where a V-cycle of `A` itself does not converge at all.
+//!
 //! # New alpha
 //! The pattern of `S` and the hierarchy's structure are kept; [`ScreenedPoisson::set_alpha`]
 //! refills `S = c M - s L` and rebuilds the hierarchy's numeric values.
@@ -64,11 +84,29 @@ pub enum ScreenedLayout<'a> {
     },
 }
 
-/// The preconditioner `z = V M V r` of the module docs, for the squared-Laplacian smoothing system
-/// at one alpha (PCG [`Preconditioner`] named [`ScreenedPoisson::NAME`]).
+/// What [`ScreenedPoisson::natural`] holds beyond `S_ii`.
+#[derive(Debug, Clone)]
+struct NaturalParts {
+    /// The interior unknowns (rows of `L` that `Q_Ln` keeps), ascending.
+    interior: Vec<usize>,
+    /// The other unknowns, ascending.
+    boundary: Vec<usize>,
+    /// The full `L`, for the products `L_bi v_i` and `L_ib u_b`.
+    l: CsrMatrix,
+}
+
+/// Weight of the boundary rows of `T` in [`ScreenedPoisson::natural`] (measured: 37 / 53 / 77 /
+/// 112 PCG iterations at 64^2 ... 512^2 with 2, 51 / 74 / 110 / 162 with 1, about as with 2 for 3).
+const NATURAL_BOUNDARY_WEIGHT: f64 = 2.0;
+
+/// The preconditioner `z = V M V r` of the module docs for the `laplacian` smoothing system, or
+/// `z = T~^-1 M T~^-T r` for `laplacian-natural`, at one alpha (PCG [`Preconditioner`] named
+/// [`ScreenedPoisson::NAME`]).
 #[derive(Debug, Clone)]
 pub struct ScreenedPoisson {
     mass: Vec<f64>,
+    /// `laplacian-natural`: `S` is `S_ii` on the interior unknowns.
+    natural: Option<NaturalParts>,
     /// `S = c M - s L` on the pattern of `L` (which holds the diagonal).
     s: CsrMatrix,
     /// `L` and `M` on the pattern of `s`.
@@ -97,7 +135,102 @@ impl ScreenedPoisson {
     /// negative semidefinite Laplacian of `Q_L = L^T M^-1 L` and `mass` the diagonal of `M` (the
     /// same `M` as the smoothing system's data term).
     pub fn new(l: &CsrMatrix, mass: &[f64], alpha: f64, layout: &ScreenedLayout<'_>) -> Result<Self> {
+        Self::build(l, mass, alpha, layout, None)
+    }
+
+    /// The triangular factor preconditioner of `laplacian-natural` smoothing (module docs):
+    /// `Q_Ln = L_i^T M_i^-1 L_i` with `interior` the unknowns `i` whose rows of `l` it keeps
+    /// (ascending); the hierarchy is built for `S_ii` on them (`layout` describes all unknowns).
+    pub fn natural(
+        l: &CsrMatrix,
+        mass: &[f64],
+        interior: &[usize],
+        alpha: f64,
+        layout: &ScreenedLayout<'_>,
+    ) -> Result<Self> {
+        Self::build(l, mass, alpha, layout, Some(interior))
+    }
+
+    fn build(
+        l_full: &CsrMatrix,
+        mass_full: &[f64],
+        alpha: f64,
+        layout: &ScreenedLayout<'_>,
+        interior: Option<&[usize]>,
+    ) -> Result<Self> {
         let t = Instant::now();
+        let n_full = l_full.nrows();
+        if l_full.ncols() != n_full || mass_full.len() != n_full {
+            return Err(GlattError::LengthMismatch {
+                what: "screened Poisson: Laplacian and mass (one per unknown)".into(),
+                expected: n_full,
+                got: if l_full.ncols() != n_full {
+                    l_full.ncols()
+                } else {
+                    mass_full.len()
+                },
+            });
+        }
+        let natural = match interior {
+            None => None,
+            Some(interior) => {
+                if interior.windows(2).any(|w| w[0] >= w[1]) || interior.last().is_some_and(|&i| i >= n_full) {
+                    return Err(GlattError::InvalidInput(
+                        "screened Poisson: interior unknowns must be distinct, ascending and in range".into(),
+                    ));
+                }
+                if interior.is_empty() {
+                    return Err(GlattError::InvalidInput(
+                        "screened Poisson: laplacian-natural needs interior unknowns".into(),
+                    ));
+                }
+                let mut is_interior = vec![false; n_full];
+                interior.iter().for_each(|&i| is_interior[i] = true);
+                Some(NaturalParts {
+                    interior: interior.to_vec(),
+                    boundary: (0..n_full).filter(|&i| !is_interior[i]).collect(),
+                    l: l_full.clone(),
+                })
+            }
+        };
+        // The unknowns S lives on: all, or the interior ones.
+        let (l_sub, mass_sub, nodes_sub, near_null_sub);
+        let (l, mass, layout): (&CsrMatrix, &[f64], ScreenedLayout<'_>) = match &natural {
+            None => (l_full, mass_full, layout.clone()),
+            Some(parts) => {
+                let i = &parts.interior;
+                l_sub = l_full.select(i, i)?;
+                mass_sub = i.iter().map(|&k| mass_full[k]).collect::<Vec<f64>>();
+                let sub_layout = match layout {
+                    ScreenedLayout::Grid { rows, cols, nodes } => {
+                        if nodes.len() != n_full {
+                            return Err(GlattError::LengthMismatch {
+                                what: "screened Poisson: grid nodes (one per unknown)".into(),
+                                expected: n_full,
+                                got: nodes.len(),
+                            });
+                        }
+                        nodes_sub = i.iter().map(|&k| nodes[k]).collect::<Vec<_>>();
+                        ScreenedLayout::Grid {
+                            rows: *rows,
+                            cols: *cols,
+                            nodes: &nodes_sub,
+                        }
+                    }
+                    ScreenedLayout::Mesh { near_null } => {
+                        near_null_sub = near_null
+                            .iter()
+                            .map(|v| i.iter().map(|&k| v.get(k).copied().unwrap_or(0.0)).collect())
+                            .collect::<Vec<Vec<f64>>>();
+                        ScreenedLayout::Mesh {
+                            near_null: &near_null_sub,
+                        }
+                    }
+                };
+                (&l_sub, &mass_sub, sub_layout)
+            }
+        };
+        let layout = &layout;
         let n = l.nrows();
         if l.ncols() != n || mass.len() != n {
             return Err(GlattError::LengthMismatch {
@@ -106,7 +239,11 @@ impl ScreenedPoisson {
                 got: if l.ncols() != n { l.ncols() } else { mass.len() },
             });
         }
-        if let Some((i, m)) = mass.iter().enumerate().find(|(_, m)| !(m.is_finite() && **m > 0.0)) {
+        if let Some((i, m)) = mass_full
+            .iter()
+            .enumerate()
+            .find(|(_, m)| !(m.is_finite() && **m > 0.0))
+        {
             return Err(GlattError::InvalidInput(format!(
                 "screened Poisson: mass of unknown {i} is {m}; every unknown needs a positive mass"
             )));
@@ -147,7 +284,8 @@ impl ScreenedPoisson {
             }
         };
         Ok(Self {
-            mass: mass.to_vec(),
+            mass: mass_full.to_vec(),
+            natural,
             s,
             l_values,
             m_values,
@@ -177,7 +315,12 @@ impl ScreenedPoisson {
         Ok(())
     }
 
-    /// The diagonal of `M`.
+    /// Whether this is the triangular factor of `laplacian-natural` ([`ScreenedPoisson::natural`]).
+    pub fn is_natural(&self) -> bool {
+        self.natural.is_some()
+    }
+
+    /// The diagonal of `M` (all unknowns).
     pub fn mass(&self) -> &[f64] {
         &self.mass
     }
@@ -187,7 +330,8 @@ impl ScreenedPoisson {
         self.alpha
     }
 
-    /// The screened Poisson operator `S = sqrt(1 - alpha) M - sqrt(alpha) L`.
+    /// The screened Poisson operator `S = sqrt(1 - alpha) M - sqrt(alpha) L` (for
+    /// [`ScreenedPoisson::natural`]: `S_ii` on the interior unknowns).
     pub fn operator(&self) -> &CsrMatrix {
         &self.s
     }
@@ -237,7 +381,7 @@ impl ScreenedPoisson {
         }
     }
 
-    /// One V-cycle `z = V r` for `S`.
+    /// One V-cycle `z = V r` for `S` (`r`, `z`: one value per unknown of `S`).
     pub fn cycle(&self, r: &[f64], z: &mut [f64]) {
         match &self.cycle {
             Cycle::Grid(mg) => mg.vcycle(&self.s, r, z),
@@ -246,19 +390,67 @@ impl ScreenedPoisson {
     }
 }
 
+impl ScreenedPoisson {
+    /// Two V-cycles for `S z = r` from zero, `z = (2V - V S V) r` (symmetric positive definite
+    /// with `V`). The triangular factor of `laplacian-natural` amplifies the inner solves' error
+    /// through its boundary rows: with one V-cycle per solve PCG stalls (residual 0.17 after 300
+    /// iterations at 129^2), with two it needs what exact solves need (38 / 57 against 37 / 55
+    /// iterations at 65^2 / 129^2).
+    fn two_cycles(&self, r: &[f64], z: &mut [f64]) {
+        self.cycle(r, z);
+        let mut res = vec![0.0; r.len()];
+        self.s.residual_into(z, r, &mut res);
+        let mut d = vec![0.0; r.len()];
+        self.cycle(&res, &mut d);
+        z.iter_mut().zip(&d).for_each(|(a, b)| *a += b);
+    }
+}
+
 impl Preconditioner for ScreenedPoisson {
     fn name(&self) -> &str {
         Self::NAME
     }
 
-    /// `z = V M V r`.
+    /// `z = V M V r` (`laplacian`) or `z = T~^-1 M T~^-T r` (`laplacian-natural`).
     fn apply(&self, r: &[f64], z: &mut [f64]) {
-        let mut t = vec![0.0; r.len()];
-        self.cycle(r, &mut t);
-        for (ti, mi) in t.iter_mut().zip(&self.mass) {
-            *ti *= mi;
+        let Some(nat) = &self.natural else {
+            let mut t = vec![0.0; r.len()];
+            self.cycle(r, &mut t);
+            for (ti, mi) in t.iter_mut().zip(&self.mass) {
+                *ti *= mi;
+            }
+            self.cycle(&t, z);
+            return;
+        };
+        let (c, s) = ((1.0 - self.alpha).sqrt(), self.alpha.sqrt());
+        let n = r.len();
+        let ni = nat.interior.len();
+        let boundary_diag = |b: usize| NATURAL_BOUNDARY_WEIGHT * c * self.mass[b];
+        // v = T^-T r: v_i = S_ii^-1 r_i, v_b = (r_b + s L_bi v_i) / (gamma c m_b).
+        let r_i: Vec<f64> = nat.interior.iter().map(|&k| r[k]).collect();
+        let mut v_i = vec![0.0; ni];
+        self.two_cycles(&r_i, &mut v_i);
+        let mut v = vec![0.0; n];
+        for (&k, &x) in nat.interior.iter().zip(&v_i) {
+            v[k] = x;
         }
-        self.cycle(&t, z);
+        let lv = nat.l.mul_vec(&v);
+        for &b in &nat.boundary {
+            v[b] = (r[b] + s * lv[b]) / boundary_diag(b);
+        }
+        // y = M v; u = T^-1 y: u_b = y_b / (gamma c m_b), u_i = S_ii^-1 (y_i + s L_ib u_b).
+        let y: Vec<f64> = v.iter().zip(&self.mass).map(|(x, m)| x * m).collect();
+        z.iter_mut().for_each(|x| *x = 0.0);
+        for &b in &nat.boundary {
+            z[b] = y[b] / boundary_diag(b);
+        }
+        let lu = nat.l.mul_vec(z);
+        let rhs_i: Vec<f64> = nat.interior.iter().map(|&k| y[k] + s * lu[k]).collect();
+        let mut u_i = vec![0.0; ni];
+        self.two_cycles(&rhs_i, &mut u_i);
+        for (&k, &x) in nat.interior.iter().zip(&u_i) {
+            z[k] = x;
+        }
     }
 }
 
@@ -374,6 +566,47 @@ mod tests {
         let scale = z2.iter().map(|v| v.abs()).fold(0.0, f64::max);
         assert!(diff <= 1e-10 * scale, "difference {diff} of {scale}");
         assert!(p.set_alpha(1.0).is_err() && p.set_alpha(f64::NAN).is_err());
+    }
+
+    fn natural_iterations(n: usize, alpha: f64) -> usize {
+        let g = disk_two_holes(n);
+        let q = g.energy_matrix(Energy::LaplacianNatural).expect("Q");
+        let mass = g.mass_diagonal();
+        let a = q
+            .add_scaled(alpha, &CsrMatrix::from_diagonal(&mass), 1.0 - alpha)
+            .expect("A");
+        let l = fd_graph_laplacian(&g).expect("K");
+        let layout = ScreenedLayout::Grid {
+            rows: n,
+            cols: n,
+            nodes: g.nodes(),
+        };
+        let p = ScreenedPoisson::natural(&l, &mass, &g.laplacian_interior(), alpha, &layout).expect("set-up");
+        assert!(p.is_natural() && p.operator().nrows() < a.nrows());
+        // Symmetric positive definite.
+        let u = rhs(a.nrows());
+        let v: Vec<f64> = u.iter().rev().map(|x| x * 0.7 + 0.1).collect();
+        let (mut pu, mut pv) = (vec![0.0; u.len()], vec![0.0; u.len()]);
+        p.apply(&u, &mut pu);
+        p.apply(&v, &mut pv);
+        let (vpu, upv) = (dot(&v, &pu), dot(&u, &pv));
+        assert!((vpu - upv).abs() <= 1e-10 * vpu.abs().max(upv.abs()), "{vpu} vs {upv}");
+        assert!(dot(&u, &pu) > 0.0);
+        let b = rhs(a.nrows());
+        let mut x = vec![0.0; a.nrows()];
+        let info = pcg(&a, &p, &b, &mut x, 1e-8, 300, &mut |_| true).expect("converges");
+        assert!(relative_residual(&a, &x, &b) <= 1e-8);
+        info.iterations
+    }
+
+    /// `laplacian-natural`: the triangular factor converges where a V-cycle of `A` does not,
+    /// in iterations growing about like `h^-1/2`.
+    #[test]
+    fn natural_factor_converges_on_grids() {
+        let small = natural_iterations(65, 1e-3);
+        let large = natural_iterations(129, 1e-3);
+        eprintln!("laplacian-natural, triangular factor: {small} / {large} iterations at 65^2 / 129^2");
+        assert!(small <= 60 && large <= 80, "iterations {small} / {large}");
     }
 
     /// Meshes: the cotangent Laplacian with the Voronoi mass, AMG for `S`.

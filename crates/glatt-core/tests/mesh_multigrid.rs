@@ -48,18 +48,23 @@ fn mesh_smoothing_with_amg_matches_direct_and_rebuilds_for_a_new_alpha() {
     }
 }
 
-/// `laplacian` on meshes: PCG with two AMG V-cycles of `sqrt(1 - alpha) M - sqrt(alpha) L`.
+/// `laplacian` on meshes: PCG with two AMG V-cycles of `sqrt(1 - alpha) M - sqrt(alpha) L`;
+/// `laplacian-natural`: its triangular variant (AMG of the system: 445 iterations on bump).
 #[test]
 fn mesh_laplacian_smoothing_uses_the_screened_poisson_preconditioner() {
-    for name in ["bump-domain.obj", "face.obj"] {
+    for (name, energy, max_it) in [
+        ("bump-domain.obj", Energy::Laplacian, 30),
+        ("face.obj", Energy::Laplacian, 30),
+        ("bump-domain.obj", Energy::LaplacianNatural, 60),
+    ] {
         let mesh = mesh_common::load(name);
         let f: Vec<f64> = mesh
             .positions()
             .iter()
             .map(|p| (4.0 * p[0]).sin() + p[1] * p[1])
             .collect();
-        let mut p = SmoothingProblem::new(&mesh, Energy::Laplacian).expect("set up");
-        let mut direct = SmoothingProblem::new(&mesh, Energy::Laplacian).expect("set up");
+        let mut p = SmoothingProblem::new(&mesh, energy).expect("set up");
+        let mut direct = SmoothingProblem::new(&mesh, energy).expect("set up");
         for alpha in [1e-2, 1e-4] {
             let a = p
                 .solve(
@@ -71,8 +76,8 @@ fn mesh_laplacian_smoothing_uses_the_screened_poisson_preconditioner() {
                 .expect("screened Poisson PCG converges");
             assert_eq!(a.stats.preconditioner, ScreenedPoisson::NAME);
             assert!(
-                a.stats.iterations <= 30,
-                "{name} alpha {alpha}: {} iterations",
+                a.stats.iterations <= max_it,
+                "{name} {energy} alpha {alpha}: {} iterations",
                 a.stats.iterations
             );
             assert!(a.stats.relative_residual <= 1e-10);
@@ -82,7 +87,7 @@ fn mesh_laplacian_smoothing_uses_the_screened_poisson_preconditioner() {
                 })
                 .expect("direct");
             let err = mesh_common::rel_l2(&a.values[0], &d.values[0]);
-            assert!(err < 1e-8, "{name} alpha {alpha}: {err}");
+            assert!(err < 1e-8, "{name} {energy} alpha {alpha}: {err}");
         }
     }
 }

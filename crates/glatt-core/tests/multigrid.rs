@@ -99,6 +99,42 @@ fn multigrid_smoothing_meets_the_contract_and_matches_direct() {
     }
 }
 
+/// `laplacian-natural` with `SolverKind::Multigrid`: the triangular screened Poisson factor
+/// (a V-cycle of the system itself does not converge for it), matching the direct solve.
+#[test]
+fn natural_multigrid_uses_the_triangular_factor_and_matches_direct() {
+    for n in [48, 96] {
+        let g = domain(n);
+        let f = data(&g);
+        let mut mg = SmoothingProblem::new(&g, Energy::LaplacianNatural).expect("problem");
+        let mut direct = SmoothingProblem::new(&g, Energy::LaplacianNatural).expect("problem");
+        for alpha in [1e-3, 3e-3] {
+            let s = mg
+                .solve(
+                    alpha,
+                    std::slice::from_ref(&f),
+                    &opts(SolverKind::Multigrid),
+                    &mut |_| true,
+                )
+                .expect("converges");
+            assert_eq!(s.stats.preconditioner, ScreenedPoisson::NAME);
+            assert!(mg.screened_poisson().is_some_and(ScreenedPoisson::is_natural));
+            assert!(
+                s.stats.relative_residual <= 1e-8 && s.stats.iterations <= 80,
+                "{n}: {:?}",
+                s.stats
+            );
+            let d = direct
+                .solve(alpha, std::slice::from_ref(&f), &opts(SolverKind::Direct), &mut |_| {
+                    true
+                })
+                .expect("direct");
+            let diff = rel_diff(&s.values[0], &d.values[0]);
+            assert!(diff <= 1e-7, "{n} alpha {alpha}: {diff:e}");
+        }
+    }
+}
+
 #[test]
 fn multigrid_interpolation_matches_direct() {
     let g = domain(72);

@@ -343,6 +343,13 @@ fn screened_levels(sp: &ScreenedPoisson) -> Result<(Vec<CsrMatrix>, Vec<CsrMatri
 }
 
 fn screened_parts(system: &CsrMatrix, sp: &ScreenedPoisson) -> Result<ScreenedParts, GlattError> {
+    if sp.is_natural() {
+        return Err(GlattError::InvalidInput(
+            "the device runs the screened Poisson preconditioner of `laplacian`; the triangular factor of \
+             `laplacian-natural` runs on the CPU"
+                .into(),
+        ));
+    }
     let n = sp.operator().nrows();
     if system.nrows() != n || system.ncols() != n {
         return Err(GlattError::LengthMismatch {

@@ -287,6 +287,10 @@ impl Discretization for TriMesh {
         Some(self.cotmatrix())
     }
 
+    fn natural_rows(&self) -> Option<Vec<usize>> {
+        Some(self.interior_vertices())
+    }
+
     fn vertex_positions(&self) -> Option<Vec<[f64; 3]>> {
         Some(self.positions().to_vec())
     }
