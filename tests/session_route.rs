@@ -45,20 +45,26 @@ fn cpu_session_routes_follow_solver_resolve() {
         r(Domain::Mesh(&mesh), Energy::Hessian, SolverKind::Multigrid),
         Route::Cpu(SolverKind::Multigrid)
     );
-    // 900^2 * pi * 0.46^2 ~ 538k unknowns: below the multigrid threshold; 1000^2: ~665k, above.
-    let below = disk(900);
+    // 600^2 * pi * 0.46^2 ~ 239k unknowns: below the multigrid threshold; 800^2: ~425k, above.
+    let below = disk(600);
     assert!(below.num_unknowns() < glatt::core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS);
     assert_eq!(
         r(Domain::Grid(&below), Energy::Hessian, SolverKind::Auto),
         Route::Cpu(SolverKind::Direct)
     );
-    let large = disk(1000);
+    let large = disk(800);
     assert!(large.num_unknowns() >= glatt::core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS);
     assert_eq!(
         r(Domain::Grid(&large), Energy::Hessian, SolverKind::Auto),
         Route::Cpu(SolverKind::Multigrid)
     );
-    // Multigrid does not converge fast for the Laplacian energies: auto keeps the direct solve.
+    // laplacian: the screened Poisson preconditioner from AUTO_SCREENED_MIN_UNKNOWNS on;
+    // laplacian-natural has no multigrid that beats the direct solve: auto keeps it.
+    assert!(below.num_unknowns() >= glatt::core::solver::AUTO_SCREENED_MIN_UNKNOWNS);
+    assert_eq!(
+        r(Domain::Grid(&below), Energy::Laplacian, SolverKind::Auto),
+        Route::Cpu(SolverKind::Multigrid)
+    );
     assert_eq!(
         r(Domain::Grid(&large), Energy::LaplacianNatural, SolverKind::Auto),
         Route::Cpu(SolverKind::Direct)

@@ -1,7 +1,7 @@
 //! Benchmark: Galerkin geometric multigrid PCG against the faer direct solve (CPU, f64).
 //!
 //! Problem: smoothing `(alpha Q + (1 - alpha) M) u = (1 - alpha) M f` on the disk with two holes
-//! of `solver-evidence.md` (n x n grid), alpha = 1e-3, `f` smooth plus deterministic noise.
+//! of `solver-evidence.md` (n x n grid), alpha = 1e-3, `f` smooth plus seeded noise (`--noise`).
 //! Prints one JSON line per (energy, n) with: iterations to the f64 relative residual `tol`
 //! (or, when PCG stalls, the residual reached after `--max-it` iterations), set-up and solve
 //! seconds, hierarchy memory, the direct solve's time, factor memory and residual, and an
@@ -9,7 +9,8 @@
 //! interactive re-solve (alpha change at 256^2: numeric rebuild + warm-started PCG).
 //!
 //! Usage: `cargo run --release -p glatt-core --example gmg_bench -- [--sizes 128,256,512,1024]
-//! [--energies hessian,laplacian,laplacian-natural] [--no-direct] [--sweeps fb|f|fbfb] [--max-it 60]`
+//! [--energies hessian,laplacian,laplacian-natural] [--no-direct] [--sweeps fb|f|fbfb] [--max-it 60]
+//! [--noise gaussian|hashed] [--cycle v|w|default]`
 
 use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, CholeskySymbolicParams};
 use faer::sparse::SymbolicSparseColMatRef;
@@ -84,13 +85,31 @@ fn domain(n: usize) -> Result<GridDomain, GlattError> {
     })
 }
 
-fn data(g: &GridDomain) -> Vec<f64> {
+/// The data `f = sin(6x) cos(4y) + noise`: `gaussian` (default) draws the noise from a normal
+/// distribution with standard deviation 0.3 (splitmix64 and Box-Muller, seeded), as the
+/// prototypes of `solver-evidence.md` do (`0.3 * standard_normal`); `hashed` is the earlier
+/// `0.3 * ((i * 2654435761 mod 1000) / 1000 - 0.5)`, periodic in the unknown's index.
+fn data(g: &GridDomain, noise: &str) -> Vec<f64> {
+    let mut state: u64 = 0x9E37_79B9_7F4A_7C15;
+    let mut uniform = move || {
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        ((z >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    };
     g.positions()
         .iter()
         .enumerate()
         .map(|(i, p)| {
-            let noise = ((i.wrapping_mul(2_654_435_761)) % 1000) as f64 / 1000.0 - 0.5;
-            (6.0 * p[0]).sin() * (4.0 * p[1]).cos() + 0.3 * noise
+            let e = if noise == "hashed" {
+                ((i.wrapping_mul(2_654_435_761)) % 1000) as f64 / 1000.0 - 0.5
+            } else {
+                let (u1, u2) = (uniform(), uniform());
+                (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+            };
+            (6.0 * p[0]).sin() * (4.0 * p[1]).cos() + 0.3 * e
         })
         .collect()
 }
@@ -131,13 +150,23 @@ fn main() -> Result<(), GlattError> {
     let max_it: usize = arg(&args, "--max-it").and_then(|s| s.parse().ok()).unwrap_or(60);
     let tol: f64 = 1e-8;
     let sweeps = arg(&args, "--sweeps").unwrap_or_else(|| "fb".into());
+    let noise = arg(&args, "--noise").unwrap_or_else(|| "gaussian".into());
     let pre_smoothing: Vec<Sweep> = sweeps
         .chars()
         .map(|c| if c == 'f' { Sweep::Forward } else { Sweep::Backward })
         .collect();
+    // --cycle v: V-cycle; w: full W-cycle; default: the library's (W below level 1).
+    let defaults = MultigridOptions::default();
+    let (coarse_cycles, single_visit_levels) = match arg(&args, "--cycle").as_deref() {
+        Some("v") => (1, 0),
+        Some("w") => (2, 0),
+        _ => (defaults.coarse_cycles, defaults.single_visit_levels),
+    };
     let options = MultigridOptions {
         pre_smoothing,
-        ..Default::default()
+        coarse_cycles,
+        single_visit_levels,
+        ..defaults
     };
     let alpha = 1e-3;
     for &energy in &energies {
@@ -146,7 +175,7 @@ fn main() -> Result<(), GlattError> {
             let q = g.energy_matrix(energy)?;
             let m = CsrMatrix::from_diagonal(&g.mass_diagonal());
             let a = q.add_scaled(alpha, &m, 1.0 - alpha)?;
-            let f = data(&g);
+            let f = data(&g, &noise);
             let b: Vec<f64> = f
                 .iter()
                 .zip(g.mass_diagonal())
@@ -154,7 +183,7 @@ fn main() -> Result<(), GlattError> {
                 .collect();
             let nodes = g.nodes();
             let mut line = format!(
-                "{{\"kind\":\"smoothing\",\"energy\":\"{energy}\",\"n\":{n},\"unknowns\":{},\"alpha\":{alpha},\"sweeps\":\"{sweeps}\"",
+                "{{\"kind\":\"smoothing\",\"energy\":\"{energy}\",\"n\":{n},\"unknowns\":{},\"alpha\":{alpha},\"sweeps\":\"{sweeps}\",\"noise\":\"{noise}\",\"coarse_cycles\":{coarse_cycles},\"single_visit_levels\":{single_visit_levels}",
                 a.nrows()
             );
             // Direct first: its residual is what an f64 factorisation attains here.
@@ -285,7 +314,7 @@ fn main() -> Result<(), GlattError> {
     // through the problem API with the multigrid solver.
     for &energy in &energies {
         let g = domain(256)?;
-        let f = data(&g);
+        let f = data(&g, &noise);
         let mut p = SmoothingProblem::new(&g, energy)?;
         let opts = SolveOptions {
             solver: SolverKind::Multigrid,

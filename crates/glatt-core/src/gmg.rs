@@ -28,6 +28,12 @@
 //! adjoint sweeps in reverse order (a forward sweep's adjoint is the backward sweep). With an
 //! exact coarsest solve this makes `B` symmetric, so it is a valid PCG preconditioner.
 //!
+//! The cycle's shape: by default level 1 is visited once per cycle and every level below it twice
+//! per visit of its parent (a W-cycle below level 1, [`MultigridOptions::coarse_cycles`],
+//! [`MultigridOptions::single_visit_levels`]): the iteration count of PCG stays flat (16 / 15 to
+//! a recursive residual of 1e-8 at 512^2 / 1024^2 for `hessian`, where the V-cycle needs 27 / 33)
+//! for about 1.4 times the V-cycle's cost per iteration. The name `vcycle` covers both shapes.
+//!
 //! # Numeric rebuild
 //! When `A_0 = sum_k w_k C_k` on a fixed pattern (smoothing: `alpha Q + (1 - alpha) M`), the
 //! Galerkin products of the components are kept per level, and
@@ -79,6 +85,20 @@ pub struct MultigridOptions {
     pub coarsest_size: usize,
     /// At most this many levels, the finest included (default 24).
     pub max_levels: usize,
+    /// Coarse-grid corrections per visit of a level below the first
+    /// [`MultigridOptions::single_visit_levels`]: 1 is the V-cycle, 2 the W-cycle (the coarse
+    /// level is cycled twice, `x = C r`, then `x += C (r - A x)`, which keeps the cycle
+    /// symmetric). The coarsest level is solved exactly either way. Default 2.
+    pub coarse_cycles: usize,
+    /// The first this many levels (the finest included) correct with their coarse level once per
+    /// visit (default 1: level 1 is visited once per cycle, every level below it twice per visit
+    /// of its parent). The Galerkin levels of the fourth-order operators are as heavy as the
+    /// finest (81-121 non-zeros per row on level 1 against 25), so cycling level 1 twice costs
+    /// about one fine sweep more, while the deeper W-cycle is cheap. Measured (`examples/gmg_bench.rs`,
+    /// `hessian`, alpha 1e-3, PCG to a recursive residual of 1e-8, 2-core CPU): V-cycle 27 / 33
+    /// iterations at 512^2 / 1024^2 (0.074 / 0.31 s each), this default 16 / 15 (0.10 / 0.44 s),
+    /// the full W-cycle 14 / 14 (0.17 / 0.81 s).
+    pub single_visit_levels: usize,
 }
 
 impl Default for MultigridOptions {
@@ -88,6 +108,8 @@ impl Default for MultigridOptions {
             pre_smoothing: vec![Sweep::Forward, Sweep::Backward],
             coarsest_size: 400,
             max_levels: 24,
+            coarse_cycles: 2,
+            single_visit_levels: 1,
         }
     }
 }
@@ -486,6 +508,17 @@ impl GridMultigrid {
         }
         let mut xc = vec![0.0; p.ncols()];
         self.cycle(l + 1, a0, &rc, &mut xc);
+        // W-cycle: further corrections of the coarse problem (the coarsest is solved exactly).
+        if l + 1 < self.levels.len() && l >= self.options.single_visit_levels {
+            let ac = &self.levels[l].a;
+            for _ in 1..self.options.coarse_cycles.max(1) {
+                let mut rr = vec![0.0; rc.len()];
+                ac.residual_into(&xc, &rc, &mut rr);
+                let mut d = vec![0.0; rc.len()];
+                self.cycle(l + 1, a0, &rr, &mut d);
+                xc.iter_mut().zip(&d).for_each(|(x, e)| *x += e);
+            }
+        }
         for (i, xi) in x.iter_mut().enumerate() {
             *xi += p.row(i).map(|(j, w)| w * xc[j]).sum::<f64>();
         }

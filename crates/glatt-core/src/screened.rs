@@ -266,8 +266,10 @@ impl ScreenedPoisson {
         }
         let cycle = match layout {
             ScreenedLayout::Grid { rows, cols, nodes } => {
+                // A V-cycle: second-order operators need neither cubic transfer nor W-cycles.
                 let options = MultigridOptions {
                     prolongation: Prolongation::Linear,
+                    coarse_cycles: 1,
                     ..Default::default()
                 };
                 Cycle::Grid(GridMultigrid::with_components(

@@ -153,24 +153,25 @@ pub enum SolverKind {
 
 /// [`SolverKind::Auto`] uses multigrid-PCG from this many unknowns on (grid `hessian` systems
 /// only), the direct solver below. Measured (`examples/gmg_bench.rs`, disk with two holes,
-/// alpha = 1e-3, hessian, 2-core CPU, f64): faer factor + solve vs multigrid set-up + solve
-/// 0.04 vs 0.07 s at 128^2, 0.20 vs 0.41 s at 256^2, 1.3 vs 2.4 s at 512^2, 12.4 vs 11.0 s at
-/// 1024^2 (632,837 unknowns; both to the accuracy the direct solve reaches, 2.1e-6, multigrid
-/// then at 6.3e-7 after 30 iterations) — where the factor takes 1.70 GB and the hierarchy
-/// 0.41 GB. So the direct solve stays the faster choice up to about 1024^2 and multigrid takes
-/// over where the factor's time and memory (growing like `n log n` and beyond) decide.
+/// alpha = 1e-3, hessian, 2-core CPU, f64; the default cycle, W below level 1): faer factor +
+/// solve vs multigrid set-up + solve 0.034 vs 0.064 s at 128^2, 0.19 vs 0.38 s at 256^2,
+/// 1.24 vs 1.84 s at 512^2 (157,931 unknowns), 11.6 vs 7.5 s at 1024^2 (632,837 unknowns;
+/// both to the accuracy the direct solve reaches, 1.8e-6, multigrid in 13 iterations) — where
+/// the factor takes 1.70 GB and the hierarchy 0.41 GB. The crossing, interpolated between
+/// 512^2 and 1024^2 (the direct solve's cost grows faster than `n`), lies near 300,000
+/// unknowns (about a 670^2 disk).
 /// (A V-cycle of `A` itself does not suit the other energies: for `laplacian` its iteration
-/// counts grow with the grid, 28 / 52 / >60 at 128^2 / 256^2 / 512^2, and it does not converge
-/// for `laplacian-natural`; `laplacian` uses [`crate::screened`] instead, see
-/// [`AUTO_SCREENED_MIN_UNKNOWNS`].)
-pub const AUTO_MULTIGRID_MIN_UNKNOWNS: usize = 600_000;
+/// counts grow with the grid, 23 / 32 / 46 / 54 at 128^2 ... 1024^2 even with the W-cycle, and
+/// it does not converge for `laplacian-natural`; `laplacian` uses [`crate::screened`] instead,
+/// see [`AUTO_SCREENED_MIN_UNKNOWNS`].)
+pub const AUTO_MULTIGRID_MIN_UNKNOWNS: usize = 300_000;
 
 /// [`SolverKind::Auto`] uses PCG with the screened Poisson preconditioner ([`crate::screened`])
 /// for grid `laplacian` smoothing from this many unknowns on (about a 360^2 disk). Measured
 /// (`examples/gmg_bench.rs`, disk with two holes, alpha = 1e-3, 2-core CPU, f64), set-up + solve
 /// against faer's factor + solve, both to 1e-8 or the residual the direct solve reaches:
-/// 0.025 vs 0.028 s at 128^2 (15 iterations), 0.12 vs 0.12 s at 256^2 (17), 0.72 vs 0.78 s at
-/// 512^2 (20), 4.0 vs 6.1 s at 1024^2 (22; 218 MB vs the factor's 917 MB). Below this size the
+/// 0.030 vs 0.020 s at 128^2 (15 iterations), 0.15 vs 0.13 s at 256^2 (17), 0.70 vs 1.16 s at
+/// 512^2 (20), 3.6 vs 4.6 s at 1024^2 (21; 218 MB vs the factor's 917 MB). Below this size the
 /// direct solve is as fast, and its re-solves after an alpha change (PCG with the earlier
 /// factor, see [`crate::problem::SmoothingProblem::solve`]) are faster than multigrid's.
 pub const AUTO_SCREENED_MIN_UNKNOWNS: usize = 100_000;
