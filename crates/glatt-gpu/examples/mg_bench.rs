@@ -10,7 +10,7 @@
 //! `sqrt(1 - alpha) M - sqrt(alpha) K` per iteration).
 //!
 //! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T]
-//! [--energy hessian|laplacian] [n ...]` (default 256 512).
+//! [--energy hessian|laplacian] [--cycle v|default] [n ...]` (default 256 512).
 
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
 use glatt_core::screened::{ScreenedLayout, ScreenedPoisson};
@@ -80,6 +80,12 @@ fn main() -> Result<(), GlattError> {
             .ok_or_else(|| GlattError::InvalidInput("--tol needs a number".into()))?;
         args.drain(i..i + 2);
     }
+    // `--cycle v`: V-cycles (CPU and device) instead of the default W-cycle below level 1.
+    let mut v_cycle = false;
+    if let Some(i) = args.iter().position(|a| a == "--cycle") {
+        v_cycle = args.get(i + 1).map(String::as_str) == Some("v");
+        args.drain(i..(i + 2).min(args.len()));
+    }
     let mut energy = Energy::Hessian;
     if let Some(i) = args.iter().position(|a| a == "--energy") {
         energy = args
@@ -124,7 +130,13 @@ fn main() -> Result<(), GlattError> {
             None
         };
         let mg = match &screened {
-            None => Some(GridMultigrid::new(n, n, g.nodes(), &a, &MultigridOptions::default())?),
+            None => {
+                let mut o = MultigridOptions::default();
+                if v_cycle {
+                    o.coarse_cycles = 1;
+                }
+                Some(GridMultigrid::new(n, n, g.nodes(), &a, &o)?)
+            }
             Some(_) => None,
         };
         let common = |solver: &str| {
@@ -139,7 +151,13 @@ fn main() -> Result<(), GlattError> {
         // Device V-cycle PCG.
         let plan = match (&screened, &mg) {
             (Some(sp), _) => VcyclePlan::from_screened(&a, sp, &VcycleOptions::screened())?,
-            (None, Some(mg)) => VcyclePlan::from_multigrid(&a, mg, &VcycleOptions::default())?,
+            (None, Some(mg)) => {
+                let mut o = VcycleOptions::default();
+                if v_cycle {
+                    o.coarse_cycles = 1;
+                }
+                VcyclePlan::from_multigrid(&a, mg, &o)?
+            }
             (None, None) => return Err(GlattError::InvalidInput("no hierarchy".into())),
         };
         let gpu = GpuVcycle::new(&ctx, plan)?;

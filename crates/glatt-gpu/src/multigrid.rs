@@ -14,6 +14,12 @@
 //!    `P` and added to `x`;
 //! 4. post-smoothing: the same Chebyshev polynomial from the current `x`.
 //!
+//! By default the coarse correction of every level below level 1 cycles its coarse level twice,
+//! the second visit continuing from the first's iterate (a W-cycle below level 1, as the CPU's
+//! [`GridMultigrid`]; [`VcycleOptions::coarse_cycles`]): `hessian` at 256^2 / 512^2 on lavapipe
+//! needs 19 / 18 PCG iterations (to 1e-8 / 1e-7) instead of the V-cycle's 26 / 28, in about the
+//! same time (2.2 vs 2.0 s, 8.7 vs 9.3 s). The name "V-cycle" covers both shapes.
+//!
 //! The error propagation of the smoother is a polynomial in `D^-1 A`, self-adjoint in the `A`
 //! inner product, and pre- and post-smoothing use the same polynomial, so the V-cycle is symmetric;
 //! it is positive definite while the polynomial contracts on the spectrum (the `1.1` margin over
@@ -67,6 +73,13 @@ pub struct VcycleOptions {
     pub upper_factor: f64,
     /// Power iterations for `lambda_max` of `D^-1 A` per level (default 30).
     pub power_iterations: usize,
+    /// Coarse-grid corrections per visit of a level below the first `single_visit_levels`
+    /// (1: V-cycle; 2: W-cycle below them, the second visit continuing from the first's
+    /// iterate, which keeps the cycle symmetric). Default 2, as the CPU's
+    /// [`glatt_core::gmg::MultigridOptions::coarse_cycles`].
+    pub coarse_cycles: usize,
+    /// The first this many levels correct with their coarse level once per visit (default 1).
+    pub single_visit_levels: usize,
 }
 
 impl Default for VcycleOptions {
@@ -76,6 +89,8 @@ impl Default for VcycleOptions {
             lower_ratio: 30.0,
             upper_factor: 1.1,
             power_iterations: 30,
+            coarse_cycles: 2,
+            single_visit_levels: 1,
         }
     }
 }
@@ -90,6 +105,7 @@ impl VcycleOptions {
         Self {
             degree: 4,
             lower_ratio: 4.0,
+            coarse_cycles: 1,
             ..Self::default()
         }
     }
@@ -634,47 +650,64 @@ impl VcyclePlan {
         prog
     }
 
-    /// One V-cycle from level 0's `rhs0` into level 0's `X`.
+    /// One cycle from level 0's `rhs0` into level 0's `X`.
     fn vcycle_program(&self, rhs0: Slot, prog: &mut Vec<Op>) {
+        self.cycle_program(0, Vector { level: 0, slot: rhs0 }, true, prog);
+    }
+
+    /// The cycle of level `l` for the right-hand side `rhs`, from zero or from the current `X`
+    /// of the level: smoothing, residual restricted by `P^T`, the coarse level's cycle once (or
+    /// [`VcycleOptions::coarse_cycles`] times below the first
+    /// [`VcycleOptions::single_visit_levels`] levels, each later visit continuing from the
+    /// previous one's iterate), its correction prolongated by `P`, smoothing; the coarsest level
+    /// is the dense inverse.
+    fn cycle_program(&self, l: usize, rhs: Vector, from_zero: bool, prog: &mut Vec<Op>) {
         let coarsest = self.ops.len() - 1;
         let v = |level, slot| Vector { level, slot };
-        let rhs = |l: usize| v(l, if l == 0 { rhs0 } else { Slot::B });
-        for l in 0..coarsest {
-            self.smooth(l, rhs(l), true, prog);
-            prog.push(Op::Smooth {
-                level: l,
-                x: Some(v(l, Slot::X)),
-                xprev: None,
-                b: rhs(l),
-                out: v(l, Slot::R),
-                c: [0.0, 0.0, 1.0],
-                diag: false,
-            });
+        if l == coarsest {
             prog.push(Op::Spmv {
-                m: Matrix::Pt(l),
-                x: v(l, Slot::R),
-                y: v(l + 1, Slot::B),
+                m: Matrix::CoarseInverse,
+                x: rhs,
+                y: v(l, Slot::X),
                 c0: 0.0,
                 c1: 1.0,
             });
+            return;
         }
+        self.smooth(l, rhs, from_zero, prog);
+        prog.push(Op::Smooth {
+            level: l,
+            x: Some(v(l, Slot::X)),
+            xprev: None,
+            b: rhs,
+            out: v(l, Slot::R),
+            c: [0.0, 0.0, 1.0],
+            diag: false,
+        });
         prog.push(Op::Spmv {
-            m: Matrix::CoarseInverse,
-            x: rhs(coarsest),
-            y: v(coarsest, Slot::X),
+            m: Matrix::Pt(l),
+            x: v(l, Slot::R),
+            y: v(l + 1, Slot::B),
             c0: 0.0,
             c1: 1.0,
         });
-        for l in (0..coarsest).rev() {
-            prog.push(Op::Spmv {
-                m: Matrix::P(l),
-                x: v(l + 1, Slot::X),
-                y: v(l, Slot::X),
-                c0: 1.0,
-                c1: 1.0,
-            });
-            self.smooth(l, rhs(l), false, prog);
+        // The coarsest level is solved exactly: one visit suffices.
+        let visits = if l >= self.options.single_visit_levels && l + 1 < coarsest {
+            self.options.coarse_cycles.max(1)
+        } else {
+            1
+        };
+        for k in 0..visits {
+            self.cycle_program(l + 1, v(l + 1, Slot::B), k == 0, prog);
         }
+        prog.push(Op::Spmv {
+            m: Matrix::P(l),
+            x: v(l + 1, Slot::X),
+            y: v(l, Slot::X),
+            c0: 1.0,
+            c1: 1.0,
+        });
+        self.smooth(l, rhs, false, prog);
     }
 
     /// Number of levels, the finest included.
