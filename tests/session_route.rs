@@ -45,8 +45,8 @@ fn cpu_session_routes_follow_solver_resolve() {
         r(Domain::Mesh(&mesh), Energy::Hessian, SolverKind::Multigrid),
         Route::Cpu(SolverKind::Multigrid)
     );
-    // 600^2 * pi * 0.46^2 ~ 239k unknowns: below the multigrid threshold; 800^2: ~425k, above.
-    let below = disk(600);
+    // 500^2 * pi * 0.46^2 ~ 166k unknowns: below the multigrid threshold; 800^2: ~425k, above.
+    let below = disk(500);
     assert!(below.num_unknowns() < glatt::core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS);
     assert_eq!(
         r(Domain::Grid(&below), Energy::Hessian, SolverKind::Auto),

@@ -9,7 +9,8 @@
 //! - even fine `i = 2I`: weight 1 on `I`;
 //! - odd fine `i = 2I + 1`, **cubic** (4-point): `-1/16, 9/16, 9/16, -1/16` on `I-1, I, I+1, I+2`,
 //!   falling back to **linear** `1/2, 1/2` on `I, I+1` where `I - 1 < 0` or `I + 2` lies past the
-//!   grid edge (and to the single in-range node at the very edge).
+//!   grid edge, and to weight 1 on `I` for the last node of an even-sized axis (`I + 1` past the
+//!   edge), so that every row of `P` sums to 1 and constants are prolongated exactly.
 //!
 //! Only the rows of the level's unknowns are kept; the coarse unknowns are the coarse nodes
 //! reached by them (a nonzero column), so irregular masks and natural boundaries need no special
@@ -30,9 +31,18 @@
 //!
 //! The cycle's shape: by default level 1 is visited once per cycle and every level below it twice
 //! per visit of its parent (a W-cycle below level 1, [`MultigridOptions::coarse_cycles`],
-//! [`MultigridOptions::single_visit_levels`]): the iteration count of PCG stays flat (16 / 15 to
-//! a recursive residual of 1e-8 at 512^2 / 1024^2 for `hessian`, where the V-cycle needs 27 / 33)
-//! for about 1.4 times the V-cycle's cost per iteration. The name `vcycle` covers both shapes.
+//! [`MultigridOptions::single_visit_levels`]): the iteration count of PCG stays flat (11 to a
+//! recursive residual of 1e-8 at every size from 128^2 to 1024^2 for `hessian` with the coarse
+//! margins below, where the V-cycle needed 19 / 24 / 27 / 33) for about 1.4 times the V-cycle's
+//! cost per iteration. The name `vcycle` covers both shapes.
+//!
+//! Coarse margins: the cubic stencil of an odd index needs two coarse nodes on either side.
+//! Where a level of at least 1,600 unknowns comes within reach of the grid's edge (images
+//! without alpha fill the grid; every masked domain does so on its coarse levels eventually) the
+//! level is placed in a grid larger by 6 per axis, shifted by 2 (even, keeping every index's
+//! parity); the extra coarse nodes outside act as the coarse nodes outside a masked domain do.
+//! Full 64x50 rectangle, `hessian`: 8 iterations (34 without the margins). Should the margins
+//! make a coarse operator singular, the hierarchy is built without them.
 //!
 //! # Numeric rebuild
 //! When `A_0 = sum_k w_k C_k` on a fixed pattern (smoothing: `alpha Q + (1 - alpha) M`), the
@@ -94,10 +104,10 @@ pub struct MultigridOptions {
     /// visit (default 1: level 1 is visited once per cycle, every level below it twice per visit
     /// of its parent). The Galerkin levels of the fourth-order operators are as heavy as the
     /// finest (81-121 non-zeros per row on level 1 against 25), so cycling level 1 twice costs
-    /// about one fine sweep more, while the deeper W-cycle is cheap. Measured (`examples/gmg_bench.rs`,
-    /// `hessian`, alpha 1e-3, PCG to a recursive residual of 1e-8, 2-core CPU): V-cycle 27 / 33
-    /// iterations at 512^2 / 1024^2 (0.074 / 0.31 s each), this default 16 / 15 (0.10 / 0.44 s),
-    /// the full W-cycle 14 / 14 (0.17 / 0.81 s).
+    /// about one fine sweep more, while the deeper W-cycle is cheap. Measured before the coarse
+    /// margins (`examples/gmg_bench.rs`, `hessian`, alpha 1e-3, PCG to a recursive residual of
+    /// 1e-8, 2-core CPU): V-cycle 27 / 33 iterations at 512^2 / 1024^2 (0.074 / 0.31 s each),
+    /// this default 16 / 15 (0.10 / 0.44 s), the full W-cycle 14 / 14 (0.17 / 0.81 s).
     pub single_visit_levels: usize,
 }
 
@@ -161,11 +171,12 @@ fn weights_1d(i: usize, nc: usize, kind: Prolongation, out: &mut Vec<(usize, f64
             (c + 1, 9.0 / 16.0),
             (c + 2, -1.0 / 16.0),
         ]);
+    } else if c + 1 < nc {
+        out.extend_from_slice(&[(c, 0.5), (c + 1, 0.5)]);
     } else {
-        out.push((c, 0.5));
-        if c + 1 < nc {
-            out.push((c + 1, 0.5));
-        }
+        // The last fine node of an even-sized axis has one coarse neighbour: constant
+        // extrapolation (weight 1, not 1/2), so that constants stay exact up to the edge.
+        out.push((c, 1.0));
     }
 }
 
@@ -201,6 +212,18 @@ fn prolongation(rows: usize, cols: usize, nodes: &[(usize, usize)], kind: Prolon
     }
     let p = CsrMatrix::from_triplets(nodes.len(), coarse_nodes.len(), &triplets)?;
     Ok((p, (cr, cc), coarse_nodes))
+}
+
+/// Levels of at least this many unknowns get coarse margins (module docs); smaller levels, whose
+/// boundary ring is large against their interior, keep the linear fallback at the edge.
+const MARGIN_MIN_UNKNOWNS: usize = 1600;
+
+/// Whether a node of a `rows x cols` level lies within two nodes of the low edges or four of
+/// the high edges (where the cubic stencil of an odd index would leave the coarse grid).
+fn near_edge(nodes: &[(usize, usize)], rows: usize, cols: usize) -> bool {
+    nodes
+        .iter()
+        .any(|&(r, c)| r < 2 || c < 2 || r + 4 > rows || c + 4 > cols)
 }
 
 /// `P^T A P`.
@@ -266,6 +289,9 @@ impl GridMultigrid {
         Self::build(rows, cols, nodes, a0, components, options)
     }
 
+    /// [`GridMultigrid::build_with`] with coarse margins; where they make a coarse operator
+    /// singular (coarse nodes reached only through the outer cubic weights of a few fine nodes
+    /// can make the columns of `P` dependent), the hierarchy is built again without them.
     fn build(
         rows: usize,
         cols: usize,
@@ -273,6 +299,22 @@ impl GridMultigrid {
         a0: &CsrMatrix,
         components: &[&[f64]],
         options: &MultigridOptions,
+    ) -> Result<Self> {
+        match Self::build_with(rows, cols, nodes, a0, components, options, true) {
+            Err(GlattError::Factorization(_)) => Self::build_with(rows, cols, nodes, a0, components, options, false),
+            other => other,
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn build_with(
+        rows: usize,
+        cols: usize,
+        nodes: &[(usize, usize)],
+        a0: &CsrMatrix,
+        components: &[&[f64]],
+        options: &MultigridOptions,
+        margins: bool,
     ) -> Result<Self> {
         let t = Instant::now();
         let n0 = a0.nrows();
@@ -305,6 +347,20 @@ impl GridMultigrid {
             let n = a.nrows();
             if n <= options.coarsest_size || levels.len() + 1 >= options.max_levels.max(1) || (r <= 2 && c <= 2) {
                 break;
+            }
+            // Cubic stencils need two coarse nodes on either side: where the level's nodes come
+            // within reach of the grid's edge (domains that fill the grid, such as images
+            // without alpha, and every coarse level of the others eventually), the level is
+            // placed in a larger grid (shifted by 2, an even number, so that the parity of
+            // every index is kept) whose extra coarse nodes serve as the stencil's outer nodes,
+            // exactly as coarse nodes outside a masked domain do.
+            if margins
+                && options.prolongation == Prolongation::Cubic
+                && n >= MARGIN_MIN_UNKNOWNS
+                && near_edge(&cur_nodes, r, c)
+            {
+                cur_nodes.iter_mut().for_each(|n| *n = (n.0 + 2, n.1 + 2));
+                (r, c) = (r + 6, c + 6);
             }
             let (p, (cr, cc), coarse_nodes) = prolongation(r, c, &cur_nodes, options.prolongation)?;
             if coarse_nodes.len() * 10 > n * 9 {
@@ -602,10 +658,41 @@ mod tests {
         let c128 = iterations(128, Prolongation::Cubic);
         let l128 = iterations(128, Prolongation::Linear);
         eprintln!("cubic 64: {c64}, cubic 128: {c128}, linear 128: {l128}");
-        // Measured: cubic 13 and 19, linear 32 at 128^2 (one symmetric Gauss-Seidel sweep).
+        // Measured: cubic 11 and 11, linear 26 at 128^2 (one symmetric Gauss-Seidel sweep, W below
+        // level 1; the V-cycle: cubic 13 and 19, linear 32).
         assert!(c64 <= 16 && c128 <= 22, "cubic iterations {c64}, {c128}");
         assert!(c128 <= c64 + 8, "cubic iterations grow: {c64} -> {c128}");
         assert!(l128 > c128 + 8, "linear {l128} vs cubic {c128}");
+    }
+
+    /// Domains that fill the grid (a PNG without alpha is the full rectangle), here with an
+    /// even number of rows: `P` keeps constants up to the edge, and with the margin of coarse
+    /// nodes the cubic cycle converges as on the disk.
+    #[test]
+    fn full_even_rectangle_keeps_constants_and_converges() {
+        for kind in [Prolongation::Cubic, Prolongation::Linear] {
+            let (rows, cols) = (64, 50);
+            let g = GridDomain::new(rows, cols, 1.0 / 63.0, vec![true; rows * cols]).expect("domain");
+            let (a, b) = smoothing_system(&g, Energy::Hessian, 1e-3);
+            let opts = MultigridOptions {
+                prolongation: kind,
+                ..Default::default()
+            };
+            let mg = GridMultigrid::new(rows, cols, g.nodes(), &a, &opts).expect("hierarchy");
+            for p in mg.prolongations() {
+                for i in 0..p.nrows() {
+                    let sum: f64 = p.row(i).map(|(_, w)| w).sum();
+                    assert!((sum - 1.0).abs() < 1e-14, "{kind:?}: row {i} of P sums to {sum}");
+                }
+            }
+            let mut x = vec![0.0; a.nrows()];
+            let info = pcg(&a, &mg.preconditioner(&a), &b, &mut x, 1e-8, 200, &mut |_| true).expect("converges");
+            // Measured: cubic 8 iterations (34 without the margin of the coarse grids, 68 with
+            // the edge weight 1/2); linear transfer is too low an order for `hessian` (39).
+            if kind == Prolongation::Cubic {
+                assert!(info.iterations <= 14, "{kind:?}: {} iterations", info.iterations);
+            }
+        }
     }
 
     #[test]

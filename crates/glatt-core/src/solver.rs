@@ -153,18 +153,18 @@ pub enum SolverKind {
 
 /// [`SolverKind::Auto`] uses multigrid-PCG from this many unknowns on (grid `hessian` systems
 /// only), the direct solver below. Measured (`examples/gmg_bench.rs`, disk with two holes,
-/// alpha = 1e-3, hessian, 2-core CPU, f64; the default cycle, W below level 1): faer factor +
-/// solve vs multigrid set-up + solve 0.034 vs 0.064 s at 128^2, 0.19 vs 0.38 s at 256^2,
-/// 1.24 vs 1.84 s at 512^2 (157,931 unknowns), 11.6 vs 7.5 s at 1024^2 (632,837 unknowns;
-/// both to the accuracy the direct solve reaches, 1.8e-6, multigrid in 13 iterations) — where
-/// the factor takes 1.70 GB and the hierarchy 0.41 GB. The crossing, interpolated between
-/// 512^2 and 1024^2 (the direct solve's cost grows faster than `n`), lies near 300,000
-/// unknowns (about a 670^2 disk).
+/// alpha = 1e-3, hessian, 2-core CPU, f64; the default cycle, W below level 1, coarse levels
+/// with a margin for whole cubic stencils): faer factor + solve vs multigrid set-up + solve
+/// 0.046 vs 0.073 s at 128^2, 0.27 vs 0.45 s at 256^2, 1.42 vs 1.51 s at 512^2 (157,931
+/// unknowns), 12.7 vs 5.7 s at 1024^2 (632,837 unknowns; both to the accuracy the direct solve
+/// reaches, 1.8e-6, multigrid in 9 iterations) — where the factor takes 1.70 GB and the
+/// hierarchy 0.41 GB. The crossing lies just above 512^2; from 200,000 unknowns on multigrid is
+/// the faster choice and its memory the smaller.
 /// (A V-cycle of `A` itself does not suit the other energies: for `laplacian` its iteration
 /// counts grow with the grid, 23 / 32 / 46 / 54 at 128^2 ... 1024^2 even with the W-cycle, and
 /// it does not converge for `laplacian-natural`; `laplacian` uses [`crate::screened`] instead,
 /// see [`AUTO_SCREENED_MIN_UNKNOWNS`].)
-pub const AUTO_MULTIGRID_MIN_UNKNOWNS: usize = 300_000;
+pub const AUTO_MULTIGRID_MIN_UNKNOWNS: usize = 200_000;
 
 /// [`SolverKind::Auto`] uses PCG with the screened Poisson preconditioner ([`crate::screened`])
 /// for grid `laplacian` smoothing from this many unknowns on (about a 360^2 disk). Measured
