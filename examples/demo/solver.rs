@@ -13,7 +13,8 @@ pub enum BackendChoice {
     /// CPU sparse Cholesky (fast for these 4th-order systems): the default.
     Cpu,
     /// The GPU (the demo's own wgpu device when it has one): the device V-cycle for grid
-    /// `hessian` / `laplacian` and meshes, Jacobi-PCG for grid `laplacian-natural`.
+    /// `hessian` and meshes, the screened Poisson V-cycles for `laplacian`, Jacobi-PCG for grid
+    /// `laplacian-natural`.
     Gpu,
     /// The GPU when an adapter exists, else the CPU.
     Auto,

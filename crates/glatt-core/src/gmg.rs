@@ -610,17 +610,8 @@ impl Preconditioner for MultigridPreconditioner<'_> {
 mod tests {
     use super::*;
     use crate::energy::{Discretization, Energy};
-    use crate::grid::GridDomain;
+    use crate::grid::{disk_two_holes, GridDomain};
     use crate::solver::{dot, pcg, relative_residual};
-
-    /// The benchmark domain: a disk with two round holes on an `n x n` grid.
-    fn disk_two_holes(n: usize) -> GridDomain {
-        let h = 1.0 / (n - 1) as f64;
-        GridDomain::from_fn(n, n, h, |x, y| {
-            (x - 0.5).hypot(y - 0.5) < 0.45 && (x - 0.35).hypot(y - 0.6) > 0.08 && (x - 0.65).hypot(y - 0.4) > 0.06
-        })
-        .expect("domain")
-    }
 
     fn smoothing_system(g: &GridDomain, energy: Energy, alpha: f64) -> (CsrMatrix, Vec<f64>) {
         let q = g.energy_matrix(energy).expect("Q");

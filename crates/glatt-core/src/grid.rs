@@ -181,6 +181,17 @@ impl GridDomain {
     }
 }
 
+/// The multigrid benchmark domain of `solver-evidence.md` for unit tests: a disk with two round
+/// holes on an `n x n` grid with spacing `1 / (n - 1)`.
+#[cfg(test)]
+pub(crate) fn disk_two_holes(n: usize) -> GridDomain {
+    let h = 1.0 / (n - 1) as f64;
+    GridDomain::from_fn(n, n, h, |x, y| {
+        (x - 0.5).hypot(y - 0.5) < 0.45 && (x - 0.35).hypot(y - 0.6) > 0.08 && (x - 0.65).hypot(y - 0.4) > 0.06
+    })
+    .expect("domain")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

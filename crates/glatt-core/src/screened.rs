@@ -461,18 +461,10 @@ mod tests {
     use super::*;
     use crate::amg::affine_near_null_space;
     use crate::fd::fd_graph_laplacian;
-    use crate::grid::GridDomain;
+    use crate::grid::disk_two_holes;
     use crate::mesh::TriMesh;
     use crate::solver::{dot, pcg, relative_residual, IdentityPreconditioner};
     use crate::{Discretization, Energy};
-
-    fn disk_two_holes(n: usize) -> GridDomain {
-        let h = 1.0 / (n - 1) as f64;
-        GridDomain::from_fn(n, n, h, |x, y| {
-            (x - 0.5).hypot(y - 0.5) < 0.45 && (x - 0.35).hypot(y - 0.6) > 0.08 && (x - 0.65).hypot(y - 0.4) > 0.06
-        })
-        .expect("domain")
-    }
 
     fn system(d: &dyn Discretization, alpha: f64) -> CsrMatrix {
         let q = d.energy_matrix(Energy::Laplacian).expect("Q");
