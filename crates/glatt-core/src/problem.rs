@@ -49,6 +49,11 @@ fn check_finite(what: &str, vectors: &[Vec<f64>]) -> Result<()> {
 /// attainable; the cap bounds the time spent when round-off makes it unattainable).
 pub const MULTIGRID_MAX_ITERATIONS: usize = 100;
 
+/// Default iteration cap of PCG with the triangular factor of `laplacian-natural`
+/// ([`ScreenedPoisson::natural`]), whose iteration count grows like `h^-1/2` (55 / 97 / 136 at
+/// 128^2 / 256^2 / 512^2 on the benchmark disk).
+pub const NATURAL_MULTIGRID_MAX_ITERATIONS: usize = 500;
+
 /// Where the unknowns of a system sit on a grid, for geometric multigrid.
 #[derive(Debug, Clone)]
 struct GridLayout {
@@ -152,7 +157,11 @@ fn solve_spd(
             };
             let mut stats = SolveStats::cpu("multigrid", name, n);
             stats.levels = Some(levels);
-            let max_it = opts.max_iterations.unwrap_or(MULTIGRID_MAX_ITERATIONS);
+            let default_cap = match mg {
+                MgRef::Screened(s) if s.is_natural() => NATURAL_MULTIGRID_MAX_ITERATIONS,
+                _ => MULTIGRID_MAX_ITERATIONS,
+            };
+            let max_it = opts.max_iterations.unwrap_or(default_cap);
             pcg_each(a, precond, rhs, guesses, opts.tol, max_it, progress, &mut stats)
         }
         SolverKind::Auto | SolverKind::Direct => {

@@ -38,10 +38,10 @@
 //! (the rows of `T` are those of `c M - s L` on the interior, `gamma c M` on the boundary; its
 //! interior rows make `B` agree with `A` up to the factor `gamma^2` on the boundary values of
 //! harmonic functions). `B^-1 = T^-1 M T^-T` takes two solves with the Dirichlet screened
-//! Poisson operator `S_ii` on the interior (two V-cycles each: the boundary rows amplify the
-//! inner error, and one V-cycle per solve stalls PCG; with the same symmetric inner solve on
-//! both sides `z = T~^-1 M T~^-T r` is symmetric positive definite) and products with `L` for
-//! the boundary rows. This `B` is not uniformly equivalent to `A`: the largest eigenvalues of `B^-1 A` grow like `1/h` near the
+//! Poisson operator `S_ii` on the interior (three V-cycles each on grids, two on meshes: the
+//! boundary rows amplify the inner error, and one V-cycle per solve stalls PCG; with the same
+//! symmetric inner solve on both sides `z = T~^-1 M T~^-T r` is symmetric positive definite) and
+//! products with `L` for the boundary rows. This `B` is not uniformly equivalent to `A`: the largest eigenvalues of `B^-1 A` grow like `1/h` near the
 //! boundary, and PCG needs about `h^-1/2` iterations (exact inner solves, disk with two holes,
 //! alpha = 1e-3, `gamma` = 2: 37 / 53 / 77 / 112 at 64^2 / 128^2 / 256^2 / 512^2; `gamma` = 1:
 //! 51 / 74 / 110 / 162), where a V-cycle of `A` itself does not converge at all.
@@ -393,18 +393,27 @@ impl ScreenedPoisson {
 }
 
 impl ScreenedPoisson {
-    /// Two V-cycles for `S z = r` from zero, `z = (2V - V S V) r` (symmetric positive definite
-    /// with `V`). The triangular factor of `laplacian-natural` amplifies the inner solves' error
-    /// through its boundary rows: with one V-cycle per solve PCG stalls (residual 0.17 after 300
-    /// iterations at 129^2), with two it needs what exact solves need (38 / 57 against 37 / 55
-    /// iterations at 65^2 / 129^2).
-    fn two_cycles(&self, r: &[f64], z: &mut [f64]) {
+    /// Stationary V-cycles for `S z = r` from zero (three on grids, two on meshes;
+    /// symmetric positive definite with `V`). The triangular factor of `laplacian-natural`
+    /// amplifies the inner solves' error through its boundary rows: with one V-cycle per solve
+    /// PCG stalls (residual 0.17 after 300 iterations at 129^2); on grids two suffice up to
+    /// 129^2 (38 / 57 iterations against exact solves' 37 / 55 at 65^2 / 129^2) but not beyond
+    /// (152 against 77 at 256^2, no convergence at 512^2), three give the exact solves' counts
+    /// (recursive 1e-8 in 78 / 113 against 77 / 112 at 256^2 / 512^2). On meshes the AMG cycles
+    /// are accurate enough with two (bump at alpha 1e-2: 41 iterations with two, three or four).
+    fn inner_solve(&self, r: &[f64], z: &mut [f64]) {
+        let cycles = match self.cycle {
+            Cycle::Grid(_) => 3,
+            Cycle::Mesh(_) => 2,
+        };
         self.cycle(r, z);
         let mut res = vec![0.0; r.len()];
-        self.s.residual_into(z, r, &mut res);
         let mut d = vec![0.0; r.len()];
-        self.cycle(&res, &mut d);
-        z.iter_mut().zip(&d).for_each(|(a, b)| *a += b);
+        for _ in 1..cycles {
+            self.s.residual_into(z, r, &mut res);
+            self.cycle(&res, &mut d);
+            z.iter_mut().zip(&d).for_each(|(a, b)| *a += b);
+        }
     }
 }
 
@@ -431,7 +440,7 @@ impl Preconditioner for ScreenedPoisson {
         // v = T^-T r: v_i = S_ii^-1 r_i, v_b = (r_b + s L_bi v_i) / (gamma c m_b).
         let r_i: Vec<f64> = nat.interior.iter().map(|&k| r[k]).collect();
         let mut v_i = vec![0.0; ni];
-        self.two_cycles(&r_i, &mut v_i);
+        self.inner_solve(&r_i, &mut v_i);
         let mut v = vec![0.0; n];
         for (&k, &x) in nat.interior.iter().zip(&v_i) {
             v[k] = x;
@@ -449,7 +458,7 @@ impl Preconditioner for ScreenedPoisson {
         let lu = nat.l.mul_vec(z);
         let rhs_i: Vec<f64> = nat.interior.iter().map(|&k| y[k] + s * lu[k]).collect();
         let mut u_i = vec![0.0; ni];
-        self.two_cycles(&rhs_i, &mut u_i);
+        self.inner_solve(&rhs_i, &mut u_i);
         for (&k, &x) in nat.interior.iter().zip(&u_i) {
             z[k] = x;
         }
