@@ -270,7 +270,7 @@ pub struct SmoothingProblem {
     assembly_seconds: f64,
     direct: Option<DirectSolver>,
     factor_stale: bool,
-    /// The last two solutions with their alphas (oldest first), for warm starts.
+    /// The last three solutions with their alphas (oldest first), for warm starts.
     history: Vec<(f64, Vec<Vec<f64>>)>,
     grid: Option<GridLayout>,
     mg: Option<GridMultigrid>,
@@ -503,7 +503,7 @@ impl SmoothingProblem {
             progress,
         )?;
         stats.setup_seconds += std::mem::take(&mut self.assembly_seconds) + mg_setup;
-        if self.history.len() == 2 {
+        if self.history.len() == 3 {
             self.history.remove(0);
         }
         self.history.push((alpha, values.clone()));
@@ -513,43 +513,65 @@ impl SmoothingProblem {
 
 impl SmoothingProblem {
     /// Initial iterates for a solve at `alpha` from the last solutions: per right-hand side the
-    /// last solution `u_1`, or its linear extrapolation in alpha through the one before,
-    /// `u_1 + t (u_1 - u_0)` with `t = (alpha - alpha_1) / (alpha_1 - alpha_0)` (for `|t| <= 2`),
-    /// whichever has the smaller residual for the current system (the solution is smooth in
-    /// alpha, so for a slider's steps the extrapolation's error is second order in the step).
-    /// `None` before the first solve or for another number of right-hand sides.
+    /// last solution `u_1`, its linear extrapolation in alpha through the one before, or the
+    /// quadratic one through the last three (Lagrange weights in alpha), each extrapolation only
+    /// while `|alpha - alpha_1| <= 2 |alpha_1 - alpha_0|`; whichever has the smallest residual
+    /// for the current system (the solution is smooth in alpha, so for a slider's steps the
+    /// extrapolations' errors are of second and third order in the step). `None` before the
+    /// first solve or for another number of right-hand sides.
     fn initial_guesses(&self, alpha: f64, data: &[Vec<f64>], rhs: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
-        let (a1, last) = self.history.last()?;
+        let (a_last, last) = self.history.last()?;
         if last.len() != data.len() {
             return None;
         }
-        let older = match self.history.first() {
-            Some((a0, u0)) if self.history.len() == 2 && u0.len() == last.len() && a0 != a1 => Some((*a0, u0)),
-            _ => None,
-        };
-        let Some((a0, u0)) = older else {
-            return Some(last.clone());
-        };
-        let t = (alpha - a1) / (a1 - a0);
-        if !(t.is_finite() && t.abs() <= 2.0) {
+        // The usable history, newest first: distinct alphas, the same number of solutions.
+        let mut points: Vec<(f64, &Vec<Vec<f64>>)> = Vec::with_capacity(3);
+        for (a, u) in self.history.iter().rev() {
+            if u.len() == last.len() && points.iter().all(|(b, _)| b != a) {
+                points.push((*a, u));
+            }
+        }
+        let near = points
+            .get(1)
+            .is_some_and(|(a_prev, _)| (alpha - a_last).abs() <= 2.0 * (a_last - a_prev).abs());
+        if !near {
             return Some(last.clone());
         }
+        // Lagrange weights at `alpha` through the first `k` points.
+        let weights = |k: usize| -> Vec<f64> {
+            (0..k)
+                .map(|i| {
+                    (0..k)
+                        .filter(|&j| j != i)
+                        .map(|j| (alpha - points[j].0) / (points[i].0 - points[j].0))
+                        .product()
+                })
+                .collect()
+        };
+        let schemes: Vec<Vec<f64>> = (2..=points.len()).map(weights).collect();
         let mut r = vec![0.0; self.n];
         let mut residual = |u: &[f64], b: &[f64]| {
-            self.system.residual_into(u, b, &mut r);
-            norm(&r)
+            self.system.mul_vec_into(u, &mut r);
+            r.iter().zip(b).map(|(x, y)| (y - x) * (y - x)).sum::<f64>()
         };
         Some(
-            last.iter()
-                .zip(u0)
-                .zip(rhs)
-                .map(|((u1, u0), b)| {
-                    let ext: Vec<f64> = u1.iter().zip(u0).map(|(x1, x0)| x1 + t * (x1 - x0)).collect();
-                    if residual(&ext, b) < residual(u1, b) {
-                        ext
-                    } else {
-                        u1.clone()
+            (0..last.len())
+                .map(|k| {
+                    let mut best = last[k].clone();
+                    let mut best_res = residual(&best, &rhs[k]);
+                    for w in &schemes {
+                        let mut ext = vec![0.0; self.n];
+                        for (wi, (_, u)) in w.iter().zip(&points) {
+                            for (e, x) in ext.iter_mut().zip(&u[k]) {
+                                *e += wi * x;
+                            }
+                        }
+                        let res = residual(&ext, &rhs[k]);
+                        if res < best_res {
+                            (best, best_res) = (ext, res);
+                        }
                     }
+                    best
                 })
                 .collect(),
         )
@@ -1153,7 +1175,24 @@ mod tests {
             res(&guess[0]),
             res(&last)
         );
-        // Far outside the two alphas (|t| > 2): the last solution.
+        // A third solve: the quadratic extrapolation through all three beats the linear one.
+        p.solve(1.4e-3, data, &opts, &mut |_| true).expect("solve");
+        p.set_alpha(1.6e-3).expect("alpha");
+        let rhs3 = vec![p.rhs(&f).expect("rhs")];
+        let guess = p.initial_guesses(1.6e-3, data, &rhs3).expect("guess");
+        let (u1, u2) = (&p.history[1].1[0], &p.history[2].1[0]);
+        let linear: Vec<f64> = u2.iter().zip(u1).map(|(b, a)| 2.0 * b - a).collect();
+        let res3 = |u: &[f64]| relative_residual(p.system_matrix(), u, &rhs3[0]);
+        eprintln!("quadratic {} linear {}", res3(&guess[0]), res3(&linear));
+        assert!(
+            res3(&guess[0]) < 0.5 * res3(&linear),
+            "{} vs {}",
+            res3(&guess[0]),
+            res3(&linear)
+        );
+        p.set_alpha(1.4e-3).expect("alpha");
+        // Far outside the alphas (|t| > 2): the last solution.
+        let last = p.history[2].1[0].clone();
         p.set_alpha(0.5).expect("alpha");
         let rhs = vec![p.rhs(&f).expect("rhs")];
         assert_eq!(p.initial_guesses(0.5, data, &rhs).expect("guess")[0], last);
