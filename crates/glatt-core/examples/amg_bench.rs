@@ -21,6 +21,16 @@ use glatt_core::solver::{pcg, relative_residual};
 use glatt_core::{CsrMatrix, DirectSolver, Discretization, Energy};
 use std::time::Instant;
 
+/// Iterations and whether PCG met the tolerance (`NotConverged` is a result here, other
+/// errors end the benchmark).
+fn outcome(res: &Result<glatt_core::solver::CgInfo, glatt_core::GlattError>) -> (usize, bool) {
+    match res {
+        Ok(info) => (info.iterations, true),
+        Err(glatt_core::GlattError::NotConverged { iterations, .. }) => (*iterations, false),
+        Err(e) => panic!("pcg failed: {e}"),
+    }
+}
+
 /// The smoothing system of the prototype (`mesh_precond.py`): data `z = z + y/2 + y^2 + z^3` plus
 /// 20% uniform noise (deterministic generator here).
 fn system(mesh: &glatt_core::TriMesh, q: &CsrMatrix, alpha: f64) -> (CsrMatrix, Vec<f64>) {
@@ -121,11 +131,7 @@ fn main() {
                 let t0 = Instant::now();
                 let res = pcg(&a, &amg, &b, &mut x, tol, 1000, &mut |_| true);
                 let solve_s = t0.elapsed().as_secs_f64();
-                let (iters, converged) = match &res {
-                    Ok(info) => (info.iterations, true),
-                    Err(glatt_core::GlattError::NotConverged { iterations, .. }) => (*iterations, false),
-                    Err(e) => panic!("pcg failed: {e}"),
-                };
+                let (iters, converged) = outcome(&res);
                 let rel = relative_residual(&a, &x, &b);
                 let diff = x
                     .iter()
@@ -172,11 +178,7 @@ fn main() {
                     let t0 = Instant::now();
                     let res = pcg(&a, &sp, &b, &mut x, tol, 1000, &mut |_| true);
                     let solve_s = t0.elapsed().as_secs_f64();
-                    let (iters, converged) = match &res {
-                        Ok(info) => (info.iterations, true),
-                        Err(glatt_core::GlattError::NotConverged { iterations, .. }) => (*iterations, false),
-                        Err(e) => panic!("pcg failed: {e}"),
-                    };
+                    let (iters, converged) = outcome(&res);
                     println!(
                         "{{\"mesh\":\"{name}\",\"n\":{},\"energy\":\"{energy}\",\"alpha\":{alpha:e},\
                          \"preconditioner\":\"{}\",\"iterations\":{iters},\"converged\":{converged},\

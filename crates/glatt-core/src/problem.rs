@@ -308,26 +308,18 @@ impl SmoothingProblem {
                 "mass of unknown {i} is {m}; every unknown needs a positive mass"
             )));
         }
-        let laplacian = match energy {
-            Energy::Laplacian | Energy::LaplacianNatural => domain.laplacian().transpose()?,
-            Energy::Hessian => None,
+        // The factor `L` of the screened Poisson preconditioners (crate::screened), with the
+        // rows `laplacian-natural` keeps.
+        let (laplacian, natural_rows) = match energy {
+            Energy::Laplacian => (domain.laplacian().transpose()?, None),
+            Energy::LaplacianNatural => match domain.natural_rows() {
+                Some(rows) => (domain.laplacian().transpose()?, Some(rows)),
+                None => (None, None),
+            },
+            Energy::Hessian => (None, None),
         };
-        let natural_rows = match energy {
-            Energy::LaplacianNatural => domain.natural_rows(),
-            _ => None,
-        };
-        let laplacian = laplacian.filter(|_| energy == Energy::Laplacian || natural_rows.is_some());
-        let m = CsrMatrix::from_diagonal(&mass);
-        // Union pattern with Q's values, then the mass values on the same pattern.
-        let system = q.add_scaled(1.0, &m, 0.0)?;
-        let q_values = system.values().to_vec();
-        let mut m_values = vec![0.0; system.nnz()];
-        for (i, &mi) in mass.iter().enumerate() {
-            let p = system
-                .position(i, i)
-                .ok_or_else(|| GlattError::InvalidInput("system pattern lacks a diagonal".into()))?;
-            m_values[p] = mi;
-        }
+        // Union pattern of Q and M, with Q's values and the mass values on it.
+        let (system, q_values, m_values) = q.with_diagonal_component(&mass)?;
         Ok(Self {
             energy,
             n,

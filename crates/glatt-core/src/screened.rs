@@ -118,11 +118,10 @@ pub struct ScreenedPoisson {
     rebuild_seconds: f64,
 }
 
+/// `(c, s) = (sqrt(1 - alpha), sqrt(alpha))` for alpha in (0, 1).
 fn weights(alpha: f64) -> Result<(f64, f64)> {
     if !(alpha > 0.0 && alpha < 1.0) {
-        return Err(GlattError::InvalidInput(format!(
-            "alpha must lie in (0, 1); got {alpha}"
-        )));
+        return Err(GlattError::InvalidAlpha(alpha));
     }
     Ok(((1.0 - alpha).sqrt(), alpha.sqrt()))
 }
@@ -231,14 +230,6 @@ impl ScreenedPoisson {
             }
         };
         let layout = &layout;
-        let n = l.nrows();
-        if l.ncols() != n || mass.len() != n {
-            return Err(GlattError::LengthMismatch {
-                what: "screened Poisson: Laplacian and mass (one per unknown)".into(),
-                expected: n,
-                got: if l.ncols() != n { l.ncols() } else { mass.len() },
-            });
-        }
         if let Some((i, m)) = mass_full
             .iter()
             .enumerate()
@@ -250,17 +241,7 @@ impl ScreenedPoisson {
         }
         let (c, s_w) = weights(alpha)?;
         // The pattern of L plus the diagonal, with L's and M's values on it.
-        let m = CsrMatrix::from_diagonal(mass);
-        let pattern = l.add_scaled(1.0, &m, 0.0)?;
-        let l_values = pattern.values().to_vec();
-        let mut m_values = vec![0.0; pattern.nnz()];
-        for (i, &mi) in mass.iter().enumerate() {
-            let p = pattern
-                .position(i, i)
-                .ok_or_else(|| GlattError::InvalidInput("screened Poisson: pattern lacks a diagonal".into()))?;
-            m_values[p] = mi;
-        }
-        let mut s = pattern;
+        let (mut s, l_values, m_values) = l.with_diagonal_component(mass)?;
         for ((v, lv), mv) in s.values_mut().iter_mut().zip(&l_values).zip(&m_values) {
             *v = c * mv - s_w * lv;
         }

@@ -369,6 +369,31 @@ impl CsrMatrix {
         self.transpose().matmul(&scaled)
     }
 
+    /// The union pattern of this square matrix `A` and a diagonal `D = diag(d)`, with the values
+    /// of `A` and of `D` on it (zero where a matrix has no entry), in pattern order: the
+    /// components of `w_A A + w_D D` for numeric refills at new weights in O(nnz). The returned
+    /// matrix holds `A`'s values. Errors when `d` does not have one entry per row.
+    pub fn with_diagonal_component(&self, d: &[f64]) -> Result<(Self, Vec<f64>, Vec<f64>)> {
+        if d.len() != self.nrows || self.nrows != self.ncols {
+            return Err(GlattError::InvalidInput(format!(
+                "a diagonal of {} entries for a {}x{} matrix",
+                d.len(),
+                self.nrows,
+                self.ncols
+            )));
+        }
+        let pattern = self.add_scaled(1.0, &Self::from_diagonal(d), 0.0)?;
+        let a_values = pattern.values().to_vec();
+        let mut d_values = vec![0.0; pattern.nnz()];
+        for (i, &di) in d.iter().enumerate() {
+            let p = pattern
+                .position(i, i)
+                .ok_or_else(|| GlattError::InvalidInput("union pattern lacks a diagonal".into()))?;
+            d_values[p] = di;
+        }
+        Ok((pattern, a_values, d_values))
+    }
+
     /// `a A + b B` over the union of both patterns. Errors on a shape mismatch.
     pub fn add_scaled(&self, a: f64, other: &Self, b: f64) -> Result<Self> {
         if self.nrows != other.nrows || self.ncols != other.ncols {
