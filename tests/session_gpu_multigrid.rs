@@ -207,3 +207,62 @@ fn requested_gpu_smooths_grid_laplacian_with_the_device_vcycle() {
         .expect("direct");
     assert!(rel(&a.values[0], &b.values[0]) < 1e-6);
 }
+
+#[test]
+fn gpu_multigrid_names_and_on_request_accepts_the_roundoff_floor() {
+    // hessian at 128^2 and alpha 0.5: the f64 floor lies above 1e-8 (see glatt-core's
+    // multigrid tests). Strict: NotConverged naming the floor, after a few restarts at most;
+    // accept_roundoff: the device V-cycle's solution at the floor, reported.
+    let Some(gpu) = gpu_session() else { return };
+    let g = disk(128);
+    let f: Vec<f64> = g
+        .positions()
+        .iter()
+        .map(|p| (5.0 * p[0]).sin() * p[1] + 0.1 * (37.0 * p[0]).cos())
+        .collect();
+    let strict = SolveOptions {
+        solver: SolverKind::Multigrid,
+        ..SolveOptions::default()
+    };
+    let err = gpu
+        .smooth(
+            Domain::Grid(&g),
+            Energy::Hessian,
+            0.5,
+            std::slice::from_ref(&f),
+            &strict,
+        )
+        .expect_err("1e-8 lies below the floor");
+    let GlattError::NotConverged {
+        roundoff_floor: Some(floor),
+        relative_residual,
+        ..
+    } = err
+    else {
+        panic!("expected NotConverged at the floor, got {err:?}");
+    };
+    assert!(
+        floor > 1e-8 && relative_residual <= 2.0 * floor,
+        "{relative_residual:e} {floor:e}"
+    );
+    let lenient = SolveOptions {
+        accept_roundoff: true,
+        ..strict
+    };
+    let s = gpu
+        .smooth(
+            Domain::Grid(&g),
+            Energy::Hessian,
+            0.5,
+            std::slice::from_ref(&f),
+            &lenient,
+        )
+        .expect("accepted at the floor");
+    assert_eq!(s.stats.backend, "gpu");
+    let at = s.stats.roundoff_floor.expect("the floor is reported");
+    assert!(
+        s.stats.relative_residual > 1e-8 && s.stats.relative_residual <= 2.0 * at,
+        "{:?}",
+        s.stats
+    );
+}

@@ -850,7 +850,10 @@ impl DemoApp {
                 ("unknowns", |s| s.unknowns.to_string()),
                 ("solver", |s| format!("{} / {}", s.solver, s.preconditioner)),
                 ("iterations", |s| s.iterations.to_string()),
-                ("residual", |s| format!("{:.2e}", s.relative_residual)),
+                ("residual", |s| match s.roundoff_floor {
+                    Some(f) => format!("{:.2e} (f64 round-off floor {f:.1e})", s.relative_residual),
+                    None => format!("{:.2e}", s.relative_residual),
+                }),
                 ("set-up", |s| format!("{:.3} s", s.setup_seconds)),
                 ("solve", |s| format!("{:.3} s", s.solve_seconds)),
             ];

@@ -217,6 +217,22 @@ fn session_for<'a>(
     }
 }
 
+/// The options the worker solves with: the direct solver on the CPU, `auto` otherwise, the
+/// default tolerance 1e-8. Large alphas on fine grids push the f64 round-off floor above it
+/// (hessian at 256^2 from alpha 1e-2 on), so a solution at that floor is accepted and its
+/// statistics say so, rather than an error for a slider position.
+fn solve_options(backend: BackendChoice) -> SolveOptions {
+    SolveOptions {
+        solver: if backend == BackendChoice::Cpu {
+            SolverKind::Direct
+        } else {
+            SolverKind::Auto
+        },
+        accept_roundoff: true,
+        ..SolveOptions::default()
+    }
+}
+
 fn worker_loop(
     jobs: Receiver<Job>,
     results: Sender<JobResult>,
@@ -274,14 +290,7 @@ fn worker_loop(
                 }
                 !cancel.load(Ordering::SeqCst)
             };
-            let opts = SolveOptions {
-                solver: if job.backend == BackendChoice::Cpu {
-                    SolverKind::Direct
-                } else {
-                    SolverKind::Auto
-                },
-                ..SolveOptions::default()
-            };
+            let opts = solve_options(job.backend);
             let outcome = match session {
                 None => Err("no solver backend could be created".to_owned()),
                 Some(session) => run_problem(session, &mut cache, &job, &opts, &mut progress),
@@ -460,5 +469,49 @@ mod tests {
         run_problem(&session, &mut cache, &job(&g2, &f, 1e-3), &opts, &mut |_| true).expect("solves");
         let (key, _, _) = cache.slots.get(&0).expect("kept");
         assert!(key.same(&CacheKey::Grid(g2.clone())) && !key.same(&CacheKey::Grid(g.clone())));
+    }
+
+    #[test]
+    fn the_largest_slider_alpha_solves_at_the_roundoff_floor() {
+        // hessian on a 128^2 disk at alpha 0.5 (the slider's end): 1e-8 lies below the f64
+        // floor, so a strict solve fails; the worker's options accept the floor and say so.
+        let session = Session::new(Backend::Cpu).expect("cpu");
+        let n = 128;
+        let h = 1.0 / (n - 1) as f64;
+        let g = Arc::new(GridDomain::from_fn(n, n, h, |x, y| (x - 0.5).hypot(y - 0.5) < 0.45).expect("disk"));
+        let f = Arc::new(
+            g.positions()
+                .iter()
+                .enumerate()
+                .map(|(i, p)| (6.0 * p[0]).sin() * (4.0 * p[1]).cos() + 0.1 * ((i * 7919 % 13) as f64 - 6.0))
+                .collect::<Vec<_>>(),
+        );
+        let strict = SolveOptions {
+            solver: SolverKind::Direct,
+            ..SolveOptions::default()
+        };
+        let err = run_problem(
+            &session,
+            &mut ProblemCache::default(),
+            &job(&g, &f, 0.5),
+            &strict,
+            &mut |_| true,
+        )
+        .expect_err("below the floor");
+        assert!(err.contains("round-off floor"), "{err}");
+        let opts = solve_options(BackendChoice::Cpu);
+        let (_, stats) = run_problem(
+            &session,
+            &mut ProblemCache::default(),
+            &job(&g, &f, 0.5),
+            &opts,
+            &mut |_| true,
+        )
+        .expect("accepted at the floor");
+        let floor = stats.roundoff_floor.expect("the floor is reported");
+        assert!(
+            stats.relative_residual > 1e-8 && stats.relative_residual <= 2.0 * floor,
+            "{stats:?}"
+        );
     }
 }

@@ -67,6 +67,10 @@ struct Common {
     /// Iteration cap for iterative solvers.
     #[arg(long, value_name = "N")]
     max_iterations: Option<usize>,
+    /// Accept a solution whose residual misses --tol only because --tol lies below the f64
+    /// round-off floor of the system (large alpha on fine grids); the stats name the floor.
+    #[arg(long)]
+    accept_roundoff: bool,
     /// Grid spacing for images (default 1/(max(rows, cols) - 1)).
     #[arg(long, value_name = "H")]
     spacing: Option<f64>,
@@ -323,6 +327,7 @@ fn options(common: &Common) -> Result<SolveOptions, Failure> {
         solver,
         tol: common.tol,
         max_iterations: common.max_iterations,
+        accept_roundoff: common.accept_roundoff,
     };
     opts.validate().map_err(|e| Failure {
         message: e.to_string(),
@@ -437,6 +442,7 @@ fn write_stats(
         "solve_seconds": stats.solve_seconds,
         "unknowns": stats.unknowns,
         "levels": stats.levels,
+        "roundoff_floor": stats.roundoff_floor,
     });
     let text = serde_json::to_string_pretty(&json).map_err(|e| Failure::input(e.to_string()))?;
     std::fs::write(path, text + "\n").map_err(|e| Failure::input(format!("{}: {e}", path.display())))

@@ -558,3 +558,40 @@ fn gpu_multigrid_agrees_with_cpu_multigrid() {
         assert!(json["relative_residual"].as_f64().expect("number") <= 1e-8);
     }
 }
+
+#[test]
+fn a_tolerance_below_the_roundoff_floor_fails_naming_it_or_is_accepted_on_request() {
+    // 1e-17 lies below what rounding the solution to f64 leaves on any of these systems.
+    let png = fixture_png();
+    let stats = tmp("roundoff.json");
+    let args = |extra: &[&str]| {
+        let mut a = vec![
+            "smooth",
+            "--image",
+            s(&png),
+            "--energy",
+            "hessian",
+            "--alpha",
+            "0.1",
+            "--backend",
+            "cpu",
+            "--tol",
+            "1e-17",
+            "--out",
+            "/dev/null",
+        ];
+        a.extend_from_slice(extra);
+        a.iter().map(|x| x.to_string()).collect::<Vec<String>>()
+    };
+    let strict = args(&[]);
+    let o = glatt(&strict.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_one_line_failure(&o, "round-off floor");
+    assert_eq!(o.status.code(), Some(3));
+    let lenient = args(&["--accept-roundoff", "--stats-json", s(&stats)]);
+    let o = glatt(&lenient.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats).expect("stats")).expect("json");
+    let floor = json["roundoff_floor"].as_f64().expect("the floor is reported");
+    let residual = json["relative_residual"].as_f64().expect("number");
+    assert!(residual > 1e-17 && residual <= 2.0 * floor, "{json}");
+}

@@ -54,7 +54,8 @@ pub enum GlattError {
     IllPosed(String),
     /// An iterative solver stopped before meeting the tolerance.
     #[error(
-        "solver {solver} did not converge: relative residual {relative_residual:.3e} > tolerance {tol:.1e} after {iterations} iterations"
+        "solver {solver} did not converge: relative residual {relative_residual:.3e} > tolerance {tol:.1e} after {iterations} iterations{}",
+        roundoff_note(*.roundoff_floor)
     )]
     NotConverged {
         /// The solver that failed.
@@ -65,6 +66,12 @@ pub enum GlattError {
         relative_residual: f64,
         /// The tolerance asked for.
         tol: f64,
+        /// `Some(floor)` when the solve stopped at the f64 round-off floor of its system:
+        /// the residual reached is at most [`crate::solver::ROUNDOFF_MARGIN`] times the residual
+        /// the rounding of the solution to f64 alone leaves ([`crate::solver::roundoff_floor`]),
+        /// so no f64 solver can meet `tol`; a tolerance above the margin times the floor can be
+        /// met.
+        roundoff_floor: Option<f64>,
     },
     /// The direct factorisation failed (the matrix is not numerically positive definite).
     #[error("factorisation failed: {0}")]
@@ -85,3 +92,15 @@ pub enum GlattError {
 
 /// Result alias used throughout glatt.
 pub type Result<T, E = GlattError> = std::result::Result<T, E>;
+
+/// The sentence [`GlattError::NotConverged`] adds when a solve stopped at the round-off floor.
+fn roundoff_note(floor: Option<f64>) -> String {
+    match floor {
+        Some(f) => format!(
+            "; that is the f64 round-off floor of this system (rounding the solution to f64 alone leaves \
+             about {f:.1e}), so ask for a tolerance of {:.0e} or more",
+            crate::solver::attainable_tolerance(f)
+        ),
+        None => String::new(),
+    }
+}

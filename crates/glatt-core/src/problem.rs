@@ -14,11 +14,11 @@ use crate::energy::{Discretization, Energy};
 use crate::error::{GlattError, Result};
 use crate::gmg::{GridMultigrid, MultigridOptions};
 use crate::screened::{ScreenedLayout, ScreenedPoisson};
-use crate::solver::Preconditioner;
 use crate::solver::{
     auto_multigrid_min_unknowns, norm, pcg, relative_residual, DirectSolver, Jacobi, Progress, SolveOptions,
     SolveStats, SolverKind,
 };
+use crate::solver::{Preconditioner, StopRule};
 use crate::sparse::CsrMatrix;
 use std::time::Instant;
 
@@ -162,7 +162,7 @@ fn solve_spd(
                 _ => MULTIGRID_MAX_ITERATIONS,
             };
             let max_it = opts.max_iterations.unwrap_or(default_cap);
-            pcg_each(a, precond, rhs, guesses, opts.tol, max_it, progress, &mut stats)
+            pcg_each(a, precond, rhs, guesses, opts.stop_rule(), max_it, progress, &mut stats)
         }
         SolverKind::Auto | SolverKind::Direct => {
             let mut stats = SolveStats::cpu("direct", "cholesky", n);
@@ -185,8 +185,20 @@ fn solve_spd(
                 if budget > 0 {
                     let mut reused = SolveStats::cpu("direct", REUSED_FACTOR_PRECONDITIONER, n);
                     let precond = solver.factor_preconditioner(a)?;
-                    match pcg_each(a, &precond, rhs, guesses, opts.tol, budget, progress, &mut reused) {
-                        Err(GlattError::NotConverged { .. }) => {}
+                    match pcg_each(
+                        a,
+                        &precond,
+                        rhs,
+                        guesses,
+                        opts.stop_rule(),
+                        budget,
+                        progress,
+                        &mut reused,
+                    ) {
+                        // At the round-off floor a fresh factor cannot do better.
+                        Err(GlattError::NotConverged {
+                            roundoff_floor: None, ..
+                        }) => {}
                         done => return done,
                     }
                 }
@@ -199,7 +211,8 @@ fn solve_spd(
             let t = Instant::now();
             let mut out = Vec::with_capacity(rhs.len());
             for b in rhs {
-                let (u, steps, rel) = solver.solve(a, b, opts.tol)?;
+                let (u, steps, rel, floor) = solver.solve_with(a, b, opts.stop_rule())?;
+                stats.note_roundoff(floor);
                 stats.iterations += steps;
                 stats.relative_residual = stats.relative_residual.max(rel);
                 out.push(u);
@@ -213,7 +226,7 @@ fn solve_spd(
             let jacobi = Jacobi::new(a);
             stats.setup_seconds = t.elapsed().as_secs_f64();
             let max_it = opts.max_iterations.unwrap_or_else(|| (10 * n).max(1000));
-            pcg_each(a, &jacobi, rhs, guesses, opts.tol, max_it, progress, &mut stats)
+            pcg_each(a, &jacobi, rhs, guesses, opts.stop_rule(), max_it, progress, &mut stats)
         }
     }
 }
@@ -226,7 +239,7 @@ fn pcg_each(
     precond: &dyn Preconditioner,
     rhs: &[Vec<f64>],
     guesses: Option<&[Vec<f64>]>,
-    tol: f64,
+    rule: StopRule,
     max_iterations: usize,
     progress: &mut dyn FnMut(Progress) -> bool,
     stats: &mut SolveStats,
@@ -239,9 +252,10 @@ fn pcg_each(
             Some(g) if g.len() == n => g.clone(),
             _ => vec![0.0; n],
         };
-        let info = pcg(a, precond, b, &mut x, tol, max_iterations, &mut |p| {
+        let info = pcg(a, precond, b, &mut x, rule, max_iterations, &mut |p| {
             progress(Progress { rhs: j, ..p })
         })?;
+        stats.note_roundoff(info.roundoff_floor);
         stats.iterations += info.iterations;
         stats.relative_residual = stats.relative_residual.max(info.relative_residual);
         out.push(x);

@@ -134,6 +134,126 @@ pub fn relative_residual(a: &dyn LinearOperator, u: &[f64], b: &[f64]) -> f64 {
     }
 }
 
+/// How far above [`roundoff_floor`] a residual may lie and still count as stopped at the
+/// round-off floor (an accepted solve under [`StopRule::accept_roundoff`], or the note of
+/// [`GlattError::NotConverged::roundoff_floor`]). Solves run to the floor reach 0.70-0.77 times
+/// the estimate (direct solves with refinement on the grids of `solver-evidence.md`, all three
+/// energies, alpha 1e-3 .. 0.5, 128^2 .. 512^2), so 2 leaves room for PCG iterates.
+pub const ROUNDOFF_MARGIN: f64 = 2.0;
+
+/// The relative residual `||A (x - fl(x))|| / ||b||` that rounding the solution `x` to f64
+/// alone leaves, estimated as `eps / (2 sqrt 3) ||A (x o s)|| / ||b||` with `s` a fixed pattern
+/// of random signs: each component of `x` carries a rounding error of about
+/// `x_i u_i`, `u_i` uniform in `[-eps / 2, eps / 2]` (standard deviation `eps / (2 sqrt 3)`).
+/// On the ill-conditioned systems of the smoothness energies this floor exceeds `1e-8` for large
+/// `alpha / h^4` (`hessian` at 256^2 from alpha 1e-2 on, at 512^2 already at 1e-3): no f64
+/// vector meets a smaller tolerance there, whatever the solver. One product with `A`.
+pub fn roundoff_floor(a: &dyn LinearOperator, x: &[f64], b: &[f64]) -> f64 {
+    let nb = norm(b);
+    if x.len() != a.dim() || b.len() != a.dim() || nb == 0.0 {
+        return 0.0;
+    }
+    let signed: Vec<f64> = x
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            // The top bit of a multiplicative hash of the index.
+            if (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 63 == 0 {
+                *v
+            } else {
+                -*v
+            }
+        })
+        .collect();
+    let mut y = vec![0.0; x.len()];
+    a.apply(&signed, &mut y);
+    f64::EPSILON / (2.0 * 3f64.sqrt()) * norm(&y) / nb
+}
+
+/// The smallest tolerance of one significant digit at or above [`ROUNDOFF_MARGIN`] times the
+/// round-off floor `floor` (what a failed solve's message suggests asking for).
+pub fn attainable_tolerance(floor: f64) -> f64 {
+    let v = ROUNDOFF_MARGIN * floor;
+    if !(v > 0.0 && v.is_finite()) {
+        return v;
+    }
+    let e = v.log10().floor();
+    let scale = 10f64.powf(e);
+    let digit = (v / scale * (1.0 - 1e-12)).ceil();
+    digit * scale
+}
+
+/// When an iterative solve may stop: the f64 relative residual tolerance, and whether a residual
+/// at the round-off floor of the solution is accepted in its place. An `f64` converts to the
+/// strict rule.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StopRule {
+    /// Required f64 relative residual `||b - A u|| / ||b||`.
+    pub tol: f64,
+    /// Also accept `u` when its residual exceeds `tol` but is at most [`ROUNDOFF_MARGIN`] times
+    /// [`roundoff_floor`] of `u`: the tolerance lies below what f64 can represent.
+    pub accept_roundoff: bool,
+}
+
+impl From<f64> for StopRule {
+    fn from(tol: f64) -> Self {
+        Self {
+            tol,
+            accept_roundoff: false,
+        }
+    }
+}
+
+/// A [`StopRule`]'s verdict on one iterate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Verdict {
+    /// The iterate is accepted; `roundoff_floor` is `Some` when it was accepted at the
+    /// round-off floor instead of meeting the tolerance.
+    Met {
+        /// The floor it was accepted at.
+        roundoff_floor: Option<f64>,
+    },
+    /// The iterate misses; `roundoff_floor` is `Some` when its residual is already at the floor
+    /// (no further iteration can help).
+    Missed {
+        /// The floor its residual lies at.
+        roundoff_floor: Option<f64>,
+    },
+}
+
+impl StopRule {
+    /// Judges the iterate `x` of relative residual `rel` (NaN misses).
+    pub fn judge(&self, a: &dyn LinearOperator, x: &[f64], b: &[f64], rel: f64) -> Verdict {
+        if rel <= self.tol {
+            return Verdict::Met { roundoff_floor: None };
+        }
+        if !rel.is_finite() {
+            return Verdict::Missed { roundoff_floor: None };
+        }
+        let floor = roundoff_floor(a, x, b);
+        let at_floor = (rel <= ROUNDOFF_MARGIN * floor).then_some(floor);
+        match at_floor {
+            Some(_) if self.accept_roundoff => Verdict::Met {
+                roundoff_floor: at_floor,
+            },
+            _ => Verdict::Missed {
+                roundoff_floor: at_floor,
+            },
+        }
+    }
+
+    /// [`GlattError::NotConverged`] for `solver` with the figures of a missed verdict.
+    pub fn not_converged(&self, solver: &str, iterations: usize, rel: f64, roundoff_floor: Option<f64>) -> GlattError {
+        GlattError::NotConverged {
+            solver: solver.into(),
+            iterations,
+            relative_residual: rel,
+            tol: self.tol,
+            roundoff_floor,
+        }
+    }
+}
+
 /// Which solver a problem uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum SolverKind {
@@ -253,6 +373,11 @@ pub struct SolveOptions {
     pub tol: f64,
     /// Iteration cap for iterative solvers (`None`: `max(1000, 10 n)`).
     pub max_iterations: Option<usize>,
+    /// Accept a solution whose residual misses `tol` only because `tol` lies below the f64
+    /// round-off floor of the system ([`StopRule::accept_roundoff`]); the statistics then report
+    /// the floor ([`SolveStats::roundoff_floor`]). Default `false`: such a solve is
+    /// [`GlattError::NotConverged`], whose message names the floor.
+    pub accept_roundoff: bool,
 }
 
 impl Default for SolveOptions {
@@ -261,6 +386,7 @@ impl Default for SolveOptions {
             solver: SolverKind::Auto,
             tol: 1e-8,
             max_iterations: None,
+            accept_roundoff: false,
         }
     }
 }
@@ -272,6 +398,14 @@ impl SolveOptions {
             return Err(GlattError::InvalidTolerance(self.tol));
         }
         Ok(())
+    }
+
+    /// The [`StopRule`] of these options.
+    pub fn stop_rule(&self) -> StopRule {
+        StopRule {
+            tol: self.tol,
+            accept_roundoff: self.accept_roundoff,
+        }
     }
 }
 
@@ -300,6 +434,10 @@ pub struct SolveStats {
     pub unknowns: usize,
     /// Levels of the multigrid hierarchy (the finest included), `None` without multigrid.
     pub levels: Option<usize>,
+    /// `Some(floor)` when a right-hand side was accepted at the f64 round-off floor
+    /// ([`SolveOptions::accept_roundoff`]): its residual exceeds the tolerance but not
+    /// [`ROUNDOFF_MARGIN`] times this [`roundoff_floor`] (the largest over the right-hand sides).
+    pub roundoff_floor: Option<f64>,
 }
 
 impl SolveStats {
@@ -317,6 +455,15 @@ impl SolveStats {
             solve_seconds: 0.0,
             unknowns,
             levels: None,
+            roundoff_floor: None,
+        }
+    }
+
+    /// Records that a right-hand side was accepted at the round-off floor `floor` (`None`: it
+    /// met the tolerance).
+    pub fn note_roundoff(&mut self, floor: Option<f64>) {
+        if let Some(f) = floor {
+            self.roundoff_floor = Some(self.roundoff_floor.map_or(f, |g| g.max(f)));
         }
     }
 }
@@ -328,24 +475,33 @@ pub struct CgInfo {
     pub iterations: usize,
     /// The f64 relative residual of the returned iterate, recomputed from `b - A x`.
     pub relative_residual: f64,
+    /// `Some(floor)` when the iterate was accepted at the round-off floor
+    /// ([`StopRule::accept_roundoff`]).
+    pub roundoff_floor: Option<f64>,
 }
 
 /// Preconditioned conjugate gradients for SPD `A`, in f64.
 ///
 /// `x` holds the initial guess on entry and the solution on return. The recurrence residual is
-/// trusted only to decide when to stop; the true residual `b - A x` is then recomputed and, if it
-/// misses `tol` (round-off drift), the iteration restarts from it. `progress` is called every
-/// 10 iterations and may return `false` to cancel ([`GlattError::Cancelled`]).
-/// Returns [`GlattError::NotConverged`] with the figures when `max_iterations` is reached.
+/// trusted only to decide when to stop; the true residual `b - A x` is then recomputed and judged
+/// by `rule` (a plain `f64` is the tolerance; see [`StopRule`]); if it misses (round-off drift),
+/// the iteration restarts from it. Two restarts in a row that each ran the recurrence residual
+/// down to the target but left the true residual more than half of what it was stop the solve:
+/// the iterate sits at the round-off floor. `progress` is called every 10 iterations and may
+/// return `false` to cancel ([`GlattError::Cancelled`]). Returns [`GlattError::NotConverged`]
+/// with the figures (and the floor, when the residual lies at it) when `max_iterations` is
+/// reached or the solve stalls.
 pub fn pcg(
     a: &dyn LinearOperator,
     precond: &dyn Preconditioner,
     b: &[f64],
     x: &mut [f64],
-    tol: f64,
+    rule: impl Into<StopRule>,
     max_iterations: usize,
     progress: &mut dyn FnMut(Progress) -> bool,
 ) -> Result<CgInfo> {
+    let rule: StopRule = rule.into();
+    let tol = rule.tol;
     let n = a.dim();
     if b.len() != n || x.len() != n {
         return Err(GlattError::LengthMismatch {
@@ -363,30 +519,35 @@ pub fn pcg(
         return Ok(CgInfo {
             iterations: 0,
             relative_residual: 0.0,
+            roundoff_floor: None,
         });
     }
+    let solver = format!("pcg ({})", precond.name());
     let mut r = vec![0.0; n];
     let mut z = vec![0.0; n];
     let mut p = vec![0.0; n];
     let mut ap = vec![0.0; n];
     let mut it = 0usize;
+    let mut last_true = f64::INFINITY;
+    let mut stalls = 0usize;
     loop {
         // (Re)start from the true residual.
         a.residual_into(x, b, &mut r);
         let true_rel = norm(&r) / nb;
-        if true_rel <= tol {
-            return Ok(CgInfo {
-                iterations: it,
-                relative_residual: true_rel,
-            });
-        }
-        if it >= max_iterations {
-            return Err(GlattError::NotConverged {
-                solver: format!("pcg ({})", precond.name()),
-                iterations: it,
-                relative_residual: true_rel,
-                tol,
-            });
+        let floor = match rule.judge(a, x, b, true_rel) {
+            Verdict::Met { roundoff_floor } => {
+                return Ok(CgInfo {
+                    iterations: it,
+                    relative_residual: true_rel,
+                    roundoff_floor,
+                })
+            }
+            Verdict::Missed { roundoff_floor } => roundoff_floor,
+        };
+        stalls = if true_rel > 0.5 * last_true { stalls + 1 } else { 0 };
+        last_true = last_true.min(true_rel);
+        if it >= max_iterations || stalls >= 2 {
+            return Err(rule.not_converged(&solver, it, true_rel, floor));
         }
         precond.apply(&r, &mut z);
         p.copy_from_slice(&z);
@@ -428,12 +589,7 @@ pub fn pcg(
             }
         }
         if !x.iter().all(|v| v.is_finite()) {
-            return Err(GlattError::NotConverged {
-                solver: format!("pcg ({})", precond.name()),
-                iterations: it,
-                relative_residual: f64::NAN,
-                tol,
-            });
+            return Err(rule.not_converged(&solver, it, f64::NAN, None));
         }
     }
 }
@@ -612,6 +768,14 @@ impl DirectSolver {
     /// steps and the relative residual, or [`GlattError::NotConverged`] if the f64 relative
     /// residual still exceeds `tol`.
     pub fn solve(&self, a: &CsrMatrix, b: &[f64], tol: f64) -> Result<(Vec<f64>, usize, f64)> {
+        self.solve_with(a, b, tol.into())
+            .map(|(u, steps, rel, _)| (u, steps, rel))
+    }
+
+    /// [`DirectSolver::solve`] judged by `rule`; also returns the round-off floor the solution
+    /// was accepted at ([`StopRule::accept_roundoff`]), if it was.
+    pub fn solve_with(&self, a: &CsrMatrix, b: &[f64], rule: StopRule) -> Result<(Vec<f64>, usize, f64, Option<f64>)> {
+        let tol = rule.tol;
         let mut u = b.to_vec();
         self.apply_inverse(&mut u)?;
         let nb = norm(b);
@@ -644,15 +808,12 @@ impl DirectSolver {
             rel = best_rel;
             u = best_u;
         }
-        if rel.is_nan() || rel > tol {
-            return Err(GlattError::NotConverged {
-                solver: "direct (cholesky)".into(),
-                iterations: steps,
-                relative_residual: rel,
-                tol,
-            });
+        match rule.judge(a, &u, b, rel) {
+            Verdict::Met { roundoff_floor } => Ok((u, steps, rel, roundoff_floor)),
+            Verdict::Missed { roundoff_floor } => {
+                Err(rule.not_converged("direct (cholesky)", steps, rel, roundoff_floor))
+            }
         }
-        Ok((u, steps, rel))
     }
 }
 
@@ -672,6 +833,62 @@ mod tests {
             }
         }
         CsrMatrix::from_triplets(n, n, &t).expect("valid triplets")
+    }
+
+    #[test]
+    fn roundoff_floor_of_a_diagonal_system_and_the_suggested_tolerance() {
+        // For a diagonal A, ||A (x o s)|| = ||A x|| = ||b||: the floor is eps / (2 sqrt 3).
+        let d: Vec<f64> = (0..500).map(|i| 1.0 + (i % 7) as f64 * 1e3).collect();
+        let a = CsrMatrix::from_diagonal(&d);
+        let x: Vec<f64> = (0..500).map(|i| (i as f64 * 0.37).sin() + 2.0).collect();
+        let b = a.mul_vec(&x);
+        let floor = roundoff_floor(&a, &x, &b);
+        let expected = f64::EPSILON / (2.0 * 3f64.sqrt());
+        assert!(
+            (floor - expected).abs() <= 1e-12 * expected,
+            "{floor:e} vs {expected:e}"
+        );
+        assert_eq!(roundoff_floor(&a, &x, &vec![0.0; 500]), 0.0);
+        // One significant digit, at or above ROUNDOFF_MARGIN times the floor.
+        for (f, t) in [
+            (1.153e-8, 3e-8),
+            (1e-8, 2e-8),
+            (4.9e-9, 1e-8),
+            (2.6e-7, 6e-7),
+            (4.7e-6, 1e-5),
+        ] {
+            let got = attainable_tolerance(f);
+            assert!((got - t).abs() <= 1e-9 * t, "{f:e}: {got:e} != {t:e}");
+            assert!(got >= ROUNDOFF_MARGIN * f);
+        }
+        // A rule judges: met, missed at the floor (named), missed above it (not named).
+        let strict = StopRule::from(1e-20);
+        assert_eq!(strict.judge(&a, &x, &b, 1e-21), Verdict::Met { roundoff_floor: None });
+        assert_eq!(
+            strict.judge(&a, &x, &b, floor),
+            Verdict::Missed {
+                roundoff_floor: Some(floor)
+            }
+        );
+        assert_eq!(strict.judge(&a, &x, &b, 1e-3), Verdict::Missed { roundoff_floor: None });
+        assert_eq!(
+            strict.judge(&a, &x, &b, f64::NAN),
+            Verdict::Missed { roundoff_floor: None }
+        );
+        let lenient = StopRule {
+            accept_roundoff: true,
+            ..strict
+        };
+        assert_eq!(
+            lenient.judge(&a, &x, &b, floor),
+            Verdict::Met {
+                roundoff_floor: Some(floor)
+            }
+        );
+        assert_eq!(
+            lenient.judge(&a, &x, &b, 1e-3),
+            Verdict::Missed { roundoff_floor: None }
+        );
     }
 
     #[test]

@@ -98,6 +98,7 @@ fn smoothing_matches_cholmod_solution_with_both_solvers() {
             solver,
             tol: 1e-12,
             max_iterations: Some(100_000),
+            ..SolveOptions::default()
         };
         let sol = p
             .solve(1e-3, std::slice::from_ref(&f), &opts, &mut no_progress())
@@ -451,6 +452,7 @@ fn hessian_interpolation_reproduces_affine_data_from_three_points() {
             solver,
             tol: 1e-12,
             max_iterations: Some(200_000),
+            ..SolveOptions::default()
         };
         let sol = p
             .solve(std::slice::from_ref(&vals), &opts, &mut no_progress())

@@ -11,7 +11,7 @@ fn opts(solver: SolverKind) -> SolveOptions {
     SolveOptions {
         solver,
         tol: 1e-10,
-        max_iterations: None,
+        ..SolveOptions::default()
     }
 }
 

@@ -239,6 +239,7 @@ fn multigrid_reports_unreachable_tolerance() {
         solver: SolverKind::Multigrid,
         tol: 1e-15,
         max_iterations: Some(60),
+        ..SolveOptions::default()
     };
     match p.solve(1e-3, &[f], &o, &mut |_| true) {
         Err(GlattError::NotConverged { relative_residual, .. }) => assert!(relative_residual > 1e-15),
@@ -282,5 +283,76 @@ fn direct_resolves_after_an_alpha_change_match_fresh_factorisations() {
                 s.stats.preconditioner
             );
         }
+    }
+}
+
+#[test]
+fn a_tolerance_below_the_roundoff_floor_is_named_and_can_be_accepted() {
+    use glatt_core::solver::{attainable_tolerance, ROUNDOFF_MARGIN};
+    // hessian at 128^2 and alpha 0.5: rounding the solution to f64 alone leaves a relative
+    // residual of several 1e-8, so the default 1e-8 is out of reach of every solver.
+    let g = domain(128);
+    let f = data(&g);
+    for solver in [SolverKind::Direct, SolverKind::Multigrid] {
+        let mut p = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
+        let strict = SolveOptions {
+            solver,
+            max_iterations: Some(200),
+            ..SolveOptions::default()
+        };
+        let err = p
+            .solve(0.5, std::slice::from_ref(&f), &strict, &mut |_| true)
+            .expect_err("1e-8 lies below the floor");
+        let GlattError::NotConverged {
+            relative_residual,
+            iterations,
+            roundoff_floor: Some(floor),
+            ..
+        } = err.clone()
+        else {
+            panic!("{solver:?}: expected NotConverged at the floor, got {err:?}");
+        };
+        assert!(floor > 1e-8, "{solver:?}: floor {floor:e}");
+        assert!(
+            relative_residual <= ROUNDOFF_MARGIN * floor && relative_residual >= 0.3 * floor,
+            "{solver:?}: residual {relative_residual:e} against the floor {floor:e}"
+        );
+        // PCG stops when restarts stop improving instead of running to the cap.
+        assert!(iterations <= 60, "{solver:?}: {iterations} iterations");
+        let message = err.to_string();
+        assert!(message.contains("round-off floor"), "{message}");
+        // The tolerance the message suggests is met.
+        let suggested = attainable_tolerance(floor);
+        assert!(message.contains(&format!("{suggested:.0e}")), "{message}");
+        let met = p
+            .solve(
+                0.5,
+                std::slice::from_ref(&f),
+                &SolveOptions {
+                    tol: suggested,
+                    ..strict
+                },
+                &mut |_| true,
+            )
+            .expect("the suggested tolerance is attainable");
+        assert!(met.stats.relative_residual <= suggested && met.stats.roundoff_floor.is_none());
+        // Accepted at the floor on request, and said so.
+        let accepted = p
+            .solve(
+                0.5,
+                std::slice::from_ref(&f),
+                &SolveOptions {
+                    accept_roundoff: true,
+                    ..strict
+                },
+                &mut |_| true,
+            )
+            .expect("accepted at the floor");
+        let at = accepted.stats.roundoff_floor.expect("the floor is reported");
+        assert!(
+            accepted.stats.relative_residual > 1e-8 && accepted.stats.relative_residual <= ROUNDOFF_MARGIN * at,
+            "{:?}",
+            accepted.stats
+        );
     }
 }

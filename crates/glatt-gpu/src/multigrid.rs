@@ -55,6 +55,7 @@ use crate::shaders::{self, KernelSource, Real};
 use glatt_core::amg::AggregationAmg;
 use glatt_core::gmg::GridMultigrid;
 use glatt_core::screened::ScreenedPoisson;
+use glatt_core::solver::{StopRule, Verdict};
 use glatt_core::{CsrMatrix, GlattError, Progress};
 use std::borrow::Cow;
 
@@ -958,6 +959,9 @@ pub struct VcycleSolve {
     pub relative_residual: f64,
     /// Restarts from the true residual (see [`GpuVcycle::solve`]).
     pub restarts: usize,
+    /// `Some(floor)` when `x` was accepted at the f64 round-off floor
+    /// ([`glatt_core::solver::StopRule::accept_roundoff`]).
+    pub roundoff_floor: Option<f64>,
     /// Seconds of the solve (uploads, iterations, readback of `x`, host residual checks).
     pub seconds: f64,
 }
@@ -1450,15 +1454,19 @@ impl GpuVcycle {
 
     /// [`GpuVcycle::solve`] from the initial guess `x0` (`None`: zero; for example the previous
     /// alpha's solution), reporting each iteration to `progress` (return `false` to cancel:
-    /// [`GlattError::Cancelled`]).
+    /// [`GlattError::Cancelled`]). `rule` is the tolerance (an `f64`) or a [`StopRule`] that
+    /// may accept a solution at the f64 round-off floor; a restart whose true residual is not
+    /// below half the previous one's stops the solve (the floor is reached).
     pub fn solve_from(
         &self,
         b: &[f64],
         x0: Option<&[f64]>,
-        tol: f64,
+        rule: impl Into<StopRule>,
         max_iterations: usize,
         progress: &mut dyn FnMut(Progress) -> bool,
     ) -> Result<VcycleSolve, GlattError> {
+        let rule: StopRule = rule.into();
+        let tol = rule.tol;
         self.check_len(b)?;
         if let Some(x0) = x0 {
             self.check_len(x0)?;
@@ -1474,6 +1482,7 @@ impl GpuVcycle {
                 relative_residual: 0.0,
                 restarts: 0,
                 seconds: t.elapsed().as_secs_f64(),
+                roundoff_floor: None,
             });
         }
         let pc = &self.pcg;
@@ -1486,6 +1495,7 @@ impl GpuVcycle {
         }
         let mut iterations = 0;
         let mut restarts = 0;
+        let mut last_res = f64::INFINITY;
         loop {
             self.ctx.queue.write_buffer(r_buf, 0, &f64_bytes(&r));
             self.ctx.queue.write_buffer(&pc.x, 0, &f64_bytes(&x));
@@ -1525,22 +1535,23 @@ impl GpuVcycle {
             x = from_f64_bytes(&data);
             a0.residual_into(&x, b, &mut r);
             let res = r.iter().map(|v| v * v).sum::<f64>().sqrt() / b_norm;
-            if res <= tol {
-                return Ok(VcycleSolve {
-                    x,
-                    iterations,
-                    relative_residual: res,
-                    restarts,
-                    seconds: t.elapsed().as_secs_f64(),
-                });
-            }
-            if iterations >= max_iterations || restarts >= 3 || !res.is_finite() {
-                return Err(GlattError::NotConverged {
-                    solver: "gpu multigrid pcg".into(),
-                    iterations,
-                    relative_residual: res,
-                    tol,
-                });
+            let floor = match rule.judge(a0, &x, b, res) {
+                Verdict::Met { roundoff_floor } => {
+                    return Ok(VcycleSolve {
+                        x,
+                        iterations,
+                        relative_residual: res,
+                        restarts,
+                        seconds: t.elapsed().as_secs_f64(),
+                        roundoff_floor,
+                    })
+                }
+                Verdict::Missed { roundoff_floor } => roundoff_floor,
+            };
+            let stalled = res > 0.5 * last_res;
+            last_res = last_res.min(res);
+            if iterations >= max_iterations || restarts >= 3 || stalled || !res.is_finite() {
+                return Err(rule.not_converged("gpu multigrid pcg", iterations, res, floor));
             }
             restarts += 1;
         }

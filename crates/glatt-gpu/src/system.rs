@@ -603,6 +603,14 @@ fn pipeline(
     })
 }
 
+/// The round-off floor of the right-hand side with the largest residual `rel`, if that residual
+/// lies at it (the note of [`GlattError::NotConverged`]).
+fn worst_floor(op: &dyn LinearOperator, u: &[Vec<f64>], rhs: &[Vec<f64>], rel: &[f64]) -> Option<f64> {
+    let j = (0..rel.len()).max_by(|&i, &k| rel[i].total_cmp(&rel[k]))?;
+    let floor = glatt_core::solver::roundoff_floor(op, u.get(j)?, rhs.get(j)?);
+    (rel[j] <= glatt_core::solver::ROUNDOFF_MARGIN * floor).then_some(floor)
+}
+
 /// Per right-hand side scalars and status words read back from the device.
 type SmallState = (Vec<[f64; 8]>, Vec<[u32; 4]>);
 /// Progress hook of the inner solve: (right-hand sides, iterations, residual-norm estimates).
@@ -1035,6 +1043,7 @@ impl GpuSystem {
             solve_seconds: 0.0,
             unknowns: self.n,
             levels: None,
+            roundoff_floor: None,
         };
         let mut u = vec![vec![0.0; self.n]; m];
         if m == 0 || self.n == 0 {
@@ -1086,6 +1095,7 @@ impl GpuSystem {
                     iterations: stats.iterations,
                     relative_residual: worst,
                     tol,
+                    roundoff_floor: worst_floor(op, &u, rhs, &rel),
                 });
             }
             last_rel = rel.clone();

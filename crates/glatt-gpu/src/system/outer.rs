@@ -356,7 +356,7 @@ impl GpuSystem {
             let (mut outer, mut stalled, mut host_checks) = (0usize, 0usize, 0usize);
             // Device convergence threshold: tol, tightened when the host check disagrees.
             let mut target = tol;
-            let host_check = |u: &[Vec<f64>]| -> f64 {
+            let host_rels = |u: &[Vec<f64>]| -> Vec<f64> {
                 (0..m)
                     .map(|j| {
                         let rn = norm(&crate::refine::residual(op, &u[j], &rhs[j]));
@@ -366,8 +366,9 @@ impl GpuSystem {
                             rn
                         }
                     })
-                    .fold(0.0, f64::max)
+                    .collect()
             };
+            let host_check = |u: &[Vec<f64>]| -> f64 { host_rels(u).into_iter().fold(0.0, f64::max) };
             loop {
                 let rel = self.device_residual_norms(o, ob, binds, &sb)?;
                 let worst = rel.iter().copied().fold(0.0, f64::max);
@@ -392,11 +393,13 @@ impl GpuSystem {
                     .unwrap_or(0);
                 if budget == 0 || stalled >= 3 || outer >= 100 || host_checks > 4 || !worst.is_finite() {
                     let u = self.read_extended(o, ob, &ob.xd)?;
+                    let host = host_rels(&u);
                     return Err(GlattError::NotConverged {
                         solver: format!("gpu pcg (jacobi, {})", self.precision.name()),
                         iterations: its.iter().sum(),
-                        relative_residual: host_check(&u),
+                        relative_residual: host.iter().copied().fold(0.0, f64::max),
                         tol,
+                        roundoff_floor: super::worst_floor(op, &u, rhs, &host),
                     });
                 }
                 last_rel = rel.clone();
