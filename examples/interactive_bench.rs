@@ -11,6 +11,10 @@
 //! value updates and warm start; Jacobi-PCG for the Laplacian energies, capped by `--max-it`; the CPU multigrid is capped at 200).
 //! A path that cannot meet the tolerance prints `"converged":false` and the error.
 //!
+//! `cpu-direct-idle-refresh` is the CPU direct path with the demo worker's idle-time
+//! refactorisation between two changes (`Smoother::refresh_factor`, bounded by 0.25 s; its time
+//! is printed on its own `idle-refactorisation` line, not added to the re-solve's).
+//!
 //! `cargo run --release --example interactive_bench -- [--n 256] [--energies hessian,laplacian,laplacian-natural] [--max-it 5000] [--alphas 1e-3,1.2e-3,...]`
 
 use glatt::prelude::*;
@@ -40,6 +44,7 @@ fn arg(args: &[String], name: &str) -> Option<String> {
         .and_then(|i| args.get(i + 1).cloned())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run(
     path: &str,
     session: &Session,
@@ -48,6 +53,7 @@ fn run(
     opts: &SolveOptions,
     f: &[f64],
     alphas: &[f64],
+    idle_refresh: bool,
 ) -> Result<(), GlattError> {
     let mut smoother = session.smoother(Domain::Grid(g), energy)?;
     let mut first = None;
@@ -74,6 +80,17 @@ fn run(
             }
         }
         first.get_or_insert(wall);
+        if idle_refresh {
+            // The pause between two slider moves (not timed above): the demo's worker then
+            // refactorises at the current alpha.
+            let t = Instant::now();
+            if smoother.refresh_factor(0.25)? {
+                println!(
+                    "{{\"path\":\"{path}\",\"energy\":\"{energy}\",\"alpha\":{alpha},\"kind\":\"idle-refactorisation\",\"wall_s\":{:.4}}}",
+                    t.elapsed().as_secs_f64()
+                );
+            }
+        }
     }
     Ok(())
 }
@@ -116,14 +133,25 @@ fn main() -> Result<(), GlattError> {
             max_iterations: Some(max_it),
             ..SolveOptions::default()
         };
-        run("cpu-direct", &cpu, &g, energy, &with(SolverKind::Direct), &f, &alphas)?;
+        run(
+            "cpu-direct",
+            &cpu,
+            &g,
+            energy,
+            &with(SolverKind::Direct),
+            &f,
+            &alphas,
+            false,
+        )?;
+        let direct = with(SolverKind::Direct);
+        run("cpu-direct-idle-refresh", &cpu, &g, energy, &direct, &f, &alphas, true)?;
         let multigrid = SolveOptions {
             max_iterations: Some(200),
             ..with(SolverKind::Multigrid)
         };
-        run("cpu-multigrid", &cpu, &g, energy, &multigrid, &f, &alphas)?;
+        run("cpu-multigrid", &cpu, &g, energy, &multigrid, &f, &alphas, false)?;
         if let Some(gpu) = &gpu {
-            run("gpu-auto", gpu, &g, energy, &with(SolverKind::Auto), &f, &alphas)?;
+            run("gpu-auto", gpu, &g, energy, &with(SolverKind::Auto), &f, &alphas, false)?;
         }
     }
     Ok(())

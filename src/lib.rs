@@ -561,6 +561,13 @@ impl SmootherState {
     pub fn alpha(&self) -> Option<f64> {
         self.problem.alpha()
     }
+
+    /// Idle-time refactorisation of the CPU direct solver at the last alpha
+    /// ([`SmoothingProblem::refresh_factor`]; nothing for GPU or multigrid set-ups): call it while
+    /// no solve is waiting, with the longest it may block.
+    pub fn refresh_factor(&mut self, max_seconds: f64) -> Result<bool> {
+        self.problem.refresh_factor(max_seconds)
+    }
 }
 
 impl Smoother<'_> {
@@ -571,6 +578,12 @@ impl Smoother<'_> {
         let mut state = self.state;
         state.domain_fingerprint.get_or_insert_with(|| fingerprint(domain));
         state
+    }
+
+    /// Idle-time refactorisation of the CPU direct solver at the last alpha
+    /// ([`SmootherState::refresh_factor`]).
+    pub fn refresh_factor(&mut self, max_seconds: f64) -> Result<bool> {
+        self.state.refresh_factor(max_seconds)
     }
 
     /// The CPU problem (pattern, `Q`, `M`, the current system matrix).

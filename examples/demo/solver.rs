@@ -4,7 +4,7 @@
 use glatt::prelude::*;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::mpsc::{channel, Receiver, Sender, TryRecvError};
 use std::sync::{Arc, Mutex};
 
 /// The backend the user picked.
@@ -245,7 +245,21 @@ fn worker_loop(
     let mut sessions: HashMap<BackendChoice, Result<Session, String>> = HashMap::new();
     let mut cpu_fallback: HashMap<BackendChoice, Result<Session, String>> = HashMap::new();
     let mut cache = ProblemCache::default();
-    for job in jobs {
+    loop {
+        let job = match jobs.try_recv() {
+            Ok(job) => job,
+            Err(TryRecvError::Disconnected) => break,
+            Err(TryRecvError::Empty) => {
+                // Idle: bring one pane's factor to its current alpha, then wait for work.
+                if cache.refresh_one(IDLE_REFACTOR_MAX_SECONDS) {
+                    continue;
+                }
+                match jobs.recv() {
+                    Ok(job) => job,
+                    Err(_) => break,
+                }
+            }
+        };
         let stale = job.generation != current.load(Ordering::SeqCst);
         let result = if stale {
             JobResult {
@@ -347,7 +361,22 @@ impl CacheKey {
     }
 }
 
+/// The longest an idle refactorisation may block the worker (a refactorisation takes about as
+/// long as the last one): a 256^2 grid's factor (0.14-0.17 s on 2 cores) is refreshed, a 512^2
+/// one's (0.7 s) is not.
+const IDLE_REFACTOR_MAX_SECONDS: f64 = 0.25;
+
 impl ProblemCache {
+    /// Refactorises one pane's CPU direct solver whose factor belongs to an earlier alpha
+    /// ([`glatt::SmootherState::refresh_factor`]), so that the next slider step re-solves from
+    /// a factor one step away; returns whether one was refreshed. A failed refactorisation is
+    /// left to the next solve, which reports it.
+    fn refresh_one(&mut self, max_seconds: f64) -> bool {
+        self.slots
+            .values_mut()
+            .any(|(_, _, state)| state.refresh_factor(max_seconds).unwrap_or(false))
+    }
+
     /// Smooths through the pane's kept set-up (built on first use, or when the pane's domain or
     /// energy changed), and keeps it for the next job. A set-up made by another session (the
     /// user switched backends) keeps its CPU part only ([`Session::resume_smoother`]).
@@ -469,6 +498,29 @@ mod tests {
         run_problem(&session, &mut cache, &job(&g2, &f, 1e-3), &opts, &mut |_| true).expect("solves");
         let (key, _, _) = cache.slots.get(&0).expect("kept");
         assert!(key.same(&CacheKey::Grid(g2.clone())) && !key.same(&CacheKey::Grid(g.clone())));
+    }
+
+    #[test]
+    fn idle_time_refreshes_a_stale_factor_once() {
+        let session = Session::new(Backend::Cpu).expect("cpu");
+        let g =
+            Arc::new(GridDomain::from_fn(40, 40, 1.0 / 39.0, |x, y| (x - 0.5).hypot(y - 0.5) < 0.45).expect("disk"));
+        let f = Arc::new(
+            g.positions()
+                .iter()
+                .map(|p| p[0] * p[1] + 0.1 * (20.0 * p[0]).sin())
+                .collect::<Vec<_>>(),
+        );
+        let opts = solve_options(BackendChoice::Cpu);
+        let mut cache = ProblemCache::default();
+        assert!(!cache.refresh_one(IDLE_REFACTOR_MAX_SECONDS), "nothing kept yet");
+        run_problem(&session, &mut cache, &job(&g, &f, 1e-3), &opts, &mut |_| true).expect("first");
+        assert!(!cache.refresh_one(IDLE_REFACTOR_MAX_SECONDS), "the factor is current");
+        let (_, stats) =
+            run_problem(&session, &mut cache, &job(&g, &f, 1.3e-3), &opts, &mut |_| true).expect("re-solve");
+        assert_eq!(stats.preconditioner, glatt::core::problem::REUSED_FACTOR_PRECONDITIONER);
+        assert!(cache.refresh_one(IDLE_REFACTOR_MAX_SECONDS), "stale after a re-solve");
+        assert!(!cache.refresh_one(IDLE_REFACTOR_MAX_SECONDS), "refreshed once");
     }
 
     #[test]

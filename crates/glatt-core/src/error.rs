@@ -66,11 +66,11 @@ pub enum GlattError {
         relative_residual: f64,
         /// The tolerance asked for.
         tol: f64,
-        /// `Some(floor)` when the solve stopped at the f64 round-off floor of its system:
+        /// `Some(floor)` when the solve stopped near the f64 round-off floor of its system:
         /// the residual reached is at most [`crate::solver::ROUNDOFF_MARGIN`] times the residual
         /// the rounding of the solution to f64 alone leaves ([`crate::solver::roundoff_floor`]),
-        /// so no f64 solver can meet `tol`; a tolerance above the margin times the floor can be
-        /// met.
+        /// so `tol` is at or below what f64 can attain; a tolerance above the margin times the
+        /// floor can be met.
         roundoff_floor: Option<f64>,
     },
     /// The direct factorisation failed (the matrix is not numerically positive definite).
@@ -97,8 +97,8 @@ pub type Result<T, E = GlattError> = std::result::Result<T, E>;
 fn roundoff_note(floor: Option<f64>) -> String {
     match floor {
         Some(f) => format!(
-            "; that is the f64 round-off floor of this system (rounding the solution to f64 alone leaves \
-             about {f:.1e}), so ask for a tolerance of {:.0e} or more",
+            "; that is near the f64 round-off floor of this system (rounding the solution to f64 alone \
+             leaves about {f:.1e}): ask for a tolerance of {:.0e} or more",
             crate::solver::attainable_tolerance(f)
         ),
         None => String::new(),

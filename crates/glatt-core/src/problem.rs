@@ -195,10 +195,9 @@ fn solve_spd(
                         progress,
                         &mut reused,
                     ) {
-                        // At the round-off floor a fresh factor cannot do better.
-                        Err(GlattError::NotConverged {
-                            roundoff_floor: None, ..
-                        }) => {}
+                        // Out of budget (or stalled near the round-off floor): the fresh
+                        // factor's solve decides.
+                        Err(GlattError::NotConverged { .. }) => {}
                         done => return done,
                     }
                 }
@@ -404,6 +403,25 @@ impl SmoothingProblem {
         self.factor_stale = true;
         self.mg_stale = true;
         Ok(())
+    }
+
+    /// Idle-time work for interactive use: when the direct solver's factor belongs to an earlier
+    /// alpha (the last solve was answered by PCG with it, see [`SmoothingProblem::solve`]),
+    /// refactorises at the current alpha, so that the next alpha change is one slider step from
+    /// its factor instead of the whole way from the first one. Returns whether it did; it does
+    /// not when there is no factor yet, the factor is current, or the last factorisation took
+    /// longer than `max_seconds` (the caller's bound on blocking: a refactorisation takes about
+    /// as long as the last one).
+    pub fn refresh_factor(&mut self, max_seconds: f64) -> Result<bool> {
+        let Some(solver) = self.direct.as_mut() else {
+            return Ok(false);
+        };
+        if !self.factor_stale || !solver.is_factorized() || solver.factor_seconds() > max_seconds {
+            return Ok(false);
+        }
+        solver.factorize(&self.system)?;
+        self.factor_stale = false;
+        Ok(true)
     }
 
     /// The system matrix `alpha Q + (1 - alpha) M` for the current alpha (`Q` itself before

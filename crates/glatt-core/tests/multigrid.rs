@@ -356,3 +356,45 @@ fn a_tolerance_below_the_roundoff_floor_is_named_and_can_be_accepted() {
         );
     }
 }
+
+#[test]
+fn an_idle_refactorisation_brings_the_factor_to_the_current_alpha() {
+    use glatt_core::problem::REUSED_FACTOR_PRECONDITIONER;
+    let g = domain(96);
+    let f = data(&g);
+    let o = opts(SolverKind::Direct);
+    let mut refreshed = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
+    let mut plain = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
+    // Nothing to refresh before the first factorisation, nor right after it.
+    assert!(!refreshed.refresh_factor(10.0).expect("refresh"));
+    for p in [&mut refreshed, &mut plain] {
+        p.solve(1e-3, std::slice::from_ref(&f), &o, &mut |_| true)
+            .expect("first");
+        assert!(!p.refresh_factor(10.0).expect("refresh"), "the factor is current");
+        let s = p
+            .solve(1.5e-3, std::slice::from_ref(&f), &o, &mut |_| true)
+            .expect("re-solve");
+        assert_eq!(s.stats.preconditioner, REUSED_FACTOR_PRECONDITIONER);
+    }
+    // The factor of 1e-3 is stale now; a zero time bound declines, a generous one refactorises.
+    assert!(!refreshed.refresh_factor(0.0).expect("refresh"));
+    assert!(refreshed.refresh_factor(10.0).expect("refresh"));
+    assert!(!refreshed.refresh_factor(10.0).expect("refresh"), "done once");
+    // The next step (1.5e-3 -> 2e-3) starts from the factor of 1.5e-3: fewer iterations than
+    // from that of 1e-3, the same answer.
+    let a = refreshed
+        .solve(2e-3, std::slice::from_ref(&f), &o, &mut |_| true)
+        .expect("re-solve");
+    let b = plain
+        .solve(2e-3, std::slice::from_ref(&f), &o, &mut |_| true)
+        .expect("re-solve");
+    assert_eq!(a.stats.preconditioner, REUSED_FACTOR_PRECONDITIONER);
+    assert!(
+        a.stats.iterations < b.stats.iterations,
+        "refreshed {} vs stale {}",
+        a.stats.iterations,
+        b.stats.iterations
+    );
+    assert!(a.stats.relative_residual <= 1e-8 && b.stats.relative_residual <= 1e-8);
+    assert!(rel_diff(&a.values[0], &b.values[0]) < 1e-7);
+}
