@@ -40,6 +40,12 @@ fn gpu_multigrid_smoothing_and_interpolation_match_the_direct_solver() {
         .smooth(Domain::Grid(&g), Energy::Hessian, 1e-3, std::slice::from_ref(&f), &mg)
         .expect("gpu mg");
     assert_eq!(a.stats.backend, "gpu");
+    assert_eq!(a.stats.solver, "multigrid");
+    assert!(
+        a.stats.preconditioner.ends_with("(chebyshev, gpu)"),
+        "{}",
+        a.stats.preconditioner
+    );
     assert!(a.stats.levels.is_some_and(|l| l >= 2));
     assert!(a.stats.relative_residual <= 1e-8);
     let b = cpu
@@ -65,6 +71,12 @@ fn gpu_multigrid_smoothing_and_interpolation_match_the_direct_solver() {
         )
         .expect("gpu mg interpolation");
     assert_eq!(a.stats.backend, "gpu");
+    assert_eq!(a.stats.solver, "multigrid");
+    assert!(
+        a.stats.preconditioner.ends_with("(chebyshev, gpu)"),
+        "{}",
+        a.stats.preconditioner
+    );
     let b = cpu
         .interpolate(
             Domain::Grid(&g),
@@ -106,6 +118,7 @@ fn gpu_amg_smooths_and_interpolates_meshes_like_the_direct_solver() {
             .solve(alpha, std::slice::from_ref(&f), &mg, &mut |_| true)
             .expect("gpu amg");
         assert_eq!(a.stats.backend, "gpu");
+        assert_eq!(a.stats.solver, "multigrid");
         assert!(a.stats.preconditioner.starts_with("amg"), "{}", a.stats.preconditioner);
         assert!(a.stats.iterations <= 60, "{} iterations", a.stats.iterations);
         assert!(a.stats.relative_residual <= 1e-8);
@@ -157,6 +170,12 @@ fn gpu_amg_smooths_and_interpolates_meshes_like_the_direct_solver() {
         )
         .expect("gpu amg interpolation");
     assert_eq!(a.stats.backend, "gpu");
+    assert_eq!(a.stats.solver, "multigrid");
+    assert!(
+        a.stats.preconditioner.ends_with("(chebyshev, gpu)"),
+        "{}",
+        a.stats.preconditioner
+    );
     let b = cpu
         .interpolate(
             Domain::Mesh(&mesh),
@@ -259,6 +278,12 @@ fn gpu_multigrid_names_and_on_request_accepts_the_roundoff_floor() {
         )
         .expect("accepted at the floor");
     assert_eq!(s.stats.backend, "gpu");
+    assert_eq!(s.stats.solver, "multigrid");
+    assert!(
+        s.stats.preconditioner.ends_with("(chebyshev, gpu)"),
+        "{}",
+        s.stats.preconditioner
+    );
     let at = s.stats.roundoff_floor.expect("the floor is reported");
     assert!(
         s.stats.relative_residual > 1e-8 && s.stats.relative_residual <= 2.0 * at,

@@ -113,6 +113,7 @@ fn requested_gpu_keeps_auto_on_the_gpu_without_jacobi_for_grid_hessian_and_meshe
 
     // And the automatic choice solves: the V-cycle, to the tolerance, equal to the direct solve.
     if !gpu.gpu().is_some_and(|c| c.has_f64()) {
+        assert!(!common::gpu_required(), "GPU required: the adapter lacks SHADER_F64");
         return;
     }
     let f: Vec<f64> = g.positions().iter().map(|p| (4.0 * p[0]).sin() + p[1] * p[1]).collect();
@@ -200,7 +201,7 @@ fn device_without_f64() -> Option<glatt::gpu::GpuContext> {
 #[test]
 fn without_shader_f64_the_gpu_routes_avoid_the_f64_vcycle() {
     let Some(ctx) = device_without_f64() else {
-        assert!(std::env::var("GLATT_REQUIRE_GPU").is_err(), "GPU required");
+        assert!(!common::gpu_required(), "GPU required");
         eprintln!("skipping: no GPU adapter");
         return;
     };

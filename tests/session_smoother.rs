@@ -10,7 +10,7 @@ fn sessions() -> Vec<Session> {
     let mut out = vec![Session::new(Backend::Cpu).expect("cpu")];
     match Session::new(Backend::Gpu) {
         Ok(s) => out.push(s),
-        Err(e) if std::env::var("GLATT_REQUIRE_GPU").is_err() => eprintln!("skipping the GPU: {e}"),
+        Err(e) if !common::gpu_required() => eprintln!("skipping the GPU: {e}"),
         Err(e) => panic!("GPU required: {e}"),
     }
     out

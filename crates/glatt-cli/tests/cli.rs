@@ -186,15 +186,32 @@ fn png_in_png_out_and_default_luminance_data() {
 fn interpolate_and_operator_on_an_image() {
     let png = fixture_png();
     let fixed = tmp("fixed.txt");
-    // Three non-collinear nodes with affine values: the Hessian interpolant is that affine function.
-    std::fs::write(&fixed, "0 1.0\n115 2.0\n230 -1.0\n").expect("write");
+    // Three non-collinear nodes with the values of an affine function: the Hessian energy's null
+    // space holds the affine functions, so its interpolant is that function at every node.
+    let mask: Vec<bool> = std::fs::read_to_string(data("grid24x20.mask.txt"))
+        .expect("mask")
+        .split_whitespace()
+        .map(|t| t == "1")
+        .collect();
+    let grid = glatt::GridDomain::new(24, 20, 1.0, mask).expect("mask");
+    let affine: Vec<f64> = grid
+        .nodes()
+        .iter()
+        .map(|&(r, c)| 0.5 + 0.25 * r as f64 - 0.125 * c as f64)
+        .collect();
+    assert_eq!(affine.len(), 231);
+    let lines: String = [0usize, 115, 230]
+        .iter()
+        .map(|&k| format!("{k} {:?}\n", affine[k]))
+        .collect();
+    std::fs::write(&fixed, lines).expect("write");
     let out = tmp("interp.txt");
     let o = glatt(&[
         "interpolate",
         "--image",
         s(&png),
         "--energy",
-        "laplacian",
+        "hessian",
         "--fixed",
         s(&fixed),
         "--backend",
@@ -205,7 +222,12 @@ fn interpolate_and_operator_on_an_image() {
     assert!(o.status.success(), "{}", stderr(&o));
     let u = read_values(&out);
     assert_eq!(u.len(), 231);
-    assert_eq!((u[0], u[115], u[230]), (1.0, 2.0, -1.0));
+    assert_eq!((u[0], u[115], u[230]), (affine[0], affine[115], affine[230]));
+    let d = u.iter().zip(&affine).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    assert!(
+        d < 1e-8,
+        "the hessian interpolant differs from the affine function by {d:e}"
+    );
     let q = tmp("q.mtx");
     let m = tmp("m.mtx");
     let o = glatt(&[
@@ -481,7 +503,7 @@ fn gpu_backend_agrees_with_the_cpu_and_names_its_adapter() {
     let o = run("gpu", &gpu_out, &gpu_stats);
     if !o.status.success() {
         let err = stderr(&o);
-        assert!(std::env::var("GLATT_REQUIRE_GPU").is_err(), "GPU required but: {err}");
+        assert!(!gpu_required(), "GPU required but: {err}");
         assert_eq!(err.trim_end().lines().count(), 1, "{err}");
         assert!(err.contains("gpu"), "{err}");
         eprintln!("skipping: no GPU adapter ({err})");
@@ -535,7 +557,7 @@ fn gpu_multigrid_agrees_with_cpu_multigrid() {
     let o = run("gpu", &gpu_out, &gpu_stats);
     if !o.status.success() {
         let err = stderr(&o);
-        assert!(std::env::var("GLATT_REQUIRE_GPU").is_err(), "GPU required but: {err}");
+        assert!(!gpu_required(), "GPU required but: {err}");
         eprintln!("skipping: {err}");
         return;
     }
@@ -594,4 +616,10 @@ fn a_tolerance_below_the_roundoff_floor_fails_naming_it_or_is_accepted_on_reques
     let floor = json["roundoff_floor"].as_f64().expect("the floor is reported");
     let residual = json["relative_residual"].as_f64().expect("number");
     assert!(residual > 1e-17 && residual <= 2.0 * floor, "{json}");
+}
+
+/// Whether `GLATT_REQUIRE_GPU` asks for the GPU tests to run (set to anything but `0` or empty, as
+/// in glatt-gpu's and the facade's tests).
+fn gpu_required() -> bool {
+    std::env::var("GLATT_REQUIRE_GPU").is_ok_and(|v| !v.is_empty() && v != "0")
 }

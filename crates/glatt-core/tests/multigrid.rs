@@ -262,12 +262,18 @@ fn direct_resolves_after_an_alpha_change_match_fresh_factorisations() {
                     true
                 })
                 .expect("direct solve");
-            assert!(
-                s.stats.preconditioner == "cholesky"
-                    || s.stats.preconditioner == glatt_core::problem::REUSED_FACTOR_PRECONDITIONER,
-                "{}",
-                s.stats.preconditioner
-            );
+            // The first solve factorises; the small steps after it (at most 20% from the factor's
+            // alpha) re-solve with that factor; the larger ones may do either.
+            let reused = glatt_core::problem::REUSED_FACTOR_PRECONDITIONER;
+            match alpha {
+                1e-3 => assert_eq!(s.stats.preconditioner, "cholesky"),
+                1.05e-3 | 1.1e-3 | 1.2e-3 => assert_eq!(s.stats.preconditioner, reused, "{energy} {alpha}"),
+                _ => assert!(
+                    s.stats.preconditioner == "cholesky" || s.stats.preconditioner == reused,
+                    "{}",
+                    s.stats.preconditioner
+                ),
+            }
             let res = smoothing_residual(&swept, &s.values[0], &f).expect("residual");
             assert!(res <= 1e-8, "{energy} alpha {alpha}: residual {res}");
             let mut fresh = SmoothingProblem::new(&g, energy).expect("problem");

@@ -10,6 +10,7 @@ use glatt_gpu::{GpuContext, GpuSystem, PcgState, Precision, Stage};
 
 fn precisions(ctx: &GpuContext) -> Vec<(Precision, f64)> {
     let mut v = vec![(Precision::F32Refined, 2e-5)];
+    common::allow_missing_f64(ctx);
     if ctx.has_f64() {
         v.push((Precision::F64, 1e-12));
     }
@@ -41,8 +42,9 @@ fn random_state(n: usize, m: usize, rng: &mut Rng) -> PcgState {
     }
 }
 
-/// Runs `stages` on the device and on the CPU twin and compares everything.
-fn compare(sys: &GpuSystem, state: &PcgState, stages: &[Stage], tol: f64, what: &str) {
+/// Runs `stages` on the device and on the CPU twin and compares everything; returns the twin's
+/// state.
+fn compare(sys: &GpuSystem, state: &PcgState, stages: &[Stage], tol: f64, what: &str) -> PcgState {
     let mut gpu = state.clone();
     sys.run_stages(&mut gpu, stages).expect("device stages");
     let mut cpu = state.clone();
@@ -57,11 +59,13 @@ fn compare(sys: &GpuSystem, state: &PcgState, stages: &[Stage], tol: f64, what: 
         ("p", &gpu.p, &cpu.p),
         ("q", &gpu.q, &cpu.q),
     ] {
+        assert_eq!(g.len(), c.len(), "{what} {stages:?}: {name} right-hand sides");
         for j in 0..g.len() {
             let d = rel_max_diff(&g[j], &c[j]);
             assert!(d <= tol, "{what} {stages:?}: {name}[{j}] differs by {d:e}");
         }
     }
+    assert_eq!(gpu.scalars.len(), cpu.scalars.len(), "{what}: scalars");
     for j in 0..gpu.scalars.len() {
         for k in 0..6 {
             let (a, b) = (gpu.scalars[j][k], cpu.scalars[j][k]);
@@ -71,6 +75,7 @@ fn compare(sys: &GpuSystem, state: &PcgState, stages: &[Stage], tol: f64, what: 
             );
         }
     }
+    cpu
 }
 
 fn check_all_stages(sys: &GpuSystem, tol: f64, what: &str, rng: &mut Rng) {
@@ -82,6 +87,22 @@ fn check_all_stages(sys: &GpuSystem, tol: f64, what: &str, rng: &mut Rng) {
         compare(sys, &s, &[Stage::Operator, Stage::Alpha], tol, what);
         compare(sys, &s, &[Stage::Update], tol, what);
         compare(sys, &s, &[Stage::Update, Stage::Beta], tol, what);
+        // The stopping branch: a target every residual meets at once.
+        let mut met = s.clone();
+        met.scalars.iter_mut().for_each(|c| c[4] = 1e30);
+        let after = compare(sys, &met, &[Stage::Update, Stage::Beta], tol, what);
+        assert_ne!(
+            after.status[0], met.status[0],
+            "{what}: the met target changed no status"
+        );
+        // The breakdown branch: a vanishing direction, p . A p = 0.
+        let mut flat = s.clone();
+        flat.p.iter_mut().for_each(|p| p.fill(0.0));
+        let after = compare(sys, &flat, &[Stage::Operator, Stage::Alpha], tol, what);
+        assert_ne!(
+            after.status[0], flat.status[0],
+            "{what}: the breakdown changed no status"
+        );
     }
 }
 
@@ -331,6 +352,12 @@ fn check_refinement_residual(sys: &GpuSystem, what: &str, rng: &mut Rng) {
         .zip(&b)
         .map(|(x, b)| residual(sys.host_operator(), x, b))
         .collect();
+    // The mode asked for is the mode run: double-single only where asked, f64 otherwise.
+    let expected = match sys.precision() {
+        Precision::F32DoubleSingle => Extended::DoubleSingle,
+        _ => Extended::F64,
+    };
+    assert_eq!(sys.outer_precision(), expected, "{what}: {:?}", sys.precision());
     let (r, rel) = sys.device_residual(&x, &b).expect("device residual");
     let err = rel_err(&r, &twin);
     let tol = match sys.outer_precision() {
@@ -367,6 +394,7 @@ fn refinement_residual_matches_f64_twin() {
     let Some(ctx) = context() else { return };
     let mut rng = Rng::new(11);
     let mut modes = vec![Precision::F32DoubleSingle];
+    common::allow_missing_f64(&ctx);
     if ctx.has_f64() {
         modes.push(Precision::F32Refined);
     }
@@ -375,6 +403,7 @@ fn refinement_residual_matches_f64_twin() {
         for d in &domains {
             for e in Energy::ALL {
                 let sys = GpuSystem::grid_smoothing(&ctx, d, e, 0.01, prec).expect("grid");
+                assert_eq!(sys.precision(), prec);
                 check_refinement_residual(&sys, &format!("grid smoothing {e}"), &mut rng);
                 let n = d.num_unknowns();
                 let fixed: Vec<usize> = (0..n).filter(|k| k % 7 == 3).collect();

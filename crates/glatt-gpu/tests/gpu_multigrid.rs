@@ -67,11 +67,7 @@ fn cpu_twin_is_symmetric_positive_definite() {
 
 #[test]
 fn gpu_vcycle_equals_cpu_twin() {
-    let Some(ctx) = common::context() else { return };
-    if !ctx.has_f64() {
-        eprintln!("note: skipping, adapter lacks SHADER_F64");
-        return;
-    }
+    let Some(ctx) = common::f64_context() else { return };
     let g = disk_two_holes(64);
     let (a, _) = hessian_system(&g, 1e-3);
     let gpu = GpuVcycle::from_multigrid(&ctx, &a, &hierarchy(&g, &a), &VcycleOptions::default()).expect("upload");
@@ -91,11 +87,7 @@ fn gpu_vcycle_equals_cpu_twin() {
 
 #[test]
 fn gpu_multigrid_pcg_solves_hessian_smoothing() {
-    let Some(ctx) = common::context() else { return };
-    if !ctx.has_f64() {
-        eprintln!("note: skipping, adapter lacks SHADER_F64");
-        return;
-    }
+    let Some(ctx) = common::f64_context() else { return };
     let g = disk_two_holes(64);
     let (a, b) = hessian_system(&g, 1e-3);
     let gpu = GpuVcycle::from_multigrid(&ctx, &a, &hierarchy(&g, &a), &VcycleOptions::default()).expect("upload");
@@ -136,11 +128,7 @@ fn mismatched_levels_are_errors() {
 
 #[test]
 fn one_level_is_the_exact_inverse() {
-    let Some(ctx) = common::context() else { return };
-    if !ctx.has_f64() {
-        eprintln!("note: skipping, adapter lacks SHADER_F64");
-        return;
-    }
+    let Some(ctx) = common::f64_context() else { return };
     let g = disk_two_holes(20);
     let (a, b) = hessian_system(&g, 1e-2);
     assert!(a.nrows() <= 400, "{} unknowns", a.nrows());
@@ -157,11 +145,7 @@ fn one_level_is_the_exact_inverse() {
 
 #[test]
 fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() {
-    let Some(ctx) = common::context() else { return };
-    if !ctx.has_f64() {
-        eprintln!("note: skipping, adapter lacks SHADER_F64");
-        return;
-    }
+    let Some(ctx) = common::f64_context() else { return };
     let g = disk_two_holes(48);
     let mut prob = glatt_core::problem::SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
     let plan_at = |prob: &mut glatt_core::problem::SmoothingProblem, alpha: f64| {
@@ -210,11 +194,7 @@ fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() 
 
 #[test]
 fn warm_started_solve_from_the_previous_alpha_converges_in_fewer_iterations_and_cancels() {
-    let Some(ctx) = common::context() else { return };
-    if !ctx.has_f64() {
-        eprintln!("note: skipping, adapter lacks SHADER_F64");
-        return;
-    }
+    let Some(ctx) = common::f64_context() else { return };
     let g = disk_two_holes(48);
     let (a1, b) = hessian_system(&g, 1e-3);
     let (a2, _) = hessian_system(&g, 1.2e-3);
@@ -278,11 +258,7 @@ fn disk_mesh(n: usize) -> glatt_core::TriMesh {
 #[test]
 fn gpu_amg_vcycle_equals_its_cpu_twin_and_preconditions_mesh_smoothing() {
     use glatt_core::amg::{affine_near_null_space, AggregationAmg, AmgOptions};
-    let Some(ctx) = common::context() else { return };
-    if !ctx.has_f64() {
-        eprintln!("note: skipping, adapter lacks SHADER_F64");
-        return;
-    }
+    let Some(ctx) = common::f64_context() else { return };
     let mesh = disk_mesh(40);
     let alpha = 1e-2;
     let q = mesh.energy_matrix(Energy::Hessian).expect("Q");
@@ -365,11 +341,7 @@ fn gpu_screened_poisson_equals_its_cpu_twin_solves_laplacian_smoothing_and_updat
     let (a_small, _, _) = screened_system(&small, 1e-3);
     assert!(VcyclePlan::from_screened(&a_small, &sp, &VcycleOptions::default()).is_err());
 
-    let Some(ctx) = common::context() else { return };
-    if !ctx.has_f64() {
-        eprintln!("note: skipping, adapter lacks SHADER_F64");
-        return;
-    }
+    let Some(ctx) = common::f64_context() else { return };
     let mut gpu = GpuVcycle::new(&ctx, plan.clone()).expect("upload");
     let d = rel_max_diff(&gpu.apply(&u).expect("device"), &bu);
     assert!(d <= 1e-10, "GPU screened Poisson vs CPU twin: {d:e}");

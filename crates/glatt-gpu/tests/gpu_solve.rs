@@ -13,6 +13,7 @@ const TOL: f64 = 1e-8;
 fn precisions(ctx: &GpuContext) -> Vec<Precision> {
     // F32DoubleSingle: the outer residual in emulated double-single, as on adapters without f64.
     let mut v = vec![Precision::F32Refined, Precision::F32DoubleSingle];
+    common::allow_missing_f64(ctx);
     if ctx.has_f64() {
         v.push(Precision::F64);
     }
@@ -246,8 +247,22 @@ fn failures_are_errors() {
     // An indefinite matrix breaks PCG down: an error, not a wrong answer.
     let a = CsrMatrix::from_diagonal(&[1.0, -2.0, 3.0]);
     let sys = GpuSystem::from_csr(&ctx, &a, Precision::Auto).expect("system");
-    assert!(sys.solve(&[vec![1.0, 1.0, 1.0]], TOL, 100, &mut |_| true).is_err());
-    // Interpolation with every node fixed is trivially the data.
+    match sys.solve(&[vec![1.0, 1.0, 1.0]], TOL, 100, &mut |_| true) {
+        Err(GlattError::NotConverged { .. }) | Err(GlattError::Gpu(_)) => {}
+        other => panic!("expected a breakdown error, got {other:?}"),
+    }
+    // Fixed values whose count differs from the fixed nodes': a length error.
     let sys = GpuSystem::grid_interpolation(&ctx, &d, Energy::Hessian, &[0, 1], Precision::Auto).expect("system");
-    assert!(sys.solve_interpolation(&[vec![1.0]], TOL, 10, &mut |_| true).is_err());
+    assert!(matches!(
+        sys.solve_interpolation(&[vec![1.0]], TOL, 10, &mut |_| true),
+        Err(GlattError::LengthMismatch { .. })
+    ));
+    // Interpolation with every node fixed is the data itself.
+    let all: Vec<usize> = (0..d.num_unknowns()).collect();
+    let values: Vec<f64> = all.iter().map(|&k| k as f64 * 0.5 - 3.0).collect();
+    let sys = GpuSystem::grid_interpolation(&ctx, &d, Energy::Hessian, &all, Precision::Auto).expect("system");
+    let (u, _) = sys
+        .solve_interpolation(std::slice::from_ref(&values), TOL, 10, &mut |_| true)
+        .expect("nothing to solve");
+    assert_eq!(u[0], values);
 }

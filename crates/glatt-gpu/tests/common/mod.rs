@@ -6,16 +6,43 @@ use glatt_core::{CsrMatrix, GridDomain};
 use glatt_gpu::{GpuContext, GpuOptions};
 use std::sync::OnceLock;
 
+/// Whether `GLATT_REQUIRE_GPU` asks for the GPU tests to run (set to anything but `0` or empty;
+/// `scripts/test` sets it on lavapipe, which has `SHADER_F64`).
+pub fn required() -> bool {
+    std::env::var("GLATT_REQUIRE_GPU").is_ok_and(|v| !v.is_empty() && v != "0")
+}
+
+/// [`context`] when the adapter has `SHADER_F64`; without it `None` (a note), or a failure when
+/// the GPU tests are [`required`].
+pub fn f64_context() -> Option<GpuContext> {
+    let ctx = context()?;
+    if ctx.has_f64() {
+        return Some(ctx);
+    }
+    assert!(!required(), "GLATT_REQUIRE_GPU is set but the adapter lacks SHADER_F64");
+    eprintln!("note: skipping, adapter lacks SHADER_F64");
+    None
+}
+
+/// Asserts that an adapter without `SHADER_F64` is acceptable (the GPU tests are not
+/// [`required`]) before a test drops its f64 cases.
+pub fn allow_missing_f64(ctx: &GpuContext) {
+    assert!(
+        ctx.has_f64() || !required(),
+        "GLATT_REQUIRE_GPU is set but the adapter lacks SHADER_F64"
+    );
+}
+
 /// The shared context, or `None` (with a printed note) when no adapter exists. With
-/// `GLATT_REQUIRE_GPU=1` a missing adapter fails the test instead.
+/// `GLATT_REQUIRE_GPU` set ([`required`]) a missing adapter fails the test instead.
 pub fn context() -> Option<GpuContext> {
     static CTX: OnceLock<Result<GpuContext, String>> = OnceLock::new();
     let c = CTX.get_or_init(|| GpuContext::new(&GpuOptions::default()).map_err(|e| e.to_string()));
     match c {
         Ok(ctx) => Some(ctx.clone()),
         Err(e) => {
-            if std::env::var("GLATT_REQUIRE_GPU").as_deref() == Ok("1") {
-                panic!("GLATT_REQUIRE_GPU=1 but no GPU adapter is usable: {e}");
+            if required() {
+                panic!("GLATT_REQUIRE_GPU is set but no GPU adapter is usable: {e}");
             }
             eprintln!("note: skipping GPU test, no adapter ({e}); set GLATT_REQUIRE_GPU=1 to make this an error");
             None
