@@ -1,6 +1,7 @@
 //! CPU twins of the kernels, in f64: the same arithmetic as the WGSL, one function per kernel,
 //! used for the host-side f64 residual of every GPU solve and as the reference in the tests.
 
+use crate::layout::{FIXED_BIT, OUTSIDE, S_ALPHA, S_BETA, S_PQ, S_RR, S_RZ, S_TARGET, T_ACTIVE, T_BREAKDOWN, T_ITERS};
 use glatt_core::{Energy, GridDomain, LinearOperator};
 
 /// The matrix-free grid operator `y = c_q S^T W S u + c_m u` with fixed (Dirichlet) nodes, the CPU
@@ -18,7 +19,7 @@ use glatt_core::{Energy, GridDomain, LinearOperator};
 pub struct GridOperator {
     rows: usize,
     cols: usize,
-    /// Per grid node: unknown index or `u32::MAX`.
+    /// Per grid node: unknown index or [`OUTSIDE`].
     index: Vec<u32>,
     /// Per unknown: fixed?
     fixed: Vec<bool>,
@@ -83,16 +84,16 @@ impl GridOperator {
             return None;
         }
         let v = self.index[r as usize * self.cols + c as usize];
-        (v != u32::MAX).then_some(v as usize)
+        (v != OUTSIDE).then_some(v as usize)
     }
 
-    /// The index grid as uploaded: unknown index, with bit 31 set at fixed nodes, `u32::MAX` outside.
+    /// The index grid as uploaded: unknown index, with [`FIXED_BIT`] set at fixed nodes, [`OUTSIDE`] outside.
     pub fn device_index_grid(&self) -> Vec<u32> {
         self.index
             .iter()
             .map(|&v| {
-                if v != u32::MAX && self.fixed[v as usize] {
-                    v | 0x8000_0000
+                if v != OUTSIDE && self.fixed[v as usize] {
+                    v | FIXED_BIT
                 } else {
                     v
                 }
@@ -233,7 +234,7 @@ pub enum Stage {
 /// skipped, breakdowns flagged).
 pub fn run_stage(a: &dyn LinearOperator, inv_diag: &[f64], s: &mut PcgState, stage: Stage) {
     for j in 0..s.x.len() {
-        if s.status[j][0] == 0 {
+        if s.status[j][T_ACTIVE] == 0 {
             continue;
         }
         let sc = &mut s.scalars[j];
@@ -241,42 +242,42 @@ pub fn run_stage(a: &dyn LinearOperator, inv_diag: &[f64], s: &mut PcgState, sta
         match stage {
             Stage::Direction => {
                 for ((p, r), d) in s.p[j].iter_mut().zip(&s.r[j]).zip(inv_diag) {
-                    *p = d * r + sc[2] * *p;
+                    *p = d * r + sc[S_BETA] * *p;
                 }
             }
             Stage::Operator => a.apply(&s.p[j], &mut s.q[j]),
             Stage::Alpha => {
                 let pq: f64 = s.p[j].iter().zip(&s.q[j]).map(|(p, q)| p * q).sum();
-                sc[5] = pq;
+                sc[S_PQ] = pq;
                 if pq > 0.0 && pq < 3.0e38 {
-                    sc[1] = sc[0] / pq;
-                    st[1] += 1;
+                    sc[S_ALPHA] = sc[S_RZ] / pq;
+                    st[T_ITERS] += 1;
                 } else {
-                    sc[1] = 0.0;
-                    st[0] = 0;
-                    st[2] = 1;
+                    sc[S_ALPHA] = 0.0;
+                    st[T_ACTIVE] = 0;
+                    st[T_BREAKDOWN] = 1;
                 }
             }
             Stage::Update => {
                 for (x, p) in s.x[j].iter_mut().zip(&s.p[j]) {
-                    *x += sc[1] * p;
+                    *x += sc[S_ALPHA] * p;
                 }
                 for (r, q) in s.r[j].iter_mut().zip(&s.q[j]) {
-                    *r -= sc[1] * q;
+                    *r -= sc[S_ALPHA] * q;
                 }
             }
             Stage::Beta => {
                 let rz: f64 = s.r[j].iter().zip(inv_diag).map(|(r, d)| r * d * r).sum();
                 let rr: f64 = s.r[j].iter().map(|r| r * r).sum();
-                sc[3] = rr;
-                if rr <= sc[4] {
-                    st[0] = 0;
+                sc[S_RR] = rr;
+                if rr <= sc[S_TARGET] {
+                    st[T_ACTIVE] = 0;
                 } else if rz.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) || rr.is_nan() || rr >= 3.0e38 {
-                    st[0] = 0;
-                    st[2] = 1;
+                    st[T_ACTIVE] = 0;
+                    st[T_BREAKDOWN] = 1;
                 } else {
-                    sc[2] = if sc[0] > 0.0 { rz / sc[0] } else { 0.0 };
-                    sc[0] = rz;
+                    sc[S_BETA] = if sc[S_RZ] > 0.0 { rz / sc[S_RZ] } else { 0.0 };
+                    sc[S_RZ] = rz;
                 }
             }
         }

@@ -50,6 +50,28 @@ pub struct Stream {
 pub const S_STRIDE: usize = 8;
 /// Slots of the per-right-hand-side status words (`T_*` in params.wgsl).
 pub const T_STRIDE: usize = 4;
+/// Scalar slot `r . z` (`S_RZ` in params.wgsl).
+pub const S_RZ: usize = 0;
+/// Scalar slot of the step length (`S_ALPHA`).
+pub const S_ALPHA: usize = 1;
+/// Scalar slot of the direction update factor (`S_BETA`).
+pub const S_BETA: usize = 2;
+/// Scalar slot `r . r` (`S_RR`).
+pub const S_RR: usize = 3;
+/// Scalar slot of the stopping target on `r . r` (`S_TARGET`).
+pub const S_TARGET: usize = 4;
+/// Scalar slot `p . A p` (`S_PQ`).
+pub const S_PQ: usize = 5;
+/// Status slot: 1 while iterating (`T_ACTIVE` in params.wgsl).
+pub const T_ACTIVE: usize = 0;
+/// Status slot: iterations performed (`T_ITERS`).
+pub const T_ITERS: usize = 1;
+/// Status slot: 1 after a breakdown (`T_BREAKDOWN`).
+pub const T_BREAKDOWN: usize = 2;
+/// Index-grid word of a node outside the domain (`OUTSIDE` in params.wgsl).
+pub const OUTSIDE: u32 = u32::MAX;
+/// Index-grid bit of a fixed node (`FIXED_BIT` in params.wgsl).
+pub const FIXED_BIT: u32 = 0x8000_0000;
 /// Workgroup size of the 1D kernels (`WG` in params.wgsl).
 pub const WG: u32 = 256;
 /// Most vec4s per work-list item of the vector kernels (`UPDATE_CHUNK` in params.wgsl).
@@ -104,3 +126,5 @@ pub struct MgParams {
 pub const MG_X_ZERO: u32 = 1;
 /// `MG_DIAG` in mg_params.wgsl: scale the residual by the inverse diagonal.
 pub const MG_DIAG: u32 = 2;
+/// `MG_WG` in mg_params.wgsl: workgroup size of the multigrid kernels.
+pub const MG_WG: u32 = 256;

@@ -50,7 +50,7 @@
 //! per-workgroup partial sums of the three dot products come back (two readbacks).
 
 use crate::context::GpuContext;
-use crate::layout::{MgParams, MG_DIAG, MG_X_ZERO};
+use crate::layout::{MgParams, MG_DIAG, MG_WG, MG_X_ZERO};
 use crate::shaders::{self, KernelSource, Real};
 use glatt_core::amg::AggregationAmg;
 use glatt_core::gmg::GridMultigrid;
@@ -927,7 +927,7 @@ fn op_params(plan: &VcyclePlan, op: &Op) -> MgParams {
 }
 
 fn groups(n: usize) -> u32 {
-    n.div_ceil(256) as u32
+    n.div_ceil(MG_WG as usize) as u32
 }
 
 /// PCG vectors beyond the V-cycle's (`r` is level 0's `B`, `z` its `X`).
@@ -1041,7 +1041,7 @@ impl GpuVcycle {
                 ctx.adapter_name()
             )));
         }
-        let max_rows = ctx.device.limits().max_compute_workgroups_per_dimension as usize * 256;
+        let max_rows = ctx.device.limits().max_compute_workgroups_per_dimension as usize * MG_WG as usize;
         if let Some(n) = plan.level_sizes().into_iter().find(|&n| n > max_rows) {
             return Err(gpu_err(format!(
                 "the GPU multigrid dispatches one row per invocation in x: {n} unknowns exceed {max_rows}"

@@ -118,32 +118,93 @@ fn host_uniform_structs_match_wgsl_layouts() {
         let (module, _) = validate(k.name, &text);
         let (members, size) = naga_layout(&module, "Stream");
         assert_eq!(size as usize, std::mem::size_of::<Stream>());
-        assert_eq!(
-            members[0],
-            ("len".to_string(), std::mem::offset_of!(Stream, len) as u32)
-        );
-        assert_eq!(members.len(), 4);
+        let host = [
+            ("len", std::mem::offset_of!(Stream, len)),
+            ("pad0", std::mem::offset_of!(Stream, pad0)),
+            ("pad1", std::mem::offset_of!(Stream, pad1)),
+            ("pad2", std::mem::offset_of!(Stream, pad2)),
+        ];
+        assert_eq!(members.len(), host.len(), "{}", k.name);
+        for ((wn, wo), (hn, ho)) in members.iter().zip(host) {
+            assert_eq!((wn.as_str(), *wo as usize), (hn, ho), "{}", k.name);
+        }
+    }
+}
+
+/// The value of the `u32` constant `name` of `module`.
+fn constant(module: &naga::Module, name: &str) -> u32 {
+    let (_, c) = module
+        .constants
+        .iter()
+        .find(|(_, c)| c.name.as_deref() == Some(name))
+        .unwrap_or_else(|| panic!("constant {name} not found"));
+    match module.global_expressions[c.init] {
+        naga::Expression::Literal(naga::Literal::U32(v)) => v,
+        ref e => panic!("{name}: unexpected initializer {e:?}"),
     }
 }
 
 #[test]
 fn host_constants_match_wgsl_constants() {
-    // Sizes the host relies on when it builds work lists and dispatches.
+    use glatt_gpu::layout as l;
+    // Sizes, slots and flags the host relies on when it builds work lists, dispatches, reads the
+    // scalars and status words back (the CPU twin indexes them by these) and uploads index grids.
     let text = shaders::compose(&shaders::PCG_UPDATE, Real::F32).expect("compose");
     let (module, _) = validate("pcg_update", &text);
-    let value = |name: &str| -> u32 {
-        let (_, c) = module
-            .constants
-            .iter()
-            .find(|(_, c)| c.name.as_deref() == Some(name))
-            .unwrap_or_else(|| panic!("constant {name} not found"));
-        match module.global_expressions[c.init] {
-            naga::Expression::Literal(naga::Literal::U32(v)) => v,
-            ref e => panic!("{name}: unexpected initializer {e:?}"),
+    let value = |name: &str| constant(&module, name);
+    assert_eq!(value("WG"), l::WG);
+    assert_eq!(value("UPDATE_CHUNK"), l::UPDATE_CHUNK);
+    assert_eq!(value("S_STRIDE") as usize, l::S_STRIDE);
+    assert_eq!(value("T_STRIDE") as usize, l::T_STRIDE);
+    for (name, host) in [
+        ("S_RZ", l::S_RZ),
+        ("S_ALPHA", l::S_ALPHA),
+        ("S_BETA", l::S_BETA),
+        ("S_RR", l::S_RR),
+        ("S_TARGET", l::S_TARGET),
+        ("S_PQ", l::S_PQ),
+        ("T_ACTIVE", l::T_ACTIVE),
+        ("T_ITERS", l::T_ITERS),
+        ("T_BREAKDOWN", l::T_BREAKDOWN),
+    ] {
+        assert_eq!(value(name) as usize, host, "{name}");
+    }
+    assert_eq!(value("OUTSIDE"), l::OUTSIDE);
+    assert_eq!(value("FIXED_BIT"), l::FIXED_BIT);
+    let text = shaders::compose(&shaders::MG_SMOOTH, Real::F64).expect("compose");
+    let (module, _) = validate("mg_smooth", &text);
+    assert_eq!(constant(&module, "MG_WG"), l::MG_WG);
+    assert_eq!(constant(&module, "MG_X_ZERO"), l::MG_X_ZERO);
+    assert_eq!(constant(&module, "MG_DIAG"), l::MG_DIAG);
+    // The multigrid kernels' workgroup size is MG_WG.
+    for k in [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT] {
+        let text = shaders::compose(&k, Real::F64).expect("compose");
+        let (module, _) = validate(k.name, &text);
+        let main = module.entry_points.iter().find(|e| e.name == "main").expect("main");
+        assert_eq!(main.workgroup_size, [l::MG_WG, 1, 1], "{}", k.name);
+    }
+}
+
+#[test]
+fn f32_kernels_validate_without_the_float64_capability() {
+    // The path for adapters without SHADER_F64: every kernel composed for f32 (double-single
+    // where it refines) must not use f64. The multigrid kernels run in f64 only (the device
+    // multigrid requires SHADER_F64).
+    let f64_only = [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT];
+    for k in ALL_KERNELS {
+        if f64_only.iter().any(|m| m.name == k.name) {
+            continue;
         }
-    };
-    assert_eq!(value("WG"), glatt_gpu::layout::WG);
-    assert_eq!(value("UPDATE_CHUNK"), glatt_gpu::layout::UPDATE_CHUNK);
+        let text = shaders::compose(&k, Real::F32).expect("compose");
+        let module =
+            naga::front::wgsl::parse_str(&text).unwrap_or_else(|e| panic!("{}: {}", k.name, e.emit_to_string(&text)));
+        let mut v = naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::all() - naga::valid::Capabilities::FLOAT64,
+        );
+        v.validate(&module)
+            .unwrap_or_else(|e| panic!("{} uses f64 in its f32 form: {}", k.name, e.emit_to_string(&text)));
+    }
 }
 
 #[test]
@@ -162,7 +223,10 @@ fn refinement_structs_match_the_host_layout() {
                 ("strips", std::mem::offset_of!(Refine, strips)),
                 ("groups", std::mem::offset_of!(Refine, groups)),
                 ("one_bits", std::mem::offset_of!(Refine, one_bits)),
+                ("pad1", std::mem::offset_of!(Refine, pad1)),
+                ("pad2", std::mem::offset_of!(Refine, pad2)),
             ];
+            assert_eq!(members.len(), host.len(), "{}", k.name);
             for ((wn, wo), (hn, ho)) in members.iter().zip(host) {
                 assert_eq!((wn.as_str(), *wo as usize), (hn, ho));
             }

@@ -81,7 +81,7 @@ impl GpuSystem {
                 .slots()
                 .iter()
                 .zip(g.fixed())
-                .map(|(&s, &f)| s as u32 | if f { 0x8000_0000 } else { 0 })
+                .map(|(&s, &f)| s as u32 | if f { crate::layout::FIXED_BIT } else { 0 })
                 .collect(),
             _ => Vec::new(),
         };
