@@ -23,7 +23,7 @@ use app::{DemoApp, GridTask, MeshTask, Mode};
 use eframe::egui;
 use egui_kittest::kittest::Queryable;
 use egui_kittest::Harness;
-use glatt::Energy;
+use glatt::{Discretization, Energy};
 use std::time::Duration;
 
 /// A harness without a wgpu renderer (CPU panes): the logic tests.
@@ -205,17 +205,20 @@ fn demo_mesh_mode_samples_fairing_and_export() {
     for slot in 0..2 {
         let r = app.results[slot].as_ref().expect("faired");
         assert_eq!(r.values.len(), 3, "three right-hand sides");
-        // fairing moves the noisy vertices
-        let moved: f64 = (0..3)
-            .map(|d| {
-                r.values[d]
-                    .iter()
-                    .zip(&noisy[d])
-                    .map(|(a, b)| (a - b).powi(2))
-                    .sum::<f64>()
-            })
-            .sum();
-        assert!(moved > 0.0 && moved.is_finite());
+        // Fairing lowers the pane's energy of the coordinate functions well below the noisy
+        // vertices' (smoothing minimises alpha u^T Q u + (1 - alpha) |u - f|_M^2).
+        let q = asset.mesh.energy_matrix(r.energy).expect("energy");
+        let energy = |x: &[Vec<f64>]| -> f64 {
+            x.iter()
+                .map(|v| v.iter().zip(q.mul_vec(v)).map(|(a, b)| a * b).sum::<f64>())
+                .sum()
+        };
+        let (before, after) = (energy(&noisy), energy(&r.values));
+        assert!(
+            after.is_finite() && after < 0.5 * before,
+            "{}: energy {before:e} -> {after:e}",
+            r.energy
+        );
     }
     let dir = std::env::temp_dir().join(format!("glatt-demo-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");

@@ -44,15 +44,20 @@ fn smoother_reuses_its_set_up_across_alphas() {
         ..SolveOptions::default()
     };
     for session in sessions() {
+        let backend = if session.gpu().is_some() { "gpu" } else { "cpu" };
         let mut smoother = session.smoother(Domain::Grid(&g), Energy::Hessian).expect("set up");
+        let mut iterations = Vec::new();
         for (i, alpha) in [1e-2, 1e-3, 1e-2].into_iter().enumerate() {
             let a = smoother
                 .solve(alpha, std::slice::from_ref(&f), &opts, &mut |_| true)
                 .expect("solves");
+            assert_eq!(a.stats.backend, backend, "the session's backend solves");
             assert!(a.stats.relative_residual <= 1e-8);
+            assert_eq!(smoother.problem().alpha(), Some(alpha));
             if i > 0 && a.stats.backend == "gpu" {
                 assert_eq!(a.stats.setup_seconds, 0.0, "the GPU system is reused");
             }
+            iterations.push(a.stats.iterations);
             let fresh = session
                 .smooth(
                     Domain::Grid(&g),
@@ -67,6 +72,11 @@ fn smoother_reuses_its_set_up_across_alphas() {
                 "{} alpha {alpha}",
                 a.stats.backend
             );
+        }
+        if backend == "cpu" {
+            // Back at the first alpha, the CPU warm start (the extrapolation through the kept
+            // solutions) begins at that alpha's solution: far fewer iterations than the first time.
+            assert!(iterations[2] * 4 <= iterations[0], "iterations {iterations:?}");
         }
     }
 }

@@ -514,7 +514,8 @@ fn annulus_interpolation_converges_to_the_radial_minimiser() {
             .fold(0.0, f64::max);
         errors.push(err);
     }
-    // The error falls under refinement, at least linearly in h.
+    // The error falls under refinement: measured 0.0113 / 0.0080 / 0.0059, about h^0.45 in the
+    // max norm (each halving at most 0.8 times the error before).
     eprintln!("annulus max errors for h = 1/32, 1/64, 1/128: {errors:?}");
     assert!(errors[0] < 0.05, "errors {errors:?}");
     assert!(errors[1] < 0.8 * errors[0], "errors {errors:?}");

@@ -102,7 +102,8 @@ fn exercise(r: Result<LoadedMesh, MeshIoError>) {
 fn regressions() -> Vec<(&'static str, Vec<u8>)> {
     let mut v: Vec<(&'static str, Vec<u8>)> = Vec::new();
     let dir = root().join("fuzz/regressions");
-    if let Ok(entries) = std::fs::read_dir(&dir) {
+    let entries = std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    {
         let mut paths: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
         paths.sort();
         for p in paths {
@@ -117,6 +118,7 @@ fn regressions() -> Vec<(&'static str, Vec<u8>)> {
             v.push((kind, std::fs::read(&p).expect("regression file")));
         }
     }
+    assert!(!v.is_empty(), "no regression inputs in {}", dir.display());
     v
 }
 
