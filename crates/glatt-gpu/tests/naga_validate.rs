@@ -174,8 +174,6 @@ fn host_constants_match_wgsl_constants() {
     let text = shaders::compose(&shaders::MG_SMOOTH, Real::F64).expect("compose");
     let (module, _) = validate("mg_smooth", &text);
     assert_eq!(constant(&module, "MG_WG"), l::MG_WG);
-    assert_eq!(constant(&module, "MG_X_ZERO"), l::MG_X_ZERO);
-    assert_eq!(constant(&module, "MG_DIAG"), l::MG_DIAG);
     // The multigrid kernels' workgroup size is MG_WG.
     for k in [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT] {
         let text = shaders::compose(&k, Real::F64).expect("compose");
@@ -264,18 +262,7 @@ fn multigrid_struct_matches_the_host_layout() {
         for ((wn, wo), (hn, ho)) in members.iter().zip(host) {
             assert_eq!((wn.as_str(), *wo as usize), (hn, ho), "{}", k.name);
         }
-        let flag = |name: &str| -> u32 {
-            let (_, c) = module
-                .constants
-                .iter()
-                .find(|(_, c)| c.name.as_deref() == Some(name))
-                .unwrap_or_else(|| panic!("constant {name} not found"));
-            match module.global_expressions[c.init] {
-                naga::Expression::Literal(naga::Literal::U32(v)) => v,
-                ref e => panic!("{name}: unexpected initializer {e:?}"),
-            }
-        };
-        assert_eq!(flag("MG_X_ZERO"), glatt_gpu::layout::MG_X_ZERO);
-        assert_eq!(flag("MG_DIAG"), glatt_gpu::layout::MG_DIAG);
+        assert_eq!(constant(&module, "MG_X_ZERO"), glatt_gpu::layout::MG_X_ZERO);
+        assert_eq!(constant(&module, "MG_DIAG"), glatt_gpu::layout::MG_DIAG);
     }
 }
