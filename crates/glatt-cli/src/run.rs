@@ -62,7 +62,7 @@ struct Common {
     #[arg(long, default_value = "auto", value_name = "auto|f64|f32")]
     precision: String,
     /// Required relative residual ||b - A u|| / ||b||, measured in f64.
-    #[arg(long, default_value_t = 1e-8, value_name = "T")]
+    #[arg(long, default_value_t = 1e-8, value_name = "T", allow_hyphen_values = true)]
     tol: f64,
     /// Iteration cap for iterative solvers.
     #[arg(long, value_name = "N")]
@@ -72,7 +72,7 @@ struct Common {
     #[arg(long)]
     accept_roundoff: bool,
     /// Grid spacing for images (default 1/(max(rows, cols) - 1)).
-    #[arg(long, value_name = "H")]
+    #[arg(long, value_name = "H", allow_hyphen_values = true)]
     spacing: Option<f64>,
     /// Write solver statistics as one JSON object.
     #[arg(long, value_name = "FILE")]
@@ -83,12 +83,12 @@ struct Common {
 }
 
 #[derive(Args, Debug)]
-#[command(allow_negative_numbers = true)]
+#[command(allow_hyphen_values = true)]
 struct SmoothArgs {
     #[command(flatten)]
     input: Input,
     /// Smoothing weight in (0, 1).
-    #[arg(long, value_name = "A")]
+    #[arg(long, value_name = "A", allow_hyphen_values = true)]
     alpha: f64,
     /// Data, one value per line per unknown (default for images: the luminance).
     #[arg(long, value_name = "FILE")]
@@ -101,7 +101,7 @@ struct SmoothArgs {
 }
 
 #[derive(Args, Debug)]
-#[command(allow_negative_numbers = true)]
+#[command(allow_hyphen_values = true)]
 struct InterpolateArgs {
     #[command(flatten)]
     input: Input,
@@ -116,7 +116,7 @@ struct InterpolateArgs {
 }
 
 #[derive(Args, Debug)]
-#[command(allow_negative_numbers = true)]
+#[command(allow_hyphen_values = true)]
 struct OperatorArgs {
     #[command(flatten)]
     input: Input,
@@ -188,25 +188,45 @@ pub fn main_with_args(args: Vec<OsString>) -> ExitCode {
                 eprint!("{e}");
                 return ExitCode::from(2);
             }
-            // One line: clap's first line ("error: ...") without the usage block.
+            // One line: clap's message without the usage block (the lines before "Usage:",
+            // such as the names of missing arguments, joined).
             let text = e.to_string();
-            let line = text
+            let parts: Vec<&str> = text
                 .lines()
-                .find(|l| !l.trim().is_empty())
-                .unwrap_or("error: bad command line");
-            eprintln!("{} (see glatt --help)", line.trim_end());
+                .take_while(|l| !l.trim_start().starts_with("Usage:"))
+                .map(str::trim)
+                .filter(|l| !l.is_empty())
+                .collect();
+            let line = if parts.is_empty() {
+                "error: bad command line".to_string()
+            } else {
+                parts.join(" ")
+            };
+            eprintln!("{line} (see glatt --help)");
             return ExitCode::from(2);
         }
     };
-    match run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
+    let result = run(cli);
+    let warnings = std::mem::take(&mut *WARNINGS.lock().unwrap_or_else(|p| p.into_inner()));
+    match result {
+        Ok(()) => {
+            for w in warnings {
+                eprintln!("glatt: warning: {w}");
+            }
+            ExitCode::SUCCESS
+        }
         Err(f) => {
+            // A failure is one line: the warnings gathered on the way are dropped.
             let msg = f.message.lines().collect::<Vec<_>>().join(" ");
             eprintln!("glatt: error: {msg}");
             ExitCode::from(f.code)
         }
     }
 }
+
+/// Warnings of the running command, printed after it succeeds (a failure prints its one line
+/// only).
+static WARNINGS: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
 
 fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
@@ -273,9 +293,10 @@ fn load(input: &Input, common: &Common) -> Result<Loaded, Failure> {
         let image = glatt::io::read_png(path)?;
         if let Some(h) = common.spacing {
             if !(h.is_finite() && h > 0.0) {
-                return Err(Failure::input(format!(
-                    "--spacing must be positive and finite, got {h}"
-                )));
+                return Err(Failure {
+                    message: format!("--spacing must be positive and finite, got {h}"),
+                    code: 2,
+                });
             }
         }
         let grid = image
@@ -307,7 +328,10 @@ fn load(input: &Input, common: &Common) -> Result<Loaded, Failure> {
 
 fn warn(common: &Common, message: &str) {
     if !common.quiet {
-        eprintln!("glatt: warning: {message}");
+        WARNINGS
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push(message.to_string());
     }
 }
 
@@ -450,14 +474,17 @@ fn write_stats(
 
 fn write_result(loaded: &Loaded, out: Option<&Path>, values: &[f64]) -> Result<(), Failure> {
     let Some(path) = out else {
-        let mut stdout = std::io::stdout().lock();
-        for v in values {
-            if writeln!(stdout, "{v:?}").is_err() {
-                // A closed pipe (e.g. `| head`) is not an error worth a message.
-                return Ok(());
-            }
-        }
-        return Ok(());
+        let mut stdout = std::io::BufWriter::new(std::io::stdout().lock());
+        let written = values
+            .iter()
+            .try_for_each(|v| writeln!(stdout, "{v:?}"))
+            .and_then(|()| stdout.flush());
+        return match written {
+            // A closed pipe (e.g. `| head`) is not an error worth a message.
+            Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+            Err(e) => Err(Failure::input(format!("writing the result to stdout: {e}"))),
+            Ok(()) => Ok(()),
+        };
     };
     let ext = path
         .extension()
@@ -577,6 +604,13 @@ fn interpolate(a: InterpolateArgs) -> Result<(), Failure> {
     let Solution { values, stats } = result?;
     let u = values.into_iter().next().unwrap_or_default();
     let out = loaded.expand(&u, &file_fixed)?;
+    let undetermined = out.iter().filter(|v| v.is_nan()).count();
+    if undetermined > 0 {
+        warn(
+            &a.common,
+            &format!("{undetermined} vertices belong to no triangle and are not fixed: their output value is NaN"),
+        );
+    }
     write_result(&loaded, a.out.as_deref(), &out)?;
     write_stats(&a.common, "interpolate", energy, None, &stats)
 }
@@ -608,10 +642,27 @@ fn operator(a: OperatorArgs) -> Result<(), Failure> {
     let loaded = load(&a.input, &a.common)?;
     let d = loaded.discretization();
     let q = expand_matrix(&loaded, &d.energy_matrix(energy)?)?;
+    let m = a
+        .mass
+        .as_ref()
+        .map(|_| expand_matrix(&loaded, &CsrMatrix::from_diagonal(&d.mass_diagonal())))
+        .transpose()?;
+    // A spacing far outside f64's range (h^2 or 1 / h^2 overflows) would write NaN or inf.
+    for (what, mat) in std::iter::once(("Q", &q)).chain(m.iter().map(|m| ("M", m))) {
+        if let Some(v) = mat.values().iter().find(|v| !v.is_finite()) {
+            return Err(Failure::input(format!(
+                "{what} has a non-finite entry ({v}): the grid spacing is outside what f64 can represent here"
+            )));
+        }
+        if what == "M" && mat.values().iter().any(|v| *v <= 0.0) {
+            return Err(Failure::input(
+                "the mass matrix has a zero entry: the grid spacing underflows f64".to_string(),
+            ));
+        }
+    }
     glatt::io::write_mtx(&a.out, &q)?;
-    if let Some(path) = &a.mass {
-        let m = expand_matrix(&loaded, &CsrMatrix::from_diagonal(&d.mass_diagonal()))?;
-        glatt::io::write_mtx(path, &m)?;
+    if let (Some(path), Some(m)) = (&a.mass, &m) {
+        glatt::io::write_mtx(path, m)?;
     }
     Ok(())
 }

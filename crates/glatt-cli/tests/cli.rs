@@ -54,8 +54,14 @@ fn read_values(p: &Path) -> Vec<f64> {
         .collect()
 }
 
-/// The 24x20 fixture mask as a PNG (grey 0.5 inside, transparent outside).
+/// The 24x20 fixture mask as a PNG (grey 0.5 inside, transparent outside), written once (tests
+/// run in parallel: a file rewritten under a reader would be read half-written).
 fn fixture_png() -> PathBuf {
+    static PNG: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    PNG.get_or_init(write_fixture_png).clone()
+}
+
+fn write_fixture_png() -> PathBuf {
     let path = tmp("grid24x20.png");
     let mask: Vec<bool> = std::fs::read_to_string(data("grid24x20.mask.txt"))
         .expect("mask")
@@ -622,4 +628,121 @@ fn a_tolerance_below_the_roundoff_floor_fails_naming_it_or_is_accepted_on_reques
 /// in glatt-gpu's and the facade's tests).
 fn gpu_required() -> bool {
     std::env::var("GLATT_REQUIRE_GPU").is_ok_and(|v| !v.is_empty() && v != "0")
+}
+
+#[test]
+fn failures_found_by_fuzzing_stay_one_clear_line() {
+    let png = fixture_png();
+    // A mesh with an isolated vertex (a warning) and a values file of the wrong length (the
+    // error): the failure is the error line alone.
+    let obj = tmp("isolated.obj");
+    std::fs::write(
+        &obj,
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0.5 0.5 0\nv 5 5 5\nf 1 2 5\nf 2 3 5\nf 3 4 5\nf 4 1 5\n",
+    )
+    .expect("write");
+    let vals = tmp("isolated-values.txt");
+    std::fs::write(&vals, "1\n2\n3\n").expect("write");
+    let o = glatt(&[
+        "smooth",
+        "--mesh",
+        s(&obj),
+        "--energy",
+        "hessian",
+        "--alpha",
+        "0.1",
+        "--values",
+        s(&vals),
+        "--backend",
+        "cpu",
+    ]);
+    assert_one_line_failure(&o, "3 values");
+    assert!(!stderr(&o).contains("warning"), "{}", stderr(&o));
+    // Negative numbers reach the range checks (exit 2, bad command line).
+    let o = glatt(&[
+        "smooth",
+        "--image",
+        s(&png),
+        "--energy",
+        "hessian",
+        "--alpha",
+        "-1e-3",
+        "--backend",
+        "cpu",
+    ]);
+    assert_one_line_failure(&o, "open interval (0, 1)");
+    assert_eq!(o.status.code(), Some(2));
+    // Missing options are named.
+    let o = glatt(&["smooth", "--energy", "hessian"]);
+    assert_one_line_failure(&o, "--alpha");
+    assert_eq!(o.status.code(), Some(2));
+    // A bad --spacing is a bad command line; one outside f64's range writes no NaN matrix.
+    let o = glatt(&[
+        "operator",
+        "--image",
+        s(&png),
+        "--energy",
+        "hessian",
+        "--spacing",
+        "0",
+        "--out",
+        "/dev/null",
+    ]);
+    assert_one_line_failure(&o, "--spacing");
+    assert_eq!(o.status.code(), Some(2));
+    let q = tmp("q-huge-spacing.mtx");
+    let o = glatt(&[
+        "operator",
+        "--image",
+        s(&png),
+        "--energy",
+        "hessian",
+        "--spacing",
+        "1e300",
+        "--out",
+        s(&q),
+    ]);
+    assert_one_line_failure(&o, "non-finite");
+    assert_eq!(o.status.code(), Some(1));
+    // Data values whose products overflow f64: an input error, at once (the iterative solver
+    // used to restart forever).
+    let big = tmp("big-values.txt");
+    std::fs::write(&big, "1e308\n-1e308\n1e308\n-1e308\n1e308\n0\n").expect("write");
+    let o = glatt(&[
+        "smooth",
+        "--mesh",
+        s(&obj),
+        "--energy",
+        "hessian",
+        "--alpha",
+        "0.01",
+        "--values",
+        s(&big),
+        "--backend",
+        "cpu",
+        "--solver",
+        "pcg",
+    ]);
+    assert_one_line_failure(&o, "overflows");
+    assert_eq!(o.status.code(), Some(1));
+    // A result that cannot be written is a failure, not a silent success.
+    if Path::new("/dev/full").exists() {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_glatt"))
+            .args([
+                "smooth",
+                "--image",
+                s(&png),
+                "--energy",
+                "hessian",
+                "--alpha",
+                "0.1",
+                "--backend",
+                "cpu",
+            ])
+            .stdout(std::fs::File::create("/dev/full").expect("/dev/full"))
+            .output()
+            .expect("runs");
+        assert_one_line_failure(&out, "writing the result");
+        assert_eq!(out.status.code(), Some(1));
+    }
 }

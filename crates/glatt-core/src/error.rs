@@ -96,6 +96,10 @@ pub type Result<T, E = GlattError> = std::result::Result<T, E>;
 /// The sentence [`GlattError::NotConverged`] adds when a solve stopped at the round-off floor.
 fn roundoff_note(floor: Option<f64>) -> String {
     match floor {
+        Some(f) if f > crate::solver::ROUNDOFF_FLOOR_LIMIT => format!(
+            "; rounding the solution to f64 alone leaves a relative residual of about {f:.1e} on this \
+             system: it is too ill-conditioned for f64 (alpha too close to 1, or extreme values)"
+        ),
         Some(f) => format!(
             "; that is near the f64 round-off floor of this system (rounding the solution to f64 alone \
              leaves about {f:.1e}): ask for a tolerance of {:.0e} or more",

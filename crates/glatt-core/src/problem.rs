@@ -509,12 +509,13 @@ impl SmoothingProblem {
         };
         let opts = SolveOptions { solver: kind, ..*opts };
         // PCG warm-starts from the previous solutions when there are some, else from the data.
-        let guesses = self.initial_guesses(alpha, data, &rhs);
-        let guesses: &[Vec<f64>] = guesses.as_deref().unwrap_or(data);
+        let guesses = self
+            .initial_guesses(alpha, data, &rhs)
+            .unwrap_or_else(|| self.data_or_zero(data, &rhs));
         let (values, mut stats) = solve_spd(
             &self.system,
             &rhs,
-            Some(guesses),
+            Some(&guesses),
             &opts,
             &mut self.direct,
             &mut self.factor_stale,
@@ -543,6 +544,24 @@ impl SmoothingProblem {
     /// for the current system (the solution is smooth in alpha, so for a slider's steps the
     /// extrapolations' errors are of second and third order in the step). `None` before the
     /// first solve or for another number of right-hand sides.
+    /// The first solve's initial iterates: the data `f` where its residual is below `||b||` (a
+    /// smooth `f` is close to `u`), else zero (noisy data on a sliver-rich mesh can start
+    /// `laplacian-natural` at a residual of 5e8 ||b||).
+    fn data_or_zero(&self, data: &[Vec<f64>], rhs: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let mut r = vec![0.0; self.n];
+        data.iter()
+            .zip(rhs)
+            .map(|(f, b)| {
+                self.system.residual_into(f, b, &mut r);
+                if norm(&r) < norm(b) {
+                    f.clone()
+                } else {
+                    vec![0.0; self.n]
+                }
+            })
+            .collect()
+    }
+
     fn initial_guesses(&self, alpha: f64, data: &[Vec<f64>], rhs: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
         let (a_last, last) = self.history.last()?;
         if last.len() != data.len() {

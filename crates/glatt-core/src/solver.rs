@@ -115,9 +115,27 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-/// Euclidean norm.
+/// Euclidean norm, rescaled where the plain sum of squares would overflow or underflow (entries
+/// beyond about 1e154 or below 1e-154); NaN if an entry is NaN.
 pub fn norm(a: &[f64]) -> f64 {
-    dot(a, a).sqrt()
+    let s = dot(a, a);
+    if s.is_finite() && s > 1e-290 || s.is_nan() {
+        return s.sqrt();
+    }
+    let m = a.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    if m == 0.0 || !m.is_finite() {
+        return m;
+    }
+    a.iter().map(|v| (v / m) * (v / m)).sum::<f64>().sqrt() * m
+}
+
+/// The error of a solve whose right-hand side or first residual is not finite although the
+/// inputs are: the values overflow f64 arithmetic with this system.
+fn overflow_error(relative_residual: f64) -> GlattError {
+    GlattError::InvalidInput(format!(
+        "the solve overflows f64 (relative residual {relative_residual:.3e} when it stopped): data or \
+         constraint values too large for this system"
+    ))
 }
 
 /// The f64 relative residual `||b - A u||_2 / ||b||_2` (the residual norm itself when `b = 0`), with
@@ -140,6 +158,11 @@ pub fn relative_residual(a: &dyn LinearOperator, u: &[f64], b: &[f64]) -> f64 {
 /// the estimate (direct solves with refinement on the grids of `solver-evidence.md`, all three
 /// energies, alpha 1e-3 .. 0.5, 128^2 .. 512^2), so 2 leaves room for PCG iterates.
 pub const ROUNDOFF_MARGIN: f64 = 2.0;
+
+/// The largest round-off floor at which [`StopRule::accept_roundoff`] accepts a solution: above
+/// it the system is too ill-conditioned for f64 to say anything useful (for example `alpha`
+/// within 1e-6 of 1), and the solve fails whatever the rule.
+pub const ROUNDOFF_FLOOR_LIMIT: f64 = 1e-3;
 
 /// The relative residual `||A (x - fl(x))|| / ||b||` that rounding the solution `x` to f64
 /// alone leaves, estimated as `eps / (2 sqrt 3) ||A (x o s)|| / ||b||` with `s` a fixed pattern
@@ -233,7 +256,7 @@ impl StopRule {
         let floor = roundoff_floor(a, x, b);
         let at_floor = (rel <= ROUNDOFF_MARGIN * floor).then_some(floor);
         match at_floor {
-            Some(_) if self.accept_roundoff => Verdict::Met {
+            Some(f) if self.accept_roundoff && f <= ROUNDOFF_FLOOR_LIMIT => Verdict::Met {
                 roundoff_floor: at_floor,
             },
             _ => Verdict::Missed {
@@ -522,6 +545,9 @@ pub fn pcg(
             roundoff_floor: None,
         });
     }
+    if !nb.is_finite() {
+        return Err(overflow_error(nb));
+    }
     let solver = format!("pcg ({})", precond.name());
     let mut r = vec![0.0; n];
     let mut z = vec![0.0; n];
@@ -534,6 +560,12 @@ pub fn pcg(
         // (Re)start from the true residual.
         a.residual_into(x, b, &mut r);
         let true_rel = norm(&r) / nb;
+        if !true_rel.is_finite() {
+            if it == 0 && x.iter().all(|v| v.is_finite()) {
+                return Err(overflow_error(true_rel));
+            }
+            return Err(rule.not_converged(&solver, it, true_rel, None));
+        }
         let floor = match rule.judge(a, x, b, true_rel) {
             Verdict::Met { roundoff_floor } => {
                 return Ok(CgInfo {
@@ -554,11 +586,16 @@ pub fn pcg(
         let mut rz = dot(&r, &z);
         // Aim a little below tol so that the recomputed residual usually passes first time.
         let target = 0.5 * tol * nb;
-        while it < max_iterations {
+        let cycle_start = it;
+        let mut diverged = false;
+        let mut overflow = rz == f64::INFINITY;
+        while it < max_iterations && rz > 0.0 && rz.is_finite() {
             a.apply(&p, &mut ap);
             let pap = dot(&p, &ap);
             if pap.is_nan() || pap <= 0.0 || pap.is_infinite() {
-                // Breakdown: A is not positive definite along p (or p vanished).
+                // Breakdown: A is not positive definite along p (or p vanished, or p . A p
+                // overflows).
+                overflow = pap == f64::INFINITY;
                 break;
             }
             let step = rz / pap;
@@ -580,13 +617,36 @@ pub fn pcg(
             if rn <= target {
                 break;
             }
+            if rn > 1e6 * true_rel * nb {
+                // A million times where the cycle began: the residual of CG may rise before it
+                // falls (it minimises the error's A-norm), but not like this unless the
+                // preconditioner is not positive definite (e.g. an inaccurate inner solve).
+                // Restart from the true residual; if that did not improve either, the solve
+                // stops as stalled.
+                diverged = true;
+                break;
+            }
             precond.apply(&r, &mut z);
             let rz_new = dot(&r, &z);
+            if !(rz_new > 0.0 && rz_new.is_finite()) {
+                // Breakdown: the preconditioner is not positive definite along r.
+                break;
+            }
             let beta = rz_new / rz;
             rz = rz_new;
             for i in 0..n {
                 p[i] = z[i] + beta * p[i];
             }
+        }
+        if diverged {
+            stalls = stalls.max(1);
+        }
+        if it == cycle_start {
+            // Not a single step (immediate breakdown): restarting cannot help.
+            if overflow {
+                return Err(overflow_error(true_rel));
+            }
+            stalls = 2;
         }
         if !x.iter().all(|v| v.is_finite()) {
             return Err(rule.not_converged(&solver, it, f64::NAN, None));
@@ -776,9 +836,12 @@ impl DirectSolver {
     /// was accepted at ([`StopRule::accept_roundoff`]), if it was.
     pub fn solve_with(&self, a: &CsrMatrix, b: &[f64], rule: StopRule) -> Result<(Vec<f64>, usize, f64, Option<f64>)> {
         let tol = rule.tol;
+        let nb = norm(b);
+        if !nb.is_finite() {
+            return Err(overflow_error(nb));
+        }
         let mut u = b.to_vec();
         self.apply_inverse(&mut u)?;
-        let nb = norm(b);
         let mut steps = 0;
         let mut rel;
         let mut r = vec![0.0; self.n];
@@ -788,6 +851,10 @@ impl DirectSolver {
             let rn = norm(&r);
             rel = if nb > 0.0 { rn / nb } else { rn };
             if !rel.is_finite() {
+                if steps == 0 {
+                    // The factor's solution (or its product with `a`) overflows.
+                    return Err(overflow_error(rel));
+                }
                 break;
             }
             let previous = best.as_ref().map_or(f64::INFINITY, |(p, _)| *p);
@@ -833,6 +900,49 @@ mod tests {
             }
         }
         CsrMatrix::from_triplets(n, n, &t).expect("valid triplets")
+    }
+
+    #[test]
+    fn norms_do_not_overflow_and_overflowing_solves_are_input_errors() {
+        assert!((norm(&[3e200, 4e200]) / 5e200 - 1.0).abs() < 1e-15);
+        assert!((norm(&[3e-200, 4e-200]) / 5e-200 - 1.0).abs() < 1e-15);
+        assert_eq!(norm(&[f64::INFINITY, 1.0]), f64::INFINITY);
+        assert!(norm(&[f64::NAN, 1.0]).is_nan());
+        // p . A p overflows at the first step: an error at once, no endless restarts.
+        let a = laplacian_1d(50, 1e4);
+        let b = vec![1e300; 50];
+        let mut x = vec![0.0; 50];
+        let r = pcg(&a, &Jacobi::new(&a), &b, &mut x, 1e-8, 1000, &mut |_| true);
+        assert!(
+            matches!(r, Err(GlattError::InvalidInput(ref m)) if m.contains("overflows")),
+            "{r:?}"
+        );
+        // The same magnitudes one factor smaller solve (the norms rescale).
+        let b = vec![1e150; 50];
+        let mut x = vec![0.0; 50];
+        let info = pcg(&a, &Jacobi::new(&a), &b, &mut x, 1e-8, 1000, &mut |_| true).expect("solves");
+        assert!(info.relative_residual <= 1e-8);
+    }
+
+    #[test]
+    fn a_floor_beyond_the_limit_is_never_accepted() {
+        // x of 1e15 against b of 1: the floor is eps / (2 sqrt 3) 1e15, about 0.06.
+        let a = CsrMatrix::from_diagonal(&[1.0; 10]);
+        let (x, b) = (vec![1e15; 10], vec![1.0; 10]);
+        let floor = roundoff_floor(&a, &x, &b);
+        assert!(floor > ROUNDOFF_FLOOR_LIMIT);
+        let lenient = StopRule {
+            tol: 1e-8,
+            accept_roundoff: true,
+        };
+        assert_eq!(
+            lenient.judge(&a, &x, &b, floor),
+            Verdict::Missed {
+                roundoff_floor: Some(floor)
+            }
+        );
+        let e = lenient.not_converged("direct", 1, floor, Some(floor)).to_string();
+        assert!(e.contains("too ill-conditioned"), "{e}");
     }
 
     #[test]
