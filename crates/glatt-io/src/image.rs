@@ -72,10 +72,13 @@ fn decode_png<R: std::io::BufRead + std::io::Seek>(reader: R, path: &Path) -> Re
     if width == 0 || height == 0 {
         return Err(IoError::invalid(path, "image has no pixels"));
     }
-    if width.saturating_mul(height) > 1 << 28 {
+    if width.saturating_mul(height) > MAX_IMAGE_PIXELS {
         return Err(IoError::invalid(
             path,
-            format!("image of {width}x{height} pixels is too large"),
+            format!(
+                "image of {width}x{height} pixels is too large (at most {MAX_IMAGE_PIXELS} pixels: assembling a \
+                 grid operator takes about 250 bytes per pixel, the solve more)"
+            ),
         ));
     }
     let mut buf = vec![0u8; size];
@@ -160,6 +163,12 @@ pub fn write_png(path: &Path, domain: &GridDomain, values: &[f64]) -> Result<(),
     writer.finish().map_err(enc_err)?;
     Ok(())
 }
+
+/// The most pixels [`read_png`] accepts (2^25, e.g. 5792 x 5792): a few KB of PNG can claim a
+/// gigapixel grid, whose operator assembly alone (about 250 bytes per node for `hessian`) would
+/// exhaust memory and abort instead of failing with an error. 4096^2 fits; 2048^2, the largest
+/// grid the benchmarks solve, takes 1.6 GB of multigrid hierarchy.
+pub const MAX_IMAGE_PIXELS: usize = 1 << 25;
 
 /// Writes an 8-bit RGBA PNG of `rows x cols` pixels (row-major `[r, g, b, a]`), for colour-mapped
 /// pictures and screenshots.

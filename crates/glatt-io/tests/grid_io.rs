@@ -145,3 +145,30 @@ fn values_and_fixed_files() {
     write_values(&path, &v).expect("writes");
     assert_eq!(glatt_io::read_values(&path).expect("reads"), v);
 }
+
+/// CRC-32 of PNG chunks (reflected polynomial 0xEDB88320).
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut c = 0xFFFF_FFFFu32;
+    for &b in bytes {
+        c ^= u32::from(b);
+        for _ in 0..8 {
+            c = if c & 1 != 0 { (c >> 1) ^ 0xEDB8_8320 } else { c >> 1 };
+        }
+    }
+    !c
+}
+
+#[test]
+fn a_header_claiming_a_huge_image_is_refused_before_allocating() {
+    // A 4x4 PNG whose header is rewritten to claim 8192 x 8192 (2^26 pixels, a few KB of file
+    // could carry that): refused with a message, not an allocation abort.
+    let mut bytes = encode(4, 4, png::ColorType::Grayscale, png::BitDepth::Eight, &[7; 16]);
+    // Signature (8), IHDR length (4), "IHDR" (4), width and height (4 + 4), ... CRC after 13 bytes.
+    bytes[16..20].copy_from_slice(&8192u32.to_be_bytes());
+    bytes[20..24].copy_from_slice(&8192u32.to_be_bytes());
+    let crc = crc32(&bytes[12..29]);
+    bytes[29..33].copy_from_slice(&crc.to_be_bytes());
+    let e = decode_png_bytes(&bytes, Path::new("bomb.png")).unwrap_err();
+    assert!(e.to_string().contains("too large"), "{e}");
+    assert!(8192 * 8192 > glatt_io::image::MAX_IMAGE_PIXELS);
+}
