@@ -170,5 +170,5 @@ fn a_header_claiming_a_huge_image_is_refused_before_allocating() {
     bytes[29..33].copy_from_slice(&crc.to_be_bytes());
     let e = decode_png_bytes(&bytes, Path::new("bomb.png")).unwrap_err();
     assert!(e.to_string().contains("too large"), "{e}");
-    assert!(8192 * 8192 > glatt_io::image::MAX_IMAGE_PIXELS);
+    const { assert!(8192 * 8192 > glatt_io::image::MAX_IMAGE_PIXELS) };
 }

@@ -577,3 +577,39 @@ fn float_indices_are_an_error_not_a_panic() {
     let e = parse_gltf(&bytes, "r.glb", None).expect_err("must fail");
     assert!(e.to_string().contains("indices must be u8, u16 or u32"), "{e}");
 }
+
+#[test]
+fn external_gltf_buffers_stay_in_the_files_folder_and_are_named_when_missing() {
+    let doc = |uri: &str| {
+        json!({
+            "asset": {"version": "2.0"},
+            "buffers": [{"uri": uri, "byteLength": 48}],
+            "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 36}],
+            "accessors": [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3",
+                           "max": [1, 1, 0], "min": [0, 0, 0]}],
+            "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+            "nodes": [{"mesh": 0}], "scenes": [{"nodes": [0]}], "scene": 0
+        })
+        .to_string()
+    };
+    let dir = std::env::temp_dir();
+    for uri in [
+        "/etc/passwd",
+        "../secret.bin",
+        "sub/../../x.bin",
+        "https://example.com/b.bin",
+    ] {
+        let e = parse_gltf(doc(uri).as_bytes(), "m.gltf", Some(&dir)).expect_err(uri);
+        assert!(e.to_string().contains("outside the file's folder"), "{uri}: {e}");
+    }
+    let e = parse_gltf(doc("missing-buffer.bin").as_bytes(), "m.gltf", Some(&dir)).expect_err("missing");
+    assert!(
+        e.to_string().contains("'missing-buffer.bin', which does not exist"),
+        "{e}"
+    );
+    // Bytes that are neither binary glTF nor JSON say so.
+    let e = parse_gltf(b"\x00\x01garbage", "g.glb", None).expect_err("garbage");
+    assert!(e.to_string().contains("not a binary glTF file"), "{e}");
+    let e = parse_gltf(b"garbage", "g.gltf", None).expect_err("garbage");
+    assert!(e.to_string().contains("not a glTF file"), "{e}");
+}

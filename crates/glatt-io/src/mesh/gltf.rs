@@ -73,8 +73,17 @@ fn parse_gltf_inner(bytes: &[u8], name: &str, base: Option<&Path>) -> Result<Loa
         path: name.to_string(),
         message,
     };
-    let gltf::Gltf { document, blob } =
-        gltf::Gltf::from_slice_without_validation(bytes).map_err(|e| gerr(e.to_string()))?;
+    let binary = bytes.starts_with(b"glTF");
+    if !binary && name.to_ascii_lowercase().ends_with(".glb") {
+        return Err(gerr("not a binary glTF file (it does not begin with 'glTF')".into()));
+    }
+    let gltf::Gltf { document, blob } = gltf::Gltf::from_slice_without_validation(bytes).map_err(|e| {
+        if binary {
+            gerr(e.to_string())
+        } else {
+            gerr(format!("not a glTF file (its JSON does not parse: {e})"))
+        }
+    })?;
     // gltf-json 1.4.1's validation indexes the POSITION accessor without a bounds check (found
     // by cargo fuzz, see fuzz/regressions/glb-position-accessor-out-of-range): check first.
     {
@@ -92,6 +101,30 @@ fn parse_gltf_inner(bytes: &[u8], name: &str, base: Option<&Path>) -> Result<Loa
         }
     }
     let document = gltf::Document::from_json(document.into_json()).map_err(|e| gerr(e.to_string()))?;
+    // External buffers: relative to the file's folder only, and named when missing.
+    for (i, buffer) in document.buffers().enumerate() {
+        if let gltf::buffer::Source::Uri(uri) = buffer.source() {
+            if uri.starts_with("data:") {
+                continue;
+            }
+            let rel = Path::new(uri);
+            if uri.contains("://")
+                || rel.is_absolute()
+                || rel.components().any(|c| matches!(c, std::path::Component::ParentDir))
+            {
+                return Err(gerr(format!(
+                    "buffer {i} refers to '{uri}', outside the file's folder (only relative paths below it are read)"
+                )));
+            }
+            if let Some(dir) = base {
+                if !dir.join(rel).is_file() {
+                    return Err(gerr(format!(
+                        "buffer {i} refers to '{uri}', which does not exist next to the file"
+                    )));
+                }
+            }
+        }
+    }
     let buffers = gltf::import_buffers(&document, base, blob).map_err(|e| gerr(e.to_string()))?;
     // Roots and their world transforms, depth first, nodes in document order.
     let mut stack: Vec<(gltf::Node, Mat4)> = Vec::new();
@@ -164,9 +197,11 @@ fn parse_gltf_inner(bytes: &[u8], name: &str, base: Option<&Path>) -> Result<Loa
                     None => return Err(gerr(format!("mesh {mi} primitive {pi} has no POSITION attribute"))),
                 }
                 let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
-                let pos = reader
-                    .read_positions()
-                    .ok_or_else(|| gerr(format!("mesh {mi} primitive {pi} has no POSITION attribute")))?;
+                let pos = reader.read_positions().ok_or_else(|| {
+                    gerr(format!(
+                        "mesh {mi} primitive {pi}: the POSITION accessor's data lies outside its buffer"
+                    ))
+                })?;
                 let first = positions.len();
                 positions.extend(pos.map(|p| apply(&world, p)));
                 let count = positions.len() - first;
