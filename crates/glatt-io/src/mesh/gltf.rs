@@ -116,7 +116,8 @@ fn parse_gltf_inner(bytes: &[u8], name: &str, base: Option<&Path>) -> Result<Loa
                     "buffer {i} refers to '{uri}', outside the file's folder (only relative paths below it are read)"
                 )));
             }
-            if let Some(dir) = base {
+            // (Percent-encoded names are left to the importer, which decodes them.)
+            if let Some(dir) = base.filter(|_| !uri.contains('%')) {
                 if !dir.join(rel).is_file() {
                     return Err(gerr(format!(
                         "buffer {i} refers to '{uri}', which does not exist next to the file"
