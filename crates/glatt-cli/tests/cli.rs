@@ -592,31 +592,12 @@ fn a_tolerance_below_the_roundoff_floor_fails_naming_it_or_is_accepted_on_reques
     // 1e-17 lies below what rounding the solution to f64 leaves on any of these systems.
     let png = fixture_png();
     let stats = tmp("roundoff.json");
-    let args = |extra: &[&str]| {
-        let mut a = vec![
-            "smooth",
-            "--image",
-            s(&png),
-            "--energy",
-            "hessian",
-            "--alpha",
-            "0.1",
-            "--backend",
-            "cpu",
-            "--tol",
-            "1e-17",
-            "--out",
-            "/dev/null",
-        ];
-        a.extend_from_slice(extra);
-        a.iter().map(|x| x.to_string()).collect::<Vec<String>>()
-    };
-    let strict = args(&[]);
-    let o = glatt(&strict.iter().map(String::as_str).collect::<Vec<_>>());
+    let strict = ["--tol", "1e-17", "--out", "/dev/null"];
+    let o = glatt(&smooth_image(&png, &strict));
     assert_one_line_failure(&o, "round-off floor");
     assert_eq!(o.status.code(), Some(3));
-    let lenient = args(&["--accept-roundoff", "--stats-json", s(&stats)]);
-    let o = glatt(&lenient.iter().map(String::as_str).collect::<Vec<_>>());
+    let lenient = [&strict[..], &["--accept-roundoff", "--stats-json", s(&stats)]].concat();
+    let o = glatt(&smooth_image(&png, &lenient));
     assert!(o.status.success(), "{}", stderr(&o));
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats).expect("stats")).expect("json");
     let floor = json["roundoff_floor"].as_f64().expect("the floor is reported");
@@ -728,21 +709,28 @@ fn failures_found_by_fuzzing_stay_one_clear_line() {
     // A result that cannot be written is a failure, not a silent success.
     if Path::new("/dev/full").exists() {
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_glatt"))
-            .args([
-                "smooth",
-                "--image",
-                s(&png),
-                "--energy",
-                "hessian",
-                "--alpha",
-                "0.1",
-                "--backend",
-                "cpu",
-            ])
+            .args(smooth_image(&png, &[]))
             .stdout(std::fs::File::create("/dev/full").expect("/dev/full"))
             .output()
             .expect("runs");
         assert_one_line_failure(&out, "writing the result");
         assert_eq!(out.status.code(), Some(1));
     }
+}
+
+/// `smooth --image png --energy hessian --alpha 0.1 --backend cpu` and `extra`.
+fn smooth_image<'a>(png: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut a = vec![
+        "smooth",
+        "--image",
+        s(png),
+        "--energy",
+        "hessian",
+        "--alpha",
+        "0.1",
+        "--backend",
+        "cpu",
+    ];
+    a.extend_from_slice(extra);
+    a
 }
