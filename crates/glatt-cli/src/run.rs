@@ -434,9 +434,13 @@ impl ProgressLine {
         true
     }
 
+    /// Erases the progress line (on a terminal only), so that what follows, the warnings or
+    /// the one line of a failure, stands alone.
     fn finish(&self) {
         if self.shown {
-            eprintln!();
+            let mut err = std::io::stderr();
+            let _ = write!(err, "\r\x1b[2K");
+            let _ = err.flush();
         }
     }
 }
