@@ -180,7 +180,7 @@ impl ScreenedPoisson {
                 }
                 if interior.is_empty() {
                     return Err(GlattError::InvalidInput(
-                        "screened Poisson: laplacian-natural needs interior unknowns".into(),
+                        "screened Poisson: laplacian-natural multigrid needs interior unknowns (this domain has none; the direct solver handles it)".into(),
                     ));
                 }
                 let mut is_interior = vec![false; n_full];
