@@ -466,12 +466,8 @@ fn vcycle_solve(
     for (k, b) in rhs.iter().enumerate() {
         let x0 = guesses.and_then(|g| g.get(k)).map(Vec::as_slice);
         let mut report = |p: Progress| progress(Progress { rhs: k, ..p });
+        // solve_from returns only solutions its stop rule accepts.
         let s = vcycle.solve_from(b, x0, opts.stop_rule(), max_it, &mut report)?;
-        if s.relative_residual.is_nan() || (s.relative_residual > opts.tol && s.roundoff_floor.is_none()) {
-            return Err(opts
-                .stop_rule()
-                .not_converged("gpu multigrid-pcg", s.iterations, s.relative_residual, None));
-        }
         stats.note_roundoff(s.roundoff_floor);
         stats.iterations += s.iterations;
         stats.relative_residual = stats.relative_residual.max(s.relative_residual);

@@ -606,9 +606,13 @@ fn pipeline(
 /// The round-off floor of the right-hand side with the largest residual `rel`, if that residual
 /// lies at it (the note of [`GlattError::NotConverged`]).
 fn worst_floor(op: &dyn LinearOperator, u: &[Vec<f64>], rhs: &[Vec<f64>], rel: &[f64]) -> Option<f64> {
+    use glatt_core::solver::{StopRule, Verdict};
     let j = (0..rel.len()).max_by(|&i, &k| rel[i].total_cmp(&rel[k]))?;
-    let floor = glatt_core::solver::roundoff_floor(op, u.get(j)?, rhs.get(j)?);
-    (rel[j] <= glatt_core::solver::ROUNDOFF_MARGIN * floor).then_some(floor)
+    // The strict rule's verdict on a missed residual carries the floor it lies at, if any.
+    match StopRule::from(0.0).judge(op, u.get(j)?, rhs.get(j)?, rel[j]) {
+        Verdict::Missed { roundoff_floor } => roundoff_floor,
+        Verdict::Met { .. } => None,
+    }
 }
 
 /// Per right-hand side scalars and status words read back from the device.

@@ -5,6 +5,10 @@ use glatt_gpu::layout::{Params, Stream};
 use glatt_gpu::shaders::{self, Real, ALL_KERNELS};
 use std::collections::BTreeSet;
 
+/// The multigrid kernels (f64 only: the device multigrid requires SHADER_F64).
+const MG_KERNELS: [shaders::KernelSource; 4] =
+    [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT];
+
 fn validate(name: &str, text: &str) -> (naga::Module, naga::valid::ModuleInfo) {
     let module = naga::front::wgsl::parse_str(text).unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(text)));
     let mut v = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all());
@@ -175,7 +179,7 @@ fn host_constants_match_wgsl_constants() {
     let (module, _) = validate("mg_smooth", &text);
     assert_eq!(constant(&module, "MG_WG"), l::MG_WG);
     // The multigrid kernels' workgroup size is MG_WG.
-    for k in [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT] {
+    for k in MG_KERNELS {
         let text = shaders::compose(&k, Real::F64).expect("compose");
         let (module, _) = validate(k.name, &text);
         let main = module.entry_points.iter().find(|e| e.name == "main").expect("main");
@@ -188,9 +192,8 @@ fn f32_kernels_validate_without_the_float64_capability() {
     // The path for adapters without SHADER_F64: every kernel composed for f32 (double-single
     // where it refines) must not use f64. The multigrid kernels run in f64 only (the device
     // multigrid requires SHADER_F64).
-    let f64_only = [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT];
     for k in ALL_KERNELS {
-        if f64_only.iter().any(|m| m.name == k.name) {
+        if MG_KERNELS.iter().any(|m| m.name == k.name) {
             continue;
         }
         let text = shaders::compose(&k, Real::F32).expect("compose");
@@ -243,7 +246,7 @@ fn refinement_structs_match_the_host_layout() {
 #[test]
 fn multigrid_struct_matches_the_host_layout() {
     use glatt_gpu::layout::MgParams;
-    for k in [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT] {
+    for k in MG_KERNELS {
         let text = shaders::compose(&k, Real::F64).expect("compose");
         let (module, _) = validate(k.name, &text);
         let (members, size) = naga_layout(&module, "MgParams");
