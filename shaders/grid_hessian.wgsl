@@ -38,9 +38,10 @@
 override FIXED: bool = false;
 
 // One raster row around a strip: nodes 16j - 2, 16j - 1 (l), 16j .. 16j + 15 (b0 .. b3), 16j + 16,
-// 16j + 17 (r), and its central differences along x, v(i + 1) - v(i - 1), at the nodes 16j - 1
-// (dl), 16j .. 16j + 15 (d0 .. d3) and 16j + 16 (dr): each row takes part in three S rows, whose
-// Sxy all need them.
+// 16j + 17 (r). Nothing derived from it is kept with it: the sweep carries two rows and two partial
+// output rows, and on CPU adapters (one 256-bit register per component and 8 invocations) every
+// further carried value spills; forming Sxy from the difference of the rows below and above
+// (rather than from carried central differences) made the operator 10-20% faster at 1024^2.
 struct Row {
     l: real2,
     b0: real4,
@@ -48,12 +49,6 @@ struct Row {
     b2: real4,
     b3: real4,
     r: real2,
-    dl: real,
-    d0: real4,
-    d1: real4,
-    d2: real4,
-    d3: real4,
-    dr: real,
 }
 
 // What one S row s contributes to q (before the factor c_q) at the 16 strip nodes of the rows
@@ -103,20 +98,7 @@ fn load_row(o: u32) -> Row {
     let b2 = pm[o + 3u];
     let b3 = pm[o + 4u];
     let r = real2(pms[e + 20u], pms[e + 21u]);
-    return Row(
-        l,
-        b0,
-        b1,
-        b2,
-        b3,
-        r,
-        b0.x - l.x,
-        dc(l.y, b0, b1.x),
-        dc(b0.w, b1, b2.x),
-        dc(b1.w, b2, b3.x),
-        dc(b2.w, b3, r.x),
-        r.y - b3.w,
-    );
+    return Row(l, b0, b1, b2, b3, r);
 }
 
 // The contributions of S p on row m (u above, d below), S kept only at the Hessian-interior
@@ -139,12 +121,19 @@ fn s_row(u: Row, m: Row, d: Row, code: u32) -> Contrib {
     let yy1 = select(z, u.b1 - 2.0 * m.b1 + d.b1, k1);
     let yy2 = select(z, u.b2 - 2.0 * m.b2 + d.b2, k2);
     let yy3 = select(z, u.b3 - 2.0 * m.b3 + d.b3, k3);
-    let xy0 = select(z, d.d0 - u.d0, k0);
-    let xy1 = select(z, d.d1 - u.d1, k1);
-    let xy2 = select(z, d.d2 - u.d2, k2);
-    let xy3 = select(z, d.d3 - u.d3, k3);
-    let lxy = select(0.0, d.dl - u.dl, kl);
-    let rxy = select(0.0, d.dr - u.dr, kr);
+    // Sxy at the nodes: central x-differences of the row below minus the row above.
+    let tl = d.l - u.l;
+    let t0 = d.b0 - u.b0;
+    let t1 = d.b1 - u.b1;
+    let t2 = d.b2 - u.b2;
+    let t3 = d.b3 - u.b3;
+    let tr = d.r - u.r;
+    let xy0 = select(z, dc(tl.y, t0, t1.x), k0);
+    let xy1 = select(z, dc(t0.w, t1, t2.x), k1);
+    let xy2 = select(z, dc(t1.w, t2, t3.x), k2);
+    let xy3 = select(z, dc(t2.w, t3, tr.x), k3);
+    let lxy = select(0.0, t0.x - tl.x, kl);
+    let rxy = select(0.0, tr.y - t3.w, kr);
     let e0 = 0.125 * dc(lxy, xy0, xy1.x);
     let e1 = 0.125 * dc(xy0.w, xy1, xy2.x);
     let e2 = 0.125 * dc(xy1.w, xy2, xy3.x);
