@@ -14,7 +14,9 @@
 // adjacent strips (16 nodes, strips 4J .. 4J + 3; `strips` is a multiple of 4) down `sweep` rows:
 // per row it loads 4 vec4 and 2 + 2 halo scalars (columns 16J - 2 .. 16J + 17) and the 4 code
 // words, forms W K p on the 18 nodes 16J - 1 .. 16J + 16 of the row below, and writes q for the
-// 16 nodes of its row from the K rows above, at and below it.
+// 16 nodes of its row from the K rows above, at and below it. Like the Hessian kernel it carries
+// two rows and two partial output rows (K row r - 1 plus the middle term of K row r, and K row r),
+// the fewest live values (each one is a 256-bit register per component on CPU adapters).
 // The invocation's partial sum of p . q goes to `partials[gid]`.
 // #import params
 // #import strip
@@ -102,11 +104,16 @@ fn code4(k: u32) -> vec4<u32> {
     return vec4<u32>(codes[k], codes[k + 1u], codes[k + 2u], codes[k + 3u]);
 }
 
-// q at the 4 nodes of one strip from K rows a (above), b (at, with neighbours bl, br) and c
-// (below): K^T W K p with K symmetric, masked to the domain nodes of `code`, plus the mass term.
-fn out4(bl: real, bm: real4, br: real, am: real4, cm4: real4, code: u32, pc: real4, cq: real, cmass: real) -> real4 {
-    let s = left(bl, bm) + right(bm, br) + am + cm4 - deg4(code) * bm;
-    return select(real4(0.0), cq * s + cmass * pc, bits4(code, 24u));
+// What K row b (with neighbours bl, br; code: its strip) sends to its own row of q: K^T W K p with
+// K symmetric is, per row r, K_{r-1} + (left + right - deg) K_r + K_{r+1}.
+fn mid4(bl: real, bm: real4, br: real, code: u32) -> real4 {
+    return left(bl, bm) + right(bm, br) - deg4(code) * bm;
+}
+
+// q at the 4 nodes of one strip from the partial row a (K row above plus the middle term) and the
+// K row below, masked to the domain nodes of `code`, plus the mass term.
+fn out4(a: real4, c: real4, code: u32, pc: real4, cq: real, cmass: real) -> real4 {
+    return select(real4(0.0), cq * (a + c) + cmass * pc, bits4(code, 24u));
 }
 
 @compute @workgroup_size(64)
@@ -156,9 +163,18 @@ fn main(
     let m1 = load_row(o + stride);
     var cu = load_row(o + 2u * stride);
     var cd = load_row(o + 3u * stride);
-    var ka = k_row(m0, m1, cu, code4(k));
+    let ka = k_row(m0, m1, cu, code4(k));
     var cb = code4(k + strips);
-    var kb = k_row(m1, cu, cd, cb);
+    let kb = k_row(m1, cu, cd, cb);
+    // Partial output row r (K row r - 1 and the middle term of K row r) and K row r.
+    var a0 = ka.m0 + mid4(kb.l, kb.m0, kb.m1.x, cb.x);
+    var a1 = ka.m1 + mid4(kb.m0.w, kb.m1, kb.m2.x, cb.y);
+    var a2 = ka.m2 + mid4(kb.m1.w, kb.m2, kb.m3.x, cb.z);
+    var a3 = ka.m3 + mid4(kb.m2.w, kb.m3, kb.r, cb.w);
+    var c0 = kb.m0;
+    var c1 = kb.m1;
+    var c2 = kb.m2;
+    var c3 = kb.m3;
     var part = real4(0.0);
     for (var r = r0; r < r1; r = r + 1u) {
         let nx = load_row(o + 4u * stride);
@@ -168,10 +184,10 @@ fn main(
         var pc1 = cu.b1;
         var pc2 = cu.b2;
         var pc3 = cu.b3;
-        var y0 = out4(kb.l, kb.m0, kb.m1.x, ka.m0, kc.m0, cb.x, pc0, cq, cm);
-        var y1 = out4(kb.m0.w, kb.m1, kb.m2.x, ka.m1, kc.m1, cb.y, pc1, cq, cm);
-        var y2 = out4(kb.m1.w, kb.m2, kb.m3.x, ka.m2, kc.m2, cb.z, pc2, cq, cm);
-        var y3 = out4(kb.m2.w, kb.m3, kb.r, ka.m3, kc.m3, cb.w, pc3, cq, cm);
+        var y0 = out4(a0, kc.m0, cb.x, pc0, cq, cm);
+        var y1 = out4(a1, kc.m1, cb.y, pc1, cq, cm);
+        var y2 = out4(a2, kc.m2, cb.z, pc2, cq, cm);
+        var y3 = out4(a3, kc.m3, cb.w, pc3, cq, cm);
         let out = o + 2u * stride + 1u;
         if FIXED {
             pc0 = p[out];
@@ -188,8 +204,14 @@ fn main(
         q[out + 2u] = y2;
         q[out + 3u] = y3;
         part = part + pc0 * y0 + pc1 * y1 + pc2 * y2 + pc3 * y3;
-        ka = kb;
-        kb = kc;
+        a0 = c0 + mid4(kc.l, kc.m0, kc.m1.x, cc.x);
+        a1 = c1 + mid4(kc.m0.w, kc.m1, kc.m2.x, cc.y);
+        a2 = c2 + mid4(kc.m1.w, kc.m2, kc.m3.x, cc.z);
+        a3 = c3 + mid4(kc.m2.w, kc.m3, kc.r, cc.w);
+        c0 = kc.m0;
+        c1 = kc.m1;
+        c2 = kc.m2;
+        c3 = kc.m3;
         cb = cc;
         cu = cd;
         cd = nx;
