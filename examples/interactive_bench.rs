@@ -2,8 +2,9 @@
 //! holes of `solver-evidence.md` (n x n grid, default 256), first solve at alpha = 1e-3, then the
 //! alpha changes a slider would make (default 1.2e-3, 2e-3, 5e-4; `--alphas` gives the whole
 //! list), each re-solve timed wall-clock from the call to the returned solution, to an f64
-//! relative residual of 1e-8. The CPU direct path re-solves by PCG with the factor of an earlier
-//! alpha while that beats a refactorisation (`preconditioner` says which was used).
+//! relative residual of 1e-8. The CPU direct path re-solves from the factor of an earlier alpha
+//! (by its shifted Lanczos basis where the idle work built one, else by PCG with it) while that
+//! beats a refactorisation (`preconditioner` says which was used).
 //!
 //! Paths, side by side in one run: the CPU direct solve (numeric refactorisation per alpha), the
 //! CPU multigrid PCG (numeric hierarchy rebuild, warm start), and, when a GPU adapter exists, the
@@ -11,9 +12,10 @@
 //! value updates and warm start; Jacobi-PCG for the Laplacian energies, capped by `--max-it`; the CPU multigrid is capped at 200).
 //! A path that cannot meet the tolerance prints `"converged":false` and the error.
 //!
-//! `cpu-direct-idle-refresh` is the CPU direct path with the demo worker's idle-time
-//! refactorisation between two changes (`Smoother::refresh_factor`, bounded by 0.25 s; its time
-//! is printed on its own `idle-refactorisation` line, not added to the re-solve's).
+//! `cpu-direct-idle-refresh` is the CPU direct path with the demo worker's idle-time work between
+//! two changes (`Smoother::prepare_next_alpha(0.25)` called while it reports work: growing the
+//! shifted Lanczos bases, or refactorising far from the factor's alpha); its time is printed on
+//! its own `idle-work` line, not added to the re-solve's.
 //!
 //! `cargo run --release --example interactive_bench -- [--n 256] [--energies hessian,laplacian,laplacian-natural] [--max-it 5000] [--alphas 1e-3,1.2e-3,...]`
 
@@ -81,12 +83,16 @@ fn run(
         }
         first.get_or_insert(wall);
         if idle_refresh {
-            // The pause between two slider moves (not timed above): the demo's worker then
-            // refactorises at the current alpha.
+            // The pause between two slider moves (not timed above): the demo's worker calls the
+            // idle work while it reports work done (and no job waits).
             let t = Instant::now();
-            if smoother.refresh_factor(0.25)? {
+            let mut calls = 0;
+            while calls < 100 && smoother.prepare_next_alpha(0.25)? {
+                calls += 1;
+            }
+            if calls > 0 {
                 println!(
-                    "{{\"path\":\"{path}\",\"energy\":\"{energy}\",\"alpha\":{alpha},\"kind\":\"idle-refactorisation\",\"wall_s\":{:.4}}}",
+                    "{{\"path\":\"{path}\",\"energy\":\"{energy}\",\"alpha\":{alpha},\"kind\":\"idle-work\",\"calls\":{calls},\"wall_s\":{:.4}}}",
                     t.elapsed().as_secs_f64()
                 );
             }

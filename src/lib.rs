@@ -558,11 +558,12 @@ impl SmootherState {
         self.problem.alpha()
     }
 
-    /// Idle-time refactorisation of the CPU direct solver at the last alpha
-    /// ([`SmoothingProblem::refresh_factor`]; nothing for GPU or multigrid set-ups): call it while
-    /// no solve is waiting, with the longest it may block.
-    pub fn refresh_factor(&mut self, max_seconds: f64) -> Result<bool> {
-        self.problem.refresh_factor(max_seconds)
+    /// Idle-time work that makes the next alpha change of the CPU direct solver cheap
+    /// ([`SmoothingProblem::prepare_next_alpha`]: grows the shifted Lanczos basis of the factor,
+    /// or refactorises far from its alpha; nothing for GPU or multigrid set-ups): call it while it
+    /// returns true and no solve is waiting, with the longest one call may block.
+    pub fn prepare_next_alpha(&mut self, max_seconds: f64) -> Result<bool> {
+        self.problem.prepare_next_alpha(max_seconds)
     }
 }
 
@@ -576,10 +577,9 @@ impl Smoother<'_> {
         state
     }
 
-    /// Idle-time refactorisation of the CPU direct solver at the last alpha
-    /// ([`SmootherState::refresh_factor`]).
-    pub fn refresh_factor(&mut self, max_seconds: f64) -> Result<bool> {
-        self.state.refresh_factor(max_seconds)
+    /// Idle-time work for the next alpha change ([`SmootherState::prepare_next_alpha`]).
+    pub fn prepare_next_alpha(&mut self, max_seconds: f64) -> Result<bool> {
+        self.state.prepare_next_alpha(max_seconds)
     }
 
     /// The CPU problem (pattern, `Q`, `M`, the current system matrix).

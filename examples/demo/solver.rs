@@ -250,8 +250,8 @@ fn worker_loop(
             Ok(job) => job,
             Err(TryRecvError::Disconnected) => break,
             Err(TryRecvError::Empty) => {
-                // Idle: bring one pane's factor to its current alpha, then wait for work.
-                if cache.refresh_one(IDLE_REFACTOR_MAX_SECONDS) {
+                // Idle: prepare one pane's next alpha change, then wait for work.
+                if cache.prepare_one(IDLE_WORK_MAX_SECONDS) {
                     continue;
                 }
                 match jobs.recv() {
@@ -361,20 +361,22 @@ impl CacheKey {
     }
 }
 
-/// The longest an idle refactorisation may block the worker (a refactorisation takes about as
-/// long as the last one): a 256^2 grid's factor (0.14-0.17 s on 2 cores) is refreshed, a 512^2
-/// one's (0.7 s) is not.
-const IDLE_REFACTOR_MAX_SECONDS: f64 = 0.25;
+/// The longest one call of the idle work may block the worker (growing the shifted Lanczos
+/// bases stops after it; a refactorisation is done only when the last one took at most this
+/// long): a 256^2 grid's factor (0.14-0.17 s on 2 cores) is refreshed, a 512^2 one's (0.7 s)
+/// is not.
+const IDLE_WORK_MAX_SECONDS: f64 = 0.25;
 
 impl ProblemCache {
-    /// Refactorises one pane's CPU direct solver whose factor belongs to an earlier alpha
-    /// ([`glatt::SmootherState::refresh_factor`]), so that the next slider step re-solves from
-    /// a factor one step away; returns whether one was refreshed. A failed refactorisation is
+    /// Idle work for one pane's CPU direct solver ([`glatt::SmootherState::prepare_next_alpha`]):
+    /// grows its shifted Lanczos basis around the current alpha, or refactorises far from the
+    /// factor's alpha, so that the next slider step re-solves in milliseconds; returns whether
+    /// there was work (the worker calls again while there is and no job waits). A failure is
     /// left to the next solve, which reports it.
-    fn refresh_one(&mut self, max_seconds: f64) -> bool {
+    fn prepare_one(&mut self, max_seconds: f64) -> bool {
         self.slots
             .values_mut()
-            .any(|(_, _, state)| state.refresh_factor(max_seconds).unwrap_or(false))
+            .any(|(_, _, state)| state.prepare_next_alpha(max_seconds).unwrap_or(false))
     }
 
     /// Smooths through the pane's kept set-up (built on first use, or when the pane's domain or
@@ -501,7 +503,7 @@ mod tests {
     }
 
     #[test]
-    fn idle_time_refreshes_a_stale_factor_once() {
+    fn idle_time_prepares_the_next_slider_step() {
         let session = Session::new(Backend::Cpu).expect("cpu");
         let g =
             Arc::new(GridDomain::from_fn(40, 40, 1.0 / 39.0, |x, y| (x - 0.5).hypot(y - 0.5) < 0.45).expect("disk"));
@@ -513,14 +515,22 @@ mod tests {
         );
         let opts = solve_options(BackendChoice::Cpu);
         let mut cache = ProblemCache::default();
-        assert!(!cache.refresh_one(IDLE_REFACTOR_MAX_SECONDS), "nothing kept yet");
+        assert!(!cache.prepare_one(IDLE_WORK_MAX_SECONDS), "nothing kept yet");
         run_problem(&session, &mut cache, &job(&g, &f, 1e-3), &opts, &mut |_| true).expect("first");
-        assert!(!cache.refresh_one(IDLE_REFACTOR_MAX_SECONDS), "the factor is current");
+        // The worker's idle loop: work while there is some, a bounded number of calls.
+        let mut calls = 0;
+        while cache.prepare_one(IDLE_WORK_MAX_SECONDS) {
+            calls += 1;
+            assert!(calls < 50, "the idle work does not end");
+        }
+        assert!(calls >= 1, "a basis is built after the first solve");
         let (_, stats) =
             run_problem(&session, &mut cache, &job(&g, &f, 1.3e-3), &opts, &mut |_| true).expect("re-solve");
-        assert_eq!(stats.preconditioner, glatt::core::problem::REUSED_FACTOR_PRECONDITIONER);
-        assert!(cache.refresh_one(IDLE_REFACTOR_MAX_SECONDS), "stale after a re-solve");
-        assert!(!cache.refresh_one(IDLE_REFACTOR_MAX_SECONDS), "refreshed once");
+        assert_eq!(
+            stats.preconditioner,
+            glatt::core::problem::SHIFTED_LANCZOS_PRECONDITIONER
+        );
+        assert!(stats.relative_residual <= opts.tol, "{stats:?}");
     }
 
     #[test]

@@ -15,6 +15,7 @@ pub mod grid;
 pub mod mesh;
 pub mod problem;
 pub mod screened;
+pub mod shifted;
 pub mod solver;
 pub mod sparse;
 

@@ -14,11 +14,12 @@ use crate::energy::{Discretization, Energy};
 use crate::error::{GlattError, Result};
 use crate::gmg::{GridMultigrid, MultigridOptions};
 use crate::screened::{ScreenedLayout, ScreenedPoisson};
+use crate::shifted::ShiftedLanczos;
 use crate::solver::{
     auto_multigrid_min_unknowns, norm, pcg, relative_residual, DirectSolver, Jacobi, Progress, SolveOptions,
     SolveStats, SolverKind,
 };
-use crate::solver::{Preconditioner, StopRule};
+use crate::solver::{Preconditioner, StopRule, Verdict};
 use crate::sparse::CsrMatrix;
 use std::time::Instant;
 
@@ -111,6 +112,20 @@ const REUSED_FACTOR_MIN_ITERATIONS: usize = 8;
 /// Most PCG iterations a reused factor is given.
 const REUSED_FACTOR_MAX_ITERATIONS: usize = 60;
 
+/// The preconditioner named in [`SolveStats`] when a direct solve was answered from the factor of
+/// an earlier alpha by a shifted Lanczos basis ([`crate::shifted`]; `iterations` counts the
+/// Lanczos steps this solve added, 0 when the basis already covered its alpha).
+pub const SHIFTED_LANCZOS_PRECONDITIONER: &str = "shifted lanczos on the cholesky of an earlier alpha";
+/// Most vectors of one shifted Lanczos basis (a factor 10 in alpha needs about 30).
+pub const MAX_SHIFTED_BASIS: usize = 80;
+/// Most reals all shifted Lanczos bases of a problem hold together (128 MiB).
+pub const MAX_SHIFTED_REALS: usize = 1 << 24;
+/// [`SmoothingProblem::prepare_next_alpha`] refactorises when alpha is more than this factor
+/// away from the factor's.
+pub const IDLE_REFACTOR_RATIO: f64 = 4.0;
+/// Fewest vectors a shifted basis must be allowed for it to be used at all.
+const MIN_SHIFTED_BASIS: usize = 8;
+
 /// PCG iterations a reused factor gets: what a refactorisation costs (`factor_seconds`) in
 /// iterations of about 1.2 factor applications (`apply_seconds`) each, clamped to
 /// [`REUSED_FACTOR_MIN_ITERATIONS`] ..= [`REUSED_FACTOR_MAX_ITERATIONS`]; 0 (refactorise at once)
@@ -127,8 +142,8 @@ fn reused_factor_budget(factor_seconds: f64, apply_seconds: f64) -> usize {
 /// Solves the SPD system `a x = b` for every right-hand side with the chosen solver
 /// (`opts.solver` already resolved: `Auto` is treated as `Direct`).
 ///
-/// `direct` caches the symbolic analysis (and the numeric factor, which `fresh_values`
-/// invalidates). `guesses` are initial iterates for PCG (ignored by the direct solver).
+/// `direct` caches the symbolic analysis (and the numeric factor, which `factor_stale` marks as
+/// belonging to other values; `reuse_factor` lets PCG try it before a refactorisation). `guesses` are initial iterates for PCG (ignored by the direct solver).
 /// `mg` is the multigrid hierarchy for [`SolverKind::Multigrid`].
 #[allow(clippy::too_many_arguments)]
 fn solve_spd(
@@ -137,7 +152,7 @@ fn solve_spd(
     guesses: Option<&[Vec<f64>]>,
     opts: &SolveOptions,
     direct: &mut Option<DirectSolver>,
-    factor_stale: &mut bool,
+    (factor_stale, reuse_factor): (&mut bool, bool),
     mg: Option<MgRef<'_>>,
     progress: &mut dyn FnMut(Progress) -> bool,
 ) -> Result<(Vec<Vec<f64>>, SolveStats)> {
@@ -174,7 +189,7 @@ fn solve_spd(
             let solver = direct
                 .as_mut()
                 .ok_or_else(|| GlattError::Factorization("no symbolic analysis".into()))?;
-            if *factor_stale && solver.is_factorized() {
+            if *factor_stale && reuse_factor && solver.is_factorized() {
                 // The factor of earlier values (another alpha) preconditions PCG from the previous
                 // solution, while that is predicted to beat a refactorisation: the iteration
                 // budget is what a factorisation costs, one iteration costing about 1.2
@@ -283,6 +298,14 @@ pub struct SmoothingProblem {
     assembly_seconds: f64,
     direct: Option<DirectSolver>,
     factor_stale: bool,
+    /// The alpha the direct solver's factor belongs to.
+    factor_alpha: Option<f64>,
+    /// Per data vector of the last solve, the Lanczos basis of the pencil with that factor
+    /// ([`crate::shifted`]): direct re-solves at another alpha.
+    shifted: Vec<ShiftedLanczos>,
+    /// The data of the last solve (the idle work builds its bases) and its stop rule.
+    last_data: Vec<Vec<f64>>,
+    last_rule: StopRule,
     /// The last three solutions with their alphas (oldest first), for warm starts.
     history: Vec<(f64, Vec<Vec<f64>>)>,
     grid: Option<GridLayout>,
@@ -344,6 +367,10 @@ impl SmoothingProblem {
             assembly_seconds: t.elapsed().as_secs_f64(),
             direct: None,
             factor_stale: true,
+            factor_alpha: None,
+            shifted: Vec::new(),
+            last_data: Vec::new(),
+            last_rule: SolveOptions::default().stop_rule(),
             history: Vec::new(),
             grid: domain.as_grid().map(|g| GridLayout {
                 rows: g.rows(),
@@ -400,27 +427,92 @@ impl SmoothingProblem {
             *v = alpha * q + beta * m;
         }
         self.alpha = Some(alpha);
-        self.factor_stale = true;
+        self.factor_stale = self.factor_alpha != Some(alpha);
         self.mg_stale = true;
         Ok(())
     }
 
-    /// Idle-time work for interactive use: when the direct solver's factor belongs to an earlier
-    /// alpha (the last solve was answered by PCG with it, see [`SmoothingProblem::solve`]),
-    /// refactorises at the current alpha, so that the next alpha change is one slider step from
-    /// its factor instead of the whole way from the first one. Returns whether it did; it does
-    /// not when there is no factor yet, the factor is current, or the last factorisation took
-    /// longer than `max_seconds` (the caller's bound on blocking: a refactorisation takes about
-    /// as long as the last one).
-    pub fn refresh_factor(&mut self, max_seconds: f64) -> Result<bool> {
-        let Some(solver) = self.direct.as_mut() else {
+    /// Idle-time work for interactive use, so that the next alpha change re-solves in a few
+    /// milliseconds: with the direct solver's factor at `alpha_0` and the current alpha `alpha`,
+    /// - if `alpha / alpha_0` is beyond [`IDLE_REFACTOR_RATIO`] either way, refactorise at
+    ///   `alpha` (a basis around a distant factor would need many vectors);
+    /// - else build the shifted Lanczos bases of the last solve's data ([`crate::shifted`]) and
+    ///   grow them until their residual estimates meet half the last solve's tolerance at
+    ///   `alpha / 2` and `2 alpha` (so every alpha in between re-solves from the basis without a
+    ///   new step), for at most about `max_seconds` per call;
+    /// - a basis that is full before covering that range is replaced by a refactorisation at
+    ///   `alpha`.
+    ///
+    /// A refactorisation is done only when the last one took at most `max_seconds` (the
+    /// caller's bound on blocking). Returns whether it did some work (call it again while it
+    /// does); false when there is no factor yet, or the range is covered.
+    pub fn prepare_next_alpha(&mut self, max_seconds: f64) -> Result<bool> {
+        let t = Instant::now();
+        let (Some(alpha), Some(alpha0)) = (self.alpha, self.factor_alpha) else {
             return Ok(false);
         };
-        if !self.factor_stale || !solver.is_factorized() || solver.factor_seconds() > max_seconds {
+        let Some(solver) = self.direct.as_ref().filter(|s| s.is_factorized()) else {
+            return Ok(false);
+        };
+        let can_refactor = solver.factor_seconds() <= max_seconds;
+        let ratio = alpha / alpha0;
+        if self.factor_stale && !(1.0 / IDLE_REFACTOR_RATIO..=IDLE_REFACTOR_RATIO).contains(&ratio) {
+            return self.refactor_if(can_refactor);
+        }
+        let data = std::mem::take(&mut self.last_data);
+        let built = self.ensure_shifted(&data);
+        self.last_data = data;
+        if !built? || self.shifted.is_empty() {
+            return Ok(false);
+        }
+        let cap = self.shifted_capacity(self.shifted.len());
+        let target = 0.5 * self.last_rule.tol;
+        let (lo, hi) = (0.5 * alpha, (2.0 * alpha).min(0.5 * (1.0 + alpha)));
+        let covers = |b: &ShiftedLanczos| {
+            b.is_exhausted()
+                || [lo, hi]
+                    .iter()
+                    .all(|&x| b.coefficients(x).is_some_and(|(_, est)| est <= target))
+        };
+        let Some(solver) = self.direct.as_ref() else {
+            return Ok(false);
+        };
+        let apply_f = factor_product(&self.system, &self.mass, self.alpha, alpha0);
+        let mut worked = false;
+        let mut full = false;
+        'bases: for basis in &mut self.shifted {
+            while !covers(basis) {
+                if basis.len() >= cap {
+                    full = true;
+                    break 'bases;
+                }
+                basis.step(solver, &apply_f, &self.mass)?;
+                worked = true;
+                if t.elapsed().as_secs_f64() > max_seconds {
+                    return Ok(true);
+                }
+            }
+        }
+        drop(apply_f);
+        if full {
+            return self.refactor_if(can_refactor && self.factor_stale);
+        }
+        Ok(worked)
+    }
+
+    /// Refactorises at the current alpha when `allowed` (the shifted bases are dropped);
+    /// returns whether it did.
+    fn refactor_if(&mut self, allowed: bool) -> Result<bool> {
+        let (Some(alpha), Some(solver)) = (self.alpha, self.direct.as_mut()) else {
+            return Ok(false);
+        };
+        if !allowed {
             return Ok(false);
         }
         solver.factorize(&self.system)?;
         self.factor_stale = false;
+        self.factor_alpha = Some(alpha);
+        self.shifted.clear();
         Ok(true)
     }
 
@@ -457,12 +549,15 @@ impl SmoothingProblem {
     /// alpha through the solution before when that has the smaller residual (warm start), else
     /// from `f`.
     ///
-    /// Direct solves after an alpha change first try PCG preconditioned by the factor of the
-    /// previous alpha `alpha_0` (the eigenvalues of `P^-1 A` lie between `alpha / alpha_0` and
-    /// `(1 - alpha) / (1 - alpha_0)`, so a slider's small steps converge in a few iterations),
-    /// with an iteration budget of what a refactorisation would cost; only if that misses the
-    /// tolerance is the matrix refactorised. Stats then name the preconditioner
-    /// [`REUSED_FACTOR_PRECONDITIONER`] and count the PCG iterations.
+    /// Direct solves after an alpha change reuse the factor of the earlier alpha `alpha_0`:
+    /// where [`SmoothingProblem::prepare_next_alpha`] (or an earlier re-solve) built shifted
+    /// Lanczos bases for this data ([`crate::shifted`]), from them (stats name
+    /// [`SHIFTED_LANCZOS_PRECONDITIONER`] and count the steps added); else by PCG preconditioned
+    /// by the factor (the eigenvalues of `P^-1 A` lie between `alpha / alpha_0` and
+    /// `(1 - alpha) / (1 - alpha_0)`, so a slider's small steps converge in a few iterations;
+    /// stats name [`REUSED_FACTOR_PRECONDITIONER`]), each with an iteration budget of what a
+    /// refactorisation would cost; only if that misses the tolerance is the matrix
+    /// refactorised. Going back to `alpha_0` solves with the factor itself.
     /// [`SolverKind::Auto`] resolves by [`SolverKind::resolve`] with
     /// [`auto_multigrid_min_unknowns`]: multigrid-PCG for `hessian` on grids from
     /// [`crate::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`] unknowns on and for `laplacian` on grids
@@ -508,6 +603,23 @@ impl SmoothingProblem {
             0.0
         };
         let opts = SolveOptions { solver: kind, ..*opts };
+        let direct = matches!(kind, SolverKind::Auto | SolverKind::Direct);
+        if direct {
+            self.last_rule = opts.stop_rule();
+            self.last_data = data.to_vec();
+        }
+        // A direct solve at another alpha than the factor's: the shifted Lanczos basis first.
+        let mut reuse_factor = true;
+        if direct && self.factor_stale {
+            match self.shifted_solve(alpha, data, &rhs, opts.stop_rule(), progress)? {
+                Shifted::Solved(solution) => {
+                    self.remember(alpha, &solution.values);
+                    return Ok(*solution);
+                }
+                Shifted::Missed => reuse_factor = false,
+                Shifted::Unavailable => {}
+            }
+        }
         // PCG warm-starts from the previous solutions when there are some, else from the data.
         let guesses = self
             .initial_guesses(alpha, data, &rhs)
@@ -518,7 +630,7 @@ impl SmoothingProblem {
             Some(&guesses),
             &opts,
             &mut self.direct,
-            &mut self.factor_stale,
+            (&mut self.factor_stale, reuse_factor),
             match (&self.screened, &self.mg, &self.amg) {
                 (Some(s), _, _) if screened => Some(MgRef::Screened(s)),
                 (_, Some(g), _) => Some(MgRef::Grid(g)),
@@ -528,12 +640,193 @@ impl SmoothingProblem {
             progress,
         )?;
         stats.setup_seconds += std::mem::take(&mut self.assembly_seconds) + mg_setup;
+        if direct && !self.factor_stale && self.factor_alpha != Some(alpha) {
+            // Factorised at this alpha: the bases of the earlier factor are void.
+            self.factor_alpha = Some(alpha);
+            self.shifted.clear();
+        }
+        self.remember(alpha, &values);
+        Ok(Solution { values, stats })
+    }
+
+    /// Keeps `values` as the newest of the last three solutions (warm starts).
+    fn remember(&mut self, alpha: f64, values: &[Vec<f64>]) {
         if self.history.len() == 3 {
             self.history.remove(0);
         }
-        self.history.push((alpha, values.clone()));
-        Ok(Solution { values, stats })
+        self.history.push((alpha, values.to_vec()));
     }
+
+    /// The most vectors a shifted Lanczos basis of one data vector holds: [`MAX_SHIFTED_BASIS`],
+    /// fewer where all bases together would exceed [`MAX_SHIFTED_REALS`].
+    fn shifted_capacity(&self, bases: usize) -> usize {
+        (MAX_SHIFTED_REALS / (self.n * bases.max(1)).max(1))
+            .saturating_sub(3)
+            .min(MAX_SHIFTED_BASIS)
+    }
+
+    /// Whether `self.shifted` holds a basis of the current factor for every vector of `data`.
+    fn has_shifted(&self, data: &[Vec<f64>]) -> bool {
+        let Some(alpha0) = self.factor_alpha else {
+            return false;
+        };
+        self.shifted.len() == data.len()
+            && self
+                .shifted
+                .iter()
+                .zip(data)
+                .all(|(b, f)| b.alpha0() == alpha0 && b.is_for(&self.mass, f))
+    }
+
+    /// Makes `self.shifted` the bases of `data` with the current factor (building those that
+    /// start from other data or belong to another factor: one refined factor solve each).
+    /// Returns false when there is no factor to build them with.
+    fn ensure_shifted(&mut self, data: &[Vec<f64>]) -> Result<bool> {
+        let (Some(alpha0), Some(solver)) = (self.factor_alpha, self.direct.as_ref()) else {
+            return Ok(false);
+        };
+        if !solver.is_factorized() {
+            return Ok(false);
+        }
+        self.shifted.truncate(data.len());
+        let apply_f = factor_product(&self.system, &self.mass, self.alpha, alpha0);
+        for (j, f) in data.iter().enumerate() {
+            let fresh = self
+                .shifted
+                .get(j)
+                .is_some_and(|b| b.alpha0() == alpha0 && b.is_for(&self.mass, f));
+            if !fresh {
+                let basis = ShiftedLanczos::new(solver, &apply_f, alpha0, &self.mass, f)?;
+                if j < self.shifted.len() {
+                    self.shifted[j] = basis;
+                } else {
+                    self.shifted.push(basis);
+                }
+            }
+        }
+        Ok(true)
+    }
+
+    /// A direct solve at `alpha` from the factor of another alpha by the shifted Lanczos bases
+    /// ([`crate::shifted`]): each basis grows (one factor application per step, at most what a
+    /// refactorisation costs, [`reused_factor_budget`]) until its residual estimate for
+    /// `alpha` is below half the tolerance; the answer `Q_k y` is then judged by its f64
+    /// residual like every solve, and polished by PCG with the factor where it misses (the
+    /// factor's own rounding; `iterations` counts Lanczos steps and PCG iterations).
+    fn shifted_solve(
+        &mut self,
+        alpha: f64,
+        data: &[Vec<f64>],
+        rhs: &[Vec<f64>],
+        rule: StopRule,
+        progress: &mut dyn FnMut(Progress) -> bool,
+    ) -> Result<Shifted> {
+        let t = Instant::now();
+        let cap = self.shifted_capacity(data.len());
+        // Only bases the idle work ([`SmoothingProblem::prepare_next_alpha`]) or an earlier
+        // re-solve built: a first re-solve from a new factor is cheaper by PCG from the previous
+        // solution (4-6 iterations for a slider step) than by a basis built from nothing (5-6
+        // refined steps of two factor applications each).
+        if cap < MIN_SHIFTED_BASIS || !self.has_shifted(data) {
+            return Ok(Shifted::Unavailable);
+        }
+        let Some(solver) = self.direct.as_ref() else {
+            return Ok(Shifted::Unavailable);
+        };
+        let budget = reused_factor_budget(solver.factor_seconds(), solver.apply_seconds());
+        if budget == 0 {
+            return Ok(Shifted::Unavailable);
+        }
+        let Some(alpha0) = self.factor_alpha else {
+            return Ok(Shifted::Unavailable);
+        };
+        let apply_f = factor_product(&self.system, &self.mass, self.alpha, alpha0);
+        let mut stats = SolveStats::cpu("direct", SHIFTED_LANCZOS_PRECONDITIONER, self.n);
+        let mut values = Vec::with_capacity(data.len());
+        let mut steps = 0;
+        for (j, b) in rhs.iter().enumerate() {
+            let basis = &mut self.shifted[j];
+            loop {
+                let estimate = basis.coefficients(alpha);
+                if let Some((y, est)) = &estimate {
+                    if *est <= 0.5 * rule.tol || basis.is_exhausted() {
+                        let mut u = basis.combine(y);
+                        let rel = relative_residual(&self.system, &u, b);
+                        let verdict = rule.judge(&self.system, &u, b, rel);
+                        if let Verdict::Met { roundoff_floor } = verdict {
+                            stats.note_roundoff(roundoff_floor);
+                            stats.relative_residual = stats.relative_residual.max(rel);
+                            values.push(u);
+                            break;
+                        }
+                        // The basis solves the pencil of the computed factor, whose backward
+                        // error (that of one unrefined factor solve, 1e-8 for hessian at
+                        // 256^2) remains in the residual: PCG with the factor polishes `u`, the
+                        // refinement of a direct solve (one or two iterations).
+                        let precond = solver.factor_preconditioner(&self.system)?;
+                        let left = budget.saturating_sub(steps).max(2);
+                        match pcg(&self.system, &precond, b, &mut u, rule, left, &mut |p| {
+                            progress(Progress { rhs: j, ..p })
+                        }) {
+                            Ok(info) => {
+                                stats.note_roundoff(info.roundoff_floor);
+                                stats.relative_residual = stats.relative_residual.max(info.relative_residual);
+                                steps += info.iterations;
+                                values.push(u);
+                                break;
+                            }
+                            Err(GlattError::NotConverged { .. }) => return Ok(Shifted::Missed),
+                            Err(e) => return Err(e),
+                        }
+                    }
+                }
+                if steps >= budget || basis.len() >= cap {
+                    return Ok(Shifted::Missed);
+                }
+                basis.step(solver, &apply_f, &self.mass)?;
+                steps += 1;
+                let est = estimate.map_or(f64::NAN, |(_, e)| e);
+                if !progress(Progress {
+                    rhs: j,
+                    iterations: steps,
+                    relative_residual: est,
+                }) {
+                    return Err(GlattError::Cancelled { iterations: steps });
+                }
+            }
+        }
+        stats.iterations = steps;
+        stats.solve_seconds = t.elapsed().as_secs_f64();
+        Ok(Shifted::Solved(Box::new(Solution { values, stats })))
+    }
+}
+
+/// The product with the factored matrix `F = A(alpha_0)` from the system at `alpha`:
+/// `A(alpha) = s F + c M` (`s = alpha / alpha_0`, `c = 1 - s`), so `F x = (A x - c M x) / s`.
+fn factor_product<'a>(
+    system: &'a CsrMatrix,
+    mass: &'a [f64],
+    alpha: Option<f64>,
+    alpha0: f64,
+) -> impl Fn(&[f64], &mut [f64]) + 'a {
+    let s = alpha.map_or(1.0, |a| a / alpha0);
+    let c = 1.0 - s;
+    move |x: &[f64], y: &mut [f64]| {
+        system.mul_vec_into(x, y);
+        for ((yi, xi), m) in y.iter_mut().zip(x).zip(mass) {
+            *yi = (*yi - c * m * xi) / s;
+        }
+    }
+}
+
+/// Outcome of [`SmoothingProblem::shifted_solve`].
+enum Shifted {
+    Solved(Box<Solution>),
+    /// Tried and missed within its budget (the factor of the earlier alpha is not worth more
+    /// PCG: refactorise).
+    Missed,
+    /// Not tried (no factor, no budget measured yet, or no memory for a basis).
+    Unavailable,
 }
 
 impl SmoothingProblem {
@@ -1004,7 +1297,7 @@ impl InterpolationProblem {
             None,
             &opts,
             &mut self.direct,
-            &mut self.factor_stale,
+            (&mut self.factor_stale, true),
             self.mg.as_ref().map(MgRef::Grid).or(self.amg.as_ref().map(MgRef::Mesh)),
             progress,
         )?;

@@ -363,44 +363,107 @@ fn a_tolerance_below_the_roundoff_floor_is_named_and_can_be_accepted() {
     }
 }
 
+/// Calls the idle work until it reports none (at most `limit` calls); returns the calls.
+fn idle(p: &mut SmoothingProblem, max_seconds: f64, limit: usize) -> usize {
+    let mut calls = 0;
+    while p.prepare_next_alpha(max_seconds).expect("idle work") {
+        calls += 1;
+        assert!(calls <= limit, "the idle work does not end");
+    }
+    calls
+}
+
+/// The f64 relative residual of `u` for the smoothing system at `alpha`, formed independently
+/// of the problem's solvers.
+fn fresh_residual(g: &GridDomain, energy: Energy, alpha: f64, f: &[f64], u: &[f64]) -> f64 {
+    let mut p = SmoothingProblem::new(g, energy).expect("problem");
+    p.set_alpha(alpha).expect("alpha");
+    smoothing_residual(&p, u, f).expect("residual")
+}
+
 #[test]
-fn an_idle_refactorisation_brings_the_factor_to_the_current_alpha() {
-    use glatt_core::problem::REUSED_FACTOR_PRECONDITIONER;
+fn idle_work_builds_a_shifted_basis_that_answers_nearby_alphas() {
+    use glatt_core::problem::{REUSED_FACTOR_PRECONDITIONER, SHIFTED_LANCZOS_PRECONDITIONER};
     let g = domain(96);
     let f = data(&g);
     let o = opts(SolverKind::Direct);
-    let mut refreshed = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
+    let mut p = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
     let mut plain = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
-    // Nothing to refresh before the first factorisation, nor right after it.
-    assert!(!refreshed.refresh_factor(10.0).expect("refresh"));
-    for p in [&mut refreshed, &mut plain] {
+    // Nothing to do before the first factorisation.
+    assert_eq!(idle(&mut p, 10.0, 1), 0);
+    for q in [&mut p, &mut plain] {
+        q.solve(1e-3, std::slice::from_ref(&f), &o, &mut |_| true)
+            .expect("first");
+    }
+    // Idle: the basis of the factor of 1e-3 grows until it covers 5e-4 ..= 2e-3; then nothing.
+    assert!(idle(&mut p, 10.0, 50) >= 1);
+    assert_eq!(idle(&mut p, 10.0, 1), 0, "covered");
+    for alpha in [1.3e-3, 6e-4, 1.8e-3] {
+        let s = p
+            .solve(alpha, std::slice::from_ref(&f), &o, &mut |_| true)
+            .expect("re-solve");
+        assert_eq!(s.stats.preconditioner, SHIFTED_LANCZOS_PRECONDITIONER);
+        assert!(s.stats.iterations <= 3, "alpha {alpha}: {} steps", s.stats.iterations);
+        let rel = fresh_residual(&g, Energy::Hessian, alpha, &f, &s.values[0]);
+        assert!(rel <= 1e-8, "alpha {alpha}: residual {rel}");
+        assert!(
+            (rel - s.stats.relative_residual).abs() <= 1e-3 * rel,
+            "the stats report it"
+        );
+        let d = plain
+            .solve(alpha, std::slice::from_ref(&f), &o, &mut |_| true)
+            .expect("plain");
+        assert!(rel_diff(&s.values[0], &d.values[0]) < 1e-6, "alpha {alpha}");
+    }
+    // Other data: the basis does not apply (PCG with the earlier factor answers), and the idle
+    // work builds one for it.
+    let f2: Vec<f64> = f.iter().map(|v| 0.5 * v + 0.1).collect();
+    let s = p
+        .solve(1.3e-3, std::slice::from_ref(&f2), &o, &mut |_| true)
+        .expect("other data");
+    assert_eq!(s.stats.preconditioner, REUSED_FACTOR_PRECONDITIONER);
+    assert!(fresh_residual(&g, Energy::Hessian, 1.3e-3, &f2, &s.values[0]) <= 1e-8);
+    assert!(idle(&mut p, 10.0, 50) >= 1);
+    let s = p
+        .solve(1.1e-3, std::slice::from_ref(&f2), &o, &mut |_| true)
+        .expect("other data, with its basis");
+    assert_eq!(s.stats.preconditioner, SHIFTED_LANCZOS_PRECONDITIONER);
+    assert!(fresh_residual(&g, Energy::Hessian, 1.1e-3, &f2, &s.values[0]) <= 1e-8);
+}
+
+#[test]
+fn idle_work_refactorises_far_from_the_factor_and_respects_its_bound() {
+    use glatt_core::problem::IDLE_REFACTOR_RATIO;
+    for energy in [Energy::Hessian, Energy::Laplacian, Energy::LaplacianNatural] {
+        let g = domain(64);
+        let f = data(&g);
+        let o = opts(SolverKind::Direct);
+        let mut p = SmoothingProblem::new(&g, energy).expect("problem");
         p.solve(1e-3, std::slice::from_ref(&f), &o, &mut |_| true)
             .expect("first");
-        assert!(!p.refresh_factor(10.0).expect("refresh"), "the factor is current");
+        let far = 1e-3 * 2.0 * IDLE_REFACTOR_RATIO;
+        p.solve(far, std::slice::from_ref(&f), &o, &mut |_| true).expect("far");
+        // A zero bound refuses the refactorisation; a generous one refactorises at `far`, and
+        // a solve there is then the plain factor solve.
+        assert!(!p.prepare_next_alpha(0.0).expect("idle"), "{energy:?}");
+        assert!(idle(&mut p, 10.0, 50) >= 1, "{energy:?}");
         let s = p
-            .solve(1.5e-3, std::slice::from_ref(&f), &o, &mut |_| true)
-            .expect("re-solve");
-        assert_eq!(s.stats.preconditioner, REUSED_FACTOR_PRECONDITIONER);
+            .solve(far, std::slice::from_ref(&f), &o, &mut |_| true)
+            .expect("again");
+        assert_eq!(s.stats.preconditioner, "cholesky", "{energy:?}");
+        assert!(fresh_residual(&g, energy, far, &f, &s.values[0]) <= 1e-8, "{energy:?}");
+        // And the next slider step answers from the new factor's basis.
+        let s = p
+            .solve(1.2 * far, std::slice::from_ref(&f), &o, &mut |_| true)
+            .expect("step");
+        assert_eq!(
+            s.stats.preconditioner,
+            glatt_core::problem::SHIFTED_LANCZOS_PRECONDITIONER,
+            "{energy:?}"
+        );
+        assert!(
+            fresh_residual(&g, energy, 1.2 * far, &f, &s.values[0]) <= 1e-8,
+            "{energy:?}"
+        );
     }
-    // The factor of 1e-3 is stale now; a zero time bound declines, a generous one refactorises.
-    assert!(!refreshed.refresh_factor(0.0).expect("refresh"));
-    assert!(refreshed.refresh_factor(10.0).expect("refresh"));
-    assert!(!refreshed.refresh_factor(10.0).expect("refresh"), "done once");
-    // The next step (1.5e-3 -> 2e-3) starts from the factor of 1.5e-3: fewer iterations than
-    // from that of 1e-3, the same answer.
-    let a = refreshed
-        .solve(2e-3, std::slice::from_ref(&f), &o, &mut |_| true)
-        .expect("re-solve");
-    let b = plain
-        .solve(2e-3, std::slice::from_ref(&f), &o, &mut |_| true)
-        .expect("re-solve");
-    assert_eq!(a.stats.preconditioner, REUSED_FACTOR_PRECONDITIONER);
-    assert!(
-        a.stats.iterations < b.stats.iterations,
-        "refreshed {} vs stale {}",
-        a.stats.iterations,
-        b.stats.iterations
-    );
-    assert!(a.stats.relative_residual <= 1e-8 && b.stats.relative_residual <= 1e-8);
-    assert!(rel_diff(&a.values[0], &b.values[0]) < 1e-7);
 }
