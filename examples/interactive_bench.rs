@@ -17,7 +17,8 @@
 //! shifted Lanczos bases, or refactorising far from the factor's alpha); its time is printed on
 //! its own `idle-work` line, not added to the re-solve's.
 //!
-//! `cargo run --release --example interactive_bench -- [--n 256] [--energies hessian,laplacian,laplacian-natural] [--max-it 5000] [--alphas 1e-3,1.2e-3,...]`
+//! `cargo run --release --example interactive_bench -- [--n 256] [--energies hessian,laplacian,laplacian-natural] [--max-it 5000] [--alphas 1e-3,1.2e-3,...] [--accept-roundoff]`
+//! (`--accept-roundoff`: accept a residual at the f64 round-off floor, as the demo does).
 
 use glatt::prelude::*;
 use std::time::Instant;
@@ -71,8 +72,9 @@ fn run(
         match r {
             Ok(s) => {
                 let st = &s.stats;
+                let floor = st.roundoff_floor.map_or("null".into(), |f| format!("{f:.3e}"));
                 println!(
-                    "{head},\"converged\":true,\"backend\":\"{}\",\"solver\":\"{}\",\"preconditioner\":\"{}\",\"iterations\":{},\"relative_residual\":{:.3e},\"setup_s\":{:.4},\"solve_s\":{:.4}}}",
+                    "{head},\"converged\":true,\"backend\":\"{}\",\"solver\":\"{}\",\"preconditioner\":\"{}\",\"iterations\":{},\"relative_residual\":{:.3e},\"roundoff_floor\":{floor},\"setup_s\":{:.4},\"solve_s\":{:.4}}}",
                     st.backend, st.solver, st.preconditioner, st.iterations, st.relative_residual, st.setup_seconds, st.solve_seconds
                 );
             }
@@ -105,6 +107,8 @@ fn main() -> Result<(), GlattError> {
     let args: Vec<String> = std::env::args().collect();
     let n: usize = arg(&args, "--n").and_then(|s| s.parse().ok()).unwrap_or(256);
     let max_it: usize = arg(&args, "--max-it").and_then(|s| s.parse().ok()).unwrap_or(5000);
+    // As the demo's worker: a residual at the f64 round-off floor is accepted (and reported).
+    let accept_roundoff = args.iter().any(|a| a == "--accept-roundoff");
     let energies: Vec<Energy> = arg(&args, "--energies")
         .unwrap_or_else(|| "hessian,laplacian,laplacian-natural".into())
         .split(',')
@@ -137,6 +141,7 @@ fn main() -> Result<(), GlattError> {
         let with = |solver| SolveOptions {
             solver,
             max_iterations: Some(max_it),
+            accept_roundoff,
             ..SolveOptions::default()
         };
         run(

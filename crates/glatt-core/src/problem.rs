@@ -708,8 +708,8 @@ impl SmoothingProblem {
     }
 
     /// A direct solve at `alpha` from the factor of another alpha by the shifted Lanczos bases
-    /// ([`crate::shifted`]): each basis grows (one factor application per step, at most what a
-    /// refactorisation costs, [`reused_factor_budget`]) until its residual estimate for
+    /// ([`crate::shifted`]): each basis grows (a refined factor solve per step, at most what a
+    /// refactorisation costs, [`reused_factor_budget`] halved) until its residual estimate for
     /// `alpha` is below half the tolerance; the answer `Q_k y` is then judged by its f64
     /// residual like every solve, and polished by PCG with the factor where it misses (the
     /// factor's own rounding; `iterations` counts Lanczos steps and PCG iterations).
@@ -733,7 +733,8 @@ impl SmoothingProblem {
         let Some(solver) = self.direct.as_ref() else {
             return Ok(Shifted::Unavailable);
         };
-        let budget = reused_factor_budget(solver.factor_seconds(), solver.apply_seconds());
+        // A refined Lanczos step costs about two PCG iterations with the factor.
+        let budget = reused_factor_budget(solver.factor_seconds(), solver.apply_seconds()).div_ceil(2);
         if budget == 0 {
             return Ok(Shifted::Unavailable);
         }
@@ -785,7 +786,7 @@ impl SmoothingProblem {
                 }
                 basis.step(solver, &apply_f, &self.mass)?;
                 steps += 1;
-                let est = estimate.map_or(f64::NAN, |(_, e)| e);
+                let est = estimate.map_or(1.0, |(_, e)| e);
                 if !progress(Progress {
                     rhs: j,
                     iterations: steps,

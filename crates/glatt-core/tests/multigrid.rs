@@ -441,8 +441,10 @@ fn idle_work_refactorises_far_from_the_factor_and_respects_its_bound() {
         let mut p = SmoothingProblem::new(&g, energy).expect("problem");
         p.solve(1e-3, std::slice::from_ref(&f), &o, &mut |_| true)
             .expect("first");
+        // The slider jumps far from the factor's alpha (set before its solve: the factor is
+        // stale whatever the re-solve would have done).
         let far = 1e-3 * 2.0 * IDLE_REFACTOR_RATIO;
-        p.solve(far, std::slice::from_ref(&f), &o, &mut |_| true).expect("far");
+        p.set_alpha(far).expect("alpha");
         // A zero bound refuses the refactorisation; a generous one refactorises at `far`, and
         // a solve there is then the plain factor solve.
         assert!(!p.prepare_next_alpha(0.0).expect("idle"), "{energy:?}");
