@@ -748,7 +748,11 @@ impl SmoothingProblem {
         for (j, b) in rhs.iter().enumerate() {
             let basis = &mut self.shifted[j];
             loop {
-                let estimate = basis.coefficients(alpha);
+                let mut estimate = basis.coefficients(alpha);
+                if estimate.is_none() && basis.is_exhausted() {
+                    // No vector at all: the data is 0, and so is the answer.
+                    estimate = Some((Vec::new(), 0.0));
+                }
                 if let Some((y, est)) = &estimate {
                     if *est <= 0.5 * rule.tol || basis.is_exhausted() {
                         let mut u = basis.combine(y);

@@ -469,3 +469,22 @@ fn idle_work_refactorises_far_from_the_factor_and_respects_its_bound() {
         );
     }
 }
+
+#[test]
+fn a_shifted_re_solve_of_zero_data_is_zero() {
+    let g = domain(48);
+    let zero = vec![0.0; g.num_unknowns()];
+    let o = opts(SolverKind::Direct);
+    let mut p = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
+    p.solve(1e-3, std::slice::from_ref(&zero), &o, &mut |_| true)
+        .expect("first");
+    idle(&mut p, 10.0, 5);
+    let s = p
+        .solve(1.5e-3, std::slice::from_ref(&zero), &o, &mut |_| true)
+        .expect("re-solve");
+    assert_eq!(
+        s.stats.preconditioner,
+        glatt_core::problem::SHIFTED_LANCZOS_PRECONDITIONER
+    );
+    assert!(s.values[0].iter().all(|&v| v == 0.0));
+}
