@@ -454,10 +454,17 @@ impl SmoothingProblem {
         let Some(solver) = self.direct.as_ref().filter(|s| s.is_factorized()) else {
             return Ok(false);
         };
+        if self.last_data.is_empty() {
+            // The last solve was not direct (or there was none).
+            return Ok(false);
+        }
         let can_refactor = solver.factor_seconds() <= max_seconds;
         let ratio = alpha / alpha0;
         if self.factor_stale && !(1.0 / IDLE_REFACTOR_RATIO..=IDLE_REFACTOR_RATIO).contains(&ratio) {
             return self.refactor_if(can_refactor);
+        }
+        if self.shifted_capacity(self.last_data.len()) < MIN_SHIFTED_BASIS {
+            return Ok(false);
         }
         let data = std::mem::take(&mut self.last_data);
         let built = self.ensure_shifted(&data);
@@ -503,17 +510,12 @@ impl SmoothingProblem {
     /// Refactorises at the current alpha when `allowed` (the shifted bases are dropped);
     /// returns whether it did.
     fn refactor_if(&mut self, allowed: bool) -> Result<bool> {
-        let (Some(alpha), Some(solver)) = (self.alpha, self.direct.as_mut()) else {
+        let Some(solver) = self.direct.as_mut().filter(|_| allowed && self.alpha.is_some()) else {
             return Ok(false);
         };
-        if !allowed {
-            return Ok(false);
-        }
-        solver.factorize(&self.system)?;
-        self.factor_stale = false;
-        self.factor_alpha = Some(alpha);
-        self.shifted.clear();
-        Ok(true)
+        let done = solver.factorize(&self.system);
+        self.note_factorisation();
+        done.map(|()| true)
     }
 
     /// The system matrix `alpha Q + (1 - alpha) M` for the current alpha (`Q` itself before
@@ -607,6 +609,9 @@ impl SmoothingProblem {
         if direct {
             self.last_rule = opts.stop_rule();
             self.last_data = data.to_vec();
+        } else {
+            // The idle work prepares direct re-solves only.
+            self.last_data.clear();
         }
         // A direct solve at another alpha than the factor's: the shifted Lanczos basis first.
         let mut reuse_factor = true;
@@ -624,7 +629,8 @@ impl SmoothingProblem {
         let guesses = self
             .initial_guesses(alpha, data, &rhs)
             .unwrap_or_else(|| self.data_or_zero(data, &rhs));
-        let (values, mut stats) = solve_spd(
+        let generation = self.factor_generation();
+        let solved = solve_spd(
             &self.system,
             &rhs,
             Some(&guesses),
@@ -638,15 +644,30 @@ impl SmoothingProblem {
                 _ => None,
             },
             progress,
-        )?;
-        stats.setup_seconds += std::mem::take(&mut self.assembly_seconds) + mg_setup;
-        if direct && !self.factor_stale && self.factor_alpha != Some(alpha) {
-            // Factorised at this alpha: the bases of the earlier factor are void.
-            self.factor_alpha = Some(alpha);
-            self.shifted.clear();
+        );
+        if self.factor_generation() != generation {
+            // Factorised at this alpha (whether the solve then succeeded or not): the bases of
+            // the earlier factor are void.
+            self.note_factorisation();
         }
+        let (values, mut stats) = solved?;
+        stats.setup_seconds += std::mem::take(&mut self.assembly_seconds) + mg_setup;
         self.remember(alpha, &values);
         Ok(Solution { values, stats })
+    }
+
+    /// The direct solver's [`DirectSolver::generation`] (0 without one).
+    fn factor_generation(&self) -> u64 {
+        self.direct.as_ref().map_or(0, DirectSolver::generation)
+    }
+
+    /// After a factorisation of the current system (successful or not): the factor's alpha is
+    /// the current one (none if it failed), the shifted bases of the earlier factor are void.
+    fn note_factorisation(&mut self) {
+        let factored = self.direct.as_ref().is_some_and(DirectSolver::is_factorized);
+        self.factor_alpha = if factored { self.alpha } else { None };
+        self.factor_stale = !factored;
+        self.shifted.clear();
     }
 
     /// Keeps `values` as the newest of the last three solutions (warm starts).
@@ -670,7 +691,8 @@ impl SmoothingProblem {
         let Some(alpha0) = self.factor_alpha else {
             return false;
         };
-        self.shifted.len() == data.len()
+        self.direct.as_ref().is_some_and(DirectSolver::is_factorized)
+            && self.shifted.len() == data.len()
             && self
                 .shifted
                 .iter()
@@ -749,7 +771,7 @@ impl SmoothingProblem {
             let basis = &mut self.shifted[j];
             loop {
                 let mut estimate = basis.coefficients(alpha);
-                if estimate.is_none() && basis.is_exhausted() {
+                if estimate.is_none() && basis.is_zero() {
                     // No vector at all: the data is 0, and so is the answer.
                     estimate = Some((Vec::new(), 0.0));
                 }

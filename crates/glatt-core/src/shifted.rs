@@ -76,8 +76,15 @@ impl ShiftedLanczos {
         }
         let d: Vec<f64> = mass.iter().zip(f).map(|(m, v)| m * v).collect();
         let d_norm = norm(&d);
-        let z = refined_solve(solver, apply_f, &d)?;
-        let b1 = dot(&d, &z).max(0.0).sqrt();
+        // From d / ||d|| (data of any representable scale): beta_1 = ||d|| sqrt(e^T F^-1 e).
+        let e: Vec<f64> = if d_norm > 0.0 && d_norm.is_finite() {
+            d.iter().map(|v| v / d_norm).collect()
+        } else {
+            vec![0.0; d.len()]
+        };
+        let z = refined_solve(solver, apply_f, &e)?;
+        let b1_unit = dot(&e, &z).max(0.0).sqrt();
+        let b1 = d_norm * b1_unit;
         let mut basis = Self {
             alpha0,
             d_norm,
@@ -90,8 +97,8 @@ impl ShiftedLanczos {
             d: Vec::new(),
         };
         if b1 > 0.0 && b1.is_finite() {
-            basis.q.push(z.iter().map(|v| v / b1).collect());
-            basis.p_last = d.iter().map(|v| v / b1).collect();
+            basis.q.push(z.iter().map(|v| v / b1_unit).collect());
+            basis.p_last = e.iter().map(|v| v / b1_unit).collect();
             basis.beta.push(b1);
         } else {
             // d = 0 (zero data: u = 0 for every alpha) or a factor that is not usable.
@@ -119,6 +126,11 @@ impl ShiftedLanczos {
     /// Whether the basis holds no vector yet (only `q_1`, before the first step).
     pub fn is_empty(&self) -> bool {
         self.a.is_empty()
+    }
+
+    /// Whether the basis starts from `d = 0` (zero data: the answer is 0 for every alpha).
+    pub fn is_zero(&self) -> bool {
+        self.d_norm == 0.0
     }
 
     /// Whether the Krylov space stopped growing (the basis is exact for every alpha).

@@ -695,6 +695,8 @@ pub struct DirectSolver {
     /// Seconds the fastest application of the factor took (0 before the first): the least
     /// disturbed measurement, the pattern and so the work being the same for every factor.
     apply_seconds: std::cell::Cell<f64>,
+    /// Numeric factorisations started (successful or not), see [`DirectSolver::generation`].
+    generation: u64,
 }
 
 impl DirectSolver {
@@ -722,6 +724,7 @@ impl DirectSolver {
             numeric: None,
             factor_seconds: 0.0,
             apply_seconds: std::cell::Cell::new(0.0),
+            generation: 0,
         })
     }
 
@@ -729,6 +732,7 @@ impl DirectSolver {
     pub fn factorize(&mut self, a: &CsrMatrix) -> Result<()> {
         self.check_pattern(a)?;
         self.numeric = None;
+        self.generation += 1;
         let t = std::time::Instant::now();
         let sym = SymbolicSparseColMatRef::new_checked(self.n, self.n, &self.row_ptr, None, &self.col_idx);
         let mat = SparseColMatRef::new(sym, a.values());
@@ -740,6 +744,12 @@ impl DirectSolver {
         self.numeric = Some(llt);
         self.factor_seconds = t.elapsed().as_secs_f64();
         Ok(())
+    }
+
+    /// How many numeric factorisations were started (the factor, or its absence after a failed
+    /// one, changes exactly when this does): callers that keep data tied to one factor compare it.
+    pub fn generation(&self) -> u64 {
+        self.generation
     }
 
     /// Seconds the last numeric factorisation took (0 before the first).

@@ -488,3 +488,76 @@ fn a_shifted_re_solve_of_zero_data_is_zero() {
     );
     assert!(s.values[0].iter().all(|&v| v == 0.0));
 }
+
+#[test]
+fn failed_solves_and_factorisations_leave_the_factor_state_consistent() {
+    let g = domain(64);
+    let f = data(&g);
+    let o = opts(SolverKind::Direct);
+    let mut p = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
+    p.solve(1e-3, std::slice::from_ref(&f), &o, &mut |_| true)
+        .expect("first");
+    idle(&mut p, 10.0, 50);
+    // A factorisation that fails (alpha a rounding step from 1: Q alone is singular), then
+    // solves elsewhere: each as a fresh problem would.
+    let near_one = 1.0 - f64::EPSILON / 2.0;
+    assert!(p.solve(near_one, std::slice::from_ref(&f), &o, &mut |_| true).is_err());
+    for alpha in [1e-5, 1.2e-3, 0.3] {
+        let s = p
+            .solve(alpha, std::slice::from_ref(&f), &o, &mut |_| true)
+            .unwrap_or_else(|e| panic!("alpha {alpha} after a failed factorisation: {e}"));
+        assert!(
+            fresh_residual(&g, Energy::Hessian, alpha, &f, &s.values[0]) <= 1e-8,
+            "alpha {alpha}"
+        );
+    }
+    // A solve that factorises and then misses its tolerance (below the round-off floor): the
+    // factor belongs to that alpha now, and going back re-solves correctly.
+    let strict = SolveOptions { tol: 1e-13, ..o };
+    assert!(p.solve(0.2, std::slice::from_ref(&f), &strict, &mut |_| true).is_err());
+    idle(&mut p, 10.0, 50);
+    for alpha in [1e-3, 0.25, 0.2] {
+        let s = p
+            .solve(
+                alpha,
+                std::slice::from_ref(&f),
+                &SolveOptions {
+                    accept_roundoff: true,
+                    ..o
+                },
+                &mut |_| true,
+            )
+            .unwrap_or_else(|e| panic!("alpha {alpha} after a failed solve: {e}"));
+        let rel = fresh_residual(&g, Energy::Hessian, alpha, &f, &s.values[0]);
+        assert!(
+            rel <= 1e-8 || s.stats.roundoff_floor.is_some_and(|fl| rel <= 2.0 * fl),
+            "alpha {alpha}: {rel} {:?}",
+            s.stats
+        );
+    }
+}
+
+#[test]
+fn shifted_re_solves_work_at_any_data_scale() {
+    let g = domain(48);
+    let o = opts(SolverKind::Direct);
+    for scale in [1e-160, 1.0, 1e160] {
+        let f: Vec<f64> = data(&g).iter().map(|v| v * scale).collect();
+        let mut p = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
+        p.solve(1e-3, std::slice::from_ref(&f), &o, &mut |_| true)
+            .expect("first");
+        idle(&mut p, 10.0, 50);
+        let s = p
+            .solve(1.5e-3, std::slice::from_ref(&f), &o, &mut |_| true)
+            .expect("re-solve");
+        assert_eq!(
+            s.stats.preconditioner,
+            glatt_core::problem::SHIFTED_LANCZOS_PRECONDITIONER,
+            "scale {scale:e}"
+        );
+        assert!(
+            fresh_residual(&g, Energy::Hessian, 1.5e-3, &f, &s.values[0]) <= 1e-8,
+            "scale {scale:e}"
+        );
+    }
+}
