@@ -11,6 +11,17 @@ fn gpu_session() -> Option<Session> {
     common::gpu_session(Backend::Gpu, true)
 }
 
+/// The stats of a solve by the device V-cycle (Chebyshev smoothing) PCG.
+fn assert_device_vcycle(stats: &SolveStats) {
+    assert_eq!(stats.backend, "gpu");
+    assert_eq!(stats.solver, "multigrid");
+    assert!(
+        stats.preconditioner.ends_with("(chebyshev, gpu)"),
+        "{}",
+        stats.preconditioner
+    );
+}
+
 fn disk(n: usize) -> GridDomain {
     GridDomain::from_fn(n, n, 1.0 / (n - 1) as f64, |x, y| {
         (x - 0.5).hypot(y - 0.5) < 0.46 && (x - 0.35).hypot(y - 0.55) > 0.08
@@ -39,13 +50,7 @@ fn gpu_multigrid_smoothing_and_interpolation_match_the_direct_solver() {
     let a = gpu
         .smooth(Domain::Grid(&g), Energy::Hessian, 1e-3, std::slice::from_ref(&f), &mg)
         .expect("gpu mg");
-    assert_eq!(a.stats.backend, "gpu");
-    assert_eq!(a.stats.solver, "multigrid");
-    assert!(
-        a.stats.preconditioner.ends_with("(chebyshev, gpu)"),
-        "{}",
-        a.stats.preconditioner
-    );
+    assert_device_vcycle(&a.stats);
     assert!(a.stats.levels.is_some_and(|l| l >= 2));
     assert!(a.stats.relative_residual <= 1e-8);
     let b = cpu
@@ -70,13 +75,7 @@ fn gpu_multigrid_smoothing_and_interpolation_match_the_direct_solver() {
             &mg,
         )
         .expect("gpu mg interpolation");
-    assert_eq!(a.stats.backend, "gpu");
-    assert_eq!(a.stats.solver, "multigrid");
-    assert!(
-        a.stats.preconditioner.ends_with("(chebyshev, gpu)"),
-        "{}",
-        a.stats.preconditioner
-    );
+    assert_device_vcycle(&a.stats);
     let b = cpu
         .interpolate(
             Domain::Grid(&g),
@@ -169,13 +168,7 @@ fn gpu_amg_smooths_and_interpolates_meshes_like_the_direct_solver() {
             &mg,
         )
         .expect("gpu amg interpolation");
-    assert_eq!(a.stats.backend, "gpu");
-    assert_eq!(a.stats.solver, "multigrid");
-    assert!(
-        a.stats.preconditioner.ends_with("(chebyshev, gpu)"),
-        "{}",
-        a.stats.preconditioner
-    );
+    assert_device_vcycle(&a.stats);
     let b = cpu
         .interpolate(
             Domain::Mesh(&mesh),
@@ -277,13 +270,7 @@ fn gpu_multigrid_names_and_on_request_accepts_the_roundoff_floor() {
             &lenient,
         )
         .expect("accepted at the floor");
-    assert_eq!(s.stats.backend, "gpu");
-    assert_eq!(s.stats.solver, "multigrid");
-    assert!(
-        s.stats.preconditioner.ends_with("(chebyshev, gpu)"),
-        "{}",
-        s.stats.preconditioner
-    );
+    assert_device_vcycle(&s.stats);
     let at = s.stats.roundoff_floor.expect("the floor is reported");
     assert!(
         s.stats.relative_residual > 1e-8 && s.stats.relative_residual <= 2.0 * at,

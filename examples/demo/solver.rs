@@ -454,17 +454,22 @@ mod tests {
         }
     }
 
+    /// An n x n grid of the unit disk and smooth data with a ripple on it.
+    fn disk_and_data(n: usize) -> (Arc<GridDomain>, Arc<Vec<f64>>) {
+        let h = 1.0 / (n - 1) as f64;
+        let g = Arc::new(GridDomain::from_fn(n, n, h, |x, y| (x - 0.5).hypot(y - 0.5) < 0.45).expect("disk"));
+        let f = g
+            .positions()
+            .iter()
+            .map(|p| p[0] * p[1] + 0.1 * (20.0 * p[0]).sin())
+            .collect();
+        (g, Arc::new(f))
+    }
+
     #[test]
     fn jobs_reuse_the_panes_set_up_until_the_domain_changes() {
         let session = Session::new(Backend::Cpu).expect("cpu");
-        let g =
-            Arc::new(GridDomain::from_fn(20, 20, 1.0 / 19.0, |x, y| (x - 0.5).hypot(y - 0.5) < 0.45).expect("disk"));
-        let f = Arc::new(
-            g.positions()
-                .iter()
-                .map(|p| p[0] * p[1] + 0.1 * (20.0 * p[0]).sin())
-                .collect::<Vec<_>>(),
-        );
+        let (g, f) = disk_and_data(20);
         let opts = SolveOptions {
             solver: SolverKind::Direct,
             ..SolveOptions::default()
@@ -505,14 +510,7 @@ mod tests {
     #[test]
     fn idle_time_prepares_the_next_slider_step() {
         let session = Session::new(Backend::Cpu).expect("cpu");
-        let g =
-            Arc::new(GridDomain::from_fn(40, 40, 1.0 / 39.0, |x, y| (x - 0.5).hypot(y - 0.5) < 0.45).expect("disk"));
-        let f = Arc::new(
-            g.positions()
-                .iter()
-                .map(|p| p[0] * p[1] + 0.1 * (20.0 * p[0]).sin())
-                .collect::<Vec<_>>(),
-        );
+        let (g, f) = disk_and_data(40);
         let opts = solve_options(BackendChoice::Cpu);
         let mut cache = ProblemCache::default();
         assert!(!cache.prepare_one(IDLE_WORK_MAX_SECONDS), "nothing kept yet");

@@ -624,19 +624,7 @@ fn failures_found_by_fuzzing_stay_one_clear_line() {
     .expect("write");
     let vals = tmp("isolated-values.txt");
     std::fs::write(&vals, "1\n2\n3\n").expect("write");
-    let o = glatt(&[
-        "smooth",
-        "--mesh",
-        s(&obj),
-        "--energy",
-        "hessian",
-        "--alpha",
-        "0.1",
-        "--values",
-        s(&vals),
-        "--backend",
-        "cpu",
-    ]);
+    let o = glatt(&smooth_mesh_values(&obj, &vals, "0.1", &[]));
     assert_one_line_failure(&o, "3 values");
     assert!(!stderr(&o).contains("warning"), "{}", stderr(&o));
     // Negative numbers reach the range checks (exit 2, bad command line).
@@ -658,52 +646,18 @@ fn failures_found_by_fuzzing_stay_one_clear_line() {
     assert_one_line_failure(&o, "--alpha");
     assert_eq!(o.status.code(), Some(2));
     // A bad --spacing is a bad command line; one outside f64's range writes no NaN matrix.
-    let o = glatt(&[
-        "operator",
-        "--image",
-        s(&png),
-        "--energy",
-        "hessian",
-        "--spacing",
-        "0",
-        "--out",
-        "/dev/null",
-    ]);
+    let o = glatt(&operator_with_spacing(&png, "0", "/dev/null"));
     assert_one_line_failure(&o, "--spacing");
     assert_eq!(o.status.code(), Some(2));
     let q = tmp("q-huge-spacing.mtx");
-    let o = glatt(&[
-        "operator",
-        "--image",
-        s(&png),
-        "--energy",
-        "hessian",
-        "--spacing",
-        "1e300",
-        "--out",
-        s(&q),
-    ]);
+    let o = glatt(&operator_with_spacing(&png, "1e300", s(&q)));
     assert_one_line_failure(&o, "non-finite");
     assert_eq!(o.status.code(), Some(1));
     // Data values whose products overflow f64: an input error, at once (the iterative solver
     // used to restart forever).
     let big = tmp("big-values.txt");
     std::fs::write(&big, "1e308\n-1e308\n1e308\n-1e308\n1e308\n0\n").expect("write");
-    let o = glatt(&[
-        "smooth",
-        "--mesh",
-        s(&obj),
-        "--energy",
-        "hessian",
-        "--alpha",
-        "0.01",
-        "--values",
-        s(&big),
-        "--backend",
-        "cpu",
-        "--solver",
-        "pcg",
-    ]);
+    let o = glatt(&smooth_mesh_values(&obj, &big, "0.01", &["--solver", "pcg"]));
     assert_one_line_failure(&o, "overflows");
     assert_eq!(o.status.code(), Some(1));
     // A result that cannot be written is a failure, not a silent success.
@@ -716,6 +670,40 @@ fn failures_found_by_fuzzing_stay_one_clear_line() {
         assert_one_line_failure(&out, "writing the result");
         assert_eq!(out.status.code(), Some(1));
     }
+}
+
+/// `smooth --mesh obj --energy hessian --alpha alpha --values values --backend cpu` and `extra`.
+fn smooth_mesh_values<'a>(obj: &'a Path, values: &'a Path, alpha: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut a = vec![
+        "smooth",
+        "--mesh",
+        s(obj),
+        "--energy",
+        "hessian",
+        "--alpha",
+        alpha,
+        "--values",
+        s(values),
+        "--backend",
+        "cpu",
+    ];
+    a.extend_from_slice(extra);
+    a
+}
+
+/// `operator --image png --energy hessian --spacing spacing --out out`.
+fn operator_with_spacing<'a>(png: &'a Path, spacing: &'a str, out: &'a str) -> Vec<&'a str> {
+    vec![
+        "operator",
+        "--image",
+        s(png),
+        "--energy",
+        "hessian",
+        "--spacing",
+        spacing,
+        "--out",
+        out,
+    ]
 }
 
 /// `smooth --image png --energy hessian --alpha 0.1 --backend cpu` and `extra`.

@@ -143,7 +143,8 @@ fn reused_factor_budget(factor_seconds: f64, apply_seconds: f64) -> usize {
 /// (`opts.solver` already resolved: `Auto` is treated as `Direct`).
 ///
 /// `direct` caches the symbolic analysis (and the numeric factor, which `factor_stale` marks as
-/// belonging to other values; `reuse_factor` lets PCG try it before a refactorisation). `guesses` are initial iterates for PCG (ignored by the direct solver).
+/// belonging to other values; `reuse_factor` lets PCG try it before a refactorisation).
+/// `guesses` are initial iterates for PCG (ignored by the direct solver).
 /// `mg` is the multigrid hierarchy for [`SolverKind::Multigrid`].
 #[allow(clippy::too_many_arguments)]
 fn solve_spd(
@@ -297,15 +298,15 @@ pub struct SmoothingProblem {
     alpha: Option<f64>,
     assembly_seconds: f64,
     direct: Option<DirectSolver>,
-    factor_stale: bool,
-    /// The alpha the direct solver's factor belongs to.
+    /// The alpha the direct solver's factor belongs to (`None`: no factor); the factor is stale
+    /// when this is not the current alpha.
     factor_alpha: Option<f64>,
     /// Per data vector of the last solve, the Lanczos basis of the pencil with that factor
     /// ([`crate::shifted`]): direct re-solves at another alpha.
     shifted: Vec<ShiftedLanczos>,
-    /// The data of the last solve (the idle work builds its bases) and its stop rule.
+    /// The data of the last direct solve (the idle work builds its bases) and its tolerance.
     last_data: Vec<Vec<f64>>,
-    last_rule: StopRule,
+    last_tol: f64,
     /// The last three solutions with their alphas (oldest first), for warm starts.
     history: Vec<(f64, Vec<Vec<f64>>)>,
     grid: Option<GridLayout>,
@@ -366,11 +367,10 @@ impl SmoothingProblem {
             alpha: None,
             assembly_seconds: t.elapsed().as_secs_f64(),
             direct: None,
-            factor_stale: true,
             factor_alpha: None,
             shifted: Vec::new(),
             last_data: Vec::new(),
-            last_rule: SolveOptions::default().stop_rule(),
+            last_tol: SolveOptions::default().tol,
             history: Vec::new(),
             grid: domain.as_grid().map(|g| GridLayout {
                 rows: g.rows(),
@@ -427,7 +427,6 @@ impl SmoothingProblem {
             *v = alpha * q + beta * m;
         }
         self.alpha = Some(alpha);
-        self.factor_stale = self.factor_alpha != Some(alpha);
         self.mg_stale = true;
         Ok(())
     }
@@ -460,7 +459,7 @@ impl SmoothingProblem {
         }
         let can_refactor = solver.factor_seconds() <= max_seconds;
         let ratio = alpha / alpha0;
-        if self.factor_stale && !(1.0 / IDLE_REFACTOR_RATIO..=IDLE_REFACTOR_RATIO).contains(&ratio) {
+        if self.factor_stale() && !(1.0 / IDLE_REFACTOR_RATIO..=IDLE_REFACTOR_RATIO).contains(&ratio) {
             return self.refactor_if(can_refactor);
         }
         if self.shifted_capacity(self.last_data.len()) < MIN_SHIFTED_BASIS {
@@ -473,7 +472,7 @@ impl SmoothingProblem {
             return Ok(false);
         }
         let cap = self.shifted_capacity(self.shifted.len());
-        let target = 0.5 * self.last_rule.tol;
+        let target = 0.5 * self.last_tol;
         let (lo, hi) = (0.5 * alpha, (2.0 * alpha).min(0.5 * (1.0 + alpha)));
         let covers = |b: &ShiftedLanczos| {
             b.is_exhausted()
@@ -502,7 +501,7 @@ impl SmoothingProblem {
         }
         drop(apply_f);
         if full {
-            return self.refactor_if(can_refactor && self.factor_stale);
+            return self.refactor_if(can_refactor && self.factor_stale());
         }
         Ok(worked)
     }
@@ -607,7 +606,7 @@ impl SmoothingProblem {
         let opts = SolveOptions { solver: kind, ..*opts };
         let direct = matches!(kind, SolverKind::Auto | SolverKind::Direct);
         if direct {
-            self.last_rule = opts.stop_rule();
+            self.last_tol = opts.tol;
             self.last_data = data.to_vec();
         } else {
             // The idle work prepares direct re-solves only.
@@ -615,7 +614,7 @@ impl SmoothingProblem {
         }
         // A direct solve at another alpha than the factor's: the shifted Lanczos basis first.
         let mut reuse_factor = true;
-        if direct && self.factor_stale {
+        if direct && self.factor_stale() {
             match self.shifted_solve(alpha, data, &rhs, opts.stop_rule(), progress)? {
                 Shifted::Solved(solution) => {
                     self.remember(alpha, &solution.values);
@@ -630,13 +629,14 @@ impl SmoothingProblem {
             .initial_guesses(alpha, data, &rhs)
             .unwrap_or_else(|| self.data_or_zero(data, &rhs));
         let generation = self.factor_generation();
+        let mut stale = self.factor_stale();
         let solved = solve_spd(
             &self.system,
             &rhs,
             Some(&guesses),
             &opts,
             &mut self.direct,
-            (&mut self.factor_stale, reuse_factor),
+            (&mut stale, reuse_factor),
             match (&self.screened, &self.mg, &self.amg) {
                 (Some(s), _, _) if screened => Some(MgRef::Screened(s)),
                 (_, Some(g), _) => Some(MgRef::Grid(g)),
@@ -661,12 +661,16 @@ impl SmoothingProblem {
         self.direct.as_ref().map_or(0, DirectSolver::generation)
     }
 
+    /// Whether the direct solver's factor is missing or belongs to another alpha.
+    fn factor_stale(&self) -> bool {
+        self.factor_alpha.is_none() || self.factor_alpha != self.alpha
+    }
+
     /// After a factorisation of the current system (successful or not): the factor's alpha is
     /// the current one (none if it failed), the shifted bases of the earlier factor are void.
     fn note_factorisation(&mut self) {
         let factored = self.direct.as_ref().is_some_and(DirectSolver::is_factorized);
         self.factor_alpha = if factored { self.alpha } else { None };
-        self.factor_stale = !factored;
         self.shifted.clear();
     }
 
@@ -697,7 +701,7 @@ impl SmoothingProblem {
                 .shifted
                 .iter()
                 .zip(data)
-                .all(|(b, f)| b.alpha0() == alpha0 && b.is_for(&self.mass, f))
+                .all(|(b, f)| b.serves(alpha0, &self.mass, f))
     }
 
     /// Makes `self.shifted` the bases of `data` with the current factor (building those that
@@ -713,10 +717,7 @@ impl SmoothingProblem {
         self.shifted.truncate(data.len());
         let apply_f = factor_product(&self.system, &self.mass, self.alpha, alpha0);
         for (j, f) in data.iter().enumerate() {
-            let fresh = self
-                .shifted
-                .get(j)
-                .is_some_and(|b| b.alpha0() == alpha0 && b.is_for(&self.mass, f));
+            let fresh = self.shifted.get(j).is_some_and(|b| b.serves(alpha0, &self.mass, f));
             if !fresh {
                 let basis = ShiftedLanczos::new(solver, &apply_f, alpha0, &self.mass, f)?;
                 if j < self.shifted.len() {
@@ -749,20 +750,17 @@ impl SmoothingProblem {
         // re-solve built: a first re-solve from a new factor is cheaper by PCG from the previous
         // solution (4-6 iterations for a slider step) than by a basis built from nothing (5-6
         // refined steps of two factor applications each).
+        let (Some(alpha0), Some(solver)) = (self.factor_alpha, self.direct.as_ref()) else {
+            return Ok(Shifted::Unavailable);
+        };
         if cap < MIN_SHIFTED_BASIS || !self.has_shifted(data) {
             return Ok(Shifted::Unavailable);
         }
-        let Some(solver) = self.direct.as_ref() else {
-            return Ok(Shifted::Unavailable);
-        };
         // A refined Lanczos step costs about two PCG iterations with the factor.
         let budget = reused_factor_budget(solver.factor_seconds(), solver.apply_seconds()).div_ceil(2);
         if budget == 0 {
             return Ok(Shifted::Unavailable);
         }
-        let Some(alpha0) = self.factor_alpha else {
-            return Ok(Shifted::Unavailable);
-        };
         let apply_f = factor_product(&self.system, &self.mass, self.alpha, alpha0);
         let mut stats = SolveStats::cpu("direct", SHIFTED_LANCZOS_PRECONDITIONER, self.n);
         let mut values = Vec::with_capacity(data.len());
@@ -857,13 +855,6 @@ enum Shifted {
 }
 
 impl SmoothingProblem {
-    /// Initial iterates for a solve at `alpha` from the last solutions: per right-hand side the
-    /// last solution `u_1`, its linear extrapolation in alpha through the one before, or the
-    /// quadratic one through the last three (Lagrange weights in alpha), each extrapolation only
-    /// while `|alpha - alpha_1| <= 2 |alpha_1 - alpha_0|`; whichever has the smallest residual
-    /// for the current system (the solution is smooth in alpha, so for a slider's steps the
-    /// extrapolations' errors are of second and third order in the step). `None` before the
-    /// first solve or for another number of right-hand sides.
     /// The first solve's initial iterates: the data `f` where its residual is below `||b||` (a
     /// smooth `f` is close to `u`), else zero (noisy data on a sliver-rich mesh can start
     /// `laplacian-natural` at a residual of 5e8 ||b||).
@@ -882,6 +873,13 @@ impl SmoothingProblem {
             .collect()
     }
 
+    /// Initial iterates for a solve at `alpha` from the last solutions: per right-hand side the
+    /// last solution `u_1`, its linear extrapolation in alpha through the one before, or the
+    /// quadratic one through the last three (Lagrange weights in alpha), each extrapolation only
+    /// while `|alpha - alpha_1| <= 2 |alpha_1 - alpha_0|`; whichever has the smallest residual
+    /// for the current system (the solution is smooth in alpha, so for a slider's steps the
+    /// extrapolations' errors are of second and third order in the step). `None` before the
+    /// first solve or for another number of right-hand sides.
     fn initial_guesses(&self, alpha: f64, data: &[Vec<f64>], rhs: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
         let (a_last, last) = self.history.last()?;
         if last.len() != data.len() {

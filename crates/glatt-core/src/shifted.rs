@@ -50,9 +50,11 @@ pub struct ShiftedLanczos {
     a: Vec<f64>,
     /// `beta_1 .. beta_{k+1}` (`beta_1 = sqrt(d^T F^-1 d)`, the others off the diagonal of `T`).
     beta: Vec<f64>,
-    /// `F q_k` (empty for `k = 0`) and `F q_{k+1}`.
+    /// `F q_k` (empty for `k = 0`) and `F q_{k+1}`, with the norm of the latter (the residual
+    /// estimate's factor, asked for on every estimate).
     p_prev: Vec<f64>,
     p_last: Vec<f64>,
+    p_last_norm: f64,
     /// Whether the Krylov space is invariant (`beta_{k+1}` vanished): no further step.
     exhausted: bool,
 }
@@ -93,12 +95,14 @@ impl ShiftedLanczos {
             beta: Vec::new(),
             p_prev: Vec::new(),
             p_last: Vec::new(),
+            p_last_norm: 0.0,
             exhausted: false,
             d: Vec::new(),
         };
         if b1 > 0.0 && b1.is_finite() {
             basis.q.push(z.iter().map(|v| v / b1_unit).collect());
             basis.p_last = e.iter().map(|v| v / b1_unit).collect();
+            basis.p_last_norm = norm(&basis.p_last);
             basis.beta.push(b1);
         } else {
             // d = 0 (zero data: u = 0 for every alpha) or a factor that is not usable.
@@ -116,6 +120,12 @@ impl ShiftedLanczos {
     /// Whether the basis starts from `M f` for this `f` (same values, bit for bit).
     pub fn is_for(&self, mass: &[f64], f: &[f64]) -> bool {
         f.len() == self.d.len() && mass.iter().zip(f).zip(&self.d).all(|((m, v), d)| m * v == *d)
+    }
+
+    /// Whether the basis answers the data `f` with the factor of `alpha0`: it belongs to that
+    /// factor and starts from `M f`.
+    pub fn serves(&self, alpha0: f64, mass: &[f64], f: &[f64]) -> bool {
+        self.alpha0 == alpha0 && self.is_for(mass, f)
     }
 
     /// Vectors `k` in the basis (the solution space `Q_k`).
@@ -173,12 +183,14 @@ impl ShiftedLanczos {
             self.exhausted = true;
             self.p_prev = std::mem::take(&mut self.p_last);
             self.p_last = vec![0.0; w.len()];
+            self.p_last_norm = 0.0;
             self.q.push(vec![0.0; w.len()]);
             return Ok(true);
         }
         let b = wz.sqrt();
         self.q.push(z.iter().map(|v| v / b).collect());
         self.p_prev = std::mem::replace(&mut self.p_last, w.iter().map(|v| v / b).collect());
+        self.p_last_norm = norm(&self.p_last);
         self.beta.push(b);
         Ok(true)
     }
@@ -196,17 +208,17 @@ impl ShiftedLanczos {
         let c = 1.0 - s;
         // Thomas algorithm on the SPD tridiagonal matrix s I + c T_k (diagonal s + c a_i, off
         // diagonal c beta_{i+1}).
+        // The off-diagonal entry between rows i - 1 and i.
+        let off = |i: usize| c * self.beta[i];
         let mut diag = Vec::with_capacity(k);
         let mut rhs = vec![0.0; k];
         rhs[0] = (1.0 - alpha) * self.beta[0];
-        let mut off = Vec::with_capacity(k);
         for i in 0..k {
             let mut di = s + c * self.a[i];
             if i > 0 {
-                let l = c * self.beta[i] / diag[i - 1];
-                di -= l * c * self.beta[i];
+                let l = off(i) / diag[i - 1];
+                di -= l * off(i);
                 rhs[i] -= l * rhs[i - 1];
-                off.push(c * self.beta[i]);
             }
             if !(di > 0.0 && di.is_finite()) {
                 return None;
@@ -215,12 +227,11 @@ impl ShiftedLanczos {
         }
         let mut y = vec![0.0; k];
         for i in (0..k).rev() {
-            let next = if i + 1 < k { off[i] * y[i + 1] } else { 0.0 };
+            let next = if i + 1 < k { off(i + 1) * y[i + 1] } else { 0.0 };
             y[i] = (rhs[i] - next) / diag[i];
         }
-        let p_norm = norm(&self.p_last);
         let nb = (1.0 - alpha) * self.d_norm;
-        let rel = (c * self.beta[k] * y[k - 1]).abs() * p_norm / nb;
+        let rel = (c * self.beta[k] * y[k - 1]).abs() * self.p_last_norm / nb;
         rel.is_finite().then_some((y, rel))
     }
 
@@ -234,11 +245,6 @@ impl ShiftedLanczos {
             }
         }
         u
-    }
-
-    /// Reals held (the basis vectors and the two `F q` vectors), for memory bounds.
-    pub fn stored_reals(&self) -> usize {
-        (self.q.len() + 3) * self.d.len()
     }
 }
 

@@ -470,18 +470,21 @@ fn idle_work_refactorises_far_from_the_factor_and_respects_its_bound() {
     }
 }
 
+/// `hessian` smoothing of `f` on `g` directly at 1e-3, the idle work (at most `calls`), then the
+/// re-solve at 1.5e-3.
+fn resolve_after_idle(g: &GridDomain, f: &[f64], calls: usize) -> glatt_core::problem::Solution {
+    let o = opts(SolverKind::Direct);
+    let mut p = SmoothingProblem::new(g, Energy::Hessian).expect("problem");
+    p.solve(1e-3, &[f.to_vec()], &o, &mut |_| true).expect("first");
+    idle(&mut p, 10.0, calls);
+    p.solve(1.5e-3, &[f.to_vec()], &o, &mut |_| true).expect("re-solve")
+}
+
 #[test]
 fn a_shifted_re_solve_of_zero_data_is_zero() {
     let g = domain(48);
     let zero = vec![0.0; g.num_unknowns()];
-    let o = opts(SolverKind::Direct);
-    let mut p = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
-    p.solve(1e-3, std::slice::from_ref(&zero), &o, &mut |_| true)
-        .expect("first");
-    idle(&mut p, 10.0, 5);
-    let s = p
-        .solve(1.5e-3, std::slice::from_ref(&zero), &o, &mut |_| true)
-        .expect("re-solve");
+    let s = resolve_after_idle(&g, &zero, 5);
     assert_eq!(
         s.stats.preconditioner,
         glatt_core::problem::SHIFTED_LANCZOS_PRECONDITIONER
@@ -540,16 +543,9 @@ fn failed_solves_and_factorisations_leave_the_factor_state_consistent() {
 #[test]
 fn shifted_re_solves_work_at_any_data_scale() {
     let g = domain(48);
-    let o = opts(SolverKind::Direct);
     for scale in [1e-160, 1.0, 1e160] {
         let f: Vec<f64> = data(&g).iter().map(|v| v * scale).collect();
-        let mut p = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
-        p.solve(1e-3, std::slice::from_ref(&f), &o, &mut |_| true)
-            .expect("first");
-        idle(&mut p, 10.0, 50);
-        let s = p
-            .solve(1.5e-3, std::slice::from_ref(&f), &o, &mut |_| true)
-            .expect("re-solve");
+        let s = resolve_after_idle(&g, &f, 50);
         assert_eq!(
             s.stats.preconditioner,
             glatt_core::problem::SHIFTED_LANCZOS_PRECONDITIONER,
