@@ -32,7 +32,7 @@ pub use glatt_io as io;
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
 use glatt_core::mesh::TriMesh;
 use glatt_core::problem::{InterpolationProblem, SmoothingProblem, Solution};
-use glatt_gpu::multigrid::{GpuVcycle, VcycleKind, VcycleOptions, VcyclePlan};
+use glatt_gpu::multigrid::{GpuNaturalSchur, GpuVcycle, VcycleKind, VcycleOptions, VcyclePlan};
 use glatt_gpu::{GpuContext, GpuOptions, GpuSystem, Precision};
 use std::fmt;
 use std::str::FromStr;
@@ -249,11 +249,10 @@ impl Session {
             }
             SolverKind::Multigrid => Route::Cpu(SolverKind::Multigrid),
             SolverKind::Auto if self.gpu_requested => {
-                // The device multigrid converges for `laplacian` too (the screened Poisson
-                // preconditioner: 24 iterations at 96^2, where Jacobi-PCG misses 1e-8 after
-                // 5000 at 256^2), not for `laplacian-natural` on grids.
-                let gpu_mg_converges = !grid || energy != Energy::LaplacianNatural;
-                if gpu_mg_converges && gpu_mg_possible {
+                // The device multigrid converges for every energy (`laplacian`: the screened
+                // Poisson preconditioner, 24 iterations at 96^2, where Jacobi-PCG misses 1e-8
+                // after 5000 at 256^2; `laplacian-natural`: the Schur complement one).
+                if gpu_mg_possible {
                     Route::GpuMultigrid
                 } else {
                     Route::GpuPcg
@@ -477,6 +476,50 @@ fn vcycle_solve(
     Ok((values, stats))
 }
 
+/// `laplacian-natural` on the device: per right-hand side the host's outer PCG on the f64 system
+/// `a` (warm-started from `guesses` when given), preconditioned by the Schur complement with its
+/// inner solves on the device ([`GpuNaturalSchur`]); `setup_seconds` is left 0 for the caller.
+fn natural_schur_solve(
+    schur: &glatt_core::schur::NaturalSchur,
+    vcycle: &GpuVcycle,
+    a: &glatt_core::CsrMatrix,
+    rhs: &[Vec<f64>],
+    guesses: Option<&[Vec<f64>]>,
+    opts: &SolveOptions,
+    progress: &mut dyn FnMut(Progress) -> bool,
+) -> Result<(Vec<Vec<f64>>, SolveStats)> {
+    let pre = GpuNaturalSchur::new(schur, vcycle)?;
+    let n = a.nrows();
+    let mut stats = SolveStats::cpu("multigrid", GpuNaturalSchur::NAME, n);
+    stats.backend = "gpu".into();
+    stats.adapter = Some(vcycle.adapter_name().to_string());
+    stats.levels = Some(vcycle.plan().num_levels());
+    let max_it = opts
+        .max_iterations
+        .unwrap_or(glatt_core::problem::MULTIGRID_MAX_ITERATIONS);
+    let t = std::time::Instant::now();
+    schur.take_inner_iterations();
+    let mut values = Vec::with_capacity(rhs.len());
+    for (k, b) in rhs.iter().enumerate() {
+        let mut x = match guesses.and_then(|g| g.get(k)) {
+            Some(g) if g.len() == n => g.clone(),
+            _ => vec![0.0; n],
+        };
+        let mut report = |p: Progress| progress(Progress { rhs: k, ..p });
+        let solved = pre.solve(a, b, &mut x, opts.stop_rule(), max_it, &mut report);
+        let info = solved.inspect_err(|_| {
+            schur.take_inner_iterations();
+        })?;
+        stats.note_roundoff(info.roundoff_floor);
+        stats.iterations += info.iterations;
+        stats.relative_residual = stats.relative_residual.max(info.relative_residual);
+        values.push(x);
+    }
+    stats.inner_iterations = Some(schur.take_inner_iterations());
+    stats.solve_seconds = t.elapsed().as_secs_f64();
+    Ok((values, stats))
+}
+
 /// Smoothing `(alpha Q + (1 - alpha) M) u = (1 - alpha) M f` on one domain and energy, solved
 /// repeatedly on the backend of its [`Session`] (see [`Session::smoother`]).
 pub struct Smoother<'a> {
@@ -612,8 +655,13 @@ impl Smoother<'_> {
             // `laplacian`: the screened Poisson preconditioner, z = V(M V(r)) with V-cycles of
             // sqrt(1 - alpha) M - sqrt(alpha) L (glatt_core::screened).
             let screened = problem.energy() == Energy::Laplacian;
+            // `laplacian-natural`: the Schur complement preconditioner (glatt_core::schur), its
+            // inner solves of Sigma by the device V-cycle of Sigma's hierarchy.
+            let natural = problem.energy() == Energy::LaplacianNatural;
             let mut setup = if screened {
                 problem.screened_poisson_at(alpha)?.1
+            } else if natural {
+                problem.natural_schur_at(alpha)?.1
             } else if grid {
                 problem.grid_multigrid_at(alpha)?.1
             } else {
@@ -622,6 +670,14 @@ impl Smoother<'_> {
             let plan = |old: Option<&VcyclePlan>| -> Result<VcyclePlan> {
                 let a = problem.system_matrix();
                 let missing = || GlattError::Gpu("multigrid hierarchy missing after set-up".into());
+                if natural {
+                    let sc = problem.natural_schur().ok_or_else(missing)?;
+                    return match (sc.grid_multigrid(), old) {
+                        (Some(mg), Some(old)) => old.with_operators(sc.sigma(), mg),
+                        (Some(mg), None) => VcyclePlan::from_multigrid(sc.sigma(), mg, &VcycleOptions::default()),
+                        (None, _) => VcyclePlan::from_amg(sc.amg().ok_or_else(missing)?, &VcycleOptions::default()),
+                    };
+                }
                 if screened {
                     let sp = problem.screened_poisson().ok_or_else(missing)?;
                     return match old {
@@ -665,7 +721,14 @@ impl Smoother<'_> {
                 .as_ref()
                 .ok_or_else(|| GlattError::Gpu("GPU V-cycle missing after set-up".into()))?;
             let guesses = self.state.gpu_vcycle_last.as_deref().filter(|g| g.len() == rhs.len());
-            let (values, mut stats) = vcycle_solve(vcycle, &rhs, guesses, opts, progress)?;
+            let (values, mut stats) = if natural {
+                let sc = problem
+                    .natural_schur()
+                    .ok_or_else(|| GlattError::Gpu("Schur complement missing after set-up".into()))?;
+                natural_schur_solve(sc, vcycle, problem.system_matrix(), &rhs, guesses, opts, progress)?
+            } else {
+                vcycle_solve(vcycle, &rhs, guesses, opts, progress)?
+            };
             stats.setup_seconds = setup;
             self.state.gpu_vcycle_last = Some(values.clone());
             return Ok(Solution { values, stats });

@@ -278,3 +278,66 @@ fn gpu_multigrid_names_and_on_request_accepts_the_roundoff_floor() {
         s.stats
     );
 }
+
+/// `laplacian-natural` on the device (`--backend gpu`, auto and multigrid): the Schur complement
+/// preconditioner, its inner solves by the device V-cycle of `Sigma`, on a grid and on a mesh,
+/// across two alphas of one smoother (the device values rewritten in place); a few outer
+/// iterations, the same answer as the direct solve.
+#[test]
+fn gpu_smooths_laplacian_natural_with_the_device_schur_complement() {
+    let Some(gpu) = gpu_session() else { return };
+    let cpu = Session::new(Backend::Cpu).expect("cpu");
+    let g = disk(48);
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/meshes/bump-domain.obj");
+    let (mesh, _) = glatt::io::mesh::read_trimesh(&path).expect("bump-domain.obj");
+    let grid_f: Vec<f64> = g
+        .positions()
+        .iter()
+        .map(|p| (4.0 * p[0]).cos() + p[1] * p[1] + 0.2 * (31.0 * p[0] * p[1]).sin())
+        .collect();
+    let mesh_f: Vec<f64> = mesh
+        .positions()
+        .iter()
+        .map(|p| p[2] + 0.3 * (17.0 * p[0]).sin())
+        .collect();
+    let direct = SolveOptions {
+        solver: SolverKind::Direct,
+        ..SolveOptions::default()
+    };
+    for (domain, f, solver) in [
+        (Domain::Grid(&g), &grid_f, SolverKind::Auto),
+        (Domain::Mesh(&mesh), &mesh_f, SolverKind::Multigrid),
+    ] {
+        let opts = SolveOptions {
+            solver,
+            ..SolveOptions::default()
+        };
+        let mut smoother = gpu.smoother(domain, Energy::LaplacianNatural).expect("set up");
+        for alpha in [1e-3, 1e-2] {
+            let a = smoother
+                .solve(alpha, std::slice::from_ref(f), &opts, &mut |_| true)
+                .expect("device schur complement");
+            assert_device_vcycle(&a.stats);
+            assert!(a.stats.preconditioner.starts_with("schur-complement"), "{:?}", a.stats);
+            let inner = a.stats.inner_iterations.expect("inner iterations");
+            assert!(
+                a.stats.relative_residual <= 1e-8
+                    && a.stats.iterations <= 3
+                    && (1..=60 * a.stats.iterations.max(1)).contains(&inner),
+                "alpha {alpha}: {:?}",
+                a.stats
+            );
+            let b = cpu
+                .smooth(
+                    domain,
+                    Energy::LaplacianNatural,
+                    alpha,
+                    std::slice::from_ref(f),
+                    &direct,
+                )
+                .expect("direct");
+            let d = rel(&a.values[0], &b.values[0]);
+            assert!(d < 1e-6, "alpha {alpha}: {d:e}");
+        }
+    }
+}

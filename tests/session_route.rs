@@ -84,14 +84,14 @@ fn requested_gpu_keeps_auto_on_the_gpu_without_jacobi_for_grid_hessian_and_meshe
         Route::GpuMultigrid
     );
     // Grid laplacian: the device V-cycle converges (Jacobi-PCG needs thousands of iterations);
-    // laplacian-natural: multigrid does not converge, Jacobi-PCG it is.
+    // laplacian-natural: the Schur complement preconditioner with its inner solves on the device.
     assert_eq!(
         r(Domain::Grid(&g), Energy::Laplacian, SolverKind::Auto).expect("route"),
         Route::GpuMultigrid
     );
     assert_eq!(
         r(Domain::Grid(&g), Energy::LaplacianNatural, SolverKind::Auto).expect("route"),
-        Route::GpuPcg
+        Route::GpuMultigrid
     );
     assert_eq!(
         r(Domain::Mesh(&mesh), Energy::Hessian, SolverKind::Auto).expect("route"),

@@ -471,6 +471,7 @@ fn write_stats(
         "unknowns": stats.unknowns,
         "levels": stats.levels,
         "roundoff_floor": stats.roundoff_floor,
+        "inner_iterations": stats.inner_iterations,
     });
     let text = serde_json::to_string_pretty(&json).map_err(|e| Failure::input(e.to_string()))?;
     std::fs::write(path, text + "\n").map_err(|e| Failure::input(format!("{}: {e}", path.display())))

@@ -17,6 +17,7 @@ use faer::sparse::SymbolicSparseColMatRef;
 use faer::Side;
 use glatt_core::gmg::{GridMultigrid, MultigridOptions, Sweep};
 use glatt_core::problem::SmoothingProblem;
+use glatt_core::schur::NaturalSchur;
 use glatt_core::screened::{ScreenedLayout, ScreenedPoisson};
 use glatt_core::solver::{norm, pcg, relative_residual, DirectSolver};
 use glatt_core::{
@@ -67,11 +68,14 @@ fn recursive_history(
     first
 }
 
-/// One preconditioner measured: the V-cycle of the system, or the screened Poisson one.
+/// One preconditioner measured: the V-cycle of the system, the screened Poisson one, or (for
+/// `laplacian-natural`) its triangular variant and the Schur complement one.
 struct Variant<'a> {
     precond: &'a dyn Preconditioner,
     /// The triangular variant for `laplacian-natural`.
     natural: bool,
+    /// The Schur complement preconditioner, whose inner iterations are reported.
+    schur: Option<&'a NaturalSchur>,
     levels: usize,
     level_sizes: Vec<usize>,
     setup_s: f64,
@@ -217,13 +221,14 @@ fn main() -> Result<(), GlattError> {
             }
             // The V-cycle of the system itself for every energy; for `laplacian` also the screened
             // Poisson preconditioner (two V-cycles of sqrt(1 - alpha) M - sqrt(alpha) K), for
-            // `laplacian-natural` its triangular variant.
+            // `laplacian-natural` its triangular variant and the Schur complement preconditioner.
             let mg = GridMultigrid::new(n, n, nodes, &a, &options)?;
             let mg_precond = mg.preconditioner(&a);
             let mut variants: Vec<Variant<'_>> = vec![Variant {
                 precond: &mg_precond,
                 levels: mg.num_levels(),
                 natural: false,
+                schur: None,
                 level_sizes: mg.level_sizes(),
                 setup_s: mg.setup_seconds(),
                 memory: mg.memory_bytes(),
@@ -252,9 +257,31 @@ fn main() -> Result<(), GlattError> {
                     precond: sp,
                     levels: sp.levels(),
                     natural: sp.is_natural(),
+                    schur: None,
                     level_sizes: sp.grid_multigrid().map_or_else(Vec::new, |m| m.level_sizes()),
                     setup_s: sp.setup_seconds(),
                     memory: sp.memory_bytes(),
+                });
+            }
+            let schur = match energy {
+                Energy::LaplacianNatural => Some(NaturalSchur::new(
+                    &k,
+                    &g.mass_diagonal(),
+                    &g.laplacian_interior(),
+                    alpha,
+                    &layout,
+                )?),
+                _ => None,
+            };
+            if let Some(sc) = &schur {
+                variants.push(Variant {
+                    precond: sc,
+                    levels: sc.levels(),
+                    natural: false,
+                    schur: Some(sc),
+                    level_sizes: Vec::new(),
+                    setup_s: sc.setup_seconds(),
+                    memory: sc.memory_bytes(),
                 });
             }
             for v in &variants {
@@ -271,12 +298,18 @@ fn main() -> Result<(), GlattError> {
                 let t = Instant::now();
                 let res = pcg(&a, v.precond, &b, &mut x, target, max_it, &mut |_| true);
                 let solve_s = t.elapsed().as_secs_f64();
+                if let Some(sc) = v.schur {
+                    line += &format!(",\"inner_iterations\":{}", sc.take_inner_iterations());
+                }
                 // First iteration at which the recursive residual of a plain PCG run (same
                 // preconditioner, no restarts) fell below 1e-5 .. 1e-8 of ||b||: how fast the
                 // preconditioner converges, also below the attainable residual where the true
                 // residual (`residual_reached` of the solve above) stalls.
                 let thresholds = [1e-5, 1e-6, 1e-7, 1e-8];
-                let first_below = recursive_history(&a, v.precond, &b, &thresholds, max_it);
+                // (The Schur complement preconditioner's outer PCG needs a few iterations, each an
+                // inner solve: 10 at most.)
+                let history_it = if v.schur.is_some() { max_it.min(10) } else { max_it };
+                let first_below = recursive_history(&a, v.precond, &b, &thresholds, history_it);
                 let below: Vec<String> = thresholds
                     .iter()
                     .zip(&first_below)
@@ -344,13 +377,16 @@ fn main() -> Result<(), GlattError> {
             println!(
                 "{{\"kind\":\"interactive\",\"energy\":\"{energy}\",\"n\":256,\"first_solve_wall_s\":{first_s:.4},\
                  \"first_iterations\":{},\"alpha\":{new_alpha},\"resolve_wall_s\":{wall:.4},\"iterations\":{},\
-                 \"residual\":{:.3e},\"setup_s\":{:.4},\"solve_s\":{:.4},\"levels\":{}}}",
+                 \"residual\":{:.3e},\"setup_s\":{:.4},\"solve_s\":{:.4},\"levels\":{},\"preconditioner\":\"{}\",\
+                 \"inner_iterations\":{}}}",
                 first.stats.iterations,
                 s.stats.iterations,
                 s.stats.relative_residual,
                 s.stats.setup_seconds,
                 s.stats.solve_seconds,
-                s.stats.levels.map_or("null".to_string(), |l| l.to_string())
+                s.stats.levels.map_or("null".to_string(), |l| l.to_string()),
+                s.stats.preconditioner,
+                s.stats.inner_iterations.map_or("null".to_string(), |k| k.to_string())
             );
         }
     }

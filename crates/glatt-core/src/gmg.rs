@@ -300,8 +300,12 @@ impl GridMultigrid {
         components: &[&[f64]],
         options: &MultigridOptions,
     ) -> Result<Self> {
-        match Self::build_with(rows, cols, nodes, a0, components, options, true) {
-            Err(GlattError::Factorization(_)) => Self::build_with(rows, cols, nodes, a0, components, options, false),
+        let build = |margins, pop| Self::build_with(rows, cols, nodes, a0, components, options, margins, pop);
+        match build(true, false) {
+            Err(GlattError::Factorization(_)) => match build(false, false) {
+                Err(GlattError::Factorization(_)) => build(false, true),
+                other => other,
+            },
             other => other,
         }
     }
@@ -315,6 +319,7 @@ impl GridMultigrid {
         components: &[&[f64]],
         options: &MultigridOptions,
         margins: bool,
+        pop_singular: bool,
     ) -> Result<Self> {
         let t = Instant::now();
         let n0 = a0.nrows();
@@ -389,9 +394,21 @@ impl GridMultigrid {
             (r, c) = (cr, cc);
             cur_nodes = coarse_nodes;
         }
-        let coarsest = levels.last().map_or(a0, |l| &l.a);
-        let mut coarse = DirectSolver::analyze(coarsest)?;
-        coarse.factorize(coarsest)?;
+        let coarse = loop {
+            let coarsest = levels.last().map_or(a0, |l| &l.a);
+            let mut coarse = DirectSolver::analyze(coarsest)?;
+            match coarse.factorize(coarsest) {
+                Ok(()) => break coarse,
+                // Without margins a coarse operator can still be singular (small masked domains
+                // whose coarse nodes are reached by the outer cubic weights of a single fine node
+                // only, e.g. a clamped operator on the interior of a 40x40 disk with holes): the
+                // level above becomes the coarsest.
+                Err(GlattError::Factorization(_)) if pop_singular && !levels.is_empty() => {
+                    levels.pop();
+                }
+                Err(e) => return Err(e),
+            }
+        };
         Ok(Self {
             options: options.clone(),
             n0,

@@ -14,6 +14,7 @@ pub mod gmg;
 pub mod grid;
 pub mod mesh;
 pub mod problem;
+pub mod schur;
 pub mod screened;
 pub mod shifted;
 pub mod solver;

@@ -13,6 +13,7 @@ use crate::amg::{affine_near_null_space, AggregationAmg, AmgOptions};
 use crate::energy::{Discretization, Energy};
 use crate::error::{GlattError, Result};
 use crate::gmg::{GridMultigrid, MultigridOptions};
+use crate::schur::NaturalSchur;
 use crate::screened::{ScreenedLayout, ScreenedPoisson};
 use crate::shifted::ShiftedLanczos;
 use crate::solver::{
@@ -50,11 +51,6 @@ fn check_finite(what: &str, vectors: &[Vec<f64>]) -> Result<()> {
 /// attainable; the cap bounds the time spent when round-off makes it unattainable).
 pub const MULTIGRID_MAX_ITERATIONS: usize = 100;
 
-/// Default iteration cap of PCG with the triangular factor of `laplacian-natural`
-/// ([`ScreenedPoisson::natural`]), whose iteration count grows like `h^-1/2` (55 / 97 / 136 at
-/// 128^2 / 256^2 / 512^2 on the benchmark disk).
-pub const NATURAL_MULTIGRID_MAX_ITERATIONS: usize = 500;
-
 /// Where the unknowns of a system sit on a grid, for geometric multigrid.
 #[derive(Debug, Clone)]
 struct GridLayout {
@@ -70,6 +66,7 @@ enum MgRef<'a> {
     Grid(&'a GridMultigrid),
     Mesh(&'a AggregationAmg),
     Screened(&'a ScreenedPoisson),
+    Schur(&'a NaturalSchur),
 }
 
 /// Unstructured-domain data for aggregation AMG: positions and planarity.
@@ -170,15 +167,21 @@ fn solve_spd(
                 }
                 MgRef::Mesh(m) => (m, m.levels(), "amg"),
                 MgRef::Screened(s) => (s, s.levels(), ScreenedPoisson::NAME),
+                MgRef::Schur(s) => (s, s.levels(), NaturalSchur::NAME),
             };
             let mut stats = SolveStats::cpu("multigrid", name, n);
             stats.levels = Some(levels);
-            let default_cap = match mg {
-                MgRef::Screened(s) if s.is_natural() => NATURAL_MULTIGRID_MAX_ITERATIONS,
-                _ => MULTIGRID_MAX_ITERATIONS,
-            };
-            let max_it = opts.max_iterations.unwrap_or(default_cap);
-            pcg_each(a, precond, rhs, guesses, opts.stop_rule(), max_it, progress, &mut stats)
+            let max_it = opts.max_iterations.unwrap_or(MULTIGRID_MAX_ITERATIONS);
+            let solved = pcg_each(a, precond, rhs, guesses, opts.stop_rule(), max_it, progress, &mut stats);
+            if let MgRef::Schur(s) = mg {
+                // Counted whether or not the solve succeeded, so that a later solve starts at 0.
+                let inner = s.take_inner_iterations();
+                return solved.map(|(x, mut st)| {
+                    st.inner_iterations = Some(inner);
+                    (x, st)
+                });
+            }
+            solved
         }
         SolverKind::Auto | SolverKind::Direct => {
             let mut stats = SolveStats::cpu("direct", "cholesky", n);
@@ -318,9 +321,11 @@ pub struct SmoothingProblem {
     laplacian: Option<CsrMatrix>,
     /// `laplacian-natural`: the unknowns whose rows of `L` `Q_Ln` keeps.
     natural_rows: Option<Vec<usize>>,
-    /// The screened Poisson preconditioner of `laplacian` (or `laplacian-natural`) smoothing,
-    /// once multigrid used it.
+    /// The screened Poisson preconditioner of `laplacian` smoothing, once multigrid used it.
     screened: Option<ScreenedPoisson>,
+    /// The Schur complement preconditioner of `laplacian-natural` smoothing, once multigrid used
+    /// it.
+    schur: Option<NaturalSchur>,
 }
 
 impl SmoothingProblem {
@@ -384,6 +389,7 @@ impl SmoothingProblem {
             laplacian,
             natural_rows,
             screened: None,
+            schur: None,
         })
     }
 
@@ -638,6 +644,7 @@ impl SmoothingProblem {
             &mut self.direct,
             (&mut stale, reuse_factor),
             match (&self.screened, &self.mg, &self.amg) {
+                (_, _, _) if screened && self.schur.is_some() => self.schur.as_ref().map(MgRef::Schur),
                 (Some(s), _, _) if screened => Some(MgRef::Screened(s)),
                 (_, Some(g), _) => Some(MgRef::Grid(g)),
                 (_, _, Some(m)) => Some(MgRef::Mesh(m)),
@@ -958,41 +965,52 @@ impl SmoothingProblem {
         Ok(t.elapsed().as_secs_f64())
     }
 
-    /// Builds the screened Poisson preconditioner of `laplacian` / `laplacian-natural` smoothing (first use) or refills
-    /// it for a new alpha; returns the seconds spent.
+    /// Builds the preconditioner of `laplacian` smoothing (the screened Poisson one,
+    /// [`crate::screened`]) or of `laplacian-natural` smoothing (the Schur complement one,
+    /// [`crate::schur`]) on first use, or refills it for a new alpha; returns the seconds spent.
     fn prepare_screened(&mut self, alpha: f64) -> Result<f64> {
         let l = self.laplacian.as_ref().ok_or_else(|| {
             GlattError::InvalidInput(format!(
-                "the screened Poisson preconditioner is for `laplacian` and `laplacian-natural` smoothing, not `{}`",
+                "the screened Poisson and Schur complement preconditioners are for `laplacian` and `laplacian-natural` smoothing, not `{}`",
                 self.energy
             ))
         })?;
-        match &mut self.screened {
-            Some(s) => {
-                if s.alpha() == alpha {
-                    return Ok(0.0);
-                }
-                s.set_alpha(alpha)?;
-                Ok(s.rebuild_seconds())
+        if let Some(s) = &mut self.schur {
+            if s.alpha() == alpha {
+                return Ok(0.0);
+            }
+            s.set_alpha(alpha)?;
+            return Ok(s.rebuild_seconds());
+        }
+        if let Some(s) = &mut self.screened {
+            if s.alpha() == alpha {
+                return Ok(0.0);
+            }
+            s.set_alpha(alpha)?;
+            return Ok(s.rebuild_seconds());
+        }
+        let near_null;
+        let layout = match (&self.grid, &self.mesh) {
+            (Some(g), _) => ScreenedLayout::Grid {
+                rows: g.rows,
+                cols: g.cols,
+                nodes: &g.nodes,
+            },
+            (None, Some(m)) => {
+                near_null = m.near_null(None);
+                ScreenedLayout::Mesh { near_null: &near_null }
+            }
+            (None, None) => return Err(multigrid_unavailable("this domain")),
+        };
+        match &self.natural_rows {
+            Some(rows) => {
+                let s = NaturalSchur::new(l, &self.mass, rows, alpha, &layout)?;
+                let t = s.setup_seconds();
+                self.schur = Some(s);
+                Ok(t)
             }
             None => {
-                let near_null;
-                let layout = match (&self.grid, &self.mesh) {
-                    (Some(g), _) => ScreenedLayout::Grid {
-                        rows: g.rows,
-                        cols: g.cols,
-                        nodes: &g.nodes,
-                    },
-                    (None, Some(m)) => {
-                        near_null = m.near_null(None);
-                        ScreenedLayout::Mesh { near_null: &near_null }
-                    }
-                    (None, None) => return Err(multigrid_unavailable("this domain")),
-                };
-                let s = match &self.natural_rows {
-                    Some(rows) => ScreenedPoisson::natural(l, &self.mass, rows, alpha, &layout)?,
-                    None => ScreenedPoisson::new(l, &self.mass, alpha, &layout)?,
-                };
+                let s = ScreenedPoisson::new(l, &self.mass, alpha, &layout)?;
                 let t = s.setup_seconds();
                 self.screened = Some(s);
                 Ok(t)
@@ -1000,7 +1018,13 @@ impl SmoothingProblem {
         }
     }
 
-    /// The screened Poisson preconditioner (`laplacian`, `laplacian-natural`), once a multigrid
+    /// The Schur complement preconditioner (`laplacian-natural`), once a multigrid solve has
+    /// built it.
+    pub fn natural_schur(&self) -> Option<&NaturalSchur> {
+        self.schur.as_ref()
+    }
+
+    /// The screened Poisson preconditioner (`laplacian`), once a multigrid
     /// solve has built it.
     pub fn screened_poisson(&self) -> Option<&ScreenedPoisson> {
         self.screened.as_ref()
@@ -1054,8 +1078,27 @@ impl SmoothingProblem {
         Ok((amg, seconds))
     }
 
-    /// Sets `alpha` and returns the screened Poisson preconditioner of the `laplacian` (or
-    /// `laplacian-natural`) system at
+    /// Sets `alpha` and returns the Schur complement preconditioner of the `laplacian-natural`
+    /// system at it, with the seconds spent: built on first use, refilled when alpha changed (0
+    /// when it did not). For a GPU V-cycle of `Sigma` kept across alphas. Errors for the other
+    /// energies.
+    pub fn natural_schur_at(&mut self, alpha: f64) -> Result<(&NaturalSchur, f64)> {
+        if self.natural_rows.is_none() {
+            return Err(GlattError::InvalidInput(format!(
+                "the Schur complement preconditioner is for `laplacian-natural` smoothing, not `{}`",
+                self.energy
+            )));
+        }
+        self.set_alpha(alpha)?;
+        let seconds = self.prepare_screened(alpha)?;
+        let s = self
+            .schur
+            .as_ref()
+            .ok_or_else(|| multigrid_unavailable("this domain"))?;
+        Ok((s, seconds))
+    }
+
+    /// Sets `alpha` and returns the screened Poisson preconditioner of the `laplacian` system at
     /// it, with the seconds spent: built on first use, refilled when alpha changed (0 when it did
     /// not). For a GPU V-cycle kept across alphas. Errors for the other energies.
     pub fn screened_poisson_at(&mut self, alpha: f64) -> Result<(&ScreenedPoisson, f64)> {

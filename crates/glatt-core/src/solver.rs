@@ -461,6 +461,10 @@ pub struct SolveStats {
     /// ([`SolveOptions::accept_roundoff`]): its residual exceeds the tolerance but not
     /// [`ROUNDOFF_MARGIN`] times this [`roundoff_floor`] (the largest over the right-hand sides).
     pub roundoff_floor: Option<f64>,
+    /// Iterations of the inner solves of a nested preconditioner (the inner PCG on the Schur
+    /// complement of [`crate::schur::NaturalSchur`]), summed over the outer iterations and the
+    /// right-hand sides; `None` for the others.
+    pub inner_iterations: Option<usize>,
 }
 
 impl SolveStats {
@@ -479,6 +483,7 @@ impl SolveStats {
             unknowns,
             levels: None,
             roundoff_floor: None,
+            inner_iterations: None,
         }
     }
 

@@ -4,6 +4,7 @@
 mod mesh_common;
 
 use glatt_core::problem::{InterpolationProblem, SmoothingProblem};
+use glatt_core::schur::NaturalSchur;
 use glatt_core::screened::ScreenedPoisson;
 use glatt_core::{Energy, SolveOptions, SolverKind};
 
@@ -49,13 +50,15 @@ fn mesh_smoothing_with_amg_matches_direct_and_rebuilds_for_a_new_alpha() {
 }
 
 /// `laplacian` on meshes: PCG with two AMG V-cycles of `sqrt(1 - alpha) M - sqrt(alpha) L`;
-/// `laplacian-natural`: its triangular variant (AMG of the system: 445 iterations on bump).
+/// `laplacian-natural`: the Schur complement preconditioner (AMG of the system: 445 iterations on
+/// bump), whose outer PCG needs 1-2 iterations (each an inner AMG-PCG solve, 25-71 in all).
 #[test]
 fn mesh_laplacian_smoothing_uses_the_screened_poisson_preconditioner() {
     for (name, energy, max_it) in [
         ("bump-domain.obj", Energy::Laplacian, 30),
         ("face.obj", Energy::Laplacian, 30),
-        ("bump-domain.obj", Energy::LaplacianNatural, 60),
+        ("bump-domain.obj", Energy::LaplacianNatural, 3),
+        ("face.obj", Energy::LaplacianNatural, 3),
     ] {
         let mesh = mesh_common::load(name);
         let f: Vec<f64> = mesh
@@ -74,7 +77,17 @@ fn mesh_laplacian_smoothing_uses_the_screened_poisson_preconditioner() {
                     &mut |_| true,
                 )
                 .expect("screened Poisson PCG converges");
-            assert_eq!(a.stats.preconditioner, ScreenedPoisson::NAME);
+            if energy == Energy::LaplacianNatural {
+                assert_eq!(a.stats.preconditioner, NaturalSchur::NAME);
+                let inner = a.stats.inner_iterations.expect("inner iterations reported");
+                assert!(
+                    inner <= 60 * a.stats.iterations,
+                    "{name} alpha {alpha}: {inner} inner iterations"
+                );
+            } else {
+                assert_eq!(a.stats.preconditioner, ScreenedPoisson::NAME);
+                assert_eq!(a.stats.inner_iterations, None);
+            }
             assert!(
                 a.stats.iterations <= max_it,
                 "{name} {energy} alpha {alpha}: {} iterations",

@@ -3,6 +3,7 @@
 //! direct re-solves with the factor of an earlier alpha.
 
 use glatt_core::problem::{smoothing_residual, InterpolationProblem, SmoothingProblem};
+use glatt_core::schur::NaturalSchur;
 use glatt_core::screened::ScreenedPoisson;
 use glatt_core::solver::relative_residual;
 use glatt_core::{Energy, GlattError, GridDomain, SolveOptions, SolverKind};
@@ -99,10 +100,11 @@ fn multigrid_smoothing_meets_the_contract_and_matches_direct() {
     }
 }
 
-/// `laplacian-natural` with `SolverKind::Multigrid`: the triangular screened Poisson factor
-/// (a V-cycle of the system itself does not converge for it), matching the direct solve.
+/// `laplacian-natural` with `SolverKind::Multigrid`: the Schur complement preconditioner (a
+/// V-cycle of the system itself does not converge for it), matching the direct solve, with as
+/// at most 3 outer iterations at either size.
 #[test]
-fn natural_multigrid_uses_the_triangular_factor_and_matches_direct() {
+fn natural_multigrid_uses_the_schur_complement_and_matches_direct() {
     for n in [48, 96] {
         let g = domain(n);
         let f = data(&g);
@@ -117,10 +119,14 @@ fn natural_multigrid_uses_the_triangular_factor_and_matches_direct() {
                     &mut |_| true,
                 )
                 .expect("converges");
-            assert_eq!(s.stats.preconditioner, ScreenedPoisson::NAME);
-            assert!(mg.screened_poisson().is_some_and(ScreenedPoisson::is_natural));
+            assert_eq!(s.stats.preconditioner, NaturalSchur::NAME);
+            assert!(mg.natural_schur().is_some() && mg.screened_poisson().is_none());
             assert!(
-                s.stats.relative_residual <= 1e-8 && s.stats.iterations <= 80,
+                s.stats.relative_residual <= 1e-8
+                    && s.stats.iterations <= 3
+                    && s.stats
+                        .inner_iterations
+                        .is_some_and(|k| (1..=20 * s.stats.iterations).contains(&k)),
                 "{n}: {:?}",
                 s.stats
             );

@@ -54,9 +54,10 @@ use crate::layout::{MgParams, MG_DIAG, MG_WG, MG_X_ZERO};
 use crate::shaders::{self, KernelSource, Real};
 use glatt_core::amg::AggregationAmg;
 use glatt_core::gmg::GridMultigrid;
+use glatt_core::schur::NaturalSchur;
 use glatt_core::screened::ScreenedPoisson;
 use glatt_core::solver::{StopRule, Verdict};
-use glatt_core::{CsrMatrix, GlattError, Progress};
+use glatt_core::{CsrMatrix, GlattError, Preconditioner, Progress};
 use std::borrow::Cow;
 
 fn gpu_err(msg: impl Into<String>) -> GlattError {
@@ -1465,7 +1466,27 @@ impl GpuVcycle {
         max_iterations: usize,
         progress: &mut dyn FnMut(Progress) -> bool,
     ) -> Result<VcycleSolve, GlattError> {
-        let rule: StopRule = rule.into();
+        self.pcg(b, x0, rule.into(), max_iterations, progress, false)
+    }
+
+    /// PCG for `A_0 x = b` from zero until the device's recursive residual is at most
+    /// `tol |b|` or `max_iterations` are done, with no check of the true residual and no error
+    /// when the cap is reached: an inner solve of a nested preconditioner (the Schur complement
+    /// one of `laplacian-natural`, [`GpuNaturalSchur`]) whose outer solve judges the result.
+    /// `relative_residual` is the recursive one. Errors on a breakdown or a device failure.
+    pub fn solve_recursive(&self, b: &[f64], tol: f64, max_iterations: usize) -> Result<VcycleSolve, GlattError> {
+        self.pcg(b, None, StopRule::from(tol), max_iterations, &mut |_| true, true)
+    }
+
+    fn pcg(
+        &self,
+        b: &[f64],
+        x0: Option<&[f64]>,
+        rule: StopRule,
+        max_iterations: usize,
+        progress: &mut dyn FnMut(Progress) -> bool,
+        recursive_only: bool,
+    ) -> Result<VcycleSolve, GlattError> {
         let tol = rule.tol;
         self.check_len(b)?;
         if let Some(x0) = x0 {
@@ -1533,6 +1554,16 @@ impl GpuVcycle {
             let enc = self.ctx.device.create_command_encoder(&Default::default());
             let data = self.ctx.read_back(enc, &[(&pc.x, 0, (n0 * 8) as u64)], &pc.staging)?;
             x = from_f64_bytes(&data);
+            if recursive_only {
+                return Ok(VcycleSolve {
+                    x,
+                    iterations,
+                    relative_residual: rr.sqrt() / b_norm,
+                    restarts: 0,
+                    seconds: t.elapsed().as_secs_f64(),
+                    roundoff_floor: None,
+                });
+            }
             a0.residual_into(&x, b, &mut r);
             let res = r.iter().map(|v| v * v).sum::<f64>().sqrt() / b_norm;
             let floor = match rule.judge(a0, &x, b, res) {
@@ -1555,5 +1586,89 @@ impl GpuVcycle {
             }
             restarts += 1;
         }
+    }
+}
+
+/// The Schur complement preconditioner of `laplacian-natural` smoothing
+/// ([`glatt_core::schur::NaturalSchur`]) with its inner solves on the device: the Woodbury
+/// transforms (products with `L_i`, `L_i^T` and the diagonal `C^-1`) on the host in f64, the
+/// solve of `Sigma y = g` by the device's V-cycle PCG ([`GpuVcycle::solve_recursive`], the
+/// V-cycle of `Sigma`'s hierarchy: [`VcyclePlan::from_multigrid`] on grids,
+/// [`VcyclePlan::from_amg`] on meshes) to the same inner tolerance as the CPU's. The outer PCG
+/// ([`GpuNaturalSchur::solve`]) runs on the host with the f64 system matrix and judges the true
+/// residual.
+pub struct GpuNaturalSchur<'a> {
+    schur: &'a NaturalSchur,
+    vcycle: &'a GpuVcycle,
+    /// The first device error of an inner solve (a [`Preconditioner`] cannot return one).
+    error: std::cell::RefCell<Option<GlattError>>,
+}
+
+impl<'a> GpuNaturalSchur<'a> {
+    /// The name statistics report.
+    pub const NAME: &'static str = "schur-complement multigrid (chebyshev, gpu)";
+
+    /// Pairs the host parts with the device V-cycle of `schur.sigma()`; errors when the V-cycle
+    /// is for another operator size.
+    pub fn new(schur: &'a NaturalSchur, vcycle: &'a GpuVcycle) -> Result<Self, GlattError> {
+        let n = vcycle.plan().fine_operator().nrows();
+        if n != schur.sigma().nrows() {
+            return Err(GlattError::LengthMismatch {
+                what: "device V-cycle of the Schur complement (one unknown per interior unknown)".into(),
+                expected: schur.sigma().nrows(),
+                got: n,
+            });
+        }
+        Ok(Self {
+            schur,
+            vcycle,
+            error: std::cell::RefCell::new(None),
+        })
+    }
+
+    /// PCG for `a x = b` from `x` (the initial guess), preconditioned by this, to `rule`;
+    /// a device error in an inner solve is returned as such.
+    pub fn solve(
+        &self,
+        a: &CsrMatrix,
+        b: &[f64],
+        x: &mut [f64],
+        rule: StopRule,
+        max_iterations: usize,
+        progress: &mut dyn FnMut(Progress) -> bool,
+    ) -> Result<glatt_core::solver::CgInfo, GlattError> {
+        let out = glatt_core::solver::pcg(a, self, b, x, rule, max_iterations, progress);
+        if let Some(e) = self.error.borrow_mut().take() {
+            return Err(e);
+        }
+        out
+    }
+}
+
+impl Preconditioner for GpuNaturalSchur<'_> {
+    fn name(&self) -> &str {
+        Self::NAME
+    }
+
+    fn apply(&self, r: &[f64], z: &mut [f64]) {
+        let (tol, cap) = self.schur.inner();
+        self.schur.woodbury(r, z, &mut |g, y| {
+            if self.error.borrow().is_some() {
+                y.iter_mut().for_each(|v| *v = f64::NAN);
+                return 0;
+            }
+            match self.vcycle.solve_recursive(g, tol, cap) {
+                Ok(s) => {
+                    y.copy_from_slice(&s.x);
+                    s.iterations
+                }
+                Err(e) => {
+                    // NaN stops the outer PCG at once; `solve` returns the error.
+                    *self.error.borrow_mut() = Some(e);
+                    y.iter_mut().for_each(|v| *v = f64::NAN);
+                    0
+                }
+            }
+        });
     }
 }

@@ -1048,6 +1048,7 @@ impl GpuSystem {
             unknowns: self.n,
             levels: None,
             roundoff_floor: None,
+            inner_iterations: None,
         };
         let mut u = vec![vec![0.0; self.n]; m];
         if m == 0 || self.n == 0 {

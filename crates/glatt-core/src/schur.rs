@@ -1,0 +1,523 @@
+//! A preconditioner for `laplacian-natural` smoothing through the Schur complement of its
+//! boundary-free part: the Woodbury identity with a multigrid solve of a clamped fourth-order
+//! operator on the interior unknowns.
+//!
+//! # The identity
+//! The `laplacian-natural` smoothing system (paper eq. (23)) is
+//! `A = (1 - alpha) M + alpha L_i^T M_i^-1 L_i`, where `L_i` holds the rows of the Laplacian `L`
+//! at the interior unknowns `i` (all columns) and `M_i` their masses. With `C = (1 - alpha) M`
+//! (diagonal), `U = L_i^T` and `D = M_i / alpha`, `A = C + U D^-1 U^T`, and the Woodbury identity
+//! gives
+//!
+//! `A^-1 r = C^-1 r - C^-1 L_i^T y`,  `Sigma y = alpha L_i C^-1 r`,
+//!
+//! `Sigma = M_i + alpha / (1 - alpha) L_i M^-1 L_i^T` (on the interior unknowns only).
+//!
+//! `Q_Ln`'s null space (every discrete harmonic function, as many as there are boundary
+//! unknowns) is what makes multigrid on `A` itself fail; `Sigma` has none: its fourth-order part
+//! `L_i M^-1 L_i^T` is the squared Laplacian of interior functions extended by zero, measured at
+//! every unknown, boundary ones included, a clamped plate (`y = 0` and `dy/dn = 0` in the limit),
+//! positive definite, with smooth low modes. Galerkin multigrid handles it: cubic prolongation
+//! on grids ([`GridMultigrid`] over the interior nodes), smoothed aggregation on meshes
+//! ([`AggregationAmg`], the affine near-null vectors restricted to the interior). PCG on `Sigma`
+//! with that cycle needs about 13 iterations to a relative residual of `1e-12`, whatever the grid
+//! size (measured from 128^2 to 1024^2, `examples/gmg_bench.rs`).
+//!
+//! # Why an outer PCG
+//! The map `y -> C^-1 L_i^T y` amplifies the interior solve's error at the boundary: rounding in
+//! `Sigma y` leaves low-frequency errors in `y` of relative size `eps ||Sigma|| / lambda_min`,
+//! which `L_i^T` does not damp on the boundary rows, so one Woodbury solve leaves a residual of
+//! `A` of about 2e-6 / 3e-5 / 6e-4 / 3e-2 at 128^2 / 256^2 / 512^2 / 1024^2 (alpha 1e-3), however
+//! accurately `Sigma` is solved. [`NaturalSchur`] is therefore a preconditioner for PCG on `A`
+//! (whose f64 residual is what the solve is judged by): each application solves `Sigma` by inner
+//! PCG to [`NaturalSchur::INNER_TOLERANCE`], and the outer PCG converges in 2 / 2 / 3 / 5
+//! iterations at 128^2 / 256^2 / 512^2 / 1024^2, the last two at the round-off floor of `A`.
+//! The inner solve is not linear in `r`, so the outer PCG is the restarted, residual-checked
+//! [`crate::solver::pcg`]; inner solves looser than `1e-10` make it stall (a Woodbury inverse with
+//! an inner error `e` per mode is off by `1 + e sigma^2` in modes where `sigma^2`, the ratio of the
+//! fourth-order to the mass term, reaches `1e8`).
+//!
+//! # New alpha
+//! The patterns of `Sigma` and the hierarchy are kept: [`NaturalSchur::set_alpha`] refills
+//! `Sigma = M_i + alpha / (1 - alpha) G` from its two components and rebuilds the hierarchy's
+//! numeric values.
+
+use crate::amg::{AggregationAmg, AmgOptions};
+use crate::error::{GlattError, Result};
+use crate::gmg::{GridMultigrid, MultigridOptions};
+use crate::screened::ScreenedLayout;
+use crate::solver::{dot, norm, Preconditioner};
+use crate::sparse::CsrMatrix;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+/// The multigrid cycle for `Sigma`.
+#[derive(Debug, Clone)]
+enum Cycle {
+    Grid(GridMultigrid),
+    Mesh(AggregationAmg),
+}
+
+/// The Schur complement preconditioner of `laplacian-natural` smoothing (module docs): `z = A~^-1 r`
+/// by the Woodbury identity with an inner multigrid-PCG solve of `Sigma`.
+#[derive(Debug)]
+pub struct NaturalSchur {
+    /// `L_i` (`n_i x n`).
+    l_i: CsrMatrix,
+    /// `L_i^T` (`n x n_i`).
+    l_i_t: CsrMatrix,
+    /// The diagonal of `M` (`n`).
+    mass: Vec<f64>,
+    /// `Sigma = M_i + rho G` on the pattern of `G = L_i M^-1 L_i^T` plus the diagonal.
+    sigma: CsrMatrix,
+    /// `G` and `M_i` on the pattern of `sigma`.
+    g_values: Vec<f64>,
+    m_values: Vec<f64>,
+    alpha: f64,
+    cycle: Cycle,
+    inner_tolerance: f64,
+    inner_max_iterations: usize,
+    /// Inner PCG iterations since the last [`NaturalSchur::take_inner_iterations`].
+    inner_iterations: AtomicUsize,
+    setup_seconds: f64,
+    rebuild_seconds: f64,
+}
+
+impl Clone for NaturalSchur {
+    fn clone(&self) -> Self {
+        Self {
+            l_i: self.l_i.clone(),
+            l_i_t: self.l_i_t.clone(),
+            mass: self.mass.clone(),
+            sigma: self.sigma.clone(),
+            g_values: self.g_values.clone(),
+            m_values: self.m_values.clone(),
+            alpha: self.alpha,
+            cycle: self.cycle.clone(),
+            inner_tolerance: self.inner_tolerance,
+            inner_max_iterations: self.inner_max_iterations,
+            inner_iterations: AtomicUsize::new(self.inner_iterations.load(Ordering::Relaxed)),
+            setup_seconds: self.setup_seconds,
+            rebuild_seconds: self.rebuild_seconds,
+        }
+    }
+}
+
+/// `alpha / (1 - alpha)`, the weight of `G` in `Sigma`, for alpha in (0, 1).
+fn sigma_weight(alpha: f64) -> Result<f64> {
+    if !(alpha > 0.0 && alpha < 1.0) {
+        return Err(GlattError::InvalidAlpha(alpha));
+    }
+    Ok(alpha / (1.0 - alpha))
+}
+
+impl NaturalSchur {
+    /// The name statistics report for this preconditioner.
+    pub const NAME: &'static str = "schur-complement multigrid";
+
+    /// Relative residual the inner PCG on `Sigma` stops at (module docs: looser inner solves
+    /// stall the outer PCG; at `1e-12` it needs 2-5 outer iterations from 128^2 to 1024^2).
+    pub const INNER_TOLERANCE: f64 = 1e-14;
+
+    /// Inner PCG iterations per application at most (it needs about 13).
+    pub const INNER_MAX_ITERATIONS: usize = 60;
+
+    /// Builds `Sigma` and its hierarchy. `l` is the (full, `n x n`) Laplacian whose rows at
+    /// `interior` (ascending) `Q_Ln = L_i^T M_i^-1 L_i` keeps, `mass` the diagonal of `M`;
+    /// `layout` describes all `n` unknowns (grid nodes, or the mesh's near-null vectors, which
+    /// are restricted to the interior here).
+    pub fn new(
+        l: &CsrMatrix,
+        mass: &[f64],
+        interior: &[usize],
+        alpha: f64,
+        layout: &ScreenedLayout<'_>,
+    ) -> Result<Self> {
+        let t = Instant::now();
+        let n = l.nrows();
+        if l.ncols() != n || mass.len() != n {
+            return Err(GlattError::LengthMismatch {
+                what: "schur complement: Laplacian and mass (one per unknown)".into(),
+                expected: n,
+                got: if l.ncols() != n { l.ncols() } else { mass.len() },
+            });
+        }
+        if interior.windows(2).any(|w| w[0] >= w[1]) || interior.last().is_some_and(|&i| i >= n) {
+            return Err(GlattError::InvalidInput(
+                "schur complement: interior unknowns must be distinct, ascending and in range".into(),
+            ));
+        }
+        if interior.is_empty() {
+            return Err(GlattError::InvalidInput(
+                "schur complement: laplacian-natural multigrid needs interior unknowns (this domain has none; the direct solver handles it)".into(),
+            ));
+        }
+        if let Some((i, m)) = mass.iter().enumerate().find(|(_, m)| !(m.is_finite() && **m > 0.0)) {
+            return Err(GlattError::InvalidInput(format!(
+                "schur complement: mass of unknown {i} is {m}; every unknown needs a positive mass"
+            )));
+        }
+        let rho = sigma_weight(alpha)?;
+        let all: Vec<usize> = (0..n).collect();
+        let l_i = l.select(interior, &all)?;
+        let l_i_t = l_i.transpose();
+        let inv_mass: Vec<f64> = mass.iter().map(|m| 1.0 / m).collect();
+        let g = l_i_t.transpose_weighted_product(&inv_mass)?;
+        let mass_i: Vec<f64> = interior.iter().map(|&k| mass[k]).collect();
+        let (mut sigma, g_values, m_values) = g.with_diagonal_component(&mass_i)?;
+        fill(&mut sigma, &g_values, &m_values, rho);
+        let cycle = match layout {
+            ScreenedLayout::Grid { rows, cols, nodes } => {
+                if nodes.len() != n {
+                    return Err(GlattError::LengthMismatch {
+                        what: "schur complement: grid nodes (one per unknown)".into(),
+                        expected: n,
+                        got: nodes.len(),
+                    });
+                }
+                let nodes_i: Vec<(usize, usize)> = interior.iter().map(|&k| nodes[k]).collect();
+                // Fourth order: cubic prolongation and the W-cycle below level 1 (the defaults).
+                Cycle::Grid(GridMultigrid::with_components(
+                    *rows,
+                    *cols,
+                    &nodes_i,
+                    &sigma,
+                    &[&m_values, &g_values],
+                    &MultigridOptions::default(),
+                )?)
+            }
+            ScreenedLayout::Mesh { near_null } => {
+                let near_null_i: Vec<Vec<f64>> = near_null
+                    .iter()
+                    .map(|v| interior.iter().map(|&k| v.get(k).copied().unwrap_or(0.0)).collect())
+                    .collect();
+                Cycle::Mesh(AggregationAmg::new(&sigma, &near_null_i, &AmgOptions::default())?)
+            }
+        };
+        Ok(Self {
+            l_i,
+            l_i_t,
+            mass: mass.to_vec(),
+            sigma,
+            g_values,
+            m_values,
+            alpha,
+            cycle,
+            inner_tolerance: Self::INNER_TOLERANCE,
+            inner_max_iterations: Self::INNER_MAX_ITERATIONS,
+            inner_iterations: AtomicUsize::new(0),
+            setup_seconds: t.elapsed().as_secs_f64(),
+            rebuild_seconds: 0.0,
+        })
+    }
+
+    /// Refills `Sigma` for a new alpha and rebuilds the hierarchy's numeric values (structure
+    /// kept).
+    pub fn set_alpha(&mut self, alpha: f64) -> Result<()> {
+        if alpha == self.alpha {
+            return Ok(());
+        }
+        let t = Instant::now();
+        let rho = sigma_weight(alpha)?;
+        fill(&mut self.sigma, &self.g_values, &self.m_values, rho);
+        match &mut self.cycle {
+            Cycle::Grid(mg) => mg.set_weights(&self.sigma, &[1.0, rho])?,
+            Cycle::Mesh(amg) => amg.rebuild(&self.sigma)?,
+        }
+        self.alpha = alpha;
+        self.rebuild_seconds = t.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    /// The alpha of the current values.
+    pub fn alpha(&self) -> f64 {
+        self.alpha
+    }
+
+    /// `Sigma` (`n_i x n_i`).
+    pub fn sigma(&self) -> &CsrMatrix {
+        &self.sigma
+    }
+
+    /// Levels of the hierarchy of `Sigma`, the finest included.
+    pub fn levels(&self) -> usize {
+        match &self.cycle {
+            Cycle::Grid(mg) => mg.num_levels(),
+            Cycle::Mesh(amg) => amg.levels(),
+        }
+    }
+
+    /// Seconds the construction took.
+    pub fn setup_seconds(&self) -> f64 {
+        self.setup_seconds
+    }
+
+    /// Seconds the last [`NaturalSchur::set_alpha`] took.
+    pub fn rebuild_seconds(&self) -> f64 {
+        self.rebuild_seconds
+    }
+
+    /// Bytes held: `L_i`, its transpose, `Sigma` with its components and the grid hierarchy.
+    pub fn memory_bytes(&self) -> usize {
+        let csr = |m: &CsrMatrix| m.nnz() * 16 + (m.nrows() + 1) * 8;
+        let own =
+            csr(&self.l_i) + csr(&self.l_i_t) + csr(&self.sigma) + (self.g_values.len() * 2 + self.mass.len()) * 8;
+        own + match &self.cycle {
+            Cycle::Grid(mg) => mg.memory_bytes(),
+            Cycle::Mesh(_) => 0,
+        }
+    }
+
+    /// Sets the inner solve's relative tolerance and iteration cap (for experiments; the
+    /// defaults are [`NaturalSchur::INNER_TOLERANCE`] and [`NaturalSchur::INNER_MAX_ITERATIONS`]).
+    pub fn set_inner(&mut self, tolerance: f64, max_iterations: usize) -> Result<()> {
+        if !(tolerance > 0.0 && tolerance < 1.0) || max_iterations == 0 {
+            return Err(GlattError::InvalidInput(format!(
+                "schur complement: inner tolerance {tolerance} must lie in (0, 1) and the cap {max_iterations} be positive"
+            )));
+        }
+        self.inner_tolerance = tolerance;
+        self.inner_max_iterations = max_iterations;
+        Ok(())
+    }
+
+    /// The inner PCG iterations of every application since the last call, and resets the count.
+    pub fn take_inner_iterations(&self) -> usize {
+        self.inner_iterations.swap(0, Ordering::Relaxed)
+    }
+
+    /// The grid hierarchy of `Sigma` (grids), for a device V-cycle.
+    pub fn grid_multigrid(&self) -> Option<&GridMultigrid> {
+        match &self.cycle {
+            Cycle::Grid(mg) => Some(mg),
+            Cycle::Mesh(_) => None,
+        }
+    }
+
+    /// The aggregation AMG hierarchy of `Sigma` (meshes), for a device V-cycle.
+    pub fn amg(&self) -> Option<&AggregationAmg> {
+        match &self.cycle {
+            Cycle::Grid(_) => None,
+            Cycle::Mesh(amg) => Some(amg),
+        }
+    }
+
+    /// The inner solve's relative tolerance and iteration cap.
+    pub fn inner(&self) -> (f64, usize) {
+        (self.inner_tolerance, self.inner_max_iterations)
+    }
+
+    /// The Woodbury application `z = C^-1 r - C^-1 L_i^T y` with `y` from
+    /// `inner(g, y)`, which solves `Sigma y = g` for `g = alpha L_i C^-1 r` (and returns its
+    /// iterations, added to the inner count). [`Preconditioner::apply`] passes the CPU inner
+    /// PCG; a device solve can be passed instead.
+    pub fn woodbury(&self, r: &[f64], z: &mut [f64], inner: &mut dyn FnMut(&[f64], &mut [f64]) -> usize) {
+        let c = 1.0 - self.alpha;
+        let t: Vec<f64> = r.iter().zip(&self.mass).map(|(ri, mi)| ri / (c * mi)).collect();
+        let mut g = self.l_i.mul_vec(&t);
+        g.iter_mut().for_each(|v| *v *= self.alpha);
+        let mut y = vec![0.0; g.len()];
+        let its = inner(&g, &mut y);
+        self.inner_iterations.fetch_add(its, Ordering::Relaxed);
+        let ly = self.l_i_t.mul_vec(&y);
+        for (((zi, ti), li), mi) in z.iter_mut().zip(&t).zip(&ly).zip(&self.mass) {
+            *zi = ti - li / (c * mi);
+        }
+    }
+
+    /// One cycle of the hierarchy for `Sigma`: `z = V r`.
+    fn cycle(&self, r: &[f64], z: &mut [f64]) {
+        match &self.cycle {
+            Cycle::Grid(mg) => mg.vcycle(&self.sigma, r, z),
+            Cycle::Mesh(amg) => amg.apply(r, z),
+        }
+    }
+
+    /// PCG on `Sigma y = g` from zero with the cycle, to the inner tolerance (recursive
+    /// residual) or the cap; returns the iterations.
+    fn inner_solve(&self, g: &[f64], y: &mut [f64]) -> usize {
+        let n = g.len();
+        y.iter_mut().for_each(|v| *v = 0.0);
+        let target = self.inner_tolerance * norm(g);
+        if !(target > 0.0 && target.is_finite()) {
+            return 0;
+        }
+        let mut r = g.to_vec();
+        let mut z = vec![0.0; n];
+        let mut ap = vec![0.0; n];
+        self.cycle(&r, &mut z);
+        let mut p = z.clone();
+        let mut rz = dot(&r, &z);
+        let mut it = 0;
+        while it < self.inner_max_iterations && rz > 0.0 && rz.is_finite() {
+            self.sigma.mul_vec_into(&p, &mut ap);
+            let pap = dot(&p, &ap);
+            if !(pap > 0.0 && pap.is_finite()) {
+                break;
+            }
+            let step = rz / pap;
+            for i in 0..n {
+                y[i] += step * p[i];
+                r[i] -= step * ap[i];
+            }
+            it += 1;
+            if norm(&r) <= target {
+                break;
+            }
+            self.cycle(&r, &mut z);
+            let rz_new = dot(&r, &z);
+            let beta = rz_new / rz;
+            rz = rz_new;
+            for i in 0..n {
+                p[i] = z[i] + beta * p[i];
+            }
+        }
+        it
+    }
+}
+
+/// `Sigma = M_i + rho G` from the components.
+fn fill(sigma: &mut CsrMatrix, g_values: &[f64], m_values: &[f64], rho: f64) {
+    for ((v, g), m) in sigma.values_mut().iter_mut().zip(g_values).zip(m_values) {
+        *v = m + rho * g;
+    }
+}
+
+impl Preconditioner for NaturalSchur {
+    fn name(&self) -> &str {
+        Self::NAME
+    }
+
+    /// `t = C^-1 r`, `Sigma y = alpha L_i t` (inner PCG), `z = t - C^-1 L_i^T y`.
+    fn apply(&self, r: &[f64], z: &mut [f64]) {
+        self.woodbury(r, z, &mut |g, y| self.inner_solve(g, y));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fd::{fd_graph_laplacian, laplacian_energy_natural};
+    use crate::grid::GridDomain;
+    use crate::solver::{pcg, relative_residual, DirectSolver, StopRule};
+
+    fn disk(n: usize) -> GridDomain {
+        let h = 1.0 / (n - 1) as f64;
+        GridDomain::from_fn(n, n, h, |x, y| {
+            (x - 0.5).hypot(y - 0.5) < 0.45 && (x - 0.35).hypot(y - 0.6) > 0.08 && (x - 0.65).hypot(y - 0.4) > 0.06
+        })
+        .unwrap()
+    }
+
+    fn system(g: &GridDomain, alpha: f64) -> (CsrMatrix, Vec<f64>, NaturalSchur) {
+        let n = g.num_unknowns();
+        let h2 = g.spacing() * g.spacing();
+        let q = laplacian_energy_natural(g).unwrap();
+        let a = q
+            .scaled(alpha)
+            .add_scaled(1.0, &CsrMatrix::from_diagonal(&vec![(1.0 - alpha) * h2; n]), 1.0)
+            .unwrap();
+        let l = fd_graph_laplacian(g).unwrap();
+        let layout = ScreenedLayout::Grid {
+            rows: g.rows(),
+            cols: g.cols(),
+            nodes: g.nodes(),
+        };
+        let s = NaturalSchur::new(&l, &vec![h2; n], &g.laplacian_interior(), alpha, &layout).expect("schur");
+        (a, vec![h2; n], s)
+    }
+
+    fn noisy(g: &GridDomain) -> Vec<f64> {
+        g.positions()
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (6.0 * p[0]).sin() * (4.0 * p[1]).cos() + 0.3 * (((i * 7919) % 101) as f64 / 101.0 - 0.5))
+            .collect()
+    }
+
+    /// With an inner solve to the tolerance, the preconditioner is `A^-1` up to the inner error:
+    /// `A z` reproduces `r` closely.
+    #[test]
+    fn woodbury_inverts_the_system() {
+        let g = disk(40);
+        let (a, mass, s) = system(&g, 1e-2);
+        let r: Vec<f64> = noisy(&g).iter().zip(&mass).map(|(f, m)| f * m).collect();
+        let mut z = vec![0.0; r.len()];
+        s.apply(&r, &mut z);
+        let rel = relative_residual(&a, &z, &r);
+        assert!(rel < 1e-7, "one Woodbury application leaves {rel:.3e}");
+        assert!(s.take_inner_iterations() > 0);
+        assert_eq!(s.take_inner_iterations(), 0);
+    }
+
+    /// Outer PCG iterations stay bounded over grid sizes (the triangular factor of
+    /// `ScreenedPoisson::natural` needs 55 / 97 from 128^2 to 256^2), and the solution equals the
+    /// direct solve's.
+    #[test]
+    fn outer_iterations_do_not_grow() {
+        for (n, alpha) in [(64, 1e-3), (128, 1e-3), (128, 0.3)] {
+            let g = disk(n);
+            let (a, mass, s) = system(&g, alpha);
+            let b: Vec<f64> = noisy(&g)
+                .iter()
+                .zip(&mass)
+                .map(|(f, m)| (1.0 - alpha) * f * m)
+                .collect();
+            let mut u = vec![0.0; b.len()];
+            let rule = StopRule {
+                tol: 1e-9,
+                accept_roundoff: true,
+            };
+            let info = pcg(&a, &s, &b, &mut u, rule, 20, &mut |_| true).unwrap();
+            assert!(
+                info.iterations <= 3,
+                "{n}^2 alpha {alpha}: {} outer iterations",
+                info.iterations
+            );
+            let inner = s.take_inner_iterations();
+            assert!(inner <= 20 * info.iterations.max(1), "{n}^2: {inner} inner iterations");
+            let mut d = DirectSolver::analyze(&a).unwrap();
+            d.factorize(&a).unwrap();
+            let (x, ..) = d.solve_with(&a, &b, rule).unwrap();
+            let err = u.iter().zip(&x).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+            let scale = x.iter().map(|v| v.abs()).fold(0.0, f64::max);
+            assert!(
+                err < 1e-6 * scale,
+                "{n}^2: max difference {err:.3e} from the direct solve"
+            );
+        }
+    }
+
+    /// A new alpha refills `Sigma` to what a fresh construction at that alpha builds.
+    #[test]
+    fn set_alpha_equals_a_fresh_build() {
+        let g = disk(30);
+        let (_, _, mut s) = system(&g, 1e-3);
+        s.set_alpha(0.2).unwrap();
+        let (_, _, fresh) = system(&g, 0.2);
+        let d = s.sigma().frobenius_distance(fresh.sigma()).unwrap();
+        assert!(d <= 1e-14 * fresh.sigma().frobenius_norm(), "distance {d:.3e}");
+        assert!(matches!(s.set_alpha(1.0), Err(GlattError::InvalidAlpha(_))));
+    }
+
+    #[test]
+    fn rejects_bad_input() {
+        let g = disk(20);
+        let n = g.num_unknowns();
+        let l = fd_graph_laplacian(&g).unwrap();
+        let layout = ScreenedLayout::Grid {
+            rows: g.rows(),
+            cols: g.cols(),
+            nodes: g.nodes(),
+        };
+        let interior = g.laplacian_interior();
+        let mut bad_mass = vec![1.0; n];
+        bad_mass[3] = f64::NAN;
+        assert!(NaturalSchur::new(&l, &bad_mass, &interior, 0.1, &layout).is_err());
+        assert!(NaturalSchur::new(&l, &vec![1.0; n - 1], &interior, 0.1, &layout).is_err());
+        assert!(NaturalSchur::new(&l, &vec![1.0; n], &[], 0.1, &layout).is_err());
+        assert!(NaturalSchur::new(&l, &vec![1.0; n], &[5, 2], 0.1, &layout).is_err());
+        assert!(NaturalSchur::new(&l, &vec![1.0; n], &[n], 0.1, &layout).is_err());
+        assert!(NaturalSchur::new(&l, &vec![1.0; n], &interior, 0.0, &layout).is_err());
+    }
+}
