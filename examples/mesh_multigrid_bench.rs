@@ -99,10 +99,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         Ok(s) => {
                             let st = &s.stats;
                             println!(
-                                "{head},\"converged\":true,\"preconditioner\":\"{}\",\"levels\":{},\"iterations\":{},\"relative_residual\":{:.3e},\"setup_s\":{:.4},\"solve_s\":{:.4}}}",
+                                "{head},\"converged\":true,\"preconditioner\":\"{}\",\"levels\":{},\"iterations\":{},\"inner_iterations\":{},\"relative_residual\":{:.3e},\"setup_s\":{:.4},\"solve_s\":{:.4}}}",
                                 st.preconditioner,
                                 st.levels.map_or("null".into(), |l| l.to_string()),
                                 st.iterations,
+                                st.inner_iterations.map_or("null".into(), |k| k.to_string()),
                                 st.relative_residual,
                                 st.setup_seconds,
                                 st.solve_seconds

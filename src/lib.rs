@@ -216,12 +216,10 @@ impl Session {
     ///   multigrid (Gauss-Seidel) on a software adapter (lavapipe: an iteration of the CPU
     ///   V-cycle is 3-5x faster than the device V-cycle there). For `laplacian` the multigrid is
     ///   the screened Poisson preconditioner ([`glatt_core::screened`]) on either side; for
-    ///   `laplacian-natural` the CPU runs its triangular variant, the device a V-cycle of the
-    ///   system (AMG on meshes: slow, 445 iterations on `bump-domain` at alpha 1e-2).
-    /// - `Auto` with the GPU asked for: the GPU V-cycle for grid `hessian` and `laplacian`
-    ///   systems and for meshes (AMG), GPU Jacobi-PCG for `laplacian-natural` on grids (the device
-    ///   has no multigrid that converges for it; Jacobi-PCG needs thousands of iterations on large
-    ///   problems).
+    ///   `laplacian-natural` the Schur complement preconditioner ([`glatt_core::schur`]), whose
+    ///   inner solves run on the device as PCG with the V-cycle of its interior operator
+    ///   ([`GpuNaturalSchur`]; the outer PCG and the Woodbury transforms on the host, in f64).
+    /// - `Auto` with the GPU asked for: the GPU multigrid for every energy, grids and meshes.
     /// - The device V-cycle needs `SHADER_F64`: without it `Multigrid` runs on the CPU (an error
     ///   if the GPU was asked for) and `Auto` with the GPU asked for runs Jacobi-PCG (f32 with
     ///   refinement). `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except

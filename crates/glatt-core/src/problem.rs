@@ -172,14 +172,21 @@ fn solve_spd(
             let mut stats = SolveStats::cpu("multigrid", name, n);
             stats.levels = Some(levels);
             let max_it = opts.max_iterations.unwrap_or(MULTIGRID_MAX_ITERATIONS);
+            if let MgRef::Schur(s) = mg {
+                s.take_inner_failure();
+            }
             let solved = pcg_each(a, precond, rhs, guesses, opts.stop_rule(), max_it, progress, &mut stats);
             if let MgRef::Schur(s) = mg {
-                // Counted whether or not the solve succeeded, so that a later solve starts at 0.
+                // Taken whether or not the solve succeeded, so that a later solve starts afresh.
                 let inner = s.take_inner_iterations();
-                return solved.map(|(x, mut st)| {
-                    st.inner_iterations = Some(inner);
-                    (x, st)
-                });
+                let failure = s.take_inner_failure();
+                return match (solved, failure) {
+                    (Err(e), Some(res)) => Err(s.failure_error(e, res)),
+                    (solved, _) => solved.map(|(x, mut st)| {
+                        st.inner_iterations = Some(inner);
+                        (x, st)
+                    }),
+                };
             }
             solved
         }
@@ -573,8 +580,10 @@ impl SmoothingProblem {
     /// itself: geometric on grids, aggregation AMG on meshes; for `laplacian` it is the screened
     /// Poisson preconditioner [`crate::screened`] (two V-cycles of
     /// `sqrt(1 - alpha) M - sqrt(alpha) L` per iteration, grids and meshes), for
-    /// `laplacian-natural` its triangular variant ([`ScreenedPoisson::natural`]: iterations grow
-    /// like `h^-1/2`, but it converges where a V-cycle of the system does not). Hierarchies are
+    /// `laplacian-natural` the Schur complement preconditioner [`crate::schur`] (the Woodbury
+    /// identity with an inner multigrid-PCG solve of a clamped fourth-order operator on the
+    /// interior unknowns: 2-3 outer iterations at every grid size, where a V-cycle of the system
+    /// does not converge; stats report the inner iterations). Hierarchies are
     /// built on first use (their time counted in
     /// `setup_seconds`); a new alpha only rebuilds their numeric values (e.g.
     /// `alpha P^T Q P + (1 - alpha) P^T M P` per level).

@@ -48,7 +48,7 @@ use crate::gmg::{GridMultigrid, MultigridOptions};
 use crate::screened::ScreenedLayout;
 use crate::solver::{dot, norm, Preconditioner};
 use crate::sparse::CsrMatrix;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::Instant;
 
 /// The multigrid cycle for `Sigma`.
@@ -79,6 +79,10 @@ pub struct NaturalSchur {
     inner_max_iterations: usize,
     /// Inner PCG iterations since the last [`NaturalSchur::take_inner_iterations`].
     inner_iterations: AtomicUsize,
+    /// The bits of the worst relative residual of an inner solve that missed
+    /// [`NaturalSchur::INNER_FAILURE`] since the last [`NaturalSchur::take_inner_failure`] (0:
+    /// none); while set, applications return NaN, so that the outer PCG stops at once.
+    inner_failure: AtomicU64,
     setup_seconds: f64,
     rebuild_seconds: f64,
 }
@@ -97,11 +101,16 @@ impl Clone for NaturalSchur {
             inner_tolerance: self.inner_tolerance,
             inner_max_iterations: self.inner_max_iterations,
             inner_iterations: AtomicUsize::new(self.inner_iterations.load(Ordering::Relaxed)),
+            inner_failure: AtomicU64::new(self.inner_failure.load(Ordering::Relaxed)),
             setup_seconds: self.setup_seconds,
             rebuild_seconds: self.rebuild_seconds,
         }
     }
 }
+
+/// An inner solve of [`NaturalSchur::woodbury`]: `(g, y)` solves `Sigma y = g` into `y` and
+/// returns its iterations and relative residual.
+pub type InnerSolve<'a> = dyn FnMut(&[f64], &mut [f64]) -> (usize, f64) + 'a;
 
 /// `alpha / (1 - alpha)`, the weight of `G` in `Sigma`, for alpha in (0, 1).
 fn sigma_weight(alpha: f64) -> Result<f64> {
@@ -119,8 +128,15 @@ impl NaturalSchur {
     /// stall the outer PCG; at `1e-12` it needs 2-5 outer iterations from 128^2 to 1024^2).
     pub const INNER_TOLERANCE: f64 = 1e-14;
 
-    /// Inner PCG iterations per application at most (it needs about 13).
-    pub const INNER_MAX_ITERATIONS: usize = 60;
+    /// Inner PCG iterations per application at most (about 15 on grids, 25-60 with the AMG of
+    /// `bump-domain` and `face`).
+    pub const INNER_MAX_ITERATIONS: usize = 80;
+
+    /// An inner solve whose relative residual stays above this fails the application (the
+    /// Woodbury inverse is then off by far more than its own size in the stiff modes, and the
+    /// outer PCG diverges: the AMG of `Sigma` on `beetle`'s slivers, residual 23 after 5 outer
+    /// iterations). The outer solve then stops with an error that says so.
+    pub const INNER_FAILURE: f64 = 1e-8;
 
     /// Builds `Sigma` and its hierarchy. `l` is the (full, `n x n`) Laplacian whose rows at
     /// `interior` (ascending) `Q_Ln = L_i^T M_i^-1 L_i` keeps, `mass` the diagonal of `M`;
@@ -206,6 +222,7 @@ impl NaturalSchur {
             inner_tolerance: Self::INNER_TOLERANCE,
             inner_max_iterations: Self::INNER_MAX_ITERATIONS,
             inner_iterations: AtomicUsize::new(0),
+            inner_failure: AtomicU64::new(0),
             setup_seconds: t.elapsed().as_secs_f64(),
             rebuild_seconds: 0.0,
         })
@@ -286,6 +303,40 @@ impl NaturalSchur {
         self.inner_iterations.swap(0, Ordering::Relaxed)
     }
 
+    /// The worst relative residual of an inner solve that missed [`NaturalSchur::INNER_FAILURE`]
+    /// since the last call (`None`: every inner solve met it), and clears it.
+    pub fn take_inner_failure(&self) -> Option<f64> {
+        match self.inner_failure.swap(0, Ordering::Relaxed) {
+            0 => None,
+            bits => Some(f64::from_bits(bits)),
+        }
+    }
+
+    /// The error of an outer solve that stopped because an inner solve failed: `outer`'s figures,
+    /// the inner residual reached and the advice to use the direct solver.
+    pub fn failure_error(&self, outer: GlattError, inner_residual: f64) -> GlattError {
+        match outer {
+            GlattError::NotConverged {
+                solver,
+                iterations,
+                relative_residual,
+                tol,
+                roundoff_floor,
+            } => GlattError::NotConverged {
+                solver: format!(
+                    "{solver}: its inner multigrid solve of the interior operator reached only {inner_residual:.1e} \
+                     (it needs {:.0e}; use the direct solver for this domain)",
+                    self.inner_tolerance
+                ),
+                iterations,
+                relative_residual,
+                tol,
+                roundoff_floor,
+            },
+            other => other,
+        }
+    }
+
     /// The grid hierarchy of `Sigma` (grids), for a device V-cycle.
     pub fn grid_multigrid(&self) -> Option<&GridMultigrid> {
         match &self.cycle {
@@ -308,17 +359,33 @@ impl NaturalSchur {
     }
 
     /// The Woodbury application `z = C^-1 r - C^-1 L_i^T y` with `y` from
-    /// `inner(g, y)`, which solves `Sigma y = g` for `g = alpha L_i C^-1 r` (and returns its
-    /// iterations, added to the inner count). [`Preconditioner::apply`] passes the CPU inner
-    /// PCG; a device solve can be passed instead.
-    pub fn woodbury(&self, r: &[f64], z: &mut [f64], inner: &mut dyn FnMut(&[f64], &mut [f64]) -> usize) {
+    /// `inner(g, y)`, which solves `Sigma y = g` for `g = alpha L_i C^-1 r` and returns its
+    /// iterations (added to the inner count) and relative residual. [`Preconditioner::apply`]
+    /// passes the CPU inner PCG; a device solve can be passed instead. An inner residual above
+    /// [`NaturalSchur::INNER_FAILURE`] (or a failure recorded earlier and not yet taken) makes
+    /// `z` NaN.
+    pub fn woodbury(&self, r: &[f64], z: &mut [f64], inner: &mut InnerSolve<'_>) {
+        if self.inner_failure.load(Ordering::Relaxed) != 0 {
+            z.iter_mut().for_each(|v| *v = f64::NAN);
+            return;
+        }
         let c = 1.0 - self.alpha;
         let t: Vec<f64> = r.iter().zip(&self.mass).map(|(ri, mi)| ri / (c * mi)).collect();
         let mut g = self.l_i.mul_vec(&t);
         g.iter_mut().for_each(|v| *v *= self.alpha);
         let mut y = vec![0.0; g.len()];
-        let its = inner(&g, &mut y);
+        let (its, res) = inner(&g, &mut y);
         self.inner_iterations.fetch_add(its, Ordering::Relaxed);
+        if res.is_nan() || res > Self::INNER_FAILURE {
+            let bits = if res.is_nan() {
+                f64::INFINITY.to_bits()
+            } else {
+                res.to_bits()
+            };
+            self.inner_failure.fetch_max(bits, Ordering::Relaxed);
+            z.iter_mut().for_each(|v| *v = f64::NAN);
+            return;
+        }
         let ly = self.l_i_t.mul_vec(&y);
         for (((zi, ti), li), mi) in z.iter_mut().zip(&t).zip(&ly).zip(&self.mass) {
             *zi = ti - li / (c * mi);
@@ -334,13 +401,17 @@ impl NaturalSchur {
     }
 
     /// PCG on `Sigma y = g` from zero with the cycle, to the inner tolerance (recursive
-    /// residual) or the cap; returns the iterations.
-    fn inner_solve(&self, g: &[f64], y: &mut [f64]) -> usize {
+    /// residual) or the cap; returns the iterations and the recursive relative residual.
+    fn inner_solve(&self, g: &[f64], y: &mut [f64]) -> (usize, f64) {
         let n = g.len();
         y.iter_mut().for_each(|v| *v = 0.0);
-        let target = self.inner_tolerance * norm(g);
+        let gn = norm(g);
+        let target = self.inner_tolerance * gn;
+        if gn == 0.0 {
+            return (0, 0.0);
+        }
         if !(target > 0.0 && target.is_finite()) {
-            return 0;
+            return (0, f64::NAN);
         }
         let mut r = g.to_vec();
         let mut z = vec![0.0; n];
@@ -349,6 +420,7 @@ impl NaturalSchur {
         let mut p = z.clone();
         let mut rz = dot(&r, &z);
         let mut it = 0;
+        let mut rn = gn;
         while it < self.inner_max_iterations && rz > 0.0 && rz.is_finite() {
             self.sigma.mul_vec_into(&p, &mut ap);
             let pap = dot(&p, &ap);
@@ -361,7 +433,8 @@ impl NaturalSchur {
                 r[i] -= step * ap[i];
             }
             it += 1;
-            if norm(&r) <= target {
+            rn = norm(&r);
+            if rn <= target {
                 break;
             }
             self.cycle(&r, &mut z);
@@ -372,7 +445,7 @@ impl NaturalSchur {
                 p[i] = z[i] + beta * p[i];
             }
         }
-        it
+        (it, rn / gn)
     }
 }
 
@@ -498,6 +571,38 @@ mod tests {
         let d = s.sigma().frobenius_distance(fresh.sigma()).unwrap();
         assert!(d <= 1e-14 * fresh.sigma().frobenius_norm(), "distance {d:.3e}");
         assert!(matches!(s.set_alpha(1.0), Err(GlattError::InvalidAlpha(_))));
+    }
+
+    /// An inner solve that cannot reach its tolerance (capped at one iteration here, as the AMG of
+    /// a sliver mesh cannot) fails the application: NaN, the outer PCG stops at once, and the
+    /// error names the inner residual; the next solve starts afresh.
+    #[test]
+    fn failed_inner_solve_stops_the_outer_pcg_with_its_figures() {
+        let g = disk(48);
+        let (a, mass, mut s) = system(&g, 1e-3);
+        s.set_inner(1e-14, 1).unwrap();
+        let b: Vec<f64> = noisy(&g).iter().zip(&mass).map(|(f, m)| f * m).collect();
+        let mut z = vec![0.0; b.len()];
+        s.apply(&b, &mut z);
+        assert!(z.iter().all(|v| v.is_nan()));
+        let res = s.take_inner_failure().expect("failure recorded");
+        assert!(res > NaturalSchur::INNER_FAILURE, "{res}");
+        assert_eq!(s.take_inner_failure(), None);
+        let mut u = vec![0.0; b.len()];
+        let err = pcg(&a, &s, &b, &mut u, StopRule::from(1e-8), 50, &mut |_| true).unwrap_err();
+        let res = s.take_inner_failure().expect("failure recorded");
+        let msg = s.failure_error(err, res).to_string();
+        assert!(
+            msg.contains("inner multigrid solve") && msg.contains("direct solver"),
+            "{msg}"
+        );
+        // With the default cap the same preconditioner converges again.
+        s.set_inner(NaturalSchur::INNER_TOLERANCE, NaturalSchur::INNER_MAX_ITERATIONS)
+            .unwrap();
+        s.apply(&b, &mut z);
+        assert!(z.iter().all(|v| v.is_finite()));
+        assert_eq!(s.take_inner_failure(), None);
+        assert!(s.set_inner(0.0, 5).is_err() && s.set_inner(1e-3, 0).is_err());
     }
 
     #[test]

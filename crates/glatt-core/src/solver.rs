@@ -322,8 +322,11 @@ pub const AUTO_SCREENED_MIN_UNKNOWNS: usize = 100_000;
 /// From how many unknowns on [`SolverKind::Auto`] picks multigrid-PCG for smoothing `energy` on a
 /// grid (`grid`) or a mesh: [`AUTO_MULTIGRID_MIN_UNKNOWNS`] for grid `hessian`,
 /// [`AUTO_SCREENED_MIN_UNKNOWNS`] for grid `laplacian`, never (`None`) otherwise: on meshes
-/// the direct solve wins at the sizes measured, and `laplacian-natural` has no multigrid that
-/// converges fast (its near-null space holds every discrete harmonic function).
+/// the direct solve wins at the sizes measured, and so it does for `laplacian-natural`, whose
+/// factor is cheap (the Schur complement preconditioner of [`crate::schur`] converges in 2-3
+/// outer iterations at every size, but `examples/gmg_bench.rs` measured set-up + solve 0.14 /
+/// 0.64 / 3.85 / 25.5 s against faer's 0.02 / 0.11 / 0.65 / 3.97 s at 128^2 / 256^2 / 512^2 /
+/// 1024^2, and 1.08 GB against the factor's 0.89 GB at 1024^2).
 pub fn auto_multigrid_min_unknowns(grid: bool, energy: Energy) -> Option<usize> {
     match (grid, energy) {
         (true, Energy::Hessian) => Some(AUTO_MULTIGRID_MIN_UNKNOWNS),

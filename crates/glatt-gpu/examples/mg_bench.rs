@@ -9,14 +9,22 @@
 //! screened Poisson preconditioner (`glatt_core::screened`: two V-cycles of
 //! `sqrt(1 - alpha) M - sqrt(alpha) K` per iteration).
 //!
+//! `--energy laplacian-natural`: the Schur complement preconditioner (`glatt_core::schur`), whose
+//! outer PCG runs on the host; the device line solves `Sigma` by the device V-cycle PCG
+//! (`GpuNaturalSchur`), the CPU line by the CPU one; both report the inner iterations. Its
+//! tolerance is the larger of `--tol` and the faer direct solve's residual (printed too), as
+//! 1e-8 lies below the f64 round-off floor from 512^2 on.
+//!
 //! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T]
-//! [--energy hessian|laplacian] [--cycle v|default] [n ...]` (default 256 512).
+//! [--energy hessian|laplacian|laplacian-natural] [--cycle v|default] [n ...]` (default 256 512).
 
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
+use glatt_core::schur::NaturalSchur;
 use glatt_core::screened::{ScreenedLayout, ScreenedPoisson};
 use glatt_core::solver::{pcg, relative_residual};
+use glatt_core::solver::{DirectSolver, StopRule};
 use glatt_core::{CsrMatrix, Discretization, Energy, GlattError, GridDomain, Jacobi, Preconditioner};
-use glatt_gpu::multigrid::{GpuVcycle, VcycleOptions, VcyclePlan};
+use glatt_gpu::multigrid::{GpuNaturalSchur, GpuVcycle, VcycleOptions, VcyclePlan};
 use glatt_gpu::{GpuContext, GpuOptions};
 use std::time::Instant;
 
@@ -117,6 +125,10 @@ fn main() -> Result<(), GlattError> {
                 (1.0 - alpha) * g.spacing().powi(2) * ((6.0 * p[0]).sin() * (4.0 * p[1]).cos() + 0.3 * noise)
             })
             .collect();
+        if energy == Energy::LaplacianNatural {
+            natural(&ctx, &g, &a, &b, alpha, tol)?;
+            continue;
+        }
         // hessian: a V-cycle of `a`; laplacian: the screened Poisson preconditioner.
         let screened = if energy == Energy::Laplacian {
             let k = fd_laplacian(&g)?;
@@ -212,6 +224,79 @@ fn main() -> Result<(), GlattError> {
         let mut f = common("cpu-jacobi-pcg");
         outcome(&mut f, r.as_ref().map(|i| (i.iterations, i.relative_residual)))?;
         f.push(("solve_seconds", format!("{:.4}", t.elapsed().as_secs_f64())));
+        json(&f);
+    }
+    Ok(())
+}
+
+/// `laplacian-natural`: the faer direct solve, then the Schur complement preconditioner with its
+/// inner solves on the device and on the CPU, to the larger of `tol` and the direct residual.
+fn natural(ctx: &GpuContext, g: &GridDomain, a: &CsrMatrix, b: &[f64], alpha: f64, tol: f64) -> Result<(), GlattError> {
+    let n = g.rows();
+    let common = |solver: &str| {
+        vec![
+            ("energy", s(Energy::LaplacianNatural.name())),
+            ("n", n.to_string()),
+            ("unknowns", a.nrows().to_string()),
+            ("solver", s(solver)),
+        ]
+    };
+    let t = Instant::now();
+    let mut d = DirectSolver::analyze(a)?;
+    d.factorize(a)?;
+    let (_, _, direct_res) = d.solve(a, b, 1.0)?;
+    let mut f = common("cpu-direct");
+    f.extend([
+        ("relative_residual", format!("{direct_res:e}")),
+        ("seconds", format!("{:.4}", t.elapsed().as_secs_f64())),
+    ]);
+    json(&f);
+    drop(d);
+    let rule = StopRule {
+        tol: tol.max(direct_res),
+        accept_roundoff: false,
+    };
+    let layout = ScreenedLayout::Grid {
+        rows: n,
+        cols: g.cols(),
+        nodes: g.nodes(),
+    };
+    let k = fd_laplacian(g)?;
+    let schur = NaturalSchur::new(&k, &g.mass_diagonal(), &g.laplacian_interior(), alpha, &layout)?;
+    let mg = schur
+        .grid_multigrid()
+        .ok_or_else(|| GlattError::InvalidInput("no grid hierarchy".into()))?;
+    let t = Instant::now();
+    let gpu = GpuVcycle::new(
+        ctx,
+        VcyclePlan::from_multigrid(schur.sigma(), mg, &VcycleOptions::default())?,
+    )?;
+    let upload = t.elapsed().as_secs_f64();
+    let pre = GpuNaturalSchur::new(&schur, &gpu)?;
+    for (name, pre) in [
+        ("gpu-schur-pcg", &pre as &dyn Preconditioner),
+        ("cpu-schur-pcg", &schur as &dyn Preconditioner),
+    ] {
+        schur.take_inner_iterations();
+        let mut x = vec![0.0; a.nrows()];
+        let t = Instant::now();
+        let r = pcg(a, pre, b, &mut x, rule, 20, &mut |_| true);
+        let seconds = t.elapsed().as_secs_f64();
+        let mut f = common(name);
+        f.extend([("preconditioner", s(pre.name())), ("tol", format!("{:e}", rule.tol))]);
+        outcome(&mut f, r.as_ref().map(|i| (i.iterations, relative_residual(a, &x, b))))?;
+        f.extend([
+            ("inner_iterations", schur.take_inner_iterations().to_string()),
+            ("setup_seconds", format!("{:.4}", schur.setup_seconds())),
+            ("solve_seconds", format!("{seconds:.4}")),
+        ]);
+        if name.starts_with("gpu") {
+            f.extend([
+                ("adapter", s(ctx.adapter_name())),
+                ("upload_seconds", format!("{upload:.4}")),
+                ("device_bytes", gpu.device_bytes().to_string()),
+            ]);
+        }
         json(&f);
     }
     Ok(())

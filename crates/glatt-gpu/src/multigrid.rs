@@ -363,8 +363,8 @@ fn screened_levels(sp: &ScreenedPoisson) -> Result<(Vec<CsrMatrix>, Vec<CsrMatri
 fn screened_parts(system: &CsrMatrix, sp: &ScreenedPoisson) -> Result<ScreenedParts, GlattError> {
     if sp.is_natural() {
         return Err(GlattError::InvalidInput(
-            "the device runs the screened Poisson preconditioner of `laplacian`; the triangular factor of \
-             `laplacian-natural` runs on the CPU"
+            "the device runs the screened Poisson preconditioner of `laplacian`; `laplacian-natural` uses \
+             the Schur complement one (GpuNaturalSchur)"
                 .into(),
         ));
     }
@@ -1627,7 +1627,8 @@ impl<'a> GpuNaturalSchur<'a> {
     }
 
     /// PCG for `a x = b` from `x` (the initial guess), preconditioned by this, to `rule`;
-    /// a device error in an inner solve is returned as such.
+    /// a device error in an inner solve is returned as such, an inner solve that failed
+    /// ([`NaturalSchur::INNER_FAILURE`]) as the outer error with the inner figures.
     pub fn solve(
         &self,
         a: &CsrMatrix,
@@ -1637,11 +1638,16 @@ impl<'a> GpuNaturalSchur<'a> {
         max_iterations: usize,
         progress: &mut dyn FnMut(Progress) -> bool,
     ) -> Result<glatt_core::solver::CgInfo, GlattError> {
+        self.schur.take_inner_failure();
         let out = glatt_core::solver::pcg(a, self, b, x, rule, max_iterations, progress);
+        let failure = self.schur.take_inner_failure();
         if let Some(e) = self.error.borrow_mut().take() {
             return Err(e);
         }
-        out
+        match (out, failure) {
+            (Err(e), Some(res)) => Err(self.schur.failure_error(e, res)),
+            (out, _) => out,
+        }
     }
 }
 
@@ -1654,19 +1660,18 @@ impl Preconditioner for GpuNaturalSchur<'_> {
         let (tol, cap) = self.schur.inner();
         self.schur.woodbury(r, z, &mut |g, y| {
             if self.error.borrow().is_some() {
-                y.iter_mut().for_each(|v| *v = f64::NAN);
-                return 0;
+                return (0, f64::NAN);
             }
             match self.vcycle.solve_recursive(g, tol, cap) {
                 Ok(s) => {
                     y.copy_from_slice(&s.x);
-                    s.iterations
+                    (s.iterations, s.relative_residual)
                 }
                 Err(e) => {
-                    // NaN stops the outer PCG at once; `solve` returns the error.
+                    // A NaN residual fails the application, which stops the outer PCG at once;
+                    // `solve` returns the device error.
                     *self.error.borrow_mut() = Some(e);
-                    y.iter_mut().for_each(|v| *v = f64::NAN);
-                    0
+                    (0, f64::NAN)
                 }
             }
         });
