@@ -529,7 +529,8 @@ fn gpu_backend_agrees_with_the_cpu_and_names_its_adapter() {
 
 #[test]
 fn gpu_multigrid_agrees_with_cpu_multigrid() {
-    // A 48x48 disk with a hole, Hessian smoothing through the GPU V-cycle and the CPU one.
+    // A 48x48 disk with a hole, Hessian smoothing through the GPU V-cycle and the CPU one;
+    // laplacian-natural through the Schur complement preconditioner, its inner solves on either.
     let n = 48;
     let grid = glatt::GridDomain::from_fn(n, n, 1.0 / 47.0, |x, y| {
         (x - 0.5).hypot(y - 0.5) < 0.46 && (x - 0.62).hypot(y - 0.45) > 0.1
@@ -540,50 +541,69 @@ fn gpu_multigrid_agrees_with_cpu_multigrid() {
         .collect();
     let png = tmp("mg-disk.png");
     glatt::io::write_png(&png, &grid, &data).expect("png");
-    let run = |backend: &str, out: &Path, stats: &Path| {
-        glatt(&[
-            "smooth",
-            "--image",
-            s(&png),
-            "--energy",
-            "hessian",
-            "--alpha",
-            "0.001",
-            "--solver",
-            "multigrid",
-            "--backend",
-            backend,
-            "--out",
-            s(out),
-            "--stats-json",
-            s(stats),
-        ])
-    };
-    let (gpu_out, gpu_stats) = (tmp("mg-gpu.txt"), tmp("mg-gpu.json"));
-    let o = run("gpu", &gpu_out, &gpu_stats);
-    if !o.status.success() {
-        let err = stderr(&o);
-        assert!(!gpu_required(), "GPU required but: {err}");
-        eprintln!("skipping: {err}");
-        return;
-    }
-    let (cpu_out, cpu_stats) = (tmp("mg-cpu.txt"), tmp("mg-cpu.json"));
-    let o = run("cpu", &cpu_out, &cpu_stats);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let (g, c) = (read_values(&gpu_out), read_values(&cpu_out));
-    let d = rel_l2(&g, &c);
-    assert!(d < 1e-6, "gpu vs cpu multigrid {d}");
-    for (path, backend) in [(&gpu_stats, "gpu"), (&cpu_stats, "cpu")] {
-        let json: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(path).expect("stats")).expect("json");
-        assert_eq!(json["backend"], backend);
-        assert_eq!(json["solver"], "multigrid");
-        assert!(json["levels"].as_u64().is_some_and(|l| l >= 2), "{json}");
-        assert!(
-            json["iterations"].as_u64().is_some_and(|i| (1..=40).contains(&i)),
-            "{json}"
+    for energy in ["hessian", "laplacian-natural"] {
+        let run = |backend: &str, out: &Path, stats: &Path| {
+            glatt(&[
+                "smooth",
+                "--image",
+                s(&png),
+                "--energy",
+                energy,
+                "--alpha",
+                "0.001",
+                "--solver",
+                "multigrid",
+                "--backend",
+                backend,
+                "--out",
+                s(out),
+                "--stats-json",
+                s(stats),
+            ])
+        };
+        let (gpu_out, gpu_stats) = (
+            tmp(&format!("mg-gpu-{energy}.txt")),
+            tmp(&format!("mg-gpu-{energy}.json")),
         );
-        assert!(json["relative_residual"].as_f64().expect("number") <= 1e-8);
+        let o = run("gpu", &gpu_out, &gpu_stats);
+        if !o.status.success() {
+            let err = stderr(&o);
+            assert!(!gpu_required(), "GPU required but: {err}");
+            eprintln!("skipping: {err}");
+            return;
+        }
+        let (cpu_out, cpu_stats) = (
+            tmp(&format!("mg-cpu-{energy}.txt")),
+            tmp(&format!("mg-cpu-{energy}.json")),
+        );
+        let o = run("cpu", &cpu_out, &cpu_stats);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let (g, c) = (read_values(&gpu_out), read_values(&cpu_out));
+        let d = rel_l2(&g, &c);
+        assert!(d < 1e-6, "gpu vs cpu multigrid {d}");
+        for (path, backend) in [(&gpu_stats, "gpu"), (&cpu_stats, "cpu")] {
+            let json: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(path).expect("stats")).expect("json");
+            assert_eq!(json["backend"], backend);
+            assert_eq!(json["solver"], "multigrid");
+            assert!(json["levels"].as_u64().is_some_and(|l| l >= 2), "{json}");
+            assert!(
+                json["iterations"].as_u64().is_some_and(|i| (1..=40).contains(&i)),
+                "{json}"
+            );
+            assert!(json["relative_residual"].as_f64().expect("number") <= 1e-8);
+            if energy == "laplacian-natural" {
+                assert!(
+                    json["preconditioner"]
+                        .as_str()
+                        .is_some_and(|p| p.starts_with("schur-complement")),
+                    "{json}"
+                );
+                assert!(json["inner_iterations"].as_u64().is_some_and(|k| k >= 1), "{json}");
+            } else {
+                assert!(json["inner_iterations"].is_null(), "{json}");
+            }
+        }
     }
 }
 
