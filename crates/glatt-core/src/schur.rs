@@ -465,6 +465,11 @@ impl Preconditioner for NaturalSchur {
     fn apply(&self, r: &[f64], z: &mut [f64]) {
         self.woodbury(r, z, &mut |g, y| self.inner_solve(g, y));
     }
+
+    /// Every outer iteration (each is a whole inner solve; 2-5 in all).
+    fn report_every(&self) -> usize {
+        1
+    }
 }
 
 #[cfg(test)]
@@ -603,6 +608,23 @@ mod tests {
         assert!(z.iter().all(|v| v.is_finite()));
         assert_eq!(s.take_inner_failure(), None);
         assert!(s.set_inner(0.0, 5).is_err() && s.set_inner(1e-3, 0).is_err());
+    }
+
+    /// Each outer iteration is a whole inner solve: progress comes after every one, and a
+    /// cancellation stops the solve after the first.
+    #[test]
+    fn reports_and_cancels_every_outer_iteration() {
+        let g = disk(48);
+        let (a, mass, s) = system(&g, 1e-3);
+        let b: Vec<f64> = noisy(&g).iter().zip(&mass).map(|(f, m)| f * m).collect();
+        let mut u = vec![0.0; b.len()];
+        let mut calls = 0;
+        let err = pcg(&a, &s, &b, &mut u, StopRule::from(1e-12), 20, &mut |_| {
+            calls += 1;
+            false
+        })
+        .unwrap_err();
+        assert_eq!((calls, err), (1, GlattError::Cancelled { iterations: 1 }));
     }
 
     #[test]

@@ -57,6 +57,11 @@ pub trait Preconditioner {
     fn name(&self) -> &str;
     /// `z = P^-1 r`.
     fn apply(&self, r: &[f64], z: &mut [f64]);
+    /// [`pcg`] reports progress (and may be cancelled) every this many iterations: 10 by
+    /// default, fewer for preconditioners whose application is a whole inner solve.
+    fn report_every(&self) -> usize {
+        10
+    }
 }
 
 /// No preconditioning: `z = r`.
@@ -518,7 +523,8 @@ pub struct CgInfo {
 /// by `rule` (a plain `f64` is the tolerance; see [`StopRule`]); if it misses (round-off drift),
 /// the iteration restarts from it. Two restarts in a row that each ran the recurrence residual
 /// down to the target but left the true residual more than half of what it was stop the solve:
-/// the iterate sits at the round-off floor. `progress` is called every 10 iterations and may
+/// the iterate sits at the round-off floor. `progress` is called every
+/// [`Preconditioner::report_every`] iterations (10 by default) and may
 /// return `false` to cancel ([`GlattError::Cancelled`]). Returns [`GlattError::NotConverged`]
 /// with the figures (and the floor, when the residual lies at it) when `max_iterations` is
 /// reached or the solve stalls.
@@ -564,6 +570,7 @@ pub fn pcg(
     let mut it = 0usize;
     let mut last_true = f64::INFINITY;
     let mut stalls = 0usize;
+    let report_every = precond.report_every().max(1);
     loop {
         // (Re)start from the true residual.
         a.residual_into(x, b, &mut r);
@@ -613,7 +620,7 @@ pub fn pcg(
             }
             it += 1;
             let rn = norm(&r);
-            if it % 10 == 0
+            if it % report_every == 0
                 && !progress(Progress {
                     rhs: 0,
                     iterations: it,

@@ -1656,6 +1656,11 @@ impl Preconditioner for GpuNaturalSchur<'_> {
         Self::NAME
     }
 
+    /// Every outer iteration (each is a whole inner solve on the device).
+    fn report_every(&self) -> usize {
+        1
+    }
+
     fn apply(&self, r: &[f64], z: &mut [f64]) {
         let (tol, cap) = self.schur.inner();
         self.schur.woodbury(r, z, &mut |g, y| {
