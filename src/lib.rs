@@ -646,7 +646,10 @@ impl Smoother<'_> {
         problem.set_alpha(alpha)?;
         let rhs = data.iter().map(|f| problem.rhs(f)).collect::<Result<Vec<_>>>()?;
         let n = problem.num_unknowns();
-        if route == Route::GpuMultigrid {
+        // A `laplacian-natural` domain without interior unknowns has `Q_Ln = 0` and nothing for
+        // the Schur complement to work on: auto takes Jacobi-PCG on the diagonal system.
+        let no_interior = problem.natural_rows().is_some_and(<[usize]>::is_empty);
+        if route == Route::GpuMultigrid && !(no_interior && opts.solver == SolverKind::Auto) {
             // The CPU hierarchy: built once, numeric values rebuilt for a new alpha; the device
             // V-cycle: uploaded once, its values rewritten for a new alpha.
             let grid = matches!(self.domain, Domain::Grid(_));

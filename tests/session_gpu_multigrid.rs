@@ -341,3 +341,25 @@ fn gpu_smooths_laplacian_natural_with_the_device_schur_complement() {
         }
     }
 }
+
+/// A `laplacian-natural` grid without interior unknowns (two rows: `Q_Ln = 0`, the system is
+/// `(1 - alpha) M`): auto on a requested GPU solves it (Jacobi-PCG) instead of failing in the
+/// Schur complement, which needs interior unknowns; the answer is the data itself.
+#[test]
+fn gpu_auto_smooths_laplacian_natural_without_interior_unknowns() {
+    let Some(gpu) = gpu_session() else { return };
+    let g = GridDomain::new(2, 30, 1.0 / 29.0, vec![true; 60]).expect("strip");
+    assert!(g.laplacian_interior().is_empty());
+    let f: Vec<f64> = g.positions().iter().map(|p| (5.0 * p[0]).sin() + p[1]).collect();
+    let s = gpu
+        .smooth(
+            Domain::Grid(&g),
+            Energy::LaplacianNatural,
+            1e-2,
+            std::slice::from_ref(&f),
+            &SolveOptions::default(),
+        )
+        .expect("auto on the gpu");
+    assert_eq!(s.stats.backend, "gpu");
+    assert!(rel(&s.values[0], &f) < 1e-6, "{:?}", s.stats);
+}

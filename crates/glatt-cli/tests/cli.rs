@@ -568,7 +568,8 @@ fn gpu_multigrid_agrees_with_cpu_multigrid() {
         let o = run("gpu", &gpu_out, &gpu_stats);
         if !o.status.success() {
             let err = stderr(&o);
-            assert!(!gpu_required(), "GPU required but: {err}");
+            // No usable GPU shows on the first energy; a later failure is a failure.
+            assert!(!gpu_required() && energy == "hessian", "GPU run failed: {err}");
             eprintln!("skipping: {err}");
             return;
         }

@@ -402,8 +402,14 @@ impl GridMultigrid {
                 // Without margins a coarse operator can still be singular (small masked domains
                 // whose coarse nodes are reached by the outer cubic weights of a single fine node
                 // only, e.g. a clamped operator on the interior of a 40x40 disk with holes): the
-                // level above becomes the coarsest.
-                Err(GlattError::Factorization(_)) if pop_singular && !levels.is_empty() => {
+                // level above becomes the coarsest, while it stays small enough for a direct
+                // solve (and a dense inverse on the device): at most 4x the coarsest size.
+                Err(GlattError::Factorization(_))
+                    if pop_singular
+                        && !levels.is_empty()
+                        && levels.len().checked_sub(2).map_or(n0, |l| levels[l].a.nrows())
+                            <= 4 * options.coarsest_size.max(1) =>
+                {
                     levels.pop();
                 }
                 Err(e) => return Err(e),

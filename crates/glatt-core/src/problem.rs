@@ -172,23 +172,44 @@ fn solve_spd(
             let mut stats = SolveStats::cpu("multigrid", name, n);
             stats.levels = Some(levels);
             let max_it = opts.max_iterations.unwrap_or(MULTIGRID_MAX_ITERATIONS);
-            if let MgRef::Schur(s) = mg {
+            let MgRef::Schur(s) = mg else {
+                return pcg_each(a, precond, rhs, guesses, opts.stop_rule(), max_it, progress, &mut stats);
+            };
+            // The Schur complement: one right-hand side at a time, each starting with no inner
+            // failure on record (a failure in a solve that still met its tolerance must not stop
+            // the next one); the counters are taken whether or not the solve succeeded.
+            s.take_inner_iterations();
+            let t = Instant::now();
+            let mut out = Vec::with_capacity(rhs.len());
+            for (j, b) in rhs.iter().enumerate() {
                 s.take_inner_failure();
-            }
-            let solved = pcg_each(a, precond, rhs, guesses, opts.stop_rule(), max_it, progress, &mut stats);
-            if let MgRef::Schur(s) = mg {
-                // Taken whether or not the solve succeeded, so that a later solve starts afresh.
-                let inner = s.take_inner_iterations();
+                let guess = guesses.and_then(|g| g.get(j)).map(std::slice::from_ref);
+                let solved = pcg_each(
+                    a,
+                    precond,
+                    std::slice::from_ref(b),
+                    guess,
+                    opts.stop_rule(),
+                    max_it,
+                    &mut |p| progress(Progress { rhs: j, ..p }),
+                    &mut stats,
+                );
                 let failure = s.take_inner_failure();
-                return match (solved, failure) {
-                    (Err(e), Some(res)) => Err(s.failure_error(e, res)),
-                    (solved, _) => solved.map(|(x, mut st)| {
-                        st.inner_iterations = Some(inner);
-                        (x, st)
-                    }),
-                };
+                match (solved, failure) {
+                    (Err(e), Some(res)) => {
+                        s.take_inner_iterations();
+                        return Err(s.failure_error(e, res));
+                    }
+                    (Err(e), None) => {
+                        s.take_inner_iterations();
+                        return Err(e);
+                    }
+                    (Ok((mut x, _)), _) => out.append(&mut x),
+                }
             }
-            solved
+            stats.inner_iterations = Some(s.take_inner_iterations());
+            stats.solve_seconds = t.elapsed().as_secs_f64();
+            Ok((out, stats))
         }
         SolverKind::Auto | SolverKind::Direct => {
             let mut stats = SolveStats::cpu("direct", "cholesky", n);
@@ -582,7 +603,7 @@ impl SmoothingProblem {
     /// `sqrt(1 - alpha) M - sqrt(alpha) L` per iteration, grids and meshes), for
     /// `laplacian-natural` the Schur complement preconditioner [`crate::schur`] (the Woodbury
     /// identity with an inner multigrid-PCG solve of a clamped fourth-order operator on the
-    /// interior unknowns: 2-3 outer iterations at every grid size, where a V-cycle of the system
+    /// interior unknowns: 2-3 outer iterations from 128^2 to 1024^2, where a V-cycle of the system
     /// does not converge; stats report the inner iterations). Hierarchies are
     /// built on first use (their time counted in
     /// `setup_seconds`); a new alpha only rebuilds their numeric values (e.g.
@@ -1025,6 +1046,12 @@ impl SmoothingProblem {
                 Ok(t)
             }
         }
+    }
+
+    /// `laplacian-natural`: the unknowns whose rows of `L` `Q_Ln` keeps (the interior ones;
+    /// `None` for the other energies). Without any, `Q_Ln = 0` and the system is `(1 - alpha) M`.
+    pub fn natural_rows(&self) -> Option<&[usize]> {
+        self.natural_rows.as_deref()
     }
 
     /// The Schur complement preconditioner (`laplacian-natural`), once a multigrid solve has

@@ -20,8 +20,8 @@
 //! positive definite, with smooth low modes. Galerkin multigrid handles it: cubic prolongation
 //! on grids ([`GridMultigrid`] over the interior nodes), smoothed aggregation on meshes
 //! ([`AggregationAmg`], the affine near-null vectors restricted to the interior). PCG on `Sigma`
-//! with that cycle needs about 13 iterations to a relative residual of `1e-12`, whatever the grid
-//! size (measured from 128^2 to 1024^2, `examples/gmg_bench.rs`).
+//! with that cycle needs about 15 iterations to a relative residual of `1e-14`, whatever the grid
+//! size (measured from 128^2 to 1024^2, `examples/gmg_bench.rs`; 22 at 2048^2).
 //!
 //! # Why an outer PCG
 //! The map `y -> C^-1 L_i^T y` amplifies the interior solve's error at the boundary: rounding in
@@ -30,12 +30,15 @@
 //! `A` of about 2e-6 / 3e-5 / 6e-4 / 3e-2 at 128^2 / 256^2 / 512^2 / 1024^2 (alpha 1e-3), however
 //! accurately `Sigma` is solved. [`NaturalSchur`] is therefore a preconditioner for PCG on `A`
 //! (whose f64 residual is what the solve is judged by): each application solves `Sigma` by inner
-//! PCG to [`NaturalSchur::INNER_TOLERANCE`], and the outer PCG converges in 2 / 2 / 3 / 5
-//! iterations at 128^2 / 256^2 / 512^2 / 1024^2, the last two at the round-off floor of `A`.
-//! The inner solve is not linear in `r`, so the outer PCG is the restarted, residual-checked
-//! [`crate::solver::pcg`]; inner solves looser than `1e-10` make it stall (a Woodbury inverse with
-//! an inner error `e` per mode is off by `1 + e sigma^2` in modes where `sigma^2`, the ratio of the
-//! fourth-order to the mass term, reaches `1e8`).
+//! PCG to [`NaturalSchur::INNER_TOLERANCE`] (`1e-14`), and the outer PCG converges in 2 / 2 / 2 /
+//! 3 iterations (30 / 30 / 30 / 47 inner) at 128^2 / 256^2 / 512^2 / 1024^2, the last two at the
+//! round-off floor of `A` (alpha 1e-3; 6 outer iterations at 2048^2 reach 1.8e-5). The inner
+//! solve is not linear in `r`, so the outer PCG is the restarted, residual-checked
+//! [`crate::solver::pcg`]. Looser inner solves cost outer iterations (inner `1e-12`: 2 / 3 / 5
+//! at 256^2 / 512^2 / 1024^2; `1e-10`: 4 / 7 at 256^2 / 512^2; `1e-8`: 17 at 256^2 and no
+//! convergence at 512^2): a Woodbury inverse with an inner error `e` per mode is off by
+//! `1 + e sigma^2` in modes where `sigma^2`, the ratio of the fourth-order to the mass term,
+//! reaches `1e8`. An inner solve that ends above [`NaturalSchur::INNER_FAILURE`] fails.
 //!
 //! # New alpha
 //! The patterns of `Sigma` and the hierarchy are kept: [`NaturalSchur::set_alpha`] refills
@@ -124,19 +127,20 @@ impl NaturalSchur {
     /// The name statistics report for this preconditioner.
     pub const NAME: &'static str = "schur-complement multigrid";
 
-    /// Relative residual the inner PCG on `Sigma` stops at (module docs: looser inner solves
-    /// stall the outer PCG; at `1e-12` it needs 2-5 outer iterations from 128^2 to 1024^2).
+    /// Relative residual the inner PCG on `Sigma` stops at (module docs: at `1e-14` the outer PCG
+    /// needs 2-3 iterations from 128^2 to 1024^2, looser inner solves need more).
     pub const INNER_TOLERANCE: f64 = 1e-14;
 
     /// Inner PCG iterations per application at most (about 15 on grids, 25-60 with the AMG of
-    /// `bump-domain` and `face`).
+    /// `bump-domain` and `face`, 22 at 2048^2).
     pub const INNER_MAX_ITERATIONS: usize = 80;
 
     /// An inner solve whose relative residual stays above this fails the application (the
     /// Woodbury inverse is then off by far more than its own size in the stiff modes, and the
-    /// outer PCG diverges: the AMG of `Sigma` on `beetle`'s slivers, residual 23 after 5 outer
-    /// iterations). The outer solve then stops with an error that says so.
-    pub const INNER_FAILURE: f64 = 1e-8;
+    /// outer PCG crawls or diverges: inner `1e-8` does not converge at 512^2; the AMG of `Sigma`
+    /// on `beetle`'s slivers, residual 23 after 5 outer iterations). The outer solve then stops
+    /// with an error that says so.
+    pub const INNER_FAILURE: f64 = 1e-10;
 
     /// Builds `Sigma` and its hierarchy. `l` is the (full, `n x n`) Laplacian whose rows at
     /// `interior` (ascending) `Q_Ln = L_i^T M_i^-1 L_i` keeps, `mass` the diagonal of `M`;
@@ -236,6 +240,9 @@ impl NaturalSchur {
         }
         let t = Instant::now();
         let rho = sigma_weight(alpha)?;
+        // Until the hierarchy is rebuilt, the values belong to no alpha (a failed rebuild must
+        // not let a later call with the old alpha return early).
+        self.alpha = f64::NAN;
         fill(&mut self.sigma, &self.g_values, &self.m_values, rho);
         match &mut self.cycle {
             Cycle::Grid(mg) => mg.set_weights(&self.sigma, &[1.0, rho])?,
@@ -466,7 +473,7 @@ impl Preconditioner for NaturalSchur {
         self.woodbury(r, z, &mut |g, y| self.inner_solve(g, y));
     }
 
-    /// Every outer iteration (each is a whole inner solve; 2-5 in all).
+    /// Every outer iteration (each is a whole inner solve; 1-3 in all up to 1024^2).
     fn report_every(&self) -> usize {
         1
     }
@@ -517,8 +524,9 @@ mod tests {
     /// `A z` reproduces `r` closely.
     #[test]
     fn woodbury_inverts_the_system() {
-        let g = disk(40);
+        let g = disk(64);
         let (a, mass, s) = system(&g, 1e-2);
+        assert!(s.levels() >= 2, "a multigrid hierarchy, not a single exact level");
         let r: Vec<f64> = noisy(&g).iter().zip(&mass).map(|(f, m)| f * m).collect();
         let mut z = vec![0.0; r.len()];
         s.apply(&r, &mut z);
@@ -566,16 +574,28 @@ mod tests {
         }
     }
 
-    /// A new alpha refills `Sigma` to what a fresh construction at that alpha builds.
+    /// A new alpha refills `Sigma` and the hierarchy to what a fresh construction at that alpha
+    /// builds: the same operator and the same cycle.
     #[test]
     fn set_alpha_equals_a_fresh_build() {
-        let g = disk(30);
+        let g = disk(64);
         let (_, _, mut s) = system(&g, 1e-3);
         s.set_alpha(0.2).unwrap();
         let (_, _, fresh) = system(&g, 0.2);
+        assert!(fresh.levels() >= 2);
         let d = s.sigma().frobenius_distance(fresh.sigma()).unwrap();
         assert!(d <= 1e-14 * fresh.sigma().frobenius_norm(), "distance {d:.3e}");
+        let r: Vec<f64> = (0..s.sigma().nrows())
+            .map(|i| ((i * 7919) % 101) as f64 - 50.0)
+            .collect();
+        let (mut z1, mut z2) = (vec![0.0; r.len()], vec![0.0; r.len()]);
+        s.cycle(&r, &mut z1);
+        fresh.cycle(&r, &mut z2);
+        let diff = z1.iter().zip(&z2).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+        let scale = z2.iter().map(|v| v.abs()).fold(0.0, f64::max);
+        assert!(diff <= 1e-10 * scale, "cycle differs by {diff:.3e} (scale {scale:.3e})");
         assert!(matches!(s.set_alpha(1.0), Err(GlattError::InvalidAlpha(_))));
+        assert_eq!(s.alpha(), 0.2);
     }
 
     /// An inner solve that cannot reach its tolerance (capped at one iteration here, as the AMG of

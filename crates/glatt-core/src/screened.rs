@@ -45,8 +45,8 @@
 //! boundary, and PCG needs about `h^-1/2` iterations (exact inner solves, disk with two holes,
 //! alpha = 1e-3, `gamma` = 2: 37 / 53 / 77 / 112 at 64^2 / 128^2 / 256^2 / 512^2; `gamma` = 1:
 //! 51 / 74 / 110 / 162), where a V-cycle of `A` itself does not converge at all. The solvers
-//! use the Schur complement preconditioner of [`crate::schur`] instead (2-3 outer iterations at
-//! every size); this variant stays for comparison (`examples/gmg_bench.rs`).
+//! use the Schur complement preconditioner of [`crate::schur`] instead (2-3 outer iterations from
+//! 128^2 to 1024^2); this variant stays for comparison (`examples/gmg_bench.rs`).
 //!
 //! # New alpha
 //! The pattern of `S` and the hierarchy's structure are kept; [`ScreenedPoisson::set_alpha`]

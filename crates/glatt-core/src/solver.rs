@@ -329,7 +329,7 @@ pub const AUTO_SCREENED_MIN_UNKNOWNS: usize = 100_000;
 /// [`AUTO_SCREENED_MIN_UNKNOWNS`] for grid `laplacian`, never (`None`) otherwise: on meshes
 /// the direct solve wins at the sizes measured, and so it does for `laplacian-natural`, whose
 /// factor is cheap (the Schur complement preconditioner of [`crate::schur`] converges in 2-3
-/// outer iterations at every size, but `examples/gmg_bench.rs` measured set-up + solve 0.14 /
+/// outer iterations from 128^2 to 1024^2, but `examples/gmg_bench.rs` measured set-up + solve 0.14 /
 /// 0.64 / 3.85 / 25.5 s against faer's 0.02 / 0.11 / 0.65 / 3.97 s at 128^2 / 256^2 / 512^2 /
 /// 1024^2, and 1.08 GB against the factor's 0.89 GB at 1024^2).
 pub fn auto_multigrid_min_unknowns(grid: bool, energy: Energy) -> Option<usize> {

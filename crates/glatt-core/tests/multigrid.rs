@@ -101,8 +101,8 @@ fn multigrid_smoothing_meets_the_contract_and_matches_direct() {
 }
 
 /// `laplacian-natural` with `SolverKind::Multigrid`: the Schur complement preconditioner (a
-/// V-cycle of the system itself does not converge for it), matching the direct solve, with as
-/// at most 3 outer iterations at either size.
+/// V-cycle of the system itself does not converge for it), matching the direct solve, in at
+/// most 3 outer iterations at either size.
 #[test]
 fn natural_multigrid_uses_the_schur_complement_and_matches_direct() {
     for n in [48, 96] {
