@@ -131,15 +131,16 @@ impl NaturalSchur {
     /// needs 2-3 iterations from 128^2 to 1024^2, looser inner solves need more).
     pub const INNER_TOLERANCE: f64 = 1e-14;
 
-    /// Inner PCG iterations per application at most (about 15 on grids, 25-60 with the AMG of
-    /// `bump-domain` and `face`, 22 at 2048^2).
-    pub const INNER_MAX_ITERATIONS: usize = 80;
+    /// Inner PCG iterations per application at most (about 15 on grids, 22 at 2048^2; with the
+    /// AMG of `bump-domain` and `face` 22-55 on the CPU, and on the device up to 80 for `face` at
+    /// alpha 1e-2, where its Chebyshev smoothing converges more slowly).
+    pub const INNER_MAX_ITERATIONS: usize = 120;
 
     /// An inner solve whose relative residual stays above this fails the application (the
     /// Woodbury inverse is then off by far more than its own size in the stiff modes, and the
-    /// outer PCG crawls or diverges: inner `1e-8` does not converge at 512^2; the AMG of `Sigma`
-    /// on `beetle`'s slivers, residual 23 after 5 outer iterations). The outer solve then stops
-    /// with an error that says so.
+    /// outer PCG crawls or diverges: inner `1e-8` does not converge at 512^2; capped at 60
+    /// iterations, the AMG of `Sigma` on `beetle`'s slivers left the outer residual at 23 after 5
+    /// outer iterations). The outer solve then stops with an error that says so.
     pub const INNER_FAILURE: f64 = 1e-10;
 
     /// Builds `Sigma` and its hierarchy. `l` is the (full, `n x n`) Laplacian whose rows at
