@@ -48,18 +48,11 @@
 use crate::amg::{AggregationAmg, AmgOptions};
 use crate::error::{GlattError, Result};
 use crate::gmg::{GridMultigrid, MultigridOptions};
-use crate::screened::ScreenedLayout;
+use crate::screened::{check_interior, check_masses, restrict_near_null, Cycle, ScreenedLayout};
 use crate::solver::{dot, norm, Preconditioner};
 use crate::sparse::CsrMatrix;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::Instant;
-
-/// The multigrid cycle for `Sigma`.
-#[derive(Debug, Clone)]
-enum Cycle {
-    Grid(GridMultigrid),
-    Mesh(AggregationAmg),
-}
 
 /// The Schur complement preconditioner of `laplacian-natural` smoothing (module docs): `z = A~^-1 r`
 /// by the Woodbury identity with an inner multigrid-PCG solve of `Sigma`.
@@ -163,21 +156,8 @@ impl NaturalSchur {
                 got: if l.ncols() != n { l.ncols() } else { mass.len() },
             });
         }
-        if interior.windows(2).any(|w| w[0] >= w[1]) || interior.last().is_some_and(|&i| i >= n) {
-            return Err(GlattError::InvalidInput(
-                "schur complement: interior unknowns must be distinct, ascending and in range".into(),
-            ));
-        }
-        if interior.is_empty() {
-            return Err(GlattError::InvalidInput(
-                "schur complement: laplacian-natural multigrid needs interior unknowns (this domain has none; the direct solver handles it)".into(),
-            ));
-        }
-        if let Some((i, m)) = mass.iter().enumerate().find(|(_, m)| !(m.is_finite() && **m > 0.0)) {
-            return Err(GlattError::InvalidInput(format!(
-                "schur complement: mass of unknown {i} is {m}; every unknown needs a positive mass"
-            )));
-        }
+        check_interior(interior, n, "schur complement")?;
+        check_masses(mass, "schur complement")?;
         let rho = sigma_weight(alpha)?;
         let all: Vec<usize> = (0..n).collect();
         let l_i = l.select(interior, &all)?;
@@ -208,10 +188,7 @@ impl NaturalSchur {
                 )?)
             }
             ScreenedLayout::Mesh { near_null } => {
-                let near_null_i: Vec<Vec<f64>> = near_null
-                    .iter()
-                    .map(|v| interior.iter().map(|&k| v.get(k).copied().unwrap_or(0.0)).collect())
-                    .collect();
+                let near_null_i = restrict_near_null(near_null, interior);
                 Cycle::Mesh(AggregationAmg::new(&sigma, &near_null_i, &AmgOptions::default())?)
             }
         };
@@ -245,10 +222,7 @@ impl NaturalSchur {
         // not let a later call with the old alpha return early).
         self.alpha = f64::NAN;
         fill(&mut self.sigma, &self.g_values, &self.m_values, rho);
-        match &mut self.cycle {
-            Cycle::Grid(mg) => mg.set_weights(&self.sigma, &[1.0, rho])?,
-            Cycle::Mesh(amg) => amg.rebuild(&self.sigma)?,
-        }
+        self.cycle.rebuild(&self.sigma, &[1.0, rho])?;
         self.alpha = alpha;
         self.rebuild_seconds = t.elapsed().as_secs_f64();
         Ok(())
@@ -266,10 +240,7 @@ impl NaturalSchur {
 
     /// Levels of the hierarchy of `Sigma`, the finest included.
     pub fn levels(&self) -> usize {
-        match &self.cycle {
-            Cycle::Grid(mg) => mg.num_levels(),
-            Cycle::Mesh(amg) => amg.levels(),
-        }
+        self.cycle.levels()
     }
 
     /// Seconds the construction took.
@@ -287,10 +258,7 @@ impl NaturalSchur {
         let csr = |m: &CsrMatrix| m.nnz() * 16 + (m.nrows() + 1) * 8;
         let own =
             csr(&self.l_i) + csr(&self.l_i_t) + csr(&self.sigma) + (self.g_values.len() * 2 + self.mass.len()) * 8;
-        own + match &self.cycle {
-            Cycle::Grid(mg) => mg.memory_bytes(),
-            Cycle::Mesh(_) => 0,
-        }
+        own + self.cycle.memory_bytes()
     }
 
     /// Sets the inner solve's relative tolerance and iteration cap (for experiments; the
@@ -347,18 +315,12 @@ impl NaturalSchur {
 
     /// The grid hierarchy of `Sigma` (grids), for a device V-cycle.
     pub fn grid_multigrid(&self) -> Option<&GridMultigrid> {
-        match &self.cycle {
-            Cycle::Grid(mg) => Some(mg),
-            Cycle::Mesh(_) => None,
-        }
+        self.cycle.grid()
     }
 
     /// The aggregation AMG hierarchy of `Sigma` (meshes), for a device V-cycle.
     pub fn amg(&self) -> Option<&AggregationAmg> {
-        match &self.cycle {
-            Cycle::Grid(_) => None,
-            Cycle::Mesh(amg) => Some(amg),
-        }
+        self.cycle.amg()
     }
 
     /// The inner solve's relative tolerance and iteration cap.
@@ -402,10 +364,7 @@ impl NaturalSchur {
 
     /// One cycle of the hierarchy for `Sigma`: `z = V r`.
     fn cycle(&self, r: &[f64], z: &mut [f64]) {
-        match &self.cycle {
-            Cycle::Grid(mg) => mg.vcycle(&self.sigma, r, z),
-            Cycle::Mesh(amg) => amg.apply(r, z),
-        }
+        self.cycle.apply(&self.sigma, r, z)
     }
 
     /// PCG on `Sigma y = g` from zero with the cycle, to the inner tolerance (recursive

@@ -59,11 +59,91 @@ use crate::solver::Preconditioner;
 use crate::sparse::CsrMatrix;
 use std::time::Instant;
 
-/// The multigrid cycle for `S`.
+/// The multigrid cycle of an inner operator (`S` here, `Sigma` of [`crate::schur`]): geometric
+/// on grids, aggregation AMG on meshes.
 #[derive(Debug, Clone)]
-enum Cycle {
+pub(crate) enum Cycle {
     Grid(GridMultigrid),
     Mesh(AggregationAmg),
+}
+
+impl Cycle {
+    /// `z = V r` for the finest operator `a0` (the one the hierarchy was built for).
+    pub(crate) fn apply(&self, a0: &CsrMatrix, r: &[f64], z: &mut [f64]) {
+        match self {
+            Cycle::Grid(mg) => mg.vcycle(a0, r, z),
+            Cycle::Mesh(amg) => amg.apply(r, z),
+        }
+    }
+
+    /// Rebuilds the numeric values for new values of `a0 = sum_k weights[k] C_k` (grids: from
+    /// the kept components; meshes: a numeric AMG rebuild of `a0`).
+    pub(crate) fn rebuild(&mut self, a0: &CsrMatrix, weights: &[f64]) -> Result<()> {
+        match self {
+            Cycle::Grid(mg) => mg.set_weights(a0, weights),
+            Cycle::Mesh(amg) => amg.rebuild(a0),
+        }
+    }
+
+    pub(crate) fn levels(&self) -> usize {
+        match self {
+            Cycle::Grid(mg) => mg.num_levels(),
+            Cycle::Mesh(amg) => amg.levels(),
+        }
+    }
+
+    pub(crate) fn grid(&self) -> Option<&GridMultigrid> {
+        match self {
+            Cycle::Grid(mg) => Some(mg),
+            Cycle::Mesh(_) => None,
+        }
+    }
+
+    pub(crate) fn amg(&self) -> Option<&AggregationAmg> {
+        match self {
+            Cycle::Grid(_) => None,
+            Cycle::Mesh(amg) => Some(amg),
+        }
+    }
+
+    /// Bytes of the grid hierarchy (the AMG does not report its own).
+    pub(crate) fn memory_bytes(&self) -> usize {
+        self.grid().map_or(0, GridMultigrid::memory_bytes)
+    }
+}
+
+/// Checks that `interior` lists distinct unknowns of `0..n` in ascending order, and at least one
+/// (`what` names the caller in the message).
+pub(crate) fn check_interior(interior: &[usize], n: usize, what: &str) -> Result<()> {
+    if interior.windows(2).any(|w| w[0] >= w[1]) || interior.last().is_some_and(|&i| i >= n) {
+        return Err(GlattError::InvalidInput(format!(
+            "{what}: interior unknowns must be distinct, ascending and in range"
+        )));
+    }
+    if interior.is_empty() {
+        return Err(GlattError::InvalidInput(format!(
+            "{what}: laplacian-natural multigrid needs interior unknowns (this domain has none; the direct solver handles it)"
+        )));
+    }
+    Ok(())
+}
+
+/// Checks that every mass is finite and positive.
+pub(crate) fn check_masses(mass: &[f64], what: &str) -> Result<()> {
+    match mass.iter().enumerate().find(|(_, m)| !(m.is_finite() && **m > 0.0)) {
+        Some((i, m)) => Err(GlattError::InvalidInput(format!(
+            "{what}: mass of unknown {i} is {m}; every unknown needs a positive mass"
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// The near-null vectors restricted to the unknowns `interior` (missing entries as 0).
+pub(crate) fn restrict_near_null(near_null: &[Vec<f64>], interior: &[usize]) -> Vec<Vec<f64>> {
+    near_null
+        .iter()
+        .map(|v| interior.iter().map(|&k| v.get(k).copied().unwrap_or(0.0)).collect())
+        .collect()
 }
 
 /// Where a [`ScreenedPoisson`] preconditioner's hierarchy lives.
@@ -175,16 +255,7 @@ impl ScreenedPoisson {
         let natural = match interior {
             None => None,
             Some(interior) => {
-                if interior.windows(2).any(|w| w[0] >= w[1]) || interior.last().is_some_and(|&i| i >= n_full) {
-                    return Err(GlattError::InvalidInput(
-                        "screened Poisson: interior unknowns must be distinct, ascending and in range".into(),
-                    ));
-                }
-                if interior.is_empty() {
-                    return Err(GlattError::InvalidInput(
-                        "screened Poisson: laplacian-natural multigrid needs interior unknowns (this domain has none; the direct solver handles it)".into(),
-                    ));
-                }
+                check_interior(interior, n_full, "screened Poisson")?;
                 let mut is_interior = vec![false; n_full];
                 interior.iter().for_each(|&i| is_interior[i] = true);
                 Some(NaturalParts {
@@ -219,10 +290,7 @@ impl ScreenedPoisson {
                         }
                     }
                     ScreenedLayout::Mesh { near_null } => {
-                        near_null_sub = near_null
-                            .iter()
-                            .map(|v| i.iter().map(|&k| v.get(k).copied().unwrap_or(0.0)).collect())
-                            .collect::<Vec<Vec<f64>>>();
+                        near_null_sub = restrict_near_null(near_null, i);
                         ScreenedLayout::Mesh {
                             near_null: &near_null_sub,
                         }
@@ -232,15 +300,7 @@ impl ScreenedPoisson {
             }
         };
         let layout = &layout;
-        if let Some((i, m)) = mass_full
-            .iter()
-            .enumerate()
-            .find(|(_, m)| !(m.is_finite() && **m > 0.0))
-        {
-            return Err(GlattError::InvalidInput(format!(
-                "screened Poisson: mass of unknown {i} is {m}; every unknown needs a positive mass"
-            )));
-        }
+        check_masses(mass_full, "screened Poisson")?;
         let (c, s_w) = weights(alpha)?;
         // The pattern of L plus the diagonal, with L's and M's values on it.
         let (mut s, l_values, m_values) = l.with_diagonal_component(mass)?;
@@ -291,10 +351,7 @@ impl ScreenedPoisson {
         for ((v, lv), mv) in self.s.values_mut().iter_mut().zip(&self.l_values).zip(&self.m_values) {
             *v = c * mv - s_w * lv;
         }
-        match &mut self.cycle {
-            Cycle::Grid(mg) => mg.set_weights(&self.s, &[c, -s_w])?,
-            Cycle::Mesh(amg) => amg.rebuild(&self.s)?,
-        }
+        self.cycle.rebuild(&self.s, &[c, -s_w])?;
         self.alpha = alpha;
         self.rebuild_seconds = t.elapsed().as_secs_f64();
         Ok(())
@@ -323,26 +380,17 @@ impl ScreenedPoisson {
 
     /// Levels of the hierarchy for `S`, the finest included.
     pub fn levels(&self) -> usize {
-        match &self.cycle {
-            Cycle::Grid(mg) => mg.num_levels(),
-            Cycle::Mesh(amg) => amg.levels(),
-        }
+        self.cycle.levels()
     }
 
     /// The grid hierarchy for `S` (grids only).
     pub fn grid_multigrid(&self) -> Option<&GridMultigrid> {
-        match &self.cycle {
-            Cycle::Grid(mg) => Some(mg),
-            Cycle::Mesh(_) => None,
-        }
+        self.cycle.grid()
     }
 
     /// The aggregation AMG hierarchy for `S` (meshes only).
     pub fn amg(&self) -> Option<&AggregationAmg> {
-        match &self.cycle {
-            Cycle::Grid(_) => None,
-            Cycle::Mesh(amg) => Some(amg),
-        }
+        self.cycle.amg()
     }
 
     /// Seconds the set-up took (assembly of `S`, hierarchy).
@@ -360,18 +408,12 @@ impl ScreenedPoisson {
     pub fn memory_bytes(&self) -> usize {
         let s = self.s.nnz() * 16 + (self.s.nrows() + 1) * 8;
         let own = s + (self.l_values.len() + self.m_values.len() + self.mass.len()) * 8;
-        own + match &self.cycle {
-            Cycle::Grid(mg) => mg.memory_bytes(),
-            Cycle::Mesh(_) => 0,
-        }
+        own + self.cycle.memory_bytes()
     }
 
     /// One V-cycle `z = V r` for `S` (`r`, `z`: one value per unknown of `S`).
     pub fn cycle(&self, r: &[f64], z: &mut [f64]) {
-        match &self.cycle {
-            Cycle::Grid(mg) => mg.vcycle(&self.s, r, z),
-            Cycle::Mesh(amg) => amg.apply(r, z),
-        }
+        self.cycle.apply(&self.s, r, z)
     }
 }
 
