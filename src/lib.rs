@@ -436,6 +436,15 @@ impl Session {
     }
 }
 
+/// Empty statistics of a device multigrid solve (`preconditioner` names it) of `n` unknowns.
+fn device_stats(vcycle: &GpuVcycle, preconditioner: &str, n: usize) -> SolveStats {
+    let mut stats = SolveStats::cpu("multigrid", preconditioner, n);
+    stats.backend = "gpu".into();
+    stats.adapter = Some(vcycle.adapter_name().to_string());
+    stats.levels = Some(vcycle.plan().num_levels());
+    stats
+}
+
 /// One device V-cycle PCG solve per right-hand side (warm-started from `guesses` when given), the
 /// f64 residual checked on the host; `setup_seconds` is left 0 for the caller.
 fn vcycle_solve(
@@ -454,10 +463,7 @@ fn vcycle_solve(
         (true, VcycleKind::Geometric) => ("screened-poisson multigrid (chebyshev, gpu)", 200),
         (true, VcycleKind::Aggregation) => ("screened-poisson amg (chebyshev, gpu)", 1000),
     };
-    let mut stats = SolveStats::cpu("multigrid", name, n);
-    stats.backend = "gpu".into();
-    stats.adapter = Some(vcycle.adapter_name().to_string());
-    stats.levels = Some(vcycle.plan().num_levels());
+    let mut stats = device_stats(vcycle, name, n);
     let max_it = opts.max_iterations.unwrap_or(default_cap);
     let mut values = Vec::with_capacity(rhs.len());
     for (k, b) in rhs.iter().enumerate() {
@@ -487,34 +493,11 @@ fn natural_schur_solve(
     progress: &mut dyn FnMut(Progress) -> bool,
 ) -> Result<(Vec<Vec<f64>>, SolveStats)> {
     let pre = GpuNaturalSchur::new(schur, vcycle)?;
-    let n = a.nrows();
-    let mut stats = SolveStats::cpu("multigrid", GpuNaturalSchur::NAME, n);
-    stats.backend = "gpu".into();
-    stats.adapter = Some(vcycle.adapter_name().to_string());
-    stats.levels = Some(vcycle.plan().num_levels());
+    let mut stats = device_stats(vcycle, GpuNaturalSchur::NAME, a.nrows());
     let max_it = opts
         .max_iterations
         .unwrap_or(glatt_core::problem::MULTIGRID_MAX_ITERATIONS);
-    let t = std::time::Instant::now();
-    schur.take_inner_iterations();
-    let mut values = Vec::with_capacity(rhs.len());
-    for (k, b) in rhs.iter().enumerate() {
-        let mut x = match guesses.and_then(|g| g.get(k)) {
-            Some(g) if g.len() == n => g.clone(),
-            _ => vec![0.0; n],
-        };
-        let mut report = |p: Progress| progress(Progress { rhs: k, ..p });
-        let solved = pre.solve(a, b, &mut x, opts.stop_rule(), max_it, &mut report);
-        let info = solved.inspect_err(|_| {
-            schur.take_inner_iterations();
-        })?;
-        stats.note_roundoff(info.roundoff_floor);
-        stats.iterations += info.iterations;
-        stats.relative_residual = stats.relative_residual.max(info.relative_residual);
-        values.push(x);
-    }
-    stats.inner_iterations = Some(schur.take_inner_iterations());
-    stats.solve_seconds = t.elapsed().as_secs_f64();
+    let values = pre.solve_each(a, rhs, guesses, opts.stop_rule(), max_it, progress, &mut stats)?;
     Ok((values, stats))
 }
 

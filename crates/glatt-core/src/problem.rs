@@ -172,44 +172,12 @@ fn solve_spd(
             let mut stats = SolveStats::cpu("multigrid", name, n);
             stats.levels = Some(levels);
             let max_it = opts.max_iterations.unwrap_or(MULTIGRID_MAX_ITERATIONS);
-            let MgRef::Schur(s) = mg else {
-                return pcg_each(a, precond, rhs, guesses, opts.stop_rule(), max_it, progress, &mut stats);
-            };
-            // The Schur complement: one right-hand side at a time, each starting with no inner
-            // failure on record (a failure in a solve that still met its tolerance must not stop
-            // the next one); the counters are taken whether or not the solve succeeded.
-            s.take_inner_iterations();
-            let t = Instant::now();
-            let mut out = Vec::with_capacity(rhs.len());
-            for (j, b) in rhs.iter().enumerate() {
-                s.take_inner_failure();
-                let guess = guesses.and_then(|g| g.get(j)).map(std::slice::from_ref);
-                let solved = pcg_each(
-                    a,
-                    precond,
-                    std::slice::from_ref(b),
-                    guess,
-                    opts.stop_rule(),
-                    max_it,
-                    &mut |p| progress(Progress { rhs: j, ..p }),
-                    &mut stats,
-                );
-                let failure = s.take_inner_failure();
-                match (solved, failure) {
-                    (Err(e), Some(res)) => {
-                        s.take_inner_iterations();
-                        return Err(s.failure_error(e, res));
-                    }
-                    (Err(e), None) => {
-                        s.take_inner_iterations();
-                        return Err(e);
-                    }
-                    (Ok((mut x, _)), _) => out.append(&mut x),
-                }
+            match mg {
+                MgRef::Schur(s) => s
+                    .solve_each(s, a, rhs, guesses, opts.stop_rule(), max_it, progress, &mut stats)
+                    .map(|values| (values, stats)),
+                _ => pcg_each(a, precond, rhs, guesses, opts.stop_rule(), max_it, progress, &mut stats),
             }
-            stats.inner_iterations = Some(s.take_inner_iterations());
-            stats.solve_seconds = t.elapsed().as_secs_f64();
-            Ok((out, stats))
         }
         SolverKind::Auto | SolverKind::Direct => {
             let mut stats = SolveStats::cpu("direct", "cholesky", n);

@@ -49,7 +49,7 @@ use crate::amg::{AggregationAmg, AmgOptions};
 use crate::error::{GlattError, Result};
 use crate::gmg::{GridMultigrid, MultigridOptions};
 use crate::screened::{check_interior, check_masses, restrict_near_null, Cycle, ScreenedLayout};
-use crate::solver::{dot, norm, Preconditioner};
+use crate::solver::{dot, norm, pcg, Preconditioner, Progress, SolveStats, StopRule};
 use crate::sparse::CsrMatrix;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::Instant;
@@ -288,9 +288,61 @@ impl NaturalSchur {
         }
     }
 
+    /// The outer PCG on the smoothing system `a` for every right-hand side (from `guesses` where
+    /// given), preconditioned by `precond`: this preconditioner, or a wrapper that runs its inner
+    /// solves elsewhere (the device's `GpuNaturalSchur`). Each right-hand side starts with no
+    /// inner failure on record (a failure in a solve that still met its tolerance must not stop
+    /// the next one); a solve stopped by one returns the error with the inner figures. Adds the
+    /// outer iterations, the largest residual, the round-off floor, the inner iterations and the
+    /// solve time to `stats`; the inner count is taken whether or not the solve succeeded.
+    #[allow(clippy::too_many_arguments)]
+    pub fn solve_each(
+        &self,
+        precond: &dyn Preconditioner,
+        a: &CsrMatrix,
+        rhs: &[Vec<f64>],
+        guesses: Option<&[Vec<f64>]>,
+        rule: StopRule,
+        max_iterations: usize,
+        progress: &mut dyn FnMut(Progress) -> bool,
+        stats: &mut SolveStats,
+    ) -> Result<Vec<Vec<f64>>> {
+        let t = Instant::now();
+        let n = a.nrows();
+        self.take_inner_iterations();
+        let mut out = Vec::with_capacity(rhs.len());
+        for (j, b) in rhs.iter().enumerate() {
+            let mut x = match guesses.and_then(|g| g.get(j)) {
+                Some(g) if g.len() == n => g.clone(),
+                _ => vec![0.0; n],
+            };
+            self.take_inner_failure();
+            let solved = pcg(a, precond, b, &mut x, rule, max_iterations, &mut |p| {
+                progress(Progress { rhs: j, ..p })
+            });
+            let info = match (solved, self.take_inner_failure()) {
+                (Ok(info), _) => info,
+                (Err(e), failure) => {
+                    self.take_inner_iterations();
+                    return Err(match failure {
+                        Some(res) => self.failure_error(e, res),
+                        None => e,
+                    });
+                }
+            };
+            stats.note_roundoff(info.roundoff_floor);
+            stats.iterations += info.iterations;
+            stats.relative_residual = stats.relative_residual.max(info.relative_residual);
+            out.push(x);
+        }
+        stats.inner_iterations = Some(self.take_inner_iterations());
+        stats.solve_seconds = t.elapsed().as_secs_f64();
+        Ok(out)
+    }
+
     /// The error of an outer solve that stopped because an inner solve failed: `outer`'s figures,
     /// the inner residual reached and the advice to use the direct solver.
-    pub fn failure_error(&self, outer: GlattError, inner_residual: f64) -> GlattError {
+    fn failure_error(&self, outer: GlattError, inner_residual: f64) -> GlattError {
         match outer {
             GlattError::NotConverged {
                 solver,

@@ -273,20 +273,28 @@ fn natural(ctx: &GpuContext, g: &GridDomain, a: &CsrMatrix, b: &[f64], alpha: f6
     )?;
     let upload = t.elapsed().as_secs_f64();
     let pre = GpuNaturalSchur::new(&schur, &gpu)?;
-    for (name, pre) in [
-        ("gpu-schur-pcg", &pre as &dyn Preconditioner),
-        ("cpu-schur-pcg", &schur as &dyn Preconditioner),
-    ] {
-        schur.take_inner_iterations();
-        let mut x = vec![0.0; a.nrows()];
+    let rhs = [b.to_vec()];
+    for (name, on_device) in [("gpu-schur-pcg", true), ("cpu-schur-pcg", false)] {
+        let mut stats = glatt_core::SolveStats::cpu("multigrid", "", a.nrows());
         let t = Instant::now();
-        let r = pcg(a, pre, b, &mut x, rule, 20, &mut |_| true);
+        let r = if on_device {
+            pre.solve_each(a, &rhs, None, rule, 20, &mut |_| true, &mut stats)
+        } else {
+            schur.solve_each(&schur, a, &rhs, None, rule, 20, &mut |_| true, &mut stats)
+        };
         let seconds = t.elapsed().as_secs_f64();
+        let precond_name = if on_device { pre.name() } else { schur.name() };
         let mut f = common(name);
-        f.extend([("preconditioner", s(pre.name())), ("tol", format!("{:e}", rule.tol))]);
-        outcome(&mut f, r.as_ref().map(|i| (i.iterations, relative_residual(a, &x, b))))?;
+        f.extend([("preconditioner", s(precond_name)), ("tol", format!("{:e}", rule.tol))]);
+        outcome(
+            &mut f,
+            r.as_ref().map(|x| (stats.iterations, relative_residual(a, &x[0], b))),
+        )?;
         f.extend([
-            ("inner_iterations", schur.take_inner_iterations().to_string()),
+            (
+                "inner_iterations",
+                stats.inner_iterations.map_or("null".into(), |k| k.to_string()),
+            ),
             ("setup_seconds", format!("{:.4}", schur.setup_seconds())),
             ("solve_seconds", format!("{seconds:.4}")),
         ]);

@@ -1595,7 +1595,7 @@ impl GpuVcycle {
 /// solve of `Sigma y = g` by the device's V-cycle PCG ([`GpuVcycle::solve_recursive`], the
 /// V-cycle of `Sigma`'s hierarchy: [`VcyclePlan::from_multigrid`] on grids,
 /// [`VcyclePlan::from_amg`] on meshes) to the same inner tolerance as the CPU's. The outer PCG
-/// ([`GpuNaturalSchur::solve`]) runs on the host with the f64 system matrix and judges the true
+/// ([`GpuNaturalSchur::solve_each`]) runs on the host with the f64 system matrix and judges the true
 /// residual.
 pub struct GpuNaturalSchur<'a> {
     schur: &'a NaturalSchur,
@@ -1626,27 +1626,27 @@ impl<'a> GpuNaturalSchur<'a> {
         })
     }
 
-    /// PCG for `a x = b` from `x` (the initial guess), preconditioned by this, to `rule`;
-    /// a device error in an inner solve is returned as such, an inner solve that failed
-    /// ([`NaturalSchur::INNER_FAILURE`]) as the outer error with the inner figures.
-    pub fn solve(
+    /// [`NaturalSchur::solve_each`] preconditioned by this: the outer PCG on `a` for every
+    /// right-hand side, its statistics added to `stats`; a device error in an inner solve is
+    /// returned as such, an inner solve that failed ([`NaturalSchur::INNER_FAILURE`]) as the
+    /// outer error with the inner figures.
+    #[allow(clippy::too_many_arguments)]
+    pub fn solve_each(
         &self,
         a: &CsrMatrix,
-        b: &[f64],
-        x: &mut [f64],
+        rhs: &[Vec<f64>],
+        guesses: Option<&[Vec<f64>]>,
         rule: StopRule,
         max_iterations: usize,
         progress: &mut dyn FnMut(Progress) -> bool,
-    ) -> Result<glatt_core::solver::CgInfo, GlattError> {
-        self.schur.take_inner_failure();
-        let out = glatt_core::solver::pcg(a, self, b, x, rule, max_iterations, progress);
-        let failure = self.schur.take_inner_failure();
-        if let Some(e) = self.error.borrow_mut().take() {
-            return Err(e);
-        }
-        match (out, failure) {
-            (Err(e), Some(res)) => Err(self.schur.failure_error(e, res)),
-            (out, _) => out,
+        stats: &mut glatt_core::SolveStats,
+    ) -> Result<Vec<Vec<f64>>, GlattError> {
+        let out = self
+            .schur
+            .solve_each(self, a, rhs, guesses, rule, max_iterations, progress, stats);
+        match self.error.borrow_mut().take() {
+            Some(e) => Err(e),
+            None => out,
         }
     }
 }
