@@ -3,12 +3,14 @@
 //! - `gpu-amg`: aggregation AMG (affine near-null space) set up on the CPU, V-cycle (Chebyshev
 //!   degree 3) and PCG on the GPU (`--backend gpu --solver multigrid`);
 //! - `cpu-amg`: the same hierarchy with symmetric Gauss-Seidel on the CPU;
-//! - `cpu-direct`: the faer sparse Cholesky factorisation.
+//! - `cpu-direct`: the faer sparse Cholesky factorisation;
+//! - `gpu-auto`: what `--backend gpu --solver auto` does: the device AMG while it converges fast
+//!   (`glatt::AUTO_MESH_MAX_CYCLES`), else the direct solve, with the reason as `fallback`.
 //!
 //! Each to an f64 relative residual of 1e-8 (iteration cap 1000); a path that misses it prints
 //! `"converged":false` with the error. Data: `f = z + y / 2 + y^2 + z^3` plus deterministic noise.
 //!
-//! `cargo run --release --example mesh_multigrid_bench -- [MESH ...] [--energies hessian,...] [--alphas 1e-2,1e-4]`
+//! `cargo run --release --example mesh_multigrid_bench -- [MESH ...] [--energies hessian,...] [--alphas 1e-2,1e-4] [--paths gpu-auto,...]`
 //! (default bump-domain.obj face.obj beetle.off, all three energies, alphas 1e-2 and 1e-4).
 
 use glatt::prelude::*;
@@ -44,6 +46,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .split(',')
         .map(str::parse)
         .collect::<Result<_, _>>()?;
+    let wanted: Option<Vec<String>> = arg(&args, "--paths").map(|p| p.split(',').map(String::from).collect());
     let mut meshes: Vec<String> = Vec::new();
     let mut skip = false;
     for a in &args {
@@ -81,7 +84,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 ];
                 if let Some(g) = &gpu {
                     paths.push(("gpu-amg", g, SolverKind::Multigrid));
+                    paths.push(("gpu-auto", g, SolverKind::Auto));
                 }
+                paths.retain(|(p, _, _)| wanted.as_ref().is_none_or(|w| w.iter().any(|x| x == p)));
                 for (path, session, solver) in paths {
                     let opts = SolveOptions {
                         solver,
@@ -99,14 +104,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         Ok(s) => {
                             let st = &s.stats;
                             println!(
-                                "{head},\"converged\":true,\"preconditioner\":\"{}\",\"levels\":{},\"iterations\":{},\"inner_iterations\":{},\"relative_residual\":{:.3e},\"setup_s\":{:.4},\"solve_s\":{:.4}}}",
+                                "{head},\"converged\":true,\"preconditioner\":\"{}\",\"levels\":{},\"iterations\":{},\"inner_iterations\":{},\"relative_residual\":{:.3e},\"setup_s\":{:.4},\"solve_s\":{:.4},\"fallback\":{}}}",
                                 st.preconditioner,
                                 st.levels.map_or("null".into(), |l| l.to_string()),
                                 st.iterations,
                                 st.inner_iterations.map_or("null".into(), |k| k.to_string()),
                                 st.relative_residual,
                                 st.setup_seconds,
-                                st.solve_seconds
+                                st.solve_seconds,
+                                st.fallback
+                                    .as_ref()
+                                    .map_or("null".into(), |f| format!("\"{}\"", f.replace('"', "'")))
                             );
                         }
                         Err(e) => {

@@ -219,7 +219,12 @@ impl Session {
     ///   `laplacian-natural` the Schur complement preconditioner ([`glatt_core::schur`]), whose
     ///   inner solves run on the device as PCG with the V-cycle of its interior operator
     ///   ([`GpuNaturalSchur`]; the outer PCG and the Woodbury transforms on the host, in f64).
-    /// - `Auto` with the GPU asked for: the GPU multigrid for every energy, grids and meshes.
+    /// - `Auto` with the GPU asked for: the GPU multigrid for every energy, grids and meshes; on
+    ///   meshes only while it converges fast: a device AMG solve predicted or found to need more
+    ///   than [`AUTO_MESH_MAX_CYCLES`] iterations ([`AUTO_MESH_MAX_INNER_CYCLES`] inner ones for
+    ///   `laplacian-natural`), or not converging, is given up and the CPU direct solver answers
+    ///   instead ([`SolveStats::fallback`] says why; a [`Smoother`] then stays direct). The route
+    ///   is the first choice: that fallback happens during the solve.
     /// - The device V-cycle needs `SHADER_F64`: without it `Multigrid` runs on the CPU (an error
     ///   if the GPU was asked for) and `Auto` with the GPU asked for runs Jacobi-PCG (f32 with
     ///   refinement). `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except
@@ -324,6 +329,7 @@ impl Session {
                 gpu_system: None,
                 gpu_vcycle: None,
                 gpu_vcycle_last: None,
+                auto_direct: None,
             },
         })
     }
@@ -388,6 +394,7 @@ impl Session {
             problem.check_regular()?;
         }
         let n_free = problem.free().len();
+        let grid = matches!(domain, Domain::Grid(_));
         if route == Route::GpuMultigrid {
             let rhs = values
                 .iter()
@@ -408,7 +415,27 @@ impl Session {
             };
             // Hierarchy, plan and upload.
             let setup_seconds = t.elapsed().as_secs_f64();
-            let (u_free, mut stats) = vcycle_solve(&vcycle, &rhs, None, opts, progress)?;
+            // `auto` keeps a mesh on the device AMG only while it converges fast.
+            let auto_mesh = opts.solver == SolverKind::Auto && !grid;
+            let mut budget = MeshBudget::new(auto_mesh, opts.tol, AUTO_MESH_MAX_CYCLES);
+            let mut watched = |p: Progress| budget.within(&p, p.iterations, true) && progress(p);
+            let solved = vcycle_solve(&vcycle, &rhs, None, opts, &mut watched);
+            let (u_free, mut stats) = match solved {
+                Ok(solved) => solved,
+                Err(e) => match budget.fallback_reason(&e) {
+                    Some(reason) => {
+                        let direct = SolveOptions {
+                            solver: SolverKind::Direct,
+                            ..*opts
+                        };
+                        let mut solution = problem.solve(values, &direct, progress)?;
+                        solution.stats.fallback = Some(reason);
+                        solution.stats.solve_seconds += t.elapsed().as_secs_f64();
+                        return Ok(solution);
+                    }
+                    None => return Err(e),
+                },
+            };
             stats.setup_seconds = setup_seconds;
             let values = u_free.iter().zip(values).map(|(uf, v)| problem.expand(uf, v)).collect();
             return Ok(Solution { values, stats });
@@ -433,6 +460,124 @@ impl Session {
                 Ok(Solution { values, stats })
             }
         }
+    }
+}
+
+/// How many PCG iterations (V-cycles) [`SolverKind::Auto`] lets the device AMG of a mesh spend
+/// on one right-hand side when the GPU was asked for, before it solves directly on the CPU
+/// instead ([`SolveStats::fallback`] says why). The solve is also given up as soon as, from
+/// iteration 20 on, its residual reduction since iteration 10 predicts more than this (the
+/// prediction of [`glatt_core::amg::amg_trial`]), and when it does not converge. 60 is 1.5 times
+/// the 40 iterations asked of AMG on meshes and above what every mesh but beetle needs (device
+/// AMG to 1e-8 at alpha 1e-2 on lavapipe: bump-domain `hessian` 35, face 28, `laplacian` 13 and
+/// 14); beetle, whose sliver triangles defeat aggregation, needs about 90 (`hessian`: 48 s on
+/// lavapipe, then the true residual misses 1e-8; the direct solve takes 0.2 s), and the
+/// prediction stops it after 20.
+pub const AUTO_MESH_MAX_CYCLES: usize = 60;
+
+/// [`AUTO_MESH_MAX_CYCLES`] for `laplacian-natural`, whose outer PCG iterations each cost an
+/// inner solve of the Schur complement: the most inner iterations (summed over the outer ones) a
+/// right-hand side may take, checked after every outer iteration. Measured (alpha 1e-2, device
+/// inner solves on lavapipe): bump-domain 38, face 79 (one outer iteration each); beetle 978
+/// (10 outer iterations, 356 s, where the direct solve takes 0.2 s).
+pub const AUTO_MESH_MAX_INNER_CYCLES: usize = 150;
+
+/// The watch [`SolverKind::Auto`] keeps on a device AMG solve of a mesh ([`AUTO_MESH_MAX_CYCLES`],
+/// [`AUTO_MESH_MAX_INNER_CYCLES`]):
+/// fed every PCG iteration's progress, it stops the solve (by cancelling it) once the budget is
+/// spent or predicted to be exceeded, and tells the caller why to solve directly instead.
+struct MeshBudget {
+    /// Watching at all (`auto` on a mesh); otherwise every solve passes.
+    enabled: bool,
+    tol: f64,
+    /// The cycles a right-hand side may take.
+    max: usize,
+    /// The right-hand side being solved, and the cycle count when its solve began
+    /// ([`MeshBudget::within_total`]).
+    rhs: usize,
+    base: usize,
+    last_total: usize,
+    /// The relative residual after cycle 10 of this right-hand side.
+    at_ten: Option<f64>,
+    /// Why the solve was stopped.
+    stop: Option<String>,
+}
+
+impl MeshBudget {
+    fn new(enabled: bool, tol: f64, max: usize) -> Self {
+        Self {
+            enabled,
+            tol,
+            max,
+            rhs: 0,
+            base: 0,
+            last_total: 0,
+            at_ten: None,
+            stop: None,
+        }
+    }
+
+    /// Whether the solve may go on after `p`, `cycles` having been spent on right-hand side
+    /// `p.rhs`; with `predict`, also whether the reduction since cycle 10 promises the tolerance
+    /// within the budget (after the trial's `k + ln(tol / r_k) / ln q`).
+    fn within(&mut self, p: &Progress, cycles: usize, predict: bool) -> bool {
+        if !self.enabled {
+            return true;
+        }
+        if p.rhs != self.rhs {
+            self.rhs = p.rhs;
+            self.at_ten = None;
+        }
+        let r = p.relative_residual;
+        if p.iterations == 10 {
+            self.at_ten = Some(r);
+        }
+        let max = self.max;
+        if cycles > max && r > self.tol {
+            self.stop = Some(format!(
+                "the device AMG spent {cycles} cycles of its hierarchy on right-hand side {} (at most {max}) and reached only {r:.1e}",
+                p.rhs
+            ));
+        } else if let Some(r10) = self.at_ten.filter(|_| predict && p.iterations >= 20 && r > self.tol) {
+            let q = (r / r10).powf(1.0 / (p.iterations - 10) as f64);
+            let predicted = if q > 0.0 && q < 1.0 {
+                p.iterations as f64 + (self.tol / r).ln() / q.ln()
+            } else {
+                f64::INFINITY
+            };
+            if predicted > max as f64 {
+                self.stop = Some(format!(
+                    "the device AMG reduced the residual by {q:.3} per iteration from iteration 10 to {} ({r:.1e}), which predicts {predicted:.0} iterations, more than {max}",
+                    p.iterations
+                ));
+            }
+        }
+        self.stop.is_none()
+    }
+
+    /// [`MeshBudget::within`] for a running count `total` of cycles over every right-hand side
+    /// so far (the Schur complement's inner iterations), without prediction.
+    fn within_total(&mut self, p: &Progress, total: usize) -> bool {
+        if p.rhs != self.rhs {
+            self.base = self.last_total;
+        }
+        self.last_total = total;
+        self.within(p, total.saturating_sub(self.base), false)
+    }
+
+    /// Why to solve directly after the device solve ended with `e`: the budget stopped it, or
+    /// it did not converge (`None`: not watching, or another error, such as a cancel by the
+    /// caller, which is returned as it is).
+    fn fallback_reason(&self, e: &GlattError) -> Option<String> {
+        if !self.enabled {
+            return None;
+        }
+        let why = match e {
+            GlattError::Cancelled { .. } => self.stop.clone()?,
+            GlattError::NotConverged { .. } => format!("the device AMG did not converge ({e})"),
+            _ => return None,
+        };
+        Some(format!("auto: {why}; solved by the direct solver instead"))
     }
 }
 
@@ -548,6 +693,9 @@ pub struct SmootherState {
     gpu_vcycle: Option<(GpuVcycle, f64)>,
     /// The last device V-cycle solution, the next solve's initial guess.
     gpu_vcycle_last: Option<Vec<Vec<f64>>>,
+    /// Why `auto` gave up the device AMG of this mesh for the direct solver ([`MeshBudget`]);
+    /// later solves go direct at once and report it.
+    auto_direct: Option<String>,
 }
 
 impl fmt::Debug for SmootherState {
@@ -558,6 +706,7 @@ impl fmt::Debug for SmootherState {
             .field("unknowns", &self.problem.num_unknowns())
             .field("gpu_system", &self.gpu_system.is_some())
             .field("gpu_vcycle", &self.gpu_vcycle.is_some())
+            .field("auto_direct", &self.auto_direct)
             .finish()
     }
 }
@@ -611,6 +760,32 @@ impl Smoother<'_> {
         &self.state.problem
     }
 
+    /// The direct solve `auto` falls back to when the device AMG of a mesh does not converge
+    /// fast ([`MeshBudget`]): the device V-cycle is dropped, `reason` is kept (later solves of
+    /// this smoother go direct at once) and reported as [`SolveStats::fallback`], and the
+    /// `spent` seconds of the abandoned attempt count as solve time.
+    fn solve_directly(
+        &mut self,
+        alpha: f64,
+        data: &[Vec<f64>],
+        opts: &SolveOptions,
+        progress: &mut dyn FnMut(Progress) -> bool,
+        reason: String,
+        spent: f64,
+    ) -> Result<Solution> {
+        self.state.gpu_vcycle = None;
+        self.state.gpu_vcycle_last = None;
+        self.state.auto_direct = Some(reason.clone());
+        let direct = SolveOptions {
+            solver: SolverKind::Direct,
+            ..*opts
+        };
+        let mut solution = self.state.problem.solve(alpha, data, &direct, progress)?;
+        solution.stats.fallback = Some(reason);
+        solution.stats.solve_seconds += spent;
+        Ok(solution)
+    }
+
     /// Smooths every data vector at `alpha` (progress callback: return `false` to cancel).
     pub fn solve(
         &mut self,
@@ -633,9 +808,15 @@ impl Smoother<'_> {
         // the Schur complement to work on: auto takes Jacobi-PCG on the diagonal system.
         let no_interior = problem.natural_rows().is_some_and(<[usize]>::is_empty);
         if route == Route::GpuMultigrid && !(no_interior && opts.solver == SolverKind::Auto) {
+            let grid = matches!(self.domain, Domain::Grid(_));
+            // `auto` keeps a mesh on the device AMG only while it converges fast.
+            let auto_mesh = opts.solver == SolverKind::Auto && !grid;
+            if let Some(reason) = self.state.auto_direct.clone().filter(|_| auto_mesh) {
+                return self.solve_directly(alpha, data, opts, progress, reason, 0.0);
+            }
+            let attempt = std::time::Instant::now();
             // The CPU hierarchy: built once, numeric values rebuilt for a new alpha; the device
             // V-cycle: uploaded once, its values rewritten for a new alpha.
-            let grid = matches!(self.domain, Domain::Grid(_));
             // `laplacian`: the screened Poisson preconditioner, z = V(M V(r)) with V-cycles of
             // sqrt(1 - alpha) M - sqrt(alpha) L (glatt_core::screened).
             let screened = problem.energy() == Energy::Laplacian;
@@ -705,13 +886,31 @@ impl Smoother<'_> {
                 .as_ref()
                 .ok_or_else(|| GlattError::Gpu("GPU V-cycle missing after set-up".into()))?;
             let guesses = self.state.gpu_vcycle_last.as_deref().filter(|g| g.len() == rhs.len());
-            let (values, mut stats) = if natural {
+            let max = if natural {
+                AUTO_MESH_MAX_INNER_CYCLES
+            } else {
+                AUTO_MESH_MAX_CYCLES
+            };
+            let mut budget = MeshBudget::new(auto_mesh, opts.tol, max);
+            let solved = if natural {
                 let sc = problem
                     .natural_schur()
                     .ok_or_else(|| GlattError::Gpu("Schur complement missing after set-up".into()))?;
-                natural_schur_solve(sc, vcycle, problem.system_matrix(), &rhs, guesses, opts, progress)?
+                let mut watched = |p: Progress| budget.within_total(&p, sc.inner_iterations()) && progress(p);
+                natural_schur_solve(sc, vcycle, problem.system_matrix(), &rhs, guesses, opts, &mut watched)
             } else {
-                vcycle_solve(vcycle, &rhs, guesses, opts, progress)?
+                let mut watched = |p: Progress| budget.within(&p, p.iterations, true) && progress(p);
+                vcycle_solve(vcycle, &rhs, guesses, opts, &mut watched)
+            };
+            let (values, mut stats) = match solved {
+                Ok(solved) => solved,
+                Err(e) => match budget.fallback_reason(&e) {
+                    Some(reason) => {
+                        let spent = attempt.elapsed().as_secs_f64();
+                        return self.solve_directly(alpha, data, opts, progress, reason, spent);
+                    }
+                    None => return Err(e),
+                },
             };
             stats.setup_seconds = setup;
             self.state.gpu_vcycle_last = Some(values.clone());
@@ -757,3 +956,86 @@ fn max_iterations(opts: &SolveOptions, n: usize) -> usize {
 #[doc = include_str!("../README.md")]
 #[cfg(doctest)]
 pub struct ReadmeDoctests;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(rhs: usize, iterations: usize, relative_residual: f64) -> Progress {
+        Progress {
+            rhs,
+            iterations,
+            relative_residual,
+        }
+    }
+
+    fn not_converged() -> GlattError {
+        GlattError::NotConverged {
+            solver: "gpu multigrid pcg".into(),
+            iterations: 100,
+            relative_residual: 8e-8,
+            tol: 1e-8,
+            roundoff_floor: None,
+        }
+    }
+
+    /// Feeds `rate^k` until the budget stops or the tolerance is met; the iteration it stopped at.
+    fn run(budget: &mut MeshBudget, rate: f64) -> Option<usize> {
+        (1..=1000).find(|&k| {
+            let r = rate.powi(k as i32);
+            !budget.within(&at(0, k, r), k, true) || r <= 1e-8
+        })
+    }
+
+    #[test]
+    fn mesh_budget_predicts_slow_convergence_at_iteration_20() {
+        // beetle's device AMG: 0.75 per iteration, about 64 iterations to 1e-8.
+        let mut slow = MeshBudget::new(true, 1e-8, AUTO_MESH_MAX_CYCLES);
+        assert_eq!(run(&mut slow, 0.75), Some(20));
+        let why = slow
+            .fallback_reason(&GlattError::Cancelled { iterations: 20 })
+            .expect("fallback");
+        assert!(
+            why.starts_with("auto: ") && why.contains("predicts 64 iterations, more than 60"),
+            "{why}"
+        );
+        // bump-domain's: 0.55 per iteration, 31 iterations; not stopped.
+        let mut fast = MeshBudget::new(true, 1e-8, AUTO_MESH_MAX_CYCLES);
+        let met = run(&mut fast, 0.55).expect("met");
+        assert!(fast.stop.is_none() && met == 31, "{met} {:?}", fast.stop);
+        // Not watching (an explicit solver): nothing stops, no fallback.
+        let mut off = MeshBudget::new(false, 1e-8, AUTO_MESH_MAX_CYCLES);
+        assert!(run(&mut off, 0.9).is_some_and(|k| k > 100) && off.stop.is_none());
+        assert!(off.fallback_reason(&not_converged()).is_none());
+    }
+
+    #[test]
+    fn mesh_budget_caps_cycles_per_right_hand_side() {
+        // Without prediction (the Schur complement's outer iterations): only the cap counts, per
+        // right-hand side, from a running total of inner cycles.
+        let mut b = MeshBudget::new(true, 1e-8, 150);
+        assert!(b.within_total(&at(0, 1, 1e-3), 80));
+        assert!(b.within_total(&at(0, 2, 1e-9), 140));
+        // The second right-hand side starts at 140: 240 is 100 of its own.
+        assert!(b.within_total(&at(1, 1, 1e-4), 240));
+        assert!(b.within_total(&at(1, 2, 1e-6), 290));
+        assert!(!b.within_total(&at(1, 3, 1e-7), 300));
+        let why = b
+            .fallback_reason(&GlattError::Cancelled { iterations: 3 })
+            .expect("fallback");
+        assert!(
+            why.contains("spent 160 cycles") && why.contains("right-hand side 1"),
+            "{why}"
+        );
+    }
+
+    #[test]
+    fn mesh_budget_falls_back_on_non_convergence_but_not_on_a_cancel() {
+        let b = MeshBudget::new(true, 1e-8, AUTO_MESH_MAX_CYCLES);
+        // A cancel by the caller (the budget did not stop anything) is the caller's.
+        assert!(b.fallback_reason(&GlattError::Cancelled { iterations: 5 }).is_none());
+        assert!(b.fallback_reason(&GlattError::Gpu("lost".into())).is_none());
+        let why = b.fallback_reason(&not_converged()).expect("fallback");
+        assert!(why.contains("did not converge") && why.contains("8.000e-8"), "{why}");
+    }
+}

@@ -363,3 +363,71 @@ fn gpu_auto_smooths_laplacian_natural_without_interior_unknowns() {
     assert_eq!(s.stats.backend, "gpu");
     assert!(rel(&s.values[0], &f) < 1e-6, "{:?}", s.stats);
 }
+
+/// `auto` on a requested GPU keeps a mesh on the device AMG only while it converges fast
+/// (`glatt::AUTO_MESH_MAX_CYCLES`): bump-domain stays there; on beetle, whose sliver triangles
+/// defeat aggregation, the reduction over iterations 10-20 predicts more than the budget, so
+/// the smoother solves directly, says why, and goes direct at once for the next alpha.
+#[test]
+fn requested_gpu_auto_solves_sliver_meshes_directly() {
+    let Some(gpu) = gpu_session() else { return };
+    let cpu = Session::new(Backend::Cpu).expect("cpu");
+    let auto = SolveOptions {
+        accept_roundoff: true,
+        ..SolveOptions::default()
+    };
+    let direct = SolveOptions {
+        solver: SolverKind::Direct,
+        ..auto
+    };
+    let load = |name: &str| {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("assets/meshes")
+            .join(name);
+        glatt::io::mesh::read_trimesh(&path).expect(name).0
+    };
+    let data = |mesh: &TriMesh| -> Vec<f64> {
+        mesh.positions()
+            .iter()
+            .map(|p| p[2] + 0.5 * p[1] + 0.05 * (31.0 * p[0]).sin())
+            .collect()
+    };
+    let bump = load("bump-domain.obj");
+    let f = data(&bump);
+    let a = gpu
+        .smooth(
+            Domain::Mesh(&bump),
+            Energy::Hessian,
+            1e-2,
+            std::slice::from_ref(&f),
+            &auto,
+        )
+        .expect("bump");
+    assert_device_vcycle(&a.stats);
+    assert_eq!(a.stats.fallback, None);
+
+    let beetle = load("beetle.off");
+    let f = data(&beetle);
+    let mut smoother = gpu.smoother(Domain::Mesh(&beetle), Energy::Hessian).expect("set up");
+    for alpha in [1e-2, 2e-2] {
+        let a = smoother
+            .solve(alpha, std::slice::from_ref(&f), &auto, &mut |_| true)
+            .expect("beetle");
+        assert_eq!((a.stats.backend.as_str(), a.stats.solver.as_str()), ("cpu", "direct"));
+        let why = a.stats.fallback.as_deref().expect("a fallback");
+        assert!(why.contains("predicts") && why.contains("direct solver"), "{why}");
+        let b = cpu
+            .smooth(
+                Domain::Mesh(&beetle),
+                Energy::Hessian,
+                alpha,
+                std::slice::from_ref(&f),
+                &direct,
+            )
+            .expect("direct");
+        assert!(rel(&a.values[0], &b.values[0]) < 1e-6, "alpha {alpha}");
+        // The device V-cycle is dropped, and the next alpha does not try it again.
+        let state = format!("{smoother:?}");
+        assert!(state.contains("gpu_vcycle: false"), "{state}");
+    }
+}

@@ -865,6 +865,12 @@ impl DemoApp {
                 ui.end_row();
             }
         });
+        // `auto` left the device AMG of a mesh for the direct solver: say why.
+        for r in self.results.iter().flatten() {
+            if let Some(why) = &r.stats.fallback {
+                ui.colored_label(ui.visuals().warn_fg_color, format!("{}: {why}", r.energy.name()));
+            }
+        }
         for e in self.slot_errors.iter().flatten() {
             ui.colored_label(ui.visuals().error_fg_color, e);
         }

@@ -445,6 +445,7 @@ impl ProgressLine {
     }
 }
 
+/// Warns when `auto` fell back to another solver, and writes `--stats-json`.
 fn write_stats(
     common: &Common,
     command: &str,
@@ -452,6 +453,9 @@ fn write_stats(
     alpha: Option<f64>,
     stats: &SolveStats,
 ) -> Result<(), Failure> {
+    if let Some(why) = &stats.fallback {
+        warn(common, why);
+    }
     let Some(path) = &common.stats_json else {
         return Ok(());
     };
@@ -472,6 +476,7 @@ fn write_stats(
         "levels": stats.levels,
         "roundoff_floor": stats.roundoff_floor,
         "inner_iterations": stats.inner_iterations,
+        "fallback": stats.fallback,
     });
     let text = serde_json::to_string_pretty(&json).map_err(|e| Failure::input(e.to_string()))?;
     std::fs::write(path, text + "\n").map_err(|e| Failure::input(format!("{}: {e}", path.display())))

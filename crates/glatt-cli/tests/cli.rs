@@ -604,8 +604,66 @@ fn gpu_multigrid_agrees_with_cpu_multigrid() {
             } else {
                 assert!(json["inner_iterations"].is_null(), "{json}");
             }
+            assert!(json["fallback"].is_null(), "{json}");
         }
     }
+}
+
+/// `--backend gpu` with the default `--solver auto` on beetle, whose sliver triangles make the
+/// device AMG too slow: the direct solve answers, a warning and `fallback` in the stats say why.
+#[test]
+fn requested_gpu_auto_falls_back_to_the_direct_solver_on_sliver_meshes() {
+    let beetle = mesh("beetle.off");
+    let text = std::fs::read_to_string(&beetle).expect("beetle");
+    let values = tmp("beetle-values.txt");
+    let coords: Vec<f64> = text
+        .split_whitespace()
+        .skip(4)
+        .take(3 * 19887)
+        .map(|t| t.parse().expect("coordinate"))
+        .collect();
+    let f: Vec<String> = coords.chunks(3).map(|p| format!("{}", p[2] + 0.5 * p[1])).collect();
+    std::fs::write(&values, f.join("\n") + "\n").expect("values");
+    let (out, stats) = (tmp("beetle-out.txt"), tmp("beetle-stats.json"));
+    let o = glatt(&[
+        "smooth",
+        "--mesh",
+        s(&beetle),
+        "--values",
+        s(&values),
+        "--energy",
+        "hessian",
+        "--alpha",
+        "1e-2",
+        "--backend",
+        "gpu",
+        "--accept-roundoff",
+        "--out",
+        s(&out),
+        "--stats-json",
+        s(&stats),
+    ]);
+    let err = stderr(&o);
+    if !o.status.success() && !gpu_required() && err.contains("gpu") {
+        eprintln!("skipping: {err}");
+        return;
+    }
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("glatt: warning: auto: the device AMG") && err.contains("direct solver"),
+        "{err}"
+    );
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats).expect("stats")).expect("json");
+    assert_eq!(
+        (json["backend"].as_str(), json["solver"].as_str()),
+        (Some("cpu"), Some("direct")),
+        "{json}"
+    );
+    assert!(
+        json["fallback"].as_str().is_some_and(|w| w.contains("predicts")),
+        "{json}"
+    );
+    assert_eq!(read_values(&out).len(), 19887);
 }
 
 #[test]

@@ -274,6 +274,13 @@ impl NaturalSchur {
         Ok(())
     }
 
+    /// The inner PCG iterations of every application since the last
+    /// [`NaturalSchur::take_inner_iterations`] (which [`NaturalSchur::solve_each`] calls when it
+    /// starts), without resetting the count: what a progress callback of a running solve reads.
+    pub fn inner_iterations(&self) -> usize {
+        self.inner_iterations.load(Ordering::Relaxed)
+    }
+
     /// The inner PCG iterations of every application since the last call, and resets the count.
     pub fn take_inner_iterations(&self) -> usize {
         self.inner_iterations.swap(0, Ordering::Relaxed)

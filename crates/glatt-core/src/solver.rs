@@ -286,16 +286,19 @@ impl StopRule {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum SolverKind {
     /// Let glatt choose: [`SolverKind::Multigrid`] for grid `hessian` systems of at least
-    /// [`AUTO_MULTIGRID_MIN_UNKNOWNS`] unknowns, else [`SolverKind::Direct`]
-    /// (see [`SolverKind::resolve`]).
+    /// [`AUTO_MULTIGRID_MIN_UNKNOWNS`] unknowns and grid `laplacian` systems of at least
+    /// [`AUTO_SCREENED_MIN_UNKNOWNS`], else [`SolverKind::Direct`] (see [`SolverKind::resolve`];
+    /// the facade's `Session::route` adds the GPU's choices).
     #[default]
     Auto,
     /// Sparse Cholesky factorisation (faer), followed by iterative refinement.
     Direct,
     /// Jacobi-preconditioned conjugate gradients in f64.
     Pcg,
-    /// Conjugate gradients in f64 preconditioned by one V-cycle of Galerkin geometric multigrid
-    /// ([`crate::gmg`]); grids only.
+    /// Conjugate gradients in f64 preconditioned by multigrid: one cycle of Galerkin geometric
+    /// multigrid ([`crate::gmg`]) on grids, of aggregation AMG ([`crate::amg`]) on meshes; for
+    /// `laplacian` the screened Poisson preconditioner ([`crate::screened`]), for
+    /// `laplacian-natural` the Schur complement one ([`crate::schur`]).
     Multigrid,
 }
 
@@ -473,6 +476,10 @@ pub struct SolveStats {
     /// complement of [`crate::schur::NaturalSchur`]), summed over the outer iterations and the
     /// right-hand sides; `None` for the others.
     pub inner_iterations: Option<usize>,
+    /// Why [`SolverKind::Auto`] left the solver it chose first for the one that produced this
+    /// solution (the device AMG of a mesh that did not converge fast, solved directly instead:
+    /// see `glatt::AUTO_MESH_MAX_CYCLES`); `None` when the first choice solved it.
+    pub fallback: Option<String>,
 }
 
 impl SolveStats {
@@ -492,6 +499,7 @@ impl SolveStats {
             levels: None,
             roundoff_floor: None,
             inner_iterations: None,
+            fallback: None,
         }
     }
 

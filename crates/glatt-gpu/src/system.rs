@@ -1039,16 +1039,8 @@ impl GpuSystem {
             backend: "gpu".into(),
             adapter: Some(self.ctx.adapter_name().to_string()),
             precision: self.precision.name().into(),
-            solver: "pcg".into(),
-            preconditioner: "jacobi".into(),
-            iterations: 0,
-            relative_residual: 0.0,
             setup_seconds: self.setup_seconds,
-            solve_seconds: 0.0,
-            unknowns: self.n,
-            levels: None,
-            roundoff_floor: None,
-            inner_iterations: None,
+            ..SolveStats::cpu("pcg", "jacobi", self.n)
         };
         let mut u = vec![vec![0.0; self.n]; m];
         if m == 0 || self.n == 0 {
