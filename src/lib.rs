@@ -468,18 +468,21 @@ impl Session {
 /// instead ([`SolveStats::fallback`] says why). The solve is also given up as soon as, from
 /// iteration 20 on, its residual reduction since iteration 10 predicts more than this (the
 /// prediction of [`glatt_core::amg::amg_trial`]), and when it does not converge. 60 is 1.5 times
-/// the 40 iterations asked of AMG on meshes and above what every mesh but beetle needs (device
-/// AMG to 1e-8 at alpha 1e-2 on lavapipe: bump-domain `hessian` 35, face 28, `laplacian` 13 and
-/// 14); beetle, whose sliver triangles defeat aggregation, needs about 90 (`hessian`: 48 s on
-/// lavapipe, then the true residual misses 1e-8; the direct solve takes 0.2 s), and the
-/// prediction stops it after 20.
+/// the 40 iterations asked of AMG on meshes and above what every shared mesh but beetle needs
+/// (`examples/mesh_multigrid_bench.rs --paths cpu-direct,gpu-auto`, device AMG to 1e-8 at alpha
+/// 1e-2 and 1e-4 on lavapipe: bump-domain, face, bunny, snail, circle and decimated-knight 10-51
+/// iterations, the most for circle `hessian` at 1e-2; none fell back); beetle, whose sliver
+/// triangles defeat aggregation, needs about 90 (`hessian`: 48 s on lavapipe, then the true
+/// residual misses 1e-8; the direct solve takes 0.1-0.2 s), and the prediction (81-83 after 20
+/// iterations) stops it there.
 pub const AUTO_MESH_MAX_CYCLES: usize = 60;
 
 /// [`AUTO_MESH_MAX_CYCLES`] for `laplacian-natural`, whose outer PCG iterations each cost an
 /// inner solve of the Schur complement: the most inner iterations (summed over the outer ones) a
-/// right-hand side may take, checked after every outer iteration. Measured (alpha 1e-2, device
-/// inner solves on lavapipe): bump-domain 38, face 79 (one outer iteration each); beetle 978
-/// (10 outer iterations, 356 s, where the direct solve takes 0.2 s).
+/// right-hand side may take, checked after every outer iteration. Measured (the same run, device
+/// inner solves on lavapipe): 20-119 on the same six meshes (face at 1e-2: one outer iteration
+/// and 80 inner; bunny at 1e-4: 2 and 119); beetle at 1e-2 978 (10 outer iterations, 356 s,
+/// where the direct solve takes 0.2 s), stopped now after 209.
 pub const AUTO_MESH_MAX_INNER_CYCLES: usize = 150;
 
 /// The watch [`SolverKind::Auto`] keeps on a device AMG solve of a mesh ([`AUTO_MESH_MAX_CYCLES`],

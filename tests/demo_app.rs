@@ -94,6 +94,14 @@ fn demo_default_scene_solves_hessian_beside_laplacian() {
     // the stats panel shows the backend
     h.get_by_label("Solver statistics");
     assert!(!h.query_all_by_label("cpu").collect::<Vec<_>>().is_empty());
+    // and, under it, why `auto` left its first choice, when it did
+    let why = "auto: the device AMG did not converge; solved by the direct solver instead";
+    assert!(h.query_by_label_contains(why).is_none());
+    if let Some(r) = h.state_mut().results[0].as_mut() {
+        r.stats.fallback = Some(why.into());
+    }
+    h.run_steps(1);
+    h.get_by_label(&format!("hessian: {why}"));
 }
 
 #[test]
