@@ -223,8 +223,9 @@ impl Session {
     ///   meshes only while it converges fast: a device AMG solve predicted or found to need more
     ///   than [`AUTO_MESH_MAX_CYCLES`] iterations ([`AUTO_MESH_MAX_INNER_CYCLES`] inner ones for
     ///   `laplacian-natural`), or not converging, is given up and the CPU direct solver answers
-    ///   instead ([`SolveStats::fallback`] says why; a [`Smoother`] then stays direct). The route
-    ///   is the first choice: that fallback happens during the solve.
+    ///   instead ([`SolveStats::fallback`] says why; a [`Smoother`] whose AMG was too slow then
+    ///   stays direct, while [`Session::smooth`] and [`Session::interpolate`] start afresh each
+    ///   call). The route is the first choice: that fallback happens during the solve.
     /// - The device V-cycle needs `SHADER_F64`: without it `Multigrid` runs on the CPU (an error
     ///   if the GPU was asked for) and `Auto` with the GPU asked for runs Jacobi-PCG (f32 with
     ///   refinement). `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except
@@ -254,7 +255,8 @@ impl Session {
             SolverKind::Auto if self.gpu_requested => {
                 // The device multigrid converges for every energy (`laplacian`: the screened
                 // Poisson preconditioner, 24 iterations at 96^2, where Jacobi-PCG misses 1e-8
-                // after 5000 at 256^2; `laplacian-natural`: the Schur complement one).
+                // after 5000 at 256^2; `laplacian-natural`: the Schur complement one); on
+                // meshes only while the AMG converges fast (`MeshBudget`, during the solve).
                 if gpu_mg_possible {
                     Route::GpuMultigrid
                 } else {
@@ -417,24 +419,17 @@ impl Session {
             let setup_seconds = t.elapsed().as_secs_f64();
             // `auto` keeps a mesh on the device AMG only while it converges fast.
             let auto_mesh = opts.solver == SolverKind::Auto && !grid;
-            let mut budget = MeshBudget::new(auto_mesh, opts.tol, AUTO_MESH_MAX_CYCLES);
-            let mut watched = |p: Progress| budget.within(&p, p.iterations, true) && progress(p);
-            let solved = vcycle_solve(&vcycle, &rhs, None, opts, &mut watched);
-            let (u_free, mut stats) = match solved {
+            let mut budget = MeshBudget::new(auto_mesh, opts.tol);
+            let solved = {
+                let mut watched = |p: Progress| budget.within(&p, p.iterations, true) && progress(p);
+                vcycle_solve(&vcycle, &rhs, None, opts, &mut watched)
+            };
+            let (u_free, mut stats) = match budget.outcome(solved)? {
                 Ok(solved) => solved,
-                Err(e) => match budget.fallback_reason(&e) {
-                    Some(reason) => {
-                        let direct = SolveOptions {
-                            solver: SolverKind::Direct,
-                            ..*opts
-                        };
-                        let mut solution = problem.solve(values, &direct, progress)?;
-                        solution.stats.fallback = Some(reason);
-                        solution.stats.solve_seconds += t.elapsed().as_secs_f64();
-                        return Ok(solution);
-                    }
-                    None => return Err(e),
-                },
+                Err(fallback) => {
+                    let spent = t.elapsed().as_secs_f64();
+                    return fallback.solve(opts, spent, |direct| problem.solve(values, direct, progress));
+                }
             };
             stats.setup_seconds = setup_seconds;
             let values = u_free.iter().zip(values).map(|(uf, v)| problem.expand(uf, v)).collect();
@@ -463,55 +458,81 @@ impl Session {
     }
 }
 
-/// How many PCG iterations (V-cycles) [`SolverKind::Auto`] lets the device AMG of a mesh spend
-/// on one right-hand side when the GPU was asked for, before it solves directly on the CPU
-/// instead ([`SolveStats::fallback`] says why). The solve is also given up as soon as, from
-/// iteration 20 on, its residual reduction since iteration 10 predicts more than this (the
-/// prediction of [`glatt_core::amg::amg_trial`]), and when it does not converge. 60 is 1.5 times
-/// the 40 iterations asked of AMG on meshes and above what every shared mesh but beetle needs
-/// (`examples/mesh_multigrid_bench.rs --paths cpu-direct,gpu-auto`, device AMG to 1e-8 at alpha
-/// 1e-2 and 1e-4 on lavapipe: bump-domain, face, bunny, snail, circle and decimated-knight 10-51
-/// iterations, the most for circle `hessian` at 1e-2; none fell back); beetle, whose sliver
-/// triangles defeat aggregation, needs about 90 (`hessian`: 48 s on lavapipe, then the true
-/// residual misses 1e-8; the direct solve takes 0.1-0.2 s), and the prediction (81-83 after 20
-/// iterations) stops it there.
+/// How many PCG iterations [`SolverKind::Auto`] lets the device AMG of a mesh spend on one
+/// right-hand side when the GPU was asked for, before it solves directly on the CPU instead
+/// ([`SolveStats::fallback`] says why), for a tolerance of 1e-8 (a tighter one scales it by
+/// `ln tol / ln 1e-8`). The solve is given up at iteration 20 already when its residual
+/// reduction since iteration 10 predicts more than this (the prediction of
+/// [`glatt_core::amg::amg_trial`]), and whenever it fails short of the f64 round-off floor.
+/// 60 is 1.5 times the 40 iterations glatt aims at for AMG on meshes, above what every shared
+/// mesh but beetle needs (`examples/mesh_multigrid_bench.rs --paths cpu-direct,gpu-auto`,
+/// device AMG to 1e-8 at alpha 1e-2 and 1e-4 on lavapipe: bump-domain, face, bunny, snail,
+/// circle and decimated-knight 10-51 iterations, the most for circle `hessian` at 1e-2; none
+/// fell back). On beetle, whose sliver triangles defeat aggregation, the device AMG of `hessian`
+/// reached a recursive residual of 1e-8 after about 90 iterations (48 s on lavapipe, against
+/// 0.1-0.2 s for the direct solve); the prediction at iteration 20 says 81-83 and stops it.
 pub const AUTO_MESH_MAX_CYCLES: usize = 60;
 
-/// [`AUTO_MESH_MAX_CYCLES`] for `laplacian-natural`, whose outer PCG iterations each cost an
-/// inner solve of the Schur complement: the most inner iterations (summed over the outer ones) a
-/// right-hand side may take, checked after every outer iteration. Measured (the same run, device
-/// inner solves on lavapipe): 20-119 on the same six meshes (face at 1e-2: one outer iteration
-/// and 80 inner; bunny at 1e-4: 2 and 119); beetle at 1e-2 978 (10 outer iterations, 356 s,
-/// where the direct solve takes 0.2 s), stopped now after 209.
+/// [`AUTO_MESH_MAX_CYCLES`] for `laplacian-natural`, whose outer PCG iterations each cost a
+/// whole inner solve of the Schur complement: the most inner iterations (summed over the outer
+/// ones) a right-hand side may take, checked after every outer iteration (no prediction: one or
+/// two outer iterations say nothing about a rate). Measured (the same run, device inner solves
+/// on lavapipe): 20-119 on the same six meshes, one or two outer iterations each (face at 1e-2:
+/// one outer iteration of 80 inner ones, so a second would exceed the budget; bunny at 1e-4:
+/// two of 60); beetle at 1e-2 took 978 in 10 outer iterations (356 s, where the direct solve
+/// takes 0.2 s) and is now stopped after two (209, 75 s on lavapipe).
 pub const AUTO_MESH_MAX_INNER_CYCLES: usize = 150;
 
 /// The watch [`SolverKind::Auto`] keeps on a device AMG solve of a mesh ([`AUTO_MESH_MAX_CYCLES`],
-/// [`AUTO_MESH_MAX_INNER_CYCLES`]):
-/// fed every PCG iteration's progress, it stops the solve (by cancelling it) once the budget is
-/// spent or predicted to be exceeded, and tells the caller why to solve directly instead.
+/// [`AUTO_MESH_MAX_INNER_CYCLES`]): fed every PCG iteration's progress, it stops the solve (by
+/// cancelling it) once the budget is spent or predicted to be exceeded, and turns the end of the
+/// solve into its answer, a [`Fallback`] or its error ([`MeshBudget::outcome`]).
 struct MeshBudget {
     /// Watching at all (`auto` on a mesh); otherwise every solve passes.
     enabled: bool,
     tol: f64,
-    /// The cycles a right-hand side may take.
+    /// The iterations a right-hand side may take (scaled to `tol`), and what they are.
     max: usize,
-    /// The right-hand side being solved, and the cycle count when its solve began
+    counted: &'static str,
+    /// The right-hand side being solved, and the running count when its solve began
     /// ([`MeshBudget::within_total`]).
     rhs: usize,
     base: usize,
     last_total: usize,
-    /// The relative residual after cycle 10 of this right-hand side.
+    /// The relative residual after iteration 10 of this right-hand side.
     at_ten: Option<f64>,
     /// Why the solve was stopped.
     stop: Option<String>,
 }
 
+/// `auto`'s decision to give up the device AMG of a mesh for the direct solver.
+struct Fallback {
+    /// Why, as [`SolveStats::fallback`] reports it.
+    reason: String,
+    /// The AMG was too slow (not merely unlucky), so a [`Smoother`] stays direct.
+    sticky: bool,
+}
+
 impl MeshBudget {
-    fn new(enabled: bool, tol: f64, max: usize) -> Self {
+    /// A watch when `enabled` (`auto` on a mesh) for tolerance `tol`, allowing
+    /// [`AUTO_MESH_MAX_CYCLES`] PCG iterations per right-hand side at 1e-8.
+    fn new(enabled: bool, tol: f64) -> Self {
+        Self::counting(enabled, tol, AUTO_MESH_MAX_CYCLES, "iterations")
+    }
+
+    /// The watch of a `laplacian-natural` solve: [`AUTO_MESH_MAX_INNER_CYCLES`] inner iterations
+    /// of the Schur complement per right-hand side at 1e-8, for [`MeshBudget::within_total`].
+    fn inner(enabled: bool, tol: f64) -> Self {
+        Self::counting(enabled, tol, AUTO_MESH_MAX_INNER_CYCLES, "inner iterations")
+    }
+
+    fn counting(enabled: bool, tol: f64, max: usize, counted: &'static str) -> Self {
+        let scale = (tol.ln() / 1e-8f64.ln()).max(1.0);
         Self {
             enabled,
             tol,
-            max,
+            max: (max as f64 * scale).ceil() as usize,
+            counted,
             rhs: 0,
             base: 0,
             last_total: 0,
@@ -520,10 +541,11 @@ impl MeshBudget {
         }
     }
 
-    /// Whether the solve may go on after `p`, `cycles` having been spent on right-hand side
-    /// `p.rhs`; with `predict`, also whether the reduction since cycle 10 promises the tolerance
-    /// within the budget (after the trial's `k + ln(tol / r_k) / ln q`).
-    fn within(&mut self, p: &Progress, cycles: usize, predict: bool) -> bool {
+    /// Whether the solve may go on after `p`, `spent` iterations having been spent on
+    /// right-hand side `p.rhs`: not once the budget is spent above the tolerance, nor (with
+    /// `predict`) when at iteration 20 the reduction since iteration 10, `q`, predicts more
+    /// (`20 + ln(tol / r_20) / ln q`, as the AMG trial predicts).
+    fn within(&mut self, p: &Progress, spent: usize, predict: bool) -> bool {
         if !self.enabled {
             return true;
         }
@@ -531,35 +553,38 @@ impl MeshBudget {
             self.rhs = p.rhs;
             self.at_ten = None;
         }
-        let r = p.relative_residual;
+        let (r, max) = (p.relative_residual, self.max);
         if p.iterations == 10 {
             self.at_ten = Some(r);
         }
-        let max = self.max;
-        if cycles > max && r > self.tol {
+        if r <= self.tol {
+            return true;
+        }
+        if spent >= max {
             self.stop = Some(format!(
-                "the device AMG spent {cycles} cycles of its hierarchy on right-hand side {} (at most {max}) and reached only {r:.1e}",
-                p.rhs
+                "the device AMG spent {spent} {} on right-hand side {} (at most {max}) and reached only {r:.1e}",
+                self.counted, p.rhs
             ));
-        } else if let Some(r10) = self.at_ten.filter(|_| predict && p.iterations >= 20 && r > self.tol) {
-            let q = (r / r10).powf(1.0 / (p.iterations - 10) as f64);
+        } else if let Some(r10) = self.at_ten.filter(|_| predict && p.iterations == 20) {
+            let q = (r / r10).powf(0.1);
             let predicted = if q > 0.0 && q < 1.0 {
-                p.iterations as f64 + (self.tol / r).ln() / q.ln()
+                20.0 + (self.tol / r).ln() / q.ln()
             } else {
                 f64::INFINITY
             };
             if predicted > max as f64 {
                 self.stop = Some(format!(
-                    "the device AMG reduced the residual by {q:.3} per iteration from iteration 10 to {} ({r:.1e}), which predicts {predicted:.0} iterations, more than {max}",
-                    p.iterations
+                    "the device AMG reduced the residual by {q:.3} per iteration from iteration 10 to 20 ({r:.1e}), which predicts {predicted:.0} iterations, more than {max}"
                 ));
             }
         }
         self.stop.is_none()
     }
 
-    /// [`MeshBudget::within`] for a running count `total` of cycles over every right-hand side
-    /// so far (the Schur complement's inner iterations), without prediction.
+    /// [`MeshBudget::within`] for a running count `total` over every right-hand side so far
+    /// (the Schur complement's inner iterations, reported after every outer iteration; the
+    /// count at a right-hand side's first report, less the last one's before it, is its own),
+    /// without prediction.
     fn within_total(&mut self, p: &Progress, total: usize) -> bool {
         if p.rhs != self.rhs {
             self.base = self.last_total;
@@ -568,19 +593,69 @@ impl MeshBudget {
         self.within(p, total.saturating_sub(self.base), false)
     }
 
-    /// Why to solve directly after the device solve ended with `e`: the budget stopped it, or
-    /// it did not converge (`None`: not watching, or another error, such as a cancel by the
-    /// caller, which is returned as it is).
-    fn fallback_reason(&self, e: &GlattError) -> Option<String> {
-        if !self.enabled {
-            return None;
-        }
-        let why = match e {
-            GlattError::Cancelled { .. } => self.stop.clone()?,
-            GlattError::NotConverged { .. } => format!("the device AMG did not converge ({e})"),
-            _ => return None,
+    /// What the watched solve's `result` comes to: its answer (`Ok(Ok)`), a fallback to the
+    /// direct solver (`Ok(Err)`: the budget stopped it, sticky; or it did not converge, short of
+    /// the round-off floor), or its error (a cancel by the caller, a device failure, a
+    /// tolerance at the round-off floor, which the direct solve cannot meet either; or any
+    /// error when not watching).
+    fn outcome<T>(&self, result: Result<T>) -> Result<std::result::Result<T, Fallback>> {
+        let e = match result {
+            Ok(t) => return Ok(Ok(t)),
+            Err(e) if !self.enabled => return Err(e),
+            Err(e) => e,
         };
-        Some(format!("auto: {why}; solved by the direct solver instead"))
+        let (why, sticky) = match &e {
+            GlattError::Cancelled { .. } => match &self.stop {
+                Some(why) => (why.clone(), true),
+                None => return Err(e),
+            },
+            GlattError::NotConverged {
+                roundoff_floor: None, ..
+            } => (format!("the device AMG did not converge ({e})"), false),
+            _ => return Err(e),
+        };
+        Ok(Err(Fallback {
+            reason: format!("auto: {why}; solved by the direct solver instead"),
+            sticky,
+        }))
+    }
+}
+
+impl Fallback {
+    /// The direct solve `direct(options)` in place of the device one (`opts` with
+    /// [`SolverKind::Direct`]), `spent` seconds after that one began: its statistics carry the
+    /// reason and count those seconds as solve time; its error says it was the fallback.
+    fn solve(
+        &self,
+        opts: &SolveOptions,
+        spent: f64,
+        direct: impl FnOnce(&SolveOptions) -> Result<Solution>,
+    ) -> Result<Solution> {
+        let opts = SolveOptions {
+            solver: SolverKind::Direct,
+            ..*opts
+        };
+        match direct(&opts) {
+            Ok(mut solution) => {
+                solution.stats.fallback = Some(self.reason.clone());
+                solution.stats.solve_seconds += spent;
+                Ok(solution)
+            }
+            Err(GlattError::NotConverged {
+                solver,
+                iterations,
+                relative_residual,
+                tol,
+                roundoff_floor,
+            }) => Err(GlattError::NotConverged {
+                solver: format!("{solver}, the fallback of {}", self.reason),
+                iterations,
+                relative_residual,
+                tol,
+                roundoff_floor,
+            }),
+            Err(e) => Err(e),
+        }
     }
 }
 
@@ -763,29 +838,25 @@ impl Smoother<'_> {
         &self.state.problem
     }
 
-    /// The direct solve `auto` falls back to when the device AMG of a mesh does not converge
-    /// fast ([`MeshBudget`]): the device V-cycle is dropped, `reason` is kept (later solves of
-    /// this smoother go direct at once) and reported as [`SolveStats::fallback`], and the
-    /// `spent` seconds of the abandoned attempt count as solve time.
-    fn solve_directly(
+    /// The direct solve of `fallback` in place of the device AMG, `spent` seconds after that
+    /// began: the device V-cycle and its last solution are dropped; a sticky fallback is kept
+    /// once the direct solve succeeded, so later `auto` solves of this smoother go direct at once.
+    fn fall_back(
         &mut self,
+        fallback: Fallback,
         alpha: f64,
         data: &[Vec<f64>],
         opts: &SolveOptions,
         progress: &mut dyn FnMut(Progress) -> bool,
-        reason: String,
         spent: f64,
     ) -> Result<Solution> {
         self.state.gpu_vcycle = None;
         self.state.gpu_vcycle_last = None;
-        self.state.auto_direct = Some(reason.clone());
-        let direct = SolveOptions {
-            solver: SolverKind::Direct,
-            ..*opts
-        };
-        let mut solution = self.state.problem.solve(alpha, data, &direct, progress)?;
-        solution.stats.fallback = Some(reason);
-        solution.stats.solve_seconds += spent;
+        let problem = &mut self.state.problem;
+        let solution = fallback.solve(opts, spent, |direct| problem.solve(alpha, data, direct, progress))?;
+        if fallback.sticky {
+            self.state.auto_direct = Some(fallback.reason);
+        }
         Ok(solution)
     }
 
@@ -815,7 +886,9 @@ impl Smoother<'_> {
             // `auto` keeps a mesh on the device AMG only while it converges fast.
             let auto_mesh = opts.solver == SolverKind::Auto && !grid;
             if let Some(reason) = self.state.auto_direct.clone().filter(|_| auto_mesh) {
-                return self.solve_directly(alpha, data, opts, progress, reason, 0.0);
+                let fallback = Fallback { reason, sticky: true };
+                let problem = &mut self.state.problem;
+                return fallback.solve(opts, 0.0, |direct| problem.solve(alpha, data, direct, progress));
             }
             let attempt = std::time::Instant::now();
             // The CPU hierarchy: built once, numeric values rebuilt for a new alpha; the device
@@ -889,12 +962,11 @@ impl Smoother<'_> {
                 .as_ref()
                 .ok_or_else(|| GlattError::Gpu("GPU V-cycle missing after set-up".into()))?;
             let guesses = self.state.gpu_vcycle_last.as_deref().filter(|g| g.len() == rhs.len());
-            let max = if natural {
-                AUTO_MESH_MAX_INNER_CYCLES
+            let mut budget = if natural {
+                MeshBudget::inner(auto_mesh, opts.tol)
             } else {
-                AUTO_MESH_MAX_CYCLES
+                MeshBudget::new(auto_mesh, opts.tol)
             };
-            let mut budget = MeshBudget::new(auto_mesh, opts.tol, max);
             let solved = if natural {
                 let sc = problem
                     .natural_schur()
@@ -905,15 +977,12 @@ impl Smoother<'_> {
                 let mut watched = |p: Progress| budget.within(&p, p.iterations, true) && progress(p);
                 vcycle_solve(vcycle, &rhs, guesses, opts, &mut watched)
             };
-            let (values, mut stats) = match solved {
+            let (values, mut stats) = match budget.outcome(solved)? {
                 Ok(solved) => solved,
-                Err(e) => match budget.fallback_reason(&e) {
-                    Some(reason) => {
-                        let spent = attempt.elapsed().as_secs_f64();
-                        return self.solve_directly(alpha, data, opts, progress, reason, spent);
-                    }
-                    None => return Err(e),
-                },
+                Err(fallback) => {
+                    let spent = attempt.elapsed().as_secs_f64();
+                    return self.fall_back(fallback, alpha, data, opts, progress, spent);
+                }
             };
             stats.setup_seconds = setup;
             self.state.gpu_vcycle_last = Some(values.clone());
@@ -972,13 +1041,13 @@ mod tests {
         }
     }
 
-    fn not_converged() -> GlattError {
+    fn not_converged(roundoff_floor: Option<f64>) -> GlattError {
         GlattError::NotConverged {
             solver: "gpu multigrid pcg".into(),
             iterations: 100,
             relative_residual: 8e-8,
             tol: 1e-8,
-            roundoff_floor: None,
+            roundoff_floor,
         }
     }
 
@@ -992,53 +1061,96 @@ mod tests {
 
     #[test]
     fn mesh_budget_predicts_slow_convergence_at_iteration_20() {
-        // beetle's device AMG: 0.75 per iteration, about 64 iterations to 1e-8.
-        let mut slow = MeshBudget::new(true, 1e-8, AUTO_MESH_MAX_CYCLES);
+        // A synthetic rate of 0.75 per iteration (beetle's device AMG reduces by about that):
+        // 64 iterations to 1e-8, predicted at iteration 20.
+        let mut slow = MeshBudget::new(true, 1e-8);
         assert_eq!(run(&mut slow, 0.75), Some(20));
-        let why = slow
-            .fallback_reason(&GlattError::Cancelled { iterations: 20 })
-            .expect("fallback");
+        let stopped = slow.outcome::<()>(Err(GlattError::Cancelled { iterations: 20 }));
+        let fallback = stopped.expect("a fallback, not an error").expect_err("no answer");
+        let why = &fallback.reason;
         assert!(
             why.starts_with("auto: ") && why.contains("predicts 64 iterations, more than 60"),
             "{why}"
         );
-        // bump-domain's: 0.55 per iteration, 31 iterations; not stopped.
-        let mut fast = MeshBudget::new(true, 1e-8, AUTO_MESH_MAX_CYCLES);
+        assert!(fallback.sticky, "too slow: the smoother stays direct");
+        // 0.55 per iteration (bump-domain's): 31 iterations, not stopped.
+        let mut fast = MeshBudget::new(true, 1e-8);
         let met = run(&mut fast, 0.55).expect("met");
         assert!(fast.stop.is_none() && met == 31, "{met} {:?}", fast.stop);
-        // Not watching (an explicit solver): nothing stops, no fallback.
-        let mut off = MeshBudget::new(false, 1e-8, AUTO_MESH_MAX_CYCLES);
+        // 0.7 (circle's 51 iterations): predicted 52 at iteration 20, not stopped; at 1e-12 it
+        // needs 78 and the budget grows to 90 with the tolerance.
+        assert_eq!(run(&mut MeshBudget::new(true, 1e-8), 0.7), Some(52));
+        let mut tight = MeshBudget::new(true, 1e-12);
+        assert_eq!(tight.max, 90);
+        assert!((1..=200).all(|k| tight.within(&at(0, k, 0.7f64.powi(k as i32)), k, true)));
+        assert_eq!(MeshBudget::new(true, 1e-6).max, 60);
+        // Not watching (an explicit solver): nothing stops, errors are returned as they are.
+        let mut off = MeshBudget::new(false, 1e-8);
         assert!(run(&mut off, 0.9).is_some_and(|k| k > 100) && off.stop.is_none());
-        assert!(off.fallback_reason(&not_converged()).is_none());
+        assert!(off.outcome::<()>(Err(not_converged(None))).is_err());
     }
 
     #[test]
-    fn mesh_budget_caps_cycles_per_right_hand_side() {
+    fn mesh_budget_caps_iterations_per_right_hand_side() {
         // Without prediction (the Schur complement's outer iterations): only the cap counts, per
-        // right-hand side, from a running total of inner cycles.
-        let mut b = MeshBudget::new(true, 1e-8, 150);
+        // right-hand side, from a running total of inner iterations.
+        let mut b = MeshBudget::inner(true, 1e-8);
         assert!(b.within_total(&at(0, 1, 1e-3), 80));
-        assert!(b.within_total(&at(0, 2, 1e-9), 140));
-        // The second right-hand side starts at 140: 240 is 100 of its own.
+        assert!(b.within_total(&at(0, 2, 1e-9), 160), "met: the count no longer matters");
+        // The second right-hand side starts at 160: 300 is 140 of its own.
         assert!(b.within_total(&at(1, 1, 1e-4), 240));
-        assert!(b.within_total(&at(1, 2, 1e-6), 290));
-        assert!(!b.within_total(&at(1, 3, 1e-7), 300));
-        let why = b
-            .fallback_reason(&GlattError::Cancelled { iterations: 3 })
-            .expect("fallback");
+        assert!(b.within_total(&at(1, 2, 1e-6), 300));
+        assert!(!b.within_total(&at(1, 3, 1e-7), 320));
+        let fallback = b
+            .outcome::<()>(Err(GlattError::Cancelled { iterations: 3 }))
+            .expect("a fallback")
+            .expect_err("no answer");
+        let why = &fallback.reason;
+        assert!(why.contains("spent 160 inner iterations on right-hand side 1"), "{why}");
+    }
+
+    #[test]
+    fn mesh_budget_falls_back_on_non_convergence_but_not_on_a_cancel_or_the_floor() {
+        let b = MeshBudget::new(true, 1e-8);
+        assert_eq!(b.outcome(Ok(7)).ok().and_then(Result::ok), Some(7));
+        // A cancel by the caller (the budget stopped nothing) and device errors are returned.
+        assert!(b.outcome::<()>(Err(GlattError::Cancelled { iterations: 5 })).is_err());
+        assert!(b.outcome::<()>(Err(GlattError::Gpu("lost".into()))).is_err());
+        // At the round-off floor the tolerance, not the AMG, is at fault: the direct solve
+        // could not meet it either.
+        assert!(b.outcome::<()>(Err(not_converged(Some(3e-8)))).is_err());
+        let fallback = b
+            .outcome::<()>(Err(not_converged(None)))
+            .expect("a fallback")
+            .expect_err("no answer");
+        assert!(fallback.reason.contains("did not converge") && fallback.reason.contains("8.000e-8"));
         assert!(
-            why.contains("spent 160 cycles") && why.contains("right-hand side 1"),
-            "{why}"
+            !fallback.sticky,
+            "one failure does not make the smoother direct for good"
         );
     }
 
     #[test]
-    fn mesh_budget_falls_back_on_non_convergence_but_not_on_a_cancel() {
-        let b = MeshBudget::new(true, 1e-8, AUTO_MESH_MAX_CYCLES);
-        // A cancel by the caller (the budget did not stop anything) is the caller's.
-        assert!(b.fallback_reason(&GlattError::Cancelled { iterations: 5 }).is_none());
-        assert!(b.fallback_reason(&GlattError::Gpu("lost".into())).is_none());
-        let why = b.fallback_reason(&not_converged()).expect("fallback");
-        assert!(why.contains("did not converge") && why.contains("8.000e-8"), "{why}");
+    fn a_fallback_reports_its_reason_and_time_and_names_itself_when_it_fails() {
+        let fallback = Fallback {
+            reason: "auto: slow".into(),
+            sticky: true,
+        };
+        let opts = SolveOptions::default();
+        let ok = fallback
+            .solve(&opts, 2.5, |direct| {
+                assert_eq!(direct.solver, SolverKind::Direct);
+                Ok(Solution {
+                    values: vec![],
+                    stats: SolveStats::cpu("direct", "cholesky", 0),
+                })
+            })
+            .expect("solved");
+        assert_eq!(ok.stats.fallback.as_deref(), Some("auto: slow"));
+        assert_eq!(ok.stats.solve_seconds, 2.5);
+        let err = fallback
+            .solve(&opts, 0.0, |_| Err(not_converged(Some(1e-8))))
+            .expect_err("fails");
+        assert!(err.to_string().contains("the fallback of auto: slow"), "{err}");
     }
 }

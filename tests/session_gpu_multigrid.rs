@@ -405,17 +405,43 @@ fn requested_gpu_auto_solves_sliver_meshes_directly() {
         .expect("bump");
     assert_device_vcycle(&a.stats);
     assert_eq!(a.stats.fallback, None);
+    // A cancel by the caller under the watch is the caller's: no fallback.
+    let cancelled = gpu.smooth_with_progress(
+        Domain::Mesh(&bump),
+        Energy::Hessian,
+        1e-2,
+        std::slice::from_ref(&f),
+        &auto,
+        &mut |p| p.iterations < 5,
+    );
+    assert!(
+        matches!(cancelled, Err(GlattError::Cancelled { iterations: 5 })),
+        "{cancelled:?}"
+    );
 
     let beetle = load("beetle.off");
     let f = data(&beetle);
     let mut smoother = gpu.smoother(Domain::Mesh(&beetle), Energy::Hessian).expect("set up");
+    let mut first: Option<String> = None;
     for alpha in [1e-2, 2e-2] {
+        let mut device_iterations = 0;
         let a = smoother
-            .solve(alpha, std::slice::from_ref(&f), &auto, &mut |_| true)
+            .solve(alpha, std::slice::from_ref(&f), &auto, &mut |p| {
+                device_iterations = device_iterations.max(p.iterations);
+                true
+            })
             .expect("beetle");
         assert_eq!((a.stats.backend.as_str(), a.stats.solver.as_str()), ("cpu", "direct"));
-        let why = a.stats.fallback.as_deref().expect("a fallback");
+        let why = a.stats.fallback.clone().expect("a fallback");
         assert!(why.contains("predicts") && why.contains("direct solver"), "{why}");
+        // The first alpha tries the device for 20 iterations (the watch stops the 20th before
+        // the caller hears of it); the next one goes direct at once with the same reason (the
+        // direct solve reports no iterations beyond its refinement).
+        match &first {
+            None => assert_eq!(device_iterations, 19),
+            Some(reason) => assert!(device_iterations < 10 && why == *reason, "{device_iterations} {why}"),
+        }
+        first.get_or_insert(why);
         let b = cpu
             .smooth(
                 Domain::Mesh(&beetle),

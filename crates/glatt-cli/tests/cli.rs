@@ -616,10 +616,11 @@ fn requested_gpu_auto_falls_back_to_the_direct_solver_on_sliver_meshes() {
     let beetle = mesh("beetle.off");
     let text = std::fs::read_to_string(&beetle).expect("beetle");
     let values = tmp("beetle-values.txt");
-    let coords: Vec<f64> = text
-        .split_whitespace()
-        .skip(4)
-        .take(3 * 19887)
+    // OFF: the header, the vertex and face counts, then x y z per vertex.
+    let words: Vec<&str> = text.split_whitespace().collect();
+    let vertices: usize = words[1].parse().expect("vertex count");
+    let coords: Vec<f64> = words[4..4 + 3 * vertices]
+        .iter()
         .map(|t| t.parse().expect("coordinate"))
         .collect();
     let f: Vec<String> = coords.chunks(3).map(|p| format!("{}", p[2] + 0.5 * p[1])).collect();
@@ -644,7 +645,7 @@ fn requested_gpu_auto_falls_back_to_the_direct_solver_on_sliver_meshes() {
         s(&stats),
     ]);
     let err = stderr(&o);
-    if !o.status.success() && !gpu_required() && err.contains("gpu") {
+    if !o.status.success() && !gpu_required() && err.contains("no GPU adapter") {
         eprintln!("skipping: {err}");
         return;
     }
@@ -663,7 +664,7 @@ fn requested_gpu_auto_falls_back_to_the_direct_solver_on_sliver_meshes() {
         json["fallback"].as_str().is_some_and(|w| w.contains("predicts")),
         "{json}"
     );
-    assert_eq!(read_values(&out).len(), 19887);
+    assert_eq!(read_values(&out).len(), vertices);
 }
 
 #[test]

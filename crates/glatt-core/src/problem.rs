@@ -1034,17 +1034,6 @@ impl SmoothingProblem {
         self.screened.as_ref()
     }
 
-    /// The aggregation AMG hierarchy a multigrid solve of this mesh system cycles with, once built:
-    /// the system's own (`hessian`), the screened Poisson operator's (`laplacian`,
-    /// [`ScreenedPoisson::amg`]) or the Schur complement's interior operator's
-    /// (`laplacian-natural`, [`NaturalSchur::amg`]); `None` on grids and before the set-up.
-    pub fn mesh_hierarchy(&self) -> Option<&AggregationAmg> {
-        self.amg
-            .as_ref()
-            .or_else(|| self.screened.as_ref().and_then(ScreenedPoisson::amg))
-            .or_else(|| self.schur.as_ref().and_then(NaturalSchur::amg))
-    }
-
     /// Builds the multigrid hierarchy (first use) or rebuilds its numeric values for a new alpha;
     /// returns the seconds spent.
     fn prepare_multigrid(&mut self, alpha: f64) -> Result<f64> {
