@@ -471,6 +471,8 @@ impl Session {
 /// fell back). On beetle, whose sliver triangles defeat aggregation, the device AMG of `hessian`
 /// reached a recursive residual of 1e-8 after about 90 iterations (48 s on lavapipe, against
 /// 0.1-0.2 s for the direct solve); the prediction at iteration 20 says 81-83 and stops it.
+/// Interpolation (`glatt interpolate --backend gpu`, the boundary and every 20th vertex fixed,
+/// all three energies) needs 9-33 device iterations on all seven meshes, beetle included.
 pub const AUTO_MESH_MAX_CYCLES: usize = 60;
 
 /// [`AUTO_MESH_MAX_CYCLES`] for `laplacian-natural`, whose outer PCG iterations each cost a
