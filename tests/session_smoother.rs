@@ -97,17 +97,18 @@ fn gpu_multigrid_smoother_updates_values_and_warm_starts() {
     assert_eq!(first.stats.backend, "gpu");
     assert_eq!(first.stats.solver, "multigrid");
     let mut iterations = Vec::new();
-    for alpha in [1.5e-3, 1.5e-3, 3e-3] {
+    for (k, alpha) in [1.5e-3, 1.5e-3, 3e-3].into_iter().enumerate() {
         let a = smoother
             .solve(alpha, std::slice::from_ref(&f), &opts, &mut |_| true)
             .expect("re-solve");
         assert!(a.stats.relative_residual <= 1e-8);
-        assert!(
-            a.stats.setup_seconds < first.stats.setup_seconds,
-            "re-solve set-up {} vs first {}",
-            a.stats.setup_seconds,
-            first.stats.setup_seconds
-        );
+        // A new alpha refills the values (set-up time spent); the same alpha again rebuilds and
+        // uploads nothing. (Not a comparison of times, which a loaded machine can upset.)
+        if k == 1 {
+            assert_eq!(a.stats.setup_seconds, 0.0, "the same alpha again");
+        } else {
+            assert!(a.stats.setup_seconds > 0.0, "alpha {alpha}");
+        }
         let direct = cpu
             .smooth(
                 Domain::Grid(&g),
@@ -168,7 +169,7 @@ fn a_detached_smoother_state_resumes_with_its_set_up() {
     let mut resumed = session.resume_smoother(Domain::Grid(&g), state).expect("resume");
     let again = resumed.solve(1e-3, data, &opts, &mut |_| true).expect("again");
     assert!(again.stats.iterations <= 3, "{} iterations", again.stats.iterations);
-    assert!(again.stats.setup_seconds < 0.5 * first.stats.setup_seconds);
+    assert_eq!(again.stats.setup_seconds, 0.0, "nothing rebuilt or uploaded");
     assert!(rel(&again.values[0], &first.values[0]) < 1e-6);
     // Resumed by another session (another device): the first device's buffers are not used
     // there (that would be a validation error), the V-cycle is uploaded anew; answers right.

@@ -733,13 +733,24 @@ fn failures_found_by_fuzzing_stay_one_clear_line() {
     let o = glatt(&operator_with_spacing(&png, "1e300", s(&q)));
     assert_one_line_failure(&o, "non-finite");
     assert_eq!(o.status.code(), Some(1));
-    // Data values whose products overflow f64: an input error, at once (the iterative solver
-    // used to restart forever).
+    // Data values whose products overflow f64 (the iterative solver used to restart forever,
+    // then failed at once): the right-hand side is scaled by a power of two, so they solve.
     let big = tmp("big-values.txt");
     std::fs::write(&big, "1e308\n-1e308\n1e308\n-1e308\n1e308\n0\n").expect("write");
-    let o = glatt(&smooth_mesh_values(&obj, &big, "0.01", &["--solver", "pcg"]));
-    assert_one_line_failure(&o, "overflows");
-    assert_eq!(o.status.code(), Some(1));
+    let big_out = tmp("big-values-out.txt");
+    let o = glatt(
+        &[
+            &smooth_mesh_values(&obj, &big, "0.01", &["--solver", "pcg"])[..],
+            &["--out", s(&big_out)],
+        ]
+        .concat(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let u = read_values(&big_out);
+    assert!(
+        u.len() == 6 && u.iter().all(|v| v.is_finite() && v.abs() <= 1e308),
+        "{u:?}"
+    );
     // A result that cannot be written is a failure, not a silent success.
     if Path::new("/dev/full").exists() {
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_glatt"))
@@ -801,4 +812,51 @@ fn smooth_image<'a>(png: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
     ];
     a.extend_from_slice(extra);
     a
+}
+
+/// Data of 1e-200 and 1e200 (whose squares leave f64) give the scaled fixture on every solver and
+/// backend, never zeros reported as converged.
+#[test]
+fn extreme_data_scales_give_the_scaled_solution() {
+    let f = read_values(&data("planexy.data.txt"));
+    let reference = read_values(&data("planexy.smooth.hessian.alpha0.01.txt"));
+    for scale in [1e-200, 1e200] {
+        let values = tmp(&format!("planexy-{scale:e}.txt"));
+        let text: Vec<String> = f.iter().map(|v| format!("{:e}", v * scale)).collect();
+        std::fs::write(&values, text.join("\n") + "\n").expect("values");
+        for (backend, solver) in [
+            ("cpu", "direct"),
+            ("cpu", "pcg"),
+            ("cpu", "multigrid"),
+            ("gpu", "pcg"),
+            ("gpu", "multigrid"),
+        ] {
+            let out = tmp(&format!("planexy-{scale:e}-{backend}-{solver}.txt"));
+            let o = glatt(&[
+                "smooth",
+                "--mesh",
+                s(&mesh("planexy.off")),
+                "--energy",
+                "hessian",
+                "--alpha",
+                "0.01",
+                "--values",
+                s(&values),
+                "--backend",
+                backend,
+                "--solver",
+                solver,
+                "--out",
+                s(&out),
+            ]);
+            let err = stderr(&o);
+            if backend == "gpu" && !o.status.success() && !gpu_required() && err.contains("no GPU adapter") {
+                continue;
+            }
+            assert!(o.status.success(), "{scale:e} {backend} {solver}: {err}");
+            let u: Vec<f64> = read_values(&out).iter().map(|v| v / scale).collect();
+            let d = u.iter().zip(&reference).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            assert!(d < 1e-7, "{scale:e} {backend} {solver}: {d:e}");
+        }
+    }
 }

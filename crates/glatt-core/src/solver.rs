@@ -134,9 +134,24 @@ pub fn norm(a: &[f64]) -> f64 {
     a.iter().map(|v| (v / m) * (v / m)).sum::<f64>().sqrt() * m
 }
 
+/// A power of two `s` that brings the largest magnitude of `v` into `[0.5, 1)` when it lies
+/// outside `[2^-100, 2^100]` (1 otherwise, and for a zero or non-finite `v`; at most `2^1000`
+/// either way). Scaling a linear system's right-hand side and initial guess by it is exact in
+/// binary floating point and keeps the dot products of an iterative solve clear of f64 underflow
+/// and overflow: data of 1e-200 or 1e200 solve as data of 1 do (the solution is scaled back).
+pub fn unit_scale(v: &[f64]) -> f64 {
+    let m = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    if m == 0.0 || !m.is_finite() || (2f64.powi(-100)..=2f64.powi(100)).contains(&m) {
+        return 1.0;
+    }
+    // m lies in [2^(e - 1), 2^e); 2^-e is exact for |e| <= 1000.
+    let e = (m.log2().floor() as i64 + 1).clamp(-1000, 1000);
+    f64::from_bits(((1023 - e) as u64) << 52)
+}
+
 /// The error of a solve whose right-hand side or first residual is not finite although the
 /// inputs are: the values overflow f64 arithmetic with this system.
-fn overflow_error(relative_residual: f64) -> GlattError {
+pub fn overflow_error(relative_residual: f64) -> GlattError {
     GlattError::InvalidInput(format!(
         "the solve overflows f64 (relative residual {relative_residual:.3e} when it stopped): data or \
          constraint values too large for this system"
@@ -546,6 +561,32 @@ pub fn pcg(
     progress: &mut dyn FnMut(Progress) -> bool,
 ) -> Result<CgInfo> {
     let rule: StopRule = rule.into();
+    // Data far from 1 (1e-200, 1e200): solve `A (s x) = s b` for a power of two `s`
+    // ([`unit_scale`]), whose dot products neither underflow nor overflow.
+    let s = unit_scale(b);
+    if s == 1.0 || b.len() != x.len() {
+        return pcg_scaled(a, precond, b, x, rule, max_iterations, progress);
+    }
+    let bs: Vec<f64> = b.iter().map(|v| v * s).collect();
+    x.iter_mut().for_each(|v| *v *= s);
+    let out = pcg_scaled(a, precond, &bs, x, rule, max_iterations, progress);
+    x.iter_mut().for_each(|v| *v /= s);
+    match out {
+        Ok(_) if x.iter().any(|v| !v.is_finite()) => Err(overflow_error(f64::INFINITY)),
+        out => out,
+    }
+}
+
+/// [`pcg`] on a right-hand side of moderate magnitude.
+fn pcg_scaled(
+    a: &dyn LinearOperator,
+    precond: &dyn Preconditioner,
+    b: &[f64],
+    x: &mut [f64],
+    rule: StopRule,
+    max_iterations: usize,
+    progress: &mut dyn FnMut(Progress) -> bool,
+) -> Result<CgInfo> {
     let tol = rule.tol;
     let n = a.dim();
     if b.len() != n || x.len() != n {
@@ -941,20 +982,34 @@ mod tests {
         assert!((norm(&[3e-200, 4e-200]) / 5e-200 - 1.0).abs() < 1e-15);
         assert_eq!(norm(&[f64::INFINITY, 1.0]), f64::INFINITY);
         assert!(norm(&[f64::NAN, 1.0]).is_nan());
-        // p . A p overflows at the first step: an error at once, no endless restarts.
+        // Data of 1e300, 1e150, 1e-200 and 1 solve alike (the right-hand side is scaled by a
+        // power of two, exactly): the same iterations, the solutions scaled copies.
         let a = laplacian_1d(50, 1e4);
-        let b = vec![1e300; 50];
-        let mut x = vec![0.0; 50];
-        let r = pcg(&a, &Jacobi::new(&a), &b, &mut x, 1e-8, 1000, &mut |_| true);
+        let solve = |scale: f64| {
+            let b: Vec<f64> = (0..50).map(|i| scale * (1.0 + (i as f64 * 0.37).sin())).collect();
+            let mut x = vec![0.0; 50];
+            let info = pcg(&a, &Jacobi::new(&a), &b, &mut x, 1e-8, 1000, &mut |_| true).expect("solves");
+            assert!(info.relative_residual <= 1e-8, "{scale:e}: {info:?}");
+            (info.iterations, x.iter().map(|v| v / scale).collect::<Vec<f64>>())
+        };
+        let (k1, x1) = solve(1.0);
+        for scale in [1e300, 1e150, 1e-200, 1e-300] {
+            let (k, x) = solve(scale);
+            let d = x.iter().zip(&x1).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+            assert!(k == k1 && d <= 1e-12 * norm(&x1), "{scale:e}: {k} vs {k1}, {d:e}");
+        }
+        // A solution beyond f64 (1e300 / 1e-10): an input error, no endless restarts.
+        let a = CsrMatrix::from_diagonal(&[1e-10; 5]);
+        let mut x = vec![0.0; 5];
+        let r = pcg(&a, &Jacobi::new(&a), &[1e300; 5], &mut x, 1e-8, 1000, &mut |_| true);
         assert!(
             matches!(r, Err(GlattError::InvalidInput(ref m)) if m.contains("overflows")),
             "{r:?}"
         );
-        // The same magnitudes one factor smaller solve (the norms rescale).
-        let b = vec![1e150; 50];
-        let mut x = vec![0.0; 50];
-        let info = pcg(&a, &Jacobi::new(&a), &b, &mut x, 1e-8, 1000, &mut |_| true).expect("solves");
-        assert!(info.relative_residual <= 1e-8);
+        assert_eq!(unit_scale(&[3.0, -1.0]), 1.0);
+        assert!((0.5..1.0).contains(&(unit_scale(&[0.75e200]) * 0.75e200)));
+        assert!((0.5..1.0).contains(&(unit_scale(&[-3e-200]) * 3e-200)));
+        assert_eq!(unit_scale(&[0.0, f64::NAN]), 1.0);
     }
 
     #[test]

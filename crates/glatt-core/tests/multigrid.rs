@@ -78,8 +78,16 @@ fn multigrid_smoothing_meets_the_contract_and_matches_direct() {
             let diff = rel_diff(&s.values[0], &d.values[0]);
             assert!(diff <= 1e-8, "{energy} {n}: multigrid vs direct {diff:e}");
 
-            // A new alpha: numeric rebuild only, warm start from the previous solution.
-            let first_setup = s.stats.setup_seconds;
+            // A new alpha: numeric rebuild only (the hierarchy's first set-up stays on record, a
+            // rebuild is timed; no comparison of times, which a loaded machine can upset), warm
+            // start from the previous solution.
+            let built = |p: &SmoothingProblem| {
+                p.multigrid()
+                    .map(|m| (m.setup_seconds(), m.rebuild_seconds()))
+                    .or(p.screened_poisson().map(|s| (s.setup_seconds(), s.rebuild_seconds())))
+                    .expect("a hierarchy")
+            };
+            let (first_setup, _) = built(&mg);
             let s2 = mg
                 .solve(
                     2e-3,
@@ -90,7 +98,9 @@ fn multigrid_smoothing_meets_the_contract_and_matches_direct() {
                 .expect("re-solve");
             let res2 = smoothing_residual(&mg, &s2.values[0], &f).expect("residual");
             assert!(res2 <= 1e-8, "{energy} {n}: {res2}");
-            assert!(s2.stats.setup_seconds < first_setup, "rebuild is cheaper than set-up");
+            let (setup, rebuild) = built(&mg);
+            assert!(setup == first_setup && rebuild > 0.0, "rebuilt, not built anew");
+            assert_eq!(s2.stats.setup_seconds, rebuild);
             let d2 = direct
                 .solve(2e-3, std::slice::from_ref(&f), &opts(SolverKind::Direct), &mut |_| true)
                 .expect("direct");

@@ -1487,6 +1487,19 @@ impl GpuVcycle {
         progress: &mut dyn FnMut(Progress) -> bool,
         recursive_only: bool,
     ) -> Result<VcycleSolve, GlattError> {
+        // Data far from 1 (1e-200, 1e200): solve for `s b` with a power of two `s`, exactly, so
+        // that the device's dot products neither underflow nor overflow.
+        let s = glatt_core::solver::unit_scale(b);
+        if s != 1.0 && b.len() == self.plan.ops[0].nrows() {
+            let bs: Vec<f64> = b.iter().map(|v| v * s).collect();
+            let x0s: Option<Vec<f64>> = x0.map(|x| x.iter().map(|v| v * s).collect());
+            let mut out = self.pcg(&bs, x0s.as_deref(), rule, max_iterations, progress, recursive_only)?;
+            out.x.iter_mut().for_each(|v| *v /= s);
+            if out.x.iter().any(|v| !v.is_finite()) {
+                return Err(glatt_core::solver::overflow_error(f64::INFINITY));
+            }
+            return Ok(out);
+        }
         let tol = rule.tol;
         self.check_len(b)?;
         if let Some(x0) = x0 {
@@ -1494,7 +1507,7 @@ impl GpuVcycle {
         }
         let t = std::time::Instant::now();
         let n0 = b.len();
-        let b_norm = b.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let b_norm = glatt_core::solver::norm(b);
         let mut x = vec![0.0; n0];
         if b_norm == 0.0 {
             return Ok(VcycleSolve {
@@ -1565,7 +1578,7 @@ impl GpuVcycle {
                 });
             }
             a0.residual_into(&x, b, &mut r);
-            let res = r.iter().map(|v| v * v).sum::<f64>().sqrt() / b_norm;
+            let res = glatt_core::solver::norm(&r) / b_norm;
             let floor = match rule.judge(a0, &x, b, res) {
                 Verdict::Met { roundoff_floor } => {
                     return Ok(VcycleSolve {

@@ -116,8 +116,10 @@ const SWEEP: u32 = 32;
 /// Workgroup size of the grid operator kernels.
 const OP_WG: u32 = 64;
 
+/// The 2-norm, rescaled where the squares would underflow or overflow f64 (data of 1e-200 or
+/// 1e200; the device only ever sees residuals scaled to unit norm).
 fn norm(v: &[f64]) -> f64 {
-    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+    glatt_core::solver::norm(v)
 }
 
 /// The CPU operator used for the f64 residual.
@@ -1034,6 +1036,24 @@ impl GpuSystem {
             return Err(GlattError::InvalidTolerance(tol));
         }
         self.check_rhs(rhs, "right-hand side")?;
+        // Data far from 1 (1e-200, 1e200; beyond f32's range already from 1e-38): solve for
+        // `s_j b_j` with powers of two `s_j`, exactly, and scale the solutions back.
+        let scales: Vec<f64> = rhs.iter().map(|b| glatt_core::solver::unit_scale(b)).collect();
+        if scales.iter().any(|&s| s != 1.0) {
+            let scaled: Vec<Vec<f64>> = rhs
+                .iter()
+                .zip(&scales)
+                .map(|(b, s)| b.iter().map(|v| v * s).collect())
+                .collect();
+            let (mut u, stats) = self.solve(&scaled, tol, max_iterations, progress)?;
+            for (uj, s) in u.iter_mut().zip(&scales) {
+                uj.iter_mut().for_each(|v| *v /= s);
+            }
+            if u.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(glatt_core::solver::overflow_error(f64::INFINITY));
+            }
+            return Ok((u, stats));
+        }
         let m = rhs.len();
         let mut stats = SolveStats {
             backend: "gpu".into(),

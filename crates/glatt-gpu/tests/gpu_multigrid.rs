@@ -380,3 +380,22 @@ fn gpu_screened_poisson_equals_its_cpu_twin_solves_laplacian_smoothing_and_updat
     let plain = VcyclePlan::from_multigrid(&a, &hierarchy(&g, &a), &VcycleOptions::default()).expect("plan");
     assert!(!gpu.fits(&plain));
 }
+
+/// Data of 1e-200 and 1e200 solve like data of 1 on the device V-cycle (the right-hand side is
+/// scaled by a power of two, exactly): the same iterations, the solution scaled back.
+#[test]
+fn gpu_multigrid_pcg_solves_extreme_data_scales_like_unit_data() {
+    let Some(ctx) = common::f64_context() else { return };
+    let g = disk_two_holes(32);
+    let (a, b) = hessian_system(&g, 1e-3);
+    let gpu = GpuVcycle::from_multigrid(&ctx, &a, &hierarchy(&g, &a), &VcycleOptions::default()).expect("upload");
+    let unit = gpu.solve(&b, 1e-8, 200).expect("solve");
+    for scale in [1e-200, 1e200] {
+        let bs: Vec<f64> = b.iter().map(|v| v * scale).collect();
+        let out = gpu.solve(&bs, 1e-8, 200).expect("solve");
+        assert_eq!(out.iterations, unit.iterations, "{scale:e}");
+        assert!(relative_residual(&a, &out.x, &bs) <= 1e-8, "{scale:e}");
+        let back: Vec<f64> = out.x.iter().map(|v| v / scale).collect();
+        assert!(rel_l2(&back, &unit.x) <= 1e-12, "{scale:e}");
+    }
+}

@@ -266,3 +266,33 @@ fn failures_are_errors() {
         .expect("nothing to solve");
     assert_eq!(u[0], values);
 }
+
+/// Data of 1e-200 and 1e200 (squares beyond f64) solve like data of 1 in every precision: the
+/// norms rescale and the device sees residuals of unit norm; no zero answer reported as met.
+#[test]
+fn extreme_data_scales_solve_like_unit_data() {
+    let Some(ctx) = context() else { return };
+    let q = read_mtx("grid.laplacian_energy_neumann.mtx");
+    let m = read_mtx("grid.mass_voronoi.mtx");
+    let f = read_values("grid.data.txt");
+    let alpha = 0.01;
+    let a = q.add_scaled(alpha, &m, 1.0 - alpha).expect("A");
+    let b: Vec<f64> = m.mul_vec(&f).iter().map(|v| (1.0 - alpha) * v).collect();
+    let reference = direct(&a, &b);
+    for prec in precisions(&ctx) {
+        let sys = GpuSystem::from_csr(&ctx, &a, prec).expect("system");
+        for scale in [1e-200, 1e200] {
+            let bs: Vec<f64> = b.iter().map(|v| v * scale).collect();
+            let (u, stats) = sys
+                .solve(std::slice::from_ref(&bs), TOL, 100_000, &mut |_| true)
+                .expect("converges");
+            assert!(
+                stats.iterations > 0 && stats.relative_residual > 0.0,
+                "{prec:?} {scale:e}: {stats:?}"
+            );
+            assert!(relative_residual(&a, &u[0], &bs) <= TOL, "{prec:?} {scale:e}");
+            let back: Vec<f64> = u[0].iter().map(|v| v / scale).collect();
+            assert!(rel_l2(&back, &reference) < 1e-6, "{prec:?} {scale:e}");
+        }
+    }
+}
