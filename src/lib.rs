@@ -439,7 +439,7 @@ impl Session {
             Domain::Grid(g) => {
                 let system = GpuSystem::grid_interpolation(ctx, g, energy, fixed, self.precision)?;
                 let (values, mut stats) =
-                    system.solve_interpolation(values, opts.tol, max_iterations(opts, n_free), progress)?;
+                    system.solve_interpolation(values, opts.stop_rule(), max_iterations(opts, n_free), progress)?;
                 stats.setup_seconds = system.setup_seconds();
                 Ok(Solution { values, stats })
             }
@@ -449,7 +449,8 @@ impl Session {
                     .map(|g| problem.reduced_rhs(g))
                     .collect::<Result<Vec<_>>>()?;
                 let system = GpuSystem::from_csr(ctx, problem.reduced_matrix(), self.precision)?;
-                let (u_free, mut stats) = system.solve(&rhs, opts.tol, max_iterations(opts, n_free), progress)?;
+                let (u_free, mut stats) =
+                    system.solve(&rhs, opts.stop_rule(), max_iterations(opts, n_free), progress)?;
                 stats.setup_seconds = system.setup_seconds();
                 let values = u_free.iter().zip(values).map(|(uf, g)| problem.expand(uf, g)).collect();
                 Ok(Solution { values, stats })
@@ -509,8 +510,11 @@ struct MeshBudget {
 
 /// `auto`'s decision to give up the device AMG of a mesh for the direct solver.
 struct Fallback {
-    /// Why, as [`SolveStats::fallback`] reports it.
+    /// Why (`auto: ...; solved by the direct solver instead`, as [`SolveStats::fallback`]
+    /// reports it).
     reason: String,
+    /// The `...`: what the device AMG did.
+    why: String,
     /// The AMG was too slow (not merely unlucky), so a [`Smoother`] stays direct.
     sticky: bool,
 }
@@ -559,15 +563,14 @@ impl MeshBudget {
         if p.iterations == 10 {
             self.at_ten = Some(r);
         }
-        if r <= self.tol {
-            return true;
-        }
-        if spent >= max {
+        // Past the budget the solve stops whatever its recursive residual says (restarts after a
+        // true residual that missed would otherwise run on); at the budget, unless it is done.
+        if spent > max || (spent == max && r > self.tol) {
             self.stop = Some(format!(
                 "the device AMG spent {spent} {} on right-hand side {} (at most {max}) and reached only {r:.1e}",
                 self.counted, p.rhs
             ));
-        } else if let Some(r10) = self.at_ten.filter(|_| predict && p.iterations == 20) {
+        } else if let Some(r10) = self.at_ten.filter(|_| predict && p.iterations == 20 && r > self.tol) {
             let q = (r / r10).powf(0.1);
             let predicted = if q > 0.0 && q < 1.0 {
                 20.0 + (self.tol / r).ln() / q.ln()
@@ -616,14 +619,19 @@ impl MeshBudget {
             } => (format!("the device AMG did not converge ({e})"), false),
             _ => return Err(e),
         };
-        Ok(Err(Fallback {
-            reason: format!("auto: {why}; solved by the direct solver instead"),
-            sticky,
-        }))
+        Ok(Err(Fallback::new(why, sticky)))
     }
 }
 
 impl Fallback {
+    fn new(why: String, sticky: bool) -> Self {
+        Self {
+            reason: format!("auto: {why}; solved by the direct solver instead"),
+            why,
+            sticky,
+        }
+    }
+
     /// The direct solve `direct(options)` in place of the device one (`opts` with
     /// [`SolverKind::Direct`]), `spent` seconds after that one began: its statistics carry the
     /// reason and count those seconds as solve time; its error says it was the fallback.
@@ -650,7 +658,7 @@ impl Fallback {
                 tol,
                 roundoff_floor,
             }) => Err(GlattError::NotConverged {
-                solver: format!("{solver}, the fallback of {}", self.reason),
+                solver: format!("{solver} (which auto fell back to: {})", self.why),
                 iterations,
                 relative_residual,
                 tol,
@@ -773,8 +781,8 @@ pub struct SmootherState {
     gpu_vcycle: Option<(GpuVcycle, f64)>,
     /// The last device V-cycle solution, the next solve's initial guess.
     gpu_vcycle_last: Option<Vec<Vec<f64>>>,
-    /// Why `auto` gave up the device AMG of this mesh for the direct solver ([`MeshBudget`]);
-    /// later solves go direct at once and report it.
+    /// What made `auto` give up the device AMG of this mesh for the direct solver
+    /// ([`MeshBudget`]); later solves go direct at once and report it.
     auto_direct: Option<String>,
 }
 
@@ -857,7 +865,7 @@ impl Smoother<'_> {
         let problem = &mut self.state.problem;
         let solution = fallback.solve(opts, spent, |direct| problem.solve(alpha, data, direct, progress))?;
         if fallback.sticky {
-            self.state.auto_direct = Some(fallback.reason);
+            self.state.auto_direct = Some(fallback.why);
         }
         Ok(solution)
     }
@@ -887,8 +895,8 @@ impl Smoother<'_> {
             let grid = matches!(self.domain, Domain::Grid(_));
             // `auto` keeps a mesh on the device AMG only while it converges fast.
             let auto_mesh = opts.solver == SolverKind::Auto && !grid;
-            if let Some(reason) = self.state.auto_direct.clone().filter(|_| auto_mesh) {
-                let fallback = Fallback { reason, sticky: true };
+            if let Some(why) = self.state.auto_direct.clone().filter(|_| auto_mesh) {
+                let fallback = Fallback::new(why, true);
                 let problem = &mut self.state.problem;
                 return fallback.solve(opts, 0.0, |direct| problem.solve(alpha, data, direct, progress));
             }
@@ -1015,7 +1023,7 @@ impl Smoother<'_> {
             .gpu_system
             .as_ref()
             .ok_or_else(|| GlattError::Gpu("GPU system missing after set-up".into()))?;
-        let (values, mut stats) = system.solve(&rhs, opts.tol, max_iterations(opts, n), progress)?;
+        let (values, mut stats) = system.solve(&rhs, opts.stop_rule(), max_iterations(opts, n), progress)?;
         stats.setup_seconds = if fresh { system.setup_seconds() } else { 0.0 };
         Ok(Solution { values, stats })
     }
@@ -1084,7 +1092,7 @@ mod tests {
         assert_eq!(run(&mut MeshBudget::new(true, 1e-8), 0.7), Some(52));
         let mut tight = MeshBudget::new(true, 1e-12);
         assert_eq!(tight.max, 90);
-        assert!((1..=200).all(|k| tight.within(&at(0, k, 0.7f64.powi(k as i32)), k, true)));
+        assert!((1..=78).all(|k| tight.within(&at(0, k, 0.7f64.powi(k as i32)), k, true)));
         assert_eq!(MeshBudget::new(true, 1e-6).max, 60);
         // Not watching (an explicit solver): nothing stops, errors are returned as they are.
         let mut off = MeshBudget::new(false, 1e-8);
@@ -1098,11 +1106,16 @@ mod tests {
         // right-hand side, from a running total of inner iterations.
         let mut b = MeshBudget::inner(true, 1e-8);
         assert!(b.within_total(&at(0, 1, 1e-3), 80));
-        assert!(b.within_total(&at(0, 2, 1e-9), 160), "met: the count no longer matters");
-        // The second right-hand side starts at 160: 300 is 140 of its own.
+        assert!(b.within_total(&at(0, 2, 1e-9), 150), "at the budget, but done");
+        // The second right-hand side starts at 150: 290 is 140 of its own.
         assert!(b.within_total(&at(1, 1, 1e-4), 240));
-        assert!(b.within_total(&at(1, 2, 1e-6), 300));
-        assert!(!b.within_total(&at(1, 3, 1e-7), 320));
+        assert!(b.within_total(&at(1, 2, 1e-6), 290));
+        assert!(!b.within_total(&at(1, 3, 1e-7), 310));
+        // Past the budget even a recursive residual below the tolerance stops it (a restart
+        // after a true residual that missed would run on).
+        let mut c = MeshBudget::inner(true, 1e-8);
+        assert!(c.within_total(&at(0, 3, 1e-9), 150), "at the budget and done");
+        assert!(!c.within_total(&at(0, 4, 1e-9), 200));
         let fallback = b
             .outcome::<()>(Err(GlattError::Cancelled { iterations: 3 }))
             .expect("a fallback")
@@ -1134,10 +1147,7 @@ mod tests {
 
     #[test]
     fn a_fallback_reports_its_reason_and_time_and_names_itself_when_it_fails() {
-        let fallback = Fallback {
-            reason: "auto: slow".into(),
-            sticky: true,
-        };
+        let fallback = Fallback::new("slow".into(), true);
         let opts = SolveOptions::default();
         let ok = fallback
             .solve(&opts, 2.5, |direct| {
@@ -1148,11 +1158,14 @@ mod tests {
                 })
             })
             .expect("solved");
-        assert_eq!(ok.stats.fallback.as_deref(), Some("auto: slow"));
+        assert_eq!(
+            ok.stats.fallback.as_deref(),
+            Some("auto: slow; solved by the direct solver instead")
+        );
         assert_eq!(ok.stats.solve_seconds, 2.5);
         let err = fallback
             .solve(&opts, 0.0, |_| Err(not_converged(Some(1e-8))))
             .expect_err("fails");
-        assert!(err.to_string().contains("the fallback of auto: slow"), "{err}");
+        assert!(err.to_string().contains("(which auto fell back to: slow)"), "{err}");
     }
 }

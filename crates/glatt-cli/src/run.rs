@@ -445,7 +445,8 @@ impl ProgressLine {
     }
 }
 
-/// Warns when `auto` fell back to another solver, and writes `--stats-json`.
+/// Warns when `auto` fell back to another solver or `--precision f32` did not apply, and writes
+/// `--stats-json`.
 fn write_stats(
     common: &Common,
     command: &str,
@@ -455,6 +456,15 @@ fn write_stats(
 ) -> Result<(), Failure> {
     if let Some(why) = &stats.fallback {
         warn(common, why);
+    }
+    if common.precision == "f32" && stats.precision == "f64" {
+        warn(
+            common,
+            &format!(
+                "--precision f32 applies to the GPU's Jacobi-PCG only; this {} solve ran in f64",
+                stats.solver
+            ),
+        );
     }
     let Some(path) = &common.stats_json else {
         return Ok(());

@@ -860,3 +860,17 @@ fn extreme_data_scales_give_the_scaled_solution() {
         }
     }
 }
+
+/// `--precision f32` names what it applies to when the solve ran in f64 (the multigrid and
+/// direct solvers have no f32 path).
+#[test]
+fn an_unused_precision_is_a_warning() {
+    let png = fixture_png();
+    let o = glatt(&smooth_image(&png, &["--precision", "f32", "--out", "/dev/null"]));
+    let err = stderr(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("warning: --precision f32 applies to the GPU's Jacobi-PCG only"),
+        "{err}"
+    );
+}

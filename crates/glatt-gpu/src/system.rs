@@ -20,6 +20,7 @@ use crate::cpu::{GridOperator, PcgState, Stage};
 use crate::layout::{Params, S_STRIDE, T_STRIDE, WG};
 use crate::raster::{self, Raster};
 use crate::shaders::{self, KernelSource, Real};
+use glatt_core::solver::{StopRule, Verdict};
 use glatt_core::{CsrMatrix, Energy, GlattError, GridDomain, LinearOperator, Progress, SolveStats};
 use std::borrow::Cow;
 use std::sync::Mutex;
@@ -228,7 +229,7 @@ fn resolve_precision(ctx: &GpuContext, precision: Precision) -> Result<(Precisio
         Precision::F32DoubleSingle => Ok((Precision::F32DoubleSingle, Real::F32)),
         Precision::F64 if ctx.has_f64() => Ok((Precision::F64, Real::F64)),
         Precision::F64 => Err(gpu_err(format!(
-            "adapter {} has no SHADER_F64; use the f32+refinement precision",
+            "adapter {} has no SHADER_F64; use the f32+refinement precision (--precision f32)",
             ctx.adapter_name()
         ))),
     }
@@ -608,13 +609,38 @@ fn pipeline(
 /// The round-off floor of the right-hand side with the largest residual `rel`, if that residual
 /// lies at it (the note of [`GlattError::NotConverged`]).
 fn worst_floor(op: &dyn LinearOperator, u: &[Vec<f64>], rhs: &[Vec<f64>], rel: &[f64]) -> Option<f64> {
-    use glatt_core::solver::{StopRule, Verdict};
     let j = (0..rel.len()).max_by(|&i, &k| rel[i].total_cmp(&rel[k]))?;
     // The strict rule's verdict on a missed residual carries the floor it lies at, if any.
     match StopRule::from(0.0).judge(op, u.get(j)?, rhs.get(j)?, rel[j]) {
         Verdict::Missed { roundoff_floor } => roundoff_floor,
         Verdict::Met { .. } => None,
     }
+}
+
+/// With [`StopRule::accept_roundoff`]: whether `rule` accepts every right-hand side's `u_j`, whose
+/// relative residual is `rel[j]`, at its tolerance or its f64 round-off floor; the floors of
+/// the accepted ones are noted in `stats`. Always `false` for a strict rule (its tolerance alone
+/// is checked by the callers, without the floor's matrix product).
+fn accepted_at_floor(
+    rule: &StopRule,
+    op: &dyn LinearOperator,
+    u: &[Vec<f64>],
+    rhs: &[Vec<f64>],
+    rel: &[f64],
+    stats: &mut SolveStats,
+) -> bool {
+    if !rule.accept_roundoff {
+        return false;
+    }
+    let mut floors = Vec::with_capacity(rel.len());
+    for j in 0..rel.len() {
+        match rule.judge(op, &u[j], &rhs[j], rel[j]) {
+            Verdict::Met { roundoff_floor } => floors.push(roundoff_floor),
+            Verdict::Missed { .. } => return false,
+        }
+    }
+    floors.into_iter().for_each(|f| stats.note_roundoff(f));
+    true
 }
 
 /// Per right-hand side scalars and status words read back from the device.
@@ -1015,7 +1041,9 @@ impl GpuSystem {
     /// Solves `A u_j = b_j` for every right-hand side `b_j` together on the device.
     ///
     /// Converged only when every f64 relative residual `||b_j - A u_j|| / ||b_j|| <= tol`, computed
-    /// on the host in f64 against the CPU operator. `max_iterations` caps the device PCG
+    /// on the host in f64 against the CPU operator (`rule`: the tolerance, or a [`StopRule`] that
+    /// also accepts a residual at the f64 round-off floor, noted as `roundoff_floor` in the
+    /// statistics). `max_iterations` caps the device PCG
     /// iterations per right-hand side (summed over refinement steps). `progress` is called after
     /// every submission with the residual estimate of each right-hand side; returning `false`
     /// cancels ([`GlattError::Cancelled`]). Statistics: backend `gpu`, the adapter name, precision
@@ -1027,10 +1055,12 @@ impl GpuSystem {
     pub fn solve(
         &self,
         rhs: &[Vec<f64>],
-        tol: f64,
+        rule: impl Into<StopRule>,
         max_iterations: usize,
         progress: &mut dyn FnMut(Progress) -> bool,
     ) -> Result<(Vec<Vec<f64>>, SolveStats), GlattError> {
+        let rule: StopRule = rule.into();
+        let tol = rule.tol;
         let t0 = Instant::now();
         if !(tol > 0.0 && tol.is_finite()) {
             return Err(GlattError::InvalidTolerance(tol));
@@ -1045,7 +1075,7 @@ impl GpuSystem {
                 .zip(&scales)
                 .map(|(b, s)| b.iter().map(|v| v * s).collect())
                 .collect();
-            let (mut u, stats) = self.solve(&scaled, tol, max_iterations, progress)?;
+            let (mut u, stats) = self.solve(&scaled, rule, max_iterations, progress)?;
             for (uj, s) in u.iter_mut().zip(&scales) {
                 uj.iter_mut().for_each(|v| *v /= s);
             }
@@ -1067,7 +1097,7 @@ impl GpuSystem {
             return Ok((u, stats));
         }
         if self.real == Real::F32 {
-            let u = self.solve_outer(rhs, tol, max_iterations, progress, &mut stats, t0)?;
+            let u = self.solve_outer(rhs, rule, max_iterations, progress, &mut stats, t0)?;
             stats.solve_seconds = t0.elapsed().as_secs_f64();
             return Ok((u, stats));
         }
@@ -1096,7 +1126,7 @@ impl GpuSystem {
             stats.relative_residual = worst;
             stats.iterations = its.iter().sum();
             stats.solve_seconds = t0.elapsed().as_secs_f64();
-            if worst <= tol {
+            if worst <= tol || accepted_at_floor(&rule, op, &u, rhs, &rel, &mut stats) {
                 return Ok(());
             }
             let improved = rel.iter().zip(&last_rel).any(|(a, b)| *a > tol && *a < 0.5 * b);
@@ -1170,7 +1200,7 @@ impl GpuSystem {
     pub fn solve_interpolation(
         &self,
         values: &[Vec<f64>],
-        tol: f64,
+        rule: impl Into<StopRule>,
         max_iterations: usize,
         progress: &mut dyn FnMut(Progress) -> bool,
     ) -> Result<(Vec<Vec<f64>>, SolveStats), GlattError> {
@@ -1198,7 +1228,7 @@ impl GpuSystem {
             }
             rhs.push(b);
         }
-        let (mut u, stats) = self.solve(&rhs, tol, max_iterations, progress)?;
+        let (mut u, stats) = self.solve(&rhs, rule, max_iterations, progress)?;
         // Fixed rows are the identity: set them exactly (the f32 path reaches them to ~1e-9 only).
         for (uj, g) in u.iter_mut().zip(values) {
             for (&k, &v) in self.fixed.iter().zip(g) {

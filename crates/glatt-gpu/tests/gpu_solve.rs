@@ -296,3 +296,44 @@ fn extreme_data_scales_solve_like_unit_data() {
         }
     }
 }
+
+/// A tolerance below the f64 round-off floor: the strict rule fails naming the floor; with
+/// `accept_roundoff` the solution at the floor is accepted and the floor reported (the rule used
+/// to reach only the multigrid paths). In f64: the f32 refinement stalls above this system's
+/// floor (4.7e-11 here), which then is no floor to accept.
+#[test]
+fn a_tolerance_below_the_floor_is_accepted_on_request() {
+    let Some(ctx) = common::f64_context() else { return };
+    let q = read_mtx("grid.hessian_energy.mtx");
+    let m = read_mtx("grid.mass_voronoi.mtx");
+    let f = read_values("grid.data.txt");
+    let alpha = 0.5;
+    let a = q.add_scaled(alpha, &m, 1.0 - alpha).expect("A");
+    let b: Vec<f64> = m.mul_vec(&f).iter().map(|v| (1.0 - alpha) * v).collect();
+    let strict = glatt_core::solver::StopRule {
+        tol: 1e-17,
+        accept_roundoff: false,
+    };
+    let lenient = glatt_core::solver::StopRule {
+        accept_roundoff: true,
+        ..strict
+    };
+    let prec = Precision::F64;
+    let sys = GpuSystem::from_csr(&ctx, &a, prec).expect("system");
+    match sys.solve(std::slice::from_ref(&b), strict, 100_000, &mut |_| true) {
+        Err(GlattError::NotConverged {
+            roundoff_floor: Some(_),
+            ..
+        }) => {}
+        other => panic!("{prec:?}: {other:?}"),
+    }
+    let (u, stats) = sys
+        .solve(std::slice::from_ref(&b), lenient, 100_000, &mut |_| true)
+        .expect("accepted at the floor");
+    let floor = stats.roundoff_floor.expect("the floor is reported");
+    let res = relative_residual(&a, &u[0], &b);
+    assert!(
+        res > 1e-17 && res <= glatt_core::solver::ROUNDOFF_MARGIN * floor,
+        "{prec:?}: {res:e} vs {floor:e}"
+    );
+}

@@ -332,12 +332,13 @@ impl GpuSystem {
     pub(super) fn solve_outer(
         &self,
         rhs: &[Vec<f64>],
-        tol: f64,
+        rule: glatt_core::solver::StopRule,
         max_iterations: usize,
         progress: &mut dyn FnMut(Progress) -> bool,
         stats: &mut SolveStats,
         t0: Instant,
     ) -> Result<Vec<Vec<f64>>, GlattError> {
+        let tol = rule.tol;
         let m = rhs.len();
         let nb: Vec<f64> = rhs.iter().map(|b| norm(b)).collect();
         let sb: Vec<f32> = nb.iter().map(|&x| inverse_norm(x) as f32).collect();
@@ -368,7 +369,6 @@ impl GpuSystem {
                     })
                     .collect()
             };
-            let host_check = |u: &[Vec<f64>]| -> f64 { host_rels(u).into_iter().fold(0.0, f64::max) };
             loop {
                 let rel = self.device_residual_norms(o, ob, binds, &sb)?;
                 let worst = rel.iter().copied().fold(0.0, f64::max);
@@ -376,9 +376,10 @@ impl GpuSystem {
                 stats.iterations = its.iter().sum();
                 if worst <= target {
                     let u = self.read_extended(o, ob, &ob.xd)?;
-                    let host = host_check(&u);
+                    let rels = host_rels(&u);
+                    let host = rels.iter().copied().fold(0.0, f64::max);
                     stats.relative_residual = host;
-                    if host <= tol {
+                    if host <= tol || super::accepted_at_floor(&rule, op, &u, rhs, &rels, stats) {
                         return Ok(u);
                     }
                     host_checks += 1;
@@ -394,6 +395,10 @@ impl GpuSystem {
                 if budget == 0 || stalled >= 3 || outer >= 100 || host_checks > 4 || !worst.is_finite() {
                     let u = self.read_extended(o, ob, &ob.xd)?;
                     let host = host_rels(&u);
+                    if super::accepted_at_floor(&rule, op, &u, rhs, &host, stats) {
+                        stats.relative_residual = host.iter().copied().fold(0.0, f64::max);
+                        return Ok(u);
+                    }
                     return Err(GlattError::NotConverged {
                         solver: format!("gpu pcg (jacobi, {})", self.precision.name()),
                         iterations: its.iter().sum(),
