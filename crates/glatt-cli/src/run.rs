@@ -360,8 +360,9 @@ fn options(common: &Common) -> Result<SolveOptions, Failure> {
     Ok(opts)
 }
 
-fn session(common: &Common, opts: &SolveOptions) -> Result<Session, Failure> {
-    let mut backend: Backend = common.backend.parse().map_err(|e: GlattError| Failure {
+/// `--backend` and `--precision`, parsed (exit status 2 for unknown values).
+fn backend_and_precision(common: &Common) -> Result<(Backend, Precision), Failure> {
+    let backend: Backend = common.backend.parse().map_err(|e: GlattError| Failure {
         message: e.to_string(),
         code: 2,
     })?;
@@ -376,6 +377,11 @@ fn session(common: &Common, opts: &SolveOptions) -> Result<Session, Failure> {
             })
         }
     };
+    Ok((backend, precision))
+}
+
+fn session(common: &Common, opts: &SolveOptions) -> Result<Session, Failure> {
+    let (mut backend, precision) = backend_and_precision(common)?;
     // The direct solver runs on the CPU (no device needed); where the others run is
     // `Session::route`'s choice.
     if opts.solver == SolverKind::Direct {
@@ -457,7 +463,7 @@ fn write_stats(
     if let Some(why) = &stats.fallback {
         warn(common, why);
     }
-    if common.precision == "f32" && stats.precision == "f64" {
+    if common.precision == "f32" && stats.precision == "f64" && command != "operator" {
         warn(
             common,
             &format!(
@@ -590,7 +596,14 @@ fn interpolate(a: InterpolateArgs) -> Result<(), Failure> {
     let mut fixed = Vec::with_capacity(pairs.len());
     let mut values = Vec::with_capacity(pairs.len());
     let mut file_fixed = vec![f64::NAN; n_file];
+    let mut seen = vec![false; n_file];
     for &(k, v) in &pairs {
+        if seen.get(k).copied().unwrap_or(false) {
+            return Err(Failure::input(format!(
+                "{}: fixed index {k} is given more than once",
+                a.fixed.display()
+            )));
+        }
         if k >= n_file {
             return Err(Failure::input(format!(
                 "{}: fixed index {k} is out of range (there are {n_file} {})",
@@ -612,6 +625,7 @@ fn interpolate(a: InterpolateArgs) -> Result<(), Failure> {
             })?,
         };
         file_fixed[k] = v;
+        seen[k] = true;
         fixed.push(unknown);
         values.push(v);
     }
@@ -659,6 +673,17 @@ fn expand_matrix(loaded: &Loaded, a: &CsrMatrix) -> Result<CsrMatrix, Failure> {
 
 fn operator(a: OperatorArgs) -> Result<(), Failure> {
     let energy = parse_energy(&a.common)?;
+    // The common options solve nothing here, but a malformed one is still a malformed command
+    // line (exit status 2), as for the other commands.
+    options(&a.common)?;
+    backend_and_precision(&a.common)?;
+    if a.mass.as_deref() == Some(a.out.as_path()) {
+        return Err(Failure {
+            message: format!("--mass and --out name the same file ({})", a.out.display()),
+            code: 2,
+        });
+    }
+    let t = Instant::now();
     let loaded = load(&a.input, &a.common)?;
     let d = loaded.discretization();
     let q = expand_matrix(&loaded, &d.energy_matrix(energy)?)?;
@@ -680,9 +705,15 @@ fn operator(a: OperatorArgs) -> Result<(), Failure> {
             ));
         }
     }
+    let assembly = t.elapsed().as_secs_f64();
     glatt::io::write_mtx(&a.out, &q)?;
     if let (Some(path), Some(m)) = (&a.mass, &m) {
         glatt::io::write_mtx(path, m)?;
     }
-    Ok(())
+    // `--stats-json`: no solve, so solver and preconditioner `none`; set-up is the assembly.
+    let stats = SolveStats {
+        setup_seconds: assembly,
+        ..SolveStats::cpu("none", "none", q.nrows())
+    };
+    write_stats(&a.common, "operator", energy, None, &stats)
 }

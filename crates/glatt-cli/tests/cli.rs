@@ -324,6 +324,8 @@ fn bad_input_gives_one_clear_line_and_nonzero_exit() {
     std::fs::write(&short, "1\n2\n3\n").expect("write");
     let bad_fixed = tmp("bad-fixed.txt");
     std::fs::write(&bad_fixed, "0 1\n9999 2\n").expect("write");
+    let twice_fixed = tmp("twice-fixed.txt");
+    std::fs::write(&twice_fixed, "0 1\n2 2\n2 3\n").expect("write");
     let collinear = tmp("collinear.txt");
     std::fs::write(&collinear, "100 1\n101 2\n102 3\n").expect("write");
     let planexy = mesh("planexy.off");
@@ -380,6 +382,19 @@ fn bad_input_gives_one_clear_line_and_nonzero_exit() {
                 s(&bad_fixed),
             ],
             "9999",
+            1,
+        ),
+        (
+            vec![
+                "interpolate",
+                "--mesh",
+                s(&planexy),
+                "--energy",
+                "laplacian",
+                "--fixed",
+                s(&twice_fixed),
+            ],
+            "fixed index 2 is given more than once",
             1,
         ),
         (
@@ -873,4 +888,37 @@ fn an_unused_precision_is_a_warning() {
         err.contains("warning: --precision f32 applies to the GPU's Jacobi-PCG only"),
         "{err}"
     );
+}
+
+/// `operator` checks the common options like the other commands (a malformed one exits 2),
+/// writes `--stats-json` (no solve: solver `none`, the assembly as set-up) and refuses `--mass`
+/// naming the `--out` file.
+#[test]
+fn operator_checks_common_options_and_writes_stats() {
+    let png = fixture_png();
+    let q = tmp("op-q.mtx");
+    let base = operator_with_spacing(&png, "0.05", s(&q));
+    for bad in [
+        ["--backend", "bogus"],
+        ["--solver", "bogus"],
+        ["--precision", "f16"],
+        ["--tol", "-1"],
+    ] {
+        let o = glatt(&[&base[..], &bad[..]].concat());
+        assert_eq!(o.status.code(), Some(2), "{bad:?}: {}", stderr(&o));
+    }
+    let o = glatt(&[&base[..], &["--mass", s(&q)]].concat());
+    assert_one_line_failure(&o, "same file");
+    assert_eq!(o.status.code(), Some(2));
+    let stats = tmp("op-stats.json");
+    let o = glatt(&[&base[..], &["--stats-json", s(&stats)]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats).expect("stats")).expect("json");
+    assert_eq!(
+        (json["command"].as_str(), json["solver"].as_str()),
+        (Some("operator"), Some("none")),
+        "{json}"
+    );
+    let n = glatt::io::read_mtx(&q).expect("mtx").nrows();
+    assert_eq!(json["unknowns"].as_u64(), Some(n as u64));
 }
