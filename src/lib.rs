@@ -483,7 +483,9 @@ pub const AUTO_MESH_MAX_CYCLES: usize = 60;
 /// on lavapipe): 20-119 on the same six meshes, one or two outer iterations each (face at 1e-2:
 /// one outer iteration of 80 inner ones, so a second would exceed the budget; bunny at 1e-4:
 /// two of 60); beetle at 1e-2 took 978 in 10 outer iterations (356 s, where the direct solve
-/// takes 0.2 s) and is now stopped after two (209, 75 s on lavapipe).
+/// takes 0.2 s) and is now stopped after two (209, 75 s on lavapipe). Bunny at alpha 1e-3 (its
+/// data plus noise of 0.01) also falls back, after 180 inner iterations whose recursive
+/// residual had met 1e-8 but not the true one (the direct solve takes 0.05 s).
 pub const AUTO_MESH_MAX_INNER_CYCLES: usize = 150;
 
 /// The watch [`SolverKind::Auto`] keeps on a device AMG solve of a mesh ([`AUTO_MESH_MAX_CYCLES`],
@@ -566,8 +568,13 @@ impl MeshBudget {
         // Past the budget the solve stops whatever its recursive residual says (restarts after a
         // true residual that missed would otherwise run on); at the budget, unless it is done.
         if spent > max || (spent == max && r > self.tol) {
+            let reached = if r > self.tol {
+                format!("reached only {r:.1e}")
+            } else {
+                "its true residual had not met the tolerance".to_string()
+            };
             self.stop = Some(format!(
-                "the device AMG spent {spent} {} on right-hand side {} (at most {max}) and reached only {r:.1e}",
+                "the device AMG spent {spent} {} on right-hand side {} (at most {max}) and {reached}",
                 self.counted, p.rhs
             ));
         } else if let Some(r10) = self.at_ten.filter(|_| predict && p.iterations == 20 && r > self.tol) {
@@ -1116,6 +1123,11 @@ mod tests {
         let mut c = MeshBudget::inner(true, 1e-8);
         assert!(c.within_total(&at(0, 3, 1e-9), 150), "at the budget and done");
         assert!(!c.within_total(&at(0, 4, 1e-9), 200));
+        let why = c.stop.clone().unwrap_or_default();
+        assert!(
+            why.contains("200 inner iterations") && why.contains("true residual had not met"),
+            "{why}"
+        );
         let fallback = b
             .outcome::<()>(Err(GlattError::Cancelled { iterations: 3 }))
             .expect("a fallback")
