@@ -337,3 +337,43 @@ fn a_tolerance_below_the_floor_is_accepted_on_request() {
         "{prec:?}: {res:e} vs {floor:e}"
     );
 }
+
+/// The double-single refinement of adapters without `SHADER_F64` stops short of 1e-8 on a
+/// 64^2 `hessian` disk at alpha 0.1 (on llvmpipe, as found with its OpenGL adapter, which has no
+/// f64): the error says that f32 is the limit and that the CPU solves it in f64.
+#[test]
+fn a_stalled_f32_refinement_names_its_limit() {
+    let Some(ctx) = context() else { return };
+    let n = 64;
+    let c = (n - 1) as f64 / 2.0;
+    let d = GridDomain::from_fn(n, n, 1.0 / (n - 1) as f64, |x, y| {
+        let (px, py) = (x * (n - 1) as f64, y * (n - 1) as f64);
+        (px - c).hypot(py - c) / (n as f64) < 0.45
+            && (px - 0.35 * n as f64).hypot(py - 0.5 * n as f64) / (n as f64) >= 0.08
+            && (px - 0.65 * n as f64).hypot(py - 0.45 * n as f64) / (n as f64) >= 0.06
+    })
+    .expect("disk");
+    let h = d.spacing();
+    let alpha = 0.1;
+    let b: Vec<f64> = (0..d.num_unknowns())
+        .map(|k| {
+            let p = d.position(k);
+            let v =
+                0.5 + 0.3 * (6.0 * p[0]).sin() * (4.0 * p[1]).cos() + 0.05 * ((k * 7919 % 1000) as f64 / 1000.0 - 0.5);
+            (1.0 - alpha) * h * h * v
+        })
+        .collect();
+    let sys = GpuSystem::grid_smoothing(&ctx, &d, Energy::Hessian, alpha, Precision::F32DoubleSingle).expect("system");
+    match sys.solve(std::slice::from_ref(&b), TOL, 200_000, &mut |_| true) {
+        Err(e @ GlattError::NotConverged { .. }) => {
+            assert!(e.to_string().contains("--backend cpu solves it in f64"), "{e}")
+        }
+        // Another adapter's f32 rounding may take it below 1e-8; then it must truly be there.
+        Ok((u, _)) => {
+            let q = assembled_grid_energy(&d, Energy::Hessian);
+            let a = smoothing_matrix(&q, alpha, h);
+            assert!(relative_residual(&a, &u[0], &b) <= TOL, "{}", ctx.adapter_name());
+        }
+        Err(e) => panic!("{e}"),
+    }
+}

@@ -399,8 +399,15 @@ impl GpuSystem {
                         stats.relative_residual = host.iter().copied().fold(0.0, f64::max);
                         return Ok(u);
                     }
+                    // Refinement that stopped improving (not the iteration cap): the f32
+                    // iterations cannot take this system further; say what can.
+                    let limit = if budget > 0 && worst.is_finite() {
+                        ": its f32 iterations stopped improving on this system, --backend cpu solves it in f64"
+                    } else {
+                        ""
+                    };
                     return Err(GlattError::NotConverged {
-                        solver: format!("gpu pcg (jacobi, {})", self.precision.name()),
+                        solver: format!("gpu pcg (jacobi, {}{limit})", self.precision.name()),
                         iterations: its.iter().sum(),
                         relative_residual: host.iter().copied().fold(0.0, f64::max),
                         tol,
