@@ -331,7 +331,7 @@ impl Session {
                 gpu_system: None,
                 gpu_vcycle: None,
                 gpu_vcycle_last: None,
-                auto_direct: None,
+                auto_cpu: None,
             },
         })
     }
@@ -395,6 +395,32 @@ impl Session {
         if !problem.structurally_settled() {
             problem.check_regular()?;
         }
+        let attempt = std::time::Instant::now();
+        match self.interpolate_gpu(ctx, route, &mut problem, domain, values, opts, progress) {
+            // `auto`: a problem beyond the device's limits is solved on the CPU instead.
+            Err(e @ GlattError::DeviceLimit { .. }) if opts.solver == SolverKind::Auto => {
+                let spent = attempt.elapsed().as_secs_f64();
+                Fallback::cpu(e.to_string()).solve(opts, spent, |cpu| problem.solve(values, cpu, progress))
+            }
+            solved => solved,
+        }
+    }
+
+    /// The GPU part of [`Session::interpolate_with_progress`] (`route` is a GPU one).
+    #[allow(clippy::too_many_arguments)]
+    fn interpolate_gpu(
+        &self,
+        ctx: &GpuContext,
+        route: Route,
+        problem: &mut InterpolationProblem,
+        domain: Domain<'_>,
+        values: &[Vec<f64>],
+        opts: &SolveOptions,
+        progress: &mut dyn FnMut(Progress) -> bool,
+    ) -> Result<Solution> {
+        let fixed = problem.fixed().to_vec();
+        let fixed = fixed.as_slice();
+        let energy = problem.energy();
         let n_free = problem.free().len();
         let grid = matches!(domain, Domain::Grid(_));
         if route == Route::GpuMultigrid {
@@ -510,15 +536,21 @@ struct MeshBudget {
     stop: Option<String>,
 }
 
-/// `auto`'s decision to give up the device AMG of a mesh for the direct solver.
+/// `auto`'s decision to give up the device for the CPU: the device AMG of a mesh that is too
+/// slow for the direct solver ([`MeshBudget`]), or a problem beyond the device's limits for
+/// the CPU's own choice ([`Fallback::cpu`]).
+#[derive(Debug, Clone)]
 struct Fallback {
     /// Why (`auto: ...; solved by the direct solver instead`, as [`SolveStats::fallback`]
     /// reports it).
     reason: String,
     /// The `...`: what the device AMG did.
     why: String,
-    /// The AMG was too slow (not merely unlucky), so a [`Smoother`] stays direct.
+    /// The AMG was too slow or the device too small (not merely unlucky), so a [`Smoother`]
+    /// stays on the CPU.
     sticky: bool,
+    /// The CPU solver: [`SolverKind::Direct`], or [`SolverKind::Auto`] (the CPU's choice).
+    solver: SolverKind,
 }
 
 impl MeshBudget {
@@ -636,12 +668,24 @@ impl Fallback {
             reason: format!("auto: {why}; solved by the direct solver instead"),
             why,
             sticky,
+            solver: SolverKind::Direct,
         }
     }
 
-    /// The direct solve `direct(options)` in place of the device one (`opts` with
-    /// [`SolverKind::Direct`]), `spent` seconds after that one began: its statistics carry the
-    /// reason and count those seconds as solve time; its error says it was the fallback.
+    /// The problem does not fit the device (`why`: the [`GlattError::DeviceLimit`]): the CPU
+    /// solves it with its own choice of solver (multigrid for large grids, else direct).
+    fn cpu(why: String) -> Self {
+        Self {
+            reason: format!("auto: {why}; solved on the CPU instead"),
+            why,
+            sticky: true,
+            solver: SolverKind::Auto,
+        }
+    }
+
+    /// The CPU solve `direct(options)` in place of the device one (`opts` with this fallback's
+    /// solver), `spent` seconds after that one began: its statistics carry the reason and count
+    /// those seconds as solve time; its error says it was the fallback.
     fn solve(
         &self,
         opts: &SolveOptions,
@@ -649,7 +693,7 @@ impl Fallback {
         direct: impl FnOnce(&SolveOptions) -> Result<Solution>,
     ) -> Result<Solution> {
         let opts = SolveOptions {
-            solver: SolverKind::Direct,
+            solver: self.solver,
             ..*opts
         };
         match direct(&opts) {
@@ -788,9 +832,10 @@ pub struct SmootherState {
     gpu_vcycle: Option<(GpuVcycle, f64)>,
     /// The last device V-cycle solution, the next solve's initial guess.
     gpu_vcycle_last: Option<Vec<Vec<f64>>>,
-    /// What made `auto` give up the device AMG of this mesh for the direct solver
-    /// ([`MeshBudget`]); later solves go direct at once and report it.
-    auto_direct: Option<String>,
+    /// Why `auto` gave up the device for the CPU (the AMG of this mesh too slow, or the problem
+    /// beyond the device's limits: [`Fallback`]); later `auto` solves go there at once and
+    /// report it.
+    auto_cpu: Option<Fallback>,
 }
 
 impl fmt::Debug for SmootherState {
@@ -801,7 +846,7 @@ impl fmt::Debug for SmootherState {
             .field("unknowns", &self.problem.num_unknowns())
             .field("gpu_system", &self.gpu_system.is_some())
             .field("gpu_vcycle", &self.gpu_vcycle.is_some())
-            .field("auto_direct", &self.auto_direct)
+            .field("auto_cpu", &self.auto_cpu.as_ref().map(|f| &f.reason))
             .finish()
     }
 }
@@ -871,8 +916,9 @@ impl Smoother<'_> {
         self.state.gpu_vcycle_last = None;
         let problem = &mut self.state.problem;
         let solution = fallback.solve(opts, spent, |direct| problem.solve(alpha, data, direct, progress))?;
+        self.state.gpu_system = None;
         if fallback.sticky {
-            self.state.auto_direct = Some(fallback.why);
+            self.state.auto_cpu = Some(fallback);
         }
         Ok(solution)
     }
@@ -891,6 +937,33 @@ impl Smoother<'_> {
         let Some(ctx) = session.gpu.as_ref().filter(|_| !matches!(route, Route::Cpu(_))) else {
             return self.state.problem.solve(alpha, data, opts, progress);
         };
+        let auto = opts.solver == SolverKind::Auto;
+        if let Some(fallback) = self.state.auto_cpu.clone().filter(|_| auto) {
+            let problem = &mut self.state.problem;
+            return fallback.solve(opts, 0.0, |cpu| problem.solve(alpha, data, cpu, progress));
+        }
+        let attempt = std::time::Instant::now();
+        match self.solve_gpu(ctx, route, alpha, data, opts, progress) {
+            // `auto`: a problem beyond the device's limits is solved on the CPU instead.
+            Err(e @ GlattError::DeviceLimit { .. }) if auto => {
+                let spent = attempt.elapsed().as_secs_f64();
+                self.fall_back(Fallback::cpu(e.to_string()), alpha, data, opts, progress, spent)
+            }
+            solved => solved,
+        }
+    }
+
+    /// The GPU part of [`Smoother::solve`] (`route` is a GPU one).
+    fn solve_gpu(
+        &mut self,
+        ctx: &GpuContext,
+        route: Route,
+        alpha: f64,
+        data: &[Vec<f64>],
+        opts: &SolveOptions,
+        progress: &mut dyn FnMut(Progress) -> bool,
+    ) -> Result<Solution> {
+        let session = self.session;
         let problem = &mut self.state.problem;
         problem.set_alpha(alpha)?;
         let rhs = data.iter().map(|f| problem.rhs(f)).collect::<Result<Vec<_>>>()?;
@@ -902,11 +975,6 @@ impl Smoother<'_> {
             let grid = matches!(self.domain, Domain::Grid(_));
             // `auto` keeps a mesh on the device AMG only while it converges fast.
             let auto_mesh = opts.solver == SolverKind::Auto && !grid;
-            if let Some(why) = self.state.auto_direct.clone().filter(|_| auto_mesh) {
-                let fallback = Fallback::new(why, true);
-                let problem = &mut self.state.problem;
-                return fallback.solve(opts, 0.0, |direct| problem.solve(alpha, data, direct, progress));
-            }
             let attempt = std::time::Instant::now();
             // The CPU hierarchy: built once, numeric values rebuilt for a new alpha; the device
             // V-cycle: uploaded once, its values rewritten for a new alpha.

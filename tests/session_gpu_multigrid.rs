@@ -457,3 +457,55 @@ fn requested_gpu_auto_solves_sliver_meshes_directly() {
         assert!(state.contains("gpu_vcycle: false"), "{state}");
     }
 }
+
+/// A problem beyond the device's limits (here a device capped at 64 KiB per buffer): `auto`
+/// solves it on the CPU and says why (a smoother then stays there); an explicit GPU solver
+/// returns the typed error.
+#[test]
+fn requested_gpu_auto_solves_problems_beyond_the_device_limits_on_the_cpu() {
+    let Some(_) = gpu_session() else { return };
+    let small = glatt::gpu::GpuContext::new(&glatt::gpu::GpuOptions {
+        max_buffer_bytes: Some(64 << 10),
+        ..Default::default()
+    })
+    .expect("a device with small limits");
+    let gpu = Session::with_gpu(small);
+    let g = disk(64);
+    let f: Vec<f64> = (0..g.num_unknowns())
+        .map(|k| g.position(k)[0] + 0.1 * (k % 7) as f64)
+        .collect();
+    let mut smoother = gpu.smoother(Domain::Grid(&g), Energy::Hessian).expect("set up");
+    for alpha in [1e-3, 2e-3] {
+        let a = smoother
+            .solve(alpha, std::slice::from_ref(&f), &SolveOptions::default(), &mut |_| true)
+            .expect("solved on the CPU");
+        assert_eq!(a.stats.backend, "cpu");
+        let why = a.stats.fallback.as_deref().expect("the reason");
+        assert!(
+            why.contains("problem too large") && why.contains("solved on the CPU"),
+            "{why}"
+        );
+        assert!(a.stats.relative_residual <= 1e-8);
+    }
+    let mg = SolveOptions {
+        solver: SolverKind::Multigrid,
+        ..SolveOptions::default()
+    };
+    let e = gpu
+        .smooth(Domain::Grid(&g), Energy::Hessian, 1e-3, std::slice::from_ref(&f), &mg)
+        .expect_err("too large");
+    assert!(matches!(e, GlattError::DeviceLimit { .. }), "{e}");
+    // Interpolation likewise.
+    let fixed: Vec<usize> = (0..g.num_unknowns()).filter(|&k| !g.is_hessian_interior(k)).collect();
+    let vals: Vec<f64> = fixed.iter().map(|&k| f[k]).collect();
+    let a = gpu
+        .interpolate(
+            Domain::Grid(&g),
+            Energy::Hessian,
+            &fixed,
+            &[vals],
+            &SolveOptions::default(),
+        )
+        .expect("interpolated on the CPU");
+    assert!(a.stats.backend == "cpu" && a.stats.fallback.is_some(), "{:?}", a.stats);
+}

@@ -79,9 +79,24 @@ pub enum GlattError {
     /// A triangle mesh violates a requirement (which vertex, which face is in the message).
     #[error("invalid mesh: {0}")]
     InvalidMesh(String),
-    /// The GPU path failed: no adapter, a device limit exceeded, device loss, a validation error.
+    /// The GPU path failed: no adapter, device loss, a validation error.
     #[error("gpu: {0}")]
     Gpu(String),
+    /// A GPU buffer the problem needs exceeds a limit of the device (`limit_name`, e.g.
+    /// `max_storage_buffer_binding_size`): the problem is too large for this adapter.
+    #[error("gpu: problem too large for {adapter}: {what} needs {bytes} bytes, {limit_name} is {limit}")]
+    DeviceLimit {
+        /// The adapter's name.
+        adapter: String,
+        /// The buffer.
+        what: String,
+        /// Its size.
+        bytes: u64,
+        /// The limit exceeded.
+        limit_name: String,
+        /// The limit's value.
+        limit: u64,
+    },
     /// The caller cancelled the solve.
     #[error("solve cancelled after {iterations} iterations")]
     Cancelled {

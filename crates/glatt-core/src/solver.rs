@@ -493,7 +493,8 @@ pub struct SolveStats {
     pub inner_iterations: Option<usize>,
     /// Why [`SolverKind::Auto`] left the solver it chose first for the one that produced this
     /// solution (the device AMG of a mesh that did not converge fast, solved directly instead:
-    /// see `glatt::AUTO_MESH_MAX_CYCLES`); `None` when the first choice solved it.
+    /// see `glatt::AUTO_MESH_MAX_CYCLES`; a problem beyond the device's limits, solved on the
+    /// CPU); `None` when the first choice solved it.
     pub fallback: Option<String>,
 }
 

@@ -10,6 +10,10 @@ pub struct GpuOptions {
     /// `WGPU_ADAPTER_NAME` from the environment, and if that is unset prefer a discrete GPU, then
     /// an integrated one, then anything else. Backends follow `WGPU_BACKEND` (e.g. `vulkan`).
     pub adapter_name: Option<String>,
+    /// Caps the device's `max_buffer_size` and `max_storage_buffer_binding_size` at this many
+    /// bytes (`None`: the adapter's own limits), for example to leave memory to other work on a
+    /// shared GPU, or to exercise the too-large path ([`GlattError::DeviceLimit`]) in tests.
+    pub max_buffer_bytes: Option<u64>,
 }
 
 /// A wgpu device and queue with what glatt needs to know about them.
@@ -107,10 +111,15 @@ impl GpuContext {
                 features |= f;
             }
         }
+        let mut limits = adapter.limits();
+        if let Some(cap) = options.max_buffer_bytes {
+            limits.max_buffer_size = limits.max_buffer_size.min(cap);
+            limits.max_storage_buffer_binding_size = limits.max_storage_buffer_binding_size.min(cap);
+        }
         let desc = wgpu::DeviceDescriptor {
             label: Some("glatt"),
             required_features: features,
-            required_limits: adapter.limits(),
+            required_limits: limits,
             ..Default::default()
         };
         let (device, queue) = pollster::block_on(adapter.request_device(&desc))
@@ -231,17 +240,21 @@ impl GpuContext {
     /// `max_storage_buffer_binding_size` when bound as storage); the error names both sizes.
     pub(crate) fn check_buffer_size(&self, what: &str, bytes: u64, storage: bool) -> Result<(), GlattError> {
         let l = self.device.limits();
+        let too_large = |limit_name: &str, limit: u64| GlattError::DeviceLimit {
+            adapter: self.info.name.clone(),
+            what: what.to_string(),
+            bytes,
+            limit_name: limit_name.to_string(),
+            limit,
+        };
         if bytes > l.max_buffer_size {
-            return Err(gpu_err(format!(
-                "problem too large for {}: {what} needs {bytes} bytes, max_buffer_size is {}",
-                self.info.name, l.max_buffer_size
-            )));
+            return Err(too_large("max_buffer_size", l.max_buffer_size));
         }
         if storage && bytes > l.max_storage_buffer_binding_size {
-            return Err(gpu_err(format!(
-                "problem too large for {}: {what} needs {bytes} bytes, max_storage_buffer_binding_size is {}",
-                self.info.name, l.max_storage_buffer_binding_size
-            )));
+            return Err(too_large(
+                "max_storage_buffer_binding_size",
+                l.max_storage_buffer_binding_size,
+            ));
         }
         Ok(())
     }
