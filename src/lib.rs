@@ -355,6 +355,8 @@ impl Session {
                 domain_fingerprint: Some(print),
                 gpu_system: state.gpu_system.filter(|_| same_device),
                 gpu_vcycle: state.gpu_vcycle.filter(|_| same_device),
+                // Another device may hold what this one could not (a slow AMG stays slow).
+                auto_cpu: state.auto_cpu.filter(|f| same_device || f.solver == SolverKind::Direct),
                 ..state
             },
         })
@@ -509,9 +511,11 @@ pub const AUTO_MESH_MAX_CYCLES: usize = 60;
 /// on lavapipe): 20-119 on the same six meshes, one or two outer iterations each (face at 1e-2:
 /// one outer iteration of 80 inner ones, so a second would exceed the budget; bunny at 1e-4:
 /// two of 60); beetle at 1e-2 took 978 in 10 outer iterations (356 s, where the direct solve
-/// takes 0.2 s) and is now stopped after two (209, 75 s on lavapipe). Bunny at alpha 1e-3 (its
-/// data plus noise of 0.01) also falls back, after 180 inner iterations whose recursive
-/// residual had met 1e-8 but not the true one (the direct solve takes 0.05 s).
+/// takes 0.2 s) and is now stopped after two (209, 75 s on lavapipe). A report whose recursive
+/// residual meets the tolerance is let through (PCG checks the true one next): bunny at alpha
+/// 1e-3 (its z plus noise of 0.01) meets it after three outer iterations (180 inner), misses
+/// the true residual, restarts and finishes on the device after four (241 inner, 10 s on
+/// lavapipe).
 pub const AUTO_MESH_MAX_INNER_CYCLES: usize = 150;
 
 /// The watch [`SolverKind::Auto`] keeps on a device AMG solve of a mesh ([`AUTO_MESH_MAX_CYCLES`],
@@ -541,10 +545,10 @@ struct MeshBudget {
 /// the CPU's own choice ([`Fallback::cpu`]).
 #[derive(Debug, Clone)]
 struct Fallback {
-    /// Why (`auto: ...; solved by the direct solver instead`, as [`SolveStats::fallback`]
-    /// reports it).
+    /// Why, as [`SolveStats::fallback`] reports it (`auto: ...; solved by the direct solver
+    /// instead` or `...; solved on the CPU instead`).
     reason: String,
-    /// The `...`: what the device AMG did.
+    /// The `...`: what the device did (or could not hold).
     why: String,
     /// The AMG was too slow or the device too small (not merely unlucky), so a [`Smoother`]
     /// stays on the CPU.
@@ -597,16 +601,11 @@ impl MeshBudget {
         if p.iterations == 10 {
             self.at_ten = Some(r);
         }
-        // Past the budget the solve stops whatever its recursive residual says (restarts after a
-        // true residual that missed would otherwise run on); at the budget, unless it is done.
-        if spent > max || (spent == max && r > self.tol) {
-            let reached = if r > self.tol {
-                format!("reached only {r:.1e}")
-            } else {
-                "its true residual had not met the tolerance".to_string()
-            };
+        // A report whose recursive residual meets the tolerance is never stopped: PCG checks
+        // the true residual next (a restart after a miss is bounded by PCG's own stall rule).
+        if spent >= max && r > self.tol {
             self.stop = Some(format!(
-                "the device AMG spent {spent} {} on right-hand side {} (at most {max}) and {reached}",
+                "the device AMG spent {spent} {} on right-hand side {} (at most {max}) and reached only {r:.1e}",
                 self.counted, p.rhs
             ));
         } else if let Some(r10) = self.at_ten.filter(|_| predict && p.iterations == 20 && r > self.tol) {
@@ -709,7 +708,7 @@ impl Fallback {
                 tol,
                 roundoff_floor,
             }) => Err(GlattError::NotConverged {
-                solver: format!("{solver} (which auto fell back to: {})", self.why),
+                solver: format!("{solver} (auto's fallback, because {})", self.why),
                 iterations,
                 relative_residual,
                 tol,
@@ -900,9 +899,10 @@ impl Smoother<'_> {
         &self.state.problem
     }
 
-    /// The direct solve of `fallback` in place of the device AMG, `spent` seconds after that
-    /// began: the device V-cycle and its last solution are dropped; a sticky fallback is kept
-    /// once the direct solve succeeded, so later `auto` solves of this smoother go direct at once.
+    /// The CPU solve of `fallback` in place of the device one, `spent` seconds after that began:
+    /// the device V-cycle, its last solution and the GPU system are dropped; a sticky fallback
+    /// is kept once the CPU solve succeeded, so later `auto` solves of this smoother go there at
+    /// once.
     fn fall_back(
         &mut self,
         fallback: Fallback,
@@ -1167,7 +1167,7 @@ mod tests {
         assert_eq!(run(&mut MeshBudget::new(true, 1e-8), 0.7), Some(52));
         let mut tight = MeshBudget::new(true, 1e-12);
         assert_eq!(tight.max, 90);
-        assert!((1..=78).all(|k| tight.within(&at(0, k, 0.7f64.powi(k as i32)), k, true)));
+        assert!((1..=200).all(|k| tight.within(&at(0, k, 0.7f64.powi(k as i32)), k, true)));
         assert_eq!(MeshBudget::new(true, 1e-6).max, 60);
         // Not watching (an explicit solver): nothing stops, errors are returned as they are.
         let mut off = MeshBudget::new(false, 1e-8);
@@ -1181,21 +1181,16 @@ mod tests {
         // right-hand side, from a running total of inner iterations.
         let mut b = MeshBudget::inner(true, 1e-8);
         assert!(b.within_total(&at(0, 1, 1e-3), 80));
-        assert!(b.within_total(&at(0, 2, 1e-9), 150), "at the budget, but done");
-        // The second right-hand side starts at 150: 290 is 140 of its own.
+        assert!(b.within_total(&at(0, 2, 1e-9), 160), "met: the count no longer matters");
+        // The second right-hand side starts at 160: 300 is 140 of its own.
         assert!(b.within_total(&at(1, 1, 1e-4), 240));
-        assert!(b.within_total(&at(1, 2, 1e-6), 290));
-        assert!(!b.within_total(&at(1, 3, 1e-7), 310));
-        // Past the budget even a recursive residual below the tolerance stops it (a restart
-        // after a true residual that missed would run on).
+        assert!(b.within_total(&at(1, 2, 1e-6), 300));
+        assert!(!b.within_total(&at(1, 3, 1e-7), 320));
+        // A report that meets the tolerance is let through whatever was spent (PCG checks the
+        // true residual next); one after it that misses is stopped.
         let mut c = MeshBudget::inner(true, 1e-8);
-        assert!(c.within_total(&at(0, 3, 1e-9), 150), "at the budget and done");
-        assert!(!c.within_total(&at(0, 4, 1e-9), 200));
-        let why = c.stop.clone().unwrap_or_default();
-        assert!(
-            why.contains("200 inner iterations") && why.contains("true residual had not met"),
-            "{why}"
-        );
+        assert!(c.within_total(&at(0, 3, 1e-9), 200), "met: the true residual decides");
+        assert!(!c.within_total(&at(0, 4, 1e-7), 260));
         let fallback = b
             .outcome::<()>(Err(GlattError::Cancelled { iterations: 3 }))
             .expect("a fallback")
@@ -1246,6 +1241,6 @@ mod tests {
         let err = fallback
             .solve(&opts, 0.0, |_| Err(not_converged(Some(1e-8))))
             .expect_err("fails");
-        assert!(err.to_string().contains("(which auto fell back to: slow)"), "{err}");
+        assert!(err.to_string().contains("(auto's fallback, because slow)"), "{err}");
     }
 }

@@ -454,6 +454,10 @@ fn requested_gpu_auto_solves_sliver_meshes_directly() {
         assert!(rel(&a.values[0], &b.values[0]) < 1e-6, "alpha {alpha}");
         // The device V-cycle is dropped, and the next alpha does not try it again.
         let state = format!("{smoother:?}");
+        assert!(
+            state.contains("auto_cpu: Some(\"auto: the device AMG reduced"),
+            "{state}"
+        );
         assert!(state.contains("gpu_vcycle: false"), "{state}");
     }
 }
@@ -486,6 +490,7 @@ fn requested_gpu_auto_solves_problems_beyond_the_device_limits_on_the_cpu() {
             "{why}"
         );
         assert!(a.stats.relative_residual <= 1e-8);
+        assert!(format!("{smoother:?}").contains("auto_cpu: Some"), "stays on the CPU");
     }
     let mg = SolveOptions {
         solver: SolverKind::Multigrid,

@@ -677,7 +677,8 @@ fn operator(a: OperatorArgs) -> Result<(), Failure> {
     // line (exit status 2), as for the other commands.
     options(&a.common)?;
     backend_and_precision(&a.common)?;
-    if a.mass.as_deref() == Some(a.out.as_path()) {
+    let absolute = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+    if a.mass.as_deref().map(absolute) == Some(absolute(&a.out)) {
         return Err(Failure {
             message: format!("--mass and --out name the same file ({})", a.out.display()),
             code: 2,

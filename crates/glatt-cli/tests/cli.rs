@@ -865,7 +865,8 @@ fn extreme_data_scales_give_the_scaled_solution() {
                 s(&out),
             ]);
             let err = stderr(&o);
-            if backend == "gpu" && !o.status.success() && !gpu_required() && err.contains("no GPU adapter") {
+            let no_gpu = err.contains("no GPU adapter") || err.contains("SHADER_F64");
+            if backend == "gpu" && !o.status.success() && !gpu_required() && no_gpu {
                 continue;
             }
             assert!(o.status.success(), "{scale:e} {backend} {solver}: {err}");

@@ -140,13 +140,35 @@ pub fn norm(a: &[f64]) -> f64 {
 /// binary floating point and keeps the dot products of an iterative solve clear of f64 underflow
 /// and overflow: data of 1e-200 or 1e200 solve as data of 1 do (the solution is scaled back).
 pub fn unit_scale(v: &[f64]) -> f64 {
-    let m = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-    if m == 0.0 || !m.is_finite() || (2f64.powi(-100)..=2f64.powi(100)).contains(&m) {
+    unit_scale_within(v, 100)
+}
+
+/// [`unit_scale`] with the window `[2^-window, 2^window]` (for f32 kernels, whose range and
+/// subnormals end near 2^-126, a narrower one).
+pub fn unit_scale_within(v: &[f64], window: i32) -> f64 {
+    if v.iter().any(|x| !x.is_finite()) {
         return 1.0;
     }
-    // m lies in [2^(e - 1), 2^e); 2^-e is exact for |e| <= 1000.
-    let e = (m.log2().floor() as i64 + 1).clamp(-1000, 1000);
-    f64::from_bits(((1023 - e) as u64) << 52)
+    let m = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    if m == 0.0 || (2f64.powi(-window)..=2f64.powi(window)).contains(&m) {
+        return 1.0;
+    }
+    // m lies in [2^(e - 1), 2^e): from the exponent bits of a normal m, else (subnormal) from
+    // log2; 2^-e is exact for |e| <= 1000.
+    let biased = ((m.to_bits() >> 52) & 0x7ff) as i64;
+    let e = if biased > 0 {
+        biased - 1022
+    } else {
+        m.log2().floor() as i64 + 1
+    };
+    f64::from_bits(((1023 - e.clamp(-1000, 1000)) as u64) << 52)
+}
+
+/// The error of a solve whose solution, scaled back from [`unit_scale`], exceeds f64's range.
+pub fn solution_overflow_error() -> GlattError {
+    GlattError::InvalidInput(
+        "the solution exceeds f64's range: data or constraint values too large for this system".into(),
+    )
 }
 
 /// The error of a solve whose right-hand side or first residual is not finite although the
@@ -570,10 +592,14 @@ pub fn pcg(
     }
     let bs: Vec<f64> = b.iter().map(|v| v * s).collect();
     x.iter_mut().for_each(|v| *v *= s);
+    if x.iter().any(|v| !v.is_finite()) {
+        // A guess far larger than this data: start from zero instead.
+        x.iter_mut().for_each(|v| *v = 0.0);
+    }
     let out = pcg_scaled(a, precond, &bs, x, rule, max_iterations, progress);
     x.iter_mut().for_each(|v| *v /= s);
     match out {
-        Ok(_) if x.iter().any(|v| !v.is_finite()) => Err(overflow_error(f64::INFINITY)),
+        Ok(_) if x.iter().any(|v| !v.is_finite()) => Err(solution_overflow_error()),
         out => out,
     }
 }
@@ -1004,13 +1030,19 @@ mod tests {
         let mut x = vec![0.0; 5];
         let r = pcg(&a, &Jacobi::new(&a), &[1e300; 5], &mut x, 1e-8, 1000, &mut |_| true);
         assert!(
-            matches!(r, Err(GlattError::InvalidInput(ref m)) if m.contains("overflows")),
+            matches!(r, Err(GlattError::InvalidInput(ref m)) if m.contains("exceeds f64's range")),
             "{r:?}"
         );
         assert_eq!(unit_scale(&[3.0, -1.0]), 1.0);
         assert!((0.5..1.0).contains(&(unit_scale(&[0.75e200]) * 0.75e200)));
         assert!((0.5..1.0).contains(&(unit_scale(&[-3e-200]) * 3e-200)));
         assert_eq!(unit_scale(&[0.0, f64::NAN]), 1.0);
+        assert_eq!(unit_scale(&[1e-200, f64::NAN]), 1.0);
+        for m in [2f64.powi(-300), 2f64.powi(300) * 0.999_999, 5e-324, f64::MAX] {
+            let scaled = unit_scale(&[m]) * m;
+            assert!(scaled > 0.0 && scaled < 2f64.powi(100), "{m:e}: {scaled:e}");
+        }
+        assert_eq!(unit_scale(&[2f64.powi(300)]) * 2f64.powi(300), 0.5);
     }
 
     #[test]

@@ -1496,7 +1496,7 @@ impl GpuVcycle {
             let mut out = self.pcg(&bs, x0s.as_deref(), rule, max_iterations, progress, recursive_only)?;
             out.x.iter_mut().for_each(|v| *v /= s);
             if out.x.iter().any(|v| !v.is_finite()) {
-                return Err(glatt_core::solver::overflow_error(f64::INFINITY));
+                return Err(glatt_core::solver::solution_overflow_error());
             }
             return Ok(out);
         }

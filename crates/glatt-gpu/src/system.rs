@@ -1066,9 +1066,14 @@ impl GpuSystem {
             return Err(GlattError::InvalidTolerance(tol));
         }
         self.check_rhs(rhs, "right-hand side")?;
-        // Data far from 1 (1e-200, 1e200; beyond f32's range already from 1e-38): solve for
-        // `s_j b_j` with powers of two `s_j`, exactly, and scale the solutions back.
-        let scales: Vec<f64> = rhs.iter().map(|b| glatt_core::solver::unit_scale(b)).collect();
+        // Data far from 1 (1e-200, 1e200; for the f32 kernels, whose double-single residuals
+        // lose their low words below 2^-126, already beyond 2^+-20): solve for `s_j b_j` with
+        // powers of two `s_j`, exactly, and scale the solutions back.
+        let window = if self.real == Real::F32 { 20 } else { 100 };
+        let scales: Vec<f64> = rhs
+            .iter()
+            .map(|b| glatt_core::solver::unit_scale_within(b, window))
+            .collect();
         if scales.iter().any(|&s| s != 1.0) {
             let scaled: Vec<Vec<f64>> = rhs
                 .iter()
@@ -1080,7 +1085,7 @@ impl GpuSystem {
                 uj.iter_mut().for_each(|v| *v /= s);
             }
             if u.iter().flatten().any(|v| !v.is_finite()) {
-                return Err(glatt_core::solver::overflow_error(f64::INFINITY));
+                return Err(glatt_core::solver::solution_overflow_error());
             }
             return Ok((u, stats));
         }

@@ -281,7 +281,7 @@ fn extreme_data_scales_solve_like_unit_data() {
     let reference = direct(&a, &b);
     for prec in precisions(&ctx) {
         let sys = GpuSystem::from_csr(&ctx, &a, prec).expect("system");
-        for scale in [1e-200, 1e200] {
+        for scale in [1e-200, 1e-28, 1e28, 1e200] {
             let bs: Vec<f64> = b.iter().map(|v| v * scale).collect();
             let (u, stats) = sys
                 .solve(std::slice::from_ref(&bs), TOL, 100_000, &mut |_| true)
