@@ -398,17 +398,19 @@ impl Session {
             problem.check_regular()?;
         }
         let attempt = std::time::Instant::now();
-        match self.interpolate_gpu(ctx, route, &mut problem, domain, values, opts, progress) {
-            // `auto`: a problem beyond the device's limits is solved on the CPU instead.
-            Err(e @ GlattError::DeviceLimit { .. }) if opts.solver == SolverKind::Auto => {
+        let auto = opts.solver == SolverKind::Auto;
+        let solved = self.interpolate_gpu(ctx, route, &mut problem, domain, values, opts, progress);
+        match device_limit_fallback(solved, auto)? {
+            Ok(solution) => Ok(solution),
+            Err(fallback) => {
                 let spent = attempt.elapsed().as_secs_f64();
-                Fallback::cpu(e.to_string()).solve(opts, spent, |cpu| problem.solve(values, cpu, progress))
+                fallback.solve(opts, spent, |cpu| problem.solve(values, cpu, progress))
             }
-            solved => solved,
         }
     }
 
-    /// The GPU part of [`Session::interpolate_with_progress`] (`route` is a GPU one).
+    /// The GPU part of [`Session::interpolate_with_progress`] (`route` is a GPU one): its
+    /// solution, or `auto`'s [`Fallback`] to the CPU for the caller to solve.
     #[allow(clippy::too_many_arguments)]
     fn interpolate_gpu(
         &self,
@@ -419,10 +421,7 @@ impl Session {
         values: &[Vec<f64>],
         opts: &SolveOptions,
         progress: &mut dyn FnMut(Progress) -> bool,
-    ) -> Result<Solution> {
-        let fixed = problem.fixed().to_vec();
-        let fixed = fixed.as_slice();
-        let energy = problem.energy();
+    ) -> Result<Attempt> {
         let n_free = problem.free().len();
         let grid = matches!(domain, Domain::Grid(_));
         if route == Route::GpuMultigrid {
@@ -454,22 +453,19 @@ impl Session {
             };
             let (u_free, mut stats) = match budget.outcome(solved)? {
                 Ok(solved) => solved,
-                Err(fallback) => {
-                    let spent = t.elapsed().as_secs_f64();
-                    return fallback.solve(opts, spent, |direct| problem.solve(values, direct, progress));
-                }
+                Err(fallback) => return Ok(Err(fallback)),
             };
             stats.setup_seconds = setup_seconds;
             let values = u_free.iter().zip(values).map(|(uf, v)| problem.expand(uf, v)).collect();
-            return Ok(Solution { values, stats });
+            return Ok(Ok(Solution { values, stats }));
         }
         match domain {
             Domain::Grid(g) => {
-                let system = GpuSystem::grid_interpolation(ctx, g, energy, fixed, self.precision)?;
+                let system = GpuSystem::grid_interpolation(ctx, g, problem.energy(), problem.fixed(), self.precision)?;
                 let (values, mut stats) =
                     system.solve_interpolation(values, opts.stop_rule(), max_iterations(opts, n_free), progress)?;
                 stats.setup_seconds = system.setup_seconds();
-                Ok(Solution { values, stats })
+                Ok(Ok(Solution { values, stats }))
             }
             Domain::Mesh(_) => {
                 let rhs = values
@@ -481,9 +477,21 @@ impl Session {
                     system.solve(&rhs, opts.stop_rule(), max_iterations(opts, n_free), progress)?;
                 stats.setup_seconds = system.setup_seconds();
                 let values = u_free.iter().zip(values).map(|(uf, g)| problem.expand(uf, g)).collect();
-                Ok(Solution { values, stats })
+                Ok(Ok(Solution { values, stats }))
             }
         }
+    }
+}
+
+/// A GPU solve's end: its solution, or `auto`'s decision to solve on the CPU instead.
+type Attempt = std::result::Result<Solution, Fallback>;
+
+/// `solved` under `auto`: a problem beyond the device's limits ([`GlattError::DeviceLimit`])
+/// becomes a fallback to the CPU's own choice of solver ([`Fallback::cpu`]).
+fn device_limit_fallback(solved: Result<Attempt>, auto: bool) -> Result<Attempt> {
+    match solved {
+        Err(e @ GlattError::DeviceLimit { .. }) if auto => Ok(Err(Fallback::cpu(e.to_string()))),
+        solved => solved,
     }
 }
 
@@ -545,10 +553,7 @@ struct MeshBudget {
 /// the CPU's own choice ([`Fallback::cpu`]).
 #[derive(Debug, Clone)]
 struct Fallback {
-    /// Why, as [`SolveStats::fallback`] reports it (`auto: ...; solved by the direct solver
-    /// instead` or `...; solved on the CPU instead`).
-    reason: String,
-    /// The `...`: what the device did (or could not hold).
+    /// What the device did (or could not hold).
     why: String,
     /// The AMG was too slow or the device too small (not merely unlucky), so a [`Smoother`]
     /// stays on the CPU.
@@ -664,7 +669,6 @@ impl MeshBudget {
 impl Fallback {
     fn new(why: String, sticky: bool) -> Self {
         Self {
-            reason: format!("auto: {why}; solved by the direct solver instead"),
             why,
             sticky,
             solver: SolverKind::Direct,
@@ -675,10 +679,17 @@ impl Fallback {
     /// solves it with its own choice of solver (multigrid for large grids, else direct).
     fn cpu(why: String) -> Self {
         Self {
-            reason: format!("auto: {why}; solved on the CPU instead"),
             why,
             sticky: true,
             solver: SolverKind::Auto,
+        }
+    }
+
+    /// Why, as [`SolveStats::fallback`] reports it.
+    fn reason(&self) -> String {
+        match self.solver {
+            SolverKind::Direct => format!("auto: {}; solved by the direct solver instead", self.why),
+            _ => format!("auto: {}; solved on the CPU instead", self.why),
         }
     }
 
@@ -697,7 +708,7 @@ impl Fallback {
         };
         match direct(&opts) {
             Ok(mut solution) => {
-                solution.stats.fallback = Some(self.reason.clone());
+                solution.stats.fallback = Some(self.reason());
                 solution.stats.solve_seconds += spent;
                 Ok(solution)
             }
@@ -845,7 +856,7 @@ impl fmt::Debug for SmootherState {
             .field("unknowns", &self.problem.num_unknowns())
             .field("gpu_system", &self.gpu_system.is_some())
             .field("gpu_vcycle", &self.gpu_vcycle.is_some())
-            .field("auto_cpu", &self.auto_cpu.as_ref().map(|f| &f.reason))
+            .field("auto_cpu", &self.auto_cpu.as_ref().map(Fallback::reason))
             .finish()
     }
 }
@@ -943,17 +954,18 @@ impl Smoother<'_> {
             return fallback.solve(opts, 0.0, |cpu| problem.solve(alpha, data, cpu, progress));
         }
         let attempt = std::time::Instant::now();
-        match self.solve_gpu(ctx, route, alpha, data, opts, progress) {
-            // `auto`: a problem beyond the device's limits is solved on the CPU instead.
-            Err(e @ GlattError::DeviceLimit { .. }) if auto => {
+        let solved = self.solve_gpu(ctx, route, alpha, data, opts, progress);
+        match device_limit_fallback(solved, auto)? {
+            Ok(solution) => Ok(solution),
+            Err(fallback) => {
                 let spent = attempt.elapsed().as_secs_f64();
-                self.fall_back(Fallback::cpu(e.to_string()), alpha, data, opts, progress, spent)
+                self.fall_back(fallback, alpha, data, opts, progress, spent)
             }
-            solved => solved,
         }
     }
 
-    /// The GPU part of [`Smoother::solve`] (`route` is a GPU one).
+    /// The GPU part of [`Smoother::solve`] (`route` is a GPU one): its solution, or `auto`'s
+    /// [`Fallback`] to the CPU for the caller to solve.
     fn solve_gpu(
         &mut self,
         ctx: &GpuContext,
@@ -962,7 +974,7 @@ impl Smoother<'_> {
         data: &[Vec<f64>],
         opts: &SolveOptions,
         progress: &mut dyn FnMut(Progress) -> bool,
-    ) -> Result<Solution> {
+    ) -> Result<Attempt> {
         let session = self.session;
         let problem = &mut self.state.problem;
         problem.set_alpha(alpha)?;
@@ -975,7 +987,6 @@ impl Smoother<'_> {
             let grid = matches!(self.domain, Domain::Grid(_));
             // `auto` keeps a mesh on the device AMG only while it converges fast.
             let auto_mesh = opts.solver == SolverKind::Auto && !grid;
-            let attempt = std::time::Instant::now();
             // The CPU hierarchy: built once, numeric values rebuilt for a new alpha; the device
             // V-cycle: uploaded once, its values rewritten for a new alpha.
             // `laplacian`: the screened Poisson preconditioner, z = V(M V(r)) with V-cycles of
@@ -1064,14 +1075,11 @@ impl Smoother<'_> {
             };
             let (values, mut stats) = match budget.outcome(solved)? {
                 Ok(solved) => solved,
-                Err(fallback) => {
-                    let spent = attempt.elapsed().as_secs_f64();
-                    return self.fall_back(fallback, alpha, data, opts, progress, spent);
-                }
+                Err(fallback) => return Ok(Err(fallback)),
             };
             stats.setup_seconds = setup;
             self.state.gpu_vcycle_last = Some(values.clone());
-            return Ok(Solution { values, stats });
+            return Ok(Ok(Solution { values, stats }));
         }
         let fresh = self.state.gpu_system.is_none();
         match (&mut self.state.gpu_system, self.domain) {
@@ -1100,7 +1108,7 @@ impl Smoother<'_> {
             .ok_or_else(|| GlattError::Gpu("GPU system missing after set-up".into()))?;
         let (values, mut stats) = system.solve(&rhs, opts.stop_rule(), max_iterations(opts, n), progress)?;
         stats.setup_seconds = if fresh { system.setup_seconds() } else { 0.0 };
-        Ok(Solution { values, stats })
+        Ok(Ok(Solution { values, stats }))
     }
 }
 
@@ -1152,7 +1160,7 @@ mod tests {
         assert_eq!(run(&mut slow, 0.75), Some(20));
         let stopped = slow.outcome::<()>(Err(GlattError::Cancelled { iterations: 20 }));
         let fallback = stopped.expect("a fallback, not an error").expect_err("no answer");
-        let why = &fallback.reason;
+        let why = &fallback.reason();
         assert!(
             why.starts_with("auto: ") && why.contains("predicts 64 iterations, more than 60"),
             "{why}"
@@ -1195,7 +1203,7 @@ mod tests {
             .outcome::<()>(Err(GlattError::Cancelled { iterations: 3 }))
             .expect("a fallback")
             .expect_err("no answer");
-        let why = &fallback.reason;
+        let why = &fallback.reason();
         assert!(why.contains("spent 160 inner iterations on right-hand side 1"), "{why}");
     }
 
@@ -1213,7 +1221,7 @@ mod tests {
             .outcome::<()>(Err(not_converged(None)))
             .expect("a fallback")
             .expect_err("no answer");
-        assert!(fallback.reason.contains("did not converge") && fallback.reason.contains("8.000e-8"));
+        assert!(fallback.reason().contains("did not converge") && fallback.reason().contains("8.000e-8"));
         assert!(
             !fallback.sticky,
             "one failure does not make the smoother direct for good"

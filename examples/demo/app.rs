@@ -865,7 +865,7 @@ impl DemoApp {
                 ui.end_row();
             }
         });
-        // `auto` left the device AMG of a mesh for the direct solver: say why.
+        // `auto` left the GPU for the CPU (a mesh's AMG too slow, a problem too large): say why.
         for r in self.results.iter().flatten() {
             if let Some(why) = &r.stats.fallback {
                 ui.colored_label(ui.visuals().warn_fg_color, format!("{}: {why}", r.energy.name()));

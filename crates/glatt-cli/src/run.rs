@@ -596,9 +596,9 @@ fn interpolate(a: InterpolateArgs) -> Result<(), Failure> {
     let mut fixed = Vec::with_capacity(pairs.len());
     let mut values = Vec::with_capacity(pairs.len());
     let mut file_fixed = vec![f64::NAN; n_file];
-    let mut seen = vec![false; n_file];
     for &(k, v) in &pairs {
-        if seen.get(k).copied().unwrap_or(false) {
+        // Fixed values are finite (read_fixed): a set one was given before.
+        if file_fixed.get(k).is_some_and(|g| !g.is_nan()) {
             return Err(Failure::input(format!(
                 "{}: fixed index {k} is given more than once",
                 a.fixed.display()
@@ -625,7 +625,6 @@ fn interpolate(a: InterpolateArgs) -> Result<(), Failure> {
             })?,
         };
         file_fixed[k] = v;
-        seen[k] = true;
         fixed.push(unknown);
         values.push(v);
     }

@@ -164,16 +164,21 @@ pub fn unit_scale_within(v: &[f64], window: i32) -> f64 {
     f64::from_bits(((1023 - e.clamp(-1000, 1000)) as u64) << 52)
 }
 
-/// The error of a solve whose solution, scaled back from [`unit_scale`], exceeds f64's range.
-pub fn solution_overflow_error() -> GlattError {
-    GlattError::InvalidInput(
-        "the solution exceeds f64's range: data or constraint values too large for this system".into(),
-    )
+/// Undoes [`unit_scale`] on a solution: `x /= s` (exact), and an error when the solution then
+/// exceeds f64's range (data or constraint values too large for the system).
+pub fn unscale(x: &mut [f64], s: f64) -> Result<()> {
+    x.iter_mut().for_each(|v| *v /= s);
+    if x.iter().any(|v| !v.is_finite()) {
+        return Err(GlattError::InvalidInput(
+            "the solution exceeds f64's range: data or constraint values too large for this system".into(),
+        ));
+    }
+    Ok(())
 }
 
 /// The error of a solve whose right-hand side or first residual is not finite although the
 /// inputs are: the values overflow f64 arithmetic with this system.
-pub fn overflow_error(relative_residual: f64) -> GlattError {
+fn overflow_error(relative_residual: f64) -> GlattError {
     GlattError::InvalidInput(format!(
         "the solve overflows f64 (relative residual {relative_residual:.3e} when it stopped): data or \
          constraint values too large for this system"
@@ -597,11 +602,8 @@ pub fn pcg(
         x.iter_mut().for_each(|v| *v = 0.0);
     }
     let out = pcg_scaled(a, precond, &bs, x, rule, max_iterations, progress);
-    x.iter_mut().for_each(|v| *v /= s);
-    match out {
-        Ok(_) if x.iter().any(|v| !v.is_finite()) => Err(solution_overflow_error()),
-        out => out,
-    }
+    let unscaled = unscale(x, s);
+    out.and_then(|info| unscaled.map(|()| info))
 }
 
 /// [`pcg`] on a right-hand side of moderate magnitude.

@@ -1494,10 +1494,7 @@ impl GpuVcycle {
             let bs: Vec<f64> = b.iter().map(|v| v * s).collect();
             let x0s: Option<Vec<f64>> = x0.map(|x| x.iter().map(|v| v * s).collect());
             let mut out = self.pcg(&bs, x0s.as_deref(), rule, max_iterations, progress, recursive_only)?;
-            out.x.iter_mut().for_each(|v| *v /= s);
-            if out.x.iter().any(|v| !v.is_finite()) {
-                return Err(glatt_core::solver::solution_overflow_error());
-            }
+            glatt_core::solver::unscale(&mut out.x, s)?;
             return Ok(out);
         }
         let tol = rule.tol;

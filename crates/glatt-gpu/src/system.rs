@@ -20,7 +20,9 @@ use crate::cpu::{GridOperator, PcgState, Stage};
 use crate::layout::{Params, S_STRIDE, T_STRIDE, WG};
 use crate::raster::{self, Raster};
 use crate::shaders::{self, KernelSource, Real};
-use glatt_core::solver::{StopRule, Verdict};
+// The 2-norm rescaled where the squares would underflow or overflow f64 (data of 1e-200 or
+// 1e200; the device only ever sees residuals scaled to unit norm).
+use glatt_core::solver::{norm, StopRule, Verdict};
 use glatt_core::{CsrMatrix, Energy, GlattError, GridDomain, LinearOperator, Progress, SolveStats};
 use std::borrow::Cow;
 use std::sync::Mutex;
@@ -116,12 +118,6 @@ fn device_layout(raster: Option<&Raster>, v: &[f64], n_pad: usize) -> Vec<f64> {
 const SWEEP: u32 = 32;
 /// Workgroup size of the grid operator kernels.
 const OP_WG: u32 = 64;
-
-/// The 2-norm, rescaled where the squares would underflow or overflow f64 (data of 1e-200 or
-/// 1e200; the device only ever sees residuals scaled to unit norm).
-fn norm(v: &[f64]) -> f64 {
-    glatt_core::solver::norm(v)
-}
 
 /// The CPU operator used for the f64 residual.
 #[derive(Debug, Clone)]
@@ -1081,11 +1077,8 @@ impl GpuSystem {
                 .map(|(b, s)| b.iter().map(|v| v * s).collect())
                 .collect();
             let (mut u, stats) = self.solve(&scaled, rule, max_iterations, progress)?;
-            for (uj, s) in u.iter_mut().zip(&scales) {
-                uj.iter_mut().for_each(|v| *v /= s);
-            }
-            if u.iter().flatten().any(|v| !v.is_finite()) {
-                return Err(glatt_core::solver::solution_overflow_error());
+            for (uj, &s) in u.iter_mut().zip(&scales) {
+                glatt_core::solver::unscale(uj, s)?;
             }
             return Ok((u, stats));
         }
