@@ -1,8 +1,10 @@
-// One step of a polynomial (Chebyshev or damped-Jacobi) smoother, one row per invocation:
+// One step of a polynomial (Chebyshev or damped-Jacobi) smoother, one row per invocation, A in
+// CSR or stencil form (mg_row.wgsl):
 // out = c0 x + c1 xprev + c2 D (b - A x), D = diag(inv_diag) with flag MG_DIAG, else I.
 // Terms with a zero coefficient are not read; flag MG_X_ZERO takes x = 0 (A x is skipped).
-// `out` must differ from `x`, `xprev` and `b`. CPU twin: glatt_gpu::multigrid::cpu_smooth.
+// `out` must differ from `x`, `xprev` and `b`. CPU twin: glatt_gpu::multigrid::VcyclePlan::apply.
 // #import mg_params
+// #import mg_row
 
 @group(0) @binding(0) var<uniform> params: MgParams;
 @group(0) @binding(1) var<storage, read> row_ptr: array<u32>;
@@ -31,10 +33,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if params.c2 != 0.0 {
         var s: real = 0.0;
         if !x_zero {
-            let end = row_ptr[i + 1u];
-            for (var k = row_ptr[i]; k < end; k = k + 1u) {
-                s = s + values[k] * x[col_idx[k]];
-            }
+            s = a_row(i);
         }
         var res = b[i] - s;
         if (params.flags & MG_DIAG) != 0u {

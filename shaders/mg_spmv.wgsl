@@ -1,7 +1,9 @@
-// y = c0 y + c1 A x for a CSR matrix A (one row per invocation); y is not read when c0 = 0.
+// y = c0 y + c1 A x for a matrix A in CSR or stencil form (mg_row.wgsl; one row per invocation);
+// y is not read when c0 = 0.
 // Restriction (A = P^T), prolongation (A = P) and the coarsest solve (A = dense inverse, stored
-// as CSR) of the multigrid V-cycle, and q = A p of its PCG. CPU twin: glatt_gpu::multigrid::cpu_spmv.
+// as CSR) of the multigrid V-cycle, and q = A p of its PCG. CPU twin: glatt_gpu::multigrid::VcyclePlan::apply.
 // #import mg_params
+// #import mg_row
 
 @group(0) @binding(0) var<uniform> params: MgParams;
 @group(0) @binding(1) var<storage, read> row_ptr: array<u32>;
@@ -16,12 +18,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if i >= params.n {
         return;
     }
-    var s: real = 0.0;
-    let end = row_ptr[i + 1u];
-    for (var k = row_ptr[i]; k < end; k = k + 1u) {
-        s = s + values[k] * x[col_idx[k]];
-    }
-    var o = params.c1 * s;
+    var o = params.c1 * a_row(i);
     if params.c0 != 0.0 {
         o = o + params.c0 * y[i];
     }

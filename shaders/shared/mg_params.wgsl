@@ -4,7 +4,8 @@ struct MgParams {
     // Rows of the output vector (and of the matrix).
     n: u32,
     // Bit 0 (MG_X_ZERO): the input x is zero (skip A x and x). Bit 1 (MG_DIAG): scale the
-    // residual by the inverse diagonal.
+    // residual by the inverse diagonal. Bit 2 (MG_STENCIL): the matrix is in stencil form
+    // (mg_row.wgsl).
     flags: u32,
     pad0: u32,
     pad1: u32,
@@ -17,4 +18,7 @@ struct MgParams {
 
 const MG_X_ZERO: u32 = 1u;
 const MG_DIAG: u32 = 2u;
+const MG_STENCIL: u32 = 4u;
+// Row code flag of the stencil form: the row is stored as CSR.
+const MG_IRREGULAR: u32 = 0x80000000u;
 const MG_WG: u32 = 256u;

@@ -197,12 +197,14 @@ pub fn main_with_args(args: Vec<OsString>) -> ExitCode {
                 .map(str::trim)
                 .filter(|l| !l.is_empty())
                 .collect();
-            let line = if parts.is_empty() {
-                "error: bad command line".to_string()
-            } else {
-                parts.join(" ")
+            // In glatt's own form: `glatt: error: ...`.
+            let joined = parts.join(" ");
+            let line = match joined.strip_prefix("error:") {
+                Some(rest) => rest.trim_start(),
+                None if joined.is_empty() => "bad command line",
+                None => joined.as_str(),
             };
-            eprintln!("{line} (see glatt --help)");
+            eprintln!("glatt: error: {line} (see glatt --help)");
             return ExitCode::from(2);
         }
     };

@@ -77,6 +77,7 @@ fn assert_one_line_failure(o: &Output, needle: &str) {
     assert!(!o.status.success(), "should fail");
     let err = stderr(o);
     assert_eq!(err.trim_end().lines().count(), 1, "one line: {err:?}");
+    assert!(err.starts_with("glatt: error: "), "not glatt's form: {err:?}");
     assert!(!err.contains("panicked"), "{err}");
     assert!(err.contains(needle), "expected '{needle}' in {err:?}");
 }

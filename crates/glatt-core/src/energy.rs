@@ -81,6 +81,13 @@ pub trait Discretization {
     /// A short description for messages and statistics, e.g. `grid 24x20 (231 unknowns)`.
     fn describe(&self) -> String;
 
+    /// Unknown `i` as messages name it, in the numbering of the input: a grid's node with its
+    /// row and column, a mesh's vertex in the file's numbering (which differs from the unknowns'
+    /// where the file has vertices that no triangle references).
+    fn node_name(&self, i: usize) -> String {
+        format!("node {i}")
+    }
+
     /// The grid, when the domain is a masked grid (enables geometric multigrid, [`crate::gmg`]).
     fn as_grid(&self) -> Option<&crate::grid::GridDomain> {
         None

@@ -82,18 +82,21 @@ pub enum GlattError {
     /// The GPU path failed: no adapter, device loss, a validation error.
     #[error("gpu: {0}")]
     Gpu(String),
-    /// A GPU buffer the problem needs exceeds a limit of the device (`limit_name`, e.g.
-    /// `max_storage_buffer_binding_size`): the problem is too large for this adapter.
-    #[error("gpu: problem too large for {adapter}: {what} needs {bytes} bytes, {limit_name} is {limit}")]
+    /// The problem exceeds a limit of the device or of the GPU kernels (`limit_name`: a buffer
+    /// limit such as `max_storage_buffer_binding_size`, the workgroups of one dispatch, or the
+    /// kernels' 32-bit indices): the problem is too large for this adapter.
+    #[error("gpu: problem too large for {adapter}: {what} needs {needs} {unit}, {limit_name} is {limit}")]
     DeviceLimit {
         /// The adapter's name.
         adapter: String,
-        /// The buffer.
+        /// What exceeds the limit (a buffer, a dispatch, an index).
         what: String,
-        /// Its size.
-        bytes: u64,
+        /// How much of `unit` it needs.
+        needs: u64,
+        /// What `needs` and `limit` count: `bytes`, `rows`, `non-zeros`, ...
+        unit: &'static str,
         /// The limit exceeded.
-        limit_name: String,
+        limit_name: &'static str,
         /// The limit's value.
         limit: u64,
     },

@@ -140,6 +140,12 @@ impl Discretization for GridDomain {
     fn as_grid(&self) -> Option<&GridDomain> {
         Some(self)
     }
+    fn node_name(&self, i: usize) -> String {
+        match self.nodes().get(i) {
+            Some((r, c)) => format!("node {i} (row {r}, column {c})"),
+            None => format!("node {i}"),
+        }
+    }
     fn describe(&self) -> String {
         format!(
             "grid {}x{} (h = {:.6}, {} unknowns)",

@@ -1173,7 +1173,8 @@ impl InterpolationProblem {
             }
             if is_fixed[k] {
                 return Err(GlattError::InvalidInput(format!(
-                    "fixed node {k} is given more than once"
+                    "fixed {} is given more than once",
+                    domain.node_name(k)
                 )));
             }
             is_fixed[k] = true;
@@ -1410,8 +1411,9 @@ fn check_well_posed(domain: &dyn Discretization, energy: Energy, q: &CsrMatrix, 
     let diag = q.diagonal();
     if let Some(i) = (0..n).find(|&i| !is_fixed[i] && diag[i] <= 0.0) {
         return Err(GlattError::IllPosed(format!(
-            "node {i} is free but the {energy} energy does not involve it (no stencil/element reaches \
-             it); fix its value or enlarge the domain"
+            "{} is free but the {energy} energy does not involve it (no stencil/element reaches \
+             it); fix its value or enlarge the domain",
+            domain.node_name(i)
         )));
     }
     let comp = components(q);
@@ -1437,7 +1439,8 @@ fn check_well_posed(domain: &dyn Discretization, energy: Energy, q: &CsrMatrix, 
                 if fx.is_empty() {
                     return Err(GlattError::IllPosed(format!(
                         "{energy} interpolation needs at least one fixed node in every connected part; the part \
-                         containing node {example} has none (its null space contains the constants)"
+                         containing {} has none (its null space contains the constants)",
+                        domain.node_name(example)
                     )));
                 }
             }
@@ -1449,8 +1452,9 @@ fn check_well_posed(domain: &dyn Discretization, energy: Energy, q: &CsrMatrix, 
                 if !enough {
                     return Err(GlattError::IllPosed(format!(
                         "hessian interpolation needs fixed nodes that are not all collinear in every connected \
-                         part; the part containing node {example} has {} fixed node(s){} (the null space of the \
+                         part; the part containing {} has {} fixed node(s){} (the null space of the \
                          Hessian energy is the affine functions)",
+                        domain.node_name(example),
                         fx.len(),
                         if fx.len() >= 2 { ", all on one line" } else { "" }
                     )));

@@ -15,8 +15,11 @@
 use crate::energy::Energy;
 use crate::error::{GlattError, Result};
 use crate::sparse::CsrMatrix;
+use faer::linalg::cholesky::llt::factor::LltError as NumericLltError;
 use faer::linalg::solvers::SolveCore;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+use faer::sparse::linalg::LltError;
+use faer::sparse::FaerError;
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Conj, MatMut, Side};
 use std::fmt;
@@ -792,6 +795,15 @@ pub struct DirectSolver {
     generation: u64,
 }
 
+/// What a failure of faer's sparse machinery (not the numbers) means.
+fn faer_reason(e: FaerError) -> &'static str {
+    match e {
+        FaerError::IndexOverflow => "the factor's indices overflow",
+        FaerError::OutOfMemory => "out of memory for the factor",
+        _ => "faer reported an internal error",
+    }
+}
+
 impl DirectSolver {
     /// Symbolic analysis of the (structurally symmetric) pattern of `a`.
     pub fn analyze(a: &CsrMatrix) -> Result<Self> {
@@ -807,8 +819,12 @@ impl DirectSolver {
         let col_idx = a.col_idx().to_vec();
         // A symmetric matrix in CSR is the same arrays read as CSC.
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &row_ptr, None, &col_idx);
-        let symbolic = SymbolicLlt::try_new(sym, Side::Lower)
-            .map_err(|e| GlattError::Factorization(format!("symbolic analysis failed: {e:?}")))?;
+        let symbolic = SymbolicLlt::try_new(sym, Side::Lower).map_err(|e| {
+            GlattError::Factorization(format!(
+                "symbolic analysis of the {n}x{n} system failed: {}",
+                faer_reason(e)
+            ))
+        })?;
         Ok(Self {
             n,
             row_ptr,
@@ -830,9 +846,18 @@ impl DirectSolver {
         let sym = SymbolicSparseColMatRef::new_checked(self.n, self.n, &self.row_ptr, None, &self.col_idx);
         let mat = SparseColMatRef::new(sym, a.values());
         let llt = Llt::try_new_with_symbolic(self.symbolic.clone(), mat, Side::Lower).map_err(|e| {
-            GlattError::Factorization(format!(
-                "Cholesky factorisation failed ({e:?}): the system matrix is not positive definite"
-            ))
+            GlattError::Factorization(match e {
+                LltError::Numeric(NumericLltError::NonPositivePivot { index }) => format!(
+                    "Cholesky factorisation failed: the system matrix is not positive definite \
+                     (pivot {index} of {} in elimination order is not positive)",
+                    self.n
+                ),
+                LltError::Generic(g) => format!(
+                    "Cholesky factorisation of the {0}x{0} system failed: {1}",
+                    self.n,
+                    faer_reason(g)
+                ),
+            })
         })?;
         self.numeric = Some(llt);
         self.factor_seconds = t.elapsed().as_secs_f64();
@@ -1245,7 +1270,15 @@ mod tests {
         let p = a.position(3, 3).expect("diagonal");
         a.values_mut()[p] = -5.0;
         let mut d = DirectSolver::analyze(&a).expect("analysis");
-        assert!(matches!(d.factorize(&a), Err(GlattError::Factorization(_))));
+        let e = d.factorize(&a).expect_err("indefinite");
+        assert!(matches!(e, GlattError::Factorization(_)), "{e}");
+        // One plain sentence, not faer's Debug text.
+        let text = e.to_string();
+        assert!(
+            text.contains("not positive definite") && text.contains("of 10 in elimination order"),
+            "{text}"
+        );
+        assert!(!text.contains("NonPositivePivot") && !text.contains('{'), "{text}");
     }
 
     #[test]

@@ -176,7 +176,7 @@ fn nodes_no_hessian_stencil_reaches_are_reported() {
     let fixed = [0, 5, 30];
     let e = InterpolationProblem::new(&g, Energy::Hessian, &fixed).unwrap_err();
     assert!(
-        matches!(e, GlattError::IllPosed(ref m) if m.contains(&format!("node {tip}"))),
+        matches!(e, GlattError::IllPosed(ref m) if m.contains(&format!("node {tip} (row 8, column 4) is free"))),
         "{e}"
     );
     // Fixing the tip makes it well posed; smoothing never needs that (the mass term is positive).

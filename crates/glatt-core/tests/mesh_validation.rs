@@ -126,6 +126,45 @@ fn non_manifold_edges_are_rejected() {
 }
 
 #[test]
+fn bowtie_vertices_are_warned_about() {
+    // Two triangles sharing only vertex 2 (a bowtie), after an unreferenced vertex 0.
+    let p = vec![
+        [9.0, 9.0, 0.0],
+        [0.0, 0.0, 0.0],
+        [1.0, 1.0, 0.0],
+        [0.0, 2.0, 0.0],
+        [2.0, 0.0, 0.0],
+        [2.0, 2.0, 0.0],
+    ];
+    let f = vec![[1, 2, 3], [2, 4, 5]];
+    let mesh = TriMesh::from_xyz(&p, &f).expect("accepted");
+    let w = mesh
+        .warnings()
+        .iter()
+        .find(|w| matches!(w, MeshWarning::NonManifoldVertices { .. }))
+        .expect("warned");
+    assert_eq!(
+        w,
+        &MeshWarning::NonManifoldVertices {
+            count: 1,
+            first: vec![2]
+        }
+    );
+    assert!(w.to_string().contains("non-manifold"), "{w}");
+    // A closed fan (every vertex of a disk, its centre included) is manifold.
+    let (sq, sf) = square();
+    let ok = TriMesh::from_xyz(&sq, &sf).expect("square");
+    assert!(ok.warnings().is_empty(), "{:?}", ok.warnings());
+    let mut fan = vec![[0.0, 0.0, 0.0]];
+    fan.extend((0..6).map(|k| {
+        let t = k as f64 * std::f64::consts::PI / 3.0;
+        [t.cos(), t.sin(), 0.0]
+    }));
+    let faces: Vec<[usize; 3]> = (0..6).map(|k| [0, 1 + k, 1 + (k + 1) % 6]).collect();
+    assert!(TriMesh::from_xyz(&fan, &faces).expect("fan").warnings().is_empty());
+}
+
+#[test]
 fn empty_meshes_are_rejected() {
     assert_eq!(defect(&[], &[]), MeshDefect::Empty { vertices: 0 });
     let (p, _) = square();
@@ -176,6 +215,15 @@ fn unreferenced_vertices_are_kept_in_numbering_but_left_out_of_the_system() {
     assert_eq!(mesh.restrict(&full).expect("restrict"), u);
     assert!(mesh.expand(&full, 0.0).is_err());
     assert!(mesh.restrict(&u).is_err());
+    // Messages name vertices in the file's numbering.
+    assert_eq!(mesh.node_name(4), "vertex 6 (unknown 4)");
+    assert_eq!(mesh.node_name(0), "vertex 1 (unknown 0)");
+    let e = glatt_core::problem::InterpolationProblem::new(&mesh, Energy::Hessian, &[0, 1])
+        .expect_err("two fixed vertices cannot determine an affine function");
+    assert!(
+        matches!(e, GlattError::IllPosed(ref m) if m.contains("the part containing vertex 3 (unknown 2)")),
+        "{e}"
+    );
     // Vertex 1 (system 0) is the only interior vertex.
     assert_eq!(mesh.interior_vertices(), vec![0]);
     assert_eq!(mesh.boundary_components().len(), 1);

@@ -1,5 +1,5 @@
 //! Benchmark of the device multigrid PCG (prints JSON lines): Hessian smoothing (alpha = 1e-3) on
-//! the disk with two holes of `solver-evidence.md`, n x n grids, assembled CSR. Per grid: the
+//! the disk with two holes of `solver-evidence.md`, n x n grids. Per grid: the
 //! device V-cycle PCG (`glatt_gpu::multigrid`, f64), the CPU multigrid PCG (`GridMultigrid`,
 //! Gauss-Seidel), and the CPU Jacobi PCG (iterations capped, default 20000), each to an f64
 //! relative residual of `--tol` (default 1e-8) recomputed on the host; a solve that misses it prints
@@ -15,8 +15,12 @@
 //! tolerance is the larger of `--tol` and the faer direct solve's residual (printed too), as
 //! 1e-8 lies below the f64 round-off floor from 512^2 on.
 //!
+//! `--storage csr|stencil|both`: the device stores grid levels in stencil form where they have
+//! one (`glatt_gpu::stencil`, the default) or all in CSR; `both` prints a device line for each.
+//!
 //! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T]
-//! [--energy hessian|laplacian|laplacian-natural] [--cycle v|default] [n ...]` (default 256 512).
+//! [--energy hessian|laplacian|laplacian-natural] [--cycle v|default] [--storage S] [n ...]`
+//! (default 256 512).
 
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
 use glatt_core::schur::NaturalSchur;
@@ -39,6 +43,14 @@ fn disk_with_two_holes(n: usize) -> Result<GridDomain, GlattError> {
 fn fd_laplacian(g: &GridDomain) -> Result<CsrMatrix, GlattError> {
     g.laplacian()
         .ok_or_else(|| GlattError::InvalidInput("grid without a Laplacian".into()))?
+}
+
+/// The levels of `plan` the device stores in stencil form, as a JSON array.
+fn stencil_levels(plan: &VcyclePlan) -> String {
+    let levels: Vec<usize> = (0..plan.num_levels())
+        .filter(|&l| plan.stencil_form(l).is_some())
+        .collect();
+    format!("{levels:?}")
 }
 
 fn json(fields: &[(&str, String)]) {
@@ -93,6 +105,18 @@ fn main() -> Result<(), GlattError> {
     if let Some(i) = args.iter().position(|a| a == "--cycle") {
         v_cycle = args.get(i + 1).map(String::as_str) == Some("v");
         args.drain(i..(i + 2).min(args.len()));
+    }
+    // `--storage csr|stencil|both`: how the device stores grid levels (default stencil form,
+    // `glatt_gpu::stencil`); `both` prints a device line for each, side by side.
+    let mut storages = vec![true];
+    if let Some(i) = args.iter().position(|a| a == "--storage") {
+        storages = match args.get(i + 1).map(String::as_str) {
+            Some("csr") => vec![false],
+            Some("stencil") => vec![true],
+            Some("both") => vec![true, false],
+            _ => return Err(GlattError::InvalidInput("--storage needs csr, stencil or both".into())),
+        };
+        args.drain(i..i + 2);
     }
     let mut energy = Energy::Hessian;
     if let Some(i) = args.iter().position(|a| a == "--energy") {
@@ -160,45 +184,59 @@ fn main() -> Result<(), GlattError> {
                 ("tol", format!("{tol:e}")),
             ]
         };
-        // Device V-cycle PCG.
-        let plan = match (&screened, &mg) {
-            (Some(sp), _) => VcyclePlan::from_screened(&a, sp, &VcycleOptions::screened())?,
-            (None, Some(mg)) => {
-                let mut o = VcycleOptions::default();
-                if v_cycle {
-                    o.coarse_cycles = 1;
+        // Device V-cycle PCG, per storage of the grid levels.
+        for &stencil_form in &storages {
+            let plan = match (&screened, &mg) {
+                (Some(sp), _) => VcyclePlan::from_screened(
+                    &a,
+                    sp,
+                    &VcycleOptions {
+                        stencil_form,
+                        ..VcycleOptions::screened()
+                    },
+                )?,
+                (None, Some(mg)) => {
+                    let mut o = VcycleOptions {
+                        stencil_form,
+                        ..VcycleOptions::default()
+                    };
+                    if v_cycle {
+                        o.coarse_cycles = 1;
+                    }
+                    VcyclePlan::from_multigrid(&a, mg, &o)?
                 }
-                VcyclePlan::from_multigrid(&a, mg, &o)?
+                (None, None) => return Err(GlattError::InvalidInput("no hierarchy".into())),
+            };
+            let gpu = GpuVcycle::new(&ctx, plan)?;
+            let _warm = gpu.solve(&b, tol, 200);
+            let t = Instant::now();
+            let r = gpu.solve(&b, tol, 200);
+            let seconds = t.elapsed().as_secs_f64();
+            let mut f = common("gpu-multigrid-pcg");
+            f.extend([
+                ("adapter", s(ctx.adapter_name())),
+                ("levels", format!("{:?}", gpu.plan().level_sizes())),
+                ("storage", s(if stencil_form { "stencil" } else { "csr" })),
+                ("stencil_levels", stencil_levels(gpu.plan())),
+            ]);
+            let iterations = outcome(
+                &mut f,
+                r.as_ref().map(|o| (o.iterations, relative_residual(&a, &o.x, &b))),
+            )?;
+            if let Ok(o) = &r {
+                f.push(("restarts", o.restarts.to_string()));
             }
-            (None, None) => return Err(GlattError::InvalidInput("no hierarchy".into())),
-        };
-        let gpu = GpuVcycle::new(&ctx, plan)?;
-        let _warm = gpu.solve(&b, tol, 200);
-        let t = Instant::now();
-        let r = gpu.solve(&b, tol, 200);
-        let seconds = t.elapsed().as_secs_f64();
-        let mut f = common("gpu-multigrid-pcg");
-        f.extend([
-            ("adapter", s(ctx.adapter_name())),
-            ("levels", format!("{:?}", gpu.plan().level_sizes())),
-        ]);
-        let iterations = outcome(
-            &mut f,
-            r.as_ref().map(|o| (o.iterations, relative_residual(&a, &o.x, &b))),
-        )?;
-        if let Ok(o) = &r {
-            f.push(("restarts", o.restarts.to_string()));
+            f.extend([
+                ("setup_seconds", format!("{:.4}", gpu.setup_seconds())),
+                ("solve_seconds", format!("{seconds:.4}")),
+                (
+                    "seconds_per_iteration",
+                    format!("{:.5}", seconds / iterations.max(1) as f64),
+                ),
+                ("device_bytes", gpu.device_bytes().to_string()),
+            ]);
+            json(&f);
         }
-        f.extend([
-            ("setup_seconds", format!("{:.4}", gpu.setup_seconds())),
-            ("solve_seconds", format!("{seconds:.4}")),
-            (
-                "seconds_per_iteration",
-                format!("{:.5}", seconds / iterations.max(1) as f64),
-            ),
-            ("device_bytes", gpu.device_bytes().to_string()),
-        ]);
-        json(&f);
         // CPU multigrid PCG.
         let mut x = vec![0.0; a.nrows()];
         let t = Instant::now();
@@ -286,6 +324,9 @@ fn natural(ctx: &GpuContext, g: &GridDomain, a: &CsrMatrix, b: &[f64], alpha: f6
         let precond_name = if on_device { pre.name() } else { schur.name() };
         let mut f = common(name);
         f.extend([("preconditioner", s(precond_name)), ("tol", format!("{:e}", rule.tol))]);
+        if on_device {
+            f.push(("stencil_levels", stencil_levels(gpu.plan())));
+        }
         outcome(
             &mut f,
             r.as_ref().map(|x| (stats.iterations, relative_residual(a, &x[0], b))),

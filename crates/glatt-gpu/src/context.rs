@@ -238,15 +238,29 @@ impl GpuContext {
 
     /// Checks that a buffer of `bytes` fits the device limits (`max_buffer_size`, and
     /// `max_storage_buffer_binding_size` when bound as storage); the error names both sizes.
-    pub(crate) fn check_buffer_size(&self, what: &str, bytes: u64, storage: bool) -> Result<(), GlattError> {
-        let l = self.device.limits();
-        let too_large = |limit_name: &str, limit: u64| GlattError::DeviceLimit {
+    /// [`GlattError::DeviceLimit`] on this adapter: `what` needs `needs` `unit`, beyond
+    /// `limit_name` = `limit`.
+    pub(crate) fn too_large(
+        &self,
+        what: &str,
+        needs: u64,
+        unit: &'static str,
+        limit_name: &'static str,
+        limit: u64,
+    ) -> GlattError {
+        GlattError::DeviceLimit {
             adapter: self.info.name.clone(),
             what: what.to_string(),
-            bytes,
-            limit_name: limit_name.to_string(),
+            needs,
+            unit,
+            limit_name,
             limit,
-        };
+        }
+    }
+
+    pub(crate) fn check_buffer_size(&self, what: &str, bytes: u64, storage: bool) -> Result<(), GlattError> {
+        let l = self.device.limits();
+        let too_large = |limit_name: &'static str, limit: u64| self.too_large(what, bytes, "bytes", limit_name, limit);
         if bytes > l.max_buffer_size {
             return Err(too_large("max_buffer_size", l.max_buffer_size));
         }

@@ -106,7 +106,7 @@ pub struct Refine {
 pub struct MgParams {
     /// Rows of the output vector.
     pub n: u32,
-    /// `MG_X_ZERO` (bit 0), `MG_DIAG` (bit 1).
+    /// `MG_X_ZERO` (bit 0), `MG_DIAG` (bit 1), `MG_STENCIL` (bit 2).
     pub flags: u32,
     /// Padding.
     pub pad0: u32,
@@ -126,5 +126,9 @@ pub struct MgParams {
 pub const MG_X_ZERO: u32 = 1;
 /// `MG_DIAG` in mg_params.wgsl: scale the residual by the inverse diagonal.
 pub const MG_DIAG: u32 = 2;
+/// `MG_STENCIL` in mg_params.wgsl: the matrix is in stencil form ([`crate::stencil::StencilForm`]).
+pub const MG_STENCIL: u32 = 4;
+/// `MG_IRREGULAR` in mg_params.wgsl: flag of a stencil form's row code for a row stored as CSR.
+pub const MG_IRREGULAR: u32 = 1 << 31;
 /// `MG_WG` in mg_params.wgsl: workgroup size of the multigrid kernels.
 pub const MG_WG: u32 = 256;

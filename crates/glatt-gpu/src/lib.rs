@@ -22,6 +22,7 @@ pub mod probe;
 pub mod raster;
 pub mod refine;
 pub mod shaders;
+pub mod stencil;
 pub mod system;
 
 pub use context::{GpuContext, GpuOptions};

@@ -29,6 +29,19 @@
 //! (the CPU twin); [`GpuVcycle`] runs the same list with the kernels `mg_smooth.wgsl` and
 //! `mg_spmv.wgsl`, one dispatch per op, all in one compute pass.
 //!
+//! # Storage of grid levels
+//! The levels of a grid hierarchy (hessian, the screened Poisson operator of `laplacian`, the
+//! Schur complement of `laplacian-natural`) are stored on the device in stencil form where at
+//! least half their rows are one stencil ([`crate::stencil`]: the stencil once, per regular row
+//! the offsets of its runs, the other rows in CSR; an exact re-encoding, so the device V-cycle
+//! equals the CSR one); AMG levels, the transfers and the coarsest inverse stay CSR
+//! ([`VcycleOptions::stencil_form`] `false`: all CSR). Measured with `examples/mg_bench.rs
+//! --storage both` on lavapipe (same iterations and residuals in both storages): `hessian` at
+//! 256^2 / 512^2 / 1024^2 holds 20 / 71 / 252 MB on the device instead of 35 / 135 / 531 MB
+//! (levels 0-3 at 1024^2: 51 MB instead of 327 MB), at 0.27 / 1.04 / 3.70 s per PCG
+//! iteration instead of 0.25 / 1.16 / 4.59 s; `laplacian` (5-point levels) 16 / 61 MB instead of
+//! 19 / 73 MB at 256^2 / 512^2, 6-10% slower per iteration.
+//!
 //! # Screened Poisson programs (`laplacian`)
 //! [`VcyclePlan::from_screened`] holds the hierarchy of the screened Poisson operator
 //! `S = sqrt(1 - alpha) M - sqrt(alpha) L` of a [`ScreenedPoisson`] preconditioner
@@ -50,8 +63,9 @@
 //! per-workgroup partial sums of the three dot products come back (two readbacks).
 
 use crate::context::GpuContext;
-use crate::layout::{MgParams, MG_DIAG, MG_WG, MG_X_ZERO};
+use crate::layout::{MgParams, MG_DIAG, MG_STENCIL, MG_WG, MG_X_ZERO};
 use crate::shaders::{self, KernelSource, Real};
+use crate::stencil::StencilForm;
 use glatt_core::amg::AggregationAmg;
 use glatt_core::gmg::GridMultigrid;
 use glatt_core::schur::NaturalSchur;
@@ -82,6 +96,9 @@ pub struct VcycleOptions {
     pub coarse_cycles: usize,
     /// The first this many levels correct with their coarse level once per visit (default 1).
     pub single_visit_levels: usize,
+    /// Store the levels of grid hierarchies in stencil form where they have one
+    /// ([`crate::stencil`]; default true), else every level in CSR.
+    pub stencil_form: bool,
 }
 
 impl Default for VcycleOptions {
@@ -93,6 +110,7 @@ impl Default for VcycleOptions {
             power_iterations: 30,
             coarse_cycles: 2,
             single_visit_levels: 1,
+            stencil_form: true,
         }
     }
 }
@@ -228,6 +246,23 @@ pub struct VcyclePlan {
     options: VcycleOptions,
     /// Screened Poisson programs: the PCG operator `A` and the diagonal `M`.
     screened: Option<ScreenedParts>,
+    /// Per level, the operator's stencil form where a grid hierarchy has one
+    /// ([`crate::stencil`]); the device stores and multiplies those levels in it.
+    forms: Vec<Option<StencilForm>>,
+}
+
+/// The stencil forms of the level operators `ops` of the grid hierarchy `mg` (none for the
+/// coarsest level, which the dense inverse solves, and none without a grid).
+fn stencil_forms(ops: &[CsrMatrix], mg: Option<&GridMultigrid>, options: &VcycleOptions) -> Vec<Option<StencilForm>> {
+    let coarsest = ops.len().saturating_sub(1);
+    let mg = mg.filter(|_| options.stencil_form);
+    ops.iter()
+        .enumerate()
+        .map(|(l, a)| {
+            let grid = mg.filter(|_| l < coarsest)?.level_grid(l)?;
+            StencilForm::detect(a, grid)
+        })
+        .collect()
 }
 
 /// What a screened Poisson plan holds beyond the V-cycle of `S`.
@@ -387,7 +422,9 @@ impl VcyclePlan {
     pub fn from_multigrid(a0: &CsrMatrix, mg: &GridMultigrid, options: &VcycleOptions) -> Result<Self, GlattError> {
         let mut ops = vec![a0.clone()];
         ops.extend(mg.coarse_operators().cloned());
-        Self::from_levels(ops, mg.prolongations().cloned().collect(), options)
+        let mut plan = Self::from_levels(ops, mg.prolongations().cloned().collect(), options)?;
+        plan.forms = stencil_forms(&plan.ops, Some(mg), &plan.options);
+        Ok(plan)
     }
 
     /// The plan for the same hierarchy with new numeric values (a new alpha): the level operators
@@ -396,7 +433,9 @@ impl VcyclePlan {
     pub fn with_operators(&self, a0: &CsrMatrix, mg: &GridMultigrid) -> Result<Self, GlattError> {
         let mut ops = vec![a0.clone()];
         ops.extend(mg.coarse_operators().cloned());
-        self.with_levels(ops, None)
+        let mut plan = self.with_levels(ops, None)?;
+        plan.forms = stencil_forms(&plan.ops, Some(mg), &plan.options);
+        Ok(plan)
     }
 
     /// The plan of an aggregation AMG hierarchy (meshes): its level matrices, smoothed
@@ -426,6 +465,7 @@ impl VcyclePlan {
         Self::check_levels(&ops, &p, options)?;
         let mut plan = Self::assemble(ops, p, pt, options, Some(parts))?;
         plan.kind = kind;
+        plan.forms = stencil_forms(&plan.ops, sp.grid_multigrid(), &plan.options);
         Ok(plan)
     }
 
@@ -436,7 +476,9 @@ impl VcyclePlan {
             return Self::from_screened(system, sp, &self.options);
         }
         let (ops, _, _) = screened_levels(sp)?;
-        self.with_levels(ops, Some(screened_parts(system, sp)?))
+        let mut plan = self.with_levels(ops, Some(screened_parts(system, sp)?))?;
+        plan.forms = stencil_forms(&plan.ops, sp.grid_multigrid(), &plan.options);
+        Ok(plan)
     }
 
     /// Where the hierarchy comes from.
@@ -553,6 +595,7 @@ impl VcyclePlan {
             .map(|(a, d)| lambda_max(a, d, options.power_iterations))
             .collect::<Vec<_>>();
         let coarse_inverse = dense_inverse(&ops[coarsest])?;
+        let forms = vec![None; ops.len()];
         let mut plan = Self {
             kind: VcycleKind::Geometric,
             ops,
@@ -564,6 +607,7 @@ impl VcyclePlan {
             program: Vec::new(),
             options: options.clone(),
             screened,
+            forms,
         };
         plan.program = plan.build_program();
         Ok(plan)
@@ -737,6 +781,12 @@ impl VcyclePlan {
         &self.ops[0]
     }
 
+    /// The stencil form of level `l`'s operator, where the device stores it so
+    /// ([`crate::stencil`]).
+    pub fn stencil_form(&self, l: usize) -> Option<&StencilForm> {
+        self.forms.get(l).and_then(Option::as_ref)
+    }
+
     /// The matrix `m` (`None`: [`Matrix::Mass`] of a plan that is not a screened Poisson one).
     fn matrix(&self, m: Matrix) -> Option<&CsrMatrix> {
         match m {
@@ -782,7 +832,10 @@ impl VcyclePlan {
                     let a = &self.ops[level];
                     let mut ax = vec![0.0; a.nrows()];
                     if let Some(x) = &x {
-                        spmv(a, x, &mut ax);
+                        match self.stencil_form(level) {
+                            Some(f) => f.spmv(x, &mut ax),
+                            None => spmv(a, x, &mut ax),
+                        }
                     }
                     let o = &mut vecs[out.level][slot_index(out.slot)];
                     for (i, oi) in o.iter_mut().enumerate() {
@@ -912,7 +965,13 @@ fn op_params(plan: &VcyclePlan, op: &Op) -> MgParams {
             ..
         } => MgParams {
             n: plan.ops[level].nrows() as u32,
-            flags: if x.is_none() { MG_X_ZERO } else { 0 } | if diag { MG_DIAG } else { 0 },
+            flags: if x.is_none() { MG_X_ZERO } else { 0 }
+                | if diag { MG_DIAG } else { 0 }
+                | if plan.stencil_form(level).is_some() {
+                    MG_STENCIL
+                } else {
+                    0
+                },
             c0: c[0],
             c1: if xprev.is_some() { c[1] } else { 0.0 },
             c2: c[2],
@@ -920,6 +979,10 @@ fn op_params(plan: &VcyclePlan, op: &Op) -> MgParams {
         },
         Op::Spmv { m, c0, c1, .. } => MgParams {
             n: plan.matrix(m).map_or(0, CsrMatrix::nrows) as u32,
+            flags: match m {
+                Matrix::A(l) if plan.stencil_form(l).is_some() => MG_STENCIL,
+                _ => 0,
+            },
             c0,
             c1,
             ..Default::default()
@@ -1044,9 +1107,14 @@ impl GpuVcycle {
         }
         let max_rows = ctx.device.limits().max_compute_workgroups_per_dimension as usize * MG_WG as usize;
         if let Some(n) = plan.level_sizes().into_iter().find(|&n| n > max_rows) {
-            return Err(gpu_err(format!(
-                "the GPU multigrid dispatches one row per invocation in x: {n} unknowns exceed {max_rows}"
-            )));
+            // One row per invocation, dispatched in x only.
+            return Err(ctx.too_large(
+                "a multigrid level",
+                n as u64,
+                "rows",
+                "max_compute_workgroups_per_dimension x 256",
+                max_rows as u64,
+            ));
         }
         let pipelines = [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT]
             .iter()
@@ -1058,22 +1126,38 @@ impl GpuVcycle {
             Ok(b)
         };
         let csr = |label: &str, m: &CsrMatrix| -> Result<DeviceCsr, GlattError> {
-            let to_u32 = |v: &[usize]| -> Result<Vec<u32>, GlattError> {
-                v.iter()
-                    .map(|&i| u32::try_from(i).map_err(|_| gpu_err(format!("{label}: index {i} exceeds u32"))))
-                    .collect()
-            };
+            if m.nnz() > u32::MAX as usize || m.ncols() > u32::MAX as usize {
+                return Err(ctx.too_large(
+                    label,
+                    m.nnz().max(m.ncols()) as u64,
+                    "non-zeros or columns",
+                    "the kernels' 32-bit indices",
+                    u64::from(u32::MAX),
+                ));
+            }
+            // Every index fits (checked above).
+            let to_u32 = |v: &[usize]| -> Vec<u32> { v.iter().map(|&i| i as u32).collect() };
             Ok(DeviceCsr {
-                row_ptr: storage(label, bytemuck::cast_slice(&to_u32(m.row_ptr())?))?,
-                col_idx: storage(label, bytemuck::cast_slice(&to_u32(m.col_idx())?))?,
+                row_ptr: storage(label, bytemuck::cast_slice(&to_u32(m.row_ptr())))?,
+                col_idx: storage(label, bytemuck::cast_slice(&to_u32(m.col_idx())))?,
                 values: storage(label, &f64_bytes(m.values()))?,
                 nrows: m.nrows(),
             })
         };
+        // Level operators in stencil form where the plan has one (the pattern in `row_ptr`).
         let a: Vec<DeviceCsr> = plan
             .ops
             .iter()
-            .map(|m| csr("multigrid A", m))
+            .zip(&plan.forms)
+            .map(|(m, f)| match f {
+                Some(f) => Ok(DeviceCsr {
+                    row_ptr: storage("multigrid A stencil pattern", bytemuck::cast_slice(f.pattern()))?,
+                    col_idx: storage("multigrid A stencil columns", bytemuck::cast_slice(f.columns()))?,
+                    values: storage("multigrid A stencil values", &f64_bytes(f.values()))?,
+                    nrows: f.nrows(),
+                }),
+                None => csr("multigrid A", m),
+            })
             .collect::<Result<_, _>>()?;
         let p: Vec<DeviceCsr> = plan.p.iter().map(|m| csr("multigrid P", m)).collect::<Result<_, _>>()?;
         let pt: Vec<DeviceCsr> = plan
@@ -1214,7 +1298,11 @@ impl GpuVcycle {
             c1,
             ..Default::default()
         };
-        let u_q = uniform(vec_params(0.0, 1.0))?;
+        let q_stencil = plan.screened.is_none() && plan.stencil_form(0).is_some();
+        let u_q = uniform(MgParams {
+            flags: if q_stencil { MG_STENCIL } else { 0 },
+            ..vec_params(0.0, 1.0)
+        })?;
         let u_dot = uniform(vec_params(0.0, 0.0))?;
         let u_x = uniform(vec_params(1.0, 0.0))?;
         let u_r = uniform(vec_params(1.0, 0.0))?;
@@ -1296,6 +1384,11 @@ impl GpuVcycle {
         let old = &self.plan;
         plan.ops.len() == old.ops.len()
             && plan.ops.iter().zip(&old.ops).all(|(a, b)| same_pattern(a, b))
+            && plan.forms.iter().zip(&old.forms).all(|(a, b)| match (a, b) {
+                (None, None) => true,
+                (Some(a), Some(b)) => a.same_structure(b),
+                _ => false,
+            })
             && plan.p.iter().zip(&old.p).all(|(a, b)| same_pattern(a, b))
             && plan.pt.iter().zip(&old.pt).all(|(a, b)| same_pattern(a, b))
             && same_pattern(&plan.coarse_inverse, &old.coarse_inverse)
@@ -1320,8 +1413,8 @@ impl GpuVcycle {
             ));
         }
         let q = &self.ctx.queue;
-        for (buf, m) in self.values.a_values.iter().zip(&plan.ops) {
-            q.write_buffer(buf, 0, &f64_bytes(m.values()));
+        for ((buf, m), f) in self.values.a_values.iter().zip(&plan.ops).zip(&plan.forms) {
+            q.write_buffer(buf, 0, &f64_bytes(f.as_ref().map_or(m.values(), StencilForm::values)));
         }
         // Transfers change only when the hierarchy re-smooths them (AMG); a grid's P stays.
         for (buf, (m, old)) in self.values.p_values.iter().zip(plan.p.iter().zip(&self.plan.p)) {

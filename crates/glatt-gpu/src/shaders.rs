@@ -67,9 +67,10 @@ pub const REFINE_GRID: KernelSource = kernel!("refine_grid", false);
 pub const REFINE_CSR: KernelSource = kernel!("refine_csr", false);
 /// Refinement vector steps: `r *= f` and `x += c d` with `x` in extended precision.
 pub const REFINE_UPDATE: KernelSource = kernel!("refine_update", false);
-/// Multigrid smoother step `out = c0 x + c1 xprev + c2 D (b - A x)` (CSR).
+/// Multigrid smoother step `out = c0 x + c1 xprev + c2 D (b - A x)` (CSR or stencil form).
 pub const MG_SMOOTH: KernelSource = kernel!("mg_smooth", true);
-/// Multigrid CSR product `y = c0 y + c1 A x` (transfers, coarsest solve, PCG operator).
+/// Multigrid product `y = c0 y + c1 A x`, CSR or stencil form (transfers, coarsest solve, PCG
+/// operator).
 pub const MG_SPMV: KernelSource = kernel!("mg_spmv", true);
 /// Multigrid PCG vector update `y = c0 y + c1 x`.
 pub const MG_AXPY: KernelSource = kernel!("mg_axpy", true);
@@ -102,11 +103,12 @@ pub const ALL_KERNELS: [KernelSource; 17] = [
 ];
 
 /// Shared snippets by import name.
-const SHARED: [(&str, &str); 5] = [
+const SHARED: [(&str, &str); 6] = [
     ("params", include_str!("../../../shaders/shared/params.wgsl")),
     ("reduce", include_str!("../../../shaders/shared/reduce.wgsl")),
     ("refine", include_str!("../../../shaders/shared/refine.wgsl")),
     ("mg_params", include_str!("../../../shaders/shared/mg_params.wgsl")),
+    ("mg_row", include_str!("../../../shaders/shared/mg_row.wgsl")),
     ("strip", include_str!("../../../shaders/shared/strip.wgsl")),
 ];
 

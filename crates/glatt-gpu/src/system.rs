@@ -257,10 +257,13 @@ impl GpuSystem {
         let (precision, real) = resolve_precision(ctx, precision)?;
         let n = a.nrows();
         if a.nnz() >= u32::MAX as usize || n >= (u32::MAX / 2) as usize {
-            return Err(gpu_err(format!(
-                "matrix too large for 32-bit GPU indices: {n} rows, {} non-zeros",
-                a.nnz()
-            )));
+            return Err(ctx.too_large(
+                "the CSR system",
+                a.nnz().max(2 * n) as u64,
+                "non-zeros (or twice the rows)",
+                "the kernels' 32-bit indices",
+                u64::from(u32::MAX - 1),
+            ));
         }
         let row_ptr: Vec<u32> = a.row_ptr().iter().map(|&v| v as u32).collect();
         let col_idx: Vec<u32> = a.col_idx().iter().map(|&v| v as u32).collect();
@@ -362,16 +365,24 @@ impl GpuSystem {
         let (precision, real) = resolve_precision(ctx, precision)?;
         let n = domain.num_unknowns();
         if n >= 0x7fff_ffff {
-            return Err(gpu_err(format!("grid with {n} unknowns exceeds the 31-bit GPU index")));
+            return Err(ctx.too_large(
+                "the grid",
+                n as u64,
+                "unknowns",
+                "the kernels' 31-bit indices",
+                0x7fff_fffe,
+            ));
         }
         let op = GridOperator::new(domain, energy, c_q, c_m, fixed);
         let grid = Raster::new(&op);
         if grid.len() >= 0x7fff_ffff || (grid.len() / 4).div_ceil(WG as usize) >= 1 << 31 {
-            return Err(gpu_err(format!(
-                "grid {}x{} exceeds the 32-bit GPU indices",
-                domain.rows(),
-                domain.cols()
-            )));
+            return Err(ctx.too_large(
+                &format!("the padded raster of the {}x{} grid", domain.rows(), domain.cols()),
+                grid.len() as u64,
+                "entries",
+                "the kernels' 31-bit indices",
+                0x7fff_fffe,
+            ));
         }
         let codes = raster::codes(&op, &grid);
         let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
@@ -392,9 +403,14 @@ impl GpuSystem {
         let max_dim = ctx.device.limits().max_compute_workgroups_per_dimension;
         let op_dispatch = split_groups(invocations.div_ceil(u64::from(OP_WG)) as u32, max_dim);
         if invocations >= 1 << 31 || op_dispatch.1 > max_dim {
-            return Err(gpu_err(format!(
-                "grid {rows}x{cols} needs {invocations} operator invocations, more than the device's dispatch limits"
-            )));
+            let limit = (u64::from(max_dim) * u64::from(max_dim) * u64::from(OP_WG)).min((1 << 31) - 1);
+            return Err(ctx.too_large(
+                &format!("the operator of the {rows}x{cols} grid"),
+                invocations,
+                "invocations",
+                "max_compute_workgroups_per_dimension^2 x workgroup size (or 2^31 - 1)",
+                limit,
+            ));
         }
         let kernel = match energy {
             Energy::Hessian => shaders::GRID_HESSIAN,
@@ -685,9 +701,13 @@ impl GpuSystem {
         let rs = self.real.size() as u64;
         let max_dim = ctx.device.limits().max_compute_workgroups_per_dimension;
         if m as u64 > u64::from(max_dim) {
-            return Err(gpu_err(format!(
-                "{m} right-hand sides exceed the device's {max_dim} workgroups per dimension"
-            )));
+            return Err(ctx.too_large(
+                "a solve of several right-hand sides",
+                m as u64,
+                "right-hand sides",
+                "max_compute_workgroups_per_dimension",
+                u64::from(max_dim),
+            ));
         }
         let vec_bytes = (m * self.n_pad) as u64 * rs;
         let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC;

@@ -65,12 +65,30 @@ fn cpu_twin_is_symmetric_positive_definite() {
     }
 }
 
+/// The device V-cycle equals its CPU twin, with the grid levels in stencil form (the default,
+/// checked to be in use) and all in CSR; the two storages give the same V-cycle.
 #[test]
 fn gpu_vcycle_equals_cpu_twin() {
     let Some(ctx) = common::f64_context() else { return };
-    let g = disk_two_holes(64);
+    let g = disk_two_holes(128);
     let (a, _) = hessian_system(&g, 1e-3);
-    let gpu = GpuVcycle::from_multigrid(&ctx, &a, &hierarchy(&g, &a), &VcycleOptions::default()).expect("upload");
+    let mg = hierarchy(&g, &a);
+    let gpu = GpuVcycle::from_multigrid(&ctx, &a, &mg, &VcycleOptions::default()).expect("upload");
+    let csr_options = VcycleOptions {
+        stencil_form: false,
+        ..VcycleOptions::default()
+    };
+    let csr = GpuVcycle::from_multigrid(&ctx, &a, &mg, &csr_options).expect("upload");
+    let stencil_levels: Vec<usize> = (0..gpu.plan().num_levels())
+        .filter(|&l| gpu.plan().stencil_form(l).is_some())
+        .collect();
+    eprintln!(
+        "levels {:?}, in stencil form: {stencil_levels:?}",
+        gpu.plan().level_sizes()
+    );
+    assert!(stencil_levels.starts_with(&[0, 1]), "stencil levels {stencil_levels:?}");
+    assert!((0..csr.plan().num_levels()).all(|l| csr.plan().stencil_form(l).is_none()));
+    assert!(gpu.device_bytes() < csr.device_bytes());
     let n = a.nrows();
     let mut rng = Rng::new(11);
     for _ in 0..2 {
@@ -82,6 +100,11 @@ fn gpu_vcycle_equals_cpu_twin() {
         eprintln!("GPU V-cycle vs CPU twin: max relative difference {d:e}");
         assert!(d <= 1e-10, "GPU V-cycle differs from the CPU twin by {d:e}");
         assert!(z_cpu.iter().any(|v| *v != 0.0));
+        let mut z_csr_cpu = vec![0.0; n];
+        csr.plan().apply(&r, &mut z_csr_cpu).expect("CPU twin");
+        assert_eq!(z_csr_cpu, z_cpu, "the stencil form changed the CPU V-cycle");
+        let d = rel_max_diff(&csr.apply(&r).expect("device V-cycle"), &z_gpu);
+        assert!(d <= 1e-12, "stencil and CSR device V-cycles differ by {d:e}");
     }
 }
 
@@ -158,6 +181,7 @@ fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() 
         .expect("plan")
     };
     let plan1 = plan_at(&mut prob, 1e-3);
+    assert!(plan1.stencil_form(0).is_some(), "level 0 in CSR");
     let mut gpu = GpuVcycle::new(&ctx, plan1).expect("upload");
     let plan2 = plan_at(&mut prob, 0.2);
     // The plan of the new values from the old plan (prolongations reused) is the fresh plan.

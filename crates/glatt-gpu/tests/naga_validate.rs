@@ -267,5 +267,7 @@ fn multigrid_struct_matches_the_host_layout() {
         }
         assert_eq!(constant(&module, "MG_X_ZERO"), glatt_gpu::layout::MG_X_ZERO);
         assert_eq!(constant(&module, "MG_DIAG"), glatt_gpu::layout::MG_DIAG);
+        assert_eq!(constant(&module, "MG_STENCIL"), glatt_gpu::layout::MG_STENCIL);
+        assert_eq!(constant(&module, "MG_IRREGULAR"), glatt_gpu::layout::MG_IRREGULAR);
     }
 }

@@ -299,6 +299,13 @@ impl Discretization for TriMesh {
         (self.dim == 2).then(|| self.positions.iter().map(|p| [p[0], p[1]]).collect())
     }
 
+    fn node_name(&self, i: usize) -> String {
+        match self.referenced.get(i) {
+            Some(&f) if f != i => format!("vertex {f} (unknown {i})"),
+            _ => format!("vertex {i}"),
+        }
+    }
+
     fn describe(&self) -> String {
         let kind = if self.dim == 2 { "planar" } else { "surface" };
         format!(
