@@ -149,25 +149,8 @@ pub struct GridMultigrid {
     fine_inv_diag: Vec<f64>,
     levels: Vec<CoarseLevel>,
     coarse: DirectSolver,
-    /// The grid of every level, finest first (`levels.len() + 1` of them).
-    grids: Vec<LevelGrid>,
     setup_seconds: f64,
     rebuild_seconds: f64,
-}
-
-/// Where the unknowns of one level of a [`GridMultigrid`] lie: a `rows x cols` grid (the coarse
-/// grid of the level above, or a larger one where the level has coarse margins) and the node of
-/// each unknown, row-major `(row, col)` in ascending order. The stencil of an interior unknown
-/// is the same at every such node, which lets a device store a level as one stencil plus the
-/// rows that differ.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct LevelGrid {
-    /// Grid rows.
-    pub rows: usize,
-    /// Grid columns.
-    pub cols: usize,
-    /// The node of each unknown.
-    pub nodes: Vec<(usize, usize)>,
 }
 
 /// A prolongation, the coarse grid's `(rows, cols)`, and the coarse nodes.
@@ -359,7 +342,6 @@ impl GridMultigrid {
         }
         let fine_inv_diag = inverse_diagonal(a0)?;
         let mut levels: Vec<CoarseLevel> = Vec::new();
-        let mut grids: Vec<LevelGrid> = Vec::new();
         let (mut r, mut c) = (rows, cols);
         let mut cur_nodes = nodes.to_vec();
         loop {
@@ -369,11 +351,6 @@ impl GridMultigrid {
             };
             let n = a.nrows();
             if n <= options.coarsest_size || levels.len() + 1 >= options.max_levels.max(1) || (r <= 2 && c <= 2) {
-                grids.push(LevelGrid {
-                    rows: r,
-                    cols: c,
-                    nodes: cur_nodes,
-                });
                 break;
             }
             // Cubic stencils need two coarse nodes on either side: where the level's nodes come
@@ -392,11 +369,6 @@ impl GridMultigrid {
             }
             let (p, (cr, cc), coarse_nodes) = prolongation(r, c, &cur_nodes, options.prolongation)?;
             if coarse_nodes.len() * 10 > n * 9 {
-                grids.push(LevelGrid {
-                    rows: r,
-                    cols: c,
-                    nodes: cur_nodes,
-                });
                 break; // no longer coarsening
             }
             let pt = p.transpose();
@@ -419,12 +391,8 @@ impl GridMultigrid {
                 components: cvals,
                 inv_diag,
             });
-            grids.push(LevelGrid {
-                rows: r,
-                cols: c,
-                nodes: std::mem::replace(&mut cur_nodes, coarse_nodes),
-            });
             (r, c) = (cr, cc);
+            cur_nodes = coarse_nodes;
         }
         let coarse = loop {
             let coarsest = levels.last().map_or(a0, |l| &l.a);
@@ -443,7 +411,6 @@ impl GridMultigrid {
                             <= 4 * options.coarsest_size.max(1) =>
                 {
                     levels.pop();
-                    grids.pop();
                 }
                 Err(e) => return Err(e),
             }
@@ -455,7 +422,6 @@ impl GridMultigrid {
             fine_inv_diag,
             levels,
             coarse,
-            grids,
             setup_seconds: t.elapsed().as_secs_f64(),
             rebuild_seconds: 0.0,
         })
@@ -544,11 +510,6 @@ impl GridMultigrid {
             .collect()
     }
 
-    /// The grid and nodes of level `l` (0 finest), `None` past the coarsest.
-    pub fn level_grid(&self, l: usize) -> Option<&LevelGrid> {
-        self.grids.get(l)
-    }
-
     /// The options the hierarchy was built with.
     pub fn options(&self) -> &MultigridOptions {
         &self.options
@@ -576,12 +537,10 @@ impl GridMultigrid {
 
     /// Bytes held by the hierarchy beyond the finest operator: per coarse level the CSR operator
     /// (8-byte indices, f64 values), its component values, the diagonal, and `P`; plus the finest
-    /// diagonal, and the node of every unknown of every level ([`GridMultigrid::level_grid`]).
-    /// The coarsest Cholesky factor (at most `coarsest_size` unknowns) is not counted.
+    /// diagonal. The coarsest Cholesky factor (at most `coarsest_size` unknowns) is not counted.
     pub fn memory_bytes(&self) -> usize {
         let csr = |m: &CsrMatrix| m.nnz() * 16 + (m.nrows() + 1) * 8;
         self.fine_inv_diag.len() * 8
-            + self.grids.iter().map(|g| g.nodes.len() * 16).sum::<usize>()
             + self
                 .levels
                 .iter()

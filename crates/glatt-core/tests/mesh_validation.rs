@@ -162,6 +162,23 @@ fn bowtie_vertices_are_warned_about() {
     }));
     let faces: Vec<[usize; 3]> = (0..6).map(|k| [0, 1 + k, 1 + (k + 1) % 6]).collect();
     assert!(TriMesh::from_xyz(&fan, &faces).expect("fan").warnings().is_empty());
+    // A closed surface (a tetrahedron) is manifold at every vertex.
+    let tet = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let tf = vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]];
+    assert!(TriMesh::from_xyz(&tet, &tf).expect("tetrahedron").warnings().is_empty());
+    // Two tetrahedra sharing one vertex: pinched there.
+    let mut two = tet.clone();
+    two.extend([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]);
+    let mut f2 = tf.clone();
+    f2.extend([[0, 4, 5], [0, 6, 4], [0, 5, 6], [4, 6, 5]]);
+    let pinched = TriMesh::from_xyz(&two, &f2).expect("double tetrahedron");
+    assert_eq!(
+        pinched.warnings(),
+        &[MeshWarning::NonManifoldVertices {
+            count: 1,
+            first: vec![0]
+        }]
+    );
 }
 
 #[test]

@@ -1,5 +1,6 @@
 //! Benchmark of the device multigrid PCG (prints JSON lines): Hessian smoothing (alpha = 1e-3) on
 //! the disk with two holes of `solver-evidence.md`, n x n grids. Per grid: the
+//! faer direct solve (seconds, residual and the bytes of its factor's values), the
 //! device V-cycle PCG (`glatt_gpu::multigrid`, f64), the CPU multigrid PCG (`GridMultigrid`,
 //! Gauss-Seidel), and the CPU Jacobi PCG (iterations capped, default 20000), each to an f64
 //! relative residual of `--tol` (default 1e-8) recomputed on the host; a solve that misses it prints
@@ -15,20 +16,24 @@
 //! tolerance is the larger of `--tol` and the faer direct solve's residual (printed too), as
 //! 1e-8 lies below the f64 round-off floor from 512^2 on.
 //!
-//! `--storage csr|stencil|both`: the device stores grid levels in stencil form where they have
-//! one (`glatt_gpu::stencil`, the default) or all in CSR; `both` prints a device line for each.
+//! `--storage csr|stencil|both`: the device stores the V-cycle's matrices (level operators,
+//! transfers, the screened system) in stencil form where they have one (`glatt_gpu::stencil`,
+//! the default) or all in CSR; `both` prints a device line for each.
 //!
 //! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T]
 //! [--energy hessian|laplacian|laplacian-natural] [--cycle v|default] [--storage S] [n ...]`
 //! (default 256 512).
 
+use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, CholeskySymbolicParams};
+use faer::sparse::SymbolicSparseColMatRef;
+use faer::Side;
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
 use glatt_core::schur::NaturalSchur;
 use glatt_core::screened::{ScreenedLayout, ScreenedPoisson};
 use glatt_core::solver::{pcg, relative_residual};
 use glatt_core::solver::{DirectSolver, StopRule};
 use glatt_core::{CsrMatrix, Discretization, Energy, GlattError, GridDomain, Jacobi, Preconditioner};
-use glatt_gpu::multigrid::{GpuNaturalSchur, GpuVcycle, VcycleOptions, VcyclePlan};
+use glatt_gpu::multigrid::{GpuNaturalSchur, GpuVcycle, Matrix, VcycleOptions, VcyclePlan};
 use glatt_gpu::{GpuContext, GpuOptions};
 use std::time::Instant;
 
@@ -45,12 +50,26 @@ fn fd_laplacian(g: &GridDomain) -> Result<CsrMatrix, GlattError> {
         .ok_or_else(|| GlattError::InvalidInput("grid without a Laplacian".into()))?
 }
 
-/// The levels of `plan` the device stores in stencil form, as a JSON array.
+/// The matrices of `plan` the device stores in stencil form (`A0`, `P0`, `Pt0`, ..., and
+/// `system` for the screened Poisson plans' PCG operator), as a JSON array.
 fn stencil_levels(plan: &VcyclePlan) -> String {
-    let levels: Vec<usize> = (0..plan.num_levels())
-        .filter(|&l| plan.stencil_form(l).is_some())
-        .collect();
-    format!("{levels:?}")
+    let levels = plan.num_levels();
+    let mut names: Vec<String> = Vec::new();
+    for (name, kind) in [
+        ("A", Matrix::A as fn(usize) -> Matrix),
+        ("P", Matrix::P),
+        ("Pt", Matrix::Pt),
+    ] {
+        names.extend(
+            (0..levels)
+                .filter(|&l| plan.stencil_form(kind(l)).is_some())
+                .map(|l| format!("\"{name}{l}\"")),
+        );
+    }
+    if plan.is_screened() && plan.pcg_operator_form().is_some() {
+        names.push("\"system\"".into());
+    }
+    format!("[{}]", names.join(","))
 }
 
 fn json(fields: &[(&str, String)]) {
@@ -106,7 +125,7 @@ fn main() -> Result<(), GlattError> {
         v_cycle = args.get(i + 1).map(String::as_str) == Some("v");
         args.drain(i..(i + 2).min(args.len()));
     }
-    // `--storage csr|stencil|both`: how the device stores grid levels (default stencil form,
+    // `--storage csr|stencil|both`: how the device stores its matrices (default stencil form,
     // `glatt_gpu::stencil`); `both` prints a device line for each, side by side.
     let mut storages = vec![true];
     if let Some(i) = args.iter().position(|a| a == "--storage") {
@@ -150,7 +169,7 @@ fn main() -> Result<(), GlattError> {
             })
             .collect();
         if energy == Energy::LaplacianNatural {
-            natural(&ctx, &g, &a, &b, alpha, tol)?;
+            natural(&ctx, &g, (&a, &b), (alpha, tol), &storages)?;
             continue;
         }
         // hessian: a V-cycle of `a`; laplacian: the screened Poisson preconditioner.
@@ -184,6 +203,26 @@ fn main() -> Result<(), GlattError> {
                 ("tol", format!("{tol:e}")),
             ]
         };
+        // The faer direct solve (factor, solve with refinement to whatever residual it reaches)
+        // and its factor's values, the memory the targets compare with.
+        {
+            let sym = SymbolicSparseColMatRef::new_checked(a.nrows(), a.nrows(), a.row_ptr(), None, a.col_idx());
+            let factor_nnz =
+                factorize_symbolic_cholesky(sym, Side::Lower, Default::default(), CholeskySymbolicParams::default())
+                    .map(|s| s.len_val())
+                    .unwrap_or(0);
+            let t = Instant::now();
+            let mut d = DirectSolver::analyze(&a)?;
+            d.factorize(&a)?;
+            let (_, _, res) = d.solve(&a, &b, 1.0)?;
+            let mut f = common("cpu-direct");
+            f.extend([
+                ("relative_residual", format!("{res:e}")),
+                ("seconds", format!("{:.4}", t.elapsed().as_secs_f64())),
+                ("factor_bytes", (factor_nnz * 8).to_string()),
+            ]);
+            json(&f);
+        }
         // Device V-cycle PCG, per storage of the grid levels.
         for &stencil_form in &storages {
             let plan = match (&screened, &mg) {
@@ -217,7 +256,7 @@ fn main() -> Result<(), GlattError> {
                 ("adapter", s(ctx.adapter_name())),
                 ("levels", format!("{:?}", gpu.plan().level_sizes())),
                 ("storage", s(if stencil_form { "stencil" } else { "csr" })),
-                ("stencil_levels", stencil_levels(gpu.plan())),
+                ("stencil_form", stencil_levels(gpu.plan())),
             ]);
             let iterations = outcome(
                 &mut f,
@@ -269,7 +308,13 @@ fn main() -> Result<(), GlattError> {
 
 /// `laplacian-natural`: the faer direct solve, then the Schur complement preconditioner with its
 /// inner solves on the device and on the CPU, to the larger of `tol` and the direct residual.
-fn natural(ctx: &GpuContext, g: &GridDomain, a: &CsrMatrix, b: &[f64], alpha: f64, tol: f64) -> Result<(), GlattError> {
+fn natural(
+    ctx: &GpuContext,
+    g: &GridDomain,
+    (a, b): (&CsrMatrix, &[f64]),
+    (alpha, tol): (f64, f64),
+    storages: &[bool],
+) -> Result<(), GlattError> {
     let n = g.rows();
     let common = |solver: &str| {
         vec![
@@ -304,29 +349,47 @@ fn natural(ctx: &GpuContext, g: &GridDomain, a: &CsrMatrix, b: &[f64], alpha: f6
     let mg = schur
         .grid_multigrid()
         .ok_or_else(|| GlattError::InvalidInput("no grid hierarchy".into()))?;
-    let t = Instant::now();
-    let gpu = GpuVcycle::new(
-        ctx,
-        VcyclePlan::from_multigrid(schur.sigma(), mg, &VcycleOptions::default())?,
-    )?;
-    let upload = t.elapsed().as_secs_f64();
-    let pre = GpuNaturalSchur::new(&schur, &gpu)?;
     let rhs = [b.to_vec()];
-    for (name, on_device) in [("gpu-schur-pcg", true), ("cpu-schur-pcg", false)] {
+    // The device lines (one per storage of Sigma's levels), then the CPU line.
+    let mut runs: Vec<Option<bool>> = storages.iter().map(|&st| Some(st)).collect();
+    runs.push(None);
+    for storage in runs {
         let mut stats = glatt_core::SolveStats::cpu("multigrid", "", a.nrows());
-        let t = Instant::now();
-        let r = if on_device {
-            pre.solve_each(a, &rhs, None, rule, 20, &mut |_| true, &mut stats)
+        let mut f = common(if storage.is_some() {
+            "gpu-schur-pcg"
         } else {
-            schur.solve_each(&schur, a, &rhs, None, rule, 20, &mut |_| true, &mut stats)
+            "cpu-schur-pcg"
+        });
+        let (r, seconds) = match storage {
+            Some(stencil_form) => {
+                let t = Instant::now();
+                let options = VcycleOptions {
+                    stencil_form,
+                    ..VcycleOptions::default()
+                };
+                let gpu = GpuVcycle::new(ctx, VcyclePlan::from_multigrid(schur.sigma(), mg, &options)?)?;
+                let upload = t.elapsed().as_secs_f64();
+                let pre = GpuNaturalSchur::new(&schur, &gpu)?;
+                let t = Instant::now();
+                let r = pre.solve_each(a, &rhs, None, rule, 20, &mut |_| true, &mut stats);
+                f.extend([
+                    ("preconditioner", s(pre.name())),
+                    ("adapter", s(ctx.adapter_name())),
+                    ("storage", s(if stencil_form { "stencil" } else { "csr" })),
+                    ("stencil_form", stencil_levels(gpu.plan())),
+                    ("upload_seconds", format!("{upload:.4}")),
+                    ("device_bytes", gpu.device_bytes().to_string()),
+                ]);
+                (r, t.elapsed().as_secs_f64())
+            }
+            None => {
+                let t = Instant::now();
+                let r = schur.solve_each(&schur, a, &rhs, None, rule, 20, &mut |_| true, &mut stats);
+                f.push(("preconditioner", s(schur.name())));
+                (r, t.elapsed().as_secs_f64())
+            }
         };
-        let seconds = t.elapsed().as_secs_f64();
-        let precond_name = if on_device { pre.name() } else { schur.name() };
-        let mut f = common(name);
-        f.extend([("preconditioner", s(precond_name)), ("tol", format!("{:e}", rule.tol))]);
-        if on_device {
-            f.push(("stencil_levels", stencil_levels(gpu.plan())));
-        }
+        f.push(("tol", format!("{:e}", rule.tol)));
         outcome(
             &mut f,
             r.as_ref().map(|x| (stats.iterations, relative_residual(a, &x[0], b))),
@@ -339,13 +402,6 @@ fn natural(ctx: &GpuContext, g: &GridDomain, a: &CsrMatrix, b: &[f64], alpha: f6
             ("setup_seconds", format!("{:.4}", schur.setup_seconds())),
             ("solve_seconds", format!("{seconds:.4}")),
         ]);
-        if name.starts_with("gpu") {
-            f.extend([
-                ("adapter", s(ctx.adapter_name())),
-                ("upload_seconds", format!("{upload:.4}")),
-                ("device_bytes", gpu.device_bytes().to_string()),
-            ]);
-        }
         json(&f);
     }
     Ok(())

@@ -236,8 +236,6 @@ impl GpuContext {
         Ok(out)
     }
 
-    /// Checks that a buffer of `bytes` fits the device limits (`max_buffer_size`, and
-    /// `max_storage_buffer_binding_size` when bound as storage); the error names both sizes.
     /// [`GlattError::DeviceLimit`] on this adapter: `what` needs `needs` `unit`, beyond
     /// `limit_name` = `limit`.
     pub(crate) fn too_large(
@@ -258,6 +256,8 @@ impl GpuContext {
         }
     }
 
+    /// Checks that a buffer of `bytes` fits the device limits (`max_buffer_size`, and
+    /// `max_storage_buffer_binding_size` when bound as storage); the error names both sizes.
     pub(crate) fn check_buffer_size(&self, what: &str, bytes: u64, storage: bool) -> Result<(), GlattError> {
         let l = self.device.limits();
         let too_large = |limit_name: &'static str, limit: u64| self.too_large(what, bytes, "bytes", limit_name, limit);

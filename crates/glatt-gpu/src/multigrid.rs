@@ -29,18 +29,24 @@
 //! (the CPU twin); [`GpuVcycle`] runs the same list with the kernels `mg_smooth.wgsl` and
 //! `mg_spmv.wgsl`, one dispatch per op, all in one compute pass.
 //!
-//! # Storage of grid levels
-//! The levels of a grid hierarchy (hessian, the screened Poisson operator of `laplacian`, the
-//! Schur complement of `laplacian-natural`) are stored on the device in stencil form where at
-//! least half their rows are one stencil ([`crate::stencil`]: the stencil once, per regular row
-//! the offsets of its runs, the other rows in CSR; an exact re-encoding, so the device V-cycle
-//! equals the CSR one); AMG levels, the transfers and the coarsest inverse stay CSR
+//! # Storage
+//! The device stores each matrix of the plan but the coarsest inverse in stencil form where it
+//! has one ([`crate::stencil`]: the stencils its rows share, stored once; per such row the first
+//! column of each run; the other rows in CSR; an exact re-encoding, so the device V-cycle equals
+//! the CSR one bit for bit), else in CSR: on grids the level operators, `P_l`, `P_l^T` and the
+//! screened Poisson system; AMG hierarchies of meshes rarely repeat a row and stay CSR
 //! ([`VcycleOptions::stencil_form`] `false`: all CSR). Measured with `examples/mg_bench.rs
-//! --storage both` on lavapipe (same iterations and residuals in both storages): `hessian` at
-//! 256^2 / 512^2 / 1024^2 holds 20 / 71 / 252 MB on the device instead of 35 / 135 / 531 MB
-//! (levels 0-3 at 1024^2: 51 MB instead of 327 MB), at 0.27 / 1.04 / 3.70 s per PCG
-//! iteration instead of 0.25 / 1.16 / 4.59 s; `laplacian` (5-point levels) 16 / 61 MB instead of
-//! 19 / 73 MB at 256^2 / 512^2, 6-10% slower per iteration.
+//! --storage both` (hessian, disk with two holes, alpha 1e-3, lavapipe; the same iterations and
+//! residuals in both storages): at 256^2 / 512^2 / 1024^2 the device holds 14 / 46 / 152 MB
+//! instead of 35 / 135 / 531 MB (the faer factor's values: 55 MB / 315 MB / 1.70 GB), at
+//! 0.22 / 1.10 / 4.23 s per PCG iteration instead of 0.24 / 1.32 / 4.96 s; `laplacian` 9 / 33 /
+//! 128 MB instead of 19 / 73 / 292 MB, but at 0.22 / 0.71 / 2.15 s per iteration instead of
+//! 0.17 / 0.54 / 2.18 s (its short 5- and 9-point rows pay the stencil lookup without much to
+//! save per row); `laplacian-natural` (the Schur complement's `Sigma`) 13 / 43 MB instead of
+//! 34 / 131 MB at 256^2 / 512^2, 9.3 / 31.9 s per solve instead of 8.6 / 35.8 s. On lavapipe
+//! a kernel's cost is its loads (gathers) rather than bytes; on a GPU, where these products are
+//! bound by memory traffic, the stencil form moves a fraction of the bytes (not measured here:
+//! no hardware GPU was available).
 //!
 //! # Screened Poisson programs (`laplacian`)
 //! [`VcyclePlan::from_screened`] holds the hierarchy of the screened Poisson operator
@@ -246,23 +252,82 @@ pub struct VcyclePlan {
     options: VcycleOptions,
     /// Screened Poisson programs: the PCG operator `A` and the diagonal `M`.
     screened: Option<ScreenedParts>,
-    /// Per level, the operator's stencil form where a grid hierarchy has one
-    /// ([`crate::stencil`]); the device stores and multiplies those levels in it.
-    forms: Vec<Option<StencilForm>>,
+    /// The matrices the device stores in stencil form ([`crate::stencil`]).
+    forms: Forms,
 }
 
-/// The stencil forms of the level operators `ops` of the grid hierarchy `mg` (none for the
-/// coarsest level, which the dense inverse solves, and none without a grid).
-fn stencil_forms(ops: &[CsrMatrix], mg: Option<&GridMultigrid>, options: &VcycleOptions) -> Vec<Option<StencilForm>> {
-    let coarsest = ops.len().saturating_sub(1);
-    let mg = mg.filter(|_| options.stencil_form);
-    ops.iter()
-        .enumerate()
-        .map(|(l, a)| {
-            let grid = mg.filter(|_| l < coarsest)?.level_grid(l)?;
-            StencilForm::detect(a, grid)
-        })
-        .collect()
+/// The stencil forms of a plan's matrices, where they have one ([`crate::stencil`]): the level
+/// operators but the coarsest (which the dense inverse solves), the transfers, and the smoothing
+/// system of a screened Poisson plan. Empty when [`VcycleOptions::stencil_form`] is off.
+#[derive(Debug, Clone, Default)]
+struct Forms {
+    a: Vec<Option<StencilForm>>,
+    p: Vec<Option<StencilForm>>,
+    pt: Vec<Option<StencilForm>>,
+    system: Option<StencilForm>,
+}
+
+impl Forms {
+    /// The forms of a plan's matrices; with `previous` (the forms of the same hierarchy with
+    /// other values) each matrix first tries its previous form's structure
+    /// ([`StencilForm::with_values`]), which keeps the device's index buffers.
+    fn detect(
+        ops: &[CsrMatrix],
+        p: &[CsrMatrix],
+        pt: &[CsrMatrix],
+        system: Option<&CsrMatrix>,
+        previous: Option<&Forms>,
+    ) -> Self {
+        let form = |m: &CsrMatrix, old: Option<&StencilForm>| {
+            old.and_then(|f| f.with_values(m)).or_else(|| StencilForm::detect(m))
+        };
+        let old = |pick: fn(&Forms) -> &Vec<Option<StencilForm>>, l: usize| {
+            previous.and_then(|f| pick(f).get(l)).and_then(Option::as_ref)
+        };
+        let coarsest = ops.len().saturating_sub(1);
+        Self {
+            a: ops
+                .iter()
+                .enumerate()
+                .map(|(l, a)| (l < coarsest).then(|| form(a, old(|f| &f.a, l))).flatten())
+                .collect(),
+            p: p.iter().enumerate().map(|(l, m)| form(m, old(|f| &f.p, l))).collect(),
+            pt: pt.iter().enumerate().map(|(l, m)| form(m, old(|f| &f.pt, l))).collect(),
+            system: system.and_then(|m| form(m, previous.and_then(|f| f.system.as_ref()))),
+        }
+    }
+
+    /// The form of `m`, if the device stores it so.
+    fn of(&self, m: Matrix) -> Option<&StencilForm> {
+        let (v, l) = match m {
+            Matrix::A(l) => (&self.a, l),
+            Matrix::P(l) => (&self.p, l),
+            Matrix::Pt(l) => (&self.pt, l),
+            Matrix::CoarseInverse | Matrix::Mass => return None,
+        };
+        v.get(l).and_then(Option::as_ref)
+    }
+
+    /// Whether both encode their matrices with the same structure (values may differ).
+    fn same_structure(&self, other: &Forms) -> bool {
+        let same = |a: &Option<StencilForm>, b: &Option<StencilForm>| match (a, b) {
+            (None, None) => true,
+            (Some(a), Some(b)) => a.same_structure(b),
+            _ => false,
+        };
+        let all = |a: &[Option<StencilForm>], b: &[Option<StencilForm>]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| same(x, y))
+        };
+        all(&self.a, &other.a)
+            && all(&self.p, &other.p)
+            && all(&self.pt, &other.pt)
+            && same(&self.system, &other.system)
+    }
+}
+
+/// The values the device holds for `m`: its stencil form's, or the CSR values.
+fn device_values<'a>(m: &'a CsrMatrix, form: Option<&'a StencilForm>) -> &'a [f64] {
+    form.map_or(m.values(), StencilForm::values)
 }
 
 /// What a screened Poisson plan holds beyond the V-cycle of `S`.
@@ -422,9 +487,7 @@ impl VcyclePlan {
     pub fn from_multigrid(a0: &CsrMatrix, mg: &GridMultigrid, options: &VcycleOptions) -> Result<Self, GlattError> {
         let mut ops = vec![a0.clone()];
         ops.extend(mg.coarse_operators().cloned());
-        let mut plan = Self::from_levels(ops, mg.prolongations().cloned().collect(), options)?;
-        plan.forms = stencil_forms(&plan.ops, Some(mg), &plan.options);
-        Ok(plan)
+        Self::from_levels(ops, mg.prolongations().cloned().collect(), options)
     }
 
     /// The plan for the same hierarchy with new numeric values (a new alpha): the level operators
@@ -433,9 +496,7 @@ impl VcyclePlan {
     pub fn with_operators(&self, a0: &CsrMatrix, mg: &GridMultigrid) -> Result<Self, GlattError> {
         let mut ops = vec![a0.clone()];
         ops.extend(mg.coarse_operators().cloned());
-        let mut plan = self.with_levels(ops, None)?;
-        plan.forms = stencil_forms(&plan.ops, Some(mg), &plan.options);
-        Ok(plan)
+        self.with_levels(ops, None)
     }
 
     /// The plan of an aggregation AMG hierarchy (meshes): its level matrices, smoothed
@@ -463,9 +524,8 @@ impl VcyclePlan {
         let parts = screened_parts(system, sp)?;
         let pt = p.iter().map(|m| m.transpose()).collect();
         Self::check_levels(&ops, &p, options)?;
-        let mut plan = Self::assemble(ops, p, pt, options, Some(parts))?;
+        let mut plan = Self::assemble(ops, p, pt, options, Some(parts), None)?;
         plan.kind = kind;
-        plan.forms = stencil_forms(&plan.ops, sp.grid_multigrid(), &plan.options);
         Ok(plan)
     }
 
@@ -476,9 +536,7 @@ impl VcyclePlan {
             return Self::from_screened(system, sp, &self.options);
         }
         let (ops, _, _) = screened_levels(sp)?;
-        let mut plan = self.with_levels(ops, Some(screened_parts(system, sp)?))?;
-        plan.forms = stencil_forms(&plan.ops, sp.grid_multigrid(), &plan.options);
-        Ok(plan)
+        self.with_levels(ops, Some(screened_parts(system, sp)?))
     }
 
     /// Where the hierarchy comes from.
@@ -507,7 +565,7 @@ impl VcyclePlan {
             )));
         }
         let (p, pt) = (self.p.clone(), self.pt.clone());
-        let mut plan = Self::assemble(ops, p, pt, &self.options, screened)?;
+        let mut plan = Self::assemble(ops, p, pt, &self.options, screened, Some(&self.forms))?;
         plan.kind = self.kind;
         Ok(plan)
     }
@@ -517,7 +575,7 @@ impl VcyclePlan {
     pub fn from_levels(ops: Vec<CsrMatrix>, p: Vec<CsrMatrix>, options: &VcycleOptions) -> Result<Self, GlattError> {
         Self::check_levels(&ops, &p, options)?;
         let pt = p.iter().map(|m| m.transpose()).collect();
-        Self::assemble(ops, p, pt, options, None)
+        Self::assemble(ops, p, pt, options, None, None)
     }
 
     /// Level operators and prolongations that fit together, and valid smoother options.
@@ -550,12 +608,15 @@ impl VcyclePlan {
     }
 
     /// Diagonals, smoother bounds, coarsest inverse and op list for checked levels.
+    /// `previous`: the stencil forms of the same hierarchy with other values, whose structure
+    /// the new forms keep where they can.
     fn assemble(
         ops: Vec<CsrMatrix>,
         p: Vec<CsrMatrix>,
         pt: Vec<CsrMatrix>,
         options: &VcycleOptions,
         screened: Option<ScreenedParts>,
+        previous: Option<&Forms>,
     ) -> Result<Self, GlattError> {
         if let Some(sc) = &screened {
             let n0 = ops[0].nrows();
@@ -595,7 +656,11 @@ impl VcyclePlan {
             .map(|(a, d)| lambda_max(a, d, options.power_iterations))
             .collect::<Vec<_>>();
         let coarse_inverse = dense_inverse(&ops[coarsest])?;
-        let forms = vec![None; ops.len()];
+        let forms = if options.stencil_form {
+            Forms::detect(&ops, &p, &pt, screened.as_ref().map(|s| &s.system), previous)
+        } else {
+            Forms::default()
+        };
         let mut plan = Self {
             kind: VcycleKind::Geometric,
             ops,
@@ -781,10 +846,17 @@ impl VcyclePlan {
         &self.ops[0]
     }
 
-    /// The stencil form of level `l`'s operator, where the device stores it so
-    /// ([`crate::stencil`]).
-    pub fn stencil_form(&self, l: usize) -> Option<&StencilForm> {
-        self.forms.get(l).and_then(Option::as_ref)
+    /// The stencil form of `m`, where the device stores it so ([`crate::stencil`]).
+    pub fn stencil_form(&self, m: Matrix) -> Option<&StencilForm> {
+        self.forms.of(m)
+    }
+
+    /// The stencil form of [`VcyclePlan::pcg_operator`], where the device stores it so.
+    pub fn pcg_operator_form(&self) -> Option<&StencilForm> {
+        match &self.screened {
+            Some(_) => self.forms.system.as_ref(),
+            None => self.forms.of(Matrix::A(0)),
+        }
     }
 
     /// The matrix `m` (`None`: [`Matrix::Mass`] of a plan that is not a screened Poisson one).
@@ -832,7 +904,7 @@ impl VcyclePlan {
                     let a = &self.ops[level];
                     let mut ax = vec![0.0; a.nrows()];
                     if let Some(x) = &x {
-                        match self.stencil_form(level) {
+                        match self.stencil_form(Matrix::A(level)) {
                             Some(f) => f.spmv(x, &mut ax),
                             None => spmv(a, x, &mut ax),
                         }
@@ -866,7 +938,10 @@ impl VcyclePlan {
                         .matrix(m)
                         .ok_or_else(|| gpu_err(format!("V-cycle program names {m:?}, which the plan lacks")))?;
                     let mut mx = vec![0.0; mat.nrows()];
-                    spmv(mat, &x, &mut mx);
+                    match self.stencil_form(m) {
+                        Some(f) => f.spmv(&x, &mut mx),
+                        None => spmv(mat, &x, &mut mx),
+                    }
                     let yv = &mut vecs[y.level][slot_index(y.slot)];
                     for (yi, mi) in yv.iter_mut().zip(&mx) {
                         let mut o = c1 * mi;
@@ -967,7 +1042,7 @@ fn op_params(plan: &VcyclePlan, op: &Op) -> MgParams {
             n: plan.ops[level].nrows() as u32,
             flags: if x.is_none() { MG_X_ZERO } else { 0 }
                 | if diag { MG_DIAG } else { 0 }
-                | if plan.stencil_form(level).is_some() {
+                | if plan.stencil_form(Matrix::A(level)).is_some() {
                     MG_STENCIL
                 } else {
                     0
@@ -979,10 +1054,7 @@ fn op_params(plan: &VcyclePlan, op: &Op) -> MgParams {
         },
         Op::Spmv { m, c0, c1, .. } => MgParams {
             n: plan.matrix(m).map_or(0, CsrMatrix::nrows) as u32,
-            flags: match m {
-                Matrix::A(l) if plan.stencil_form(l).is_some() => MG_STENCIL,
-                _ => 0,
-            },
+            flags: if plan.stencil_form(m).is_some() { MG_STENCIL } else { 0 },
             c0,
             c1,
             ..Default::default()
@@ -1131,7 +1203,7 @@ impl GpuVcycle {
                     label,
                     m.nnz().max(m.ncols()) as u64,
                     "non-zeros or columns",
-                    "the kernels' 32-bit indices",
+                    "the most a 32-bit index reaches",
                     u64::from(u32::MAX),
                 ));
             }
@@ -1144,27 +1216,27 @@ impl GpuVcycle {
                 nrows: m.nrows(),
             })
         };
-        // Level operators in stencil form where the plan has one (the pattern in `row_ptr`).
-        let a: Vec<DeviceCsr> = plan
-            .ops
-            .iter()
-            .zip(&plan.forms)
-            .map(|(m, f)| match f {
+        // Matrices in stencil form where the plan has one (the pattern in `row_ptr`).
+        let upload = |label: &str, m: &CsrMatrix, f: Option<&StencilForm>| -> Result<DeviceCsr, GlattError> {
+            match f {
                 Some(f) => Ok(DeviceCsr {
-                    row_ptr: storage("multigrid A stencil pattern", bytemuck::cast_slice(f.pattern()))?,
-                    col_idx: storage("multigrid A stencil columns", bytemuck::cast_slice(f.columns()))?,
-                    values: storage("multigrid A stencil values", &f64_bytes(f.values()))?,
+                    row_ptr: storage(label, bytemuck::cast_slice(f.pattern()))?,
+                    col_idx: storage(label, bytemuck::cast_slice(f.columns()))?,
+                    values: storage(label, &f64_bytes(f.values()))?,
                     nrows: f.nrows(),
                 }),
-                None => csr("multigrid A", m),
-            })
-            .collect::<Result<_, _>>()?;
-        let p: Vec<DeviceCsr> = plan.p.iter().map(|m| csr("multigrid P", m)).collect::<Result<_, _>>()?;
-        let pt: Vec<DeviceCsr> = plan
-            .pt
-            .iter()
-            .map(|m| csr("multigrid P^T", m))
-            .collect::<Result<_, _>>()?;
+                None => csr(label, m),
+            }
+        };
+        let level_matrices = |label: &str, ms: &[CsrMatrix], kind: fn(usize) -> Matrix| {
+            ms.iter()
+                .enumerate()
+                .map(|(l, m)| upload(label, m, plan.stencil_form(kind(l))))
+                .collect::<Result<Vec<_>, GlattError>>()
+        };
+        let a = level_matrices("multigrid A", &plan.ops, Matrix::A)?;
+        let p = level_matrices("multigrid P", &plan.p, Matrix::P)?;
+        let pt = level_matrices("multigrid P^T", &plan.pt, Matrix::Pt)?;
         let coarse = csr("multigrid coarsest inverse", &plan.coarse_inverse)?;
         let diag: Vec<wgpu::Buffer> = plan
             .inv_diag
@@ -1175,7 +1247,7 @@ impl GpuVcycle {
         let system = plan
             .screened
             .as_ref()
-            .map(|sc| csr("screened Poisson system", &sc.system))
+            .map(|sc| upload("screened Poisson system", &sc.system, plan.forms.system.as_ref()))
             .transpose()?;
         let mass = plan
             .screened
@@ -1298,9 +1370,12 @@ impl GpuVcycle {
             c1,
             ..Default::default()
         };
-        let q_stencil = plan.screened.is_none() && plan.stencil_form(0).is_some();
         let u_q = uniform(MgParams {
-            flags: if q_stencil { MG_STENCIL } else { 0 },
+            flags: if plan.pcg_operator_form().is_some() {
+                MG_STENCIL
+            } else {
+                0
+            },
             ..vec_params(0.0, 1.0)
         })?;
         let u_dot = uniform(vec_params(0.0, 0.0))?;
@@ -1384,11 +1459,7 @@ impl GpuVcycle {
         let old = &self.plan;
         plan.ops.len() == old.ops.len()
             && plan.ops.iter().zip(&old.ops).all(|(a, b)| same_pattern(a, b))
-            && plan.forms.iter().zip(&old.forms).all(|(a, b)| match (a, b) {
-                (None, None) => true,
-                (Some(a), Some(b)) => a.same_structure(b),
-                _ => false,
-            })
+            && plan.forms.same_structure(&old.forms)
             && plan.p.iter().zip(&old.p).all(|(a, b)| same_pattern(a, b))
             && plan.pt.iter().zip(&old.pt).all(|(a, b)| same_pattern(a, b))
             && same_pattern(&plan.coarse_inverse, &old.coarse_inverse)
@@ -1413,18 +1484,25 @@ impl GpuVcycle {
             ));
         }
         let q = &self.ctx.queue;
-        for ((buf, m), f) in self.values.a_values.iter().zip(&plan.ops).zip(&plan.forms) {
-            q.write_buffer(buf, 0, &f64_bytes(f.as_ref().map_or(m.values(), StencilForm::values)));
+        for (l, (buf, m)) in self.values.a_values.iter().zip(&plan.ops).enumerate() {
+            q.write_buffer(buf, 0, &f64_bytes(device_values(m, plan.stencil_form(Matrix::A(l)))));
         }
         // Transfers change only when the hierarchy re-smooths them (AMG); a grid's P stays.
-        for (buf, (m, old)) in self.values.p_values.iter().zip(plan.p.iter().zip(&self.plan.p)) {
-            if m.values() != old.values() {
-                q.write_buffer(buf, 0, &f64_bytes(m.values()));
-            }
-        }
-        for (buf, (m, old)) in self.values.pt_values.iter().zip(plan.pt.iter().zip(&self.plan.pt)) {
-            if m.values() != old.values() {
-                q.write_buffer(buf, 0, &f64_bytes(m.values()));
+        let transfers = [
+            (
+                &self.values.p_values,
+                &plan.p,
+                &self.plan.p,
+                Matrix::P as fn(usize) -> Matrix,
+            ),
+            (&self.values.pt_values, &plan.pt, &self.plan.pt, Matrix::Pt),
+        ];
+        for (bufs, new, old, kind) in transfers {
+            for (l, (buf, (m, o))) in bufs.iter().zip(new.iter().zip(old)).enumerate() {
+                let values = device_values(m, plan.stencil_form(kind(l)));
+                if values != device_values(o, self.plan.stencil_form(kind(l))) {
+                    q.write_buffer(buf, 0, &f64_bytes(values));
+                }
             }
         }
         for (buf, d) in self.values.diag.iter().zip(&plan.inv_diag) {
@@ -1432,7 +1510,11 @@ impl GpuVcycle {
         }
         q.write_buffer(&self.values.coarse_values, 0, &f64_bytes(plan.coarse_inverse.values()));
         if let (Some(buf), Some(sc)) = (&self.values.system_values, &plan.screened) {
-            q.write_buffer(buf, 0, &f64_bytes(sc.system.values()));
+            q.write_buffer(
+                buf,
+                0,
+                &f64_bytes(device_values(&sc.system, plan.forms.system.as_ref())),
+            );
         }
         for (buf, op) in self.values.op_uniforms.iter().zip(&plan.program) {
             q.write_buffer(buf, 0, bytemuck::bytes_of(&op_params(&plan, op)));

@@ -1,37 +1,44 @@
-//! The stencil form of a grid level's operator: one shared stencil for the rows that have it,
-//! CSR for the others (see `shaders/shared/mg_row.wgsl`).
+//! The stencil form of a sparse matrix: a few shared stencils for the rows that have them, CSR
+//! for the others (see `shaders/shared/mg_row.wgsl`).
 //!
-//! A level of a grid hierarchy ([`glatt_core::gmg::GridMultigrid`]) has one row per grid node.
-//! Away from the domain's boundary every row of `A_l` is the same stencil: the same offsets
-//! `(dr, dc)` to its neighbours, with the same values (Galerkin products of a
-//! translation-invariant operator, summed in the same order). Stored in CSR, each of those rows
-//! repeats its values (8 bytes) and column indices (4 bytes) per non-zero: 98 MB for level 0 of
-//! a 1024^2 Hessian system and 155 MB for level 1, where cubic prolongation widens the 13-point
-//! stencil to 81 points (121 below). The stencil form stores the shared stencil once, grouped
-//! in its `D` runs (entries of one grid row `dr` with consecutive columns `dc`), and per regular
-//! row `D` offsets `delta_d`: the unknown at the run's first point minus the row's own index
-//! (the unknowns of consecutive nodes of a grid row are consecutive in row-major numbering, and
-//! every point of a row's stencil is a node). So `(A x)_i = sum_d sum_t s_(d,t) x[i + delta_d + t]`:
-//! the reads of `x` are runs. Rows that differ are kept in CSR. It is an exact re-encoding: regular rows are those
-//! whose offsets and values equal the stencil's bit for bit, and the sum runs in CSR's order
-//! (columns ascending), so products equal those of the CSR matrix.
+//! The matrices of a grid hierarchy ([`glatt_core::gmg::GridMultigrid`]) repeat themselves: away
+//! from the domain's boundary every row of a level operator `A_l` is the same stencil (Galerkin
+//! products of a translation-invariant operator, summed in the same order), and every row of a
+//! prolongation `P_l` (and of `P_l^T`) one of four, by the parity of its node. Stored in CSR,
+//! each of those rows repeats its values (8 bytes) and column indices (4 bytes) per non-zero:
+//! 98 MB for level 0 of a 1024^2 Hessian system, 155 MB for level 1, where cubic prolongation
+//! widens the 13-point stencil to 81 points, 48 MB for `P_0` and as much for `P_0^T`.
+//!
+//! A row's entries fall into runs of consecutive columns (a grid row of the stencil: the
+//! unknowns of consecutive nodes of a grid row are consecutive in row-major numbering). Rows
+//! with the same run widths and the same values, bit for bit, share a stencil, stored once;
+//! such a row keeps only its stencil's number and the first column of each run:
+//! `(A x)_i = sum_d sum_t s_(d,t) x[c_(i,d) + t]`. Rows of stencils shared by fewer than
+//! [`MIN_SHARED_ROWS`] rows stay in CSR. It is an exact re-encoding: the sum runs in CSR's order
+//! (columns ascending), so products equal those of the CSR matrix. No geometry is needed, so
+//! any matrix can be tried; [`StencilForm::detect`] declines where it would not save memory.
 
 use crate::layout::MG_IRREGULAR as IRREGULAR;
-use glatt_core::gmg::LevelGrid;
 use glatt_core::CsrMatrix;
 use std::collections::HashMap;
 
-/// Words of the pattern's header: `[D runs, widths_start, irregular_ptr_start, K points]`.
+/// Words of the pattern's header: `[stencils, table_start, irregular_ptr_start, 0]`.
 const HEADER: usize = 4;
 
-/// A level operator in stencil form (module docs).
+/// A stencil is stored when at least this many rows share it.
+pub const MIN_SHARED_ROWS: usize = 32;
+
+/// At most this many stencils per matrix (the most shared ones).
+const MAX_STENCILS: usize = 256;
+
+/// A matrix in stencil form (module docs).
 ///
-/// `pattern` (u32): the header `[D, o, q, K]`, then per row its code (for a regular row the
-/// position in `pattern` of its `D` offsets `delta_d`, i32 bits; `IRREGULAR | e` for the `e`-th
-/// irregular row), at `o` the widths of the stencil's `D` runs, at `q` the `n_irr + 1` row
-/// pointers of the irregular rows (into `col` and `values`, from `K` on), then the regular rows'
-/// offsets. `col`: the irregular rows' columns, after `K` unused entries. `values`: the `K`
-/// stencil values (row-major), then the irregular rows' values.
+/// `pattern` (u32): the header `[S, t, q, 0]`; per row its code (for a regular row the position
+/// of its block `[stencil s, c_0, ..., c_(D_s - 1)]`, for the `e`-th irregular row
+/// `IRREGULAR | e`); at `t` per stencil `[D_s, position of its D_s run widths, index of its first
+/// value]`; at `q` the `n_irr + 1` row pointers of the irregular rows (into `col` and `values`);
+/// then the widths and the row blocks. `values`: the stencils' values, then the irregular rows';
+/// `col`: the irregular rows' columns at the same indices (zeros before them).
 #[derive(Debug, Clone, PartialEq)]
 pub struct StencilForm {
     pattern: Vec<u32>,
@@ -39,166 +46,239 @@ pub struct StencilForm {
     values: Vec<f64>,
     nrows: usize,
     regular: usize,
+    /// Per stencil the row whose values it holds.
+    representatives: Vec<usize>,
 }
 
-/// A row's entries as `(dr, dc, value bits)`.
-fn signature(a: &CsrMatrix, grid: &LevelGrid, i: usize, out: &mut Vec<(i64, i64, u64)>) {
+/// Appends the run widths of row `i` of `a` (maximal runs of consecutive columns) to `out`.
+fn runs(a: &CsrMatrix, i: usize, out: &mut Vec<u32>) {
     out.clear();
-    let (ri, ci) = grid.nodes[i];
-    let (rp, cols, vals) = (a.row_ptr(), a.col_idx(), a.values());
-    for k in rp[i]..rp[i + 1] {
-        let (rj, cj) = grid.nodes[cols[k]];
-        out.push((rj as i64 - ri as i64, cj as i64 - ci as i64, vals[k].to_bits()));
+    let cols = &a.col_idx()[a.row_ptr()[i]..a.row_ptr()[i + 1]];
+    for (k, &j) in cols.iter().enumerate() {
+        match out.last_mut() {
+            Some(w) if k > 0 && cols[k - 1] + 1 == j => *w += 1,
+            _ => out.push(1),
+        }
     }
 }
 
-fn hash(sig: &[(i64, i64, u64)]) -> u64 {
-    // FNV-1a over the words; collisions only cost a failed comparison.
+/// FNV-1a of a row's run widths and value bits; collisions only cost a failed comparison.
+fn hash(widths: &[u32], values: &[f64]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &(dr, dc, v) in sig {
-        for w in [dr as u64, dc as u64, v] {
-            h ^= w;
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
+    for w in widths
+        .iter()
+        .map(|&w| u64::from(w))
+        .chain([u64::MAX])
+        .chain(values.iter().map(|v| v.to_bits()))
+    {
+        h ^= w;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
     }
     h
 }
 
-/// The stencil's runs: `(index of its first entry, width)` per maximal run of entries in one
-/// grid row (`dr`) with consecutive columns (`dc`).
-fn runs(stencil: &[(i64, i64, u64)]) -> Vec<(usize, usize)> {
-    let mut out: Vec<(usize, usize)> = Vec::new();
-    for (k, &(dr, dc, _)) in stencil.iter().enumerate() {
-        match out.last_mut() {
-            Some((_, w)) if k > 0 && stencil[k - 1].0 == dr && stencil[k - 1].1 + 1 == dc => *w += 1,
-            _ => out.push((k, 1)),
-        }
-    }
-    out
+/// Bytes of `a` in CSR as the device stores it (u32 indices, f64 values).
+fn csr_bytes(a: &CsrMatrix) -> usize {
+    a.nnz() * 12 + (a.nrows() + 1) * 4
 }
 
 impl StencilForm {
-    /// The stencil form of `a`, whose unknowns are the nodes of `grid`, with the most frequent
-    /// row as the stencil; `None` when fewer than half the rows are that stencil (small coarse
-    /// levels, where the boundary dominates), when `grid` does not match `a`, or when the
-    /// pattern exceeds 32-bit indices.
-    pub fn detect(a: &CsrMatrix, grid: &LevelGrid) -> Option<Self> {
+    /// The stencil form of `a` with the stencils that at least [`MIN_SHARED_ROWS`] rows share
+    /// (at most 256, the most shared); `None` when fewer than half the rows are stencil rows,
+    /// when the form would not be at most three quarters of the CSR bytes, or when it exceeds
+    /// 32-bit indices.
+    pub fn detect(a: &CsrMatrix) -> Option<Self> {
         let n = a.nrows();
-        if grid.nodes.len() != n || a.ncols() != n || n == 0 || n >= IRREGULAR as usize {
+        if n == 0 || a.ncols() > u32::MAX as usize || n >= IRREGULAR as usize {
             return None;
         }
-        let mut sig = Vec::new();
+        let (rp, ci, vals) = (a.row_ptr(), a.col_idx(), a.values());
+        let mut widths = Vec::new();
         let mut counts: HashMap<u64, (usize, usize)> = HashMap::new();
         let hashes: Vec<u64> = (0..n)
             .map(|i| {
-                signature(a, grid, i, &mut sig);
-                let h = hash(&sig);
+                runs(a, i, &mut widths);
+                let h = hash(&widths, &vals[rp[i]..rp[i + 1]]);
                 counts.entry(h).or_insert((0, i)).0 += 1;
                 h
             })
             .collect();
-        let (&best, &(count, first)) = counts.iter().max_by_key(|(_, &(c, f))| (c, std::cmp::Reverse(f)))?;
-        if 2 * count < n {
+        let mut shared: Vec<(u64, usize, usize)> = counts
+            .into_iter()
+            .filter(|&(_, (c, _))| c >= MIN_SHARED_ROWS)
+            .map(|(h, (c, first))| (h, c, first))
+            .collect();
+        // Most shared first; ties by first row, so the form does not depend on hash order.
+        shared.sort_unstable_by_key(|&(_, c, first)| (std::cmp::Reverse(c), first));
+        shared.truncate(MAX_STENCILS);
+        if 2 * shared.iter().map(|s| s.1).sum::<usize>() < n {
             return None;
         }
-        let mut stencil = Vec::new();
-        signature(a, grid, first, &mut stencil);
-        let runs = runs(&stencil);
-        let (k, d) = (stencil.len(), runs.len());
-        let (rp, ci, vals) = (a.row_ptr(), a.col_idx(), a.values());
-        let mut regular_rows = Vec::new();
-        let mut irr_ptr = vec![k as u32];
-        let mut col = vec![0u32; k];
-        let mut values: Vec<f64> = stencil.iter().map(|&(_, _, v)| f64::from_bits(v)).collect();
-        let mut codes = Vec::with_capacity(n);
+        // The stencils: widths and values of each one's first row.
+        let id: HashMap<u64, usize> = shared.iter().enumerate().map(|(s, &(h, _, _))| (h, s)).collect();
+        let mut table = Vec::with_capacity(3 * shared.len());
+        let mut all_widths: Vec<Vec<u32>> = Vec::with_capacity(shared.len());
+        let mut values = Vec::new();
+        for &(_, _, first) in &shared {
+            runs(a, first, &mut widths);
+            table.push([widths.len() as u32, 0, u32::try_from(values.len()).ok()?]);
+            all_widths.push(widths.clone());
+            values.extend_from_slice(&vals[rp[first]..rp[first + 1]]);
+        }
+        let mut col = vec![0u32; values.len()];
+        // Regular rows: the block's position among the blocks (made absolute below).
+        let mut codes: Vec<u32> = Vec::with_capacity(n);
+        let mut blocks: Vec<u32> = Vec::new();
+        let mut irr_ptr = vec![u32::try_from(values.len()).ok()?];
+        let mut regular = 0;
         for i in 0..n {
-            let is_regular = hashes[i] == best && {
-                signature(a, grid, i, &mut sig);
-                sig == stencil
-            };
-            if is_regular {
-                codes.push(None);
-                regular_rows.push(i);
-            } else {
-                codes.push(Some(IRREGULAR | (irr_ptr.len() as u32 - 1)));
-                col.extend(ci[rp[i]..rp[i + 1]].iter().map(|&j| j as u32));
-                values.extend_from_slice(&vals[rp[i]..rp[i + 1]]);
-                irr_ptr.push(u32::try_from(col.len()).ok()?);
+            let row = &vals[rp[i]..rp[i + 1]];
+            let stencil = id.get(&hashes[i]).copied().filter(|&s| {
+                runs(a, i, &mut widths);
+                let first = shared[s].2;
+                widths == all_widths[s]
+                    && row
+                        .iter()
+                        .map(|v| v.to_bits())
+                        .eq(vals[rp[first]..rp[first + 1]].iter().map(|v| v.to_bits()))
+            });
+            match stencil {
+                Some(s) => {
+                    codes.push(blocks.len() as u32);
+                    blocks.push(s as u32);
+                    let mut k = rp[i];
+                    for &w in &all_widths[s] {
+                        blocks.push(ci[k] as u32);
+                        k += w as usize;
+                    }
+                    regular += 1;
+                }
+                None => {
+                    codes.push(IRREGULAR | (irr_ptr.len() as u32 - 1));
+                    col.extend(ci[rp[i]..rp[i + 1]].iter().map(|&j| j as u32));
+                    values.extend_from_slice(row);
+                    irr_ptr.push(u32::try_from(col.len()).ok()?);
+                }
             }
         }
-        if 2 * regular_rows.len() < n {
+        if 2 * regular < n {
             return None;
         }
-        let o = HEADER + n;
-        let q = o + d;
-        let deltas = q + irr_ptr.len();
-        if deltas + regular_rows.len() * d >= IRREGULAR as usize {
+        // Layout: header, codes, table, irregular pointers, widths, blocks.
+        let t = HEADER + n;
+        let q = t + 3 * table.len();
+        let w0 = q + irr_ptr.len();
+        let b0 = w0 + all_widths.iter().map(Vec::len).sum::<usize>();
+        let total = b0 + blocks.len();
+        if total >= IRREGULAR as usize {
             return None;
         }
-        let mut pattern = Vec::with_capacity(deltas + regular_rows.len() * d);
-        pattern.extend([d as u32, o as u32, q as u32, k as u32]);
-        let mut next = deltas;
-        pattern.extend(codes.iter().map(|c| {
-            c.unwrap_or_else(|| {
-                next += d;
-                (next - d) as u32
-            })
-        }));
-        pattern.extend(runs.iter().map(|&(_, w)| w as u32));
+        let mut pattern = Vec::with_capacity(total);
+        pattern.extend([table.len() as u32, t as u32, q as u32, 0]);
+        pattern.extend(
+            codes
+                .iter()
+                .map(|&c| if c & IRREGULAR == 0 { c + b0 as u32 } else { c }),
+        );
+        let mut wpos = w0;
+        for (entry, w) in table.iter_mut().zip(&all_widths) {
+            entry[1] = wpos as u32;
+            wpos += w.len();
+        }
+        pattern.extend(table.iter().flatten());
         pattern.extend(irr_ptr);
-        for &i in &regular_rows {
-            for &(first, _) in &runs {
-                // The column of the run's first entry: row i's entry `first` (same pattern).
-                let j = ci[rp[i] + first];
-                pattern.push(i32::try_from(j as i64 - i as i64).ok()? as u32);
-            }
-        }
-        Some(Self {
+        pattern.extend(all_widths.iter().flatten());
+        pattern.extend(blocks);
+        let form = Self {
             pattern,
             col,
             values,
             nrows: n,
-            regular: regular_rows.len(),
-        })
+            regular,
+            representatives: shared.iter().map(|&(_, _, first)| first).collect(),
+        };
+        (4 * form.bytes() <= 3 * csr_bytes(a)).then_some(form)
+    }
+
+    /// The form of `a`, a matrix with the pattern of the one this form encodes, with this form's
+    /// structure: its rows share stencils as the old matrix's did (new values, a new alpha).
+    /// `None` when they do not, bit for bit ([`StencilForm::detect`] then finds another form).
+    pub fn with_values(&self, a: &CsrMatrix) -> Option<Self> {
+        let (rp, vals) = (a.row_ptr(), a.values());
+        if a.nrows() != self.nrows {
+            return None;
+        }
+        let p = &self.pattern;
+        let q = p[2] as usize;
+        let mut values = Vec::with_capacity(self.values.len());
+        for &r in &self.representatives {
+            values.extend_from_slice(&vals[rp[r]..rp[r + 1]]);
+        }
+        let stencil_bits: Vec<Vec<u64>> = self
+            .representatives
+            .iter()
+            .map(|&r| vals[rp[r]..rp[r + 1]].iter().map(|v| v.to_bits()).collect())
+            .collect();
+        for i in 0..self.nrows {
+            let code = p[HEADER + i];
+            let row = &vals[rp[i]..rp[i + 1]];
+            if code & IRREGULAR == 0 {
+                let s = p[code as usize] as usize;
+                if row.len() != stencil_bits[s].len()
+                    || !row.iter().map(|v| v.to_bits()).eq(stencil_bits[s].iter().copied())
+                {
+                    return None;
+                }
+            } else {
+                let e = (code & !IRREGULAR) as usize;
+                if p[q + e + 1] - p[q + e] != row.len() as u32 {
+                    return None;
+                }
+                values.extend_from_slice(row);
+            }
+        }
+        (values.len() == self.values.len()).then(|| Self { values, ..self.clone() })
     }
 
     /// `y = A x` decoded as `mg_row.wgsl` does (the CPU twin of the device rows).
     pub fn spmv(&self, x: &[f64], y: &mut [f64]) {
         let p = &self.pattern;
-        let (d, o, q) = (p[0] as usize, p[1] as usize, p[2] as usize);
+        let (t, q) = (p[1] as usize, p[2] as usize);
         for (i, yi) in y.iter_mut().enumerate().take(self.nrows) {
             let code = p[HEADER + i];
             let mut s = 0.0;
             if code & IRREGULAR == 0 {
-                let mut kk = 0;
+                let b = code as usize;
+                let e = t + 3 * p[b] as usize;
+                let (d, w0, mut k) = (p[e] as usize, p[e + 1] as usize, p[e + 2] as usize);
                 for dd in 0..d {
-                    let base = (i as i64 + p[code as usize + dd] as i32 as i64) as usize;
-                    for t in 0..p[o + dd] as usize {
-                        s += self.values[kk] * x[base + t];
-                        kk += 1;
+                    let base = p[b + 1 + dd] as usize;
+                    for off in 0..p[w0 + dd] as usize {
+                        s += self.values[k] * x[base + off];
+                        k += 1;
                     }
                 }
             } else {
                 let e = (code & !IRREGULAR) as usize;
-                for kk in p[q + e] as usize..p[q + e + 1] as usize {
-                    s += self.values[kk] * x[self.col[kk] as usize];
+                for k in p[q + e] as usize..p[q + e + 1] as usize {
+                    s += self.values[k] * x[self.col[k] as usize];
                 }
             }
             *yi = s;
         }
     }
 
-    /// The header, row codes, run widths, irregular row pointers and run offsets (`u32`).
+    /// The header, row codes, stencil table, irregular row pointers, widths and row blocks.
     pub fn pattern(&self) -> &[u32] {
         &self.pattern
     }
 
-    /// Columns of the irregular rows (after `K` unused entries).
+    /// Columns of the irregular rows (at their values' indices).
     pub fn columns(&self) -> &[u32] {
         &self.col
     }
 
-    /// The stencil's values, then the irregular rows'.
+    /// The stencils' values, then the irregular rows'.
     pub fn values(&self) -> &[f64] {
         &self.values
     }
@@ -208,14 +288,14 @@ impl StencilForm {
         self.nrows
     }
 
-    /// Rows stored as the stencil.
+    /// Rows stored as a stencil.
     pub fn regular_rows(&self) -> usize {
         self.regular
     }
 
-    /// Points of the stencil.
-    pub fn stencil_len(&self) -> usize {
-        self.pattern[3] as usize
+    /// Number of stencils.
+    pub fn stencils(&self) -> usize {
+        self.representatives.len()
     }
 
     /// Whether `other` encodes a matrix with the same rows in the same places (the same pattern
@@ -244,8 +324,17 @@ mod tests {
         .expect("disk")
     }
 
-    /// Every level of a 96^2 Hessian hierarchy that has a stencil form multiplies exactly as its
-    /// CSR matrix does, the stencil covers most rows of the fine levels, and the form is smaller.
+    fn check_exact(name: &str, a: &CsrMatrix, f: &StencilForm) {
+        let x: Vec<f64> = (0..a.ncols()).map(|i| ((i * 37 % 101) as f64 - 50.0) / 7.0).collect();
+        let mut y = vec![0.0; a.nrows()];
+        let mut want = vec![0.0; a.nrows()];
+        f.spmv(&x, &mut y);
+        a.mul_vec_into(&x, &mut want);
+        assert_eq!(y, want, "{name}");
+    }
+
+    /// The level operators and transfers of a 96^2 Hessian hierarchy that have a stencil form
+    /// multiply exactly as their CSR matrices do; the fine levels and P_0, P_0^T have one.
     #[test]
     fn stencil_form_is_exact_re_encoding() {
         let g = disk(96);
@@ -254,54 +343,64 @@ mod tests {
         let a0 = q.add_scaled(1e-3, &m, 1.0 - 1e-3).expect("A");
         let mg = GridMultigrid::new(96, 96, g.nodes(), &a0, &MultigridOptions::default()).expect("mg");
         let ops: Vec<&CsrMatrix> = std::iter::once(&a0).chain(mg.coarse_operators()).collect();
-        let mut formed = 0;
+        let mut formed = Vec::new();
         for (l, a) in ops.iter().enumerate() {
-            let grid = mg.level_grid(l).expect("grid");
-            let Some(f) = StencilForm::detect(a, grid) else {
-                continue;
-            };
-            formed += 1;
-            assert!(2 * f.regular_rows() >= a.nrows());
-            assert!(f.bytes() < a.nnz() * 12, "level {l}: {} bytes", f.bytes());
-            let x: Vec<f64> = (0..a.nrows()).map(|i| ((i * 37 % 101) as f64 - 50.0) / 7.0).collect();
-            let mut y = vec![0.0; a.nrows()];
-            let mut want = vec![0.0; a.nrows()];
-            f.spmv(&x, &mut y);
-            a.mul_vec_into(&x, &mut want);
-            assert_eq!(y, want, "level {l}");
+            if let Some(f) = StencilForm::detect(a) {
+                check_exact(&format!("A_{l}"), a, &f);
+                formed.push(l);
+            }
         }
-        assert!(formed >= 2, "only {formed} levels in stencil form");
-        let f0 = StencilForm::detect(&a0, mg.level_grid(0).expect("grid")).expect("level 0");
-        assert_eq!(f0.stencil_len(), 13, "the Hessian's 13-point stencil");
+        assert!(formed.starts_with(&[0, 1]), "levels in stencil form: {formed:?}");
+        let f0 = StencilForm::detect(&a0).expect("level 0");
         assert!(
             f0.regular_rows() * 10 > a0.nrows() * 8,
             "{} of {}",
             f0.regular_rows(),
             a0.nrows()
         );
+        let p0 = mg.prolongations().next().expect("P_0");
+        // P's rows: one stencil per parity class of the fine node (four); P^T's: one for the
+        // interior coarse nodes, variants near the boundary.
+        for (name, p, min_stencils) in [("P_0", p0.clone(), 4), ("P_0^T", p0.transpose(), 1)] {
+            let f = StencilForm::detect(&p).unwrap_or_else(|| panic!("{name} has no stencil form"));
+            assert!(f.stencils() >= min_stencils, "{name}: {} stencils", f.stencils());
+            check_exact(name, &p, &f);
+        }
     }
 
     #[test]
-    fn mismatched_grid_has_no_form() {
-        let a = CsrMatrix::from_diagonal(&[1.0, 2.0, 3.0]);
-        let grid = LevelGrid {
-            rows: 1,
-            cols: 2,
-            nodes: vec![(0, 0), (0, 1)],
-        };
-        assert!(StencilForm::detect(&a, &grid).is_none());
-        let grid = LevelGrid {
-            rows: 1,
-            cols: 3,
-            nodes: vec![(0, 0), (0, 1), (0, 2)],
-        };
-        // Three different diagonal values: no row is the majority's stencil.
-        assert!(StencilForm::detect(&a, &grid).is_none());
-        let same = CsrMatrix::from_diagonal(&[2.0, 2.0, 3.0]);
-        let f = StencilForm::detect(&same, &grid).expect("two of three rows agree");
-        assert_eq!(f.regular_rows(), 2);
-        let mut y = vec![0.0; 3];
-        f.spmv(&[1.0, 2.0, 3.0], &mut y);
-        assert_eq!(y, vec![2.0, 4.0, 9.0]);
+    fn small_or_irregular_matrices_have_no_form() {
+        // Fewer rows than a stencil needs to be shared.
+        assert!(StencilForm::detect(&CsrMatrix::from_diagonal(&[2.0; 8])).is_none());
+        // Every value different: no row shares a stencil.
+        let d: Vec<f64> = (0..100).map(|i| 1.0 + i as f64).collect();
+        assert!(StencilForm::detect(&CsrMatrix::from_diagonal(&d)).is_none());
+        // A tridiagonal matrix (one stencil) with its end rows in CSR.
+        let n = 100;
+        let mut t = Vec::new();
+        for i in 0..n {
+            t.push((i, i, 2.0));
+            if i > 0 {
+                t.push((i, i - 1, -1.0));
+            }
+            if i + 1 < n {
+                t.push((i, i + 1, -1.0));
+            }
+        }
+        let a = CsrMatrix::from_triplets(n, n, &t).expect("tridiagonal");
+        let f = StencilForm::detect(&a).expect("one stencil");
+        assert_eq!((f.stencils(), f.regular_rows()), (1, n - 2));
+        check_exact("tridiagonal", &a, &f);
+        let b = a.add_scaled(3.0, &a, 0.0).expect("scaled");
+        let g = StencilForm::detect(&b).expect("scaled");
+        assert!(g.same_structure(&f) && g.values() != f.values());
+        // New values with the old structure: the same form as a fresh detection.
+        assert_eq!(f.with_values(&b).as_ref(), Some(&g));
+        check_exact("scaled", &b, &g);
+        // Values that break a shared stencil: not the old structure.
+        let mut c = b.clone();
+        let k = c.position(50, 50).expect("diagonal");
+        c.values_mut()[k] = 7.0;
+        assert!(f.with_values(&c).is_none());
     }
 }

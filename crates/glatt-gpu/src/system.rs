@@ -256,13 +256,23 @@ impl GpuSystem {
         }
         let (precision, real) = resolve_precision(ctx, precision)?;
         let n = a.nrows();
-        if a.nnz() >= u32::MAX as usize || n >= (u32::MAX / 2) as usize {
+        // The kernels index non-zeros in u32 and rows in 31 bits.
+        if a.nnz() >= u32::MAX as usize {
             return Err(ctx.too_large(
                 "the CSR system",
-                a.nnz().max(2 * n) as u64,
-                "non-zeros (or twice the rows)",
-                "the kernels' 32-bit indices",
+                a.nnz() as u64,
+                "non-zeros",
+                "the most a 32-bit index reaches",
                 u64::from(u32::MAX - 1),
+            ));
+        }
+        if n >= (u32::MAX / 2) as usize {
+            return Err(ctx.too_large(
+                "the CSR system",
+                n as u64,
+                "rows",
+                "the most a 31-bit index reaches",
+                u64::from(u32::MAX / 2 - 1),
             ));
         }
         let row_ptr: Vec<u32> = a.row_ptr().iter().map(|&v| v as u32).collect();
@@ -369,7 +379,7 @@ impl GpuSystem {
                 "the grid",
                 n as u64,
                 "unknowns",
-                "the kernels' 31-bit indices",
+                "the most a 31-bit index reaches",
                 0x7fff_fffe,
             ));
         }
@@ -380,7 +390,7 @@ impl GpuSystem {
                 &format!("the padded raster of the {}x{} grid", domain.rows(), domain.cols()),
                 grid.len() as u64,
                 "entries",
-                "the kernels' 31-bit indices",
+                "the most a 31-bit index reaches",
                 0x7fff_fffe,
             ));
         }

@@ -6,7 +6,7 @@ use common::{rel_l2, rel_max_diff, Rng};
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
 use glatt_core::solver::relative_residual;
 use glatt_core::{CsrMatrix, DirectSolver, Discretization, Energy, GridDomain};
-use glatt_gpu::multigrid::{GpuVcycle, VcycleOptions, VcyclePlan};
+use glatt_gpu::multigrid::{GpuVcycle, Matrix, VcycleOptions, VcyclePlan};
 
 /// A disk with two round holes on an `n x n` grid (the multigrid benchmark domain).
 fn disk_two_holes(n: usize) -> GridDomain {
@@ -65,8 +65,9 @@ fn cpu_twin_is_symmetric_positive_definite() {
     }
 }
 
-/// The device V-cycle equals its CPU twin, with the grid levels in stencil form (the default,
-/// checked to be in use) and all in CSR; the two storages give the same V-cycle.
+/// The device V-cycle equals its CPU twin, with the level operators and transfers in stencil
+/// form (the default, checked to be in use) and all in CSR; the two storages give the same
+/// V-cycle.
 #[test]
 fn gpu_vcycle_equals_cpu_twin() {
     let Some(ctx) = common::f64_context() else { return };
@@ -80,14 +81,15 @@ fn gpu_vcycle_equals_cpu_twin() {
     };
     let csr = GpuVcycle::from_multigrid(&ctx, &a, &mg, &csr_options).expect("upload");
     let stencil_levels: Vec<usize> = (0..gpu.plan().num_levels())
-        .filter(|&l| gpu.plan().stencil_form(l).is_some())
+        .filter(|&l| gpu.plan().stencil_form(Matrix::A(l)).is_some())
         .collect();
     eprintln!(
         "levels {:?}, in stencil form: {stencil_levels:?}",
         gpu.plan().level_sizes()
     );
     assert!(stencil_levels.starts_with(&[0, 1]), "stencil levels {stencil_levels:?}");
-    assert!((0..csr.plan().num_levels()).all(|l| csr.plan().stencil_form(l).is_none()));
+    assert!(gpu.plan().stencil_form(Matrix::P(0)).is_some() && gpu.plan().stencil_form(Matrix::Pt(0)).is_some());
+    assert!((0..csr.plan().num_levels()).all(|l| csr.plan().stencil_form(Matrix::A(l)).is_none()));
     assert!(gpu.device_bytes() < csr.device_bytes());
     let n = a.nrows();
     let mut rng = Rng::new(11);
@@ -181,7 +183,7 @@ fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() 
         .expect("plan")
     };
     let plan1 = plan_at(&mut prob, 1e-3);
-    assert!(plan1.stencil_form(0).is_some(), "level 0 in CSR");
+    assert!(plan1.stencil_form(Matrix::A(0)).is_some(), "level 0 in CSR");
     let mut gpu = GpuVcycle::new(&ctx, plan1).expect("upload");
     let plan2 = plan_at(&mut prob, 0.2);
     // The plan of the new values from the old plan (prolongations reused) is the fresh plan.

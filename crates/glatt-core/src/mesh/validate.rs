@@ -120,8 +120,8 @@ pub enum MeshWarning {
     },
     /// Vertices where separate fans of triangles meet that share no edge there (a "bowtie"):
     /// every edge is manifold, but the surface is pinched at the vertex. Accepted (the operators
-    /// are well defined), but the boundary passes through such a vertex more than once, so
-    /// boundary conditions there couple fans that are otherwise apart.
+    /// are well defined), but the fans are coupled through that one vertex only, and where it
+    /// lies on the boundary, the boundary passes through it more than once.
     NonManifoldVertices {
         /// How many.
         count: usize,
