@@ -52,7 +52,7 @@ fn fd_laplacian(g: &GridDomain) -> Result<CsrMatrix, GlattError> {
 
 /// The matrices of `plan` the device stores in stencil form (`A0`, `P0`, `Pt0`, ..., and
 /// `system` for the screened Poisson plans' PCG operator), as a JSON array.
-fn stencil_levels(plan: &VcyclePlan) -> String {
+fn stencil_matrices(plan: &VcyclePlan) -> String {
     let levels = plan.num_levels();
     let mut names: Vec<String> = Vec::new();
     for (name, kind) in [
@@ -223,7 +223,7 @@ fn main() -> Result<(), GlattError> {
             ]);
             json(&f);
         }
-        // Device V-cycle PCG, per storage of the grid levels.
+        // Device V-cycle PCG, per storage of its matrices.
         for &stencil_form in &storages {
             let plan = match (&screened, &mg) {
                 (Some(sp), _) => VcyclePlan::from_screened(
@@ -256,7 +256,7 @@ fn main() -> Result<(), GlattError> {
                 ("adapter", s(ctx.adapter_name())),
                 ("levels", format!("{:?}", gpu.plan().level_sizes())),
                 ("storage", s(if stencil_form { "stencil" } else { "csr" })),
-                ("stencil_form", stencil_levels(gpu.plan())),
+                ("stencil_form", stencil_matrices(gpu.plan())),
             ]);
             let iterations = outcome(
                 &mut f,
@@ -376,7 +376,7 @@ fn natural(
                     ("preconditioner", s(pre.name())),
                     ("adapter", s(ctx.adapter_name())),
                     ("storage", s(if stencil_form { "stencil" } else { "csr" })),
-                    ("stencil_form", stencil_levels(gpu.plan())),
+                    ("stencil_form", stencil_matrices(gpu.plan())),
                     ("upload_seconds", format!("{upload:.4}")),
                     ("device_bytes", gpu.device_bytes().to_string()),
                 ]);

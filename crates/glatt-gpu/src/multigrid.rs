@@ -30,11 +30,12 @@
 //! `mg_spmv.wgsl`, one dispatch per op, all in one compute pass.
 //!
 //! # Storage
-//! The device stores each matrix of the plan but the coarsest inverse in stencil form where it
-//! has one ([`crate::stencil`]: the stencils its rows share, stored once; per such row the first
-//! column of each run; the other rows in CSR; an exact re-encoding, so the device V-cycle equals
-//! the CSR one bit for bit), else in CSR: on grids the level operators, `P_l`, `P_l^T` and the
-//! screened Poisson system; AMG hierarchies of meshes rarely repeat a row and stay CSR
+//! The device stores the level operators (but the coarsest, which the dense inverse solves),
+//! `P_l`, `P_l^T` and the screened Poisson system in stencil form where it saves a quarter of
+//! their bytes ([`crate::stencil`]: the stencils the rows share, stored once; per such row the
+//! first column of each run; the other rows in CSR; an exact re-encoding, so the device V-cycle
+//! equals the CSR one bit for bit), the rest in CSR (the coarsest inverse, `M`). Grid hierarchies
+//! have such forms; AMG hierarchies of meshes rarely repeat a row and stay CSR
 //! ([`VcycleOptions::stencil_form`] `false`: all CSR). Measured with `examples/mg_bench.rs
 //! --storage both` (hessian, disk with two holes, alpha 1e-3, lavapipe; the same iterations and
 //! residuals in both storages): at 256^2 / 512^2 / 1024^2 the device holds 14 / 46 / 152 MB
@@ -57,11 +58,13 @@
 //! ([`VcyclePlan::pcg_operator`]), not by the V-cycle's finest operator.
 //!
 //! # New values
-//! For a new alpha the hierarchy keeps its structure: [`VcyclePlan::with_operators`] (grids) or a
-//! fresh [`VcyclePlan::from_amg`] of the rebuilt AMG gives the plan of the new values, and
+//! For a new alpha the hierarchy keeps its structure: [`VcyclePlan::with_operators`] (grids,
+//! re-encoding each stencil form with its old structure where the rows still agree) or a fresh
+//! [`VcyclePlan::from_amg`] of the rebuilt AMG gives the plan of the new values, and
 //! [`GpuVcycle::update`] rewrites the value buffers and the smoother uniforms only (pipelines,
-//! bind groups and index buffers stay); [`GpuVcycle::solve_from`] warm-starts from the previous
-//! solution.
+//! bind groups and index buffers stay); where the structure changed ([`GpuVcycle::fits`] is
+//! false: a pattern of a rebuilt AMG, or a stencil form whose rows no longer agree) the plan is
+//! uploaded anew. [`GpuVcycle::solve_from`] warm-starts from the previous solution.
 //!
 //! # PCG
 //! [`GpuVcycle::solve`] is a host-driven PCG for `A_0 u = b`: `q = A_0 p`, the vector updates and
@@ -102,8 +105,9 @@ pub struct VcycleOptions {
     pub coarse_cycles: usize,
     /// The first this many levels correct with their coarse level once per visit (default 1).
     pub single_visit_levels: usize,
-    /// Store the levels of grid hierarchies in stencil form where they have one
-    /// ([`crate::stencil`]; default true), else every level in CSR.
+    /// Store the level operators, transfers and screened system in stencil form where that
+    /// saves a quarter of their bytes ([`crate::stencil`]; default true), else every matrix in
+    /// CSR.
     pub stencil_form: bool,
 }
 
@@ -1450,8 +1454,8 @@ impl GpuVcycle {
         })
     }
 
-    /// Whether `plan` has the structure of the uploaded plan (levels, sparsity patterns, op
-    /// list), so that [`GpuVcycle::update`] can take it.
+    /// Whether `plan` has the structure of the uploaded plan (levels, sparsity patterns, the
+    /// structure of each stencil form, op list), so that [`GpuVcycle::update`] can take it.
     pub fn fits(&self, plan: &VcyclePlan) -> bool {
         let same_pattern = |a: &CsrMatrix, b: &CsrMatrix| {
             a.nrows() == b.nrows() && a.row_ptr() == b.row_ptr() && a.col_idx() == b.col_idx()
@@ -1474,9 +1478,9 @@ impl GpuVcycle {
 
     /// Replaces the numeric values by those of `plan` (a new alpha: level operators, transfers,
     /// diagonals, Chebyshev coefficients, coarsest inverse) without rebuilding pipelines, bind
-    /// groups or index buffers. `plan` must have the sparsity patterns and the op list of the
-    /// current plan (the same hierarchy with other values), else this is an error and nothing
-    /// changes.
+    /// groups or index buffers. `plan` must have the structure of the current plan
+    /// ([`GpuVcycle::fits`]: the same hierarchy with other values), else this is an error and
+    /// nothing changes.
     pub fn update(&mut self, plan: VcyclePlan) -> Result<(), GlattError> {
         if !self.fits(&plan) {
             return Err(GlattError::InvalidInput(

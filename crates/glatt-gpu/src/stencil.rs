@@ -45,6 +45,7 @@ pub struct StencilForm {
     col: Vec<u32>,
     values: Vec<f64>,
     nrows: usize,
+    ncols: usize,
     regular: usize,
     /// Per stencil the row whose values it holds.
     representatives: Vec<usize>,
@@ -194,50 +195,70 @@ impl StencilForm {
             col,
             values,
             nrows: n,
+            ncols: a.ncols(),
             regular,
             representatives: shared.iter().map(|&(_, _, first)| first).collect(),
         };
         (4 * form.bytes() <= 3 * csr_bytes(a)).then_some(form)
     }
 
-    /// The form of `a`, a matrix with the pattern of the one this form encodes, with this form's
-    /// structure: its rows share stencils as the old matrix's did (new values, a new alpha).
-    /// `None` when they do not, bit for bit ([`StencilForm::detect`] then finds another form).
+    /// The form of `a` with this form's structure: `a` has the pattern of the matrix this form
+    /// encodes (the same columns in every row) and its rows share stencils as that matrix's did
+    /// (new values, a new alpha). `None` when they do not, bit for bit ([`StencilForm::detect`]
+    /// then finds another form).
     pub fn with_values(&self, a: &CsrMatrix) -> Option<Self> {
-        let (rp, vals) = (a.row_ptr(), a.values());
-        if a.nrows() != self.nrows {
+        if a.nrows() != self.nrows || a.ncols() != self.ncols {
             return None;
         }
+        let (rp, ci, vals) = (a.row_ptr(), a.col_idx(), a.values());
         let p = &self.pattern;
-        let q = p[2] as usize;
-        let mut values = Vec::with_capacity(self.values.len());
-        for &r in &self.representatives {
-            values.extend_from_slice(&vals[rp[r]..rp[r + 1]]);
-        }
-        let stencil_bits: Vec<Vec<u64>> = self
-            .representatives
-            .iter()
-            .map(|&r| vals[rp[r]..rp[r + 1]].iter().map(|v| v.to_bits()).collect())
-            .collect();
+        let (t, q) = (p[1] as usize, p[2] as usize);
+        let mut values = vec![0.0; self.values.len()];
+        let mut widths = Vec::new();
         for i in 0..self.nrows {
             let code = p[HEADER + i];
             let row = &vals[rp[i]..rp[i + 1]];
             if code & IRREGULAR == 0 {
-                let s = p[code as usize] as usize;
-                if row.len() != stencil_bits[s].len()
-                    || !row.iter().map(|v| v.to_bits()).eq(stencil_bits[s].iter().copied())
-                {
+                let b = code as usize;
+                let s = p[b] as usize;
+                let (d, w0, k0) = (
+                    p[t + 3 * s] as usize,
+                    p[t + 3 * s + 1] as usize,
+                    p[t + 3 * s + 2] as usize,
+                );
+                // The same runs at the same columns.
+                runs(a, i, &mut widths);
+                if widths[..] != p[w0..w0 + d] {
                     return None;
+                }
+                let mut k = rp[i];
+                for (dd, &w) in widths.iter().enumerate() {
+                    if ci[k] != p[b + 1 + dd] as usize {
+                        return None;
+                    }
+                    k += w as usize;
+                }
+                // The same values as the stencil's representative row (itself checked in turn).
+                let r = self.representatives[s];
+                let rep_row = &vals[rp[r]..rp[r + 1]];
+                if row.len() != rep_row.len() || !row.iter().zip(rep_row).all(|(x, y)| x.to_bits() == y.to_bits()) {
+                    return None;
+                }
+                if i == r {
+                    values[k0..k0 + row.len()].copy_from_slice(row);
                 }
             } else {
                 let e = (code & !IRREGULAR) as usize;
-                if p[q + e + 1] - p[q + e] != row.len() as u32 {
+                let (start, end) = (p[q + e] as usize, p[q + e + 1] as usize);
+                let cols = &ci[rp[i]..rp[i + 1]];
+                if cols.len() != end - start || !cols.iter().zip(&self.col[start..end]).all(|(&j, &c)| j == c as usize)
+                {
                     return None;
                 }
-                values.extend_from_slice(row);
+                values[start..end].copy_from_slice(row);
             }
         }
-        (values.len() == self.values.len()).then(|| Self { values, ..self.clone() })
+        Some(Self { values, ..self.clone() })
     }
 
     /// `y = A x` decoded as `mg_row.wgsl` does (the CPU twin of the device rows).
@@ -402,5 +423,21 @@ mod tests {
         let k = c.position(50, 50).expect("diagonal");
         c.values_mut()[k] = 7.0;
         assert!(f.with_values(&c).is_none());
+        // The same row lengths and values at other columns: not the old pattern.
+        let mut t2 = Vec::new();
+        for i in 0..n {
+            t2.push((i, i, 2.0));
+            if i > 0 {
+                t2.push((i, i - 1, -1.0));
+            }
+            if i + 1 < n {
+                // Row 40's right neighbour two columns away (a gap in its run).
+                t2.push((i, if i == 40 { i + 2 } else { i + 1 }, -1.0));
+            }
+        }
+        let shifted = CsrMatrix::from_triplets(n, n, &t2).expect("shifted");
+        assert!(f.with_values(&shifted).is_none());
+        let wider = CsrMatrix::from_triplets(n, n + 1, &t).expect("wider");
+        assert!(f.with_values(&wider).is_none());
     }
 }

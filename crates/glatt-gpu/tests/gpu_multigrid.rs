@@ -110,6 +110,45 @@ fn gpu_vcycle_equals_cpu_twin() {
     }
 }
 
+/// Without a device: the CPU twin with the matrices in stencil form (checked to be in use for
+/// operators and transfers) equals the all-CSR twin bit for bit, for a grid hierarchy and for
+/// a screened Poisson one.
+#[test]
+fn stencil_form_cpu_twin_equals_the_csr_twin() {
+    let g = disk_two_holes(96);
+    let (a, _) = hessian_system(&g, 1e-3);
+    let mg = hierarchy(&g, &a);
+    let csr = VcycleOptions {
+        stencil_form: false,
+        ..VcycleOptions::default()
+    };
+    let (sp_a, _, sp) = screened_system(&g, 1e-3);
+    let screened_csr = VcycleOptions {
+        stencil_form: false,
+        ..VcycleOptions::screened()
+    };
+    let pairs = [
+        (
+            VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::default()).expect("plan"),
+            VcyclePlan::from_multigrid(&a, &mg, &csr).expect("plan"),
+        ),
+        (
+            VcyclePlan::from_screened(&sp_a, &sp, &VcycleOptions::screened()).expect("plan"),
+            VcyclePlan::from_screened(&sp_a, &sp, &screened_csr).expect("plan"),
+        ),
+    ];
+    for (stencil, plain) in &pairs {
+        assert!(stencil.stencil_form(Matrix::A(0)).is_some() && stencil.stencil_form(Matrix::P(0)).is_some());
+        assert!(plain.stencil_form(Matrix::A(0)).is_none());
+        let n = stencil.level_sizes()[0];
+        let r: Vec<f64> = Rng::new(13).vec(n).iter().map(|v| v - 0.5).collect();
+        let (mut z1, mut z2) = (vec![0.0; n], vec![0.0; n]);
+        stencil.apply(&r, &mut z1).expect("apply");
+        plain.apply(&r, &mut z2).expect("apply");
+        assert_eq!(z1, z2);
+    }
+}
+
 #[test]
 fn gpu_multigrid_pcg_solves_hessian_smoothing() {
     let Some(ctx) = common::f64_context() else { return };
@@ -196,8 +235,10 @@ fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() 
     via.apply(&probe, &mut z1).expect("apply");
     plan2.apply(&probe, &mut z2).expect("apply");
     assert_eq!(z1, z2);
+    // The old structure fits: the update rewrites values only.
+    assert!(gpu.fits(&via), "the re-encoded plan does not fit the upload");
     let fresh = GpuVcycle::new(&ctx, plan2.clone()).expect("fresh upload");
-    gpu.update(plan2.clone()).expect("update");
+    gpu.update(via).expect("update");
     let n = g.num_unknowns();
     let r = Rng::new(5).vec(n);
     let (updated, reference) = (gpu.apply(&r).expect("apply"), fresh.apply(&r).expect("apply"));
