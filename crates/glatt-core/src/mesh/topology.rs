@@ -159,6 +159,33 @@ impl Topology {
         None
     }
 
+    /// The vertices (ascending) where separate fans of `faces` meet without a shared edge (a
+    /// "bowtie"). The link of a vertex (the opposite edge of each of its faces) is one path or
+    /// one cycle on a manifold: the slots `(v, a)`, `(v, b)` of a face's two other corners are
+    /// joined, and a vertex whose neighbour slots fall into several sets is pinched.
+    pub fn pinched_vertices(&self, faces: &[[usize; 3]]) -> Vec<usize> {
+        let mut parent: Vec<usize> = (0..self.adj_cols.len()).collect();
+        for slots in self.face_slots.iter().take(faces.len()) {
+            for k in 0..3 {
+                union(&mut parent, slots[3 * k + (k + 1) % 3], slots[3 * k + (k + 2) % 3]);
+            }
+        }
+        let mut roots = Vec::new();
+        (0..self.adj_ptr.len() - 1)
+            .filter(|&v| {
+                roots.clear();
+                roots.extend(
+                    (self.adj_ptr[v]..self.adj_ptr[v + 1])
+                        .filter(|&s| self.adj_cols[s] != v)
+                        .map(|s| find(&mut parent, s)),
+                );
+                roots.sort_unstable();
+                roots.dedup();
+                roots.len() > 1
+            })
+            .collect()
+    }
+
     /// Boundary edges `[a, b]`, `a < b`, in row order.
     pub fn boundary_edges(&self) -> Vec<[usize; 2]> {
         let mut out = Vec::new();

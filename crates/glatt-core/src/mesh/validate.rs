@@ -294,7 +294,7 @@ pub(crate) fn check(positions: &[[f64; 3]], faces: &[[usize; 3]]) -> Result<Chec
             first,
         });
     }
-    let pinched = nonmanifold_vertices(referenced.len(), &sys_faces);
+    let pinched = topo.pinched_vertices(&sys_faces);
     if !pinched.is_empty() {
         warnings.push(MeshWarning::NonManifoldVertices {
             count: pinched.len(),
@@ -309,61 +309,4 @@ pub(crate) fn check(positions: &[[f64; 3]], faces: &[[usize; 3]]) -> Result<Chec
         });
     }
     Ok((referenced, file_to_system, topo, warnings))
-}
-
-/// The vertices (ascending) whose triangles form more than one fan: the link of a vertex (the
-/// opposite edge of each incident triangle) is one path or one cycle on a manifold; each
-/// further connected component of the link is another fan meeting there.
-fn nonmanifold_vertices(num_vertices: usize, faces: &[[usize; 3]]) -> Vec<usize> {
-    let mut start = vec![0usize; num_vertices + 1];
-    for f in faces {
-        for &v in f {
-            start[v + 1] += 1;
-        }
-    }
-    for v in 0..num_vertices {
-        start[v + 1] += start[v];
-    }
-    let mut fill = start.clone();
-    let mut link = vec![(0usize, 0usize); start[num_vertices]];
-    for f in faces {
-        for k in 0..3 {
-            let v = f[k];
-            link[fill[v]] = (f[(k + 1) % 3], f[(k + 2) % 3]);
-            fill[v] += 1;
-        }
-    }
-    let mut out = Vec::new();
-    let (mut nodes, mut parent) = (Vec::new(), Vec::new());
-    for v in 0..num_vertices {
-        let edges = &link[start[v]..start[v + 1]];
-        nodes.clear();
-        nodes.extend(edges.iter().flat_map(|&(a, b)| [a, b]));
-        nodes.sort_unstable();
-        nodes.dedup();
-        parent.clear();
-        parent.extend(0..nodes.len());
-        fn root(parent: &mut [usize], mut i: usize) -> usize {
-            while parent[i] != i {
-                parent[i] = parent[parent[i]];
-                i = parent[i];
-            }
-            i
-        }
-        let mut components = nodes.len();
-        for &(a, b) in edges {
-            let (Ok(ia), Ok(ib)) = (nodes.binary_search(&a), nodes.binary_search(&b)) else {
-                continue;
-            };
-            let (ra, rb) = (root(&mut parent, ia), root(&mut parent, ib));
-            if ra != rb {
-                parent[ra] = rb;
-                components -= 1;
-            }
-        }
-        if components > 1 {
-            out.push(v);
-        }
-    }
-    out
 }
