@@ -409,38 +409,33 @@ fn dense_inverse(a: &CsrMatrix) -> Result<CsrMatrix, GlattError> {
             l[i * n + j] = s / d;
         }
     }
-    // Columns of A^-1 by two triangular solves.
-    let mut inv = vec![0.0; n * n];
-    let mut col = vec![0.0; n];
+    // W = L^-1 column by column (column c is zero above row c), stored column-major, then
+    // A^-1 = W^T W: entry (i, j) is the dot product of columns i and j of W from row max(i, j)
+    // on. Every inner loop runs over contiguous memory (about n^3 / 3 multiply-adds).
+    let mut w = vec![0.0; n * n];
     for c in 0..n {
-        col.iter_mut()
-            .enumerate()
-            .for_each(|(i, v)| *v = f64::from(u8::from(i == c)));
-        for i in 0..n {
-            let mut s = col[i];
-            for k in 0..i {
-                s -= l[i * n + k] * col[k];
-            }
-            col[i] = s / l[i * n + i];
-        }
-        for i in (0..n).rev() {
-            let mut s = col[i];
-            for k in i + 1..n {
-                s -= l[k * n + i] * col[k];
-            }
-            col[i] = s / l[i * n + i];
-        }
-        for i in 0..n {
-            inv[i * n + c] = col[i];
+        let wc = &mut w[c * n..(c + 1) * n];
+        for i in c..n {
+            let row = &l[i * n..i * n + i];
+            let dot: f64 = row[c..i].iter().zip(&wc[c..i]).map(|(a, b)| a * b).sum();
+            wc[i] = (f64::from(u8::from(i == c)) - dot) / l[i * n + i];
         }
     }
-    // Symmetrise (the two triangles differ by rounding) and undo the scaling.
+    let mut inv = vec![0.0; n * n];
     for i in 0..n {
         for j in 0..=i {
-            let m = 0.5 * (inv[i * n + j] + inv[j * n + i]) * s[i] * s[j];
-            inv[i * n + j] = m;
-            inv[j * n + i] = m;
+            let d: f64 = w[i * n + i..(i + 1) * n]
+                .iter()
+                .zip(&w[j * n + i..(j + 1) * n])
+                .map(|(a, b)| a * b)
+                .sum();
+            inv[i * n + j] = d;
+            inv[j * n + i] = d;
         }
+    }
+    // Undo the scaling.
+    for (k, v) in inv.iter_mut().enumerate() {
+        *v *= s[k / n] * s[k % n];
     }
     let row_ptr = (0..=n).map(|i| i * n).collect();
     let col_idx = (0..n * n).map(|k| k % n).collect();
