@@ -462,6 +462,43 @@ fn requested_gpu_auto_solves_sliver_meshes_directly() {
     }
 }
 
+/// A grid with more unknowns than one dispatch reaches (a device capped at 4 workgroups per
+/// dimension): an explicit device multigrid is the typed DeviceLimit, `auto` solves on the CPU
+/// and says why.
+#[test]
+fn requested_gpu_auto_solves_problems_beyond_the_dispatch_limits_on_the_cpu() {
+    let Some(_) = gpu_session() else { return };
+    let small = glatt::gpu::GpuContext::new(&glatt::gpu::GpuOptions {
+        max_workgroups_per_dimension: Some(4),
+        ..Default::default()
+    })
+    .expect("a device with a small dispatch limit");
+    let gpu = Session::with_gpu(small);
+    let g = disk(64);
+    let f: Vec<f64> = (0..g.num_unknowns()).map(|k| g.position(k)[1]).collect();
+    let mg = SolveOptions {
+        solver: SolverKind::Multigrid,
+        ..SolveOptions::default()
+    };
+    let e = gpu
+        .smooth(Domain::Grid(&g), Energy::Hessian, 1e-3, std::slice::from_ref(&f), &mg)
+        .expect_err("too many rows per dispatch");
+    assert!(matches!(e, GlattError::DeviceLimit { unit: "rows", .. }), "{e}");
+    let a = gpu
+        .smooth(
+            Domain::Grid(&g),
+            Energy::Hessian,
+            1e-3,
+            std::slice::from_ref(&f),
+            &SolveOptions::default(),
+        )
+        .expect("solved on the CPU");
+    assert_eq!(a.stats.backend, "cpu");
+    let why = a.stats.fallback.as_deref().expect("the reason");
+    assert!(why.contains("problem too large"), "{why}");
+    assert!(a.stats.relative_residual <= 1e-8);
+}
+
 /// A problem beyond the device's limits (here a device capped at 64 KiB per buffer): `auto`
 /// solves it on the CPU and says why (a smoother then stays there); an explicit GPU solver
 /// returns the typed error.

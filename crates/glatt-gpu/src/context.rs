@@ -14,6 +14,9 @@ pub struct GpuOptions {
     /// bytes (`None`: the adapter's own limits), for example to leave memory to other work on a
     /// shared GPU, or to exercise the too-large path ([`GlattError::DeviceLimit`]) in tests.
     pub max_buffer_bytes: Option<u64>,
+    /// Caps the device's `max_compute_workgroups_per_dimension` (`None`: the adapter's own), to
+    /// exercise the dispatch limits ([`GlattError::DeviceLimit`]) in tests.
+    pub max_workgroups_per_dimension: Option<u32>,
 }
 
 /// A wgpu device and queue with what glatt needs to know about them.
@@ -115,6 +118,9 @@ impl GpuContext {
         if let Some(cap) = options.max_buffer_bytes {
             limits.max_buffer_size = limits.max_buffer_size.min(cap);
             limits.max_storage_buffer_binding_size = limits.max_storage_buffer_binding_size.min(cap);
+        }
+        if let Some(cap) = options.max_workgroups_per_dimension {
+            limits.max_compute_workgroups_per_dimension = limits.max_compute_workgroups_per_dimension.min(cap);
         }
         let desc = wgpu::DeviceDescriptor {
             label: Some("glatt"),

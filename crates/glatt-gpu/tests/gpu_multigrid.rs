@@ -176,6 +176,32 @@ fn gpu_multigrid_pcg_solves_hessian_smoothing() {
     assert!(e <= 1e-6, "differs from the direct solve by {e:e}");
 }
 
+/// A level with more rows than one dispatch reaches (a device capped at 4 workgroups per
+/// dimension: 1,024 rows) is the typed DeviceLimit, naming the rows and the limit.
+#[test]
+fn levels_beyond_the_dispatch_limit_are_device_limits() {
+    if common::f64_context().is_none() {
+        return;
+    }
+    let small = glatt_gpu::GpuContext::new(&glatt_gpu::GpuOptions {
+        max_workgroups_per_dimension: Some(4),
+        ..Default::default()
+    })
+    .expect("a device with a small dispatch limit");
+    let g = disk_two_holes(64);
+    let (a, _) = hessian_system(&g, 1e-3);
+    assert!(a.nrows() > 1024);
+    let e = GpuVcycle::from_multigrid(&small, &a, &hierarchy(&g, &a), &VcycleOptions::default())
+        .expect_err("too many rows for one dispatch");
+    match &e {
+        glatt_core::GlattError::DeviceLimit { needs, unit, limit, .. } => {
+            assert_eq!((*needs, *unit, *limit), (a.nrows() as u64, "rows", 1024), "{e}");
+        }
+        other => panic!("not a DeviceLimit: {other}"),
+    }
+    assert!(e.to_string().contains("problem too large"), "{e}");
+}
+
 #[test]
 fn mismatched_levels_are_errors() {
     let g = disk_two_holes(24);
