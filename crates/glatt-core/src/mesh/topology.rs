@@ -159,13 +159,13 @@ impl Topology {
         None
     }
 
-    /// The vertices (ascending) where separate fans of `faces` meet without a shared edge (a
+    /// The vertices (ascending) where separate fans of faces meet without a shared edge (a
     /// "bowtie"). The link of a vertex (the opposite edge of each of its faces) is one path or
     /// one cycle on a manifold: the slots `(v, a)`, `(v, b)` of a face's two other corners are
     /// joined, and a vertex whose neighbour slots fall into several sets is pinched.
-    pub fn pinched_vertices(&self, faces: &[[usize; 3]]) -> Vec<usize> {
+    pub fn pinched_vertices(&self) -> Vec<usize> {
         let mut parent: Vec<usize> = (0..self.adj_cols.len()).collect();
-        for slots in self.face_slots.iter().take(faces.len()) {
+        for slots in &self.face_slots {
             for k in 0..3 {
                 union(&mut parent, slots[3 * k + (k + 1) % 3], slots[3 * k + (k + 2) % 3]);
             }

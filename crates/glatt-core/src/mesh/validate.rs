@@ -294,7 +294,7 @@ pub(crate) fn check(positions: &[[f64; 3]], faces: &[[usize; 3]]) -> Result<Chec
             first,
         });
     }
-    let pinched = topo.pinched_vertices(&sys_faces);
+    let pinched = topo.pinched_vertices();
     if !pinched.is_empty() {
         warnings.push(MeshWarning::NonManifoldVertices {
             count: pinched.len(),
