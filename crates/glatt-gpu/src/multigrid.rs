@@ -273,7 +273,8 @@ struct Forms {
 
 impl Forms {
     /// The forms of a plan's matrices; with `previous` (the forms of the same hierarchy with
-    /// other values) each matrix first tries its previous form's structure
+    /// other values: the same transfers, whose forms are kept as they are) each level operator
+    /// and the system first try their previous form's structure
     /// ([`StencilForm::with_values`]), which keeps the device's index buffers.
     fn detect(
         ops: &[CsrMatrix],
@@ -285,18 +286,18 @@ impl Forms {
         let form = |m: &CsrMatrix, old: Option<&StencilForm>| {
             old.and_then(|f| f.with_values(m)).or_else(|| StencilForm::detect(m))
         };
-        let old = |pick: fn(&Forms) -> &Vec<Option<StencilForm>>, l: usize| {
-            previous.and_then(|f| pick(f).get(l)).and_then(Option::as_ref)
-        };
         let coarsest = ops.len().saturating_sub(1);
         Self {
             a: ops
                 .iter()
                 .enumerate()
-                .map(|(l, a)| (l < coarsest).then(|| form(a, old(|f| &f.a, l))).flatten())
+                .map(|(l, a)| {
+                    let old = previous.and_then(|f| f.a.get(l)).and_then(Option::as_ref);
+                    (l < coarsest).then(|| form(a, old)).flatten()
+                })
                 .collect(),
-            p: p.iter().enumerate().map(|(l, m)| form(m, old(|f| &f.p, l))).collect(),
-            pt: pt.iter().enumerate().map(|(l, m)| form(m, old(|f| &f.pt, l))).collect(),
+            p: previous.map_or_else(|| p.iter().map(StencilForm::detect).collect(), |f| f.p.clone()),
+            pt: previous.map_or_else(|| pt.iter().map(StencilForm::detect).collect(), |f| f.pt.clone()),
             system: system.and_then(|m| form(m, previous.and_then(|f| f.system.as_ref()))),
         }
     }
@@ -607,8 +608,8 @@ impl VcyclePlan {
     }
 
     /// Diagonals, smoother bounds, coarsest inverse and op list for checked levels.
-    /// `previous`: the stencil forms of the same hierarchy with other values, whose structure
-    /// the new forms keep where they can.
+    /// `previous`: the stencil forms of the same hierarchy with other values (the same `p` and
+    /// `pt`), whose structure the new forms keep where they can.
     fn assemble(
         ops: Vec<CsrMatrix>,
         p: Vec<CsrMatrix>,

@@ -78,6 +78,12 @@ fn hash(widths: &[u32], values: &[f64]) -> u64 {
     h
 }
 
+/// Whether two rows' values are equal bit for bit (a shared stencil must reproduce each row's
+/// products exactly).
+fn same_bits(a: &[f64], b: &[f64]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+}
+
 /// Bytes of `a` in CSR as the device stores it (u32 indices, f64 values).
 fn csr_bytes(a: &CsrMatrix) -> usize {
     a.nnz() * 12 + (a.nrows() + 1) * 4
@@ -137,11 +143,7 @@ impl StencilForm {
             let stencil = id.get(&hashes[i]).copied().filter(|&s| {
                 runs(a, i, &mut widths);
                 let first = shared[s].2;
-                widths == all_widths[s]
-                    && row
-                        .iter()
-                        .map(|v| v.to_bits())
-                        .eq(vals[rp[first]..rp[first + 1]].iter().map(|v| v.to_bits()))
+                widths == all_widths[s] && same_bits(row, &vals[rp[first]..rp[first + 1]])
             });
             match stencil {
                 Some(s) => {
@@ -241,7 +243,7 @@ impl StencilForm {
                 // The same values as the stencil's representative row (itself checked in turn).
                 let r = self.representatives[s];
                 let rep_row = &vals[rp[r]..rp[r + 1]];
-                if row.len() != rep_row.len() || !row.iter().zip(rep_row).all(|(x, y)| x.to_bits() == y.to_bits()) {
+                if !same_bits(row, rep_row) {
                     return None;
                 }
                 if i == r {
@@ -258,7 +260,15 @@ impl StencilForm {
                 values[start..end].copy_from_slice(row);
             }
         }
-        Some(Self { values, ..self.clone() })
+        Some(Self {
+            pattern: self.pattern.clone(),
+            col: self.col.clone(),
+            values,
+            nrows: self.nrows,
+            ncols: self.ncols,
+            regular: self.regular,
+            representatives: self.representatives.clone(),
+        })
     }
 
     /// `y = A x` decoded as `mg_row.wgsl` does (the CPU twin of the device rows).
