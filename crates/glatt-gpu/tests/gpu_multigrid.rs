@@ -233,6 +233,46 @@ fn one_level_is_the_exact_inverse() {
     assert!(out.relative_residual <= 1e-10);
 }
 
+/// Without a device: the power iterations of a new alpha's plan continue from the previous
+/// plan's iterates. For the same operator that continues the power iteration, whose Rayleigh
+/// quotients never decrease, so every level's estimate is at least the fresh one; for new values
+/// it stays within a few per cent of a fresh plan's and no further below a long run's.
+#[test]
+fn warm_started_lambda_max_continues_the_power_iteration() {
+    let g = disk_two_holes(96);
+    let mut prob = glatt_core::problem::SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
+    prob.grid_multigrid_at(1e-3).expect("hierarchy");
+    let options = VcycleOptions::default();
+    let plan = |prob: &glatt_core::problem::SmoothingProblem, options: &VcycleOptions| {
+        VcyclePlan::from_multigrid(prob.system_matrix(), prob.multigrid().expect("built"), options).expect("plan")
+    };
+    let first = plan(&prob, &options);
+    let same = first
+        .with_operators(prob.system_matrix(), prob.multigrid().expect("built"))
+        .expect("with_operators");
+    for (warm, cold) in same.lambda_max().iter().zip(first.lambda_max()) {
+        assert!(warm >= cold, "continued estimate {warm} below the fresh one {cold}");
+    }
+    prob.grid_multigrid_at(0.3).expect("hierarchy");
+    let next = same
+        .with_operators(prob.system_matrix(), prob.multigrid().expect("built"))
+        .expect("with_operators");
+    let cold = plan(&prob, &options);
+    let long = plan(
+        &prob,
+        &VcycleOptions {
+            power_iterations: 400,
+            ..VcycleOptions::default()
+        },
+    );
+    for ((w, c), t) in next.lambda_max().iter().zip(cold.lambda_max()).zip(long.lambda_max()) {
+        assert!(
+            *w >= c * (1.0 - 1e-3) && *w <= t * (1.0 + 1e-12),
+            "warm {w}, fresh {c}, 400 iterations {t}"
+        );
+    }
+}
+
 #[test]
 fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() {
     let Some(ctx) = common::f64_context() else { return };
@@ -251,26 +291,37 @@ fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() 
     assert!(plan1.stencil_form(Matrix::A(0)).is_some(), "level 0 in CSR");
     let mut gpu = GpuVcycle::new(&ctx, plan1).expect("upload");
     let plan2 = plan_at(&mut prob, 0.2);
-    // The plan of the new values from the old plan (prolongations reused) is the fresh plan.
+    // The plan of the new values from the old plan (prolongations reused, power iterations
+    // warm-started) is the fresh plan but for its lambda_max estimates, which are at least as
+    // large (closer to lambda_max) and within a few per cent.
     let via = gpu
         .plan()
         .with_operators(prob.system_matrix(), prob.multigrid().expect("built"))
         .expect("with_operators");
+    assert_eq!(via.lambda_max().len(), plan2.lambda_max().len());
+    for (warm, cold) in via.lambda_max().iter().zip(plan2.lambda_max()) {
+        assert!(
+            *warm >= cold * (1.0 - 1e-3) && *warm <= cold * 1.05,
+            "warm {warm} vs cold {cold}"
+        );
+    }
     let probe = Rng::new(9).vec(g.num_unknowns());
     let (mut z1, mut z2) = (vec![0.0; probe.len()], vec![0.0; probe.len()]);
     via.apply(&probe, &mut z1).expect("apply");
     plan2.apply(&probe, &mut z2).expect("apply");
-    assert_eq!(z1, z2);
+    let d = rel_max_diff(&z1, &z2);
+    assert!(d > 0.0 && d <= 0.05, "warm-started plan vs fresh plan: {d:e}");
     // The old structure fits: the update rewrites values only.
     assert!(gpu.fits(&via), "the re-encoded plan does not fit the upload");
-    let fresh = GpuVcycle::new(&ctx, plan2.clone()).expect("fresh upload");
+    let fresh = GpuVcycle::new(&ctx, via.clone()).expect("fresh upload");
+    let via_twin = via.clone();
     gpu.update(via).expect("update");
     let n = g.num_unknowns();
     let r = Rng::new(5).vec(n);
     let (updated, reference) = (gpu.apply(&r).expect("apply"), fresh.apply(&r).expect("apply"));
     assert_eq!(updated, reference, "updated V-cycle differs from a fresh upload");
     let mut twin = vec![0.0; n];
-    plan2.apply(&r, &mut twin).expect("twin");
+    via_twin.apply(&r, &mut twin).expect("twin");
     let d = rel_max_diff(&updated, &twin);
     assert!(d <= 1e-10, "updated V-cycle vs CPU twin: {d}");
     // The old alpha's V-cycle is a different operator (the update did something).
