@@ -400,7 +400,7 @@ impl Session {
         let attempt = std::time::Instant::now();
         let auto = opts.solver == SolverKind::Auto;
         let solved = self.interpolate_gpu(ctx, route, &mut problem, domain, values, opts, progress);
-        match device_limit_fallback(solved, auto)? {
+        match device_limit_fallback(solved, auto, values.len())? {
             Ok(solution) => Ok(solution),
             Err(fallback) => {
                 let spent = attempt.elapsed().as_secs_f64();
@@ -487,10 +487,11 @@ impl Session {
 type Attempt = std::result::Result<Solution, Fallback>;
 
 /// `solved` under `auto`: a problem beyond the device's limits ([`GlattError::DeviceLimit`])
-/// becomes a fallback to the CPU's own choice of solver ([`Fallback::cpu`]).
-fn device_limit_fallback(solved: Result<Attempt>, auto: bool) -> Result<Attempt> {
+/// becomes a fallback to the CPU's own choice of solver ([`Fallback::cpu`]), for `rhs`
+/// right-hand sides solved together.
+fn device_limit_fallback(solved: Result<Attempt>, auto: bool, rhs: usize) -> Result<Attempt> {
     match solved {
-        Err(e @ GlattError::DeviceLimit { .. }) if auto => Ok(Err(Fallback::cpu(e.to_string()))),
+        Err(e @ GlattError::DeviceLimit { .. }) if auto => Ok(Err(Fallback::cpu(e.to_string(), rhs))),
         solved => solved,
     }
 }
@@ -676,11 +677,13 @@ impl Fallback {
     }
 
     /// The problem does not fit the device (`why`: the [`GlattError::DeviceLimit`]): the CPU
-    /// solves it with its own choice of solver (multigrid for large grids, else direct).
-    fn cpu(why: String) -> Self {
+    /// solves it with its own choice of solver (multigrid for large grids, else direct). Sticky
+    /// for one right-hand side (`rhs`), which every later solve needs too; several may fit
+    /// again in fewer (the per-vector buffers and dispatches scale with their number).
+    fn cpu(why: String, rhs: usize) -> Self {
         Self {
             why,
-            sticky: true,
+            sticky: rhs <= 1,
             solver: SolverKind::Auto,
         }
     }
@@ -955,7 +958,7 @@ impl Smoother<'_> {
         }
         let attempt = std::time::Instant::now();
         let solved = self.solve_gpu(ctx, route, alpha, data, opts, progress);
-        match device_limit_fallback(solved, auto)? {
+        match device_limit_fallback(solved, auto, data.len())? {
             Ok(solution) => Ok(solution),
             Err(fallback) => {
                 let spent = attempt.elapsed().as_secs_f64();

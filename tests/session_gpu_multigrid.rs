@@ -551,3 +551,88 @@ fn requested_gpu_auto_solves_problems_beyond_the_device_limits_on_the_cpu() {
         .expect("interpolated on the CPU");
     assert!(a.stats.backend == "cpu" && a.stats.fallback.is_some(), "{:?}", a.stats);
 }
+
+/// A solve of several right-hand sides beyond the device's limits (a device without f64, whose
+/// `auto` route is Jacobi-PCG with a set of vectors per right-hand side, capped at 64 KiB per
+/// buffer, where one right-hand side's vectors fit and four do not): `auto` solves those on the
+/// CPU, and the smoother goes back to the device for one right-hand side.
+#[test]
+fn several_right_hand_sides_beyond_the_device_limits_do_not_keep_a_smoother_on_the_cpu() {
+    let Some(_) = gpu_session() else { return };
+    let small = glatt::gpu::GpuContext::new(&glatt::gpu::GpuOptions {
+        max_buffer_bytes: Some(64 << 10),
+        without_f64: true,
+        ..Default::default()
+    })
+    .expect("a device with small limits");
+    let gpu = Session::with_gpu(small);
+    let g = disk(48);
+    let data: Vec<Vec<f64>> = (0..4)
+        .map(|s| {
+            (0..g.num_unknowns())
+                .map(|k| g.position(k)[0] + 0.1 * ((k + s) % 7) as f64)
+                .collect()
+        })
+        .collect();
+    let mut smoother = gpu.smoother(Domain::Grid(&g), Energy::Laplacian).expect("set up");
+    let four = smoother
+        .solve(1e-3, &data, &SolveOptions::default(), &mut |_| true)
+        .expect("solved on the CPU");
+    assert_eq!(four.stats.backend, "cpu");
+    let why = four.stats.fallback.as_deref().expect("the reason");
+    assert!(why.contains("problem too large"), "{why}");
+    assert!(
+        format!("{smoother:?}").contains("auto_cpu: None"),
+        "a limit of four right-hand sides keeps the smoother on the CPU"
+    );
+    let one = smoother
+        .solve(1e-3, &data[..1], &SolveOptions::default(), &mut |_| true)
+        .expect("solved on the device");
+    assert_eq!(one.stats.backend, "gpu", "{:?}", one.stats);
+    assert!(one.stats.fallback.is_none() && one.stats.relative_residual <= 1e-8);
+}
+
+/// A device without f64: `auto` takes the f32 Jacobi-PCG refined in double-single (and meets
+/// the f64 residual), and the device multigrid, which needs f64, is refused with the reason.
+#[test]
+fn a_device_without_f64_routes_auto_to_refined_jacobi_pcg_and_refuses_the_device_multigrid() {
+    let Some(_) = gpu_session() else { return };
+    let ctx = glatt::gpu::GpuContext::new(&glatt::gpu::GpuOptions {
+        without_f64: true,
+        ..Default::default()
+    })
+    .expect("a device");
+    assert!(!ctx.has_f64());
+    let gpu = Session::with_gpu(ctx);
+    let g = disk(32);
+    assert_eq!(
+        gpu.route(Domain::Grid(&g), Energy::Laplacian, SolverKind::Auto)
+            .expect("route"),
+        Route::GpuPcg
+    );
+    let f: Vec<f64> = (0..g.num_unknowns()).map(|k| g.position(k)[0].sin()).collect();
+    let a = gpu
+        .smooth(
+            Domain::Grid(&g),
+            Energy::Laplacian,
+            1e-3,
+            std::slice::from_ref(&f),
+            &SolveOptions::default(),
+        )
+        .expect("solved on the device");
+    assert_eq!(
+        (a.stats.backend.as_str(), a.stats.precision.as_str()),
+        ("gpu", "f32+refinement"),
+        "{:?}",
+        a.stats
+    );
+    assert!(a.stats.relative_residual <= 1e-8);
+    let mg = SolveOptions {
+        solver: SolverKind::Multigrid,
+        ..SolveOptions::default()
+    };
+    let e = gpu
+        .smooth(Domain::Grid(&g), Energy::Hessian, 1e-3, std::slice::from_ref(&f), &mg)
+        .expect_err("no f64");
+    assert!(e.to_string().contains("SHADER_F64"), "{e}");
+}

@@ -17,6 +17,10 @@ pub struct GpuOptions {
     /// Caps the device's `max_compute_workgroups_per_dimension` (`None`: the adapter's own), to
     /// exercise the dispatch limits ([`GlattError::DeviceLimit`]) in tests.
     pub max_workgroups_per_dimension: Option<u32>,
+    /// Leaves `SHADER_F64` off even where the adapter has it, so that the device behaves as one
+    /// without f64 (f32 kernels with double-single refinement, no device multigrid), for example
+    /// to exercise those routes on a software adapter in tests.
+    pub without_f64: bool,
 }
 
 /// A wgpu device and queue with what glatt needs to know about them.
@@ -110,7 +114,7 @@ impl GpuContext {
         let info = adapter.get_info();
         let mut features = wgpu::Features::empty();
         for f in [wgpu::Features::SHADER_F64, wgpu::Features::SUBGROUP] {
-            if adapter.features().contains(f) {
+            if adapter.features().contains(f) && !(options.without_f64 && f == wgpu::Features::SHADER_F64) {
                 features |= f;
             }
         }
