@@ -170,6 +170,9 @@ fn main() -> Result<(), GlattError> {
         pre_smoothing,
         coarse_cycles,
         single_visit_levels,
+        smoothing_blocks: arg(&args, "--blocks")
+            .map_or(Ok(defaults.smoothing_blocks), |v| v.parse())
+            .map_err(|e| GlattError::InvalidInput(format!("--blocks: {e}")))?,
         ..defaults
     };
     let alpha = 1e-3;

@@ -36,6 +36,16 @@
 //! margins below, where the V-cycle needed 19 / 24 / 27 / 33) for about 1.4 times the V-cycle's
 //! cost per iteration. The name `vcycle` covers both shapes.
 //!
+//! Parallel smoothing: each level's rows are split into [`MultigridOptions::smoothing_blocks`]
+//! contiguous blocks (8 by default, about equal non-zeros, at least 2,048 rows each), swept
+//! concurrently on the machine's cores: Gauss-Seidel inside a block, the other blocks' values
+//! from before the sweep (block Jacobi between blocks). The forward and backward block sweeps
+//! are adjoint, so the cycle stays symmetric; the residual and the transfers run on the same
+//! blocks. The blocks depend on the matrix only, so the result is the same on every machine.
+//! Measured (`hessian`, disk with two holes, alpha 1e-3, this 2-core machine, one-off timing of
+//! `vcycle`): 1.10 / 1.41 / 1.48 times faster per cycle than one block at 256^2 / 512^2 /
+//! 1024^2, with the same PCG iterations (11 at 128^2 in both).
+//!
 //! Coarse margins: the cubic stencil of an odd index needs two coarse nodes on either side.
 //! Where a level of at least 1,600 unknowns comes within reach of the grid's edge (images
 //! without alpha fill the grid; every masked domain does so on its coarse levels eventually) the
@@ -51,6 +61,7 @@
 //! O(nnz) plus one refactorisation of the tiny coarsest system; patterns and `P` are kept.
 
 use crate::error::{GlattError, Result};
+use crate::par::{for_blocks, row_blocks};
 use crate::solver::{DirectSolver, Preconditioner};
 use crate::sparse::CsrMatrix;
 use std::time::Instant;
@@ -109,6 +120,12 @@ pub struct MultigridOptions {
     /// 1e-8, 2-core CPU): V-cycle 27 / 33 iterations at 512^2 / 1024^2 (0.074 / 0.31 s each),
     /// this default 16 / 15 (0.10 / 0.44 s), the full W-cycle 14 / 14 (0.17 / 0.81 s).
     pub single_visit_levels: usize,
+    /// Gauss-Seidel and the transfers run on this many contiguous row blocks of each level
+    /// (about equal non-zeros, at least 8,192 rows each, so small levels keep one), relaxed
+    /// concurrently on the machine's cores: block Jacobi between the blocks, Gauss-Seidel inside
+    /// ([`Sweep`]). The blocks, not the threads, fix the arithmetic, so the result is the same on
+    /// every machine. 1 is plain Gauss-Seidel. Default 8.
+    pub smoothing_blocks: usize,
 }
 
 impl Default for MultigridOptions {
@@ -120,6 +137,7 @@ impl Default for MultigridOptions {
             max_levels: 24,
             coarse_cycles: 2,
             single_visit_levels: 1,
+            smoothing_blocks: 8,
         }
     }
 }
@@ -149,6 +167,8 @@ pub struct GridMultigrid {
     fine_inv_diag: Vec<f64>,
     levels: Vec<CoarseLevel>,
     coarse: DirectSolver,
+    /// The row blocks of every smoothed level (finest first; [`MultigridOptions::smoothing_blocks`]).
+    bounds: Vec<Vec<usize>>,
     setup_seconds: f64,
     rebuild_seconds: f64,
 }
@@ -239,20 +259,46 @@ fn inverse_diagonal(a: &CsrMatrix) -> Result<Vec<f64>> {
     })
 }
 
-/// One Gauss-Seidel sweep for `a x = b`.
-fn gauss_seidel(a: &CsrMatrix, inv_diag: &[f64], b: &[f64], x: &mut [f64], sweep: Sweep) {
+/// One Gauss-Seidel sweep for `a x = b` over the row blocks `bounds`: inside a block rows are
+/// relaxed in order (`Sweep`) with the block's newest values, the other blocks' values are those
+/// before the sweep (block Jacobi between blocks, the "hybrid" Gauss-Seidel of parallel AMG
+/// codes). The backward sweep is the forward one's adjoint, so the symmetric sweep stays
+/// symmetric; one block is plain Gauss-Seidel.
+fn gauss_seidel(a: &CsrMatrix, inv_diag: &[f64], b: &[f64], x: &mut [f64], sweep: Sweep, bounds: &[usize]) {
     let (rp, ci, v) = (a.row_ptr(), a.col_idx(), a.values());
-    let mut relax = |i: usize| {
-        let mut s = b[i];
-        for k in rp[i]..rp[i + 1] {
-            s -= v[k] * x[ci[k]];
+    let old = if bounds.len() > 2 { x.to_vec() } else { Vec::new() };
+    for_blocks(bounds, x, |start, xs| {
+        let len = xs.len();
+        let mut relax = |li: usize| {
+            let i = start + li;
+            let mut s = b[i];
+            for k in rp[i]..rp[i + 1] {
+                let j = ci[k];
+                let local = j.wrapping_sub(start);
+                s -= v[k] * if local < len { xs[local] } else { old[j] };
+            }
+            xs[li] += s * inv_diag[i];
+        };
+        match sweep {
+            Sweep::Forward => (0..len).for_each(&mut relax),
+            Sweep::Backward => (0..len).rev().for_each(&mut relax),
         }
-        x[i] += s * inv_diag[i];
-    };
-    match sweep {
-        Sweep::Forward => (0..a.nrows()).for_each(&mut relax),
-        Sweep::Backward => (0..a.nrows()).rev().for_each(&mut relax),
-    }
+    });
+}
+
+/// `r = b - a x` over the row blocks `bounds`.
+fn residual(a: &CsrMatrix, x: &[f64], b: &[f64], r: &mut [f64], bounds: &[usize]) {
+    let (rp, ci, v) = (a.row_ptr(), a.col_idx(), a.values());
+    for_blocks(bounds, r, |start, rs| {
+        for (li, ri) in rs.iter_mut().enumerate() {
+            let i = start + li;
+            let mut s = b[i];
+            for k in rp[i]..rp[i + 1] {
+                s -= v[k] * x[ci[k]];
+            }
+            *ri = s;
+        }
+    });
 }
 
 impl GridMultigrid {
@@ -415,6 +461,11 @@ impl GridMultigrid {
                 Err(e) => return Err(e),
             }
         };
+        let bounds = std::iter::once(a0)
+            .chain(levels.iter().map(|l| &l.a))
+            .take(levels.len())
+            .map(|a| row_blocks(a.row_ptr(), options.smoothing_blocks))
+            .collect();
         Ok(Self {
             options: options.clone(),
             n0,
@@ -422,6 +473,7 @@ impl GridMultigrid {
             fine_inv_diag,
             levels,
             coarse,
+            bounds,
             setup_seconds: t.elapsed().as_secs_f64(),
             rebuild_seconds: 0.0,
         })
@@ -568,22 +620,33 @@ impl GridMultigrid {
         } else {
             (&self.levels[l - 1].a, &self.levels[l - 1].inv_diag)
         };
+        let bounds = &self.bounds[l];
         x.iter_mut().for_each(|v| *v = 0.0);
         for &s in &self.options.pre_smoothing {
-            gauss_seidel(a, inv_diag, b, x, s);
+            gauss_seidel(a, inv_diag, b, x, s, bounds);
         }
-        // Residual, restricted by P^T.
+        // Residual, restricted by P^T (per block into its own coarse vector, summed in block
+        // order).
         let mut res = vec![0.0; b.len()];
-        a.mul_vec_into(x, &mut res);
-        for (ri, bi) in res.iter_mut().zip(b) {
-            *ri = bi - *ri;
-        }
+        residual(a, x, b, &mut res, bounds);
         let p = &self.levels[l].p;
-        let mut rc = vec![0.0; p.ncols()];
-        for (i, ri) in res.iter().enumerate() {
-            for (j, w) in p.row(i) {
-                rc[j] += w * ri;
+        let nc = p.ncols();
+        let blocks = bounds.len() - 1;
+        let mut partial = vec![0.0; nc * blocks];
+        let partial_bounds: Vec<usize> = (0..=blocks).map(|k| k * nc).collect();
+        for_blocks(&partial_bounds, &mut partial, |offset, rc| {
+            let k = offset / nc.max(1);
+            let rows = bounds[k]..bounds[k + 1];
+            for (i, ri) in rows.clone().zip(&res[rows]) {
+                for (j, w) in p.row(i) {
+                    rc[j] += w * ri;
+                }
             }
+        });
+        let mut parts = partial.chunks_exact(nc.max(1));
+        let mut rc = parts.next().map_or_else(Vec::new, <[f64]>::to_vec);
+        for part in parts {
+            rc.iter_mut().zip(part).for_each(|(r, v)| *r += v);
         }
         let mut xc = vec![0.0; p.ncols()];
         self.cycle(l + 1, a0, &rc, &mut xc);
@@ -598,11 +661,13 @@ impl GridMultigrid {
                 xc.iter_mut().zip(&d).for_each(|(x, e)| *x += e);
             }
         }
-        for (i, xi) in x.iter_mut().enumerate() {
-            *xi += p.row(i).map(|(j, w)| w * xc[j]).sum::<f64>();
-        }
+        for_blocks(bounds, x, |start, xs| {
+            for (li, xi) in xs.iter_mut().enumerate() {
+                *xi += p.row(start + li).map(|(j, w)| w * xc[j]).sum::<f64>();
+            }
+        });
         for &s in self.options.pre_smoothing.iter().rev() {
-            gauss_seidel(a, inv_diag, b, x, s.adjoint());
+            gauss_seidel(a, inv_diag, b, x, s.adjoint(), bounds);
         }
     }
 
@@ -653,13 +718,19 @@ mod tests {
     }
 
     fn iterations(n: usize, kind: Prolongation) -> usize {
+        iterations_with(
+            n,
+            &MultigridOptions {
+                prolongation: kind,
+                ..Default::default()
+            },
+        )
+    }
+
+    fn iterations_with(n: usize, opts: &MultigridOptions) -> usize {
         let g = disk_two_holes(n);
         let (a, b) = smoothing_system(&g, Energy::Hessian, 1e-3);
-        let opts = MultigridOptions {
-            prolongation: kind,
-            ..Default::default()
-        };
-        let mg = GridMultigrid::new(n, n, g.nodes(), &a, &opts).expect("hierarchy");
+        let mg = GridMultigrid::new(n, n, g.nodes(), &a, opts).expect("hierarchy");
         let mut x = vec![0.0; a.nrows()];
         let info = pcg(&a, &mg.preconditioner(&a), &b, &mut x, 1e-8, 500, &mut |_| true).expect("converges");
         assert!(relative_residual(&a, &x, &b) <= 1e-8);
@@ -677,6 +748,26 @@ mod tests {
         assert!(c64 <= 16 && c128 <= 22, "cubic iterations {c64}, {c128}");
         assert!(c128 <= c64 + 8, "cubic iterations grow: {c64} -> {c128}");
         assert!(l128 > c128 + 8, "linear {l128} vs cubic {c128}");
+    }
+
+    /// Block Jacobi between the smoothing blocks costs (almost) no iterations: 128^2 splits
+    /// level 0 into 6 blocks.
+    #[test]
+    fn smoothing_blocks_keep_the_iterations() {
+        let g = disk_two_holes(128);
+        let (a, _) = smoothing_system(&g, Energy::Hessian, 1e-3);
+        let mg = GridMultigrid::new(128, 128, g.nodes(), &a, &MultigridOptions::default()).expect("hierarchy");
+        assert!(mg.bounds[0].len() > 3, "level 0 in {} blocks", mg.bounds[0].len() - 1);
+        let blocked = iterations_with(128, &MultigridOptions::default());
+        let plain = iterations_with(
+            128,
+            &MultigridOptions {
+                smoothing_blocks: 1,
+                ..Default::default()
+            },
+        );
+        eprintln!("128^2: {blocked} iterations in blocks, {plain} with plain Gauss-Seidel");
+        assert!(blocked <= plain + 1, "blocks {blocked} vs plain {plain}");
     }
 
     /// Domains that fill the grid (a PNG without alpha is the full rectangle), here with an
@@ -709,16 +800,25 @@ mod tests {
         }
     }
 
+    /// Symmetric and positive with one smoothing block per level (40^2) and with several on
+    /// the finest (112^2: block Jacobi between blocks keeps the sweep pair adjoint).
     #[test]
     fn vcycle_is_symmetric_and_positive() {
-        let g = disk_two_holes(40);
+        for (n, blocks) in [(40, 1), (112, 3)] {
+            vcycle_symmetric_positive(n, blocks);
+        }
+    }
+
+    fn vcycle_symmetric_positive(size: usize, blocks: usize) {
+        let g = disk_two_holes(size);
         let (a, _) = smoothing_system(&g, Energy::Laplacian, 1e-2);
         let opts = MultigridOptions {
             coarsest_size: 30,
             ..Default::default()
         };
-        let mg = GridMultigrid::new(40, 40, g.nodes(), &a, &opts).expect("hierarchy");
+        let mg = GridMultigrid::new(size, size, g.nodes(), &a, &opts).expect("hierarchy");
         assert!(mg.num_levels() >= 3);
+        assert_eq!(mg.bounds[0].len() - 1, blocks, "blocks of level 0");
         let n = a.nrows();
         let x: Vec<f64> = (0..n).map(|i| ((i * 7919) % 101) as f64 - 50.0).collect();
         let y: Vec<f64> = (0..n).map(|i| ((i * 104_729) % 97) as f64 - 48.0).collect();

@@ -13,6 +13,7 @@ pub mod fd;
 pub mod gmg;
 pub mod grid;
 pub mod mesh;
+mod par;
 pub mod problem;
 pub mod schur;
 pub mod screened;

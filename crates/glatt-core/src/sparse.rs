@@ -5,6 +5,7 @@
 //! row are always sorted and unique.
 
 use crate::error::{GlattError, Result};
+use crate::par::{for_blocks, map_blocks, row_blocks, MIN_PARALLEL_NNZ, PRODUCT_BLOCKS};
 
 /// A sparse matrix in CSR form with sorted, unique column indices in every row.
 #[derive(Debug, Clone, PartialEq)]
@@ -228,17 +229,22 @@ impl CsrMatrix {
         (0..self.nrows.min(self.ncols)).map(|i| self.get(i, i)).collect()
     }
 
-    /// `y = A x`. Panics only on a length mismatch, which is a programming error.
+    /// `y = A x`, on row blocks spread over the machine's cores for large matrices (each row's
+    /// sum is the same either way). Panics only on a length mismatch, which is a programming
+    /// error.
     pub fn mul_vec_into(&self, x: &[f64], y: &mut [f64]) {
         assert_eq!(x.len(), self.ncols, "x has the wrong length");
         assert_eq!(y.len(), self.nrows, "y has the wrong length");
-        for (r, yr) in y.iter_mut().enumerate() {
-            let mut s = 0.0;
-            for k in self.row_ptr[r]..self.row_ptr[r + 1] {
-                s += self.values[k] * x[self.col_idx[k]];
+        for_blocks(&self.product_blocks(), y, |start, ys| {
+            for (li, yr) in ys.iter_mut().enumerate() {
+                let r = start + li;
+                let mut s = 0.0;
+                for k in self.row_ptr[r]..self.row_ptr[r + 1] {
+                    s += self.values[k] * x[self.col_idx[k]];
+                }
+                *yr = s;
             }
-            *yr = s;
-        }
+        });
     }
 
     /// `r = b - A x` with every row summed in compensated arithmetic (the products split exactly
@@ -251,21 +257,34 @@ impl CsrMatrix {
         assert_eq!(x.len(), self.ncols, "x has the wrong length");
         assert_eq!(b.len(), self.nrows, "b has the wrong length");
         assert_eq!(r.len(), self.nrows, "r has the wrong length");
-        for (row, (ri, &bi)) in r.iter_mut().zip(b).enumerate() {
-            let range = self.row_ptr[row]..self.row_ptr[row + 1];
-            let (mut s, mut err) = (bi, 0.0);
-            for (&c, &v) in self.col_idx[range.clone()].iter().zip(&self.values[range]) {
-                // -v x_c = p + e exactly.
-                let p = -v * x[c];
-                let e = (-v).mul_add(x[c], -p);
-                // s + p = t + d exactly.
-                let t = s + p;
-                let z = t - s;
-                let d = (s - (t - z)) + (p - z);
-                s = t;
-                err += d + e;
+        for_blocks(&self.product_blocks(), r, |start, rs| {
+            for (li, ri) in rs.iter_mut().enumerate() {
+                let row = start + li;
+                let range = self.row_ptr[row]..self.row_ptr[row + 1];
+                let (mut s, mut err) = (b[row], 0.0);
+                for (&c, &v) in self.col_idx[range.clone()].iter().zip(&self.values[range]) {
+                    // -v x_c = p + e exactly.
+                    let p = -v * x[c];
+                    let e = (-v).mul_add(x[c], -p);
+                    // s + p = t + d exactly.
+                    let t = s + p;
+                    let z = t - s;
+                    let d = (s - (t - z)) + (p - z);
+                    s = t;
+                    err += d + e;
+                }
+                *ri = s + err;
             }
-            *ri = s + err;
+        });
+    }
+
+    /// The row blocks of the products ([`crate::par`]): several for large matrices (each row's
+    /// sum is computed the same way whatever the blocks), one otherwise.
+    fn product_blocks(&self) -> Vec<usize> {
+        if self.nnz() >= MIN_PARALLEL_NNZ {
+            row_blocks(&self.row_ptr, PRODUCT_BLOCKS)
+        } else {
+            vec![0, self.nrows]
         }
     }
 
@@ -316,31 +335,47 @@ impl CsrMatrix {
             });
         }
         let n = other.ncols;
-        let mut marker = vec![usize::MAX; n];
-        let mut acc = vec![0.0f64; n];
+        // Gustavson's algorithm per row block (on the machine's cores), the blocks' rows joined
+        // in order.
+        let blocks = map_blocks(&row_blocks(&self.row_ptr, PRODUCT_BLOCKS), |rows| {
+            let mut marker = vec![usize::MAX; n];
+            let mut acc = vec![0.0f64; n];
+            let mut lens = Vec::with_capacity(rows.len());
+            let mut col_idx = Vec::new();
+            let mut values = Vec::new();
+            let mut cols: Vec<usize> = Vec::new();
+            for r in rows {
+                cols.clear();
+                for (k, a) in self.row(r) {
+                    for (c, b) in other.row(k) {
+                        if marker[c] != r {
+                            marker[c] = r;
+                            acc[c] = 0.0;
+                            cols.push(c);
+                        }
+                        acc[c] += a * b;
+                    }
+                }
+                cols.sort_unstable();
+                for &c in &cols {
+                    col_idx.push(c);
+                    values.push(acc[c]);
+                }
+                lens.push(cols.len());
+            }
+            (lens, col_idx, values)
+        });
+        let nnz = blocks.iter().map(|b| b.1.len()).sum();
         let mut row_ptr = Vec::with_capacity(self.nrows + 1);
         row_ptr.push(0);
-        let mut col_idx = Vec::new();
-        let mut values = Vec::new();
-        let mut cols: Vec<usize> = Vec::new();
-        for r in 0..self.nrows {
-            cols.clear();
-            for (k, a) in self.row(r) {
-                for (c, b) in other.row(k) {
-                    if marker[c] != r {
-                        marker[c] = r;
-                        acc[c] = 0.0;
-                        cols.push(c);
-                    }
-                    acc[c] += a * b;
-                }
+        let mut col_idx = Vec::with_capacity(nnz);
+        let mut values = Vec::with_capacity(nnz);
+        for (lens, c, v) in blocks {
+            for len in lens {
+                row_ptr.push(row_ptr[row_ptr.len() - 1] + len);
             }
-            cols.sort_unstable();
-            for &c in &cols {
-                col_idx.push(c);
-                values.push(acc[c]);
-            }
-            row_ptr.push(col_idx.len());
+            col_idx.extend(c);
+            values.extend(v);
         }
         Ok(Self {
             nrows: self.nrows,
