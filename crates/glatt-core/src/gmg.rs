@@ -418,18 +418,14 @@ impl GridMultigrid {
                 break; // no longer coarsening
             }
             let pt = p.transpose();
-            let ac = galerkin(&p, &pt, a)?;
-            let mut cvals = Vec::with_capacity(comps.len());
-            for vals in comps {
-                let ck = CsrMatrix::from_csr(n, n, a.row_ptr().to_vec(), a.col_idx().to_vec(), vals.to_vec())?;
-                let gk = galerkin(&p, &pt, &ck)?;
-                if gk.nnz() != ac.nnz() {
-                    return Err(GlattError::InvalidInput(
-                        "multigrid: component pattern differs from the system pattern".into(),
-                    ));
-                }
-                cvals.push(gk.values().to_vec());
-            }
+            // P^T A P and P^T C_k P in one pass per product (one pattern, the same values as
+            // separate products).
+            let sets: Vec<&[f64]> = std::iter::once(a.values()).chain(comps.iter().copied()).collect();
+            let (ap, ap_rest) = a.matmul_sets(&sets, &p, &[])?;
+            let ap_sets: Vec<&[f64]> = std::iter::once(ap.values())
+                .chain(ap_rest.iter().map(Vec::as_slice))
+                .collect();
+            let (ac, cvals) = pt.matmul_sets(&[], &ap, &ap_sets)?;
             let inv_diag = inverse_diagonal(&ac)?;
             levels.push(CoarseLevel {
                 p,

@@ -327,6 +327,18 @@ impl CsrMatrix {
 
     /// The product `A B` (Gustavson's algorithm, O(flops)). Errors on a shape mismatch.
     pub fn matmul(&self, other: &Self) -> Result<Self> {
+        Ok(self.matmul_sets(&[], other, &[])?.0)
+    }
+
+    /// The `S` products `A_s B` or `A B_s` on the patterns of `A` and `B` in one pass (Gustavson's
+    /// algorithm, the pattern found once; the Galerkin products of a system and its components):
+    /// `left` holds `S` value arrays on `A`'s pattern, or `right` `S` on `B`'s, and the other
+    /// list is empty (that factor's own values); both empty is the one product `A B`. Every
+    /// product has the pattern of `A B` (explicit zeros kept), so the result is the first
+    /// product and the values of the others on its pattern, each equal bit for bit to
+    /// [`CsrMatrix::matmul`] of that set. Errors on a shape mismatch, sets on both factors, or value arrays of the wrong
+    /// lengths.
+    pub fn matmul_sets(&self, left: &[&[f64]], other: &Self, right: &[&[f64]]) -> Result<(Self, Vec<Vec<f64>>)> {
         if self.ncols != other.nrows {
             return Err(GlattError::LengthMismatch {
                 what: "inner dimension of a matrix product".into(),
@@ -334,32 +346,87 @@ impl CsrMatrix {
                 got: other.nrows,
             });
         }
+        if left.len() > 1 && right.len() > 1 {
+            return Err(GlattError::InvalidInput(
+                "matrix product: several value sets on both factors".into(),
+            ));
+        }
+        let sets = left.len().max(right.len()).max(1);
+        for (list, nnz, what) in [(left, self.nnz(), "left"), (right, other.nnz(), "right")] {
+            if !list.is_empty() && list.len() != sets {
+                return Err(GlattError::LengthMismatch {
+                    what: format!("value sets of the {what} factor of a matrix product"),
+                    expected: sets,
+                    got: list.len(),
+                });
+            }
+            if let Some(v) = list.iter().find(|v| v.len() != nnz) {
+                return Err(GlattError::LengthMismatch {
+                    what: format!("values of the {what} factor of a matrix product"),
+                    expected: nnz,
+                    got: v.len(),
+                });
+            }
+        }
+        let self_values = [self.values.as_slice()];
+        let other_values = [other.values.as_slice()];
+        let a_sets: &[&[f64]] = if left.is_empty() { &self_values } else { left };
+        let b_sets: &[&[f64]] = if right.is_empty() { &other_values } else { right };
         let n = other.ncols;
-        // Gustavson's algorithm per row block (on the machine's cores), the blocks' rows joined
-        // in order.
+        // Per row block (on the machine's cores), the blocks' rows joined in order.
         let blocks = map_blocks(&row_blocks(&self.row_ptr, PRODUCT_BLOCKS), |rows| {
             let mut marker = vec![usize::MAX; n];
-            let mut acc = vec![0.0f64; n];
+            let mut acc = vec![0.0f64; n * sets];
             let mut lens = Vec::with_capacity(rows.len());
             let mut col_idx = Vec::new();
-            let mut values = Vec::new();
+            let mut values: Vec<Vec<f64>> = vec![Vec::new(); sets];
             let mut cols: Vec<usize> = Vec::new();
+            // The values of the current entry of A per set (when A has several).
+            let mut av = vec![0.0; sets];
+            let (a0, b0) = (a_sets[0], b_sets[0]);
             for r in rows {
                 cols.clear();
-                for (k, a) in self.row(r) {
-                    for (c, b) in other.row(k) {
+                for ka in self.row_ptr[r]..self.row_ptr[r + 1] {
+                    let k = self.col_idx[ka];
+                    let (lo, hi) = (other.row_ptr[k], other.row_ptr[k + 1]);
+                    if sets == 1 {
+                        let a = a0[ka];
+                        for (&c, &b) in other.col_idx[lo..hi].iter().zip(&b0[lo..hi]) {
+                            if marker[c] != r {
+                                marker[c] = r;
+                                acc[c] = 0.0;
+                                cols.push(c);
+                            }
+                            acc[c] += a * b;
+                        }
+                        continue;
+                    }
+                    // Several sets on one side: the other side's value serves every set.
+                    let left_sets = a_sets.len() > 1;
+                    if left_sets {
+                        av.iter_mut().zip(a_sets).for_each(|(v, set)| *v = set[ka]);
+                    }
+                    let a = a0[ka];
+                    for kb in lo..hi {
+                        let c = other.col_idx[kb];
+                        let slot = &mut acc[c * sets..(c + 1) * sets];
                         if marker[c] != r {
                             marker[c] = r;
-                            acc[c] = 0.0;
+                            slot.iter_mut().for_each(|v| *v = 0.0);
                             cols.push(c);
                         }
-                        acc[c] += a * b;
+                        if left_sets {
+                            let b = b0[kb];
+                            slot.iter_mut().zip(&av).for_each(|(v, a)| *v += a * b);
+                        } else {
+                            slot.iter_mut().zip(b_sets).for_each(|(v, set)| *v += a * set[kb]);
+                        }
                     }
                 }
                 cols.sort_unstable();
-                for &c in &cols {
-                    col_idx.push(c);
-                    values.push(acc[c]);
+                col_idx.extend_from_slice(&cols);
+                for (s, vals) in values.iter_mut().enumerate() {
+                    vals.extend(cols.iter().map(|&c| acc[c * sets + s]));
                 }
                 lens.push(cols.len());
             }
@@ -369,21 +436,23 @@ impl CsrMatrix {
         let mut row_ptr = Vec::with_capacity(self.nrows + 1);
         row_ptr.push(0);
         let mut col_idx = Vec::with_capacity(nnz);
-        let mut values = Vec::with_capacity(nnz);
+        let mut values: Vec<Vec<f64>> = (0..sets).map(|_| Vec::with_capacity(nnz)).collect();
         for (lens, c, v) in blocks {
             for len in lens {
                 row_ptr.push(row_ptr[row_ptr.len() - 1] + len);
             }
             col_idx.extend(c);
-            values.extend(v);
+            values.iter_mut().zip(v).for_each(|(all, block)| all.extend(block));
         }
-        Ok(Self {
+        let rest = values.split_off(1);
+        let first = Self {
             nrows: self.nrows,
             ncols: n,
             row_ptr,
             col_idx,
-            values,
-        })
+            values: values.swap_remove(0),
+        };
+        Ok((first, rest))
     }
 
     /// `A^T diag(w) A`, the form of every energy here (`H^T M^-1 H`, `L^T M^-1 L`).
@@ -567,6 +636,66 @@ impl CsrMatrix {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A banded `n x m` matrix with hashed values (some explicit zeros), large enough for several
+    /// row blocks.
+    fn banded(n: usize, m: usize, seed: usize) -> CsrMatrix {
+        let mut t = Vec::new();
+        for i in 0..n {
+            for d in 0..7 {
+                let j = (i * m / n + d * 3 + seed) % m;
+                let h = (i * 2_654_435_761 + d * 40_503 + seed * 97) % 1000;
+                t.push((i, j, if h % 11 == 0 { 0.0 } else { h as f64 / 500.0 - 1.0 }));
+            }
+        }
+        CsrMatrix::from_triplets(n, m, &t).expect("valid")
+    }
+
+    #[test]
+    fn products_of_several_value_sets_equal_separate_products_bit_for_bit() {
+        let a = banded(9000, 7000, 1);
+        let b = banded(7000, 3000, 2);
+        assert!(row_blocks(a.row_ptr(), PRODUCT_BLOCKS).len() > 2, "one block only");
+        let a2: Vec<f64> = a.values().iter().map(|v| v * 3.0 - 0.25).collect();
+        let b2: Vec<f64> = b.values().iter().map(|v| v * v).collect();
+        let with = |m: &CsrMatrix, v: &[f64]| {
+            CsrMatrix::from_csr(
+                m.nrows(),
+                m.ncols(),
+                m.row_ptr().to_vec(),
+                m.col_idx().to_vec(),
+                v.to_vec(),
+            )
+            .expect("same pattern")
+        };
+        let (first, rest) = a.matmul_sets(&[a.values(), &a2], &b, &[]).expect("product");
+        let one = a.matmul(&b).expect("product");
+        assert_eq!(first, one);
+        let two = with(&a, &a2).matmul(&b).expect("product");
+        assert_eq!((two.row_ptr(), two.col_idx()), (one.row_ptr(), one.col_idx()));
+        assert_eq!(rest, vec![two.values().to_vec()]);
+        let (_, rest) = a.matmul_sets(&[], &b, &[b.values(), &b2]).expect("product");
+        assert_eq!(rest[0], a.matmul(&with(&b, &b2)).expect("product").values());
+        assert!(
+            a.matmul_sets(&[&a2], &b, &[&b2, &b2]).is_err(),
+            "two lists of different lengths"
+        );
+        assert!(a.matmul_sets(&[&b2], &b, &[]).is_err(), "values of the wrong length");
+        assert!(
+            a.matmul_sets(&[a.values(), &a2], &b, &[b.values(), &b2]).is_err(),
+            "several sets on both factors"
+        );
+        // The blocked products equal one sequential pass.
+        let x: Vec<f64> = (0..7000).map(|i| ((i * 7919) % 1000) as f64 / 1000.0 - 0.5).collect();
+        let big = banded(60_000, 7000, 3);
+        assert!(big.nnz() >= MIN_PARALLEL_NNZ);
+        let mut y = vec![0.0; big.nrows()];
+        big.mul_vec_into(&x, &mut y);
+        let seq: Vec<f64> = (0..big.nrows())
+            .map(|i| big.row(i).map(|(j, v)| v * x[j]).sum())
+            .collect();
+        assert_eq!(y, seq);
+    }
 
     #[test]
     fn compensated_residual_is_exact_where_the_plain_one_rounds() {
