@@ -356,9 +356,9 @@ pub enum SolverKind {
 /// reaches, 1.8e-6, multigrid in 9 iterations) — where the factor takes 1.70 GB and the
 /// hierarchy 0.41 GB. The crossing lies just above 512^2; from 200,000 unknowns on multigrid is
 /// the faster choice and its memory the smaller. With the smoothing on row blocks over both
-/// cores (`MultigridOptions::smoothing_blocks`, a later run on the same machine): 0.25 vs 0.44 s
-/// at 256^2, 1.81 vs 1.59 s at 512^2, 14.4 vs 6.8 s at 1024^2; the crossing moved to about
-/// 512^2, where a direct factor's re-solves after an alpha change (PCG with the old factor)
+/// cores (`MultigridOptions::smoothing_blocks`, and the Galerkin products of the components in
+/// one pass; a later run on the same machine): 0.22 vs 0.30 s at 256^2, 1.63 vs 1.21 s at
+/// 512^2, 12.5 vs 4.6 s at 1024^2; the crossing moved below 512^2, where a direct factor's re-solves after an alpha change (PCG with the old factor)
 /// still beat multigrid's, so the threshold stays.
 /// (A V-cycle of `A` itself does not suit the other energies: for `laplacian` its iteration
 /// counts grow with the grid, 23 / 32 / 46 / 54 at 128^2 ... 1024^2 even with the W-cycle, and
