@@ -557,8 +557,11 @@ struct Fallback {
     /// What the device did (or could not hold).
     why: String,
     /// The AMG was too slow or the device too small (not merely unlucky), so a [`Smoother`]
-    /// stays on the CPU.
+    /// stays on the CPU for its solves of at least `from_rhs` right-hand sides.
     sticky: bool,
+    /// How many right-hand sides a later solve needs for a sticky fallback to apply to it: 1
+    /// (every solve), or the number whose vectors did not fit the device.
+    from_rhs: usize,
     /// The CPU solver: [`SolverKind::Direct`], or [`SolverKind::Auto`] (the CPU's choice).
     solver: SolverKind,
 }
@@ -672,18 +675,20 @@ impl Fallback {
         Self {
             why,
             sticky,
+            from_rhs: 1,
             solver: SolverKind::Direct,
         }
     }
 
-    /// The problem does not fit the device (`why`: the [`GlattError::DeviceLimit`]): the CPU
-    /// solves it with its own choice of solver (multigrid for large grids, else direct). Sticky
-    /// for one right-hand side (`rhs`), which every later solve needs too; several may fit
-    /// again in fewer (the per-vector buffers and dispatches scale with their number).
+    /// The problem does not fit the device (`why`: the [`GlattError::DeviceLimit`]) with `rhs`
+    /// right-hand sides: the CPU solves it with its own choice of solver (multigrid for large
+    /// grids, else direct). Sticky for solves of `rhs` or more: fewer may fit (the per-vector
+    /// buffers and dispatches scale with their number), one never fits if one did not.
     fn cpu(why: String, rhs: usize) -> Self {
         Self {
             why,
-            sticky: rhs <= 1,
+            sticky: true,
+            from_rhs: rhs.max(1),
             solver: SolverKind::Auto,
         }
     }
@@ -931,7 +936,13 @@ impl Smoother<'_> {
         let problem = &mut self.state.problem;
         let solution = fallback.solve(opts, spent, |direct| problem.solve(alpha, data, direct, progress))?;
         self.state.gpu_system = None;
-        if fallback.sticky {
+        if fallback.sticky
+            && self
+                .state
+                .auto_cpu
+                .as_ref()
+                .is_none_or(|f| fallback.from_rhs < f.from_rhs)
+        {
             self.state.auto_cpu = Some(fallback);
         }
         Ok(solution)
@@ -952,7 +963,7 @@ impl Smoother<'_> {
             return self.state.problem.solve(alpha, data, opts, progress);
         };
         let auto = opts.solver == SolverKind::Auto;
-        if let Some(fallback) = self.state.auto_cpu.clone().filter(|_| auto) {
+        if let Some(fallback) = self.state.auto_cpu.clone().filter(|f| auto && data.len() >= f.from_rhs) {
             let problem = &mut self.state.problem;
             return fallback.solve(opts, 0.0, |cpu| problem.solve(alpha, data, cpu, progress));
         }

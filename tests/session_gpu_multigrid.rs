@@ -555,7 +555,8 @@ fn requested_gpu_auto_solves_problems_beyond_the_device_limits_on_the_cpu() {
 /// A solve of several right-hand sides beyond the device's limits (a device without f64, whose
 /// `auto` route is Jacobi-PCG with a set of vectors per right-hand side, capped at 64 KiB per
 /// buffer, where one right-hand side's vectors fit and four do not): `auto` solves those on the
-/// CPU, and the smoother goes back to the device for one right-hand side.
+/// CPU, the smoother goes back to the device for one right-hand side, and solves four (or more)
+/// on the CPU at once after that.
 #[test]
 fn several_right_hand_sides_beyond_the_device_limits_do_not_keep_a_smoother_on_the_cpu() {
     let Some(_) = gpu_session() else { return };
@@ -581,15 +582,20 @@ fn several_right_hand_sides_beyond_the_device_limits_do_not_keep_a_smoother_on_t
     assert_eq!(four.stats.backend, "cpu");
     let why = four.stats.fallback.as_deref().expect("the reason");
     assert!(why.contains("problem too large"), "{why}");
-    assert!(
-        format!("{smoother:?}").contains("auto_cpu: None"),
-        "a limit of four right-hand sides keeps the smoother on the CPU"
-    );
     let one = smoother
         .solve(1e-3, &data[..1], &SolveOptions::default(), &mut |_| true)
         .expect("solved on the device");
     assert_eq!(one.stats.backend, "gpu", "{:?}", one.stats);
     assert!(one.stats.fallback.is_none() && one.stats.relative_residual <= 1e-8);
+    let again = smoother
+        .solve(2e-3, &data, &SolveOptions::default(), &mut |_| true)
+        .expect("solved on the CPU");
+    assert_eq!(again.stats.backend, "cpu");
+    assert!(again
+        .stats
+        .fallback
+        .as_deref()
+        .is_some_and(|w| w.contains("problem too large")));
 }
 
 /// A device without f64: `auto` takes the f32 Jacobi-PCG refined in double-single (and meets

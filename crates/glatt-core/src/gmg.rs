@@ -37,11 +37,12 @@
 //! cost per iteration. The name `vcycle` covers both shapes.
 //!
 //! Parallel smoothing: each level's rows are split into [`MultigridOptions::smoothing_blocks`]
-//! contiguous blocks (8 by default, about equal non-zeros, at least 2,048 rows each), swept
+//! contiguous blocks (8 by default, about equal non-zeros, at most one per 2,048 rows), swept
 //! concurrently on the machine's cores: Gauss-Seidel inside a block, the other blocks' values
-//! from before the sweep (block Jacobi between blocks). The forward and backward block sweeps
-//! are adjoint, so the cycle stays symmetric; the residual and the transfers run on the same
-//! blocks. The blocks depend on the matrix only, so the result is the same on every machine.
+//! from before the sweep (block Jacobi between blocks); a row whose couplings across blocks
+//! outweigh its diagonal is relaxed with a larger one (half the "l1" diagonal, which keeps
+//! `M + M^T - A` positive definite: the smoother converges on every level). The forward and backward block sweeps are adjoint, so
+//! the cycle stays symmetric; the residual and the transfers run on the same blocks. The blocks depend on the matrix only, so the result is the same on every machine.
 //! Measured (`hessian`, disk with two holes, alpha 1e-3, this 2-core machine, one-off timing of
 //! `vcycle`): 1.10 / 1.41 / 1.48 times faster per cycle than one block at 256^2 / 512^2 /
 //! 1024^2, with the same PCG iterations (11 at 128^2 in both).
@@ -61,7 +62,7 @@
 //! O(nnz) plus one refactorisation of the tiny coarsest system; patterns and `P` are kept.
 
 use crate::error::{GlattError, Result};
-use crate::par::{for_blocks, row_blocks};
+use crate::par::{for_blocks, row_blocks, run_queue};
 use crate::solver::{DirectSolver, Preconditioner};
 use crate::sparse::CsrMatrix;
 use std::time::Instant;
@@ -79,7 +80,10 @@ pub enum Prolongation {
 /// One Gauss-Seidel sweep over the unknowns of a level.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Sweep {
-    /// `x_i += (b_i - (A x)_i) / a_ii` for `i = 0, 1, ..., n-1`.
+    /// `x_i += (b_i - (A x)_i) / a_ii` for `i = 0, 1, ..., n-1` (with several
+    /// [`MultigridOptions::smoothing_blocks`]: in that order inside each block, the other blocks'
+    /// values from before the sweep, and a larger diagonal on rows coupled across blocks more
+    /// strongly than to themselves).
     Forward,
     /// The same for `i = n-1, ..., 0` (the adjoint of [`Sweep::Forward`] in the `A` inner product).
     Backward,
@@ -120,11 +124,13 @@ pub struct MultigridOptions {
     /// 1e-8, 2-core CPU): V-cycle 27 / 33 iterations at 512^2 / 1024^2 (0.074 / 0.31 s each),
     /// this default 16 / 15 (0.10 / 0.44 s), the full W-cycle 14 / 14 (0.17 / 0.81 s).
     pub single_visit_levels: usize,
-    /// Gauss-Seidel and the transfers run on this many contiguous row blocks of each level
-    /// (about equal non-zeros, at least 8,192 rows each, so small levels keep one), relaxed
-    /// concurrently on the machine's cores: block Jacobi between the blocks, Gauss-Seidel inside
-    /// ([`Sweep`]). The blocks, not the threads, fix the arithmetic, so the result is the same on
-    /// every machine. 1 is plain Gauss-Seidel. Default 8.
+    /// Gauss-Seidel and the transfers run on this many contiguous row blocks of each level (about
+    /// equal non-zeros, at most one per 2,048 rows, so small levels keep one), relaxed
+    /// concurrently on the machine's cores: Gauss-Seidel inside a block, block Jacobi between
+    /// blocks, with a larger diagonal on rows coupled across blocks more strongly than to
+    /// themselves, which keeps the smoother convergent and the V-cycle positive definite. The blocks, not the threads, fix the
+    /// arithmetic, so the result is the same on every machine. 1 is plain Gauss-Seidel.
+    /// Default 8.
     pub smoothing_blocks: usize,
 }
 
@@ -251,12 +257,35 @@ fn galerkin(p: &CsrMatrix, pt: &CsrMatrix, a: &CsrMatrix) -> Result<CsrMatrix> {
     pt.matmul(&a.matmul(p)?)
 }
 
-fn inverse_diagonal(a: &CsrMatrix) -> Result<Vec<f64>> {
-    a.positive_inverse_diagonal().map_err(|(i, d)| {
+/// The inverse smoothing diagonal of `a` for its row blocks ([`row_blocks`] with `max_blocks`).
+/// Gauss-Seidel with diagonal `D~` (block Jacobi between blocks) converges, and keeps the V-cycle
+/// positive definite, when `M + M^T - A = 2 D~ - D - A_between` is positive definite
+/// (`A_between`: the couplings across blocks; one block: `D`). By Gershgorin it is when every
+/// row has `2 d~_i - a_ii > l_i = sum_{j across} |a_ij|`, so `d~_i = a_ii` where `a_ii > l_i`
+/// (every row with one block, and most rows of the grid operators: 20 against at most 13 for the
+/// 13-point stencil), else `d~_i = 0.51 (a_ii + l_i)` (the l1 Gauss-Seidel of parallel AMG codes,
+/// halved, with a 2% margin). Errors on a diagonal entry that is not positive.
+fn smoothing_inverse_diagonal(a: &CsrMatrix, max_blocks: usize) -> Result<Vec<f64>> {
+    let mut inv = a.positive_inverse_diagonal().map_err(|(i, d)| {
         GlattError::Factorization(format!(
             "multigrid: diagonal entry {i} of a level operator is {d}; the operator is not positive definite"
         ))
-    })
+    })?;
+    let bounds = row_blocks(a.row_ptr(), max_blocks);
+    for w in bounds.windows(2).filter(|_| bounds.len() > 2) {
+        for (i, d) in (w[0]..w[1]).zip(&mut inv[w[0]..w[1]]) {
+            let across: f64 = a
+                .row(i)
+                .filter(|&(j, _)| j < w[0] || j >= w[1])
+                .map(|(_, v)| v.abs())
+                .sum();
+            let diag = 1.0 / *d;
+            if across >= diag {
+                *d = 1.0 / (0.51 * (diag + across));
+            }
+        }
+    }
+    Ok(inv)
 }
 
 /// One Gauss-Seidel sweep for `a x = b` over the row blocks `bounds`: inside a block rows are
@@ -282,21 +311,6 @@ fn gauss_seidel(a: &CsrMatrix, inv_diag: &[f64], b: &[f64], x: &mut [f64], sweep
         match sweep {
             Sweep::Forward => (0..len).for_each(&mut relax),
             Sweep::Backward => (0..len).rev().for_each(&mut relax),
-        }
-    });
-}
-
-/// `r = b - a x` over the row blocks `bounds`.
-fn residual(a: &CsrMatrix, x: &[f64], b: &[f64], r: &mut [f64], bounds: &[usize]) {
-    let (rp, ci, v) = (a.row_ptr(), a.col_idx(), a.values());
-    for_blocks(bounds, r, |start, rs| {
-        for (li, ri) in rs.iter_mut().enumerate() {
-            let i = start + li;
-            let mut s = b[i];
-            for k in rp[i]..rp[i + 1] {
-                s -= v[k] * x[ci[k]];
-            }
-            *ri = s;
         }
     });
 }
@@ -386,7 +400,7 @@ impl GridMultigrid {
                 "multigrid: grid nodes must be distinct and in row-major order".into(),
             ));
         }
-        let fine_inv_diag = inverse_diagonal(a0)?;
+        let fine_inv_diag = smoothing_inverse_diagonal(a0, options.smoothing_blocks)?;
         let mut levels: Vec<CoarseLevel> = Vec::new();
         let (mut r, mut c) = (rows, cols);
         let mut cur_nodes = nodes.to_vec();
@@ -426,7 +440,7 @@ impl GridMultigrid {
                 .chain(ap_rest.iter().map(Vec::as_slice))
                 .collect();
             let (ac, cvals) = pt.matmul_sets(&[], &ap, &ap_sets)?;
-            let inv_diag = inverse_diagonal(&ac)?;
+            let inv_diag = smoothing_inverse_diagonal(&ac, options.smoothing_blocks)?;
             levels.push(CoarseLevel {
                 p,
                 a: ac,
@@ -487,7 +501,8 @@ impl GridMultigrid {
                 got: weights.len(),
             });
         }
-        self.fine_inv_diag = inverse_diagonal(a0)?;
+        self.fine_inv_diag = smoothing_inverse_diagonal(a0, self.options.smoothing_blocks)?;
+        let blocks = self.options.smoothing_blocks;
         for l in &mut self.levels {
             let vals = l.a.values_mut();
             vals.iter_mut().for_each(|v| *v = 0.0);
@@ -496,7 +511,7 @@ impl GridMultigrid {
                     *v += w * c;
                 }
             }
-            l.inv_diag = inverse_diagonal(&l.a)?;
+            l.inv_diag = smoothing_inverse_diagonal(&l.a, blocks)?;
         }
         self.refactor(a0)?;
         self.rebuild_seconds = t.elapsed().as_secs_f64();
@@ -508,7 +523,8 @@ impl GridMultigrid {
     pub fn rebuild(&mut self, a0: &CsrMatrix) -> Result<()> {
         let t = Instant::now();
         self.check_fine(a0)?;
-        self.fine_inv_diag = inverse_diagonal(a0)?;
+        self.fine_inv_diag = smoothing_inverse_diagonal(a0, self.options.smoothing_blocks)?;
+        let blocks = self.options.smoothing_blocks;
         for k in 0..self.levels.len() {
             let (above, rest) = self.levels.split_at_mut(k);
             let l = &mut rest[0];
@@ -518,7 +534,7 @@ impl GridMultigrid {
                 return Err(GlattError::InvalidInput("multigrid rebuild: pattern changed".into()));
             }
             l.a.values_mut().copy_from_slice(ac.values());
-            l.inv_diag = inverse_diagonal(&l.a)?;
+            l.inv_diag = smoothing_inverse_diagonal(&l.a, blocks)?;
         }
         self.refactor(a0)?;
         self.rebuild_seconds = t.elapsed().as_secs_f64();
@@ -621,28 +637,48 @@ impl GridMultigrid {
         for &s in &self.options.pre_smoothing {
             gauss_seidel(a, inv_diag, b, x, s, bounds);
         }
-        // Residual, restricted by P^T (per block into its own coarse vector, summed in block
-        // order).
+        // Residual, restricted by P^T: per block into its own span of coarse unknowns (those its
+        // rows of P reach), the spans summed in block order.
         let mut res = vec![0.0; b.len()];
-        residual(a, x, b, &mut res, bounds);
+        a.mul_vec_into(x, &mut res);
+        res.iter_mut().zip(b).for_each(|(r, bi)| *r = bi - *r);
         let p = &self.levels[l].p;
-        let nc = p.ncols();
-        let blocks = bounds.len() - 1;
-        let mut partial = vec![0.0; nc * blocks];
-        let partial_bounds: Vec<usize> = (0..=blocks).map(|k| k * nc).collect();
-        for_blocks(&partial_bounds, &mut partial, |offset, rc| {
-            let k = offset / nc.max(1);
-            let rows = bounds[k]..bounds[k + 1];
+        let (pp, pc) = (p.row_ptr(), p.col_idx());
+        let spans: Vec<(usize, usize)> = bounds
+            .windows(2)
+            .map(|w| {
+                let lo = (w[0]..w[1]).filter(|&i| pp[i] < pp[i + 1]).map(|i| pc[pp[i]]).min();
+                let hi = (w[0]..w[1])
+                    .filter(|&i| pp[i] < pp[i + 1])
+                    .map(|i| pc[pp[i + 1] - 1] + 1)
+                    .max();
+                (lo.unwrap_or(0), hi.unwrap_or(0))
+            })
+            .collect();
+        let mut partial = vec![0.0; spans.iter().map(|(lo, hi)| hi - lo).sum()];
+        let mut parts = Vec::with_capacity(spans.len());
+        let mut rest = partial.as_mut_slice();
+        for (k, &(lo, hi)) in spans.iter().enumerate() {
+            let (head, tail) = rest.split_at_mut(hi - lo);
+            parts.push((k, head));
+            rest = tail;
+        }
+        run_queue(parts, |(k, part)| {
+            let (lo, rows) = (spans[k].0, bounds[k]..bounds[k + 1]);
             for (i, ri) in rows.clone().zip(&res[rows]) {
                 for (j, w) in p.row(i) {
-                    rc[j] += w * ri;
+                    part[j - lo] += w * ri;
                 }
             }
         });
-        let mut parts = partial.chunks_exact(nc.max(1));
-        let mut rc = parts.next().map_or_else(Vec::new, <[f64]>::to_vec);
-        for part in parts {
-            rc.iter_mut().zip(part).for_each(|(r, v)| *r += v);
+        let mut rc = vec![0.0; p.ncols()];
+        let mut offset = 0;
+        for &(lo, hi) in &spans {
+            rc[lo..hi]
+                .iter_mut()
+                .zip(&partial[offset..offset + hi - lo])
+                .for_each(|(r, v)| *r += v);
+            offset += hi - lo;
         }
         let mut xc = vec![0.0; p.ncols()];
         self.cycle(l + 1, a0, &rc, &mut xc);
@@ -746,14 +782,14 @@ mod tests {
         assert!(l128 > c128 + 8, "linear {l128} vs cubic {c128}");
     }
 
-    /// Block Jacobi between the smoothing blocks costs (almost) no iterations: 128^2 splits
-    /// level 0 into 6 blocks.
+    /// Block Jacobi between the smoothing blocks costs (almost) no iterations: 128^2 (9,768
+    /// unknowns) splits level 0 into 4 blocks.
     #[test]
     fn smoothing_blocks_keep_the_iterations() {
         let g = disk_two_holes(128);
         let (a, _) = smoothing_system(&g, Energy::Hessian, 1e-3);
         let mg = GridMultigrid::new(128, 128, g.nodes(), &a, &MultigridOptions::default()).expect("hierarchy");
-        assert!(mg.bounds[0].len() > 3, "level 0 in {} blocks", mg.bounds[0].len() - 1);
+        assert_eq!(mg.bounds[0].len() - 1, 4, "blocks of level 0");
         let blocked = iterations_with(128, &MultigridOptions::default());
         let plain = iterations_with(
             128,
@@ -794,6 +830,48 @@ mod tests {
                 assert!(info.iterations <= 14, "{kind:?}: {} iterations", info.iterations);
             }
         }
+    }
+
+    /// The smoothing diagonal of every level of a `hessian` hierarchy whose first two levels are
+    /// split into blocks makes `2 D~ - D - A_between` strictly diagonally dominant (so positive
+    /// definite: the block smoother converges), and changes only rows coupled across blocks.
+    #[test]
+    fn block_smoothing_diagonal_keeps_the_smoother_convergent() {
+        let g = disk_two_holes(256);
+        let (a, _) = smoothing_system(&g, Energy::Hessian, 1e-3);
+        let mg = GridMultigrid::new(256, 256, g.nodes(), &a, &MultigridOptions::default()).expect("hierarchy");
+        let ops: Vec<&CsrMatrix> = std::iter::once(&a).chain(mg.levels.iter().map(|l| &l.a)).collect();
+        let mut split = 0;
+        for (l, (op, bounds)) in ops.iter().zip(&mg.bounds).enumerate() {
+            let inv = if l == 0 {
+                &mg.fine_inv_diag
+            } else {
+                &mg.levels[l - 1].inv_diag
+            };
+            split += usize::from(bounds.len() > 2);
+            let mut changed = 0;
+            for w in bounds.windows(2) {
+                for (i, &inv_i) in (w[0]..w[1]).zip(&inv[w[0]..w[1]]) {
+                    let across: f64 = op
+                        .row(i)
+                        .filter(|&(j, _)| j < w[0] || j >= w[1])
+                        .map(|(_, v)| v.abs())
+                        .sum();
+                    let (d, dt) = (op.get(i, i), 1.0 / inv_i);
+                    assert!(2.0 * dt - d > across, "level {l} row {i}: {dt} {d} {across}");
+                    if inv_i != 1.0 / d {
+                        assert!(across >= d, "level {l} row {i} raised: {across} < {d}");
+                        changed += 1;
+                    }
+                }
+            }
+            eprintln!(
+                "level {l}: {} rows, {} blocks, {changed} diagonals raised",
+                op.nrows(),
+                bounds.len() - 1
+            );
+        }
+        assert!(split >= 2, "only {split} levels in blocks");
     }
 
     /// Symmetric and positive with one smoothing block per level (40^2) and with several on

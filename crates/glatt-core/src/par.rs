@@ -1,6 +1,6 @@
-//! Row-block parallelism on the machine's cores (`std::thread::scope`): work split into
-//! contiguous row blocks fixed by the data, not by the number of threads, so every result is the
-//! same on every machine.
+//! Row-block parallelism on the machine's cores (`std::thread::scope`, threads taking blocks
+//! from a shared queue): work split into contiguous row blocks fixed by the data, not by the
+//! number of threads, so every result is the same on every machine.
 
 use std::ops::Range;
 
@@ -13,9 +13,9 @@ pub(crate) const PRODUCT_BLOCKS: usize = 8;
 /// Non-zeros below which a matrix-vector product stays on one thread.
 pub(crate) const MIN_PARALLEL_NNZ: usize = 1 << 18;
 
-/// At most `max_blocks` contiguous row ranges of a CSR pattern (`row_ptr`) with about equal
-/// non-zeros, each of at least [`MIN_BLOCK_ROWS`] rows (one block for fewer rows):
-/// `bounds[k]..bounds[k + 1]` is block `k`.
+/// At most `max_blocks` and at most `n / MIN_BLOCK_ROWS` contiguous, non-empty row ranges of a
+/// CSR pattern (`row_ptr`, `n` rows) with about equal non-zeros (one block for fewer than
+/// `2 MIN_BLOCK_ROWS` rows, none for no rows): `bounds[k]..bounds[k + 1]` is block `k`.
 pub(crate) fn row_blocks(row_ptr: &[usize], max_blocks: usize) -> Vec<usize> {
     let n = row_ptr.len().saturating_sub(1);
     let blocks = max_blocks.clamp(1, (n / MIN_BLOCK_ROWS).max(1));
@@ -24,7 +24,7 @@ pub(crate) fn row_blocks(row_ptr: &[usize], max_blocks: usize) -> Vec<usize> {
     for k in 1..blocks {
         let target = nnz * k / blocks;
         let row = row_ptr.partition_point(|&p| p < target).min(n);
-        if row > bounds[bounds.len() - 1] {
+        if row > bounds[bounds.len() - 1] && row < n {
             bounds.push(row);
         }
     }
@@ -41,62 +41,57 @@ fn threads_for(blocks: usize) -> usize {
     cores.min(blocks).max(1)
 }
 
-/// `f` of every block of `bounds` (`bounds[k]..bounds[k + 1]`), in block order; the blocks are
-/// spread over [`threads_for`] threads in contiguous groups.
+/// Runs `work(item)` for every item on [`threads_for`] threads that take the next item from a
+/// shared queue (this thread among them, so a thread that cannot be started only costs
+/// parallelism). A panic in `work` is a bug and is re-raised here.
+pub(crate) fn run_queue<I: Send>(items: Vec<I>, work: impl Fn(I) + Sync) {
+    let threads = threads_for(items.len());
+    if threads <= 1 {
+        items.into_iter().for_each(work);
+        return;
+    }
+    let queue = std::sync::Mutex::new(items.into_iter());
+    let next = || queue.lock().unwrap_or_else(std::sync::PoisonError::into_inner).next();
+    let drain = || {
+        while let Some(item) = next() {
+            work(item);
+        }
+    };
+    std::thread::scope(|scope| {
+        for _ in 1..threads {
+            // On failure to start, the others drain the queue.
+            let _ = std::thread::Builder::new().spawn_scoped(scope, drain);
+        }
+        drain();
+    });
+}
+
+/// `f` of every block of `bounds` (`bounds[k]..bounds[k + 1]`), in block order, computed on the
+/// machine's cores.
 pub(crate) fn map_blocks<T: Send>(bounds: &[usize], f: impl Fn(Range<usize>) -> T + Sync) -> Vec<T> {
     let ranges: Vec<Range<usize>> = bounds.windows(2).map(|w| w[0]..w[1]).collect();
-    let threads = threads_for(ranges.len());
-    if threads <= 1 {
-        return ranges.into_iter().map(f).collect();
-    }
-    let per = ranges.len().div_ceil(threads);
-    let f = &f;
-    std::thread::scope(|scope| {
-        let mut groups = ranges.chunks(per);
-        let first = groups.next().unwrap_or(&[]);
-        let handles: Vec<_> = groups
-            .map(|group| scope.spawn(move || group.iter().cloned().map(f).collect::<Vec<T>>()))
-            .collect();
-        let mut out: Vec<T> = first.iter().cloned().map(f).collect();
-        for h in handles {
-            // A panic in `f` is a bug; re-raise it on this thread.
-            out.extend(h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
-        }
-        out
-    })
+    let slots: Vec<std::sync::Mutex<Option<T>>> = ranges.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    run_queue(ranges.into_iter().enumerate().collect(), |(k, range)| {
+        let value = f(range);
+        *slots[k].lock().unwrap_or_else(std::sync::PoisonError::into_inner) = Some(value);
+    });
+    slots
+        .into_iter()
+        .filter_map(|s| s.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner))
+        .collect()
 }
 
 /// `f(block start, the block's rows of out)` for every block of `bounds` (which cover
-/// `out`), spread over [`threads_for`] threads; each block writes only its own rows.
+/// `out`), on the machine's cores; each block writes only its own rows.
 pub(crate) fn for_blocks(bounds: &[usize], out: &mut [f64], f: impl Fn(usize, &mut [f64]) + Sync) {
-    let blocks = bounds.len().saturating_sub(1);
-    let mut parts = Vec::with_capacity(blocks);
+    let mut parts = Vec::with_capacity(bounds.len().saturating_sub(1));
     let mut rest = out;
     for w in bounds.windows(2) {
         let (head, tail) = rest.split_at_mut(w[1] - w[0]);
         parts.push((w[0], head));
         rest = tail;
     }
-    let threads = threads_for(blocks);
-    if threads <= 1 {
-        parts.into_iter().for_each(|(start, part)| f(start, part));
-        return;
-    }
-    let per = blocks.div_ceil(threads);
-    let f = &f;
-    std::thread::scope(|scope| {
-        let mut groups = Vec::new();
-        while !parts.is_empty() {
-            let tail = parts.split_off(per.min(parts.len()));
-            groups.push(std::mem::replace(&mut parts, tail));
-        }
-        let mut groups = groups.into_iter();
-        let first = groups.next();
-        for group in groups {
-            scope.spawn(move || group.into_iter().for_each(|(start, part)| f(start, part)));
-        }
-        first.into_iter().flatten().for_each(|(start, part)| f(start, part));
-    });
+    run_queue(parts, |(start, part)| f(start, part));
 }
 
 #[cfg(test)]

@@ -333,7 +333,8 @@ impl CsrMatrix {
     /// The `S` products `A_s B` or `A B_s` on the patterns of `A` and `B` in one pass (Gustavson's
     /// algorithm, the pattern found once; the Galerkin products of a system and its components):
     /// `left` holds `S` value arrays on `A`'s pattern, or `right` `S` on `B`'s, and the other
-    /// list is empty (that factor's own values); both empty is the one product `A B`. Every
+    /// list is empty (that factor's own values) or holds one array; both empty is the one
+    /// product `A B`. Every
     /// product has the pattern of `A B` (explicit zeros kept), so the result is the first
     /// product and the values of the others on its pattern, each equal bit for bit to
     /// [`CsrMatrix::matmul`] of that set. Errors on a shape mismatch, sets on both factors, or value arrays of the wrong
@@ -671,6 +672,17 @@ mod tests {
         let (first, rest) = a.matmul_sets(&[a.values(), &a2], &b, &[]).expect("product");
         let one = a.matmul(&b).expect("product");
         assert_eq!(first, one);
+        // An independent reference: per row, an ordered map summed in the same order.
+        for i in 0..a.nrows() {
+            let mut row = std::collections::BTreeMap::new();
+            for (k, x) in a.row(i) {
+                for (j, y) in b.row(k) {
+                    *row.entry(j).or_insert(0.0) += x * y;
+                }
+            }
+            let got: Vec<(usize, f64)> = one.row(i).collect();
+            assert_eq!(got, row.into_iter().collect::<Vec<_>>(), "row {i}");
+        }
         let two = with(&a, &a2).matmul(&b).expect("product");
         assert_eq!((two.row_ptr(), two.col_idx()), (one.row_ptr(), one.col_idx()));
         assert_eq!(rest, vec![two.values().to_vec()]);

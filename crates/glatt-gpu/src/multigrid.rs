@@ -112,10 +112,10 @@ pub struct VcycleOptions {
     pub power_iterations: usize,
     /// Power iterations per level for new values of the same hierarchy
     /// ([`VcyclePlan::with_operators`], [`VcyclePlan::with_screened`]), started from the previous
-    /// plan's last iterate (default 5; at most [`VcycleOptions::power_iterations`]). The
-    /// Rayleigh quotients of power iterates never decrease (`D^-1/2 A D^-1/2` is positive
-    /// definite), so for a small change of alpha the warm estimate is at least as close to
-    /// `lambda_max` as a fresh one; the module docs give the measured difference.
+    /// plan's last iterate: at least this many (default 5), then on while one still raises the
+    /// estimate by more than 1e-4 of it, at most [`VcycleOptions::power_iterations`]. 0: fresh
+    /// estimates, as for a new hierarchy. The estimates (and so the V-cycle's bits) then depend
+    /// on the alphas visited before; the module docs give the measured difference.
     pub warm_power_iterations: usize,
     /// Coarse-grid corrections per visit of a level below the first `single_visit_levels`
     /// (1: V-cycle; 2: W-cycle below them, the second visit continuing from the first's
@@ -379,21 +379,29 @@ fn spmv(a: &CsrMatrix, x: &[f64], y: &mut [f64]) {
 }
 
 /// Largest eigenvalue of `D^-1 A` by power iterations (Rayleigh quotient in the `D` inner
-/// product), from `start` (a previous iterate of the same length) or a fixed vector; returns the
-/// estimate and the last iterate.
-fn lambda_max(a: &CsrMatrix, inv_diag: &[f64], iterations: usize, start: Option<&[f64]>) -> (f64, Vec<f64>) {
+/// product); returns the estimate and the last iterate. Cold (`warm = None`): `iterations` from a
+/// fixed vector. Warm (`Some((start, min))`, a previous iterate of the same length): at least
+/// `min` iterations from it, then on while an iteration still raises the estimate by more than
+/// [`WARM_POWER_TOLERANCE`] of it, at most `iterations` in all.
+fn lambda_max(a: &CsrMatrix, inv_diag: &[f64], iterations: usize, warm: Option<(&[f64], usize)>) -> (f64, Vec<f64>) {
     let n = a.nrows();
-    let mut x: Vec<f64> = match start {
-        Some(s) if s.len() == n && s.iter().any(|v| *v != 0.0) => s.to_vec(),
-        _ => (0..n).map(|i| 1.0 + 0.5 * ((i as f64) * 0.7391).sin()).collect(),
+    let warm = warm.filter(|(s, _)| s.len() == n && s.iter().any(|v| *v != 0.0));
+    let mut x: Vec<f64> = match warm {
+        Some((s, _)) => s.to_vec(),
+        None => (0..n).map(|i| 1.0 + 0.5 * ((i as f64) * 0.7391).sin()).collect(),
     };
+    let min = warm.map_or(iterations, |(_, m)| m.min(iterations)).max(1);
     let mut y = vec![0.0; n];
     let mut lambda = 0.0;
-    for _ in 0..iterations.max(1) {
+    for k in 0..iterations.max(1) {
         spmv(a, &x, &mut y);
         let xax: f64 = x.iter().zip(&y).map(|(a, b)| a * b).sum();
         let xdx: f64 = x.iter().zip(inv_diag).map(|(a, d)| a * a / d).sum();
+        let previous = lambda;
         lambda = xax / xdx;
+        if k >= min && lambda - previous <= WARM_POWER_TOLERANCE * lambda.abs() {
+            break;
+        }
         for (yi, d) in y.iter_mut().zip(inv_diag) {
             *yi *= d;
         }
@@ -405,6 +413,10 @@ fn lambda_max(a: &CsrMatrix, inv_diag: &[f64], iterations: usize, start: Option<
     }
     (lambda, x)
 }
+
+/// A warm-started power iteration continues while an iteration raises the estimate by more than
+/// this fraction of it ([`VcycleOptions::warm_power_iterations`]).
+const WARM_POWER_TOLERANCE: f64 = 1e-4;
 
 /// Dense inverse of the SPD `a` as a full CSR matrix: Cholesky of the Jacobi-scaled
 /// `S^-1/2 A S^-1/2` (`S = diag A`; coarse Galerkin operators of masked grids have rows with tiny
@@ -682,14 +694,12 @@ impl VcyclePlan {
             .iter()
             .zip(&inv_diag)
             .enumerate()
-            .map(|(l, (a, d))| match previous.and_then(|p| p.power_vectors.get(l)) {
-                Some(v) => lambda_max(
-                    a,
-                    d,
-                    options.warm_power_iterations.min(options.power_iterations),
-                    Some(v),
-                ),
-                None => lambda_max(a, d, options.power_iterations, None),
+            .map(|(l, (a, d))| {
+                let warm = previous
+                    .and_then(|p| p.power_vectors.get(l))
+                    .filter(|_| options.warm_power_iterations > 0)
+                    .map(|v| (v.as_slice(), options.warm_power_iterations));
+                lambda_max(a, d, options.power_iterations, warm)
             })
             .unzip();
         let coarse_inverse = dense_inverse(&ops[coarsest])?;

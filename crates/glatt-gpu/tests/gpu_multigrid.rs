@@ -251,26 +251,55 @@ fn warm_started_lambda_max_continues_the_power_iteration() {
         .with_operators(prob.system_matrix(), prob.multigrid().expect("built"))
         .expect("with_operators");
     for (warm, cold) in same.lambda_max().iter().zip(first.lambda_max()) {
-        assert!(warm >= cold, "continued estimate {warm} below the fresh one {cold}");
-    }
-    prob.grid_multigrid_at(0.3).expect("hierarchy");
-    let next = same
-        .with_operators(prob.system_matrix(), prob.multigrid().expect("built"))
-        .expect("with_operators");
-    let cold = plan(&prob, &options);
-    let long = plan(
-        &prob,
-        &VcycleOptions {
-            power_iterations: 400,
-            ..VcycleOptions::default()
-        },
-    );
-    for ((w, c), t) in next.lambda_max().iter().zip(cold.lambda_max()).zip(long.lambda_max()) {
         assert!(
-            *w >= c * (1.0 - 1e-3) && *w <= t * (1.0 + 1e-12),
-            "warm {w}, fresh {c}, 400 iterations {t}"
+            *warm >= cold * (1.0 - 1e-12),
+            "continued estimate {warm} below the fresh one {cold}"
         );
     }
+    // New values, far and near: every level's estimate at least the fresh one (within 1e-3) and
+    // at most a long run's.
+    let long_options = VcycleOptions {
+        power_iterations: 400,
+        ..VcycleOptions::default()
+    };
+    let check = |warm: &VcyclePlan, cold: &VcyclePlan, long: &VcyclePlan, what: &str| {
+        for ((w, c), t) in warm.lambda_max().iter().zip(cold.lambda_max()).zip(long.lambda_max()) {
+            assert!(
+                *w >= c * (1.0 - 1e-3) && *w <= t * (1.0 + 1e-12),
+                "{what}: warm {w}, fresh {c}, 400 iterations {t}"
+            );
+        }
+    };
+    let mut previous = same;
+    for alpha in [0.3, 1e-6, 0.5, 1.2e-3] {
+        prob.grid_multigrid_at(alpha).expect("hierarchy");
+        let next = previous
+            .with_operators(prob.system_matrix(), prob.multigrid().expect("built"))
+            .expect("with_operators");
+        check(
+            &next,
+            &plan(&prob, &options),
+            &plan(&prob, &long_options),
+            &format!("alpha {alpha}"),
+        );
+        previous = next;
+    }
+    // The screened Poisson levels (second order, spectra near those of M for small alpha).
+    let (a1, _, sp1) = screened_system(&g, 1e-3);
+    let first = VcyclePlan::from_screened(&a1, &sp1, &VcycleOptions::screened()).expect("plan");
+    let (a2, _, sp2) = screened_system(&g, 1e-6);
+    let warm = first.with_screened(&a2, &sp2).expect("plan");
+    let cold = VcyclePlan::from_screened(&a2, &sp2, &VcycleOptions::screened()).expect("plan");
+    let long = VcyclePlan::from_screened(
+        &a2,
+        &sp2,
+        &VcycleOptions {
+            power_iterations: 400,
+            ..VcycleOptions::screened()
+        },
+    )
+    .expect("plan");
+    check(&warm, &cold, &long, "screened 1e-3 -> 1e-6");
 }
 
 #[test]
@@ -278,50 +307,40 @@ fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() 
     let Some(ctx) = common::f64_context() else { return };
     let g = disk_two_holes(48);
     let mut prob = glatt_core::problem::SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
+    // Fresh lambda_max estimates per alpha (warm starts are tested on their own below), so that
+    // the plan of the new values equals a fresh plan bit for bit.
+    let options = VcycleOptions {
+        warm_power_iterations: 0,
+        ..VcycleOptions::default()
+    };
     let plan_at = |prob: &mut glatt_core::problem::SmoothingProblem, alpha: f64| {
         prob.grid_multigrid_at(alpha).expect("hierarchy");
-        VcyclePlan::from_multigrid(
-            prob.system_matrix(),
-            prob.multigrid().expect("built"),
-            &VcycleOptions::default(),
-        )
-        .expect("plan")
+        VcyclePlan::from_multigrid(prob.system_matrix(), prob.multigrid().expect("built"), &options).expect("plan")
     };
     let plan1 = plan_at(&mut prob, 1e-3);
     assert!(plan1.stencil_form(Matrix::A(0)).is_some(), "level 0 in CSR");
     let mut gpu = GpuVcycle::new(&ctx, plan1).expect("upload");
     let plan2 = plan_at(&mut prob, 0.2);
-    // The plan of the new values from the old plan (prolongations reused, power iterations
-    // warm-started) is the fresh plan but for its lambda_max estimates, which are at least as
-    // large (closer to lambda_max) and within a few per cent.
+    // The plan of the new values from the old plan (prolongations reused) is the fresh plan.
     let via = gpu
         .plan()
         .with_operators(prob.system_matrix(), prob.multigrid().expect("built"))
         .expect("with_operators");
-    assert_eq!(via.lambda_max().len(), plan2.lambda_max().len());
-    for (warm, cold) in via.lambda_max().iter().zip(plan2.lambda_max()) {
-        assert!(
-            *warm >= cold * (1.0 - 1e-3) && *warm <= cold * 1.05,
-            "warm {warm} vs cold {cold}"
-        );
-    }
     let probe = Rng::new(9).vec(g.num_unknowns());
     let (mut z1, mut z2) = (vec![0.0; probe.len()], vec![0.0; probe.len()]);
     via.apply(&probe, &mut z1).expect("apply");
     plan2.apply(&probe, &mut z2).expect("apply");
-    let d = rel_max_diff(&z1, &z2);
-    assert!(d > 0.0 && d <= 0.05, "warm-started plan vs fresh plan: {d:e}");
+    assert_eq!(z1, z2);
     // The old structure fits: the update rewrites values only.
     assert!(gpu.fits(&via), "the re-encoded plan does not fit the upload");
-    let fresh = GpuVcycle::new(&ctx, via.clone()).expect("fresh upload");
-    let via_twin = via.clone();
+    let fresh = GpuVcycle::new(&ctx, plan2.clone()).expect("fresh upload");
     gpu.update(via).expect("update");
     let n = g.num_unknowns();
     let r = Rng::new(5).vec(n);
     let (updated, reference) = (gpu.apply(&r).expect("apply"), fresh.apply(&r).expect("apply"));
     assert_eq!(updated, reference, "updated V-cycle differs from a fresh upload");
     let mut twin = vec![0.0; n];
-    via_twin.apply(&r, &mut twin).expect("twin");
+    plan2.apply(&r, &mut twin).expect("twin");
     let d = rel_max_diff(&updated, &twin);
     assert!(d <= 1e-10, "updated V-cycle vs CPU twin: {d}");
     // The old alpha's V-cycle is a different operator (the update did something).
