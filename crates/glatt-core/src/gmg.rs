@@ -41,11 +41,14 @@
 //! concurrently on the machine's cores: Gauss-Seidel inside a block, the other blocks' values
 //! from before the sweep (block Jacobi between blocks); a row whose couplings across blocks
 //! outweigh its diagonal is relaxed with a larger one (half the "l1" diagonal, which keeps
-//! `M + M^T - A` positive definite: the smoother converges on every level). The forward and backward block sweeps are adjoint, so
-//! the cycle stays symmetric; the residual and the transfers run on the same blocks. The blocks depend on the matrix only, so the result is the same on every machine.
+//! `M + M^T - A` positive definite: the smoother converges on every level). The forward and
+//! backward block sweeps are adjoint, so the cycle stays symmetric; the residual and the
+//! transfers run on the same blocks. The blocks depend on the matrix only, so the result is the
+//! same on every machine.
 //! Measured (`hessian`, disk with two holes, alpha 1e-3, this 2-core machine, one-off timing of
-//! `vcycle`): 1.10 / 1.41 / 1.48 times faster per cycle than one block at 256^2 / 512^2 /
-//! 1024^2, with the same PCG iterations (11 at 128^2 in both).
+//! `vcycle`): 1.05 / 1.32 / 1.47 times faster per cycle than one block at 256^2 / 512^2 /
+//! 1024^2, with the same PCG iterations at 128^2 (11) and one more at 1024^2 (10 to the direct
+//! solve's residual, `examples/gmg_bench.rs`).
 //!
 //! Coarse margins: the cubic stencil of an odd index needs two coarse nodes on either side.
 //! Where a level of at least 1,600 unknowns comes within reach of the grid's edge (images
@@ -128,9 +131,9 @@ pub struct MultigridOptions {
     /// equal non-zeros, at most one per 2,048 rows, so small levels keep one), relaxed
     /// concurrently on the machine's cores: Gauss-Seidel inside a block, block Jacobi between
     /// blocks, with a larger diagonal on rows coupled across blocks more strongly than to
-    /// themselves, which keeps the smoother convergent and the V-cycle positive definite. The blocks, not the threads, fix the
-    /// arithmetic, so the result is the same on every machine. 1 is plain Gauss-Seidel.
-    /// Default 8.
+    /// themselves, which keeps the smoother convergent and the V-cycle positive definite. The
+    /// blocks, not the threads, fix the arithmetic, so the result is the same on every machine.
+    /// 1 is plain Gauss-Seidel. Default 8.
     pub smoothing_blocks: usize,
 }
 
@@ -313,6 +316,50 @@ fn gauss_seidel(a: &CsrMatrix, inv_diag: &[f64], b: &[f64], x: &mut [f64], sweep
             Sweep::Backward => (0..len).rev().for_each(&mut relax),
         }
     });
+}
+
+/// `P^T r` over the row blocks `bounds` of `P`: each block into its own span of coarse unknowns
+/// (those its rows reach; the coarse numbering follows the fine one, so the spans are short),
+/// the spans summed in block order (with one block the plain sequential product).
+fn restrict(p: &CsrMatrix, bounds: &[usize], res: &[f64]) -> Vec<f64> {
+    let (pp, pc) = (p.row_ptr(), p.col_idx());
+    let spans: Vec<(usize, usize)> = bounds
+        .windows(2)
+        .map(|w| {
+            let lo = (w[0]..w[1]).filter(|&i| pp[i] < pp[i + 1]).map(|i| pc[pp[i]]).min();
+            let hi = (w[0]..w[1])
+                .filter(|&i| pp[i] < pp[i + 1])
+                .map(|i| pc[pp[i + 1] - 1] + 1)
+                .max();
+            (lo.unwrap_or(0), hi.unwrap_or(0))
+        })
+        .collect();
+    let mut partial = vec![0.0; spans.iter().map(|(lo, hi)| hi - lo).sum()];
+    let mut parts = Vec::with_capacity(spans.len());
+    let mut rest = partial.as_mut_slice();
+    for (k, &(lo, hi)) in spans.iter().enumerate() {
+        let (head, tail) = rest.split_at_mut(hi - lo);
+        parts.push((k, head));
+        rest = tail;
+    }
+    run_queue(parts, |(k, part)| {
+        let (lo, rows) = (spans[k].0, bounds[k]..bounds[k + 1]);
+        for (i, ri) in rows.clone().zip(&res[rows]) {
+            for (j, w) in p.row(i) {
+                part[j - lo] += w * ri;
+            }
+        }
+    });
+    let mut rc = vec![0.0; p.ncols()];
+    let mut offset = 0;
+    for &(lo, hi) in &spans {
+        rc[lo..hi]
+            .iter_mut()
+            .zip(&partial[offset..offset + hi - lo])
+            .for_each(|(r, v)| *r += v);
+        offset += hi - lo;
+    }
+    rc
 }
 
 impl GridMultigrid {
@@ -637,49 +684,12 @@ impl GridMultigrid {
         for &s in &self.options.pre_smoothing {
             gauss_seidel(a, inv_diag, b, x, s, bounds);
         }
-        // Residual, restricted by P^T: per block into its own span of coarse unknowns (those its
-        // rows of P reach), the spans summed in block order.
+        // Residual, restricted by P^T.
         let mut res = vec![0.0; b.len()];
         a.mul_vec_into(x, &mut res);
         res.iter_mut().zip(b).for_each(|(r, bi)| *r = bi - *r);
         let p = &self.levels[l].p;
-        let (pp, pc) = (p.row_ptr(), p.col_idx());
-        let spans: Vec<(usize, usize)> = bounds
-            .windows(2)
-            .map(|w| {
-                let lo = (w[0]..w[1]).filter(|&i| pp[i] < pp[i + 1]).map(|i| pc[pp[i]]).min();
-                let hi = (w[0]..w[1])
-                    .filter(|&i| pp[i] < pp[i + 1])
-                    .map(|i| pc[pp[i + 1] - 1] + 1)
-                    .max();
-                (lo.unwrap_or(0), hi.unwrap_or(0))
-            })
-            .collect();
-        let mut partial = vec![0.0; spans.iter().map(|(lo, hi)| hi - lo).sum()];
-        let mut parts = Vec::with_capacity(spans.len());
-        let mut rest = partial.as_mut_slice();
-        for (k, &(lo, hi)) in spans.iter().enumerate() {
-            let (head, tail) = rest.split_at_mut(hi - lo);
-            parts.push((k, head));
-            rest = tail;
-        }
-        run_queue(parts, |(k, part)| {
-            let (lo, rows) = (spans[k].0, bounds[k]..bounds[k + 1]);
-            for (i, ri) in rows.clone().zip(&res[rows]) {
-                for (j, w) in p.row(i) {
-                    part[j - lo] += w * ri;
-                }
-            }
-        });
-        let mut rc = vec![0.0; p.ncols()];
-        let mut offset = 0;
-        for &(lo, hi) in &spans {
-            rc[lo..hi]
-                .iter_mut()
-                .zip(&partial[offset..offset + hi - lo])
-                .for_each(|(r, v)| *r += v);
-            offset += hi - lo;
-        }
+        let rc = restrict(p, bounds, &res);
         let mut xc = vec![0.0; p.ncols()];
         self.cycle(l + 1, a0, &rc, &mut xc);
         // W-cycle: further corrections of the coarse problem (the coarsest is solved exactly).

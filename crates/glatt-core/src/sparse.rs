@@ -334,11 +334,10 @@ impl CsrMatrix {
     /// algorithm, the pattern found once; the Galerkin products of a system and its components):
     /// `left` holds `S` value arrays on `A`'s pattern, or `right` `S` on `B`'s, and the other
     /// list is empty (that factor's own values) or holds one array; both empty is the one
-    /// product `A B`. Every
-    /// product has the pattern of `A B` (explicit zeros kept), so the result is the first
-    /// product and the values of the others on its pattern, each equal bit for bit to
-    /// [`CsrMatrix::matmul`] of that set. Errors on a shape mismatch, sets on both factors, or value arrays of the wrong
-    /// lengths.
+    /// product `A B`. Every product has the pattern of `A B` (explicit zeros kept), so the
+    /// result is the first product and the values of the others on its pattern, each equal bit
+    /// for bit to [`CsrMatrix::matmul`] of that set. Errors on a shape mismatch, sets on both
+    /// factors, or value arrays of the wrong lengths.
     pub fn matmul_sets(&self, left: &[&[f64]], other: &Self, right: &[&[f64]]) -> Result<(Self, Vec<Vec<f64>>)> {
         if self.ncols != other.nrows {
             return Err(GlattError::LengthMismatch {
