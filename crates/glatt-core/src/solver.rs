@@ -357,8 +357,8 @@ pub enum SolverKind {
 /// hierarchy 0.41 GB. The crossing lies just above 512^2; from 200,000 unknowns on multigrid is
 /// the faster choice and its memory the smaller. With the smoothing on row blocks over both
 /// cores (`MultigridOptions::smoothing_blocks`, and the Galerkin products of the components in
-/// one pass; a later run on the same machine): 0.22 vs 0.30 s at 256^2, 1.63 vs 1.21 s at
-/// 512^2, 12.5 vs 4.6 s at 1024^2; the crossing moved below 512^2, where a direct factor's re-solves after an alpha change (PCG with the old factor)
+/// one pass; a later run on the same machine): 0.23 vs 0.28 s at 256^2, 1.54 vs 1.21 s at
+/// 512^2, 12.6 vs 4.7 s at 1024^2 (10 iterations); the crossing moved below 512^2, where a direct factor's re-solves after an alpha change (PCG with the old factor)
 /// still beat multigrid's, so the threshold stays.
 /// (A V-cycle of `A` itself does not suit the other energies: for `laplacian` its iteration
 /// counts grow with the grid, 23 / 32 / 46 / 54 at 128^2 ... 1024^2 even with the W-cycle, and

@@ -67,16 +67,19 @@
 //! uploaded anew. [`GpuVcycle::solve_from`] warm-starts from the previous solution.
 //!
 //! The smoother's `lambda_max` estimates of a new plan continue the previous plan's power
-//! iterations ([`VcycleOptions::warm_power_iterations`], 5 instead of 30): the top eigenvectors
-//! of `D^-1 A` barely move with alpha (the fourth-order part dominates the diagonal), and the
-//! Rayleigh quotients of the power iterates never decrease, so the continued estimate is closer
-//! to `lambda_max` than a fresh one (test `warm_started_lambda_max_continues_the_power_iteration`).
-//! Measured at 256^2 (`hessian`, disk with two holes, one-off timing of `with_operators` on this
-//! 2-core CPU): 40-55 ms instead of 120-190 ms (the power iterations 12-20 ms, the coarsest dense
-//! inverse 14-20 ms, the stencil re-encoding 6-9 ms), every level's estimate within 1% of a
+//! iterations ([`VcycleOptions::warm_power_iterations`]: at least 5, then on while the estimate
+//! still rises by 1e-4, at most 30): the top eigenvectors of `D^-1 A` barely move with alpha
+//! (the fourth-order part dominates the diagonal), and within one matrix the Rayleigh quotients
+//! of the power iterates never decrease, so the continued estimate is mostly closer to
+//! `lambda_max` than a fresh one (test `warm_started_lambda_max_continues_the_power_iteration`:
+//! alpha jumps down to 1e-6 and up to 0.5, and the screened Poisson levels). Measured at 256^2
+//! (`hessian`, disk with two holes, one-off timing of `with_operators` on this 2-core CPU):
+//! 35-55 ms instead of 120-190 ms (the power iterations 12-20 ms, the coarsest dense inverse
+//! 14-20 ms, the stencil re-encoding 6-9 ms), every level's estimate within 1% of a
 //! 1,000-iteration run where the fresh 30 iterations are within 2%; `interactive_bench`'s GPU
-//! route reports a host set-up of 0.05-0.09 s per alpha change instead of 0.09-0.12 s, with the
-//! same iterations (12-13).
+//! route reported a host set-up of 0.05-0.09 s per alpha change instead of 0.09-0.12 s, with the
+//! same iterations (12-13). The estimates, and so the V-cycle's bits, depend on the alphas
+//! visited before (`warm_power_iterations: 0`: fresh ones).
 //!
 //! # PCG
 //! [`GpuVcycle::solve`] is a host-driven PCG for `A_0 u = b`: `q = A_0 p`, the vector updates and
