@@ -12,9 +12,6 @@
 //! [--energies hessian,laplacian,laplacian-natural] [--no-direct] [--sweeps fb|f|fbfb] [--max-it 60]
 //! [--noise gaussian|hashed] [--cycle v|w|default]`
 
-use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, CholeskySymbolicParams};
-use faer::sparse::SymbolicSparseColMatRef;
-use faer::Side;
 use glatt_core::gmg::{GridMultigrid, MultigridOptions, Sweep};
 use glatt_core::problem::SmoothingProblem;
 use glatt_core::schur::NaturalSchur;
@@ -197,15 +194,7 @@ fn main() -> Result<(), GlattError> {
             let mut direct_u = None;
             let mut direct_res = 0.0f64;
             if direct {
-                let sym = SymbolicSparseColMatRef::new_checked(a.nrows(), a.nrows(), a.row_ptr(), None, a.col_idx());
-                let factor_nnz = factorize_symbolic_cholesky(
-                    sym,
-                    Side::Lower,
-                    Default::default(),
-                    CholeskySymbolicParams::default(),
-                )
-                .map(|s| s.len_val())
-                .unwrap_or(0);
+                let factor_nnz = DirectSolver::factor_nonzeros(&a)?;
                 let t = Instant::now();
                 let mut d = DirectSolver::analyze(&a)?;
                 d.factorize(&a)?;

@@ -17,6 +17,7 @@ use crate::error::{GlattError, Result};
 use crate::sparse::CsrMatrix;
 use faer::linalg::cholesky::llt::factor::LltError as NumericLltError;
 use faer::linalg::solvers::SolveCore;
+use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, CholeskySymbolicParams};
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
 use faer::sparse::linalg::LltError;
 use faer::sparse::FaerError;
@@ -839,6 +840,29 @@ impl DirectSolver {
             apply_seconds: std::cell::Cell::new(0.0),
             generation: 0,
         })
+    }
+
+    /// Non-zeros of the Cholesky factor of `a`'s (structurally symmetric) pattern, from faer's
+    /// symbolic analysis with the default ordering [`DirectSolver::analyze`] uses: the factor's
+    /// values take 8 bytes each (the memory the benchmarks compare multigrid with).
+    pub fn factor_nonzeros(a: &CsrMatrix) -> Result<usize> {
+        let n = a.nrows();
+        if a.ncols() != n {
+            return Err(GlattError::InvalidInput(format!(
+                "direct solver needs a square matrix, got {}x{}",
+                a.nrows(),
+                a.ncols()
+            )));
+        }
+        let sym = SymbolicSparseColMatRef::new_checked(n, n, a.row_ptr(), None, a.col_idx());
+        factorize_symbolic_cholesky(sym, Side::Lower, Default::default(), CholeskySymbolicParams::default())
+            .map(|s| s.len_val())
+            .map_err(|e| {
+                GlattError::Factorization(format!(
+                    "symbolic analysis of the {n}x{n} system failed: {}",
+                    faer_reason(e)
+                ))
+            })
     }
 
     /// Numeric Cholesky factorisation of `a`, which must have the analysed pattern.

@@ -24,9 +24,6 @@
 //! [--energy hessian|laplacian|laplacian-natural] [--cycle v|default] [--storage S] [n ...]`
 //! (default 256 512).
 
-use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, CholeskySymbolicParams};
-use faer::sparse::SymbolicSparseColMatRef;
-use faer::Side;
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
 use glatt_core::schur::NaturalSchur;
 use glatt_core::screened::{ScreenedLayout, ScreenedPoisson};
@@ -206,11 +203,7 @@ fn main() -> Result<(), GlattError> {
         // The faer direct solve (factor, solve with refinement to whatever residual it reaches)
         // and its factor's values, the memory the targets compare with.
         {
-            let sym = SymbolicSparseColMatRef::new_checked(a.nrows(), a.nrows(), a.row_ptr(), None, a.col_idx());
-            let factor_nnz =
-                factorize_symbolic_cholesky(sym, Side::Lower, Default::default(), CholeskySymbolicParams::default())
-                    .map(|s| s.len_val())
-                    .unwrap_or(0);
+            let factor_nnz = DirectSolver::factor_nonzeros(&a)?;
             let t = Instant::now();
             let mut d = DirectSolver::analyze(&a)?;
             d.factorize(&a)?;

@@ -908,6 +908,15 @@ impl VcyclePlan {
         self.forms.of(m)
     }
 
+    /// `y = M x` for the matrix `m` (`mat`) as the device multiplies it: in its stencil form where
+    /// it has one, else in CSR (the CPU twin's products).
+    fn product(&self, m: Matrix, mat: &CsrMatrix, x: &[f64], y: &mut [f64]) {
+        match self.stencil_form(m) {
+            Some(f) => f.spmv(x, y),
+            None => spmv(mat, x, y),
+        }
+    }
+
     /// The stencil form of [`VcyclePlan::pcg_operator`], where the device stores it so.
     pub fn pcg_operator_form(&self) -> Option<&StencilForm> {
         match &self.screened {
@@ -961,10 +970,7 @@ impl VcyclePlan {
                     let a = &self.ops[level];
                     let mut ax = vec![0.0; a.nrows()];
                     if let Some(x) = &x {
-                        match self.stencil_form(Matrix::A(level)) {
-                            Some(f) => f.spmv(x, &mut ax),
-                            None => spmv(a, x, &mut ax),
-                        }
+                        self.product(Matrix::A(level), a, x, &mut ax);
                     }
                     let o = &mut vecs[out.level][slot_index(out.slot)];
                     for (i, oi) in o.iter_mut().enumerate() {
@@ -995,10 +1001,7 @@ impl VcyclePlan {
                         .matrix(m)
                         .ok_or_else(|| gpu_err(format!("V-cycle program names {m:?}, which the plan lacks")))?;
                     let mut mx = vec![0.0; mat.nrows()];
-                    match self.stencil_form(m) {
-                        Some(f) => f.spmv(&x, &mut mx),
-                        None => spmv(mat, &x, &mut mx),
-                    }
+                    self.product(m, mat, &x, &mut mx);
                     let yv = &mut vecs[y.level][slot_index(y.slot)];
                     for (yi, mi) in yv.iter_mut().zip(&mx) {
                         let mut o = c1 * mi;

@@ -21,6 +21,7 @@
 use crate::layout::MG_IRREGULAR as IRREGULAR;
 use glatt_core::CsrMatrix;
 use std::collections::HashMap;
+use std::sync::Arc;
 
 /// Words of the pattern's header: `[stencils, table_start, irregular_ptr_start, 0]`.
 const HEADER: usize = 4;
@@ -41,8 +42,9 @@ const MAX_STENCILS: usize = 256;
 /// `col`: the irregular rows' columns at the same indices (zeros before them).
 #[derive(Debug, Clone, PartialEq)]
 pub struct StencilForm {
-    pattern: Vec<u32>,
-    col: Vec<u32>,
+    /// Shared by the forms of one structure ([`StencilForm::with_values`] copies values only).
+    pattern: Arc<[u32]>,
+    col: Arc<[u32]>,
     values: Vec<f64>,
     nrows: usize,
     ncols: usize,
@@ -193,8 +195,8 @@ impl StencilForm {
         pattern.extend(all_widths.iter().flatten());
         pattern.extend(blocks);
         let form = Self {
-            pattern,
-            col,
+            pattern: pattern.into(),
+            col: col.into(),
             values,
             nrows: n,
             ncols: a.ncols(),
@@ -261,8 +263,8 @@ impl StencilForm {
             }
         }
         Some(Self {
-            pattern: self.pattern.clone(),
-            col: self.col.clone(),
+            pattern: Arc::clone(&self.pattern),
+            col: Arc::clone(&self.col),
             values,
             nrows: self.nrows,
             ncols: self.ncols,
@@ -332,7 +334,8 @@ impl StencilForm {
     /// Whether `other` encodes a matrix with the same rows in the same places (the same pattern
     /// and columns; values may differ), so that only its values need uploading.
     pub fn same_structure(&self, other: &StencilForm) -> bool {
-        self.pattern == other.pattern && self.col == other.col
+        let same = |a: &Arc<[u32]>, b: &Arc<[u32]>| Arc::ptr_eq(a, b) || a == b;
+        same(&self.pattern, &other.pattern) && same(&self.col, &other.col)
     }
 
     /// Bytes of the three arrays.
@@ -406,19 +409,23 @@ mod tests {
         // Every value different: no row shares a stencil.
         let d: Vec<f64> = (0..100).map(|i| 1.0 + i as f64).collect();
         assert!(StencilForm::detect(&CsrMatrix::from_diagonal(&d)).is_none());
-        // A tridiagonal matrix (one stencil) with its end rows in CSR.
+        // A tridiagonal matrix (one stencil) with its end rows in CSR; `right(i)` is the column
+        // of row i's right neighbour.
         let n = 100;
-        let mut t = Vec::new();
-        for i in 0..n {
-            t.push((i, i, 2.0));
-            if i > 0 {
-                t.push((i, i - 1, -1.0));
+        let tridiagonal = |right: &dyn Fn(usize) -> usize| {
+            let mut t = Vec::new();
+            for i in 0..n {
+                t.push((i, i, 2.0));
+                if i > 0 {
+                    t.push((i, i - 1, -1.0));
+                }
+                if i + 1 < n {
+                    t.push((i, right(i), -1.0));
+                }
             }
-            if i + 1 < n {
-                t.push((i, i + 1, -1.0));
-            }
-        }
-        let a = CsrMatrix::from_triplets(n, n, &t).expect("tridiagonal");
+            CsrMatrix::from_triplets(n, n, &t).expect("tridiagonal")
+        };
+        let a = tridiagonal(&|i| i + 1);
         let f = StencilForm::detect(&a).expect("one stencil");
         assert_eq!((f.stencils(), f.regular_rows()), (1, n - 2));
         check_exact("tridiagonal", &a, &f);
@@ -434,20 +441,17 @@ mod tests {
         c.values_mut()[k] = 7.0;
         assert!(f.with_values(&c).is_none());
         // The same row lengths and values at other columns: not the old pattern.
-        let mut t2 = Vec::new();
-        for i in 0..n {
-            t2.push((i, i, 2.0));
-            if i > 0 {
-                t2.push((i, i - 1, -1.0));
-            }
-            if i + 1 < n {
-                // Row 40's right neighbour two columns away (a gap in its run).
-                t2.push((i, if i == 40 { i + 2 } else { i + 1 }, -1.0));
-            }
-        }
-        let shifted = CsrMatrix::from_triplets(n, n, &t2).expect("shifted");
+        // (Row 40's right neighbour two columns away: a gap in its run.)
+        let shifted = tridiagonal(&|i| if i == 40 { i + 2 } else { i + 1 });
         assert!(f.with_values(&shifted).is_none());
-        let wider = CsrMatrix::from_triplets(n, n + 1, &t).expect("wider");
+        let wider = CsrMatrix::from_csr(
+            n,
+            n + 1,
+            a.row_ptr().to_vec(),
+            a.col_idx().to_vec(),
+            a.values().to_vec(),
+        )
+        .expect("wider");
         assert!(f.with_values(&wider).is_none());
     }
 }
