@@ -4,7 +4,8 @@
 //! of `solver-evidence.md` (n x n grid), alpha = 1e-3, `f` smooth plus seeded noise (`--noise`).
 //! Prints one JSON line per (energy, n) with: iterations to the f64 relative residual `tol`
 //! (or, when PCG stalls, the residual reached after `--max-it` iterations), set-up and solve
-//! seconds, hierarchy memory, the direct solve's time, factor memory and residual, and an
+//! seconds, hierarchy memory, the direct solve's time, factor memory and residual (faer's default
+//! ordering, `direct_*`, and the nested dissection glatt's grid problems use, `nd_*`), and an
 //! estimate of the attainable residual `eps ||A||_2 ||u|| / ||b||`; and one line for the
 //! interactive re-solve (alpha change at 256^2: numeric rebuild + warm-started PCG).
 //!
@@ -13,6 +14,7 @@
 //! [--noise gaussian|hashed] [--cycle v|w|default]`
 
 use glatt_core::gmg::{GridMultigrid, MultigridOptions, Sweep};
+use glatt_core::ordering::nested_dissection;
 use glatt_core::problem::SmoothingProblem;
 use glatt_core::schur::NaturalSchur;
 use glatt_core::screened::{ScreenedLayout, ScreenedPoisson};
@@ -194,6 +196,8 @@ fn main() -> Result<(), GlattError> {
             let mut direct_u = None;
             let mut direct_res = 0.0f64;
             if direct {
+                // faer's default ordering (approximate minimum degree), then the geometric nested
+                // dissection glatt's grid problems use (`glatt_core::ordering`).
                 let factor_nnz = DirectSolver::factor_nonzeros(&a)?;
                 let t = Instant::now();
                 let mut d = DirectSolver::analyze(&a)?;
@@ -203,10 +207,28 @@ fn main() -> Result<(), GlattError> {
                 // tol 1: report whatever residual the factor (with refinement) reaches.
                 let (u, steps, rel) = d.solve(&a, &b, 1.0)?;
                 let dsolve_s = t.elapsed().as_secs_f64();
+                drop(d);
                 line += &format!(
                     ",\"direct_factor_s\":{factor_s:.4},\"direct_solve_s\":{dsolve_s:.4},\"direct_refinement_steps\":{steps},\
                      \"direct_residual\":{rel:.3e},\"direct_factor_nnz\":{factor_nnz},\"direct_factor_bytes\":{}",
                     factor_nnz * 8
+                );
+                let t = Instant::now();
+                let positions: Vec<[f64; 3]> = nodes.iter().map(|&(r, c)| [c as f64, r as f64, 0.0]).collect();
+                let perm = nested_dissection(&a, &positions)?;
+                let order_s = t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                let mut d = DirectSolver::analyze_ordered(&a, &perm)?;
+                d.factorize(&a)?;
+                let nd_factor_s = t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                let (_, nd_steps, nd_rel) = d.solve(&a, &b, 1.0)?;
+                let nd_solve_s = t.elapsed().as_secs_f64();
+                line += &format!(
+                    ",\"nd_order_s\":{order_s:.4},\"nd_factor_s\":{nd_factor_s:.4},\"nd_solve_s\":{nd_solve_s:.4},\
+                     \"nd_refinement_steps\":{nd_steps},\"nd_residual\":{nd_rel:.3e},\"nd_factor_nnz\":{},\"nd_factor_bytes\":{}",
+                    d.nonzeros(),
+                    d.nonzeros() * 8
                 );
                 direct_u = Some(u);
                 direct_res = rel;

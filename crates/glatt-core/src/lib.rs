@@ -13,6 +13,7 @@ pub mod fd;
 pub mod gmg;
 pub mod grid;
 pub mod mesh;
+pub mod ordering;
 mod par;
 pub mod problem;
 pub mod schur;

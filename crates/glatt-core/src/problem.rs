@@ -136,12 +136,27 @@ fn reused_factor_budget(factor_seconds: f64, apply_seconds: f64) -> usize {
     budget.max(REUSED_FACTOR_MIN_ITERATIONS)
 }
 
+/// The direct solver's symbolic analysis of `a`: on grids (`grid`, the unknowns' nodes) ordered
+/// by geometric nested dissection ([`crate::ordering::nested_dissection`], half the
+/// factorisation time of minimum degree for `hessian` at 512^2 and 1024^2), elsewhere by faer's
+/// approximate minimum degree.
+fn analyze_direct(a: &CsrMatrix, grid: Option<&GridLayout>) -> Result<DirectSolver> {
+    match grid {
+        Some(layout) if layout.nodes.len() == a.nrows() => {
+            let positions: Vec<[f64; 3]> = layout.nodes.iter().map(|&(r, c)| [c as f64, r as f64, 0.0]).collect();
+            DirectSolver::analyze_ordered(a, &crate::ordering::nested_dissection(a, &positions)?)
+        }
+        _ => DirectSolver::analyze(a),
+    }
+}
+
 /// Solves the SPD system `a x = b` for every right-hand side with the chosen solver
 /// (`opts.solver` already resolved: `Auto` is treated as `Direct`).
 ///
 /// `direct` caches the symbolic analysis (and the numeric factor, which `factor_stale` marks as
 /// belonging to other values; `reuse_factor` lets PCG try it before a refactorisation).
 /// `guesses` are initial iterates for PCG (ignored by the direct solver).
+/// `grid` places the unknowns on a grid (the direct solver orders them by nested dissection there).
 /// `mg` is the multigrid hierarchy for [`SolverKind::Multigrid`].
 #[allow(clippy::too_many_arguments)]
 fn solve_spd(
@@ -151,6 +166,7 @@ fn solve_spd(
     opts: &SolveOptions,
     direct: &mut Option<DirectSolver>,
     (factor_stale, reuse_factor): (&mut bool, bool),
+    grid: Option<&GridLayout>,
     mg: Option<MgRef<'_>>,
     progress: &mut dyn FnMut(Progress) -> bool,
 ) -> Result<(Vec<Vec<f64>>, SolveStats)> {
@@ -183,7 +199,7 @@ fn solve_spd(
             let mut stats = SolveStats::cpu("direct", "cholesky", n);
             let t = Instant::now();
             if direct.is_none() {
-                *direct = Some(DirectSolver::analyze(a)?);
+                *direct = Some(analyze_direct(a, grid)?);
                 *factor_stale = true;
             }
             let solver = direct
@@ -641,6 +657,7 @@ impl SmoothingProblem {
             &opts,
             &mut self.direct,
             (&mut stale, reuse_factor),
+            self.grid.as_ref(),
             match (&self.screened, &self.mg, &self.amg) {
                 (_, _, _) if screened && self.schur.is_some() => self.schur.as_ref().map(MgRef::Schur),
                 (Some(s), _, _) if screened => Some(MgRef::Screened(s)),
@@ -1283,7 +1300,7 @@ impl InterpolationProblem {
             return Ok(());
         }
         if self.direct.is_none() {
-            self.direct = Some(DirectSolver::analyze(&self.a_ff)?);
+            self.direct = Some(analyze_direct(&self.a_ff, self.grid.as_ref())?);
         }
         let solver = self
             .direct
@@ -1371,6 +1388,7 @@ impl InterpolationProblem {
             &opts,
             &mut self.direct,
             (&mut self.factor_stale, true),
+            self.grid.as_ref(),
             self.mg.as_ref().map(MgRef::Grid).or(self.amg.as_ref().map(MgRef::Mesh)),
             progress,
         )?;

@@ -15,16 +15,18 @@
 use crate::energy::Energy;
 use crate::error::{GlattError, Result};
 use crate::sparse::CsrMatrix;
+use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::LltError as NumericLltError;
-use faer::linalg::solvers::SolveCore;
-use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, CholeskySymbolicParams};
-use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
-use faer::sparse::linalg::LltError;
+use faer::perm::PermRef;
+use faer::sparse::linalg::cholesky::{
+    factorize_symbolic_cholesky, CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering,
+};
 use faer::sparse::FaerError;
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
-use faer::{Conj, MatMut, Side};
+use faer::{Conj, MatMut, Par, Side};
 use std::fmt;
 use std::str::FromStr;
+use std::sync::Arc;
 
 /// A symmetric linear operator `x -> A x` on vectors of length [`LinearOperator::dim`].
 pub trait LinearOperator {
@@ -780,17 +782,21 @@ pub const MAX_REFINEMENT_STEPS: usize = 20;
 
 /// Sparse Cholesky solver (faer) for SPD systems whose sparsity pattern is fixed.
 ///
-/// [`DirectSolver::analyze`] computes the fill-reducing ordering and symbolic factor once per
-/// pattern; [`DirectSolver::factorize`] computes the numeric factor for new values on the same
-/// pattern (for example a new alpha), and [`DirectSolver::solve`] solves with a few steps of
-/// iterative refinement so that the f64 residual contract is met whenever the factor allows.
+/// [`DirectSolver::analyze`] computes the fill-reducing ordering (faer's approximate minimum
+/// degree) and symbolic factor once per pattern, [`DirectSolver::analyze_ordered`] the symbolic
+/// factor for a given ordering (the geometric nested dissection of
+/// [`crate::ordering::nested_dissection`] on grids); [`DirectSolver::factorize`] computes the
+/// numeric factor for new values on the same pattern (for example a new alpha), and
+/// [`DirectSolver::solve`] solves with a few steps of iterative refinement so that the f64
+/// residual contract is met whenever the factor allows.
 #[derive(Debug, Clone)]
 pub struct DirectSolver {
     n: usize,
     row_ptr: Vec<usize>,
     col_idx: Vec<usize>,
-    symbolic: SymbolicLlt<usize>,
-    numeric: Option<Llt<usize, f64>>,
+    symbolic: Arc<SymbolicCholesky<usize>>,
+    /// The factor's values on the symbolic structure, once factored.
+    numeric: Option<Vec<f64>>,
     /// Seconds the last numeric factorisation took.
     factor_seconds: f64,
     /// Seconds the fastest application of the factor took (0 before the first): the least
@@ -809,32 +815,76 @@ fn faer_reason(e: FaerError) -> &'static str {
     }
 }
 
-impl DirectSolver {
-    /// Symbolic analysis of the (structurally symmetric) pattern of `a`.
-    pub fn analyze(a: &CsrMatrix) -> Result<Self> {
-        let n = a.nrows();
-        if a.ncols() != n {
-            return Err(GlattError::InvalidInput(format!(
-                "direct solver needs a square matrix, got {}x{}",
-                a.nrows(),
-                a.ncols()
-            )));
+/// faer's symbolic Cholesky analysis of the lower triangle of `a`'s (structurally symmetric)
+/// pattern, ordered by `perm` (`perm[k]`: the unknown eliminated `k`-th) or, without one, by
+/// approximate minimum degree.
+fn symbolic_cholesky(a: &CsrMatrix, perm: Option<&[usize]>) -> Result<SymbolicCholesky<usize>> {
+    let n = a.nrows();
+    if a.ncols() != n {
+        return Err(GlattError::InvalidInput(format!(
+            "direct solver needs a square matrix, got {}x{}",
+            a.nrows(),
+            a.ncols()
+        )));
+    }
+    let inverse = match perm {
+        None => None,
+        Some(p) => {
+            let mut inverse = vec![usize::MAX; n];
+            if p.len() != n {
+                return Err(GlattError::LengthMismatch {
+                    what: "fill-reducing ordering".into(),
+                    expected: n,
+                    got: p.len(),
+                });
+            }
+            for (k, &i) in p.iter().enumerate() {
+                match inverse.get_mut(i) {
+                    Some(slot) if *slot == usize::MAX => *slot = k,
+                    _ => {
+                        return Err(GlattError::InvalidInput(format!(
+                            "the fill-reducing ordering is not a permutation of 0..{n} (entry {k} is {i})"
+                        )))
+                    }
+                }
+            }
+            Some(inverse)
         }
-        let row_ptr = a.row_ptr().to_vec();
-        let col_idx = a.col_idx().to_vec();
-        // A symmetric matrix in CSR is the same arrays read as CSC.
-        let sym = SymbolicSparseColMatRef::new_checked(n, n, &row_ptr, None, &col_idx);
-        let symbolic = SymbolicLlt::try_new(sym, Side::Lower).map_err(|e| {
-            GlattError::Factorization(format!(
-                "symbolic analysis of the {n}x{n} system failed: {}",
-                faer_reason(e)
-            ))
-        })?;
+    };
+    // A symmetric matrix in CSR is the same arrays read as CSC.
+    let sym = SymbolicSparseColMatRef::new_checked(n, n, a.row_ptr(), None, a.col_idx());
+    let ordering = match (perm, &inverse) {
+        (Some(p), Some(inverse)) => SymmetricOrdering::Custom(PermRef::new_checked(p, inverse, n)),
+        _ => SymmetricOrdering::Amd,
+    };
+    factorize_symbolic_cholesky(sym, Side::Lower, ordering, CholeskySymbolicParams::default()).map_err(|e| {
+        GlattError::Factorization(format!(
+            "symbolic analysis of the {n}x{n} system failed: {}",
+            faer_reason(e)
+        ))
+    })
+}
+
+impl DirectSolver {
+    /// Symbolic analysis of the (structurally symmetric) pattern of `a`, ordered by faer's
+    /// approximate minimum degree.
+    pub fn analyze(a: &CsrMatrix) -> Result<Self> {
+        Self::with_symbolic(a, symbolic_cholesky(a, None)?)
+    }
+
+    /// Symbolic analysis of the (structurally symmetric) pattern of `a` for the elimination order
+    /// `perm` (`perm[k]` is the unknown eliminated `k`-th; an error unless a permutation of
+    /// `0..n`), for example [`crate::ordering::nested_dissection`].
+    pub fn analyze_ordered(a: &CsrMatrix, perm: &[usize]) -> Result<Self> {
+        Self::with_symbolic(a, symbolic_cholesky(a, Some(perm))?)
+    }
+
+    fn with_symbolic(a: &CsrMatrix, symbolic: SymbolicCholesky<usize>) -> Result<Self> {
         Ok(Self {
-            n,
-            row_ptr,
-            col_idx,
-            symbolic,
+            n: a.nrows(),
+            row_ptr: a.row_ptr().to_vec(),
+            col_idx: a.col_idx().to_vec(),
+            symbolic: Arc::new(symbolic),
             numeric: None,
             factor_seconds: 0.0,
             apply_seconds: std::cell::Cell::new(0.0),
@@ -843,26 +893,22 @@ impl DirectSolver {
     }
 
     /// Non-zeros of the Cholesky factor of `a`'s (structurally symmetric) pattern, from faer's
-    /// symbolic analysis with the default ordering [`DirectSolver::analyze`] uses: the factor's
-    /// values take 8 bytes each (the memory the benchmarks compare multigrid with).
+    /// symbolic analysis with the default ordering [`DirectSolver::analyze`] uses (approximate
+    /// minimum degree): the factor's values take 8 bytes each (the memory the benchmarks compare
+    /// multigrid with).
     pub fn factor_nonzeros(a: &CsrMatrix) -> Result<usize> {
-        let n = a.nrows();
-        if a.ncols() != n {
-            return Err(GlattError::InvalidInput(format!(
-                "direct solver needs a square matrix, got {}x{}",
-                a.nrows(),
-                a.ncols()
-            )));
-        }
-        let sym = SymbolicSparseColMatRef::new_checked(n, n, a.row_ptr(), None, a.col_idx());
-        factorize_symbolic_cholesky(sym, Side::Lower, Default::default(), CholeskySymbolicParams::default())
-            .map(|s| s.len_val())
-            .map_err(|e| {
-                GlattError::Factorization(format!(
-                    "symbolic analysis of the {n}x{n} system failed: {}",
-                    faer_reason(e)
-                ))
-            })
+        Self::factor_nonzeros_ordered(a, None)
+    }
+
+    /// Non-zeros of the Cholesky factor of `a`'s pattern for the elimination order `perm`, or
+    /// with approximate minimum degree for `None` (see [`DirectSolver::analyze_ordered`]).
+    pub fn factor_nonzeros_ordered(a: &CsrMatrix, perm: Option<&[usize]>) -> Result<usize> {
+        symbolic_cholesky(a, perm).map(|s| s.len_val())
+    }
+
+    /// Non-zeros of this solver's Cholesky factor (8 bytes each once factored).
+    pub fn nonzeros(&self) -> usize {
+        self.symbolic.len_val()
     }
 
     /// Numeric Cholesky factorisation of `a`, which must have the analysed pattern.
@@ -871,23 +917,42 @@ impl DirectSolver {
         self.numeric = None;
         self.generation += 1;
         let t = std::time::Instant::now();
-        let sym = SymbolicSparseColMatRef::new_checked(self.n, self.n, &self.row_ptr, None, &self.col_idx);
+        let n = self.n;
+        let out_of_memory = || {
+            GlattError::Factorization(format!(
+                "Cholesky factorisation of the {n}x{n} system failed: {}",
+                faer_reason(FaerError::OutOfMemory)
+            ))
+        };
+        let mut values = Vec::new();
+        values
+            .try_reserve_exact(self.symbolic.len_val())
+            .map_err(|_| out_of_memory())?;
+        values.resize(self.symbolic.len_val(), 0.0);
+        let mut scratch = MemBuffer::try_new(
+            self.symbolic
+                .factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default()),
+        )
+        .map_err(|_| out_of_memory())?;
+        let sym = SymbolicSparseColMatRef::new_checked(n, n, &self.row_ptr, None, &self.col_idx);
         let mat = SparseColMatRef::new(sym, a.values());
-        let llt = Llt::try_new_with_symbolic(self.symbolic.clone(), mat, Side::Lower).map_err(|e| {
-            GlattError::Factorization(match e {
-                LltError::Numeric(NumericLltError::NonPositivePivot { index }) => format!(
+        self.symbolic
+            .factorize_numeric_llt::<f64>(
+                &mut values,
+                mat,
+                Side::Lower,
+                Default::default(),
+                Par::Seq,
+                MemStack::new(&mut scratch),
+                Default::default(),
+            )
+            .map_err(|NumericLltError::NonPositivePivot { index }| {
+                GlattError::Factorization(format!(
                     "Cholesky factorisation failed: the system matrix is not positive definite \
-                     (pivot {index} of {} in elimination order is not positive)",
-                    self.n
-                ),
-                LltError::Generic(g) => format!(
-                    "Cholesky factorisation of the {0}x{0} system failed: {1}",
-                    self.n,
-                    faer_reason(g)
-                ),
-            })
-        })?;
-        self.numeric = Some(llt);
+                     (pivot {index} of {n} in elimination order is not positive)"
+                ))
+            })?;
+        self.numeric = Some(values);
         self.factor_seconds = t.elapsed().as_secs_f64();
         Ok(())
     }
@@ -926,7 +991,7 @@ impl DirectSolver {
 
     /// Overwrites `rhs` (length `n`) with `L^-T L^-1 rhs`, one application of the factor.
     pub fn apply_inverse(&self, rhs: &mut [f64]) -> Result<()> {
-        let llt = self
+        let values = self
             .numeric
             .as_ref()
             .ok_or_else(|| GlattError::Factorization("solve before factorisation".into()))?;
@@ -939,8 +1004,20 @@ impl DirectSolver {
         }
         let n = self.n;
         let t = std::time::Instant::now();
+        let mut scratch =
+            MemBuffer::try_new(self.symbolic.solve_in_place_scratch::<f64>(1, Par::Seq)).map_err(|_| {
+                GlattError::Factorization(format!(
+                    "solving with the factor of the {n}x{n} system failed: {}",
+                    faer_reason(FaerError::OutOfMemory)
+                ))
+            })?;
         let m = MatMut::from_column_major_slice_mut(rhs, n, 1);
-        llt.solve_in_place_with_conj(Conj::No, m);
+        LltRef::new(&self.symbolic, values).solve_in_place_with_conj(
+            Conj::No,
+            m,
+            Par::Seq,
+            MemStack::new(&mut scratch),
+        );
         let seconds = t.elapsed().as_secs_f64();
         let best = self.apply_seconds.get();
         self.apply_seconds
@@ -1056,6 +1133,68 @@ mod tests {
             }
         }
         CsrMatrix::from_triplets(n, n, &t).expect("valid triplets")
+    }
+
+    #[test]
+    fn ordered_factor_solves_like_the_default_one() {
+        let g = crate::GridDomain::from_fn(40, 40, 1.0 / 39.0, |x, y| (x - 0.5).hypot(y - 0.5) < 0.45).expect("grid");
+        use crate::Discretization;
+        let q = g.energy_matrix(Energy::Hessian).expect("hessian");
+        let (a, qv, mv) = q.with_diagonal_component(&g.mass_diagonal()).expect("system");
+        let values: Vec<f64> = qv.iter().zip(&mv).map(|(q, m)| 1e-3 * q + 0.999 * m).collect();
+        let a = CsrMatrix::from_csr(a.nrows(), a.ncols(), a.row_ptr().to_vec(), a.col_idx().to_vec(), values)
+            .expect("system");
+        let positions: Vec<[f64; 3]> = g.nodes().iter().map(|&(r, c)| [c as f64, r as f64, 0.0]).collect();
+        let perm = crate::ordering::nested_dissection(&a, &positions).expect("ordering");
+        let b: Vec<f64> = (0..a.nrows())
+            .map(|i| ((i * 7919) % 101) as f64 / 101.0 - 0.5)
+            .collect();
+        let mut amd = DirectSolver::analyze(&a).expect("analysis");
+        let mut nd = DirectSolver::analyze_ordered(&a, &perm).expect("analysis");
+        assert_eq!(
+            nd.nonzeros(),
+            DirectSolver::factor_nonzeros_ordered(&a, Some(&perm)).expect("analysis")
+        );
+        assert_eq!(amd.nonzeros(), DirectSolver::factor_nonzeros(&a).expect("analysis"));
+        amd.factorize(&a).expect("factor");
+        nd.factorize(&a).expect("factor");
+        let (u, _, rel) = nd.solve(&a, &b, 1e-12).expect("solve");
+        let (v, _, _) = amd.solve(&a, &b, 1e-12).expect("solve");
+        assert!(rel <= 1e-12);
+        let diff = u.iter().zip(&v).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        let scale = v.iter().map(|x| x.abs()).fold(0.0, f64::max);
+        assert!(diff <= 1e-9 * scale, "orderings differ by {diff} (scale {scale})");
+        // An indefinite matrix on the same pattern is refused, with the pivot.
+        let neg = a.scaled(-1.0);
+        assert!(matches!(nd.factorize(&neg), Err(GlattError::Factorization(m)) if m.contains("not positive definite")));
+        assert!(!nd.is_factorized());
+    }
+
+    #[test]
+    fn an_ordering_must_be_a_permutation() {
+        let a = laplacian_1d(6, 0.5);
+        assert!(matches!(
+            DirectSolver::analyze_ordered(&a, &[0, 1, 2]),
+            Err(GlattError::LengthMismatch {
+                expected: 6,
+                got: 3,
+                ..
+            })
+        ));
+        for bad in [[0, 1, 2, 3, 4, 4], [0, 1, 2, 3, 4, 6]] {
+            assert!(
+                matches!(
+                    DirectSolver::analyze_ordered(&a, &bad),
+                    Err(GlattError::InvalidInput(_))
+                ),
+                "{bad:?}"
+            );
+        }
+        let mut d = DirectSolver::analyze_ordered(&a, &[5, 0, 4, 1, 3, 2]).expect("a permutation");
+        d.factorize(&a).expect("factor");
+        let b = vec![1.0; 6];
+        let (_, _, rel) = d.solve(&a, &b, 1e-14).expect("solve");
+        assert!(rel <= 1e-14);
     }
 
     #[test]
