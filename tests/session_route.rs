@@ -45,26 +45,30 @@ fn cpu_session_routes_follow_solver_resolve() {
         r(Domain::Mesh(&mesh), Energy::Hessian, SolverKind::Multigrid),
         Route::Cpu(SolverKind::Multigrid)
     );
-    // 500^2 * pi * 0.46^2 ~ 166k unknowns: below the multigrid threshold; 800^2: ~425k, above.
+    // 500^2 * pi * 0.46^2 ~ 166k unknowns: below both multigrid thresholds; 800^2: ~425k,
+    // above the screened Poisson one only; 1000^2: ~665k, above both.
     let below = disk(500);
-    assert!(below.num_unknowns() < glatt::core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS);
-    assert_eq!(
-        r(Domain::Grid(&below), Energy::Hessian, SolverKind::Auto),
-        Route::Cpu(SolverKind::Direct)
-    );
-    let large = disk(800);
-    assert!(large.num_unknowns() >= glatt::core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS);
-    assert_eq!(
-        r(Domain::Grid(&large), Energy::Hessian, SolverKind::Auto),
-        Route::Cpu(SolverKind::Multigrid)
-    );
-    // laplacian: the screened Poisson preconditioner from AUTO_SCREENED_MIN_UNKNOWNS on;
+    let middle = disk(800);
+    let large = disk(1000);
+    use glatt::core::solver::{AUTO_MULTIGRID_MIN_UNKNOWNS, AUTO_SCREENED_MIN_UNKNOWNS};
+    assert!(below.num_unknowns() < AUTO_SCREENED_MIN_UNKNOWNS);
+    assert!((AUTO_SCREENED_MIN_UNKNOWNS..AUTO_MULTIGRID_MIN_UNKNOWNS).contains(&middle.num_unknowns()));
+    assert!(large.num_unknowns() >= AUTO_MULTIGRID_MIN_UNKNOWNS);
+    for (grid, hessian, laplacian) in [
+        (&below, SolverKind::Direct, SolverKind::Direct),
+        (&middle, SolverKind::Direct, SolverKind::Multigrid),
+        (&large, SolverKind::Multigrid, SolverKind::Multigrid),
+    ] {
+        assert_eq!(
+            r(Domain::Grid(grid), Energy::Hessian, SolverKind::Auto),
+            Route::Cpu(hessian)
+        );
+        assert_eq!(
+            r(Domain::Grid(grid), Energy::Laplacian, SolverKind::Auto),
+            Route::Cpu(laplacian)
+        );
+    }
     // laplacian-natural has no multigrid that beats the direct solve: auto keeps it.
-    assert!(below.num_unknowns() >= glatt::core::solver::AUTO_SCREENED_MIN_UNKNOWNS);
-    assert_eq!(
-        r(Domain::Grid(&below), Energy::Laplacian, SolverKind::Auto),
-        Route::Cpu(SolverKind::Multigrid)
-    );
     assert_eq!(
         r(Domain::Grid(&large), Energy::LaplacianNatural, SolverKind::Auto),
         Route::Cpu(SolverKind::Direct)

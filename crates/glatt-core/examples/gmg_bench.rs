@@ -10,7 +10,7 @@
 //! interactive re-solve (alpha change at 256^2: numeric rebuild + warm-started PCG).
 //!
 //! Usage: `cargo run --release -p glatt-core --example gmg_bench -- [--sizes 128,256,512,1024]
-//! [--energies hessian,laplacian,laplacian-natural] [--no-direct] [--sweeps fb|f|fbfb] [--max-it 60]
+//! [--energies hessian,laplacian,laplacian-natural] [--no-direct] [--no-amd] [--sweeps fb|f|fbfb] [--max-it 60]
 //! [--noise gaussian|hashed] [--cycle v|w|default]`
 
 use glatt_core::gmg::{GridMultigrid, MultigridOptions, Sweep};
@@ -150,6 +150,9 @@ fn main() -> Result<(), GlattError> {
         .map(|s| s.parse())
         .collect::<Result<_, _>>()?;
     let direct = !args.iter().any(|a| a == "--no-direct");
+    // --no-amd: only the nested dissection factor (faer's default ordering takes 4 GB and half a
+    // minute beyond 1024^2).
+    let amd = !args.iter().any(|a| a == "--no-amd");
     let max_it: usize = arg(&args, "--max-it").and_then(|s| s.parse().ok()).unwrap_or(60);
     let tol: f64 = 1e-8;
     let sweeps = arg(&args, "--sweeps").unwrap_or_else(|| "fb".into());
@@ -198,21 +201,25 @@ fn main() -> Result<(), GlattError> {
             if direct {
                 // faer's default ordering (approximate minimum degree), then the geometric nested
                 // dissection glatt's grid problems use (`glatt_core::ordering`).
-                let factor_nnz = DirectSolver::factor_nonzeros(&a)?;
-                let t = Instant::now();
-                let mut d = DirectSolver::analyze(&a)?;
-                d.factorize(&a)?;
-                let factor_s = t.elapsed().as_secs_f64();
-                let t = Instant::now();
-                // tol 1: report whatever residual the factor (with refinement) reaches.
-                let (u, steps, rel) = d.solve(&a, &b, 1.0)?;
-                let dsolve_s = t.elapsed().as_secs_f64();
-                drop(d);
-                line += &format!(
-                    ",\"direct_factor_s\":{factor_s:.4},\"direct_solve_s\":{dsolve_s:.4},\"direct_refinement_steps\":{steps},\
-                     \"direct_residual\":{rel:.3e},\"direct_factor_nnz\":{factor_nnz},\"direct_factor_bytes\":{}",
-                    factor_nnz * 8
-                );
+                if amd {
+                    let factor_nnz = DirectSolver::factor_nonzeros(&a)?;
+                    let t = Instant::now();
+                    let mut d = DirectSolver::analyze(&a)?;
+                    d.factorize(&a)?;
+                    let factor_s = t.elapsed().as_secs_f64();
+                    let t = Instant::now();
+                    // tol 1: report whatever residual the factor (with refinement) reaches.
+                    let (u, steps, rel) = d.solve(&a, &b, 1.0)?;
+                    let dsolve_s = t.elapsed().as_secs_f64();
+                    drop(d);
+                    line += &format!(
+                        ",\"direct_factor_s\":{factor_s:.4},\"direct_solve_s\":{dsolve_s:.4},\"direct_refinement_steps\":{steps},\
+                         \"direct_residual\":{rel:.3e},\"direct_factor_nnz\":{factor_nnz},\"direct_factor_bytes\":{}",
+                        factor_nnz * 8
+                    );
+                    direct_u = Some(u);
+                    direct_res = rel;
+                }
                 let t = Instant::now();
                 let positions: Vec<[f64; 3]> = nodes.iter().map(|&(r, c)| [c as f64, r as f64, 0.0]).collect();
                 let perm = nested_dissection(&a, &positions)?;
@@ -222,7 +229,7 @@ fn main() -> Result<(), GlattError> {
                 d.factorize(&a)?;
                 let nd_factor_s = t.elapsed().as_secs_f64();
                 let t = Instant::now();
-                let (_, nd_steps, nd_rel) = d.solve(&a, &b, 1.0)?;
+                let (nd_u, nd_steps, nd_rel) = d.solve(&a, &b, 1.0)?;
                 let nd_solve_s = t.elapsed().as_secs_f64();
                 line += &format!(
                     ",\"nd_order_s\":{order_s:.4},\"nd_factor_s\":{nd_factor_s:.4},\"nd_solve_s\":{nd_solve_s:.4},\
@@ -230,8 +237,10 @@ fn main() -> Result<(), GlattError> {
                     d.nonzeros(),
                     d.nonzeros() * 8
                 );
-                direct_u = Some(u);
-                direct_res = rel;
+                if direct_u.is_none() {
+                    direct_u = Some(nd_u);
+                    direct_res = nd_rel;
+                }
             }
             // The V-cycle of the system itself for every energy; for `laplacian` also the screened
             // Poisson preconditioner (two V-cycles of sqrt(1 - alpha) M - sqrt(alpha) K), for

@@ -352,41 +352,40 @@ pub enum SolverKind {
 
 /// [`SolverKind::Auto`] uses multigrid-PCG from this many unknowns on (grid `hessian` systems
 /// only), the direct solver below. Measured (`examples/gmg_bench.rs`, disk with two holes,
-/// alpha = 1e-3, hessian, 2-core CPU, f64; the default cycle, W below level 1, coarse levels
-/// with a margin for whole cubic stencils): faer factor + solve vs multigrid set-up + solve
-/// 0.046 vs 0.073 s at 128^2, 0.27 vs 0.45 s at 256^2, 1.42 vs 1.51 s at 512^2 (157,931
-/// unknowns), 12.7 vs 5.7 s at 1024^2 (632,837 unknowns; both to the accuracy the direct solve
-/// reaches, 1.8e-6, multigrid in 9 iterations) — where the factor takes 1.70 GB and the
-/// hierarchy 0.41 GB. The crossing lies just above 512^2; from 200,000 unknowns on multigrid is
-/// the faster choice and its memory the smaller. With the smoothing on row blocks over both
-/// cores (`MultigridOptions::smoothing_blocks`, and the Galerkin products of the components in
-/// one pass; a later run on the same machine): 0.23 vs 0.28 s at 256^2, 1.54 vs 1.21 s at
-/// 512^2, 12.6 vs 4.7 s at 1024^2 (10 iterations); the crossing moved below 512^2, where a direct factor's re-solves after an alpha change (PCG with the old factor)
-/// still beat multigrid's, so the threshold stays.
-/// (A V-cycle of `A` itself does not suit the other energies: for `laplacian` its iteration
-/// counts grow with the grid, 23 / 32 / 46 / 54 at 128^2 ... 1024^2 even with the W-cycle, and
-/// it does not converge for `laplacian-natural`; `laplacian` uses [`crate::screened`] instead,
-/// see [`AUTO_SCREENED_MIN_UNKNOWNS`].)
-pub const AUTO_MULTIGRID_MIN_UNKNOWNS: usize = 200_000;
+/// alpha = 1e-3, hessian, 2-core CPU, f64, both to the accuracy the direct solve reaches), the
+/// direct solver with the nested dissection ordering of grids ([`crate::ordering`]; order,
+/// factor and solve) against multigrid set-up + solve: 0.85 vs 1.10 s at 512^2 (157,931
+/// unknowns), 5.2 vs 5.0 s at 1024^2 (632,837 unknowns, 10 iterations; the factor takes 1.08 GB,
+/// the hierarchy 0.41 GB), 20.8 vs 16.0 s at 1448^2 (1,266,281 unknowns; 2.32 against 0.82 GB).
+/// The crossing lies near 600,000 unknowns; below it the direct solver also re-solves faster
+/// after an alpha change (PCG with the old factor, or the shifted bases of [`crate::shifted`]).
+/// (Against faer's default minimum degree ordering, 1.6 s at 512^2 and 12.5 s at 1024^2 in the
+/// same run, multigrid had won from about 200,000 unknowns on, the threshold before nested
+/// dissection. A V-cycle of `A` itself does not suit the other energies: for `laplacian` its
+/// iteration counts grow with the grid, 23 / 32 / 46 / 54 at 128^2 ... 1024^2 even with the
+/// W-cycle, and it does not converge for `laplacian-natural`; `laplacian` uses
+/// [`crate::screened`] instead, see [`AUTO_SCREENED_MIN_UNKNOWNS`].)
+pub const AUTO_MULTIGRID_MIN_UNKNOWNS: usize = 600_000;
 
 /// [`SolverKind::Auto`] uses PCG with the screened Poisson preconditioner ([`crate::screened`])
-/// for grid `laplacian` smoothing from this many unknowns on (about a 360^2 disk). Measured
+/// for grid `laplacian` smoothing from this many unknowns on (about a 700^2 disk). Measured
 /// (`examples/gmg_bench.rs`, disk with two holes, alpha = 1e-3, 2-core CPU, f64), set-up + solve
-/// against faer's factor + solve, both to 1e-8 or the residual the direct solve reaches:
-/// 0.030 vs 0.020 s at 128^2 (15 iterations), 0.15 vs 0.13 s at 256^2 (17), 0.70 vs 1.16 s at
-/// 512^2 (20), 3.6 vs 4.6 s at 1024^2 (21; 218 MB vs the factor's 917 MB). Below this size the
-/// direct solve is as fast, and its re-solves after an alpha change (PCG with the earlier
-/// factor, see [`crate::problem::SmoothingProblem::solve`]) are faster than multigrid's.
-pub const AUTO_SCREENED_MIN_UNKNOWNS: usize = 100_000;
+/// against the nested dissection factor's order + factor + solve, both to 1e-8 or the residual
+/// the direct solve reaches: 0.54 vs 0.51 s at 512^2 (20 iterations), 2.4 vs 2.7 s at 1024^2
+/// (22; 0.22 GB vs the factor's 0.62 GB), 5.1 vs 6.1 s at 1448^2 (23; 0.44 vs 1.32 GB). Below
+/// this size the direct solve is as fast, and its re-solves after an alpha change are faster
+/// than multigrid's. (Against faer's default ordering, 0.91 s at 512^2, the threshold was
+/// 100,000.)
+pub const AUTO_SCREENED_MIN_UNKNOWNS: usize = 300_000;
 
 /// From how many unknowns on [`SolverKind::Auto`] picks multigrid-PCG for smoothing `energy` on a
 /// grid (`grid`) or a mesh: [`AUTO_MULTIGRID_MIN_UNKNOWNS`] for grid `hessian`,
 /// [`AUTO_SCREENED_MIN_UNKNOWNS`] for grid `laplacian`, never (`None`) otherwise: on meshes
 /// the direct solve wins at the sizes measured, and so it does for `laplacian-natural`, whose
 /// factor is cheap (the Schur complement preconditioner of [`crate::schur`] converges in 2-3
-/// outer iterations from 128^2 to 1024^2, but `examples/gmg_bench.rs` measured set-up + solve 0.14 /
-/// 0.64 / 3.85 / 25.5 s against faer's 0.02 / 0.11 / 0.65 / 3.97 s at 128^2 / 256^2 / 512^2 /
-/// 1024^2, and 1.08 GB against the factor's 0.89 GB at 1024^2).
+/// outer iterations from 128^2 to 1024^2, but `examples/gmg_bench.rs` measured set-up + solve
+/// 2.8 / 27 s against the nested dissection factor's 0.49 / 2.7 s at 512^2 / 1024^2, and
+/// 1.08 GB against the factor's 0.62 GB at 1024^2).
 pub fn auto_multigrid_min_unknowns(grid: bool, energy: Energy) -> Option<usize> {
     match (grid, energy) {
         (true, Energy::Hessian) => Some(AUTO_MULTIGRID_MIN_UNKNOWNS),

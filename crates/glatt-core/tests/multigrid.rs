@@ -203,14 +203,14 @@ fn auto_uses_multigrid_on_large_grids_only() {
         .expect("solve");
     assert_eq!(s.stats.solver, "direct");
     // laplacian from AUTO_SCREENED_MIN_UNKNOWNS on: the screened Poisson preconditioner.
-    let large = domain(420);
+    let large = domain(730);
     assert!(large.num_unknowns() >= glatt_core::solver::AUTO_SCREENED_MIN_UNKNOWNS);
     let f = data(&large);
     let mut p = SmoothingProblem::new(&large, Energy::Laplacian).expect("problem");
-    // (1e-8 is below what any f64 vector attains at this size and alpha = 1e-3: the direct
-    // solve stops near 1e-7 at 512^2.)
+    // (1e-8 is below what any f64 vector attains at this size and alpha = 1e-3: the round-off
+    // floor is 2.7e-7 at 730^2.)
     let o = SolveOptions {
-        tol: 1e-7,
+        tol: 1e-6,
         ..opts(SolverKind::Auto)
     };
     let s = p.solve(1e-3, &[f], &o, &mut |_| true).expect("solve");
@@ -219,7 +219,7 @@ fn auto_uses_multigrid_on_large_grids_only() {
         ("multigrid", ScreenedPoisson::NAME)
     );
     assert!(
-        s.stats.relative_residual <= 1e-7 && s.stats.iterations <= 25,
+        s.stats.relative_residual <= 1e-6 && s.stats.iterations <= 25,
         "{:?}",
         s.stats
     );
