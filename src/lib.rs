@@ -229,18 +229,27 @@ impl Session {
     /// - The device V-cycle needs `SHADER_F64`: without it `Multigrid` runs on the CPU (an error
     ///   if the GPU was asked for) and `Auto` with the GPU asked for runs Jacobi-PCG (f32 with
     ///   refinement). `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except
-    ///   that its multigrid runs as the GPU V-cycle on a hardware adapter. Jacobi-PCG is never an
+    ///   that its multigrid runs as the GPU V-cycle on a hardware adapter, from
+    ///   [`glatt_core::solver::AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS`] (`hessian`) and
+    ///   [`glatt_core::solver::AUTO_DEVICE_SCREENED_MIN_UNKNOWNS`] (`laplacian`) unknowns on. Jacobi-PCG is never an
     ///   automatic choice: it needs more than 20,000 iterations on a 256^2 `hessian` grid.
     pub fn route(&self, domain: Domain<'_>, energy: Energy, solver: SolverKind) -> Result<Route> {
         let grid = matches!(domain, Domain::Grid(_));
-        let mg_from = glatt_core::solver::auto_multigrid_min_unknowns(grid, energy);
         let n = domain.num_unknowns();
         let Some(ctx) = &self.gpu else {
-            return Ok(Route::Cpu(solver.resolve(n, mg_from)));
+            return Ok(Route::Cpu(
+                solver.resolve(n, glatt_core::solver::auto_multigrid_min_unknowns(grid, energy)),
+            ));
         };
         // The device V-cycle runs in f64 only.
         let gpu_mg_possible = ctx.has_f64();
         let gpu_mg_wanted = gpu_mg_possible && (self.gpu_requested || !ctx.is_software());
+        // Auto's multigrid threshold: lower where the V-cycle runs on the device.
+        let mg_from = if gpu_mg_wanted {
+            glatt_core::solver::auto_device_multigrid_min_unknowns(grid, energy)
+        } else {
+            glatt_core::solver::auto_multigrid_min_unknowns(grid, energy)
+        };
         Ok(match solver {
             SolverKind::Direct => Route::Cpu(SolverKind::Direct),
             SolverKind::Pcg => Route::GpuPcg,

@@ -45,11 +45,11 @@ fn cpu_session_routes_follow_solver_resolve() {
         r(Domain::Mesh(&mesh), Energy::Hessian, SolverKind::Multigrid),
         Route::Cpu(SolverKind::Multigrid)
     );
-    // 500^2 * pi * 0.46^2 ~ 166k unknowns: below both multigrid thresholds; 800^2: ~425k,
-    // above the screened Poisson one only; 1000^2: ~665k, above both.
-    let below = disk(500);
-    let middle = disk(800);
-    let large = disk(1000);
+    // 1000^2 * pi * 0.46^2 ~ 665k unknowns: below both multigrid thresholds; 1300^2: ~1.12M,
+    // above the screened Poisson one only; 1800^2: ~2.15M, above both.
+    let below = disk(1000);
+    let middle = disk(1300);
+    let large = disk(1800);
     use glatt::core::solver::{AUTO_MULTIGRID_MIN_UNKNOWNS, AUTO_SCREENED_MIN_UNKNOWNS};
     assert!(below.num_unknowns() < AUTO_SCREENED_MIN_UNKNOWNS);
     assert!((AUTO_SCREENED_MIN_UNKNOWNS..AUTO_MULTIGRID_MIN_UNKNOWNS).contains(&middle.num_unknowns()));

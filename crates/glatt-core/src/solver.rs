@@ -351,32 +351,47 @@ pub enum SolverKind {
 }
 
 /// [`SolverKind::Auto`] uses multigrid-PCG from this many unknowns on (grid `hessian` systems
-/// only), the direct solver below. Measured (`examples/gmg_bench.rs`, disk with two holes,
-/// alpha = 1e-3, hessian, 2-core CPU, f64, both to the accuracy the direct solve reaches), the
-/// direct solver with the nested dissection ordering of grids ([`crate::ordering`]; order,
-/// factor and solve) against multigrid set-up + solve: 0.85 vs 1.10 s at 512^2 (157,931
-/// unknowns), 5.2 vs 5.0 s at 1024^2 (632,837 unknowns, 10 iterations; the factor takes 1.08 GB,
-/// the hierarchy 0.41 GB), 20.8 vs 16.0 s at 1448^2 (1,266,281 unknowns; 2.32 against 0.82 GB).
-/// The crossing lies near 600,000 unknowns; below it the direct solver also re-solves faster
-/// after an alpha change (PCG with the old factor, or the shifted bases of [`crate::shifted`]).
-/// (Against faer's default minimum degree ordering, 1.6 s at 512^2 and 12.5 s at 1024^2 in the
-/// same run, multigrid had won from about 200,000 unknowns on, the threshold before nested
-/// dissection. A V-cycle of `A` itself does not suit the other energies: for `laplacian` its
-/// iteration counts grow with the grid, 23 / 32 / 46 / 54 at 128^2 ... 1024^2 even with the
-/// W-cycle, and it does not converge for `laplacian-natural`; `laplacian` uses
-/// [`crate::screened`] instead, see [`AUTO_SCREENED_MIN_UNKNOWNS`].)
-pub const AUTO_MULTIGRID_MIN_UNKNOWNS: usize = 600_000;
+/// only, solved on the CPU), the direct solver below. Measured (`cargo run --release -p
+/// glatt-core --example auto_bench`: [`crate::problem::SmoothingProblem`] as a user's solve
+/// runs it, disk with two holes, alpha = 1e-3 then 1.2e-3, to 1e-8 or the f64 round-off floor,
+/// 2-core CPU), first solve and re-solve, the direct solver (nested dissection,
+/// [`crate::ordering`]) against multigrid: 1.0 vs 1.9 s and 0.26 vs 0.77 s at 512^2 (157,931
+/// unknowns), 5.8 vs 8.3 s and 1.1 vs 3.5 s at 1024^2 (632,837), 13.9 vs 16.7 s and 2.3 vs 6.4 s
+/// at 1448^2 (1,266,281), 38.8 vs 40.4 s and 5.8 vs 14.3 s at 2048^2 (2,534,047; another run
+/// 39.6 vs 36.3 s). The first solves meet near 2,000,000 unknowns, where the factor takes about
+/// 4 GB against the hierarchy's 1.3 GB (`examples/gmg_bench.rs`: 1.08 against 0.41 GB at
+/// 1024^2, 2.32 against 0.82 GB at 1448^2); multigrid's advantage is its memory and its growth
+/// (linear against the factor's `n^1.5`). Against faer's default minimum degree ordering (12.5 s
+/// at 1024^2 in `gmg_bench`) multigrid had won from about 200,000 unknowns on, the threshold
+/// before nested dissection. On a hardware GPU see [`AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS`].
+/// (A V-cycle of `A` itself does not suit the other energies: for `laplacian` its iteration
+/// counts grow with the grid, 23 / 32 / 46 / 54 at 128^2 ... 1024^2 even with the W-cycle, and
+/// it does not converge for `laplacian-natural`; `laplacian` uses [`crate::screened`] instead,
+/// see [`AUTO_SCREENED_MIN_UNKNOWNS`].)
+pub const AUTO_MULTIGRID_MIN_UNKNOWNS: usize = 2_000_000;
 
 /// [`SolverKind::Auto`] uses PCG with the screened Poisson preconditioner ([`crate::screened`])
-/// for grid `laplacian` smoothing from this many unknowns on (about a 700^2 disk). Measured
-/// (`examples/gmg_bench.rs`, disk with two holes, alpha = 1e-3, 2-core CPU, f64), set-up + solve
-/// against the nested dissection factor's order + factor + solve, both to 1e-8 or the residual
-/// the direct solve reaches: 0.54 vs 0.51 s at 512^2 (20 iterations), 2.4 vs 2.7 s at 1024^2
-/// (22; 0.22 GB vs the factor's 0.62 GB), 5.1 vs 6.1 s at 1448^2 (23; 0.44 vs 1.32 GB). Below
-/// this size the direct solve is as fast, and its re-solves after an alpha change are faster
-/// than multigrid's. (Against faer's default ordering, 0.91 s at 512^2, the threshold was
-/// 100,000.)
-pub const AUTO_SCREENED_MIN_UNKNOWNS: usize = 300_000;
+/// for grid `laplacian` smoothing on the CPU from this many unknowns on (about a 1300^2 disk).
+/// Measured as for [`AUTO_MULTIGRID_MIN_UNKNOWNS`] (`examples/auto_bench.rs`), first solve and
+/// re-solve, direct against multigrid: 0.63 vs 0.62 s and 0.25 vs 0.60 s at 512^2, 3.3 vs 3.2 s
+/// and 1.0 vs 2.2 s at 1024^2, 7.1 vs 7.0 s and 2.0 vs 5.4 s at 1448^2, 17.7 vs 15.1 s and
+/// 4.3 vs 11.3 s at 2048^2. The first solves are even up to 1448^2, the re-solves 2.5x faster
+/// with the factor; multigrid takes a third of the memory (0.22 against 0.62 GB at 1024^2).
+/// (Against faer's default ordering the threshold was 100,000.)
+pub const AUTO_SCREENED_MIN_UNKNOWNS: usize = 1_000_000;
+
+/// [`AUTO_MULTIGRID_MIN_UNKNOWNS`] where the V-cycle runs on a hardware GPU (`Backend::Auto`
+/// of the `glatt` crate with a hardware adapter that has `SHADER_F64`): its host set-up (the
+/// hierarchy, built on the CPU) alone takes as long as the whole direct solve up to about
+/// 512^2 (1.0 s both, `examples/auto_bench.rs`) and leaves 1.3-1.5 s of the direct solve's
+/// 5.8 s at 1024^2 for the device iterations, so from here on a GPU V-cycle can win. How fast
+/// it is there was not measured (no hardware GPU was available).
+pub const AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS: usize = 600_000;
+
+/// [`AUTO_SCREENED_MIN_UNKNOWNS`] where the V-cycles run on a hardware GPU: from about 512^2
+/// the CPU's screened Poisson multigrid already ties the direct solve (0.62 vs 0.63 s,
+/// `examples/auto_bench.rs`), so a device V-cycle that beats the CPU's wins from here on.
+pub const AUTO_DEVICE_SCREENED_MIN_UNKNOWNS: usize = 150_000;
 
 /// From how many unknowns on [`SolverKind::Auto`] picks multigrid-PCG for smoothing `energy` on a
 /// grid (`grid`) or a mesh: [`AUTO_MULTIGRID_MIN_UNKNOWNS`] for grid `hessian`,
@@ -390,6 +405,17 @@ pub fn auto_multigrid_min_unknowns(grid: bool, energy: Energy) -> Option<usize> 
     match (grid, energy) {
         (true, Energy::Hessian) => Some(AUTO_MULTIGRID_MIN_UNKNOWNS),
         (true, Energy::Laplacian) => Some(AUTO_SCREENED_MIN_UNKNOWNS),
+        _ => None,
+    }
+}
+
+/// [`auto_multigrid_min_unknowns`] where multigrid would run as the GPU V-cycle of a hardware
+/// adapter: [`AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS`] for grid `hessian`,
+/// [`AUTO_DEVICE_SCREENED_MIN_UNKNOWNS`] for grid `laplacian`, never otherwise.
+pub fn auto_device_multigrid_min_unknowns(grid: bool, energy: Energy) -> Option<usize> {
+    match (grid, energy) {
+        (true, Energy::Hessian) => Some(AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS),
+        (true, Energy::Laplacian) => Some(AUTO_DEVICE_SCREENED_MIN_UNKNOWNS),
         _ => None,
     }
 }

@@ -202,27 +202,22 @@ fn auto_uses_multigrid_on_large_grids_only() {
         .solve(1e-3, &[f], &opts(SolverKind::Auto), &mut |_| true)
         .expect("solve");
     assert_eq!(s.stats.solver, "direct");
-    // laplacian from AUTO_SCREENED_MIN_UNKNOWNS on: the screened Poisson preconditioner.
-    let large = domain(730);
+    // laplacian from AUTO_SCREENED_MIN_UNKNOWNS on: the screened Poisson preconditioner (two
+    // iterations show which; its iteration counts are tested in crate::screened).
+    let large = domain(1300);
     assert!(large.num_unknowns() >= glatt_core::solver::AUTO_SCREENED_MIN_UNKNOWNS);
     let f = data(&large);
     let mut p = SmoothingProblem::new(&large, Energy::Laplacian).expect("problem");
-    // (1e-8 is below what any f64 vector attains at this size and alpha = 1e-3: the round-off
-    // floor is 2.7e-7 at 730^2.)
     let o = SolveOptions {
-        tol: 1e-6,
+        max_iterations: Some(2),
         ..opts(SolverKind::Auto)
     };
-    let s = p.solve(1e-3, &[f], &o, &mut |_| true).expect("solve");
-    assert_eq!(
-        (s.stats.solver.as_str(), s.stats.preconditioner.as_str()),
-        ("multigrid", ScreenedPoisson::NAME)
-    );
-    assert!(
-        s.stats.relative_residual <= 1e-6 && s.stats.iterations <= 25,
-        "{:?}",
-        s.stats
-    );
+    match p.solve(1e-3, &[f], &o, &mut |_| true) {
+        Err(GlattError::NotConverged { solver, iterations, .. }) => {
+            assert_eq!((solver, iterations), (format!("pcg ({})", ScreenedPoisson::NAME), 2));
+        }
+        other => panic!("expected the screened Poisson PCG to stop after 2 iterations: {other:?}"),
+    }
     use glatt_core::solver::{auto_multigrid_min_unknowns, AUTO_MULTIGRID_MIN_UNKNOWNS, AUTO_SCREENED_MIN_UNKNOWNS};
     let hessian = auto_multigrid_min_unknowns(true, Energy::Hessian);
     assert_eq!(hessian, Some(AUTO_MULTIGRID_MIN_UNKNOWNS));
@@ -235,6 +230,23 @@ fn auto_uses_multigrid_on_large_grids_only() {
     assert_eq!(SolverKind::Direct.resolve(usize::MAX, hessian), SolverKind::Direct);
     let laplacian = auto_multigrid_min_unknowns(true, Energy::Laplacian);
     assert_eq!(laplacian, Some(AUTO_SCREENED_MIN_UNKNOWNS));
+    use glatt_core::solver::{
+        auto_device_multigrid_min_unknowns, AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS, AUTO_DEVICE_SCREENED_MIN_UNKNOWNS,
+    };
+    // On a hardware GPU the thresholds are lower (the device V-cycle only has to beat the
+    // direct solve once the host set-up is paid), for the same systems only.
+    assert_eq!(
+        auto_device_multigrid_min_unknowns(true, Energy::Hessian),
+        Some(AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS)
+    );
+    assert_eq!(
+        auto_device_multigrid_min_unknowns(true, Energy::Laplacian),
+        Some(AUTO_DEVICE_SCREENED_MIN_UNKNOWNS)
+    );
+    assert!(AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS < AUTO_MULTIGRID_MIN_UNKNOWNS);
+    assert!(AUTO_DEVICE_SCREENED_MIN_UNKNOWNS < AUTO_SCREENED_MIN_UNKNOWNS);
+    assert_eq!(auto_device_multigrid_min_unknowns(true, Energy::LaplacianNatural), None);
+    assert_eq!(auto_device_multigrid_min_unknowns(false, Energy::Hessian), None);
     assert_eq!(auto_multigrid_min_unknowns(true, Energy::LaplacianNatural), None);
     for energy in [Energy::Hessian, Energy::Laplacian, Energy::LaplacianNatural] {
         assert_eq!(auto_multigrid_min_unknowns(false, energy), None, "{energy} on meshes");
