@@ -243,8 +243,10 @@ fn auto_uses_multigrid_on_large_grids_only() {
         auto_device_multigrid_min_unknowns(true, Energy::Laplacian),
         Some(AUTO_DEVICE_SCREENED_MIN_UNKNOWNS)
     );
-    assert!(AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS < AUTO_MULTIGRID_MIN_UNKNOWNS);
-    assert!(AUTO_DEVICE_SCREENED_MIN_UNKNOWNS < AUTO_SCREENED_MIN_UNKNOWNS);
+    const {
+        assert!(AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS < AUTO_MULTIGRID_MIN_UNKNOWNS);
+        assert!(AUTO_DEVICE_SCREENED_MIN_UNKNOWNS < AUTO_SCREENED_MIN_UNKNOWNS);
+    }
     assert_eq!(auto_device_multigrid_min_unknowns(true, Energy::LaplacianNatural), None);
     assert_eq!(auto_device_multigrid_min_unknowns(false, Energy::Hessian), None);
     assert_eq!(auto_multigrid_min_unknowns(true, Energy::LaplacianNatural), None);
