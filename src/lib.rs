@@ -204,7 +204,8 @@ impl Session {
         }
     }
 
-    /// Where a solve of `energy` on `domain` with `solver` runs.
+    /// Where a smoothing solve of `energy` on `domain` with `solver` runs (interpolation:
+    /// [`Session::interpolation_route`]).
     ///
     /// - No GPU in the session: the CPU, with [`SolverKind::resolve`] for `Auto` (multigrid-PCG
     ///   for grid `hessian` systems of at least [`glatt_core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`]
@@ -277,6 +278,32 @@ impl Session {
                 SolverKind::Multigrid if gpu_mg_wanted => Route::GpuMultigrid,
                 kind => Route::Cpu(kind),
             },
+        })
+    }
+
+    /// [`Session::route`] for interpolating `problem` (on `domain` with `energy`): `Auto`'s
+    /// multigrid counts free nodes and is chosen only for `hessian` on grids
+    /// ([`InterpolationProblem::auto_multigrid_min_free`]), as the CPU's
+    /// [`InterpolationProblem::solve`] does; other solvers route as for smoothing.
+    pub fn interpolation_route(
+        &self,
+        domain: Domain<'_>,
+        energy: Energy,
+        solver: SolverKind,
+        problem: &InterpolationProblem,
+    ) -> Result<Route> {
+        let route = self.route(domain, energy, solver)?;
+        if solver != SolverKind::Auto || self.gpu_requested {
+            return Ok(route);
+        }
+        let n = problem.free().len();
+        Ok(match route {
+            Route::GpuMultigrid => match solver.resolve(n, problem.auto_multigrid_min_free(true)) {
+                SolverKind::Multigrid => Route::GpuMultigrid,
+                kind => Route::Cpu(kind),
+            },
+            Route::Cpu(_) => Route::Cpu(solver.resolve(n, problem.auto_multigrid_min_free(false))),
+            other => other,
         })
     }
 
@@ -396,7 +423,7 @@ impl Session {
     ) -> Result<Solution> {
         opts.validate()?;
         let mut problem = InterpolationProblem::new(domain.discretization(), energy, fixed)?;
-        let route = self.route(domain, energy, opts.solver)?;
+        let route = self.interpolation_route(domain, energy, opts.solver, &problem)?;
         let Some(ctx) = self.gpu.as_ref().filter(|_| !matches!(route, Route::Cpu(_))) else {
             return problem.solve(values, opts, progress);
         };

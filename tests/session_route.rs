@@ -68,6 +68,20 @@ fn cpu_session_routes_follow_solver_resolve() {
             Route::Cpu(laplacian)
         );
     }
+    // Interpolation counts free nodes and takes multigrid only for hessian: a laplacian one on
+    // the grid whose smoothing takes the screened Poisson multigrid is solved directly.
+    let fixed: Vec<usize> = (0..middle.num_unknowns()).step_by(97).collect();
+    let p = glatt::core::problem::InterpolationProblem::new(&middle, Energy::Laplacian, &fixed).expect("problem");
+    assert_eq!(
+        cpu.interpolation_route(Domain::Grid(&middle), Energy::Laplacian, SolverKind::Auto, &p)
+            .expect("route"),
+        Route::Cpu(SolverKind::Direct)
+    );
+    assert_eq!(
+        cpu.interpolation_route(Domain::Grid(&middle), Energy::Laplacian, SolverKind::Multigrid, &p)
+            .expect("route"),
+        Route::Cpu(SolverKind::Multigrid)
+    );
     // laplacian-natural has no multigrid that beats the direct solve: auto keeps it.
     assert_eq!(
         r(Domain::Grid(&large), Energy::LaplacianNatural, SolverKind::Auto),

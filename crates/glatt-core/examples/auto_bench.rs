@@ -1,6 +1,7 @@
 //! Benchmark of the choice `--solver auto` makes on grids (prints JSON lines): a first solve and
-//! one re-solve (alpha 1e-3, then 1.2e-3) of [`SmoothingProblem`] on the disk with two holes of
-//! `solver-evidence.md`, once with the direct solver and once with multigrid-PCG, each on a fresh
+//! one re-solve (alpha 1e-3, then 1.2e-3) of [`SmoothingProblem`] on an n x n grid of the unit
+//! square masked to the disk of radius 0.45 with two holes (the domain of the other multigrid
+//! benchmarks), smooth data plus noise, once with the direct solver and once with multigrid-PCG, each on a fresh
 //! problem, both to 1e-8 or the f64 round-off floor (`accept_roundoff`, as the demo solves).
 //! This is the path a user's solve takes (assembly, nested dissection ordering and factor, or the
 //! hierarchy with its components), so [`glatt_core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`] and
@@ -67,10 +68,11 @@ fn main() -> Result<(), GlattError> {
                 let resolve_s = t.elapsed().as_secs_f64();
                 println!(
                     "{{\"energy\":\"{energy}\",\"n\":{n},\"unknowns\":{},\"solver\":\"{}\",\"assembly_s\":{assembly_s:.3},\
-                     \"first_s\":{first_s:.3},\"first_iterations\":{},\"first_residual\":{:.2e},\"resolve_s\":{resolve_s:.3},\
+                     \"first_s\":{first_s:.3},\"first_setup_s\":{:.3},\"first_iterations\":{},\"first_residual\":{:.2e},\"resolve_s\":{resolve_s:.3},\
                      \"resolve_iterations\":{},\"resolve_preconditioner\":\"{}\"}}",
                     p.num_unknowns(),
                     kind.name(),
+                    first.stats.setup_seconds,
                     first.stats.iterations,
                     first.stats.relative_residual,
                     again.stats.iterations,

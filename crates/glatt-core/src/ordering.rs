@@ -5,11 +5,12 @@
 //! halves at the median of the positions projected on an axis or a diagonal, the unknowns of one
 //! half coupled to the other (the separator) are ordered last, and the halves without the
 //! separator are ordered the same way, down to [`ND_LEAF`] unknowns. Eliminating one half never
-//! fills the other, so the factor's fill stays within each half and its separator. The
-//! direction kept is the one with the smallest separator: axes for the 25-point `hessian`
-//! stencil (two lines wide either way, shorter along an axis), diagonals for the 13-point
-//! `laplacian` stencils (whose reach `|dx| + |dy| <= 2` makes a diagonal separator two
-//! diagonal lines, about 0.7 times as many nodes as two axis lines).
+//! fills the other, so the factor's fill stays within each half and its separator. The splits
+//! run across the axes for the 25-point `hessian` stencil (a separator of two lines, where a
+//! diagonal one takes four diagonal lines), across the diagonals for the 13-point `laplacian`
+//! stencils (whose reach `|dx| + |dy| <= 2` makes a diagonal separator two diagonal lines,
+//! about 0.7 times as many nodes as two axis lines); within the family, each part keeps the
+//! direction with the smallest separator.
 //!
 //! Measured on the disk with two holes at 1024^2 (632,837 unknowns, alpha 1e-3, one core,
 //! against faer's default approximate minimum degree in the same run; one-off timing of
@@ -133,11 +134,13 @@ enum Task {
 /// Geometric nested dissection of the pattern of `a` (square and structurally symmetric), the
 /// unknowns at `positions`: returns `perm` with `perm[k]` the unknown eliminated `k`-th.
 ///
-/// Each part of more than [`ND_LEAF`] unknowns is split at the median of the coordinate in which
-/// it is widest; its separator is whichever half's unknowns coupled to the other half (by an
-/// entry of `a`) are fewer. Parts order first, second, then their separator; a part whose
-/// unknowns share their position is not split. Deterministic: the same input gives the same
-/// order.
+/// Each part of more than [`ND_LEAF`] unknowns is split at the median of its positions projected
+/// on each direction of one family, the axes or the diagonals (whichever band of coupled
+/// unknowns is narrower for the entries of `a`, decided once), keeping the direction whose
+/// separator is smallest; a separator is whichever half's unknowns coupled to the other half (by
+/// an entry of `a`) are fewer. Parts order first, second, then their separator; a part whose
+/// positions project to one point in every direction of the family is not split. Leaves and
+/// unsplit parts are in ascending order. Deterministic: the same input gives the same order.
 pub fn nested_dissection(a: &CsrMatrix, positions: &[[f64; 3]]) -> Result<Vec<usize>> {
     let n = a.nrows();
     if a.ncols() != n {
@@ -170,8 +173,6 @@ pub fn nested_dissection(a: &CsrMatrix, positions: &[[f64; 3]]) -> Result<Vec<us
     let mut tasks = vec![Task::Split((0..n).collect())];
     // Per direction, the largest projected length of an entry.
     let mut reaches = [0.0f64; 9];
-    // Whether parts are split across diagonals (decided by the first split).
-    let mut family: Option<bool> = None;
     for i in 0..n {
         for &j in &col_idx[row_ptr[i]..row_ptr[i + 1]] {
             let dp = [
@@ -183,6 +184,31 @@ pub fn nested_dissection(a: &CsrMatrix, positions: &[[f64; 3]]) -> Result<Vec<us
                 *r = r.max(project(&dp, e).abs());
             }
         }
+    }
+    // Every part is split across the axes or every part across the diagonals, whichever band
+    // is narrower: a separator holds the unknowns within the reach of the median, so for a given
+    // density of unknowns its size grows with `reach / |e|` (25-point stencil: 2 along an axis,
+    // 4 / sqrt 2 along a diagonal; 13-point `laplacian` stencils: 2 and 2 / sqrt 2).
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for p in positions {
+        for d in 0..3 {
+            lo[d] = lo[d].min(p[d]);
+            hi[d] = hi[d].max(p[d]);
+        }
+    }
+    let band = |diagonal: bool| {
+        DIRECTIONS
+            .iter()
+            .zip(&reaches)
+            .filter(|(e, _)| (e.iter().filter(|x| **x != 0.0).count() > 1) == diagonal)
+            .filter(|(e, _)| (0..3).any(|i| e[i] != 0.0 && hi[i] > lo[i]))
+            .map(|(e, r)| r / project(e, e).sqrt())
+            .fold(None, |m: Option<f64>, r| Some(m.map_or(r, |m| m.max(r))))
+    };
+    let diagonal = matches!((band(true), band(false)), (Some(d), Some(a)) if d < a);
+    // Positions are rounded: a band a little wider keeps every coupled unknown in it.
+    for r in &mut reaches {
+        *r *= 1.0 + 1e-9;
     }
     while let Some(task) = tasks.pop() {
         let ids = match task {
@@ -199,45 +225,37 @@ pub fn nested_dissection(a: &CsrMatrix, positions: &[[f64; 3]]) -> Result<Vec<us
             order[start..].sort_unstable();
             continue;
         }
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
         for &k in &ids {
             for d in 0..3 {
                 lo[d] = lo[d].min(positions[k][d]);
                 hi[d] = hi[d].max(positions[k][d]);
             }
         }
-        // The axes, then the diagonals, of the axes along which the part extends; after the
-        // first split only the family (axes or diagonals) that gave its separator, whose width
-        // is set by the stencil and so the same throughout.
-        let mut best: Option<(usize, Split)> = None;
+        // The directions of the family along which the part's positions vary.
+        let mut best: Option<Split> = None;
         for (d, e) in DIRECTIONS.iter().enumerate() {
-            let diagonal = d >= 3;
-            if family.is_some_and(|f| f != diagonal) || (0..3).any(|i| e[i] != 0.0 && hi[i] <= lo[i]) {
+            if (d >= 3) != diagonal || (0..3).all(|i| e[i] == 0.0 || hi[i] <= lo[i]) {
                 continue;
             }
             if let Some(split) = split_along(&ids, positions, e, reaches[d], (row_ptr, col_idx), &mut side) {
-                if best
-                    .as_ref()
-                    .is_none_or(|(_, b)| split.separator.len() < b.separator.len())
-                {
-                    best = Some((d, split));
+                if best.as_ref().is_none_or(|b| split.separator.len() < b.separator.len()) {
+                    best = Some(split);
                 }
             }
         }
-        let Some((
-            d,
-            Split {
-                first,
-                second,
-                separator,
-            },
-        )) = best
+        let Some(Split {
+            first,
+            second,
+            separator,
+        }) = best
         else {
+            // Every position of the part projects to one point: not split, in memory order.
+            let start = order.len();
             order.extend(ids);
+            order[start..].sort_unstable();
             continue;
         };
-        family.get_or_insert(d >= 3);
         tasks.push(Task::Append(separator));
         tasks.push(Task::Split(second));
         tasks.push(Task::Split(first));
@@ -318,8 +336,21 @@ mod tests {
     }
 
     #[test]
+    fn a_corridor_one_node_wide_is_split_too() {
+        // One row: the diagonal family of the laplacian stencil still varies along it.
+        let g = GridDomain::from_fn(1, 200, 1.0 / 199.0, |_, _| true).expect("grid");
+        let q = g.energy_matrix(Energy::Laplacian).expect("laplacian");
+        let perm = nested_dissection(&q, &grid_positions(&g)).expect("ordering");
+        let mut sorted = perm.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..200).collect::<Vec<_>>());
+        let last = g.nodes()[perm[199]].1;
+        assert!((90..=110).contains(&last), "last unknown at column {last}");
+    }
+
+    #[test]
     fn nested_dissection_checks_its_input() {
-        let g = GridDomain::from_fn(8, 8, 1.0 / 7.0, |_, _| true).expect("grid");
+        let g = GridDomain::from_fn(12, 12, 1.0 / 11.0, |_, _| true).expect("grid");
         let q = g.energy_matrix(Energy::Laplacian).expect("laplacian");
         let mut p = grid_positions(&g);
         assert!(matches!(

@@ -602,10 +602,10 @@ impl SmoothingProblem {
         self.set_alpha(alpha)?;
         check_finite("data value", data)?;
         let rhs = data.iter().map(|f| self.rhs(f)).collect::<Result<Vec<_>>>()?;
-        // Auto: multigrid only for large grid `hessian` systems (AUTO_MULTIGRID_MIN_UNKNOWNS). For
-        // laplacian-natural the near-null space of Q_Ln (all discrete harmonic functions) is not
-        // captured by the coarse grids and multigrid-PCG stalls; for laplacian its iteration count
-        // grows with the grid (measured, see solver.rs).
+        // Auto: multigrid only for very large grid `hessian` (AUTO_MULTIGRID_MIN_UNKNOWNS: a V-cycle
+        // of the system) and `laplacian` systems (AUTO_SCREENED_MIN_UNKNOWNS: the screened Poisson
+        // preconditioner). For laplacian-natural the Schur complement multigrid loses to the
+        // direct solve at every size measured (see solver.rs).
         // Meshes: aggregation AMG is used only when asked for (--solver multigrid); on the CPU it
         // loses to the direct solve on every mesh measured (see crate::amg).
         let kind = opts
@@ -1332,6 +1332,18 @@ impl InterpolationProblem {
         }
     }
 
+    /// From how many free nodes on [`SolverKind::Auto`] picks multigrid for this problem: for
+    /// `hessian` on grids where the structural checks settle well-posedness,
+    /// [`crate::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`], or with the V-cycle on a hardware GPU
+    /// (`device`) [`crate::solver::AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS`]; never otherwise.
+    pub fn auto_multigrid_min_free(&self, device: bool) -> Option<usize> {
+        (self.grid.is_some() && self.structurally_settled() && self.energy == Energy::Hessian).then_some(if device {
+            crate::solver::AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS
+        } else {
+            crate::solver::AUTO_MULTIGRID_MIN_UNKNOWNS
+        })
+    }
+
     /// Solves for every vector of fixed values in `values` (each of length `fixed().len()`).
     ///
     /// [`SolverKind::Multigrid`] builds a hierarchy over the free nodes (`P`'s fine side restricted
@@ -1358,11 +1370,9 @@ impl InterpolationProblem {
         // Auto picks multigrid only where the structural checks settle well-posedness: otherwise
         // the regularity check factors `Q_ff` anyway and the direct solve is then nearly free.
         let settled = self.structurally_settled();
-        let kind = opts.solver.resolve(
-            self.free.len(),
-            (self.grid.is_some() && settled && self.energy == Energy::Hessian)
-                .then_some(crate::solver::AUTO_MULTIGRID_MIN_UNKNOWNS),
-        );
+        let kind = opts
+            .solver
+            .resolve(self.free.len(), self.auto_multigrid_min_free(false));
         if kind != SolverKind::Multigrid || !settled {
             self.check_regular()?;
         }

@@ -23,7 +23,7 @@ use faer::sparse::linalg::cholesky::{
 };
 use faer::sparse::FaerError;
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
-use faer::{Conj, MatMut, Par, Side};
+use faer::{Conj, MatMut, Side};
 use std::fmt;
 use std::str::FromStr;
 use std::sync::Arc;
@@ -361,7 +361,8 @@ pub enum SolverKind {
 /// 39.6 vs 36.3 s). The first solves meet near 2,000,000 unknowns, where the factor takes about
 /// 4 GB against the hierarchy's 1.3 GB (`examples/gmg_bench.rs`: 1.08 against 0.41 GB at
 /// 1024^2, 2.32 against 0.82 GB at 1448^2); multigrid's advantage is its memory and its growth
-/// (linear against the factor's `n^1.5`). Against faer's default minimum degree ordering (12.5 s
+/// (time and memory linear in the unknowns, against the factorisation's `n^1.5` time and the
+/// factor's `n log n` memory). Against faer's default minimum degree ordering (12.5 s
 /// at 1024^2 in `gmg_bench`) multigrid had won from about 200,000 unknowns on, the threshold
 /// before nested dissection. On a hardware GPU see [`AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS`].
 /// (A V-cycle of `A` itself does not suit the other energies: for `laplacian` its iteration
@@ -385,7 +386,10 @@ pub const AUTO_SCREENED_MIN_UNKNOWNS: usize = 1_000_000;
 /// hierarchy, built on the CPU) alone takes as long as the whole direct solve up to about
 /// 512^2 (1.0 s both, `examples/auto_bench.rs`) and leaves 1.3-1.5 s of the direct solve's
 /// 5.8 s at 1024^2 for the device iterations, so from here on a GPU V-cycle can win. How fast
-/// it is there was not measured (no hardware GPU was available).
+/// it is there was not measured (no hardware GPU was available). This weighs first solves: a
+/// re-solve after an alpha change is 3x faster with the CPU's factor than with the CPU's
+/// multigrid, and the device's re-solves were not measured either. (Before nested dissection
+/// the device V-cycle was chosen from 200,000 `hessian` and 100,000 `laplacian` unknowns on.)
 pub const AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS: usize = 600_000;
 
 /// [`AUTO_SCREENED_MIN_UNKNOWNS`] where the V-cycles run on a hardware GPU: from about 512^2
@@ -399,7 +403,7 @@ pub const AUTO_DEVICE_SCREENED_MIN_UNKNOWNS: usize = 150_000;
 /// the direct solve wins at the sizes measured, and so it does for `laplacian-natural`, whose
 /// factor is cheap (the Schur complement preconditioner of [`crate::schur`] converges in 2-3
 /// outer iterations from 128^2 to 1024^2, but `examples/gmg_bench.rs` measured set-up + solve
-/// 2.8 / 27 s against the nested dissection factor's 0.49 / 2.7 s at 512^2 / 1024^2, and
+/// 3.2 / 27 s against the nested dissection factor's 0.49 / 2.7 s at 512^2 / 1024^2, and
 /// 1.08 GB against the factor's 0.62 GB at 1024^2).
 pub fn auto_multigrid_min_unknowns(grid: bool, energy: Energy) -> Option<usize> {
     match (grid, energy) {
@@ -949,6 +953,7 @@ impl DirectSolver {
                 faer_reason(FaerError::OutOfMemory)
             ))
         };
+        let par = faer::get_global_parallelism();
         let mut values = Vec::new();
         values
             .try_reserve_exact(self.symbolic.len_val())
@@ -956,7 +961,7 @@ impl DirectSolver {
         values.resize(self.symbolic.len_val(), 0.0);
         let mut scratch = MemBuffer::try_new(
             self.symbolic
-                .factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default()),
+                .factorize_numeric_llt_scratch::<f64>(par, Default::default()),
         )
         .map_err(|_| out_of_memory())?;
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &self.row_ptr, None, &self.col_idx);
@@ -967,7 +972,7 @@ impl DirectSolver {
                 mat,
                 Side::Lower,
                 Default::default(),
-                Par::Seq,
+                par,
                 MemStack::new(&mut scratch),
                 Default::default(),
             )
@@ -1028,21 +1033,16 @@ impl DirectSolver {
             });
         }
         let n = self.n;
+        let par = faer::get_global_parallelism();
         let t = std::time::Instant::now();
-        let mut scratch =
-            MemBuffer::try_new(self.symbolic.solve_in_place_scratch::<f64>(1, Par::Seq)).map_err(|_| {
-                GlattError::Factorization(format!(
-                    "solving with the factor of the {n}x{n} system failed: {}",
-                    faer_reason(FaerError::OutOfMemory)
-                ))
-            })?;
+        let mut scratch = MemBuffer::try_new(self.symbolic.solve_in_place_scratch::<f64>(1, par)).map_err(|_| {
+            GlattError::Factorization(format!(
+                "solving with the factor of the {n}x{n} system failed: {}",
+                faer_reason(FaerError::OutOfMemory)
+            ))
+        })?;
         let m = MatMut::from_column_major_slice_mut(rhs, n, 1);
-        LltRef::new(&self.symbolic, values).solve_in_place_with_conj(
-            Conj::No,
-            m,
-            Par::Seq,
-            MemStack::new(&mut scratch),
-        );
+        LltRef::new(&self.symbolic, values).solve_in_place_with_conj(Conj::No, m, par, MemStack::new(&mut scratch));
         let seconds = t.elapsed().as_secs_f64();
         let best = self.apply_seconds.get();
         self.apply_seconds
@@ -1193,6 +1193,35 @@ mod tests {
         let neg = a.scaled(-1.0);
         assert!(matches!(nd.factorize(&neg), Err(GlattError::Factorization(m)) if m.contains("not positive definite")));
         assert!(!nd.is_factorized());
+    }
+
+    #[test]
+    fn an_ordering_is_the_elimination_order() {
+        // An arrow matrix: unknown 0 coupled to all. Eliminated last it fills nothing (the
+        // factor holds the diagonal and the hub's row, 2n - 1 entries); eliminated first it
+        // fills everything (n (n + 1) / 2).
+        let n = 10;
+        let mut t: Vec<(usize, usize, f64)> = (0..n).map(|i| (i, i, if i == 0 { n as f64 } else { 2.0 })).collect();
+        for i in 1..n {
+            t.push((0, i, -1.0));
+            t.push((i, 0, -1.0));
+        }
+        let a = CsrMatrix::from_triplets(n, n, &t).expect("arrow");
+        let hub_last: Vec<usize> = (1..n).chain([0]).collect();
+        let hub_first: Vec<usize> = (0..n).collect();
+        assert_eq!(
+            DirectSolver::factor_nonzeros_ordered(&a, Some(&hub_last)).expect("analysis"),
+            2 * n - 1
+        );
+        assert_eq!(
+            DirectSolver::factor_nonzeros_ordered(&a, Some(&hub_first)).expect("analysis"),
+            n * (n + 1) / 2
+        );
+        let mut d = DirectSolver::analyze_ordered(&a, &hub_last).expect("analysis");
+        assert_eq!(d.nonzeros(), 2 * n - 1);
+        d.factorize(&a).expect("factor");
+        let (_, _, rel) = d.solve(&a, &vec![1.0; n], 1e-14).expect("solve");
+        assert!(rel <= 1e-14);
     }
 
     #[test]
