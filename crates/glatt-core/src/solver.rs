@@ -382,11 +382,13 @@ pub const AUTO_MULTIGRID_MIN_UNKNOWNS: usize = 2_000_000;
 pub const AUTO_SCREENED_MIN_UNKNOWNS: usize = 1_000_000;
 
 /// [`AUTO_MULTIGRID_MIN_UNKNOWNS`] where the V-cycle runs on a hardware GPU (`Backend::Auto`
-/// of the `glatt` crate with a hardware adapter that has `SHADER_F64`): its host set-up (the
-/// hierarchy, built on the CPU) alone takes as long as the whole direct solve up to about
-/// 512^2 (1.0 s both, `examples/auto_bench.rs`) and leaves 1.3-1.5 s of the direct solve's
-/// 5.8 s at 1024^2 for the device iterations, so from here on a GPU V-cycle can win. How fast
-/// it is there was not measured (no hardware GPU was available). This weighs first solves: a
+/// of the `glatt` crate with a hardware adapter that has `SHADER_F64`). The hierarchy is built
+/// on the host whatever runs the V-cycle, and that set-up leaves the device little of the
+/// direct solve's time below about 1000^2: 0.8 of 1.1 s at 512^2 (0.3 s for 13 iterations),
+/// 3.5 of 6.0 s at 1024^2 (2.5 s for 15; `examples/auto_bench.rs`, `first_setup_s` less the
+/// assembly, against the direct `first_s`). From here on a GPU V-cycle of a few tens of
+/// milliseconds per iteration wins; how fast it is was not measured (no hardware GPU was
+/// available). This weighs first solves: a
 /// re-solve after an alpha change is 3x faster with the CPU's factor than with the CPU's
 /// multigrid, and the device's re-solves were not measured either. (Before nested dissection
 /// the device V-cycle was chosen from 200,000 `hessian` and 100,000 `laplacian` unknowns on.)
