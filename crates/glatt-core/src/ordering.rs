@@ -196,13 +196,19 @@ pub fn nested_dissection(a: &CsrMatrix, positions: &[[f64; 3]]) -> Result<Vec<us
             hi[d] = hi[d].max(p[d]);
         }
     }
+    // Directions along an axis in which no position varies (z of a planar domain) are no
+    // directions of their own: a diagonal with z splits as the axis alone.
+    let usable: Vec<bool> = DIRECTIONS
+        .iter()
+        .map(|e| (0..3).all(|i| e[i] == 0.0 || hi[i] > lo[i]))
+        .collect();
     let band = |diagonal: bool| {
         DIRECTIONS
             .iter()
             .zip(&reaches)
-            .filter(|(e, _)| (e.iter().filter(|x| **x != 0.0).count() > 1) == diagonal)
-            .filter(|(e, _)| (0..3).any(|i| e[i] != 0.0 && hi[i] > lo[i]))
-            .map(|(e, r)| r / project(e, e).sqrt())
+            .zip(&usable)
+            .filter(|((e, _), &u)| u && (e.iter().filter(|x| **x != 0.0).count() > 1) == diagonal)
+            .map(|((e, r), _)| r / project(e, e).sqrt())
             .fold(None, |m: Option<f64>, r| Some(m.map_or(r, |m| m.max(r))))
     };
     let diagonal = matches!((band(true), band(false)), (Some(d), Some(a)) if d < a);
@@ -235,7 +241,7 @@ pub fn nested_dissection(a: &CsrMatrix, positions: &[[f64; 3]]) -> Result<Vec<us
         // The directions of the family along which the part's positions vary.
         let mut best: Option<Split> = None;
         for (d, e) in DIRECTIONS.iter().enumerate() {
-            if (d >= 3) != diagonal || (0..3).all(|i| e[i] == 0.0 || hi[i] <= lo[i]) {
+            if (d >= 3) != diagonal || !usable[d] || (0..3).all(|i| e[i] == 0.0 || hi[i] <= lo[i]) {
                 continue;
             }
             if let Some(split) = split_along(&ids, positions, e, reaches[d], (row_ptr, col_idx), &mut side) {
