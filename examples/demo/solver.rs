@@ -363,8 +363,8 @@ impl CacheKey {
 
 /// The longest one call of the idle work may block the worker (growing the shifted Lanczos
 /// bases stops after it; a refactorisation is done only when the last one took at most this
-/// long): a 256^2 grid's factor (0.14-0.17 s on 2 cores) is refreshed, a 512^2 one's (0.7 s)
-/// is not.
+/// long): a 256^2 grid's factor (0.12-0.16 s on 2 cores with nested dissection, ordering and
+/// analysis included, `gmg_bench`) is refreshed, a 512^2 one's (0.5-0.85 s) is not.
 const IDLE_WORK_MAX_SECONDS: f64 = 0.25;
 
 impl ProblemCache {
