@@ -14,7 +14,7 @@
 //! [--noise gaussian|hashed] [--cycle v|w|default]`
 
 use glatt_core::gmg::{GridMultigrid, MultigridOptions, Sweep};
-use glatt_core::ordering::nested_dissection;
+use glatt_core::ordering::{grid_positions, nested_dissection};
 use glatt_core::problem::SmoothingProblem;
 use glatt_core::schur::NaturalSchur;
 use glatt_core::screened::{ScreenedLayout, ScreenedPoisson};
@@ -221,8 +221,7 @@ fn main() -> Result<(), GlattError> {
                     direct_res = rel;
                 }
                 let t = Instant::now();
-                let positions: Vec<[f64; 3]> = nodes.iter().map(|&(r, c)| [c as f64, r as f64, 0.0]).collect();
-                let perm = nested_dissection(&a, &positions)?;
+                let perm = nested_dissection(&a, &grid_positions(nodes))?;
                 let order_s = t.elapsed().as_secs_f64();
                 let t = Instant::now();
                 let mut d = DirectSolver::analyze_ordered(&a, &perm)?;

@@ -377,14 +377,7 @@ impl AggregationAmg {
     /// Errors on a non-square matrix, a non-positive diagonal, wrong vector lengths, no vectors,
     /// or a coarsest matrix that Cholesky rejects (`a` not positive definite).
     pub fn new(a: &CsrMatrix, near_null: &[Vec<f64>], options: &AmgOptions) -> Result<Self> {
-        let n = a.nrows();
-        if a.ncols() != n {
-            return Err(GlattError::InvalidInput(format!(
-                "AMG needs a square matrix, got {}x{}",
-                a.nrows(),
-                a.ncols()
-            )));
-        }
+        let n = a.square_dim("AMG")?;
         if near_null.is_empty() {
             return Err(GlattError::InvalidInput(
                 "AMG needs at least one near-null-space vector".into(),

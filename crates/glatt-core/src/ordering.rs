@@ -30,6 +30,11 @@ use crate::sparse::CsrMatrix;
 /// Parts of at most this many unknowns are not split further.
 pub const ND_LEAF: usize = 64;
 
+/// The positions [`nested_dissection`] takes for grid nodes `(row, col)`: `[col, row, 0]`.
+pub fn grid_positions(nodes: &[(usize, usize)]) -> Vec<[f64; 3]> {
+    nodes.iter().map(|&(r, c)| [c as f64, r as f64, 0.0]).collect()
+}
+
 /// A part split in two halves that no entry couples, and the separator between them.
 struct Split {
     first: Vec<usize>,
@@ -142,14 +147,7 @@ enum Task {
 /// positions project to one point in every direction of the family is not split. Leaves and
 /// unsplit parts are in ascending order. Deterministic: the same input gives the same order.
 pub fn nested_dissection(a: &CsrMatrix, positions: &[[f64; 3]]) -> Result<Vec<usize>> {
-    let n = a.nrows();
-    if a.ncols() != n {
-        return Err(GlattError::InvalidInput(format!(
-            "an ordering needs a square matrix, got {}x{}",
-            a.nrows(),
-            a.ncols()
-        )));
-    }
+    let n = a.square_dim("an ordering")?;
     if positions.len() != n {
         return Err(GlattError::LengthMismatch {
             what: "positions of the unknowns".into(),
@@ -274,8 +272,8 @@ mod tests {
     use super::*;
     use crate::{Discretization, Energy, GridDomain};
 
-    fn grid_positions(g: &GridDomain) -> Vec<[f64; 3]> {
-        g.nodes().iter().map(|&(r, c)| [c as f64, r as f64, 0.0]).collect()
+    fn positions(g: &GridDomain) -> Vec<[f64; 3]> {
+        grid_positions(g.nodes())
     }
 
     #[test]
@@ -283,7 +281,7 @@ mod tests {
         // Wider than tall: the first split is at the median column.
         let g = GridDomain::from_fn(33, 40, 1.0 / 39.0, |x, y| (x - 0.6).hypot(y - 0.4) < 0.45).expect("grid");
         let q = g.energy_matrix(Energy::Hessian).expect("hessian");
-        let perm = nested_dissection(&q, &grid_positions(&g)).expect("ordering");
+        let perm = nested_dissection(&q, &positions(&g)).expect("ordering");
         let n = q.nrows();
         let mut seen = vec![false; n];
         for &k in &perm {
@@ -328,7 +326,7 @@ mod tests {
         for energy in [Energy::Hessian, Energy::Laplacian] {
             let q = g.energy_matrix(energy).expect("energy");
             let (a, _, _) = q.with_diagonal_component(&g.mass_diagonal()).expect("system");
-            let perm = nested_dissection(&a, &grid_positions(&g)).expect("ordering");
+            let perm = nested_dissection(&a, &positions(&g)).expect("ordering");
             let nd = crate::DirectSolver::factor_nonzeros_ordered(&a, Some(&perm)).expect("analysis");
             let amd = crate::DirectSolver::factor_nonzeros_ordered(&a, None).expect("analysis");
             let natural = crate::DirectSolver::factor_nonzeros_ordered(&a, Some(&(0..a.nrows()).collect::<Vec<_>>()))
@@ -346,7 +344,7 @@ mod tests {
         // One row: the diagonal family of the laplacian stencil still varies along it.
         let g = GridDomain::from_fn(1, 200, 1.0 / 199.0, |_, _| true).expect("grid");
         let q = g.energy_matrix(Energy::Laplacian).expect("laplacian");
-        let perm = nested_dissection(&q, &grid_positions(&g)).expect("ordering");
+        let perm = nested_dissection(&q, &positions(&g)).expect("ordering");
         let mut sorted = perm.clone();
         sorted.sort_unstable();
         assert_eq!(sorted, (0..200).collect::<Vec<_>>());
@@ -358,7 +356,7 @@ mod tests {
     fn nested_dissection_checks_its_input() {
         let g = GridDomain::from_fn(12, 12, 1.0 / 11.0, |_, _| true).expect("grid");
         let q = g.energy_matrix(Energy::Laplacian).expect("laplacian");
-        let mut p = grid_positions(&g);
+        let mut p = positions(&g);
         assert!(matches!(
             nested_dissection(&q, &p[1..]),
             Err(GlattError::LengthMismatch { .. })

@@ -143,7 +143,7 @@ fn reused_factor_budget(factor_seconds: f64, apply_seconds: f64) -> usize {
 fn analyze_direct(a: &CsrMatrix, grid: Option<&GridLayout>) -> Result<DirectSolver> {
     match grid {
         Some(layout) if layout.nodes.len() == a.nrows() => {
-            let positions: Vec<[f64; 3]> = layout.nodes.iter().map(|&(r, c)| [c as f64, r as f64, 0.0]).collect();
+            let positions = crate::ordering::grid_positions(&layout.nodes);
             DirectSolver::analyze_ordered(a, &crate::ordering::nested_dissection(a, &positions)?)
         }
         _ => DirectSolver::analyze(a),

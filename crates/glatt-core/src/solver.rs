@@ -850,25 +850,18 @@ fn faer_reason(e: FaerError) -> &'static str {
 /// pattern, ordered by `perm` (`perm[k]`: the unknown eliminated `k`-th) or, without one, by
 /// approximate minimum degree.
 fn symbolic_cholesky(a: &CsrMatrix, perm: Option<&[usize]>) -> Result<SymbolicCholesky<usize>> {
-    let n = a.nrows();
-    if a.ncols() != n {
-        return Err(GlattError::InvalidInput(format!(
-            "direct solver needs a square matrix, got {}x{}",
-            a.nrows(),
-            a.ncols()
-        )));
-    }
+    let n = a.square_dim("direct solver")?;
     let inverse = match perm {
         None => None,
+        Some(p) if p.len() != n => {
+            return Err(GlattError::LengthMismatch {
+                what: "fill-reducing ordering".into(),
+                expected: n,
+                got: p.len(),
+            })
+        }
         Some(p) => {
             let mut inverse = vec![usize::MAX; n];
-            if p.len() != n {
-                return Err(GlattError::LengthMismatch {
-                    what: "fill-reducing ordering".into(),
-                    expected: n,
-                    got: p.len(),
-                });
-            }
             for (k, &i) in p.iter().enumerate() {
                 match inverse.get_mut(i) {
                     Some(slot) if *slot == usize::MAX => *slot = k,
@@ -1171,8 +1164,8 @@ mod tests {
         let values: Vec<f64> = qv.iter().zip(&mv).map(|(q, m)| 1e-3 * q + 0.999 * m).collect();
         let a = CsrMatrix::from_csr(a.nrows(), a.ncols(), a.row_ptr().to_vec(), a.col_idx().to_vec(), values)
             .expect("system");
-        let positions: Vec<[f64; 3]> = g.nodes().iter().map(|&(r, c)| [c as f64, r as f64, 0.0]).collect();
-        let perm = crate::ordering::nested_dissection(&a, &positions).expect("ordering");
+        let perm =
+            crate::ordering::nested_dissection(&a, &crate::ordering::grid_positions(g.nodes())).expect("ordering");
         let b: Vec<f64> = (0..a.nrows())
             .map(|i| ((i * 7919) % 101) as f64 / 101.0 - 0.5)
             .collect();

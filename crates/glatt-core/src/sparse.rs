@@ -153,6 +153,18 @@ impl CsrMatrix {
         Self::from_diagonal(&vec![1.0; n])
     }
 
+    /// The dimension `n` of this matrix if it is square, else [`GlattError::InvalidInput`]
+    /// saying that `who` needs a square matrix.
+    pub fn square_dim(&self, who: &str) -> Result<usize> {
+        if self.ncols != self.nrows {
+            return Err(GlattError::InvalidInput(format!(
+                "{who} needs a square matrix, got {}x{}",
+                self.nrows, self.ncols
+            )));
+        }
+        Ok(self.nrows)
+    }
+
     /// Number of rows.
     pub fn nrows(&self) -> usize {
         self.nrows
