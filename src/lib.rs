@@ -227,9 +227,10 @@ impl Session {
     ///   instead ([`SolveStats::fallback`] says why; a [`Smoother`] whose AMG was too slow then
     ///   stays direct, while [`Session::smooth`] and [`Session::interpolate`] start afresh each
     ///   call). The route is the first choice: that fallback happens during the solve.
-    /// - The device V-cycle needs `SHADER_F64`: without it `Multigrid` runs on the CPU (an error
-    ///   if the GPU was asked for) and `Auto` with the GPU asked for runs Jacobi-PCG (f32 with
-    ///   refinement). `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except
+    /// - The device V-cycle runs in f64 where the adapter has `SHADER_F64`, else (or with
+    ///   [`Session::set_precision`] f32) in f32 as the preconditioner of an f64 PCG on the host
+    ///   ([`glatt_gpu::multigrid`], "f32"; statistics report `f32+refinement`); the f64 residual
+    ///   contract holds either way. `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except
     ///   that its multigrid runs as the GPU V-cycle on a hardware adapter, from
     ///   [`glatt_core::solver::AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS`] (`hessian`) and
     ///   [`glatt_core::solver::AUTO_DEVICE_SCREENED_MIN_UNKNOWNS`] (`laplacian`) unknowns on. Jacobi-PCG is never an
@@ -242,9 +243,9 @@ impl Session {
                 solver.resolve(n, glatt_core::solver::auto_multigrid_min_unknowns(grid, energy)),
             ));
         };
-        // The device V-cycle runs in f64 only.
-        let gpu_mg_possible = ctx.has_f64();
-        let gpu_mg_wanted = gpu_mg_possible && (self.gpu_requested || !ctx.is_software());
+        // The device V-cycle runs in f64, or without SHADER_F64 (or asked to) in f32 inside the
+        // host's f64 PCG (`Precision::F64` on an adapter without f64 fails at its set-up).
+        let gpu_mg_wanted = self.gpu_requested || !ctx.is_software();
         // Auto's multigrid threshold: lower where the V-cycle runs on the device.
         let mg_from = if gpu_mg_wanted {
             glatt_core::solver::auto_device_multigrid_min_unknowns(grid, energy)
@@ -255,24 +256,12 @@ impl Session {
             SolverKind::Direct => Route::Cpu(SolverKind::Direct),
             SolverKind::Pcg => Route::GpuPcg,
             SolverKind::Multigrid if gpu_mg_wanted => Route::GpuMultigrid,
-            SolverKind::Multigrid if self.gpu_requested => {
-                return Err(GlattError::Gpu(format!(
-                    "the GPU multigrid needs SHADER_F64, which {} lacks; use --backend cpu or --solver pcg",
-                    ctx.adapter_name()
-                )))
-            }
             SolverKind::Multigrid => Route::Cpu(SolverKind::Multigrid),
-            SolverKind::Auto if self.gpu_requested => {
-                // The device multigrid converges for every energy (`laplacian`: the screened
-                // Poisson preconditioner, 24 iterations at 96^2, where Jacobi-PCG misses 1e-8
-                // after 5000 at 256^2; `laplacian-natural`: the Schur complement one); on
-                // meshes only while the AMG converges fast (`MeshBudget`, during the solve).
-                if gpu_mg_possible {
-                    Route::GpuMultigrid
-                } else {
-                    Route::GpuPcg
-                }
-            }
+            // The device multigrid converges for every energy (`laplacian`: the screened Poisson
+            // preconditioner, 24 iterations at 96^2, where Jacobi-PCG misses 1e-8 after 5000 at
+            // 256^2; `laplacian-natural`: the Schur complement one); on meshes only while the
+            // AMG converges fast (`MeshBudget`, during the solve).
+            SolverKind::Auto if self.gpu_requested => Route::GpuMultigrid,
             SolverKind::Auto => match solver.resolve(n, mg_from) {
                 // (`resolve` picks multigrid only for grid hessian and laplacian systems.)
                 SolverKind::Multigrid if gpu_mg_wanted => Route::GpuMultigrid,
@@ -307,7 +296,10 @@ impl Session {
         })
     }
 
-    /// Sets the GPU arithmetic (`Auto`: f64 when the adapter has `SHADER_F64`).
+    /// Sets the GPU arithmetic (`Auto`: f64 when the adapter has `SHADER_F64`, else f32): for
+    /// Jacobi-PCG f32 kernels refined on the device ([`GpuSystem`]), for the device multigrid an
+    /// f32 V-cycle inside the host's f64 PCG ([`glatt_gpu::multigrid`]). `F64` without
+    /// `SHADER_F64` makes GPU solves fail with the reason.
     pub fn set_precision(&mut self, precision: Precision) {
         self.precision = precision;
     }
@@ -471,11 +463,19 @@ impl Session {
                     let nodes: Vec<(usize, usize)> = problem.free().iter().map(|&k| g.nodes()[k]).collect();
                     let a = problem.reduced_matrix();
                     let mg = GridMultigrid::new(g.rows(), g.cols(), &nodes, a, &MultigridOptions::default())?;
-                    GpuVcycle::new(ctx, VcyclePlan::from_multigrid(a, &mg, &VcycleOptions::default())?)?
+                    GpuVcycle::with_precision(
+                        ctx,
+                        VcyclePlan::from_multigrid(a, &mg, &VcycleOptions::default())?,
+                        self.precision,
+                    )?
                 }
                 Domain::Mesh(_) => {
                     let amg = problem.mesh_amg()?.0;
-                    GpuVcycle::new(ctx, VcyclePlan::from_amg(amg, &VcycleOptions::default())?)?
+                    GpuVcycle::with_precision(
+                        ctx,
+                        VcyclePlan::from_amg(amg, &VcycleOptions::default())?,
+                        self.precision,
+                    )?
                 }
             };
             // Hierarchy, plan and upload.
@@ -780,6 +780,7 @@ fn device_stats(vcycle: &GpuVcycle, preconditioner: &str, n: usize) -> SolveStat
     stats.backend = "gpu".into();
     stats.adapter = Some(vcycle.adapter_name().to_string());
     stats.levels = Some(vcycle.plan().num_levels());
+    stats.precision = vcycle.precision().name().into();
     stats
 }
 
@@ -1083,6 +1084,17 @@ impl Smoother<'_> {
                 }
             };
             let t = std::time::Instant::now();
+            // The V-cycle's arithmetic (f64, or f32 inside the host's f64 PCG).
+            let precision = glatt_gpu::multigrid::vcycle_precision(ctx, session.precision)?.0;
+            if self
+                .state
+                .gpu_vcycle
+                .as_ref()
+                .is_some_and(|(v, _)| v.precision() != precision)
+            {
+                // A resumed state from a session of another precision: upload anew.
+                self.state.gpu_vcycle = None;
+            }
             match &mut self.state.gpu_vcycle {
                 Some((_, a_old)) if *a_old == alpha => {}
                 Some((vcycle, a_old)) => {
@@ -1091,13 +1103,13 @@ impl Smoother<'_> {
                         vcycle.update(next)?;
                     } else {
                         // An AMG rebuild can change a pattern (exact cancellation): upload anew.
-                        *vcycle = GpuVcycle::new(ctx, next)?;
+                        *vcycle = GpuVcycle::with_precision(ctx, next, precision)?;
                     }
                     *a_old = alpha;
                     setup += t.elapsed().as_secs_f64();
                 }
                 None => {
-                    let vcycle = GpuVcycle::new(ctx, plan(None)?)?;
+                    let vcycle = GpuVcycle::with_precision(ctx, plan(None)?, precision)?;
                     setup += t.elapsed().as_secs_f64();
                     self.state.gpu_vcycle = Some((vcycle, alpha));
                 }

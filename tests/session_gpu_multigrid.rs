@@ -552,17 +552,14 @@ fn requested_gpu_auto_solves_problems_beyond_the_device_limits_on_the_cpu() {
     assert!(a.stats.backend == "cpu" && a.stats.fallback.is_some(), "{:?}", a.stats);
 }
 
-/// A solve of several right-hand sides beyond the device's limits (a device without f64, whose
-/// `auto` route is Jacobi-PCG with a set of vectors per right-hand side, capped at 64 KiB per
-/// buffer, where one right-hand side's vectors fit and four do not): `auto` solves those on the
-/// CPU, the smoother goes back to the device for one right-hand side, and solves four (or more)
-/// on the CPU at once after that.
+/// A solve beyond the device's limits (a device capped at 16 KiB per buffer, below the device
+/// V-cycle's coarsest inverse): `auto` solves it on the CPU and says why, and the smoother's later
+/// `auto` solves go there at once.
 #[test]
-fn several_right_hand_sides_beyond_the_device_limits_do_not_keep_a_smoother_on_the_cpu() {
+fn a_solve_beyond_the_device_limits_falls_back_to_the_cpu_under_auto() {
     let Some(_) = gpu_session() else { return };
     let small = glatt::gpu::GpuContext::new(&glatt::gpu::GpuOptions {
-        max_buffer_bytes: Some(64 << 10),
-        without_f64: true,
+        max_buffer_bytes: Some(16 << 10),
         ..Default::default()
     })
     .expect("a device with small limits");
@@ -582,11 +579,7 @@ fn several_right_hand_sides_beyond_the_device_limits_do_not_keep_a_smoother_on_t
     assert_eq!(four.stats.backend, "cpu");
     let why = four.stats.fallback.as_deref().expect("the reason");
     assert!(why.contains("problem too large"), "{why}");
-    let one = smoother
-        .solve(1e-3, &data[..1], &SolveOptions::default(), &mut |_| true)
-        .expect("solved on the device");
-    assert_eq!(one.stats.backend, "gpu", "{:?}", one.stats);
-    assert!(one.stats.fallback.is_none() && one.stats.relative_residual <= 1e-8);
+    assert!(four.stats.relative_residual <= 1e-8);
     let again = smoother
         .solve(2e-3, &data, &SolveOptions::default(), &mut |_| true)
         .expect("solved on the CPU");
@@ -596,12 +589,23 @@ fn several_right_hand_sides_beyond_the_device_limits_do_not_keep_a_smoother_on_t
         .fallback
         .as_deref()
         .is_some_and(|w| w.contains("problem too large")));
+    // Named explicitly, the device multigrid reports the limit as the error it is.
+    let mg = SolveOptions {
+        solver: SolverKind::Multigrid,
+        ..SolveOptions::default()
+    };
+    let e = gpu
+        .smooth(Domain::Grid(&g), Energy::Laplacian, 1e-3, &data[..1], &mg)
+        .expect_err("beyond the limits");
+    assert!(matches!(e, glatt::GlattError::DeviceLimit { .. }), "{e}");
 }
 
-/// A device without f64: `auto` takes the f32 Jacobi-PCG refined in double-single (and meets
-/// the f64 residual), and the device multigrid, which needs f64, is refused with the reason.
+/// A device without f64: `auto` and `multigrid` take the device multigrid with the f32 V-cycle
+/// inside the host's f64 PCG (statistics: `f32+refinement`) and meet the f64 residual, for
+/// `laplacian` (screened Poisson) and `hessian`; Jacobi-PCG still runs in f32 with double-single
+/// refinement; asking for f64 is refused with the reason.
 #[test]
-fn a_device_without_f64_routes_auto_to_refined_jacobi_pcg_and_refuses_the_device_multigrid() {
+fn a_device_without_f64_runs_the_device_multigrid_in_f32_and_meets_the_f64_residual() {
     let Some(_) = gpu_session() else { return };
     let ctx = glatt::gpu::GpuContext::new(&glatt::gpu::GpuOptions {
         without_f64: true,
@@ -609,36 +613,61 @@ fn a_device_without_f64_routes_auto_to_refined_jacobi_pcg_and_refuses_the_device
     })
     .expect("a device");
     assert!(!ctx.has_f64());
-    let gpu = Session::with_gpu(ctx);
+    let mut gpu = Session::with_gpu(ctx);
     let g = disk(32);
     assert_eq!(
         gpu.route(Domain::Grid(&g), Energy::Laplacian, SolverKind::Auto)
             .expect("route"),
-        Route::GpuPcg
+        Route::GpuMultigrid
     );
     let f: Vec<f64> = (0..g.num_unknowns()).map(|k| g.position(k)[0].sin()).collect();
-    let a = gpu
-        .smooth(
-            Domain::Grid(&g),
-            Energy::Laplacian,
-            1e-3,
-            std::slice::from_ref(&f),
-            &SolveOptions::default(),
-        )
-        .expect("solved on the device");
-    assert_eq!(
-        (a.stats.backend.as_str(), a.stats.precision.as_str()),
-        ("gpu", "f32+refinement"),
-        "{:?}",
-        a.stats
-    );
-    assert!(a.stats.relative_residual <= 1e-8);
-    let mg = SolveOptions {
-        solver: SolverKind::Multigrid,
+    let direct = Session::new(Backend::Cpu).expect("cpu session");
+    let opts = |solver| SolveOptions {
+        solver,
         ..SolveOptions::default()
     };
+    for (energy, solver) in [
+        (Energy::Laplacian, SolverKind::Auto),
+        (Energy::Hessian, SolverKind::Multigrid),
+        (Energy::Hessian, SolverKind::Pcg),
+    ] {
+        let a = gpu
+            .smooth(Domain::Grid(&g), energy, 1e-3, std::slice::from_ref(&f), &opts(solver))
+            .expect("solved on the device");
+        assert_eq!(
+            (a.stats.backend.as_str(), a.stats.precision.as_str()),
+            ("gpu", "f32+refinement"),
+            "{energy:?} {solver:?}: {:?}",
+            a.stats
+        );
+        let want = if solver == SolverKind::Pcg { "pcg" } else { "multigrid" };
+        assert_eq!(a.stats.solver, want, "{:?}", a.stats);
+        assert!(a.stats.relative_residual <= 1e-8, "{:?}", a.stats);
+        let d = direct
+            .smooth(
+                Domain::Grid(&g),
+                energy,
+                1e-3,
+                std::slice::from_ref(&f),
+                &opts(SolverKind::Direct),
+            )
+            .expect("direct");
+        let diff = a.values[0]
+            .iter()
+            .zip(&d.values[0])
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        assert!(diff <= 1e-6, "{energy:?} {solver:?}: {diff:e} from the direct solve");
+    }
+    gpu.set_precision(glatt::gpu::Precision::F64);
     let e = gpu
-        .smooth(Domain::Grid(&g), Energy::Hessian, 1e-3, std::slice::from_ref(&f), &mg)
+        .smooth(
+            Domain::Grid(&g),
+            Energy::Hessian,
+            1e-3,
+            std::slice::from_ref(&f),
+            &opts(SolverKind::Multigrid),
+        )
         .expect_err("no f64");
     assert!(e.to_string().contains("SHADER_F64"), "{e}");
 }

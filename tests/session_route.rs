@@ -217,7 +217,7 @@ fn device_without_f64() -> Option<glatt::gpu::GpuContext> {
 }
 
 #[test]
-fn without_shader_f64_the_gpu_routes_avoid_the_f64_vcycle() {
+fn without_shader_f64_the_device_multigrid_runs_in_f32() {
     let Some(ctx) = device_without_f64() else {
         assert!(!common::gpu_required(), "GPU required");
         eprintln!("skipping: no GPU adapter");
@@ -227,19 +227,29 @@ fn without_shader_f64_the_gpu_routes_avoid_the_f64_vcycle() {
     let g = disk(24);
     let requested = Session::with_gpu(ctx.clone());
     let r = |s: &Session, k: SolverKind| s.route(Domain::Grid(&g), Energy::Hessian, k);
-    assert_eq!(r(&requested, SolverKind::Auto).expect("route"), Route::GpuPcg);
-    let e = r(&requested, SolverKind::Multigrid).expect_err("no f64 V-cycle");
-    assert!(e.to_string().contains("SHADER_F64"), "{e}");
+    assert_eq!(r(&requested, SolverKind::Auto).expect("route"), Route::GpuMultigrid);
+    assert_eq!(
+        r(&requested, SolverKind::Multigrid).expect("route"),
+        Route::GpuMultigrid
+    );
+    // A software adapter merely found: the CPU multigrid, as with f64.
     let found = Session::auto_with_gpu(ctx);
     assert_eq!(
         r(&found, SolverKind::Multigrid).expect("route"),
         Route::Cpu(SolverKind::Multigrid)
     );
-    // And auto on the requested f32 device solves (Jacobi-PCG in f32 with f64 refinement).
+    // And auto on the requested f32 device solves (the f32 V-cycle in the host's f64 PCG).
     let f: Vec<f64> = g.positions().iter().map(|p| p[0] * p[1]).collect();
     let s = requested
         .smooth(Domain::Grid(&g), Energy::Hessian, 1e-2, &[f], &SolveOptions::default())
         .expect("f32 solve");
-    assert_eq!(s.stats.backend, "gpu");
+    assert_eq!(
+        (
+            s.stats.backend.as_str(),
+            s.stats.solver.as_str(),
+            s.stats.precision.as_str()
+        ),
+        ("gpu", "multigrid", "f32+refinement")
+    );
     assert!(s.stats.relative_residual <= 1e-8);
 }

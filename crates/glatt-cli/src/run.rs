@@ -469,7 +469,7 @@ fn write_stats(
         warn(
             common,
             &format!(
-                "--precision f32 applies to the GPU's Jacobi-PCG only; this {} solve ran in f64",
+                "--precision f32 applies to the GPU's solvers only; this {} solve ran on the CPU in f64",
                 stats.solver
             ),
         );

@@ -545,8 +545,9 @@ fn gpu_backend_agrees_with_the_cpu_and_names_its_adapter() {
 
 #[test]
 fn gpu_multigrid_agrees_with_cpu_multigrid() {
-    // A 48x48 disk with a hole, Hessian smoothing through the GPU V-cycle and the CPU one;
-    // laplacian-natural through the Schur complement preconditioner, its inner solves on either.
+    // A 48x48 disk with a hole, Hessian smoothing through the GPU V-cycle (f64, and f32 inside
+    // the host's f64 PCG) and the CPU one; laplacian-natural through the Schur complement
+    // preconditioner, its inner solves on either.
     let n = 48;
     let grid = glatt::GridDomain::from_fn(n, n, 1.0 / 47.0, |x, y| {
         (x - 0.5).hypot(y - 0.5) < 0.46 && (x - 0.62).hypot(y - 0.45) > 0.1
@@ -558,8 +559,8 @@ fn gpu_multigrid_agrees_with_cpu_multigrid() {
     let png = tmp("mg-disk.png");
     glatt::io::write_png(&png, &grid, &data).expect("png");
     for energy in ["hessian", "laplacian-natural"] {
-        let run = |backend: &str, out: &Path, stats: &Path| {
-            glatt(&[
+        let run_with = |backend: &str, out: &Path, stats: &Path, extra: &[&str]| {
+            let args = [
                 "smooth",
                 "--image",
                 s(&png),
@@ -575,8 +576,10 @@ fn gpu_multigrid_agrees_with_cpu_multigrid() {
                 s(out),
                 "--stats-json",
                 s(stats),
-            ])
+            ];
+            glatt(&[&args[..], extra].concat())
         };
+        let run = |backend: &str, out: &Path, stats: &Path| run_with(backend, out, stats, &[]);
         let (gpu_out, gpu_stats) = (
             tmp(&format!("mg-gpu-{energy}.txt")),
             tmp(&format!("mg-gpu-{energy}.json")),
@@ -595,13 +598,28 @@ fn gpu_multigrid_agrees_with_cpu_multigrid() {
         );
         let o = run("cpu", &cpu_out, &cpu_stats);
         assert!(o.status.success(), "{}", stderr(&o));
+        // The f32 V-cycle inside the host's f64 PCG (what adapters without f64 run).
+        let (f32_out, f32_stats) = (
+            tmp(&format!("mg-gpu32-{energy}.txt")),
+            tmp(&format!("mg-gpu32-{energy}.json")),
+        );
+        let o = run_with("gpu", &f32_out, &f32_stats, &["--precision", "f32"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(!stderr(&o).contains("warning"), "{}", stderr(&o));
         let (g, c) = (read_values(&gpu_out), read_values(&cpu_out));
         let d = rel_l2(&g, &c);
         assert!(d < 1e-6, "gpu vs cpu multigrid {d}");
-        for (path, backend) in [(&gpu_stats, "gpu"), (&cpu_stats, "cpu")] {
+        let d = rel_l2(&read_values(&f32_out), &c);
+        assert!(d < 1e-6, "gpu f32 vs cpu multigrid {d}");
+        for (path, backend, precision) in [
+            (&gpu_stats, "gpu", "f64"),
+            (&f32_stats, "gpu", "f32+refinement"),
+            (&cpu_stats, "cpu", "f64"),
+        ] {
             let json: serde_json::Value =
                 serde_json::from_str(&std::fs::read_to_string(path).expect("stats")).expect("json");
             assert_eq!(json["backend"], backend);
+            assert_eq!(json["precision"], precision, "{json}");
             assert_eq!(json["solver"], "multigrid");
             assert!(json["levels"].as_u64().is_some_and(|l| l >= 2), "{json}");
             assert!(
@@ -878,8 +896,8 @@ fn extreme_data_scales_give_the_scaled_solution() {
     }
 }
 
-/// `--precision f32` names what it applies to when the solve ran in f64 (the multigrid and
-/// direct solvers have no f32 path).
+/// `--precision f32` names what it applies to when the solve ran in f64 (on the CPU: `auto`
+/// takes the direct solver for this image, on lavapipe too).
 #[test]
 fn an_unused_precision_is_a_warning() {
     let png = fixture_png();
@@ -887,7 +905,7 @@ fn an_unused_precision_is_a_warning() {
     let err = stderr(&o);
     assert!(o.status.success(), "{err}");
     assert!(
-        err.contains("warning: --precision f32 applies to the GPU's Jacobi-PCG only"),
+        err.contains("warning: --precision f32 applies to the GPU's solvers only"),
         "{err}"
     );
 }

@@ -20,8 +20,13 @@
 //! transfers, the screened system) in stencil form where they have one (`glatt_gpu::stencil`,
 //! the default) or all in CSR; `both` prints a device line for each.
 //!
+//! `--precision f64|f32|both`: the device V-cycle in f64 (the default) or in f32 preconditioning
+//! an f64 PCG on the host (what adapters without `SHADER_F64` run); `both` prints a device line
+//! for each. Each device solve follows one untimed V-cycle (the first dispatches).
+//!
 //! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T]
-//! [--energy hessian|laplacian|laplacian-natural] [--cycle v|default] [--storage S] [n ...]`
+//! [--energy hessian|laplacian|laplacian-natural] [--cycle v|default] [--storage S]
+//! [--precision P] [n ...]`
 //! (default 256 512).
 
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
@@ -31,7 +36,7 @@ use glatt_core::solver::{pcg, relative_residual};
 use glatt_core::solver::{DirectSolver, StopRule};
 use glatt_core::{CsrMatrix, Discretization, Energy, GlattError, GridDomain, Jacobi, Preconditioner};
 use glatt_gpu::multigrid::{GpuNaturalSchur, GpuVcycle, Matrix, VcycleOptions, VcyclePlan};
-use glatt_gpu::{GpuContext, GpuOptions};
+use glatt_gpu::{GpuContext, GpuOptions, Precision};
 use std::time::Instant;
 
 fn disk_with_two_holes(n: usize) -> Result<GridDomain, GlattError> {
@@ -134,6 +139,18 @@ fn main() -> Result<(), GlattError> {
         };
         args.drain(i..i + 2);
     }
+    // `--precision f64|f32|both`: the device V-cycle's arithmetic (f32: the V-cycle in f32
+    // preconditioning the host's f64 PCG, as on adapters without f64); `both` prints a line for each.
+    let mut precisions = vec![Precision::F64];
+    if let Some(i) = args.iter().position(|a| a == "--precision") {
+        precisions = match args.get(i + 1).map(String::as_str) {
+            Some("f64") => vec![Precision::F64],
+            Some("f32") => vec![Precision::F32Refined],
+            Some("both") => vec![Precision::F64, Precision::F32Refined],
+            _ => return Err(GlattError::InvalidInput("--precision needs f64, f32 or both".into())),
+        };
+        args.drain(i..i + 2);
+    }
     let mut energy = Energy::Hessian;
     if let Some(i) = args.iter().position(|a| a == "--energy") {
         energy = args
@@ -166,7 +183,7 @@ fn main() -> Result<(), GlattError> {
             })
             .collect();
         if energy == Energy::LaplacianNatural {
-            natural(&ctx, &g, (&a, &b), (alpha, tol), &storages)?;
+            natural(&ctx, &g, (&a, &b), (alpha, tol), &storages, &precisions)?;
             continue;
         }
         // hessian: a V-cycle of `a`; laplacian: the screened Poisson preconditioner.
@@ -216,8 +233,8 @@ fn main() -> Result<(), GlattError> {
             ]);
             json(&f);
         }
-        // Device V-cycle PCG, per storage of its matrices.
-        for &stencil_form in &storages {
+        // Device V-cycle PCG, per storage of its matrices and precision.
+        for (stencil_form, precision) in storages.iter().flat_map(|&st| precisions.iter().map(move |&p| (st, p))) {
             let plan = match (&screened, &mg) {
                 (Some(sp), _) => VcyclePlan::from_screened(
                     &a,
@@ -239,14 +256,16 @@ fn main() -> Result<(), GlattError> {
                 }
                 (None, None) => return Err(GlattError::InvalidInput("no hierarchy".into())),
             };
-            let gpu = GpuVcycle::new(&ctx, plan)?;
-            let _warm = gpu.solve(&b, tol, 200);
+            let gpu = GpuVcycle::with_precision(&ctx, plan, precision)?;
+            // One V-cycle first (the device's first dispatches), then the timed solve.
+            gpu.apply(&b)?;
             let t = Instant::now();
             let r = gpu.solve(&b, tol, 200);
             let seconds = t.elapsed().as_secs_f64();
             let mut f = common("gpu-multigrid-pcg");
             f.extend([
                 ("adapter", s(ctx.adapter_name())),
+                ("precision", s(gpu.precision().name())),
                 ("levels", format!("{:?}", gpu.plan().level_sizes())),
                 ("storage", s(if stencil_form { "stencil" } else { "csr" })),
                 ("stencil_form", stencil_matrices(gpu.plan())),
@@ -307,6 +326,7 @@ fn natural(
     (a, b): (&CsrMatrix, &[f64]),
     (alpha, tol): (f64, f64),
     storages: &[bool],
+    precisions: &[Precision],
 ) -> Result<(), GlattError> {
     let n = g.rows();
     let common = |solver: &str| {
@@ -344,7 +364,10 @@ fn natural(
         .ok_or_else(|| GlattError::InvalidInput("no grid hierarchy".into()))?;
     let rhs = [b.to_vec()];
     // The device lines (one per storage of Sigma's levels), then the CPU line.
-    let mut runs: Vec<Option<bool>> = storages.iter().map(|&st| Some(st)).collect();
+    let mut runs: Vec<Option<(bool, Precision)>> = storages
+        .iter()
+        .flat_map(|&st| precisions.iter().map(move |&p| Some((st, p))))
+        .collect();
     runs.push(None);
     for storage in runs {
         let mut stats = glatt_core::SolveStats::cpu("multigrid", "", a.nrows());
@@ -354,13 +377,14 @@ fn natural(
             "cpu-schur-pcg"
         });
         let (r, seconds) = match storage {
-            Some(stencil_form) => {
+            Some((stencil_form, precision)) => {
                 let t = Instant::now();
                 let options = VcycleOptions {
                     stencil_form,
                     ..VcycleOptions::default()
                 };
-                let gpu = GpuVcycle::new(ctx, VcyclePlan::from_multigrid(schur.sigma(), mg, &options)?)?;
+                let plan = VcyclePlan::from_multigrid(schur.sigma(), mg, &options)?;
+                let gpu = GpuVcycle::with_precision(ctx, plan, precision)?;
                 let upload = t.elapsed().as_secs_f64();
                 let pre = GpuNaturalSchur::new(&schur, &gpu)?;
                 let t = Instant::now();
@@ -368,6 +392,7 @@ fn natural(
                 f.extend([
                     ("preconditioner", s(pre.name())),
                     ("adapter", s(ctx.adapter_name())),
+                    ("precision", s(gpu.precision().name())),
                     ("storage", s(if stencil_form { "stencil" } else { "csr" })),
                     ("stencil_form", stencil_matrices(gpu.plan())),
                     ("upload_seconds", format!("{upload:.4}")),

@@ -100,7 +100,8 @@ pub struct Refine {
 }
 
 /// Mirror of `struct MgParams` in `shaders/shared/mg_params.wgsl` composed with `real = f64`
-/// (the multigrid kernels run in f64 only).
+/// (the f64 V-cycle; [`MgParams32`] is the f32 one's). The host builds this and
+/// [`MgParams::bytes`] writes the layout of the kernels' precision.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
 pub struct MgParams {
@@ -120,6 +121,49 @@ pub struct MgParams {
     pub c2: f64,
     /// Fourth coefficient (unused by the current kernels).
     pub c3: f64,
+}
+
+/// Mirror of `struct MgParams` composed with `real = f32` (the f32 V-cycle): [`MgParams`] with
+/// the coefficients rounded to f32.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
+pub struct MgParams32 {
+    /// Rows of the output vector.
+    pub n: u32,
+    /// `MG_X_ZERO` (bit 0), `MG_DIAG` (bit 1), `MG_STENCIL` (bit 2).
+    pub flags: u32,
+    /// Padding.
+    pub pad0: u32,
+    /// Padding.
+    pub pad1: u32,
+    /// First coefficient.
+    pub c0: f32,
+    /// Second coefficient.
+    pub c1: f32,
+    /// Third coefficient.
+    pub c2: f32,
+    /// Fourth coefficient (unused by the current kernels).
+    pub c3: f32,
+}
+
+impl MgParams {
+    /// The uniform's bytes for kernels composed with `real` (f32: [`MgParams32`]).
+    pub fn bytes(&self, real: crate::shaders::Real) -> Vec<u8> {
+        match real {
+            crate::shaders::Real::F64 => bytemuck::bytes_of(self).to_vec(),
+            crate::shaders::Real::F32 => bytemuck::bytes_of(&MgParams32 {
+                n: self.n,
+                flags: self.flags,
+                pad0: self.pad0,
+                pad1: self.pad1,
+                c0: self.c0 as f32,
+                c1: self.c1 as f32,
+                c2: self.c2 as f32,
+                c3: self.c3 as f32,
+            })
+            .to_vec(),
+        }
+    }
 }
 
 /// `MG_X_ZERO` in mg_params.wgsl: the input `x` is zero.

@@ -85,11 +85,35 @@
 //! [`GpuVcycle::solve`] is a host-driven PCG for `A_0 u = b`: `q = A_0 p`, the vector updates and
 //! the V-cycle run on the device (`mg_spmv`, `mg_axpy`, `mg_dot`); per iteration only the
 //! per-workgroup partial sums of the three dot products come back (two readbacks).
+//!
+//! # f32
+//! On adapters without `SHADER_F64` (most consumer GPUs, and every Metal device), or when f32 is
+//! asked for ([`GpuVcycle::with_precision`], `--precision f32`), the same kernels run composed
+//! with `real = f32`: the level operators, transfers, diagonals, coarsest inverse and vectors of
+//! the V-cycle are f32 on the device. PCG then runs on the host in f64
+//! ([`glatt_core::solver::pcg`] with `A_0` from the CPU matrix), and the device applies the
+//! V-cycle to each residual (scaled by a power of two that brings its largest entry into
+//! `[0.5, 1)`, exactly; one upload and one readback of a vector per iteration). The residual
+//! contract is the f64 one; only the preconditioner is f32. Statistics name this
+//! [`Precision::F32Refined`] (`f32+refinement`).
+//!
+//! Why not the device PCG in f32 with refinement on the host (as the Jacobi path does): the
+//! assembled operators are not positive definite once rounded to f32. Rows of the `hessian`
+//! system cancel to the mass term `(1 - alpha) h^2` (the energy's rows annihilate affine
+//! functions), while rounding perturbs each entry by about 1e-7 of `alpha / h^2`; from 256^2 on
+//! (alpha 1e-3) the perturbation exceeds the mass, and an f32 PCG on the stored matrix broke down
+//! (`p . A p < 0`) at its first iteration at 256^2 and 512^2, and needed 57 iterations in 8
+//! corrections at 128^2 against 12 in f64 (tried in this crate's development, not kept). As a
+//! preconditioner the rounding costs little: the f32 V-cycle differs from its f64 twin by about
+//! 2e-4 (relative l2, 96^2) and the f64 PCG with it needs 13 / 13 / 21 iterations to 1e-8 (or
+//! the round-off floor) at 128^2 / 256^2 / 512^2 against 12 / 13 / 16 with the f64 V-cycle
+//! (hessian, disk with two holes, alpha 1e-3, lavapipe).
 
 use crate::context::GpuContext;
 use crate::layout::{MgParams, MG_DIAG, MG_STENCIL, MG_WG, MG_X_ZERO};
 use crate::shaders::{self, KernelSource, Real};
 use crate::stencil::StencilForm;
+use crate::system::Precision;
 use glatt_core::amg::AggregationAmg;
 use glatt_core::gmg::GridMultigrid;
 use glatt_core::schur::NaturalSchur;
@@ -1175,6 +1199,10 @@ pub struct GpuVcycle {
     pcg: PcgBuffers,
     /// Every device buffer (the bind groups reference them), for [`GpuVcycle::device_bytes`].
     resident: Vec<wgpu::Buffer>,
+    /// The kernels' arithmetic.
+    real: Real,
+    /// [`Precision::F64`] or [`Precision::F32Refined`].
+    precision: Precision,
     setup_seconds: f64,
 }
 
@@ -1187,8 +1215,8 @@ impl std::fmt::Debug for GpuVcycle {
     }
 }
 
-fn pipeline(ctx: &GpuContext, src: &KernelSource) -> Result<wgpu::ComputePipeline, GlattError> {
-    let text = shaders::compose(src, Real::F64).map_err(gpu_err)?;
+fn pipeline(ctx: &GpuContext, src: &KernelSource, real: Real) -> Result<wgpu::ComputePipeline, GlattError> {
+    let text = shaders::compose(src, real).map_err(gpu_err)?;
     ctx.scoped(&format!("compiling shader {}", src.name), || {
         let module = ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some(src.name),
@@ -1205,20 +1233,59 @@ fn pipeline(ctx: &GpuContext, src: &KernelSource) -> Result<wgpu::ComputePipelin
     })
 }
 
-fn f64_bytes(v: &[f64]) -> Vec<u8> {
-    bytemuck::cast_slice(v).to_vec()
+/// `v` in the kernels' arithmetic `real`; an error naming `what` when a finite value lies
+/// beyond f32's range (an f32 V-cycle of a matrix with entries beyond 3.4e38).
+fn real_bytes(v: &[f64], real: Real, what: &str) -> Result<Vec<u8>, GlattError> {
+    match real {
+        Real::F64 => Ok(bytemuck::cast_slice(v).to_vec()),
+        Real::F32 => {
+            let mut out = Vec::with_capacity(4 * v.len());
+            for &x in v {
+                let y = x as f32;
+                if x.is_finite() && !y.is_finite() {
+                    return Err(GlattError::InvalidInput(format!(
+                        "{what}: the value {x:e} lies beyond f32's range; solve in f64 (--precision f64)"
+                    )));
+                }
+                out.extend_from_slice(&y.to_le_bytes());
+            }
+            Ok(out)
+        }
+    }
 }
 
-fn from_f64_bytes(bytes: &[u8]) -> Vec<f64> {
-    bytes
-        .chunks_exact(8)
-        .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
-        .collect()
+/// Device values of arithmetic `real` as f64.
+fn from_real_bytes(bytes: &[u8], real: Real) -> Vec<f64> {
+    match real {
+        Real::F64 => bytes
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
+            .collect(),
+        Real::F32 => bytes
+            .chunks_exact(4)
+            .map(|c| f64::from(f32::from_le_bytes([c[0], c[1], c[2], c[3]])))
+            .collect(),
+    }
+}
+
+/// The arithmetic of a device V-cycle for `precision` on `ctx`: f64 for [`Precision::F64`]
+/// (an error without `SHADER_F64`) and for [`Precision::Auto`] where the adapter has it, f32
+/// otherwise (both f32 precisions: the refinement's residual is formed on the host in f64).
+pub fn vcycle_precision(ctx: &GpuContext, precision: Precision) -> Result<(Precision, Real), GlattError> {
+    match precision {
+        Precision::F64 if !ctx.has_f64() => Err(gpu_err(format!(
+            "adapter {} has no SHADER_F64; its V-cycle runs in f32 inside an f64 PCG (--precision f32 or auto)",
+            ctx.adapter_name()
+        ))),
+        Precision::F64 => Ok((Precision::F64, Real::F64)),
+        Precision::Auto if ctx.has_f64() => Ok((Precision::F64, Real::F64)),
+        Precision::Auto | Precision::F32Refined | Precision::F32DoubleSingle => Ok((Precision::F32Refined, Real::F32)),
+    }
 }
 
 impl GpuVcycle {
     /// Uploads the hierarchy of `mg` (finest operator `a0`) and builds the V-cycle and PCG
-    /// dispatches. Needs `SHADER_F64`.
+    /// dispatches, in f64 where the adapter has `SHADER_F64`, else in f32 ([`GpuVcycle::new`]).
     pub fn from_multigrid(
         ctx: &GpuContext,
         a0: &CsrMatrix,
@@ -1228,15 +1295,21 @@ impl GpuVcycle {
         Self::new(ctx, VcyclePlan::from_multigrid(a0, mg, options)?)
     }
 
-    /// Uploads `plan` and builds the V-cycle and PCG dispatches. Needs `SHADER_F64`.
+    /// Uploads `plan` and builds the V-cycle and PCG dispatches: [`GpuVcycle::with_precision`]
+    /// with [`Precision::Auto`] (f64 where the adapter has `SHADER_F64`, else f32 with f64
+    /// refinement).
     pub fn new(ctx: &GpuContext, plan: VcyclePlan) -> Result<Self, GlattError> {
+        Self::with_precision(ctx, plan, Precision::Auto)
+    }
+
+    /// Uploads `plan` and builds the V-cycle and PCG dispatches in the arithmetic of
+    /// `precision` ([`vcycle_precision`]). In f32 the V-cycle's matrices and vectors on the
+    /// device are f32 and [`GpuVcycle::solve`] runs its PCG on the host in f64 (module docs,
+    /// "f32").
+    pub fn with_precision(ctx: &GpuContext, plan: VcyclePlan, precision: Precision) -> Result<Self, GlattError> {
         let t = std::time::Instant::now();
-        if !ctx.has_f64() {
-            return Err(gpu_err(format!(
-                "the GPU multigrid needs SHADER_F64, which {} lacks",
-                ctx.adapter_name()
-            )));
-        }
+        let (precision, real) = vcycle_precision(ctx, precision)?;
+        let size = real.size();
         let max_rows = ctx.device.limits().max_compute_workgroups_per_dimension as usize * MG_WG as usize;
         if let Some(n) = plan.level_sizes().into_iter().find(|&n| n > max_rows) {
             // One row per invocation, dispatched in x only.
@@ -1250,7 +1323,7 @@ impl GpuVcycle {
         }
         let pipelines = [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT]
             .iter()
-            .map(|k| pipeline(ctx, k))
+            .map(|k| pipeline(ctx, k, real))
             .collect::<Result<Vec<_>, _>>()?;
         let storage = |label: &str, bytes: &[u8]| -> Result<wgpu::Buffer, GlattError> {
             let b = ctx.buffer(label, bytes.len() as u64, STORAGE)?;
@@ -1272,7 +1345,7 @@ impl GpuVcycle {
             Ok(DeviceCsr {
                 row_ptr: storage(label, bytemuck::cast_slice(&to_u32(m.row_ptr())))?,
                 col_idx: storage(label, bytemuck::cast_slice(&to_u32(m.col_idx())))?,
-                values: storage(label, &f64_bytes(m.values()))?,
+                values: storage(label, &real_bytes(m.values(), real, label)?)?,
                 nrows: m.nrows(),
             })
         };
@@ -1282,7 +1355,7 @@ impl GpuVcycle {
                 Some(f) => Ok(DeviceCsr {
                     row_ptr: storage(label, bytemuck::cast_slice(f.pattern()))?,
                     col_idx: storage(label, bytemuck::cast_slice(f.columns()))?,
-                    values: storage(label, &f64_bytes(f.values()))?,
+                    values: storage(label, &real_bytes(f.values(), real, label)?)?,
                     nrows: f.nrows(),
                 }),
                 None => csr(label, m),
@@ -1301,7 +1374,7 @@ impl GpuVcycle {
         let diag: Vec<wgpu::Buffer> = plan
             .inv_diag
             .iter()
-            .map(|d| storage("multigrid D^-1", &f64_bytes(d)))
+            .map(|d| storage("multigrid D^-1", &real_bytes(d, real, "multigrid D^-1")?))
             .collect::<Result<_, _>>()?;
         // Screened Poisson plans: the smoothing system PCG multiplies by, and the diagonal M.
         let system = plan
@@ -1319,7 +1392,7 @@ impl GpuVcycle {
             .iter()
             .enumerate()
             .map(|(l, m)| {
-                let z = vec![0u8; m.nrows() * 8];
+                let z = vec![0u8; m.nrows() * size];
                 // `Y` is used on level 0 of screened Poisson plans only (8 bytes elsewhere).
                 let y = if l == 0 && plan.screened.is_some() { z.len() } else { 8 };
                 Ok([
@@ -1334,8 +1407,9 @@ impl GpuVcycle {
             .collect::<Result<_, GlattError>>()?;
         let buf = |v: Vector| &vectors[v.level][slot_index(v.slot)];
         let uniform = |params: MgParams| -> Result<wgpu::Buffer, GlattError> {
-            let b = ctx.buffer("multigrid params", std::mem::size_of::<MgParams>() as u64, UNIFORM)?;
-            ctx.queue.write_buffer(&b, 0, bytemuck::bytes_of(&params));
+            let bytes = params.bytes(real);
+            let b = ctx.buffer("multigrid params", bytes.len() as u64, UNIFORM)?;
+            ctx.queue.write_buffer(&b, 0, &bytes);
             Ok(b)
         };
         let bind = |pipe: usize, entries: &[&wgpu::Buffer]| -> wgpu::BindGroup {
@@ -1410,18 +1484,18 @@ impl GpuVcycle {
         })??;
         // PCG.
         let n0 = plan.ops[0].nrows();
-        let zero = vec![0u8; n0 * 8];
+        let zero = vec![0u8; n0 * size];
         let g0 = groups(n0) as usize;
         let xv = storage("pcg x", &zero)?;
         let pv = storage("pcg p", &zero)?;
         let qv = storage("pcg q", &zero)?;
         let partials = [
-            storage("pcg partials", &vec![0u8; g0 * 8])?,
-            storage("pcg partials", &vec![0u8; g0 * 8])?,
+            storage("pcg partials", &vec![0u8; g0 * size])?,
+            storage("pcg partials", &vec![0u8; g0 * size])?,
         ];
         let staging = ctx.buffer(
             "pcg staging",
-            ((2 * g0).max(n0) * 8) as u64,
+            ((2 * g0).max(n0) * size) as u64,
             wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
         )?;
         let vec_params = |c0: f64, c1: f64| MgParams {
@@ -1506,6 +1580,8 @@ impl GpuVcycle {
             values,
             pcg,
             resident,
+            real,
+            precision,
             setup_seconds: t.elapsed().as_secs_f64(),
         })
     }
@@ -1543,9 +1619,15 @@ impl GpuVcycle {
                 "GPU multigrid update: the new hierarchy differs in structure from the uploaded one".into(),
             ));
         }
-        let q = &self.ctx.queue;
+        // Every value is converted before the first write, so an error changes nothing.
+        let real = self.real;
+        let bytes = |v: &[f64], what: &str| real_bytes(v, real, what);
+        let mut writes: Vec<(&wgpu::Buffer, Vec<u8>)> = Vec::new();
         for (l, (buf, m)) in self.values.a_values.iter().zip(&plan.ops).enumerate() {
-            q.write_buffer(buf, 0, &f64_bytes(device_values(m, plan.stencil_form(Matrix::A(l)))));
+            writes.push((
+                buf,
+                bytes(device_values(m, plan.stencil_form(Matrix::A(l))), "multigrid A")?,
+            ));
         }
         // Transfers change only when the hierarchy re-smooths them (AMG); a grid's P stays.
         let transfers = [
@@ -1561,23 +1643,32 @@ impl GpuVcycle {
             for (l, (buf, (m, o))) in bufs.iter().zip(new.iter().zip(old)).enumerate() {
                 let values = device_values(m, plan.stencil_form(kind(l)));
                 if values != device_values(o, self.plan.stencil_form(kind(l))) {
-                    q.write_buffer(buf, 0, &f64_bytes(values));
+                    writes.push((buf, bytes(values, "multigrid transfer")?));
                 }
             }
         }
         for (buf, d) in self.values.diag.iter().zip(&plan.inv_diag) {
-            q.write_buffer(buf, 0, &f64_bytes(d));
+            writes.push((buf, bytes(d, "multigrid D^-1")?));
         }
-        q.write_buffer(&self.values.coarse_values, 0, &f64_bytes(plan.coarse_inverse.values()));
+        writes.push((
+            &self.values.coarse_values,
+            bytes(plan.coarse_inverse.values(), "multigrid coarsest inverse")?,
+        ));
         if let (Some(buf), Some(sc)) = (&self.values.system_values, &plan.screened) {
-            q.write_buffer(
+            writes.push((
                 buf,
-                0,
-                &f64_bytes(device_values(&sc.system, plan.forms.system.as_ref())),
-            );
+                bytes(
+                    device_values(&sc.system, plan.forms.system.as_ref()),
+                    "screened Poisson system",
+                )?,
+            ));
         }
         for (buf, op) in self.values.op_uniforms.iter().zip(&plan.program) {
-            q.write_buffer(buf, 0, bytemuck::bytes_of(&op_params(&plan, op)));
+            writes.push((buf, op_params(&plan, op).bytes(real)));
+        }
+        let q = &self.ctx.queue;
+        for (buf, data) in writes {
+            q.write_buffer(buf, 0, &data);
         }
         self.ctx.scoped("multigrid update", || ())?;
         self.plan = plan;
@@ -1587,6 +1678,12 @@ impl GpuVcycle {
     /// Where the hierarchy comes from (grid multigrid or mesh AMG).
     pub fn kind(&self) -> VcycleKind {
         self.plan.kind
+    }
+
+    /// The arithmetic: [`Precision::F64`], or [`Precision::F32Refined`] (f32 kernels, the
+    /// solution refined on the host in f64); [`Precision::name`] is what statistics report.
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// The adapter the V-cycle runs on.
@@ -1649,12 +1746,14 @@ impl GpuVcycle {
     pub fn apply(&self, r: &[f64]) -> Result<Vec<f64>, GlattError> {
         self.check_len(r)?;
         let r_buf = &self.vectors[0][slot_index(Slot::B)];
-        self.ctx.queue.write_buffer(r_buf, 0, &f64_bytes(r));
+        self.ctx
+            .queue
+            .write_buffer(r_buf, 0, &real_bytes(r, self.real, "multigrid input")?);
         let enc = self.encode(&[], Some(0));
         let z = &self.vectors[0][slot_index(Slot::X)];
-        let bytes = (r.len() * 8) as u64;
+        let bytes = (r.len() * self.real.size()) as u64;
         let data = self.ctx.read_back(enc, &[(z, 0, bytes)], &self.pcg.staging)?;
-        Ok(from_f64_bytes(&data))
+        Ok(from_real_bytes(&data, self.real))
     }
 
     fn write_params(&self, u: &wgpu::Buffer, c0: f64, c1: f64) {
@@ -1664,17 +1763,17 @@ impl GpuVcycle {
             c1,
             ..Default::default()
         };
-        self.ctx.queue.write_buffer(u, 0, bytemuck::bytes_of(&p));
+        self.ctx.queue.write_buffer(u, 0, &p.bytes(self.real));
     }
 
     /// Submits `enc` and sums the partials of the dots (one or two).
     fn read_dots(&self, enc: wgpu::CommandEncoder, count: usize) -> Result<Vec<f64>, GlattError> {
-        let bytes = (groups(self.plan.ops[0].nrows()) as u64) * 8;
+        let bytes = (groups(self.plan.ops[0].nrows()) as u64) * self.real.size() as u64;
         let copies: Vec<(&wgpu::Buffer, u64, u64)> = self.pcg.partials[..count].iter().map(|b| (b, 0, bytes)).collect();
         let data = self.ctx.read_back(enc, &copies, &self.pcg.staging)?;
         Ok(data
             .chunks_exact(bytes as usize)
-            .map(|c| from_f64_bytes(c).iter().sum())
+            .map(|c| from_real_bytes(c, self.real).iter().sum())
             .collect())
     }
 
@@ -1683,7 +1782,8 @@ impl GpuVcycle {
     /// The device iterates until its recursive residual meets `tol`; if the true residual misses
     /// it (round-off drift), PCG restarts from `x` with the true residual (at most 3 restarts).
     /// Errors on a breakdown (`p . A p <= 0` or a non-finite value) and with
-    /// [`GlattError::NotConverged`] after `max_iterations` in all.
+    /// [`GlattError::NotConverged`] after `max_iterations` in all. With an f32 V-cycle the PCG
+    /// runs on the host in f64 (module docs, "f32"), the device applying the V-cycle.
     pub fn solve(&self, b: &[f64], tol: f64, max_iterations: usize) -> Result<VcycleSolve, GlattError> {
         self.solve_from(b, None, tol, max_iterations, &mut |_| true)
     }
@@ -1732,6 +1832,9 @@ impl GpuVcycle {
             glatt_core::solver::unscale(&mut out.x, s)?;
             return Ok(out);
         }
+        if self.real == Real::F32 {
+            return self.host_pcg(b, x0, rule, max_iterations, progress, recursive_only);
+        }
         let tol = rule.tol;
         self.check_len(b)?;
         if let Some(x0) = x0 {
@@ -1763,8 +1866,12 @@ impl GpuVcycle {
         let mut restarts = 0;
         let mut last_res = f64::INFINITY;
         loop {
-            self.ctx.queue.write_buffer(r_buf, 0, &f64_bytes(&r));
-            self.ctx.queue.write_buffer(&pc.x, 0, &f64_bytes(&x));
+            self.ctx
+                .queue
+                .write_buffer(r_buf, 0, &real_bytes(&r, self.real, "pcg residual")?);
+            self.ctx
+                .queue
+                .write_buffer(&pc.x, 0, &real_bytes(&x, self.real, "pcg x")?);
             // z = V(r), rz, rr; the first direction is p = 0 p + z.
             let enc = self.encode(&[&pc.dot_rz, &pc.dot_rr], Some(0));
             let d = self.read_dots(enc, 2)?;
@@ -1798,7 +1905,7 @@ impl GpuVcycle {
             }
             let enc = self.ctx.device.create_command_encoder(&Default::default());
             let data = self.ctx.read_back(enc, &[(&pc.x, 0, (n0 * 8) as u64)], &pc.staging)?;
-            x = from_f64_bytes(&data);
+            x = from_real_bytes(&data, self.real);
             if recursive_only {
                 return Ok(VcycleSolve {
                     x,
@@ -1830,6 +1937,99 @@ impl GpuVcycle {
                 return Err(rule.not_converged("gpu multigrid pcg", iterations, res, floor));
             }
             restarts += 1;
+        }
+    }
+
+    /// The f32 V-cycle's solve: PCG on the host in f64 ([`glatt_core::solver::pcg`], with
+    /// `A_0` from the CPU matrix), preconditioned by the device V-cycle ([`DeviceVcycle`]).
+    fn host_pcg(
+        &self,
+        b: &[f64],
+        x0: Option<&[f64]>,
+        rule: StopRule,
+        max_iterations: usize,
+        progress: &mut dyn FnMut(Progress) -> bool,
+        recursive_only: bool,
+    ) -> Result<VcycleSolve, GlattError> {
+        self.check_len(b)?;
+        let t = std::time::Instant::now();
+        let a0 = self.plan.pcg_operator();
+        let mut x = match x0 {
+            Some(x0) => {
+                self.check_len(x0)?;
+                if x0.iter().all(|v| v.is_finite()) {
+                    x0.to_vec()
+                } else {
+                    vec![0.0; b.len()]
+                }
+            }
+            None => vec![0.0; b.len()],
+        };
+        let m = DeviceVcycle {
+            vcycle: self,
+            error: std::cell::RefCell::new(None),
+        };
+        let out = glatt_core::solver::pcg(a0, &m, b, &mut x, rule, max_iterations, progress);
+        if let Some(e) = m.error.borrow_mut().take() {
+            return Err(e);
+        }
+        let info = match out {
+            Ok(info) => info,
+            // An inner solve (recursive_only) returns what it reached; its outer solve judges.
+            Err(GlattError::NotConverged { iterations, .. }) if recursive_only => glatt_core::solver::CgInfo {
+                iterations,
+                relative_residual: glatt_core::solver::relative_residual(a0, &x, b),
+                roundoff_floor: None,
+            },
+            Err(e) => return Err(e),
+        };
+        Ok(VcycleSolve {
+            x,
+            iterations: info.iterations,
+            relative_residual: info.relative_residual,
+            restarts: 0,
+            seconds: t.elapsed().as_secs_f64(),
+            roundoff_floor: info.roundoff_floor,
+        })
+    }
+}
+
+/// The device V-cycle as a host [`Preconditioner`]: `z = V(s r) / s`, `s` a power of two that
+/// brings `r`'s largest entry into `[0.5, 1)` (exact; keeps f32 clear of underflow). The first
+/// device error is kept (a preconditioner cannot return one) and makes `z` NaN, which stops the
+/// PCG at once.
+struct DeviceVcycle<'a> {
+    vcycle: &'a GpuVcycle,
+    error: std::cell::RefCell<Option<GlattError>>,
+}
+
+impl Preconditioner for DeviceVcycle<'_> {
+    fn name(&self) -> &str {
+        "multigrid (chebyshev, gpu, f32)"
+    }
+
+    /// Every iteration (each runs a device V-cycle).
+    fn report_every(&self) -> usize {
+        1
+    }
+
+    fn apply(&self, r: &[f64], z: &mut [f64]) {
+        if self.error.borrow().is_some() {
+            z.fill(f64::NAN);
+            return;
+        }
+        let s = glatt_core::solver::unit_scale_within(r, 0);
+        let scaled: Vec<f64> = r.iter().map(|v| v * s).collect();
+        match self.vcycle.apply(&scaled) {
+            Ok(v) => {
+                for (zi, vi) in z.iter_mut().zip(&v) {
+                    *zi = vi / s;
+                }
+            }
+            Err(e) => {
+                *self.error.borrow_mut() = Some(e);
+                z.fill(f64::NAN);
+            }
         }
     }
 }

@@ -562,3 +562,136 @@ fn gpu_multigrid_pcg_solves_extreme_data_scales_like_unit_data() {
         assert!(rel_l2(&back, &unit.x) <= 1e-12, "{scale:e}");
     }
 }
+
+/// The f32 V-cycle ([`Precision::F32Refined`], and what [`Precision::Auto`] gives a device
+/// without f64): it matches the f64 CPU twin to f32 accuracy, and the host's f64 PCG with it
+/// meets the f64 residual of hessian grid smoothing (as many iterations as the f64 V-cycle, give
+/// or take a few), screened Poisson laplacian smoothing, mesh smoothing with AMG, and new values
+/// (an update); on a device without f64, Auto is f32 and F64 is refused with the reason.
+#[test]
+fn f32_vcycle_matches_its_twin_to_f32_accuracy_and_the_f64_pcg_meets_the_residual() {
+    use glatt_core::amg::{affine_near_null_space, AggregationAmg, AmgOptions};
+    use glatt_gpu::multigrid::vcycle_precision;
+    use glatt_gpu::Precision;
+    let Some(ctx) = common::context() else { return };
+    // Hessian grid.
+    let g = disk_two_holes(96);
+    let (a, b) = hessian_system(&g, 1e-3);
+    let mg = hierarchy(&g, &a);
+    let plan = VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::default()).expect("plan");
+    let gpu = GpuVcycle::with_precision(&ctx, plan.clone(), Precision::F32Refined).expect("upload");
+    assert_eq!(gpu.precision(), Precision::F32Refined);
+    let n = a.nrows();
+    let mut rng = Rng::new(21);
+    let r: Vec<f64> = rng.vec(n).iter().map(|v| v - 0.5).collect();
+    let mut twin = vec![0.0; n];
+    plan.apply(&r, &mut twin).expect("twin");
+    let d = rel_l2(&gpu.apply(&r).expect("device"), &twin);
+    eprintln!("f32 V-cycle vs the f64 CPU twin: relative l2 difference {d:e}");
+    assert!(d <= 1e-3 && d > 0.0, "f32 V-cycle vs twin: {d:e}");
+    let out = gpu.solve(&b, 1e-8, 200).expect("f32 solve");
+    let res = relative_residual(&a, &out.x, &b);
+    assert!(
+        res <= 1e-8 && (res - out.relative_residual).abs() <= 1e-3 * res,
+        "{res:e}"
+    );
+    if ctx.has_f64() {
+        let f64_its = GpuVcycle::new(&ctx, plan.clone())
+            .expect("upload")
+            .solve(&b, 1e-8, 200)
+            .expect("f64 solve")
+            .iterations;
+        eprintln!(
+            "96x96 hessian: {} iterations with the f32 V-cycle, {f64_its} with f64",
+            out.iterations
+        );
+        assert!(out.iterations <= f64_its + 4, "{} vs {f64_its}", out.iterations);
+    }
+    // A new alpha: the values are rewritten in f32.
+    let (a2, _) = hessian_system(&g, 3e-3);
+    let next = plan.with_operators(&a2, &hierarchy(&g, &a2)).expect("plan");
+    let mut updated = gpu;
+    assert!(updated.fits(&next));
+    updated.update(next).expect("update");
+    let out2 = updated
+        .solve_from(&b, Some(&out.x), 1e-8, 200, &mut |_| true)
+        .expect("solve");
+    assert!(relative_residual(&a2, &out2.x, &b) <= 1e-8);
+    // Screened Poisson (laplacian).
+    let (al, bl, sp) = screened_system(&g, 1e-3);
+    let plan = VcyclePlan::from_screened(&al, &sp, &VcycleOptions::screened()).expect("plan");
+    let s = GpuVcycle::with_precision(&ctx, plan, Precision::F32Refined)
+        .expect("upload")
+        .solve(&bl, 1e-8, 100)
+        .expect("screened solve");
+    assert!(
+        relative_residual(&al, &s.x, &bl) <= 1e-8 && s.iterations <= 25,
+        "{}",
+        s.iterations
+    );
+    // Mesh AMG.
+    let mesh = disk_mesh(40);
+    let q = mesh.energy_matrix(Energy::Hessian).expect("Q");
+    let m = mesh.mass_diagonal();
+    let am = q.add_scaled(1e-2, &CsrMatrix::from_diagonal(&m), 0.99).expect("A");
+    let amg = AggregationAmg::new(
+        &am,
+        &affine_near_null_space(mesh.positions(), true),
+        &AmgOptions::default(),
+    )
+    .expect("AMG");
+    let bm: Vec<f64> = mesh
+        .positions()
+        .iter()
+        .zip(&m)
+        .map(|(p, mi)| mi * (5.0 * p[0]).sin())
+        .collect();
+    let plan = VcyclePlan::from_amg(&amg, &VcycleOptions::default()).expect("plan");
+    let s = GpuVcycle::with_precision(&ctx, plan, Precision::F32Refined)
+        .expect("upload")
+        .solve(&bm, 1e-8, 200)
+        .expect("mesh solve");
+    assert!(
+        relative_residual(&am, &s.x, &bm) <= 1e-8 && s.iterations <= 60,
+        "{}",
+        s.iterations
+    );
+    // A device without f64.
+    let no_f64 = glatt_gpu::GpuContext::new(&glatt_gpu::GpuOptions {
+        without_f64: true,
+        ..Default::default()
+    })
+    .expect("a device");
+    assert_eq!(
+        vcycle_precision(&no_f64, Precision::Auto).expect("auto").0,
+        Precision::F32Refined
+    );
+    let e = GpuVcycle::with_precision(
+        &no_f64,
+        VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::default()).expect("plan"),
+        Precision::F64,
+    )
+    .expect_err("no f64");
+    assert!(e.to_string().contains("SHADER_F64"), "{e}");
+    let s = GpuVcycle::new(
+        &no_f64,
+        VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::default()).expect("plan"),
+    )
+    .expect("f32 upload")
+    .solve(&b, 1e-8, 200)
+    .expect("f32 solve");
+    assert!(relative_residual(&a, &s.x, &b) <= 1e-8);
+}
+
+/// An f32 V-cycle of a matrix beyond f32's range is an input error naming the precision, not
+/// an infinite preconditioner.
+#[test]
+fn an_f32_vcycle_refuses_values_beyond_f32() {
+    let Some(ctx) = common::context() else { return };
+    let g = disk_two_holes(32);
+    let (a, _) = hessian_system(&g, 1e-3);
+    let big = a.add_scaled(1e40, &a, 0.0).expect("scaled");
+    let plan = VcyclePlan::from_multigrid(&big, &hierarchy(&g, &big), &VcycleOptions::default()).expect("plan");
+    let e = GpuVcycle::with_precision(&ctx, plan, glatt_gpu::Precision::F32Refined).expect_err("beyond f32");
+    assert!(e.to_string().contains("beyond f32's range"), "{e}");
+}

@@ -245,29 +245,44 @@ fn refinement_structs_match_the_host_layout() {
 
 #[test]
 fn multigrid_struct_matches_the_host_layout() {
-    use glatt_gpu::layout::MgParams;
-    for k in MG_KERNELS {
-        let text = shaders::compose(&k, Real::F64).expect("compose");
-        let (module, _) = validate(k.name, &text);
-        let (members, size) = naga_layout(&module, "MgParams");
-        assert_eq!(size as usize, std::mem::size_of::<MgParams>(), "{}", k.name);
-        let host = [
-            ("n", std::mem::offset_of!(MgParams, n)),
-            ("flags", std::mem::offset_of!(MgParams, flags)),
-            ("pad0", std::mem::offset_of!(MgParams, pad0)),
-            ("pad1", std::mem::offset_of!(MgParams, pad1)),
-            ("c0", std::mem::offset_of!(MgParams, c0)),
-            ("c1", std::mem::offset_of!(MgParams, c1)),
-            ("c2", std::mem::offset_of!(MgParams, c2)),
-            ("c3", std::mem::offset_of!(MgParams, c3)),
-        ];
-        assert_eq!(members.len(), host.len());
-        for ((wn, wo), (hn, ho)) in members.iter().zip(host) {
-            assert_eq!((wn.as_str(), *wo as usize), (hn, ho), "{}", k.name);
+    use glatt_gpu::layout::{MgParams, MgParams32};
+    for real in [Real::F64, Real::F32] {
+        for k in MG_KERNELS {
+            let text = shaders::compose(&k, real).expect("compose");
+            let (module, _) = validate(k.name, &text);
+            let (members, size) = naga_layout(&module, "MgParams");
+            let host: [(&str, usize); 8] = match real {
+                Real::F64 => [
+                    ("n", std::mem::offset_of!(MgParams, n)),
+                    ("flags", std::mem::offset_of!(MgParams, flags)),
+                    ("pad0", std::mem::offset_of!(MgParams, pad0)),
+                    ("pad1", std::mem::offset_of!(MgParams, pad1)),
+                    ("c0", std::mem::offset_of!(MgParams, c0)),
+                    ("c1", std::mem::offset_of!(MgParams, c1)),
+                    ("c2", std::mem::offset_of!(MgParams, c2)),
+                    ("c3", std::mem::offset_of!(MgParams, c3)),
+                ],
+                Real::F32 => [
+                    ("n", std::mem::offset_of!(MgParams32, n)),
+                    ("flags", std::mem::offset_of!(MgParams32, flags)),
+                    ("pad0", std::mem::offset_of!(MgParams32, pad0)),
+                    ("pad1", std::mem::offset_of!(MgParams32, pad1)),
+                    ("c0", std::mem::offset_of!(MgParams32, c0)),
+                    ("c1", std::mem::offset_of!(MgParams32, c1)),
+                    ("c2", std::mem::offset_of!(MgParams32, c2)),
+                    ("c3", std::mem::offset_of!(MgParams32, c3)),
+                ],
+            };
+            // The bytes the host writes have the size of the composed struct.
+            assert_eq!(size as usize, MgParams::default().bytes(real).len(), "{}", k.name);
+            assert_eq!(members.len(), host.len());
+            for ((wn, wo), (hn, ho)) in members.iter().zip(host) {
+                assert_eq!((wn.as_str(), *wo as usize), (hn, ho), "{} {real:?}", k.name);
+            }
+            assert_eq!(constant(&module, "MG_X_ZERO"), glatt_gpu::layout::MG_X_ZERO);
+            assert_eq!(constant(&module, "MG_DIAG"), glatt_gpu::layout::MG_DIAG);
+            assert_eq!(constant(&module, "MG_STENCIL"), glatt_gpu::layout::MG_STENCIL);
+            assert_eq!(constant(&module, "MG_IRREGULAR"), glatt_gpu::layout::MG_IRREGULAR);
         }
-        assert_eq!(constant(&module, "MG_X_ZERO"), glatt_gpu::layout::MG_X_ZERO);
-        assert_eq!(constant(&module, "MG_DIAG"), glatt_gpu::layout::MG_DIAG);
-        assert_eq!(constant(&module, "MG_STENCIL"), glatt_gpu::layout::MG_STENCIL);
-        assert_eq!(constant(&module, "MG_IRREGULAR"), glatt_gpu::layout::MG_IRREGULAR);
     }
 }
