@@ -8,8 +8,10 @@
 //!
 //! Paths, side by side in one run: the CPU direct solve (numeric refactorisation per alpha), the
 //! CPU multigrid PCG (numeric hierarchy rebuild, warm start), and, when a GPU adapter exists, the
-//! GPU route that `--backend gpu --solver auto` takes (the device V-cycle for `hessian`, with
-//! value updates and warm start; Jacobi-PCG for the Laplacian energies, capped by `--max-it`; the CPU multigrid is capped at 200).
+//! GPU route that `--backend gpu --solver auto` takes (the device multigrid for every energy: the
+//! V-cycle for `hessian`, the screened Poisson V-cycles for `laplacian`, the Schur complement with
+//! device inner solves for `laplacian-natural`; with value updates and warm start, capped by
+//! `--max-it`; the CPU multigrid is capped at 200).
 //! A path that cannot meet the tolerance prints `"converged":false` and the error.
 //!
 //! `cpu-direct-idle-refresh` is the CPU direct path with the demo worker's idle-time work between

@@ -7,10 +7,15 @@
 //! hierarchy with its components), so [`glatt_core::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`] and
 //! [`glatt_core::solver::AUTO_SCREENED_MIN_UNKNOWNS`] are set from its figures.
 //!
+//! `--problem interpolate` runs [`InterpolationProblem`] instead (from which free-node count
+//! `auto` picks multigrid, [`InterpolationProblem::auto_multigrid_min_free`]): every 64th node
+//! fixed (scattered data, about 1.6% of the nodes) to the data's values, the first solve and a
+//! re-solve for other values of the same nodes; `unknowns` is then the free-node count.
+//!
 //! Usage: `cargo run --release -p glatt-core --example auto_bench -- [--sizes 512,1024]
-//! [--energies hessian,laplacian,laplacian-natural]`
+//! [--energies hessian,laplacian,laplacian-natural] [--problem smooth|interpolate]`
 
-use glatt_core::problem::SmoothingProblem;
+use glatt_core::problem::{InterpolationProblem, SmoothingProblem, Solution};
 use glatt_core::{Energy, GlattError, GridDomain, SolveOptions, SolverKind};
 use std::time::Instant;
 
@@ -39,6 +44,15 @@ fn main() -> Result<(), GlattError> {
         .split(',')
         .map(str::parse)
         .collect::<Result<_, _>>()?;
+    let interpolate = match arg(&args, "--problem").as_deref() {
+        None | Some("smooth") => false,
+        Some("interpolate") => true,
+        Some(other) => {
+            return Err(GlattError::InvalidInput(format!(
+                "--problem {other}: expected smooth or interpolate"
+            )))
+        }
+    };
     for &energy in &energies {
         for &n in &sizes {
             let g = domain(n)?;
@@ -52,25 +66,34 @@ fn main() -> Result<(), GlattError> {
                 })
                 .collect();
             for kind in [SolverKind::Direct, SolverKind::Multigrid] {
-                let t = Instant::now();
-                let mut p = SmoothingProblem::new(&g, energy)?;
-                let assembly_s = t.elapsed().as_secs_f64();
                 let opts = SolveOptions {
                     solver: kind,
                     accept_roundoff: true,
                     ..Default::default()
                 };
                 let t = Instant::now();
-                let first = p.solve(1e-3, std::slice::from_ref(&f), &opts, &mut |_| true)?;
-                let first_s = t.elapsed().as_secs_f64();
-                let t = Instant::now();
-                let again = p.solve(1.2e-3, std::slice::from_ref(&f), &opts, &mut |_| true)?;
-                let resolve_s = t.elapsed().as_secs_f64();
+                let (unknowns, assembly_s, first, first_s, again, resolve_s) = if interpolate {
+                    let fixed: Vec<usize> = (0..f.len()).step_by(64).collect();
+                    let values: Vec<f64> = fixed.iter().map(|&k| f[k]).collect();
+                    let other: Vec<f64> = values.iter().map(|v| 0.5 * v + 0.25).collect();
+                    let mut p = InterpolationProblem::new(&g, energy, &fixed)?;
+                    let assembly_s = t.elapsed().as_secs_f64();
+                    let (first, first_s) = timed(|| p.solve(std::slice::from_ref(&values), &opts, &mut |_| true))?;
+                    let (again, resolve_s) = timed(|| p.solve(std::slice::from_ref(&other), &opts, &mut |_| true))?;
+                    (p.free().len(), assembly_s, first, first_s, again, resolve_s)
+                } else {
+                    let mut p = SmoothingProblem::new(&g, energy)?;
+                    let assembly_s = t.elapsed().as_secs_f64();
+                    let (first, first_s) = timed(|| p.solve(1e-3, std::slice::from_ref(&f), &opts, &mut |_| true))?;
+                    let (again, resolve_s) = timed(|| p.solve(1.2e-3, std::slice::from_ref(&f), &opts, &mut |_| true))?;
+                    (p.num_unknowns(), assembly_s, first, first_s, again, resolve_s)
+                };
                 println!(
-                    "{{\"energy\":\"{energy}\",\"n\":{n},\"unknowns\":{},\"solver\":\"{}\",\"assembly_s\":{assembly_s:.3},\
+                    "{{\"problem\":\"{}\",\"energy\":\"{energy}\",\"n\":{n},\"unknowns\":{},\"solver\":\"{}\",\"assembly_s\":{assembly_s:.3},\
                      \"first_s\":{first_s:.3},\"first_setup_s\":{:.3},\"first_iterations\":{},\"first_residual\":{:.2e},\"resolve_s\":{resolve_s:.3},\
                      \"resolve_iterations\":{},\"resolve_preconditioner\":\"{}\"}}",
-                    p.num_unknowns(),
+                    if interpolate { "interpolate" } else { "smooth" },
+                    unknowns,
                     kind.name(),
                     first.stats.setup_seconds,
                     first.stats.iterations,
@@ -82,4 +105,11 @@ fn main() -> Result<(), GlattError> {
         }
     }
     Ok(())
+}
+
+/// `f()` and its wall-clock seconds.
+fn timed(f: impl FnOnce() -> Result<Solution, GlattError>) -> Result<(Solution, f64), GlattError> {
+    let t = Instant::now();
+    let out = f()?;
+    Ok((out, t.elapsed().as_secs_f64()))
 }

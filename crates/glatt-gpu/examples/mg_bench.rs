@@ -266,6 +266,10 @@ fn main() -> Result<(), GlattError> {
             f.extend([
                 ("adapter", s(ctx.adapter_name())),
                 ("precision", s(gpu.precision().name())),
+                (
+                    "host_coarse_level",
+                    gpu.host_coarse_level().map_or("null".into(), |l| l.to_string()),
+                ),
                 ("levels", format!("{:?}", gpu.plan().level_sizes())),
                 ("storage", s(if stencil_form { "stencil" } else { "csr" })),
                 ("stencil_form", stencil_matrices(gpu.plan())),

@@ -92,22 +92,31 @@
 //! with `real = f32`: the level operators, transfers, diagonals, coarsest inverse and vectors of
 //! the V-cycle are f32 on the device. PCG then runs on the host in f64
 //! ([`glatt_core::solver::pcg`] with `A_0` from the CPU matrix), and the device applies the
-//! V-cycle to each residual (scaled by a power of two that brings its largest entry into
-//! `[0.5, 1)`, exactly; one upload and one readback of a vector per iteration). The residual
-//! contract is the f64 one; only the preconditioner is f32. Statistics name this
+//! V-cycle `V` to residuals (each scaled by a power of two that brings its largest entry into
+//! `[0.5, 1)`, exactly). The residual contract is the f64 one. Statistics name this
 //! [`Precision::F32Refined`] (`f32+refinement`).
 //!
-//! Why not the device PCG in f32 with refinement on the host (as the Jacobi path does): the
-//! assembled operators are not positive definite once rounded to f32. Rows of the `hessian`
-//! system cancel to the mass term `(1 - alpha) h^2` (the energy's rows annihilate affine
-//! functions), while rounding perturbs each entry by about 1e-7 of `alpha / h^2`; from 256^2 on
-//! (alpha 1e-3) the perturbation exceeds the mass, and an f32 PCG on the stored matrix broke down
-//! (`p . A p < 0`) at its first iteration at 256^2 and 512^2, and needed 57 iterations in 8
-//! corrections at 128^2 against 12 in f64 (tried in this crate's development, not kept). As a
-//! preconditioner the rounding costs little: the f32 V-cycle differs from its f64 twin by about
-//! 2e-4 (relative l2, 96^2) and the f64 PCG with it needs 13 / 13 / 21 iterations to 1e-8 (or
-//! the round-off floor) at 128^2 / 256^2 / 512^2 against 12 / 13 / 16 with the f64 V-cycle
-//! (hessian, disk with two holes, alpha 1e-3, lavapipe).
+//! f32 cannot see the smoothest error. The `hessian` operators' eigenvalues span about
+//! `alpha h^-4` to `h^2`, and a product with a matrix rounded to f32 errs by about 1e-7 of the
+//! largest, so the device's residuals carry no information about modes whose eigenvalue lies
+//! below that: wavelengths beyond some tens of fine cells, a set that grows with the grid. So
+//! the host adds an f64 coarse correction `C = P A_k^-1 P^T` (`P = P_0 ... P_(k-1)` applied level
+//! by level, `A_k` the first level with at most [`HOST_COARSE_MAX_ROWS`] rows, factored by
+//! Cholesky once and refactored for new values by [`GpuVcycle::update`]) in a symmetric product:
+//! `x = C r`, `x += V(r - A_0 x)`, `x += C (r - A_0 x)`; per application one device V-cycle,
+//! two host products with `A_0` and two coarse solves (screened Poisson plans, whose second-order
+//! operators lose little, and one-level plans go without). Measured on lavapipe (`hessian`, disk
+//! with two holes, alpha 1e-3, to 1e-8 or the round-off floor): iterations f32 with the
+//! correction / f32 without / f64 V-cycle: 12 / 13 / 13 at 256^2, 15 / 21 / 16 at 512^2
+//! (corrected on level 2), 18 / 66 / 18 at 1024^2 (level 3 or 4). The f32 V-cycle differs from
+//! its f64 twin by about 2e-4 (relative l2, 96^2).
+//!
+//! Why not PCG itself on the device in f32 with refinement on the host, as the Jacobi path
+//! does: the assembled operators are not positive definite once rounded to f32 (the rows of the
+//! `hessian` system cancel to its mass term `(1 - alpha) h^2`, far below the rounding of its
+//! entries from 256^2 on at alpha 1e-3). An f32 PCG on the stored matrix broke down
+//! (`p . A p < 0`) in its first iteration at 256^2 and 512^2, and needed 57 iterations in 8
+//! refinement steps at 128^2 against 12 in f64 (tried in this crate's development, not kept).
 
 use crate::context::GpuContext;
 use crate::layout::{MgParams, MG_DIAG, MG_STENCIL, MG_WG, MG_X_ZERO};
@@ -119,7 +128,7 @@ use glatt_core::gmg::GridMultigrid;
 use glatt_core::schur::NaturalSchur;
 use glatt_core::screened::ScreenedPoisson;
 use glatt_core::solver::{StopRule, Verdict};
-use glatt_core::{CsrMatrix, GlattError, Preconditioner, Progress};
+use glatt_core::{CsrMatrix, DirectSolver, GlattError, Preconditioner, Progress};
 use std::borrow::Cow;
 
 fn gpu_err(msg: impl Into<String>) -> GlattError {
@@ -1203,6 +1212,8 @@ pub struct GpuVcycle {
     real: Real,
     /// [`Precision::F64`] or [`Precision::F32Refined`].
     precision: Precision,
+    /// f32: the host's f64 coarse correction, where the plan has one.
+    host_coarse: Option<HostCoarse>,
     setup_seconds: f64,
 }
 
@@ -1283,6 +1294,58 @@ pub fn vcycle_precision(ctx: &GpuContext, precision: Precision) -> Result<(Preci
     }
 }
 
+/// The most rows of the level whose f64 correction the host adds to an f32 V-cycle (module
+/// docs, "f32"): the first level below the finest with at most this many rows (level 2 at
+/// 512^2, 3 at 1024^2, 4 at 2048^2 for the `hessian` disk; spacing 4, 8 and 16 fine cells).
+pub const HOST_COARSE_MAX_ROWS: usize = 12_000;
+
+/// The host's f64 coarse correction of an f32 V-cycle: a level of the plan and the Cholesky
+/// factor of its operator.
+#[derive(Debug, Clone)]
+struct HostCoarse {
+    level: usize,
+    factor: DirectSolver,
+}
+
+impl HostCoarse {
+    /// The correction for `plan` (`None` for screened Poisson plans, whose hierarchy is not that
+    /// of the PCG operator, and for one-level plans, whose V-cycle is the exact inverse).
+    fn new(plan: &VcyclePlan) -> Result<Option<Self>, GlattError> {
+        if plan.screened.is_some() {
+            return Ok(None);
+        }
+        let Some(level) = (1..plan.ops.len()).find(|&l| plan.ops[l].nrows() <= HOST_COARSE_MAX_ROWS) else {
+            return Ok(None);
+        };
+        let mut factor = DirectSolver::analyze(&plan.ops[level])?;
+        factor.factorize(&plan.ops[level])?;
+        Ok(Some(Self { level, factor }))
+    }
+
+    /// The same level refactored for the values of `plan` (same structure).
+    fn refactored(&self, plan: &VcyclePlan) -> Result<Self, GlattError> {
+        let mut factor = self.factor.clone();
+        factor.factorize(&plan.ops[self.level])?;
+        Ok(Self {
+            level: self.level,
+            factor,
+        })
+    }
+
+    /// `P A_k^-1 P^T r` in f64, `P = P_0 ... P_(k-1)` applied level by level.
+    fn correction(&self, plan: &VcyclePlan, r: &[f64]) -> Result<Vec<f64>, GlattError> {
+        let mut y = r.to_vec();
+        for pt in &plan.pt[..self.level] {
+            y = pt.mul_vec(&y);
+        }
+        self.factor.apply_inverse(&mut y)?;
+        for p in plan.p[..self.level].iter().rev() {
+            y = p.mul_vec(&y);
+        }
+        Ok(y)
+    }
+}
+
 impl GpuVcycle {
     /// Uploads the hierarchy of `mg` (finest operator `a0`) and builds the V-cycle and PCG
     /// dispatches, in f64 where the adapter has `SHADER_F64`, else in f32 ([`GpuVcycle::new`]).
@@ -1310,6 +1373,11 @@ impl GpuVcycle {
         let t = std::time::Instant::now();
         let (precision, real) = vcycle_precision(ctx, precision)?;
         let size = real.size();
+        let host_coarse = if real == Real::F32 {
+            HostCoarse::new(&plan)?
+        } else {
+            None
+        };
         let max_rows = ctx.device.limits().max_compute_workgroups_per_dimension as usize * MG_WG as usize;
         if let Some(n) = plan.level_sizes().into_iter().find(|&n| n > max_rows) {
             // One row per invocation, dispatched in x only.
@@ -1582,6 +1650,7 @@ impl GpuVcycle {
             resident,
             real,
             precision,
+            host_coarse,
             setup_seconds: t.elapsed().as_secs_f64(),
         })
     }
@@ -1666,10 +1735,12 @@ impl GpuVcycle {
         for (buf, op) in self.values.op_uniforms.iter().zip(&plan.program) {
             writes.push((buf, op_params(&plan, op).bytes(real)));
         }
+        let host_coarse = self.host_coarse.as_ref().map(|h| h.refactored(&plan)).transpose()?;
         let q = &self.ctx.queue;
         for (buf, data) in writes {
             q.write_buffer(buf, 0, &data);
         }
+        self.host_coarse = host_coarse;
         self.ctx.scoped("multigrid update", || ())?;
         self.plan = plan;
         Ok(())
@@ -1684,6 +1755,12 @@ impl GpuVcycle {
     /// solution refined on the host in f64); [`Precision::name`] is what statistics report.
     pub fn precision(&self) -> Precision {
         self.precision
+    }
+
+    /// The level whose f64 correction the host adds to the f32 V-cycle (module docs, "f32";
+    /// [`HOST_COARSE_MAX_ROWS`]), `None` in f64, for screened Poisson plans and one-level plans.
+    pub fn host_coarse_level(&self) -> Option<usize> {
+        self.host_coarse.as_ref().map(|h| h.level)
     }
 
     /// The adapter the V-cycle runs on.
@@ -1994,13 +2071,41 @@ impl GpuVcycle {
     }
 }
 
-/// The device V-cycle as a host [`Preconditioner`]: `z = V(s r) / s`, `s` a power of two that
-/// brings `r`'s largest entry into `[0.5, 1)` (exact; keeps f32 clear of underflow). The first
-/// device error is kept (a preconditioner cannot return one) and makes `z` NaN, which stops the
-/// PCG at once.
+/// The f32 device V-cycle as a host [`Preconditioner`] (module docs, "f32"): `V(r) = V32(s r) / s`,
+/// `s` a power of two that brings `r`'s largest entry into `[0.5, 1)` (exact; keeps f32 clear
+/// of underflow). With the host's coarse correction `C = P A_k^-1 P^T` (f64) the application is
+/// the symmetric product `x = C r`, `x += V(r - A_0 x)`, `x += C (r - A_0 x)`. The first error
+/// is kept (a preconditioner cannot return one) and makes `z` NaN, which stops the PCG at once.
 struct DeviceVcycle<'a> {
     vcycle: &'a GpuVcycle,
     error: std::cell::RefCell<Option<GlattError>>,
+}
+
+impl DeviceVcycle<'_> {
+    fn device(&self, r: &[f64]) -> Result<Vec<f64>, GlattError> {
+        let s = glatt_core::solver::unit_scale_within(r, 0);
+        let scaled: Vec<f64> = r.iter().map(|v| v * s).collect();
+        Ok(self.vcycle.apply(&scaled)?.into_iter().map(|v| v / s).collect())
+    }
+
+    fn hybrid(&self, r: &[f64]) -> Result<Vec<f64>, GlattError> {
+        let Some(hc) = &self.vcycle.host_coarse else {
+            return self.device(r);
+        };
+        let plan = &self.vcycle.plan;
+        let a0 = plan.pcg_operator();
+        let mut x = hc.correction(plan, r)?;
+        let mut t = vec![0.0; r.len()];
+        a0.residual_into(&x, r, &mut t);
+        for (xi, yi) in x.iter_mut().zip(self.device(&t)?) {
+            *xi += yi;
+        }
+        a0.residual_into(&x, r, &mut t);
+        for (xi, yi) in x.iter_mut().zip(hc.correction(plan, &t)?) {
+            *xi += yi;
+        }
+        Ok(x)
+    }
 }
 
 impl Preconditioner for DeviceVcycle<'_> {
@@ -2018,14 +2123,8 @@ impl Preconditioner for DeviceVcycle<'_> {
             z.fill(f64::NAN);
             return;
         }
-        let s = glatt_core::solver::unit_scale_within(r, 0);
-        let scaled: Vec<f64> = r.iter().map(|v| v * s).collect();
-        match self.vcycle.apply(&scaled) {
-            Ok(v) => {
-                for (zi, vi) in z.iter_mut().zip(&v) {
-                    *zi = vi / s;
-                }
-            }
+        match self.hybrid(r) {
+            Ok(v) => z.copy_from_slice(&v),
             Err(e) => {
                 *self.error.borrow_mut() = Some(e);
                 z.fill(f64::NAN);

@@ -581,6 +581,7 @@ fn f32_vcycle_matches_its_twin_to_f32_accuracy_and_the_f64_pcg_meets_the_residua
     let plan = VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::default()).expect("plan");
     let gpu = GpuVcycle::with_precision(&ctx, plan.clone(), Precision::F32Refined).expect("upload");
     assert_eq!(gpu.precision(), Precision::F32Refined);
+    assert_eq!(gpu.host_coarse_level(), Some(1), "levels {:?}", plan.level_sizes());
     let n = a.nrows();
     let mut rng = Rng::new(21);
     let r: Vec<f64> = rng.vec(n).iter().map(|v| v - 0.5).collect();
@@ -620,10 +621,9 @@ fn f32_vcycle_matches_its_twin_to_f32_accuracy_and_the_f64_pcg_meets_the_residua
     // Screened Poisson (laplacian).
     let (al, bl, sp) = screened_system(&g, 1e-3);
     let plan = VcyclePlan::from_screened(&al, &sp, &VcycleOptions::screened()).expect("plan");
-    let s = GpuVcycle::with_precision(&ctx, plan, Precision::F32Refined)
-        .expect("upload")
-        .solve(&bl, 1e-8, 100)
-        .expect("screened solve");
+    let screened = GpuVcycle::with_precision(&ctx, plan, Precision::F32Refined).expect("upload");
+    assert_eq!(screened.host_coarse_level(), None);
+    let s = screened.solve(&bl, 1e-8, 100).expect("screened solve");
     assert!(
         relative_residual(&al, &s.x, &bl) <= 1e-8 && s.iterations <= 25,
         "{}",
