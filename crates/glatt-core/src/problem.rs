@@ -1336,6 +1336,16 @@ impl InterpolationProblem {
     /// `hessian` on grids where the structural checks settle well-posedness,
     /// [`crate::solver::AUTO_MULTIGRID_MIN_UNKNOWNS`], or with the V-cycle on a hardware GPU
     /// (`device`) [`crate::solver::AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS`]; never otherwise.
+    ///
+    /// Measured for interpolation (`examples/auto_bench.rs --problem interpolate`: every 64th
+    /// node of the disk with two holes fixed, 2-core CPU, direct against multigrid): first solves
+    /// 1.97 vs 1.75 s at 512^2 (155,000 free nodes), 8.1 vs 6.7 s at 1024^2, 18.0 vs 14.8 s at
+    /// 1448^2 (1.25 million); solves for new values of the same nodes 0.07 vs 1.47 s, 0.28 vs
+    /// 4.05 s, 0.58 vs 10.8 s. Multigrid's first solve is about 1.2x faster throughout (the
+    /// direct one includes the numerical regularity check's six solves with the factor, by the
+    /// re-solve times about 1.7 s of the 8.1 s at 1024^2), the factor's
+    /// later solves 15-20x faster, and its memory about 2.6x the hierarchy's; so the smoothing
+    /// thresholds stand, where the factor passes about 4 GB.
     pub fn auto_multigrid_min_free(&self, device: bool) -> Option<usize> {
         (self.grid.is_some() && self.structurally_settled() && self.energy == Energy::Hessian).then_some(if device {
             crate::solver::AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS
