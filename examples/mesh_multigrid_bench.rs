@@ -1,7 +1,8 @@
 //! Benchmark of multigrid on meshes (prints JSON lines): smoothing `(alpha Q + (1 - alpha) M) u =
 //! (1 - alpha) M f` on the shared meshes, per energy and alpha, side by side in one run:
 //! - `gpu-amg`: aggregation AMG (affine near-null space) set up on the CPU, V-cycle (Chebyshev
-//!   degree 3) and PCG on the GPU (`--backend gpu --solver multigrid`);
+//!   degree 3) and PCG on the GPU (`--backend gpu --solver multigrid`; on a device without f64
+//!   the f32 V-cycle on the GPU and the PCG on the host in f64);
 //! - `cpu-amg`: the same hierarchy with symmetric Gauss-Seidel on the CPU;
 //! - `cpu-direct`: the faer sparse Cholesky factorisation;
 //! - `gpu-auto`: what `--backend gpu --solver auto` does: the device AMG while it converges fast

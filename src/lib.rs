@@ -230,7 +230,9 @@ impl Session {
     /// - The device V-cycle runs in f64 where the adapter has `SHADER_F64`, else (or with
     ///   [`Session::set_precision`] f32) in f32 as the preconditioner of an f64 PCG on the host
     ///   ([`glatt_gpu::multigrid`], "f32"; statistics report `f32+refinement`); the f64 residual
-    ///   contract holds either way. `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except
+    ///   contract holds either way (with [`Precision::F64`] an adapter without f64 fails the
+    ///   device multigrid if the GPU was asked for, and is not used for it if the GPU was merely
+    ///   found). `Auto` with a GPU merely found ([`Backend::Auto`]): the CPU's choice, except
     ///   that its multigrid runs as the GPU V-cycle on a hardware adapter, from
     ///   [`glatt_core::solver::AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS`] (`hessian`) and
     ///   [`glatt_core::solver::AUTO_DEVICE_SCREENED_MIN_UNKNOWNS`] (`laplacian`) unknowns on. Jacobi-PCG is never an
@@ -244,8 +246,10 @@ impl Session {
             ));
         };
         // The device V-cycle runs in f64, or without SHADER_F64 (or asked to) in f32 inside the
-        // host's f64 PCG (`Precision::F64` on an adapter without f64 fails at its set-up).
-        let gpu_mg_wanted = self.gpu_requested || !ctx.is_software();
+        // host's f64 PCG. `Precision::F64` on an adapter without f64: an error at the V-cycle's
+        // set-up where the GPU was asked for, the CPU's choice where it was merely found.
+        let gpu_mg_wanted =
+            self.gpu_requested || (!ctx.is_software() && (ctx.has_f64() || self.precision != Precision::F64));
         // Auto's multigrid threshold: lower where the V-cycle runs on the device.
         let mg_from = if gpu_mg_wanted {
             glatt_core::solver::auto_device_multigrid_min_unknowns(grid, energy)

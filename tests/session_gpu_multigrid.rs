@@ -557,7 +557,9 @@ fn requested_gpu_auto_solves_problems_beyond_the_device_limits_on_the_cpu() {
 /// `auto` solves go there at once.
 #[test]
 fn a_solve_beyond_the_device_limits_falls_back_to_the_cpu_under_auto() {
-    let Some(_) = gpu_session() else { return };
+    let Some(_) = common::gpu_session(Backend::Gpu, false) else {
+        return;
+    };
     let small = glatt::gpu::GpuContext::new(&glatt::gpu::GpuOptions {
         max_buffer_bytes: Some(16 << 10),
         ..Default::default()
@@ -606,7 +608,9 @@ fn a_solve_beyond_the_device_limits_falls_back_to_the_cpu_under_auto() {
 /// refinement; asking for f64 is refused with the reason.
 #[test]
 fn a_device_without_f64_runs_the_device_multigrid_in_f32_and_meets_the_f64_residual() {
-    let Some(_) = gpu_session() else { return };
+    let Some(_) = common::gpu_session(Backend::Gpu, false) else {
+        return;
+    };
     let ctx = glatt::gpu::GpuContext::new(&glatt::gpu::GpuOptions {
         without_f64: true,
         ..Default::default()

@@ -129,11 +129,8 @@ fn requested_gpu_keeps_auto_on_the_gpu_without_jacobi_for_grid_hessian_and_meshe
         Route::GpuMultigrid
     );
 
-    // And the automatic choice solves: the V-cycle, to the tolerance, equal to the direct solve.
-    if !gpu.gpu().is_some_and(|c| c.has_f64()) {
-        assert!(!common::gpu_required(), "GPU required: the adapter lacks SHADER_F64");
-        return;
-    }
+    // And the automatic choice solves: the V-cycle (f64, or f32 inside the host's f64 PCG), to
+    // the tolerance, equal to the direct solve.
     let f: Vec<f64> = g.positions().iter().map(|p| (4.0 * p[0]).sin() + p[1] * p[1]).collect();
     let a = gpu
         .smooth(
@@ -232,8 +229,16 @@ fn without_shader_f64_the_device_multigrid_runs_in_f32() {
         r(&requested, SolverKind::Multigrid).expect("route"),
         Route::GpuMultigrid
     );
-    // A software adapter merely found: the CPU multigrid, as with f64.
-    let found = Session::auto_with_gpu(ctx);
+    // Merely found: on a software adapter the CPU multigrid, as with f64; on a hardware one the
+    // f32 V-cycle, unless f64 is asked for.
+    let mut found = Session::auto_with_gpu(ctx.clone());
+    let expected = if ctx.is_software() {
+        Route::Cpu(SolverKind::Multigrid)
+    } else {
+        Route::GpuMultigrid
+    };
+    assert_eq!(r(&found, SolverKind::Multigrid).expect("route"), expected);
+    found.set_precision(glatt::gpu::Precision::F64);
     assert_eq!(
         r(&found, SolverKind::Multigrid).expect("route"),
         Route::Cpu(SolverKind::Multigrid)

@@ -13,8 +13,9 @@ pub enum BackendChoice {
     /// CPU sparse Cholesky (fast for these 4th-order systems): the default.
     Cpu,
     /// The GPU (the demo's own wgpu device when it has one): the device V-cycle for grid
-    /// `hessian` and meshes, the screened Poisson V-cycles for `laplacian`, Jacobi-PCG for grid
-    /// `laplacian-natural`.
+    /// `hessian` and meshes, the screened Poisson V-cycles for `laplacian`, the Schur complement
+    /// preconditioner with device inner solves for `laplacian-natural` (f32 V-cycles inside
+    /// the host's f64 PCG where the device has no f64).
     Gpu,
     /// The GPU when an adapter exists, else the CPU.
     Auto,

@@ -1,5 +1,6 @@
 // Uniform block of the multigrid kernels (`glatt_gpu::multigrid`): one per dispatch.
-// Mirrored on the host by `glatt_gpu::layout::MgParams` (checked against naga's layout in a test).
+// Mirrored on the host by `glatt_gpu::layout::MgParams` (real = f64) and `MgParams32` (real = f32),
+// both checked against naga's layout in a test.
 struct MgParams {
     // Rows of the output vector (and of the matrix).
     n: u32,

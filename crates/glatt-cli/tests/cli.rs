@@ -611,15 +611,19 @@ fn gpu_multigrid_agrees_with_cpu_multigrid() {
         assert!(d < 1e-6, "gpu vs cpu multigrid {d}");
         let d = rel_l2(&read_values(&f32_out), &c);
         assert!(d < 1e-6, "gpu f32 vs cpu multigrid {d}");
-        for (path, backend, precision) in [
-            (&gpu_stats, "gpu", "f64"),
-            (&f32_stats, "gpu", "f32+refinement"),
-            (&cpu_stats, "cpu", "f64"),
+        // `--precision auto` on the GPU: f64 where the adapter has SHADER_F64, else f32.
+        for (path, backend, precisions) in [
+            (&gpu_stats, "gpu", &["f64", "f32+refinement"][..]),
+            (&f32_stats, "gpu", &["f32+refinement"][..]),
+            (&cpu_stats, "cpu", &["f64"][..]),
         ] {
             let json: serde_json::Value =
                 serde_json::from_str(&std::fs::read_to_string(path).expect("stats")).expect("json");
             assert_eq!(json["backend"], backend);
-            assert_eq!(json["precision"], precision, "{json}");
+            assert!(
+                json["precision"].as_str().is_some_and(|p| precisions.contains(&p)),
+                "{json}"
+            );
             assert_eq!(json["solver"], "multigrid");
             assert!(json["levels"].as_u64().is_some_and(|l| l >= 2), "{json}");
             assert!(

@@ -1344,7 +1344,7 @@ impl InterpolationProblem {
     /// 4.05 s, 0.58 vs 10.8 s. Multigrid's first solve is about 1.2x faster throughout (the
     /// direct one includes the numerical regularity check's six solves with the factor, by the
     /// re-solve times about 1.7 s of the 8.1 s at 1024^2), the factor's
-    /// later solves 15-20x faster, and its memory about 2.6x the hierarchy's; so the smoothing
+    /// later solves 14-21x faster, and its memory about 2.6x the hierarchy's; so the smoothing
     /// thresholds stand, where the factor passes about 4 GB.
     pub fn auto_multigrid_min_free(&self, device: bool) -> Option<usize> {
         (self.grid.is_some() && self.structurally_settled() && self.energy == Energy::Hessian).then_some(if device {

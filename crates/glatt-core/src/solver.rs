@@ -383,7 +383,8 @@ pub const AUTO_SCREENED_MIN_UNKNOWNS: usize = 1_000_000;
 
 /// [`AUTO_MULTIGRID_MIN_UNKNOWNS`] where the V-cycle runs on a hardware GPU (`Backend::Auto`
 /// of the `glatt` crate with a hardware adapter; in f64 where it has `SHADER_F64`, else in f32
-/// inside the host's f64 PCG). The hierarchy is built
+/// inside the host's f64 PCG, which adds three host products with the system and two coarse
+/// solves per iteration: the same threshold, not measured separately). The hierarchy is built
 /// on the host whatever runs the V-cycle, and that set-up leaves the device little of the
 /// direct solve's time below about 1000^2: 0.8 of 1.1 s at 512^2 (0.3 s for 13 iterations),
 /// 3.5 of 6.0 s at 1024^2 (2.5 s for 15; `examples/auto_bench.rs`, `first_setup_s` less the

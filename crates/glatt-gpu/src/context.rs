@@ -18,8 +18,9 @@ pub struct GpuOptions {
     /// exercise the dispatch limits ([`GlattError::DeviceLimit`]) in tests.
     pub max_workgroups_per_dimension: Option<u32>,
     /// Leaves `SHADER_F64` off even where the adapter has it, so that the device behaves as one
-    /// without f64 (f32 kernels with double-single refinement, no device multigrid), for example
-    /// to exercise those routes on a software adapter in tests.
+    /// without f64 (f32 kernels: Jacobi-PCG with double-single refinement, the multigrid
+    /// V-cycle inside the host's f64 PCG), for example to exercise those routes on a software
+    /// adapter in tests.
     pub without_f64: bool,
 }
 

@@ -108,7 +108,7 @@
 //! operators lose little, and one-level plans go without). Measured on lavapipe (`hessian`, disk
 //! with two holes, alpha 1e-3, to 1e-8 or the round-off floor): iterations f32 with the
 //! correction / f32 without / f64 V-cycle: 12 / 13 / 13 at 256^2, 15 / 21 / 16 at 512^2
-//! (corrected on level 2), 18 / 66 / 18 at 1024^2 (level 3 or 4). The f32 V-cycle differs from
+//! (corrected on level 2), 18 / 66 / 18 at 1024^2 (level 3; level 4 gave 18 too). The f32 V-cycle differs from
 //! its f64 twin by about 2e-4 (relative l2, 96^2).
 //!
 //! Why not PCG itself on the device in f32 with refinement on the host, as the Jacobi path
@@ -164,6 +164,9 @@ pub struct VcycleOptions {
     /// saves a quarter of their bytes ([`crate::stencil`]; default true), else every matrix in
     /// CSR.
     pub stencil_form: bool,
+    /// f32 V-cycles: the host's f64 coarse correction uses the first level below the finest with
+    /// at most this many rows (module docs, "f32"; default [`HOST_COARSE_MAX_ROWS`]).
+    pub host_coarse_max_rows: usize,
 }
 
 impl Default for VcycleOptions {
@@ -177,6 +180,7 @@ impl Default for VcycleOptions {
             coarse_cycles: 2,
             single_visit_levels: 1,
             stencil_form: true,
+            host_coarse_max_rows: HOST_COARSE_MAX_ROWS,
         }
     }
 }
@@ -1294,9 +1298,10 @@ pub fn vcycle_precision(ctx: &GpuContext, precision: Precision) -> Result<(Preci
     }
 }
 
-/// The most rows of the level whose f64 correction the host adds to an f32 V-cycle (module
-/// docs, "f32"): the first level below the finest with at most this many rows (level 2 at
-/// 512^2, 3 at 1024^2, 4 at 2048^2 for the `hessian` disk; spacing 4, 8 and 16 fine cells).
+/// The default [`VcycleOptions::host_coarse_max_rows`]: the host's f64 correction of an f32
+/// V-cycle (module docs, "f32") uses the first level below the finest with at most this many
+/// rows (level 2 at 512^2, 3 at 1024^2, 4 at 2048^2 for the `hessian` disk; spacing 4, 8 and
+/// 16 fine cells).
 pub const HOST_COARSE_MAX_ROWS: usize = 12_000;
 
 /// The host's f64 coarse correction of an f32 V-cycle: a level of the plan and the Cholesky
@@ -1314,7 +1319,8 @@ impl HostCoarse {
         if plan.screened.is_some() {
             return Ok(None);
         }
-        let Some(level) = (1..plan.ops.len()).find(|&l| plan.ops[l].nrows() <= HOST_COARSE_MAX_ROWS) else {
+        let max_rows = plan.options.host_coarse_max_rows;
+        let Some(level) = (1..plan.ops.len()).find(|&l| plan.ops[l].nrows() <= max_rows) else {
             return Ok(None);
         };
         let mut factor = DirectSolver::analyze(&plan.ops[level])?;
@@ -1373,11 +1379,6 @@ impl GpuVcycle {
         let t = std::time::Instant::now();
         let (precision, real) = vcycle_precision(ctx, precision)?;
         let size = real.size();
-        let host_coarse = if real == Real::F32 {
-            HostCoarse::new(&plan)?
-        } else {
-            None
-        };
         let max_rows = ctx.device.limits().max_compute_workgroups_per_dimension as usize * MG_WG as usize;
         if let Some(n) = plan.level_sizes().into_iter().find(|&n| n > max_rows) {
             // One row per invocation, dispatched in x only.
@@ -1550,16 +1551,17 @@ impl GpuVcycle {
             }
             Ok(out)
         })??;
-        // PCG.
+        // PCG (f32: on the host, so its device vectors are placeholders of one value).
         let n0 = plan.ops[0].nrows();
-        let zero = vec![0u8; n0 * size];
         let g0 = groups(n0) as usize;
+        let (pcg_len, partial_len) = if real == Real::F32 { (1, 1) } else { (n0, g0) };
+        let zero = vec![0u8; pcg_len * size];
         let xv = storage("pcg x", &zero)?;
         let pv = storage("pcg p", &zero)?;
         let qv = storage("pcg q", &zero)?;
         let partials = [
-            storage("pcg partials", &vec![0u8; g0 * size])?,
-            storage("pcg partials", &vec![0u8; g0 * size])?,
+            storage("pcg partials", &vec![0u8; partial_len * size])?,
+            storage("pcg partials", &vec![0u8; partial_len * size])?,
         ];
         let staging = ctx.buffer(
             "pcg staging",
@@ -1614,6 +1616,12 @@ impl GpuVcycle {
             }
         })?;
         ctx.wait()?;
+        // After the uploads, so that a device limit is met before the factorisation.
+        let host_coarse = if real == Real::F32 {
+            HostCoarse::new(&plan)?
+        } else {
+            None
+        };
         let values = NumericBuffers {
             a_values: a.iter().map(|m| m.values.clone()).collect(),
             p_values: p.iter().map(|m| m.values.clone()).collect(),
@@ -1833,6 +1841,20 @@ impl GpuVcycle {
         Ok(from_real_bytes(&data, self.real))
     }
 
+    /// The preconditioner [`GpuVcycle::solve`] applies: `V(r)` on the device in f64, or in f32
+    /// the device V-cycle inside the host's f64 coarse correction (module docs, "f32").
+    pub fn precondition(&self, r: &[f64]) -> Result<Vec<f64>, GlattError> {
+        self.check_len(r)?;
+        if self.real == Real::F64 {
+            return self.apply(r);
+        }
+        DeviceVcycle {
+            vcycle: self,
+            error: std::cell::RefCell::new(None),
+        }
+        .hybrid(r)
+    }
+
     fn write_params(&self, u: &wgpu::Buffer, c0: f64, c1: f64) {
         let p = MgParams {
             n: self.plan.ops[0].nrows() as u32,
@@ -1860,7 +1882,9 @@ impl GpuVcycle {
     /// it (round-off drift), PCG restarts from `x` with the true residual (at most 3 restarts).
     /// Errors on a breakdown (`p . A p <= 0` or a non-finite value) and with
     /// [`GlattError::NotConverged`] after `max_iterations` in all. With an f32 V-cycle the PCG
-    /// runs on the host in f64 (module docs, "f32"), the device applying the V-cycle.
+    /// runs on the host in f64 (module docs, "f32"; [`glatt_core::solver::pcg`], whose restart
+    /// and stall rules apply and whose restarts are not counted in `restarts`), the device
+    /// applying the V-cycle.
     pub fn solve(&self, b: &[f64], tol: f64, max_iterations: usize) -> Result<VcycleSolve, GlattError> {
         self.solve_from(b, None, tol, max_iterations, &mut |_| true)
     }
@@ -1885,7 +1909,8 @@ impl GpuVcycle {
     /// `tol |b|` or `max_iterations` are done, with no check of the true residual and no error
     /// when the cap is reached: an inner solve of a nested preconditioner (the Schur complement
     /// one of `laplacian-natural`, [`GpuNaturalSchur`]) whose outer solve judges the result.
-    /// `relative_residual` is the recursive one. Errors on a breakdown or a device failure.
+    /// `relative_residual` is the recursive one. Errors on a breakdown or a device failure. With
+    /// an f32 V-cycle the same recurrence runs on the host in f64.
     pub fn solve_recursive(&self, b: &[f64], tol: f64, max_iterations: usize) -> Result<VcycleSolve, GlattError> {
         self.pcg(b, None, StopRule::from(tol), max_iterations, &mut |_| true, true)
     }
@@ -1981,7 +2006,9 @@ impl GpuVcycle {
                 self.write_params(&pc.u_p, beta, 1.0);
             }
             let enc = self.ctx.device.create_command_encoder(&Default::default());
-            let data = self.ctx.read_back(enc, &[(&pc.x, 0, (n0 * 8) as u64)], &pc.staging)?;
+            let data = self
+                .ctx
+                .read_back(enc, &[(&pc.x, 0, (n0 * self.real.size()) as u64)], &pc.staging)?;
             x = from_real_bytes(&data, self.real);
             if recursive_only {
                 return Ok(VcycleSolve {
@@ -2046,20 +2073,26 @@ impl GpuVcycle {
             vcycle: self,
             error: std::cell::RefCell::new(None),
         };
+        if recursive_only {
+            let out = recursive_pcg(a0, &m, b, &mut x, rule.tol, max_iterations);
+            if let Some(e) = m.error.borrow_mut().take() {
+                return Err(e);
+            }
+            let (iterations, relative_residual) = out?;
+            return Ok(VcycleSolve {
+                x,
+                iterations,
+                relative_residual,
+                restarts: 0,
+                seconds: t.elapsed().as_secs_f64(),
+                roundoff_floor: None,
+            });
+        }
         let out = glatt_core::solver::pcg(a0, &m, b, &mut x, rule, max_iterations, progress);
         if let Some(e) = m.error.borrow_mut().take() {
             return Err(e);
         }
-        let info = match out {
-            Ok(info) => info,
-            // An inner solve (recursive_only) returns what it reached; its outer solve judges.
-            Err(GlattError::NotConverged { iterations, .. }) if recursive_only => glatt_core::solver::CgInfo {
-                iterations,
-                relative_residual: glatt_core::solver::relative_residual(a0, &x, b),
-                roundoff_floor: None,
-            },
-            Err(e) => return Err(e),
-        };
+        let info = out?;
         Ok(VcycleSolve {
             x,
             iterations: info.iterations,
@@ -2069,6 +2102,61 @@ impl GpuVcycle {
             roundoff_floor: info.roundoff_floor,
         })
     }
+}
+
+/// Plain PCG on the host from `x = 0` until the recursive residual is at most `tol |b|` or
+/// `max_iterations` are done (the f32 form of [`GpuVcycle::solve_recursive`], as the CPU's inner
+/// solves of [`NaturalSchur`]): the iterations and the recursive relative residual. Errors on a
+/// breakdown (`p . A p <= 0` or a non-finite value, as a failed device application leaves).
+fn recursive_pcg(
+    a: &CsrMatrix,
+    m: &dyn Preconditioner,
+    b: &[f64],
+    x: &mut [f64],
+    tol: f64,
+    max_iterations: usize,
+) -> Result<(usize, f64), GlattError> {
+    use glatt_core::solver::{dot, norm};
+    let nb = norm(b);
+    x.fill(0.0);
+    if nb == 0.0 {
+        return Ok((0, 0.0));
+    }
+    let mut r = b.to_vec();
+    let mut z = vec![0.0; b.len()];
+    m.apply(&r, &mut z);
+    let mut p = z.clone();
+    let mut q = vec![0.0; b.len()];
+    let mut rz = dot(&r, &z);
+    let mut rel = 1.0;
+    let mut iterations = 0;
+    while rel > tol && iterations < max_iterations {
+        a.mul_vec_into(&p, &mut q);
+        let pq = dot(&p, &q);
+        if !(pq > 0.0 && pq.is_finite() && rz.is_finite()) {
+            return Err(gpu_err(format!(
+                "GPU multigrid PCG (f32 V-cycle) broke down at iteration {iterations}: p . A p = {pq}, r . z = {rz}"
+            )));
+        }
+        let step = rz / pq;
+        for ((xi, ri), (pi, qi)) in x.iter_mut().zip(r.iter_mut()).zip(p.iter().zip(&q)) {
+            *xi += step * pi;
+            *ri -= step * qi;
+        }
+        iterations += 1;
+        rel = norm(&r) / nb;
+        if rel <= tol {
+            break;
+        }
+        m.apply(&r, &mut z);
+        let rz_new = dot(&r, &z);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        for (pi, zi) in p.iter_mut().zip(&z) {
+            *pi = zi + beta * *pi;
+        }
+    }
+    Ok((iterations, rel))
 }
 
 /// The f32 device V-cycle as a host [`Preconditioner`] (module docs, "f32"): `V(r) = V32(s r) / s`,
@@ -2110,7 +2198,7 @@ impl DeviceVcycle<'_> {
 
 impl Preconditioner for DeviceVcycle<'_> {
     fn name(&self) -> &str {
-        "multigrid (chebyshev, gpu, f32)"
+        "device v-cycle (chebyshev, f32)"
     }
 
     /// Every iteration (each runs a device V-cycle).

@@ -39,7 +39,9 @@ pub enum Precision {
     /// f64 kernels (an error on adapters without `SHADER_F64`).
     F64,
     /// f32 kernels inside iterative refinement with the outer residual on the device, in f64 where
-    /// the adapter has `SHADER_F64` and in emulated double-single otherwise (works on every adapter).
+    /// the adapter has `SHADER_F64` and in emulated double-single otherwise (works on every
+    /// adapter). For the device multigrid ([`crate::multigrid`]): the f32 V-cycle preconditioning
+    /// an f64 PCG on the host.
     F32Refined,
     /// [`Precision::F32Refined`] with the outer residual in emulated double-single even where the
     /// adapter has f64 (what adapters without `SHADER_F64` run; for tests and comparisons).

@@ -608,12 +608,18 @@ fn f32_vcycle_matches_its_twin_to_f32_accuracy_and_the_f64_pcg_meets_the_residua
         );
         assert!(out.iterations <= f64_its + 4, "{} vs {f64_its}", out.iterations);
     }
-    // A new alpha: the values are rewritten in f32.
+    // A new alpha: the values are rewritten in f32 and the host's coarse level refactored, so
+    // the preconditioner equals a fresh upload's bit for bit.
     let (a2, _) = hessian_system(&g, 3e-3);
     let next = plan.with_operators(&a2, &hierarchy(&g, &a2)).expect("plan");
+    let before = gpu.precondition(&r).expect("precondition");
     let mut updated = gpu;
     assert!(updated.fits(&next));
-    updated.update(next).expect("update");
+    updated.update(next.clone()).expect("update");
+    let fresh = GpuVcycle::with_precision(&ctx, next, Precision::F32Refined).expect("upload");
+    let after = updated.precondition(&r).expect("precondition");
+    assert_eq!(after, fresh.precondition(&r).expect("precondition"));
+    assert!(rel_l2(&after, &before) > 1e-3, "the update changed nothing");
     let out2 = updated
         .solve_from(&b, Some(&out.x), 1e-8, 200, &mut |_| true)
         .expect("solve");
@@ -694,4 +700,37 @@ fn an_f32_vcycle_refuses_values_beyond_f32() {
     let plan = VcyclePlan::from_multigrid(&big, &hierarchy(&g, &big), &VcycleOptions::default()).expect("plan");
     let e = GpuVcycle::with_precision(&ctx, plan, glatt_gpu::Precision::F32Refined).expect_err("beyond f32");
     assert!(e.to_string().contains("beyond f32's range"), "{e}");
+}
+
+/// The f32 V-cycle with the host's coarse correction several levels down (a small
+/// `host_coarse_max_rows`, so that the correction composes several transfers) is a symmetric
+/// positive definite preconditioner up to f32 rounding, and the f64 PCG with it meets 1e-8.
+#[test]
+fn the_f32_hybrid_preconditioner_is_symmetric_through_several_levels() {
+    use glatt_gpu::Precision;
+    let Some(ctx) = common::context() else { return };
+    let g = disk_two_holes(96);
+    let (a, b) = hessian_system(&g, 1e-3);
+    let options = VcycleOptions {
+        host_coarse_max_rows: 200,
+        ..VcycleOptions::default()
+    };
+    let plan = VcyclePlan::from_multigrid(&a, &hierarchy(&g, &a), &options).expect("plan");
+    let gpu = GpuVcycle::with_precision(&ctx, plan, Precision::F32Refined).expect("upload");
+    let level = gpu.host_coarse_level().expect("a corrected level");
+    assert!(level >= 2, "level {level} of {:?}", gpu.plan().level_sizes());
+    let mut rng = Rng::new(9);
+    let n = a.nrows();
+    let (u, v) = (rng.vec(n), rng.vec(n));
+    let (mu, mv) = (gpu.precondition(&u).expect("M u"), gpu.precondition(&v).expect("M v"));
+    let (vmu, umv) = (dot(&v, &mu), dot(&u, &mv));
+    eprintln!("hybrid on level {level}: v.Mu = {vmu:e}, u.Mv = {umv:e}");
+    assert!((vmu - umv).abs() <= 1e-4 * vmu.abs(), "asymmetric: {vmu} vs {umv}");
+    assert!(dot(&u, &mu) > 0.0 && dot(&v, &mv) > 0.0);
+    let s = gpu.solve(&b, 1e-8, 200).expect("solve");
+    assert!(
+        relative_residual(&a, &s.x, &b) <= 1e-8 && s.iterations <= 20,
+        "{}",
+        s.iterations
+    );
 }

@@ -5,7 +5,7 @@ use glatt_gpu::layout::{Params, Stream};
 use glatt_gpu::shaders::{self, Real, ALL_KERNELS};
 use std::collections::BTreeSet;
 
-/// The multigrid kernels (f64 only: the device multigrid requires SHADER_F64).
+/// The multigrid kernels (f64, or f32 where the adapter has no SHADER_F64).
 const MG_KERNELS: [shaders::KernelSource; 4] =
     [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT];
 
@@ -190,12 +190,8 @@ fn host_constants_match_wgsl_constants() {
 #[test]
 fn f32_kernels_validate_without_the_float64_capability() {
     // The path for adapters without SHADER_F64: every kernel composed for f32 (double-single
-    // where it refines) must not use f64. The multigrid kernels run in f64 only (the device
-    // multigrid requires SHADER_F64).
+    // where it refines; the multigrid V-cycle's kernels too) must not use f64.
     for k in ALL_KERNELS {
-        if MG_KERNELS.iter().any(|m| m.name == k.name) {
-            continue;
-        }
         let text = shaders::compose(&k, Real::F32).expect("compose");
         let module =
             naga::front::wgsl::parse_str(&text).unwrap_or_else(|e| panic!("{}: {}", k.name, e.emit_to_string(&text)));
