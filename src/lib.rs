@@ -469,7 +469,7 @@ impl Session {
                     let mg = GridMultigrid::new(g.rows(), g.cols(), &nodes, a, &MultigridOptions::default())?;
                     GpuVcycle::with_precision(
                         ctx,
-                        VcyclePlan::from_multigrid(a, &mg, &VcycleOptions::default())?,
+                        VcyclePlan::from_multigrid(a, &mg, &VcycleOptions::grid())?,
                         self.precision,
                     )?
                 }
@@ -1059,6 +1059,8 @@ impl Smoother<'_> {
             } else {
                 problem.mesh_amg_at(alpha)?.1
             };
+            // The V-cycle's arithmetic (f64, or f32 inside the host's f64 PCG).
+            let precision = glatt_gpu::multigrid::vcycle_precision(ctx, session.precision)?.0;
             let plan = |old: Option<&VcyclePlan>| -> Result<VcyclePlan> {
                 let a = problem.system_matrix();
                 let missing = || GlattError::Gpu("multigrid hierarchy missing after set-up".into());
@@ -1066,7 +1068,9 @@ impl Smoother<'_> {
                     let sc = problem.natural_schur().ok_or_else(missing)?;
                     return match (sc.grid_multigrid(), old) {
                         (Some(mg), Some(old)) => old.with_operators(sc.sigma(), mg),
-                        (Some(mg), None) => VcyclePlan::from_multigrid(sc.sigma(), mg, &VcycleOptions::default()),
+                        (Some(mg), None) => {
+                            VcyclePlan::from_multigrid(sc.sigma(), mg, &VcycleOptions::schur(precision))
+                        }
                         (None, _) => VcyclePlan::from_amg(sc.amg().ok_or_else(missing)?, &VcycleOptions::default()),
                     };
                 }
@@ -1079,17 +1083,13 @@ impl Smoother<'_> {
                 }
                 match (grid, old) {
                     (true, Some(old)) => old.with_operators(a, problem.multigrid().ok_or_else(missing)?),
-                    (true, None) => VcyclePlan::from_multigrid(
-                        a,
-                        problem.multigrid().ok_or_else(missing)?,
-                        &VcycleOptions::default(),
-                    ),
+                    (true, None) => {
+                        VcyclePlan::from_multigrid(a, problem.multigrid().ok_or_else(missing)?, &VcycleOptions::grid())
+                    }
                     (false, _) => VcyclePlan::from_amg(problem.amg().ok_or_else(missing)?, &VcycleOptions::default()),
                 }
             };
             let t = std::time::Instant::now();
-            // The V-cycle's arithmetic (f64, or f32 inside the host's f64 PCG).
-            let precision = glatt_gpu::multigrid::vcycle_precision(ctx, session.precision)?.0;
             if self
                 .state
                 .gpu_vcycle

@@ -25,7 +25,7 @@
 //! for each. Each device solve follows one untimed V-cycle (the first dispatches).
 //!
 //! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T]
-//! [--energy hessian|laplacian|laplacian-natural] [--cycle v|default] [--storage S]
+//! [--energy hessian|laplacian|laplacian-natural] [--cycle v|w|default] [--storage S]
 //! [--precision P] [n ...]`
 //! (default 256 512).
 
@@ -121,11 +121,17 @@ fn main() -> Result<(), GlattError> {
             .ok_or_else(|| GlattError::InvalidInput("--tol needs a number".into()))?;
         args.drain(i..i + 2);
     }
-    // `--cycle v`: V-cycles (CPU and device) instead of the default W-cycle below level 1.
-    let mut v_cycle = false;
+    // `--cycle v|w`: V-cycles or W-cycles below level 1, CPU and device (default: the library's
+    // choices: on the device a V-cycle, for Sigma a W-cycle in f64; on the CPU a W-cycle).
+    let mut cycles: Option<usize> = None;
     if let Some(i) = args.iter().position(|a| a == "--cycle") {
-        v_cycle = args.get(i + 1).map(String::as_str) == Some("v");
-        args.drain(i..(i + 2).min(args.len()));
+        cycles = match args.get(i + 1).map(String::as_str) {
+            Some("v") => Some(1),
+            Some("w") => Some(2),
+            Some("default") => None,
+            _ => return Err(GlattError::InvalidInput("--cycle needs v, w or default".into())),
+        };
+        args.drain(i..i + 2);
     }
     // `--storage csr|stencil|both`: how the device stores its matrices (default stencil form,
     // `glatt_gpu::stencil`); `both` prints a device line for each, side by side.
@@ -183,7 +189,7 @@ fn main() -> Result<(), GlattError> {
             })
             .collect();
         if energy == Energy::LaplacianNatural {
-            natural(&ctx, &g, (&a, &b), (alpha, tol), &storages, &precisions)?;
+            natural(&ctx, &g, (&a, &b), (alpha, tol), &storages, &precisions, cycles)?;
             continue;
         }
         // hessian: a V-cycle of `a`; laplacian: the screened Poisson preconditioner.
@@ -201,8 +207,8 @@ fn main() -> Result<(), GlattError> {
         let mg = match &screened {
             None => {
                 let mut o = MultigridOptions::default();
-                if v_cycle {
-                    o.coarse_cycles = 1;
+                if let Some(c) = cycles {
+                    o.coarse_cycles = c;
                 }
                 Some(GridMultigrid::new(n, n, g.nodes(), &a, &o)?)
             }
@@ -247,10 +253,10 @@ fn main() -> Result<(), GlattError> {
                 (None, Some(mg)) => {
                     let mut o = VcycleOptions {
                         stencil_form,
-                        ..VcycleOptions::default()
+                        ..VcycleOptions::grid()
                     };
-                    if v_cycle {
-                        o.coarse_cycles = 1;
+                    if let Some(c) = cycles {
+                        o.coarse_cycles = c;
                     }
                     VcyclePlan::from_multigrid(&a, mg, &o)?
                 }
@@ -331,6 +337,7 @@ fn natural(
     (alpha, tol): (f64, f64),
     storages: &[bool],
     precisions: &[Precision],
+    cycles: Option<usize>,
 ) -> Result<(), GlattError> {
     let n = g.rows();
     let common = |solver: &str| {
@@ -383,10 +390,14 @@ fn natural(
         let (r, seconds) = match storage {
             Some((stencil_form, precision)) => {
                 let t = Instant::now();
-                let options = VcycleOptions {
+                // The library's options for Sigma (a W-cycle in f64, a V-cycle in f32).
+                let mut options = VcycleOptions {
                     stencil_form,
-                    ..VcycleOptions::default()
+                    ..VcycleOptions::schur(glatt_gpu::multigrid::vcycle_precision(ctx, precision)?.0)
                 };
+                if let Some(c) = cycles {
+                    options.coarse_cycles = c;
+                }
                 let plan = VcyclePlan::from_multigrid(schur.sigma(), mg, &options)?;
                 let gpu = GpuVcycle::with_precision(ctx, plan, precision)?;
                 let upload = t.elapsed().as_secs_f64();

@@ -14,11 +14,17 @@
 //!    `P` and added to `x`;
 //! 4. post-smoothing: the same Chebyshev polynomial from the current `x`.
 //!
-//! By default the coarse correction of every level below level 1 cycles its coarse level twice,
-//! the second visit continuing from the first's iterate (a W-cycle below level 1, as the CPU's
-//! [`GridMultigrid`]; [`VcycleOptions::coarse_cycles`]): `hessian` at 256^2 / 512^2 on lavapipe
-//! needs 19 / 18 PCG iterations (to 1e-8 / 1e-7) instead of the V-cycle's 26 / 28, in about the
-//! same time (2.2 vs 2.0 s, 8.7 vs 9.3 s). The name "V-cycle" covers both shapes.
+//! By default ([`VcycleOptions::coarse_cycles`] 2) the coarse correction of every level below
+//! level 1 cycles its coarse level twice, the second visit continuing from the first's iterate
+//! (a W-cycle below level 1, as the CPU's [`GridMultigrid`]); the AMG hierarchies of meshes run
+//! so. Grid hierarchies run a V-cycle ([`VcycleOptions::grid`]: each level corrects with its
+//! coarse level once): more PCG iterations, but less time on the device, whose coarse levels
+//! cost nearly as much per row as the fine one. Measured (`examples/mg_bench.rs --cycle v|w`, `hessian`, disk with two holes,
+//! alpha 1e-3, lavapipe, one run each): 15 / 20 / 22 V-cycle iterations in 2.4 / 13.3 / 54.4 s
+//! at 256^2 / 512^2 / 1024^2 against 13 / 17 / 21 W-cycle iterations in 2.9 / 16.6 / 76.2 s (to
+//! 1e-8 at 256^2, to the round-off floor, 3e-8 and 6e-7 to 1e-6, beyond). A W-cycle also costs
+//! 161 dispatches per application at 512^2 against 51, which on a GPU is launch latency. The
+//! name "V-cycle" covers both shapes.
 //!
 //! The error propagation of the smoother is a polynomial in `D^-1 A`, self-adjoint in the `A`
 //! inner product, and pre- and post-smoothing use the same polynomial, so the V-cycle is symmetric;
@@ -156,7 +162,7 @@ pub struct VcycleOptions {
     /// Coarse-grid corrections per visit of a level below the first `single_visit_levels`
     /// (1: V-cycle; 2: W-cycle below them, the second visit continuing from the first's
     /// iterate, which keeps the cycle symmetric). Default 2, as the CPU's
-    /// [`glatt_core::gmg::MultigridOptions::coarse_cycles`].
+    /// [`glatt_core::gmg::MultigridOptions::coarse_cycles`]; [`VcycleOptions::grid`] 1.
     pub coarse_cycles: usize,
     /// The first this many levels correct with their coarse level once per visit (default 1).
     pub single_visit_levels: usize,
@@ -186,6 +192,31 @@ impl Default for VcycleOptions {
 }
 
 impl VcycleOptions {
+    /// The options for geometric grid hierarchies ([`VcyclePlan::from_multigrid`]): a V-cycle
+    /// (`coarse_cycles` 1), which on the device takes less time than the default W-cycle below
+    /// level 1 (module docs).
+    pub fn grid() -> Self {
+        Self {
+            coarse_cycles: 1,
+            ..Self::default()
+        }
+    }
+
+    /// The options for the grid V-cycle of the Schur complement `Sigma` of `laplacian-natural`
+    /// ([`GpuNaturalSchur`], inner solves to 1e-14) in `precision` (resolved: f64 or f32): the
+    /// default W-cycle below level 1 in f64, [`VcycleOptions::grid`] in f32, whose host coarse
+    /// correction does the W-cycle's work. Measured (`examples/mg_bench.rs --energy laplacian-natural
+    /// --precision both`, lavapipe, inner iterations and solve time at 256^2 / 512^2): f64
+    /// W-cycle 32 / 32 in 6.6 / 26.1 s, f64 V-cycle 47 / 66 in 6.9 / 35.9 s; f32 V-cycle 32 / 32
+    /// in 4.5 / 15.8 s, f32 W-cycle 32 / 32 in 6.0 / 22.6 s.
+    pub fn schur(precision: Precision) -> Self {
+        if precision == Precision::F64 {
+            Self::default()
+        } else {
+            Self::grid()
+        }
+    }
+
     /// The smoother for the second-order screened Poisson operators of
     /// [`VcyclePlan::from_screened`]: degree 4 on `[lambda_max / 4, 1.1 lambda_max]` (measured
     /// with `examples/mg_bench.rs --energy laplacian` at 256^2 on lavapipe: 15 PCG iterations,

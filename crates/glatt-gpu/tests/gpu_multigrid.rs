@@ -734,3 +734,42 @@ fn the_f32_hybrid_preconditioner_is_symmetric_through_several_levels() {
         s.iterations
     );
 }
+
+/// The grid options' V-cycle (one coarse correction per level) has fewer dispatches than the
+/// default W-cycle below level 1 (31 against 41 at 96^2, 51 against 161 at 512^2), stays symmetric positive definite (its CPU twin), and its
+/// device PCG meets 1e-8 in a few more iterations.
+#[test]
+fn the_grid_v_cycle_is_shorter_and_still_converges() {
+    let g = disk_two_holes(96);
+    let (a, b) = hessian_system(&g, 1e-3);
+    let mg = hierarchy(&g, &a);
+    let v = VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::grid()).expect("plan");
+    let w = VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::default()).expect("plan");
+    assert!(v.num_levels() >= 4, "levels {:?}", v.level_sizes());
+    assert!(
+        v.program().len() < w.program().len(),
+        "{} vs {} ops",
+        v.program().len(),
+        w.program().len()
+    );
+    let n = a.nrows();
+    let mut rng = Rng::new(13);
+    let (x, y) = (rng.vec(n), rng.vec(n));
+    let (mut vx, mut vy) = (vec![0.0; n], vec![0.0; n]);
+    v.apply(&x, &mut vx).expect("twin");
+    v.apply(&y, &mut vy).expect("twin");
+    let (yvx, xvy) = (dot(&y, &vx), dot(&x, &vy));
+    assert!((yvx - xvy).abs() <= 1e-10 * yvx.abs() && dot(&x, &vx) > 0.0);
+    let Some(ctx) = common::f64_context() else { return };
+    let its = |plan: VcyclePlan| {
+        let s = GpuVcycle::new(&ctx, plan)
+            .expect("upload")
+            .solve(&b, 1e-8, 200)
+            .expect("solve");
+        assert!(relative_residual(&a, &s.x, &b) <= 1e-8);
+        s.iterations
+    };
+    let (iv, iw) = (its(v), its(w));
+    eprintln!("96x96 hessian: V-cycle {iv} iterations, W-cycle {iw}");
+    assert!(iv <= iw + 6, "V {iv} vs W {iw}");
+}
