@@ -1727,7 +1727,8 @@ impl GpuVcycle {
                 "GPU multigrid update: the new hierarchy differs in structure from the uploaded one".into(),
             ));
         }
-        // Every value is converted before the first write, so an error changes nothing.
+        // Every value is converted before the first write, so an error changes nothing (at the
+        // price of holding a host copy of every value buffer's new contents meanwhile).
         let real = self.real;
         let bytes = |v: &[f64], what: &str| real_bytes(v, real, what);
         let mut writes: Vec<(&wgpu::Buffer, Vec<u8>)> = Vec::new();
