@@ -112,10 +112,13 @@
 //! `x = C r`, `x += V(r - A_0 x)`, `x += C (r - A_0 x)`; per application one device V-cycle,
 //! two host products with `A_0` and two coarse solves (screened Poisson plans, whose second-order
 //! operators lose little, and one-level plans go without). Measured on lavapipe (`hessian`, disk
-//! with two holes, alpha 1e-3, to 1e-8 or the round-off floor): iterations f32 with the
-//! correction / f32 without / f64 V-cycle: 12 / 13 / 13 at 256^2, 15 / 21 / 16 at 512^2
-//! (corrected on level 2), 18 / 66 / 18 at 1024^2 (level 3; level 4 gave 18 too). The f32 V-cycle differs from
-//! its f64 twin by about 2e-4 (relative l2, 96^2).
+//! with two holes, alpha 1e-3, to 1e-8 or the round-off floor), first with the W-cycle below
+//! level 1: iterations f32 with the correction / f32 without / f64: 12 / 13 / 13 at 256^2,
+//! 15 / 21 / 16 at 512^2 (corrected on level 2), 18 / 66 / 18 at 1024^2 (level 3; level 4 gave
+//! 18 too). With the grid V-cycle ([`VcycleOptions::grid`]), f32 with the correction / f64:
+//! 12 / 15 iterations in 1.7 / 2.5 s at 256^2, 15 / 19 in 7.9 / 12.2 s at 512^2, 18 / 22 in
+//! 36.0 / 53.9 s at 1024^2: the host's exact coarse level makes up for the V-cycle's single
+//! coarse visit. The f32 V-cycle differs from its f64 twin by about 2e-4 (relative l2, 96^2).
 //!
 //! Why not PCG itself on the device in f32 with refinement on the host, as the Jacobi path
 //! does: the assembled operators are not positive definite once rounded to f32 (the rows of the
