@@ -215,7 +215,8 @@ impl Session {
     /// - `Multigrid` runs the GPU V-cycle (geometric multigrid on grids, aggregation AMG on
     ///   meshes, Chebyshev smoothing) when the GPU was asked for or is a hardware adapter, the CPU
     ///   multigrid (Gauss-Seidel) on a software adapter (lavapipe: an iteration of the CPU
-    ///   V-cycle is 3-5x faster than the device V-cycle there). For `laplacian` the multigrid is
+    ///   V-cycle is about 10x faster than the device V-cycle there, 0.27 against 2.45 s at
+    ///   1024^2). For `laplacian` the multigrid is
     ///   the screened Poisson preconditioner ([`glatt_core::screened`]) on either side; for
     ///   `laplacian-natural` the Schur complement preconditioner ([`glatt_core::schur`]), whose
     ///   inner solves run on the device as PCG with the V-cycle of its interior operator
@@ -303,7 +304,8 @@ impl Session {
     /// Sets the GPU arithmetic (`Auto`: f64 when the adapter has `SHADER_F64`, else f32): for
     /// Jacobi-PCG f32 kernels refined on the device ([`GpuSystem`]), for the device multigrid an
     /// f32 V-cycle inside the host's f64 PCG ([`glatt_gpu::multigrid`]). `F64` without
-    /// `SHADER_F64` makes GPU solves fail with the reason.
+    /// `SHADER_F64` makes GPU solves fail with the reason where the GPU was asked for; where it
+    /// was merely found ([`Backend::Auto`]) multigrid leaves such an adapter out.
     pub fn set_precision(&mut self, precision: Precision) {
         self.precision = precision;
     }

@@ -611,9 +611,15 @@ fn gpu_multigrid_agrees_with_cpu_multigrid() {
         assert!(d < 1e-6, "gpu vs cpu multigrid {d}");
         let d = rel_l2(&read_values(&f32_out), &c);
         assert!(d < 1e-6, "gpu f32 vs cpu multigrid {d}");
-        // `--precision auto` on the GPU: f64 where the adapter has SHADER_F64, else f32.
+        // `--precision auto` on the GPU: f64 where the adapter has SHADER_F64 (lavapipe, which
+        // GLATT_REQUIRE_GPU runs on), else f32.
+        let auto_gpu: &[&str] = if gpu_required() {
+            &["f64"]
+        } else {
+            &["f64", "f32+refinement"]
+        };
         for (path, backend, precisions) in [
-            (&gpu_stats, "gpu", &["f64", "f32+refinement"][..]),
+            (&gpu_stats, "gpu", auto_gpu),
             (&f32_stats, "gpu", &["f32+refinement"][..]),
             (&cpu_stats, "cpu", &["f64"][..]),
         ] {

@@ -1,5 +1,6 @@
 //! The multigrid V-cycle applied on the device, as the preconditioner of a PCG whose vectors stay
-//! on the device: geometric multigrid for grids, smoothed-aggregation AMG for meshes.
+//! on the device (in f64; with f32 kernels the PCG runs on the host, "f32" below): geometric
+//! multigrid for grids, smoothed-aggregation AMG for meshes.
 //!
 //! # V-cycle
 //! [`VcyclePlan`] holds the hierarchy of a [`GridMultigrid`] ([`VcyclePlan::from_multigrid`]),
@@ -17,12 +18,14 @@
 //! By default ([`VcycleOptions::coarse_cycles`] 2) the coarse correction of every level below
 //! level 1 cycles its coarse level twice, the second visit continuing from the first's iterate
 //! (a W-cycle below level 1, as the CPU's [`GridMultigrid`]); the AMG hierarchies of meshes run
-//! so. Grid hierarchies run a V-cycle ([`VcycleOptions::grid`]: each level corrects with its
-//! coarse level once): more PCG iterations, but less time on the device, whose coarse levels
-//! cost nearly as much per row as the fine one. Measured (`examples/mg_bench.rs --cycle v|w`, `hessian`, disk with two holes,
+//! so, and so does the f64 V-cycle of the Schur complement's `Sigma` ([`VcycleOptions::schur`]).
+//! The library's grid hierarchies otherwise run a V-cycle ([`VcycleOptions::grid`]: each level
+//! corrects with its coarse level once): more PCG iterations, but less time on the device, whose
+//! coarse levels cost nearly as much per row as the fine one. Measured (`examples/mg_bench.rs --cycle v|w`, `hessian`, disk with two holes,
 //! alpha 1e-3, lavapipe, one run each): 15 / 20 / 22 V-cycle iterations in 2.4 / 13.3 / 54.4 s
 //! at 256^2 / 512^2 / 1024^2 against 13 / 17 / 21 W-cycle iterations in 2.9 / 16.6 / 76.2 s (to
-//! 1e-8 at 256^2, to the round-off floor, 3e-8 and 6e-7 to 1e-6, beyond). A W-cycle also costs
+//! 1e-8 at 256^2, to the round-off floor, 3e-8 and 6e-7 to 1e-6, beyond; the "f32" section's
+//! f64 figures are a separate run that stops at the floor). A W-cycle also costs
 //! 161 dispatches per application at 512^2 against 51, which on a GPU is launch latency. The
 //! name "V-cycle" covers both shapes.
 //!
@@ -43,8 +46,8 @@
 //! equals the CSR one bit for bit), the rest in CSR (the coarsest inverse, `M`). Grid hierarchies
 //! have such forms; AMG hierarchies of meshes rarely repeat a row and stay CSR
 //! ([`VcycleOptions::stencil_form`] `false`: all CSR). Measured with `examples/mg_bench.rs
-//! --storage both` (hessian, disk with two holes, alpha 1e-3, lavapipe; the same iterations and
-//! residuals in both storages): at 256^2 / 512^2 / 1024^2 the device holds 14 / 46 / 152 MB
+//! --storage both` (hessian, disk with two holes, alpha 1e-3, lavapipe, with the W-cycle below
+//! level 1 that grids ran then; the same iterations and residuals in both storages): at 256^2 / 512^2 / 1024^2 the device holds 14 / 46 / 152 MB
 //! instead of 35 / 135 / 531 MB (the faer factor's values: 55 MB / 315 MB / 1.70 GB), at
 //! 0.22 / 1.10 / 4.23 s per PCG iteration instead of 0.24 / 1.32 / 4.96 s; `laplacian` 9 / 33 /
 //! 128 MB instead of 19 / 73 / 292 MB, but at 0.22 / 0.71 / 2.15 s per iteration instead of
@@ -99,7 +102,8 @@
 //! the V-cycle are f32 on the device. PCG then runs on the host in f64
 //! ([`glatt_core::solver::pcg`] with `A_0` from the CPU matrix), and the device applies the
 //! V-cycle `V` to residuals (each scaled by a power of two that brings its largest entry into
-//! `[0.5, 1)`, exactly). The residual contract is the f64 one. Statistics name this
+//! `[0.5, 1)`, exactly); the inner solves of [`GpuNaturalSchur`] run the same recurrence on the
+//! host without restarts ([`GpuVcycle::solve_recursive`]). The residual contract is the f64 one. Statistics name this
 //! [`Precision::F32Refined`] (`f32+refinement`).
 //!
 //! f32 cannot see the smoothest error. The `hessian` operators' eigenvalues span about
@@ -107,7 +111,8 @@
 //! largest, so the device's residuals carry no information about modes whose eigenvalue lies
 //! below that: wavelengths beyond some tens of fine cells, a set that grows with the grid. So
 //! the host adds an f64 coarse correction `C = P A_k^-1 P^T` (`P = P_0 ... P_(k-1)` applied level
-//! by level, `A_k` the first level with at most [`HOST_COARSE_MAX_ROWS`] rows, factored by
+//! by level, `A_k` the first level with at most [`VcycleOptions::host_coarse_max_rows`] rows
+//! (default [`HOST_COARSE_MAX_ROWS`]), factored by
 //! Cholesky once and refactored for new values by [`GpuVcycle::update`]) in a symmetric product:
 //! `x = C r`, `x += V(r - A_0 x)`, `x += C (r - A_0 x)`; per application one device V-cycle,
 //! two host products with `A_0` and two coarse solves (screened Poisson plans, whose second-order
@@ -174,7 +179,8 @@ pub struct VcycleOptions {
     /// CSR.
     pub stencil_form: bool,
     /// f32 V-cycles: the host's f64 coarse correction uses the first level below the finest with
-    /// at most this many rows (module docs, "f32"; default [`HOST_COARSE_MAX_ROWS`]).
+    /// at most this many rows (module docs, "f32"; default [`HOST_COARSE_MAX_ROWS`]). Fixed at
+    /// the upload: [`GpuVcycle::update`] keeps the corrected level.
     pub host_coarse_max_rows: usize,
 }
 
@@ -213,10 +219,10 @@ impl VcycleOptions {
     /// W-cycle 32 / 32 in 6.6 / 26.1 s, f64 V-cycle 47 / 66 in 6.9 / 35.9 s; f32 V-cycle 32 / 32
     /// in 4.5 / 15.8 s, f32 W-cycle 32 / 32 in 6.0 / 22.6 s.
     pub fn schur(precision: Precision) -> Self {
-        if precision == Precision::F64 {
-            Self::default()
-        } else {
-            Self::grid()
+        match precision {
+            Precision::F32Refined | Precision::F32DoubleSingle => Self::grid(),
+            // F64, and an unresolved Auto: the W-cycle, which converges well either way.
+            Precision::F64 | Precision::Auto => Self::default(),
         }
     }
 
@@ -1801,7 +1807,8 @@ impl GpuVcycle {
     }
 
     /// The level whose f64 correction the host adds to the f32 V-cycle (module docs, "f32";
-    /// [`HOST_COARSE_MAX_ROWS`]), `None` in f64, for screened Poisson plans and one-level plans.
+    /// [`VcycleOptions::host_coarse_max_rows`]), `None` in f64, for screened Poisson plans and
+    /// one-level plans.
     pub fn host_coarse_level(&self) -> Option<usize> {
         self.host_coarse.as_ref().map(|h| h.level)
     }
@@ -2093,7 +2100,8 @@ impl GpuVcycle {
         self.check_len(b)?;
         let t = std::time::Instant::now();
         let a0 = self.plan.pcg_operator();
-        let mut x = match x0 {
+        // An inner solve (recursive_only) starts from zero, as `solve_recursive` does.
+        let mut x = match x0.filter(|_| !recursive_only) {
             Some(x0) => {
                 self.check_len(x0)?;
                 if x0.iter().all(|v| v.is_finite()) {
@@ -2141,8 +2149,10 @@ impl GpuVcycle {
 
 /// Plain PCG on the host from `x = 0` until the recursive residual is at most `tol |b|` or
 /// `max_iterations` are done (the f32 form of [`GpuVcycle::solve_recursive`], as the CPU's inner
-/// solves of [`NaturalSchur`]): the iterations and the recursive relative residual. Errors on a
-/// breakdown (`p . A p <= 0` or a non-finite value, as a failed device application leaves).
+/// solves of [`NaturalSchur`]): the iterations and the recursive relative residual. Like the
+/// CPU's, it stops with what it reached where `r . z` is no longer positive (the f32 V-cycle is
+/// positive definite only up to rounding); errors on `p . A p <= 0` or a non-finite value (as a
+/// failed device application leaves).
 fn recursive_pcg(
     a: &CsrMatrix,
     m: &dyn Preconditioner,
@@ -2165,7 +2175,7 @@ fn recursive_pcg(
     let mut rz = dot(&r, &z);
     let mut rel = 1.0;
     let mut iterations = 0;
-    while rel > tol && iterations < max_iterations {
+    while rel > tol && iterations < max_iterations && rz > 0.0 {
         a.mul_vec_into(&p, &mut q);
         let pq = dot(&p, &q);
         if !(pq > 0.0 && pq.is_finite() && rz.is_finite()) {
@@ -2185,6 +2195,11 @@ fn recursive_pcg(
         }
         m.apply(&r, &mut z);
         let rz_new = dot(&r, &z);
+        if !rz_new.is_finite() {
+            return Err(gpu_err(format!(
+                "GPU multigrid PCG (f32 V-cycle) broke down at iteration {iterations}: r . z = {rz_new}"
+            )));
+        }
         let beta = rz_new / rz;
         rz = rz_new;
         for (pi, zi) in p.iter_mut().zip(&z) {

@@ -702,31 +702,42 @@ fn an_f32_vcycle_refuses_values_beyond_f32() {
     assert!(e.to_string().contains("beyond f32's range"), "{e}");
 }
 
-/// The f32 V-cycle with the host's coarse correction several levels down (a small
-/// `host_coarse_max_rows`, so that the correction composes several transfers) is a symmetric
-/// positive definite preconditioner up to f32 rounding, and the f64 PCG with it meets 1e-8.
+/// The f32 grid V-cycle with the host's coarse correction on an intermediate level (the
+/// second coarsest, through a small `host_coarse_max_rows`, so that the correction composes
+/// several transfers and the device cycle continues below it) is a symmetric positive definite
+/// preconditioner up to f32 rounding, and the f64 PCG with it meets 1e-8.
 #[test]
 fn the_f32_hybrid_preconditioner_is_symmetric_through_several_levels() {
     use glatt_gpu::Precision;
     let Some(ctx) = common::context() else { return };
     let g = disk_two_holes(96);
     let (a, b) = hessian_system(&g, 1e-3);
+    let mg = hierarchy(&g, &a);
+    let sizes = VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::grid())
+        .expect("plan")
+        .level_sizes();
+    let levels = sizes.len();
+    assert!(levels >= 4, "levels {sizes:?}");
     let options = VcycleOptions {
-        host_coarse_max_rows: 200,
-        ..VcycleOptions::default()
+        host_coarse_max_rows: sizes[levels - 2],
+        ..VcycleOptions::grid()
     };
-    let plan = VcyclePlan::from_multigrid(&a, &hierarchy(&g, &a), &options).expect("plan");
+    let plan = VcyclePlan::from_multigrid(&a, &mg, &options).expect("plan");
     let gpu = GpuVcycle::with_precision(&ctx, plan, Precision::F32Refined).expect("upload");
-    let level = gpu.host_coarse_level().expect("a corrected level");
-    assert!(level >= 2, "level {level} of {:?}", gpu.plan().level_sizes());
+    assert_eq!(gpu.host_coarse_level(), Some(levels - 2), "levels {sizes:?}");
     let mut rng = Rng::new(9);
     let n = a.nrows();
-    let (u, v) = (rng.vec(n), rng.vec(n));
-    let (mu, mv) = (gpu.precondition(&u).expect("M u"), gpu.precondition(&v).expect("M v"));
-    let (vmu, umv) = (dot(&v, &mu), dot(&u, &mv));
-    eprintln!("hybrid on level {level}: v.Mu = {vmu:e}, u.Mv = {umv:e}");
-    assert!((vmu - umv).abs() <= 1e-4 * vmu.abs(), "asymmetric: {vmu} vs {umv}");
-    assert!(dot(&u, &mu) > 0.0 && dot(&v, &mv) > 0.0);
+    for _ in 0..3 {
+        let (u, v) = (rng.vec(n), rng.vec(n));
+        let (mu, mv) = (gpu.precondition(&u).expect("M u"), gpu.precondition(&v).expect("M v"));
+        let (vmu, umv) = (dot(&v, &mu), dot(&u, &mv));
+        let scale = dot(&v, &v).sqrt() * dot(&mu, &mu).sqrt();
+        assert!(
+            (vmu - umv).abs() <= 1e-5 * scale,
+            "asymmetric: {vmu} vs {umv} (scale {scale})"
+        );
+        assert!(dot(&u, &mu) > 0.0 && dot(&v, &mv) > 0.0);
+    }
     let s = gpu.solve(&b, 1e-8, 200).expect("solve");
     assert!(
         relative_residual(&a, &s.x, &b) <= 1e-8 && s.iterations <= 20,
@@ -735,9 +746,48 @@ fn the_f32_hybrid_preconditioner_is_symmetric_through_several_levels() {
     );
 }
 
+/// The f32 inner solve (`solve_recursive`, the Schur complement's `Sigma` solves): a zero
+/// right-hand side gives zero at once; a reachable tolerance is met by the recursive residual
+/// (and the true one follows); a cap is no error and reports the residual reached.
+#[test]
+fn the_f32_inner_solve_stops_on_its_recursive_residual() {
+    use glatt_gpu::Precision;
+    let Some(ctx) = common::context() else { return };
+    let g = disk_two_holes(64);
+    let (a, b) = hessian_system(&g, 1e-3);
+    let plan = VcyclePlan::from_multigrid(&a, &hierarchy(&g, &a), &VcycleOptions::grid()).expect("plan");
+    let gpu = GpuVcycle::with_precision(&ctx, plan, Precision::F32Refined).expect("upload");
+    let zero = gpu.solve_recursive(&vec![0.0; a.nrows()], 1e-10, 50).expect("zero");
+    assert!(zero.iterations == 0 && zero.x.iter().all(|v| *v == 0.0));
+    let s = gpu.solve_recursive(&b, 1e-10, 100).expect("inner solve");
+    assert!(s.relative_residual <= 1e-10, "{:e}", s.relative_residual);
+    let true_res = relative_residual(&a, &s.x, &b);
+    assert!(true_res <= 1e-8, "true residual {true_res:e}");
+    let capped = gpu.solve_recursive(&b, 1e-14, 3).expect("capped, no error");
+    assert_eq!(capped.iterations, 3);
+    assert!(capped.relative_residual > 1e-14 && capped.relative_residual < 1.0);
+    let reached = relative_residual(&a, &capped.x, &b);
+    assert!(
+        (reached - capped.relative_residual).abs() <= 1e-3 * reached,
+        "{reached:e}"
+    );
+}
+
+/// The Schur complement's options: the W-cycle in f64 (and for an unresolved Auto), the grid
+/// V-cycle in f32.
+#[test]
+fn schur_options_take_the_cycle_of_their_precision() {
+    use glatt_gpu::Precision;
+    assert_eq!(VcycleOptions::schur(Precision::F64).coarse_cycles, 2);
+    assert_eq!(VcycleOptions::schur(Precision::Auto).coarse_cycles, 2);
+    assert_eq!(VcycleOptions::schur(Precision::F32Refined), VcycleOptions::grid());
+    assert_eq!(VcycleOptions::grid().coarse_cycles, 1);
+}
+
 /// The grid options' V-cycle (one coarse correction per level) has fewer dispatches than the
-/// default W-cycle below level 1 (31 against 41 at 96^2, 51 against 161 at 512^2), stays symmetric positive definite (its CPU twin), and its
-/// device PCG meets 1e-8 in a few more iterations.
+/// default W-cycle below level 1 (31 against 41 at 96^2, 51 against 161 at 512^2), stays
+/// symmetric positive definite (its CPU twin), and its device PCG (f64, or f32 without
+/// SHADER_F64) meets 1e-8 in a few more iterations.
 #[test]
 fn the_grid_v_cycle_is_shorter_and_still_converges() {
     let g = disk_two_holes(96);
@@ -760,7 +810,7 @@ fn the_grid_v_cycle_is_shorter_and_still_converges() {
     v.apply(&y, &mut vy).expect("twin");
     let (yvx, xvy) = (dot(&y, &vx), dot(&x, &vy));
     assert!((yvx - xvy).abs() <= 1e-10 * yvx.abs() && dot(&x, &vx) > 0.0);
-    let Some(ctx) = common::f64_context() else { return };
+    let Some(ctx) = common::context() else { return };
     let its = |plan: VcyclePlan| {
         let s = GpuVcycle::new(&ctx, plan)
             .expect("upload")
