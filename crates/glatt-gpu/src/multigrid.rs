@@ -136,7 +136,7 @@ use crate::context::GpuContext;
 use crate::layout::{MgParams, MG_DIAG, MG_STENCIL, MG_WG, MG_X_ZERO};
 use crate::shaders::{self, KernelSource, Real};
 use crate::stencil::StencilForm;
-use crate::system::Precision;
+use crate::system::{from_bytes as from_real_bytes, Precision};
 use glatt_core::amg::AggregationAmg;
 use glatt_core::gmg::GridMultigrid;
 use glatt_core::schur::NaturalSchur;
@@ -1306,20 +1306,6 @@ fn real_bytes(v: &[f64], real: Real, what: &str) -> Result<Vec<u8>, GlattError> 
             }
             Ok(out)
         }
-    }
-}
-
-/// Device values of arithmetic `real` as f64.
-fn from_real_bytes(bytes: &[u8], real: Real) -> Vec<f64> {
-    match real {
-        Real::F64 => bytes
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
-            .collect(),
-        Real::F32 => bytes
-            .chunks_exact(4)
-            .map(|c| f64::from(f32::from_le_bytes([c[0], c[1], c[2], c[3]])))
-            .collect(),
     }
 }
 

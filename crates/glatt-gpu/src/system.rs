@@ -76,7 +76,7 @@ fn to_bytes(v: &[f64], real: Real) -> Vec<u8> {
 }
 
 /// `real`s in `bytes` as f64 (unaligned-safe).
-fn from_bytes(bytes: &[u8], real: Real) -> Vec<f64> {
+pub(crate) fn from_bytes(bytes: &[u8], real: Real) -> Vec<f64> {
     match real {
         Real::F64 => bytes
             .chunks_exact(8)
