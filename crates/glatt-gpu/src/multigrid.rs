@@ -2218,13 +2218,19 @@ impl DeviceVcycle<'_> {
         };
         let plan = &self.vcycle.plan;
         let a0 = plan.pcg_operator();
+        // `t = r - A_0 x` by the plain product: its f64 rounding is far below the f32 V-cycle's
+        // (the solve's own residuals are the compensated ones).
+        let residual = |x: &[f64], t: &mut Vec<f64>| {
+            a0.mul_vec_into(x, t);
+            t.iter_mut().zip(r).for_each(|(ti, ri)| *ti = ri - *ti);
+        };
         let mut x = hc.correction(plan, r)?;
         let mut t = vec![0.0; r.len()];
-        a0.residual_into(&x, r, &mut t);
+        residual(&x, &mut t);
         for (xi, yi) in x.iter_mut().zip(self.device(&t)?) {
             *xi += yi;
         }
-        a0.residual_into(&x, r, &mut t);
+        residual(&x, &mut t);
         for (xi, yi) in x.iter_mut().zip(hc.correction(plan, &t)?) {
             *xi += yi;
         }
