@@ -49,7 +49,7 @@ use crate::amg::{AggregationAmg, AmgOptions};
 use crate::error::{GlattError, Result};
 use crate::gmg::{GridMultigrid, MultigridOptions};
 use crate::screened::{check_interior, check_masses, restrict_near_null, Cycle, ScreenedLayout};
-use crate::solver::{dot, norm, pcg, Preconditioner, Progress, SolveStats, StopRule};
+use crate::solver::{pcg, pcg_recursive, Preconditioner, Progress, SolveStats, StopRule};
 use crate::sparse::CsrMatrix;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::Instant;
@@ -427,51 +427,17 @@ impl NaturalSchur {
     }
 
     /// PCG on `Sigma y = g` from zero with the cycle, to the inner tolerance (recursive
-    /// residual) or the cap; returns the iterations and the recursive relative residual.
+    /// residual) or the cap ([`crate::solver::pcg_recursive`]); returns the iterations and the
+    /// recursive relative residual.
     fn inner_solve(&self, g: &[f64], y: &mut [f64]) -> (usize, f64) {
-        let n = g.len();
-        y.iter_mut().for_each(|v| *v = 0.0);
-        let gn = norm(g);
-        let target = self.inner_tolerance * gn;
-        if gn == 0.0 {
-            return (0, 0.0);
-        }
-        if !(target > 0.0 && target.is_finite()) {
-            return (0, f64::NAN);
-        }
-        let mut r = g.to_vec();
-        let mut z = vec![0.0; n];
-        let mut ap = vec![0.0; n];
-        self.cycle(&r, &mut z);
-        let mut p = z.clone();
-        let mut rz = dot(&r, &z);
-        let mut it = 0;
-        let mut rn = gn;
-        while it < self.inner_max_iterations && rz > 0.0 && rz.is_finite() {
-            self.sigma.mul_vec_into(&p, &mut ap);
-            let pap = dot(&p, &ap);
-            if !(pap > 0.0 && pap.is_finite()) {
-                break;
-            }
-            let step = rz / pap;
-            for i in 0..n {
-                y[i] += step * p[i];
-                r[i] -= step * ap[i];
-            }
-            it += 1;
-            rn = norm(&r);
-            if rn <= target {
-                break;
-            }
-            self.cycle(&r, &mut z);
-            let rz_new = dot(&r, &z);
-            let beta = rz_new / rz;
-            rz = rz_new;
-            for i in 0..n {
-                p[i] = z[i] + beta * p[i];
-            }
-        }
-        (it, rn / gn)
+        pcg_recursive(
+            &self.sigma,
+            &mut |r, z| self.cycle(r, z),
+            g,
+            y,
+            self.inner_tolerance,
+            self.inner_max_iterations,
+        )
     }
 }
 

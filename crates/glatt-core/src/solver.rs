@@ -790,6 +790,67 @@ fn pcg_scaled(
     }
 }
 
+/// Plain PCG for the inner solve of a nested preconditioner: `a x = b` from `x = 0` with the
+/// preconditioner `apply(r, z)`, until the recursive residual is at most `tol |b|` or
+/// `max_iterations` are done, stopping early with what it reached where `r . z` or `p . A p`
+/// is no longer positive (a preconditioner positive definite only up to rounding) or not
+/// finite. No true residual is formed: the outer solve judges the result. Returns the
+/// iterations and the recursive relative residual (0 for a zero `b`, NaN for a tolerance that
+/// gives no finite positive target). The inner solves of [`crate::schur::NaturalSchur`] on the
+/// CPU and of its device counterpart with an f32 V-cycle.
+pub fn pcg_recursive(
+    a: &dyn LinearOperator,
+    apply: &mut dyn FnMut(&[f64], &mut [f64]),
+    b: &[f64],
+    x: &mut [f64],
+    tol: f64,
+    max_iterations: usize,
+) -> (usize, f64) {
+    let n = b.len();
+    x.iter_mut().for_each(|v| *v = 0.0);
+    let gn = norm(b);
+    let target = tol * gn;
+    if gn == 0.0 {
+        return (0, 0.0);
+    }
+    if !(target > 0.0 && target.is_finite()) {
+        return (0, f64::NAN);
+    }
+    let mut r = b.to_vec();
+    let mut z = vec![0.0; n];
+    let mut ap = vec![0.0; n];
+    apply(&r, &mut z);
+    let mut p = z.clone();
+    let mut rz = dot(&r, &z);
+    let mut it = 0;
+    let mut rn = gn;
+    while it < max_iterations && rz > 0.0 && rz.is_finite() {
+        a.apply(&p, &mut ap);
+        let pap = dot(&p, &ap);
+        if !(pap > 0.0 && pap.is_finite()) {
+            break;
+        }
+        let step = rz / pap;
+        for i in 0..n {
+            x[i] += step * p[i];
+            r[i] -= step * ap[i];
+        }
+        it += 1;
+        rn = norm(&r);
+        if rn <= target {
+            break;
+        }
+        apply(&r, &mut z);
+        let rz_new = dot(&r, &z);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        for i in 0..n {
+            p[i] = z[i] + beta * p[i];
+        }
+    }
+    (it, rn / gn)
+}
+
 /// A factor as a preconditioner (`z = P^-1 r` by two triangular solves); built by
 /// [`DirectSolver::factor_preconditioner`], which checks that the factor exists and has the
 /// size of the system it preconditions.

@@ -136,7 +136,7 @@ use crate::context::GpuContext;
 use crate::layout::{MgParams, MG_DIAG, MG_STENCIL, MG_WG, MG_X_ZERO};
 use crate::shaders::{self, KernelSource, Real};
 use crate::stencil::StencilForm;
-use crate::system::{from_bytes as from_real_bytes, Precision};
+use crate::system::{from_bytes as from_real_bytes, to_bytes as to_real_bytes, Precision};
 use glatt_core::amg::AggregationAmg;
 use glatt_core::gmg::GridMultigrid;
 use glatt_core::schur::NaturalSchur;
@@ -1291,37 +1291,24 @@ fn pipeline(ctx: &GpuContext, src: &KernelSource, real: Real) -> Result<wgpu::Co
 /// `v` in the kernels' arithmetic `real`; an error naming `what` when a finite value lies
 /// beyond f32's range (an f32 V-cycle of a matrix with entries beyond 3.4e38).
 fn real_bytes(v: &[f64], real: Real, what: &str) -> Result<Vec<u8>, GlattError> {
-    match real {
-        Real::F64 => Ok(bytemuck::cast_slice(v).to_vec()),
-        Real::F32 => {
-            let mut out = Vec::with_capacity(4 * v.len());
-            for &x in v {
-                let y = x as f32;
-                if x.is_finite() && !y.is_finite() {
-                    return Err(GlattError::InvalidInput(format!(
-                        "{what}: the value {x:e} lies beyond f32's range; solve in f64 (--precision f64)"
-                    )));
-                }
-                out.extend_from_slice(&y.to_le_bytes());
-            }
-            Ok(out)
+    if real == Real::F32 {
+        if let Some(x) = v.iter().find(|x| x.is_finite() && !(**x as f32).is_finite()) {
+            return Err(GlattError::InvalidInput(format!(
+                "{what}: the value {x:e} lies beyond f32's range; solve in f64 (--precision f64)"
+            )));
         }
     }
+    Ok(to_real_bytes(v, real))
 }
 
 /// The arithmetic of a device V-cycle for `precision` on `ctx`: f64 for [`Precision::F64`]
 /// (an error without `SHADER_F64`) and for [`Precision::Auto`] where the adapter has it, f32
 /// otherwise (both f32 precisions: the refinement's residual is formed on the host in f64).
 pub fn vcycle_precision(ctx: &GpuContext, precision: Precision) -> Result<(Precision, Real), GlattError> {
-    match precision {
-        Precision::F64 if !ctx.has_f64() => Err(gpu_err(format!(
-            "adapter {} has no SHADER_F64; its V-cycle runs in f32 inside an f64 PCG (--precision f32 or auto)",
-            ctx.adapter_name()
-        ))),
-        Precision::F64 => Ok((Precision::F64, Real::F64)),
-        Precision::Auto if ctx.has_f64() => Ok((Precision::F64, Real::F64)),
-        Precision::Auto | Precision::F32Refined | Precision::F32DoubleSingle => Ok((Precision::F32Refined, Real::F32)),
-    }
+    Ok(match crate::system::resolve_precision(ctx, precision)? {
+        (_, Real::F32) => (Precision::F32Refined, Real::F32),
+        f64 => f64,
+    })
 }
 
 /// The default [`VcycleOptions::host_coarse_max_rows`]: the host's f64 correction of an f32
@@ -2103,11 +2090,12 @@ impl GpuVcycle {
             error: std::cell::RefCell::new(None),
         };
         if recursive_only {
-            let out = recursive_pcg(a0, &m, b, &mut x, rule.tol, max_iterations);
+            // The CPU's inner recurrence (no true residual, no restarts).
+            let (iterations, relative_residual) =
+                glatt_core::solver::pcg_recursive(a0, &mut |r, z| m.apply(r, z), b, &mut x, rule.tol, max_iterations);
             if let Some(e) = m.error.borrow_mut().take() {
                 return Err(e);
             }
-            let (iterations, relative_residual) = out?;
             return Ok(VcycleSolve {
                 x,
                 iterations,
@@ -2131,68 +2119,6 @@ impl GpuVcycle {
             roundoff_floor: info.roundoff_floor,
         })
     }
-}
-
-/// Plain PCG on the host from `x = 0` until the recursive residual is at most `tol |b|` or
-/// `max_iterations` are done (the f32 form of [`GpuVcycle::solve_recursive`], as the CPU's inner
-/// solves of [`NaturalSchur`]): the iterations and the recursive relative residual. Like the
-/// CPU's, it stops with what it reached where `r . z` is no longer positive (the f32 V-cycle is
-/// positive definite only up to rounding); errors on `p . A p <= 0` or a non-finite value (as a
-/// failed device application leaves).
-fn recursive_pcg(
-    a: &CsrMatrix,
-    m: &dyn Preconditioner,
-    b: &[f64],
-    x: &mut [f64],
-    tol: f64,
-    max_iterations: usize,
-) -> Result<(usize, f64), GlattError> {
-    use glatt_core::solver::{dot, norm};
-    let nb = norm(b);
-    x.fill(0.0);
-    if nb == 0.0 {
-        return Ok((0, 0.0));
-    }
-    let mut r = b.to_vec();
-    let mut z = vec![0.0; b.len()];
-    m.apply(&r, &mut z);
-    let mut p = z.clone();
-    let mut q = vec![0.0; b.len()];
-    let mut rz = dot(&r, &z);
-    let mut rel = 1.0;
-    let mut iterations = 0;
-    while rel > tol && iterations < max_iterations && rz > 0.0 {
-        a.mul_vec_into(&p, &mut q);
-        let pq = dot(&p, &q);
-        if !(pq > 0.0 && pq.is_finite() && rz.is_finite()) {
-            return Err(gpu_err(format!(
-                "GPU multigrid PCG (f32 V-cycle) broke down at iteration {iterations}: p . A p = {pq}, r . z = {rz}"
-            )));
-        }
-        let step = rz / pq;
-        for ((xi, ri), (pi, qi)) in x.iter_mut().zip(r.iter_mut()).zip(p.iter().zip(&q)) {
-            *xi += step * pi;
-            *ri -= step * qi;
-        }
-        iterations += 1;
-        rel = norm(&r) / nb;
-        if rel <= tol {
-            break;
-        }
-        m.apply(&r, &mut z);
-        let rz_new = dot(&r, &z);
-        if !rz_new.is_finite() {
-            return Err(gpu_err(format!(
-                "GPU multigrid PCG (f32 V-cycle) broke down at iteration {iterations}: r . z = {rz_new}"
-            )));
-        }
-        let beta = rz_new / rz;
-        rz = rz_new;
-        for (pi, zi) in p.iter_mut().zip(&z) {
-            *pi = zi + beta * *pi;
-        }
-    }
-    Ok((iterations, rel))
 }
 
 /// The f32 device V-cycle as a host [`Preconditioner`] (module docs, "f32"): `V(r) = V32(s r) / s`,

@@ -65,7 +65,7 @@ fn gpu_err(msg: impl Into<String>) -> GlattError {
 }
 
 /// Bytes of `v` as `real`s.
-fn to_bytes(v: &[f64], real: Real) -> Vec<u8> {
+pub(crate) fn to_bytes(v: &[f64], real: Real) -> Vec<u8> {
     match real {
         Real::F64 => bytemuck::cast_slice(v).to_vec(),
         Real::F32 => {
@@ -220,7 +220,7 @@ impl std::fmt::Debug for GpuSystem {
     }
 }
 
-fn resolve_precision(ctx: &GpuContext, precision: Precision) -> Result<(Precision, Real), GlattError> {
+pub(crate) fn resolve_precision(ctx: &GpuContext, precision: Precision) -> Result<(Precision, Real), GlattError> {
     match precision {
         Precision::Auto if ctx.has_f64() => Ok((Precision::F64, Real::F64)),
         Precision::Auto | Precision::F32Refined => Ok((Precision::F32Refined, Real::F32)),
