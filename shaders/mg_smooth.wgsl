@@ -1,5 +1,5 @@
-// One step of a polynomial (Chebyshev or damped-Jacobi) smoother, one row per invocation, A in
-// CSR or stencil form (mg_row.wgsl):
+// One step of a polynomial (Chebyshev or damped-Jacobi) smoother, one row per invocation (all
+// rows, or the listed ones: MG_ROW_LIST), A in CSR or stencil form (mg_row.wgsl):
 // out = c0 x + c1 xprev + c2 D (b - A x), D = diag(inv_diag) with flag MG_DIAG, else I.
 // Terms with a zero coefficient are not read; flag MG_X_ZERO takes x = 0 (A x is skipped).
 // `out` must differ from `x`, `xprev` and `b`. CPU twin: glatt_gpu::multigrid::VcyclePlan::apply.
@@ -18,10 +18,10 @@
 
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x;
-    if i >= params.n {
+    if gid.x >= params.n {
         return;
     }
+    let i = row_of(gid.x);
     let x_zero = (params.flags & MG_X_ZERO) != 0u;
     var o: real = 0.0;
     if params.c0 != 0.0 && !x_zero {

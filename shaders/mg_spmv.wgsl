@@ -1,5 +1,5 @@
-// y = c0 y + c1 A x for a matrix A in CSR or stencil form (mg_row.wgsl; one row per invocation);
-// y is not read when c0 = 0.
+// y = c0 y + c1 A x for a matrix A in CSR or stencil form (mg_row.wgsl; one row per invocation,
+// all rows or the listed ones: MG_ROW_LIST); y is not read when c0 = 0.
 // Restriction (A = P^T), prolongation (A = P) and the coarsest solve (A = dense inverse, stored
 // as CSR) of the multigrid V-cycle, and q = A p of its PCG. CPU twin: glatt_gpu::multigrid::VcyclePlan::apply.
 // #import mg_params
@@ -14,10 +14,10 @@
 
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x;
-    if i >= params.n {
+    if gid.x >= params.n {
         return;
     }
+    let i = row_of(gid.x);
     var o = params.c1 * a_row(i);
     if params.c0 != 0.0 {
         o = o + params.c0 * y[i];

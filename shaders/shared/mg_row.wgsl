@@ -7,6 +7,14 @@
 // stencil's values in order); an irregular row's code is MG_IRREGULAR | e and its entries lie at
 // row_ptr[q + e] .. row_ptr[q + e + 1] of col_idx and values.
 // CPU twin: StencilForm::spmv (and CsrMatrix's product for CSR).
+// The row of invocation t: t, or with flag MG_ROW_LIST the t-th listed row.
+fn row_of(t: u32) -> u32 {
+    if (params.flags & MG_ROW_LIST) != 0u {
+        return row_ptr[params.list + t];
+    }
+    return t;
+}
+
 fn a_row(i: u32) -> real {
     var s: real = 0.0;
     var start: u32;

@@ -162,6 +162,32 @@ struct CoarseLevel {
     components: Vec<Vec<f64>>,
     /// `1 / a_ii`.
     inv_diag: Vec<f64>,
+    /// The grid of this level's unknowns.
+    grid: LevelGrid,
+}
+
+/// Where the unknowns of one level of a [`GridMultigrid`] sit: the level's `rows x cols` grid
+/// and one `(row, col)` per unknown, row-major ascending (for a device layout that keeps grid
+/// neighbours at fixed offsets).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LevelGrid {
+    /// Rows of the level's grid.
+    pub rows: usize,
+    /// Columns of the level's grid.
+    pub cols: usize,
+    /// `(row, col)` of each unknown, in the order of the level's operator.
+    pub nodes: Vec<(u32, u32)>,
+}
+
+impl LevelGrid {
+    fn new(rows: usize, cols: usize, nodes: &[(usize, usize)]) -> Self {
+        Self {
+            rows,
+            cols,
+            // Grid sizes are far below 2^32 (a level's nodes index a `rows x cols` array).
+            nodes: nodes.iter().map(|&(r, c)| (r as u32, c as u32)).collect(),
+        }
+    }
 }
 
 /// A Galerkin geometric multigrid hierarchy over a masked grid (see the module docs).
@@ -174,6 +200,8 @@ pub struct GridMultigrid {
     n0: usize,
     nnz0: usize,
     fine_inv_diag: Vec<f64>,
+    /// The grid of the finest unknowns.
+    fine_grid: LevelGrid,
     levels: Vec<CoarseLevel>,
     coarse: DirectSolver,
     /// The row blocks of every smoothed level (finest first; [`MultigridOptions::smoothing_blocks`]).
@@ -493,6 +521,7 @@ impl GridMultigrid {
                 a: ac,
                 components: cvals,
                 inv_diag,
+                grid: LevelGrid::new(cr, cc, &coarse_nodes),
             });
             (r, c) = (cr, cc);
             cur_nodes = coarse_nodes;
@@ -528,6 +557,7 @@ impl GridMultigrid {
             n0,
             nnz0: a0.nnz(),
             fine_inv_diag,
+            fine_grid: LevelGrid::new(rows, cols, nodes),
             levels,
             coarse,
             bounds,
@@ -639,6 +669,11 @@ impl GridMultigrid {
     /// The coarse operators `A_1, A_2, ...` (coarsest last).
     pub fn coarse_operators(&self) -> impl Iterator<Item = &CsrMatrix> {
         self.levels.iter().map(|l| &l.a)
+    }
+
+    /// The grid of each level's unknowns, finest first.
+    pub fn level_grids(&self) -> impl Iterator<Item = &LevelGrid> {
+        std::iter::once(&self.fine_grid).chain(self.levels.iter().map(|l| &l.grid))
     }
 
     /// The prolongations `P_0, P_1, ...` (`P_l` maps level `l + 1` into level `l`).

@@ -16,15 +16,19 @@
 //! tolerance is the larger of `--tol` and the faer direct solve's residual (printed too), as
 //! 1e-8 lies below the f64 round-off floor from 512^2 on.
 //!
-//! `--storage csr|stencil|both`: the device stores the V-cycle's matrices (level operators,
-//! transfers, the screened system) in stencil form where they have one (`glatt_gpu::stencil`,
-//! the default) or all in CSR; `both` prints a device line for each.
+//! `--storage csr|stencil|block|all`: the device stores the V-cycle's matrices (level operators,
+//! transfers, the screened system) in stencil form where they have one (`glatt_gpu::stencil`),
+//! with the grid levels that have a block form padded and smoothed block by block
+//! (`glatt_gpu::block`; `block`, the default), or all in CSR; `all` prints a device line for each.
 //!
 //! `--precision f64|f32|both`: the device V-cycle in f64 (the default) or in f32 preconditioning
 //! an f64 PCG on the host (what adapters without `SHADER_F64` run); `both` prints a device line
 //! for each. Each device solve follows one untimed V-cycle (the first dispatches).
 //!
-//! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T]
+//! `--accept-roundoff`: every solve also stops, converged, at the f64 round-off floor of the
+//! system where that lies above `--tol` (`StopRule::accept_roundoff`; from 512^2 on 1e-8 does).
+//!
+//! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T] [--accept-roundoff]
 //! [--energy hessian|laplacian|laplacian-natural] [--cycle v|w|default] [--storage S]
 //! [--precision P] [n ...]`
 //! (default 256 512).
@@ -74,6 +78,33 @@ fn stencil_matrices(plan: &VcyclePlan) -> String {
     format!("[{}]", names.join(","))
 }
 
+/// How the device stores the V-cycle's matrices (`--storage`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Storage {
+    Csr,
+    Stencil,
+    Block,
+}
+
+impl Storage {
+    /// `(stencil_form, block_form)` of [`VcycleOptions`].
+    fn flags(self) -> (bool, bool) {
+        match self {
+            Storage::Csr => (false, false),
+            Storage::Stencil => (true, false),
+            Storage::Block => (true, true),
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Storage::Csr => "csr",
+            Storage::Stencil => "stencil",
+            Storage::Block => "block",
+        }
+    }
+}
+
 fn json(fields: &[(&str, String)]) {
     let body: Vec<String> = fields.iter().map(|(k, v)| format!("\"{k}\":{v}")).collect();
     println!("{{{}}}", body.join(","));
@@ -121,6 +152,14 @@ fn main() -> Result<(), GlattError> {
             .ok_or_else(|| GlattError::InvalidInput("--tol needs a number".into()))?;
         args.drain(i..i + 2);
     }
+    // `--accept-roundoff`: a solve also stops, converged, at the f64 round-off floor of the
+    // system when that lies above `--tol` (the library's `StopRule::accept_roundoff`).
+    let mut accept_roundoff = false;
+    if let Some(i) = args.iter().position(|a| a == "--accept-roundoff") {
+        accept_roundoff = true;
+        args.remove(i);
+    }
+    let rule = StopRule { tol, accept_roundoff };
     // `--cycle v|w`: V-cycles or W-cycles below level 1, CPU and device (default: the library's
     // choices: on the device a V-cycle, for Sigma a W-cycle in f64; on the CPU a W-cycle).
     let mut cycles: Option<usize> = None;
@@ -133,15 +172,21 @@ fn main() -> Result<(), GlattError> {
         };
         args.drain(i..i + 2);
     }
-    // `--storage csr|stencil|both`: how the device stores its matrices (default stencil form,
-    // `glatt_gpu::stencil`); `both` prints a device line for each, side by side.
-    let mut storages = vec![true];
+    // `--storage csr|stencil|block|all`: how the device stores its matrices (default block: the
+    // block form of grid levels with the stencil form for the rest); `all` prints a device line
+    // for each.
+    let mut storages = vec![Storage::Block];
     if let Some(i) = args.iter().position(|a| a == "--storage") {
         storages = match args.get(i + 1).map(String::as_str) {
-            Some("csr") => vec![false],
-            Some("stencil") => vec![true],
-            Some("both") => vec![true, false],
-            _ => return Err(GlattError::InvalidInput("--storage needs csr, stencil or both".into())),
+            Some("csr") => vec![Storage::Csr],
+            Some("stencil") => vec![Storage::Stencil],
+            Some("block") => vec![Storage::Block],
+            Some("all") => vec![Storage::Block, Storage::Stencil, Storage::Csr],
+            _ => {
+                return Err(GlattError::InvalidInput(
+                    "--storage needs csr, stencil, block or all".into(),
+                ))
+            }
         };
         args.drain(i..i + 2);
     }
@@ -221,6 +266,7 @@ fn main() -> Result<(), GlattError> {
                 ("unknowns", a.nrows().to_string()),
                 ("solver", s(solver)),
                 ("tol", format!("{tol:e}")),
+                ("accept_roundoff", accept_roundoff.to_string()),
             ]
         };
         // The faer direct solve (factor, solve with refinement to whatever residual it reaches)
@@ -240,19 +286,22 @@ fn main() -> Result<(), GlattError> {
             json(&f);
         }
         // Device V-cycle PCG, per storage of its matrices and precision.
-        for (stencil_form, precision) in storages.iter().flat_map(|&st| precisions.iter().map(move |&p| (st, p))) {
+        for (storage, precision) in storages.iter().flat_map(|&st| precisions.iter().map(move |&p| (st, p))) {
+            let (stencil_form, block_form) = storage.flags();
             let plan = match (&screened, &mg) {
                 (Some(sp), _) => VcyclePlan::from_screened(
                     &a,
                     sp,
                     &VcycleOptions {
                         stencil_form,
+                        block_form,
                         ..VcycleOptions::screened()
                     },
                 )?,
                 (None, Some(mg)) => {
                     let mut o = VcycleOptions {
                         stencil_form,
+                        block_form,
                         ..VcycleOptions::grid()
                     };
                     if let Some(c) = cycles {
@@ -266,7 +315,7 @@ fn main() -> Result<(), GlattError> {
             // One V-cycle first (the device's first dispatches), then the timed solve.
             gpu.apply(&b)?;
             let t = Instant::now();
-            let r = gpu.solve(&b, tol, 200);
+            let r = gpu.solve_from(&b, None, rule, 200, &mut |_| true);
             let seconds = t.elapsed().as_secs_f64();
             let mut f = common("gpu-multigrid-pcg");
             f.extend([
@@ -277,8 +326,9 @@ fn main() -> Result<(), GlattError> {
                     gpu.host_coarse_level().map_or("null".into(), |l| l.to_string()),
                 ),
                 ("levels", format!("{:?}", gpu.plan().level_sizes())),
-                ("storage", s(if stencil_form { "stencil" } else { "csr" })),
+                ("storage", s(storage.name())),
                 ("stencil_form", stencil_matrices(gpu.plan())),
+                ("block_rows", format!("{:?}", gpu.block_rows())),
             ]);
             let iterations = outcome(
                 &mut f,
@@ -286,6 +336,10 @@ fn main() -> Result<(), GlattError> {
             )?;
             if let Ok(o) = &r {
                 f.push(("restarts", o.restarts.to_string()));
+                f.push((
+                    "roundoff_floor",
+                    o.roundoff_floor.map_or("null".into(), |v| format!("{v:e}")),
+                ));
             }
             f.extend([
                 ("setup_seconds", format!("{:.4}", gpu.setup_seconds())),
@@ -307,7 +361,7 @@ fn main() -> Result<(), GlattError> {
             (None, Some(p), Some(m)) => (p, m.setup_seconds()),
             _ => return Err(GlattError::InvalidInput("no hierarchy".into())),
         };
-        let r = pcg(&a, cpu_pre, &b, &mut x, tol, 200, &mut |_| true);
+        let r = pcg(&a, cpu_pre, &b, &mut x, rule, 200, &mut |_| true);
         let mut f = common("cpu-multigrid-pcg");
         f.push(("preconditioner", s(cpu_pre.name())));
         outcome(&mut f, r.as_ref().map(|i| (i.iterations, i.relative_residual)))?;
@@ -319,7 +373,7 @@ fn main() -> Result<(), GlattError> {
         // CPU Jacobi PCG (capped).
         let mut x = vec![0.0; a.nrows()];
         let t = Instant::now();
-        let r = pcg(&a, &Jacobi::new(&a), &b, &mut x, tol, jacobi_cap, &mut |_| true);
+        let r = pcg(&a, &Jacobi::new(&a), &b, &mut x, rule, jacobi_cap, &mut |_| true);
         let mut f = common("cpu-jacobi-pcg");
         outcome(&mut f, r.as_ref().map(|i| (i.iterations, i.relative_residual)))?;
         f.push(("solve_seconds", format!("{:.4}", t.elapsed().as_secs_f64())));
@@ -335,7 +389,7 @@ fn natural(
     g: &GridDomain,
     (a, b): (&CsrMatrix, &[f64]),
     (alpha, tol): (f64, f64),
-    storages: &[bool],
+    storages: &[Storage],
     precisions: &[Precision],
     cycles: Option<usize>,
 ) -> Result<(), GlattError> {
@@ -375,7 +429,7 @@ fn natural(
         .ok_or_else(|| GlattError::InvalidInput("no grid hierarchy".into()))?;
     let rhs = [b.to_vec()];
     // The device lines (one per storage of Sigma's levels), then the CPU line.
-    let mut runs: Vec<Option<(bool, Precision)>> = storages
+    let mut runs: Vec<Option<(Storage, Precision)>> = storages
         .iter()
         .flat_map(|&st| precisions.iter().map(move |&p| Some((st, p))))
         .collect();
@@ -388,11 +442,13 @@ fn natural(
             "cpu-schur-pcg"
         });
         let (r, seconds) = match storage {
-            Some((stencil_form, precision)) => {
+            Some((storage, precision)) => {
+                let (stencil_form, block_form) = storage.flags();
                 let t = Instant::now();
                 // The library's options for Sigma (a W-cycle in f64, a V-cycle in f32).
                 let mut options = VcycleOptions {
                     stencil_form,
+                    block_form,
                     ..VcycleOptions::schur(glatt_gpu::multigrid::vcycle_precision(ctx, precision)?.0)
                 };
                 if let Some(c) = cycles {
@@ -408,8 +464,9 @@ fn natural(
                     ("preconditioner", s(pre.name())),
                     ("adapter", s(ctx.adapter_name())),
                     ("precision", s(gpu.precision().name())),
-                    ("storage", s(if stencil_form { "stencil" } else { "csr" })),
+                    ("storage", s(storage.name())),
                     ("stencil_form", stencil_matrices(gpu.plan())),
+                    ("block_rows", format!("{:?}", gpu.block_rows())),
                     ("upload_seconds", format!("{upload:.4}")),
                     ("device_bytes", gpu.device_bytes().to_string()),
                 ]);

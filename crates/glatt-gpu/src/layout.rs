@@ -107,10 +107,10 @@ pub struct Refine {
 pub struct MgParams {
     /// Rows of the output vector.
     pub n: u32,
-    /// `MG_X_ZERO` (bit 0), `MG_DIAG` (bit 1), `MG_STENCIL` (bit 2).
+    /// `MG_X_ZERO` (bit 0), `MG_DIAG` (bit 1), `MG_STENCIL` (bit 2), `MG_ROW_LIST` (bit 3).
     pub flags: u32,
-    /// Padding.
-    pub pad0: u32,
+    /// With `MG_ROW_LIST`: where the list of rows starts in the `row_ptr` binding.
+    pub list: u32,
     /// Padding.
     pub pad1: u32,
     /// First coefficient.
@@ -130,10 +130,10 @@ pub struct MgParams {
 pub struct MgParams32 {
     /// Rows of the output vector.
     pub n: u32,
-    /// `MG_X_ZERO` (bit 0), `MG_DIAG` (bit 1), `MG_STENCIL` (bit 2).
+    /// `MG_X_ZERO` (bit 0), `MG_DIAG` (bit 1), `MG_STENCIL` (bit 2), `MG_ROW_LIST` (bit 3).
     pub flags: u32,
-    /// Padding.
-    pub pad0: u32,
+    /// With `MG_ROW_LIST`: where the list of rows starts in the `row_ptr` binding.
+    pub list: u32,
     /// Padding.
     pub pad1: u32,
     /// First coefficient.
@@ -154,7 +154,7 @@ impl MgParams {
             crate::shaders::Real::F32 => bytemuck::bytes_of(&MgParams32 {
                 n: self.n,
                 flags: self.flags,
-                pad0: self.pad0,
+                list: self.list,
                 pad1: self.pad1,
                 c0: self.c0 as f32,
                 c1: self.c1 as f32,
@@ -172,7 +172,17 @@ pub const MG_X_ZERO: u32 = 1;
 pub const MG_DIAG: u32 = 2;
 /// `MG_STENCIL` in mg_params.wgsl: the matrix is in stencil form ([`crate::stencil::StencilForm`]).
 pub const MG_STENCIL: u32 = 4;
+/// `MG_ROW_LIST` in mg_params.wgsl: invocation `t` works on the `t`-th listed row
+/// (`row_ptr[list + t]`).
+pub const MG_ROW_LIST: u32 = 8;
+/// Bytes of `struct MgBlock` (mg_block.wgsl) before `dinv`: four counts and the row masks
+/// (`array<vec4<u32>, 3>`).
+pub const MG_BLOCK_HEADER: usize = 64;
+/// Coefficients of `struct MgBlock`: an 11 x 11 table (stencil radius at most 5).
+pub const MG_BLOCK_COEFS: usize = 121;
 /// `MG_IRREGULAR` in mg_params.wgsl: flag of a stencil form's row code for a row stored as CSR.
 pub const MG_IRREGULAR: u32 = 1 << 31;
 /// `MG_WG` in mg_params.wgsl: workgroup size of the multigrid kernels.
 pub const MG_WG: u32 = 256;
+/// Workgroup size of `mg_block.wgsl` (one block of four rows per invocation).
+pub const MG_BLOCK_WG: u32 = 64;

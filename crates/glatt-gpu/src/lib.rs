@@ -14,6 +14,7 @@
 //!   twins; [`layout`]: host mirrors of the WGSL uniform structs; [`raster`]: the padded raster
 //!   and code words of the matrix-free grid kernels.
 
+pub mod block;
 pub mod context;
 pub mod cpu;
 pub mod layout;

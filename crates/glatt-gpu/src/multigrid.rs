@@ -132,18 +132,20 @@
 //! (`p . A p < 0`) in its first iteration at 256^2 and 512^2, and needed 57 iterations in 8
 //! refinement steps at 128^2 against 12 in f64 (tried in this crate's development, not kept).
 
+use crate::block::{reindex, BlockForm, PaddedLevel};
 use crate::context::GpuContext;
-use crate::layout::{MgParams, MG_DIAG, MG_STENCIL, MG_WG, MG_X_ZERO};
+use crate::layout::{MgParams, MG_DIAG, MG_ROW_LIST, MG_STENCIL, MG_WG, MG_X_ZERO};
 use crate::shaders::{self, KernelSource, Real};
 use crate::stencil::StencilForm;
 use crate::system::{from_bytes as from_real_bytes, to_bytes as to_real_bytes, Precision};
 use glatt_core::amg::AggregationAmg;
-use glatt_core::gmg::GridMultigrid;
+use glatt_core::gmg::{GridMultigrid, LevelGrid};
 use glatt_core::schur::NaturalSchur;
 use glatt_core::screened::ScreenedPoisson;
 use glatt_core::solver::{StopRule, Verdict};
 use glatt_core::{CsrMatrix, DirectSolver, GlattError, Preconditioner, Progress};
 use std::borrow::Cow;
+use std::sync::Arc;
 
 fn gpu_err(msg: impl Into<String>) -> GlattError {
     GlattError::Gpu(msg.into())
@@ -178,6 +180,10 @@ pub struct VcycleOptions {
     /// saves a quarter of their bytes ([`crate::stencil`]; default true), else every matrix in
     /// CSR.
     pub stencil_form: bool,
+    /// Grid hierarchies ([`VcyclePlan::from_multigrid`]): store each level whose operator has a
+    /// block form in the padded layout of [`crate::block`] and smooth its regular blocks with
+    /// `mg_block.wgsl` (default true); else every level in the unknowns' order.
+    pub block_form: bool,
     /// f32 V-cycles: the host's f64 coarse correction uses the first level below the finest with
     /// at most this many rows (module docs, "f32"; default [`HOST_COARSE_MAX_ROWS`]). Fixed at
     /// the upload: [`GpuVcycle::update`] keeps the corrected level.
@@ -195,6 +201,7 @@ impl Default for VcycleOptions {
             coarse_cycles: 2,
             single_visit_levels: 1,
             stencil_form: true,
+            block_form: true,
             host_coarse_max_rows: HOST_COARSE_MAX_ROWS,
         }
     }
@@ -360,6 +367,8 @@ pub struct VcyclePlan {
     screened: Option<ScreenedParts>,
     /// The matrices the device stores in stencil form ([`crate::stencil`]).
     forms: Forms,
+    /// Grid hierarchies: the grid of each level's unknowns (for the device's block form).
+    grids: Option<Vec<LevelGrid>>,
 }
 
 /// The stencil forms of a plan's matrices, where they have one ([`crate::stencil`]): the level
@@ -435,6 +444,279 @@ impl Forms {
 /// The values the device holds for `m`: its stencil form's, or the CSR values.
 fn device_values<'a>(m: &'a CsrMatrix, form: Option<&'a StencilForm>) -> &'a [f64] {
     form.map_or(m.values(), StencilForm::values)
+}
+
+/// How the device stores one matrix of a plan: the plan's own (in CSR or its stencil form) or,
+/// where a level it maps from or into is padded ([`crate::block`]), re-indexed to the padded
+/// layouts, with the list of the rows its kernels visit.
+#[derive(Debug, Clone)]
+struct DeviceMatrix {
+    /// The re-indexed matrix (`None`: the plan's).
+    csr: Option<CsrMatrix>,
+    /// The stencil form the device holds (of `csr`, or the plan's).
+    form: Option<StencilForm>,
+    /// The rows the kernels visit (`None`: all, in order).
+    list: Option<Arc<[u32]>>,
+}
+
+impl DeviceMatrix {
+    /// The plan's matrix as it is.
+    fn plain(form: Option<&StencilForm>) -> Self {
+        Self {
+            csr: None,
+            form: form.cloned(),
+            list: None,
+        }
+    }
+
+    /// `m` re-indexed (rows in `rows`, columns in `cols`), its stencil form (when `stencil`;
+    /// `previous`'s structure first), visiting `list` (default: the rows of `rows`' unknowns).
+    fn padded(
+        m: &CsrMatrix,
+        rows: Option<&PaddedLevel>,
+        cols: Option<&PaddedLevel>,
+        list: Option<Arc<[u32]>>,
+        stencil: bool,
+        previous: Option<&DeviceMatrix>,
+    ) -> Result<Self, GlattError> {
+        let csr = reindex(m, rows, cols)?;
+        let form = if stencil {
+            previous
+                .and_then(|p| p.form.as_ref())
+                .and_then(|f| f.with_values(&csr))
+                .or_else(|| StencilForm::detect(&csr))
+        } else {
+            None
+        };
+        let list = list.or_else(|| rows.map(|r| Arc::from(r.map())));
+        Ok(Self {
+            csr: Some(csr),
+            form,
+            list,
+        })
+    }
+
+    /// The matrix the device multiplies by (`plan_m`: the plan's).
+    fn matrix<'a>(&'a self, plan_m: &'a CsrMatrix) -> &'a CsrMatrix {
+        self.csr.as_ref().unwrap_or(plan_m)
+    }
+
+    /// The device's `row_ptr` binding: CSR row pointers or the stencil pattern, then the row list.
+    fn pattern(&self, plan_m: &CsrMatrix) -> Vec<u32> {
+        let m = self.matrix(plan_m);
+        // Indices fit in u32 (checked at the upload).
+        let mut out: Vec<u32> = match &self.form {
+            Some(f) => f.pattern().to_vec(),
+            None => m.row_ptr().iter().map(|&i| i as u32).collect(),
+        };
+        if let Some(l) = &self.list {
+            out.extend_from_slice(l);
+        }
+        out
+    }
+
+    /// Where the row list starts in [`DeviceMatrix::pattern`].
+    fn list_offset(&self, plan_m: &CsrMatrix) -> u32 {
+        match (&self.list, &self.form) {
+            (None, _) => 0,
+            (Some(_), Some(f)) => f.pattern().len() as u32,
+            (Some(_), None) => (self.matrix(plan_m).nrows() + 1) as u32,
+        }
+    }
+
+    /// The device's `col_idx` binding.
+    fn columns(&self, plan_m: &CsrMatrix) -> Vec<u32> {
+        match &self.form {
+            Some(f) => f.columns().to_vec(),
+            None => self.matrix(plan_m).col_idx().iter().map(|&i| i as u32).collect(),
+        }
+    }
+
+    /// The device's values.
+    fn values<'a>(&'a self, plan_m: &'a CsrMatrix) -> &'a [f64] {
+        device_values(self.matrix(plan_m), self.form.as_ref())
+    }
+
+    /// Rows the kernels visit.
+    fn visited(&self, plan_m: &CsrMatrix) -> usize {
+        self.list.as_ref().map_or(self.matrix(plan_m).nrows(), |l| l.len())
+    }
+
+    /// Flags of the kernels' uniform for this storage.
+    fn flags(&self) -> u32 {
+        (if self.form.is_some() { MG_STENCIL } else { 0 }) | (if self.list.is_some() { MG_ROW_LIST } else { 0 })
+    }
+
+    /// Whether both have the same index buffers (values may differ).
+    fn same_structure(&self, other: &Self, plan_m: &CsrMatrix, other_m: &CsrMatrix) -> bool {
+        let (a, b) = (self.matrix(plan_m), other.matrix(other_m));
+        let forms = match (&self.form, &other.form) {
+            (None, None) => a.row_ptr() == b.row_ptr() && a.col_idx() == b.col_idx(),
+            (Some(f), Some(g)) => f.same_structure(g),
+            _ => false,
+        };
+        forms && self.list == other.list && a.nrows() == b.nrows()
+    }
+}
+
+/// The device's storage of a plan (module docs, "Block form"): per level its padded layout and
+/// block form where it has one, and how each matrix is stored.
+#[derive(Debug, Clone)]
+struct DeviceLayout {
+    levels: Vec<Option<PaddedLevel>>,
+    blocks: Vec<Option<BlockForm>>,
+    a: Vec<DeviceMatrix>,
+    p: Vec<DeviceMatrix>,
+    pt: Vec<DeviceMatrix>,
+    system: Option<DeviceMatrix>,
+}
+
+/// Threads per workgroup of `mg_block.wgsl`.
+const BLOCK_WG: usize = crate::layout::MG_BLOCK_WG as usize;
+
+impl DeviceLayout {
+    /// The storage of `plan` (`previous`: that of the same hierarchy with other values, whose
+    /// structures are tried first); block forms only for grid plans that are not screened
+    /// Poisson ones, with [`VcycleOptions::block_form`], and at most `max_groups` workgroups.
+    fn new(plan: &VcyclePlan, previous: Option<&DeviceLayout>, max_groups: usize) -> Result<Self, GlattError> {
+        let n = plan.ops.len();
+        let coarsest = n - 1;
+        let mut levels: Vec<Option<PaddedLevel>> = vec![None; n];
+        let mut blocks: Vec<Option<BlockForm>> = vec![None; n];
+        let mut a_padded: Vec<Option<CsrMatrix>> = vec![None; n];
+        let grids = plan
+            .grids
+            .as_ref()
+            .filter(|g| plan.options.block_form && plan.screened.is_none() && g.len() == n);
+        for (l, grid) in grids.into_iter().flatten().enumerate().take(coarsest) {
+            let Some(level) = PaddedLevel::new(grid).filter(|p| p.map().len() == plan.ops[l].nrows()) else {
+                continue;
+            };
+            let ap = reindex(&plan.ops[l], Some(&level), Some(&level))?;
+            let old = previous.and_then(|p| p.blocks[l].as_ref());
+            let form = old
+                .and_then(|f| f.with_values(&ap, &level))
+                .or_else(|| BlockForm::detect(&ap, &level))
+                .filter(|f| f.blocks().len().div_ceil(BLOCK_WG) <= max_groups);
+            if let Some(f) = form {
+                levels[l] = Some(level);
+                blocks[l] = Some(f);
+                a_padded[l] = Some(ap);
+            }
+        }
+        let stencil = plan.options.stencil_form;
+        fn prev(v: Option<&Vec<DeviceMatrix>>, l: usize) -> Option<&DeviceMatrix> {
+            v.and_then(|v| v.get(l))
+        }
+        let mut a = Vec::with_capacity(n);
+        for l in 0..n {
+            a.push(match (&levels[l], &blocks[l], a_padded[l].take()) {
+                (Some(_), Some(f), Some(ap)) => {
+                    let form = if stencil {
+                        prev(previous.map(|p| &p.a), l)
+                            .and_then(|p| p.form.as_ref())
+                            .and_then(|s| s.with_values(&ap))
+                            .or_else(|| StencilForm::detect(&ap))
+                    } else {
+                        None
+                    };
+                    DeviceMatrix {
+                        csr: Some(ap),
+                        form,
+                        list: Some(Arc::from(f.rows())),
+                    }
+                }
+                _ => DeviceMatrix::plain(plan.forms.a.get(l).and_then(Option::as_ref)),
+            });
+        }
+        let transfers =
+            |mats: &[CsrMatrix], forms: &[Option<StencilForm>], old: Option<&Vec<DeviceMatrix>>, fine_rows: bool| {
+                mats.iter()
+                    .enumerate()
+                    .map(|(l, m)| {
+                        let (r, c) = if fine_rows { (l, l + 1) } else { (l + 1, l) };
+                        let (rows, cols) = (levels[r].as_ref(), levels[c].as_ref());
+                        if rows.is_none() && cols.is_none() {
+                            return Ok(DeviceMatrix::plain(forms.get(l).and_then(Option::as_ref)));
+                        }
+                        DeviceMatrix::padded(m, rows, cols, None, stencil, prev(old, l))
+                    })
+                    .collect::<Result<Vec<_>, GlattError>>()
+            };
+        let p = transfers(&plan.p, &plan.forms.p, previous.map(|p| &p.p), true)?;
+        let pt = transfers(&plan.pt, &plan.forms.pt, previous.map(|p| &p.pt), false)?;
+        let system = plan
+            .screened
+            .as_ref()
+            .map(|_| DeviceMatrix::plain(plan.forms.system.as_ref()));
+        Ok(Self {
+            levels,
+            blocks,
+            a,
+            p,
+            pt,
+            system,
+        })
+    }
+
+    /// Length of level `l`'s device vectors.
+    fn len(&self, plan: &VcyclePlan, l: usize) -> usize {
+        self.levels[l].as_ref().map_or(plan.ops[l].nrows(), PaddedLevel::len)
+    }
+
+    /// The storage of `m` (`None`: the coarsest inverse and `M`, always the plan's CSR).
+    fn matrix(&self, m: Matrix) -> Option<&DeviceMatrix> {
+        match m {
+            Matrix::A(l) => self.a.get(l),
+            Matrix::P(l) => self.p.get(l),
+            Matrix::Pt(l) => self.pt.get(l),
+            Matrix::CoarseInverse | Matrix::Mass => None,
+        }
+    }
+
+    /// Whether both have the same index buffers, lists and layouts.
+    fn same_structure(&self, plan: &VcyclePlan, other: &DeviceLayout, other_plan: &VcyclePlan) -> bool {
+        let all = |a: &[DeviceMatrix], b: &[DeviceMatrix], ma: &[CsrMatrix], mb: &[CsrMatrix]| {
+            a.len() == b.len()
+                && a.iter()
+                    .zip(b)
+                    .zip(ma.iter().zip(mb))
+                    .all(|((x, y), (m, n))| x.same_structure(y, m, n))
+        };
+        let blocks = self.blocks.len() == other.blocks.len()
+            && self.blocks.iter().zip(&other.blocks).all(|(a, b)| match (a, b) {
+                (None, None) => true,
+                (Some(a), Some(b)) => a.same_structure(b),
+                _ => false,
+            });
+        let system = match (&self.system, &other.system, &plan.screened, &other_plan.screened) {
+            (None, None, _, _) => true,
+            (Some(a), Some(b), Some(sa), Some(sb)) => a.same_structure(b, &sa.system, &sb.system),
+            _ => false,
+        };
+        self.levels == other.levels
+            && blocks
+            && all(&self.a, &other.a, &plan.ops, &other_plan.ops)
+            && all(&self.p, &other.p, &plan.p, &other_plan.p)
+            && all(&self.pt, &other.pt, &plan.pt, &other_plan.pt)
+            && system
+    }
+
+    /// Level 0's vector `v` in its device layout.
+    fn embed0<'a>(&self, v: &'a [f64]) -> Cow<'a, [f64]> {
+        match &self.levels[0] {
+            Some(l) => Cow::Owned(l.embed(v)),
+            None => Cow::Borrowed(v),
+        }
+    }
+
+    /// The unknowns of level 0's device vector `v`.
+    fn extract0(&self, v: Vec<f64>) -> Vec<f64> {
+        match &self.levels[0] {
+            Some(l) => l.extract(&v),
+            None => v,
+        }
+    }
 }
 
 /// What a screened Poisson plan holds beyond the V-cycle of `S`.
@@ -606,7 +888,9 @@ impl VcyclePlan {
     pub fn from_multigrid(a0: &CsrMatrix, mg: &GridMultigrid, options: &VcycleOptions) -> Result<Self, GlattError> {
         let mut ops = vec![a0.clone()];
         ops.extend(mg.coarse_operators().cloned());
-        Self::from_levels(ops, mg.prolongations().cloned().collect(), options)
+        let mut plan = Self::from_levels(ops, mg.prolongations().cloned().collect(), options)?;
+        plan.grids = Some(mg.level_grids().cloned().collect());
+        Ok(plan)
     }
 
     /// The plan for the same hierarchy with new numeric values (a new alpha): the level operators
@@ -686,6 +970,7 @@ impl VcyclePlan {
         let (p, pt) = (self.p.clone(), self.pt.clone());
         let mut plan = Self::assemble(ops, p, pt, &self.options, screened, Some(self))?;
         plan.kind = self.kind;
+        plan.grids = self.grids.clone();
         Ok(plan)
     }
 
@@ -807,6 +1092,7 @@ impl VcyclePlan {
             options: options.clone(),
             screened,
             forms,
+            grids: None,
         };
         plan.program = plan.build_program();
         Ok(plan)
@@ -1113,6 +1399,8 @@ struct NumericBuffers {
     op_uniforms: Vec<wgpu::Buffer>,
     /// The smoothing system of a screened Poisson plan.
     system_values: Option<wgpu::Buffer>,
+    /// Per level in block form, its `MgBlock` uniform (the stencil's coefficients).
+    block_uniforms: Vec<Option<wgpu::Buffer>>,
 }
 
 /// One prepared dispatch.
@@ -1131,6 +1419,7 @@ const P_SMOOTH: usize = 0;
 const P_SPMV: usize = 1;
 const P_AXPY: usize = 2;
 const P_DOT: usize = 3;
+const P_BLOCK: usize = 4;
 
 /// Whether two ops read and write the same vectors and matrices (their coefficients may differ).
 fn same_shape(a: &Op, b: &Op) -> bool {
@@ -1165,8 +1454,18 @@ fn same_shape(a: &Op, b: &Op) -> bool {
     }
 }
 
-/// The uniform parameters of one V-cycle op.
-fn op_params(plan: &VcyclePlan, op: &Op) -> MgParams {
+/// The uniform parameters of one V-cycle op for the device storage `layout` (one uniform per
+/// op: the block kernel reads its coefficients and flags, the row kernel all of it).
+fn op_params(plan: &VcyclePlan, layout: &DeviceLayout, op: &Op) -> MgParams {
+    // n, list and storage flags of the rows `m`'s kernel visits.
+    let rows = |m: Matrix| -> (u32, u32, u32) {
+        let plan_m = plan.matrix(m);
+        match (layout.matrix(m), plan_m) {
+            (Some(d), Some(pm)) => (d.visited(pm) as u32, d.list_offset(pm), d.flags()),
+            (None, Some(pm)) => (pm.nrows() as u32, 0, 0),
+            _ => (0, 0, 0),
+        }
+    };
     match *op {
         Op::Smooth {
             level,
@@ -1175,27 +1474,29 @@ fn op_params(plan: &VcyclePlan, op: &Op) -> MgParams {
             c,
             diag,
             ..
-        } => MgParams {
-            n: plan.ops[level].nrows() as u32,
-            flags: if x.is_none() { MG_X_ZERO } else { 0 }
-                | if diag { MG_DIAG } else { 0 }
-                | if plan.stencil_form(Matrix::A(level)).is_some() {
-                    MG_STENCIL
-                } else {
-                    0
-                },
-            c0: c[0],
-            c1: if xprev.is_some() { c[1] } else { 0.0 },
-            c2: c[2],
-            ..Default::default()
-        },
-        Op::Spmv { m, c0, c1, .. } => MgParams {
-            n: plan.matrix(m).map_or(0, CsrMatrix::nrows) as u32,
-            flags: if plan.stencil_form(m).is_some() { MG_STENCIL } else { 0 },
-            c0,
-            c1,
-            ..Default::default()
-        },
+        } => {
+            let (n, list, flags) = rows(Matrix::A(level));
+            MgParams {
+                n,
+                list,
+                flags: if x.is_none() { MG_X_ZERO } else { 0 } | if diag { MG_DIAG } else { 0 } | flags,
+                c0: c[0],
+                c1: if xprev.is_some() { c[1] } else { 0.0 },
+                c2: c[2],
+                ..Default::default()
+            }
+        }
+        Op::Spmv { m, c0, c1, .. } => {
+            let (n, list, flags) = rows(m);
+            MgParams {
+                n,
+                list,
+                flags,
+                c0,
+                c1,
+                ..Default::default()
+            }
+        }
     }
 }
 
@@ -1212,7 +1513,8 @@ struct PcgBuffers {
     u_x: wgpu::Buffer,
     u_r: wgpu::Buffer,
     u_p: wgpu::Buffer,
-    op_q: Dispatch,
+    /// `q = A p`: one product, or on a level in block form the block and row kernels.
+    op_q: Vec<Dispatch>,
     dot_pq: Dispatch,
     dot_rz: Dispatch,
     dot_rr: Dispatch,
@@ -1243,6 +1545,8 @@ pub struct VcycleSolve {
 pub struct GpuVcycle {
     ctx: GpuContext,
     plan: VcyclePlan,
+    /// How the device stores the plan (padded levels, block forms).
+    layout: DeviceLayout,
     pipelines: Vec<wgpu::ComputePipeline>,
     vectors: Vec<[wgpu::Buffer; SLOTS]>,
     program: Vec<Dispatch>,
@@ -1392,8 +1696,13 @@ impl GpuVcycle {
         let t = std::time::Instant::now();
         let (precision, real) = vcycle_precision(ctx, precision)?;
         let size = real.size();
-        let max_rows = ctx.device.limits().max_compute_workgroups_per_dimension as usize * MG_WG as usize;
-        if let Some(n) = plan.level_sizes().into_iter().find(|&n| n > max_rows) {
+        let max_groups = ctx.device.limits().max_compute_workgroups_per_dimension as usize;
+        let layout = DeviceLayout::new(&plan, None, max_groups)?;
+        let max_rows = max_groups * MG_WG as usize;
+        if let Some(n) = (0..plan.ops.len())
+            .map(|l| layout.len(&plan, l))
+            .find(|&n| n > max_rows)
+        {
             // One row per invocation, dispatched in x only.
             return Err(ctx.too_large(
                 "a multigrid level",
@@ -1403,78 +1712,95 @@ impl GpuVcycle {
                 max_rows as u64,
             ));
         }
-        let pipelines = [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT]
-            .iter()
-            .map(|k| pipeline(ctx, k, real))
-            .collect::<Result<Vec<_>, _>>()?;
+        let pipelines = [
+            shaders::MG_SMOOTH,
+            shaders::MG_SPMV,
+            shaders::MG_AXPY,
+            shaders::MG_DOT,
+            shaders::MG_BLOCK,
+        ]
+        .iter()
+        .map(|k| pipeline(ctx, k, real))
+        .collect::<Result<Vec<_>, _>>()?;
         let storage = |label: &str, bytes: &[u8]| -> Result<wgpu::Buffer, GlattError> {
             let b = ctx.buffer(label, bytes.len() as u64, STORAGE)?;
             ctx.queue.write_buffer(&b, 0, bytes);
             Ok(b)
         };
-        let csr = |label: &str, m: &CsrMatrix| -> Result<DeviceCsr, GlattError> {
-            if m.nnz() > u32::MAX as usize || m.ncols() > u32::MAX as usize {
+        // A matrix as the device stores it (`dm`; `m` the plan's).
+        let upload = |label: &str, m: &CsrMatrix, dm: &DeviceMatrix| -> Result<DeviceCsr, GlattError> {
+            let dev = dm.matrix(m);
+            if dev.nnz() > u32::MAX as usize || dev.ncols() > u32::MAX as usize || dev.nrows() >= u32::MAX as usize {
                 return Err(ctx.too_large(
                     label,
-                    m.nnz().max(m.ncols()) as u64,
+                    dev.nnz().max(dev.ncols()) as u64,
                     "non-zeros or columns",
                     "the most a 32-bit index reaches",
                     u64::from(u32::MAX),
                 ));
             }
-            // Every index fits (checked above).
-            let to_u32 = |v: &[usize]| -> Vec<u32> { v.iter().map(|&i| i as u32).collect() };
             Ok(DeviceCsr {
-                row_ptr: storage(label, bytemuck::cast_slice(&to_u32(m.row_ptr())))?,
-                col_idx: storage(label, bytemuck::cast_slice(&to_u32(m.col_idx())))?,
-                values: storage(label, &real_bytes(m.values(), real, label)?)?,
-                nrows: m.nrows(),
+                row_ptr: storage(label, bytemuck::cast_slice(&dm.pattern(m)))?,
+                col_idx: storage(label, bytemuck::cast_slice(&dm.columns(m)))?,
+                values: storage(label, &real_bytes(dm.values(m), real, label)?)?,
+                nrows: dm.visited(m),
             })
         };
-        // Matrices in stencil form where the plan has one (the pattern in `row_ptr`).
-        let upload = |label: &str, m: &CsrMatrix, f: Option<&StencilForm>| -> Result<DeviceCsr, GlattError> {
-            match f {
-                Some(f) => Ok(DeviceCsr {
-                    row_ptr: storage(label, bytemuck::cast_slice(f.pattern()))?,
-                    col_idx: storage(label, bytemuck::cast_slice(f.columns()))?,
-                    values: storage(label, &real_bytes(f.values(), real, label)?)?,
-                    nrows: f.nrows(),
-                }),
-                None => csr(label, m),
-            }
-        };
-        let level_matrices = |label: &str, ms: &[CsrMatrix], kind: fn(usize) -> Matrix| {
+        let csr = |label: &str, m: &CsrMatrix| upload(label, m, &DeviceMatrix::plain(None));
+        let level_matrices = |label: &str, ms: &[CsrMatrix], dms: &[DeviceMatrix]| {
             ms.iter()
-                .enumerate()
-                .map(|(l, m)| upload(label, m, plan.stencil_form(kind(l))))
+                .zip(dms)
+                .map(|(m, dm)| upload(label, m, dm))
                 .collect::<Result<Vec<_>, GlattError>>()
         };
-        let a = level_matrices("multigrid A", &plan.ops, Matrix::A)?;
-        let p = level_matrices("multigrid P", &plan.p, Matrix::P)?;
-        let pt = level_matrices("multigrid P^T", &plan.pt, Matrix::Pt)?;
+        let a = level_matrices("multigrid A", &plan.ops, &layout.a)?;
+        let p = level_matrices("multigrid P", &plan.p, &layout.p)?;
+        let pt = level_matrices("multigrid P^T", &plan.pt, &layout.pt)?;
         let coarse = csr("multigrid coarsest inverse", &plan.coarse_inverse)?;
         let diag: Vec<wgpu::Buffer> = plan
             .inv_diag
             .iter()
-            .map(|d| storage("multigrid D^-1", &real_bytes(d, real, "multigrid D^-1")?))
+            .zip(&layout.levels)
+            .map(|(d, lv)| {
+                let d = lv
+                    .as_ref()
+                    .map_or(Cow::Borrowed(d.as_slice()), |lv| Cow::Owned(lv.embed(d)));
+                storage("multigrid D^-1", &real_bytes(&d, real, "multigrid D^-1")?)
+            })
             .collect::<Result<_, _>>()?;
         // Screened Poisson plans: the smoothing system PCG multiplies by, and the diagonal M.
-        let system = plan
-            .screened
-            .as_ref()
-            .map(|sc| upload("screened Poisson system", &sc.system, plan.forms.system.as_ref()))
-            .transpose()?;
+        let system = match (&plan.screened, &layout.system) {
+            (Some(sc), Some(dm)) => Some(upload("screened Poisson system", &sc.system, dm)?),
+            _ => None,
+        };
         let mass = plan
             .screened
             .as_ref()
             .map(|sc| csr("screened Poisson mass", &sc.mass))
             .transpose()?;
-        let vectors: Vec<[wgpu::Buffer; SLOTS]> = plan
-            .ops
-            .iter()
-            .enumerate()
-            .map(|(l, m)| {
-                let z = vec![0u8; m.nrows() * size];
+        let uniform = |bytes: &[u8]| -> Result<wgpu::Buffer, GlattError> {
+            let b = ctx.buffer("multigrid params", bytes.len() as u64, UNIFORM)?;
+            ctx.queue.write_buffer(&b, 0, bytes);
+            Ok(b)
+        };
+        // Levels in block form: the stencil uniform and the list of regular blocks.
+        let mut block_uniforms = Vec::new();
+        let mut block_lists = Vec::new();
+        for f in &layout.blocks {
+            match f {
+                Some(f) => {
+                    block_uniforms.push(Some(uniform(&f.uniform_bytes(real))?));
+                    block_lists.push(Some(storage("multigrid blocks", bytemuck::cast_slice(f.blocks()))?));
+                }
+                None => {
+                    block_uniforms.push(None);
+                    block_lists.push(None);
+                }
+            }
+        }
+        let vectors: Vec<[wgpu::Buffer; SLOTS]> = (0..plan.ops.len())
+            .map(|l| {
+                let z = vec![0u8; layout.len(&plan, l) * size];
                 // `Y` is used on level 0 of screened Poisson plans only (8 bytes elsewhere).
                 let y = if l == 0 && plan.screened.is_some() { z.len() } else { 8 };
                 Ok([
@@ -1488,12 +1814,6 @@ impl GpuVcycle {
             })
             .collect::<Result<_, GlattError>>()?;
         let buf = |v: Vector| &vectors[v.level][slot_index(v.slot)];
-        let uniform = |params: MgParams| -> Result<wgpu::Buffer, GlattError> {
-            let bytes = params.bytes(real);
-            let b = ctx.buffer("multigrid params", bytes.len() as u64, UNIFORM)?;
-            ctx.queue.write_buffer(&b, 0, &bytes);
-            Ok(b)
-        };
         let bind = |pipe: usize, entries: &[&wgpu::Buffer]| -> wgpu::BindGroup {
             let layout = pipelines[pipe].get_bind_group_layout(0);
             let e: Vec<wgpu::BindGroupEntry<'_>> = entries
@@ -1525,10 +1845,38 @@ impl GpuVcycle {
             bind_group: bind(P_SPMV, &[u, &m.row_ptr, &m.col_idx, &m.values, x, y]),
             groups: groups(m.nrows),
         };
+        // `out = c0 x + c1 xprev + c2 D (b - A_level x)`: on a level in block form the block
+        // kernel over the regular blocks and the row kernel over the listed rows, else the row
+        // kernel over all rows.
+        let smooth_dispatches = |level: usize, u: &wgpu::Buffer, bufs: [&wgpu::Buffer; 4]| {
+            let [bb, xb, xpb, ob] = bufs;
+            let m = &a[level];
+            let mut out = Vec::new();
+            if let (Some(bu), Some(bl), Some(f)) = (&block_uniforms[level], &block_lists[level], &layout.blocks[level])
+            {
+                out.push(Dispatch {
+                    pipeline: P_BLOCK,
+                    bind_group: bind(P_BLOCK, &[u, bu, bl, bb, xb, xpb, ob]),
+                    groups: f.blocks().len().div_ceil(BLOCK_WG) as u32,
+                });
+            }
+            if m.nrows > 0 {
+                out.push(Dispatch {
+                    pipeline: P_SMOOTH,
+                    bind_group: bind(
+                        P_SMOOTH,
+                        &[u, &m.row_ptr, &m.col_idx, &m.values, &diag[level], bb, xb, xpb, ob],
+                    ),
+                    groups: groups(m.nrows),
+                });
+            }
+            out
+        };
         let mut uniforms = Vec::new();
         let program = ctx.scoped("multigrid bind groups", || -> Result<Vec<Dispatch>, GlattError> {
             let mut out = Vec::new();
             for op in &plan.program {
+                let u = uniform(&op_params(&plan, &layout, op).bytes(real))?;
                 match *op {
                     Op::Smooth {
                         level,
@@ -1538,40 +1886,29 @@ impl GpuVcycle {
                         out: o,
                         ..
                     } => {
-                        let n = plan.ops[level].nrows();
-                        let u = uniform(op_params(&plan, op))?;
                         let bb = buf(b);
                         let xb = x.map_or(bb, buf);
                         let xpb = xprev.map_or(xb, buf);
-                        let m = &a[level];
-                        out.push(Dispatch {
-                            pipeline: P_SMOOTH,
-                            bind_group: bind(
-                                P_SMOOTH,
-                                &[&u, &m.row_ptr, &m.col_idx, &m.values, &diag[level], bb, xb, xpb, buf(o)],
-                            ),
-                            groups: groups(n),
-                        });
-                        uniforms.push(u);
+                        out.extend(smooth_dispatches(level, &u, [bb, xb, xpb, buf(o)]));
                     }
                     Op::Spmv { m, x, y, .. } => {
-                        let mm = matrix(m)?;
-                        let u = uniform(op_params(&plan, op))?;
-                        out.push(spmv_dispatch(mm, buf(x), buf(y), &u));
-                        uniforms.push(u);
+                        out.push(spmv_dispatch(matrix(m)?, buf(x), buf(y), &u));
                     }
                 }
+                uniforms.push(u);
             }
             Ok(out)
         })??;
         // PCG (f32: on the host, so its device vectors are placeholders of one value).
-        let n0 = plan.ops[0].nrows();
+        let n0 = layout.len(&plan, 0);
         let g0 = groups(n0) as usize;
         let (pcg_len, partial_len) = if real == Real::F32 { (1, 1) } else { (n0, g0) };
         let zero = vec![0u8; pcg_len * size];
         let xv = storage("pcg x", &zero)?;
         let pv = storage("pcg p", &zero)?;
         let qv = storage("pcg q", &zero)?;
+        // The zero right-hand side of `q = -(0 - A p)` through the smoothing kernels.
+        let zv = storage("pcg zero", &zero)?;
         let partials = [
             storage("pcg partials", &vec![0u8; partial_len * size])?,
             storage("pcg partials", &vec![0u8; partial_len * size])?,
@@ -1587,18 +1924,38 @@ impl GpuVcycle {
             c1,
             ..Default::default()
         };
-        let u_q = uniform(MgParams {
-            flags: if plan.pcg_operator_form().is_some() {
-                MG_STENCIL
-            } else {
-                0
+        // f64 PCG on a level 0 in block form: q = -(0 - A p) by the smoothing kernels.
+        let block_q = layout.blocks[0].is_some() && real == Real::F64;
+        let q_params = match (&plan.screened, &layout.system) {
+            (Some(sc), Some(dm)) => MgParams {
+                n: dm.visited(&sc.system) as u32,
+                list: dm.list_offset(&sc.system),
+                flags: dm.flags(),
+                c0: 0.0,
+                c1: 1.0,
+                ..Default::default()
             },
-            ..vec_params(0.0, 1.0)
-        })?;
-        let u_dot = uniform(vec_params(0.0, 0.0))?;
-        let u_x = uniform(vec_params(1.0, 0.0))?;
-        let u_r = uniform(vec_params(1.0, 0.0))?;
-        let u_p = uniform(vec_params(0.0, 1.0))?;
+            _ => {
+                let dm = &layout.a[0];
+                let a0 = &plan.ops[0];
+                let block = block_q;
+                MgParams {
+                    n: dm.visited(a0) as u32,
+                    list: dm.list_offset(a0),
+                    flags: dm.flags(),
+                    c0: 0.0,
+                    c1: if block { 0.0 } else { 1.0 },
+                    c2: if block { -1.0 } else { 0.0 },
+                    ..Default::default()
+                }
+            }
+        };
+        let u_q = uniform(&q_params.bytes(real))?;
+        let vec_uniform = |c0: f64, c1: f64| uniform(&vec_params(c0, c1).bytes(real));
+        let u_dot = vec_uniform(0.0, 0.0)?;
+        let u_x = vec_uniform(1.0, 0.0)?;
+        let u_r = vec_uniform(1.0, 0.0)?;
+        let u_p = vec_uniform(0.0, 1.0)?;
         let r = &vectors[0][slot_index(Slot::B)];
         let z = &vectors[0][slot_index(Slot::X)];
         let pcg = ctx.scoped("multigrid PCG bind groups", || {
@@ -1612,8 +1969,13 @@ impl GpuVcycle {
                 bind_group: bind(P_AXPY, &[u, x, y]),
                 groups: g0 as u32,
             };
+            let op_q = match &system {
+                Some(s) => vec![spmv_dispatch(s, &pv, &qv, &u_q)],
+                None if block_q => smooth_dispatches(0, &u_q, [&zv, &pv, &pv, &qv]),
+                None => vec![spmv_dispatch(&a[0], &pv, &qv, &u_q)],
+            };
             PcgBuffers {
-                op_q: spmv_dispatch(system.as_ref().unwrap_or(&a[0]), &pv, &qv, &u_q),
+                op_q,
                 dot_pq: dot(&pv, &qv, &partials[0]),
                 dot_rz: dot(r, z, &partials[0]),
                 dot_rr: dot(r, r, &partials[1]),
@@ -1643,6 +2005,7 @@ impl GpuVcycle {
             coarse_values: coarse.values.clone(),
             op_uniforms: uniforms.clone(),
             system_values: system.as_ref().map(|m| m.values.clone()),
+            block_uniforms: block_uniforms.clone(),
         };
         let mut resident = Vec::new();
         for m in a
@@ -1658,11 +2021,14 @@ impl GpuVcycle {
         resident.extend(diag);
         resident.extend(vectors.iter().flatten().cloned());
         resident.extend(uniforms);
-        resident.extend([xv, pv, qv, u_q, u_dot, u_x, u_r, u_p, staging]);
+        resident.extend(block_uniforms.into_iter().flatten());
+        resident.extend(block_lists.into_iter().flatten());
+        resident.extend([xv, pv, qv, zv, u_q, u_dot, u_x, u_r, u_p, staging]);
         resident.extend(partials);
         Ok(Self {
             ctx: ctx.clone(),
             plan,
+            layout,
             pipelines,
             vectors,
             program,
@@ -1709,53 +2075,61 @@ impl GpuVcycle {
                 "GPU multigrid update: the new hierarchy differs in structure from the uploaded one".into(),
             ));
         }
+        let max_groups = self.ctx.device.limits().max_compute_workgroups_per_dimension as usize;
+        let layout = DeviceLayout::new(&plan, Some(&self.layout), max_groups)?;
+        if !layout.same_structure(&plan, &self.layout, &self.plan) {
+            // A block form whose rows no longer agree (or a stencil form of a padded level):
+            // other index buffers, so upload anew.
+            *self = Self::with_precision(&self.ctx.clone(), plan, self.precision)?;
+            return Ok(());
+        }
         // Every value is converted before the first write, so an error changes nothing (at the
         // price of holding a host copy of every value buffer's new contents meanwhile).
         let real = self.real;
         let bytes = |v: &[f64], what: &str| real_bytes(v, real, what);
         let mut writes: Vec<(&wgpu::Buffer, Vec<u8>)> = Vec::new();
-        for (l, (buf, m)) in self.values.a_values.iter().zip(&plan.ops).enumerate() {
-            writes.push((
-                buf,
-                bytes(device_values(m, plan.stencil_form(Matrix::A(l))), "multigrid A")?,
-            ));
+        for ((buf, m), dm) in self.values.a_values.iter().zip(&plan.ops).zip(&layout.a) {
+            writes.push((buf, bytes(dm.values(m), "multigrid A")?));
         }
         // Transfers change only when the hierarchy re-smooths them (AMG); a grid's P stays.
         let transfers = [
+            (&self.values.p_values, &plan.p, &self.plan.p, &layout.p, &self.layout.p),
             (
-                &self.values.p_values,
-                &plan.p,
-                &self.plan.p,
-                Matrix::P as fn(usize) -> Matrix,
+                &self.values.pt_values,
+                &plan.pt,
+                &self.plan.pt,
+                &layout.pt,
+                &self.layout.pt,
             ),
-            (&self.values.pt_values, &plan.pt, &self.plan.pt, Matrix::Pt),
         ];
-        for (bufs, new, old, kind) in transfers {
-            for (l, (buf, (m, o))) in bufs.iter().zip(new.iter().zip(old)).enumerate() {
-                let values = device_values(m, plan.stencil_form(kind(l)));
-                if values != device_values(o, self.plan.stencil_form(kind(l))) {
+        for (bufs, new, old, new_dm, old_dm) in transfers {
+            for (buf, ((m, o), (dm, odm))) in bufs.iter().zip(new.iter().zip(old).zip(new_dm.iter().zip(old_dm))) {
+                let values = dm.values(m);
+                if values != odm.values(o) {
                     writes.push((buf, bytes(values, "multigrid transfer")?));
                 }
             }
         }
-        for (buf, d) in self.values.diag.iter().zip(&plan.inv_diag) {
-            writes.push((buf, bytes(d, "multigrid D^-1")?));
+        for ((buf, d), lv) in self.values.diag.iter().zip(&plan.inv_diag).zip(&layout.levels) {
+            let d = lv
+                .as_ref()
+                .map_or(Cow::Borrowed(d.as_slice()), |lv| Cow::Owned(lv.embed(d)));
+            writes.push((buf, bytes(&d, "multigrid D^-1")?));
+        }
+        for (buf, f) in self.values.block_uniforms.iter().zip(&layout.blocks) {
+            if let (Some(buf), Some(f)) = (buf, f) {
+                writes.push((buf, f.uniform_bytes(real)));
+            }
         }
         writes.push((
             &self.values.coarse_values,
             bytes(plan.coarse_inverse.values(), "multigrid coarsest inverse")?,
         ));
-        if let (Some(buf), Some(sc)) = (&self.values.system_values, &plan.screened) {
-            writes.push((
-                buf,
-                bytes(
-                    device_values(&sc.system, plan.forms.system.as_ref()),
-                    "screened Poisson system",
-                )?,
-            ));
+        if let (Some(buf), Some(sc), Some(dm)) = (&self.values.system_values, &plan.screened, &layout.system) {
+            writes.push((buf, bytes(dm.values(&sc.system), "screened Poisson system")?));
         }
         for (buf, op) in self.values.op_uniforms.iter().zip(&plan.program) {
-            writes.push((buf, op_params(&plan, op).bytes(real)));
+            writes.push((buf, op_params(&plan, &layout, op).bytes(real)));
         }
         let host_coarse = self.host_coarse.as_ref().map(|h| h.refactored(&plan)).transpose()?;
         let q = &self.ctx.queue;
@@ -1765,6 +2139,7 @@ impl GpuVcycle {
         self.host_coarse = host_coarse;
         self.ctx.scoped("multigrid update", || ())?;
         self.plan = plan;
+        self.layout = layout;
         Ok(())
     }
 
@@ -1784,6 +2159,16 @@ impl GpuVcycle {
     /// one-level plans.
     pub fn host_coarse_level(&self) -> Option<usize> {
         self.host_coarse.as_ref().map(|h| h.level)
+    }
+
+    /// Per level, the rows the device smooths in regular blocks ([`crate::block`]; 0 for a level
+    /// stored in the unknowns' order).
+    pub fn block_rows(&self) -> Vec<usize> {
+        self.layout
+            .blocks
+            .iter()
+            .map(|f| f.as_ref().map_or(0, |f| 4 * f.blocks().len()))
+            .collect()
     }
 
     /// The adapter the V-cycle runs on.
@@ -1846,14 +2231,15 @@ impl GpuVcycle {
     pub fn apply(&self, r: &[f64]) -> Result<Vec<f64>, GlattError> {
         self.check_len(r)?;
         let r_buf = &self.vectors[0][slot_index(Slot::B)];
+        let r = self.layout.embed0(r);
         self.ctx
             .queue
-            .write_buffer(r_buf, 0, &real_bytes(r, self.real, "multigrid input")?);
+            .write_buffer(r_buf, 0, &real_bytes(&r, self.real, "multigrid input")?);
         let enc = self.encode(&[], Some(0));
         let z = &self.vectors[0][slot_index(Slot::X)];
         let bytes = (r.len() * self.real.size()) as u64;
         let data = self.ctx.read_back(enc, &[(z, 0, bytes)], &self.pcg.staging)?;
-        Ok(from_real_bytes(&data, self.real))
+        Ok(self.layout.extract0(from_real_bytes(&data, self.real)))
     }
 
     /// The preconditioner [`GpuVcycle::solve`] applies: `V(r)` on the device in f64, or in f32
@@ -1870,9 +2256,14 @@ impl GpuVcycle {
         .hybrid(r)
     }
 
+    /// Length of level 0's device vectors.
+    fn device_len0(&self) -> usize {
+        self.layout.len(&self.plan, 0)
+    }
+
     fn write_params(&self, u: &wgpu::Buffer, c0: f64, c1: f64) {
         let p = MgParams {
-            n: self.plan.ops[0].nrows() as u32,
+            n: self.device_len0() as u32,
             c0,
             c1,
             ..Default::default()
@@ -1882,7 +2273,7 @@ impl GpuVcycle {
 
     /// Submits `enc` and sums the partials of the dots (one or two).
     fn read_dots(&self, enc: wgpu::CommandEncoder, count: usize) -> Result<Vec<f64>, GlattError> {
-        let bytes = (groups(self.plan.ops[0].nrows()) as u64) * self.real.size() as u64;
+        let bytes = (groups(self.device_len0()) as u64) * self.real.size() as u64;
         let copies: Vec<(&wgpu::Buffer, u64, u64)> = self.pcg.partials[..count].iter().map(|b| (b, 0, bytes)).collect();
         let data = self.ctx.read_back(enc, &copies, &self.pcg.staging)?;
         Ok(data
@@ -1983,12 +2374,14 @@ impl GpuVcycle {
         let mut restarts = 0;
         let mut last_res = f64::INFINITY;
         loop {
+            self.ctx.queue.write_buffer(
+                r_buf,
+                0,
+                &real_bytes(&self.layout.embed0(&r), self.real, "pcg residual")?,
+            );
             self.ctx
                 .queue
-                .write_buffer(r_buf, 0, &real_bytes(&r, self.real, "pcg residual")?);
-            self.ctx
-                .queue
-                .write_buffer(&pc.x, 0, &real_bytes(&x, self.real, "pcg x")?);
+                .write_buffer(&pc.x, 0, &real_bytes(&self.layout.embed0(&x), self.real, "pcg x")?);
             // z = V(r), rz, rr; the first direction is p = 0 p + z.
             let enc = self.encode(&[&pc.dot_rz, &pc.dot_rr], Some(0));
             let d = self.read_dots(enc, 2)?;
@@ -1996,7 +2389,11 @@ impl GpuVcycle {
             self.write_params(&pc.u_p, 0.0, 1.0);
             while rr.sqrt() > tol * b_norm && iterations < max_iterations {
                 // p = beta p + z, q = A p, p . q.
-                let enc = self.encode(&[&pc.axpy_p, &pc.op_q, &pc.dot_pq], None);
+                let q: Vec<&Dispatch> = std::iter::once(&pc.axpy_p)
+                    .chain(&pc.op_q)
+                    .chain(std::iter::once(&pc.dot_pq))
+                    .collect();
+                let enc = self.encode(&q, None);
                 let pq = self.read_dots(enc, 1)?[0];
                 if !(pq > 0.0 && pq.is_finite() && rz.is_finite()) {
                     return Err(gpu_err(format!(
@@ -2021,10 +2418,9 @@ impl GpuVcycle {
                 self.write_params(&pc.u_p, beta, 1.0);
             }
             let enc = self.ctx.device.create_command_encoder(&Default::default());
-            let data = self
-                .ctx
-                .read_back(enc, &[(&pc.x, 0, (n0 * self.real.size()) as u64)], &pc.staging)?;
-            x = from_real_bytes(&data, self.real);
+            let bytes = (self.device_len0() * self.real.size()) as u64;
+            let data = self.ctx.read_back(enc, &[(&pc.x, 0, bytes)], &pc.staging)?;
+            x = self.layout.extract0(from_real_bytes(&data, self.real));
             if recursive_only {
                 return Ok(VcycleSolve {
                     x,

@@ -69,6 +69,9 @@ pub const REFINE_CSR: KernelSource = kernel!("refine_csr", false);
 pub const REFINE_UPDATE: KernelSource = kernel!("refine_update", false);
 /// Multigrid smoother step `out = c0 x + c1 xprev + c2 D (b - A x)` (CSR or stencil form).
 pub const MG_SMOOTH: KernelSource = kernel!("mg_smooth", true);
+/// Multigrid smoother step on the regular blocks of a grid level in block form
+/// ([`crate::block::BlockForm`]): four nodes per invocation, a uniform stencil.
+pub const MG_BLOCK: KernelSource = kernel!("mg_block", true);
 /// Multigrid product `y = c0 y + c1 A x`, CSR or stencil form (transfers, coarsest solve, PCG
 /// operator).
 pub const MG_SPMV: KernelSource = kernel!("mg_spmv", true);
@@ -82,7 +85,7 @@ pub const STREAM_VEC4: KernelSource = kernel!("stream_vec4", false);
 pub const STREAM_SCALAR: KernelSource = kernel!("stream_scalar", false);
 
 /// Every kernel, for validation.
-pub const ALL_KERNELS: [KernelSource; 17] = [
+pub const ALL_KERNELS: [KernelSource; 18] = [
     CSR_SPMV,
     GRID_HESSIAN,
     GRID_LAPLACIAN,
@@ -97,6 +100,7 @@ pub const ALL_KERNELS: [KernelSource; 17] = [
     REFINE_CSR,
     REFINE_UPDATE,
     MG_SMOOTH,
+    MG_BLOCK,
     MG_SPMV,
     MG_AXPY,
     MG_DOT,

@@ -6,8 +6,13 @@ use glatt_gpu::shaders::{self, Real, ALL_KERNELS};
 use std::collections::BTreeSet;
 
 /// The multigrid kernels (f64, or f32 where the adapter has no SHADER_F64).
-const MG_KERNELS: [shaders::KernelSource; 4] =
-    [shaders::MG_SMOOTH, shaders::MG_SPMV, shaders::MG_AXPY, shaders::MG_DOT];
+const MG_KERNELS: [shaders::KernelSource; 5] = [
+    shaders::MG_SMOOTH,
+    shaders::MG_BLOCK,
+    shaders::MG_SPMV,
+    shaders::MG_AXPY,
+    shaders::MG_DOT,
+];
 
 fn validate(name: &str, text: &str) -> (naga::Module, naga::valid::ModuleInfo) {
     let module = naga::front::wgsl::parse_str(text).unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(text)));
@@ -183,7 +188,8 @@ fn host_constants_match_wgsl_constants() {
         let text = shaders::compose(&k, Real::F64).expect("compose");
         let (module, _) = validate(k.name, &text);
         let main = module.entry_points.iter().find(|e| e.name == "main").expect("main");
-        assert_eq!(main.workgroup_size, [l::MG_WG, 1, 1], "{}", k.name);
+        let wg = if k.name == "mg_block" { l::MG_BLOCK_WG } else { l::MG_WG };
+        assert_eq!(main.workgroup_size, [wg, 1, 1], "{}", k.name);
     }
 }
 
@@ -251,7 +257,7 @@ fn multigrid_struct_matches_the_host_layout() {
                 Real::F64 => [
                     ("n", std::mem::offset_of!(MgParams, n)),
                     ("flags", std::mem::offset_of!(MgParams, flags)),
-                    ("pad0", std::mem::offset_of!(MgParams, pad0)),
+                    ("list", std::mem::offset_of!(MgParams, list)),
                     ("pad1", std::mem::offset_of!(MgParams, pad1)),
                     ("c0", std::mem::offset_of!(MgParams, c0)),
                     ("c1", std::mem::offset_of!(MgParams, c1)),
@@ -261,7 +267,7 @@ fn multigrid_struct_matches_the_host_layout() {
                 Real::F32 => [
                     ("n", std::mem::offset_of!(MgParams32, n)),
                     ("flags", std::mem::offset_of!(MgParams32, flags)),
-                    ("pad0", std::mem::offset_of!(MgParams32, pad0)),
+                    ("list", std::mem::offset_of!(MgParams32, list)),
                     ("pad1", std::mem::offset_of!(MgParams32, pad1)),
                     ("c0", std::mem::offset_of!(MgParams32, c0)),
                     ("c1", std::mem::offset_of!(MgParams32, c1)),
@@ -279,6 +285,20 @@ fn multigrid_struct_matches_the_host_layout() {
             assert_eq!(constant(&module, "MG_DIAG"), glatt_gpu::layout::MG_DIAG);
             assert_eq!(constant(&module, "MG_STENCIL"), glatt_gpu::layout::MG_STENCIL);
             assert_eq!(constant(&module, "MG_IRREGULAR"), glatt_gpu::layout::MG_IRREGULAR);
+            assert_eq!(constant(&module, "MG_ROW_LIST"), glatt_gpu::layout::MG_ROW_LIST);
         }
+        // The block kernel's stencil uniform: what glatt_gpu::block::BlockForm::uniform_bytes writes.
+        let text = shaders::compose(&shaders::MG_BLOCK, real).expect("compose");
+        let (module, _) = validate("mg_block", &text);
+        let (members, size) = naga_layout(&module, "MgBlock");
+        let v4 = 4 * real.size() as u32;
+        let header = glatt_gpu::layout::MG_BLOCK_HEADER as u32;
+        let names: Vec<&str> = members.iter().map(|m| m.0.as_str()).collect();
+        assert_eq!(names, ["count", "width4", "rows", "radius", "masks", "dinv", "coef"]);
+        let offsets: Vec<u32> = members.iter().map(|m| m.1).collect();
+        assert_eq!(offsets, [0, 4, 8, 12, 16, header, header + v4], "{real:?}");
+        let coefs = glatt_gpu::layout::MG_BLOCK_COEFS as u32;
+        assert_eq!(size, header + v4 * (1 + coefs));
+        assert_eq!(size as usize, glatt_gpu::block::uniform_len(real));
     }
 }

@@ -1,0 +1,483 @@
+//! The block form of a grid level: a padded layout in which four consecutive nodes of a grid row
+//! share one aligned `vec4`, and the level's interior stencil applied to such blocks with
+//! uniform coefficients (`shaders/mg_block.wgsl`).
+//!
+//! # Why
+//! The CSR and stencil-form kernels ([`crate::stencil`]) work one row per invocation and load
+//! each non-zero's value and neighbour by its own index. Software adapters (lavapipe) run such
+//! loads one lane at a time; measured there on a 1024^2 grid with a 25-point stencil (f32, a
+//! one-off program): CSR 15 ns per non-zero, per-node coefficients 12.6 ns, per-node
+//! coefficients with aligned `vec4` loads 5.3 ns, uniform coefficients with aligned `vec4` loads
+//! 2.0 ns. Away from the domain's boundary every row of a grid level is the same stencil (bit for
+//! bit; [`crate::stencil`]), so that last form covers most rows. On GPUs it is the usual
+//! stencil layout too: coalesced `vec4` loads, no index or value traffic for interior rows.
+//!
+//! # Layout
+//! [`PaddedLevel`]: the node `(r, c)` of a level's `rows x cols` grid sits at
+//! `r * width + c + 4`, `width` a multiple of 4 of at least `cols + 8`, so a block (padded
+//! indices `4k .. 4k + 3`) and the `vec4`s two either side of it lie in the same padded row for
+//! every block of nodes whose stencils (radius at most 5: the 13-point fine operators have
+//! radius 2, the first Galerkin level of cubic prolongation 4, the levels below it 5) fit the
+//! grid. Positions that are not nodes hold zeros, which every kernel keeps (their rows are
+//! empty and never listed).
+//!
+//! # Form
+//! [`BlockForm::detect`] takes a level operator re-indexed to the layout ([`reindex`]), finds its
+//! most common row (offsets and values, bit for bit) and lists the blocks whose four rows all
+//! equal it (the regular blocks) and every other row (the irregular rows, run through the CSR or
+//! stencil-form kernel with a row list). [`BlockForm::spmv`] is the CPU twin: it sums each
+//! regular row in the order of its CSR columns, so its products equal the CSR ones bit for bit.
+
+use crate::layout::{MG_BLOCK_COEFS, MG_BLOCK_HEADER};
+use crate::shaders::Real;
+use glatt_core::gmg::LevelGrid;
+use glatt_core::CsrMatrix;
+use std::collections::HashMap;
+use std::sync::Arc;
+
+/// Columns of halo left of each padded row (and at least as many right of it).
+const HALO: usize = 4;
+
+/// The largest stencil radius (rows and columns) of a regular row.
+pub const MAX_RADIUS: usize = 5;
+
+/// Coefficients per stencil row of the table.
+const SPAN: usize = 2 * MAX_RADIUS + 1;
+
+/// A level's padded layout (module docs).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PaddedLevel {
+    width: usize,
+    len: usize,
+    /// Padded index of each unknown.
+    map: Vec<u32>,
+}
+
+impl PaddedLevel {
+    /// The layout of `grid`; `None` where its nodes are not row-major ascending inside the grid
+    /// or the padded length passes `u32`.
+    pub fn new(grid: &LevelGrid) -> Option<Self> {
+        let width = (grid.cols + 2 * HALO).div_ceil(4) * 4;
+        let len = grid.rows.checked_mul(width)?;
+        if len > u32::MAX as usize {
+            return None;
+        }
+        let mut map = Vec::with_capacity(grid.nodes.len());
+        for &(r, c) in &grid.nodes {
+            let (r, c) = (r as usize, c as usize);
+            if r >= grid.rows || c >= grid.cols {
+                return None;
+            }
+            let p = r * width + c + HALO;
+            if map.last().is_some_and(|&q| q as usize >= p) {
+                return None;
+            }
+            map.push(p as u32);
+        }
+        Some(Self { width, len, map })
+    }
+
+    /// Length of the padded vectors (a multiple of 4).
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether the layout has no positions.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Padded row width (a multiple of 4).
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// The padded index of each unknown.
+    pub fn map(&self) -> &[u32] {
+        &self.map
+    }
+
+    /// `v` (one value per unknown) in the padded layout, zeros elsewhere.
+    pub fn embed(&self, v: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; self.len];
+        for (&p, &x) in self.map.iter().zip(v) {
+            out[p as usize] = x;
+        }
+        out
+    }
+
+    /// The unknowns' values of a padded vector.
+    pub fn extract(&self, v: &[f64]) -> Vec<f64> {
+        self.map
+            .iter()
+            .map(|&p| v.get(p as usize).copied().unwrap_or(0.0))
+            .collect()
+    }
+}
+
+/// `m` with its rows moved to `rows`' padded indices and its columns to `cols`' (`None`: kept),
+/// empty rows elsewhere; the values keep their order. Errors when `m` does not match the layouts.
+pub fn reindex(
+    m: &CsrMatrix,
+    rows: Option<&PaddedLevel>,
+    cols: Option<&PaddedLevel>,
+) -> Result<CsrMatrix, glatt_core::GlattError> {
+    let mismatch = || {
+        glatt_core::GlattError::InvalidInput(format!(
+            "block layout: a {}x{} matrix does not match the level layouts",
+            m.nrows(),
+            m.ncols()
+        ))
+    };
+    if rows.is_some_and(|r| r.map.len() != m.nrows()) || cols.is_some_and(|c| c.map.len() != m.ncols()) {
+        return Err(mismatch());
+    }
+    let nrows = rows.map_or(m.nrows(), PaddedLevel::len);
+    let ncols = cols.map_or(m.ncols(), PaddedLevel::len);
+    let col_idx: Vec<usize> = match cols {
+        Some(c) => m.col_idx().iter().map(|&j| c.map[j] as usize).collect(),
+        None => m.col_idx().to_vec(),
+    };
+    let row_ptr = match rows {
+        None => m.row_ptr().to_vec(),
+        Some(r) => {
+            let mut counts = vec![0usize; nrows + 1];
+            for (i, &p) in r.map.iter().enumerate() {
+                counts[p as usize + 1] = m.row_ptr()[i + 1] - m.row_ptr()[i];
+            }
+            for i in 0..nrows {
+                counts[i + 1] += counts[i];
+            }
+            counts
+        }
+    };
+    CsrMatrix::from_csr(nrows, ncols, row_ptr, col_idx, m.values().to_vec()).map_err(|_| mismatch())
+}
+
+/// A level operator's block form (module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BlockForm {
+    /// Block numbers `k` (padded rows `4k .. 4k + 3`) of the regular blocks, ascending.
+    blocks: Arc<[u32]>,
+    /// Padded indices of the other rows of unknowns, ascending.
+    rows: Arc<[u32]>,
+    /// `coef[11 d + e + 5]`: the stencil's value `d - radius` rows below and `e` columns right.
+    coef: [f64; MG_BLOCK_COEFS],
+    radius: usize,
+    width: usize,
+    /// A regular row (padded index), whose values the stencil holds.
+    representative: usize,
+}
+
+/// The hash of row `p`'s offsets (relative to `p`) and value bits.
+fn row_hash(a: &CsrMatrix, p: usize) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    for (j, v) in a.row(p) {
+        (j as i64 - p as i64).hash(&mut h);
+        v.to_bits().hash(&mut h);
+    }
+    h.finish()
+}
+
+/// Whether rows `p` and `q` have the same offsets and values, bit for bit.
+fn same_row(a: &CsrMatrix, p: usize, q: usize) -> bool {
+    let (rp, ci, v) = (a.row_ptr(), a.col_idx(), a.values());
+    let (sp, sq) = (rp[p]..rp[p + 1], rp[q]..rp[q + 1]);
+    sp.len() == sq.len()
+        && sp
+            .zip(sq)
+            .all(|(k, l)| ci[k] as i64 - p as i64 == ci[l] as i64 - q as i64 && v[k].to_bits() == v[l].to_bits())
+}
+
+/// Bytes of `struct MgBlock` composed with `real`.
+pub fn uniform_len(real: Real) -> usize {
+    MG_BLOCK_HEADER + 4 * real.size() * (1 + MG_BLOCK_COEFS)
+}
+
+impl BlockForm {
+    /// The block form of `a` (a level operator re-indexed to `level`'s layout by [`reindex`]):
+    /// `None` when its most common row is not a stencil of radius at most [`MAX_RADIUS`] with a
+    /// positive diagonal, or its regular blocks hold fewer than a quarter of the rows.
+    pub fn detect(a: &CsrMatrix, level: &PaddedLevel) -> Option<Self> {
+        if a.nrows() != level.len || a.ncols() != level.len || level.map.is_empty() {
+            return None;
+        }
+        let mut counts: HashMap<u64, (usize, usize)> = HashMap::new();
+        for &p in &level.map {
+            let e = counts.entry(row_hash(a, p as usize)).or_insert((0, p as usize));
+            e.0 += 1;
+        }
+        let (_, representative) = counts.into_values().max_by_key(|&(n, p)| (n, std::cmp::Reverse(p)))?;
+        Self::build(a, level.width, &level.map, representative)
+    }
+
+    /// The form of `a` (new values on the pattern this form was detected on) with the same
+    /// regular blocks; `None` when one of them no longer equals the representative row.
+    pub fn with_values(&self, a: &CsrMatrix, level: &PaddedLevel) -> Option<Self> {
+        let form = Self::build(a, level.width, &level.map, self.representative)?;
+        (form.blocks == self.blocks && form.rows == self.rows).then_some(form)
+    }
+
+    fn build(a: &CsrMatrix, width: usize, map: &[u32], representative: usize) -> Option<Self> {
+        // Offsets `d width + e` with |e| <= 5 decompose uniquely.
+        if width < 4 * MAX_RADIUS {
+            return None;
+        }
+        let mut coef = [0.0; MG_BLOCK_COEFS];
+        let p = representative;
+        let entries: Vec<(i64, i64, f64)> = a
+            .row(p)
+            .map(|(j, v)| {
+                let o = j as i64 - p as i64;
+                let w = width as i64;
+                let d = (o + MAX_RADIUS as i64).div_euclid(w);
+                let d = if (o - d * w).abs() > MAX_RADIUS as i64 {
+                    d + 1
+                } else {
+                    d
+                };
+                (d, o - d * w, v)
+            })
+            .collect();
+        let radius = entries.iter().map(|e| e.0.unsigned_abs() as usize).max()?;
+        if radius > MAX_RADIUS || entries.iter().any(|e| e.1.unsigned_abs() as usize > MAX_RADIUS) {
+            return None;
+        }
+        let mut diag = 0.0;
+        for &(d, e, v) in &entries {
+            let k = SPAN * (d + radius as i64) as usize + (e + MAX_RADIUS as i64) as usize;
+            coef[k] = v;
+            if d == 0 && e == 0 {
+                diag = v;
+            }
+        }
+        if !(diag > 0.0 && diag.is_finite()) {
+            return None;
+        }
+        let mut regular = vec![false; a.nrows()];
+        for &q in map {
+            regular[q as usize] = same_row(a, p, q as usize);
+        }
+        // The kernel's loads reach `radius` padded rows and two vec4s beyond the block.
+        let (reach, n4) = (radius * width / 4 + 2, a.nrows() / 4);
+        let blocks: Vec<u32> = (reach..n4.saturating_sub(reach))
+            .filter(|&k| regular[4 * k..4 * k + 4].iter().all(|&r| r))
+            .map(|k| k as u32)
+            .collect();
+        if blocks.len() * 16 < map.len() {
+            return None;
+        }
+        let mut in_block = vec![false; a.nrows()];
+        for &k in &blocks {
+            in_block[4 * k as usize..4 * k as usize + 4].fill(true);
+        }
+        let rows: Vec<u32> = map.iter().copied().filter(|&q| !in_block[q as usize]).collect();
+        Some(Self {
+            blocks: blocks.into(),
+            rows: rows.into(),
+            coef,
+            radius,
+            width,
+            representative,
+        })
+    }
+
+    /// The regular blocks' numbers.
+    pub fn blocks(&self) -> &[u32] {
+        &self.blocks
+    }
+
+    /// The irregular rows' padded indices.
+    pub fn rows(&self) -> &[u32] {
+        &self.rows
+    }
+
+    /// The stencil radius (rows and columns).
+    pub fn radius(&self) -> usize {
+        self.radius
+    }
+
+    /// The stencil's diagonal entry.
+    pub fn diagonal(&self) -> f64 {
+        self.coef[SPAN * self.radius + MAX_RADIUS]
+    }
+
+    /// Whether both list the same blocks and rows (values may differ).
+    pub fn same_structure(&self, other: &BlockForm) -> bool {
+        self.blocks == other.blocks && self.rows == other.rows && self.width == other.width
+    }
+
+    /// `y = A x` (padded vectors): regular blocks by the stencil, in the order of the kernel
+    /// (which is the CSR columns' order), the irregular rows by `a`'s CSR rows, zeros elsewhere.
+    pub fn spmv(&self, a: &CsrMatrix, x: &[f64], y: &mut [f64]) {
+        y.fill(0.0);
+        let stencil_rows = 2 * self.radius + 1;
+        for &k in self.blocks.iter() {
+            for l in 0..4 {
+                let i = 4 * k as usize + l;
+                let mut s = 0.0;
+                for d in 0..stencil_rows {
+                    let m = i + d * self.width - self.radius * self.width;
+                    for e in 0..SPAN {
+                        let c = self.coef[SPAN * d + e];
+                        if c != 0.0 {
+                            s += c * x[m + e - MAX_RADIUS];
+                        }
+                    }
+                }
+                y[i] = s;
+            }
+        }
+        for &p in self.rows.iter() {
+            y[p as usize] = a.row(p as usize).map(|(j, v)| v * x[j]).sum();
+        }
+    }
+
+    /// Per stencil row (`2 radius + 1` of them) the kernel's mask: bit 0 a value left of the
+    /// centre column, bit 1 right of it, bit 2 five columns left, bit 3 five right, bit 4 any.
+    pub fn row_masks(&self) -> Vec<u32> {
+        (0..2 * self.radius + 1)
+            .map(|d| {
+                let row = &self.coef[SPAN * d..SPAN * (d + 1)];
+                let any = |r: std::ops::Range<usize>| row[r].iter().any(|&c| c != 0.0);
+                let left5 = any(0..1);
+                let right5 = any(SPAN - 1..SPAN);
+                u32::from(any(0..MAX_RADIUS) || left5)
+                    | u32::from(any(MAX_RADIUS + 1..SPAN) || right5) << 1
+                    | u32::from(left5) << 2
+                    | u32::from(right5) << 3
+                    | u32::from(any(0..SPAN)) << 4
+            })
+            .collect()
+    }
+
+    /// The bytes of `struct MgBlock` (mg_block.wgsl) for kernels composed with `real`.
+    pub fn uniform_bytes(&self, real: Real) -> Vec<u8> {
+        let mut out = Vec::with_capacity(uniform_len(real));
+        let words = [
+            self.blocks.len() as u32,
+            (self.width / 4) as u32,
+            (2 * self.radius + 1) as u32,
+            self.radius as u32,
+        ];
+        for w in words {
+            out.extend_from_slice(&w.to_le_bytes());
+        }
+        for w in self.row_masks() {
+            out.extend_from_slice(&w.to_le_bytes());
+        }
+        out.resize(MG_BLOCK_HEADER, 0);
+        let mut splat = |v: f64| {
+            for _ in 0..4 {
+                match real {
+                    Real::F64 => out.extend_from_slice(&v.to_le_bytes()),
+                    Real::F32 => out.extend_from_slice(&(v as f32).to_le_bytes()),
+                }
+            }
+        };
+        splat(1.0 / self.diagonal());
+        for &c in &self.coef {
+            splat(c);
+        }
+        out
+    }
+
+    /// Bytes of the form's lists on the device.
+    pub fn bytes(&self) -> usize {
+        4 * (self.blocks.len() + self.rows.len())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glatt_core::gmg::{GridMultigrid, MultigridOptions};
+    use glatt_core::{Discretization, Energy, GridDomain};
+
+    fn disk(n: usize) -> GridDomain {
+        let h = 1.0 / (n as f64 - 1.0);
+        GridDomain::from_fn(n, n, h, |x, y| {
+            (x - 0.5).powi(2) + (y - 0.5).powi(2) < 0.45f64.powi(2)
+                && (x - 0.35).powi(2) + (y - 0.6).powi(2) > 0.08f64.powi(2)
+        })
+        .expect("domain")
+    }
+
+    #[test]
+    fn block_products_equal_csr_on_every_level() {
+        let d = disk(96);
+        for energy in [Energy::Hessian, Energy::LaplacianNatural] {
+            let q = d.energy_matrix(energy).expect("Q");
+            let m = CsrMatrix::from_diagonal(&d.mass_diagonal());
+            let a0 = q.add_scaled(1e-3, &m, 1.0 - 1e-3).expect("A");
+            let mg = GridMultigrid::new(d.rows(), d.cols(), d.nodes(), &a0, &MultigridOptions::default()).expect("mg");
+            let ops: Vec<&CsrMatrix> = std::iter::once(&a0).chain(mg.coarse_operators()).collect();
+            let mut found = 0;
+            for (l, (a, grid)) in ops.iter().zip(mg.level_grids()).enumerate() {
+                let level = PaddedLevel::new(grid).expect("layout");
+                let ap = reindex(a, Some(&level), Some(&level)).expect("reindex");
+                let x: Vec<f64> = (0..a.nrows()).map(|i| ((i * 7919) % 101) as f64 / 50.0 - 1.0).collect();
+                let want = level.embed(&a.mul_vec(&x));
+                let mut csr = vec![0.0; level.len()];
+                ap.mul_vec_into(&level.embed(&x), &mut csr);
+                assert_eq!(csr, want, "{energy:?} level {l}: re-indexed product");
+                let Some(form) = BlockForm::detect(&ap, &level) else {
+                    continue;
+                };
+                found += 1;
+                assert!(form.radius() <= MAX_RADIUS);
+                let mut y = vec![0.0; level.len()];
+                form.spmv(&ap, &level.embed(&x), &mut y);
+                for (i, (a, b)) in y.iter().zip(&want).enumerate() {
+                    assert_eq!(a.to_bits(), b.to_bits(), "{energy:?} level {l} position {i}");
+                }
+                assert_eq!(level.extract(&y), a.mul_vec(&x));
+                // Every unknown is in exactly one block or the row list.
+                assert_eq!(
+                    4 * form.blocks().len() + form.rows().len(),
+                    a.nrows(),
+                    "{energy:?} level {l}"
+                );
+                assert!(form.blocks().len() * 4 > a.nrows() / 4, "{energy:?} level {l}");
+                // The same values again: the same form; other values on the same stencil: the
+                // same structure.
+                assert_eq!(form.with_values(&ap, &level).as_ref(), Some(&form));
+                let scaled = ap.scaled(2.0);
+                let f2 = form.with_values(&scaled, &level).expect("scaled form");
+                assert!(f2.same_structure(&form));
+                assert_eq!(f2.diagonal(), 2.0 * form.diagonal());
+                assert_eq!(form.uniform_bytes(Real::F64).len(), uniform_len(Real::F64));
+                assert_eq!(form.uniform_bytes(Real::F32).len(), uniform_len(Real::F32));
+            }
+            assert!(found >= 2, "{energy:?}: block forms on {found} levels");
+        }
+    }
+
+    #[test]
+    fn layouts_reject_what_they_cannot_hold() {
+        let bad = LevelGrid {
+            rows: 4,
+            cols: 4,
+            nodes: vec![(1, 1), (1, 0)],
+        };
+        assert!(PaddedLevel::new(&bad).is_none());
+        let outside = LevelGrid {
+            rows: 4,
+            cols: 4,
+            nodes: vec![(4, 0)],
+        };
+        assert!(PaddedLevel::new(&outside).is_none());
+        let ok = LevelGrid {
+            rows: 3,
+            cols: 5,
+            nodes: vec![(0, 0), (2, 4)],
+        };
+        let l = PaddedLevel::new(&ok).expect("layout");
+        assert_eq!(l.width() % 4, 0);
+        assert!(l.width() >= 5 + 8);
+        assert_eq!(l.extract(&l.embed(&[1.0, 2.0])), [1.0, 2.0]);
+        let m = CsrMatrix::identity(3);
+        assert!(reindex(&m, Some(&l), Some(&l)).is_err());
+    }
+}
