@@ -1,11 +1,13 @@
 // One smoothing step (mg_smooth.wgsl's out = c0 x + c1 xprev + c2 D (b - A x)) on the regular
-// blocks of a grid level in block form (glatt_gpu::block::BlockForm): four consecutive nodes of
-// a grid row per invocation, whose rows of A are all the level's interior stencil. Vectors are
-// in the level's padded layout (glatt_gpu::block::PaddedLevel: grid row r starts at r * 4 width4,
-// so the node below a block is width4 vec4s further), and the stencil's coefficients and inverse
-// diagonal are uniform, so that each stencil row costs at most three aligned vec4 loads of x
-// (five for radius 5, the Galerkin levels below the first; rows without values left or right
-// of the centre column load less).
+// blocks of a grid level in block form (glatt_gpu::block::BlockForm): blocks of four consecutive
+// nodes of a grid row whose rows of A are all the level's interior stencil. One invocation
+// works on a run of up to four consecutive blocks (the list entry `k | mask << 28`: blocks
+// k .. k + 3, those with their bit in `mask`), so that each stencil row's vec4 loads of x serve
+// four blocks. Vectors are in the level's padded layout (glatt_gpu::block::PaddedLevel: the node
+// below a block lies width4 vec4s further), and the stencil's coefficients and inverse diagonal
+// are uniform: a stencil row costs four to six aligned vec4 loads of x (eight for radius 5, the
+// Galerkin levels below the first; rows without values left or right of the centre column load
+// less), for sixteen rows.
 // (A x)_(4k + l) = sum_d sum_(e = -5..5) coef[11 d + e + 5] x[4 (k + (d - radius) width4) + l + e],
 // summed in the order of the rows' CSR columns (d, then e, ascending; the table's zeros add
 // nothing). The other rows of the level run through mg_smooth.wgsl with MG_ROW_LIST.
@@ -13,7 +15,7 @@
 // #import mg_params
 
 struct MgBlock {
-    // Regular blocks listed in `blocks`.
+    // Runs listed in `runs`.
     count: u32,
     // Width of the padded grid rows in vec4s.
     width4: u32,
@@ -34,64 +36,38 @@ struct MgBlock {
 
 @group(0) @binding(0) var<uniform> params: MgParams;
 @group(0) @binding(1) var<uniform> st: MgBlock;
-@group(0) @binding(2) var<storage, read> blocks: array<u32>;
+@group(0) @binding(2) var<storage, read> runs: array<u32>;
 @group(0) @binding(3) var<storage, read> b: array<vec4<real>>;
 @group(0) @binding(4) var<storage, read> x: array<vec4<real>>;
 @group(0) @binding(5) var<storage, read> xprev: array<vec4<real>>;
 @group(0) @binding(6) var<storage, read_write> out: array<vec4<real>>;
 
-@compute @workgroup_size(64)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    if gid.x >= st.count {
-        return;
-    }
-    let k = blocks[gid.x];
-    let x_zero = (params.flags & MG_X_ZERO) != 0u;
-    // x at the block (the centre row's middle vec4) and A x.
-    var xc = vec4<real>(0.0);
-    var s = vec4<real>(0.0);
-    if params.c2 != 0.0 && !x_zero {
-        // Regular blocks lie at least `radius` grid rows and two vec4s from the layout's ends.
-        let top = k - st.radius * st.width4;
-        for (var d = 0u; d < st.rows; d = d + 1u) {
-            let mask = st.masks[d / 4u][d % 4u];
-            if (mask & 16u) == 0u {
-                continue;
-            }
-            let m = top + d * st.width4;
-            let c = 11u * d;
-            let q = x[m];
-            if d == st.radius {
-                xc = q;
-            }
-            // Columns -5 .. 5 in ascending order (the CSR order of the rows).
-            if (mask & 1u) != 0u {
-                let p = x[m - 1u];
-                if (mask & 4u) != 0u {
-                    let p2 = x[m - 2u];
-                    s = s + st.coef[c] * vec4<real>(p2.w, p.x, p.y, p.z);
-                }
-                s = s + st.coef[c + 1u] * p;
-                s = s + st.coef[c + 2u] * vec4<real>(p.y, p.z, p.w, q.x);
-                s = s + st.coef[c + 3u] * vec4<real>(p.z, p.w, q.x, q.y);
-                s = s + st.coef[c + 4u] * vec4<real>(p.w, q.x, q.y, q.z);
-            }
-            s = s + st.coef[c + 5u] * q;
-            if (mask & 2u) != 0u {
-                let n = x[m + 1u];
-                s = s + st.coef[c + 6u] * vec4<real>(q.y, q.z, q.w, n.x);
-                s = s + st.coef[c + 7u] * vec4<real>(q.z, q.w, n.x, n.y);
-                s = s + st.coef[c + 8u] * vec4<real>(q.w, n.x, n.y, n.z);
-                s = s + st.coef[c + 9u] * n;
-                if (mask & 8u) != 0u {
-                    let n2 = x[m + 2u];
-                    s = s + st.coef[c + 10u] * vec4<real>(n.y, n.z, n.w, n2.x);
-                }
-            }
+// Adds stencil row `c / 11`'s terms for the block `q` (its neighbours: `a` two before, `p` one
+// before, `n` one after, `z` two after) to `s`, columns ascending.
+fn add_row(s: ptr<function, vec4<real>>, c: u32, mask: u32, a: vec4<real>, p: vec4<real>, q: vec4<real>, n: vec4<real>, z: vec4<real>) {
+    if (mask & 1u) != 0u {
+        if (mask & 4u) != 0u {
+            *s = *s + st.coef[c] * vec4<real>(a.w, p.x, p.y, p.z);
         }
-    } else if params.c0 != 0.0 && !x_zero {
-        xc = x[k];
+        *s = *s + st.coef[c + 1u] * p;
+        *s = *s + st.coef[c + 2u] * vec4<real>(p.y, p.z, p.w, q.x);
+        *s = *s + st.coef[c + 3u] * vec4<real>(p.z, p.w, q.x, q.y);
+        *s = *s + st.coef[c + 4u] * vec4<real>(p.w, q.x, q.y, q.z);
     }
+    *s = *s + st.coef[c + 5u] * q;
+    if (mask & 2u) != 0u {
+        *s = *s + st.coef[c + 6u] * vec4<real>(q.y, q.z, q.w, n.x);
+        *s = *s + st.coef[c + 7u] * vec4<real>(q.z, q.w, n.x, n.y);
+        *s = *s + st.coef[c + 8u] * vec4<real>(q.w, n.x, n.y, n.z);
+        *s = *s + st.coef[c + 9u] * n;
+        if (mask & 8u) != 0u {
+            *s = *s + st.coef[c + 10u] * vec4<real>(n.y, n.z, n.w, z.x);
+        }
+    }
+}
+
+// Block `k`'s output from its x (`xc`) and A x (`s`).
+fn finish(k: u32, xc: vec4<real>, s: vec4<real>, x_zero: bool) {
     var o = vec4<real>(0.0);
     if params.c0 != 0.0 && !x_zero {
         o = params.c0 * xc;
@@ -107,4 +83,89 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         o = o + params.c2 * res;
     }
     out[k] = o;
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    if gid.x >= st.count {
+        return;
+    }
+    let entry = runs[gid.x];
+    let k = entry & 0x0fffffffu;
+    let run = entry >> 28u;
+    let x_zero = (params.flags & MG_X_ZERO) != 0u;
+    var x0 = vec4<real>(0.0);
+    var x1 = vec4<real>(0.0);
+    var x2 = vec4<real>(0.0);
+    var x3 = vec4<real>(0.0);
+    var s0 = vec4<real>(0.0);
+    var s1 = vec4<real>(0.0);
+    var s2 = vec4<real>(0.0);
+    var s3 = vec4<real>(0.0);
+    if params.c2 != 0.0 && !x_zero {
+        // A listed block lies at least `radius` grid rows and two vec4s from the layout's ends;
+        // the loads for an unlisted block of the run are discarded.
+        let top = k - st.radius * st.width4;
+        for (var d = 0u; d < st.rows; d = d + 1u) {
+            let mask = st.masks[d / 4u][d % 4u];
+            if (mask & 16u) == 0u {
+                continue;
+            }
+            let m = top + d * st.width4;
+            let c = 11u * d;
+            let q0 = x[m];
+            let q1 = x[m + 1u];
+            let q2 = x[m + 2u];
+            let q3 = x[m + 3u];
+            var a = vec4<real>(0.0);
+            var p = vec4<real>(0.0);
+            var n = vec4<real>(0.0);
+            var z = vec4<real>(0.0);
+            if (mask & 1u) != 0u {
+                p = x[m - 1u];
+                if (mask & 4u) != 0u {
+                    a = x[m - 2u];
+                }
+            }
+            if (mask & 2u) != 0u {
+                n = x[m + 4u];
+                if (mask & 8u) != 0u {
+                    z = x[m + 5u];
+                }
+            }
+            if d == st.radius {
+                x0 = q0;
+                x1 = q1;
+                x2 = q2;
+                x3 = q3;
+            }
+            add_row(&s0, c, mask, a, p, q0, q1, q2);
+            add_row(&s1, c, mask, p, q0, q1, q2, q3);
+            add_row(&s2, c, mask, q0, q1, q2, q3, n);
+            add_row(&s3, c, mask, q1, q2, q3, n, z);
+        }
+    } else if params.c0 != 0.0 && !x_zero {
+        x0 = x[k];
+        if (run & 2u) != 0u {
+            x1 = x[k + 1u];
+        }
+        if (run & 4u) != 0u {
+            x2 = x[k + 2u];
+        }
+        if (run & 8u) != 0u {
+            x3 = x[k + 3u];
+        }
+    }
+    if (run & 1u) != 0u {
+        finish(k, x0, s0, x_zero);
+    }
+    if (run & 2u) != 0u {
+        finish(k + 1u, x1, s1, x_zero);
+    }
+    if (run & 4u) != 0u {
+        finish(k + 2u, x2, s2, x_zero);
+    }
+    if (run & 8u) != 0u {
+        finish(k + 3u, x3, s3, x_zero);
+    }
 }

@@ -159,35 +159,45 @@ pub fn reindex(
 pub struct BlockForm {
     /// Block numbers `k` (padded rows `4k .. 4k + 3`) of the regular blocks, ascending.
     blocks: Arc<[u32]>,
+    /// The kernel's runs: `k | mask << 28`, the regular blocks among `k .. k + 3` by bit.
+    runs: Arc<[u32]>,
     /// Padded indices of the other rows of unknowns, ascending.
     rows: Arc<[u32]>,
+    /// The same rows' unknowns (rows of the level operator).
+    row_unknowns: Arc<[u32]>,
     /// `coef[11 d + e + 5]`: the stencil's value `d - radius` rows below and `e` columns right.
     coef: [f64; MG_BLOCK_COEFS],
     radius: usize,
     width: usize,
-    /// A regular row (padded index), whose values the stencil holds.
+    /// A regular row (an unknown), whose values the stencil holds.
     representative: usize,
+    /// Its padded position.
+    map_position: usize,
 }
 
-/// The hash of row `p`'s offsets (relative to `p`) and value bits.
-fn row_hash(a: &CsrMatrix, p: usize) -> u64 {
-    use std::hash::{Hash, Hasher};
-    let mut h = std::collections::hash_map::DefaultHasher::new();
-    for (j, v) in a.row(p) {
-        (j as i64 - p as i64).hash(&mut h);
-        v.to_bits().hash(&mut h);
+/// FNV-1a of row `i`'s padded offsets (relative to its own position) and value bits;
+/// collisions only cost a failed comparison.
+fn row_hash(a: &CsrMatrix, map: &[u32], i: usize) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let p = i64::from(map[i]);
+    for (j, v) in a.row(i) {
+        for w in [(i64::from(map[j]) - p) as u64, v.to_bits()] {
+            h ^= w;
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
     }
-    h.finish()
+    h
 }
 
-/// Whether rows `p` and `q` have the same offsets and values, bit for bit.
-fn same_row(a: &CsrMatrix, p: usize, q: usize) -> bool {
+/// Whether rows `i` and `k` of `a` have the same padded offsets and values, bit for bit.
+fn same_row(a: &CsrMatrix, map: &[u32], i: usize, k: usize) -> bool {
     let (rp, ci, v) = (a.row_ptr(), a.col_idx(), a.values());
-    let (sp, sq) = (rp[p]..rp[p + 1], rp[q]..rp[q + 1]);
-    sp.len() == sq.len()
-        && sp
-            .zip(sq)
-            .all(|(k, l)| ci[k] as i64 - p as i64 == ci[l] as i64 - q as i64 && v[k].to_bits() == v[l].to_bits())
+    let (si, sk) = (rp[i]..rp[i + 1], rp[k]..rp[k + 1]);
+    let (pi, pk) = (i64::from(map[i]), i64::from(map[k]));
+    si.len() == sk.len()
+        && si
+            .zip(sk)
+            .all(|(s, t)| i64::from(map[ci[s]]) - pi == i64::from(map[ci[t]]) - pk && v[s].to_bits() == v[t].to_bits())
 }
 
 /// Bytes of `struct MgBlock` composed with `real`.
@@ -196,40 +206,47 @@ pub fn uniform_len(real: Real) -> usize {
 }
 
 impl BlockForm {
-    /// The block form of `a` (a level operator re-indexed to `level`'s layout by [`reindex`]):
-    /// `None` when its most common row is not a stencil of radius at most [`MAX_RADIUS`] with a
-    /// positive diagonal, or its regular blocks hold fewer than a quarter of the rows.
+    /// The block form of the level operator `a` (square, one row per unknown of `level`) in
+    /// `level`'s layout: `None` when its most common row is not a stencil of radius at most
+    /// [`MAX_RADIUS`] with a positive diagonal, or its regular blocks hold fewer than a quarter
+    /// of the rows.
     pub fn detect(a: &CsrMatrix, level: &PaddedLevel) -> Option<Self> {
-        if a.nrows() != level.len || a.ncols() != level.len || level.map.is_empty() {
+        if a.nrows() != level.map.len() || a.ncols() != level.map.len() || level.map.is_empty() {
             return None;
         }
         let mut counts: HashMap<u64, (usize, usize)> = HashMap::new();
-        for &p in &level.map {
-            let e = counts.entry(row_hash(a, p as usize)).or_insert((0, p as usize));
+        for i in 0..a.nrows() {
+            let e = counts.entry(row_hash(a, &level.map, i)).or_insert((0, i));
             e.0 += 1;
         }
-        let (_, representative) = counts.into_values().max_by_key(|&(n, p)| (n, std::cmp::Reverse(p)))?;
-        Self::build(a, level.width, &level.map, representative)
+        let (_, representative) = counts.into_values().max_by_key(|&(n, i)| (n, std::cmp::Reverse(i)))?;
+        Self::build(a, level, representative)
     }
 
     /// The form of `a` (new values on the pattern this form was detected on) with the same
     /// regular blocks; `None` when one of them no longer equals the representative row.
     pub fn with_values(&self, a: &CsrMatrix, level: &PaddedLevel) -> Option<Self> {
-        let form = Self::build(a, level.width, &level.map, self.representative)?;
+        if a.nrows() != level.map.len() || a.ncols() != level.map.len() {
+            return None;
+        }
+        let form = Self::build(a, level, self.representative)?;
         (form.blocks == self.blocks && form.rows == self.rows).then_some(form)
     }
 
-    fn build(a: &CsrMatrix, width: usize, map: &[u32], representative: usize) -> Option<Self> {
+    fn build(a: &CsrMatrix, level: &PaddedLevel, representative: usize) -> Option<Self> {
+        let (width, map) = (level.width, level.map.as_slice());
+        let len = level.len;
         // Offsets `d width + e` with |e| <= 5 decompose uniquely.
         if width < 4 * MAX_RADIUS {
             return None;
         }
         let mut coef = [0.0; MG_BLOCK_COEFS];
-        let p = representative;
+        let rep = representative;
+        let p = i64::from(*map.get(rep)?);
         let entries: Vec<(i64, i64, f64)> = a
-            .row(p)
+            .row(rep)
             .map(|(j, v)| {
-                let o = j as i64 - p as i64;
+                let o = i64::from(map[j]) - p;
                 let w = width as i64;
                 let d = (o + MAX_RADIUS as i64).div_euclid(w);
                 let d = if (o - d * w).abs() > MAX_RADIUS as i64 {
@@ -255,12 +272,12 @@ impl BlockForm {
         if !(diag > 0.0 && diag.is_finite()) {
             return None;
         }
-        let mut regular = vec![false; a.nrows()];
-        for &q in map {
-            regular[q as usize] = same_row(a, p, q as usize);
+        let mut regular = vec![false; len];
+        for (i, &q) in map.iter().enumerate() {
+            regular[q as usize] = same_row(a, map, rep, i);
         }
         // The kernel's loads reach `radius` padded rows and two vec4s beyond the block.
-        let (reach, n4) = (radius * width / 4 + 2, a.nrows() / 4);
+        let (reach, n4) = (radius * width / 4 + 2, len / 4);
         let blocks: Vec<u32> = (reach..n4.saturating_sub(reach))
             .filter(|&k| regular[4 * k..4 * k + 4].iter().all(|&r| r))
             .map(|k| k as u32)
@@ -268,18 +285,38 @@ impl BlockForm {
         if blocks.len() * 16 < map.len() {
             return None;
         }
-        let mut in_block = vec![false; a.nrows()];
+        let mut in_block = vec![false; len];
         for &k in &blocks {
             in_block[4 * k as usize..4 * k as usize + 4].fill(true);
         }
-        let rows: Vec<u32> = map.iter().copied().filter(|&q| !in_block[q as usize]).collect();
+        let row_unknowns: Vec<u32> = (0..map.len() as u32)
+            .filter(|&i| !in_block[map[i as usize] as usize])
+            .collect();
+        let rows: Vec<u32> = row_unknowns.iter().map(|&i| map[i as usize]).collect();
+        let mut runs = Vec::new();
+        let mut i = 0;
+        while i < blocks.len() {
+            let k = blocks[i];
+            let mut mask = 0u32;
+            while i < blocks.len() && blocks[i] < k + 4 {
+                mask |= 1 << (blocks[i] - k);
+                i += 1;
+            }
+            runs.push(k | mask << 28);
+        }
+        if blocks.last().is_some_and(|&k| k >= 1 << 28) {
+            return None;
+        }
         Some(Self {
             blocks: blocks.into(),
+            runs: runs.into(),
             rows: rows.into(),
+            row_unknowns: row_unknowns.into(),
             coef,
             radius,
             width,
             representative,
+            map_position: p as usize,
         })
     }
 
@@ -288,9 +325,19 @@ impl BlockForm {
         &self.blocks
     }
 
+    /// The kernel's runs of up to four consecutive blocks: `k | mask << 28` (`mg_block.wgsl`).
+    pub fn runs(&self) -> &[u32] {
+        &self.runs
+    }
+
     /// The irregular rows' padded indices.
     pub fn rows(&self) -> &[u32] {
         &self.rows
+    }
+
+    /// The padded position of the row whose values the stencil holds.
+    pub fn representative_position(&self) -> usize {
+        self.map_position
     }
 
     /// The stencil radius (rows and columns).
@@ -308,9 +355,30 @@ impl BlockForm {
         self.blocks == other.blocks && self.rows == other.rows && self.width == other.width
     }
 
-    /// `y = A x` (padded vectors): regular blocks by the stencil, in the order of the kernel
-    /// (which is the CSR columns' order), the irregular rows by `a`'s CSR rows, zeros elsewhere.
-    pub fn spmv(&self, a: &CsrMatrix, x: &[f64], y: &mut [f64]) {
+    /// The irregular rows of `a` (the level operator this form was detected on) in the padded
+    /// layout, all other rows empty: what the row kernel multiplies by.
+    pub fn irregular_matrix(&self, a: &CsrMatrix, level: &PaddedLevel) -> Result<CsrMatrix, glatt_core::GlattError> {
+        let mut row_ptr = vec![0usize; level.len + 1];
+        let nnz: usize = self.row_unknowns.iter().map(|&i| a.row(i as usize).count()).sum();
+        let (mut cols, mut vals) = (Vec::with_capacity(nnz), Vec::with_capacity(nnz));
+        let mut next = 0;
+        for (&i, &p) in self.row_unknowns.iter().zip(self.rows.iter()) {
+            row_ptr[next + 1..=p as usize].fill(cols.len());
+            for (j, v) in a.row(i as usize) {
+                cols.push(level.map[j] as usize);
+                vals.push(v);
+            }
+            row_ptr[p as usize + 1] = cols.len();
+            next = p as usize + 1;
+        }
+        row_ptr[next + 1..].fill(cols.len());
+        CsrMatrix::from_csr(level.len, level.len, row_ptr, cols, vals)
+    }
+
+    /// `y = A x` (padded vectors; `a` the level operator this form was detected on, one row per
+    /// unknown of `level`): regular blocks by the stencil, in the order of the kernel (which is
+    /// the CSR columns' order), the irregular rows by `a`'s rows, zeros elsewhere.
+    pub fn spmv(&self, a: &CsrMatrix, level: &PaddedLevel, x: &[f64], y: &mut [f64]) {
         y.fill(0.0);
         let stencil_rows = 2 * self.radius + 1;
         for &k in self.blocks.iter() {
@@ -329,8 +397,8 @@ impl BlockForm {
                 y[i] = s;
             }
         }
-        for &p in self.rows.iter() {
-            y[p as usize] = a.row(p as usize).map(|(j, v)| v * x[j]).sum();
+        for (&i, &p) in self.row_unknowns.iter().zip(self.rows.iter()) {
+            y[p as usize] = a.row(i as usize).map(|(j, v)| v * x[level.map[j] as usize]).sum();
         }
     }
 
@@ -356,7 +424,7 @@ impl BlockForm {
     pub fn uniform_bytes(&self, real: Real) -> Vec<u8> {
         let mut out = Vec::with_capacity(uniform_len(real));
         let words = [
-            self.blocks.len() as u32,
+            self.runs.len() as u32,
             (self.width / 4) as u32,
             (2 * self.radius + 1) as u32,
             self.radius as u32,
@@ -385,7 +453,7 @@ impl BlockForm {
 
     /// Bytes of the form's lists on the device.
     pub fn bytes(&self) -> usize {
-        4 * (self.blocks.len() + self.rows.len())
+        4 * (self.runs.len() + self.rows.len())
     }
 }
 
@@ -422,17 +490,41 @@ mod tests {
                 let mut csr = vec![0.0; level.len()];
                 ap.mul_vec_into(&level.embed(&x), &mut csr);
                 assert_eq!(csr, want, "{energy:?} level {l}: re-indexed product");
-                let Some(form) = BlockForm::detect(&ap, &level) else {
+                let Some(form) = BlockForm::detect(a, &level) else {
                     continue;
                 };
                 found += 1;
                 assert!(form.radius() <= MAX_RADIUS);
                 let mut y = vec![0.0; level.len()];
-                form.spmv(&ap, &level.embed(&x), &mut y);
+                form.spmv(a, &level, &level.embed(&x), &mut y);
+                // The irregular rows' matrix plus the blocks is the whole re-indexed operator.
+                let irr = form.irregular_matrix(a, &level).expect("irregular rows");
+                let mut yi = vec![0.0; level.len()];
+                irr.mul_vec_into(&level.embed(&x), &mut yi);
+                for &p in form.rows() {
+                    assert_eq!(yi[p as usize].to_bits(), want[p as usize].to_bits());
+                }
+                assert_eq!(
+                    irr.nnz() + 4 * form.blocks().len() * ap.row(form.representative_position()).count(),
+                    ap.nnz()
+                );
                 for (i, (a, b)) in y.iter().zip(&want).enumerate() {
                     assert_eq!(a.to_bits(), b.to_bits(), "{energy:?} level {l} position {i}");
                 }
                 assert_eq!(level.extract(&y), a.mul_vec(&x));
+                // The runs cover the blocks exactly.
+                let mut covered: Vec<u32> = form
+                    .runs()
+                    .iter()
+                    .flat_map(|&e| {
+                        (0..4)
+                            .filter(move |j| e >> 28 >> j & 1 == 1)
+                            .map(move |j| (e & 0x0fff_ffff) + j)
+                    })
+                    .collect();
+                covered.sort_unstable();
+                assert_eq!(covered, form.blocks());
+                assert!(form.runs().iter().all(|e| e >> 28 & 1 == 1));
                 // Every unknown is in exactly one block or the row list.
                 assert_eq!(
                     4 * form.blocks().len() + form.rows().len(),
@@ -442,8 +534,8 @@ mod tests {
                 assert!(form.blocks().len() * 4 > a.nrows() / 4, "{energy:?} level {l}");
                 // The same values again: the same form; other values on the same stencil: the
                 // same structure.
-                assert_eq!(form.with_values(&ap, &level).as_ref(), Some(&form));
-                let scaled = ap.scaled(2.0);
+                assert_eq!(form.with_values(a, &level).as_ref(), Some(&form));
+                let scaled = a.scaled(2.0);
                 let f2 = form.with_values(&scaled, &level).expect("scaled form");
                 assert!(f2.same_structure(&form));
                 assert_eq!(f2.diagonal(), 2.0 * form.diagonal());

@@ -589,19 +589,24 @@ impl DeviceLayout {
             .as_ref()
             .filter(|g| plan.options.block_form && plan.screened.is_none() && g.len() == n);
         for (l, grid) in grids.into_iter().flatten().enumerate().take(coarsest) {
-            let Some(level) = PaddedLevel::new(grid).filter(|p| p.map().len() == plan.ops[l].nrows()) else {
+            // A padded level past one dispatch stays in the unknowns' order (whose own size the
+            // upload then checks).
+            let Some(level) = PaddedLevel::new(grid)
+                .filter(|p| p.map().len() == plan.ops[l].nrows() && p.len() <= max_groups * MG_WG as usize)
+            else {
                 continue;
             };
-            let ap = reindex(&plan.ops[l], Some(&level), Some(&level))?;
             let old = previous.and_then(|p| p.blocks[l].as_ref());
             let form = old
-                .and_then(|f| f.with_values(&ap, &level))
-                .or_else(|| BlockForm::detect(&ap, &level))
-                .filter(|f| f.blocks().len().div_ceil(BLOCK_WG) <= max_groups);
+                .and_then(|f| f.with_values(&plan.ops[l], &level))
+                .or_else(|| BlockForm::detect(&plan.ops[l], &level))
+                .filter(|f| f.runs().len().div_ceil(BLOCK_WG) <= max_groups);
             if let Some(f) = form {
+                // The row kernel multiplies by the irregular rows only (in CSR: they rarely
+                // share a stencil).
+                a_padded[l] = Some(f.irregular_matrix(&plan.ops[l], &level)?);
                 levels[l] = Some(level);
                 blocks[l] = Some(f);
-                a_padded[l] = Some(ap);
             }
         }
         let stencil = plan.options.stencil_form;
@@ -610,22 +615,12 @@ impl DeviceLayout {
         }
         let mut a = Vec::with_capacity(n);
         for l in 0..n {
-            a.push(match (&levels[l], &blocks[l], a_padded[l].take()) {
-                (Some(_), Some(f), Some(ap)) => {
-                    let form = if stencil {
-                        prev(previous.map(|p| &p.a), l)
-                            .and_then(|p| p.form.as_ref())
-                            .and_then(|s| s.with_values(&ap))
-                            .or_else(|| StencilForm::detect(&ap))
-                    } else {
-                        None
-                    };
-                    DeviceMatrix {
-                        csr: Some(ap),
-                        form,
-                        list: Some(Arc::from(f.rows())),
-                    }
-                }
+            a.push(match (&blocks[l], a_padded[l].take()) {
+                (Some(f), Some(irregular)) => DeviceMatrix {
+                    csr: Some(irregular),
+                    form: None,
+                    list: Some(Arc::from(f.rows())),
+                },
                 _ => DeviceMatrix::plain(plan.forms.a.get(l).and_then(Option::as_ref)),
             });
         }
@@ -756,7 +751,8 @@ fn lambda_max(a: &CsrMatrix, inv_diag: &[f64], iterations: usize, warm: Option<(
     let mut y = vec![0.0; n];
     let mut lambda = 0.0;
     for k in 0..iterations.max(1) {
-        spmv(a, &x, &mut y);
+        // Parallel over row blocks; each row's sum as `spmv`'s.
+        a.mul_vec_into(&x, &mut y);
         let xax: f64 = x.iter().zip(&y).map(|(a, b)| a * b).sum();
         let xdx: f64 = x.iter().zip(inv_diag).map(|(a, d)| a * a / d).sum();
         let previous = lambda;
@@ -1790,7 +1786,7 @@ impl GpuVcycle {
             match f {
                 Some(f) => {
                     block_uniforms.push(Some(uniform(&f.uniform_bytes(real))?));
-                    block_lists.push(Some(storage("multigrid blocks", bytemuck::cast_slice(f.blocks()))?));
+                    block_lists.push(Some(storage("multigrid blocks", bytemuck::cast_slice(f.runs()))?));
                 }
                 None => {
                     block_uniforms.push(None);
@@ -1857,7 +1853,7 @@ impl GpuVcycle {
                 out.push(Dispatch {
                     pipeline: P_BLOCK,
                     bind_group: bind(P_BLOCK, &[u, bu, bl, bb, xb, xpb, ob]),
-                    groups: f.blocks().len().div_ceil(BLOCK_WG) as u32,
+                    groups: f.runs().len().div_ceil(BLOCK_WG) as u32,
                 });
             }
             if m.nrows > 0 {

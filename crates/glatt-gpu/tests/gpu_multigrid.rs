@@ -7,6 +7,7 @@ use glatt_core::gmg::{GridMultigrid, MultigridOptions};
 use glatt_core::solver::relative_residual;
 use glatt_core::{CsrMatrix, DirectSolver, Discretization, Energy, GridDomain};
 use glatt_gpu::multigrid::{GpuVcycle, Matrix, VcycleOptions, VcyclePlan};
+use glatt_gpu::Precision;
 
 /// A disk with two round holes on an `n x n` grid (the multigrid benchmark domain).
 fn disk_two_holes(n: usize) -> GridDomain {
@@ -822,4 +823,108 @@ fn the_grid_v_cycle_is_shorter_and_still_converges() {
     let (iv, iw) = (its(v), its(w));
     eprintln!("96x96 hessian: V-cycle {iv} iterations, W-cycle {iw}");
     assert!(iv <= iw + 6, "V {iv} vs W {iw}");
+}
+
+/// The block form (padded levels, regular blocks by `mg_block.wgsl`) is in use on the first
+/// levels of a 96^2 hierarchy, and its V-cycle equals the CPU twin and the V-cycle without it,
+/// in f64 and in f32; the device PCG (whose `q = A p` then runs through the block kernel)
+/// converges as without it.
+#[test]
+fn the_block_form_is_used_and_equals_the_twin_in_both_precisions() {
+    let Some(ctx) = common::context() else { return };
+    let g = disk_two_holes(96);
+    let (a, b) = hessian_system(&g, 1e-3);
+    let mg = hierarchy(&g, &a);
+    let n = a.nrows();
+    let without = VcycleOptions {
+        block_form: false,
+        ..VcycleOptions::grid()
+    };
+    let r: Vec<f64> = Rng::new(21).vec(n).iter().map(|v| v - 0.5).collect();
+    let mut twin = vec![0.0; n];
+    for precision in [Precision::F64, Precision::F32Refined] {
+        if precision == Precision::F64 && !ctx.has_f64() {
+            common::allow_missing_f64(&ctx);
+            continue;
+        }
+        let plan = VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::grid()).expect("plan");
+        plan.apply(&r, &mut twin).expect("twin");
+        let blocked = GpuVcycle::with_precision(&ctx, plan.clone(), precision).expect("upload");
+        let rows = blocked.block_rows();
+        eprintln!(
+            "{precision:?}: levels {:?}, rows in regular blocks {rows:?}",
+            plan.level_sizes()
+        );
+        assert!(rows[0] * 4 > 3 * n && rows[1] > 0, "block rows {rows:?}");
+        let plain = GpuVcycle::with_precision(
+            &ctx,
+            VcyclePlan::from_multigrid(&a, &mg, &without).expect("plan"),
+            precision,
+        )
+        .expect("upload");
+        assert!(plain.block_rows().iter().all(|&r| r == 0));
+        let (zb, zp) = (blocked.apply(&r).expect("apply"), plain.apply(&r).expect("apply"));
+        let (d_twin, d_plain) = (rel_l2(&zb, &twin), rel_l2(&zb, &zp));
+        eprintln!("{precision:?}: block form vs twin {d_twin:e}, vs the unknowns' order {d_plain:e}");
+        let tol = if precision == Precision::F64 { 1e-12 } else { 1e-3 };
+        assert!(d_twin <= tol && d_plain <= tol, "{d_twin:e} {d_plain:e}");
+        let (sb, sp) = (
+            blocked.solve(&b, 1e-8, 100).expect("block form solve"),
+            plain.solve(&b, 1e-8, 100).expect("solve"),
+        );
+        assert!(relative_residual(&a, &sb.x, &b) <= 1e-8);
+        assert!(
+            sb.iterations.abs_diff(sp.iterations) <= 1,
+            "{} vs {}",
+            sb.iterations,
+            sp.iterations
+        );
+    }
+}
+
+/// New values that break a level's block form (one row of the fine operator perturbed, so
+/// that rows near it leave the interior stencil on every level) make `update` upload anew: the
+/// result equals a fresh upload, and the regular blocks follow the new values. (Without stencil
+/// forms, so that the plan itself still fits: with them the perturbed rows change the plan's
+/// stencil forms too and `fits` sends the caller to a fresh upload.)
+#[test]
+fn an_update_that_breaks_a_block_form_uploads_anew() {
+    let Some(ctx) = common::context() else { return };
+    let g = disk_two_holes(64);
+    let (a, _) = hessian_system(&g, 1e-3);
+    let mut mg = hierarchy(&g, &a);
+    let options = VcycleOptions {
+        warm_power_iterations: 0,
+        stencil_form: false,
+        ..VcycleOptions::grid()
+    };
+    let plan = VcyclePlan::from_multigrid(&a, &mg, &options).expect("plan");
+    let mut gpu = GpuVcycle::with_precision(&ctx, plan.clone(), Precision::Auto).expect("upload");
+    let before = gpu.block_rows();
+    // Scale one interior row and column symmetrically (the system stays SPD).
+    let mid = g.unknown(32, 32).expect("an interior node");
+    let mut a2 = a.clone();
+    let rp = a2.row_ptr().to_vec();
+    let ci = a2.col_idx().to_vec();
+    for row in 0..a2.nrows() {
+        for k in rp[row]..rp[row + 1] {
+            if row == mid || ci[k] == mid {
+                a2.values_mut()[k] *= if row == mid && ci[k] == mid { 1.21 } else { 1.1 };
+            }
+        }
+    }
+    mg.rebuild(&a2).expect("rebuild");
+    let plan2 = plan.with_operators(&a2, &mg).expect("plan of the new values");
+    assert!(gpu.fits(&plan2));
+    gpu.update(plan2.clone()).expect("update");
+    let after = gpu.block_rows();
+    assert!(after[0] < before[0], "block rows {before:?} -> {after:?}");
+    let fresh = GpuVcycle::with_precision(&ctx, plan2.clone(), Precision::Auto).expect("fresh upload");
+    assert_eq!(fresh.block_rows(), after);
+    let r = Rng::new(4).vec(a.nrows());
+    assert_eq!(gpu.apply(&r).expect("apply"), fresh.apply(&r).expect("apply"));
+    let mut twin = vec![0.0; r.len()];
+    plan2.apply(&r, &mut twin).expect("twin");
+    let tol = if gpu.precision() == Precision::F64 { 1e-10 } else { 1e-3 };
+    assert!(rel_l2(&gpu.apply(&r).expect("apply"), &twin) <= tol);
 }
