@@ -907,9 +907,9 @@ fn an_update_that_breaks_a_block_form_uploads_anew() {
     let rp = a2.row_ptr().to_vec();
     let ci = a2.col_idx().to_vec();
     for row in 0..a2.nrows() {
-        for k in rp[row]..rp[row + 1] {
-            if row == mid || ci[k] == mid {
-                a2.values_mut()[k] *= if row == mid && ci[k] == mid { 1.21 } else { 1.1 };
+        for (k, &col) in ci.iter().enumerate().take(rp[row + 1]).skip(rp[row]) {
+            if row == mid || col == mid {
+                a2.values_mut()[k] *= if row == mid && col == mid { 1.21 } else { 1.1 };
             }
         }
     }
