@@ -2,7 +2,8 @@
 // Mirrored on the host by `glatt_gpu::layout::MgParams` (real = f64) and `MgParams32` (real = f32),
 // both checked against naga's layout in a test.
 struct MgParams {
-    // Rows of the output vector (and of the matrix).
+    // Rows the kernel visits: all rows of the output vector (and of the matrix), or with
+    // MG_ROW_LIST the listed ones.
     n: u32,
     // Bit 0 (MG_X_ZERO): the input x is zero (skip A x and x). Bit 1 (MG_DIAG): scale the
     // residual by the inverse diagonal. Bit 2 (MG_STENCIL): the matrix is in stencil form

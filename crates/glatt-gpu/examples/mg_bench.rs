@@ -259,6 +259,12 @@ fn main() -> Result<(), GlattError> {
             }
             Some(_) => None,
         };
+        // The CPU set-up of the hierarchy (Galerkin products, coarsest factor).
+        let hierarchy_seconds = match (&screened, &mg) {
+            (Some(sp), _) => sp.setup_seconds(),
+            (None, Some(m)) => m.setup_seconds(),
+            _ => 0.0,
+        };
         let common = |solver: &str| {
             vec![
                 ("energy", s(energy.name())),
@@ -288,6 +294,7 @@ fn main() -> Result<(), GlattError> {
         // Device V-cycle PCG, per storage of its matrices and precision.
         for (storage, precision) in storages.iter().flat_map(|&st| precisions.iter().map(move |&p| (st, p))) {
             let (stencil_form, block_form) = storage.flags();
+            let t_plan = Instant::now();
             let plan = match (&screened, &mg) {
                 (Some(sp), _) => VcyclePlan::from_screened(
                     &a,
@@ -311,6 +318,7 @@ fn main() -> Result<(), GlattError> {
                 }
                 (None, None) => return Err(GlattError::InvalidInput("no hierarchy".into())),
             };
+            let plan_seconds = t_plan.elapsed().as_secs_f64();
             let gpu = GpuVcycle::with_precision(&ctx, plan, precision)?;
             // One V-cycle first (the device's first dispatches), then the timed solve.
             gpu.apply(&b)?;
@@ -329,6 +337,7 @@ fn main() -> Result<(), GlattError> {
                 ("storage", s(storage.name())),
                 ("stencil_form", stencil_matrices(gpu.plan())),
                 ("block_rows", format!("{:?}", gpu.block_rows())),
+                ("transfer_rows", format!("{:?}", gpu.transfer_rows())),
             ]);
             let iterations = outcome(
                 &mut f,
@@ -342,6 +351,8 @@ fn main() -> Result<(), GlattError> {
                 ));
             }
             f.extend([
+                ("hierarchy_seconds", format!("{hierarchy_seconds:.4}")),
+                ("plan_seconds", format!("{plan_seconds:.4}")),
                 ("setup_seconds", format!("{:.4}", gpu.setup_seconds())),
                 ("solve_seconds", format!("{seconds:.4}")),
                 (
@@ -349,6 +360,14 @@ fn main() -> Result<(), GlattError> {
                     format!("{:.5}", seconds / iterations.max(1) as f64),
                 ),
                 ("device_bytes", gpu.device_bytes().to_string()),
+                // Hierarchy, plan, upload and solve: what the direct solve's seconds compare with.
+                (
+                    "time_to_solution_seconds",
+                    format!(
+                        "{:.4}",
+                        hierarchy_seconds + plan_seconds + gpu.setup_seconds() + seconds
+                    ),
+                ),
             ]);
             json(&f);
         }
@@ -467,6 +486,7 @@ fn natural(
                     ("storage", s(storage.name())),
                     ("stencil_form", stencil_matrices(gpu.plan())),
                     ("block_rows", format!("{:?}", gpu.block_rows())),
+                    ("transfer_rows", format!("{:?}", gpu.transfer_rows())),
                     ("upload_seconds", format!("{upload:.4}")),
                     ("device_bytes", gpu.device_bytes().to_string()),
                 ]);

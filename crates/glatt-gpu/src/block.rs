@@ -22,11 +22,16 @@
 //! empty and never listed).
 //!
 //! # Form
-//! [`BlockForm::detect`] takes a level operator re-indexed to the layout ([`reindex`]), finds its
-//! most common row (offsets and values, bit for bit) and lists the blocks whose four rows all
-//! equal it (the regular blocks) and every other row (the irregular rows, run through the CSR or
-//! stencil-form kernel with a row list). [`BlockForm::spmv`] is the CPU twin: it sums each
-//! regular row in the order of its CSR columns, so its products equal the CSR ones bit for bit.
+//! [`BlockForm::detect`] takes a level operator and the layout, finds its most common row
+//! (padded offsets and values, bit for bit) and lists the blocks whose four rows all equal it
+//! (the regular blocks, in runs of up to four consecutive blocks per invocation) and every other
+//! row (the irregular rows, which the row kernel multiplies in CSR with a row list,
+//! [`BlockForm::irregular_matrix`]). [`BlockForm::spmv`] is the CPU twin: it sums each regular
+//! row in the order of its CSR columns, so its products equal the CSR ones bit for bit.
+//!
+//! [`TransferForm`] does the same for the transfers between two padded levels: the blocks of
+//! four output rows whose rows of `P` (or `P^T`) are the interior cubic tensor stencil run
+//! `shaders/mg_transfer.wgsl` without indices or values.
 
 use crate::layout::{MG_BLOCK_COEFS, MG_BLOCK_HEADER};
 use crate::shaders::Real;
@@ -276,9 +281,11 @@ impl BlockForm {
         for (i, &q) in map.iter().enumerate() {
             regular[q as usize] = same_row(a, map, rep, i);
         }
-        // The kernel's loads reach `radius` padded rows and two vec4s beyond the block.
+        // The kernel's loads reach `radius` padded rows and two vec4s beyond a block, and a run
+        // starting at block k loads up to block k + 5 (for the rest of the run): every listed
+        // block keeps all of them inside the layout.
         let (reach, n4) = (radius * width / 4 + 2, len / 4);
-        let blocks: Vec<u32> = (reach..n4.saturating_sub(reach))
+        let blocks: Vec<u32> = (reach..n4.saturating_sub(reach + 3))
             .filter(|&k| regular[4 * k..4 * k + 4].iter().all(|&r| r))
             .map(|k| k as u32)
             .collect();
@@ -457,6 +464,303 @@ impl BlockForm {
     }
 }
 
+/// Which grid transfer a [`TransferForm`] holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Transfer {
+    /// `P` (fine rows, coarse columns).
+    Prolongation,
+    /// `P^T` (coarse rows, fine columns).
+    Restriction,
+}
+
+/// The cubic weights of an odd index, and of the offsets `-3, -1, 0, 1, 3` of a restriction.
+const CUBIC: [f64; 4] = [-0.0625, 0.5625, 0.5625, -0.0625];
+const RESTRICT: [(i64, f64); 5] = [(-3, -0.0625), (-1, 0.5625), (0, 1.0), (1, 0.5625), (3, -0.0625)];
+
+/// Bytes of `struct MgTransfer` (mg_transfer.wgsl).
+pub const TRANSFER_UNIFORM_BYTES: usize = 32;
+
+/// A level pair's transfer in block form (`shaders/mg_transfer.wgsl`): the blocks of four
+/// output nodes whose rows are the interior cubic tensor stencil, multiplied without indices or
+/// values, and the other rows (a list for the row kernel).
+///
+/// `P` of a [`glatt_core::gmg::GridMultigrid`] takes fine node `(r, c)` (at `(r + s, c + s)` in
+/// the grid the prolongation was built on, `s` the level's even shift) from coarse node
+/// `(R, C)` with weight `w(r + s - 2R) w(c + s - 2C)`, `w(0) = 1`, `w(+-1) = 9/16`,
+/// `w(+-3) = -1/16` (cubic; linear near the grid's edge, where rows differ and stay irregular).
+/// A row is regular when it holds exactly those entries (bit for bit) in its CSR order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TransferForm {
+    transfer: Transfer,
+    shift: usize,
+    /// Prolongation: blocks of the fine layout in rows of even shifted index, then odd;
+    /// restriction: blocks of the coarse layout (and an empty list).
+    lists: [Arc<[u32]>; 2],
+    /// Output positions of the other rows, and their rows of the matrix.
+    rows: Arc<[u32]>,
+    row_unknowns: Arc<[u32]>,
+    fine_width: usize,
+    coarse_width: usize,
+}
+
+/// Unknown index per grid node (`u32::MAX`: none).
+fn node_index(grid: &LevelGrid) -> Vec<u32> {
+    let mut idx = vec![u32::MAX; grid.rows * grid.cols];
+    for (i, &(r, c)) in grid.nodes.iter().enumerate() {
+        idx[r as usize * grid.cols + c as usize] = i as u32;
+    }
+    idx
+}
+
+impl TransferForm {
+    /// The block forms of `p` (the prolongation from the coarse level into the fine one) and of
+    /// `pt` (its transpose), each `None` where too few blocks are regular (fewer than a quarter
+    /// of its rows) or the shift cannot be read off `p`.
+    pub fn detect_pair(
+        p: &CsrMatrix,
+        pt: &CsrMatrix,
+        fine: (&LevelGrid, &PaddedLevel),
+        coarse: (&LevelGrid, &PaddedLevel),
+    ) -> (Option<Self>, Option<Self>) {
+        let ((fg, fl), (cg, cl)) = (fine, coarse);
+        if p.nrows() != fg.nodes.len()
+            || p.ncols() != cg.nodes.len()
+            || pt.nrows() != p.ncols()
+            || pt.ncols() != p.nrows()
+            || fl.map.len() != fg.nodes.len()
+            || cl.map.len() != cg.nodes.len()
+        {
+            return (None, None);
+        }
+        // The shift, from a row with one entry of weight 1.
+        let shift = (0..p.nrows()).find_map(|i| {
+            let mut row = p.row(i);
+            let (j, v) = row.next()?;
+            if row.next().is_some() || v != 1.0 {
+                return None;
+            }
+            let ((r, c), (rr, cc)) = (fg.nodes[i], cg.nodes[j]);
+            let s = 2 * i64::from(rr) - i64::from(r);
+            (s >= 0 && s % 2 == 0 && 2 * i64::from(cc) - i64::from(c) == s).then_some(s as usize)
+        });
+        let Some(shift) = shift else {
+            return (None, None);
+        };
+        let (fidx, cidx) = (node_index(fg), node_index(cg));
+        let s = shift as i64;
+        // 1D weights of a fine index onto coarse indices.
+        let weights = |i: i64| -> Vec<(i64, f64)> {
+            if (i + s) % 2 == 0 {
+                vec![((i + s) / 2, 1.0)]
+            } else {
+                let c = (i + s - 1) / 2;
+                (0..4).map(|k| (c - 1 + k, CUBIC[k as usize])).collect()
+            }
+        };
+        let at = |idx: &[u32], g: &LevelGrid, r: i64, c: i64| -> Option<usize> {
+            (r >= 0 && c >= 0 && (r as usize) < g.rows && (c as usize) < g.cols)
+                .then(|| idx[r as usize * g.cols + c as usize])
+                .filter(|&i| i != u32::MAX)
+                .map(|i| i as usize)
+        };
+        let row_is = |m: &CsrMatrix, i: usize, want: &mut dyn Iterator<Item = Option<(usize, f64)>>| -> bool {
+            let mut got = m.row(i);
+            for w in want {
+                match (w, got.next()) {
+                    (Some((j, v)), Some((gj, gv))) if j == gj && v.to_bits() == gv.to_bits() => {}
+                    _ => return false,
+                }
+            }
+            got.next().is_none()
+        };
+        // Prolongation rows (fine unknowns).
+        let p_regular: Vec<bool> = (0..p.nrows())
+            .map(|i| {
+                let (r, c) = (i64::from(fg.nodes[i].0), i64::from(fg.nodes[i].1));
+                let (wr, wc) = (weights(r), weights(c));
+                let mut want = wr
+                    .iter()
+                    .flat_map(|&(rr, a)| wc.iter().map(move |&(cc, b)| (rr, cc, a * b)))
+                    .map(|(rr, cc, w)| at(&cidx, cg, rr, cc).map(|j| (j, w)));
+                row_is(p, i, &mut want)
+            })
+            .collect();
+        // Restriction rows (coarse unknowns).
+        let pt_regular: Vec<bool> = (0..pt.nrows())
+            .map(|j| {
+                let (rr, cc) = (i64::from(cg.nodes[j].0), i64::from(cg.nodes[j].1));
+                let mut want = RESTRICT
+                    .iter()
+                    .flat_map(|&(dr, a)| RESTRICT.iter().map(move |&(dc, b)| (dr, dc, a * b)))
+                    .map(|(dr, dc, w)| at(&fidx, fg, 2 * rr + dr - s, 2 * cc + dc - s).map(|i| (i, w)));
+                row_is(pt, j, &mut want)
+            })
+            .collect();
+        let form = |transfer: Transfer, regular: &[bool], out: &PaddedLevel| -> Option<Self> {
+            let mut pos_regular = vec![false; out.len];
+            for (i, &q) in out.map.iter().enumerate() {
+                pos_regular[q as usize] = regular[i];
+            }
+            let mut lists: [Vec<u32>; 2] = [Vec::new(), Vec::new()];
+            let mut in_block = vec![false; out.len];
+            for k in 0..out.len / 4 {
+                if !pos_regular[4 * k..4 * k + 4].iter().all(|&b| b) {
+                    continue;
+                }
+                in_block[4 * k..4 * k + 4].fill(true);
+                let list = match transfer {
+                    Transfer::Prolongation => (4 * k / out.width + shift) % 2,
+                    Transfer::Restriction => 0,
+                };
+                lists[list].push(k as u32);
+            }
+            if (lists[0].len() + lists[1].len()) * 16 < out.map.len() {
+                return None;
+            }
+            let row_unknowns: Vec<u32> = (0..out.map.len() as u32)
+                .filter(|&i| !in_block[out.map[i as usize] as usize])
+                .collect();
+            let rows = row_unknowns.iter().map(|&i| out.map[i as usize]).collect::<Vec<u32>>();
+            let [l0, l1] = lists;
+            Some(Self {
+                transfer,
+                shift,
+                lists: [l0.into(), l1.into()],
+                rows: rows.into(),
+                row_unknowns: row_unknowns.into(),
+                fine_width: fl.width,
+                coarse_width: cl.width,
+            })
+        };
+        (
+            form(Transfer::Prolongation, &p_regular, fl),
+            form(Transfer::Restriction, &pt_regular, cl),
+        )
+    }
+
+    /// Which transfer this is.
+    pub fn transfer(&self) -> Transfer {
+        self.transfer
+    }
+
+    /// The kernel's block lists (`mode` 0 and 1 for a prolongation; the restriction's in the
+    /// first).
+    pub fn lists(&self) -> [&[u32]; 2] {
+        [&self.lists[0], &self.lists[1]]
+    }
+
+    /// Output positions of the rows the row kernel multiplies.
+    pub fn rows(&self) -> &[u32] {
+        &self.rows
+    }
+
+    /// Whether both list the same blocks and rows.
+    pub fn same_structure(&self, other: &Self) -> bool {
+        self == other
+    }
+
+    /// `struct MgTransfer` (mg_transfer.wgsl) for the dispatch of list `list`.
+    pub fn uniform_bytes(&self, list: usize) -> Vec<u8> {
+        let mode = match self.transfer {
+            Transfer::Prolongation => list as u32,
+            Transfer::Restriction => 2,
+        };
+        let words = [
+            self.lists[list.min(1)].len() as u32,
+            mode,
+            (self.fine_width / 4) as u32,
+            (self.coarse_width / 4) as u32,
+            self.shift as u32,
+            0,
+            0,
+            0,
+        ];
+        words.iter().flat_map(|w| w.to_le_bytes()).collect()
+    }
+
+    /// The other rows of `m` re-indexed to the layouts (output rows `out`, input columns `inp`),
+    /// all other rows empty: what the row kernel multiplies by.
+    pub fn irregular_matrix(
+        &self,
+        m: &CsrMatrix,
+        out: &PaddedLevel,
+        inp: &PaddedLevel,
+    ) -> Result<CsrMatrix, glatt_core::GlattError> {
+        let mut row_ptr = vec![0usize; out.len + 1];
+        let (mut cols, mut vals) = (Vec::new(), Vec::new());
+        let mut next = 0;
+        for (&i, &p) in self.row_unknowns.iter().zip(self.rows.iter()) {
+            row_ptr[next + 1..=p as usize].fill(cols.len());
+            for (j, v) in m.row(i as usize) {
+                cols.push(inp.map[j] as usize);
+                vals.push(v);
+            }
+            row_ptr[p as usize + 1] = cols.len();
+            next = p as usize + 1;
+        }
+        row_ptr[next + 1..].fill(cols.len());
+        CsrMatrix::from_csr(out.len, inp.len, row_ptr, cols, vals)
+    }
+
+    /// `y = T x` on padded vectors as the kernel computes it (regular blocks by the weights,
+    /// row-major), the other rows by `m`'s rows (`m` the matrix this form was detected on,
+    /// `inp` its columns' layout), zeros elsewhere (`y` in its rows' layout).
+    pub fn spmv(&self, m: &CsrMatrix, inp: &PaddedLevel, x: &[f64], y: &mut [f64]) {
+        y.fill(0.0);
+        let s = self.shift;
+        match self.transfer {
+            Transfer::Prolongation => {
+                for (list, blocks) in self.lists.iter().enumerate() {
+                    for &k in blocks.iter() {
+                        let pos = 4 * k as usize;
+                        let (r, c0) = (pos / self.fine_width, pos % self.fine_width - 4);
+                        let col = (c0 + s) / 2;
+                        let rows: Vec<(usize, f64)> = if list == 0 {
+                            vec![((r + s) / 2, 1.0)]
+                        } else {
+                            (0..4).map(|i| ((r + s - 1) / 2 + i - 1, CUBIC[i])).collect()
+                        };
+                        for l in 0..4 {
+                            let cols: Vec<(usize, f64)> = if l % 2 == 0 {
+                                vec![(col + l / 2, 1.0)]
+                            } else {
+                                (0..4).map(|i| (col + l / 2 + i - 1, CUBIC[i])).collect()
+                            };
+                            let mut acc = 0.0;
+                            for &(rr, a) in &rows {
+                                for &(cc, b) in &cols {
+                                    acc += (a * b) * x[rr * self.coarse_width + cc + 4];
+                                }
+                            }
+                            y[pos + l] = acc;
+                        }
+                    }
+                }
+            }
+            Transfer::Restriction => {
+                for &k in self.lists[0].iter() {
+                    let pos = 4 * k as usize;
+                    let (rr, cc0) = (pos / self.coarse_width, pos % self.coarse_width - 4);
+                    for l in 0..4 {
+                        let mut acc = 0.0;
+                        for &(dr, a) in &RESTRICT {
+                            let fr = (2 * rr as i64 + dr - s as i64) as usize;
+                            for &(dc, b) in &RESTRICT {
+                                let fc = (2 * (cc0 + l) as i64 + dc - s as i64) as usize;
+                                acc += (a * b) * x[fr * self.fine_width + fc + 4];
+                            }
+                        }
+                        y[pos + l] = acc;
+                    }
+                }
+            }
+        }
+        for (&i, &p) in self.row_unknowns.iter().zip(self.rows.iter()) {
+            y[p as usize] = m.row(i as usize).map(|(j, v)| v * x[inp.map[j] as usize]).sum();
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -531,7 +835,12 @@ mod tests {
                     a.nrows(),
                     "{energy:?} level {l}"
                 );
-                assert!(form.blocks().len() * 4 > a.nrows() / 4, "{energy:?} level {l}");
+                if l == 0 {
+                    assert!(
+                        form.blocks().len() * 16 > 3 * a.nrows(),
+                        "{energy:?}: level 0 mostly in blocks"
+                    );
+                }
                 // The same values again: the same form; other values on the same stencil: the
                 // same structure.
                 assert_eq!(form.with_values(a, &level).as_ref(), Some(&form));
@@ -543,6 +852,58 @@ mod tests {
                 assert_eq!(form.uniform_bytes(Real::F32).len(), uniform_len(Real::F32));
             }
             assert!(found >= 2, "{energy:?}: block forms on {found} levels");
+        }
+    }
+
+    /// The transfers between the padded levels of 96^2 and 160^2 hierarchies (the larger with
+    /// shifted coarse grids) multiply as their CSR matrices, bit for bit, most rows in blocks.
+    #[test]
+    fn transfer_products_equal_csr() {
+        for n in [96, 160] {
+            let d = disk(n);
+            let q = d.energy_matrix(Energy::Hessian).expect("Q");
+            let m = CsrMatrix::from_diagonal(&d.mass_diagonal());
+            let a0 = q.add_scaled(1e-3, &m, 1.0 - 1e-3).expect("A");
+            let mg = GridMultigrid::new(d.rows(), d.cols(), d.nodes(), &a0, &MultigridOptions::default()).expect("mg");
+            let grids: Vec<&LevelGrid> = mg.level_grids().collect();
+            let layouts: Vec<PaddedLevel> = grids.iter().map(|g| PaddedLevel::new(g).expect("layout")).collect();
+            let mut found = 0;
+            for (l, p) in mg.prolongations().enumerate() {
+                let pt = p.transpose();
+                let (fine, coarse) = ((grids[l], &layouts[l]), (grids[l + 1], &layouts[l + 1]));
+                let (fp, fpt) = TransferForm::detect_pair(p, &pt, fine, coarse);
+                for (form, mat, out, inp) in [
+                    (fp, p, &layouts[l], &layouts[l + 1]),
+                    (fpt, &pt, &layouts[l + 1], &layouts[l]),
+                ] {
+                    let Some(form) = form else { continue };
+                    found += 1;
+                    let x: Vec<f64> = (0..mat.ncols())
+                        .map(|i| ((i * 7919) % 97) as f64 / 40.0 - 1.2)
+                        .collect();
+                    let want = out.embed(&mat.mul_vec(&x));
+                    let mut y = vec![0.0; out.len()];
+                    form.spmv(mat, inp, &inp.embed(&x), &mut y);
+                    for (i, (a, b)) in y.iter().zip(&want).enumerate() {
+                        assert_eq!(
+                            a.to_bits(),
+                            b.to_bits(),
+                            "n {n} level {l} {:?} position {i}",
+                            form.transfer()
+                        );
+                    }
+                    let blocked = 4 * (form.lists()[0].len() + form.lists()[1].len());
+                    assert_eq!(blocked + form.rows().len(), mat.nrows());
+                    let irr = form.irregular_matrix(mat, out, inp).expect("irregular");
+                    let mut yi = vec![0.0; out.len()];
+                    irr.mul_vec_into(&inp.embed(&x), &mut yi);
+                    for &p in form.rows() {
+                        assert_eq!(yi[p as usize].to_bits(), want[p as usize].to_bits());
+                    }
+                    assert_eq!(form.uniform_bytes(0).len(), TRANSFER_UNIFORM_BYTES);
+                }
+            }
+            assert!(found >= 4, "n {n}: {found} transfer forms");
         }
     }
 

@@ -105,7 +105,7 @@ pub struct Refine {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
 pub struct MgParams {
-    /// Rows of the output vector.
+    /// Rows the kernel visits: all rows of the output vector, or with `MG_ROW_LIST` the listed ones.
     pub n: u32,
     /// `MG_X_ZERO` (bit 0), `MG_DIAG` (bit 1), `MG_STENCIL` (bit 2), `MG_ROW_LIST` (bit 3).
     pub flags: u32,
@@ -128,7 +128,7 @@ pub struct MgParams {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
 pub struct MgParams32 {
-    /// Rows of the output vector.
+    /// Rows the kernel visits: all rows of the output vector, or with `MG_ROW_LIST` the listed ones.
     pub n: u32,
     /// `MG_X_ZERO` (bit 0), `MG_DIAG` (bit 1), `MG_STENCIL` (bit 2), `MG_ROW_LIST` (bit 3).
     pub flags: u32,
@@ -184,5 +184,6 @@ pub const MG_BLOCK_COEFS: usize = 121;
 pub const MG_IRREGULAR: u32 = 1 << 31;
 /// `MG_WG` in mg_params.wgsl: workgroup size of the multigrid kernels.
 pub const MG_WG: u32 = 256;
-/// Workgroup size of `mg_block.wgsl` (one block of four rows per invocation).
+/// Workgroup size of `mg_block.wgsl` (a run of up to four blocks of four rows per invocation)
+/// and `mg_transfer.wgsl` (one block).
 pub const MG_BLOCK_WG: u32 = 64;

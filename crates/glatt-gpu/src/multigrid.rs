@@ -25,8 +25,9 @@
 //! alpha 1e-3, lavapipe, one run each): 15 / 20 / 22 V-cycle iterations in 2.4 / 13.3 / 54.4 s
 //! at 256^2 / 512^2 / 1024^2 against 13 / 17 / 21 W-cycle iterations in 2.9 / 16.6 / 76.2 s (to
 //! 1e-8 at 256^2, to the round-off floor, 3e-8 and 6e-7 to 1e-6, beyond; the "f32" section's
-//! f64 figures are a separate run that stops at the floor). A W-cycle also costs
-//! 161 dispatches per application at 512^2 against 51, which on a GPU is launch latency. The
+//! f64 figures are a separate run that stops at the floor; both before the block form). A W-cycle
+//! also cost 161 dispatches per application at 512^2 against 51 (then), which on a GPU is launch
+//! latency. The
 //! name "V-cycle" covers both shapes.
 //!
 //! The error propagation of the smoother is a polynomial in `D^-1 A`, self-adjoint in the `A`
@@ -35,8 +36,9 @@
 //! the estimated `lambda_max`).
 //!
 //! The plan is a list of [`Op`]s on named level vectors. [`VcyclePlan::apply`] runs it on the host
-//! (the CPU twin); [`GpuVcycle`] runs the same list with the kernels `mg_smooth.wgsl` and
-//! `mg_spmv.wgsl`, one dispatch per op, all in one compute pass.
+//! (the CPU twin); [`GpuVcycle`] runs the same list with the kernels `mg_smooth.wgsl`,
+//! `mg_block.wgsl` and `mg_spmv.wgsl`, one dispatch per op (two for a smoothing step of a level
+//! in block form: its regular blocks and its other rows), all in one compute pass.
 //!
 //! # Storage
 //! The device stores the level operators (but the coarsest, which the dense inverse solves),
@@ -45,8 +47,9 @@
 //! first column of each run; the other rows in CSR; an exact re-encoding, so the device V-cycle
 //! equals the CSR one bit for bit), the rest in CSR (the coarsest inverse, `M`). Grid hierarchies
 //! have such forms; AMG hierarchies of meshes rarely repeat a row and stay CSR
-//! ([`VcycleOptions::stencil_form`] `false`: all CSR). Measured with `examples/mg_bench.rs
-//! --storage both` (hessian, disk with two holes, alpha 1e-3, lavapipe, with the W-cycle below
+//! ([`VcycleOptions::stencil_form`] `false`: all CSR). Levels in block form (below) store their
+//! irregular rows only, in CSR. Measured before the block form with `examples/mg_bench.rs
+//! --storage both` (today `--storage stencil` against `--storage csr`; hessian, disk with two holes, alpha 1e-3, lavapipe, with the W-cycle below
 //! level 1 that grids ran then; the same iterations and residuals in both storages): at 256^2 / 512^2 / 1024^2 the device holds 14 / 46 / 152 MB
 //! instead of 35 / 135 / 531 MB (the faer factor's values: 55 MB / 315 MB / 1.70 GB), at
 //! 0.22 / 1.10 / 4.23 s per PCG iteration instead of 0.24 / 1.32 / 4.96 s; `laplacian` 9 / 33 /
@@ -57,6 +60,36 @@
 //! a kernel's cost is its loads (gathers) rather than bytes; on a GPU, where these products are
 //! bound by memory traffic, the stencil form moves a fraction of the bytes (not measured here:
 //! no hardware GPU was available).
+//!
+//! # Block form
+//! Grid hierarchies ([`VcyclePlan::from_multigrid`], which keeps each level's grid) store every
+//! level whose operator has a block form ([`crate::block`], [`VcycleOptions::block_form`],
+//! default on) in a padded layout: the level's vectors have a position per node of a padded
+//! grid (zeros off the domain), its smoothing steps run `mg_block.wgsl` over the blocks of four
+//! nodes of a grid row whose rows all equal the level's interior stencil (four to sixteen rows
+//! per invocation, aligned `vec4` loads, the stencil's coefficients uniform) and the row kernel
+//! over the other rows (a list, CSR), and the transfers between two such levels run
+//! `mg_transfer.wgsl` on the blocks of four output rows that are the interior cubic tensor
+//! stencil ([`crate::block::TransferForm`]) and the row kernel on the other rows (transfers
+//! with one padded level are re-indexed and re-encoded in stencil form). Levels without a block form (small ones,
+//! whose boundary band leaves too few regular blocks, and the coarsest) keep the unknowns'
+//! order; so do screened Poisson plans and meshes. PCG sees the unknowns' order: level 0's
+//! vectors are embedded and extracted on the host, and in f64 `q = A p` runs through the
+//! smoothing kernels (`-(0 - A p)`). The block kernel sums each row in its CSR columns' order
+//! (bit for bit the CSR product on the CPU, [`crate::block::BlockForm::spmv`]; on lavapipe the
+//! device V-cycle equals its twin bit for bit in f64).
+//!
+//! Why: on lavapipe every load with a per-invocation address costs about 9-15 ns however few
+//! bytes it moves, so the row kernels' cost was their loads (a value, a column index and an `x`
+//! per non-zero). Measured by one-off per-dispatch timing at 1024^2 (`hessian`, f32, lavapipe;
+//! the machine's speed varied by up to a quarter between runs): level 0's smoothing step 113 ms
+//! in stencil form, 18 ms in block form (plus 1.7 ms for its irregular rows); level 1's 95 ms,
+//! 7.3 ms (plus 6.5 ms); `P_0` 65-83 ms, 16.5 ms; `P_0^T` and `P_1` 35-40 ms each, 8.3 ms; the
+//! whole V-cycle 2.0-2.5 s, 0.45 s. What remains: the block kernels (0.23 s) and the irregular
+//! rows of levels 1 to 5 (0.16 s: their boundary bands are a large share of the small levels).
+//! `examples/mg_bench.rs --storage all` compares the storages in one run (the issue note has
+//! the figures). On a GPU the same layout gives coalesced `vec4` loads and no index or value
+//! traffic for interior rows (not measured: no hardware GPU was available).
 //!
 //! # Screened Poisson programs (`laplacian`)
 //! [`VcyclePlan::from_screened`] holds the hierarchy of the screened Poisson operator
@@ -73,7 +106,8 @@
 //! [`GpuVcycle::update`] rewrites the value buffers and the smoother uniforms only (pipelines,
 //! bind groups and index buffers stay); where the structure changed ([`GpuVcycle::fits`] is
 //! false: a pattern of a rebuilt AMG, or a stencil form whose rows no longer agree) the plan is
-//! uploaded anew. [`GpuVcycle::solve_from`] warm-starts from the previous solution.
+//! uploaded anew, and so does [`GpuVcycle::update`] itself where a level's regular blocks
+//! change with the values. [`GpuVcycle::solve_from`] warm-starts from the previous solution.
 //!
 //! The smoother's `lambda_max` estimates of a new plan continue the previous plan's power
 //! iterations ([`VcycleOptions::warm_power_iterations`]: at least 5, then on while the estimate
@@ -92,7 +126,8 @@
 //!
 //! # PCG
 //! [`GpuVcycle::solve`] is a host-driven PCG for `A_0 u = b`: `q = A_0 p`, the vector updates and
-//! the V-cycle run on the device (`mg_spmv`, `mg_axpy`, `mg_dot`); per iteration only the
+//! the V-cycle run on the device (`mg_spmv`, or on a level 0 in block form `mg_block` and
+//! `mg_smooth` as `q = -(0 - A_0 p)`; `mg_axpy`, `mg_dot`); per iteration only the
 //! per-workgroup partial sums of the three dot products come back (two readbacks).
 //!
 //! # f32
@@ -132,7 +167,7 @@
 //! (`p . A p < 0`) in its first iteration at 256^2 and 512^2, and needed 57 iterations in 8
 //! refinement steps at 128^2 against 12 in f64 (tried in this crate's development, not kept).
 
-use crate::block::{reindex, BlockForm, PaddedLevel};
+use crate::block::{reindex, BlockForm, PaddedLevel, TransferForm};
 use crate::context::GpuContext;
 use crate::layout::{MgParams, MG_DIAG, MG_ROW_LIST, MG_STENCIL, MG_WG, MG_X_ZERO};
 use crate::shaders::{self, KernelSource, Real};
@@ -457,6 +492,9 @@ struct DeviceMatrix {
     form: Option<StencilForm>,
     /// The rows the kernels visit (`None`: all, in order).
     list: Option<Arc<[u32]>>,
+    /// A transfer between levels in block form: its regular blocks (`mg_transfer.wgsl`); `csr`
+    /// and `list` hold the other rows.
+    transfer: Option<TransferForm>,
 }
 
 impl DeviceMatrix {
@@ -466,6 +504,7 @@ impl DeviceMatrix {
             csr: None,
             form: form.cloned(),
             list: None,
+            transfer: None,
         }
     }
 
@@ -493,6 +532,7 @@ impl DeviceMatrix {
             csr: Some(csr),
             form,
             list,
+            transfer: None,
         })
     }
 
@@ -555,7 +595,7 @@ impl DeviceMatrix {
             (Some(f), Some(g)) => f.same_structure(g),
             _ => false,
         };
-        forms && self.list == other.list && a.nrows() == b.nrows()
+        forms && self.list == other.list && a.nrows() == b.nrows() && self.transfer == other.transfer
     }
 }
 
@@ -620,9 +660,25 @@ impl DeviceLayout {
                     csr: Some(irregular),
                     form: None,
                     list: Some(Arc::from(f.rows())),
+                    transfer: None,
                 },
                 _ => DeviceMatrix::plain(plan.forms.a.get(l).and_then(Option::as_ref)),
             });
+        }
+        // Transfers between two padded levels in block form where they have one.
+        let mut pairs: Vec<(Option<TransferForm>, Option<TransferForm>)> = Vec::new();
+        for l in 0..coarsest {
+            let pair = match (&levels[l], &levels[l + 1], grids.map(|g| (&g[l], &g[l + 1]))) {
+                (Some(fl), Some(cl), Some((fg, cg))) => {
+                    let keep = |t: Option<TransferForm>| {
+                        t.filter(|t| t.lists().iter().all(|b| b.len().div_ceil(BLOCK_WG) <= max_groups))
+                    };
+                    let (a, b) = TransferForm::detect_pair(&plan.p[l], &plan.pt[l], (fg, fl), (cg, cl));
+                    (keep(a), keep(b))
+                }
+                _ => (None, None),
+            };
+            pairs.push(pair);
         }
         let transfers =
             |mats: &[CsrMatrix], forms: &[Option<StencilForm>], old: Option<&Vec<DeviceMatrix>>, fine_rows: bool| {
@@ -633,6 +689,17 @@ impl DeviceLayout {
                         let (rows, cols) = (levels[r].as_ref(), levels[c].as_ref());
                         if rows.is_none() && cols.is_none() {
                             return Ok(DeviceMatrix::plain(forms.get(l).and_then(Option::as_ref)));
+                        }
+                        let form = pairs
+                            .get(l)
+                            .and_then(|(a, b)| if fine_rows { a.clone() } else { b.clone() });
+                        if let (Some(t), Some(out), Some(inp)) = (form, rows, cols) {
+                            return Ok(DeviceMatrix {
+                                csr: Some(t.irregular_matrix(m, out, inp)?),
+                                form: None,
+                                list: Some(Arc::from(t.rows())),
+                                transfer: Some(t),
+                            });
                         }
                         DeviceMatrix::padded(m, rows, cols, None, stencil, prev(old, l))
                     })
@@ -1416,6 +1483,7 @@ const P_SPMV: usize = 1;
 const P_AXPY: usize = 2;
 const P_DOT: usize = 3;
 const P_BLOCK: usize = 4;
+const P_TRANSFER: usize = 5;
 
 /// Whether two ops read and write the same vectors and matrices (their coefficients may differ).
 fn same_shape(a: &Op, b: &Op) -> bool {
@@ -1714,6 +1782,7 @@ impl GpuVcycle {
             shaders::MG_AXPY,
             shaders::MG_DOT,
             shaders::MG_BLOCK,
+            shaders::MG_TRANSFER,
         ]
         .iter()
         .map(|k| pipeline(ctx, k, real))
@@ -1869,6 +1938,7 @@ impl GpuVcycle {
             out
         };
         let mut uniforms = Vec::new();
+        let mut transfer_buffers = Vec::new();
         let program = ctx.scoped("multigrid bind groups", || -> Result<Vec<Dispatch>, GlattError> {
             let mut out = Vec::new();
             for op in &plan.program {
@@ -1888,7 +1958,23 @@ impl GpuVcycle {
                         out.extend(smooth_dispatches(level, &u, [bb, xb, xpb, buf(o)]));
                     }
                     Op::Spmv { m, x, y, .. } => {
-                        out.push(spmv_dispatch(matrix(m)?, buf(x), buf(y), &u));
+                        let dm = layout.matrix(m);
+                        if let Some(t) = dm.and_then(|d| d.transfer.as_ref()) {
+                            for (list, blocks) in t.lists().iter().enumerate().filter(|(_, b)| !b.is_empty()) {
+                                let tu = uniform(&t.uniform_bytes(list))?;
+                                let tl = storage("multigrid transfer blocks", bytemuck::cast_slice(blocks))?;
+                                out.push(Dispatch {
+                                    pipeline: P_TRANSFER,
+                                    bind_group: bind(P_TRANSFER, &[&u, &tu, &tl, buf(x), buf(y)]),
+                                    groups: blocks.len().div_ceil(BLOCK_WG) as u32,
+                                });
+                                transfer_buffers.extend([tu, tl]);
+                            }
+                        }
+                        let mm = matrix(m)?;
+                        if mm.nrows > 0 {
+                            out.push(spmv_dispatch(mm, buf(x), buf(y), &u));
+                        }
                     }
                 }
                 uniforms.push(u);
@@ -1903,8 +1989,11 @@ impl GpuVcycle {
         let xv = storage("pcg x", &zero)?;
         let pv = storage("pcg p", &zero)?;
         let qv = storage("pcg q", &zero)?;
+        // PCG on a level 0 in block form: q = -(0 - A p) by the smoothing kernels (the f32
+        // PCG runs on the host, but its placeholders are bound the same way).
+        let block_q = layout.blocks[0].is_some();
         // The zero right-hand side of `q = -(0 - A p)` through the smoothing kernels.
-        let zv = storage("pcg zero", &zero)?;
+        let zv = storage("pcg zero", if block_q { &zero[..] } else { &[0u8; 16] })?;
         let partials = [
             storage("pcg partials", &vec![0u8; partial_len * size])?,
             storage("pcg partials", &vec![0u8; partial_len * size])?,
@@ -1920,8 +2009,6 @@ impl GpuVcycle {
             c1,
             ..Default::default()
         };
-        // f64 PCG on a level 0 in block form: q = -(0 - A p) by the smoothing kernels.
-        let block_q = layout.blocks[0].is_some() && real == Real::F64;
         let q_params = match (&plan.screened, &layout.system) {
             (Some(sc), Some(dm)) => MgParams {
                 n: dm.visited(&sc.system) as u32,
@@ -2019,6 +2106,7 @@ impl GpuVcycle {
         resident.extend(uniforms);
         resident.extend(block_uniforms.into_iter().flatten());
         resident.extend(block_lists.into_iter().flatten());
+        resident.extend(transfer_buffers);
         resident.extend([xv, pv, qv, zv, u_q, u_dot, u_x, u_r, u_p, staging]);
         resident.extend(partials);
         Ok(Self {
@@ -2064,7 +2152,8 @@ impl GpuVcycle {
     /// diagonals, Chebyshev coefficients, coarsest inverse) without rebuilding pipelines, bind
     /// groups or index buffers. `plan` must have the structure of the current plan
     /// ([`GpuVcycle::fits`]: the same hierarchy with other values), else this is an error and
-    /// nothing changes.
+    /// nothing changes. Where the new values change a level's block form (a row that leaves or
+    /// joins the interior stencil), the plan is uploaded anew instead.
     pub fn update(&mut self, plan: VcyclePlan) -> Result<(), GlattError> {
         if !self.fits(&plan) {
             return Err(GlattError::InvalidInput(
@@ -2164,6 +2253,22 @@ impl GpuVcycle {
             .blocks
             .iter()
             .map(|f| f.as_ref().map_or(0, |f| 4 * f.blocks().len()))
+            .collect()
+    }
+
+    /// Per level pair `(l, l + 1)`, the rows of `P_l` and of `P_l^T` the device multiplies in
+    /// regular transfer blocks ([`crate::block::TransferForm`]; 0 where it has none).
+    pub fn transfer_rows(&self) -> Vec<(usize, usize)> {
+        let rows = |d: &DeviceMatrix| {
+            d.transfer
+                .as_ref()
+                .map_or(0, |t| 4 * t.lists().iter().map(|b| b.len()).sum::<usize>())
+        };
+        self.layout
+            .p
+            .iter()
+            .zip(&self.layout.pt)
+            .map(|(p, pt)| (rows(p), rows(pt)))
             .collect()
     }
 

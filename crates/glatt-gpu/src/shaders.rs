@@ -70,8 +70,12 @@ pub const REFINE_UPDATE: KernelSource = kernel!("refine_update", false);
 /// Multigrid smoother step `out = c0 x + c1 xprev + c2 D (b - A x)` (CSR or stencil form).
 pub const MG_SMOOTH: KernelSource = kernel!("mg_smooth", true);
 /// Multigrid smoother step on the regular blocks of a grid level in block form
-/// ([`crate::block::BlockForm`]): four nodes per invocation, a uniform stencil.
+/// ([`crate::block::BlockForm`]): runs of up to four blocks of four nodes per invocation, a
+/// uniform stencil.
 pub const MG_BLOCK: KernelSource = kernel!("mg_block", true);
+/// Multigrid grid transfers `y = c0 y + c1 T x` (`T = P` or `P^T`) on the regular blocks of a
+/// level pair in block form ([`crate::block::TransferForm`]).
+pub const MG_TRANSFER: KernelSource = kernel!("mg_transfer", true);
 /// Multigrid product `y = c0 y + c1 A x`, CSR or stencil form (transfers, coarsest solve, PCG
 /// operator).
 pub const MG_SPMV: KernelSource = kernel!("mg_spmv", true);
@@ -85,7 +89,7 @@ pub const STREAM_VEC4: KernelSource = kernel!("stream_vec4", false);
 pub const STREAM_SCALAR: KernelSource = kernel!("stream_scalar", false);
 
 /// Every kernel, for validation.
-pub const ALL_KERNELS: [KernelSource; 18] = [
+pub const ALL_KERNELS: [KernelSource; 19] = [
     CSR_SPMV,
     GRID_HESSIAN,
     GRID_LAPLACIAN,
@@ -101,6 +105,7 @@ pub const ALL_KERNELS: [KernelSource; 18] = [
     REFINE_UPDATE,
     MG_SMOOTH,
     MG_BLOCK,
+    MG_TRANSFER,
     MG_SPMV,
     MG_AXPY,
     MG_DOT,

@@ -856,6 +856,12 @@ fn the_block_form_is_used_and_equals_the_twin_in_both_precisions() {
             plan.level_sizes()
         );
         assert!(rows[0] * 4 > 3 * n && rows[1] > 0, "block rows {rows:?}");
+        let transfers = blocked.transfer_rows();
+        eprintln!("{precision:?}: rows of P_l, P_l^T in transfer blocks {transfers:?}");
+        assert!(
+            transfers[0].0 * 4 > 3 * n && transfers[0].1 > 0,
+            "transfer rows {transfers:?}"
+        );
         let plain = GpuVcycle::with_precision(
             &ctx,
             VcyclePlan::from_multigrid(&a, &mg, &without).expect("plan"),

@@ -6,9 +6,10 @@ use glatt_gpu::shaders::{self, Real, ALL_KERNELS};
 use std::collections::BTreeSet;
 
 /// The multigrid kernels (f64, or f32 where the adapter has no SHADER_F64).
-const MG_KERNELS: [shaders::KernelSource; 5] = [
+const MG_KERNELS: [shaders::KernelSource; 6] = [
     shaders::MG_SMOOTH,
     shaders::MG_BLOCK,
+    shaders::MG_TRANSFER,
     shaders::MG_SPMV,
     shaders::MG_AXPY,
     shaders::MG_DOT,
@@ -188,7 +189,11 @@ fn host_constants_match_wgsl_constants() {
         let text = shaders::compose(&k, Real::F64).expect("compose");
         let (module, _) = validate(k.name, &text);
         let main = module.entry_points.iter().find(|e| e.name == "main").expect("main");
-        let wg = if k.name == "mg_block" { l::MG_BLOCK_WG } else { l::MG_WG };
+        let wg = if k.name == "mg_block" || k.name == "mg_transfer" {
+            l::MG_BLOCK_WG
+        } else {
+            l::MG_WG
+        };
         assert_eq!(main.workgroup_size, [wg, 1, 1], "{}", k.name);
     }
 }
@@ -300,5 +305,25 @@ fn multigrid_struct_matches_the_host_layout() {
         let coefs = glatt_gpu::layout::MG_BLOCK_COEFS as u32;
         assert_eq!(size, header + v4 * (1 + coefs));
         assert_eq!(size as usize, glatt_gpu::block::uniform_len(real));
+        let text = shaders::compose(&shaders::MG_TRANSFER, real).expect("compose");
+        let (module, _) = validate("mg_transfer", &text);
+        let (members, size) = naga_layout(&module, "MgTransfer");
+        let names: Vec<&str> = members.iter().map(|m| m.0.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "count",
+                "mode",
+                "fine_width4",
+                "coarse_width4",
+                "shift",
+                "pad0",
+                "pad1",
+                "pad2"
+            ]
+        );
+        let offsets: Vec<u32> = members.iter().map(|m| m.1).collect();
+        assert_eq!(offsets, [0, 4, 8, 12, 16, 20, 24, 28]);
+        assert_eq!(size as usize, glatt_gpu::block::TRANSFER_UNIFORM_BYTES);
     }
 }
