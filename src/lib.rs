@@ -215,8 +215,8 @@ impl Session {
     /// - `Multigrid` runs the GPU V-cycle (geometric multigrid on grids, aggregation AMG on
     ///   meshes, Chebyshev smoothing) when the GPU was asked for or is a hardware adapter, the CPU
     ///   multigrid (Gauss-Seidel) on a software adapter (lavapipe: an iteration of the CPU
-    ///   V-cycle is about 10x faster than the device V-cycle there, 0.27 against 2.45 s at
-    ///   1024^2). For `laplacian` the multigrid is
+    ///   V-cycle is faster than the device V-cycle there, 0.27 s against 0.51 s in f32 and
+    ///   0.75 s in f64 at 1024^2, and it needs fewer of them). For `laplacian` the multigrid is
     ///   the screened Poisson preconditioner ([`glatt_core::screened`]) on either side; for
     ///   `laplacian-natural` the Schur complement preconditioner ([`glatt_core::schur`]), whose
     ///   inner solves run on the device as PCG with the V-cycle of its interior operator

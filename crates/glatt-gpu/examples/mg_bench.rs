@@ -105,6 +105,12 @@ impl Storage {
     }
 }
 
+/// `[[a, b], ...]` (JSON).
+fn pairs(v: &[(usize, usize)]) -> String {
+    let items: Vec<String> = v.iter().map(|(a, b)| format!("[{a}, {b}]")).collect();
+    format!("[{}]", items.join(", "))
+}
+
 fn json(fields: &[(&str, String)]) {
     let body: Vec<String> = fields.iter().map(|(k, v)| format!("\"{k}\":{v}")).collect();
     println!("{{{}}}", body.join(","));
@@ -337,7 +343,7 @@ fn main() -> Result<(), GlattError> {
                 ("storage", s(storage.name())),
                 ("stencil_form", stencil_matrices(gpu.plan())),
                 ("block_rows", format!("{:?}", gpu.block_rows())),
-                ("transfer_rows", format!("{:?}", gpu.transfer_rows())),
+                ("transfer_rows", pairs(&gpu.transfer_rows())),
             ]);
             let iterations = outcome(
                 &mut f,
@@ -486,7 +492,7 @@ fn natural(
                     ("storage", s(storage.name())),
                     ("stencil_form", stencil_matrices(gpu.plan())),
                     ("block_rows", format!("{:?}", gpu.block_rows())),
-                    ("transfer_rows", format!("{:?}", gpu.transfer_rows())),
+                    ("transfer_rows", pairs(&gpu.transfer_rows())),
                     ("upload_seconds", format!("{upload:.4}")),
                     ("device_bytes", gpu.device_bytes().to_string()),
                 ]);

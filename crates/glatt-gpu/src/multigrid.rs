@@ -158,7 +158,10 @@
 //! 18 too). With the grid V-cycle ([`VcycleOptions::grid`]), f32 with the correction / f64:
 //! 12 / 15 iterations in 1.7 / 2.5 s at 256^2, 15 / 19 in 7.9 / 12.2 s at 512^2, 18 / 22 in
 //! 36.0 / 53.9 s at 1024^2: the host's exact coarse level makes up for the V-cycle's single
-//! coarse visit. The f32 V-cycle differs from its f64 twin by about 2e-4 (relative l2, 96^2).
+//! coarse visit. With the block form (below; `examples/mg_bench.rs --accept-roundoff`, one run):
+//! f32 / f64 12 / 15 iterations in 0.93 / 1.16 s at 256^2, 16 / 19 in 2.9 / 4.6 s at 512^2,
+//! 18 / 22 in 9.2 / 16.6 s at 1024^2. The f32 V-cycle differs from its f64 twin by about 2e-4
+//! (relative l2, 96^2).
 //!
 //! Why not PCG itself on the device in f32 with refinement on the host, as the Jacobi path
 //! does: the assembled operators are not positive definite once rounded to f32 (the rows of the
