@@ -205,6 +205,32 @@ fn same_row(a: &CsrMatrix, map: &[u32], i: usize, k: usize) -> bool {
             .all(|(s, t)| i64::from(map[ci[s]]) - pi == i64::from(map[ci[t]]) - pk && v[s].to_bits() == v[t].to_bits())
 }
 
+/// Rows `unknowns` of `m` at the padded positions `positions` (ascending) of `out`, their columns
+/// in `inp`'s layout, every other row empty.
+fn rows_in_layout(
+    m: &CsrMatrix,
+    unknowns: &[u32],
+    positions: &[u32],
+    out: &PaddedLevel,
+    inp: &PaddedLevel,
+) -> Result<CsrMatrix, glatt_core::GlattError> {
+    let mut row_ptr = vec![0usize; out.len + 1];
+    let nnz: usize = unknowns.iter().map(|&i| m.row(i as usize).count()).sum();
+    let (mut cols, mut vals) = (Vec::with_capacity(nnz), Vec::with_capacity(nnz));
+    let mut next = 0;
+    for (&i, &p) in unknowns.iter().zip(positions) {
+        row_ptr[next + 1..=p as usize].fill(cols.len());
+        for (j, v) in m.row(i as usize) {
+            cols.push(inp.map[j] as usize);
+            vals.push(v);
+        }
+        row_ptr[p as usize + 1] = cols.len();
+        next = p as usize + 1;
+    }
+    row_ptr[next + 1..].fill(cols.len());
+    CsrMatrix::from_csr(out.len, inp.len, row_ptr, cols, vals)
+}
+
 /// Bytes of `struct MgBlock` composed with `real`.
 pub fn uniform_len(real: Real) -> usize {
     MG_BLOCK_HEADER + 4 * real.size() * (1 + MG_BLOCK_COEFS)
@@ -365,21 +391,7 @@ impl BlockForm {
     /// The irregular rows of `a` (the level operator this form was detected on) in the padded
     /// layout, all other rows empty: what the row kernel multiplies by.
     pub fn irregular_matrix(&self, a: &CsrMatrix, level: &PaddedLevel) -> Result<CsrMatrix, glatt_core::GlattError> {
-        let mut row_ptr = vec![0usize; level.len + 1];
-        let nnz: usize = self.row_unknowns.iter().map(|&i| a.row(i as usize).count()).sum();
-        let (mut cols, mut vals) = (Vec::with_capacity(nnz), Vec::with_capacity(nnz));
-        let mut next = 0;
-        for (&i, &p) in self.row_unknowns.iter().zip(self.rows.iter()) {
-            row_ptr[next + 1..=p as usize].fill(cols.len());
-            for (j, v) in a.row(i as usize) {
-                cols.push(level.map[j] as usize);
-                vals.push(v);
-            }
-            row_ptr[p as usize + 1] = cols.len();
-            next = p as usize + 1;
-        }
-        row_ptr[next + 1..].fill(cols.len());
-        CsrMatrix::from_csr(level.len, level.len, row_ptr, cols, vals)
+        rows_in_layout(a, &self.row_unknowns, &self.rows, level, level)
     }
 
     /// `y = A x` (padded vectors; `a` the level operator this form was detected on, one row per
@@ -686,20 +698,7 @@ impl TransferForm {
         out: &PaddedLevel,
         inp: &PaddedLevel,
     ) -> Result<CsrMatrix, glatt_core::GlattError> {
-        let mut row_ptr = vec![0usize; out.len + 1];
-        let (mut cols, mut vals) = (Vec::new(), Vec::new());
-        let mut next = 0;
-        for (&i, &p) in self.row_unknowns.iter().zip(self.rows.iter()) {
-            row_ptr[next + 1..=p as usize].fill(cols.len());
-            for (j, v) in m.row(i as usize) {
-                cols.push(inp.map[j] as usize);
-                vals.push(v);
-            }
-            row_ptr[p as usize + 1] = cols.len();
-            next = p as usize + 1;
-        }
-        row_ptr[next + 1..].fill(cols.len());
-        CsrMatrix::from_csr(out.len, inp.len, row_ptr, cols, vals)
+        rows_in_layout(m, &self.row_unknowns, &self.rows, out, inp)
     }
 
     /// `y = T x` on padded vectors as the kernel computes it (regular blocks by the weights,
