@@ -407,6 +407,10 @@ pub struct VcyclePlan {
     forms: Forms,
     /// Grid hierarchies: the grid of each level's unknowns (for the device's block form).
     grids: Option<Vec<LevelGrid>>,
+    /// Per level its padded layout and block form ([`crate::block`]), where it has one.
+    blocks: Vec<Option<(PaddedLevel, BlockForm)>>,
+    /// Per level pair the block forms of `P_l` and `P_l^T`, where both levels have one.
+    transfers: Vec<(Option<TransferForm>, Option<TransferForm>)>,
 }
 
 /// The stencil forms of a plan's matrices, where they have one ([`crate::stencil`]): the level
@@ -425,28 +429,39 @@ impl Forms {
     /// other values: the same transfers, whose forms are kept as they are) each level operator
     /// and the system first try their previous form's structure
     /// ([`StencilForm::with_values`]), which keeps the device's index buffers.
+    ///
+    /// Levels with a block form (`blocked[l]`) get none for `A_l` nor for the transfers into
+    /// and out of them: the device stores those re-indexed to its padded layouts
+    /// ([`DeviceLayout`]), and the CPU twin's CSR products equal the forms' bit for bit.
     fn detect(
         ops: &[CsrMatrix],
-        p: &[CsrMatrix],
-        pt: &[CsrMatrix],
+        (p, pt): (&[CsrMatrix], &[CsrMatrix]),
         system: Option<&CsrMatrix>,
         previous: Option<&Forms>,
+        blocked: &[bool],
     ) -> Self {
         let form = |m: &CsrMatrix, old: Option<&StencilForm>| {
             old.and_then(|f| f.with_values(m)).or_else(|| StencilForm::detect(m))
         };
         let coarsest = ops.len().saturating_sub(1);
+        let padded = |l: usize| blocked.get(l).copied().unwrap_or(false);
+        let transfers = |ms: &[CsrMatrix]| -> Vec<Option<StencilForm>> {
+            ms.iter()
+                .enumerate()
+                .map(|(l, m)| (!padded(l) && !padded(l + 1)).then(|| StencilForm::detect(m)).flatten())
+                .collect()
+        };
         Self {
             a: ops
                 .iter()
                 .enumerate()
                 .map(|(l, a)| {
                     let old = previous.and_then(|f| f.a.get(l)).and_then(Option::as_ref);
-                    (l < coarsest).then(|| form(a, old)).flatten()
+                    (l < coarsest && !padded(l)).then(|| form(a, old)).flatten()
                 })
                 .collect(),
-            p: previous.map_or_else(|| p.iter().map(StencilForm::detect).collect(), |f| f.p.clone()),
-            pt: previous.map_or_else(|| pt.iter().map(StencilForm::detect).collect(), |f| f.pt.clone()),
+            p: previous.map_or_else(|| transfers(p), |f| f.p.clone()),
+            pt: previous.map_or_else(|| transfers(pt), |f| f.pt.clone()),
             system: system.and_then(|m| form(m, previous.and_then(|f| f.system.as_ref()))),
         }
     }
@@ -627,30 +642,19 @@ impl DeviceLayout {
         let mut levels: Vec<Option<PaddedLevel>> = vec![None; n];
         let mut blocks: Vec<Option<BlockForm>> = vec![None; n];
         let mut a_padded: Vec<Option<CsrMatrix>> = vec![None; n];
-        let grids = plan
-            .grids
-            .as_ref()
-            .filter(|g| plan.options.block_form && plan.screened.is_none() && g.len() == n);
-        for (l, grid) in grids.into_iter().flatten().enumerate().take(coarsest) {
-            // A padded level past one dispatch stays in the unknowns' order (whose own size the
-            // upload then checks).
-            let Some(level) = PaddedLevel::new(grid)
-                .filter(|p| p.map().len() == plan.ops[l].nrows() && p.len() <= max_groups * MG_WG as usize)
-            else {
+        for (l, b) in plan.blocks.iter().enumerate().take(coarsest) {
+            // A level past one dispatch stays in the unknowns' order (whose own size the upload
+            // then checks; its operator in CSR, as the plan made no stencil form for it).
+            let Some((level, f)) = b.as_ref().filter(|(level, f)| {
+                level.len() <= max_groups * MG_WG as usize && f.runs().len().div_ceil(BLOCK_WG) <= max_groups
+            }) else {
                 continue;
             };
-            let old = previous.and_then(|p| p.blocks[l].as_ref());
-            let form = old
-                .and_then(|f| f.with_values(&plan.ops[l], &level))
-                .or_else(|| BlockForm::detect(&plan.ops[l], &level))
-                .filter(|f| f.runs().len().div_ceil(BLOCK_WG) <= max_groups);
-            if let Some(f) = form {
-                // The row kernel multiplies by the irregular rows only (in CSR: they rarely
-                // share a stencil).
-                a_padded[l] = Some(f.irregular_matrix(&plan.ops[l], &level)?);
-                levels[l] = Some(level);
-                blocks[l] = Some(f);
-            }
+            // The row kernel multiplies by the irregular rows only (in CSR: they rarely share a
+            // stencil).
+            a_padded[l] = Some(f.irregular_matrix(&plan.ops[l], level)?);
+            levels[l] = Some(level.clone());
+            blocks[l] = Some(f.clone());
         }
         let stencil = plan.options.stencil_form;
         fn prev(v: Option<&Vec<DeviceMatrix>>, l: usize) -> Option<&DeviceMatrix> {
@@ -669,20 +673,16 @@ impl DeviceLayout {
             });
         }
         // Transfers between two padded levels in block form where they have one.
-        let mut pairs: Vec<(Option<TransferForm>, Option<TransferForm>)> = Vec::new();
-        for l in 0..coarsest {
-            let pair = match (&levels[l], &levels[l + 1], grids.map(|g| (&g[l], &g[l + 1]))) {
-                (Some(fl), Some(cl), Some((fg, cg))) => {
-                    let keep = |t: Option<TransferForm>| {
-                        t.filter(|t| t.lists().iter().all(|b| b.len().div_ceil(BLOCK_WG) <= max_groups))
-                    };
-                    let (a, b) = TransferForm::detect_pair(&plan.p[l], &plan.pt[l], (fg, fl), (cg, cl));
-                    (keep(a), keep(b))
-                }
+        let keep = |t: &Option<TransferForm>| {
+            t.clone()
+                .filter(|t| t.lists().iter().all(|b| b.len().div_ceil(BLOCK_WG) <= max_groups))
+        };
+        let pairs: Vec<(Option<TransferForm>, Option<TransferForm>)> = (0..coarsest)
+            .map(|l| match (&levels[l], &levels[l + 1], plan.transfers.get(l)) {
+                (Some(_), Some(_), Some((a, b))) => (keep(a), keep(b)),
                 _ => (None, None),
-            };
-            pairs.push(pair);
-        }
+            })
+            .collect();
         let transfers =
             |mats: &[CsrMatrix], forms: &[Option<StencilForm>], old: Option<&Vec<DeviceMatrix>>, fine_rows: bool| {
                 mats.iter()
@@ -954,9 +954,11 @@ impl VcyclePlan {
     pub fn from_multigrid(a0: &CsrMatrix, mg: &GridMultigrid, options: &VcycleOptions) -> Result<Self, GlattError> {
         let mut ops = vec![a0.clone()];
         ops.extend(mg.coarse_operators().cloned());
-        let mut plan = Self::from_levels(ops, mg.prolongations().cloned().collect(), options)?;
-        plan.grids = Some(mg.level_grids().cloned().collect());
-        Ok(plan)
+        let p: Vec<CsrMatrix> = mg.prolongations().cloned().collect();
+        Self::check_levels(&ops, &p, options)?;
+        let pt = p.iter().map(|m| m.transpose()).collect();
+        let grids = Some(mg.level_grids().cloned().collect());
+        Self::assemble(ops, (p, pt), options, (None, grids), None)
     }
 
     /// The plan for the same hierarchy with new numeric values (a new alpha): the level operators
@@ -993,7 +995,7 @@ impl VcyclePlan {
         let parts = screened_parts(system, sp)?;
         let pt = p.iter().map(|m| m.transpose()).collect();
         Self::check_levels(&ops, &p, options)?;
-        let mut plan = Self::assemble(ops, p, pt, options, Some(parts), None)?;
+        let mut plan = Self::assemble(ops, (p, pt), options, (Some(parts), None), None)?;
         plan.kind = kind;
         Ok(plan)
     }
@@ -1034,9 +1036,8 @@ impl VcyclePlan {
             )));
         }
         let (p, pt) = (self.p.clone(), self.pt.clone());
-        let mut plan = Self::assemble(ops, p, pt, &self.options, screened, Some(self))?;
+        let mut plan = Self::assemble(ops, (p, pt), &self.options, (screened, self.grids.clone()), Some(self))?;
         plan.kind = self.kind;
-        plan.grids = self.grids.clone();
         Ok(plan)
     }
 
@@ -1045,7 +1046,7 @@ impl VcyclePlan {
     pub fn from_levels(ops: Vec<CsrMatrix>, p: Vec<CsrMatrix>, options: &VcycleOptions) -> Result<Self, GlattError> {
         Self::check_levels(&ops, &p, options)?;
         let pt = p.iter().map(|m| m.transpose()).collect();
-        Self::assemble(ops, p, pt, options, None, None)
+        Self::assemble(ops, (p, pt), options, (None, None), None)
     }
 
     /// Level operators and prolongations that fit together, and valid smoother options.
@@ -1083,10 +1084,9 @@ impl VcyclePlan {
     /// iterates start the new `lambda_max` estimates.
     fn assemble(
         ops: Vec<CsrMatrix>,
-        p: Vec<CsrMatrix>,
-        pt: Vec<CsrMatrix>,
+        (p, pt): (Vec<CsrMatrix>, Vec<CsrMatrix>),
         options: &VcycleOptions,
-        screened: Option<ScreenedParts>,
+        (screened, grids): (Option<ScreenedParts>, Option<Vec<LevelGrid>>),
         previous: Option<&Self>,
     ) -> Result<Self, GlattError> {
         if let Some(sc) = &screened {
@@ -1134,13 +1134,55 @@ impl VcyclePlan {
             })
             .unzip();
         let coarse_inverse = dense_inverse(&ops[coarsest])?;
+        // Block forms of grid levels (not of screened Poisson plans, whose PCG operator is not
+        // the finest level's), the previous plan's first; the coarsest level has none.
+        let mut blocks: Vec<Option<(PaddedLevel, BlockForm)>> = vec![None; ops.len()];
+        if let Some(g) = grids
+            .as_ref()
+            .filter(|g| options.block_form && screened.is_none() && g.len() == ops.len())
+        {
+            for l in 0..coarsest {
+                let Some(level) = PaddedLevel::new(&g[l]).filter(|p| p.map().len() == ops[l].nrows()) else {
+                    continue;
+                };
+                let old = previous.and_then(|p| p.blocks.get(l)).and_then(Option::as_ref);
+                blocks[l] = old
+                    .and_then(|(_, f)| f.with_values(&ops[l], &level))
+                    .or_else(|| BlockForm::detect(&ops[l], &level))
+                    .map(|f| (level, f));
+            }
+        }
+        // Transfers between two levels in block form (a grid's P stays with new values).
+        let transfers = match previous {
+            Some(prev)
+                if prev
+                    .blocks
+                    .iter()
+                    .map(Option::is_some)
+                    .eq(blocks.iter().map(Option::is_some)) =>
+            {
+                prev.transfers.clone()
+            }
+            _ => (0..coarsest)
+                .map(|l| match (&blocks[l], &blocks[l + 1], &grids) {
+                    (Some((fl, _)), Some((cl, _)), Some(g)) => {
+                        TransferForm::detect_pair(&p[l], &pt[l], (&g[l], fl), (&g[l + 1], cl))
+                    }
+                    _ => (None, None),
+                })
+                .collect(),
+        };
+        let blocked: Vec<bool> = blocks.iter().map(Option::is_some).collect();
         let forms = if options.stencil_form {
             Forms::detect(
                 &ops,
-                &p,
-                &pt,
+                (&p, &pt),
                 screened.as_ref().map(|s| &s.system),
-                previous.map(|p| &p.forms),
+                previous.map(|p| &p.forms).filter(|_| {
+                    // The previous forms skipped the same levels.
+                    previous.is_some_and(|p| p.blocks.iter().map(Option::is_some).eq(blocked.iter().copied()))
+                }),
+                &blocked,
             )
         } else {
             Forms::default()
@@ -1158,7 +1200,9 @@ impl VcyclePlan {
             options: options.clone(),
             screened,
             forms,
-            grids: None,
+            grids,
+            blocks,
+            transfers,
         };
         plan.program = plan.build_program();
         Ok(plan)

@@ -67,18 +67,23 @@ fn cpu_twin_is_symmetric_positive_definite() {
 }
 
 /// The device V-cycle equals its CPU twin, with the level operators and transfers in stencil
-/// form (the default, checked to be in use) and all in CSR; the two storages give the same
-/// V-cycle.
+/// form (checked to be in use; without the block form) and all in CSR; the two storages give
+/// the same V-cycle.
 #[test]
 fn gpu_vcycle_equals_cpu_twin() {
     let Some(ctx) = common::f64_context() else { return };
     let g = disk_two_holes(128);
     let (a, _) = hessian_system(&g, 1e-3);
     let mg = hierarchy(&g, &a);
-    let gpu = GpuVcycle::from_multigrid(&ctx, &a, &mg, &VcycleOptions::default()).expect("upload");
+    // Without the block form (tested on its own), which takes the stencil forms' place.
+    let stencil_only = VcycleOptions {
+        block_form: false,
+        ..VcycleOptions::default()
+    };
+    let gpu = GpuVcycle::from_multigrid(&ctx, &a, &mg, &stencil_only).expect("upload");
     let csr_options = VcycleOptions {
         stencil_form: false,
-        ..VcycleOptions::default()
+        ..stencil_only.clone()
     };
     let csr = GpuVcycle::from_multigrid(&ctx, &a, &mg, &csr_options).expect("upload");
     let stencil_levels: Vec<usize> = (0..gpu.plan().num_levels())
@@ -119,9 +124,14 @@ fn stencil_form_cpu_twin_equals_the_csr_twin() {
     let g = disk_two_holes(96);
     let (a, _) = hessian_system(&g, 1e-3);
     let mg = hierarchy(&g, &a);
+    // Without the block form, which takes the stencil forms' place on the levels it covers.
+    let stencil_only = VcycleOptions {
+        block_form: false,
+        ..VcycleOptions::default()
+    };
     let csr = VcycleOptions {
         stencil_form: false,
-        ..VcycleOptions::default()
+        ..stencil_only.clone()
     };
     let (sp_a, _, sp) = screened_system(&g, 1e-3);
     let screened_csr = VcycleOptions {
@@ -130,7 +140,7 @@ fn stencil_form_cpu_twin_equals_the_csr_twin() {
     };
     let pairs = [
         (
-            VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::default()).expect("plan"),
+            VcyclePlan::from_multigrid(&a, &mg, &stencil_only).expect("plan"),
             VcyclePlan::from_multigrid(&a, &mg, &csr).expect("plan"),
         ),
         (
@@ -319,8 +329,8 @@ fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() 
         VcyclePlan::from_multigrid(prob.system_matrix(), prob.multigrid().expect("built"), &options).expect("plan")
     };
     let plan1 = plan_at(&mut prob, 1e-3);
-    assert!(plan1.stencil_form(Matrix::A(0)).is_some(), "level 0 in CSR");
     let mut gpu = GpuVcycle::new(&ctx, plan1).expect("upload");
+    assert!(gpu.block_rows()[0] > 0, "level 0 not in block form");
     let plan2 = plan_at(&mut prob, 0.2);
     // The plan of the new values from the old plan (prolongations reused) is the fresh plan.
     let via = gpu
