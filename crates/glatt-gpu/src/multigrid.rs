@@ -73,7 +73,8 @@
 //! stencil ([`crate::block::TransferForm`]) and the row kernel on the other rows (transfers
 //! with one padded level are re-indexed and re-encoded in stencil form). Levels without a block form (small ones,
 //! whose boundary band leaves too few regular blocks, and the coarsest) keep the unknowns'
-//! order; so do screened Poisson plans and meshes. PCG sees the unknowns' order: level 0's
+//! order; so do meshes. Screened Poisson plans on grids ([`VcyclePlan::from_screened`]) pad their
+//! smoothing system and `M` with level 0. PCG sees the unknowns' order: level 0's
 //! vectors are embedded and extracted on the host, and in f64 `q = A p` runs through the
 //! smoothing kernels (`-(0 - A p)`). The block kernel sums each row in its CSR columns' order
 //! (bit for bit the CSR product on the CPU, [`crate::block::BlockForm::spmv`]; on lavapipe the
@@ -218,9 +219,10 @@ pub struct VcycleOptions {
     /// saves a quarter of their bytes ([`crate::stencil`]; default true), else every matrix in
     /// CSR.
     pub stencil_form: bool,
-    /// Grid hierarchies ([`VcyclePlan::from_multigrid`]): store each level whose operator has a
-    /// block form in the padded layout of [`crate::block`] and smooth its regular blocks with
-    /// `mg_block.wgsl` (default true); else every level in the unknowns' order.
+    /// Grid hierarchies ([`VcyclePlan::from_multigrid`], and [`VcyclePlan::from_screened`] on
+    /// grids): store each level whose operator has a block form in the padded layout of
+    /// [`crate::block`] and smooth its regular blocks with `mg_block.wgsl` (default true); else
+    /// every level in the unknowns' order.
     pub block_form: bool,
     /// f32 V-cycles: the host's f64 coarse correction uses the first level below the finest with
     /// at most this many rows (module docs, "f32"; default [`HOST_COARSE_MAX_ROWS`]). Fixed at
@@ -626,7 +628,9 @@ struct DeviceLayout {
     a: Vec<DeviceMatrix>,
     p: Vec<DeviceMatrix>,
     pt: Vec<DeviceMatrix>,
+    /// Screened Poisson plans: the smoothing system PCG multiplies by, and `M`.
     system: Option<DeviceMatrix>,
+    mass: Option<DeviceMatrix>,
 }
 
 /// Threads per workgroup of `mg_block.wgsl`.
@@ -710,10 +714,25 @@ impl DeviceLayout {
             };
         let p = transfers(&plan.p, &plan.forms.p, previous.map(|p| &p.p), true)?;
         let pt = transfers(&plan.pt, &plan.forms.pt, previous.map(|p| &p.pt), false)?;
-        let system = plan
-            .screened
-            .as_ref()
-            .map(|_| DeviceMatrix::plain(plan.forms.system.as_ref()));
+        // Screened Poisson plans: the smoothing system and `M` on level 0's layout.
+        let (system, mass) = match (&plan.screened, &levels[0]) {
+            (Some(sc), Some(l0)) => (
+                Some(DeviceMatrix::padded(
+                    &sc.system,
+                    Some(l0),
+                    Some(l0),
+                    None,
+                    stencil,
+                    previous.and_then(|p| p.system.as_ref()),
+                )?),
+                Some(DeviceMatrix::padded(&sc.mass, Some(l0), Some(l0), None, false, None)?),
+            ),
+            (Some(_), None) => (
+                Some(DeviceMatrix::plain(plan.forms.system.as_ref())),
+                Some(DeviceMatrix::plain(None)),
+            ),
+            _ => (None, None),
+        };
         Ok(Self {
             levels,
             blocks,
@@ -721,6 +740,7 @@ impl DeviceLayout {
             p,
             pt,
             system,
+            mass,
         })
     }
 
@@ -729,13 +749,14 @@ impl DeviceLayout {
         self.levels[l].as_ref().map_or(plan.ops[l].nrows(), PaddedLevel::len)
     }
 
-    /// The storage of `m` (`None`: the coarsest inverse and `M`, always the plan's CSR).
+    /// The storage of `m` (`None`: the coarsest inverse, always the plan's CSR).
     fn matrix(&self, m: Matrix) -> Option<&DeviceMatrix> {
         match m {
             Matrix::A(l) => self.a.get(l),
             Matrix::P(l) => self.p.get(l),
             Matrix::Pt(l) => self.pt.get(l),
-            Matrix::CoarseInverse | Matrix::Mass => None,
+            Matrix::Mass => self.mass.as_ref(),
+            Matrix::CoarseInverse => None,
         }
     }
 
@@ -756,7 +777,13 @@ impl DeviceLayout {
             });
         let system = match (&self.system, &other.system, &plan.screened, &other_plan.screened) {
             (None, None, _, _) => true,
-            (Some(a), Some(b), Some(sa), Some(sb)) => a.same_structure(b, &sa.system, &sb.system),
+            (Some(a), Some(b), Some(sa), Some(sb)) => {
+                a.same_structure(b, &sa.system, &sb.system)
+                    && match (&self.mass, &other.mass) {
+                        (Some(m), Some(n)) => m.same_structure(n, &sa.mass, &sb.mass),
+                        _ => false,
+                    }
+            }
             _ => false,
         };
         self.levels == other.levels
@@ -995,7 +1022,9 @@ impl VcyclePlan {
         let parts = screened_parts(system, sp)?;
         let pt = p.iter().map(|m| m.transpose()).collect();
         Self::check_levels(&ops, &p, options)?;
-        let mut plan = Self::assemble(ops, (p, pt), options, (Some(parts), None), None)?;
+        // Grids: the levels' grids, for the block form.
+        let grids = sp.grid_multigrid().map(|mg| mg.level_grids().cloned().collect());
+        let mut plan = Self::assemble(ops, (p, pt), options, (Some(parts), grids), None)?;
         plan.kind = kind;
         Ok(plan)
     }
@@ -1134,13 +1163,9 @@ impl VcyclePlan {
             })
             .unzip();
         let coarse_inverse = dense_inverse(&ops[coarsest])?;
-        // Block forms of grid levels (not of screened Poisson plans, whose PCG operator is not
-        // the finest level's), the previous plan's first; the coarsest level has none.
+        // Block forms of grid levels, the previous plan's first; the coarsest level has none.
         let mut blocks: Vec<Option<(PaddedLevel, BlockForm)>> = vec![None; ops.len()];
-        if let Some(g) = grids
-            .as_ref()
-            .filter(|g| options.block_form && screened.is_none() && g.len() == ops.len())
-        {
+        if let Some(g) = grids.as_ref().filter(|g| options.block_form && g.len() == ops.len()) {
             for l in 0..coarsest {
                 let Some(level) = PaddedLevel::new(&g[l]).filter(|p| p.map().len() == ops[l].nrows()) else {
                     continue;
@@ -1885,11 +1910,10 @@ impl GpuVcycle {
             (Some(sc), Some(dm)) => Some(upload("screened Poisson system", &sc.system, dm)?),
             _ => None,
         };
-        let mass = plan
-            .screened
-            .as_ref()
-            .map(|sc| csr("screened Poisson mass", &sc.mass))
-            .transpose()?;
+        let mass = match (&plan.screened, &layout.mass) {
+            (Some(sc), Some(dm)) => Some(upload("screened Poisson mass", &sc.mass, dm)?),
+            _ => None,
+        };
         let uniform = |bytes: &[u8]| -> Result<wgpu::Buffer, GlattError> {
             let b = ctx.buffer("multigrid params", bytes.len() as u64, UNIFORM)?;
             ctx.queue.write_buffer(&b, 0, bytes);

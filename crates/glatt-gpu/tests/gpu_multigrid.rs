@@ -134,9 +134,13 @@ fn stencil_form_cpu_twin_equals_the_csr_twin() {
         ..stencil_only.clone()
     };
     let (sp_a, _, sp) = screened_system(&g, 1e-3);
+    let screened_stencil = VcycleOptions {
+        block_form: false,
+        ..VcycleOptions::screened()
+    };
     let screened_csr = VcycleOptions {
         stencil_form: false,
-        ..VcycleOptions::screened()
+        ..screened_stencil.clone()
     };
     let pairs = [
         (
@@ -144,7 +148,7 @@ fn stencil_form_cpu_twin_equals_the_csr_twin() {
             VcyclePlan::from_multigrid(&a, &mg, &csr).expect("plan"),
         ),
         (
-            VcyclePlan::from_screened(&sp_a, &sp, &VcycleOptions::screened()).expect("plan"),
+            VcyclePlan::from_screened(&sp_a, &sp, &screened_stencil).expect("plan"),
             VcyclePlan::from_screened(&sp_a, &sp, &screened_csr).expect("plan"),
         ),
     ];
@@ -517,6 +521,8 @@ fn gpu_screened_poisson_equals_its_cpu_twin_solves_laplacian_smoothing_and_updat
 
     let Some(ctx) = common::f64_context() else { return };
     let mut gpu = GpuVcycle::new(&ctx, plan.clone()).expect("upload");
+    // Its levels in block form, the smoothing system and M padded with level 0.
+    assert!(gpu.block_rows()[0] > n / 2, "block rows {:?}", gpu.block_rows());
     let d = rel_max_diff(&gpu.apply(&u).expect("device"), &bu);
     assert!(d <= 1e-10, "GPU screened Poisson vs CPU twin: {d:e}");
     let direct = |a: &CsrMatrix| {
