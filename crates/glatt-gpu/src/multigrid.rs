@@ -76,7 +76,7 @@
 //! order; so do meshes. Screened Poisson plans on grids ([`VcyclePlan::from_screened`]) pad their
 //! smoothing system and `M` with level 0. PCG sees the unknowns' order: level 0's
 //! vectors are embedded and extracted on the host, and in f64 `q = A p` runs through the
-//! smoothing kernels (`-(0 - A p)`). The block kernel sums each row in its CSR columns' order
+//! smoothing kernels (`-(0 - A p)`; screened Poisson plans multiply by their padded system). The block kernel sums each row in its CSR columns' order
 //! (bit for bit the CSR product on the CPU, [`crate::block::BlockForm::spmv`]; on lavapipe the
 //! device V-cycle equals its twin bit for bit in f64).
 //!
@@ -106,9 +106,9 @@
 //! [`VcyclePlan::from_amg`] of the rebuilt AMG gives the plan of the new values, and
 //! [`GpuVcycle::update`] rewrites the value buffers and the smoother uniforms only (pipelines,
 //! bind groups and index buffers stay); where the structure changed ([`GpuVcycle::fits`] is
-//! false: a pattern of a rebuilt AMG, or a stencil form whose rows no longer agree) the plan is
-//! uploaded anew, and so does [`GpuVcycle::update`] itself where a level's regular blocks
-//! change with the values. [`GpuVcycle::solve_from`] warm-starts from the previous solution.
+//! false: a pattern of a rebuilt AMG, a stencil form whose rows no longer agree, or a level that
+//! gains or loses its block form) the plan is uploaded anew, and so does [`GpuVcycle::update`]
+//! itself where a level's regular blocks change with the values. [`GpuVcycle::solve_from`] warm-starts from the previous solution.
 //!
 //! The smoother's `lambda_max` estimates of a new plan continue the previous plan's power
 //! iterations ([`VcycleOptions::warm_power_iterations`]: at least 5, then on while the estimate
@@ -128,7 +128,8 @@
 //! # PCG
 //! [`GpuVcycle::solve`] is a host-driven PCG for `A_0 u = b`: `q = A_0 p`, the vector updates and
 //! the V-cycle run on the device (`mg_spmv`, or on a level 0 in block form `mg_block` and
-//! `mg_smooth` as `q = -(0 - A_0 p)`; `mg_axpy`, `mg_dot`); per iteration only the
+//! `mg_smooth` as `q = -(0 - A_0 p)`, and for a screened Poisson plan `mg_spmv` over its
+//! smoothing system, padded with level 0; `mg_axpy`, `mg_dot`); per iteration only the
 //! per-workgroup partial sums of the three dot products come back (two readbacks).
 //!
 //! # f32
@@ -416,8 +417,9 @@ pub struct VcyclePlan {
 }
 
 /// The stencil forms of a plan's matrices, where they have one ([`crate::stencil`]): the level
-/// operators but the coarsest (which the dense inverse solves), the transfers, and the smoothing
-/// system of a screened Poisson plan. Empty when [`VcycleOptions::stencil_form`] is off.
+/// operators but the coarsest (which the dense inverse solves) and those of levels in block
+/// form, the transfers that touch no level in block form, and the smoothing system of a
+/// screened Poisson plan. Empty when [`VcycleOptions::stencil_form`] is off.
 #[derive(Debug, Clone, Default)]
 struct Forms {
     a: Vec<Option<StencilForm>>,
@@ -638,8 +640,8 @@ const BLOCK_WG: usize = crate::layout::MG_BLOCK_WG as usize;
 
 impl DeviceLayout {
     /// The storage of `plan` (`previous`: that of the same hierarchy with other values, whose
-    /// structures are tried first); block forms only for grid plans that are not screened
-    /// Poisson ones, with [`VcycleOptions::block_form`], and at most `max_groups` workgroups.
+    /// stencil forms are tried first): the plan's block and transfer forms
+    /// ([`VcyclePlan`] detects them) where they stay within `max_groups` workgroups.
     fn new(plan: &VcyclePlan, previous: Option<&DeviceLayout>, max_groups: usize) -> Result<Self, GlattError> {
         let n = plan.ops.len();
         let coarsest = n - 1;
@@ -1401,7 +1403,9 @@ impl VcyclePlan {
         &self.ops[0]
     }
 
-    /// The stencil form of `m`, where the device stores it so ([`crate::stencil`]).
+    /// The plan's stencil form of `m` ([`crate::stencil`]), which the CPU twin multiplies by and
+    /// the device stores where neither level of `m` is in block form (beside one, the device
+    /// re-encodes the re-indexed matrix itself).
     pub fn stencil_form(&self, m: Matrix) -> Option<&StencilForm> {
         self.forms.of(m)
     }
@@ -1415,7 +1419,8 @@ impl VcyclePlan {
         }
     }
 
-    /// The stencil form of [`VcyclePlan::pcg_operator`], where the device stores it so.
+    /// The plan's stencil form of [`VcyclePlan::pcg_operator`] (the device's where level 0 is
+    /// not in block form).
     pub fn pcg_operator_form(&self) -> Option<&StencilForm> {
         match &self.screened {
             Some(_) => self.forms.system.as_ref(),
@@ -2062,7 +2067,7 @@ impl GpuVcycle {
         let qv = storage("pcg q", &zero)?;
         // PCG on a level 0 in block form: q = -(0 - A p) by the smoothing kernels (the f32
         // PCG runs on the host, but its placeholders are bound the same way).
-        let block_q = layout.blocks[0].is_some();
+        let block_q = layout.blocks[0].is_some() && plan.screened.is_none();
         // The zero right-hand side of `q = -(0 - A p)` through the smoothing kernels.
         let zv = storage("pcg zero", if block_q { &zero[..] } else { &[0u8; 16] })?;
         let partials = [
@@ -2198,7 +2203,9 @@ impl GpuVcycle {
     }
 
     /// Whether `plan` has the structure of the uploaded plan (levels, sparsity patterns, the
-    /// structure of each stencil form, op list), so that [`GpuVcycle::update`] can take it.
+    /// structure of each stencil form, op list), so that [`GpuVcycle::update`] can take it. A
+    /// level that gains or loses its block form with the new values changes which stencil forms
+    /// the plan has, so such a plan does not fit (upload it anew).
     pub fn fits(&self, plan: &VcyclePlan) -> bool {
         let same_pattern = |a: &CsrMatrix, b: &CsrMatrix| {
             a.nrows() == b.nrows() && a.row_ptr() == b.row_ptr() && a.col_idx() == b.col_idx()
