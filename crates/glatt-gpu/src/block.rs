@@ -666,11 +666,6 @@ impl TransferForm {
         &self.rows
     }
 
-    /// Whether both list the same blocks and rows.
-    pub fn same_structure(&self, other: &Self) -> bool {
-        self == other
-    }
-
     /// `struct MgTransfer` (mg_transfer.wgsl) for the dispatch of list `list`.
     pub fn uniform_bytes(&self, list: usize) -> Vec<u8> {
         let mode = match self.transfer {

@@ -531,12 +531,11 @@ impl DeviceMatrix {
     }
 
     /// `m` re-indexed (rows in `rows`, columns in `cols`), its stencil form (when `stencil`;
-    /// `previous`'s structure first), visiting `list` (default: the rows of `rows`' unknowns).
+    /// `previous`'s structure first), visiting the rows of `rows`' unknowns.
     fn padded(
         m: &CsrMatrix,
         rows: Option<&PaddedLevel>,
         cols: Option<&PaddedLevel>,
-        list: Option<Arc<[u32]>>,
         stencil: bool,
         previous: Option<&DeviceMatrix>,
     ) -> Result<Self, GlattError> {
@@ -549,7 +548,7 @@ impl DeviceMatrix {
         } else {
             None
         };
-        let list = list.or_else(|| rows.map(|r| Arc::from(r.map())));
+        let list = rows.map(|r| Arc::from(r.map()));
         Ok(Self {
             csr: Some(csr),
             form,
@@ -710,7 +709,7 @@ impl DeviceLayout {
                                 transfer: Some(t),
                             });
                         }
-                        DeviceMatrix::padded(m, rows, cols, None, stencil, prev(old, l))
+                        DeviceMatrix::padded(m, rows, cols, stencil, prev(old, l))
                     })
                     .collect::<Result<Vec<_>, GlattError>>()
             };
@@ -723,11 +722,10 @@ impl DeviceLayout {
                     &sc.system,
                     Some(l0),
                     Some(l0),
-                    None,
                     stencil,
                     previous.and_then(|p| p.system.as_ref()),
                 )?),
-                Some(DeviceMatrix::padded(&sc.mass, Some(l0), Some(l0), None, false, None)?),
+                Some(DeviceMatrix::padded(&sc.mass, Some(l0), Some(l0), false, None)?),
             ),
             (Some(_), None) => (
                 Some(DeviceMatrix::plain(plan.forms.system.as_ref())),
@@ -2013,8 +2011,32 @@ impl GpuVcycle {
             }
             out
         };
+        // Transfers in block form: per list its `MgTransfer` uniform and blocks, uploaded once
+        // per matrix (a W-cycle or a screened program visits a transfer more than once).
+        let transfer_lists = [&layout.p, &layout.pt].map(|ms| {
+            ms.iter()
+                .map(|dm| {
+                    let Some(t) = &dm.transfer else {
+                        return Ok(Vec::new());
+                    };
+                    t.lists()
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, b)| !b.is_empty())
+                        .map(|(list, blocks)| {
+                            Ok((
+                                uniform(&t.uniform_bytes(list))?,
+                                storage("multigrid transfer blocks", bytemuck::cast_slice(blocks))?,
+                                blocks.len().div_ceil(BLOCK_WG) as u32,
+                            ))
+                        })
+                        .collect::<Result<Vec<_>, GlattError>>()
+                })
+                .collect::<Result<Vec<_>, GlattError>>()
+        });
+        let [tp, tpt] = transfer_lists;
+        let transfer_lists = [tp?, tpt?];
         let mut uniforms = Vec::new();
-        let mut transfer_buffers = Vec::new();
         let program = ctx.scoped("multigrid bind groups", || -> Result<Vec<Dispatch>, GlattError> {
             let mut out = Vec::new();
             for op in &plan.program {
@@ -2034,18 +2056,17 @@ impl GpuVcycle {
                         out.extend(smooth_dispatches(level, &u, [bb, xb, xpb, buf(o)]));
                     }
                     Op::Spmv { m, x, y, .. } => {
-                        let dm = layout.matrix(m);
-                        if let Some(t) = dm.and_then(|d| d.transfer.as_ref()) {
-                            for (list, blocks) in t.lists().iter().enumerate().filter(|(_, b)| !b.is_empty()) {
-                                let tu = uniform(&t.uniform_bytes(list))?;
-                                let tl = storage("multigrid transfer blocks", bytemuck::cast_slice(blocks))?;
-                                out.push(Dispatch {
-                                    pipeline: P_TRANSFER,
-                                    bind_group: bind(P_TRANSFER, &[&u, &tu, &tl, buf(x), buf(y)]),
-                                    groups: blocks.len().div_ceil(BLOCK_WG) as u32,
-                                });
-                                transfer_buffers.extend([tu, tl]);
-                            }
+                        let lists = match m {
+                            Matrix::P(l) => transfer_lists[0].get(l),
+                            Matrix::Pt(l) => transfer_lists[1].get(l),
+                            _ => None,
+                        };
+                        for (tu, tl, groups) in lists.into_iter().flatten() {
+                            out.push(Dispatch {
+                                pipeline: P_TRANSFER,
+                                bind_group: bind(P_TRANSFER, &[&u, tu, tl, buf(x), buf(y)]),
+                                groups: *groups,
+                            });
                         }
                         let mm = matrix(m)?;
                         if mm.nrows > 0 {
@@ -2182,7 +2203,13 @@ impl GpuVcycle {
         resident.extend(uniforms);
         resident.extend(block_uniforms.into_iter().flatten());
         resident.extend(block_lists.into_iter().flatten());
-        resident.extend(transfer_buffers);
+        resident.extend(
+            transfer_lists
+                .into_iter()
+                .flatten()
+                .flatten()
+                .flat_map(|(tu, tl, _)| [tu, tl]),
+        );
         resident.extend([xv, pv, qv, zv, u_q, u_dot, u_x, u_r, u_p, staging]);
         resident.extend(partials);
         Ok(Self {
