@@ -11,7 +11,7 @@
 //! Each to an f64 relative residual of 1e-8 (iteration cap 1000); a path that misses it prints
 //! `"converged":false` with the error. Data: `f = z + y / 2 + y^2 + z^3` plus deterministic noise.
 //!
-//! `cargo run --release --example mesh_multigrid_bench -- [MESH ...] [--energies hessian,...] [--alphas 1e-2,1e-4] [--paths gpu-auto,...]`
+//! `cargo run --release --example mesh_multigrid_bench -- [MESH ...] [--energies hessian,...] [--alphas 1e-2,1e-4] [--paths gpu-auto,...] [--precision auto|f64|f32]`
 //! (default bump-domain.obj face.obj beetle.off, all three energies, alphas 1e-2 and 1e-4).
 
 use glatt::prelude::*;
@@ -63,8 +63,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         meshes = vec!["bump-domain.obj".into(), "face.obj".into(), "beetle.off".into()];
     }
     let cpu = Session::new(Backend::Cpu)?;
+    // `--precision f32`: the device V-cycle in f32 under the host's f64 PCG (also on devices
+    // with f64); default: the adapter's (f64 where it has it).
+    let precision = match arg(&args, "--precision").as_deref() {
+        None | Some("auto") => glatt::gpu::Precision::Auto,
+        Some("f64") => glatt::gpu::Precision::F64,
+        Some("f32") => glatt::gpu::Precision::F32Refined,
+        Some(p) => return Err(format!("--precision needs auto, f64 or f32, not {p}").into()),
+    };
     let gpu = match Session::new(Backend::Gpu) {
-        Ok(s) => Some(s),
+        Ok(mut s) => {
+            s.set_precision(precision);
+            Some(s)
+        }
         Err(e) => {
             eprintln!("mesh_multigrid_bench: no GPU path ({e})");
             None

@@ -165,6 +165,14 @@
 //! 18 / 22 in 9.2 / 16.6 s at 1024^2. The f32 V-cycle differs from its f64 twin by about 2e-4
 //! (relative l2, 96^2).
 //!
+//! With the host's exact level `k`, the device's levels `k` and below add little: by default
+//! ([`VcycleOptions::truncate_f32`]) the device cycle visits levels `0..k` only, the last of
+//! them smoothed without a coarse correction ([`VcyclePlan::truncated`]), so the preconditioner
+//! is a two-level method whose smoother is the device's (k-1)-level cycle. Measured on lavapipe
+//! (`hessian` disk, alpha 1e-3, one process per size): per application 0.47 s -> 0.37 s at
+//! 1024^2 (corrected on level 3, 18 iterations either way), the solve 3.41 s -> 1.87 s at
+//! 512^2 (level 2, 16 iterations; visiting level 2 as well: 15 iterations, 2.55 s).
+//!
 //! Why not PCG itself on the device in f32 with refinement on the host, as the Jacobi path
 //! does: the assembled operators are not positive definite once rounded to f32 (the rows of the
 //! `hessian` system cancel to its mass term `(1 - alpha) h^2`, far below the rounding of its
@@ -229,6 +237,10 @@ pub struct VcycleOptions {
     /// at most this many rows (module docs, "f32"; default [`HOST_COARSE_MAX_ROWS`]). Fixed at
     /// the upload: [`GpuVcycle::update`] keeps the corrected level.
     pub host_coarse_max_rows: usize,
+    /// f32 V-cycles with the host's f64 coarse correction on level `k`: the device cycle visits
+    /// levels `0..k` only ([`VcyclePlan::truncated`]; default true), the host's exact level
+    /// taking the place of the device's coarse levels.
+    pub truncate_f32: bool,
 }
 
 impl Default for VcycleOptions {
@@ -244,6 +256,7 @@ impl Default for VcycleOptions {
             stencil_form: true,
             block_form: true,
             host_coarse_max_rows: HOST_COARSE_MAX_ROWS,
+            truncate_f32: true,
         }
     }
 }
@@ -403,6 +416,8 @@ pub struct VcyclePlan {
     pt: Vec<CsrMatrix>,
     coarse_inverse: CsrMatrix,
     program: Vec<Op>,
+    /// The levels the cycle visits (`ops.len()`, or fewer after [`VcyclePlan::truncated`]).
+    cycle_levels: usize,
     options: VcycleOptions,
     /// Screened Poisson programs: the PCG operator `A` and the diagonal `M`.
     screened: Option<ScreenedParts>,
@@ -1222,6 +1237,7 @@ impl VcyclePlan {
             pt,
             coarse_inverse,
             program: Vec::new(),
+            cycle_levels: 0,
             options: options.clone(),
             screened,
             forms,
@@ -1229,8 +1245,25 @@ impl VcyclePlan {
             blocks,
             transfers,
         };
+        plan.cycle_levels = previous.map_or(plan.ops.len(), |p| p.cycle_levels.min(plan.ops.len()));
         plan.program = plan.build_program();
         Ok(plan)
+    }
+
+    /// This plan with a cycle that visits only the first `levels` levels (at least 1, at most
+    /// all): the last visited level, unless it is the coarsest, is smoothed (pre- and
+    /// post-smoothing, no coarse correction). New values ([`VcyclePlan::with_operators`],
+    /// [`VcyclePlan::with_screened`]) keep the truncation. The f32 device V-cycle is truncated
+    /// below the host's coarse level (module docs, "f32"; [`VcycleOptions::truncate_f32`]).
+    pub fn truncated(mut self, levels: usize) -> Self {
+        self.cycle_levels = levels.clamp(1, self.ops.len());
+        self.program = self.build_program();
+        self
+    }
+
+    /// The number of levels the cycle visits.
+    pub fn cycle_levels(&self) -> usize {
+        self.cycle_levels
     }
 
     /// Chebyshev coefficients `(c0, c1, c2)` of the smoothing steps of `level`.
@@ -1257,12 +1290,23 @@ impl VcyclePlan {
         let v = |slot| Vector { level: l, slot };
         let mut cur = if from_zero { None } else { Some(v(Slot::X)) };
         let mut prev: Option<Vector> = None;
-        for c in self.chebyshev(l) {
-            let out = [Slot::X, Slot::T1, Slot::T2]
-                .into_iter()
-                .map(v)
-                .find(|o| Some(*o) != cur && Some(*o) != prev)
-                .unwrap_or(v(Slot::T1));
+        let coefs = self.chebyshev(l);
+        // Outputs that rotate through X, T1, T2 backwards from the last step's X (each differs
+        // from the step's two inputs), where the first also differs from the starting X: no
+        // copy into X afterwards. Else the first free slot per step, and a copy.
+        let d = coefs.len();
+        let rotation = |i: usize| v([Slot::X, Slot::T2, Slot::T1][(d - 1 - i) % 3]);
+        let rotate = from_zero || rotation(0) != v(Slot::X);
+        for (i, c) in coefs.into_iter().enumerate() {
+            let out = if rotate {
+                rotation(i)
+            } else {
+                [Slot::X, Slot::T1, Slot::T2]
+                    .into_iter()
+                    .map(v)
+                    .find(|o| Some(*o) != cur && Some(*o) != prev)
+                    .unwrap_or(v(Slot::T1))
+            };
             // With a zero previous iterate its term vanishes.
             let c = if prev.is_none() { [c[0], 0.0, c[2]] } else { c };
             prog.push(Op::Smooth {
@@ -1293,6 +1337,11 @@ impl VcyclePlan {
     /// The op list: one V-cycle from level 0's `B`, or for screened Poisson plans
     /// `X = V(B)`, `Y = M X`, `X = V(Y)`.
     fn build_program(&self) -> Vec<Op> {
+        self.program_for(self.cycle_levels)
+    }
+
+    /// The op list of a cycle that visits the first `levels` levels ([`VcyclePlan::truncated`]).
+    fn program_for(&self, levels: usize) -> Vec<Op> {
         let mut prog = Vec::new();
         let x0 = Vector {
             level: 0,
@@ -1302,7 +1351,7 @@ impl VcyclePlan {
             level: 0,
             slot: Slot::Y,
         };
-        self.vcycle_program(Slot::B, &mut prog);
+        self.vcycle_program(Slot::B, levels, &mut prog);
         if self.screened.is_some() {
             prog.push(Op::Spmv {
                 m: Matrix::Mass,
@@ -1311,14 +1360,14 @@ impl VcyclePlan {
                 c0: 0.0,
                 c1: 1.0,
             });
-            self.vcycle_program(Slot::Y, &mut prog);
+            self.vcycle_program(Slot::Y, levels, &mut prog);
         }
         prog
     }
 
     /// One cycle from level 0's `rhs0` into level 0's `X`.
-    fn vcycle_program(&self, rhs0: Slot, prog: &mut Vec<Op>) {
-        self.cycle_program(0, Vector { level: 0, slot: rhs0 }, true, prog);
+    fn vcycle_program(&self, rhs0: Slot, levels: usize, prog: &mut Vec<Op>) {
+        self.cycle_program(0, Vector { level: 0, slot: rhs0 }, (true, levels), prog);
     }
 
     /// The cycle of level `l` for the right-hand side `rhs`, from zero or from the current `X`
@@ -1326,10 +1375,16 @@ impl VcyclePlan {
     /// [`VcycleOptions::coarse_cycles`] times below the first
     /// [`VcycleOptions::single_visit_levels`] levels, each later visit continuing from the
     /// previous one's iterate), its correction prolongated by `P`, smoothing; the coarsest level
-    /// is the dense inverse.
-    fn cycle_program(&self, l: usize, rhs: Vector, from_zero: bool, prog: &mut Vec<Op>) {
+    /// is the dense inverse. A cycle that visits `levels` levels only smoothes the last.
+    fn cycle_program(&self, l: usize, rhs: Vector, (from_zero, levels): (bool, usize), prog: &mut Vec<Op>) {
         let coarsest = self.ops.len() - 1;
         let v = |level, slot| Vector { level, slot };
+        if l + 1 == levels && l < coarsest {
+            // The last level a truncated cycle visits: smoothing only.
+            self.smooth(l, rhs, from_zero, prog);
+            self.smooth(l, rhs, false, prog);
+            return;
+        }
         if l == coarsest {
             prog.push(Op::Spmv {
                 m: Matrix::CoarseInverse,
@@ -1364,7 +1419,7 @@ impl VcyclePlan {
             1
         };
         for k in 0..visits {
-            self.cycle_program(l + 1, v(l + 1, Slot::B), k == 0, prog);
+            self.cycle_program(l + 1, v(l + 1, Slot::B), (k == 0, levels), prog);
         }
         prog.push(Op::Spmv {
             m: Matrix::P(l),
@@ -1772,16 +1827,21 @@ impl HostCoarse {
     /// The correction for `plan` (`None` for screened Poisson plans, whose hierarchy is not that
     /// of the PCG operator, and for one-level plans, whose V-cycle is the exact inverse).
     fn new(plan: &VcyclePlan) -> Result<Option<Self>, GlattError> {
-        if plan.screened.is_some() {
-            return Ok(None);
-        }
-        let max_rows = plan.options.host_coarse_max_rows;
-        let Some(level) = (1..plan.ops.len()).find(|&l| plan.ops[l].nrows() <= max_rows) else {
+        let Some(level) = Self::level(plan) else {
             return Ok(None);
         };
         let mut factor = DirectSolver::analyze(&plan.ops[level])?;
         factor.factorize(&plan.ops[level])?;
         Ok(Some(Self { level, factor }))
+    }
+
+    /// The level of the correction for `plan` (see [`HostCoarse::new`]).
+    fn level(plan: &VcyclePlan) -> Option<usize> {
+        if plan.screened.is_some() {
+            return None;
+        }
+        let max_rows = plan.options.host_coarse_max_rows;
+        (1..plan.ops.len()).find(|&l| plan.ops[l].nrows() <= max_rows)
     }
 
     /// The same level refactored for the values of `plan` (same structure).
@@ -1835,6 +1895,10 @@ impl GpuVcycle {
         let t = std::time::Instant::now();
         let (precision, real) = vcycle_precision(ctx, precision)?;
         let size = real.size();
+        let plan = match HostCoarse::level(&plan) {
+            Some(k) if real == Real::F32 && plan.options.truncate_f32 => plan.truncated(k),
+            _ => plan,
+        };
         let max_groups = ctx.device.limits().max_compute_workgroups_per_dimension as usize;
         let layout = DeviceLayout::new(&plan, None, max_groups)?;
         let max_rows = max_groups * MG_WG as usize;
@@ -2238,6 +2302,12 @@ impl GpuVcycle {
             a.nrows() == b.nrows() && a.row_ptr() == b.row_ptr() && a.col_idx() == b.col_idx()
         };
         let old = &self.plan;
+        // A plan with other levels visited is truncated like the uploaded one (`update`).
+        let program = if plan.cycle_levels == old.cycle_levels {
+            Cow::Borrowed(&plan.program)
+        } else {
+            Cow::Owned(plan.program_for(old.cycle_levels))
+        };
         plan.ops.len() == old.ops.len()
             && plan.ops.iter().zip(&old.ops).all(|(a, b)| same_pattern(a, b))
             && plan.forms.same_structure(&old.forms)
@@ -2249,8 +2319,8 @@ impl GpuVcycle {
                 (Some(a), Some(b)) => same_pattern(&a.system, &b.system) && a.mass.values() == b.mass.values(),
                 _ => false,
             }
-            && plan.program.len() == old.program.len()
-            && plan.program.iter().zip(&old.program).all(|(a, b)| same_shape(a, b))
+            && program.len() == old.program.len()
+            && program.iter().zip(&old.program).all(|(a, b)| same_shape(a, b))
     }
 
     /// Replaces the numeric values by those of `plan` (a new alpha: level operators, transfers,
@@ -2265,6 +2335,11 @@ impl GpuVcycle {
                 "GPU multigrid update: the new hierarchy differs in structure from the uploaded one".into(),
             ));
         }
+        let plan = if plan.cycle_levels == self.plan.cycle_levels {
+            plan
+        } else {
+            plan.truncated(self.plan.cycle_levels)
+        };
         let max_groups = self.ctx.device.limits().max_compute_workgroups_per_dimension as usize;
         let layout = DeviceLayout::new(&plan, Some(&self.layout), max_groups)?;
         if !layout.same_structure(&plan, &self.layout, &self.plan) {

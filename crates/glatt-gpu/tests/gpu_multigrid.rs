@@ -599,20 +599,50 @@ fn f32_vcycle_matches_its_twin_to_f32_accuracy_and_the_f64_pcg_meets_the_residua
     let gpu = GpuVcycle::with_precision(&ctx, plan.clone(), Precision::F32Refined).expect("upload");
     assert_eq!(gpu.precision(), Precision::F32Refined);
     assert_eq!(gpu.host_coarse_level(), Some(1), "levels {:?}", plan.level_sizes());
+    // The device cycle stops above the host's level: level 0 only.
+    assert_eq!(gpu.plan().cycle_levels(), 1);
+    assert_eq!(plan.cycle_levels(), plan.num_levels());
+    assert!(gpu.plan().program().len() < plan.program().len());
     let n = a.nrows();
     let mut rng = Rng::new(21);
     let r: Vec<f64> = rng.vec(n).iter().map(|v| v - 0.5).collect();
-    let mut twin = vec![0.0; n];
-    plan.apply(&r, &mut twin).expect("twin");
-    let d = rel_l2(&gpu.apply(&r).expect("device"), &twin);
-    eprintln!("f32 V-cycle vs the f64 CPU twin: relative l2 difference {d:e}");
-    assert!(d <= 1e-3 && d > 0.0, "f32 V-cycle vs twin: {d:e}");
+    let full = GpuVcycle::with_precision(
+        &ctx,
+        VcyclePlan::from_multigrid(
+            &a,
+            &mg,
+            &VcycleOptions {
+                truncate_f32: false,
+                ..VcycleOptions::default()
+            },
+        )
+        .expect("plan"),
+        Precision::F32Refined,
+    )
+    .expect("upload");
+    assert_eq!(full.plan().cycle_levels(), plan.num_levels());
+    for (device, twin_plan) in [(&gpu, gpu.plan()), (&full, &plan)] {
+        let mut twin = vec![0.0; n];
+        twin_plan.apply(&r, &mut twin).expect("twin");
+        let d = rel_l2(&device.apply(&r).expect("device"), &twin);
+        eprintln!(
+            "f32 V-cycle ({} levels) vs the f64 CPU twin: relative l2 difference {d:e}",
+            twin_plan.cycle_levels()
+        );
+        assert!(d <= 1e-3 && d > 0.0, "f32 V-cycle vs twin: {d:e}");
+    }
+    let full_its = full.solve(&b, 1e-8, 200).expect("f32 solve").iterations;
     let out = gpu.solve(&b, 1e-8, 200).expect("f32 solve");
     let res = relative_residual(&a, &out.x, &b);
     assert!(
         res <= 1e-8 && (res - out.relative_residual).abs() <= 1e-3 * res,
         "{res:e}"
     );
+    eprintln!(
+        "96x96 hessian f32: {} iterations with the truncated cycle, {full_its} with all levels",
+        out.iterations
+    );
+    assert!(out.iterations <= full_its + 2, "{} vs {full_its}", out.iterations);
     if ctx.has_f64() {
         let f64_its = GpuVcycle::new(&ctx, plan.clone())
             .expect("upload")
@@ -852,9 +882,14 @@ fn the_block_form_is_used_and_equals_the_twin_in_both_precisions() {
     let (a, b) = hessian_system(&g, 1e-3);
     let mg = hierarchy(&g, &a);
     let n = a.nrows();
+    // Every level's kernels run in f32 too (the truncated f32 cycle smoothes level 0 only here).
+    let with = VcycleOptions {
+        truncate_f32: false,
+        ..VcycleOptions::grid()
+    };
     let without = VcycleOptions {
         block_form: false,
-        ..VcycleOptions::grid()
+        ..with.clone()
     };
     let r: Vec<f64> = Rng::new(21).vec(n).iter().map(|v| v - 0.5).collect();
     let mut twin = vec![0.0; n];
@@ -863,7 +898,7 @@ fn the_block_form_is_used_and_equals_the_twin_in_both_precisions() {
             common::allow_missing_f64(&ctx);
             continue;
         }
-        let plan = VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::grid()).expect("plan");
+        let plan = VcyclePlan::from_multigrid(&a, &mg, &with).expect("plan");
         plan.apply(&r, &mut twin).expect("twin");
         let blocked = GpuVcycle::with_precision(&ctx, plan.clone(), precision).expect("upload");
         let rows = blocked.block_rows();
