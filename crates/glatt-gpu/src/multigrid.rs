@@ -1291,12 +1291,13 @@ impl VcyclePlan {
         let mut cur = if from_zero { None } else { Some(v(Slot::X)) };
         let mut prev: Option<Vector> = None;
         let coefs = self.chebyshev(l);
-        // Outputs that rotate through X, T1, T2 backwards from the last step's X (each differs
-        // from the step's two inputs), where the first also differs from the starting X: no
-        // copy into X afterwards. Else the first free slot per step, and a copy.
+        // Outputs that rotate through X, T1, T2 backwards from the last step's X, so that each
+        // differs from the step's two inputs and no copy into X follows: from zero always, from
+        // X when X itself is the rotation's slot before the first step (degree a multiple of
+        // 3). Else the first free slot per step, and a copy.
         let d = coefs.len();
         let rotation = |i: usize| v([Slot::X, Slot::T2, Slot::T1][(d - 1 - i) % 3]);
-        let rotate = from_zero || rotation(0) != v(Slot::X);
+        let rotate = from_zero || d % 3 == 0;
         for (i, c) in coefs.into_iter().enumerate() {
             let out = if rotate {
                 rotation(i)

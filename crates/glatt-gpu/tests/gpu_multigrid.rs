@@ -66,6 +66,49 @@ fn cpu_twin_is_symmetric_positive_definite() {
     }
 }
 
+/// Whatever the smoother's degree, no step of a program writes a vector it reads (the device
+/// refuses such a dispatch), and the whole and the truncated cycles stay symmetric.
+#[test]
+fn no_program_step_writes_what_it_reads() {
+    use glatt_gpu::multigrid::Op;
+    let g = disk_two_holes(48);
+    let (a, _) = hessian_system(&g, 1e-3);
+    let mg = hierarchy(&g, &a);
+    let n = a.nrows();
+    let mut rng = Rng::new(5);
+    let (u, v) = (rng.vec(n), rng.vec(n));
+    for degree in 1..=7 {
+        let options = VcycleOptions {
+            degree,
+            ..VcycleOptions::default()
+        };
+        let plan = VcyclePlan::from_multigrid(&a, &mg, &options).expect("plan");
+        assert!(plan.num_levels() >= 3, "levels {:?}", plan.level_sizes());
+        for plan in [plan.clone(), plan.clone().truncated(2), plan.truncated(1)] {
+            for op in plan.program() {
+                match *op {
+                    Op::Smooth { x, xprev, b, out, .. } => {
+                        assert!(
+                            Some(out) != x && Some(out) != xprev && out != b,
+                            "degree {degree}: {op:?}"
+                        );
+                    }
+                    Op::Spmv { x, y, .. } => assert_ne!(x, y, "degree {degree}: {op:?}"),
+                }
+            }
+            let (mut bu, mut bv) = (vec![0.0; n], vec![0.0; n]);
+            plan.apply(&u, &mut bu).expect("apply");
+            plan.apply(&v, &mut bv).expect("apply");
+            let (vbu, ubv) = (dot(&v, &bu), dot(&u, &bv));
+            assert!(
+                (vbu - ubv).abs() <= 1e-10 * vbu.abs().max(ubv.abs()) && dot(&u, &bu) > 0.0,
+                "degree {degree}, {} levels: {vbu} vs {ubv}",
+                plan.cycle_levels()
+            );
+        }
+    }
+}
+
 /// The device V-cycle equals its CPU twin, with the level operators and transfers in stencil
 /// form (checked to be in use; without the block form) and all in CSR; the two storages give
 /// the same V-cycle.
