@@ -343,6 +343,7 @@ fn main() -> Result<(), GlattError> {
                 ("storage", s(storage.name())),
                 ("stencil_form", stencil_matrices(gpu.plan())),
                 ("block_rows", format!("{:?}", gpu.block_rows())),
+                ("window_rows", format!("{:?}", gpu.window_rows())),
                 ("transfer_rows", pairs(&gpu.transfer_rows())),
             ]);
             let iterations = outcome(
@@ -492,6 +493,7 @@ fn natural(
                     ("storage", s(storage.name())),
                     ("stencil_form", stencil_matrices(gpu.plan())),
                     ("block_rows", format!("{:?}", gpu.block_rows())),
+                    ("window_rows", format!("{:?}", gpu.window_rows())),
                     ("transfer_rows", pairs(&gpu.transfer_rows())),
                     ("upload_seconds", format!("{upload:.4}")),
                     ("device_bytes", gpu.device_bytes().to_string()),

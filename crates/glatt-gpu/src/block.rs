@@ -25,15 +25,20 @@
 //! [`BlockForm::detect`] takes a level operator and the layout, finds its most common row
 //! (padded offsets and values, bit for bit) and lists the blocks whose four rows all equal it
 //! (the regular blocks, in runs of up to four consecutive blocks per invocation) and every other
-//! row (the irregular rows, which the row kernel multiplies in CSR with a row list,
-//! [`BlockForm::irregular_matrix`]). [`BlockForm::spmv`] is the CPU twin: it sums each regular
-//! row in the order of its CSR columns, so its products equal the CSR ones bit for bit.
+//! row (the irregular rows). The other blocks with a node whose rows all lie within the 11 x 11
+//! window are window blocks (`shaders/mg_window.wgsl`: per-block coefficients, one vec4 per
+//! column for the block's four rows, [`BlockForm::window_coefficients`]) where that takes fewer
+//! loads than CSR (the Galerkin levels' 49- to 121-point boundary rows, not the fine level's
+//! 13-point ones); the remaining rows go to the row kernel in CSR with a row list
+//! ([`BlockForm::irregular_matrix`]). [`BlockForm::spmv`] is the CPU twin: it sums each row in
+//! the order of its CSR columns, as both block kernels do, so its products equal the CSR ones
+//! bit for bit.
 //!
 //! [`TransferForm`] does the same for the transfers between two padded levels: the blocks of
 //! four output rows whose rows of `P` (or `P^T`) are the interior cubic tensor stencil run
 //! `shaders/mg_transfer.wgsl` without indices or values.
 
-use crate::layout::{MG_BLOCK_COEFS, MG_BLOCK_HEADER};
+use crate::layout::{MG_BLOCK_COEFS, MG_BLOCK_HEADER, MG_WINDOW_BYTES};
 use crate::shaders::Real;
 use glatt_core::gmg::LevelGrid;
 use glatt_core::CsrMatrix;
@@ -166,7 +171,16 @@ pub struct BlockForm {
     blocks: Arc<[u32]>,
     /// The kernel's runs: `k | mask << 28`, the regular blocks among `k .. k + 3` by bit.
     runs: Arc<[u32]>,
-    /// Padded indices of the other rows of unknowns, ascending.
+    /// The window blocks (`mg_window.wgsl`): `k | lanes << 28`, the other blocks with a node
+    /// all of whose rows lie within the 11 x 11 window, `lanes` their nodes by bit.
+    windows: Arc<[u32]>,
+    /// The window blocks' unknowns, ascending.
+    window_unknowns: Arc<[u32]>,
+    /// The window blocks' stencil radius in grid rows (at most 5) and per window row (`2
+    /// window_radius + 1`) the kernel's load mask (as [`BlockForm::row_masks`]).
+    window_radius: usize,
+    window_masks: Arc<[u32]>,
+    /// Padded indices of the remaining rows of unknowns (for the row kernel), ascending.
     rows: Arc<[u32]>,
     /// The same rows' unknowns (rows of the level operator).
     row_unknowns: Arc<[u32]>,
@@ -178,6 +192,41 @@ pub struct BlockForm {
     representative: usize,
     /// Its padded position.
     map_position: usize,
+}
+
+/// A padded offset `d width + e` (`|e| <= 5`, `width >= 20`) as `(d, e)`.
+fn split_offset(o: i64, width: usize) -> (i64, i64) {
+    let w = width as i64;
+    let d = (o + MAX_RADIUS as i64).div_euclid(w);
+    let d = if (o - d * w).abs() > MAX_RADIUS as i64 {
+        d + 1
+    } else {
+        d
+    };
+    (d, o - d * w)
+}
+
+/// The kernels' load mask of a stencil row from its 11 coefficients' presence: bit 0 a value
+/// left of the centre column, bit 1 right of it, bit 2 five columns left, bit 3 five right, bit
+/// 4 any.
+fn load_mask(present: &[bool]) -> u32 {
+    let any = |r: std::ops::Range<usize>| present[r].iter().any(|&c| c);
+    let left5 = any(0..1);
+    let right5 = any(SPAN - 1..SPAN);
+    u32::from(any(0..MAX_RADIUS) || left5)
+        | u32::from(any(MAX_RADIUS + 1..SPAN) || right5) << 1
+        | u32::from(left5) << 2
+        | u32::from(right5) << 3
+        | u32::from(any(0..SPAN)) << 4
+}
+
+/// The vec4 loads of `mg_window.wgsl` for one window row of load mask `m`: x and coefficients.
+fn window_row_loads(m: u32) -> usize {
+    if m & 16 == 0 {
+        return 0;
+    }
+    let bit = |b: u32| usize::from(m & b != 0);
+    2 + bit(1) * (5 + bit(4) * 2) + bit(2) * (5 + bit(8) * 2)
 }
 
 /// FNV-1a of row `i`'s padded offsets (relative to its own position) and value bits;
@@ -261,7 +310,7 @@ impl BlockForm {
             return None;
         }
         let form = Self::build(a, level, self.representative)?;
-        (form.blocks == self.blocks && form.rows == self.rows).then_some(form)
+        (form.blocks == self.blocks && form.rows == self.rows && form.windows == self.windows).then_some(form)
     }
 
     fn build(a: &CsrMatrix, level: &PaddedLevel, representative: usize) -> Option<Self> {
@@ -277,15 +326,8 @@ impl BlockForm {
         let entries: Vec<(i64, i64, f64)> = a
             .row(rep)
             .map(|(j, v)| {
-                let o = i64::from(map[j]) - p;
-                let w = width as i64;
-                let d = (o + MAX_RADIUS as i64).div_euclid(w);
-                let d = if (o - d * w).abs() > MAX_RADIUS as i64 {
-                    d + 1
-                } else {
-                    d
-                };
-                (d, o - d * w, v)
+                let (d, e) = split_offset(i64::from(map[j]) - p, width);
+                (d, e, v)
             })
             .collect();
         let radius = entries.iter().map(|e| e.0.unsigned_abs() as usize).max()?;
@@ -322,9 +364,66 @@ impl BlockForm {
         for &k in &blocks {
             in_block[4 * k as usize..4 * k as usize + 4].fill(true);
         }
-        let row_unknowns: Vec<u32> = (0..map.len() as u32)
-            .filter(|&i| !in_block[map[i as usize] as usize])
+        // The other blocks with a node: window blocks where every node's row lies within the
+        // 11 x 11 window, else their rows go to the row kernel.
+        let n4 = len.div_ceil(4);
+        let mut lanes = vec![0u32; n4];
+        let mut fits = vec![true; n4];
+        let mut window_radius = 0;
+        for (i, &q) in map.iter().enumerate() {
+            let q = q as usize;
+            if in_block[q] {
+                continue;
+            }
+            lanes[q / 4] |= 1 << (q % 4);
+            let mut ok = true;
+            for (j, _) in a.row(i) {
+                let (d, e) = split_offset(i64::from(map[j]) - q as i64, width);
+                ok &= d.unsigned_abs() as usize <= MAX_RADIUS && e.unsigned_abs() as usize <= MAX_RADIUS;
+                if ok {
+                    window_radius = window_radius.max(d.unsigned_abs() as usize);
+                }
+            }
+            fits[q / 4] &= ok;
+        }
+        if n4 >= 1 << 28 {
+            return None;
+        }
+        let windows: Vec<u32> = (0..n4)
+            .filter(|&k| lanes[k] != 0 && fits[k])
+            .map(|k| k as u32 | lanes[k] << 28)
             .collect();
+        let in_window = |q: u32| lanes[q as usize / 4] != 0 && fits[q as usize / 4];
+        let (window_unknowns, row_unknowns): (Vec<u32>, Vec<u32>) = (0..map.len() as u32)
+            .filter(|&i| !in_block[map[i as usize] as usize])
+            .partition(|&i| in_window(map[i as usize]));
+        // Per window row the columns any window row has a value in.
+        let mut present = vec![[false; SPAN]; 2 * window_radius + 1];
+        for &i in &window_unknowns {
+            let q = i64::from(map[i as usize]);
+            for (j, _) in a.row(i as usize) {
+                let (d, e) = split_offset(i64::from(map[j]) - q, width);
+                present[(d + window_radius as i64) as usize][(e + MAX_RADIUS as i64) as usize] = true;
+            }
+        }
+        let window_masks: Vec<u32> = present.iter().map(|r| load_mask(r)).collect();
+        // The window kernel pays off where its loads (per block and window row the vec4s of x
+        // and coefficients its mask reaches; a vec4 costs about four scalars on lavapipe) stay
+        // below the row kernel's (an index, a value and x per non-zero): the Galerkin levels'
+        // 49-121-point rows, not the 13-point fine rows (measured at 1024^2, lavapipe: level 0's
+        // boundary band 3.2 ms per step in window blocks, 2.2 ms in CSR; levels 1 and 2 5.4 and
+        // 4.9 ms, 7.8 and 6.9 ms in CSR).
+        let vec4_loads: usize = window_masks.iter().map(|&m| window_row_loads(m)).sum();
+        let csr_loads: usize = window_unknowns.iter().map(|&i| 3 * a.row(i as usize).count()).sum();
+        let (windows, window_unknowns, row_unknowns, window_radius, window_masks) =
+            if 4 * vec4_loads * windows.len() < csr_loads {
+                (windows, window_unknowns, row_unknowns, window_radius, window_masks)
+            } else {
+                let mut all = row_unknowns;
+                all.extend(window_unknowns);
+                all.sort_unstable();
+                (Vec::new(), Vec::new(), all, 0, vec![0])
+            };
         let rows: Vec<u32> = row_unknowns.iter().map(|&i| map[i as usize]).collect();
         let mut runs = Vec::new();
         let mut i = 0;
@@ -343,6 +442,10 @@ impl BlockForm {
         Some(Self {
             blocks: blocks.into(),
             runs: runs.into(),
+            windows: windows.into(),
+            window_unknowns: window_unknowns.into(),
+            window_radius,
+            window_masks: window_masks.into(),
             rows: rows.into(),
             row_unknowns: row_unknowns.into(),
             coef,
@@ -363,9 +466,97 @@ impl BlockForm {
         &self.runs
     }
 
-    /// The irregular rows' padded indices.
+    /// The rows for the row kernel (neither in a regular nor in a window block): padded indices.
     pub fn rows(&self) -> &[u32] {
         &self.rows
+    }
+
+    /// The window blocks (`mg_window.wgsl`): `k | lanes << 28`, `lanes` the block's nodes by bit.
+    pub fn windows(&self) -> &[u32] {
+        &self.windows
+    }
+
+    /// The window blocks' unknowns, ascending.
+    pub fn window_unknowns(&self) -> &[u32] {
+        &self.window_unknowns
+    }
+
+    /// The window blocks' stencil radius in grid rows.
+    pub fn window_radius(&self) -> usize {
+        self.window_radius
+    }
+
+    /// The window blocks' coefficients for `a` (the level operator this form was detected on):
+    /// per window row `d` (`2 window_radius + 1` of them), column `e` (`-5..=5`) and window
+    /// block `w` a vec4 of the block's four rows' values, at `((d 11 + e + 5) windows + w) 4 +
+    /// lane` (zeros where a row has no value, and in lanes without a node; consecutive blocks
+    /// adjacent, so that a GPU's neighbouring invocations load neighbouring vec4s).
+    pub fn window_coefficients(&self, a: &CsrMatrix, level: &PaddedLevel) -> Vec<f64> {
+        let rows = 2 * self.window_radius + 1;
+        let mut out = vec![0.0; self.windows.len() * rows * SPAN * 4];
+        let mut w = 0;
+        for &i in self.window_unknowns.iter() {
+            let q = level.map[i as usize];
+            // Both ascending: the block of `q` is at or after `w`.
+            while self.windows[w] & 0x0fff_ffff != q / 4 {
+                w += 1;
+            }
+            let lane = (q % 4) as usize;
+            for (j, v) in a.row(i as usize) {
+                let (d, e) = split_offset(i64::from(level.map[j]) - i64::from(q), self.width);
+                let d = (d + self.window_radius as i64) as usize;
+                let e = (e + MAX_RADIUS as i64) as usize;
+                out[((d * SPAN + e) * self.windows.len() + w) * 4 + lane] = v;
+            }
+        }
+        out
+    }
+
+    /// The number of window coefficients ([`BlockForm::window_coefficients`]).
+    pub fn window_reals(&self) -> usize {
+        self.windows.len() * (2 * self.window_radius + 1) * SPAN * 4
+    }
+
+    /// This form without window blocks: their rows join the row kernel's (for a device whose
+    /// dispatch or binding limits the window blocks pass).
+    pub fn without_windows(&self, level: &PaddedLevel) -> Self {
+        let mut unknowns: Vec<u32> = self
+            .row_unknowns
+            .iter()
+            .chain(self.window_unknowns.iter())
+            .copied()
+            .collect();
+        unknowns.sort_unstable();
+        Self {
+            rows: unknowns.iter().map(|&i| level.map[i as usize]).collect(),
+            row_unknowns: unknowns.into(),
+            windows: Arc::from([]),
+            window_unknowns: Arc::from([]),
+            window_radius: 0,
+            window_masks: Arc::from([0u32]),
+            ..self.clone()
+        }
+    }
+
+    /// The bytes of `struct MgWindow` (mg_window.wgsl): counts, the layout's length in vec4s
+    /// and the window rows' load masks.
+    pub fn window_uniform_bytes(&self, len: usize) -> Vec<u8> {
+        let mut out = Vec::with_capacity(MG_WINDOW_BYTES);
+        let words = [
+            self.windows.len() as u32,
+            (self.width / 4) as u32,
+            (2 * self.window_radius + 1) as u32,
+            self.window_radius as u32,
+            len.div_ceil(4) as u32,
+            0,
+            0,
+            0,
+        ];
+        for w in words.into_iter().chain(self.window_masks.iter().copied()) {
+            out.extend_from_slice(&w.to_le_bytes());
+        }
+        out.resize(MG_WINDOW_BYTES, 0);
+        out
     }
 
     /// The padded position of the row whose values the stencil holds.
@@ -385,7 +576,11 @@ impl BlockForm {
 
     /// Whether both list the same blocks and rows (values may differ).
     pub fn same_structure(&self, other: &BlockForm) -> bool {
-        self.blocks == other.blocks && self.rows == other.rows && self.width == other.width
+        self.blocks == other.blocks
+            && self.rows == other.rows
+            && self.windows == other.windows
+            && self.window_radius == other.window_radius
+            && self.width == other.width
     }
 
     /// The irregular rows of `a` (the level operator this form was detected on) in the padded
@@ -416,7 +611,10 @@ impl BlockForm {
                 y[i] = s;
             }
         }
-        for (&i, &p) in self.row_unknowns.iter().zip(self.rows.iter()) {
+        // Window rows are summed in the order of their columns, as the kernel does (the
+        // window's zeros add nothing): the CSR sums.
+        for &i in self.row_unknowns.iter().chain(self.window_unknowns.iter()) {
+            let p = level.map[i as usize];
             y[p as usize] = a.row(i as usize).map(|(j, v)| v * x[level.map[j] as usize]).sum();
         }
     }
@@ -426,15 +624,8 @@ impl BlockForm {
     pub fn row_masks(&self) -> Vec<u32> {
         (0..2 * self.radius + 1)
             .map(|d| {
-                let row = &self.coef[SPAN * d..SPAN * (d + 1)];
-                let any = |r: std::ops::Range<usize>| row[r].iter().any(|&c| c != 0.0);
-                let left5 = any(0..1);
-                let right5 = any(SPAN - 1..SPAN);
-                u32::from(any(0..MAX_RADIUS) || left5)
-                    | u32::from(any(MAX_RADIUS + 1..SPAN) || right5) << 1
-                    | u32::from(left5) << 2
-                    | u32::from(right5) << 3
-                    | u32::from(any(0..SPAN)) << 4
+                let present: Vec<bool> = self.coef[SPAN * d..SPAN * (d + 1)].iter().map(|&c| c != 0.0).collect();
+                load_mask(&present)
             })
             .collect()
     }
@@ -472,7 +663,7 @@ impl BlockForm {
 
     /// Bytes of the form's lists on the device.
     pub fn bytes(&self) -> usize {
-        4 * (self.runs.len() + self.rows.len())
+        4 * (self.runs.len() + self.rows.len() + self.windows.len())
     }
 }
 
@@ -802,10 +993,44 @@ mod tests {
                 for &p in form.rows() {
                     assert_eq!(yi[p as usize].to_bits(), want[p as usize].to_bits());
                 }
+                let window_nnz: usize = form.window_unknowns().iter().map(|&i| a.row(i as usize).count()).sum();
                 assert_eq!(
-                    irr.nnz() + 4 * form.blocks().len() * ap.row(form.representative_position()).count(),
+                    irr.nnz() + window_nnz + 4 * form.blocks().len() * ap.row(form.representative_position()).count(),
                     ap.nnz()
                 );
+                // The window coefficients hold each window row's values at its offsets, and
+                // the window blocks' products (as the kernel sums them) equal CSR bit for bit.
+                let coef = form.window_coefficients(a, &level);
+                assert_eq!(coef.len(), form.window_reals());
+                let (wr, w4) = (2 * form.window_radius() + 1, level.width() / 4);
+                let xp = level.embed(&x);
+                for (w, &entry) in form.windows().iter().enumerate() {
+                    let k = (entry & 0x0fff_ffff) as usize;
+                    for lane in 0..4 {
+                        let mut s = 0.0;
+                        for d in 0..wr {
+                            for e in 0..SPAN {
+                                let c = coef[((d * SPAN + e) * form.windows().len() + w) * 4 + lane];
+                                let q = (4 * k + lane + d * 4 * w4 + e) as i64
+                                    - (form.window_radius() * 4 * w4 + MAX_RADIUS) as i64;
+                                if c != 0.0 {
+                                    s += c * xp[q as usize];
+                                }
+                            }
+                        }
+                        let node = entry >> 28 >> lane & 1 == 1;
+                        assert_eq!(s.to_bits(), if node { want[4 * k + lane].to_bits() } else { 0 });
+                    }
+                }
+                // Without window blocks: the same product, their rows in the row list.
+                let plain = form.without_windows(&level);
+                assert!(
+                    plain.windows().is_empty()
+                        && plain.rows().len() == form.rows().len() + form.window_unknowns().len()
+                );
+                let mut yp = vec![0.0; level.len()];
+                plain.spmv(a, &level, &xp, &mut yp);
+                assert_eq!(yp, want);
                 for (i, (a, b)) in y.iter().zip(&want).enumerate() {
                     assert_eq!(a.to_bits(), b.to_bits(), "{energy:?} level {l} position {i}");
                 }
@@ -823,11 +1048,27 @@ mod tests {
                 covered.sort_unstable();
                 assert_eq!(covered, form.blocks());
                 assert!(form.runs().iter().all(|e| e >> 28 & 1 == 1));
-                // Every unknown is in exactly one block or the row list.
+                // Every unknown is in exactly one block, window block or the row list; window
+                // blocks hold their nodes, and no other row's block.
                 assert_eq!(
-                    4 * form.blocks().len() + form.rows().len(),
+                    4 * form.blocks().len() + form.window_unknowns().len() + form.rows().len(),
                     a.nrows(),
                     "{energy:?} level {l}"
+                );
+                let lanes: u32 = form.windows().iter().map(|e| (e >> 28).count_ones()).sum();
+                assert_eq!(lanes as usize, form.window_unknowns().len());
+                assert!(form
+                    .rows()
+                    .iter()
+                    .all(|p| form.windows().iter().all(|e| e & 0x0fff_ffff != p / 4)));
+                eprintln!(
+                    "{energy:?} level {l}: {} rows, {} in regular blocks, {} in {} window blocks (radius {}), {} for the row kernel",
+                    a.nrows(),
+                    4 * form.blocks().len(),
+                    form.window_unknowns().len(),
+                    form.windows().len(),
+                    form.window_radius(),
+                    form.rows().len()
                 );
                 if l == 0 {
                     assert!(

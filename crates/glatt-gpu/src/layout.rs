@@ -184,6 +184,9 @@ pub const MG_BLOCK_COEFS: usize = 121;
 pub const MG_IRREGULAR: u32 = 1 << 31;
 /// `MG_WG` in mg_params.wgsl: workgroup size of the multigrid kernels.
 pub const MG_WG: u32 = 256;
+/// Bytes of `struct MgWindow` (mg_window.wgsl): eight counts and the window rows' load masks
+/// (`array<vec4<u32>, 3>`).
+pub const MG_WINDOW_BYTES: usize = 80;
 /// Workgroup size of `mg_block.wgsl` (a run of up to four blocks of four rows per invocation)
 /// and `mg_transfer.wgsl` (one block).
 pub const MG_BLOCK_WG: u32 = 64;

@@ -67,8 +67,11 @@
 //! default on) in a padded layout: the level's vectors have a position per node of a padded
 //! grid (zeros off the domain), its smoothing steps run `mg_block.wgsl` over the blocks of four
 //! nodes of a grid row whose rows all equal the level's interior stencil (four to sixteen rows
-//! per invocation, aligned `vec4` loads, the stencil's coefficients uniform) and the row kernel
-//! over the other rows (a list, CSR), and the transfers between two such levels run
+//! per invocation, aligned `vec4` loads, the stencil's coefficients uniform), `mg_window.wgsl`
+//! over the other blocks of the Galerkin levels' boundary band (one block of four rows per
+//! invocation, the same `vec4` loads of `x`, per-block coefficients;
+//! [`crate::block::BlockForm::windows`]) and the row kernel over the remaining rows (a list,
+//! CSR: the fine level's 13-point boundary rows, where CSR takes fewer loads), and the transfers between two such levels run
 //! `mg_transfer.wgsl` on the blocks of four output rows that are the interior cubic tensor
 //! stencil ([`crate::block::TransferForm`]) and the row kernel on the other rows (transfers
 //! with one padded level are re-indexed and re-encoded in stencil form). Levels without a block form (small ones,
@@ -86,8 +89,11 @@
 //! the machine's speed varied by up to a quarter between runs): level 0's smoothing step 113 ms
 //! in stencil form, 18 ms in block form (plus 1.7 ms for its irregular rows); level 1's 95 ms,
 //! 7.3 ms (plus 6.5 ms); `P_0` 65-83 ms, 16.5 ms; `P_0^T` and `P_1` 35-40 ms each, 8.3 ms; the
-//! whole V-cycle 2.0-2.5 s, 0.45 s. What remains: the block kernels (0.23 s) and the irregular
+//! whole V-cycle 2.0-2.5 s, 0.45 s. What remained: the block kernels (0.23 s) and the irregular
 //! rows of levels 1 to 5 (0.16 s: their boundary bands are a large share of the small levels).
+//! Window blocks then took levels 1 and 2's boundary bands from 7.8 and 6.9 ms per step (CSR)
+//! to 4.6 and 4.3 ms (f32; the truncated f32 cycle visits levels 0-2 at 1024^2); level 0's
+//! 13-point boundary rows took 2.2 ms in CSR and 3.2 ms in window blocks, so they stay in CSR.
 //! `examples/mg_bench.rs --storage all` compares the storages in one run (the issue note has
 //! the figures). On a GPU the same layout gives coalesced `vec4` loads and no index or value
 //! traffic for interior rows (not measured: no hardware GPU was available).
@@ -656,7 +662,13 @@ impl DeviceLayout {
     /// The storage of `plan` (`previous`: that of the same hierarchy with other values, whose
     /// stencil forms are tried first): the plan's block and transfer forms
     /// ([`VcyclePlan`] detects them) where they stay within `max_groups` workgroups.
-    fn new(plan: &VcyclePlan, previous: Option<&DeviceLayout>, max_groups: usize) -> Result<Self, GlattError> {
+    /// `max_groups`: workgroups per dispatch; `max_reals`: reals per storage binding (the
+    /// window coefficients of a level beyond it go to the row kernel).
+    fn new(
+        plan: &VcyclePlan,
+        previous: Option<&DeviceLayout>,
+        (max_groups, max_reals): (usize, usize),
+    ) -> Result<Self, GlattError> {
         let n = plan.ops.len();
         let coarsest = n - 1;
         let mut levels: Vec<Option<PaddedLevel>> = vec![None; n];
@@ -670,11 +682,16 @@ impl DeviceLayout {
             }) else {
                 continue;
             };
-            // The row kernel multiplies by the irregular rows only (in CSR: they rarely share a
-            // stencil).
+            let f = if f.windows().len().div_ceil(BLOCK_WG) > max_groups || f.window_reals() > max_reals {
+                f.without_windows(level)
+            } else {
+                f.clone()
+            };
+            // The row kernel multiplies by the rows in no block only (in CSR: they rarely share
+            // a stencil).
             a_padded[l] = Some(f.irregular_matrix(&plan.ops[l], level)?);
             levels[l] = Some(level.clone());
-            blocks[l] = Some(f.clone());
+            blocks[l] = Some(f);
         }
         let stencil = plan.options.stencil_form;
         fn prev(v: Option<&Vec<DeviceMatrix>>, l: usize) -> Option<&DeviceMatrix> {
@@ -1595,6 +1612,8 @@ struct NumericBuffers {
     system_values: Option<wgpu::Buffer>,
     /// Per level in block form, its `MgBlock` uniform (the stencil's coefficients).
     block_uniforms: Vec<Option<wgpu::Buffer>>,
+    /// Per level with window blocks, their coefficients (`mg_window.wgsl`).
+    window_coefs: Vec<Option<wgpu::Buffer>>,
 }
 
 /// One prepared dispatch.
@@ -1615,6 +1634,7 @@ const P_AXPY: usize = 2;
 const P_DOT: usize = 3;
 const P_BLOCK: usize = 4;
 const P_TRANSFER: usize = 5;
+const P_WINDOW: usize = 6;
 
 /// Whether two ops read and write the same vectors and matrices (their coefficients may differ).
 fn same_shape(a: &Op, b: &Op) -> bool {
@@ -1901,7 +1921,8 @@ impl GpuVcycle {
             _ => plan,
         };
         let max_groups = ctx.device.limits().max_compute_workgroups_per_dimension as usize;
-        let layout = DeviceLayout::new(&plan, None, max_groups)?;
+        let max_reals = (ctx.device.limits().max_storage_buffer_binding_size / size as u64) as usize;
+        let layout = DeviceLayout::new(&plan, None, (max_groups, max_reals))?;
         let max_rows = max_groups * MG_WG as usize;
         if let Some(n) = (0..plan.ops.len())
             .map(|l| layout.len(&plan, l))
@@ -1923,6 +1944,7 @@ impl GpuVcycle {
             shaders::MG_DOT,
             shaders::MG_BLOCK,
             shaders::MG_TRANSFER,
+            shaders::MG_WINDOW,
         ]
         .iter()
         .map(|k| pipeline(ctx, k, real))
@@ -1990,15 +2012,33 @@ impl GpuVcycle {
         // Levels in block form: the stencil uniform and the list of regular blocks.
         let mut block_uniforms = Vec::new();
         let mut block_lists = Vec::new();
-        for f in &layout.blocks {
+        // Levels with window blocks: their `MgWindow` uniform, list and coefficients.
+        let mut windows: Vec<Option<[wgpu::Buffer; 3]>> = Vec::new();
+        for (l, f) in layout.blocks.iter().enumerate() {
             match f {
                 Some(f) => {
                     block_uniforms.push(Some(uniform(&f.uniform_bytes(real))?));
                     block_lists.push(Some(storage("multigrid blocks", bytemuck::cast_slice(f.runs()))?));
+                    windows.push(match &layout.levels[l] {
+                        Some(level) if !f.windows().is_empty() => Some([
+                            uniform(&f.window_uniform_bytes(level.len()))?,
+                            storage("multigrid windows", bytemuck::cast_slice(f.windows()))?,
+                            storage(
+                                "multigrid window coefficients",
+                                &real_bytes(
+                                    &f.window_coefficients(&plan.ops[l], level),
+                                    real,
+                                    "multigrid window coefficients",
+                                )?,
+                            )?,
+                        ]),
+                        _ => None,
+                    });
                 }
                 None => {
                     block_uniforms.push(None);
                     block_lists.push(None);
+                    windows.push(None);
                 }
             }
         }
@@ -2063,6 +2103,13 @@ impl GpuVcycle {
                     bind_group: bind(P_BLOCK, &[u, bu, bl, bb, xb, xpb, ob]),
                     groups: f.runs().len().div_ceil(BLOCK_WG) as u32,
                 });
+                if let Some([wu, wl, wc]) = &windows[level] {
+                    out.push(Dispatch {
+                        pipeline: P_WINDOW,
+                        bind_group: bind(P_WINDOW, &[u, wu, wl, wc, &diag[level], bb, xb, xpb, ob]),
+                        groups: f.windows().len().div_ceil(BLOCK_WG) as u32,
+                    });
+                }
             }
             if m.nrows > 0 {
                 out.push(Dispatch {
@@ -2251,6 +2298,7 @@ impl GpuVcycle {
             op_uniforms: uniforms.clone(),
             system_values: system.as_ref().map(|m| m.values.clone()),
             block_uniforms: block_uniforms.clone(),
+            window_coefs: windows.iter().map(|w| w.as_ref().map(|w| w[2].clone())).collect(),
         };
         let mut resident = Vec::new();
         for m in a
@@ -2268,6 +2316,7 @@ impl GpuVcycle {
         resident.extend(uniforms);
         resident.extend(block_uniforms.into_iter().flatten());
         resident.extend(block_lists.into_iter().flatten());
+        resident.extend(windows.into_iter().flatten().flatten());
         resident.extend(
             transfer_lists
                 .into_iter()
@@ -2342,7 +2391,8 @@ impl GpuVcycle {
             plan.truncated(self.plan.cycle_levels)
         };
         let max_groups = self.ctx.device.limits().max_compute_workgroups_per_dimension as usize;
-        let layout = DeviceLayout::new(&plan, Some(&self.layout), max_groups)?;
+        let max_reals = (self.ctx.device.limits().max_storage_buffer_binding_size / self.real.size() as u64) as usize;
+        let layout = DeviceLayout::new(&plan, Some(&self.layout), (max_groups, max_reals))?;
         if !layout.same_structure(&plan, &self.layout, &self.plan) {
             // A block form whose rows no longer agree (or a stencil form of a padded level):
             // other index buffers, so upload anew.
@@ -2385,6 +2435,12 @@ impl GpuVcycle {
         for (buf, f) in self.values.block_uniforms.iter().zip(&layout.blocks) {
             if let (Some(buf), Some(f)) = (buf, f) {
                 writes.push((buf, f.uniform_bytes(real)));
+            }
+        }
+        for (l, buf) in self.values.window_coefs.iter().enumerate() {
+            if let (Some(buf), Some(f), Some(level)) = (buf, &layout.blocks[l], &layout.levels[l]) {
+                let c = f.window_coefficients(&plan.ops[l], level);
+                writes.push((buf, bytes(&c, "multigrid window coefficients")?));
             }
         }
         writes.push((
@@ -2434,6 +2490,16 @@ impl GpuVcycle {
             .blocks
             .iter()
             .map(|f| f.as_ref().map_or(0, |f| 4 * f.blocks().len()))
+            .collect()
+    }
+
+    /// Per level, the rows the device smooths in window blocks (`mg_window.wgsl`,
+    /// [`crate::block::BlockForm::windows`]; 0 where it has none).
+    pub fn window_rows(&self) -> Vec<usize> {
+        self.layout
+            .blocks
+            .iter()
+            .map(|f| f.as_ref().map_or(0, |f| f.window_unknowns().len()))
             .collect()
     }
 

@@ -73,6 +73,10 @@ pub const MG_SMOOTH: KernelSource = kernel!("mg_smooth", true);
 /// ([`crate::block::BlockForm`]): runs of up to four blocks of four nodes per invocation, a
 /// uniform stencil.
 pub const MG_BLOCK: KernelSource = kernel!("mg_block", true);
+/// Multigrid smoother step on the window blocks of a grid level in block form (the boundary
+/// band; [`crate::block::BlockForm::windows`]): one block of four nodes per invocation, per-block
+/// coefficients.
+pub const MG_WINDOW: KernelSource = kernel!("mg_window", true);
 /// Multigrid grid transfers `y = c0 y + c1 T x` (`T = P` or `P^T`) on the regular blocks of a
 /// level pair in block form ([`crate::block::TransferForm`]).
 pub const MG_TRANSFER: KernelSource = kernel!("mg_transfer", true);
@@ -89,7 +93,7 @@ pub const STREAM_VEC4: KernelSource = kernel!("stream_vec4", false);
 pub const STREAM_SCALAR: KernelSource = kernel!("stream_scalar", false);
 
 /// Every kernel, for validation.
-pub const ALL_KERNELS: [KernelSource; 19] = [
+pub const ALL_KERNELS: [KernelSource; 20] = [
     CSR_SPMV,
     GRID_HESSIAN,
     GRID_LAPLACIAN,
@@ -105,6 +109,7 @@ pub const ALL_KERNELS: [KernelSource; 19] = [
     REFINE_UPDATE,
     MG_SMOOTH,
     MG_BLOCK,
+    MG_WINDOW,
     MG_TRANSFER,
     MG_SPMV,
     MG_AXPY,

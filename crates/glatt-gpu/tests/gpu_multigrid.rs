@@ -363,7 +363,7 @@ fn warm_started_lambda_max_continues_the_power_iteration() {
 #[test]
 fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() {
     let Some(ctx) = common::f64_context() else { return };
-    let g = disk_two_holes(48);
+    let g = disk_two_holes(96);
     let mut prob = glatt_core::problem::SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
     // Fresh lambda_max estimates per alpha (warm starts are tested on their own below), so that
     // the plan of the new values equals a fresh plan bit for bit.
@@ -378,6 +378,8 @@ fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() 
     let plan1 = plan_at(&mut prob, 1e-3);
     let mut gpu = GpuVcycle::new(&ctx, plan1).expect("upload");
     assert!(gpu.block_rows()[0] > 0, "level 0 not in block form");
+    // The update rewrites window blocks' coefficients too.
+    assert!(gpu.window_rows().iter().any(|&r| r > 0), "no window blocks");
     let plan2 = plan_at(&mut prob, 0.2);
     // The plan of the new values from the old plan (prolongations reused) is the fresh plan.
     let via = gpu
@@ -950,6 +952,10 @@ fn the_block_form_is_used_and_equals_the_twin_in_both_precisions() {
             plan.level_sizes()
         );
         assert!(rows[0] * 4 > 3 * n && rows[1] > 0, "block rows {rows:?}");
+        // Level 1's boundary band in window blocks, level 0's (13-point rows) for the row kernel.
+        let windows = blocked.window_rows();
+        eprintln!("{precision:?}: rows in window blocks {windows:?}");
+        assert!(windows[0] == 0 && windows[1] > 0, "window rows {windows:?}");
         let transfers = blocked.transfer_rows();
         eprintln!("{precision:?}: rows of P_l, P_l^T in transfer blocks {transfers:?}");
         assert!(

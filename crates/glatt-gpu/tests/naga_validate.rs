@@ -6,9 +6,10 @@ use glatt_gpu::shaders::{self, Real, ALL_KERNELS};
 use std::collections::BTreeSet;
 
 /// The multigrid kernels (f64, or f32 where the adapter has no SHADER_F64).
-const MG_KERNELS: [shaders::KernelSource; 6] = [
+const MG_KERNELS: [shaders::KernelSource; 7] = [
     shaders::MG_SMOOTH,
     shaders::MG_BLOCK,
+    shaders::MG_WINDOW,
     shaders::MG_TRANSFER,
     shaders::MG_SPMV,
     shaders::MG_AXPY,
@@ -189,7 +190,7 @@ fn host_constants_match_wgsl_constants() {
         let text = shaders::compose(&k, Real::F64).expect("compose");
         let (module, _) = validate(k.name, &text);
         let main = module.entry_points.iter().find(|e| e.name == "main").expect("main");
-        let wg = if k.name == "mg_block" || k.name == "mg_transfer" {
+        let wg = if ["mg_block", "mg_transfer", "mg_window"].contains(&k.name) {
             l::MG_BLOCK_WG
         } else {
             l::MG_WG
@@ -305,6 +306,18 @@ fn multigrid_struct_matches_the_host_layout() {
         let coefs = glatt_gpu::layout::MG_BLOCK_COEFS as u32;
         assert_eq!(size, header + v4 * (1 + coefs));
         assert_eq!(size as usize, glatt_gpu::block::uniform_len(real));
+        // The window kernel's uniform: what BlockForm::window_uniform_bytes writes.
+        let text = shaders::compose(&shaders::MG_WINDOW, real).expect("compose");
+        let (module, _) = validate("mg_window", &text);
+        let (members, size) = naga_layout(&module, "MgWindow");
+        let names: Vec<&str> = members.iter().map(|m| m.0.as_str()).collect();
+        assert_eq!(
+            names,
+            ["count", "width4", "rows", "radius", "len4", "pad0", "pad1", "pad2", "masks"]
+        );
+        let offsets: Vec<u32> = members.iter().map(|m| m.1).collect();
+        assert_eq!(offsets, [0, 4, 8, 12, 16, 20, 24, 28, 32]);
+        assert_eq!(size as usize, glatt_gpu::layout::MG_WINDOW_BYTES);
         let text = shaders::compose(&shaders::MG_TRANSFER, real).expect("compose");
         let (module, _) = validate("mg_transfer", &text);
         let (members, size) = naga_layout(&module, "MgTransfer");
