@@ -68,6 +68,7 @@ use crate::error::{GlattError, Result};
 use crate::par::{for_blocks, row_blocks, run_queue};
 use crate::solver::{DirectSolver, Preconditioner};
 use crate::sparse::CsrMatrix;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// The interpolation used between levels.
@@ -154,10 +155,12 @@ impl Default for MultigridOptions {
 /// One level below the finest: its operator and the prolongation into the level above.
 #[derive(Debug, Clone)]
 struct CoarseLevel {
-    /// `P` from this level to the level above (`n_above x n_this`).
-    p: CsrMatrix,
-    /// `A = P^T A_above P`.
-    a: CsrMatrix,
+    /// `P` from this level to the level above (`n_above x n_this`), shared with whoever holds
+    /// it ([`GridMultigrid::shared_prolongations`]).
+    p: Arc<CsrMatrix>,
+    /// `A = P^T A_above P`, shared likewise ([`GridMultigrid::shared_coarse_operators`]; new
+    /// values copy it first where it is shared).
+    a: Arc<CsrMatrix>,
     /// Galerkin products of the components on the pattern of `a` (empty without components).
     components: Vec<Vec<f64>>,
     /// `1 / a_ii`.
@@ -517,8 +520,8 @@ impl GridMultigrid {
             let (ac, cvals) = pt.matmul_sets(&[], &ap, &ap_sets)?;
             let inv_diag = smoothing_inverse_diagonal(&ac, options.smoothing_blocks)?;
             levels.push(CoarseLevel {
-                p,
-                a: ac,
+                p: Arc::new(p),
+                a: Arc::new(ac),
                 components: cvals,
                 inv_diag,
                 grid: LevelGrid::new(cr, cc, &coarse_nodes),
@@ -548,7 +551,7 @@ impl GridMultigrid {
             }
         };
         let bounds = std::iter::once(a0)
-            .chain(levels.iter().map(|l| &l.a))
+            .chain(levels.iter().map(|l| &*l.a))
             .take(levels.len())
             .map(|a| row_blocks(a.row_ptr(), options.smoothing_blocks))
             .collect();
@@ -581,7 +584,7 @@ impl GridMultigrid {
         self.fine_inv_diag = smoothing_inverse_diagonal(a0, self.options.smoothing_blocks)?;
         let blocks = self.options.smoothing_blocks;
         for l in &mut self.levels {
-            let vals = l.a.values_mut();
+            let vals = Arc::make_mut(&mut l.a).values_mut();
             vals.iter_mut().for_each(|v| *v = 0.0);
             for (w, comp) in weights.iter().zip(&l.components) {
                 for (v, c) in vals.iter_mut().zip(comp) {
@@ -610,7 +613,7 @@ impl GridMultigrid {
             if ac.nnz() != l.a.nnz() {
                 return Err(GlattError::InvalidInput("multigrid rebuild: pattern changed".into()));
             }
-            l.a.values_mut().copy_from_slice(ac.values());
+            Arc::make_mut(&mut l.a).values_mut().copy_from_slice(ac.values());
             l.inv_diag = smoothing_inverse_diagonal(&l.a, blocks)?;
         }
         self.refactor(a0)?;
@@ -668,7 +671,18 @@ impl GridMultigrid {
 
     /// The coarse operators `A_1, A_2, ...` (coarsest last).
     pub fn coarse_operators(&self) -> impl Iterator<Item = &CsrMatrix> {
-        self.levels.iter().map(|l| &l.a)
+        self.levels.iter().map(|l| &*l.a)
+    }
+
+    /// The coarse operators, shared (no copy; new values of the hierarchy copy a shared
+    /// operator before they change it, so a holder keeps the values it took).
+    pub fn shared_coarse_operators(&self) -> impl Iterator<Item = Arc<CsrMatrix>> + '_ {
+        self.levels.iter().map(|l| Arc::clone(&l.a))
+    }
+
+    /// The prolongations, shared (no copy).
+    pub fn shared_prolongations(&self) -> impl Iterator<Item = Arc<CsrMatrix>> + '_ {
+        self.levels.iter().map(|l| Arc::clone(&l.p))
     }
 
     /// The grid of each level's unknowns, finest first.
@@ -678,7 +692,7 @@ impl GridMultigrid {
 
     /// The prolongations `P_0, P_1, ...` (`P_l` maps level `l + 1` into level `l`).
     pub fn prolongations(&self) -> impl Iterator<Item = &CsrMatrix> {
-        self.levels.iter().map(|l| &l.p)
+        self.levels.iter().map(|l| &*l.p)
     }
 
     /// Bytes held by the hierarchy beyond the finest operator: per coarse level the CSR operator
@@ -712,7 +726,7 @@ impl GridMultigrid {
         let (a, inv_diag) = if l == 0 {
             (a0, &self.fine_inv_diag)
         } else {
-            (&self.levels[l - 1].a, &self.levels[l - 1].inv_diag)
+            (&*self.levels[l - 1].a, &self.levels[l - 1].inv_diag)
         };
         let bounds = &self.bounds[l];
         x.iter_mut().for_each(|v| *v = 0.0);
@@ -885,7 +899,7 @@ mod tests {
         let g = disk_two_holes(256);
         let (a, _) = smoothing_system(&g, Energy::Hessian, 1e-3);
         let mg = GridMultigrid::new(256, 256, g.nodes(), &a, &MultigridOptions::default()).expect("hierarchy");
-        let ops: Vec<&CsrMatrix> = std::iter::once(&a).chain(mg.levels.iter().map(|l| &l.a)).collect();
+        let ops: Vec<&CsrMatrix> = std::iter::once(&a).chain(mg.levels.iter().map(|l| &*l.a)).collect();
         let mut split = 0;
         for (l, (op, bounds)) in ops.iter().zip(&mg.bounds).enumerate() {
             let inv = if l == 0 {

@@ -413,13 +413,15 @@ pub enum VcycleKind {
 #[derive(Debug, Clone)]
 pub struct VcyclePlan {
     kind: VcycleKind,
-    ops: Vec<CsrMatrix>,
+    /// Level operators and transfers, shared with the hierarchy they come from (a grid
+    /// hierarchy's coarse operators and prolongations are not copied).
+    ops: Vec<Arc<CsrMatrix>>,
     inv_diag: Vec<Vec<f64>>,
     lambda_max: Vec<f64>,
     /// The last power iterate per level (the start of a new alpha's estimate).
     power_vectors: Vec<Vec<f64>>,
-    p: Vec<CsrMatrix>,
-    pt: Vec<CsrMatrix>,
+    p: Vec<Arc<CsrMatrix>>,
+    pt: Vec<Arc<CsrMatrix>>,
     coarse_inverse: CsrMatrix,
     program: Vec<Op>,
     /// The levels the cycle visits (`ops.len()`, or fewer after [`VcyclePlan::truncated`]).
@@ -459,8 +461,8 @@ impl Forms {
     /// and out of them: the device stores those re-indexed to its padded layouts
     /// ([`DeviceLayout`]), and the CPU twin's CSR products equal the forms' bit for bit.
     fn detect(
-        ops: &[CsrMatrix],
-        (p, pt): (&[CsrMatrix], &[CsrMatrix]),
+        ops: &[Arc<CsrMatrix>],
+        (p, pt): (&[Arc<CsrMatrix>], &[Arc<CsrMatrix>]),
         system: Option<&CsrMatrix>,
         previous: Option<&Forms>,
         blocked: &[bool],
@@ -470,7 +472,7 @@ impl Forms {
         };
         let coarsest = ops.len().saturating_sub(1);
         let padded = |l: usize| blocked.get(l).copied().unwrap_or(false);
-        let transfers = |ms: &[CsrMatrix]| -> Vec<Option<StencilForm>> {
+        let transfers = |ms: &[Arc<CsrMatrix>]| -> Vec<Option<StencilForm>> {
             ms.iter()
                 .enumerate()
                 .map(|(l, m)| (!padded(l) && !padded(l + 1)).then(|| StencilForm::detect(m)).flatten())
@@ -720,31 +722,33 @@ impl DeviceLayout {
                 _ => (None, None),
             })
             .collect();
-        let transfers =
-            |mats: &[CsrMatrix], forms: &[Option<StencilForm>], old: Option<&Vec<DeviceMatrix>>, fine_rows: bool| {
-                mats.iter()
-                    .enumerate()
-                    .map(|(l, m)| {
-                        let (r, c) = if fine_rows { (l, l + 1) } else { (l + 1, l) };
-                        let (rows, cols) = (levels[r].as_ref(), levels[c].as_ref());
-                        if rows.is_none() && cols.is_none() {
-                            return Ok(DeviceMatrix::plain(forms.get(l).and_then(Option::as_ref)));
-                        }
-                        let form = pairs
-                            .get(l)
-                            .and_then(|(a, b)| if fine_rows { a.clone() } else { b.clone() });
-                        if let (Some(t), Some(out), Some(inp)) = (form, rows, cols) {
-                            return Ok(DeviceMatrix {
-                                csr: Some(t.irregular_matrix(m, out, inp)?),
-                                form: None,
-                                list: Some(Arc::from(t.rows())),
-                                transfer: Some(t),
-                            });
-                        }
-                        DeviceMatrix::padded(m, rows, cols, stencil, prev(old, l))
-                    })
-                    .collect::<Result<Vec<_>, GlattError>>()
-            };
+        let transfers = |mats: &[Arc<CsrMatrix>],
+                         forms: &[Option<StencilForm>],
+                         old: Option<&Vec<DeviceMatrix>>,
+                         fine_rows: bool| {
+            mats.iter()
+                .enumerate()
+                .map(|(l, m)| {
+                    let (r, c) = if fine_rows { (l, l + 1) } else { (l + 1, l) };
+                    let (rows, cols) = (levels[r].as_ref(), levels[c].as_ref());
+                    if rows.is_none() && cols.is_none() {
+                        return Ok(DeviceMatrix::plain(forms.get(l).and_then(Option::as_ref)));
+                    }
+                    let form = pairs
+                        .get(l)
+                        .and_then(|(a, b)| if fine_rows { a.clone() } else { b.clone() });
+                    if let (Some(t), Some(out), Some(inp)) = (form, rows, cols) {
+                        return Ok(DeviceMatrix {
+                            csr: Some(t.irregular_matrix(m, out, inp)?),
+                            form: None,
+                            list: Some(Arc::from(t.rows())),
+                            transfer: Some(t),
+                        });
+                    }
+                    DeviceMatrix::padded(m, rows, cols, stencil, prev(old, l))
+                })
+                .collect::<Result<Vec<_>, GlattError>>()
+        };
         let p = transfers(&plan.p, &plan.forms.p, previous.map(|p| &p.p), true)?;
         let pt = transfers(&plan.pt, &plan.forms.pt, previous.map(|p| &p.pt), false)?;
         // Screened Poisson plans: the smoothing system and `M` on level 0's layout.
@@ -794,7 +798,7 @@ impl DeviceLayout {
 
     /// Whether both have the same index buffers, lists and layouts.
     fn same_structure(&self, plan: &VcyclePlan, other: &DeviceLayout, other_plan: &VcyclePlan) -> bool {
-        let all = |a: &[DeviceMatrix], b: &[DeviceMatrix], ma: &[CsrMatrix], mb: &[CsrMatrix]| {
+        let all = |a: &[DeviceMatrix], b: &[DeviceMatrix], ma: &[Arc<CsrMatrix>], mb: &[Arc<CsrMatrix>]| {
             a.len() == b.len()
                 && a.iter()
                     .zip(b)
@@ -970,18 +974,22 @@ fn dense_inverse(a: &CsrMatrix) -> Result<CsrMatrix, GlattError> {
 }
 
 /// The level operators (finest: `S`), prolongations and kind of a screened Poisson hierarchy.
-fn screened_levels(sp: &ScreenedPoisson) -> Result<(Vec<CsrMatrix>, Vec<CsrMatrix>, VcycleKind), GlattError> {
+/// Level operators, prolongations and kind of a screened Poisson preconditioner's hierarchy
+/// (a grid hierarchy's shared, an AMG's copied).
+type Levels = (Vec<Arc<CsrMatrix>>, Vec<Arc<CsrMatrix>>, VcycleKind);
+
+fn screened_levels(sp: &ScreenedPoisson) -> Result<Levels, GlattError> {
     if let Some(mg) = sp.grid_multigrid() {
-        let mut ops = vec![sp.operator().clone()];
-        ops.extend(mg.coarse_operators().cloned());
-        return Ok((ops, mg.prolongations().cloned().collect(), VcycleKind::Geometric));
+        let mut ops = vec![Arc::new(sp.operator().clone())];
+        ops.extend(mg.shared_coarse_operators());
+        return Ok((ops, mg.shared_prolongations().collect(), VcycleKind::Geometric));
     }
     let amg = sp
         .amg()
         .ok_or_else(|| gpu_err("screened Poisson preconditioner without a hierarchy"))?;
     Ok((
-        amg.level_matrices().into_iter().cloned().collect(),
-        amg.prolongators().into_iter().cloned().collect(),
+        amg.level_matrices().into_iter().map(|m| Arc::new(m.clone())).collect(),
+        amg.prolongators().into_iter().map(|m| Arc::new(m.clone())).collect(),
         VcycleKind::Aggregation,
     ))
 }
@@ -1011,11 +1019,11 @@ fn screened_parts(system: &CsrMatrix, sp: &ScreenedPoisson) -> Result<ScreenedPa
 impl VcyclePlan {
     /// The plan for the hierarchy of `mg` with finest operator `a0` (the system matrix).
     pub fn from_multigrid(a0: &CsrMatrix, mg: &GridMultigrid, options: &VcycleOptions) -> Result<Self, GlattError> {
-        let mut ops = vec![a0.clone()];
-        ops.extend(mg.coarse_operators().cloned());
-        let p: Vec<CsrMatrix> = mg.prolongations().cloned().collect();
+        let mut ops = vec![Arc::new(a0.clone())];
+        ops.extend(mg.shared_coarse_operators());
+        let p: Vec<Arc<CsrMatrix>> = mg.shared_prolongations().collect();
         Self::check_levels(&ops, &p, options)?;
-        let pt = p.iter().map(|m| m.transpose()).collect();
+        let pt = p.iter().map(|m| Arc::new(m.transpose())).collect();
         let grids = Some(mg.level_grids().cloned().collect());
         Self::assemble(ops, (p, pt), options, (None, grids), None)
     }
@@ -1024,8 +1032,8 @@ impl VcyclePlan {
     /// of `mg` and `a0` with this plan's prolongations, restrictions and options (the transposes
     /// are not recomputed). Errors when the levels do not match this plan's.
     pub fn with_operators(&self, a0: &CsrMatrix, mg: &GridMultigrid) -> Result<Self, GlattError> {
-        let mut ops = vec![a0.clone()];
-        ops.extend(mg.coarse_operators().cloned());
+        let mut ops = vec![Arc::new(a0.clone())];
+        ops.extend(mg.shared_coarse_operators());
         self.with_levels(ops, None)
     }
 
@@ -1052,7 +1060,7 @@ impl VcyclePlan {
     ) -> Result<Self, GlattError> {
         let (ops, p, kind) = screened_levels(sp)?;
         let parts = screened_parts(system, sp)?;
-        let pt = p.iter().map(|m| m.transpose()).collect();
+        let pt = p.iter().map(|m| Arc::new(m.transpose())).collect();
         Self::check_levels(&ops, &p, options)?;
         // Grids: the levels' grids, for the block form.
         let grids = sp.grid_multigrid().map(|mg| mg.level_grids().cloned().collect());
@@ -1088,11 +1096,11 @@ impl VcyclePlan {
     }
 
     /// This plan's transfers with new level operators `ops` (finest first, the same sizes).
-    fn with_levels(&self, ops: Vec<CsrMatrix>, screened: Option<ScreenedParts>) -> Result<Self, GlattError> {
+    fn with_levels(&self, ops: Vec<Arc<CsrMatrix>>, screened: Option<ScreenedParts>) -> Result<Self, GlattError> {
         if ops.len() != self.ops.len() || ops.iter().zip(&self.ops).any(|(a, b)| a.nrows() != b.nrows()) {
             return Err(GlattError::InvalidInput(format!(
                 "GPU multigrid: levels {:?} do not match the plan's {:?}",
-                ops.iter().map(CsrMatrix::nrows).collect::<Vec<_>>(),
+                ops.iter().map(|m| m.nrows()).collect::<Vec<_>>(),
                 self.level_sizes()
             )));
         }
@@ -1105,13 +1113,15 @@ impl VcyclePlan {
     /// The plan for level operators `ops` (finest first) and prolongations `p` (`p[l]` maps level
     /// `l + 1` into level `l`, `ops.len() - 1` of them).
     pub fn from_levels(ops: Vec<CsrMatrix>, p: Vec<CsrMatrix>, options: &VcycleOptions) -> Result<Self, GlattError> {
+        let ops: Vec<Arc<CsrMatrix>> = ops.into_iter().map(Arc::new).collect();
+        let p: Vec<Arc<CsrMatrix>> = p.into_iter().map(Arc::new).collect();
         Self::check_levels(&ops, &p, options)?;
-        let pt = p.iter().map(|m| m.transpose()).collect();
+        let pt = p.iter().map(|m| Arc::new(m.transpose())).collect();
         Self::assemble(ops, (p, pt), options, (None, None), None)
     }
 
     /// Level operators and prolongations that fit together, and valid smoother options.
-    fn check_levels(ops: &[CsrMatrix], p: &[CsrMatrix], options: &VcycleOptions) -> Result<(), GlattError> {
+    fn check_levels(ops: &[Arc<CsrMatrix>], p: &[Arc<CsrMatrix>], options: &VcycleOptions) -> Result<(), GlattError> {
         if ops.is_empty() || p.len() + 1 != ops.len() {
             return Err(GlattError::InvalidInput(format!(
                 "GPU multigrid: {} level operators need {} prolongations, got {}",
@@ -1144,8 +1154,8 @@ impl VcyclePlan {
     /// whose stencil forms' structure the new forms keep where they can and whose power
     /// iterates start the new `lambda_max` estimates.
     fn assemble(
-        ops: Vec<CsrMatrix>,
-        (p, pt): (Vec<CsrMatrix>, Vec<CsrMatrix>),
+        ops: Vec<Arc<CsrMatrix>>,
+        (p, pt): (Vec<Arc<CsrMatrix>>, Vec<Arc<CsrMatrix>>),
         options: &VcycleOptions,
         (screened, grids): (Option<ScreenedParts>, Option<Vec<LevelGrid>>),
         previous: Option<&Self>,
@@ -1502,9 +1512,9 @@ impl VcyclePlan {
     /// The matrix `m` (`None`: [`Matrix::Mass`] of a plan that is not a screened Poisson one).
     fn matrix(&self, m: Matrix) -> Option<&CsrMatrix> {
         match m {
-            Matrix::A(l) => self.ops.get(l),
-            Matrix::P(l) => self.p.get(l),
-            Matrix::Pt(l) => self.pt.get(l),
+            Matrix::A(l) => self.ops.get(l).map(|m| &**m),
+            Matrix::P(l) => self.p.get(l).map(|m| &**m),
+            Matrix::Pt(l) => self.pt.get(l).map(|m| &**m),
             Matrix::CoarseInverse => Some(&self.coarse_inverse),
             Matrix::Mass => self.screened.as_ref().map(|s| &s.mass),
         }
@@ -1974,7 +1984,7 @@ impl GpuVcycle {
             })
         };
         let csr = |label: &str, m: &CsrMatrix| upload(label, m, &DeviceMatrix::plain(None));
-        let level_matrices = |label: &str, ms: &[CsrMatrix], dms: &[DeviceMatrix]| {
+        let level_matrices = |label: &str, ms: &[Arc<CsrMatrix>], dms: &[DeviceMatrix]| {
             ms.iter()
                 .zip(dms)
                 .map(|(m, dm)| upload(label, m, dm))
