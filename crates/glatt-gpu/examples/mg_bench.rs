@@ -25,10 +25,17 @@
 //! an f64 PCG on the host (what adapters without `SHADER_F64` run); `both` prints a device line
 //! for each. Each device solve follows one untimed V-cycle (the first dispatches).
 //!
+//! Memory: the direct line's `factor_bytes` (its factor's values); each grid device line's
+//! `device_bytes`, `hierarchy_bytes` (`GridMultigrid::memory_bytes`, null for the screened
+//! Poisson hierarchy) and `plan_bytes` (`VcyclePlan::memory_bytes`, the plan's own host copies).
+//!
 //! `--accept-roundoff`: every solve also stops, converged, at the f64 round-off floor of the
 //! system where that lies above `--tol` (`StopRule::accept_roundoff`; from 512^2 on 1e-8 does).
 //!
-//! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T] [--accept-roundoff]
+//! `--repeat R`: the direct, device and CPU multigrid solves of `hessian` and `laplacian` run R
+//! times each; `seconds` / `solve_seconds` is the median, `*_min` the fastest.
+//!
+//! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T] [--accept-roundoff] [--repeat R]
 //! [--energy hessian|laplacian|laplacian-natural] [--cycle v|w|default] [--storage S]
 //! [--precision P] [n ...]`
 //! (default 256 512).
@@ -111,6 +118,12 @@ fn pairs(v: &[(usize, usize)]) -> String {
     format!("[{}]", items.join(", "))
 }
 
+/// The median and the minimum of `times` (not empty).
+fn spread(times: &mut [f64]) -> (f64, f64) {
+    times.sort_by(f64::total_cmp);
+    (times[times.len() / 2], times[0])
+}
+
 fn json(fields: &[(&str, String)]) {
     let body: Vec<String> = fields.iter().map(|(k, v)| format!("\"{k}\":{v}")).collect();
     println!("{{{}}}", body.join(","));
@@ -148,6 +161,17 @@ fn main() -> Result<(), GlattError> {
             .get(i + 1)
             .and_then(|v| v.parse().ok())
             .ok_or_else(|| GlattError::InvalidInput("--jacobi-cap needs a number".into()))?;
+        args.drain(i..i + 2);
+    }
+    // `--repeat R`: the direct, device and CPU multigrid solves of the grid energies run R times
+    // each; their seconds are the median, `*_min` the fastest (this machine's speed varies).
+    let mut repeat = 1usize;
+    if let Some(i) = args.iter().position(|a| a == "--repeat") {
+        repeat = args
+            .get(i + 1)
+            .and_then(|v| v.parse().ok())
+            .filter(|&r| r >= 1)
+            .ok_or_else(|| GlattError::InvalidInput("--repeat needs a positive number".into()))?;
         args.drain(i..i + 2);
     }
     let mut tol = 1e-8;
@@ -285,14 +309,22 @@ fn main() -> Result<(), GlattError> {
         // and its factor's values, the memory the targets compare with.
         {
             let factor_nnz = DirectSolver::factor_nonzeros(&a)?;
-            let t = Instant::now();
-            let mut d = DirectSolver::analyze(&a)?;
-            d.factorize(&a)?;
-            let (_, _, res) = d.solve(&a, &b, 1.0)?;
+            let mut times = Vec::new();
+            let mut res = f64::NAN;
+            for _ in 0..repeat {
+                let t = Instant::now();
+                let mut d = DirectSolver::analyze(&a)?;
+                d.factorize(&a)?;
+                res = d.solve(&a, &b, 1.0)?.2;
+                times.push(t.elapsed().as_secs_f64());
+            }
+            let (median, min) = spread(&mut times);
             let mut f = common("cpu-direct");
             f.extend([
                 ("relative_residual", format!("{res:e}")),
-                ("seconds", format!("{:.4}", t.elapsed().as_secs_f64())),
+                ("seconds", format!("{median:.4}")),
+                ("seconds_min", format!("{min:.4}")),
+                ("repeats", repeat.to_string()),
                 ("factor_bytes", (factor_nnz * 8).to_string()),
             ]);
             json(&f);
@@ -328,9 +360,14 @@ fn main() -> Result<(), GlattError> {
             let gpu = GpuVcycle::with_precision(&ctx, plan, precision)?;
             // One V-cycle first (the device's first dispatches), then the timed solve.
             gpu.apply(&b)?;
-            let t = Instant::now();
-            let r = gpu.solve_from(&b, None, rule, 200, &mut |_| true);
-            let seconds = t.elapsed().as_secs_f64();
+            let mut times = Vec::new();
+            let mut r = Err(GlattError::InvalidInput("not solved".into()));
+            for _ in 0..repeat {
+                let t = Instant::now();
+                r = gpu.solve_from(&b, None, rule, 200, &mut |_| true);
+                times.push(t.elapsed().as_secs_f64());
+            }
+            let (seconds, seconds_min) = spread(&mut times);
             let mut f = common("gpu-multigrid-pcg");
             f.extend([
                 ("adapter", s(ctx.adapter_name())),
@@ -362,11 +399,20 @@ fn main() -> Result<(), GlattError> {
                 ("plan_seconds", format!("{plan_seconds:.4}")),
                 ("setup_seconds", format!("{:.4}", gpu.setup_seconds())),
                 ("solve_seconds", format!("{seconds:.4}")),
+                ("solve_seconds_min", format!("{seconds_min:.4}")),
+                ("repeats", repeat.to_string()),
                 (
                     "seconds_per_iteration",
                     format!("{:.5}", seconds / iterations.max(1) as f64),
                 ),
                 ("device_bytes", gpu.device_bytes().to_string()),
+                // Host memory of the device path beyond the system matrix: the hierarchy (grids;
+                // its coarse operators and prolongations shared with the plan) and the plan's own.
+                (
+                    "hierarchy_bytes",
+                    mg.as_ref().map_or("null".into(), |m| m.memory_bytes().to_string()),
+                ),
+                ("plan_bytes", gpu.plan().memory_bytes().to_string()),
                 // Hierarchy, plan, upload and solve: what the direct solve's seconds compare with.
                 (
                     "time_to_solution_seconds",
@@ -379,21 +425,28 @@ fn main() -> Result<(), GlattError> {
             json(&f);
         }
         // CPU multigrid PCG.
-        let mut x = vec![0.0; a.nrows()];
-        let t = Instant::now();
         let mg_pre = mg.as_ref().map(|m| m.preconditioner(&a));
         let (cpu_pre, cpu_setup): (&dyn Preconditioner, f64) = match (&screened, &mg_pre, &mg) {
             (Some(sp), _, _) => (sp, sp.setup_seconds()),
             (None, Some(p), Some(m)) => (p, m.setup_seconds()),
             _ => return Err(GlattError::InvalidInput("no hierarchy".into())),
         };
-        let r = pcg(&a, cpu_pre, &b, &mut x, rule, 200, &mut |_| true);
+        let mut times = Vec::new();
+        let mut r = Err(GlattError::InvalidInput("not solved".into()));
+        for _ in 0..repeat {
+            let mut x = vec![0.0; a.nrows()];
+            let t = Instant::now();
+            r = pcg(&a, cpu_pre, &b, &mut x, rule, 200, &mut |_| true);
+            times.push(t.elapsed().as_secs_f64());
+        }
+        let (median, min) = spread(&mut times);
         let mut f = common("cpu-multigrid-pcg");
         f.push(("preconditioner", s(cpu_pre.name())));
         outcome(&mut f, r.as_ref().map(|i| (i.iterations, i.relative_residual)))?;
         f.extend([
             ("setup_seconds", format!("{cpu_setup:.4}")),
-            ("solve_seconds", format!("{:.4}", t.elapsed().as_secs_f64())),
+            ("solve_seconds", format!("{median:.4}")),
+            ("solve_seconds_min", format!("{min:.4}")),
         ]);
         json(&f);
         // CPU Jacobi PCG (capped).

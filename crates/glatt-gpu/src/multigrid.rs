@@ -1293,6 +1293,39 @@ impl VcyclePlan {
         self.cycle_levels
     }
 
+    /// Host bytes this plan holds: its matrices (CSR: 8-byte indices, f64 values) but those it
+    /// shares with another holder (a grid hierarchy's coarse operators and prolongations, which
+    /// [`GridMultigrid::memory_bytes`] counts), diagonals, power iterates, stencil forms, padded
+    /// maps and the block and transfer forms' lists.
+    pub fn memory_bytes(&self) -> usize {
+        let csr = |m: &CsrMatrix| m.nnz() * 16 + (m.nrows() + 1) * 8;
+        let own = |m: &Arc<CsrMatrix>| if Arc::strong_count(m) == 1 { csr(m) } else { 0 };
+        let vectors = |v: &[Vec<f64>]| v.iter().map(|x| x.len() * 8).sum::<usize>();
+        let forms = |f: &[Option<StencilForm>]| f.iter().flatten().map(StencilForm::bytes).sum::<usize>();
+        self.ops.iter().chain(&self.p).chain(&self.pt).map(own).sum::<usize>()
+            + csr(&self.coarse_inverse)
+            + vectors(&self.inv_diag)
+            + vectors(&self.power_vectors)
+            + self.screened.as_ref().map_or(0, |s| csr(&s.system) + csr(&s.mass))
+            + forms(&self.forms.a)
+            + forms(&self.forms.p)
+            + forms(&self.forms.pt)
+            + self.forms.system.as_ref().map_or(0, StencilForm::bytes)
+            + self
+                .blocks
+                .iter()
+                .flatten()
+                .map(|(l, f)| 4 * l.map().len() + f.bytes())
+                .sum::<usize>()
+            + self
+                .transfers
+                .iter()
+                .flat_map(|(a, b)| [a, b])
+                .flatten()
+                .map(|t| 4 * (t.lists()[0].len() + t.lists()[1].len() + t.rows().len()))
+                .sum::<usize>()
+    }
+
     /// Chebyshev coefficients `(c0, c1, c2)` of the smoothing steps of `level`.
     fn chebyshev(&self, level: usize) -> Vec<[f64; 3]> {
         let lmax = self.options.upper_factor * self.lambda_max[level];
