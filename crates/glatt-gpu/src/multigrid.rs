@@ -270,10 +270,16 @@ impl Default for VcycleOptions {
 impl VcycleOptions {
     /// The options for geometric grid hierarchies ([`VcyclePlan::from_multigrid`]): a V-cycle
     /// (`coarse_cycles` 1), which on the device takes less time than the default W-cycle below
-    /// level 1 (module docs).
+    /// level 1 (module docs), smoothing on `[lambda_max / 10, 1.1 lambda_max]`. Measured with
+    /// `examples/mg_bench.rs --accept-roundoff` on lavapipe (`hessian` disk, alpha 1e-3;
+    /// iterations at 256^2 / 512^2 / 1024^2): the truncated f32 cycle 9 / 14 / 18 with
+    /// `lower_ratio` 8 or 11, 12 / 16 / 19 with 30, 12 / 21 / 23 with 60; the f64 V-cycle 15 /
+    /// 19 / 21 with 11, 15 / 19 / 22 with 30; the f32 Schur complement solves of
+    /// `laplacian-natural` 25 / 30 inner iterations at 256^2 / 512^2 with 10, 32 / 32 with 30.
     pub fn grid() -> Self {
         Self {
             coarse_cycles: 1,
+            lower_ratio: 10.0,
             ..Self::default()
         }
     }
