@@ -32,7 +32,8 @@
 //! 13-point ones); the remaining rows go to the row kernel in CSR with a row list
 //! ([`BlockForm::irregular_matrix`]). [`BlockForm::spmv`] is the CPU twin: it sums each row in
 //! the order of its CSR columns, as both block kernels do, so its products equal the CSR ones
-//! bit for bit.
+//! bit for bit (for finite `x`: the kernels also add the window's zero coefficients times `x`,
+//! which leaves a finite sum's value as it is).
 //!
 //! [`TransferForm`] does the same for the transfers between two padded levels: the blocks of
 //! four output rows whose rows of `P` (or `P^T`) are the interior cubic tensor stencil run
@@ -369,35 +370,39 @@ impl BlockForm {
         let n4 = len.div_ceil(4);
         let mut lanes = vec![0u32; n4];
         let mut fits = vec![true; n4];
-        let mut window_radius = 0;
         for (i, &q) in map.iter().enumerate() {
             let q = q as usize;
             if in_block[q] {
                 continue;
             }
             lanes[q / 4] |= 1 << (q % 4);
-            let mut ok = true;
-            for (j, _) in a.row(i) {
+            fits[q / 4] &= a.row(i).all(|(j, _)| {
                 let (d, e) = split_offset(i64::from(map[j]) - q as i64, width);
-                ok &= d.unsigned_abs() as usize <= MAX_RADIUS && e.unsigned_abs() as usize <= MAX_RADIUS;
-                if ok {
-                    window_radius = window_radius.max(d.unsigned_abs() as usize);
-                }
-            }
-            fits[q / 4] &= ok;
+                d.unsigned_abs() as usize <= MAX_RADIUS && e.unsigned_abs() as usize <= MAX_RADIUS
+            });
         }
-        if n4 >= 1 << 28 {
-            return None;
-        }
-        let windows: Vec<u32> = (0..n4)
+        // Block numbers past 28 bits: no window blocks (their rows go to the row kernel).
+        let windows: Vec<u32> = (0..n4.min(1 << 28))
             .filter(|&k| lanes[k] != 0 && fits[k])
             .map(|k| k as u32 | lanes[k] << 28)
             .collect();
-        let in_window = |q: u32| lanes[q as usize / 4] != 0 && fits[q as usize / 4];
+        let in_window = |q: u32| (q as usize / 4) < 1 << 28 && lanes[q as usize / 4] != 0 && fits[q as usize / 4];
         let (window_unknowns, row_unknowns): (Vec<u32>, Vec<u32>) = (0..map.len() as u32)
             .filter(|&i| !in_block[map[i as usize] as usize])
             .partition(|&i| in_window(map[i as usize]));
-        // Per window row the columns any window row has a value in.
+        // The window rows' radius in grid rows, and per window row the columns any window row
+        // has a value in.
+        let offsets = |i: u32| {
+            let q = i64::from(map[i as usize]);
+            a.row(i as usize)
+                .map(move |(j, _)| split_offset(i64::from(map[j]) - q, width))
+        };
+        let window_radius = window_unknowns
+            .iter()
+            .flat_map(|&i| offsets(i))
+            .map(|(d, _)| d.unsigned_abs() as usize)
+            .max()
+            .unwrap_or(0);
         let mut present = vec![[false; SPAN]; 2 * window_radius + 1];
         for &i in &window_unknowns {
             let q = i64::from(map[i as usize]);
@@ -411,8 +416,8 @@ impl BlockForm {
         // and coefficients its mask reaches; a vec4 costs about four scalars on lavapipe) stay
         // below the row kernel's (an index, a value and x per non-zero): the Galerkin levels'
         // 49-121-point rows, not the 13-point fine rows (measured at 1024^2, lavapipe: level 0's
-        // boundary band 3.2 ms per step in window blocks, 2.2 ms in CSR; levels 1 and 2 5.4 and
-        // 4.9 ms, 7.8 and 6.9 ms in CSR).
+        // boundary band 3.2 ms per step in window blocks, 2.2 ms in CSR; levels 1 and 2 4.6-5.4
+        // and 4.3-4.9 ms, 7.8 and 6.9 ms in CSR).
         let vec4_loads: usize = window_masks.iter().map(|&m| window_row_loads(m)).sum();
         let csr_loads: usize = window_unknowns.iter().map(|&i| 3 * a.row(i as usize).count()).sum();
         let (windows, window_unknowns, row_unknowns, window_radius, window_masks) =
@@ -491,25 +496,40 @@ impl BlockForm {
     /// block `w` a vec4 of the block's four rows' values, at `((d 11 + e + 5) windows + w) 4 +
     /// lane` (zeros where a row has no value, and in lanes without a node; consecutive blocks
     /// adjacent, so that a GPU's neighbouring invocations load neighbouring vec4s).
-    pub fn window_coefficients(&self, a: &CsrMatrix, level: &PaddedLevel) -> Vec<f64> {
+    /// Errors when `a` or `level` is not what the form was detected on.
+    pub fn window_coefficients(&self, a: &CsrMatrix, level: &PaddedLevel) -> Result<Vec<f64>, glatt_core::GlattError> {
+        let mismatch = || {
+            glatt_core::GlattError::InvalidInput(format!(
+                "block form: a {}x{} operator does not match the window blocks it was detected with",
+                a.nrows(),
+                a.ncols()
+            ))
+        };
+        let n = level.map.len();
+        if a.nrows() != n || a.ncols() != n || level.width != self.width {
+            return Err(mismatch());
+        }
         let rows = 2 * self.window_radius + 1;
         let mut out = vec![0.0; self.windows.len() * rows * SPAN * 4];
         let mut w = 0;
         for &i in self.window_unknowns.iter() {
-            let q = level.map[i as usize];
+            let q = *level.map.get(i as usize).ok_or_else(mismatch)?;
             // Both ascending: the block of `q` is at or after `w`.
-            while self.windows[w] & 0x0fff_ffff != q / 4 {
+            while self.windows.get(w).ok_or_else(mismatch)? & 0x0fff_ffff != q / 4 {
                 w += 1;
             }
             let lane = (q % 4) as usize;
             for (j, v) in a.row(i as usize) {
                 let (d, e) = split_offset(i64::from(level.map[j]) - i64::from(q), self.width);
+                if d.unsigned_abs() as usize > self.window_radius || e.unsigned_abs() as usize > MAX_RADIUS {
+                    return Err(mismatch());
+                }
                 let d = (d + self.window_radius as i64) as usize;
                 let e = (e + MAX_RADIUS as i64) as usize;
                 out[((d * SPAN + e) * self.windows.len() + w) * 4 + lane] = v;
             }
         }
-        out
+        Ok(out)
     }
 
     /// The number of window coefficients ([`BlockForm::window_coefficients`]).
@@ -1000,7 +1020,9 @@ mod tests {
                 );
                 // The window coefficients hold each window row's values at its offsets, and
                 // the window blocks' products (as the kernel sums them) equal CSR bit for bit.
-                let coef = form.window_coefficients(a, &level);
+                let coef = form.window_coefficients(a, &level).expect("window coefficients");
+                // Another operator's shape is an error, not a panic.
+                assert!(form.window_coefficients(&CsrMatrix::identity(3), &level).is_err());
                 assert_eq!(coef.len(), form.window_reals());
                 let (wr, w4) = (2 * form.window_radius() + 1, level.width() / 4);
                 let xp = level.embed(&x);

@@ -9,7 +9,8 @@
 //! coefficients of the smoother, and the dense inverse of the coarsest operator (stored as CSR).
 //! On every level but the coarsest, `z = V(b)`:
 //! 1. pre-smoothing: `degree` Chebyshev steps for `D^-1 A` on `[lambda_max / 30, 1.1 lambda_max]`
-//!    from `x = 0` (`lambda_max` by power iterations on the host);
+//!    (grid V-cycles, [`VcycleOptions::grid`]: `lambda_max / 10`) from `x = 0` (`lambda_max` by
+//!    power iterations on the host);
 //! 2. residual `r = b - A x`, restricted by `P^T`;
 //! 3. the coarse correction (recursively; on the coarsest level the dense inverse) prolongated by
 //!    `P` and added to `x`;
@@ -37,8 +38,10 @@
 //!
 //! The plan is a list of [`Op`]s on named level vectors. [`VcyclePlan::apply`] runs it on the host
 //! (the CPU twin); [`GpuVcycle`] runs the same list with the kernels `mg_smooth.wgsl`,
-//! `mg_block.wgsl` and `mg_spmv.wgsl`, one dispatch per op (two for a smoothing step of a level
-//! in block form: its regular blocks and its other rows), all in one compute pass.
+//! `mg_block.wgsl`, `mg_window.wgsl`, `mg_transfer.wgsl` and `mg_spmv.wgsl`, one dispatch per op
+//! (up to three for a smoothing step of a level in block form: its regular blocks, its window
+//! blocks and its other rows; two or three for a transfer between levels in block form), all in
+//! one compute pass.
 //!
 //! # Storage
 //! The device stores the level operators (but the coarsest, which the dense inverse solves),
@@ -92,7 +95,8 @@
 //! whole V-cycle 2.0-2.5 s, 0.45 s. What remained: the block kernels (0.23 s) and the irregular
 //! rows of levels 1 to 5 (0.16 s: their boundary bands are a large share of the small levels).
 //! Window blocks then took levels 1 and 2's boundary bands from 7.8 and 6.9 ms per step (CSR)
-//! to 4.6 and 4.3 ms (f32; the truncated f32 cycle visits levels 0-2 at 1024^2); level 0's
+//! to 4.6-5.4 and 4.3-4.9 ms (f32, two runs; the truncated f32 cycle visits levels 0-2 at
+//! 1024^2); level 0's
 //! 13-point boundary rows took 2.2 ms in CSR and 3.2 ms in window blocks, so they stay in CSR.
 //! `examples/mg_bench.rs --storage all` compares the storages in one run (the issue note has
 //! the figures). On a GPU the same layout gives coalesced `vec4` loads and no index or value
@@ -288,9 +292,11 @@ impl VcycleOptions {
     /// ([`GpuNaturalSchur`], inner solves to 1e-14) in `precision` (resolved: f64 or f32): the
     /// default W-cycle below level 1 in f64, [`VcycleOptions::grid`] in f32, whose host coarse
     /// correction does the W-cycle's work. Measured (`examples/mg_bench.rs --energy laplacian-natural
-    /// --precision both`, lavapipe, inner iterations and solve time at 256^2 / 512^2): f64
-    /// W-cycle 32 / 32 in 6.6 / 26.1 s, f64 V-cycle 47 / 66 in 6.9 / 35.9 s; f32 V-cycle 32 / 32
-    /// in 4.5 / 15.8 s, f32 W-cycle 32 / 32 in 6.0 / 22.6 s.
+    /// --precision both`, lavapipe, inner iterations and solve time at 256^2 / 512^2, before the
+    /// block form): f64 W-cycle 32 / 32 in 6.6 / 26.1 s, f64 V-cycle 47 / 66 in 6.9 / 35.9 s;
+    /// f32 V-cycle 32 / 32 in 4.5 / 15.8 s, f32 W-cycle 32 / 32 in 6.0 / 22.6 s. Since (block
+    /// form, the truncated f32 cycle, [`VcycleOptions::grid`]'s `lambda_max / 10`; one run): f64
+    /// W-cycle 32 / 32 in 3.6 / 11.1 s, f32 V-cycle 25 / 30 in 0.61 / 3.17 s.
     pub fn schur(precision: Precision) -> Self {
         match precision {
             Precision::F32Refined | Precision::F32DoubleSingle => Self::grid(),
@@ -1285,8 +1291,11 @@ impl VcyclePlan {
 
     /// This plan with a cycle that visits only the first `levels` levels (at least 1, at most
     /// all): the last visited level, unless it is the coarsest, is smoothed (pre- and
-    /// post-smoothing, no coarse correction). New values ([`VcyclePlan::with_operators`],
-    /// [`VcyclePlan::with_screened`]) keep the truncation. The f32 device V-cycle is truncated
+    /// post-smoothing, no coarse correction; visited once however many
+    /// [`VcycleOptions::coarse_cycles`]). New values of a grid hierarchy
+    /// ([`VcyclePlan::with_operators`], [`VcyclePlan::with_screened`]) keep the truncation (a
+    /// mesh's [`VcyclePlan::with_screened`] is a fresh plan; [`GpuVcycle::update`] truncates a
+    /// plan like the uploaded one either way). The f32 device V-cycle is truncated
     /// below the host's coarse level (module docs, "f32"; [`VcycleOptions::truncate_f32`]).
     pub fn truncated(mut self, levels: usize) -> Self {
         self.cycle_levels = levels.clamp(1, self.ops.len());
@@ -1299,10 +1308,12 @@ impl VcyclePlan {
         self.cycle_levels
     }
 
-    /// Host bytes this plan holds: its matrices (CSR: 8-byte indices, f64 values) but those it
-    /// shares with another holder (a grid hierarchy's coarse operators and prolongations, which
-    /// [`GridMultigrid::memory_bytes`] counts), diagonals, power iterates, stencil forms, padded
-    /// maps and the block and transfer forms' lists.
+    /// Host bytes this plan holds: its matrices (CSR: 8-byte indices, f64 values), each counted
+    /// only while this plan is its only holder (a grid hierarchy's coarse operators and
+    /// prolongations, which [`GridMultigrid::memory_bytes`] counts, count 0 here, and so does
+    /// every matrix while a clone of this plan, or a plan for new values of it, is alive),
+    /// diagonals, power iterates, stencil forms, padded maps and the block and transfer forms'
+    /// lists.
     pub fn memory_bytes(&self) -> usize {
         let csr = |m: &CsrMatrix| m.nnz() * 16 + (m.nrows() + 1) * 8;
         let own = |m: &Arc<CsrMatrix>| if Arc::strong_count(m) == 1 { csr(m) } else { 0 };
@@ -1479,8 +1490,9 @@ impl VcyclePlan {
             c0: 0.0,
             c1: 1.0,
         });
-        // The coarsest level is solved exactly: one visit suffices.
-        let visits = if l >= self.options.single_visit_levels && l + 1 < coarsest {
+        // The coarsest level is solved exactly: one visit suffices; so does the last level of a
+        // truncated cycle (smoothing only, below it the host's exact level).
+        let visits = if l >= self.options.single_visit_levels && l + 1 < coarsest.min(levels - 1) {
             self.options.coarse_cycles.max(1)
         } else {
             1
@@ -1966,7 +1978,10 @@ impl GpuVcycle {
         let (precision, real) = vcycle_precision(ctx, precision)?;
         let size = real.size();
         let plan = match HostCoarse::level(&plan) {
-            Some(k) if real == Real::F32 && plan.options.truncate_f32 => plan.truncated(k),
+            Some(k) if real == Real::F32 && plan.options.truncate_f32 => {
+                let levels = k.min(plan.cycle_levels);
+                plan.truncated(levels)
+            }
             _ => plan,
         };
         let max_groups = ctx.device.limits().max_compute_workgroups_per_dimension as usize;
@@ -2075,7 +2090,7 @@ impl GpuVcycle {
                             storage(
                                 "multigrid window coefficients",
                                 &real_bytes(
-                                    &f.window_coefficients(&plan.ops[l], level),
+                                    &f.window_coefficients(&plan.ops[l], level)?,
                                     real,
                                     "multigrid window coefficients",
                                 )?,
@@ -2488,7 +2503,7 @@ impl GpuVcycle {
         }
         for (l, buf) in self.values.window_coefs.iter().enumerate() {
             if let (Some(buf), Some(f), Some(level)) = (buf, &layout.blocks[l], &layout.levels[l]) {
-                let c = f.window_coefficients(&plan.ops[l], level);
+                let c = f.window_coefficients(&plan.ops[l], level)?;
                 writes.push((buf, bytes(&c, "multigrid window coefficients")?));
             }
         }
@@ -2573,7 +2588,8 @@ impl GpuVcycle {
         self.ctx.adapter_name()
     }
 
-    /// The host plan (whose [`VcyclePlan::apply`] is the CPU twin).
+    /// The host plan (whose [`VcyclePlan::apply`] is the CPU twin of [`GpuVcycle::apply`]; in f32
+    /// with a host coarse level, truncated above it: [`VcyclePlan::truncated`]).
     pub fn plan(&self) -> &VcyclePlan {
         &self.plan
     }
@@ -2624,7 +2640,10 @@ impl GpuVcycle {
         Ok(())
     }
 
-    /// `z = V(r)` on the device (uploads `r`, reads back `z`).
+    /// `z = V(r)` on the device (uploads `r`, reads back `z`): the plan's cycle alone. In f32 with
+    /// a host coarse level ([`GpuVcycle::host_coarse_level`]) that is the cycle truncated above
+    /// it, a smoother without the coarse levels; [`GpuVcycle::precondition`] adds the host's
+    /// coarse correction (what the solves apply).
     pub fn apply(&self, r: &[f64]) -> Result<Vec<f64>, GlattError> {
         self.check_len(r)?;
         let r_buf = &self.vectors[0][slot_index(Slot::B)];
