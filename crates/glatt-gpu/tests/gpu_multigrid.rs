@@ -67,11 +67,12 @@ fn cpu_twin_is_symmetric_positive_definite() {
 }
 
 /// Whatever the smoother's degree, no step of a program writes a vector it reads (the device
-/// refuses such a dispatch), and the whole and the truncated cycles stay symmetric.
+/// refuses such a dispatch), the whole and the truncated cycles stay symmetric, and a truncated
+/// cycle smoothes its last level once per visit of the level above it (W-cycles too).
 #[test]
 fn no_program_step_writes_what_it_reads() {
     use glatt_gpu::multigrid::Op;
-    let g = disk_two_holes(48);
+    let g = disk_two_holes(96);
     let (a, _) = hessian_system(&g, 1e-3);
     let mg = hierarchy(&g, &a);
     let n = a.nrows();
@@ -83,8 +84,13 @@ fn no_program_step_writes_what_it_reads() {
             ..VcycleOptions::default()
         };
         let plan = VcyclePlan::from_multigrid(&a, &mg, &options).expect("plan");
-        assert!(plan.num_levels() >= 3, "levels {:?}", plan.level_sizes());
-        for plan in [plan.clone(), plan.clone().truncated(2), plan.truncated(1)] {
+        assert!(plan.num_levels() >= 4, "levels {:?}", plan.level_sizes());
+        for plan in [
+            plan.clone(),
+            plan.clone().truncated(3),
+            plan.clone().truncated(2),
+            plan.truncated(1),
+        ] {
             for op in plan.program() {
                 match *op {
                     Op::Smooth { x, xprev, b, out, .. } => {
@@ -95,6 +101,17 @@ fn no_program_step_writes_what_it_reads() {
                     }
                     Op::Spmv { x, y, .. } => assert_ne!(x, y, "degree {degree}: {op:?}"),
                 }
+            }
+            // The last level of a truncated cycle is visited once (pre- and post-smoothing),
+            // also below the W-cycle's first level.
+            let last = plan.cycle_levels() - 1;
+            if degree == 3 && last + 1 < plan.num_levels() {
+                let steps = plan
+                    .program()
+                    .iter()
+                    .filter(|op| matches!(op, Op::Smooth { level, .. } if *level == last))
+                    .count();
+                assert_eq!(steps, 2 * degree, "{} levels visited", plan.cycle_levels());
             }
             let (mut bu, mut bv) = (vec![0.0; n], vec![0.0; n]);
             plan.apply(&u, &mut bu).expect("apply");
