@@ -404,12 +404,8 @@ impl BlockForm {
             .max()
             .unwrap_or(0);
         let mut present = vec![[false; SPAN]; 2 * window_radius + 1];
-        for &i in &window_unknowns {
-            let q = i64::from(map[i as usize]);
-            for (j, _) in a.row(i as usize) {
-                let (d, e) = split_offset(i64::from(map[j]) - q, width);
-                present[(d + window_radius as i64) as usize][(e + MAX_RADIUS as i64) as usize] = true;
-            }
+        for (d, e) in window_unknowns.iter().flat_map(|&i| offsets(i)) {
+            present[(d + window_radius as i64) as usize][(e + MAX_RADIUS as i64) as usize] = true;
         }
         let window_masks: Vec<u32> = present.iter().map(|r| load_mask(r)).collect();
         // The window kernel pays off where its loads (per block and window row the vec4s of x
@@ -420,15 +416,7 @@ impl BlockForm {
         // and 4.3-4.9 ms, 7.8 and 6.9 ms in CSR).
         let vec4_loads: usize = window_masks.iter().map(|&m| window_row_loads(m)).sum();
         let csr_loads: usize = window_unknowns.iter().map(|&i| 3 * a.row(i as usize).count()).sum();
-        let (windows, window_unknowns, row_unknowns, window_radius, window_masks) =
-            if 4 * vec4_loads * windows.len() < csr_loads {
-                (windows, window_unknowns, row_unknowns, window_radius, window_masks)
-            } else {
-                let mut all = row_unknowns;
-                all.extend(window_unknowns);
-                all.sort_unstable();
-                (Vec::new(), Vec::new(), all, 0, vec![0])
-            };
+        let windows_pay = 4 * vec4_loads * windows.len() < csr_loads;
         let rows: Vec<u32> = row_unknowns.iter().map(|&i| map[i as usize]).collect();
         let mut runs = Vec::new();
         let mut i = 0;
@@ -444,7 +432,7 @@ impl BlockForm {
         if blocks.last().is_some_and(|&k| k >= 1 << 28) {
             return None;
         }
-        Some(Self {
+        let form = Self {
             blocks: blocks.into(),
             runs: runs.into(),
             windows: windows.into(),
@@ -458,7 +446,8 @@ impl BlockForm {
             width,
             representative,
             map_position: p as usize,
-        })
+        };
+        Some(if windows_pay { form } else { form.without_windows(level) })
     }
 
     /// The regular blocks' numbers.

@@ -543,8 +543,9 @@ fn device_values<'a>(m: &'a CsrMatrix, form: Option<&'a StencilForm>) -> &'a [f6
 /// layouts, with the list of the rows its kernels visit.
 #[derive(Debug, Clone)]
 struct DeviceMatrix {
-    /// The re-indexed matrix (`None`: the plan's).
-    csr: Option<CsrMatrix>,
+    /// The re-indexed matrix (`None`: the plan's); shared with the storage of new values that
+    /// keep the same matrix (a grid's transfers).
+    csr: Option<Arc<CsrMatrix>>,
     /// The stencil form the device holds (of `csr`, or the plan's).
     form: Option<StencilForm>,
     /// The rows the kernels visit (`None`: all, in order).
@@ -585,7 +586,7 @@ impl DeviceMatrix {
         };
         let list = rows.map(|r| Arc::from(r.map()));
         Ok(Self {
-            csr: Some(csr),
+            csr: Some(Arc::new(csr)),
             form,
             list,
             transfer: None,
@@ -594,7 +595,7 @@ impl DeviceMatrix {
 
     /// The matrix the device multiplies by (`plan_m`: the plan's).
     fn matrix<'a>(&'a self, plan_m: &'a CsrMatrix) -> &'a CsrMatrix {
-        self.csr.as_ref().unwrap_or(plan_m)
+        self.csr.as_deref().unwrap_or(plan_m)
     }
 
     /// The device's `row_ptr` binding: CSR row pointers or the stencil pattern, then the row list.
@@ -673,16 +674,18 @@ struct DeviceLayout {
 const BLOCK_WG: usize = crate::layout::MG_BLOCK_WG as usize;
 
 impl DeviceLayout {
-    /// The storage of `plan` (`previous`: that of the same hierarchy with other values, whose
-    /// stencil forms are tried first): the plan's block and transfer forms
+    /// The storage of `plan` (`previous`: that of the same hierarchy with other values and its
+    /// plan, whose stencil forms are tried first and whose storage of a transfer the plan shares
+    /// is kept as it is): the plan's block and transfer forms
     /// ([`VcyclePlan`] detects them) where they stay within `max_groups` workgroups.
     /// `max_groups`: workgroups per dispatch; `max_reals`: reals per storage binding (the
     /// window coefficients of a level beyond it go to the row kernel).
     fn new(
         plan: &VcyclePlan,
-        previous: Option<&DeviceLayout>,
+        previous: Option<(&DeviceLayout, &VcyclePlan)>,
         (max_groups, max_reals): (usize, usize),
     ) -> Result<Self, GlattError> {
+        let (previous, previous_plan) = (previous.map(|p| p.0), previous.map(|p| p.1));
         let n = plan.ops.len();
         let coarsest = n - 1;
         let mut levels: Vec<Option<PaddedLevel>> = vec![None; n];
@@ -715,7 +718,7 @@ impl DeviceLayout {
         for l in 0..n {
             a.push(match (&blocks[l], a_padded[l].take()) {
                 (Some(f), Some(irregular)) => DeviceMatrix {
-                    csr: Some(irregular),
+                    csr: Some(Arc::new(irregular)),
                     form: None,
                     list: Some(Arc::from(f.rows())),
                     transfer: None,
@@ -736,7 +739,7 @@ impl DeviceLayout {
             .collect();
         let transfers = |mats: &[Arc<CsrMatrix>],
                          forms: &[Option<StencilForm>],
-                         old: Option<&Vec<DeviceMatrix>>,
+                         (old, old_mats): (Option<&Vec<DeviceMatrix>>, Option<&Vec<Arc<CsrMatrix>>>),
                          fine_rows: bool| {
             mats.iter()
                 .enumerate()
@@ -749,9 +752,15 @@ impl DeviceLayout {
                     let form = pairs
                         .get(l)
                         .and_then(|(a, b)| if fine_rows { a.clone() } else { b.clone() });
+                    // The same matrix between the same layouts in the same form: as it was.
+                    let kept = old_mats.and_then(|o| o.get(l)).is_some_and(|o| Arc::ptr_eq(o, m))
+                        && previous.is_some_and(|p| p.levels[r].as_ref() == rows && p.levels[c].as_ref() == cols);
+                    if let Some(dm) = prev(old, l).filter(|dm| kept && dm.transfer == form) {
+                        return Ok(dm.clone());
+                    }
                     if let (Some(t), Some(out), Some(inp)) = (form, rows, cols) {
                         return Ok(DeviceMatrix {
-                            csr: Some(t.irregular_matrix(m, out, inp)?),
+                            csr: Some(Arc::new(t.irregular_matrix(m, out, inp)?)),
                             form: None,
                             list: Some(Arc::from(t.rows())),
                             transfer: Some(t),
@@ -761,8 +770,18 @@ impl DeviceLayout {
                 })
                 .collect::<Result<Vec<_>, GlattError>>()
         };
-        let p = transfers(&plan.p, &plan.forms.p, previous.map(|p| &p.p), true)?;
-        let pt = transfers(&plan.pt, &plan.forms.pt, previous.map(|p| &p.pt), false)?;
+        let p = transfers(
+            &plan.p,
+            &plan.forms.p,
+            (previous.map(|p| &p.p), previous_plan.map(|p| &p.p)),
+            true,
+        )?;
+        let pt = transfers(
+            &plan.pt,
+            &plan.forms.pt,
+            (previous.map(|p| &p.pt), previous_plan.map(|p| &p.pt)),
+            false,
+        )?;
         // Screened Poisson plans: the smoothing system and `M` on level 0's layout.
         let (system, mass) = match (&plan.screened, &levels[0]) {
             (Some(sc), Some(l0)) => (
@@ -2456,7 +2475,7 @@ impl GpuVcycle {
         };
         let max_groups = self.ctx.device.limits().max_compute_workgroups_per_dimension as usize;
         let max_reals = (self.ctx.device.limits().max_storage_buffer_binding_size / self.real.size() as u64) as usize;
-        let layout = DeviceLayout::new(&plan, Some(&self.layout), (max_groups, max_reals))?;
+        let layout = DeviceLayout::new(&plan, Some((&self.layout, &self.plan)), (max_groups, max_reals))?;
         if !layout.same_structure(&plan, &self.layout, &self.plan) {
             // A block form whose rows no longer agree (or a stencil form of a padded level):
             // other index buffers, so upload anew.
@@ -2484,8 +2503,9 @@ impl GpuVcycle {
         ];
         for (bufs, new, old, new_dm, old_dm) in transfers {
             for (buf, ((m, o), (dm, odm))) in bufs.iter().zip(new.iter().zip(old).zip(new_dm.iter().zip(old_dm))) {
-                let values = dm.values(m);
-                if values != odm.values(o) {
+                let (values, old) = (dm.values(m), odm.values(o));
+                // Kept storage (the same matrix): the same values, no comparison needed.
+                if !std::ptr::eq(values, old) && values != old {
                     writes.push((buf, bytes(values, "multigrid transfer")?));
                 }
             }
