@@ -1083,11 +1083,15 @@ impl Smoother<'_> {
                         _ => VcyclePlan::from_screened(a, sp, &VcycleOptions::screened()),
                     };
                 }
+                // The plan shares the system matrix (no copy).
+                let shared = problem.shared_system_matrix();
                 match (grid, old) {
-                    (true, Some(old)) => old.with_operators(a, problem.multigrid().ok_or_else(missing)?),
-                    (true, None) => {
-                        VcyclePlan::from_multigrid(a, problem.multigrid().ok_or_else(missing)?, &VcycleOptions::grid())
-                    }
+                    (true, Some(old)) => old.with_operators(shared, problem.multigrid().ok_or_else(missing)?),
+                    (true, None) => VcyclePlan::from_multigrid(
+                        shared,
+                        problem.multigrid().ok_or_else(missing)?,
+                        &VcycleOptions::grid(),
+                    ),
                     (false, _) => VcyclePlan::from_amg(problem.amg().ok_or_else(missing)?, &VcycleOptions::default()),
                 }
             };

@@ -354,7 +354,7 @@ fn main() -> Result<(), GlattError> {
                     v.setup_s,
                     v.setup_s + solve_s,
                     v.memory,
-                    a.nnz() * 16 + (a.nrows() + 1) * 8
+                    a.memory_bytes()
                 );
                 if let Some(u) = &direct_u {
                     let diff = u.iter().zip(&x).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max)

@@ -566,7 +566,7 @@ impl AggregationAmg {
                 let relax = |i: usize, x: &mut [f64]| {
                     let mut s = b[i];
                     for k in rp[i]..rp[i + 1] {
-                        let j = ci[k];
+                        let j = ci[k] as usize;
                         if j != i {
                             s -= va[k] * x[j];
                         }

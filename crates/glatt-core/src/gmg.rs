@@ -336,7 +336,7 @@ fn gauss_seidel(a: &CsrMatrix, inv_diag: &[f64], b: &[f64], x: &mut [f64], sweep
             let i = start + li;
             let mut s = b[i];
             for k in rp[i]..rp[i + 1] {
-                let j = ci[k];
+                let j = ci[k] as usize;
                 let local = j.wrapping_sub(start);
                 s -= v[k] * if local < len { xs[local] } else { old[j] };
             }
@@ -357,10 +357,13 @@ fn restrict(p: &CsrMatrix, bounds: &[usize], res: &[f64]) -> Vec<f64> {
     let spans: Vec<(usize, usize)> = bounds
         .windows(2)
         .map(|w| {
-            let lo = (w[0]..w[1]).filter(|&i| pp[i] < pp[i + 1]).map(|i| pc[pp[i]]).min();
+            let lo = (w[0]..w[1])
+                .filter(|&i| pp[i] < pp[i + 1])
+                .map(|i| pc[pp[i]] as usize)
+                .min();
             let hi = (w[0]..w[1])
                 .filter(|&i| pp[i] < pp[i + 1])
-                .map(|i| pc[pp[i + 1] - 1] + 1)
+                .map(|i| pc[pp[i + 1] - 1] as usize + 1)
                 .max();
             (lo.unwrap_or(0), hi.unwrap_or(0))
         })
@@ -696,10 +699,10 @@ impl GridMultigrid {
     }
 
     /// Bytes held by the hierarchy beyond the finest operator: per coarse level the CSR operator
-    /// (8-byte indices, f64 values), its component values, the diagonal, and `P`; plus the finest
+    /// ([`CsrMatrix::memory_bytes`]), its component values, the diagonal, and `P`; plus the finest
     /// diagonal. The coarsest Cholesky factor (at most `coarsest_size` unknowns) is not counted.
     pub fn memory_bytes(&self) -> usize {
-        let csr = |m: &CsrMatrix| m.nnz() * 16 + (m.nrows() + 1) * 8;
+        let csr = CsrMatrix::memory_bytes;
         self.fine_inv_diag.len() * 8
             + self
                 .levels

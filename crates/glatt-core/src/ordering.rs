@@ -70,7 +70,7 @@ fn split_along(
     positions: &[[f64; 3]],
     direction: &[f64; 3],
     reach: f64,
-    (row_ptr, col_idx): (&[usize], &[usize]),
+    (row_ptr, col_idx): (&[usize], &[u32]),
     side: &mut [u8],
 ) -> Option<Split> {
     let mut keyed: Vec<(f64, usize)> = ids.iter().map(|&k| (project(&positions[k], direction), k)).collect();
@@ -93,7 +93,11 @@ fn split_along(
             band.push((f, k));
         }
     }
-    let coupled = |k: usize, other: u8| col_idx[row_ptr[k]..row_ptr[k + 1]].iter().any(|&j| side[j] == other);
+    let coupled = |k: usize, other: u8| {
+        col_idx[row_ptr[k]..row_ptr[k + 1]]
+            .iter()
+            .any(|&j| side[j as usize] == other)
+    };
     let boundary_first: Vec<usize> = band
         .iter()
         .filter(|&&(f, k)| f && coupled(k, 2))
@@ -173,6 +177,7 @@ pub fn nested_dissection(a: &CsrMatrix, positions: &[[f64; 3]]) -> Result<Vec<us
     let mut reaches = [0.0f64; 9];
     for i in 0..n {
         for &j in &col_idx[row_ptr[i]..row_ptr[i + 1]] {
+            let j = j as usize;
             let dp = [
                 positions[i][0] - positions[j][0],
                 positions[i][1] - positions[j][1],
@@ -295,7 +300,7 @@ mod tests {
         let mut cols: Vec<usize> = nodes.iter().map(|&(_, c)| c).collect();
         cols.sort_unstable();
         let m = cols[n / 2];
-        let neighbours = |k: usize| q.col_idx()[q.row_ptr()[k]..q.row_ptr()[k + 1]].to_vec();
+        let neighbours = |k: usize| q.row(k).map(|(j, _)| j).collect::<Vec<usize>>();
         let boundary = |left: bool| -> Vec<usize> {
             (0..n)
                 .filter(|&k| (nodes[k].1 < m) == left && neighbours(k).iter().any(|&j| (nodes[j].1 < m) != left))

@@ -22,6 +22,7 @@ use crate::solver::{
 };
 use crate::solver::{Preconditioner, StopRule, Verdict};
 use crate::sparse::CsrMatrix;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// The values computed by a solve, one vector per right-hand side, and what the solve did.
@@ -305,7 +306,9 @@ pub struct SmoothingProblem {
     n: usize,
     mass: Vec<f64>,
     /// The system matrix on the union pattern of `Q` and the diagonal.
-    system: CsrMatrix,
+    /// Shared with device plans ([`SmoothingProblem::shared_system_matrix`]); new values copy it
+    /// first while a plan holds it.
+    system: Arc<CsrMatrix>,
     /// `Q` values aligned with the system pattern (0 where `Q` has no entry).
     q_values: Vec<f64>,
     /// Mass values aligned with the system pattern (nonzero on the diagonal only).
@@ -378,7 +381,7 @@ impl SmoothingProblem {
             energy,
             n,
             mass,
-            system,
+            system: Arc::new(system),
             q_values,
             m_values,
             alpha: None,
@@ -435,8 +438,7 @@ impl SmoothingProblem {
             return Ok(());
         }
         let beta = 1.0 - alpha;
-        for ((v, q), m) in self
-            .system
+        for ((v, q), m) in Arc::make_mut(&mut self.system)
             .values_mut()
             .iter_mut()
             .zip(&self.q_values)
@@ -539,6 +541,12 @@ impl SmoothingProblem {
     /// [`SmoothingProblem::set_alpha`]).
     pub fn system_matrix(&self) -> &CsrMatrix {
         &self.system
+    }
+
+    /// The system matrix, shared (no copy): a holder keeps the values it took, since
+    /// [`SmoothingProblem::set_alpha`] copies a shared matrix before it writes new values.
+    pub fn shared_system_matrix(&self) -> Arc<CsrMatrix> {
+        Arc::clone(&self.system)
     }
 
     /// The energy matrix `Q` on the system pattern (explicit zeros where only `M` has entries).
@@ -798,8 +806,8 @@ impl SmoothingProblem {
                 if let Some((y, est)) = &estimate {
                     if *est <= 0.5 * rule.tol || basis.is_exhausted() {
                         let mut u = basis.combine(y);
-                        let rel = relative_residual(&self.system, &u, b);
-                        let verdict = rule.judge(&self.system, &u, b, rel);
+                        let rel = relative_residual(&*self.system, &u, b);
+                        let verdict = rule.judge(&*self.system, &u, b, rel);
                         if let Verdict::Met { roundoff_floor } = verdict {
                             stats.note_roundoff(roundoff_floor);
                             stats.relative_residual = stats.relative_residual.max(rel);
@@ -812,7 +820,7 @@ impl SmoothingProblem {
                         // refinement of a direct solve (one or two iterations).
                         let precond = solver.factor_preconditioner(&self.system)?;
                         let left = budget.saturating_sub(steps).max(2);
-                        match pcg(&self.system, &precond, b, &mut u, rule, left, &mut |p| {
+                        match pcg(&*self.system, &precond, b, &mut u, rule, left, &mut |p| {
                             progress(Progress { rhs: j, ..p })
                         }) {
                             Ok(info) => {

@@ -255,7 +255,7 @@ impl NaturalSchur {
 
     /// Bytes held: `L_i`, its transpose, `Sigma` with its components and the grid hierarchy.
     pub fn memory_bytes(&self) -> usize {
-        let csr = |m: &CsrMatrix| m.nnz() * 16 + (m.nrows() + 1) * 8;
+        let csr = CsrMatrix::memory_bytes;
         let own =
             csr(&self.l_i) + csr(&self.l_i_t) + csr(&self.sigma) + (self.g_values.len() * 2 + self.mass.len()) * 8;
         own + self.cycle.memory_bytes()

@@ -406,7 +406,7 @@ impl ScreenedPoisson {
     /// Bytes held: `S` and its two component value arrays, the mass, and the grid hierarchy
     /// beyond `S` (the AMG hierarchy of meshes is not counted).
     pub fn memory_bytes(&self) -> usize {
-        let s = self.s.nnz() * 16 + (self.s.nrows() + 1) * 8;
+        let s = self.s.memory_bytes();
         let own = s + (self.l_values.len() + self.m_values.len() + self.mass.len()) * 8;
         own + self.cycle.memory_bytes()
     }

@@ -938,8 +938,9 @@ fn symbolic_cholesky(a: &CsrMatrix, perm: Option<&[usize]>) -> Result<SymbolicCh
             Some(inverse)
         }
     };
-    // A symmetric matrix in CSR is the same arrays read as CSC.
-    let sym = SymbolicSparseColMatRef::new_checked(n, n, a.row_ptr(), None, a.col_idx());
+    // A symmetric matrix in CSR is the same arrays read as CSC (faer's indices: usize).
+    let cols = wide_columns(a);
+    let sym = SymbolicSparseColMatRef::new_checked(n, n, a.row_ptr(), None, &cols);
     let ordering = match (perm, &inverse) {
         (Some(p), Some(inverse)) => SymmetricOrdering::Custom(PermRef::new_checked(p, inverse, n)),
         _ => SymmetricOrdering::Amd,
@@ -950,6 +951,11 @@ fn symbolic_cholesky(a: &CsrMatrix, perm: Option<&[usize]>) -> Result<SymbolicCh
             faer_reason(e)
         ))
     })
+}
+
+/// The column indices of `a` as faer's `usize` indices.
+fn wide_columns(a: &CsrMatrix) -> Vec<usize> {
+    a.col_idx().iter().map(|&c| c as usize).collect()
 }
 
 impl DirectSolver {
@@ -970,7 +976,7 @@ impl DirectSolver {
         Ok(Self {
             n: a.nrows(),
             row_ptr: a.row_ptr().to_vec(),
-            col_idx: a.col_idx().to_vec(),
+            col_idx: wide_columns(a),
             symbolic: Arc::new(symbolic),
             numeric: None,
             factor_seconds: 0.0,
@@ -1064,7 +1070,11 @@ impl DirectSolver {
 
     /// Errors unless `a` has the analysed pattern.
     fn check_pattern(&self, a: &CsrMatrix) -> Result<()> {
-        if a.nrows() != self.n || a.row_ptr() != self.row_ptr.as_slice() || a.col_idx() != self.col_idx.as_slice() {
+        if a.nrows() != self.n
+            || a.row_ptr() != self.row_ptr.as_slice()
+            || a.nnz() != self.col_idx.len()
+            || a.col_idx().iter().zip(&self.col_idx).any(|(&c, &d)| c as usize != d)
+        {
             return Err(GlattError::InvalidInput(
                 "matrix pattern differs from the analysed one".into(),
             ));

@@ -2,7 +2,12 @@
 //!
 //! The one sparse type of glatt: operators are assembled into it, the GPU path uploads its three
 //! arrays as they are, and the direct solver hands its pattern to faer. Column indices within a
-//! row are always sorted and unique.
+//! row are always sorted and unique, and stored as `u32` (4 bytes an entry, as on the device; a
+//! matrix has at most [`MAX_DIMENSION`] rows and columns).
+
+/// The largest number of rows or columns of a [`CsrMatrix`]: column indices are `u32`, and a
+/// transpose's columns are the rows.
+pub const MAX_DIMENSION: usize = u32::MAX as usize;
 
 use crate::error::{GlattError, Result};
 use crate::par::{for_blocks, map_blocks, row_blocks, MIN_PARALLEL_NNZ, PRODUCT_BLOCKS};
@@ -13,16 +18,27 @@ pub struct CsrMatrix {
     nrows: usize,
     ncols: usize,
     row_ptr: Vec<usize>,
-    col_idx: Vec<usize>,
+    col_idx: Vec<u32>,
     values: Vec<f64>,
+}
+
+/// Errors when a `nrows x ncols` matrix exceeds [`MAX_DIMENSION`].
+fn check_dimensions(nrows: usize, ncols: usize) -> Result<()> {
+    if nrows > MAX_DIMENSION || ncols > MAX_DIMENSION {
+        return Err(GlattError::InvalidInput(format!(
+            "a {nrows}x{ncols} sparse matrix exceeds {MAX_DIMENSION} rows or columns"
+        )));
+    }
+    Ok(())
 }
 
 impl CsrMatrix {
     /// Builds `A` from `(row, col, value)` triplets; duplicates are summed (as in libigl and scipy).
     ///
-    /// Errors if an index lies outside `nrows x ncols`. Runs in O(nnz + nrows) plus the sort of
-    /// each row.
+    /// Errors if an index lies outside `nrows x ncols` or a dimension exceeds [`MAX_DIMENSION`].
+    /// Runs in O(nnz + nrows) plus the sort of each row.
     pub fn from_triplets(nrows: usize, ncols: usize, triplets: &[(usize, usize, f64)]) -> Result<Self> {
+        check_dimensions(nrows, ncols)?;
         let mut counts = vec![0usize; nrows + 1];
         for &(r, c, _) in triplets {
             if r >= nrows {
@@ -45,11 +61,12 @@ impl CsrMatrix {
             counts[i + 1] += counts[i];
         }
         let mut next = counts.clone();
-        let mut cols = vec![0usize; triplets.len()];
+        let mut cols = vec![0u32; triplets.len()];
         let mut vals = vec![0.0f64; triplets.len()];
         for &(r, c, v) in triplets {
             let k = next[r];
-            cols[k] = c;
+            // In range: c < ncols <= MAX_DIMENSION.
+            cols[k] = c as u32;
             vals[k] = v;
             next[r] += 1;
         }
@@ -58,12 +75,12 @@ impl CsrMatrix {
         row_ptr.push(0);
         let mut col_idx = Vec::with_capacity(triplets.len());
         let mut values = Vec::with_capacity(triplets.len());
-        let mut scratch: Vec<(usize, f64)> = Vec::new();
+        let mut scratch: Vec<(u32, f64)> = Vec::new();
         for r in 0..nrows {
             scratch.clear();
             scratch.extend((counts[r]..counts[r + 1]).map(|k| (cols[k], vals[k])));
             scratch.sort_unstable_by_key(|&(c, _)| c);
-            let mut last: Option<usize> = None;
+            let mut last: Option<u32> = None;
             for &(c, v) in &scratch {
                 if last == Some(c) {
                     if let Some(x) = values.last_mut() {
@@ -87,14 +104,15 @@ impl CsrMatrix {
     }
 
     /// Builds a matrix from raw CSR arrays, checking every invariant (monotone `row_ptr`, sorted
-    /// unique in-range columns, matching lengths).
+    /// unique in-range columns, matching lengths, dimensions within [`MAX_DIMENSION`]).
     pub fn from_csr(
         nrows: usize,
         ncols: usize,
         row_ptr: Vec<usize>,
-        col_idx: Vec<usize>,
+        col_idx: Vec<u32>,
         values: Vec<f64>,
     ) -> Result<Self> {
+        check_dimensions(nrows, ncols)?;
         if row_ptr.len() != nrows + 1 {
             return Err(GlattError::LengthMismatch {
                 what: "CSR row pointer".into(),
@@ -113,10 +131,10 @@ impl CsrMatrix {
             }
             let row = &col_idx[row_ptr[r]..row_ptr[r + 1]];
             for (k, &c) in row.iter().enumerate() {
-                if c >= ncols {
+                if c as usize >= ncols {
                     return Err(GlattError::IndexOutOfRange {
                         what: "column".into(),
-                        index: c,
+                        index: c as usize,
                         len: ncols,
                     });
                 }
@@ -136,14 +154,15 @@ impl CsrMatrix {
         })
     }
 
-    /// The `n x n` diagonal matrix with the given diagonal.
+    /// The `n x n` diagonal matrix with the given diagonal (`n` at most [`MAX_DIMENSION`]: an
+    /// f64 slice that long would take 32 GiB).
     pub fn from_diagonal(diag: &[f64]) -> Self {
         let n = diag.len();
         Self {
             nrows: n,
             ncols: n,
             row_ptr: (0..=n).collect(),
-            col_idx: (0..n).collect(),
+            col_idx: (0..n as u32).collect(),
             values: diag.to_vec(),
         }
     }
@@ -182,12 +201,16 @@ impl CsrMatrix {
         &self.row_ptr
     }
     /// Column index of every stored entry.
-    pub fn col_idx(&self) -> &[usize] {
+    pub fn col_idx(&self) -> &[u32] {
         &self.col_idx
     }
     /// Value of every stored entry.
     pub fn values(&self) -> &[f64] {
         &self.values
+    }
+    /// Bytes of the three arrays: 4 per column index, 8 per value, 8 per row pointer.
+    pub fn memory_bytes(&self) -> usize {
+        self.nnz() * (4 + 8) + (self.nrows + 1) * 8
     }
     /// Mutable values: the pattern stays fixed, so this is how numeric updates are made.
     pub fn values_mut(&mut self) -> &mut [f64] {
@@ -199,18 +222,18 @@ impl CsrMatrix {
         let range = self.row_ptr[r]..self.row_ptr[r + 1];
         self.col_idx[range.clone()]
             .iter()
-            .copied()
+            .map(|&c| c as usize)
             .zip(self.values[range].iter().copied())
     }
 
     /// Position of entry `(r, c)` in the value array, if it is stored.
     pub fn position(&self, r: usize, c: usize) -> Option<usize> {
-        if r >= self.nrows {
+        if r >= self.nrows || c >= self.ncols {
             return None;
         }
         let start = self.row_ptr[r];
         self.col_idx[start..self.row_ptr[r + 1]]
-            .binary_search(&c)
+            .binary_search(&(c as u32))
             .ok()
             .map(|k| start + k)
     }
@@ -252,7 +275,7 @@ impl CsrMatrix {
                 let r = start + li;
                 let mut s = 0.0;
                 for k in self.row_ptr[r]..self.row_ptr[r + 1] {
-                    s += self.values[k] * x[self.col_idx[k]];
+                    s += self.values[k] * x[self.col_idx[k] as usize];
                 }
                 *yr = s;
             }
@@ -275,6 +298,7 @@ impl CsrMatrix {
                 let range = self.row_ptr[row]..self.row_ptr[row + 1];
                 let (mut s, mut err) = (b[row], 0.0);
                 for (&c, &v) in self.col_idx[range.clone()].iter().zip(&self.values[range]) {
+                    let c = c as usize;
                     // -v x_c = p + e exactly.
                     let p = -v * x[c];
                     let e = (-v).mul_add(x[c], -p);
@@ -311,19 +335,20 @@ impl CsrMatrix {
     pub fn transpose(&self) -> Self {
         let mut counts = vec![0usize; self.ncols + 1];
         for &c in &self.col_idx {
-            counts[c + 1] += 1;
+            counts[c as usize + 1] += 1;
         }
         for i in 0..self.ncols {
             counts[i + 1] += counts[i];
         }
         let mut next = counts.clone();
-        let mut col_idx = vec![0usize; self.nnz()];
+        let mut col_idx = vec![0u32; self.nnz()];
         let mut values = vec![0.0; self.nnz()];
         for r in 0..self.nrows {
             for k in self.row_ptr[r]..self.row_ptr[r + 1] {
-                let c = self.col_idx[k];
+                let c = self.col_idx[k] as usize;
                 let dst = next[c];
-                col_idx[dst] = r;
+                // r < nrows <= MAX_DIMENSION.
+                col_idx[dst] = r as u32;
                 values[dst] = self.values[k];
                 next[c] += 1;
             }
@@ -392,22 +417,23 @@ impl CsrMatrix {
             let mut lens = Vec::with_capacity(rows.len());
             let mut col_idx = Vec::new();
             let mut values: Vec<Vec<f64>> = vec![Vec::new(); sets];
-            let mut cols: Vec<usize> = Vec::new();
+            let mut cols: Vec<u32> = Vec::new();
             // The values of the current entry of A per set (when A has several).
             let mut av = vec![0.0; sets];
             let (a0, b0) = (a_sets[0], b_sets[0]);
             for r in rows {
                 cols.clear();
                 for ka in self.row_ptr[r]..self.row_ptr[r + 1] {
-                    let k = self.col_idx[ka];
+                    let k = self.col_idx[ka] as usize;
                     let (lo, hi) = (other.row_ptr[k], other.row_ptr[k + 1]);
                     if sets == 1 {
                         let a = a0[ka];
-                        for (&c, &b) in other.col_idx[lo..hi].iter().zip(&b0[lo..hi]) {
+                        for (&cu, &b) in other.col_idx[lo..hi].iter().zip(&b0[lo..hi]) {
+                            let c = cu as usize;
                             if marker[c] != r {
                                 marker[c] = r;
                                 acc[c] = 0.0;
-                                cols.push(c);
+                                cols.push(cu);
                             }
                             acc[c] += a * b;
                         }
@@ -420,12 +446,13 @@ impl CsrMatrix {
                     }
                     let a = a0[ka];
                     for kb in lo..hi {
-                        let c = other.col_idx[kb];
+                        let cu = other.col_idx[kb];
+                        let c = cu as usize;
                         let slot = &mut acc[c * sets..(c + 1) * sets];
                         if marker[c] != r {
                             marker[c] = r;
                             slot.iter_mut().for_each(|v| *v = 0.0);
-                            cols.push(c);
+                            cols.push(cu);
                         }
                         if left_sets {
                             let b = b0[kb];
@@ -438,7 +465,7 @@ impl CsrMatrix {
                 cols.sort_unstable();
                 col_idx.extend_from_slice(&cols);
                 for (s, vals) in values.iter_mut().enumerate() {
-                    vals.extend(cols.iter().map(|&c| acc[c * sets + s]));
+                    vals.extend(cols.iter().map(|&c| acc[c as usize * sets + s]));
                 }
                 lens.push(cols.len());
             }
@@ -526,8 +553,9 @@ impl CsrMatrix {
             let (mut i, ie) = (self.row_ptr[r], self.row_ptr[r + 1]);
             let (mut j, je) = (other.row_ptr[r], other.row_ptr[r + 1]);
             while i < ie || j < je {
-                let ci = if i < ie { self.col_idx[i] } else { usize::MAX };
-                let cj = if j < je { other.col_idx[j] } else { usize::MAX };
+                // u32::MAX is no column (at most MAX_DIMENSION columns, so indices < u32::MAX).
+                let ci = if i < ie { self.col_idx[i] } else { u32::MAX };
+                let cj = if j < je { other.col_idx[j] } else { u32::MAX };
                 if ci == cj {
                     col_idx.push(ci);
                     values.push(a * self.values[i] + b * other.values[j]);
@@ -599,7 +627,10 @@ impl CsrMatrix {
         let mut col_idx = Vec::new();
         let mut values = Vec::new();
         for r in 0..self.nrows {
-            for (c, v) in self.row(r) {
+            for (&c, &v) in self.col_idx[self.row_ptr[r]..self.row_ptr[r + 1]]
+                .iter()
+                .zip(&self.values[self.row_ptr[r]..self.row_ptr[r + 1]])
+            {
                 if v.abs() > threshold {
                     col_idx.push(c);
                     values.push(v);
@@ -790,5 +821,23 @@ mod tests {
         assert_eq!(s.to_dense(), vec![vec![1.0, 0.0], vec![0.0, 3.0]]);
         assert_eq!(a.mul_vec(&[1.0, 2.0, 3.0, 4.0]), vec![6.0, -1.0, 8.0]);
         assert!(CsrMatrix::from_csr(1, 2, vec![0, 2], vec![1, 0], vec![1.0, 1.0]).is_err());
+    }
+
+    #[test]
+    fn u32_columns_reach_the_largest_dimension_and_no_further() {
+        // The last column index a u32 holds (no storage proportional to ncols is needed).
+        let last = MAX_DIMENSION - 1;
+        let a = CsrMatrix::from_triplets(2, MAX_DIMENSION, &[(1, last, 2.5), (0, 3, 1.0)]).expect("fits");
+        assert_eq!(a.row(1).collect::<Vec<_>>(), vec![(last, 2.5)]);
+        assert_eq!((a.get(1, last), a.get(1, last - 1), a.get(0, 3)), (2.5, 0.0, 1.0));
+        assert_eq!(a.position(1, MAX_DIMENSION), None);
+        assert_eq!(a.memory_bytes(), 2 * 12 + 3 * 8);
+        let wide = CsrMatrix::from_triplets(1, MAX_DIMENSION + 1, &[]);
+        assert!(matches!(wide, Err(GlattError::InvalidInput(m)) if m.contains("exceeds")));
+        let tall = CsrMatrix::from_csr(MAX_DIMENSION + 1, 1, vec![0; 2], vec![], vec![]);
+        assert!(tall.is_err());
+        let c = CsrMatrix::from_csr(1, MAX_DIMENSION, vec![0, 1], vec![u32::MAX - 1], vec![4.0]).expect("fits");
+        assert_eq!(c.get(0, last), 4.0);
+        assert!(CsrMatrix::from_csr(1, 5, vec![0, 1], vec![5], vec![4.0]).is_err());
     }
 }

@@ -252,7 +252,8 @@ fn main() -> Result<(), GlattError> {
     for n in sizes {
         let g = disk_with_two_holes(n)?;
         let q = g.energy_matrix(energy)?;
-        let a = q.add_scaled(alpha, &CsrMatrix::from_diagonal(&g.mass_diagonal()), 1.0 - alpha)?;
+        // Shared with the plans, as a problem's system matrix is (no copy of A_0 in plan_bytes).
+        let a = std::sync::Arc::new(q.add_scaled(alpha, &CsrMatrix::from_diagonal(&g.mass_diagonal()), 1.0 - alpha)?);
         // The right-hand side of glatt-core's multigrid tests: smooth plus deterministic noise.
         let b: Vec<f64> = g
             .positions()
@@ -385,7 +386,7 @@ fn main() -> Result<(), GlattError> {
             ]);
             let iterations = outcome(
                 &mut f,
-                r.as_ref().map(|o| (o.iterations, relative_residual(&a, &o.x, &b))),
+                r.as_ref().map(|o| (o.iterations, relative_residual(&*a, &o.x, &b))),
             )?;
             if let Ok(o) = &r {
                 f.push(("restarts", o.restarts.to_string()));
@@ -436,7 +437,7 @@ fn main() -> Result<(), GlattError> {
         for _ in 0..repeat {
             let mut x = vec![0.0; a.nrows()];
             let t = Instant::now();
-            r = pcg(&a, cpu_pre, &b, &mut x, rule, 200, &mut |_| true);
+            r = pcg(&*a, cpu_pre, &b, &mut x, rule, 200, &mut |_| true);
             times.push(t.elapsed().as_secs_f64());
         }
         let (median, min) = spread(&mut times);
@@ -452,7 +453,7 @@ fn main() -> Result<(), GlattError> {
         // CPU Jacobi PCG (capped).
         let mut x = vec![0.0; a.nrows()];
         let t = Instant::now();
-        let r = pcg(&a, &Jacobi::new(&a), &b, &mut x, rule, jacobi_cap, &mut |_| true);
+        let r = pcg(&*a, &Jacobi::new(&a), &b, &mut x, rule, jacobi_cap, &mut |_| true);
         let mut f = common("cpu-jacobi-pcg");
         outcome(&mut f, r.as_ref().map(|i| (i.iterations, i.relative_residual)))?;
         f.push(("solve_seconds", format!("{:.4}", t.elapsed().as_secs_f64())));

@@ -145,8 +145,8 @@ pub fn reindex(
     }
     let nrows = rows.map_or(m.nrows(), PaddedLevel::len);
     let ncols = cols.map_or(m.ncols(), PaddedLevel::len);
-    let col_idx: Vec<usize> = match cols {
-        Some(c) => m.col_idx().iter().map(|&j| c.map[j] as usize).collect(),
+    let col_idx: Vec<u32> = match cols {
+        Some(c) => m.col_idx().iter().map(|&j| c.map[j as usize]).collect(),
         None => m.col_idx().to_vec(),
     };
     let row_ptr = match rows {
@@ -250,9 +250,10 @@ fn same_row(a: &CsrMatrix, map: &[u32], i: usize, k: usize) -> bool {
     let (si, sk) = (rp[i]..rp[i + 1], rp[k]..rp[k + 1]);
     let (pi, pk) = (i64::from(map[i]), i64::from(map[k]));
     si.len() == sk.len()
-        && si
-            .zip(sk)
-            .all(|(s, t)| i64::from(map[ci[s]]) - pi == i64::from(map[ci[t]]) - pk && v[s].to_bits() == v[t].to_bits())
+        && si.zip(sk).all(|(s, t)| {
+            i64::from(map[ci[s] as usize]) - pi == i64::from(map[ci[t] as usize]) - pk
+                && v[s].to_bits() == v[t].to_bits()
+        })
 }
 
 /// Rows `unknowns` of `m` at the padded positions `positions` (ascending) of `out`, their columns
@@ -271,7 +272,7 @@ fn rows_in_layout(
     for (&i, &p) in unknowns.iter().zip(positions) {
         row_ptr[next + 1..=p as usize].fill(cols.len());
         for (j, v) in m.row(i as usize) {
-            cols.push(inp.map[j] as usize);
+            cols.push(inp.map[j]);
             vals.push(v);
         }
         row_ptr[p as usize + 1] = cols.len();

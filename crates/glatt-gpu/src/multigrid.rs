@@ -411,6 +411,34 @@ pub enum Op {
     },
 }
 
+/// A finest operator handed to a plan ([`VcyclePlan::from_multigrid`],
+/// [`VcyclePlan::with_operators`]): a borrowed matrix, which the plan copies, or a shared one
+/// (`Arc<CsrMatrix>` or `&Arc<CsrMatrix>`, for example
+/// [`glatt_core::problem::SmoothingProblem::shared_system_matrix`]), which it holds without a copy (at
+/// 1024^2 the system matrix is 0.1 GB).
+pub trait FineOperator {
+    /// The operator as the plan holds it.
+    fn into_shared(self) -> Arc<CsrMatrix>;
+}
+
+impl FineOperator for &CsrMatrix {
+    fn into_shared(self) -> Arc<CsrMatrix> {
+        Arc::new(self.clone())
+    }
+}
+
+impl FineOperator for Arc<CsrMatrix> {
+    fn into_shared(self) -> Arc<CsrMatrix> {
+        self
+    }
+}
+
+impl FineOperator for &Arc<CsrMatrix> {
+    fn into_shared(self) -> Arc<CsrMatrix> {
+        Arc::clone(self)
+    }
+}
+
 /// Where a [`VcyclePlan`]'s hierarchy comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum VcycleKind {
@@ -625,7 +653,7 @@ impl DeviceMatrix {
     fn columns(&self, plan_m: &CsrMatrix) -> Vec<u32> {
         match &self.form {
             Some(f) => f.columns().to_vec(),
-            None => self.matrix(plan_m).col_idx().iter().map(|&i| i as u32).collect(),
+            None => self.matrix(plan_m).col_idx().to_vec(),
         }
     }
 
@@ -893,7 +921,7 @@ fn spmv(a: &CsrMatrix, x: &[f64], y: &mut [f64]) {
     for (i, yi) in y.iter_mut().enumerate() {
         let mut s = 0.0;
         for k in rp[i]..rp[i + 1] {
-            s += v[k] * x[ci[k]];
+            s += v[k] * x[ci[k] as usize];
         }
         *yi = s;
     }
@@ -1000,7 +1028,8 @@ fn dense_inverse(a: &CsrMatrix) -> Result<CsrMatrix, GlattError> {
         *v *= s[k / n] * s[k % n];
     }
     let row_ptr = (0..=n).map(|i| i * n).collect();
-    let col_idx = (0..n * n).map(|k| k % n).collect();
+    // n is a coarsest level's size (a few hundred), so k % n fits u32.
+    let col_idx = (0..n * n).map(|k| (k % n) as u32).collect();
     CsrMatrix::from_csr(n, n, row_ptr, col_idx, inv)
 }
 
@@ -1048,9 +1077,14 @@ fn screened_parts(system: &CsrMatrix, sp: &ScreenedPoisson) -> Result<ScreenedPa
 }
 
 impl VcyclePlan {
-    /// The plan for the hierarchy of `mg` with finest operator `a0` (the system matrix).
-    pub fn from_multigrid(a0: &CsrMatrix, mg: &GridMultigrid, options: &VcycleOptions) -> Result<Self, GlattError> {
-        let mut ops = vec![Arc::new(a0.clone())];
+    /// The plan for the hierarchy of `mg` with finest operator `a0` (the system matrix; copied
+    /// unless shared, [`FineOperator`]).
+    pub fn from_multigrid(
+        a0: impl FineOperator,
+        mg: &GridMultigrid,
+        options: &VcycleOptions,
+    ) -> Result<Self, GlattError> {
+        let mut ops = vec![a0.into_shared()];
         ops.extend(mg.shared_coarse_operators());
         let p: Vec<Arc<CsrMatrix>> = mg.shared_prolongations().collect();
         Self::check_levels(&ops, &p, options)?;
@@ -1061,9 +1095,10 @@ impl VcyclePlan {
 
     /// The plan for the same hierarchy with new numeric values (a new alpha): the level operators
     /// of `mg` and `a0` with this plan's prolongations, restrictions and options (the transposes
-    /// are not recomputed). Errors when the levels do not match this plan's.
-    pub fn with_operators(&self, a0: &CsrMatrix, mg: &GridMultigrid) -> Result<Self, GlattError> {
-        let mut ops = vec![Arc::new(a0.clone())];
+    /// are not recomputed; `a0` copied unless shared, [`FineOperator`]). Errors when the levels
+    /// do not match this plan's.
+    pub fn with_operators(&self, a0: impl FineOperator, mg: &GridMultigrid) -> Result<Self, GlattError> {
+        let mut ops = vec![a0.into_shared()];
         ops.extend(mg.shared_coarse_operators());
         self.with_levels(ops, None)
     }
@@ -1327,14 +1362,14 @@ impl VcyclePlan {
         self.cycle_levels
     }
 
-    /// Host bytes this plan holds: its matrices (CSR: 8-byte indices, f64 values), each counted
+    /// Host bytes this plan holds: its matrices ([`CsrMatrix::memory_bytes`]), each counted
     /// only while this plan is its only holder (a grid hierarchy's coarse operators and
     /// prolongations, which [`GridMultigrid::memory_bytes`] counts, count 0 here, and so does
     /// every matrix while a clone of this plan, or a plan for new values of it, is alive),
     /// diagonals, power iterates, stencil forms, padded maps and the block and transfer forms'
     /// lists.
     pub fn memory_bytes(&self) -> usize {
-        let csr = |m: &CsrMatrix| m.nnz() * 16 + (m.nrows() + 1) * 8;
+        let csr = CsrMatrix::memory_bytes;
         let own = |m: &Arc<CsrMatrix>| if Arc::strong_count(m) == 1 { csr(m) } else { 0 };
         let vectors = |v: &[Vec<f64>]| v.iter().map(|x| x.len() * 8).sum::<usize>();
         let forms = |f: &[Option<StencilForm>]| f.iter().flatten().map(StencilForm::bytes).sum::<usize>();
@@ -1974,7 +2009,7 @@ impl GpuVcycle {
     /// dispatches, in f64 where the adapter has `SHADER_F64`, else in f32 ([`GpuVcycle::new`]).
     pub fn from_multigrid(
         ctx: &GpuContext,
-        a0: &CsrMatrix,
+        a0: impl FineOperator,
         mg: &GridMultigrid,
         options: &VcycleOptions,
     ) -> Result<Self, GlattError> {

@@ -153,14 +153,14 @@ impl StencilForm {
                     blocks.push(s as u32);
                     let mut k = rp[i];
                     for &w in &all_widths[s] {
-                        blocks.push(ci[k] as u32);
+                        blocks.push(ci[k]);
                         k += w as usize;
                     }
                     regular += 1;
                 }
                 None => {
                     codes.push(IRREGULAR | (irr_ptr.len() as u32 - 1));
-                    col.extend(ci[rp[i]..rp[i + 1]].iter().map(|&j| j as u32));
+                    col.extend_from_slice(&ci[rp[i]..rp[i + 1]]);
                     values.extend_from_slice(row);
                     irr_ptr.push(u32::try_from(col.len()).ok()?);
                 }
@@ -237,7 +237,7 @@ impl StencilForm {
                 }
                 let mut k = rp[i];
                 for (dd, &w) in widths.iter().enumerate() {
-                    if ci[k] != p[b + 1 + dd] as usize {
+                    if ci[k] != p[b + 1 + dd] {
                         return None;
                     }
                     k += w as usize;
@@ -255,8 +255,7 @@ impl StencilForm {
                 let e = (code & !IRREGULAR) as usize;
                 let (start, end) = (p[q + e] as usize, p[q + e + 1] as usize);
                 let cols = &ci[rp[i]..rp[i + 1]];
-                if cols.len() != end - start || !cols.iter().zip(&self.col[start..end]).all(|(&j, &c)| j == c as usize)
-                {
+                if cols.len() != end - start || !cols.iter().zip(&self.col[start..end]).all(|(&j, &c)| j == c) {
                     return None;
                 }
                 values[start..end].copy_from_slice(row);

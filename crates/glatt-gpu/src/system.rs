@@ -278,13 +278,12 @@ impl GpuSystem {
             ));
         }
         let row_ptr: Vec<u32> = a.row_ptr().iter().map(|&v| v as u32).collect();
-        let col_idx: Vec<u32> = a.col_idx().iter().map(|&v| v as u32).collect();
         let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
         let op_a = ctx.buffer("csr row_ptr", (row_ptr.len() * 4) as u64, storage)?;
-        let op_b = ctx.buffer("csr col_idx", (col_idx.len() * 4) as u64, storage)?;
+        let op_b = ctx.buffer("csr col_idx", (a.nnz() * 4) as u64, storage)?;
         let op_c = ctx.buffer("csr values", (a.nnz() * real.size()) as u64, storage)?;
         ctx.queue.write_buffer(&op_a, 0, bytemuck::cast_slice(&row_ptr));
-        ctx.queue.write_buffer(&op_b, 0, bytemuck::cast_slice(&col_idx));
+        ctx.queue.write_buffer(&op_b, 0, bytemuck::cast_slice(a.col_idx()));
         ctx.queue.write_buffer(&op_c, 0, &to_bytes(a.values(), real));
         let op_groups = (n as u32).div_ceil(WG);
         let max_dim = ctx.device.limits().max_compute_workgroups_per_dimension;

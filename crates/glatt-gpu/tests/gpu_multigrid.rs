@@ -1028,7 +1028,7 @@ fn an_update_that_breaks_a_block_form_uploads_anew() {
     let mid = g.unknown(32, 32).expect("an interior node");
     let mut a2 = a.clone();
     let rp = a2.row_ptr().to_vec();
-    let ci = a2.col_idx().to_vec();
+    let ci: Vec<usize> = a2.col_idx().iter().map(|&c| c as usize).collect();
     for row in 0..a2.nrows() {
         for (k, &col) in ci.iter().enumerate().take(rp[row + 1]).skip(rp[row]) {
             if row == mid || col == mid {

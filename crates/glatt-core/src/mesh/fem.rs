@@ -190,7 +190,8 @@ impl TriMesh {
             self.num_vertices(),
             self.num_vertices(),
             self.topo.adj_ptr.clone(),
-            self.topo.adj_cols.clone(),
+            // Vertex indices; from_csr rejects more vertices than u32 columns.
+            self.topo.adj_cols.iter().map(|&c| c as u32).collect(),
             vals,
         )
     }
@@ -236,7 +237,7 @@ impl TriMesh {
         for b in 0..nb {
             for v in 0..n {
                 for s in ptr[v]..ptr[v + 1] {
-                    col_idx.push(cols[s]);
+                    col_idx.push(cols[s] as u32);
                     values.push(vals[s * nb + b]);
                 }
                 row_ptr.push(col_idx.len());
@@ -329,7 +330,7 @@ impl TriMesh {
             }
             row_cols.sort_unstable();
             for &c in &row_cols {
-                col_idx.push(c);
+                col_idx.push(c as u32);
                 values.push(acc[c]);
             }
             row_ptr.push(col_idx.len());
