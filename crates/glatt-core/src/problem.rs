@@ -1659,6 +1659,33 @@ mod tests {
     }
 
     #[test]
+    fn a_shared_system_matrix_keeps_its_values_when_alpha_changes() {
+        let g = crate::GridDomain::from_fn(16, 16, 1.0 / 15.0, |x, y| (x - 0.5).hypot(y - 0.5) < 0.45).expect("disk");
+        let mut p = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
+        p.set_alpha(1e-3).expect("alpha");
+        let held = p.shared_system_matrix();
+        assert!(std::ptr::eq(&*held, p.system_matrix()), "shared, not copied");
+        let before = held.values().to_vec();
+        p.set_alpha(1e-2).expect("alpha");
+        // The holder keeps the old values; the problem has the new ones on the same pattern.
+        assert_eq!(held.values(), before.as_slice());
+        assert!(!std::ptr::eq(&*held, p.system_matrix()));
+        assert_eq!(p.system_matrix().col_idx(), held.col_idx());
+        let expected: Vec<f64> = p
+            .q_values
+            .iter()
+            .zip(&p.m_values)
+            .map(|(q, m)| 1e-2 * q + (1.0 - 1e-2) * m)
+            .collect();
+        assert_eq!(p.system_matrix().values(), expected.as_slice());
+        // Unshared again: new values are written in place.
+        drop(held);
+        let at = p.system_matrix() as *const CsrMatrix;
+        p.set_alpha(2e-2).expect("alpha");
+        assert!(std::ptr::eq(at, p.system_matrix()));
+    }
+
+    #[test]
     fn reused_factor_budget_is_a_factorisation_in_iterations() {
         assert_eq!(reused_factor_budget(0.12, 0.005), 20);
         assert_eq!(reused_factor_budget(10.0, 0.01), REUSED_FACTOR_MAX_ITERATIONS);

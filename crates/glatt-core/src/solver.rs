@@ -1004,6 +1004,13 @@ impl DirectSolver {
         self.symbolic.len_val()
     }
 
+    /// Bytes this solver holds: the factor's values once factored (8 per non-zero) and its copy
+    /// of the analysed pattern (8 per row pointer and column index); faer's symbolic structure
+    /// (supernode and row lists, a small fraction of the values) is not counted.
+    pub fn memory_bytes(&self) -> usize {
+        self.numeric.as_ref().map_or(0, |v| v.len() * 8) + (self.row_ptr.len() + self.col_idx.len()) * 8
+    }
+
     /// Numeric Cholesky factorisation of `a`, which must have the analysed pattern.
     pub fn factorize(&mut self, a: &CsrMatrix) -> Result<()> {
         self.check_pattern(a)?;

@@ -27,7 +27,9 @@
 //!
 //! Memory: the direct line's `factor_bytes` (its factor's values); each grid device line's
 //! `device_bytes`, `hierarchy_bytes` (`GridMultigrid::memory_bytes`, null for the screened
-//! Poisson hierarchy) and `plan_bytes` (`VcyclePlan::memory_bytes`, the plan's own host copies).
+//! Poisson hierarchy), `plan_bytes` (`VcyclePlan::memory_bytes`, the plan's own host copies; the
+//! system matrix is shared with it) and `host_bytes` (`GpuVcycle::host_bytes`: the device
+//! layout's host side and the host coarse level's factor).
 //!
 //! `--accept-roundoff`: every solve also stops, converged, at the f64 round-off floor of the
 //! system where that lies above `--tol` (`StopRule::accept_roundoff`; from 512^2 on 1e-8 does).
@@ -37,7 +39,7 @@
 //!
 //! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T] [--accept-roundoff] [--repeat R]
 //! [--energy hessian|laplacian|laplacian-natural] [--cycle v|w|default] [--storage S]
-//! [--precision P] [n ...]`
+//! [--precision P] [--host-rows N] [n ...]`
 //! (default 256 512).
 
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
@@ -190,6 +192,17 @@ fn main() -> Result<(), GlattError> {
         args.remove(i);
     }
     let rule = StopRule { tol, accept_roundoff };
+    // `--host-rows N`: the f32 device path's host coarse level is the first with at most N rows
+    // (`VcycleOptions::host_coarse_max_rows`; default the library's).
+    let mut host_rows: Option<usize> = None;
+    if let Some(i) = args.iter().position(|a| a == "--host-rows") {
+        host_rows = Some(
+            args.get(i + 1)
+                .and_then(|v| v.parse().ok())
+                .ok_or_else(|| GlattError::InvalidInput("--host-rows needs a number of rows".into()))?,
+        );
+        args.drain(i..i + 2);
+    }
     // `--cycle v|w`: V-cycles or W-cycles below level 1, CPU and device (default: the library's
     // choices: on the device a V-cycle, for Sigma a W-cycle in f64; on the CPU a W-cycle).
     let mut cycles: Option<usize> = None;
@@ -353,6 +366,9 @@ fn main() -> Result<(), GlattError> {
                     if let Some(c) = cycles {
                         o.coarse_cycles = c;
                     }
+                    if let Some(r) = host_rows {
+                        o.host_coarse_max_rows = r;
+                    }
                     VcyclePlan::from_multigrid(&a, mg, &o)?
                 }
                 (None, None) => return Err(GlattError::InvalidInput("no hierarchy".into())),
@@ -414,6 +430,7 @@ fn main() -> Result<(), GlattError> {
                     mg.as_ref().map_or("null".into(), |m| m.memory_bytes().to_string()),
                 ),
                 ("plan_bytes", gpu.plan().memory_bytes().to_string()),
+                ("host_bytes", gpu.host_bytes().to_string()),
                 // Hierarchy, plan, upload and solve: what the direct solve's seconds compare with.
                 (
                     "time_to_solution_seconds",

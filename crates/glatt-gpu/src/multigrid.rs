@@ -702,6 +702,30 @@ struct DeviceLayout {
 const BLOCK_WG: usize = crate::layout::MG_BLOCK_WG as usize;
 
 impl DeviceLayout {
+    /// Host bytes of this layout: re-indexed matrices, stencil forms, row lists, padded maps
+    /// and block and transfer forms' lists.
+    fn memory_bytes(&self) -> usize {
+        let matrix = |m: &DeviceMatrix| {
+            m.csr.as_deref().map_or(0, CsrMatrix::memory_bytes)
+                + m.form.as_ref().map_or(0, StencilForm::bytes)
+                + m.list.as_ref().map_or(0, |l| 4 * l.len())
+                + m.transfer
+                    .as_ref()
+                    .map_or(0, |t| 4 * (t.lists()[0].len() + t.lists()[1].len() + t.rows().len()))
+        };
+        self.levels.iter().flatten().map(|l| 4 * l.map().len()).sum::<usize>()
+            + self.blocks.iter().flatten().map(BlockForm::bytes).sum::<usize>()
+            + self
+                .a
+                .iter()
+                .chain(&self.p)
+                .chain(&self.pt)
+                .chain(&self.system)
+                .chain(&self.mass)
+                .map(matrix)
+                .sum::<usize>()
+    }
+
     /// The storage of `plan` (`previous`: that of the same hierarchy with other values and its
     /// plan, whose stencil forms are tried first and whose storage of a transfer the plan shares
     /// is kept as it is): the plan's block and transfer forms
@@ -2652,6 +2676,14 @@ impl GpuVcycle {
     /// Bytes of all device buffers (matrices, diagonals, vectors, uniforms, staging).
     pub fn device_bytes(&self) -> u64 {
         self.resident.iter().map(|b| b.size()).sum()
+    }
+
+    /// Host bytes this V-cycle holds beyond its plan ([`VcyclePlan::memory_bytes`]): the
+    /// device layout's host side (the rows of padded levels outside the block forms, re-indexed,
+    /// row lists, padded maps) and, in f32, the host coarse level's Cholesky factor and pattern
+    /// ([`glatt_core::solver::DirectSolver::memory_bytes`]).
+    pub fn host_bytes(&self) -> usize {
+        self.layout.memory_bytes() + self.host_coarse.as_ref().map_or(0, |h| h.factor.memory_bytes())
     }
 
     /// Seconds of [`GpuVcycle::new`] (uploads, pipelines, bind groups).

@@ -44,6 +44,35 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
+/// A plan given a shared finest operator holds it without a copy (`memory_bytes` then leaves it
+/// out), and applies the same cycle as a plan that copied it; the next alpha's plan shares the
+/// new operator likewise.
+#[test]
+fn a_plan_shares_a_shared_finest_operator() {
+    use std::sync::Arc;
+    let g = disk_two_holes(64);
+    let (a, b) = hessian_system(&g, 1e-3);
+    let mg = hierarchy(&g, &a);
+    let copied = VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::grid()).expect("plan");
+    let shared_a = Arc::new(a.clone());
+    let shared = VcyclePlan::from_multigrid(&shared_a, &mg, &VcycleOptions::grid()).expect("plan");
+    assert_eq!(Arc::strong_count(&shared_a), 2);
+    assert_eq!(shared.memory_bytes() + a.memory_bytes(), copied.memory_bytes());
+    let (mut z1, mut z2) = (vec![0.0; b.len()], vec![0.0; b.len()]);
+    shared.apply(&b, &mut z1).expect("cycle");
+    copied.apply(&b, &mut z2).expect("cycle");
+    assert_eq!(z1, z2);
+    let (a2, _) = hessian_system(&g, 2e-3);
+    let mut mg2 = mg;
+    mg2.rebuild(&a2).expect("rebuild");
+    let shared_a2 = Arc::new(a2);
+    let next = shared.with_operators(Arc::clone(&shared_a2), &mg2).expect("plan");
+    assert_eq!(Arc::strong_count(&shared_a2), 2);
+    drop(shared);
+    assert_eq!(Arc::strong_count(&shared_a), 1, "the old plan let go of it");
+    assert!(next.memory_bytes() < copied.memory_bytes());
+}
+
 #[test]
 fn cpu_twin_is_symmetric_positive_definite() {
     let g = disk_two_holes(64);
@@ -661,6 +690,17 @@ fn f32_vcycle_matches_its_twin_to_f32_accuracy_and_the_f64_pcg_meets_the_residua
     let gpu = GpuVcycle::with_precision(&ctx, plan.clone(), Precision::F32Refined).expect("upload");
     assert_eq!(gpu.precision(), Precision::F32Refined);
     assert_eq!(gpu.host_coarse_level(), Some(1), "levels {:?}", plan.level_sizes());
+    // Its host bytes count the host level's factor (8 per non-zero), which f64 has not.
+    let a1 = mg.coarse_operators().next().expect("level 1");
+    let factor = 8 * glatt_core::solver::DirectSolver::factor_nonzeros(a1).expect("analysis");
+    let f64_gpu = GpuVcycle::with_precision(&ctx, plan.clone(), Precision::F64);
+    if let Ok(f64_gpu) = f64_gpu {
+        assert_eq!(
+            gpu.host_bytes(),
+            f64_gpu.host_bytes() + factor + 8 * (a1.nrows() + 1 + a1.nnz())
+        );
+    }
+    assert!(gpu.host_bytes() > factor);
     // The device cycle stops above the host's level: level 0 only.
     assert_eq!(gpu.plan().cycle_levels(), 1);
     assert_eq!(plan.cycle_levels(), plan.num_levels());
