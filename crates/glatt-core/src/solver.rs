@@ -360,7 +360,8 @@ pub enum SolverKind {
 /// at 1448^2 (1,266,281), 38.8 vs 40.4 s and 5.8 vs 14.3 s at 2048^2 (2,534,047; another run
 /// 39.6 vs 36.3 s). The first solves meet near 2,000,000 unknowns, where the factor takes about
 /// 4 GB against the hierarchy's 1.3 GB (`examples/gmg_bench.rs`: 1.08 against 0.41 GB at
-/// 1024^2, 2.32 against 0.82 GB at 1448^2); multigrid's advantage is its memory and its growth
+/// 1024^2, 2.32 against 0.82 GB at 1448^2, with the 8-byte column indices of then; 0.31 GB at
+/// 1024^2 with today's 4-byte ones); multigrid's advantage is its memory and its growth
 /// (time and memory linear in the unknowns, against the factorisation's `n^1.5` time and the
 /// factor's `n log n` memory). Against faer's default minimum degree ordering (12.5 s
 /// at 1024^2 in `gmg_bench`) multigrid had won from about 200,000 unknowns on, the threshold

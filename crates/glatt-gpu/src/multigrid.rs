@@ -1972,7 +1972,10 @@ pub fn vcycle_precision(ctx: &GpuContext, precision: Precision) -> Result<(Preci
 /// The default [`VcycleOptions::host_coarse_max_rows`]: the host's f64 correction of an f32
 /// V-cycle (module docs, "f32") uses the first level below the finest with at most this many
 /// rows (level 2 at 512^2, 3 at 1024^2, 4 at 2048^2 for the `hessian` disk; spacing 4, 8 and
-/// 16 fine cells).
+/// 16 fine cells). Its Cholesky factor is the f32 path's largest host item after the hierarchy:
+/// at 1024^2 level 3 (11,454 rows) has 5.9 million non-zeros, 47 MB (nested dissection: 5.3
+/// million). With at most 4,000 rows (level 4, `mg_bench --host-rows 4000`, one run on lavapipe)
+/// the factor takes 8 MB, but the solve 20 iterations and 9.5 s instead of 18 in 8.9 s.
 pub const HOST_COARSE_MAX_ROWS: usize = 12_000;
 
 /// The host's f64 coarse correction of an f32 V-cycle: a level of the plan and the Cholesky
