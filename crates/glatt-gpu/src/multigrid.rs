@@ -10,7 +10,7 @@
 //! On every level but the coarsest, `z = V(b)`:
 //! 1. pre-smoothing: `degree` Chebyshev steps for `D^-1 A` on `[lambda_max / 30, 1.1 lambda_max]`
 //!    (grid V-cycles, [`VcycleOptions::grid`]: `lambda_max / 10`) from `x = 0` (`lambda_max` by
-//!    power iterations on the host);
+//!    Lanczos steps on the host);
 //! 2. residual `r = b - A x`, restricted by `P^T`;
 //! 3. the coarse correction (recursively; on the coarsest level the dense inverse) prolongated by
 //!    `P` and added to `x`;
@@ -120,20 +120,16 @@
 //! gains or loses its block form) the plan is uploaded anew, and so does [`GpuVcycle::update`]
 //! itself where a level's regular blocks change with the values. [`GpuVcycle::solve_from`] warm-starts from the previous solution.
 //!
-//! The smoother's `lambda_max` estimates of a new plan continue the previous plan's power
-//! iterations ([`VcycleOptions::warm_power_iterations`]: at least 5, then on while the estimate
-//! still rises by 1e-4, at most 30): the top eigenvectors of `D^-1 A` barely move with alpha
-//! (the fourth-order part dominates the diagonal), and within one matrix the Rayleigh quotients
-//! of the power iterates never decrease, so the continued estimate is mostly closer to
-//! `lambda_max` than a fresh one (test `warm_started_lambda_max_continues_the_power_iteration`:
-//! alpha jumps down to 1e-6 and up to 0.5, and the screened Poisson levels). Measured at 256^2
-//! (`hessian`, disk with two holes, one-off timing of `with_operators` on this 2-core CPU):
-//! 35-55 ms instead of 120-190 ms (the power iterations 12-20 ms, the coarsest dense inverse
-//! 14-20 ms, the stencil re-encoding 6-9 ms), every level's estimate within 1% of a
-//! 1,000-iteration run where the fresh 30 iterations are within 2%; `interactive_bench`'s GPU
-//! route reported a host set-up of 0.05-0.09 s per alpha change instead of 0.09-0.12 s, with the
-//! same iterations (12-13). The estimates, and so the V-cycle's bits, depend on the alphas
-//! visited before (`warm_power_iterations: 0`: fresh ones).
+//! The smoother's `lambda_max` per level comes from [`VcycleOptions::lanczos_steps`] (12) Lanczos
+//! steps on `D^-1/2 A D^-1/2` from a fixed start vector, afresh for every plan, so a plan's
+//! bits depend on its values only (test `lanczos_estimates_lie_just_below_lambda_max`). It
+//! replaced 30 power iterations, which new values continued from the previous plan's iterate
+//! (at least 5): at 256^2 (`hessian` disk) Lanczos' estimates of levels 0 / 1 / 2 lie 1.1 /
+//! 0.3 / 0.0% below `lambda_max`, the 30 power iterations' 1.6 / 2.1 / 0.02%; at 1024^2 the power
+//! iterations took 0.83 s of the plan's 1.17 s. Before that change, measured at 256^2 (one-off
+//! timing of `with_operators` on this 2-core CPU): 35-55 ms per alpha change (the warm power
+//! iterations 12-20 ms, the coarsest dense inverse 14-20 ms, the stencil re-encoding 6-9 ms);
+//! `interactive_bench`'s GPU route reported a host set-up of 0.05-0.09 s per alpha change.
 //!
 //! # PCG
 //! [`GpuVcycle::solve`] is a host-driven PCG for `A_0 u = b`: `q = A_0 p`, the vector updates and
@@ -218,15 +214,10 @@ pub struct VcycleOptions {
     pub lower_ratio: f64,
     /// Safety factor over the estimated `lambda_max` (default 1.1).
     pub upper_factor: f64,
-    /// Power iterations for `lambda_max` of `D^-1 A` per level (default 30).
-    pub power_iterations: usize,
-    /// Power iterations per level for new values of the same hierarchy
-    /// ([`VcyclePlan::with_operators`], [`VcyclePlan::with_screened`]), started from the previous
-    /// plan's last iterate: at least this many (default 5), then on while one still raises the
-    /// estimate by more than 1e-4 of it, at most [`VcycleOptions::power_iterations`]. 0: fresh
-    /// estimates, as for a new hierarchy. The estimates (and so the V-cycle's bits) then depend
-    /// on the alphas visited before; the module docs give the measured difference.
-    pub warm_power_iterations: usize,
+    /// Lanczos steps for the estimate of `lambda_max` of `D^-1 A` per level (default 12; module
+    /// docs, "New values"). Every plan estimates afresh from the same start vector, so a plan's
+    /// bits depend on its values only.
+    pub lanczos_steps: usize,
     /// Coarse-grid corrections per visit of a level below the first `single_visit_levels`
     /// (1: V-cycle; 2: W-cycle below them, the second visit continuing from the first's
     /// iterate, which keeps the cycle symmetric). Default 2, as the CPU's
@@ -259,8 +250,7 @@ impl Default for VcycleOptions {
             degree: 3,
             lower_ratio: 30.0,
             upper_factor: 1.1,
-            power_iterations: 30,
-            warm_power_iterations: 5,
+            lanczos_steps: 12,
             coarse_cycles: 2,
             single_visit_levels: 1,
             stencil_form: true,
@@ -458,8 +448,6 @@ pub struct VcyclePlan {
     ops: Vec<Arc<CsrMatrix>>,
     inv_diag: Vec<Vec<f64>>,
     lambda_max: Vec<f64>,
-    /// The last power iterate per level (the start of a new alpha's estimate).
-    power_vectors: Vec<Vec<f64>>,
     p: Vec<Arc<CsrMatrix>>,
     pt: Vec<Arc<CsrMatrix>>,
     coarse_inverse: CsrMatrix,
@@ -951,46 +939,92 @@ fn spmv(a: &CsrMatrix, x: &[f64], y: &mut [f64]) {
     }
 }
 
-/// Largest eigenvalue of `D^-1 A` by power iterations (Rayleigh quotient in the `D` inner
-/// product); returns the estimate and the last iterate. Cold (`warm = None`): `iterations` from a
-/// fixed vector. Warm (`Some((start, min))`, a previous iterate of the same length): at least
-/// `min` iterations from it, then on while an iteration still raises the estimate by more than
-/// [`WARM_POWER_TOLERANCE`] of it, at most `iterations` in all.
-fn lambda_max(a: &CsrMatrix, inv_diag: &[f64], iterations: usize, warm: Option<(&[f64], usize)>) -> (f64, Vec<f64>) {
+/// Largest eigenvalue of `D^-1 A` (`D = diag A`, `inv_diag` its inverse) by `steps` Lanczos
+/// steps on the symmetric `B = D^-1/2 A D^-1/2`, which has the same eigenvalues, from a fixed
+/// start vector: the largest eigenvalue of the Lanczos tridiagonal `T_k` (by bisection), which
+/// never exceeds `lambda_max` and rises with `k` (interlacing). Lanczos converges to the extreme
+/// eigenvalues far faster than the power iteration: on the `hessian` disk at 256^2 the estimates
+/// of levels 0 / 1 / 2 after 12 steps lie 1.1 / 0.3 / 0.0% below `lambda_max`, those of 30 power
+/// iterations (the estimate before) 1.6 / 2.1 / 0.02%; at 1024^2 the plan's estimates took 0.83 s
+/// of its 1.17 s with 30 power iterations. Stops early at an invariant subspace (`beta` zero);
+/// with one unknown it is `a_00 / a_00 = 1`.
+fn lambda_max(a: &CsrMatrix, inv_diag: &[f64], steps: usize) -> f64 {
     let n = a.nrows();
-    let warm = warm.filter(|(s, _)| s.len() == n && s.iter().any(|v| *v != 0.0));
-    let mut x: Vec<f64> = match warm {
-        Some((s, _)) => s.to_vec(),
-        None => (0..n).map(|i| 1.0 + 0.5 * ((i as f64) * 0.7391).sin()).collect(),
-    };
-    let min = warm.map_or(iterations, |(_, m)| m.min(iterations)).max(1);
-    let mut y = vec![0.0; n];
-    let mut lambda = 0.0;
-    for k in 0..iterations.max(1) {
-        // Parallel over row blocks; each row's sum as `spmv`'s.
-        a.mul_vec_into(&x, &mut y);
-        let xax: f64 = x.iter().zip(&y).map(|(a, b)| a * b).sum();
-        let xdx: f64 = x.iter().zip(inv_diag).map(|(a, d)| a * a / d).sum();
-        let previous = lambda;
-        lambda = xax / xdx;
-        if k >= min && lambda - previous <= WARM_POWER_TOLERANCE * lambda.abs() {
+    let s: Vec<f64> = inv_diag.iter().map(|d| d.sqrt()).collect();
+    let mut q: Vec<f64> = (0..n).map(|i| 1.0 + 0.5 * ((i as f64) * 0.7391).sin()).collect();
+    let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let q_norm = norm(&q);
+    q.iter_mut().for_each(|v| *v /= q_norm);
+    let mut q_prev = vec![0.0; n];
+    let (mut t, mut w) = (vec![0.0; n], vec![0.0; n]);
+    let (mut alphas, mut betas) = (Vec::new(), Vec::new());
+    let mut beta = 0.0;
+    for _ in 0..steps.clamp(1, n.max(1)) {
+        // w = B q - beta q_prev, B q = S A (S q); the product parallel over row blocks.
+        t.iter_mut().zip(&s).zip(&q).for_each(|((t, s), q)| *t = s * q);
+        a.mul_vec_into(&t, &mut w);
+        w.iter_mut()
+            .zip(&s)
+            .zip(&q_prev)
+            .for_each(|((w, s), qp)| *w = s * *w - beta * qp);
+        let alpha: f64 = w.iter().zip(&q).map(|(w, q)| w * q).sum();
+        w.iter_mut().zip(&q).for_each(|(w, q)| *w -= alpha * q);
+        alphas.push(alpha);
+        beta = norm(&w);
+        if !(beta > 1e-12 * alpha.abs() && beta.is_finite()) {
             break;
         }
-        for (yi, d) in y.iter_mut().zip(inv_diag) {
-            *yi *= d;
-        }
-        let norm = y.iter().map(|v| v * v).sum::<f64>().sqrt();
-        if !(norm > 0.0 && norm.is_finite()) {
-            break;
-        }
-        x.iter_mut().zip(&y).for_each(|(xi, yi)| *xi = yi / norm);
+        betas.push(beta);
+        std::mem::swap(&mut q_prev, &mut q);
+        q.iter_mut().zip(&w).for_each(|(q, w)| *q = w / beta);
     }
-    (lambda, x)
+    tridiagonal_max_eigenvalue(&alphas, &betas)
 }
 
-/// A warm-started power iteration continues while an iteration raises the estimate by more than
-/// this fraction of it ([`VcycleOptions::warm_power_iterations`]).
-const WARM_POWER_TOLERANCE: f64 = 1e-4;
+/// Largest eigenvalue of the symmetric tridiagonal matrix with diagonal `d` and off-diagonal
+/// `e` (`e.len() >= d.len() - 1`; extra entries ignored): bisection on the Sturm count within
+/// Gershgorin's bounds, to a relative width of 1e-14.
+fn tridiagonal_max_eigenvalue(d: &[f64], e: &[f64]) -> f64 {
+    let m = d.len();
+    if m == 0 {
+        return f64::NAN;
+    }
+    let off = |i: usize| if i < m - 1 { e[i].abs() } else { 0.0 };
+    let radius = |i: usize| off(i) + if i > 0 { off(i - 1) } else { 0.0 };
+    let mut lo = (0..m).map(|i| d[i] - radius(i)).fold(f64::INFINITY, f64::min);
+    let mut hi = (0..m).map(|i| d[i] + radius(i)).fold(f64::NEG_INFINITY, f64::max);
+    if !(lo.is_finite() && hi.is_finite()) {
+        return f64::NAN;
+    }
+    // The number of eigenvalues below x: the negative pivots of T - x I (Sturm).
+    let below = |x: f64| -> usize {
+        let mut count = 0;
+        let mut pivot = 1.0;
+        for (i, &di) in d.iter().enumerate() {
+            let coupling = if i > 0 { off(i - 1) * off(i - 1) / pivot } else { 0.0 };
+            pivot = di - x - coupling;
+            if pivot == 0.0 {
+                pivot = f64::MIN_POSITIVE;
+            }
+            if pivot < 0.0 {
+                count += 1;
+            }
+        }
+        count
+    };
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if below(mid) == m {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+        if hi - lo <= 1e-14 * hi.abs().max(lo.abs()) {
+            break;
+        }
+    }
+    hi
+}
 
 /// Dense inverse of the SPD `a` as a full CSR matrix: Cholesky of the Jacobi-scaled
 /// `S^-1/2 A S^-1/2` (`S = diag A`; coarse Galerkin operators of masked grids have rows with tiny
@@ -1241,8 +1275,7 @@ impl VcyclePlan {
 
     /// Diagonals, smoother bounds, coarsest inverse and op list for checked levels.
     /// `previous`: the plan of the same hierarchy with other values (the same `p` and `pt`),
-    /// whose stencil forms' structure the new forms keep where they can and whose power
-    /// iterates start the new `lambda_max` estimates.
+    /// whose stencil forms' structure the new forms keep where they can.
     fn assemble(
         ops: Vec<Arc<CsrMatrix>>,
         (p, pt): (Vec<Arc<CsrMatrix>>, Vec<Arc<CsrMatrix>>),
@@ -1282,18 +1315,11 @@ impl VcyclePlan {
             inv_diag.push(d);
         }
         let coarsest = ops.len() - 1;
-        let (lambda_max, power_vectors): (Vec<f64>, Vec<Vec<f64>>) = ops[..coarsest]
+        let lambda_max: Vec<f64> = ops[..coarsest]
             .iter()
             .zip(&inv_diag)
-            .enumerate()
-            .map(|(l, (a, d))| {
-                let warm = previous
-                    .and_then(|p| p.power_vectors.get(l))
-                    .filter(|_| options.warm_power_iterations > 0)
-                    .map(|v| (v.as_slice(), options.warm_power_iterations));
-                lambda_max(a, d, options.power_iterations, warm)
-            })
-            .unzip();
+            .map(|(a, d)| lambda_max(a, d, options.lanczos_steps))
+            .collect();
         let coarse_inverse = dense_inverse(&ops[coarsest])?;
         // Block forms of grid levels, the previous plan's first; the coarsest level has none.
         let mut blocks: Vec<Option<(PaddedLevel, BlockForm)>> = vec![None; ops.len()];
@@ -1349,7 +1375,6 @@ impl VcyclePlan {
             ops,
             inv_diag,
             lambda_max,
-            power_vectors,
             p,
             pt,
             coarse_inverse,
@@ -1390,7 +1415,7 @@ impl VcyclePlan {
     /// only while this plan is its only holder (a grid hierarchy's coarse operators and
     /// prolongations, which [`GridMultigrid::memory_bytes`] counts, count 0 here, and so does
     /// every matrix while a clone of this plan, or a plan for new values of it, is alive),
-    /// diagonals, power iterates, stencil forms, padded maps and the block and transfer forms'
+    /// diagonals, stencil forms, padded maps and the block and transfer forms'
     /// lists.
     pub fn memory_bytes(&self) -> usize {
         let csr = CsrMatrix::memory_bytes;
@@ -1400,7 +1425,6 @@ impl VcyclePlan {
         self.ops.iter().chain(&self.p).chain(&self.pt).map(own).sum::<usize>()
             + csr(&self.coarse_inverse)
             + vectors(&self.inv_diag)
-            + vectors(&self.power_vectors)
             + self.screened.as_ref().map_or(0, |s| csr(&s.system) + csr(&s.mass))
             + forms(&self.forms.a)
             + forms(&self.forms.p)

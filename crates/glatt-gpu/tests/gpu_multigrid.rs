@@ -337,73 +337,85 @@ fn one_level_is_the_exact_inverse() {
     assert!(out.relative_residual <= 1e-10);
 }
 
-/// Without a device: the power iterations of a new alpha's plan continue from the previous
-/// plan's iterates. For the same operator that continues the power iteration, whose Rayleigh
-/// quotients never decrease, so every level's estimate is at least the fresh one; for new values
-/// it stays within a few per cent of a fresh plan's and no further below a long run's.
+/// Without a device: every level's `lambda_max` estimate (12 Lanczos steps) lies at most 3%
+/// below, and never above, that of 150 steps (converged: the largest eigenvalue of `D^-1 A`),
+/// for grid hierarchies at alphas far apart and the screened Poisson levels; a plan for new
+/// values estimates afresh (the same bits as a fresh plan of those values).
 #[test]
-fn warm_started_lambda_max_continues_the_power_iteration() {
+fn lanczos_estimates_lie_just_below_lambda_max() {
     let g = disk_two_holes(96);
     let mut prob = glatt_core::problem::SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
-    prob.grid_multigrid_at(1e-3).expect("hierarchy");
-    let options = VcycleOptions::default();
-    let plan = |prob: &glatt_core::problem::SmoothingProblem, options: &VcycleOptions| {
-        VcyclePlan::from_multigrid(prob.system_matrix(), prob.multigrid().expect("built"), options).expect("plan")
-    };
-    let first = plan(&prob, &options);
-    let same = first
-        .with_operators(prob.system_matrix(), prob.multigrid().expect("built"))
-        .expect("with_operators");
-    for (warm, cold) in same.lambda_max().iter().zip(first.lambda_max()) {
-        assert!(
-            *warm >= cold * (1.0 - 1e-12),
-            "continued estimate {warm} below the fresh one {cold}"
-        );
-    }
-    // New values, far and near: every level's estimate at least the fresh one (within 1e-3) and
-    // at most a long run's.
     let long_options = VcycleOptions {
-        power_iterations: 400,
+        lanczos_steps: 150,
         ..VcycleOptions::default()
     };
-    let check = |warm: &VcyclePlan, cold: &VcyclePlan, long: &VcyclePlan, what: &str| {
-        for ((w, c), t) in warm.lambda_max().iter().zip(cold.lambda_max()).zip(long.lambda_max()) {
+    let check = |est: &VcyclePlan, long: &VcyclePlan, what: &str| {
+        assert!(!est.lambda_max().is_empty());
+        for (l, (e, t)) in est.lambda_max().iter().zip(long.lambda_max()).enumerate() {
             assert!(
-                *w >= c * (1.0 - 1e-3) && *w <= t * (1.0 + 1e-12),
-                "{what}: warm {w}, fresh {c}, 400 iterations {t}"
+                *e <= t * (1.0 + 1e-9) && *e >= 0.97 * t,
+                "{what} level {l}: 12 steps {e}, 150 steps {t}"
             );
         }
     };
-    let mut previous = same;
+    let plan = |prob: &glatt_core::problem::SmoothingProblem, options: &VcycleOptions| {
+        VcyclePlan::from_multigrid(prob.system_matrix(), prob.multigrid().expect("built"), options).expect("plan")
+    };
+    prob.grid_multigrid_at(1e-3).expect("hierarchy");
+    let mut previous = plan(&prob, &VcycleOptions::default());
+    let long = plan(&prob, &long_options);
+    check(&previous, &long, "alpha 1e-3");
+    // The converged estimate against an independent one: 4,000 power iterations (Rayleigh
+    // quotients of D^-1 A in the D inner product, from below) on the small coarse levels.
+    let mg = prob.multigrid().expect("built");
+    let mut checked = 0;
+    for (l, a) in mg.coarse_operators().enumerate().map(|(l, a)| (l + 1, a)) {
+        if a.nrows() > 1500 || l + 1 >= long.num_levels() {
+            continue;
+        }
+        let d = a.diagonal();
+        let mut x: Vec<f64> = (0..a.nrows()).map(|i| 1.0 + ((i * 7) % 13) as f64).collect();
+        let mut rayleigh = 0.0;
+        for _ in 0..4000 {
+            let y = a.mul_vec(&x);
+            rayleigh = dot(&x, &y) / x.iter().zip(&d).map(|(x, d)| x * x * d).sum::<f64>();
+            let z: Vec<f64> = y.iter().zip(&d).map(|(y, d)| y / d).collect();
+            let n = dot(&z, &z).sqrt();
+            x = z.iter().map(|v| v / n).collect();
+        }
+        let t = long.lambda_max()[l];
+        assert!(
+            rayleigh <= t * (1.0 + 1e-9) && rayleigh >= t * (1.0 - 1e-3),
+            "level {l}: power {rayleigh}, Lanczos {t}"
+        );
+        checked += 1;
+    }
+    assert!(checked >= 1, "levels {:?}", long.level_sizes());
     for alpha in [0.3, 1e-6, 0.5, 1.2e-3] {
         prob.grid_multigrid_at(alpha).expect("hierarchy");
         let next = previous
             .with_operators(prob.system_matrix(), prob.multigrid().expect("built"))
             .expect("with_operators");
-        check(
-            &next,
-            &plan(&prob, &options),
-            &plan(&prob, &long_options),
-            &format!("alpha {alpha}"),
-        );
+        let fresh = plan(&prob, &VcycleOptions::default());
+        assert_eq!(next.lambda_max(), fresh.lambda_max(), "alpha {alpha}: estimated afresh");
+        check(&next, &plan(&prob, &long_options), &format!("alpha {alpha}"));
         previous = next;
     }
     // The screened Poisson levels (second order, spectra near those of M for small alpha).
-    let (a1, _, sp1) = screened_system(&g, 1e-3);
-    let first = VcyclePlan::from_screened(&a1, &sp1, &VcycleOptions::screened()).expect("plan");
-    let (a2, _, sp2) = screened_system(&g, 1e-6);
-    let warm = first.with_screened(&a2, &sp2).expect("plan");
-    let cold = VcyclePlan::from_screened(&a2, &sp2, &VcycleOptions::screened()).expect("plan");
-    let long = VcyclePlan::from_screened(
-        &a2,
-        &sp2,
-        &VcycleOptions {
-            power_iterations: 400,
-            ..VcycleOptions::screened()
-        },
-    )
-    .expect("plan");
-    check(&warm, &cold, &long, "screened 1e-3 -> 1e-6");
+    for alpha in [1e-3, 1e-6] {
+        let (a, _, sp) = screened_system(&g, alpha);
+        let est = VcyclePlan::from_screened(&a, &sp, &VcycleOptions::screened()).expect("plan");
+        let long = VcyclePlan::from_screened(
+            &a,
+            &sp,
+            &VcycleOptions {
+                lanczos_steps: 150,
+                ..VcycleOptions::screened()
+            },
+        )
+        .expect("plan");
+        check(&est, &long, &format!("screened {alpha}"));
+    }
 }
 
 #[test]
@@ -411,12 +423,9 @@ fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() 
     let Some(ctx) = common::f64_context() else { return };
     let g = disk_two_holes(96);
     let mut prob = glatt_core::problem::SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
-    // Fresh lambda_max estimates per alpha (warm starts are tested on their own below), so that
-    // the plan of the new values equals a fresh plan bit for bit.
-    let options = VcycleOptions {
-        warm_power_iterations: 0,
-        ..VcycleOptions::default()
-    };
+    // Every plan estimates lambda_max afresh, so the plan of the new values equals a fresh plan
+    // bit for bit.
+    let options = VcycleOptions::default();
     let plan_at = |prob: &mut glatt_core::problem::SmoothingProblem, alpha: f64| {
         prob.grid_multigrid_at(alpha).expect("hierarchy");
         VcyclePlan::from_multigrid(prob.system_matrix(), prob.multigrid().expect("built"), &options).expect("plan")
@@ -1057,7 +1066,6 @@ fn an_update_that_breaks_a_block_form_uploads_anew() {
     let (a, _) = hessian_system(&g, 1e-3);
     let mut mg = hierarchy(&g, &a);
     let options = VcycleOptions {
-        warm_power_iterations: 0,
         stencil_form: false,
         ..VcycleOptions::grid()
     };
