@@ -4,7 +4,8 @@
 // (glatt_gpu::block::PaddedLevel). Away from the grid's edges P is the tensor product of the
 // 1D cubic weights: a fine node whose index (shifted by the level's `shift`, even) is even takes
 // its coarse node with weight 1, an odd one the four coarse nodes around it with
-// (-1, 9, 9, -1) / 16, per axis. One invocation works on four consecutive fine nodes of a grid
+// (-1, 9, 9, -1) / 16, per axis; with `linear` (glatt_gpu::block::TransferWeights::Linear, the
+// screened Poisson hierarchies) the two around it with (1, 1) / 2. One invocation works on four consecutive fine nodes of a grid
 // row (prolongation; one list of blocks in rows of even index, one of odd: `mode` 0 and 1, so
 // that a dispatch's loop is uniform) or four coarse nodes (restriction, `mode` 2), with aligned
 // vec4 loads (two per coarse row, four per fine row) and the exact products of the weights.
@@ -24,7 +25,8 @@ struct MgTransfer {
     // The fine level's shift: fine node (r, c) sits at (r + shift, c + shift) in the grid its
     // prolongation was built on (coarse node (R, C) at 2R, 2C).
     shift: u32,
-    pad0: u32,
+    // 1: the linear weights (1, 1) / 2 instead of the cubic ones.
+    linear: u32,
     pad1: u32,
     pad2: u32,
 }
@@ -66,9 +68,15 @@ fn prolong_row(s: ptr<function, vec4<real>>, q: u32, wr: real) {
     let u4 = pick(a, b, o + 4u);
     var t = *s;
     t.x = t.x + wr * u1;
-    t.y = t.y + (wr * cubic(0u)) * u0 + (wr * cubic(1u)) * u1 + (wr * cubic(2u)) * u2 + (wr * cubic(3u)) * u3;
     t.z = t.z + wr * u2;
-    t.w = t.w + (wr * cubic(0u)) * u1 + (wr * cubic(1u)) * u2 + (wr * cubic(2u)) * u3 + (wr * cubic(3u)) * u4;
+    if tr.linear != 0u {
+        let h = wr * real(0.5);
+        t.y = t.y + h * u1 + h * u2;
+        t.w = t.w + h * u2 + h * u3;
+    } else {
+        t.y = t.y + (wr * cubic(0u)) * u0 + (wr * cubic(1u)) * u1 + (wr * cubic(2u)) * u2 + (wr * cubic(3u)) * u3;
+        t.w = t.w + (wr * cubic(0u)) * u1 + (wr * cubic(1u)) * u2 + (wr * cubic(2u)) * u3 + (wr * cubic(3u)) * u4;
+    }
     *s = t;
 }
 
@@ -89,6 +97,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         if tr.mode == 0u {
             let row = (r + tr.shift) / 2u;
             prolong_row(&s, row * cw + col + 3u, real(1.0));
+        } else if tr.linear != 0u {
+            let row = (r + tr.shift - 1u) / 2u;
+            for (var i = 0u; i < 2u; i = i + 1u) {
+                prolong_row(&s, (row + i) * cw + col + 3u, real(0.5));
+            }
         } else {
             let row = (r + tr.shift - 1u) / 2u;
             for (var i = 0u; i < 4u; i = i + 1u) {
@@ -97,7 +110,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
     } else {
         // Coarse block k: grid row R, columns C0 .. C0 + 3; the fine rows 2R - shift + d for
-        // d = -3, -1, 0, 1, 3 and, per coarse column C, the fine columns 2C - shift + e alike.
+        // d = -3, -1, 0, 1, 3 and, per coarse column C, the fine columns 2C - shift + e alike
+        // (linear: d, e = -1, 0, 1, the middle three, with weights 1/2, 1, 1/2).
         let cw = 4u * tr.coarse_width4;
         let fw = 4u * tr.fine_width4;
         let rr = (4u * k) / cw;
@@ -105,8 +119,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         // Fine padded column of 2 C0 - shift - 3 (the first column any lane takes).
         let first = 2u * cc0 + 1u - tr.shift;
         let offsets = array<u32, 5>(0u, 2u, 3u, 4u, 6u);
-        for (var d = 0u; d < 5u; d = d + 1u) {
-            let wr = select(select(real(0.5625), real(1.0), d == 2u), real(-0.0625), d == 0u || d == 4u);
+        let lin = tr.linear != 0u;
+        // The taps: all five (cubic) or the middle three (linear).
+        let first_tap = select(0u, 1u, lin);
+        let last_tap = select(5u, 4u, lin);
+        let outer = select(real(0.5625), real(0.5), lin);
+        for (var d = first_tap; d < last_tap; d = d + 1u) {
+            let wr = select(select(outer, real(1.0), d == 2u), real(-0.0625), d == 0u || d == 4u);
             let fr = 2u * rr + offsets[d] - 3u - tr.shift;
             let q = fr * fw + first;
             let base = q & ~3u;
@@ -118,8 +137,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             var t = s;
             for (var l = 0u; l < 4u; l = l + 1u) {
                 var acc = t[l];
-                for (var e = 0u; e < 5u; e = e + 1u) {
-                    let we = select(select(real(0.5625), real(1.0), e == 2u), real(-0.0625), e == 0u || e == 4u);
+                for (var e = first_tap; e < last_tap; e = e + 1u) {
+                    let we = select(select(outer, real(1.0), e == 2u), real(-0.0625), e == 0u || e == 4u);
                     let j = o + 2u * l + offsets[e];
                     var v: real;
                     if j < 4u {

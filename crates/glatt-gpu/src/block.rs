@@ -36,8 +36,8 @@
 //! which leaves a finite sum's value as it is).
 //!
 //! [`TransferForm`] does the same for the transfers between two padded levels: the blocks of
-//! four output rows whose rows of `P` (or `P^T`) are the interior cubic tensor stencil run
-//! `shaders/mg_transfer.wgsl` without indices or values.
+//! four output rows whose rows of `P` (or `P^T`) are the interior cubic tensor stencil (or the
+//! linear one, [`TransferWeights`]) run `shaders/mg_transfer.wgsl` without indices or values.
 
 use crate::layout::{MG_BLOCK_COEFS, MG_BLOCK_HEADER, MG_WINDOW_BYTES};
 use crate::shaders::Real;
@@ -686,25 +686,53 @@ pub enum Transfer {
     Restriction,
 }
 
-/// The cubic weights of an odd index, and of the offsets `-3, -1, 0, 1, 3` of a restriction.
-const CUBIC: [f64; 4] = [-0.0625, 0.5625, 0.5625, -0.0625];
-const RESTRICT: [(i64, f64); 5] = [(-3, -0.0625), (-1, 0.5625), (0, 1.0), (1, 0.5625), (3, -0.0625)];
+/// The 1D weights of a grid prolongation ([`glatt_core::gmg::Prolongation`]) away from the
+/// grid's edges: a fine node of even (shifted) index takes its coarse node with weight 1, an odd
+/// one `2c + 1` the coarse nodes around it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TransferWeights {
+    /// `(-1, 9, 9, -1) / 16` on the coarse nodes `c - 1 .. c + 2` (the `hessian` hierarchies).
+    Cubic,
+    /// `(1, 1) / 2` on `c, c + 1` (the screened Poisson hierarchies of `laplacian`).
+    Linear,
+}
+
+impl TransferWeights {
+    /// The coarse offsets from `c` and weights of an odd fine index `2c + 1`.
+    fn odd(self) -> &'static [(i64, f64)] {
+        match self {
+            TransferWeights::Cubic => &[(-1, -0.0625), (0, 0.5625), (1, 0.5625), (2, -0.0625)],
+            TransferWeights::Linear => &[(0, 0.5), (1, 0.5)],
+        }
+    }
+
+    /// The fine offsets from `2C` and weights of a restriction row `C` (a column of `P`).
+    fn restrict(self) -> &'static [(i64, f64)] {
+        match self {
+            TransferWeights::Cubic => &[(-3, -0.0625), (-1, 0.5625), (0, 1.0), (1, 0.5625), (3, -0.0625)],
+            TransferWeights::Linear => &[(-1, 0.5), (0, 1.0), (1, 0.5)],
+        }
+    }
+}
 
 /// Bytes of `struct MgTransfer` (mg_transfer.wgsl).
 pub const TRANSFER_UNIFORM_BYTES: usize = 32;
 
 /// A level pair's transfer in block form (`shaders/mg_transfer.wgsl`): the blocks of four
-/// output nodes whose rows are the interior cubic tensor stencil, multiplied without indices or
-/// values, and the other rows (a list for the row kernel).
+/// output nodes whose rows are the interior cubic (or linear) tensor stencil, multiplied without
+/// indices or values, and the other rows (a list for the row kernel).
 ///
 /// `P` of a [`glatt_core::gmg::GridMultigrid`] takes fine node `(r, c)` (at `(r + s, c + s)` in
 /// the grid the prolongation was built on, `s` the level's even shift) from coarse node
 /// `(R, C)` with weight `w(r + s - 2R) w(c + s - 2C)`, `w(0) = 1`, `w(+-1) = 9/16`,
-/// `w(+-3) = -1/16` (cubic; linear near the grid's edge, where rows differ and stay irregular).
-/// A row is regular when it holds exactly those entries (bit for bit) in its CSR order.
+/// `w(+-3) = -1/16` (cubic; linear near the grid's edge, where rows differ and stay irregular),
+/// or `w(0) = 1`, `w(+-1) = 1/2` ([`TransferWeights::Linear`], the screened Poisson
+/// hierarchies). A row is regular when it holds exactly those entries (bit for bit) in its CSR
+/// order.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TransferForm {
     transfer: Transfer,
+    weights: TransferWeights,
     shift: usize,
     /// Prolongation: blocks of the fine layout in rows of even shifted index, then odd;
     /// restriction: blocks of the coarse layout (and an empty list).
@@ -727,13 +755,28 @@ fn node_index(grid: &LevelGrid) -> Vec<u32> {
 
 impl TransferForm {
     /// The block forms of `p` (the prolongation from the coarse level into the fine one) and of
-    /// `pt` (its transpose), each `None` where too few blocks are regular (fewer than a quarter
+    /// `pt` (its transpose), with the cubic weights or else the linear ones
+    /// ([`TransferWeights`]), each `None` where too few blocks are regular (fewer than a quarter
     /// of its rows) or the shift cannot be read off `p`.
     pub fn detect_pair(
         p: &CsrMatrix,
         pt: &CsrMatrix,
         fine: (&LevelGrid, &PaddedLevel),
         coarse: (&LevelGrid, &PaddedLevel),
+    ) -> (Option<Self>, Option<Self>) {
+        match Self::detect_weights(p, pt, fine, coarse, TransferWeights::Cubic) {
+            (None, None) => Self::detect_weights(p, pt, fine, coarse, TransferWeights::Linear),
+            found => found,
+        }
+    }
+
+    /// [`TransferForm::detect_pair`] for one kind of weights.
+    fn detect_weights(
+        p: &CsrMatrix,
+        pt: &CsrMatrix,
+        fine: (&LevelGrid, &PaddedLevel),
+        coarse: (&LevelGrid, &PaddedLevel),
+        kind: TransferWeights,
     ) -> (Option<Self>, Option<Self>) {
         let ((fg, fl), (cg, cl)) = (fine, coarse);
         if p.nrows() != fg.nodes.len()
@@ -767,7 +810,7 @@ impl TransferForm {
                 vec![((i + s) / 2, 1.0)]
             } else {
                 let c = (i + s - 1) / 2;
-                (0..4).map(|k| (c - 1 + k, CUBIC[k as usize])).collect()
+                kind.odd().iter().map(|&(o, w)| (c + o, w)).collect()
             }
         };
         let at = |idx: &[u32], g: &LevelGrid, r: i64, c: i64| -> Option<usize> {
@@ -802,9 +845,10 @@ impl TransferForm {
         let pt_regular: Vec<bool> = (0..pt.nrows())
             .map(|j| {
                 let (rr, cc) = (i64::from(cg.nodes[j].0), i64::from(cg.nodes[j].1));
-                let mut want = RESTRICT
+                let taps = kind.restrict();
+                let mut want = taps
                     .iter()
-                    .flat_map(|&(dr, a)| RESTRICT.iter().map(move |&(dc, b)| (dr, dc, a * b)))
+                    .flat_map(|&(dr, a)| taps.iter().map(move |&(dc, b)| (dr, dc, a * b)))
                     .map(|(dr, dc, w)| at(&fidx, fg, 2 * rr + dr - s, 2 * cc + dc - s).map(|i| (i, w)));
                 row_is(pt, j, &mut want)
             })
@@ -837,6 +881,7 @@ impl TransferForm {
             let [l0, l1] = lists;
             Some(Self {
                 transfer,
+                weights: kind,
                 shift,
                 lists: [l0.into(), l1.into()],
                 rows: rows.into(),
@@ -854,6 +899,11 @@ impl TransferForm {
     /// Which transfer this is.
     pub fn transfer(&self) -> Transfer {
         self.transfer
+    }
+
+    /// The weights of its regular rows.
+    pub fn weights(&self) -> TransferWeights {
+        self.weights
     }
 
     /// The kernel's block lists (`mode` 0 and 1 for a prolongation; the restriction's in the
@@ -879,7 +929,7 @@ impl TransferForm {
             (self.fine_width / 4) as u32,
             (self.coarse_width / 4) as u32,
             self.shift as u32,
-            0,
+            u32::from(self.weights == TransferWeights::Linear),
             0,
             0,
         ];
@@ -910,16 +960,21 @@ impl TransferForm {
                         let pos = 4 * k as usize;
                         let (r, c0) = (pos / self.fine_width, pos % self.fine_width - 4);
                         let col = (c0 + s) / 2;
+                        let odd = self.weights.odd();
                         let rows: Vec<(usize, f64)> = if list == 0 {
                             vec![((r + s) / 2, 1.0)]
                         } else {
-                            (0..4).map(|i| ((r + s - 1) / 2 + i - 1, CUBIC[i])).collect()
+                            odd.iter()
+                                .map(|&(o, w)| ((((r + s - 1) / 2) as i64 + o) as usize, w))
+                                .collect()
                         };
                         for l in 0..4 {
                             let cols: Vec<(usize, f64)> = if l % 2 == 0 {
                                 vec![(col + l / 2, 1.0)]
                             } else {
-                                (0..4).map(|i| (col + l / 2 + i - 1, CUBIC[i])).collect()
+                                odd.iter()
+                                    .map(|&(o, w)| (((col + l / 2) as i64 + o) as usize, w))
+                                    .collect()
                             };
                             let mut acc = 0.0;
                             for &(rr, a) in &rows {
@@ -938,9 +993,10 @@ impl TransferForm {
                     let (rr, cc0) = (pos / self.coarse_width, pos % self.coarse_width - 4);
                     for l in 0..4 {
                         let mut acc = 0.0;
-                        for &(dr, a) in &RESTRICT {
+                        let taps = self.weights.restrict();
+                        for &(dr, a) in taps {
                             let fr = (2 * rr as i64 + dr - s as i64) as usize;
-                            for &(dc, b) in &RESTRICT {
+                            for &(dc, b) in taps {
                                 let fc = (2 * (cc0 + l) as i64 + dc - s as i64) as usize;
                                 acc += (a * b) * x[fr * self.fine_width + fc + 4];
                             }
@@ -1103,15 +1159,30 @@ mod tests {
     }
 
     /// The transfers between the padded levels of 96^2 and 160^2 hierarchies (the larger with
-    /// shifted coarse grids) multiply as their CSR matrices, bit for bit, most rows in blocks.
+    /// shifted coarse grids), cubic and linear, multiply as their CSR matrices, bit for bit, most
+    /// rows in blocks, with the weights of their prolongation.
     #[test]
     fn transfer_products_equal_csr() {
-        for n in [96, 160] {
+        use glatt_core::gmg::Prolongation;
+        for (n, prolongation) in [
+            (96, Prolongation::Cubic),
+            (160, Prolongation::Cubic),
+            (96, Prolongation::Linear),
+            (160, Prolongation::Linear),
+        ] {
+            let kind = match prolongation {
+                Prolongation::Cubic => TransferWeights::Cubic,
+                Prolongation::Linear => TransferWeights::Linear,
+            };
             let d = disk(n);
             let q = d.energy_matrix(Energy::Hessian).expect("Q");
             let m = CsrMatrix::from_diagonal(&d.mass_diagonal());
             let a0 = q.add_scaled(1e-3, &m, 1.0 - 1e-3).expect("A");
-            let mg = GridMultigrid::new(d.rows(), d.cols(), d.nodes(), &a0, &MultigridOptions::default()).expect("mg");
+            let options = MultigridOptions {
+                prolongation,
+                ..MultigridOptions::default()
+            };
+            let mg = GridMultigrid::new(d.rows(), d.cols(), d.nodes(), &a0, &options).expect("mg");
             let grids: Vec<&LevelGrid> = mg.level_grids().collect();
             let layouts: Vec<PaddedLevel> = grids.iter().map(|g| PaddedLevel::new(g).expect("layout")).collect();
             let mut found = 0;
@@ -1124,6 +1195,7 @@ mod tests {
                     (fpt, &pt, &layouts[l + 1], &layouts[l]),
                 ] {
                     let Some(form) = form else { continue };
+                    assert_eq!(form.weights(), kind);
                     found += 1;
                     let x: Vec<f64> = (0..mat.ncols())
                         .map(|i| ((i * 7919) % 97) as f64 / 40.0 - 1.2)
@@ -1150,7 +1222,7 @@ mod tests {
                     assert_eq!(form.uniform_bytes(0).len(), TRANSFER_UNIFORM_BYTES);
                 }
             }
-            assert!(found >= 4, "n {n}: {found} transfer forms");
+            assert!(found >= 4, "n {n} {kind:?}: {found} transfer forms");
         }
     }
 

@@ -76,7 +76,9 @@
 //! [`crate::block::BlockForm::windows`]) and the row kernel over the remaining rows (a list,
 //! CSR: the fine level's 13-point boundary rows, where CSR takes fewer loads), and the transfers between two such levels run
 //! `mg_transfer.wgsl` on the blocks of four output rows that are the interior cubic tensor
-//! stencil ([`crate::block::TransferForm`]) and the row kernel on the other rows (transfers
+//! stencil, or the linear one of the screened Poisson hierarchies ([`crate::block::TransferForm`];
+//! `laplacian` at 1024^2 on lavapipe: f32 solve 17.6 / 17.2 s with those transfers in CSR, 13.5
+//! / 16.3 s in blocks, two alternating runs of `mg_bench --energy laplacian`) and the row kernel on the other rows (transfers
 //! with one padded level are re-indexed and re-encoded in stencil form). Levels without a block form (small ones,
 //! whose boundary band leaves too few regular blocks, and the coarsest) keep the unknowns'
 //! order; so do meshes. Screened Poisson plans on grids ([`VcyclePlan::from_screened`]) pad their

@@ -621,8 +621,14 @@ fn gpu_screened_poisson_equals_its_cpu_twin_solves_laplacian_smoothing_and_updat
 
     let Some(ctx) = common::f64_context() else { return };
     let mut gpu = GpuVcycle::new(&ctx, plan.clone()).expect("upload");
-    // Its levels in block form, the smoothing system and M padded with level 0.
+    // Its levels in block form, the smoothing system and M padded with level 0, and the linear
+    // transfers between the padded levels in transfer blocks.
     assert!(gpu.block_rows()[0] > n / 2, "block rows {:?}", gpu.block_rows());
+    let transfers = gpu.transfer_rows();
+    assert!(
+        transfers[0].0 > n / 2 && transfers[0].1 > 0,
+        "transfer rows {transfers:?}"
+    );
     let d = rel_max_diff(&gpu.apply(&u).expect("device"), &bu);
     assert!(d <= 1e-10, "GPU screened Poisson vs CPU twin: {d:e}");
     let direct = |a: &CsrMatrix| {

@@ -330,7 +330,7 @@ fn multigrid_struct_matches_the_host_layout() {
                 "fine_width4",
                 "coarse_width4",
                 "shift",
-                "pad0",
+                "linear",
                 "pad1",
                 "pad2"
             ]
