@@ -216,9 +216,10 @@ pub struct VcycleOptions {
     pub lower_ratio: f64,
     /// Safety factor over the estimated `lambda_max` (default 1.1).
     pub upper_factor: f64,
-    /// Lanczos steps for the estimate of `lambda_max` of `D^-1 A` per level (default 12; module
-    /// docs, "New values"). Every plan estimates afresh from the same start vector, so a plan's
-    /// bits depend on its values only.
+    /// Lanczos steps for the estimate of `lambda_max` of `D^-1 A` per level (default 12, at
+    /// least 1 taken, at most the level's rows; the estimate never exceeds `lambda_max` and rises
+    /// with the steps; module docs, "New values"). Every plan estimates afresh from the same
+    /// start vector, so a plan's bits depend on its values only.
     pub lanczos_steps: usize,
     /// Coarse-grid corrections per visit of a level below the first `single_visit_levels`
     /// (1: V-cycle; 2: W-cycle below them, the second visit continuing from the first's
