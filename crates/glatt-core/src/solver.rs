@@ -911,9 +911,9 @@ fn faer_reason(e: FaerError) -> &'static str {
 }
 
 /// faer's symbolic Cholesky analysis of the lower triangle of `a`'s (structurally symmetric)
-/// pattern, ordered by `perm` (`perm[k]`: the unknown eliminated `k`-th) or, without one, by
-/// approximate minimum degree.
-fn symbolic_cholesky(a: &CsrMatrix, perm: Option<&[usize]>) -> Result<SymbolicCholesky<usize>> {
+/// pattern, whose column indices `cols` are [`wide_columns`] of `a`, ordered by `perm`
+/// (`perm[k]`: the unknown eliminated `k`-th) or, without one, by approximate minimum degree.
+fn symbolic_cholesky(a: &CsrMatrix, cols: &[usize], perm: Option<&[usize]>) -> Result<SymbolicCholesky<usize>> {
     let n = a.square_dim("direct solver")?;
     let inverse = match perm {
         None => None,
@@ -940,8 +940,7 @@ fn symbolic_cholesky(a: &CsrMatrix, perm: Option<&[usize]>) -> Result<SymbolicCh
         }
     };
     // A symmetric matrix in CSR is the same arrays read as CSC (faer's indices: usize).
-    let cols = wide_columns(a);
-    let sym = SymbolicSparseColMatRef::new_checked(n, n, a.row_ptr(), None, &cols);
+    let sym = SymbolicSparseColMatRef::new_checked(n, n, a.row_ptr(), None, cols);
     let ordering = match (perm, &inverse) {
         (Some(p), Some(inverse)) => SymmetricOrdering::Custom(PermRef::new_checked(p, inverse, n)),
         _ => SymmetricOrdering::Amd,
@@ -963,21 +962,24 @@ impl DirectSolver {
     /// Symbolic analysis of the (structurally symmetric) pattern of `a`, ordered by faer's
     /// approximate minimum degree.
     pub fn analyze(a: &CsrMatrix) -> Result<Self> {
-        Self::with_symbolic(a, symbolic_cholesky(a, None)?)
+        Self::with_symbolic(a, None)
     }
 
     /// Symbolic analysis of the (structurally symmetric) pattern of `a` for the elimination order
     /// `perm` (`perm[k]` is the unknown eliminated `k`-th; an error unless a permutation of
     /// `0..n`), for example [`crate::ordering::nested_dissection`].
     pub fn analyze_ordered(a: &CsrMatrix, perm: &[usize]) -> Result<Self> {
-        Self::with_symbolic(a, symbolic_cholesky(a, Some(perm))?)
+        Self::with_symbolic(a, Some(perm))
     }
 
-    fn with_symbolic(a: &CsrMatrix, symbolic: SymbolicCholesky<usize>) -> Result<Self> {
+    /// The analysis for `perm` (see [`symbolic_cholesky`]), keeping the pattern it analysed.
+    fn with_symbolic(a: &CsrMatrix, perm: Option<&[usize]>) -> Result<Self> {
+        let col_idx = wide_columns(a);
+        let symbolic = symbolic_cholesky(a, &col_idx, perm)?;
         Ok(Self {
             n: a.nrows(),
             row_ptr: a.row_ptr().to_vec(),
-            col_idx: wide_columns(a),
+            col_idx,
             symbolic: Arc::new(symbolic),
             numeric: None,
             factor_seconds: 0.0,
@@ -997,7 +999,7 @@ impl DirectSolver {
     /// Non-zeros of the Cholesky factor of `a`'s pattern for the elimination order `perm`, or
     /// with approximate minimum degree for `None` (see [`DirectSolver::analyze_ordered`]).
     pub fn factor_nonzeros_ordered(a: &CsrMatrix, perm: Option<&[usize]>) -> Result<usize> {
-        symbolic_cholesky(a, perm).map(|s| s.len_val())
+        symbolic_cholesky(a, &wide_columns(a), perm).map(|s| s.len_val())
     }
 
     /// Non-zeros of this solver's Cholesky factor (8 bytes each once factored).

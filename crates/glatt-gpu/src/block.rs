@@ -906,6 +906,11 @@ impl TransferForm {
         self.weights
     }
 
+    /// Bytes of the form's lists (the two block lists and the other rows' positions).
+    pub fn bytes(&self) -> usize {
+        4 * (self.lists[0].len() + self.lists[1].len() + self.rows.len())
+    }
+
     /// The kernel's block lists (`mode` 0 and 1 for a prolongation; the restriction's in the
     /// first).
     pub fn lists(&self) -> [&[u32]; 2] {

@@ -700,9 +700,7 @@ impl DeviceLayout {
             m.csr.as_deref().map_or(0, CsrMatrix::memory_bytes)
                 + m.form.as_ref().map_or(0, StencilForm::bytes)
                 + m.list.as_ref().map_or(0, |l| 4 * l.len())
-                + m.transfer
-                    .as_ref()
-                    .map_or(0, |t| 4 * (t.lists()[0].len() + t.lists()[1].len() + t.rows().len()))
+                + m.transfer.as_ref().map_or(0, TransferForm::bytes)
         };
         self.levels.iter().flatten().map(|l| 4 * l.map().len()).sum::<usize>()
             + self.blocks.iter().flatten().map(BlockForm::bytes).sum::<usize>()
@@ -1444,7 +1442,7 @@ impl VcyclePlan {
                 .iter()
                 .flat_map(|(a, b)| [a, b])
                 .flatten()
-                .map(|t| 4 * (t.lists()[0].len() + t.lists()[1].len() + t.rows().len()))
+                .map(TransferForm::bytes)
                 .sum::<usize>()
     }
 
