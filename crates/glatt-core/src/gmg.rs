@@ -286,11 +286,6 @@ fn near_edge(nodes: &[(usize, usize)], rows: usize, cols: usize) -> bool {
         .any(|&(r, c)| r < 2 || c < 2 || r + 4 > rows || c + 4 > cols)
 }
 
-/// `P^T A P`.
-fn galerkin(p: &CsrMatrix, pt: &CsrMatrix, a: &CsrMatrix) -> Result<CsrMatrix> {
-    pt.matmul(&a.matmul(p)?)
-}
-
 /// The inverse smoothing diagonal of `a` for its row blocks ([`row_blocks`] with `max_blocks`).
 /// Gauss-Seidel with diagonal `D~` (block Jacobi between blocks) converges, and keeps the V-cycle
 /// positive definite, when `M + M^T - A = 2 D~ - D - A_between` is positive definite
@@ -512,15 +507,10 @@ impl GridMultigrid {
             if coarse_nodes.len() * 10 > n * 9 {
                 break; // no longer coarsening
             }
-            let pt = p.transpose();
-            // P^T A P and P^T C_k P in one pass per product (one pattern, the same values as
-            // separate products).
+            // P^T A P and P^T C_k P in one pass (one pattern, the same values as separate
+            // products), by chunks of coarse rows (`A P` and `P^T` are never held whole).
             let sets: Vec<&[f64]> = std::iter::once(a.values()).chain(comps.iter().copied()).collect();
-            let (ap, ap_rest) = a.matmul_sets(&sets, &p, &[])?;
-            let ap_sets: Vec<&[f64]> = std::iter::once(ap.values())
-                .chain(ap_rest.iter().map(Vec::as_slice))
-                .collect();
-            let (ac, cvals) = pt.matmul_sets(&[], &ap, &ap_sets)?;
+            let (ac, cvals) = a.galerkin_sets(&p, &sets)?;
             let inv_diag = smoothing_inverse_diagonal(&ac, options.smoothing_blocks)?;
             levels.push(CoarseLevel {
                 p: Arc::new(p),
@@ -612,7 +602,7 @@ impl GridMultigrid {
             let (above, rest) = self.levels.split_at_mut(k);
             let l = &mut rest[0];
             let a = above.last().map_or(a0, |u| &u.a);
-            let ac = galerkin(&l.p, &l.p.transpose(), a)?;
+            let (ac, _) = a.galerkin_sets(&l.p, &[])?;
             if ac.nnz() != l.a.nnz() {
                 return Err(GlattError::InvalidInput("multigrid rebuild: pattern changed".into()));
             }

@@ -9,6 +9,12 @@
 /// transpose's columns are the rows.
 pub const MAX_DIMENSION: usize = u32::MAX as usize;
 
+/// Entries of `P` per chunk of coarse rows in [`CsrMatrix::galerkin_sets`]: 512Ki, an eighth of
+/// the first prolongation of a 1024^2 grid, whose chunk of `A P` then holds about 1.2 million
+/// entries (14 MB) where the whole product held 9.6 million. The fine rows of `A P` two chunks
+/// share (a band of four or five grid rows of cubic prolongation) are computed for both.
+pub const GALERKIN_CHUNK_ENTRIES: usize = 1 << 18;
+
 use crate::error::{GlattError, Result};
 use crate::par::{for_blocks, map_blocks, row_blocks, MIN_PARALLEL_NNZ, PRODUCT_BLOCKS};
 
@@ -314,6 +320,22 @@ impl CsrMatrix {
         });
     }
 
+    /// `A^T x` without forming `A^T`: one pass over the rows in order, scattering `a_rk x_r`
+    /// into entry `k`. Each entry sums its terms in ascending `r`, the order of row `k` of
+    /// [`CsrMatrix::transpose`], so the result equals `A^T x` by [`CsrMatrix::mul_vec`] bit for
+    /// bit (the restrictions `P^T r` of a multigrid hierarchy that keeps `P` only). Serial.
+    /// Panics only on a length mismatch, which is a programming error.
+    pub fn mul_transpose_vec(&self, x: &[f64]) -> Vec<f64> {
+        assert_eq!(x.len(), self.nrows, "x has the wrong length");
+        let mut y = vec![0.0; self.ncols];
+        for (r, &xr) in x.iter().enumerate() {
+            for k in self.row_ptr[r]..self.row_ptr[r + 1] {
+                y[self.col_idx[k] as usize] += self.values[k] * xr;
+            }
+        }
+        y
+    }
+
     /// The row blocks of the products ([`crate::par`]): several for large matrices (each row's
     /// sum is computed the same way whatever the blocks), one otherwise.
     fn product_blocks(&self) -> Vec<usize> {
@@ -492,6 +514,162 @@ impl CsrMatrix {
             values: values.swap_remove(0),
         };
         Ok((first, rest))
+    }
+
+    /// The Galerkin products `P^T A_s P` (`A` this square matrix, `P` = `p`) of the value sets
+    /// `sets` on `A`'s pattern (empty: `A`'s own values; the coarse operator and its components
+    /// of a multigrid level), in one pass: the first product and the values of the others on
+    /// its pattern, as [`CsrMatrix::matmul_sets`] returns them.
+    ///
+    /// Equal bit for bit to `P^T (A P)` by two [`CsrMatrix::matmul_sets`] calls, but `A P` is
+    /// never held whole: the coarse rows are taken in chunks of at most
+    /// [`GALERKIN_CHUNK_ENTRIES`] entries of `P`'s columns, each from the rows of `A P` its rows
+    /// of `P^T` reach (every such row of `A P` is computed as the whole product computes it, and
+    /// each chunk's rows of `P^T` list those rows in ascending order, as `P^T` does), and
+    /// neither is `P^T`. Where a grid hierarchy's first product held `A P` (about 2.3x the
+    /// coarse operator's entries for a 13-point stencil and cubic prolongation) and `P^T` at
+    /// once, the chunks hold a fraction of each. Errors on shape mismatches or value arrays of
+    /// the wrong length.
+    pub fn galerkin_sets(&self, p: &Self, sets: &[&[f64]]) -> Result<(Self, Vec<Vec<f64>>)> {
+        self.galerkin_chunked(p, sets, GALERKIN_CHUNK_ENTRIES)
+    }
+
+    /// [`CsrMatrix::galerkin_sets`] with chunks of at most `chunk_entries` entries of `P`.
+    fn galerkin_chunked(&self, p: &Self, sets: &[&[f64]], chunk_entries: usize) -> Result<(Self, Vec<Vec<f64>>)> {
+        let n = self.square_dim("Galerkin product")?;
+        if p.nrows != n {
+            return Err(GlattError::LengthMismatch {
+                what: "rows of the prolongation of a Galerkin product".into(),
+                expected: n,
+                got: p.nrows,
+            });
+        }
+        if let Some(v) = sets.iter().find(|v| v.len() != self.nnz()) {
+            return Err(GlattError::LengthMismatch {
+                what: "values of a Galerkin product's operator".into(),
+                expected: self.nnz(),
+                got: v.len(),
+            });
+        }
+        let own = [self.values.as_slice()];
+        let sets: &[&[f64]] = if sets.is_empty() { &own } else { sets };
+        let nc = p.ncols;
+        // Each fine row's column range in P (which coarse chunks it reaches).
+        let span: Vec<(u32, u32)> = (0..n)
+            .map(|k| {
+                let cols = &p.col_idx[p.row_ptr[k]..p.row_ptr[k + 1]];
+                cols.iter().fold((u32::MAX, 0), |(lo, hi), &c| (lo.min(c), hi.max(c)))
+            })
+            .collect();
+        // Coarse chunk bounds: at most GALERKIN_CHUNK_ENTRIES entries of P per chunk.
+        let mut per_col = vec![0usize; nc];
+        p.col_idx.iter().for_each(|&c| per_col[c as usize] += 1);
+        let mut bounds = vec![0];
+        let mut acc = 0;
+        for (j, &count) in per_col.iter().enumerate() {
+            if acc > 0 && acc + count > chunk_entries {
+                bounds.push(j);
+                acc = 0;
+            }
+            acc += count;
+        }
+        bounds.push(nc);
+        drop(per_col);
+        let mut row_ptr = Vec::with_capacity(nc + 1);
+        row_ptr.push(0);
+        let mut col_idx: Vec<u32> = Vec::new();
+        let mut values: Vec<Vec<f64>> = vec![Vec::new(); sets.len()];
+        for w in bounds.windows(2) {
+            let (c0, c1) = (w[0] as u32, w[1] as u32);
+            // The fine rows whose P row reaches a column of the chunk, ascending.
+            let rows: Vec<usize> = (0..n).filter(|&k| span[k].0 < c1 && span[k].1 >= c0).collect();
+            // Those rows of A (with every value set) and of P^T (columns: positions in `rows`).
+            let mut a_ptr = Vec::with_capacity(rows.len() + 1);
+            a_ptr.push(0);
+            let mut a_col = Vec::new();
+            let mut a_sets: Vec<Vec<f64>> = vec![Vec::new(); sets.len()];
+            let mut t_count = vec![0usize; (c1 - c0) as usize + 1];
+            for &k in &rows {
+                let range = self.row_ptr[k]..self.row_ptr[k + 1];
+                a_col.extend_from_slice(&self.col_idx[range.clone()]);
+                a_sets
+                    .iter_mut()
+                    .zip(sets)
+                    .for_each(|(v, s)| v.extend_from_slice(&s[range.clone()]));
+                a_ptr.push(a_col.len());
+                for &c in p.col_idx[p.row_ptr[k]..p.row_ptr[k + 1]]
+                    .iter()
+                    .filter(|&&c| c >= c0 && c < c1)
+                {
+                    t_count[(c - c0) as usize + 1] += 1;
+                }
+            }
+            for i in 0..(c1 - c0) as usize {
+                t_count[i + 1] += t_count[i];
+            }
+            let t_nnz = t_count[(c1 - c0) as usize];
+            let mut next = t_count.clone();
+            let mut t_col = vec![0u32; t_nnz];
+            let mut t_val = vec![0.0; t_nnz];
+            for (local, &k) in rows.iter().enumerate() {
+                for e in p.row_ptr[k]..p.row_ptr[k + 1] {
+                    let c = p.col_idx[e];
+                    if c >= c0 && c < c1 {
+                        let dst = &mut next[(c - c0) as usize];
+                        // local < rows.len() <= n <= MAX_DIMENSION.
+                        t_col[*dst] = local as u32;
+                        t_val[*dst] = p.values[e];
+                        *dst += 1;
+                    }
+                }
+            }
+            let a_rest = a_sets.split_off(1);
+            let a_rows = Self {
+                nrows: rows.len(),
+                ncols: n,
+                row_ptr: a_ptr,
+                col_idx: a_col,
+                values: a_sets.swap_remove(0),
+            };
+            let a_views: Vec<&[f64]> = std::iter::once(a_rows.values.as_slice())
+                .chain(a_rest.iter().map(Vec::as_slice))
+                .collect();
+            let left: &[&[f64]] = if a_views.len() > 1 { &a_views } else { &[] };
+            let (ap, ap_rest) = a_rows.matmul_sets(left, p, &[])?;
+            drop(a_views);
+            drop(a_rows);
+            drop(a_rest);
+            let pt_rows = Self {
+                nrows: (c1 - c0) as usize,
+                ncols: rows.len(),
+                row_ptr: t_count,
+                col_idx: t_col,
+                values: t_val,
+            };
+            let ap_views: Vec<&[f64]> = std::iter::once(ap.values.as_slice())
+                .chain(ap_rest.iter().map(Vec::as_slice))
+                .collect();
+            let right: &[&[f64]] = if ap_views.len() > 1 { &ap_views } else { &[] };
+            let (chunk, chunk_rest) = pt_rows.matmul_sets(&[], &ap, right)?;
+            let base = col_idx.len();
+            row_ptr.extend(chunk.row_ptr[1..].iter().map(|&r| base + r));
+            col_idx.extend_from_slice(&chunk.col_idx);
+            values[0].extend_from_slice(&chunk.values);
+            for (all, v) in values[1..].iter_mut().zip(&chunk_rest) {
+                all.extend_from_slice(v);
+            }
+        }
+        let rest = values.split_off(1);
+        Ok((
+            Self {
+                nrows: nc,
+                ncols: nc,
+                row_ptr,
+                col_idx,
+                values: values.swap_remove(0),
+            },
+            rest,
+        ))
     }
 
     /// `A^T diag(w) A`, the form of every energy here (`H^T M^-1 H`, `L^T M^-1 L`).
@@ -749,6 +927,61 @@ mod tests {
             .map(|i| big.row(i).map(|(j, v)| v * x[j]).sum())
             .collect();
         assert_eq!(y, seq);
+    }
+
+    #[test]
+    fn transposed_products_equal_products_with_the_transpose_bit_for_bit() {
+        let a = banded(500, 120, 5);
+        let x: Vec<f64> = (0..500).map(|i| ((i * 7919) % 1013) as f64 / 97.0 - 5.0).collect();
+        let want = a.transpose().mul_vec(&x);
+        let got = a.mul_transpose_vec(&x);
+        assert_eq!(got.len(), 120);
+        assert!(got.iter().zip(&want).all(|(g, w)| g.to_bits() == w.to_bits()));
+        assert!(want.iter().any(|&w| w != 0.0));
+    }
+
+    #[test]
+    fn chunked_galerkin_products_equal_the_whole_products_bit_for_bit() {
+        let n = 300;
+        let a = banded(n, n, 3);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let same = |x: &CsrMatrix, y: &CsrMatrix| {
+            x.row_ptr() == y.row_ptr() && x.col_idx() == y.col_idx() && bits(x.values()) == bits(y.values())
+        };
+        let comp: Vec<f64> = (0..a.nnz()).map(|k| ((k * 37) % 101) as f64 / 7.0 - 3.0).collect();
+        let third: Vec<f64> = (0..a.nnz()).map(|k| ((k * 53) % 89) as f64 / 5.0 - 8.0).collect();
+        // A prolongation onto 100 coarse nodes: rows of one to four entries, some rows empty.
+        let mut t = Vec::new();
+        for i in 0..n {
+            for d in 0..(i % 5) {
+                let j = (i / 3 + 7 * d) % 100;
+                t.push((i, j, 1.0 + ((i + d) % 9) as f64 / 16.0));
+            }
+        }
+        let p = CsrMatrix::from_triplets(n, 100, &t).expect("P");
+        let pt = p.transpose();
+        // Three sets: the operator's values and two components (a list's order is kept).
+        let sets: [&[f64]; 3] = [a.values(), &comp, &third];
+        let (ap, ap_rest) = a.matmul_sets(&sets, &p, &[]).expect("AP");
+        let (whole, whole_rest) = pt
+            .matmul_sets(&[], &ap, &[ap.values(), &ap_rest[0], &ap_rest[1]])
+            .expect("PtAP");
+        for chunk in [1, 7, 60, usize::MAX] {
+            let (c, rest) = a.galerkin_chunked(&p, &sets, chunk).expect("chunked");
+            assert!(same(&c, &whole), "chunk {chunk}");
+            assert_eq!(rest.len(), 2);
+            assert!(
+                rest.iter().zip(&whole_rest).all(|(r, w)| bits(r) == bits(w)),
+                "chunk {chunk}"
+            );
+            let (single, none) = a.galerkin_chunked(&p, &[], chunk).expect("one set");
+            assert!(same(&single, &whole), "chunk {chunk}, own values");
+            assert!(none.is_empty());
+        }
+        let plain = pt.matmul(&a.matmul(&p).expect("AP")).expect("PtAP");
+        assert!(same(&a.galerkin_sets(&p, &[]).expect("default chunks").0, &plain));
+        assert!(a.galerkin_sets(&pt, &[]).is_err(), "P with the wrong row count");
+        assert!(a.galerkin_sets(&p, &[&comp[1..]]).is_err(), "a short value set");
     }
 
     #[test]
