@@ -9,10 +9,12 @@
 /// transpose's columns are the rows.
 pub const MAX_DIMENSION: usize = u32::MAX as usize;
 
-/// Entries of `P` per chunk of coarse rows in [`CsrMatrix::galerkin_sets`]: 512Ki, an eighth of
-/// the first prolongation of a 1024^2 grid, whose chunk of `A P` then holds about 1.2 million
-/// entries (14 MB) where the whole product held 9.6 million. The fine rows of `A P` two chunks
-/// share (a band of four or five grid rows of cubic prolongation) are computed for both.
+/// Entries of `P` per chunk of coarse rows in [`CsrMatrix::galerkin_sets`]: 256Ki, a sixteenth
+/// of the first prolongation of the 1024^2 `hessian` disk (3.96 million entries), whose chunk
+/// of `A P` then holds about a sixteenth of the whole product's 15.9 million entries (196 MB)
+/// plus the fine rows it shares with its neighbours (a band of a few grid rows of cubic
+/// prolongation, computed for both chunks). Half as many chunks (512Ki) left the set-up's
+/// peak 40-50 MB higher (432-482 against 393-433 MB, two runs each).
 pub const GALERKIN_CHUNK_ENTRIES: usize = 1 << 18;
 
 use crate::error::{GlattError, Result};
@@ -526,9 +528,9 @@ impl CsrMatrix {
     /// [`GALERKIN_CHUNK_ENTRIES`] entries of `P`'s columns, each from the rows of `A P` its rows
     /// of `P^T` reach (every such row of `A P` is computed as the whole product computes it, and
     /// each chunk's rows of `P^T` list those rows in ascending order, as `P^T` does), and
-    /// neither is `P^T`. Where a grid hierarchy's first product held `A P` (about 2.3x the
-    /// coarse operator's entries for a 13-point stencil and cubic prolongation) and `P^T` at
-    /// once, the chunks hold a fraction of each. Errors on shape mismatches or value arrays of
+    /// neither is `P^T`. Where a grid hierarchy's first product held `A P` (1.24x the coarse
+    /// operator's entries for the 13-point `hessian` stencil and cubic prolongation: 196 MB at
+    /// 1024^2) and `P^T` (48 MB) at once, the chunks hold a fraction of each. Errors on shape mismatches or value arrays of
     /// the wrong length.
     pub fn galerkin_sets(&self, p: &Self, sets: &[&[f64]]) -> Result<(Self, Vec<Vec<f64>>)> {
         self.galerkin_chunked(p, sets, GALERKIN_CHUNK_ENTRIES)

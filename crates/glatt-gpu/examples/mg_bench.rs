@@ -26,10 +26,21 @@
 //! for each. Each device solve follows one untimed V-cycle (the first dispatches).
 //!
 //! Memory: the direct line's `factor_bytes` (its factor's values); each grid device line's
-//! `device_bytes`, `hierarchy_bytes` (`GridMultigrid::memory_bytes`, null for the screened
-//! Poisson hierarchy), `plan_bytes` (`VcyclePlan::memory_bytes`, the plan's own host copies; the
-//! system matrix is shared with it) and `host_bytes` (`GpuVcycle::host_bytes`: the device
-//! layout's host side and the host coarse level's factor).
+//! `device_bytes`, `hierarchy_bytes` (`GridMultigrid::memory_bytes` of the hierarchy the line
+//! built, null for the screened Poisson hierarchy), `plan_bytes` (`VcyclePlan::memory_bytes`,
+//! the plan's own host copies after the upload; the system matrix is shared with it) and
+//! `host_bytes` (`GpuVcycle::host_bytes`: the device layout's host side and the host coarse
+//! level's factor). `peak_bytes` (Linux): how far the process's peak resident set rose above
+//! where it stood when the line began (direct: analysis, factorisation and solves; device:
+//! hierarchy, plan, upload and solves; on software adapters the device's buffers are host
+//! memory and count too), for the first line of the process only (null for the others, whose
+//! peaks the allocator's reuse of freed memory hides): one `--only` line and `--precision` per
+//! process measures each.
+//!
+//! Each device line builds its hierarchy afresh and drops it once its plan is made, the plan
+//! dropping its host copies of the matrices the device holds at the upload
+//! (`VcycleOptions::keep_host_copies` false), as a one-shot solve does; `--keep-host-copies`
+//! keeps them. `--only direct|device|cpu`: only those lines.
 //!
 //! `--accept-roundoff`: every solve also stops, converged, at the f64 round-off floor of the
 //! system where that lies above `--tol` (`StopRule::accept_roundoff`; from 512^2 on 1e-8 does).
@@ -39,7 +50,7 @@
 //!
 //! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T] [--accept-roundoff] [--repeat R]
 //! [--energy hessian|laplacian|laplacian-natural] [--cycle v|w|default] [--storage S]
-//! [--precision P] [--host-rows N] [n ...]`
+//! [--precision P] [--host-rows N] [--keep-host-copies] [--only L] [n ...]`
 //! (default 256 512).
 
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
@@ -131,6 +142,46 @@ fn json(fields: &[(&str, String)]) {
     println!("{{{}}}", body.join(","));
 }
 
+/// Linux: this process's resident set (`VmRSS`) and its peak since the last reset (`VmHWM`), in
+/// bytes; `None` elsewhere.
+fn memory_status() -> Option<(usize, usize)> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let field = |name: &str| -> Option<usize> {
+        let line = status.lines().find(|l| l.starts_with(name))?;
+        let kb: usize = line[name.len()..].trim().trim_end_matches("kB").trim().parse().ok()?;
+        Some(kb * 1024)
+    };
+    Some((field("VmRSS:")?, field("VmHWM:")?))
+}
+
+/// Resets the peak resident set to the current one (Linux: `5` to `/proc/self/clear_refs`) and
+/// returns the resident set; `None` where that is not possible.
+fn reset_peak() -> Option<usize> {
+    std::fs::write("/proc/self/clear_refs", "5").ok()?;
+    memory_status().map(|(rss, _)| rss)
+}
+
+/// How far the peak resident set since [`reset_peak`] lies above `base` (its return): the peak
+/// memory of what ran since, host and (on software adapters) device alike.
+fn peak_over(base: Option<usize>) -> Option<usize> {
+    let (_, peak) = memory_status()?;
+    Some(peak.saturating_sub(base?))
+}
+
+/// [`reset_peak`] for the first line of this process that measures its peak (`fresh`, then
+/// cleared), `None` for the others: memory that earlier lines freed stays with the allocator
+/// (glibc keeps freed blocks below its mmap threshold, which it raises up to 32 MiB after
+/// large frees) and serves later lines without raising the resident set, so their peaks would
+/// read low. Run one line per process (`--only`, one `--precision`) for each peak.
+fn first_peak(fresh: &mut bool) -> Option<usize> {
+    std::mem::take(fresh).then(reset_peak).flatten()
+}
+
+/// A JSON number or `null`.
+fn optional(v: Option<usize>) -> String {
+    v.map_or("null".into(), |v| v.to_string())
+}
+
 fn s(v: &str) -> String {
     format!("\"{v}\"")
 }
@@ -192,6 +243,29 @@ fn main() -> Result<(), GlattError> {
         args.remove(i);
     }
     let rule = StopRule { tol, accept_roundoff };
+    // `--only direct|device|cpu`: only those lines (the direct solve; the device lines; the CPU
+    // multigrid and Jacobi lines); default all.
+    let mut only: Option<String> = None;
+    if let Some(i) = args.iter().position(|a| a == "--only") {
+        only = Some(
+            args.get(i + 1)
+                .filter(|v| ["direct", "device", "cpu"].contains(&v.as_str()))
+                .cloned()
+                .ok_or_else(|| GlattError::InvalidInput("--only needs direct, device or cpu".into()))?,
+        );
+        args.drain(i..i + 2);
+    }
+    let runs = |line: &str| only.as_deref().is_none_or(|o| o == line);
+    // Peaks are measured for the first measured line of the process only (`first_peak`).
+    let mut fresh = true;
+    // `--keep-host-copies`: the device lines' plans keep their host copies of the matrices the
+    // device holds (`VcycleOptions::keep_host_copies`); by default they drop them at the upload,
+    // as a one-shot solve would.
+    let mut keep_host_copies = false;
+    if let Some(i) = args.iter().position(|a| a == "--keep-host-copies") {
+        keep_host_copies = true;
+        args.remove(i);
+    }
     // `--host-rows N`: the f32 device path's host coarse level is the first with at most N rows
     // (`VcycleOptions::host_coarse_max_rows`; default the library's).
     let mut host_rows: Option<usize> = None;
@@ -281,34 +355,6 @@ fn main() -> Result<(), GlattError> {
             natural(&ctx, &g, (&a, &b), (alpha, tol), &storages, &precisions, cycles)?;
             continue;
         }
-        // hessian: a V-cycle of `a`; laplacian: the screened Poisson preconditioner.
-        let screened = if energy == Energy::Laplacian {
-            let k = fd_laplacian(&g)?;
-            let layout = ScreenedLayout::Grid {
-                rows: n,
-                cols: n,
-                nodes: g.nodes(),
-            };
-            Some(ScreenedPoisson::new(&k, &g.mass_diagonal(), alpha, &layout)?)
-        } else {
-            None
-        };
-        let mg = match &screened {
-            None => {
-                let mut o = MultigridOptions::default();
-                if let Some(c) = cycles {
-                    o.coarse_cycles = c;
-                }
-                Some(GridMultigrid::new(n, n, g.nodes(), &a, &o)?)
-            }
-            Some(_) => None,
-        };
-        // The CPU set-up of the hierarchy (Galerkin products, coarsest factor).
-        let hierarchy_seconds = match (&screened, &mg) {
-            (Some(sp), _) => sp.setup_seconds(),
-            (None, Some(m)) => m.setup_seconds(),
-            _ => 0.0,
-        };
         let common = |solver: &str| {
             vec![
                 ("energy", s(energy.name())),
@@ -321,10 +367,11 @@ fn main() -> Result<(), GlattError> {
         };
         // The faer direct solve (factor, solve with refinement to whatever residual it reaches)
         // and its factor's values, the memory the targets compare with.
-        {
+        if runs("direct") {
             let factor_nnz = DirectSolver::factor_nonzeros(&a)?;
             let mut times = Vec::new();
             let mut res = f64::NAN;
+            let base = first_peak(&mut fresh);
             for _ in 0..repeat {
                 let t = Instant::now();
                 let mut d = DirectSolver::analyze(&a)?;
@@ -332,6 +379,7 @@ fn main() -> Result<(), GlattError> {
                 res = d.solve(&a, &b, 1.0)?.2;
                 times.push(t.elapsed().as_secs_f64());
             }
+            let peak = peak_over(base);
             let (median, min) = spread(&mut times);
             let mut f = common("cpu-direct");
             f.extend([
@@ -340,20 +388,54 @@ fn main() -> Result<(), GlattError> {
                 ("seconds_min", format!("{min:.4}")),
                 ("repeats", repeat.to_string()),
                 ("factor_bytes", (factor_nnz * 8).to_string()),
+                ("peak_bytes", optional(peak)),
             ]);
             json(&f);
         }
+        // hessian: a V-cycle of `a`; laplacian: the screened Poisson preconditioner. Each
+        // device line builds its own (and drops it once its plan is made), so that its peak
+        // memory is that of a one-shot solve; the CPU line builds one after them.
+        let build = || -> Result<(Option<ScreenedPoisson>, Option<GridMultigrid>), GlattError> {
+            if energy == Energy::Laplacian {
+                let k = fd_laplacian(&g)?;
+                let layout = ScreenedLayout::Grid {
+                    rows: n,
+                    cols: n,
+                    nodes: g.nodes(),
+                };
+                return Ok((
+                    Some(ScreenedPoisson::new(&k, &g.mass_diagonal(), alpha, &layout)?),
+                    None,
+                ));
+            }
+            let mut o = MultigridOptions::default();
+            if let Some(c) = cycles {
+                o.coarse_cycles = c;
+            }
+            Ok((None, Some(GridMultigrid::new(n, n, g.nodes(), &a, &o)?)))
+        };
+        // The CPU set-up of a hierarchy (Galerkin products, coarsest factor) and its bytes.
+        let hierarchy_stats = |h: &(Option<ScreenedPoisson>, Option<GridMultigrid>)| match h {
+            (Some(sp), _) => (sp.setup_seconds(), None),
+            (None, Some(m)) => (m.setup_seconds(), Some(m.memory_bytes())),
+            _ => (0.0, None),
+        };
         // Device V-cycle PCG, per storage of its matrices and precision.
-        for (storage, precision) in storages.iter().flat_map(|&st| precisions.iter().map(move |&p| (st, p))) {
+        let device_lines = storages.iter().flat_map(|&st| precisions.iter().map(move |&p| (st, p)));
+        for (storage, precision) in device_lines.filter(|_| runs("device")) {
             let (stencil_form, block_form) = storage.flags();
+            let line_base = first_peak(&mut fresh);
+            let hierarchy = build()?;
+            let (hierarchy_seconds, hierarchy_bytes) = hierarchy_stats(&hierarchy);
             let t_plan = Instant::now();
-            let plan = match (&screened, &mg) {
+            let plan = match &hierarchy {
                 (Some(sp), _) => VcyclePlan::from_screened(
                     &a,
                     sp,
                     &VcycleOptions {
                         stencil_form,
                         block_form,
+                        keep_host_copies,
                         ..VcycleOptions::screened()
                     },
                 )?,
@@ -361,6 +443,7 @@ fn main() -> Result<(), GlattError> {
                     let mut o = VcycleOptions {
                         stencil_form,
                         block_form,
+                        keep_host_copies,
                         ..VcycleOptions::grid()
                     };
                     if let Some(c) = cycles {
@@ -374,6 +457,7 @@ fn main() -> Result<(), GlattError> {
                 (None, None) => return Err(GlattError::InvalidInput("no hierarchy".into())),
             };
             let plan_seconds = t_plan.elapsed().as_secs_f64();
+            drop(hierarchy);
             let gpu = GpuVcycle::with_precision(&ctx, plan, precision)?;
             // One V-cycle first (the device's first dispatches), then the timed solve.
             gpu.apply(&b)?;
@@ -385,6 +469,8 @@ fn main() -> Result<(), GlattError> {
                 times.push(t.elapsed().as_secs_f64());
             }
             let (seconds, seconds_min) = spread(&mut times);
+            // The peak of hierarchy, plan, upload and solve beyond what was there before.
+            let peak = peak_over(line_base);
             let mut f = common("gpu-multigrid-pcg");
             f.extend([
                 ("adapter", s(ctx.adapter_name())),
@@ -425,12 +511,10 @@ fn main() -> Result<(), GlattError> {
                 ("device_bytes", gpu.device_bytes().to_string()),
                 // Host memory of the device path beyond the system matrix: the hierarchy (grids;
                 // its coarse operators and prolongations shared with the plan) and the plan's own.
-                (
-                    "hierarchy_bytes",
-                    mg.as_ref().map_or("null".into(), |m| m.memory_bytes().to_string()),
-                ),
+                ("hierarchy_bytes", optional(hierarchy_bytes)),
                 ("plan_bytes", gpu.plan().memory_bytes().to_string()),
                 ("host_bytes", gpu.host_bytes().to_string()),
+                ("peak_bytes", optional(peak)),
                 // Hierarchy, plan, upload and solve: what the direct solve's seconds compare with.
                 (
                     "time_to_solution_seconds",
@@ -442,7 +526,11 @@ fn main() -> Result<(), GlattError> {
             ]);
             json(&f);
         }
+        if !runs("cpu") {
+            continue;
+        }
         // CPU multigrid PCG.
+        let (screened, mg) = build()?;
         let mg_pre = mg.as_ref().map(|m| m.preconditioner(&a));
         let (cpu_pre, cpu_setup): (&dyn Preconditioner, f64) = match (&screened, &mg_pre, &mg) {
             (Some(sp), _, _) => (sp, sp.setup_seconds()),

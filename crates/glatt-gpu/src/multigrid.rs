@@ -245,6 +245,17 @@ pub struct VcycleOptions {
     /// levels `0..k` only ([`VcyclePlan::truncated`]; default true), the host's exact level
     /// taking the place of the device's coarse levels.
     pub truncate_f32: bool,
+    /// Keep the plan's host copies of every matrix once the device holds them (default true).
+    /// `false`: [`GpuVcycle::new`] drops, before its uploads, the copies of the matrices its
+    /// device layout stores in a form of its own (the operators of the padded levels below the
+    /// finest, but the host's coarse level, and the transfers re-indexed to padded levels:
+    /// [`crate::block`]), which frees them where the plan is their only holder (the hierarchy
+    /// dropped after [`VcyclePlan::from_multigrid`]). For one-shot solves of large grids: the
+    /// solve's peak memory falls by those matrices (at 1024^2, `hessian`, 0.29 GB: levels 1
+    /// and 2 and the three largest `P^T`), while the plan's CPU twin ([`VcyclePlan::apply`]),
+    /// new values ([`VcyclePlan::with_operators`], [`VcyclePlan::with_screened`],
+    /// [`GpuVcycle::update`]) return an error: upload a plan for new values anew.
+    pub keep_host_copies: bool,
 }
 
 impl Default for VcycleOptions {
@@ -260,6 +271,7 @@ impl Default for VcycleOptions {
             block_form: true,
             host_coarse_max_rows: HOST_COARSE_MAX_ROWS,
             truncate_f32: true,
+            keep_host_copies: true,
         }
     }
 }
@@ -468,6 +480,9 @@ pub struct VcyclePlan {
     blocks: Vec<Option<(PaddedLevel, BlockForm)>>,
     /// Per level pair the block forms of `P_l` and `P_l^T`, where both levels have one.
     transfers: Vec<(Option<TransferForm>, Option<TransferForm>)>,
+    /// Whether the host copies of matrices the device holds in its own form were dropped
+    /// ([`VcycleOptions::keep_host_copies`]; their places hold empty matrices of their shape).
+    released: bool,
 }
 
 /// The stencil forms of a plan's matrices, where they have one ([`crate::stencil`]): the level
@@ -1222,6 +1237,7 @@ impl VcyclePlan {
 
     /// This plan's transfers with new level operators `ops` (finest first, the same sizes).
     fn with_levels(&self, ops: Vec<Arc<CsrMatrix>>, screened: Option<ScreenedParts>) -> Result<Self, GlattError> {
+        self.check_kept("new values")?;
         if ops.len() != self.ops.len() || ops.iter().zip(&self.ops).any(|(a, b)| a.nrows() != b.nrows()) {
             return Err(GlattError::InvalidInput(format!(
                 "GPU multigrid: levels {:?} do not match the plan's {:?}",
@@ -1387,6 +1403,7 @@ impl VcyclePlan {
             grids,
             blocks,
             transfers,
+            released: false,
         };
         plan.cycle_levels = previous.map_or(plan.ops.len(), |p| p.cycle_levels.min(plan.ops.len()));
         plan.program = plan.build_program();
@@ -1405,6 +1422,44 @@ impl VcyclePlan {
         self.cycle_levels = levels.clamp(1, self.ops.len());
         self.program = self.build_program();
         self
+    }
+
+    /// Whether this plan dropped the host copies of the matrices its device holds in its own
+    /// form ([`VcycleOptions::keep_host_copies`]).
+    pub fn released_host_copies(&self) -> bool {
+        self.released
+    }
+
+    /// An error naming `what` where this plan dropped its host copies.
+    fn check_kept(&self, what: &str) -> Result<(), GlattError> {
+        if self.released {
+            return Err(GlattError::InvalidInput(format!(
+                "GPU multigrid: {what} needs the plan's host copies of its matrices, which it dropped \
+                 at the upload (VcycleOptions::keep_host_copies is false); build the plan anew"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Drops the host copies of the matrices `layout` stores in a form of its own (the
+    /// operators of its padded levels below the finest but `keep`, the transfers it
+    /// re-indexed), leaving empty matrices of their shape ([`VcycleOptions::keep_host_copies`]).
+    fn release(&mut self, layout: &DeviceLayout, keep: Option<usize>) -> Result<(), GlattError> {
+        let empty = |m: &CsrMatrix| {
+            CsrMatrix::from_csr(m.nrows(), m.ncols(), vec![0; m.nrows() + 1], Vec::new(), Vec::new()).map(Arc::new)
+        };
+        for l in 1..self.ops.len() {
+            if layout.blocks.get(l).is_some_and(Option::is_some) && Some(l) != keep {
+                self.ops[l] = empty(&self.ops[l])?;
+            }
+        }
+        for (pt, dm) in self.pt.iter_mut().zip(&layout.pt) {
+            if dm.csr.is_some() {
+                *pt = empty(pt)?;
+            }
+        }
+        self.released = true;
+        Ok(())
     }
 
     /// The number of levels the cycle visits.
@@ -1676,6 +1731,7 @@ impl VcyclePlan {
 
     /// The CPU twin: `z = V(r)` with the same ops, in the same order, as the device.
     pub fn apply(&self, r: &[f64], z: &mut [f64]) -> Result<(), GlattError> {
+        self.check_kept("the CPU V-cycle")?;
         let n0 = self.ops[0].nrows();
         if r.len() != n0 || z.len() != n0 {
             return Err(GlattError::LengthMismatch {
@@ -2042,11 +2098,13 @@ impl HostCoarse {
         })
     }
 
-    /// `P A_k^-1 P^T r` in f64, `P = P_0 ... P_(k-1)` applied level by level.
+    /// `P A_k^-1 P^T r` in f64, `P = P_0 ... P_(k-1)` applied level by level (`P^T` by
+    /// [`CsrMatrix::mul_transpose_vec`], equal to the product with the plan's `P^T`: the plan
+    /// may have released that, [`VcycleOptions::keep_host_copies`]).
     fn correction(&self, plan: &VcyclePlan, r: &[f64]) -> Result<Vec<f64>, GlattError> {
         let mut y = r.to_vec();
-        for pt in &plan.pt[..self.level] {
-            y = pt.mul_vec(&y);
+        for p in &plan.p[..self.level] {
+            y = p.mul_transpose_vec(&y);
         }
         self.factor.apply_inverse(&mut y)?;
         for p in plan.p[..self.level].iter().rev() {
@@ -2093,6 +2151,24 @@ impl GpuVcycle {
         let max_groups = ctx.device.limits().max_compute_workgroups_per_dimension as usize;
         let max_reals = (ctx.device.limits().max_storage_buffer_binding_size / size as u64) as usize;
         let layout = DeviceLayout::new(&plan, None, (max_groups, max_reals))?;
+        // The window blocks' coefficients (from the level operators, which the plan may drop).
+        let window_coefs: Vec<Option<Vec<f64>>> = layout
+            .blocks
+            .iter()
+            .zip(&layout.levels)
+            .enumerate()
+            .map(|(l, (f, level))| match (f, level) {
+                (Some(f), Some(level)) if !f.windows().is_empty() => {
+                    f.window_coefficients(&plan.ops[l], level).map(Some)
+                }
+                _ => Ok(None),
+            })
+            .collect::<Result<_, _>>()?;
+        let mut plan = plan;
+        if !plan.options.keep_host_copies {
+            let keep = HostCoarse::level(&plan).filter(|_| real == Real::F32);
+            plan.release(&layout, keep)?;
+        }
         let max_rows = max_groups * MG_WG as usize;
         if let Some(n) = (0..plan.ops.len())
             .map(|l| layout.len(&plan, l))
@@ -2189,17 +2265,13 @@ impl GpuVcycle {
                 Some(f) => {
                     block_uniforms.push(Some(uniform(&f.uniform_bytes(real))?));
                     block_lists.push(Some(storage("multigrid blocks", bytemuck::cast_slice(f.runs()))?));
-                    windows.push(match &layout.levels[l] {
-                        Some(level) if !f.windows().is_empty() => Some([
+                    windows.push(match (&layout.levels[l], &window_coefs[l]) {
+                        (Some(level), Some(coefs)) => Some([
                             uniform(&f.window_uniform_bytes(level.len()))?,
                             storage("multigrid windows", bytemuck::cast_slice(f.windows()))?,
                             storage(
                                 "multigrid window coefficients",
-                                &real_bytes(
-                                    &f.window_coefficients(&plan.ops[l], level)?,
-                                    real,
-                                    "multigrid window coefficients",
-                                )?,
+                                &real_bytes(coefs, real, "multigrid window coefficients")?,
                             )?,
                         ]),
                         _ => None,
@@ -2518,6 +2590,9 @@ impl GpuVcycle {
     /// level that gains or loses its block form with the new values changes which stencil forms
     /// the plan has, so such a plan does not fit (upload it anew).
     pub fn fits(&self, plan: &VcyclePlan) -> bool {
+        if self.plan.released || plan.released {
+            return false;
+        }
         let same_pattern = |a: &CsrMatrix, b: &CsrMatrix| {
             a.nrows() == b.nrows() && a.row_ptr() == b.row_ptr() && a.col_idx() == b.col_idx()
         };
@@ -2550,6 +2625,8 @@ impl GpuVcycle {
     /// nothing changes. Where the new values change a level's block form (a row that leaves or
     /// joins the interior stencil), the plan is uploaded anew instead.
     pub fn update(&mut self, plan: VcyclePlan) -> Result<(), GlattError> {
+        self.plan.check_kept("GpuVcycle::update")?;
+        plan.check_kept("GpuVcycle::update")?;
         if !self.fits(&plan) {
             return Err(GlattError::InvalidInput(
                 "GPU multigrid update: the new hierarchy differs in structure from the uploaded one".into(),

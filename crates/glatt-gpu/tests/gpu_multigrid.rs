@@ -1060,6 +1060,71 @@ fn the_block_form_is_used_and_equals_the_twin_in_both_precisions() {
     }
 }
 
+/// A plan that drops its host copies at the upload (`keep_host_copies` false; its hierarchy
+/// dropped, so that it holds them alone) frees them, and its device V-cycle and solve equal, bit
+/// for bit, those of a plan that keeps them, in both precisions; what needs the copies (the CPU
+/// twin, new values, `update`) is an error.
+#[test]
+fn a_plan_that_drops_its_host_copies_frees_them_and_solves_alike() {
+    let Some(ctx) = common::context() else { return };
+    let g = disk_two_holes(96);
+    let (a, b) = hessian_system(&g, 1e-3);
+    let mg = hierarchy(&g, &a);
+    let n = a.nrows();
+    let r: Vec<f64> = Rng::new(23).vec(n).iter().map(|v| v - 0.5).collect();
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let lean_options = VcycleOptions {
+        keep_host_copies: false,
+        ..VcycleOptions::grid()
+    };
+    for precision in [Precision::F64, Precision::F32Refined] {
+        if precision == Precision::F64 && !ctx.has_f64() {
+            common::allow_missing_f64(&ctx);
+            continue;
+        }
+        let kept = GpuVcycle::with_precision(
+            &ctx,
+            VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::grid()).expect("plan"),
+            precision,
+        )
+        .expect("upload");
+        let own = hierarchy(&g, &a);
+        let plan = VcyclePlan::from_multigrid(&a, &own, &lean_options).expect("plan");
+        drop(own);
+        let held = plan.memory_bytes();
+        let lean = GpuVcycle::with_precision(&ctx, plan, precision).expect("upload");
+        let released = lean.plan().memory_bytes();
+        eprintln!("{precision:?}: plan bytes {held} before the upload, {released} after");
+        assert!(lean.plan().released_host_copies() && !kept.plan().released_host_copies());
+        // At 96^2 the f32 cycle's host level is level 1, which stays (only P_0^T goes).
+        let most = if precision == Precision::F64 {
+            held * 7 / 10
+        } else {
+            held * 95 / 100
+        };
+        assert!(released < most, "{released} of {held} bytes left");
+        assert_eq!(lean.device_bytes(), kept.device_bytes());
+        assert_eq!(
+            bits(&lean.apply(&r).expect("apply")),
+            bits(&kept.apply(&r).expect("apply"))
+        );
+        let (sl, sk) = (
+            lean.solve(&b, 1e-8, 100).expect("solve"),
+            kept.solve(&b, 1e-8, 100).expect("solve"),
+        );
+        assert!(relative_residual(&a, &sl.x, &b) <= 1e-8);
+        assert_eq!((sl.iterations, bits(&sl.x)), (sk.iterations, bits(&sk.x)));
+        let mut z = vec![0.0; n];
+        let twin = lean.plan().apply(&r, &mut z).expect_err("the twin needs the copies");
+        assert!(twin.to_string().contains("keep_host_copies"), "{twin}");
+        assert!(lean.plan().with_operators(&a, &mg).is_err());
+        let mut lean = lean;
+        let fresh = VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::grid()).expect("plan");
+        assert!(!lean.fits(&fresh));
+        assert!(lean.update(fresh).is_err());
+    }
+}
+
 /// New values that break a level's block form (one row of the fine operator perturbed, so
 /// that rows near it leave the interior stencil on every level) make `update` upload anew: the
 /// result equals a fresh upload, and the regular blocks follow the new values. (Without stencil
