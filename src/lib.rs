@@ -469,11 +469,16 @@ impl Session {
                     let nodes: Vec<(usize, usize)> = problem.free().iter().map(|&k| g.nodes()[k]).collect();
                     let a = problem.reduced_matrix();
                     let mg = GridMultigrid::new(g.rows(), g.cols(), &nodes, a, &MultigridOptions::default())?;
-                    GpuVcycle::with_precision(
-                        ctx,
-                        VcyclePlan::from_multigrid(a, &mg, &VcycleOptions::grid())?,
-                        self.precision,
-                    )?
+                    // A one-shot solve: the plan drops its copies of what the device holds, and
+                    // holds the hierarchy's matrices alone once the hierarchy is dropped, so
+                    // they are freed before the upload.
+                    let options = VcycleOptions {
+                        keep_host_copies: false,
+                        ..VcycleOptions::grid()
+                    };
+                    let plan = VcyclePlan::from_multigrid(a, &mg, &options)?;
+                    drop(mg);
+                    GpuVcycle::with_precision(ctx, plan, self.precision)?
                 }
                 Domain::Mesh(_) => {
                     let amg = problem.mesh_amg()?.0;
@@ -1064,7 +1069,8 @@ impl Smoother<'_> {
             // The V-cycle's arithmetic (f64, or f32 inside the host's f64 PCG).
             let precision = glatt_gpu::multigrid::vcycle_precision(ctx, session.precision)?.0;
             let plan = |old: Option<&VcyclePlan>| -> Result<VcyclePlan> {
-                let a = problem.system_matrix();
+                // The plans share the system matrix (no copy).
+                let shared = problem.shared_system_matrix();
                 let missing = || GlattError::Gpu("multigrid hierarchy missing after set-up".into());
                 if natural {
                     let sc = problem.natural_schur().ok_or_else(missing)?;
@@ -1079,12 +1085,10 @@ impl Smoother<'_> {
                 if screened {
                     let sp = problem.screened_poisson().ok_or_else(missing)?;
                     return match old {
-                        Some(old) if old.is_screened() => old.with_screened(a, sp),
-                        _ => VcyclePlan::from_screened(a, sp, &VcycleOptions::screened()),
+                        Some(old) if old.is_screened() => old.with_screened(shared, sp),
+                        _ => VcyclePlan::from_screened(shared, sp, &VcycleOptions::screened()),
                     };
                 }
-                // The plan shares the system matrix (no copy).
-                let shared = problem.shared_system_matrix();
                 match (grid, old) {
                     (true, Some(old)) => old.with_operators(shared, problem.multigrid().ok_or_else(missing)?),
                     (true, None) => VcyclePlan::from_multigrid(

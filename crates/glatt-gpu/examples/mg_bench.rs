@@ -40,7 +40,12 @@
 //! Each device line builds its hierarchy afresh and drops it once its plan is made, the plan
 //! dropping its host copies of the matrices the device holds at the upload
 //! (`VcycleOptions::keep_host_copies` false), as a one-shot solve does; `--keep-host-copies`
-//! keeps them. `--only direct|device|cpu`: only those lines.
+//! keeps them. `--only direct|direct-nd|device|cpu`: only those lines.
+//!
+//! `cpu-direct-nd`: the direct solve glatt's grid problems run (`--solver direct` and `auto`
+//! below the multigrid sizes): faer's factorisation in the geometric nested dissection order of
+//! `glatt_core::ordering`, whose factor is about two thirds of the default ordering's; its
+//! seconds include the ordering.
 //!
 //! `--accept-roundoff`: every solve also stops, converged, at the f64 round-off floor of the
 //! system where that lies above `--tol` (`StopRule::accept_roundoff`; from 512^2 on 1e-8 does).
@@ -54,6 +59,7 @@
 //! (default 256 512).
 
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
+use glatt_core::ordering::{grid_positions, nested_dissection};
 use glatt_core::schur::NaturalSchur;
 use glatt_core::screened::{ScreenedLayout, ScreenedPoisson};
 use glatt_core::solver::{pcg, relative_residual};
@@ -243,15 +249,16 @@ fn main() -> Result<(), GlattError> {
         args.remove(i);
     }
     let rule = StopRule { tol, accept_roundoff };
-    // `--only direct|device|cpu`: only those lines (the direct solve; the device lines; the CPU
-    // multigrid and Jacobi lines); default all.
+    // `--only direct|direct-nd|device|cpu`: only those lines (the direct solve in faer's
+    // ordering; in glatt's nested dissection; the device lines; the CPU multigrid and Jacobi
+    // lines); default all.
     let mut only: Option<String> = None;
     if let Some(i) = args.iter().position(|a| a == "--only") {
         only = Some(
             args.get(i + 1)
-                .filter(|v| ["direct", "device", "cpu"].contains(&v.as_str()))
+                .filter(|v| ["direct", "direct-nd", "device", "cpu"].contains(&v.as_str()))
                 .cloned()
-                .ok_or_else(|| GlattError::InvalidInput("--only needs direct, device or cpu".into()))?,
+                .ok_or_else(|| GlattError::InvalidInput("--only needs direct, direct-nd, device or cpu".into()))?,
         );
         args.drain(i..i + 2);
     }
@@ -420,6 +427,34 @@ fn main() -> Result<(), GlattError> {
             (None, Some(m)) => (m.setup_seconds(), Some(m.memory_bytes())),
             _ => (0.0, None),
         };
+        // The direct solve glatt's grid problems run: faer's factorisation in the geometric
+        // nested dissection order of `glatt_core::ordering` (ordering included in its seconds).
+        if runs("direct-nd") {
+            let mut times = Vec::new();
+            let (mut res, mut factor_nnz) = (f64::NAN, 0);
+            let base = first_peak(&mut fresh);
+            for _ in 0..repeat {
+                let t = Instant::now();
+                let perm = nested_dissection(&a, &grid_positions(g.nodes()))?;
+                let mut d = DirectSolver::analyze_ordered(&a, &perm)?;
+                d.factorize(&a)?;
+                res = d.solve(&a, &b, 1.0)?.2;
+                times.push(t.elapsed().as_secs_f64());
+                factor_nnz = d.nonzeros();
+            }
+            let peak = peak_over(base);
+            let (median, min) = spread(&mut times);
+            let mut f = common("cpu-direct-nd");
+            f.extend([
+                ("relative_residual", format!("{res:e}")),
+                ("seconds", format!("{median:.4}")),
+                ("seconds_min", format!("{min:.4}")),
+                ("repeats", repeat.to_string()),
+                ("factor_bytes", (factor_nnz * 8).to_string()),
+                ("peak_bytes", optional(peak)),
+            ]);
+            json(&f);
+        }
         // Device V-cycle PCG, per storage of its matrices and precision.
         let device_lines = storages.iter().flat_map(|&st| precisions.iter().map(move |&p| (st, p)));
         for (storage, precision) in device_lines.filter(|_| runs("device")) {

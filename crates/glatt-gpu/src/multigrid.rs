@@ -417,7 +417,8 @@ pub enum Op {
 }
 
 /// A finest operator handed to a plan ([`VcyclePlan::from_multigrid`],
-/// [`VcyclePlan::with_operators`]): a borrowed matrix, which the plan copies, or a shared one
+/// [`VcyclePlan::with_operators`]; the smoothing system of [`VcyclePlan::from_screened`] and
+/// [`VcyclePlan::with_screened`]): a borrowed matrix, which the plan copies, or a shared one
 /// (`Arc<CsrMatrix>` or `&Arc<CsrMatrix>`, for example
 /// [`glatt_core::problem::SmoothingProblem::shared_system_matrix`]), which it holds without a copy (at
 /// 1024^2 the system matrix is 0.1 GB).
@@ -867,6 +868,18 @@ impl DeviceLayout {
         })
     }
 
+    /// Drops the re-indexed copy of a screened plan's smoothing system where its stencil form
+    /// and row list hold all the device uploads (an empty matrix of its shape stays;
+    /// [`VcycleOptions::keep_host_copies`]).
+    fn release(&mut self) -> Result<(), GlattError> {
+        if let Some(dm) = self.system.as_mut().filter(|dm| dm.form.is_some() && dm.list.is_some()) {
+            if let Some(m) = &dm.csr {
+                dm.csr = Some(empty(m)?);
+            }
+        }
+        Ok(())
+    }
+
     /// Length of level `l`'s device vectors.
     fn len(&self, plan: &VcyclePlan, l: usize) -> usize {
         self.levels[l].as_ref().map_or(plan.ops[l].nrows(), PaddedLevel::len)
@@ -937,10 +950,17 @@ impl DeviceLayout {
 /// What a screened Poisson plan holds beyond the V-cycle of `S`.
 #[derive(Debug, Clone)]
 struct ScreenedParts {
-    /// The smoothing system `A` PCG multiplies by.
-    system: CsrMatrix,
+    /// The smoothing system `A` PCG multiplies by (shared with the caller where it passed it
+    /// shared, [`FineOperator`]).
+    system: Arc<CsrMatrix>,
     /// `M` as a diagonal CSR matrix.
     mass: CsrMatrix,
+}
+
+/// An empty matrix of `m`'s shape: the place of a host copy that was dropped
+/// ([`VcycleOptions::keep_host_copies`]).
+fn empty(m: &CsrMatrix) -> Result<Arc<CsrMatrix>, GlattError> {
+    CsrMatrix::from_csr(m.nrows(), m.ncols(), vec![0; m.nrows() + 1], Vec::new(), Vec::new()).map(Arc::new)
 }
 
 /// `y = A x` in the row order of the kernels.
@@ -1128,7 +1148,7 @@ fn screened_levels(sp: &ScreenedPoisson) -> Result<Levels, GlattError> {
     ))
 }
 
-fn screened_parts(system: &CsrMatrix, sp: &ScreenedPoisson) -> Result<ScreenedParts, GlattError> {
+fn screened_parts(system: Arc<CsrMatrix>, sp: &ScreenedPoisson) -> Result<ScreenedParts, GlattError> {
     if sp.is_natural() {
         return Err(GlattError::InvalidInput(
             "the device runs the screened Poisson preconditioner of `laplacian`; `laplacian-natural` uses \
@@ -1145,7 +1165,7 @@ fn screened_parts(system: &CsrMatrix, sp: &ScreenedPoisson) -> Result<ScreenedPa
         });
     }
     Ok(ScreenedParts {
-        system: system.clone(),
+        system,
         mass: CsrMatrix::from_diagonal(sp.mass()),
     })
 }
@@ -1194,12 +1214,12 @@ impl VcyclePlan {
     /// `system` (module docs): the hierarchy of `S` (grid multigrid or mesh AMG, as `sp` holds),
     /// the program `z = V(M V(r))`, and `system` as the PCG operator.
     pub fn from_screened(
-        system: &CsrMatrix,
+        system: impl FineOperator,
         sp: &ScreenedPoisson,
         options: &VcycleOptions,
     ) -> Result<Self, GlattError> {
         let (ops, p, kind) = screened_levels(sp)?;
-        let parts = screened_parts(system, sp)?;
+        let parts = screened_parts(system.into_shared(), sp)?;
         let pt = p.iter().map(|m| Arc::new(m.transpose())).collect();
         Self::check_levels(&ops, &p, options)?;
         // Grids: the levels' grids, for the block form.
@@ -1211,12 +1231,12 @@ impl VcyclePlan {
 
     /// [`VcyclePlan::from_screened`] for new values (a new alpha) of the same hierarchy: grids
     /// keep this plan's transfers; meshes (whose AMG re-smooths its prolongators) take a fresh plan.
-    pub fn with_screened(&self, system: &CsrMatrix, sp: &ScreenedPoisson) -> Result<Self, GlattError> {
+    pub fn with_screened(&self, system: impl FineOperator, sp: &ScreenedPoisson) -> Result<Self, GlattError> {
         if self.kind == VcycleKind::Aggregation {
             return Self::from_screened(system, sp, &self.options);
         }
         let (ops, _, _) = screened_levels(sp)?;
-        self.with_levels(ops, Some(screened_parts(system, sp)?))
+        self.with_levels(ops, Some(screened_parts(system.into_shared(), sp)?))
     }
 
     /// Where the hierarchy comes from.
@@ -1377,7 +1397,7 @@ impl VcyclePlan {
             Forms::detect(
                 &ops,
                 (&p, &pt),
-                screened.as_ref().map(|s| &s.system),
+                screened.as_ref().map(|s| &*s.system),
                 previous.map(|p| &p.forms).filter(|_| {
                     // The previous forms skipped the same levels.
                     previous.is_some_and(|p| p.blocks.iter().map(Option::is_some).eq(blocked.iter().copied()))
@@ -1445,9 +1465,6 @@ impl VcyclePlan {
     /// operators of its padded levels below the finest but `keep`, the transfers it
     /// re-indexed), leaving empty matrices of their shape ([`VcycleOptions::keep_host_copies`]).
     fn release(&mut self, layout: &DeviceLayout, keep: Option<usize>) -> Result<(), GlattError> {
-        let empty = |m: &CsrMatrix| {
-            CsrMatrix::from_csr(m.nrows(), m.ncols(), vec![0; m.nrows() + 1], Vec::new(), Vec::new()).map(Arc::new)
-        };
         for l in 1..self.ops.len() {
             if layout.blocks.get(l).is_some_and(Option::is_some) && Some(l) != keep {
                 self.ops[l] = empty(&self.ops[l])?;
@@ -1481,7 +1498,7 @@ impl VcyclePlan {
         self.ops.iter().chain(&self.p).chain(&self.pt).map(own).sum::<usize>()
             + csr(&self.coarse_inverse)
             + vectors(&self.inv_diag)
-            + self.screened.as_ref().map_or(0, |s| csr(&s.system) + csr(&s.mass))
+            + self.screened.as_ref().map_or(0, |s| own(&s.system) + csr(&s.mass))
             + forms(&self.forms.a)
             + forms(&self.forms.p)
             + forms(&self.forms.pt)
@@ -2150,7 +2167,7 @@ impl GpuVcycle {
         };
         let max_groups = ctx.device.limits().max_compute_workgroups_per_dimension as usize;
         let max_reals = (ctx.device.limits().max_storage_buffer_binding_size / size as u64) as usize;
-        let layout = DeviceLayout::new(&plan, None, (max_groups, max_reals))?;
+        let mut layout = DeviceLayout::new(&plan, None, (max_groups, max_reals))?;
         // The window blocks' coefficients (from the level operators, which the plan may drop).
         let window_coefs: Vec<Option<Vec<f64>>> = layout
             .blocks
@@ -2168,6 +2185,7 @@ impl GpuVcycle {
         if !plan.options.keep_host_copies {
             let keep = HostCoarse::level(&plan).filter(|_| real == Real::F32);
             plan.release(&layout, keep)?;
+            layout.release()?;
         }
         let max_rows = max_groups * MG_WG as usize;
         if let Some(n) = (0..plan.ops.len())

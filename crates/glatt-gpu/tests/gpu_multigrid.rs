@@ -1125,6 +1125,48 @@ fn a_plan_that_drops_its_host_copies_frees_them_and_solves_alike() {
     }
 }
 
+/// A screened Poisson plan (`laplacian`) shares a shared smoothing system, and dropping its
+/// host copies at the upload drops the layout's re-indexed system too (its stencil form holds
+/// what the device uploads), with the same V-cycle and solve bit for bit.
+#[test]
+fn a_screened_plan_shares_its_system_and_drops_the_padded_copy() {
+    use std::sync::Arc;
+    let g = disk_two_holes(96);
+    let (a, b, sp) = screened_system(&g, 1e-3);
+    let shared = Arc::new(a.clone());
+    let copied = VcyclePlan::from_screened(&a, &sp, &VcycleOptions::screened()).expect("plan");
+    let plan = VcyclePlan::from_screened(&shared, &sp, &VcycleOptions::screened()).expect("plan");
+    assert_eq!(plan.memory_bytes() + a.memory_bytes(), copied.memory_bytes());
+    let Some(ctx) = common::context() else { return };
+    let lean = VcyclePlan::from_screened(
+        &shared,
+        &sp,
+        &VcycleOptions {
+            keep_host_copies: false,
+            ..VcycleOptions::screened()
+        },
+    )
+    .expect("plan");
+    let (kept, lean) = (
+        GpuVcycle::new(&ctx, plan).expect("upload"),
+        GpuVcycle::new(&ctx, lean).expect("upload"),
+    );
+    eprintln!("host bytes: kept {}, dropped {}", kept.host_bytes(), lean.host_bytes());
+    assert!(lean.host_bytes() + a.memory_bytes() * 9 / 10 <= kept.host_bytes());
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let r: Vec<f64> = Rng::new(29).vec(a.nrows()).iter().map(|v| v - 0.5).collect();
+    assert_eq!(
+        bits(&lean.apply(&r).expect("apply")),
+        bits(&kept.apply(&r).expect("apply"))
+    );
+    let (sl, sk) = (
+        lean.solve(&b, 1e-8, 100).expect("solve"),
+        kept.solve(&b, 1e-8, 100).expect("solve"),
+    );
+    assert!(relative_residual(&a, &sl.x, &b) <= 1e-8);
+    assert_eq!((sl.iterations, bits(&sl.x)), (sk.iterations, bits(&sk.x)));
+}
+
 /// New values that break a level's block form (one row of the fine operator perturbed, so
 /// that rows near it leave the interior stencil on every level) make `update` upload anew: the
 /// result equals a fresh upload, and the regular blocks follow the new values. (Without stencil
