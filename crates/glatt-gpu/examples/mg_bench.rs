@@ -32,8 +32,8 @@
 //! `host_bytes` (`GpuVcycle::host_bytes`: the device layout's host side and the host coarse
 //! level's factor). `peak_bytes` (Linux): how far the process's peak resident set rose above
 //! where it stood when the line began (direct: analysis, factorisation and solves; device:
-//! hierarchy, plan, upload and solves; on software adapters the device's buffers are host
-//! memory and count too), for the first line of the process only (null for the others, whose
+//! hierarchy, plan, upload and solves, on software adapters the device's buffers being host
+//! memory that counts too; CPU multigrid: hierarchy and solves), for the first line of the process only (null for the others, whose
 //! peaks the allocator's reuse of freed memory hides): one `--only` line and `--precision` per
 //! process measures each.
 //!
@@ -564,7 +564,8 @@ fn main() -> Result<(), GlattError> {
         if !runs("cpu") {
             continue;
         }
-        // CPU multigrid PCG.
+        // CPU multigrid PCG (its peak over set-up and solves).
+        let base = first_peak(&mut fresh);
         let (screened, mg) = build()?;
         let mg_pre = mg.as_ref().map(|m| m.preconditioner(&a));
         let (cpu_pre, cpu_setup): (&dyn Preconditioner, f64) = match (&screened, &mg_pre, &mg) {
@@ -588,6 +589,7 @@ fn main() -> Result<(), GlattError> {
             ("setup_seconds", format!("{cpu_setup:.4}")),
             ("solve_seconds", format!("{median:.4}")),
             ("solve_seconds_min", format!("{min:.4}")),
+            ("peak_bytes", optional(peak_over(base))),
         ]);
         json(&f);
         // CPU Jacobi PCG (capped).

@@ -187,6 +187,30 @@
 //! entries from 256^2 on at alpha 1e-3). An f32 PCG on the stored matrix broke down
 //! (`p . A p < 0`) in its first iteration at 256^2 and 512^2, and needed 57 iterations in 8
 //! refinement steps at 128^2 against 12 in f64 (tried in this crate's development, not kept).
+//!
+//! # Host memory
+//! A plan shares the hierarchy's coarse operators and prolongations and, passed shared
+//! ([`FineOperator`]), the system matrix; it holds its own `P^T` (for the CPU twin and the
+//! device layout's transfer forms). After the upload the device needs none of the host copies
+//! of what its layout stores in its own form (the padded levels' operators, the re-indexed
+//! transfers and screened system), and an f32 solve needs on the host only `A_0`, the
+//! prolongations down to its host level (restrictions by [`CsrMatrix::mul_transpose_vec`]) and
+//! that level's factor. [`VcycleOptions::keep_host_copies`] `false` drops the others before the
+//! uploads; with the hierarchy dropped after [`VcyclePlan::from_multigrid`], a one-shot solve
+//! then peaks well below a direct solve. Measured as the rise of the process's peak resident
+//! set over the whole solve (`examples/mg_bench.rs` `peak_bytes`, one line per process; on
+//! lavapipe the device's buffers are host memory and count too), `hessian` disk, alpha 1e-3,
+//! f32: at 1024^2 0.42-0.46 GB (five runs) against the direct solve's 1.93 GB in faer's
+//! ordering (22-24%) and 1.28 GB in nested dissection (33-36%), 0.68 GB keeping the copies; at
+//! 2048^2 1.68 GB against 9.53 and 5.85 GB. The peak is the hierarchy's set-up (its levels in
+//! CSR, 0.31 GB at 1024^2, and the Galerkin products' chunks) or the solve (the plan's
+//! prolongations, 0.07 GB, the layout, the host level's factor, the device buffers and PCG's
+//! vectors), whichever the allocator's reuse of freed memory makes larger. Holding the
+//! correction's prolongations in stencil form instead of CSR (0.05 GB less in the solve)
+//! measured no lower peak (0.45 / 0.46 GB against 0.42 / 0.42 GB, alternating runs; the
+//! forms' detection adds to the set-up) and 3-6% more solve time, and was not kept.
+//! `laplacian` at 1024^2 0.52 GB (0.66 before the screened plans shared the system) against
+//! 1.12 / 0.82 GB.
 
 use crate::block::{reindex, BlockForm, PaddedLevel, TransferForm};
 use crate::context::GpuContext;
