@@ -530,8 +530,10 @@ impl CsrMatrix {
     /// each chunk's rows of `P^T` list those rows in ascending order, as `P^T` does), and
     /// neither is `P^T`. Where a grid hierarchy's first product held `A P` (1.24x the coarse
     /// operator's entries for the 13-point `hessian` stencil and cubic prolongation: 196 MB at
-    /// 1024^2) and `P^T` (48 MB) at once, the chunks hold a fraction of each. Errors on shape mismatches or value arrays of
-    /// the wrong length.
+    /// 1024^2) and `P^T` (52 MB) at once, the chunks hold a fraction of each. Each chunk scans
+    /// the fine rows for those it needs (O(n) per chunk) and gathers their rows serially; the
+    /// products run on the machine's cores. Errors on shape mismatches or value arrays of the
+    /// wrong length.
     pub fn galerkin_sets(&self, p: &Self, sets: &[&[f64]]) -> Result<(Self, Vec<Vec<f64>>)> {
         self.galerkin_chunked(p, sets, GALERKIN_CHUNK_ENTRIES)
     }

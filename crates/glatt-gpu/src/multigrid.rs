@@ -273,7 +273,8 @@ pub struct VcycleOptions {
     /// `false`: [`GpuVcycle::new`] drops, before its uploads, the copies of the matrices its
     /// device layout stores in a form of its own (the operators of the padded levels below the
     /// finest, but the host's coarse level, and the transfers re-indexed to padded levels:
-    /// [`crate::block`]), which frees them where the plan is their only holder (the hierarchy
+    /// [`crate::block`]; the layout's re-indexed copy of a screened plan's smoothing system
+    /// where its stencil form holds the upload), which frees them where the plan is their only holder (the hierarchy
     /// dropped after [`VcyclePlan::from_multigrid`]). For one-shot solves of large grids: the
     /// solve's peak memory falls by those matrices (at 1024^2, `hessian`, 0.29 GB: levels 1
     /// and 2 and the three largest `P^T`), while the plan's CPU twin ([`VcyclePlan::apply`]),
