@@ -338,6 +338,12 @@ impl Session {
     }
 
     /// [`Session::smooth`] with a progress callback (return `false` to cancel).
+    ///
+    /// A one-shot solve ([`SmoothingProblem::set_one_shot`]): a grid multigrid hierarchy is
+    /// built without the components that make new alphas cheap (about half its memory), and the
+    /// device V-cycle of a grid `hessian` system drops the hierarchy and the plan's host copies
+    /// before its uploads ([`VcycleOptions::keep_host_copies`]). Use [`Session::smoother`] for
+    /// repeated solves.
     pub fn smooth_with_progress(
         &self,
         domain: Domain<'_>,
@@ -347,7 +353,9 @@ impl Session {
         opts: &SolveOptions,
         progress: &mut dyn FnMut(Progress) -> bool,
     ) -> Result<Solution> {
-        self.smoother(domain, energy)?.solve(alpha, data, opts, progress)
+        let mut smoother = self.smoother(domain, energy)?;
+        smoother.state.problem.set_one_shot(true);
+        smoother.solve(alpha, data, opts, progress)
     }
 
     /// A smoothing problem kept for repeated solves (for example while a user drags an alpha
@@ -1068,6 +1076,10 @@ impl Smoother<'_> {
             };
             // The V-cycle's arithmetic (f64, or f32 inside the host's f64 PCG).
             let precision = glatt_gpu::multigrid::vcycle_precision(ctx, session.precision)?.0;
+            // A one-shot grid `hessian` solve: the plan drops its host copies at the upload, and
+            // the problem its hierarchy once the plan is made (the plan then holds the matrices
+            // alone, so the drop frees them).
+            let lean = problem.is_one_shot() && grid && !screened && !natural;
             let plan = |old: Option<&VcyclePlan>| -> Result<VcyclePlan> {
                 // The plans share the system matrix (no copy).
                 let shared = problem.shared_system_matrix();
@@ -1094,7 +1106,10 @@ impl Smoother<'_> {
                     (true, None) => VcyclePlan::from_multigrid(
                         shared,
                         problem.multigrid().ok_or_else(missing)?,
-                        &VcycleOptions::grid(),
+                        &VcycleOptions {
+                            keep_host_copies: !lean,
+                            ..VcycleOptions::grid()
+                        },
                     ),
                     (false, _) => VcyclePlan::from_amg(problem.amg().ok_or_else(missing)?, &VcycleOptions::default()),
                 }
@@ -1123,7 +1138,11 @@ impl Smoother<'_> {
                     setup += t.elapsed().as_secs_f64();
                 }
                 None => {
-                    let vcycle = GpuVcycle::with_precision(ctx, plan(None)?, precision)?;
+                    let first = plan(None)?;
+                    if lean {
+                        problem.drop_multigrid();
+                    }
+                    let vcycle = GpuVcycle::with_precision(ctx, first, precision)?;
                     setup += t.elapsed().as_secs_f64();
                     self.state.gpu_vcycle = Some((vcycle, alpha));
                 }

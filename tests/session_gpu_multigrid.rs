@@ -675,3 +675,41 @@ fn a_device_without_f64_runs_the_device_multigrid_in_f32_and_meets_the_f64_resid
         .expect_err("no f64");
     assert!(e.to_string().contains("SHADER_F64"), "{e}");
 }
+
+/// `Session::smooth` is a one-shot solve (a hierarchy without components; on the device a plan
+/// that drops its host copies, the hierarchy dropped before the upload): its multigrid solutions
+/// equal those of a `Smoother` kept for further alphas bit for bit, on the device and on the CPU.
+#[test]
+fn one_shot_multigrid_smoothing_equals_the_kept_smoother_bit_for_bit() {
+    let bits = |s: &Solution| s.values[0].iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    let g = disk(48);
+    let f: Vec<f64> = g
+        .positions()
+        .iter()
+        .map(|p| (5.0 * p[0]).sin() * p[1] + 0.1 * (37.0 * p[0]).cos())
+        .collect();
+    let mg = SolveOptions {
+        solver: SolverKind::Multigrid,
+        ..SolveOptions::default()
+    };
+    let mut sessions = vec![Session::new(Backend::Cpu).expect("cpu")];
+    sessions.extend(gpu_session());
+    for session in &sessions {
+        let once = session
+            .smooth(Domain::Grid(&g), Energy::Hessian, 1e-3, std::slice::from_ref(&f), &mg)
+            .expect("one-shot");
+        let mut smoother = session.smoother(Domain::Grid(&g), Energy::Hessian).expect("smoother");
+        let kept = smoother
+            .solve(1e-3, std::slice::from_ref(&f), &mg, &mut |_| true)
+            .expect("kept");
+        assert_eq!(once.stats.backend, kept.stats.backend);
+        assert!(once.stats.relative_residual <= 1e-8, "{}", once.stats.relative_residual);
+        assert_eq!(once.stats.iterations, kept.stats.iterations, "{}", once.stats.backend);
+        assert!(bits(&once) == bits(&kept), "{}", once.stats.backend);
+        // The kept smoother still re-solves at a new alpha.
+        let next = smoother
+            .solve(2e-3, std::slice::from_ref(&f), &mg, &mut |_| true)
+            .expect("re-solve");
+        assert!(next.stats.relative_residual <= 1e-8);
+    }
+}

@@ -701,6 +701,12 @@ impl GridMultigrid {
                 .sum::<usize>()
     }
 
+    /// The number of components whose Galerkin products the levels keep
+    /// ([`GridMultigrid::with_components`]; 0 for [`GridMultigrid::new`]).
+    pub fn num_components(&self) -> usize {
+        self.levels.first().map_or(0, |l| l.components.len())
+    }
+
     /// One V-cycle `z = B r` for the finest operator `a0` (see the module docs). `r` and `z` have
     /// length `n_0`.
     pub fn vcycle(&self, a0: &CsrMatrix, r: &[f64], z: &mut [f64]) {

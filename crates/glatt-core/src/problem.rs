@@ -330,6 +330,8 @@ pub struct SmoothingProblem {
     grid: Option<GridLayout>,
     mg: Option<GridMultigrid>,
     mg_stale: bool,
+    /// Solved once ([`SmoothingProblem::set_one_shot`]): the grid hierarchy without components.
+    one_shot: bool,
     mesh: Option<AmgLayout>,
     amg: Option<AggregationAmg>,
     /// `L` of `Q_L = L^T M^-1 L` (`laplacian` and `laplacian-natural`, where the domain provides it).
@@ -399,6 +401,7 @@ impl SmoothingProblem {
             }),
             mg: None,
             mg_stale: true,
+            one_shot: false,
             mesh: AmgLayout::of(domain),
             amg: None,
             laplacian,
@@ -1065,21 +1068,31 @@ impl SmoothingProblem {
         let layout = self.grid.as_ref().ok_or_else(|| multigrid_unavailable("this domain"))?;
         match &mut self.mg {
             None => {
-                let mg = GridMultigrid::with_components(
-                    layout.rows,
-                    layout.cols,
-                    &layout.nodes,
-                    &self.system,
-                    &[&self.q_values, &self.m_values],
-                    &MultigridOptions::default(),
-                )?;
+                let options = MultigridOptions::default();
+                let mg = if self.one_shot {
+                    GridMultigrid::new(layout.rows, layout.cols, &layout.nodes, &self.system, &options)?
+                } else {
+                    GridMultigrid::with_components(
+                        layout.rows,
+                        layout.cols,
+                        &layout.nodes,
+                        &self.system,
+                        &[&self.q_values, &self.m_values],
+                        &options,
+                    )?
+                };
                 let t = mg.setup_seconds();
                 self.mg = Some(mg);
                 self.mg_stale = false;
                 Ok(t)
             }
             Some(mg) if self.mg_stale => {
-                mg.set_weights(&self.system, &[alpha, 1.0 - alpha])?;
+                if mg.num_components() == 2 {
+                    mg.set_weights(&self.system, &[alpha, 1.0 - alpha])?;
+                } else {
+                    // Built one-shot: the Galerkin products again, with the kept P.
+                    mg.rebuild(&self.system)?;
+                }
                 self.mg_stale = false;
                 Ok(mg.rebuild_seconds())
             }
@@ -1090,6 +1103,30 @@ impl SmoothingProblem {
     /// The multigrid hierarchy, once a multigrid solve has built it.
     pub fn multigrid(&self) -> Option<&GridMultigrid> {
         self.mg.as_ref()
+    }
+
+    /// Marks this problem as solved once (`true`) or for several alphas (`false`, the
+    /// default). A one-shot problem builds its grid hierarchy without the components `P^T Q P`
+    /// and `P^T M P` that make a new alpha an O(nnz) refill ([`GridMultigrid::set_weights`]):
+    /// they take 16 bytes per coarse entry where the operators take 12, so the hierarchy then
+    /// needs about half the memory (0.31 GB instead of 0.63 GB for the 1024^2 `hessian` disk,
+    /// [`GridMultigrid::memory_bytes`]). A new alpha still works, by recomputing the
+    /// Galerkin products ([`GridMultigrid::rebuild`]). Takes effect for a hierarchy built after
+    /// the call.
+    pub fn set_one_shot(&mut self, one_shot: bool) {
+        self.one_shot = one_shot;
+    }
+
+    /// Whether this problem is marked as solved once ([`SmoothingProblem::set_one_shot`]).
+    pub fn is_one_shot(&self) -> bool {
+        self.one_shot
+    }
+
+    /// Drops the grid hierarchy (a one-shot device solve, whose plan holds the matrices it
+    /// needs, frees them with it); a later multigrid solve builds it anew.
+    pub fn drop_multigrid(&mut self) {
+        self.mg = None;
+        self.mg_stale = true;
     }
 
     /// The aggregation AMG hierarchy (meshes), once a multigrid solve has built it.
@@ -1683,6 +1720,65 @@ mod tests {
         let at = p.system_matrix() as *const CsrMatrix;
         p.set_alpha(2e-2).expect("alpha");
         assert!(std::ptr::eq(at, p.system_matrix()));
+    }
+
+    /// A one-shot problem's grid hierarchy has no components and takes under half the memory;
+    /// its first multigrid solve equals that of a problem for several alphas bit for bit; after a
+    /// new alpha its hierarchy (recomputed Galerkin products) equals a fresh one-shot problem's
+    /// bit for bit, while the other's refilled components round differently, and both solves
+    /// (warm-started) meet the tolerance and agree.
+    #[test]
+    fn one_shot_problems_build_a_lean_hierarchy_and_solve_alike() {
+        let g = crate::grid::disk_two_holes(64);
+        let f: Vec<f64> = g.positions().iter().map(|p| (5.0 * p[0]).sin() + p[1] * p[1]).collect();
+        let data = std::slice::from_ref(&f);
+        let opts = SolveOptions {
+            solver: SolverKind::Multigrid,
+            ..SolveOptions::default()
+        };
+        let (mut lean, mut full) = (
+            SmoothingProblem::new(&g, Energy::Hessian).expect("problem"),
+            SmoothingProblem::new(&g, Energy::Hessian).expect("problem"),
+        );
+        lean.set_one_shot(true);
+        assert!(lean.is_one_shot() && !full.is_one_shot());
+        let bits = |s: &Solution| s.values[0].iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let solve = |p: &mut SmoothingProblem, alpha: f64| p.solve(alpha, data, &opts, &mut |_| true).expect("solves");
+        let (a, b) = (solve(&mut lean, 1e-3), solve(&mut full, 1e-3));
+        assert!(a.stats.relative_residual <= 1e-8);
+        assert!(a.stats.iterations == b.stats.iterations && bits(&a) == bits(&b));
+        let (a, b) = (solve(&mut lean, 3e-2), solve(&mut full, 3e-2));
+        let mut fresh = SmoothingProblem::new(&g, Energy::Hessian).expect("problem");
+        fresh.set_one_shot(true);
+        solve(&mut fresh, 3e-2);
+        assert!(a.stats.relative_residual <= 1e-8 && b.stats.relative_residual <= 1e-8);
+        let (rebuilt, new) = (lean.multigrid().expect("kept"), fresh.multigrid().expect("built"));
+        let vbits = |m: &CsrMatrix| m.values().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert!(rebuilt.coarse_operators().count() >= 2);
+        assert!(rebuilt
+            .coarse_operators()
+            .zip(new.coarse_operators())
+            .all(|(x, y)| x.col_idx() == y.col_idx() && vbits(x) == vbits(y)));
+        let scale = a.values[0].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let diff = a.values[0]
+            .iter()
+            .zip(&b.values[0])
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        assert!(diff <= 1e-6 * scale, "{diff:e} of {scale:e}");
+        let (ml, mf) = (lean.multigrid().expect("built"), full.multigrid().expect("built"));
+        assert_eq!((ml.num_components(), mf.num_components()), (0, 2));
+        // The components take 16 bytes per coarse entry where the operators take 12 and the
+        // prolongations add less: about half.
+        assert!(
+            ml.memory_bytes() * 20 < mf.memory_bytes() * 11,
+            "{} vs {}",
+            ml.memory_bytes(),
+            mf.memory_bytes()
+        );
+        lean.drop_multigrid();
+        assert!(lean.multigrid().is_none());
+        let again = lean.solve(1e-3, data, &opts, &mut |_| true).expect("rebuilt");
+        assert!(again.stats.relative_residual <= 1e-8 && lean.multigrid().is_some());
     }
 
     #[test]
