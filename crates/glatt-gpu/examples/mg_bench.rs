@@ -33,9 +33,9 @@
 //! level's factor). `peak_bytes` (Linux): how far the process's peak resident set rose above
 //! where it stood when the line began (direct: analysis, factorisation and solves; device:
 //! hierarchy, plan, upload and solves, on software adapters the device's buffers being host
-//! memory that counts too; CPU multigrid: hierarchy and solves), for the first line of the process only (null for the others, whose
-//! peaks the allocator's reuse of freed memory hides): one `--only` line and `--precision` per
-//! process measures each.
+//! memory that counts too; CPU multigrid: hierarchy and solves), for the first line of the
+//! process only (null for the others, whose peaks the allocator's reuse of freed memory
+//! hides): one `--only` line and `--precision` per process measures each.
 //!
 //! Each device line builds its hierarchy afresh and drops it once its plan is made, the plan
 //! dropping its host copies of the matrices the device holds at the upload
