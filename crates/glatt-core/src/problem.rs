@@ -1722,7 +1722,7 @@ mod tests {
         assert!(std::ptr::eq(at, p.system_matrix()));
     }
 
-    /// A one-shot problem's grid hierarchy has no components and takes under half the memory;
+    /// A one-shot problem's grid hierarchy has no components and takes about half the memory;
     /// its first multigrid solve equals that of a problem for several alphas bit for bit; after a
     /// new alpha its hierarchy (recomputed Galerkin products) equals a fresh one-shot problem's
     /// bit for bit, while the other's refilled components round differently, and both solves

@@ -372,23 +372,32 @@ fn main() -> Result<(), GlattError> {
                 ("accept_roundoff", accept_roundoff.to_string()),
             ]
         };
-        // The faer direct solve (factor, solve with refinement to whatever residual it reaches)
-        // and its factor's values, the memory the targets compare with.
-        if runs("direct") {
-            let factor_nnz = DirectSolver::factor_nonzeros(&a)?;
+        // The faer direct solves (factor, solve with refinement to whatever residual it
+        // reaches): in faer's default ordering (`cpu-direct`, whose factor's values the targets
+        // compare with) and in the geometric nested dissection glatt's grid problems run
+        // (`cpu-direct-nd`, `glatt_core::ordering`; the ordering in its seconds).
+        for (solver, nd) in [("cpu-direct", false), ("cpu-direct-nd", true)] {
+            if !runs(if nd { "direct-nd" } else { "direct" }) {
+                continue;
+            }
             let mut times = Vec::new();
-            let mut res = f64::NAN;
+            let (mut res, mut factor_nnz) = (f64::NAN, 0);
             let base = first_peak(&mut fresh);
             for _ in 0..repeat {
                 let t = Instant::now();
-                let mut d = DirectSolver::analyze(&a)?;
+                let mut d = if nd {
+                    DirectSolver::analyze_ordered(&a, &nested_dissection(&a, &grid_positions(g.nodes()))?)?
+                } else {
+                    DirectSolver::analyze(&a)?
+                };
                 d.factorize(&a)?;
                 res = d.solve(&a, &b, 1.0)?.2;
                 times.push(t.elapsed().as_secs_f64());
+                factor_nnz = d.nonzeros();
             }
             let peak = peak_over(base);
             let (median, min) = spread(&mut times);
-            let mut f = common("cpu-direct");
+            let mut f = common(solver);
             f.extend([
                 ("relative_residual", format!("{res:e}")),
                 ("seconds", format!("{median:.4}")),
@@ -427,34 +436,6 @@ fn main() -> Result<(), GlattError> {
             (None, Some(m)) => (m.setup_seconds(), Some(m.memory_bytes())),
             _ => (0.0, None),
         };
-        // The direct solve glatt's grid problems run: faer's factorisation in the geometric
-        // nested dissection order of `glatt_core::ordering` (ordering included in its seconds).
-        if runs("direct-nd") {
-            let mut times = Vec::new();
-            let (mut res, mut factor_nnz) = (f64::NAN, 0);
-            let base = first_peak(&mut fresh);
-            for _ in 0..repeat {
-                let t = Instant::now();
-                let perm = nested_dissection(&a, &grid_positions(g.nodes()))?;
-                let mut d = DirectSolver::analyze_ordered(&a, &perm)?;
-                d.factorize(&a)?;
-                res = d.solve(&a, &b, 1.0)?.2;
-                times.push(t.elapsed().as_secs_f64());
-                factor_nnz = d.nonzeros();
-            }
-            let peak = peak_over(base);
-            let (median, min) = spread(&mut times);
-            let mut f = common("cpu-direct-nd");
-            f.extend([
-                ("relative_residual", format!("{res:e}")),
-                ("seconds", format!("{median:.4}")),
-                ("seconds_min", format!("{min:.4}")),
-                ("repeats", repeat.to_string()),
-                ("factor_bytes", (factor_nnz * 8).to_string()),
-                ("peak_bytes", optional(peak)),
-            ]);
-            json(&f);
-        }
         // Device V-cycle PCG, per storage of its matrices and precision.
         let device_lines = storages.iter().flat_map(|&st| precisions.iter().map(move |&p| (st, p)));
         for (storage, precision) in device_lines.filter(|_| runs("device")) {

@@ -1060,6 +1060,22 @@ fn the_block_form_is_used_and_equals_the_twin_in_both_precisions() {
     }
 }
 
+/// `lean`'s V-cycle of `r` and solve of `a x = b` equal `kept`'s bit for bit, and the solve
+/// meets 1e-8.
+fn assert_same_cycle_and_solve(lean: &GpuVcycle, kept: &GpuVcycle, a: &CsrMatrix, (r, b): (&[f64], &[f64])) {
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(
+        bits(&lean.apply(r).expect("apply")),
+        bits(&kept.apply(r).expect("apply"))
+    );
+    let (sl, sk) = (
+        lean.solve(b, 1e-8, 100).expect("solve"),
+        kept.solve(b, 1e-8, 100).expect("solve"),
+    );
+    assert!(relative_residual(a, &sl.x, b) <= 1e-8);
+    assert_eq!((sl.iterations, bits(&sl.x)), (sk.iterations, bits(&sk.x)));
+}
+
 /// A plan that drops its host copies at the upload (`keep_host_copies` false; its hierarchy
 /// dropped, so that it holds them alone) frees them, and its device V-cycle and solve equal, bit
 /// for bit, those of a plan that keeps them, in both precisions; what needs the copies (the CPU
@@ -1072,7 +1088,6 @@ fn a_plan_that_drops_its_host_copies_frees_them_and_solves_alike() {
     let mg = hierarchy(&g, &a);
     let n = a.nrows();
     let r: Vec<f64> = Rng::new(23).vec(n).iter().map(|v| v - 0.5).collect();
-    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     let lean_options = VcycleOptions {
         keep_host_copies: false,
         ..VcycleOptions::grid()
@@ -1104,16 +1119,7 @@ fn a_plan_that_drops_its_host_copies_frees_them_and_solves_alike() {
         };
         assert!(released < most, "{released} of {held} bytes left");
         assert_eq!(lean.device_bytes(), kept.device_bytes());
-        assert_eq!(
-            bits(&lean.apply(&r).expect("apply")),
-            bits(&kept.apply(&r).expect("apply"))
-        );
-        let (sl, sk) = (
-            lean.solve(&b, 1e-8, 100).expect("solve"),
-            kept.solve(&b, 1e-8, 100).expect("solve"),
-        );
-        assert!(relative_residual(&a, &sl.x, &b) <= 1e-8);
-        assert_eq!((sl.iterations, bits(&sl.x)), (sk.iterations, bits(&sk.x)));
+        assert_same_cycle_and_solve(&lean, &kept, &a, (&r, &b));
         let mut z = vec![0.0; n];
         let twin = lean.plan().apply(&r, &mut z).expect_err("the twin needs the copies");
         assert!(twin.to_string().contains("keep_host_copies"), "{twin}");
@@ -1153,18 +1159,8 @@ fn a_screened_plan_shares_its_system_and_drops_the_padded_copy() {
     );
     eprintln!("host bytes: kept {}, dropped {}", kept.host_bytes(), lean.host_bytes());
     assert!(lean.host_bytes() + a.memory_bytes() * 9 / 10 <= kept.host_bytes());
-    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     let r: Vec<f64> = Rng::new(29).vec(a.nrows()).iter().map(|v| v - 0.5).collect();
-    assert_eq!(
-        bits(&lean.apply(&r).expect("apply")),
-        bits(&kept.apply(&r).expect("apply"))
-    );
-    let (sl, sk) = (
-        lean.solve(&b, 1e-8, 100).expect("solve"),
-        kept.solve(&b, 1e-8, 100).expect("solve"),
-    );
-    assert!(relative_residual(&a, &sl.x, &b) <= 1e-8);
-    assert_eq!((sl.iterations, bits(&sl.x)), (sk.iterations, bits(&sk.x)));
+    assert_same_cycle_and_solve(&lean, &kept, &a, (&r, &b));
 }
 
 /// New values that break a level's block form (one row of the fine operator perturbed, so
