@@ -477,14 +477,14 @@ impl Session {
                     let nodes: Vec<(usize, usize)> = problem.free().iter().map(|&k| g.nodes()[k]).collect();
                     let a = problem.reduced_matrix();
                     let mg = GridMultigrid::new(g.rows(), g.cols(), &nodes, a, &MultigridOptions::default())?;
-                    // A one-shot solve: the plan drops its copies of what the device holds, and
-                    // holds the hierarchy's matrices alone once the hierarchy is dropped, so
-                    // they are freed before the upload.
+                    // A one-shot solve: the plan shares `Q_ff`, drops its copies of what the
+                    // device holds, and holds the hierarchy's matrices alone once the hierarchy
+                    // is dropped, so they are freed before the upload.
                     let options = VcycleOptions {
                         keep_host_copies: false,
                         ..VcycleOptions::grid()
                     };
-                    let plan = VcyclePlan::from_multigrid(a, &mg, &options)?;
+                    let plan = VcyclePlan::from_multigrid(problem.shared_reduced_matrix(), &mg, &options)?;
                     drop(mg);
                     GpuVcycle::with_precision(ctx, plan, self.precision)?
                 }

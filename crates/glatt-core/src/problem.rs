@@ -1203,7 +1203,8 @@ pub struct InterpolationProblem {
     n: usize,
     fixed: Vec<usize>,
     free: Vec<usize>,
-    a_ff: CsrMatrix,
+    /// `Q_ff`, shared with device plans ([`InterpolationProblem::shared_reduced_matrix`]).
+    a_ff: Arc<CsrMatrix>,
     a_fk: CsrMatrix,
     setup_seconds: f64,
     direct: Option<DirectSolver>,
@@ -1261,7 +1262,7 @@ impl InterpolationProblem {
             n,
             fixed: fixed.to_vec(),
             free,
-            a_ff,
+            a_ff: Arc::new(a_ff),
             a_fk,
             setup_seconds: t.elapsed().as_secs_f64(),
             direct: None,
@@ -1308,6 +1309,11 @@ impl InterpolationProblem {
     /// The reduced system matrix `Q_ff`.
     pub fn reduced_matrix(&self) -> &CsrMatrix {
         &self.a_ff
+    }
+
+    /// `Q_ff` shared, for holders that would otherwise copy it (a device plan: 0.1 GB at 1024^2).
+    pub fn shared_reduced_matrix(&self) -> Arc<CsrMatrix> {
+        Arc::clone(&self.a_ff)
     }
 
     /// The reduced right-hand side `-Q_fk g` for fixed values `g` (one per fixed node).
@@ -1779,6 +1785,17 @@ mod tests {
         assert!(lean.multigrid().is_none());
         let again = lean.solve(1e-3, data, &opts, &mut |_| true).expect("rebuilt");
         assert!(again.stats.relative_residual <= 1e-8 && lean.multigrid().is_some());
+    }
+
+    /// The shared reduced matrix of an interpolation problem is the problem's own, not a copy.
+    #[test]
+    fn interpolation_shares_its_reduced_matrix() {
+        let g = crate::GridDomain::from_fn(16, 16, 1.0 / 15.0, |x, y| (x - 0.5).hypot(y - 0.5) < 0.45).expect("disk");
+        let fixed: Vec<usize> = (0..g.nodes().len()).step_by(7).collect();
+        let p = InterpolationProblem::new(&g, Energy::Hessian, &fixed).expect("problem");
+        let shared = p.shared_reduced_matrix();
+        assert!(std::ptr::eq(&*shared, p.reduced_matrix()));
+        assert_eq!(shared.nrows(), g.nodes().len() - fixed.len());
     }
 
     #[test]
