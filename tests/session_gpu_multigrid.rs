@@ -29,16 +29,20 @@ fn disk(n: usize) -> GridDomain {
     .expect("disk")
 }
 
+/// Smooth data with a little oscillation on `g`'s nodes.
+fn smooth_data(g: &GridDomain) -> Vec<f64> {
+    g.positions()
+        .iter()
+        .map(|p| (5.0 * p[0]).sin() * p[1] + 0.1 * (37.0 * p[0]).cos())
+        .collect()
+}
+
 #[test]
 fn gpu_multigrid_smoothing_and_interpolation_match_the_direct_solver() {
     let Some(gpu) = gpu_session() else { return };
     let cpu = Session::new(Backend::Cpu).expect("cpu");
     let g = disk(40);
-    let f: Vec<f64> = g
-        .positions()
-        .iter()
-        .map(|p| (5.0 * p[0]).sin() * p[1] + 0.1 * (37.0 * p[0]).cos())
-        .collect();
+    let f = smooth_data(&g);
     let mg = SolveOptions {
         solver: SolverKind::Multigrid,
         ..SolveOptions::default()
@@ -227,11 +231,7 @@ fn gpu_multigrid_names_and_on_request_accepts_the_roundoff_floor() {
     // accept_roundoff: the device V-cycle's solution at the floor, reported.
     let Some(gpu) = gpu_session() else { return };
     let g = disk(128);
-    let f: Vec<f64> = g
-        .positions()
-        .iter()
-        .map(|p| (5.0 * p[0]).sin() * p[1] + 0.1 * (37.0 * p[0]).cos())
-        .collect();
+    let f = smooth_data(&g);
     let strict = SolveOptions {
         solver: SolverKind::Multigrid,
         ..SolveOptions::default()
@@ -683,11 +683,7 @@ fn a_device_without_f64_runs_the_device_multigrid_in_f32_and_meets_the_f64_resid
 fn one_shot_multigrid_smoothing_equals_the_kept_smoother_bit_for_bit() {
     let bits = |s: &Solution| s.values[0].iter().map(|v| v.to_bits()).collect::<Vec<_>>();
     let g = disk(48);
-    let f: Vec<f64> = g
-        .positions()
-        .iter()
-        .map(|p| (5.0 * p[0]).sin() * p[1] + 0.1 * (37.0 * p[0]).cos())
-        .collect();
+    let f = smooth_data(&g);
     let mg = SolveOptions {
         solver: SolverKind::Multigrid,
         ..SolveOptions::default()
