@@ -13,77 +13,7 @@
 // nothing). The other rows of the level run through mg_smooth.wgsl with MG_ROW_LIST.
 // CPU twin: glatt_gpu::block::BlockForm::spmv.
 // #import mg_params
-
-struct MgBlock {
-    // Runs listed in `runs`.
-    count: u32,
-    // Width of the padded grid rows in vec4s.
-    width4: u32,
-    // Stencil rows 2 radius + 1.
-    rows: u32,
-    // Stencil radius in grid rows and columns (at most 5).
-    radius: u32,
-    // Per stencil row d (masks[d / 4][d % 4]): bit 0 a value left of the centre column (load the
-    // vec4 before), bit 1 right of it (the vec4 after), bit 2 five columns left (the second vec4
-    // before), bit 3 five right, bit 4 any value (else the row is skipped).
-    masks: array<vec4<u32>, 3>,
-    // The inverse diagonal of the stencil's rows, in every component.
-    dinv: vec4<real>,
-    // coef[11 d + e + 5]: the coefficient of the node d - radius rows below and e columns right,
-    // in every component.
-    coef: array<vec4<real>, 121>,
-}
-
-@group(0) @binding(0) var<uniform> params: MgParams;
-@group(0) @binding(1) var<uniform> st: MgBlock;
-@group(0) @binding(2) var<storage, read> runs: array<u32>;
-@group(0) @binding(3) var<storage, read> b: array<vec4<real>>;
-@group(0) @binding(4) var<storage, read> x: array<vec4<real>>;
-@group(0) @binding(5) var<storage, read> xprev: array<vec4<real>>;
-@group(0) @binding(6) var<storage, read_write> out: array<vec4<real>>;
-
-// Adds stencil row `c / 11`'s terms for the block `q` (its neighbours: `a` two before, `p` one
-// before, `n` one after, `z` two after) to `s`, columns ascending.
-fn add_row(s: ptr<function, vec4<real>>, c: u32, mask: u32, a: vec4<real>, p: vec4<real>, q: vec4<real>, n: vec4<real>, z: vec4<real>) {
-    if (mask & 1u) != 0u {
-        if (mask & 4u) != 0u {
-            *s = *s + st.coef[c] * vec4<real>(a.w, p.x, p.y, p.z);
-        }
-        *s = *s + st.coef[c + 1u] * p;
-        *s = *s + st.coef[c + 2u] * vec4<real>(p.y, p.z, p.w, q.x);
-        *s = *s + st.coef[c + 3u] * vec4<real>(p.z, p.w, q.x, q.y);
-        *s = *s + st.coef[c + 4u] * vec4<real>(p.w, q.x, q.y, q.z);
-    }
-    *s = *s + st.coef[c + 5u] * q;
-    if (mask & 2u) != 0u {
-        *s = *s + st.coef[c + 6u] * vec4<real>(q.y, q.z, q.w, n.x);
-        *s = *s + st.coef[c + 7u] * vec4<real>(q.z, q.w, n.x, n.y);
-        *s = *s + st.coef[c + 8u] * vec4<real>(q.w, n.x, n.y, n.z);
-        *s = *s + st.coef[c + 9u] * n;
-        if (mask & 8u) != 0u {
-            *s = *s + st.coef[c + 10u] * vec4<real>(n.y, n.z, n.w, z.x);
-        }
-    }
-}
-
-// Block `k`'s output from its x (`xc`) and A x (`s`).
-fn finish(k: u32, xc: vec4<real>, s: vec4<real>, x_zero: bool) {
-    var o = vec4<real>(0.0);
-    if params.c0 != 0.0 && !x_zero {
-        o = params.c0 * xc;
-    }
-    if params.c1 != 0.0 {
-        o = o + params.c1 * xprev[k];
-    }
-    if params.c2 != 0.0 {
-        var res = b[k] - s;
-        if (params.flags & MG_DIAG) != 0u {
-            res = res * st.dinv;
-        }
-        o = o + params.c2 * res;
-    }
-    out[k] = o;
-}
+// #import mg_block
 
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -139,10 +69,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 x2 = q2;
                 x3 = q3;
             }
-            add_row(&s0, c, mask, a, p, q0, q1, q2);
-            add_row(&s1, c, mask, p, q0, q1, q2, q3);
-            add_row(&s2, c, mask, q0, q1, q2, q3, n);
-            add_row(&s3, c, mask, q1, q2, q3, n, z);
+            s0 = add_row(s0, c, mask, a, p, q0, q1, q2);
+            s1 = add_row(s1, c, mask, p, q0, q1, q2, q3);
+            s2 = add_row(s2, c, mask, q0, q1, q2, q3, n);
+            s3 = add_row(s3, c, mask, q1, q2, q3, n, z);
         }
     } else if params.c0 != 0.0 && !x_zero {
         x0 = x[k];

@@ -38,6 +38,9 @@
 //! [`TransferForm`] does the same for the transfers between two padded levels: the blocks of
 //! four output rows whose rows of `P` (or `P^T`) are the interior cubic tensor stencil (or the
 //! linear one, [`TransferWeights`]) run `shaders/mg_transfer.wgsl` without indices or values.
+//!
+//! On software adapters the regular blocks run in tiles of two grid rows per invocation
+//! ([`BlockForm::tiled`], `shaders/mg_block2.wgsl`), which load each padded row once for both.
 
 use crate::layout::{MG_BLOCK_COEFS, MG_BLOCK_HEADER, MG_WINDOW_BYTES};
 use crate::shaders::Real;
@@ -170,8 +173,11 @@ pub fn reindex(
 pub struct BlockForm {
     /// Block numbers `k` (padded rows `4k .. 4k + 3`) of the regular blocks, ascending.
     blocks: Arc<[u32]>,
-    /// The kernel's runs: `k | mask << 28`, the regular blocks among `k .. k + 3` by bit.
+    /// The kernel's runs: `k | mask << 28`, the regular blocks among `k .. k + 3` by bit;
+    /// `tile_rows` of them per invocation ([`BlockForm::tiled`]).
     runs: Arc<[u32]>,
+    /// Grid rows per invocation of the block kernel (1 to [`MAX_TILE_ROWS`]).
+    tile_rows: usize,
     /// The window blocks (`mg_window.wgsl`): `k | lanes << 28`, the other blocks with a node
     /// all of whose rows lie within the 11 x 11 window, `lanes` their nodes by bit.
     windows: Arc<[u32]>,
@@ -280,6 +286,49 @@ fn rows_in_layout(
     }
     row_ptr[next + 1..].fill(cols.len());
     CsrMatrix::from_csr(out.len, inp.len, row_ptr, cols, vals)
+}
+
+/// The most grid rows per invocation of the block kernels ([`BlockForm::tiled`]: 1 for
+/// `mg_block.wgsl`, 2 for `mg_block2.wgsl`).
+pub const MAX_TILE_ROWS: usize = 2;
+
+/// Runs of up to four consecutive blocks of `blocks` (ascending), each from its first block:
+/// `k | mask << 28`.
+fn single_runs(blocks: &[u32]) -> Vec<u32> {
+    let mut runs = Vec::new();
+    let mut i = 0;
+    while i < blocks.len() {
+        let k = blocks[i];
+        let mut mask = 0u32;
+        while i < blocks.len() && blocks[i] < k + 4 {
+            mask |= 1 << (blocks[i] - k);
+            i += 1;
+        }
+        runs.push(k | mask << 28);
+    }
+    runs
+}
+
+/// Tiles of `rows` padded rows and four columns of blocks, both aligned, in row-major order:
+/// `rows` runs each (`k + h width4 | mask_h << 28`); `None` when a run's block number passes
+/// 28 bits.
+fn tile_runs(blocks: &[u32], width4: usize, rows: usize) -> Option<Vec<u32>> {
+    let mut tiles: std::collections::BTreeMap<(usize, usize), [u32; MAX_TILE_ROWS]> = Default::default();
+    for &k in blocks {
+        let (r, c) = (k as usize / width4, k as usize % width4);
+        tiles.entry((r / rows, c / 4)).or_default()[r % rows] |= 1 << (c % 4);
+    }
+    let mut runs = Vec::with_capacity(tiles.len() * rows);
+    for ((tr, tc), masks) in tiles {
+        for (h, &mask) in masks.iter().enumerate().take(rows) {
+            let k = (tr * rows + h) * width4 + 4 * tc;
+            if k >= 1 << 28 {
+                return None;
+            }
+            runs.push(k as u32 | mask << 28);
+        }
+    }
+    Some(runs)
 }
 
 /// Bytes of `struct MgBlock` composed with `real`.
@@ -419,23 +468,14 @@ impl BlockForm {
         let csr_loads: usize = window_unknowns.iter().map(|&i| 3 * a.row(i as usize).count()).sum();
         let windows_pay = 4 * vec4_loads * windows.len() < csr_loads;
         let rows: Vec<u32> = row_unknowns.iter().map(|&i| map[i as usize]).collect();
-        let mut runs = Vec::new();
-        let mut i = 0;
-        while i < blocks.len() {
-            let k = blocks[i];
-            let mut mask = 0u32;
-            while i < blocks.len() && blocks[i] < k + 4 {
-                mask |= 1 << (blocks[i] - k);
-                i += 1;
-            }
-            runs.push(k | mask << 28);
-        }
         if blocks.last().is_some_and(|&k| k >= 1 << 28) {
             return None;
         }
+        let runs = single_runs(&blocks);
         let form = Self {
             blocks: blocks.into(),
             runs: runs.into(),
+            tile_rows: 1,
             windows: windows.into(),
             window_unknowns: window_unknowns.into(),
             window_radius,
@@ -456,9 +496,56 @@ impl BlockForm {
         &self.blocks
     }
 
-    /// The kernel's runs of up to four consecutive blocks: `k | mask << 28` (`mg_block.wgsl`).
+    /// The kernel's runs of up to four consecutive blocks: `k | mask << 28` (`mg_block.wgsl`),
+    /// [`BlockForm::tile_rows`] consecutive entries per invocation.
     pub fn runs(&self) -> &[u32] {
         &self.runs
+    }
+
+    /// Invocations of the block kernel (tiles).
+    pub fn invocations(&self) -> usize {
+        self.runs.len() / self.tile_rows
+    }
+
+    /// Grid rows per invocation of the block kernel.
+    pub fn tile_rows(&self) -> usize {
+        self.tile_rows
+    }
+
+    /// This form with tiles of `rows` grid rows per invocation of the block kernel (clamped to
+    /// 1 ..= [`MAX_TILE_ROWS`]; 2 runs `mg_block2.wgsl`): the regular blocks grouped by `rows`
+    /// padded rows and four columns of blocks (both aligned), `rows` runs per tile, the run `h`
+    /// of a tile at `k + h width4` with the tile's blocks of that row by bit (possibly none). A
+    /// tile of `r` rows loads each padded row its stencil rows reach once for all its rows:
+    /// `2 radius + r` rows of loads for `4 r` blocks instead of `r (2 radius + 1)`. For software
+    /// adapters, whose kernels cost their loads (measured on lavapipe, f32, 1024^2 disk with two
+    /// holes, one-off per-dispatch timing: `hessian` level 0's smoothing step 22-30 ms in one-row
+    /// runs, 17.6-20.6 ms in two-row tiles, level 1's 11.9 ms, 6.7-7.7 ms; the truncated V-cycle
+    /// 0.335 s, 0.291-0.295 s; the screened Poisson cycle pair of `laplacian`, radius 1, 0.47 s,
+    /// 0.44-0.45 s); GPUs keep one row per invocation, twice the invocations. Tiles of three
+    /// and four rows measured 0.27-0.29 s for `hessian` and 0.45-0.48 s for `laplacian`: not
+    /// enough more to keep a kernel per height. `rows` 1: runs of up to four consecutive blocks
+    /// from each run's first block, unaligned. Falls back to one row where a tile's block
+    /// numbers would pass 28 bits.
+    pub fn tiled(&self, rows: usize) -> Self {
+        let rows = rows.clamp(1, MAX_TILE_ROWS);
+        let runs = if rows == 1 {
+            Some(single_runs(&self.blocks))
+        } else {
+            tile_runs(&self.blocks, self.width / 4, rows)
+        };
+        match runs {
+            Some(runs) => Self {
+                runs: runs.into(),
+                tile_rows: rows,
+                ..self.clone()
+            },
+            None => Self {
+                runs: single_runs(&self.blocks).into(),
+                tile_rows: 1,
+                ..self.clone()
+            },
+        }
     }
 
     /// The rows for the row kernel (neither in a regular nor in a window block): padded indices.
@@ -644,7 +731,7 @@ impl BlockForm {
     pub fn uniform_bytes(&self, real: Real) -> Vec<u8> {
         let mut out = Vec::with_capacity(uniform_len(real));
         let words = [
-            self.runs.len() as u32,
+            self.invocations() as u32,
             (self.width / 4) as u32,
             (2 * self.radius + 1) as u32,
             self.radius as u32,
@@ -1121,6 +1208,24 @@ mod tests {
                 covered.sort_unstable();
                 assert_eq!(covered, form.blocks());
                 assert!(form.runs().iter().all(|e| e >> 28 & 1 == 1));
+                // Tiles of two rows cover them exactly too: per invocation two runs, the second
+                // a padded row below the first, both aligned to four blocks.
+                let tiled = form.tiled(2);
+                let w4 = level.width() as u32 / 4;
+                assert_eq!((tiled.tile_rows(), tiled.runs().len()), (2, 2 * tiled.invocations()));
+                assert!(tiled.invocations() < form.invocations(), "{energy:?} level {l}");
+                let mut covered: Vec<u32> = Vec::new();
+                for pair in tiled.runs().chunks_exact(2) {
+                    let (k0, k1) = (pair[0] & 0x0fff_ffff, pair[1] & 0x0fff_ffff);
+                    assert_eq!((k1, k0 % w4 % 4, (k0 / w4) % 2), (k0 + w4, 0, 0));
+                    assert!(pair.iter().any(|e| e >> 28 != 0));
+                    for e in pair {
+                        covered.extend((0..4).filter(|j| e >> 28 >> j & 1 == 1).map(|j| (e & 0x0fff_ffff) + j));
+                    }
+                }
+                covered.sort_unstable();
+                assert_eq!(covered, form.blocks());
+                assert_eq!(tiled.tiled(1).runs(), form.runs());
                 // Every unknown is in exactly one block, window block or the row list; window
                 // blocks hold their nodes, and no other row's block.
                 assert_eq!(

@@ -104,6 +104,15 @@
 //! the figures). On a GPU the same layout gives coalesced `vec4` loads and no index or value
 //! traffic for interior rows (not measured: no hardware GPU was available).
 //!
+//! On software adapters the regular blocks run in tiles of two grid rows per invocation
+//! (`mg_block2.wgsl`, [`BlockForm::tiled`], [`VcycleOptions::block_tile_rows`]), which load
+//! each padded row the two rows' stencils reach once: `hessian` at 1024^2 (f32, lavapipe,
+//! `examples/mg_bench.rs --only device --precision f32`, two alternating runs) solved in 6.87 /
+//! 6.52 s against 8.79 / 7.60 s with one row per invocation (the same 18 iterations, bit for
+//! bit); `laplacian`'s radius-1 stencils gain less (10.90 / 12.51 s against 11.39 / 11.21 s,
+//! within the machine's noise). The kernel writes its two rows out: the same code with
+//! per-row arrays indexed in loops took 2-3x the time of the one-row kernel on lavapipe.
+//!
 //! # Screened Poisson programs (`laplacian`)
 //! [`VcyclePlan::from_screened`] holds the hierarchy of the screened Poisson operator
 //! `S = sqrt(1 - alpha) M - sqrt(alpha) L` of a [`ScreenedPoisson`] preconditioner
@@ -281,7 +290,16 @@ pub struct VcycleOptions {
     /// new values ([`VcyclePlan::with_operators`], [`VcyclePlan::with_screened`],
     /// [`GpuVcycle::update`]) return an error: upload a plan for new values anew.
     pub keep_host_copies: bool,
+    /// Grid rows per invocation of the block kernel (`mg_block.wgsl`, [`BlockForm::tiled`]; 1 to
+    /// [`crate::block::MAX_TILE_ROWS`]). `None` (the default): by the adapter,
+    /// [`SOFTWARE_TILE_ROWS`] on software adapters ([`GpuContext::is_software`]), whose kernels
+    /// cost their loads, 1 on GPUs, which need the invocations.
+    pub block_tile_rows: Option<usize>,
 }
+
+/// The block kernel's grid rows per invocation on software adapters
+/// ([`VcycleOptions::block_tile_rows`]).
+pub const SOFTWARE_TILE_ROWS: usize = 4;
 
 impl Default for VcycleOptions {
     fn default() -> Self {
@@ -297,6 +315,7 @@ impl Default for VcycleOptions {
             host_coarse_max_rows: HOST_COARSE_MAX_ROWS,
             truncate_f32: true,
             keep_host_copies: true,
+            block_tile_rows: None,
         }
     }
 }
@@ -765,7 +784,7 @@ impl DeviceLayout {
     fn new(
         plan: &VcyclePlan,
         previous: Option<(&DeviceLayout, &VcyclePlan)>,
-        (max_groups, max_reals): (usize, usize),
+        (max_groups, max_reals, tile_rows): (usize, usize, usize),
     ) -> Result<Self, GlattError> {
         let (previous, previous_plan) = (previous.map(|p| p.0), previous.map(|p| p.1));
         let n = plan.ops.len();
@@ -786,6 +805,7 @@ impl DeviceLayout {
             } else {
                 f.clone()
             };
+            let f = if tile_rows > 1 { f.tiled(tile_rows) } else { f };
             // The row kernel multiplies by the rows in no block only (in CSR: they rarely share
             // a stencil).
             a_padded[l] = Some(f.irregular_matrix(&plan.ops[l], level)?);
@@ -1897,6 +1917,8 @@ const P_DOT: usize = 3;
 const P_BLOCK: usize = 4;
 const P_TRANSFER: usize = 5;
 const P_WINDOW: usize = 6;
+/// `mg_block2.wgsl`, compiled where a level's block form has tiles of two rows.
+const P_BLOCK2: usize = 7;
 
 /// Whether two ops read and write the same vectors and matrices (their coefficients may differ).
 fn same_shape(a: &Op, b: &Op) -> bool {
@@ -2051,6 +2073,14 @@ impl std::fmt::Debug for GpuVcycle {
     }
 }
 
+/// The block kernel's grid rows per invocation for `options` on `ctx`'s adapter.
+fn tile_rows(ctx: &GpuContext, options: &VcycleOptions) -> usize {
+    let rows = options
+        .block_tile_rows
+        .unwrap_or(if ctx.is_software() { SOFTWARE_TILE_ROWS } else { 1 });
+    rows.clamp(1, crate::block::MAX_TILE_ROWS)
+}
+
 fn pipeline(ctx: &GpuContext, src: &KernelSource, real: Real) -> Result<wgpu::ComputePipeline, GlattError> {
     let text = shaders::compose(src, real).map_err(gpu_err)?;
     ctx.scoped(&format!("compiling shader {}", src.name), || {
@@ -2192,7 +2222,8 @@ impl GpuVcycle {
         };
         let max_groups = ctx.device.limits().max_compute_workgroups_per_dimension as usize;
         let max_reals = (ctx.device.limits().max_storage_buffer_binding_size / size as u64) as usize;
-        let mut layout = DeviceLayout::new(&plan, None, (max_groups, max_reals))?;
+        let tile_rows = tile_rows(ctx, &plan.options);
+        let mut layout = DeviceLayout::new(&plan, None, (max_groups, max_reals, tile_rows))?;
         // The window blocks' coefficients (from the level operators, which the plan may drop).
         let window_coefs: Vec<Option<Vec<f64>>> = layout
             .blocks
@@ -2226,6 +2257,8 @@ impl GpuVcycle {
                 max_rows as u64,
             ));
         }
+        // The two-row block kernel where a level's form has tiles of two rows.
+        let tiled = layout.blocks.iter().flatten().any(|f| f.tile_rows() == 2);
         let pipelines = [
             shaders::MG_SMOOTH,
             shaders::MG_SPMV,
@@ -2236,6 +2269,7 @@ impl GpuVcycle {
             shaders::MG_WINDOW,
         ]
         .iter()
+        .chain(tiled.then_some(&shaders::MG_BLOCK2))
         .map(|k| pipeline(ctx, k, real))
         .collect::<Result<Vec<_>, _>>()?;
         let storage = |label: &str, bytes: &[u8]| -> Result<wgpu::Buffer, GlattError> {
@@ -2383,10 +2417,11 @@ impl GpuVcycle {
             let mut out = Vec::new();
             if let (Some(bu), Some(bl), Some(f)) = (&block_uniforms[level], &block_lists[level], &layout.blocks[level])
             {
+                let kernel = if f.tile_rows() == 2 { P_BLOCK2 } else { P_BLOCK };
                 out.push(Dispatch {
-                    pipeline: P_BLOCK,
-                    bind_group: bind(P_BLOCK, &[u, bu, bl, bb, xb, xpb, ob]),
-                    groups: f.runs().len().div_ceil(BLOCK_WG) as u32,
+                    pipeline: kernel,
+                    bind_group: bind(kernel, &[u, bu, bl, bb, xb, xpb, ob]),
+                    groups: f.invocations().div_ceil(BLOCK_WG) as u32,
                 });
                 if let Some([wu, wl, wc]) = &windows[level] {
                     out.push(Dispatch {
@@ -2682,7 +2717,12 @@ impl GpuVcycle {
         };
         let max_groups = self.ctx.device.limits().max_compute_workgroups_per_dimension as usize;
         let max_reals = (self.ctx.device.limits().max_storage_buffer_binding_size / self.real.size() as u64) as usize;
-        let layout = DeviceLayout::new(&plan, Some((&self.layout, &self.plan)), (max_groups, max_reals))?;
+        let tile_rows = tile_rows(&self.ctx, &plan.options);
+        let layout = DeviceLayout::new(
+            &plan,
+            Some((&self.layout, &self.plan)),
+            (max_groups, max_reals, tile_rows),
+        )?;
         if !layout.same_structure(&plan, &self.layout, &self.plan) {
             // A block form whose rows no longer agree (or a stencil form of a padded level):
             // other index buffers, so upload anew.

@@ -73,6 +73,9 @@ pub const MG_SMOOTH: KernelSource = kernel!("mg_smooth", true);
 /// ([`crate::block::BlockForm`]): runs of up to four blocks of four nodes per invocation, a
 /// uniform stencil.
 pub const MG_BLOCK: KernelSource = kernel!("mg_block", true);
+/// [`MG_BLOCK`] with tiles of two grid rows of runs per invocation
+/// ([`crate::block::BlockForm::tiled`]; software adapters).
+pub const MG_BLOCK2: KernelSource = kernel!("mg_block2", true);
 /// Multigrid smoother step on the window blocks of a grid level in block form (the boundary
 /// band; [`crate::block::BlockForm::windows`]): one block of four nodes per invocation, per-block
 /// coefficients.
@@ -93,7 +96,7 @@ pub const STREAM_VEC4: KernelSource = kernel!("stream_vec4", false);
 pub const STREAM_SCALAR: KernelSource = kernel!("stream_scalar", false);
 
 /// Every kernel, for validation.
-pub const ALL_KERNELS: [KernelSource; 20] = [
+pub const ALL_KERNELS: [KernelSource; 21] = [
     CSR_SPMV,
     GRID_HESSIAN,
     GRID_LAPLACIAN,
@@ -109,6 +112,7 @@ pub const ALL_KERNELS: [KernelSource; 20] = [
     REFINE_UPDATE,
     MG_SMOOTH,
     MG_BLOCK,
+    MG_BLOCK2,
     MG_WINDOW,
     MG_TRANSFER,
     MG_SPMV,
@@ -117,12 +121,13 @@ pub const ALL_KERNELS: [KernelSource; 20] = [
 ];
 
 /// Shared snippets by import name.
-const SHARED: [(&str, &str); 6] = [
+const SHARED: [(&str, &str); 7] = [
     ("params", include_str!("../../../shaders/shared/params.wgsl")),
     ("reduce", include_str!("../../../shaders/shared/reduce.wgsl")),
     ("refine", include_str!("../../../shaders/shared/refine.wgsl")),
     ("mg_params", include_str!("../../../shaders/shared/mg_params.wgsl")),
     ("mg_row", include_str!("../../../shaders/shared/mg_row.wgsl")),
+    ("mg_block", include_str!("../../../shaders/shared/mg_block.wgsl")),
     ("strip", include_str!("../../../shaders/shared/strip.wgsl")),
 ];
 

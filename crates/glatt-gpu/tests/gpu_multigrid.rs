@@ -1060,6 +1060,55 @@ fn the_block_form_is_used_and_equals_the_twin_in_both_precisions() {
     }
 }
 
+/// The block kernel with tiles of two grid rows per invocation (`mg_block2.wgsl`, the default on
+/// software adapters) gives the V-cycle of the one-row kernel (`mg_block.wgsl`, GPUs) bit for
+/// bit, in f64 (where it equals the CPU twin to round-off) and in f32, on the hessian hierarchy
+/// (stencil radii 2, 4 and 5) and on the screened Poisson one of `laplacian` (radius 1).
+#[test]
+fn two_row_block_tiles_equal_the_one_row_kernel_bit_for_bit() {
+    let Some(ctx) = common::context() else { return };
+    let g = disk_two_holes(96);
+    let (a, _) = hessian_system(&g, 1e-3);
+    let mg = hierarchy(&g, &a);
+    let n = a.nrows();
+    let r: Vec<f64> = Rng::new(29).vec(n).iter().map(|v| v - 0.5).collect();
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let (al, _, sp) = screened_system(&g, 1e-3);
+    for precision in [Precision::F64, Precision::F32Refined] {
+        if precision == Precision::F64 && !ctx.has_f64() {
+            common::allow_missing_f64(&ctx);
+            continue;
+        }
+        let plans = |rows: usize| {
+            let options = VcycleOptions {
+                truncate_f32: false,
+                block_tile_rows: Some(rows),
+                ..VcycleOptions::grid()
+            };
+            let screened = VcycleOptions {
+                block_tile_rows: Some(rows),
+                ..VcycleOptions::screened()
+            };
+            [
+                VcyclePlan::from_multigrid(&a, &mg, &options).expect("plan"),
+                VcyclePlan::from_screened(&al, &sp, &screened).expect("screened plan"),
+            ]
+        };
+        for (one, two) in plans(1).into_iter().zip(plans(2)) {
+            let mut twin = vec![0.0; n];
+            one.apply(&r, &mut twin).expect("twin");
+            let v1 = GpuVcycle::with_precision(&ctx, one, precision).expect("upload");
+            let v2 = GpuVcycle::with_precision(&ctx, two, precision).expect("upload");
+            assert!(v2.block_rows()[0] > 0 && v2.block_rows() == v1.block_rows());
+            let (z1, z2) = (v1.apply(&r).expect("apply"), v2.apply(&r).expect("apply"));
+            assert_eq!(bits(&z1), bits(&z2), "{precision:?}");
+            let d = rel_l2(&z2, &twin);
+            eprintln!("{precision:?}: two-row tiles vs twin {d:e}");
+            assert!(d <= if precision == Precision::F64 { 1e-12 } else { 1e-3 }, "{d:e}");
+        }
+    }
+}
+
 /// `lean`'s V-cycle of `r` and solve of `a x = b` equal `kept`'s bit for bit, and the solve
 /// meets 1e-8.
 fn assert_same_cycle_and_solve(lean: &GpuVcycle, kept: &GpuVcycle, a: &CsrMatrix, (r, b): (&[f64], &[f64])) {
