@@ -23,9 +23,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let rows = st.rows;
     let x_zero = (params.flags & MG_X_ZERO) != 0u;
-    let e0 = runs[2u * gid.x + 0u];
+    let e0 = runs[2u * gid.x];
     let k0 = e0 & 0x0fffffffu;
     let r0 = e0 >> 28u;
+    // Block j of row h: x{h}{j} its x, s{h}{j} its A x.
     var x00 = vec4<real>(0.0);
     var s00 = vec4<real>(0.0);
     var x01 = vec4<real>(0.0);
@@ -48,12 +49,14 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if params.c2 != 0.0 && !x_zero {
         let top = k0 - st.radius * st.width4;
         for (var t = 0u; t < rows + 1u; t = t + 1u) {
+            // Padded row t is stencil row t of the first row, t - 1 of the second: their masks
+            // (0 where the row has no listed block or lies beyond the stencil).
             var m0 = 0u;
-            if r0 != 0u && t >= 0u && t - 0u < rows {
-                m0 = st.masks[(t - 0u) / 4u][(t - 0u) % 4u];
+            if r0 != 0u && t < rows {
+                m0 = st.masks[t / 4u][t % 4u];
             }
             var m1 = 0u;
-            if r1 != 0u && t >= 1u && t - 1u < rows {
+            if r1 != 0u && t >= 1u {
                 m1 = st.masks[(t - 1u) / 4u][(t - 1u) % 4u];
             }
             let need = m0 | m1;
@@ -82,8 +85,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 }
             }
             if (m0 & 16u) != 0u {
-                let c = 11u * (t - 0u);
-                if t - 0u == st.radius {
+                let c = 11u * t;
+                if t == st.radius {
                     x00 = q0;
                     x01 = q1;
                     x02 = q2;

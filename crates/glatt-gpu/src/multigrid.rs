@@ -119,7 +119,10 @@
 //! ([`glatt_core::screened`]) and the smoothing system `A` separately: the program is
 //! `z = V(M V(r))` (a V-cycle from `B` into `X`, `Y = M X` with `M` stored as a diagonal CSR
 //! matrix, a V-cycle from `Y` into `X`) and PCG multiplies by `A`
-//! ([`VcyclePlan::pcg_operator`]), not by the V-cycle's finest operator.
+//! ([`VcyclePlan::pcg_operator`]), not by the V-cycle's finest operator. On grids `M = h^2 I`:
+//! the first cycle's last smoothing step writes `h^2` times its output into `Y` (its
+//! coefficients scaled), and the program has no product with `M`. Their degree-4 smoothing
+//! from `X` ends in `X` without a copy (the steps write `T1`, `T2`, `R`, `X`).
 //!
 //! # New values
 //! For a new alpha the hierarchy keeps its structure: [`VcyclePlan::with_operators`] (grids,
@@ -1000,6 +1003,9 @@ struct ScreenedParts {
     system: Arc<CsrMatrix>,
     /// `M` as a diagonal CSR matrix.
     mass: CsrMatrix,
+    /// `m` where `M = m I` (grids: `h^2`), bit for bit: the program scales the first cycle's
+    /// last step by `m` instead of multiplying by `M`.
+    uniform_mass: Option<f64>,
 }
 
 /// An empty matrix of `m`'s shape: the place of a host copy that was dropped
@@ -1209,9 +1215,15 @@ fn screened_parts(system: Arc<CsrMatrix>, sp: &ScreenedPoisson) -> Result<Screen
             got: system.nrows(),
         });
     }
+    let m = sp.mass();
+    let uniform_mass = m
+        .first()
+        .copied()
+        .filter(|&m0| m.iter().all(|v| v.to_bits() == m0.to_bits()));
     Ok(ScreenedParts {
         system,
-        mass: CsrMatrix::from_diagonal(sp.mass()),
+        mass: CsrMatrix::from_diagonal(m),
+        uniform_mass,
     })
 }
 
@@ -1591,18 +1603,23 @@ impl VcyclePlan {
         // Outputs that rotate through X, T1, T2 backwards from the last step's X, so that each
         // differs from the step's two inputs and no copy into X follows: from zero always, from
         // X when X itself is the rotation's slot before the first step (degree a multiple of
-        // 3). Else the first free slot per step, and a copy.
+        // 3). Else the steps but the last write the first of T1, T2 and R (free until the
+        // level's next residual: no smoothing step reads it) that is neither input, and the
+        // last X where neither input is X (from X: degree 3 and more), else a copy follows.
         let d = coefs.len();
         let rotation = |i: usize| v([Slot::X, Slot::T2, Slot::T1][(d - 1 - i) % 3]);
         let rotate = from_zero || d % 3 == 0;
         for (i, c) in coefs.into_iter().enumerate() {
+            let free = |o: &Vector| Some(*o) != cur && Some(*o) != prev;
             let out = if rotate {
                 rotation(i)
+            } else if i + 1 == d && free(&v(Slot::X)) {
+                v(Slot::X)
             } else {
-                [Slot::X, Slot::T1, Slot::T2]
+                [Slot::T1, Slot::T2, Slot::R]
                     .into_iter()
                     .map(v)
-                    .find(|o| Some(*o) != cur && Some(*o) != prev)
+                    .find(free)
                     .unwrap_or(v(Slot::T1))
             };
             // With a zero previous iterate its term vanishes.
@@ -1650,14 +1667,27 @@ impl VcyclePlan {
             slot: Slot::Y,
         };
         self.vcycle_program(Slot::B, levels, &mut prog);
-        if self.screened.is_some() {
-            prog.push(Op::Spmv {
-                m: Matrix::Mass,
-                x: x0,
-                y: y0,
-                c0: 0.0,
-                c1: 1.0,
-            });
+        if let Some(sc) = &self.screened {
+            // `M = m I`: the first cycle's last step writes `m` times its output into `Y`
+            // (`V` is linear), which saves the product with `M` (on lavapipe at 1024^2 a CSR
+            // product of 18 ms, 4% of the two cycles).
+            let folded = match (sc.uniform_mass, prog.last_mut()) {
+                (Some(m), Some(Op::Smooth { level: 0, out, c, .. })) if *out == x0 => {
+                    *out = y0;
+                    *c = c.map(|v| v * m);
+                    true
+                }
+                _ => false,
+            };
+            if !folded {
+                prog.push(Op::Spmv {
+                    m: Matrix::Mass,
+                    x: x0,
+                    y: y0,
+                    c0: 0.0,
+                    c1: 1.0,
+                });
+            }
             self.vcycle_program(Slot::Y, levels, &mut prog);
         }
         prog

@@ -6,7 +6,7 @@ use common::{rel_l2, rel_max_diff, Rng};
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
 use glatt_core::solver::relative_residual;
 use glatt_core::{CsrMatrix, DirectSolver, Discretization, Energy, GridDomain};
-use glatt_gpu::multigrid::{GpuVcycle, Matrix, VcycleOptions, VcyclePlan};
+use glatt_gpu::multigrid::{GpuVcycle, Matrix, Op, VcycleOptions, VcyclePlan};
 use glatt_gpu::Precision;
 
 /// A disk with two round holes on an `n x n` grid (the multigrid benchmark domain).
@@ -614,6 +614,24 @@ fn gpu_screened_poisson_equals_its_cpu_twin_solves_laplacian_smoothing_and_updat
     let (vbu, ubv) = (dot(&v, &bu), dot(&u, &bv));
     assert!((vbu - ubv).abs() <= 1e-10 * vbu.abs(), "asymmetric: {vbu} vs {ubv}");
     assert!(dot(&u, &bu) > 0.0);
+    // M = h^2 I on grids: the program has no product with M (the first cycle's last step
+    // writes h^2 times its output), and equals h^2 V(V(r)) of the plain V-cycle of S's levels.
+    assert!(!plan
+        .program()
+        .iter()
+        .any(|op| matches!(op, Op::Spmv { m: Matrix::Mass, .. })));
+    let mg_s = sp.grid_multigrid().expect("grid hierarchy");
+    let mut ops = vec![sp.operator().clone()];
+    ops.extend(mg_s.shared_coarse_operators().map(|m| (*m).clone()));
+    let p = mg_s.shared_prolongations().map(|m| (*m).clone()).collect();
+    let single = VcyclePlan::from_levels(ops, p, &VcycleOptions::screened()).expect("plan");
+    let (mut w1, mut w2) = (vec![0.0; n], vec![0.0; n]);
+    single.apply(&u, &mut w1).expect("apply");
+    single.apply(&w1, &mut w2).expect("apply");
+    let h2 = g.spacing().powi(2);
+    let want: Vec<f64> = w2.iter().map(|v| v * h2).collect();
+    let d = rel_max_diff(&bu, &want);
+    assert!(d <= 1e-12, "V(M V(r)) vs h^2 V(V(r)): {d:e}");
     // The mismatched system is rejected.
     let small = disk_two_holes(40);
     let (a_small, _, _) = screened_system(&small, 1e-3);
