@@ -246,19 +246,26 @@ fn weights_1d(i: usize, nc: usize, kind: Prolongation, out: &mut Vec<(usize, f64
 /// Returns `P` (`nodes.len() x n_coarse`), the coarse grid size, and the coarse nodes.
 fn prolongation(rows: usize, cols: usize, nodes: &[(usize, usize)], kind: Prolongation) -> Result<Transfer> {
     let (cr, cc) = (rows.div_ceil(2), cols.div_ceil(2));
-    let mut triplets = Vec::with_capacity(nodes.len() * 9);
+    let coarse_grid = u32::try_from(cr * cc)
+        .map_err(|_| GlattError::InvalidInput(format!("multigrid: a {cr}x{cc} coarse grid has too many nodes")))?;
+    // Row by row in CSR: the 1D weights' coarse indices ascend and are distinct, so each row's
+    // coarse grid positions `ci cc + cj` ascend (rows outer, columns inner), and they keep
+    // their order when renumbered to the coarse nodes reached (numbered in grid order).
+    let (mut row_ptr, mut cols, mut vals) = (vec![0], Vec::new(), Vec::new());
     let (mut wr, mut wc) = (Vec::new(), Vec::new());
-    let mut used = vec![u32::MAX; cr * cc];
-    for (k, &(r, c)) in nodes.iter().enumerate() {
+    let mut used = vec![u32::MAX; coarse_grid as usize];
+    for &(r, c) in nodes {
         weights_1d(r, cr, kind, &mut wr);
         weights_1d(c, cc, kind, &mut wc);
         for &(ci, a) in &wr {
             for &(cj, b) in &wc {
                 let g = ci * cc + cj;
                 used[g] = 0;
-                triplets.push((k, g, a * b));
+                cols.push(g as u32);
+                vals.push(a * b);
             }
         }
+        row_ptr.push(cols.len());
     }
     let mut coarse_nodes = Vec::new();
     for (g, u) in used.iter_mut().enumerate() {
@@ -267,10 +274,10 @@ fn prolongation(rows: usize, cols: usize, nodes: &[(usize, usize)], kind: Prolon
             coarse_nodes.push((g / cc, g % cc));
         }
     }
-    for t in &mut triplets {
-        t.1 = used[t.1] as usize;
+    for g in &mut cols {
+        *g = used[*g as usize];
     }
-    let p = CsrMatrix::from_triplets(nodes.len(), coarse_nodes.len(), &triplets)?;
+    let p = CsrMatrix::from_csr(nodes.len(), coarse_nodes.len(), row_ptr, cols, vals)?;
     Ok((p, (cr, cc), coarse_nodes))
 }
 
@@ -805,6 +812,35 @@ mod tests {
             })
             .collect();
         (a, b)
+    }
+
+    /// The prolongation assembled row by row equals its assembly from triplets (each fine node's
+    /// tensor weights, columns renumbered to the coarse nodes reached) bit for bit, for both
+    /// weights, on a masked grid with odd and even sizes (the edge fallbacks).
+    #[test]
+    fn prolongation_rows_equal_the_triplet_assembly() {
+        for n in [37, 48] {
+            let g = disk_two_holes(n);
+            let nodes = g.nodes();
+            for kind in [Prolongation::Cubic, Prolongation::Linear] {
+                let (p, (cr, cc), coarse) = prolongation(n, n, nodes, kind).expect("P");
+                let index: std::collections::HashMap<(usize, usize), usize> =
+                    coarse.iter().enumerate().map(|(i, &rc)| (rc, i)).collect();
+                let (mut wr, mut wc, mut t) = (Vec::new(), Vec::new(), Vec::new());
+                for (k, &(r, c)) in nodes.iter().enumerate() {
+                    weights_1d(r, cr, kind, &mut wr);
+                    weights_1d(c, cc, kind, &mut wc);
+                    for &(ci, a) in &wr {
+                        for &(cj, b) in &wc {
+                            t.push((k, index[&(ci, cj)], a * b));
+                        }
+                    }
+                }
+                let want = CsrMatrix::from_triplets(nodes.len(), coarse.len(), &t).expect("triplets");
+                assert_eq!(p, want, "{n} {kind:?}");
+                assert!(coarse.windows(2).all(|w| w[0] < w[1]));
+            }
+        }
     }
 
     fn iterations(n: usize, kind: Prolongation) -> usize {
