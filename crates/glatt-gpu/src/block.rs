@@ -518,15 +518,15 @@ impl BlockForm {
     /// of a tile at `k + h width4` with the tile's blocks of that row by bit (possibly none). A
     /// tile of `r` rows loads each padded row its stencil rows reach once for all its rows:
     /// `2 radius + r` rows of loads for `4 r` blocks instead of `r (2 radius + 1)`. For software
-    /// adapters, whose kernels cost their loads (measured on lavapipe, f32, 1024^2 disk with two
-    /// holes, one-off per-dispatch timing: `hessian` level 0's smoothing step 22-30 ms in one-row
-    /// runs, 17.6-20.6 ms in two-row tiles, level 1's 11.9 ms, 6.7-7.7 ms; the truncated V-cycle
-    /// 0.335 s, 0.291-0.295 s; the screened Poisson cycle pair of `laplacian`, radius 1, 0.47 s,
-    /// 0.44-0.45 s); GPUs keep one row per invocation, twice the invocations. Tiles of three
-    /// and four rows measured 0.27-0.29 s for `hessian` and 0.45-0.48 s for `laplacian`: not
-    /// enough more to keep a kernel per height. `rows` 1: runs of up to four consecutive blocks
-    /// from each run's first block, unaligned. Falls back to one row where a tile's block
-    /// numbers would pass 28 bits.
+    /// adapters, whose kernels cost their loads: measured on lavapipe (f32, 1024^2 disk with two
+    /// holes, a one-off program alternating the kernels, fastest of 12 applications), the
+    /// device cycle of `hessian` (truncated f32 cycle, radii 2 and 4) 0.335 s in one-row runs,
+    /// 0.291-0.295 s in two-row tiles; the screened Poisson cycle pair of `laplacian` (radius 1)
+    /// 0.47 s, 0.44-0.45 s. GPUs keep one row per invocation (twice the invocations). Tiles of
+    /// three and four rows measured 0.27-0.29 s for `hessian` and 0.45-0.48 s for `laplacian`:
+    /// not enough more to keep a kernel per height. `rows` 1: runs of up to four consecutive
+    /// blocks from each run's first block, unaligned. Falls back to one row where a tile's
+    /// block numbers would pass 28 bits.
     pub fn tiled(&self, rows: usize) -> Self {
         let rows = rows.clamp(1, MAX_TILE_ROWS);
         let runs = if rows == 1 {

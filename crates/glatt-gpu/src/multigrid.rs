@@ -109,8 +109,9 @@
 //! each padded row the two rows' stencils reach once: `hessian` at 1024^2 (f32, lavapipe,
 //! `examples/mg_bench.rs --only device --precision f32`, two alternating runs) solved in 6.87 /
 //! 6.52 s against 8.79 / 7.60 s with one row per invocation (the same 18 iterations, bit for
-//! bit); `laplacian`'s radius-1 stencils gain less (10.90 / 12.51 s against 11.39 / 11.21 s,
-//! within the machine's noise). The kernel writes its two rows out: the same code with
+//! bit; medians of three in two later runs 6.9-7.1 s against 8.3-8.7 s); `laplacian`'s
+//! radius-1 stencils gain less (three alternating runs: 10.77 / 10.40 / 10.91 s against 12.49 /
+//! 10.98 / 13.15 s). The kernel writes its two rows out: the same code with
 //! per-row arrays indexed in loops took 2-3x the time of the one-row kernel on lavapipe.
 //!
 //! # Screened Poisson programs (`laplacian`)
@@ -293,8 +294,8 @@ pub struct VcycleOptions {
     /// new values ([`VcyclePlan::with_operators`], [`VcyclePlan::with_screened`],
     /// [`GpuVcycle::update`]) return an error: upload a plan for new values anew.
     pub keep_host_copies: bool,
-    /// Grid rows per invocation of the block kernel (`mg_block.wgsl`, [`BlockForm::tiled`]; 1 to
-    /// [`crate::block::MAX_TILE_ROWS`]). `None` (the default): by the adapter,
+    /// Grid rows per invocation of the block kernel ([`BlockForm::tiled`]; 1: `mg_block.wgsl`, 2
+    /// ([`crate::block::MAX_TILE_ROWS`]): `mg_block2.wgsl`). `None` (the default): by the adapter,
     /// [`SOFTWARE_TILE_ROWS`] on software adapters ([`GpuContext::is_software`]), whose kernels
     /// cost their loads, 1 on GPUs, which need the invocations.
     pub block_tile_rows: Option<usize>,
@@ -302,7 +303,7 @@ pub struct VcycleOptions {
 
 /// The block kernel's grid rows per invocation on software adapters
 /// ([`VcycleOptions::block_tile_rows`]).
-pub const SOFTWARE_TILE_ROWS: usize = 4;
+pub const SOFTWARE_TILE_ROWS: usize = 2;
 
 impl Default for VcycleOptions {
     fn default() -> Self {
