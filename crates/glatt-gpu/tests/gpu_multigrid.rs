@@ -1081,11 +1081,12 @@ fn the_block_form_is_used_and_equals_the_twin_in_both_precisions() {
 /// The block kernel with tiles of two grid rows per invocation (`mg_block2.wgsl`, the default on
 /// software adapters) gives the V-cycle of the one-row kernel (`mg_block.wgsl`, GPUs) bit for
 /// bit, in f64 (where it equals the CPU twin to round-off) and in f32, on the hessian hierarchy
-/// (stencil radii 2, 4 and 5) and on the screened Poisson one of `laplacian` (radius 1).
+/// (its levels 0 to 2 in block form at 192^2: stencil radii 2, 4 and 5) and on the screened
+/// Poisson one of `laplacian` (radius 1).
 #[test]
 fn two_row_block_tiles_equal_the_one_row_kernel_bit_for_bit() {
     let Some(ctx) = common::context() else { return };
-    let g = disk_two_holes(96);
+    let g = disk_two_holes(192);
     let (a, _) = hessian_system(&g, 1e-3);
     let mg = hierarchy(&g, &a);
     let n = a.nrows();
@@ -1117,7 +1118,8 @@ fn two_row_block_tiles_equal_the_one_row_kernel_bit_for_bit() {
             one.apply(&r, &mut twin).expect("twin");
             let v1 = GpuVcycle::with_precision(&ctx, one, precision).expect("upload");
             let v2 = GpuVcycle::with_precision(&ctx, two, precision).expect("upload");
-            assert!(v2.block_rows()[0] > 0 && v2.block_rows() == v1.block_rows());
+            eprintln!("{precision:?}: rows in regular blocks {:?}", v2.block_rows());
+            assert!(v2.block_rows()[..3].iter().all(|&r| r > 0) && v2.block_rows() == v1.block_rows());
             let (z1, z2) = (v1.apply(&r).expect("apply"), v2.apply(&r).expect("apply"));
             assert_eq!(bits(&z1), bits(&z2), "{precision:?}");
             let d = rel_l2(&z2, &twin);
