@@ -24,14 +24,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let k = entry & 0x0fffffffu;
     let run = entry >> 28u;
     let x_zero = (params.flags & MG_X_ZERO) != 0u;
-    var x0 = vec4<real>(0.0);
-    var x1 = vec4<real>(0.0);
-    var x2 = vec4<real>(0.0);
-    var x3 = vec4<real>(0.0);
-    var s0 = vec4<real>(0.0);
-    var s1 = vec4<real>(0.0);
-    var s2 = vec4<real>(0.0);
-    var s3 = vec4<real>(0.0);
+    var xc: Quad;
+    var s: Quad;
     if params.c2 != 0.0 && !x_zero {
         // A listed block lies at least `radius` grid rows and two vec4s from the layout's ends;
         // the loads for an unlisted block of the run are discarded.
@@ -41,61 +35,14 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             if (mask & 16u) == 0u {
                 continue;
             }
-            let m = top + d * st.width4;
-            let c = 11u * d;
-            let q0 = x[m];
-            let q1 = x[m + 1u];
-            let q2 = x[m + 2u];
-            let q3 = x[m + 3u];
-            var a = vec4<real>(0.0);
-            var p = vec4<real>(0.0);
-            var n = vec4<real>(0.0);
-            var z = vec4<real>(0.0);
-            if (mask & 1u) != 0u {
-                p = x[m - 1u];
-                if (mask & 4u) != 0u {
-                    a = x[m - 2u];
-                }
-            }
-            if (mask & 2u) != 0u {
-                n = x[m + 4u];
-                if (mask & 8u) != 0u {
-                    z = x[m + 5u];
-                }
-            }
+            let row = x_row(top + d * st.width4, mask);
             if d == st.radius {
-                x0 = q0;
-                x1 = q1;
-                x2 = q2;
-                x3 = q3;
+                xc = row.q;
             }
-            s0 = add_row(s0, c, mask, a, p, q0, q1, q2);
-            s1 = add_row(s1, c, mask, p, q0, q1, q2, q3);
-            s2 = add_row(s2, c, mask, q0, q1, q2, q3, n);
-            s3 = add_row(s3, c, mask, q1, q2, q3, n, z);
+            s = add_rows(s, 11u * d, mask, row);
         }
     } else if params.c0 != 0.0 && !x_zero {
-        x0 = x[k];
-        if (run & 2u) != 0u {
-            x1 = x[k + 1u];
-        }
-        if (run & 4u) != 0u {
-            x2 = x[k + 2u];
-        }
-        if (run & 8u) != 0u {
-            x3 = x[k + 3u];
-        }
+        xc = x_run(k, run);
     }
-    if (run & 1u) != 0u {
-        finish(k, x0, s0, x_zero);
-    }
-    if (run & 2u) != 0u {
-        finish(k + 1u, x1, s1, x_zero);
-    }
-    if (run & 4u) != 0u {
-        finish(k + 2u, x2, s2, x_zero);
-    }
-    if (run & 8u) != 0u {
-        finish(k + 3u, x3, s3, x_zero);
-    }
+    finish_run(k, run, xc, s, x_zero);
 }
