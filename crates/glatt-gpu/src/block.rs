@@ -727,7 +727,7 @@ impl BlockForm {
             .collect()
     }
 
-    /// The bytes of `struct MgBlock` (mg_block.wgsl) for kernels composed with `real`.
+    /// The bytes of `struct MgBlock` (shared/mg_block.wgsl) for kernels composed with `real`.
     pub fn uniform_bytes(&self, real: Real) -> Vec<u8> {
         let mut out = Vec::with_capacity(uniform_len(real));
         let words = [

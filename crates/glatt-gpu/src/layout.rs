@@ -175,7 +175,7 @@ pub const MG_STENCIL: u32 = 4;
 /// `MG_ROW_LIST` in mg_params.wgsl: invocation `t` works on the `t`-th listed row
 /// (`row_ptr[list + t]`).
 pub const MG_ROW_LIST: u32 = 8;
-/// Bytes of `struct MgBlock` (mg_block.wgsl) before `dinv`: four counts and the row masks
+/// Bytes of `struct MgBlock` (shared/mg_block.wgsl) before `dinv`: four counts and the row masks
 /// (`array<vec4<u32>, 3>`).
 pub const MG_BLOCK_HEADER: usize = 64;
 /// Coefficients of `struct MgBlock`: an 11 x 11 table (stencil radius at most 5).
@@ -187,6 +187,6 @@ pub const MG_WG: u32 = 256;
 /// Bytes of `struct MgWindow` (mg_window.wgsl): eight counts and the window rows' load masks
 /// (`array<vec4<u32>, 3>`).
 pub const MG_WINDOW_BYTES: usize = 80;
-/// Workgroup size of `mg_block.wgsl` (a run of up to four blocks of four rows per invocation)
-/// and `mg_transfer.wgsl` (one block).
+/// Workgroup size of `mg_block.wgsl` (a run of up to four blocks of four rows per invocation),
+/// `mg_block2.wgsl` (two runs, one below the other) and `mg_transfer.wgsl` (one block).
 pub const MG_BLOCK_WG: u32 = 64;

@@ -38,7 +38,8 @@
 //!
 //! The plan is a list of [`Op`]s on named level vectors. [`VcyclePlan::apply`] runs it on the host
 //! (the CPU twin); [`GpuVcycle`] runs the same list with the kernels `mg_smooth.wgsl`,
-//! `mg_block.wgsl`, `mg_window.wgsl`, `mg_transfer.wgsl` and `mg_spmv.wgsl`, one dispatch per op
+//! `mg_block.wgsl` (`mg_block2.wgsl` on software adapters), `mg_window.wgsl`,
+//! `mg_transfer.wgsl` and `mg_spmv.wgsl`, one dispatch per op
 //! (up to three for a smoothing step of a level in block form: its regular blocks, its window
 //! blocks and its other rows; two or three for a transfer between levels in block form), all in
 //! one compute pass.
