@@ -529,22 +529,17 @@ impl BlockForm {
     /// block numbers would pass 28 bits.
     pub fn tiled(&self, rows: usize) -> Self {
         let rows = rows.clamp(1, MAX_TILE_ROWS);
-        let runs = if rows == 1 {
-            Some(single_runs(&self.blocks))
-        } else {
-            tile_runs(&self.blocks, self.width / 4, rows)
+        let (runs, tile_rows) = match (rows > 1)
+            .then(|| tile_runs(&self.blocks, self.width / 4, rows))
+            .flatten()
+        {
+            Some(runs) => (runs, rows),
+            None => (single_runs(&self.blocks), 1),
         };
-        match runs {
-            Some(runs) => Self {
-                runs: runs.into(),
-                tile_rows: rows,
-                ..self.clone()
-            },
-            None => Self {
-                runs: single_runs(&self.blocks).into(),
-                tile_rows: 1,
-                ..self.clone()
-            },
+        Self {
+            runs: runs.into(),
+            tile_rows,
+            ..self.clone()
         }
     }
 
