@@ -247,6 +247,35 @@ impl GpuContext {
         Ok(out)
     }
 
+    /// The compute pipeline of kernel `src` (entry point `main`) in the arithmetic `real`, its
+    /// override constants set to `constants`; a compilation or validation error of the composed
+    /// WGSL is a [`GlattError::Gpu`] naming the kernel.
+    pub(crate) fn compute_pipeline(
+        &self,
+        src: &crate::shaders::KernelSource,
+        real: crate::shaders::Real,
+        constants: &[(&str, f64)],
+    ) -> Result<wgpu::ComputePipeline, GlattError> {
+        let text = crate::shaders::compose(src, real).map_err(gpu_err)?;
+        self.scoped(&format!("compiling shader {}", src.name), || {
+            let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(src.name),
+                source: wgpu::ShaderSource::Wgsl(std::borrow::Cow::Owned(text)),
+            });
+            self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(src.name),
+                layout: None,
+                module: &module,
+                entry_point: Some("main"),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants,
+                    ..Default::default()
+                },
+                cache: None,
+            })
+        })
+    }
+
     /// [`GlattError::DeviceLimit`] on this adapter: `what` needs `needs` `unit`, beyond
     /// `limit_name` = `limit`.
     pub(crate) fn too_large(

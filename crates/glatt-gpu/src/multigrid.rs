@@ -229,7 +229,7 @@
 use crate::block::{reindex, BlockForm, PaddedLevel, TransferForm};
 use crate::context::GpuContext;
 use crate::layout::{MgParams, MG_DIAG, MG_ROW_LIST, MG_STENCIL, MG_WG, MG_X_ZERO};
-use crate::shaders::{self, KernelSource, Real};
+use crate::shaders::{self, Real};
 use crate::stencil::StencilForm;
 use crate::system::{from_bytes as from_real_bytes, to_bytes as to_real_bytes, Precision};
 use glatt_core::amg::AggregationAmg;
@@ -2113,24 +2113,6 @@ fn tile_rows(ctx: &GpuContext, options: &VcycleOptions) -> usize {
     rows.clamp(1, crate::block::MAX_TILE_ROWS)
 }
 
-fn pipeline(ctx: &GpuContext, src: &KernelSource, real: Real) -> Result<wgpu::ComputePipeline, GlattError> {
-    let text = shaders::compose(src, real).map_err(gpu_err)?;
-    ctx.scoped(&format!("compiling shader {}", src.name), || {
-        let module = ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some(src.name),
-            source: wgpu::ShaderSource::Wgsl(Cow::Owned(text)),
-        });
-        ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some(src.name),
-            layout: None,
-            module: &module,
-            entry_point: Some("main"),
-            compilation_options: Default::default(),
-            cache: None,
-        })
-    })
-}
-
 /// `v` in the kernels' arithmetic `real`; an error naming `what` when a finite value lies
 /// beyond f32's range (an f32 V-cycle of a matrix with entries beyond 3.4e38).
 fn real_bytes(v: &[f64], real: Real, what: &str) -> Result<Vec<u8>, GlattError> {
@@ -2302,7 +2284,7 @@ impl GpuVcycle {
         ]
         .iter()
         .chain(tiled.then_some(&shaders::MG_BLOCK2))
-        .map(|k| pipeline(ctx, k, real))
+        .map(|k| ctx.compute_pipeline(k, real, &[]))
         .collect::<Result<Vec<_>, _>>()?;
         let storage = |label: &str, bytes: &[u8]| -> Result<wgpu::Buffer, GlattError> {
             let b = ctx.buffer(label, bytes.len() as u64, STORAGE)?;

@@ -5,7 +5,6 @@ use crate::context::GpuContext;
 use crate::layout::{Stream, WG};
 use crate::shaders::{self, Real};
 use glatt_core::GlattError;
-use std::borrow::Cow;
 use std::time::Instant;
 
 /// Seconds per pass over `bytes` bytes moved (read + written) by each probe.
@@ -19,24 +18,6 @@ pub struct BandwidthProbe {
     pub stream_vec4_seconds: f64,
     /// `y = 2x + 1` over scalar `f32`.
     pub stream_scalar_seconds: f64,
-}
-
-fn pipeline(ctx: &GpuContext, src: &shaders::KernelSource) -> Result<wgpu::ComputePipeline, GlattError> {
-    let text = shaders::compose(src, Real::F32).map_err(GlattError::Gpu)?;
-    ctx.scoped(src.name, || {
-        let module = ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some(src.name),
-            source: wgpu::ShaderSource::Wgsl(Cow::Owned(text)),
-        });
-        ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some(src.name),
-            layout: None,
-            module: &module,
-            entry_point: Some("main"),
-            compilation_options: Default::default(),
-            cache: None,
-        })
-    })
 }
 
 /// Measures the three probes over `bytes_moved` bytes, averaging `reps` passes recorded in one
@@ -64,7 +45,7 @@ pub fn bandwidth_probe(ctx: &GpuContext, bytes_moved: u64, reps: usize) -> Resul
     let copy_seconds = time(copies(reps))?;
     let max_dim = ctx.device.limits().max_compute_workgroups_per_dimension;
     let stream = |k: &shaders::KernelSource, item: u64| -> Result<f64, GlattError> {
-        let p = pipeline(ctx, k)?;
+        let p = ctx.compute_pipeline(k, Real::F32, &[])?;
         let len = (half / item) as u32;
         let cfg = ctx.buffer(
             "probe cfg",

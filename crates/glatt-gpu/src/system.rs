@@ -24,7 +24,6 @@ use crate::shaders::{self, KernelSource, Real};
 // 1e200; the device only ever sees residuals scaled to unit norm).
 use glatt_core::solver::{norm, StopRule, Verdict};
 use glatt_core::{CsrMatrix, Energy, GlattError, GridDomain, LinearOperator, Progress, SolveStats};
-use std::borrow::Cow;
 use std::sync::Mutex;
 use std::time::Instant;
 
@@ -494,7 +493,7 @@ impl GpuSystem {
         let mut kernels = Vec::new();
         for (src, bindings, constants) in list {
             kernels.push(Kernel {
-                pipeline: pipeline(ctx, &src, real, constants)?,
+                pipeline: ctx.compute_pipeline(&src, real, constants)?,
                 bindings,
             });
         }
@@ -601,32 +600,6 @@ impl GpuSystem {
         self.refresh_outer();
         Ok(())
     }
-}
-
-fn pipeline(
-    ctx: &GpuContext,
-    src: &KernelSource,
-    real: Real,
-    constants: &[(&str, f64)],
-) -> Result<wgpu::ComputePipeline, GlattError> {
-    let text = shaders::compose(src, real).map_err(gpu_err)?;
-    ctx.scoped(&format!("compiling shader {}", src.name), || {
-        let module = ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some(src.name),
-            source: wgpu::ShaderSource::Wgsl(Cow::Owned(text)),
-        });
-        ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some(src.name),
-            layout: None,
-            module: &module,
-            entry_point: Some("main"),
-            compilation_options: wgpu::PipelineCompilationOptions {
-                constants,
-                ..Default::default()
-            },
-            cache: None,
-        })
-    })
 }
 
 /// The round-off floor of the right-hand side with the largest residual `rel`, if that residual

@@ -12,7 +12,7 @@
 //! Only when the device residual says converged does `x` come down; the f64 residual is then
 //! checked on the host against the CPU operator, and only that check reports convergence.
 
-use super::{gpu_err, norm, pipeline, split_groups, GpuSystem, HostOp, Precision, RhsBuffers};
+use super::{gpu_err, norm, split_groups, GpuSystem, HostOp, Precision, RhsBuffers};
 use crate::layout::Refine;
 use crate::refine::{Extended, RHS_COEF_BYTES};
 use crate::shaders::{self, Real};
@@ -99,17 +99,12 @@ impl GpuSystem {
                     1.0
                 };
                 let fixed = if self.kernels.len() > 5 { 1.0 } else { 0.0 };
-                pipeline(
-                    ctx,
-                    &shaders::REFINE_GRID,
-                    real,
-                    &[("FIXED", fixed), ("ENERGY", energy)],
-                )?
+                ctx.compute_pipeline(&shaders::REFINE_GRID, real, &[("FIXED", fixed), ("ENERGY", energy)])?
             }
-            HostOp::Csr(_) => pipeline(ctx, &shaders::REFINE_CSR, real, &[])?,
+            HostOp::Csr(_) => ctx.compute_pipeline(&shaders::REFINE_CSR, real, &[])?,
         };
-        let scale = pipeline(ctx, &shaders::REFINE_UPDATE, real, &[("STEP", 0.0)])?;
-        let update = pipeline(ctx, &shaders::REFINE_UPDATE, real, &[("STEP", 1.0)])?;
+        let scale = ctx.compute_pipeline(&shaders::REFINE_UPDATE, real, &[("STEP", 0.0)])?;
+        let update = ctx.compute_pipeline(&shaders::REFINE_UPDATE, real, &[("STEP", 1.0)])?;
         Ok(Outer {
             ext,
             residual,
