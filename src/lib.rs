@@ -228,7 +228,8 @@ impl Session {
     ///   instead ([`SolveStats::fallback`] says why; a [`Smoother`] whose AMG was too slow then
     ///   stays direct, while [`Session::smooth`] and [`Session::interpolate`] start afresh each
     ///   call). The route is the first choice: that fallback happens during the solve.
-    /// - The device V-cycle runs in f64 where the adapter has `SHADER_F64`, else (or with
+    /// - The device V-cycle runs in f64 on a hardware adapter with `SHADER_F64`, else (on
+    ///   software adapters, whose f32 cycle is faster, on adapters without f64, or with
     ///   [`Session::set_precision`] f32) in f32 as the preconditioner of an f64 PCG on the host
     ///   ([`glatt_gpu::multigrid`], "f32"; statistics report `f32+refinement`); the f64 residual
     ///   contract holds either way (with [`Precision::F64`] an adapter without f64 fails the
@@ -301,9 +302,10 @@ impl Session {
         })
     }
 
-    /// Sets the GPU arithmetic (`Auto`: f64 when the adapter has `SHADER_F64`, else f32): for
-    /// Jacobi-PCG f32 kernels refined on the device ([`GpuSystem`]), for the device multigrid an
-    /// f32 V-cycle inside the host's f64 PCG ([`glatt_gpu::multigrid`]). `F64` without
+    /// Sets the GPU arithmetic (`Auto`: f64 when the adapter has `SHADER_F64`, else f32; for the
+    /// device multigrid f32 on software adapters too, [`glatt_gpu::multigrid::vcycle_precision`]):
+    /// for Jacobi-PCG f32 kernels refined on the device ([`GpuSystem`]), for the device multigrid
+    /// an f32 V-cycle inside the host's f64 PCG ([`glatt_gpu::multigrid`]). `F64` without
     /// `SHADER_F64` makes GPU solves fail with the reason where the GPU was asked for; where it
     /// was merely found ([`Backend::Auto`]) multigrid leaves such an adapter out.
     pub fn set_precision(&mut self, precision: Precision) {

@@ -598,29 +598,32 @@ fn gpu_multigrid_agrees_with_cpu_multigrid() {
         );
         let o = run("cpu", &cpu_out, &cpu_stats);
         assert!(o.status.success(), "{}", stderr(&o));
-        // The f32 V-cycle inside the host's f64 PCG (what adapters without f64 run).
-        let (f32_out, f32_stats) = (
-            tmp(&format!("mg-gpu32-{energy}.txt")),
-            tmp(&format!("mg-gpu32-{energy}.json")),
+        // The other arithmetic than `auto`'s: on lavapipe (GLATT_REQUIRE_GPU; it has SHADER_F64)
+        // `auto` is the f32 V-cycle inside the host's f64 PCG, so f64 here; elsewhere f32 (what
+        // adapters without f64 run).
+        let other = if gpu_required() { "f64" } else { "f32" };
+        let (other_out, other_stats) = (
+            tmp(&format!("mg-gpu-{other}-{energy}.txt")),
+            tmp(&format!("mg-gpu-{other}-{energy}.json")),
         );
-        let o = run_with("gpu", &f32_out, &f32_stats, &["--precision", "f32"]);
+        let o = run_with("gpu", &other_out, &other_stats, &["--precision", other]);
         assert!(o.status.success(), "{}", stderr(&o));
         assert!(!stderr(&o).contains("warning"), "{}", stderr(&o));
         let (g, c) = (read_values(&gpu_out), read_values(&cpu_out));
         let d = rel_l2(&g, &c);
         assert!(d < 1e-6, "gpu vs cpu multigrid {d}");
-        let d = rel_l2(&read_values(&f32_out), &c);
-        assert!(d < 1e-6, "gpu f32 vs cpu multigrid {d}");
-        // `--precision auto` on the GPU: f64 where the adapter has SHADER_F64 (lavapipe, which
-        // GLATT_REQUIRE_GPU runs on), else f32.
-        let auto_gpu: &[&str] = if gpu_required() {
-            &["f64"]
+        let d = rel_l2(&read_values(&other_out), &c);
+        assert!(d < 1e-6, "gpu {other} vs cpu multigrid {d}");
+        // `--precision auto` on the GPU: f64 on a hardware adapter with SHADER_F64, else f32
+        // (software adapters such as lavapipe, which GLATT_REQUIRE_GPU runs on).
+        let (auto_gpu, other_gpu): (&[&str], &[&str]) = if gpu_required() {
+            (&["f32+refinement"], &["f64"])
         } else {
-            &["f64", "f32+refinement"]
+            (&["f64", "f32+refinement"], &["f32+refinement"])
         };
         for (path, backend, precisions) in [
             (&gpu_stats, "gpu", auto_gpu),
-            (&f32_stats, "gpu", &["f32+refinement"][..]),
+            (&other_stats, "gpu", other_gpu),
             (&cpu_stats, "cpu", &["f64"][..]),
         ] {
             let json: serde_json::Value =

@@ -155,8 +155,9 @@
 //! per-workgroup partial sums of the three dot products come back (two readbacks).
 //!
 //! # f32
-//! On adapters without `SHADER_F64` (most consumer GPUs, and every Metal device), or when f32 is
-//! asked for ([`GpuVcycle::with_precision`], `--precision f32`), the same kernels run composed
+//! On adapters without `SHADER_F64` (most consumer GPUs, and every Metal device), on software
+//! adapters (below), or when f32 is asked for ([`GpuVcycle::with_precision`], `--precision
+//! f32`), the same kernels run composed
 //! with `real = f32`: the level operators, transfers, diagonals, coarsest inverse and vectors of
 //! the V-cycle are f32 on the device. PCG then runs on the host in f64
 //! ([`glatt_core::solver::pcg`] with `A_0` from the CPU matrix), and the device applies the
@@ -201,6 +202,22 @@
 //! entries from 256^2 on at alpha 1e-3). An f32 PCG on the stored matrix broke down
 //! (`p . A p < 0`) in its first iteration at 256^2 and 512^2, and needed 57 iterations in 8
 //! refinement steps at 128^2 against 12 in f64 (tried in this crate's development, not kept).
+//!
+//! On a software adapter (lavapipe, [`GpuContext::is_software`]) [`Precision::Auto`] picks f32
+//! even where `SHADER_F64` is: the kernels are bound by the CPU's memory traffic, which f32
+//! halves, and the host's exact coarse level saves iterations. Measured on lavapipe to 1e-8 or
+//! the round-off floor (`examples/mg_bench.rs --accept-roundoff --precision both`, f32 / f64):
+//! `hessian` disk 9 / 15, 14 / 18, 18 / 21 iterations in 0.55 / 1.21, 2.15 / 4.14, 12.75 / 19.14 s
+//! at 256^2, 512^2, 1024^2; `laplacian` 0.86 / 1.31, 2.70 / 5.02, 14.90 / 21.87 s;
+//! `laplacian-natural` 25 / 32 and 30 / 32 inner iterations in 0.61 / 3.6 and 3.17 / 11.1 s at
+//! 256^2 and 512^2 ([`VcycleOptions::schur`]). Meshes
+//! (`examples/mesh_multigrid_bench.rs --paths gpu-amg --alphas 1e-2`, AMG): `hessian` 19 / 35
+//! iterations, 0.25 / 1.02 s on `bump-domain`, 21 / 28, 0.82 / 5.82 s on `face`; `laplacian`
+//! 13 / 13 and 14 / 14 (0.46 / 0.36 s, 1.85 / 1.84 s); `laplacian-natural` 21 / 38 and 64 / 81
+//! inner iterations (0.16 / 0.82 s, 2.20 / 8.44 s). On hardware GPUs `Auto` stays f64 where the
+//! adapter has it: there the f32 path's host work per iteration (the host PCG's products with
+//! `A_0`, the coarse solves, a vector each way) weighs against a device cycle of milliseconds,
+//! which no measurement here has compared.
 //!
 //! # Host memory
 //! A plan shares the hierarchy's coarse operators and prolongations and, passed shared
@@ -2127,9 +2144,15 @@ fn real_bytes(v: &[f64], real: Real, what: &str) -> Result<Vec<u8>, GlattError> 
 }
 
 /// The arithmetic of a device V-cycle for `precision` on `ctx`: f64 for [`Precision::F64`]
-/// (an error without `SHADER_F64`) and for [`Precision::Auto`] where the adapter has it, f32
-/// otherwise (both f32 precisions: the refinement's residual is formed on the host in f64).
+/// (an error without `SHADER_F64`) and for [`Precision::Auto`] on a hardware adapter that has
+/// it, f32 otherwise (both f32 precisions: the refinement's residual is formed on the host in
+/// f64). On a software adapter ([`GpuContext::is_software`]) `Auto` is f32 even with
+/// `SHADER_F64`: there the f32 cycle is faster and needs no more iterations (module docs, "f32").
 pub fn vcycle_precision(ctx: &GpuContext, precision: Precision) -> Result<(Precision, Real), GlattError> {
+    let precision = match precision {
+        Precision::Auto if ctx.is_software() => Precision::F32Refined,
+        p => p,
+    };
     Ok(match crate::system::resolve_precision(ctx, precision)? {
         (_, Real::F32) => (Precision::F32Refined, Real::F32),
         f64 => f64,
@@ -2202,7 +2225,7 @@ impl HostCoarse {
 
 impl GpuVcycle {
     /// Uploads the hierarchy of `mg` (finest operator `a0`) and builds the V-cycle and PCG
-    /// dispatches, in f64 where the adapter has `SHADER_F64`, else in f32 ([`GpuVcycle::new`]).
+    /// dispatches, in f64 on a hardware adapter with `SHADER_F64`, else in f32 ([`GpuVcycle::new`]).
     pub fn from_multigrid(
         ctx: &GpuContext,
         a0: impl FineOperator,
@@ -2213,8 +2236,8 @@ impl GpuVcycle {
     }
 
     /// Uploads `plan` and builds the V-cycle and PCG dispatches: [`GpuVcycle::with_precision`]
-    /// with [`Precision::Auto`] (f64 where the adapter has `SHADER_F64`, else f32 with f64
-    /// refinement).
+    /// with [`Precision::Auto`] (f64 on a hardware adapter with `SHADER_F64`, else f32 with f64
+    /// refinement: [`vcycle_precision`]).
     pub fn new(ctx: &GpuContext, plan: VcyclePlan) -> Result<Self, GlattError> {
         Self::with_precision(ctx, plan, Precision::Auto)
     }

@@ -32,7 +32,8 @@ mod outer;
 /// Which arithmetic the device iterations use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Precision {
-    /// f64 where the adapter has `SHADER_F64`, otherwise f32 with f64 refinement.
+    /// f64 where the adapter has `SHADER_F64`, otherwise f32 with f64 refinement (for the device
+    /// multigrid f32 on software adapters as well: [`crate::multigrid::vcycle_precision`]).
     #[default]
     Auto,
     /// f64 kernels (an error on adapters without `SHADER_F64`).

@@ -5,9 +5,9 @@ mod common;
 use common::{rel_l2, rel_max_diff, Rng};
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
 use glatt_core::solver::relative_residual;
-use glatt_core::{CsrMatrix, DirectSolver, Discretization, Energy, GridDomain};
-use glatt_gpu::multigrid::{GpuVcycle, Matrix, Op, VcycleOptions, VcyclePlan};
-use glatt_gpu::Precision;
+use glatt_core::{CsrMatrix, DirectSolver, Discretization, Energy, GlattError, GridDomain};
+use glatt_gpu::multigrid::{FineOperator, GpuVcycle, Matrix, Op, VcycleOptions, VcyclePlan};
+use glatt_gpu::{GpuContext, Precision};
 
 /// A disk with two round holes on an `n x n` grid (the multigrid benchmark domain).
 fn disk_two_holes(n: usize) -> GridDomain {
@@ -34,6 +34,22 @@ fn hessian_system(g: &GridDomain, alpha: f64) -> (CsrMatrix, Vec<f64>) {
         })
         .collect();
     (a, b)
+}
+
+/// The f64 V-cycle of `plan`, which these tests compare with the CPU twin (`Precision::Auto`
+/// is f32 on software adapters such as lavapipe: [`glatt_gpu::multigrid::vcycle_precision`]).
+fn f64_vcycle(ctx: &GpuContext, plan: VcyclePlan) -> Result<GpuVcycle, GlattError> {
+    GpuVcycle::with_precision(ctx, plan, Precision::F64)
+}
+
+/// [`f64_vcycle`] of the plan of `mg` with finest operator `a0` under `options`.
+fn f64_from_multigrid(
+    ctx: &GpuContext,
+    a0: impl FineOperator,
+    mg: &GridMultigrid,
+    options: &VcycleOptions,
+) -> Result<GpuVcycle, GlattError> {
+    f64_vcycle(ctx, VcyclePlan::from_multigrid(a0, mg, options)?)
 }
 
 fn hierarchy(g: &GridDomain, a: &CsrMatrix) -> GridMultigrid {
@@ -169,12 +185,12 @@ fn gpu_vcycle_equals_cpu_twin() {
         block_form: false,
         ..VcycleOptions::default()
     };
-    let gpu = GpuVcycle::from_multigrid(&ctx, &a, &mg, &stencil_only).expect("upload");
+    let gpu = f64_from_multigrid(&ctx, &a, &mg, &stencil_only).expect("upload");
     let csr_options = VcycleOptions {
         stencil_form: false,
         ..stencil_only.clone()
     };
-    let csr = GpuVcycle::from_multigrid(&ctx, &a, &mg, &csr_options).expect("upload");
+    let csr = f64_from_multigrid(&ctx, &a, &mg, &csr_options).expect("upload");
     let stencil_levels: Vec<usize> = (0..gpu.plan().num_levels())
         .filter(|&l| gpu.plan().stencil_form(Matrix::A(l)).is_some())
         .collect();
@@ -258,7 +274,7 @@ fn gpu_multigrid_pcg_solves_hessian_smoothing() {
     let Some(ctx) = common::f64_context() else { return };
     let g = disk_two_holes(64);
     let (a, b) = hessian_system(&g, 1e-3);
-    let gpu = GpuVcycle::from_multigrid(&ctx, &a, &hierarchy(&g, &a), &VcycleOptions::default()).expect("upload");
+    let gpu = f64_from_multigrid(&ctx, &a, &hierarchy(&g, &a), &VcycleOptions::default()).expect("upload");
     let out = gpu.solve(&b, 1e-8, 200).expect("solve");
     let res = relative_residual(&a, &out.x, &b);
     eprintln!(
@@ -328,7 +344,7 @@ fn one_level_is_the_exact_inverse() {
     assert!(a.nrows() <= 400, "{} unknowns", a.nrows());
     let plan = VcyclePlan::from_levels(vec![a.clone()], vec![], &VcycleOptions::default()).expect("plan");
     assert_eq!(plan.program().len(), 1);
-    let gpu = GpuVcycle::new(&ctx, plan).expect("upload");
+    let gpu = f64_vcycle(&ctx, plan).expect("upload");
     let z = gpu.apply(&b).expect("apply");
     let res = relative_residual(&a, &z, &b);
     assert!(res <= 1e-9, "A V(b) - b: {res:e}");
@@ -431,7 +447,7 @@ fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() 
         VcyclePlan::from_multigrid(prob.system_matrix(), prob.multigrid().expect("built"), &options).expect("plan")
     };
     let plan1 = plan_at(&mut prob, 1e-3);
-    let mut gpu = GpuVcycle::new(&ctx, plan1).expect("upload");
+    let mut gpu = f64_vcycle(&ctx, plan1).expect("upload");
     assert!(gpu.block_rows()[0] > 0, "level 0 not in block form");
     // The update rewrites window blocks' coefficients too.
     assert!(gpu.window_rows().iter().any(|&r| r > 0), "no window blocks");
@@ -448,7 +464,7 @@ fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() 
     assert_eq!(z1, z2);
     // The old structure fits: the update rewrites values only.
     assert!(gpu.fits(&via), "the re-encoded plan does not fit the upload");
-    let fresh = GpuVcycle::new(&ctx, plan2.clone()).expect("fresh upload");
+    let fresh = f64_vcycle(&ctx, plan2.clone()).expect("fresh upload");
     gpu.update(via).expect("update");
     let n = g.num_unknowns();
     let r = Rng::new(5).vec(n);
@@ -459,7 +475,7 @@ fn update_for_a_new_alpha_equals_a_fresh_upload_and_rejects_other_hierarchies() 
     let d = rel_max_diff(&updated, &twin);
     assert!(d <= 1e-10, "updated V-cycle vs CPU twin: {d}");
     // The old alpha's V-cycle is a different operator (the update did something).
-    let old = GpuVcycle::new(&ctx, plan_at(&mut prob, 1e-3)).expect("upload");
+    let old = f64_vcycle(&ctx, plan_at(&mut prob, 1e-3)).expect("upload");
     assert!(rel_l2(&old.apply(&r).expect("apply"), &updated) > 1e-3);
 
     // Another grid's hierarchy does not fit: an error, and the V-cycle is unchanged.
@@ -476,9 +492,9 @@ fn warm_started_solve_from_the_previous_alpha_converges_in_fewer_iterations_and_
     let g = disk_two_holes(48);
     let (a1, b) = hessian_system(&g, 1e-3);
     let (a2, _) = hessian_system(&g, 1.2e-3);
-    let v1 = GpuVcycle::from_multigrid(&ctx, &a1, &hierarchy(&g, &a1), &VcycleOptions::default()).expect("upload");
+    let v1 = f64_from_multigrid(&ctx, &a1, &hierarchy(&g, &a1), &VcycleOptions::default()).expect("upload");
     let s1 = v1.solve(&b, 1e-9, 100).expect("first solve");
-    let v2 = GpuVcycle::from_multigrid(&ctx, &a2, &hierarchy(&g, &a2), &VcycleOptions::default()).expect("upload");
+    let v2 = f64_from_multigrid(&ctx, &a2, &hierarchy(&g, &a2), &VcycleOptions::default()).expect("upload");
     let cold = v2.solve(&b, 1e-9, 100).expect("cold");
     let mut seen = Vec::new();
     let warm = v2
@@ -549,7 +565,7 @@ fn gpu_amg_vcycle_equals_its_cpu_twin_and_preconditions_mesh_smoothing() {
     assert!(amg.levels() >= 2, "levels {:?}", amg.level_sizes());
     let plan = VcyclePlan::from_amg(&amg, &VcycleOptions::default()).expect("plan");
     assert_eq!(plan.kind(), glatt_gpu::multigrid::VcycleKind::Aggregation);
-    let gpu = GpuVcycle::new(&ctx, plan.clone()).expect("upload");
+    let gpu = f64_vcycle(&ctx, plan.clone()).expect("upload");
     let n = a.nrows();
     let mut rng = Rng::new(4);
     let r = rng.vec(n);
@@ -638,7 +654,7 @@ fn gpu_screened_poisson_equals_its_cpu_twin_solves_laplacian_smoothing_and_updat
     assert!(VcyclePlan::from_screened(&a_small, &sp, &VcycleOptions::default()).is_err());
 
     let Some(ctx) = common::f64_context() else { return };
-    let mut gpu = GpuVcycle::new(&ctx, plan.clone()).expect("upload");
+    let mut gpu = f64_vcycle(&ctx, plan.clone()).expect("upload");
     // Its levels in block form, the smoothing system and M padded with level 0, and the linear
     // transfers between the padded levels in transfer blocks.
     assert!(gpu.block_rows()[0] > n / 2, "block rows {:?}", gpu.block_rows());
@@ -674,7 +690,7 @@ fn gpu_screened_poisson_equals_its_cpu_twin_solves_laplacian_smoothing_and_updat
     let next = plan.with_screened(&a2, &sp).expect("plan");
     assert!(gpu.fits(&next));
     gpu.update(next.clone()).expect("update");
-    let fresh = GpuVcycle::new(&ctx, next).expect("upload");
+    let fresh = f64_vcycle(&ctx, next).expect("upload");
     let d = rel_max_diff(&gpu.apply(&u).expect("updated"), &fresh.apply(&u).expect("fresh"));
     assert!(d <= 1e-12, "updated vs fresh: {d:e}");
     let out2 = gpu.solve(&b, 1e-8, 100).expect("solve at the new alpha");
@@ -692,7 +708,7 @@ fn gpu_multigrid_pcg_solves_extreme_data_scales_like_unit_data() {
     let Some(ctx) = common::f64_context() else { return };
     let g = disk_two_holes(32);
     let (a, b) = hessian_system(&g, 1e-3);
-    let gpu = GpuVcycle::from_multigrid(&ctx, &a, &hierarchy(&g, &a), &VcycleOptions::default()).expect("upload");
+    let gpu = f64_from_multigrid(&ctx, &a, &hierarchy(&g, &a), &VcycleOptions::default()).expect("upload");
     let unit = gpu.solve(&b, 1e-8, 200).expect("solve");
     for scale in [1e-200, 1e200] {
         let bs: Vec<f64> = b.iter().map(|v| v * scale).collect();
@@ -708,7 +724,8 @@ fn gpu_multigrid_pcg_solves_extreme_data_scales_like_unit_data() {
 /// without f64): it matches the f64 CPU twin to f32 accuracy, and the host's f64 PCG with it
 /// meets the f64 residual of hessian grid smoothing (as many iterations as the f64 V-cycle, give
 /// or take a few), screened Poisson laplacian smoothing, mesh smoothing with AMG, and new values
-/// (an update); on a device without f64, Auto is f32 and F64 is refused with the reason.
+/// (an update); on a device without f64, Auto is f32 and F64 is refused with the reason; with
+/// f64, Auto is f32 on a software adapter and f64 on a hardware one.
 #[test]
 fn f32_vcycle_matches_its_twin_to_f32_accuracy_and_the_f64_pcg_meets_the_residual() {
     use glatt_core::amg::{affine_near_null_space, AggregationAmg, AmgOptions};
@@ -779,7 +796,7 @@ fn f32_vcycle_matches_its_twin_to_f32_accuracy_and_the_f64_pcg_meets_the_residua
     );
     assert!(out.iterations <= full_its + 2, "{} vs {full_its}", out.iterations);
     if ctx.has_f64() {
-        let f64_its = GpuVcycle::new(&ctx, plan.clone())
+        let f64_its = f64_vcycle(&ctx, plan.clone())
             .expect("upload")
             .solve(&b, 1e-8, 200)
             .expect("f64 solve")
@@ -853,6 +870,22 @@ fn f32_vcycle_matches_its_twin_to_f32_accuracy_and_the_f64_pcg_meets_the_residua
     assert_eq!(
         vcycle_precision(&no_f64, Precision::Auto).expect("auto").0,
         Precision::F32Refined
+    );
+    // Auto where the device has f64: f64 on a hardware adapter, f32 on a software one (lavapipe).
+    let auto = if ctx.has_f64() && !ctx.is_software() {
+        Precision::F64
+    } else {
+        Precision::F32Refined
+    };
+    assert_eq!(vcycle_precision(&ctx, Precision::Auto).expect("auto").0, auto);
+    assert_eq!(
+        GpuVcycle::new(
+            &ctx,
+            VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::default()).expect("plan")
+        )
+        .expect("auto upload")
+        .precision(),
+        auto
     );
     let e = GpuVcycle::with_precision(
         &no_f64,
@@ -994,7 +1027,7 @@ fn the_grid_v_cycle_is_shorter_and_still_converges() {
     assert!((yvx - xvy).abs() <= 1e-10 * yvx.abs() && dot(&x, &vx) > 0.0);
     let Some(ctx) = common::context() else { return };
     let its = |plan: VcyclePlan| {
-        let s = GpuVcycle::new(&ctx, plan)
+        let s = f64_vcycle(&ctx, plan)
             .expect("upload")
             .solve(&b, 1e-8, 200)
             .expect("solve");
@@ -1223,8 +1256,8 @@ fn a_screened_plan_shares_its_system_and_drops_the_padded_copy() {
     )
     .expect("plan");
     let (kept, lean) = (
-        GpuVcycle::new(&ctx, plan).expect("upload"),
-        GpuVcycle::new(&ctx, lean).expect("upload"),
+        f64_vcycle(&ctx, plan).expect("upload"),
+        f64_vcycle(&ctx, lean).expect("upload"),
     );
     eprintln!("host bytes: kept {}, dropped {}", kept.host_bytes(), lean.host_bytes());
     assert!(lean.host_bytes() + a.memory_bytes() * 9 / 10 <= kept.host_bytes());
@@ -1234,22 +1267,15 @@ fn a_screened_plan_shares_its_system_and_drops_the_padded_copy() {
 
 /// New values that break a level's block form (one row of the fine operator perturbed, so
 /// that rows near it leave the interior stencil on every level) make `update` upload anew: the
-/// result equals a fresh upload, and the regular blocks follow the new values. (Without stencil
-/// forms, so that the plan itself still fits: with them the perturbed rows change the plan's
-/// stencil forms too and `fits` sends the caller to a fresh upload.)
+/// result equals a fresh upload bit for bit in f64 and f32, the regular blocks follow the new
+/// values, and the f64 cycle equals the twin. (Without stencil forms, so that the plan itself
+/// still fits: with them the perturbed rows change the plan's stencil forms too and `fits` sends
+/// the caller to a fresh upload.)
 #[test]
 fn an_update_that_breaks_a_block_form_uploads_anew() {
     let Some(ctx) = common::context() else { return };
     let g = disk_two_holes(64);
     let (a, _) = hessian_system(&g, 1e-3);
-    let mut mg = hierarchy(&g, &a);
-    let options = VcycleOptions {
-        stencil_form: false,
-        ..VcycleOptions::grid()
-    };
-    let plan = VcyclePlan::from_multigrid(&a, &mg, &options).expect("plan");
-    let mut gpu = GpuVcycle::with_precision(&ctx, plan.clone(), Precision::Auto).expect("upload");
-    let before = gpu.block_rows();
     // Scale one interior row and column symmetrically (the system stays SPD).
     let mid = g.unknown(32, 32).expect("an interior node");
     let mut a2 = a.clone();
@@ -1262,18 +1288,36 @@ fn an_update_that_breaks_a_block_form_uploads_anew() {
             }
         }
     }
-    mg.rebuild(&a2).expect("rebuild");
-    let plan2 = plan.with_operators(&a2, &mg).expect("plan of the new values");
-    assert!(gpu.fits(&plan2));
-    gpu.update(plan2.clone()).expect("update");
-    let after = gpu.block_rows();
-    assert!(after[0] < before[0], "block rows {before:?} -> {after:?}");
-    let fresh = GpuVcycle::with_precision(&ctx, plan2.clone(), Precision::Auto).expect("fresh upload");
-    assert_eq!(fresh.block_rows(), after);
-    let r = Rng::new(4).vec(a.nrows());
-    assert_eq!(gpu.apply(&r).expect("apply"), fresh.apply(&r).expect("apply"));
-    let mut twin = vec![0.0; r.len()];
-    plan2.apply(&r, &mut twin).expect("twin");
-    let tol = if gpu.precision() == Precision::F64 { 1e-10 } else { 1e-3 };
-    assert!(rel_l2(&gpu.apply(&r).expect("apply"), &twin) <= tol);
+    let options = VcycleOptions {
+        stencil_form: false,
+        ..VcycleOptions::grid()
+    };
+    for precision in [Precision::F64, Precision::F32Refined] {
+        let mut mg = hierarchy(&g, &a);
+        let plan = VcyclePlan::from_multigrid(&a, &mg, &options).expect("plan");
+        let mut gpu = GpuVcycle::with_precision(&ctx, plan.clone(), precision).expect("upload");
+        let before = gpu.block_rows();
+        mg.rebuild(&a2).expect("rebuild");
+        let plan2 = plan.with_operators(&a2, &mg).expect("plan of the new values");
+        assert!(gpu.fits(&plan2));
+        gpu.update(plan2.clone()).expect("update");
+        let after = gpu.block_rows();
+        assert!(
+            after[0] < before[0],
+            "{precision:?}: block rows {before:?} -> {after:?}"
+        );
+        let fresh = GpuVcycle::with_precision(&ctx, plan2.clone(), precision).expect("fresh upload");
+        assert_eq!(fresh.block_rows(), after);
+        let r = Rng::new(4).vec(a.nrows());
+        assert_eq!(
+            gpu.apply(&r).expect("apply"),
+            fresh.apply(&r).expect("apply"),
+            "{precision:?}"
+        );
+        if precision == Precision::F64 {
+            let mut twin = vec![0.0; r.len()];
+            plan2.apply(&r, &mut twin).expect("twin");
+            assert!(rel_l2(&gpu.apply(&r).expect("apply"), &twin) <= 1e-10);
+        }
+    }
 }
