@@ -76,8 +76,8 @@ fn run(
                 let st = &s.stats;
                 let floor = st.roundoff_floor.map_or("null".into(), |f| format!("{f:.3e}"));
                 println!(
-                    "{head},\"converged\":true,\"backend\":\"{}\",\"solver\":\"{}\",\"preconditioner\":\"{}\",\"iterations\":{},\"relative_residual\":{:.3e},\"roundoff_floor\":{floor},\"setup_s\":{:.4},\"solve_s\":{:.4}}}",
-                    st.backend, st.solver, st.preconditioner, st.iterations, st.relative_residual, st.setup_seconds, st.solve_seconds
+                    "{head},\"converged\":true,\"backend\":\"{}\",\"solver\":\"{}\",\"precision\":\"{}\",\"preconditioner\":\"{}\",\"iterations\":{},\"relative_residual\":{:.3e},\"roundoff_floor\":{floor},\"setup_s\":{:.4},\"solve_s\":{:.4}}}",
+                    st.backend, st.solver, st.precision, st.preconditioner, st.iterations, st.relative_residual, st.setup_seconds, st.solve_seconds
                 );
             }
             Err(e) => {
