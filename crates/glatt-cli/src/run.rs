@@ -58,7 +58,7 @@ struct Common {
     /// Solver: auto, direct (sparse Cholesky, CPU), pcg (Jacobi) or multigrid (multigrid PCG: geometric on grids, aggregation AMG on meshes, screened Poisson V-cycles for laplacian).
     #[arg(long, default_value = "auto", value_name = "auto|direct|pcg|multigrid")]
     solver: String,
-    /// GPU arithmetic: auto (f64 where the adapter has it), f64, or f32 (with f64 refinement).
+    /// GPU arithmetic: auto (f64 where the adapter has it; multigrid on software adapters such as lavapipe in f32), f64, or f32 (with f64 refinement).
     #[arg(long, default_value = "auto", value_name = "auto|f64|f32")]
     precision: String,
     /// Required relative residual ||b - A u|| / ||b||, measured in f64.
