@@ -2147,7 +2147,9 @@ fn real_bytes(v: &[f64], real: Real, what: &str) -> Result<Vec<u8>, GlattError> 
 /// (an error without `SHADER_F64`) and for [`Precision::Auto`] on a hardware adapter that has
 /// it, f32 otherwise (both f32 precisions: the refinement's residual is formed on the host in
 /// f64). On a software adapter ([`GpuContext::is_software`]) `Auto` is f32 even with
-/// `SHADER_F64`: there the f32 cycle is faster and needs no more iterations (module docs, "f32").
+/// `SHADER_F64`: there the f32 cycle is faster and needs no more iterations (module docs, "f32");
+/// a plan with a value beyond f32's range (about 3.4e38) then fails its upload with an input
+/// error that names [`Precision::F64`] (`--precision f64`).
 pub fn vcycle_precision(ctx: &GpuContext, precision: Precision) -> Result<(Precision, Real), GlattError> {
     let precision = match precision {
         Precision::Auto if ctx.is_software() => Precision::F32Refined,
