@@ -251,7 +251,7 @@ fn prolongation(rows: usize, cols: usize, nodes: &[(usize, usize)], kind: Prolon
     // Row by row in CSR: the 1D weights' coarse indices ascend and are distinct, so each row's
     // coarse grid positions `ci cc + cj` ascend (rows outer, columns inner), and they keep
     // their order when renumbered to the coarse nodes reached (numbered in grid order).
-    let (mut row_ptr, mut cols, mut vals) = (vec![0], Vec::new(), Vec::new());
+    let (mut row_ptr, mut col_idx, mut vals) = (vec![0], Vec::new(), Vec::new());
     let (mut wr, mut wc) = (Vec::new(), Vec::new());
     let mut used = vec![u32::MAX; coarse_grid as usize];
     for &(r, c) in nodes {
@@ -261,11 +261,11 @@ fn prolongation(rows: usize, cols: usize, nodes: &[(usize, usize)], kind: Prolon
             for &(cj, b) in &wc {
                 let g = ci * cc + cj;
                 used[g] = 0;
-                cols.push(g as u32);
+                col_idx.push(g as u32);
                 vals.push(a * b);
             }
         }
-        row_ptr.push(cols.len());
+        row_ptr.push(col_idx.len());
     }
     let mut coarse_nodes = Vec::new();
     for (g, u) in used.iter_mut().enumerate() {
@@ -274,10 +274,10 @@ fn prolongation(rows: usize, cols: usize, nodes: &[(usize, usize)], kind: Prolon
             coarse_nodes.push((g / cc, g % cc));
         }
     }
-    for g in &mut cols {
+    for g in &mut col_idx {
         *g = used[*g as usize];
     }
-    let p = CsrMatrix::from_csr(nodes.len(), coarse_nodes.len(), row_ptr, cols, vals)?;
+    let p = CsrMatrix::from_csr(nodes.len(), coarse_nodes.len(), row_ptr, col_idx, vals)?;
     Ok((p, (cr, cc), coarse_nodes))
 }
 
