@@ -106,6 +106,8 @@ fn run(
 }
 
 fn main() -> Result<(), GlattError> {
+    // Two lavapipe worker threads per core (where LP_NUM_THREADS is unset), as the glatt programs.
+    glatt::gpu::configure_software_threads();
     let args: Vec<String> = std::env::args().collect();
     let n: usize = arg(&args, "--n").and_then(|s| s.parse().ok()).unwrap_or(256);
     let max_it: usize = arg(&args, "--max-it").and_then(|s| s.parse().ok()).unwrap_or(5000);
@@ -137,7 +139,8 @@ fn main() -> Result<(), GlattError> {
         }
     };
     if let Some(name) = gpu.as_ref().and_then(Session::adapter_name) {
-        println!("{{\"adapter\":\"{name}\"}}");
+        let threads = glatt::gpu::software_threads().map_or("null".into(), |t| t.to_string());
+        println!("{{\"adapter\":\"{name}\",\"lp_num_threads\":{threads}}}");
     }
     for energy in energies {
         let with = |solver| SolveOptions {

@@ -36,6 +36,8 @@ fn data(mesh: &TriMesh) -> Vec<f64> {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    // Two lavapipe worker threads per core (where LP_NUM_THREADS is unset), as the glatt programs.
+    glatt::gpu::configure_software_threads();
     let args: Vec<String> = std::env::args().skip(1).collect();
     let energies: Vec<Energy> = arg(&args, "--energies")
         .unwrap_or_else(|| "hessian,laplacian,laplacian-natural".into())
@@ -82,7 +84,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     };
     if let Some(name) = gpu.as_ref().and_then(Session::adapter_name) {
-        println!("{{\"adapter\":\"{name}\"}}");
+        let threads = glatt::gpu::software_threads().map_or("null".into(), |t| t.to_string());
+        println!("{{\"adapter\":\"{name}\",\"lp_num_threads\":{threads}}}");
     }
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/meshes");
     for name in &meshes {

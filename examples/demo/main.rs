@@ -15,6 +15,9 @@ mod solver;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
+    // Before any thread and GPU instance: two lavapipe worker threads per core where
+    // LP_NUM_THREADS is unset (`glatt::gpu::configure_software_threads`).
+    glatt::gpu::configure_software_threads();
     let args = match cli::parse_args(std::env::args().skip(1)) {
         Ok(a) => a,
         Err(e) => {

@@ -16,5 +16,8 @@ mod run;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
+    // Before any thread and GPU instance: two lavapipe worker threads per core where
+    // LP_NUM_THREADS is unset (`glatt::gpu::configure_software_threads`).
+    glatt::gpu::configure_software_threads();
     run::main_with_args(std::env::args_os().collect())
 }

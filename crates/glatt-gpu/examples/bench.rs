@@ -253,6 +253,10 @@ fn run() -> Result<(), GlattError> {
     let ctx = GpuContext::new(&GpuOptions::default())?;
     json(&[
         ("adapter", s(ctx.adapter_name())),
+        (
+            "lp_num_threads",
+            glatt_gpu::software_threads().map_or("null".into(), |t| t.to_string()),
+        ),
         ("backend", s(&format!("{:?}", ctx.adapter_info().backend))),
         ("shader_f64", ctx.has_f64().to_string()),
         ("subgroups", ctx.has_subgroups().to_string()),
@@ -300,6 +304,8 @@ fn run() -> Result<(), GlattError> {
 }
 
 fn main() {
+    // Two lavapipe worker threads per core (where LP_NUM_THREADS is unset), as the glatt programs.
+    glatt_gpu::configure_software_threads();
     if let Err(e) = run() {
         eprintln!("bench: {e}");
         std::process::exit(1);

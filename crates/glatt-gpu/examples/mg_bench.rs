@@ -213,6 +213,8 @@ fn outcome(f: &mut Vec<(&str, String)>, r: Result<(usize, f64), &GlattError>) ->
 }
 
 fn main() -> Result<(), GlattError> {
+    // Two lavapipe worker threads per core (where LP_NUM_THREADS is unset), as the glatt programs.
+    glatt_gpu::configure_software_threads();
     let mut args: Vec<String> = std::env::args().skip(1).collect();
     let mut jacobi_cap = 20000;
     if let Some(i) = args.iter().position(|a| a == "--jacobi-cap") {
@@ -490,6 +492,7 @@ fn main() -> Result<(), GlattError> {
             let mut f = common("gpu-multigrid-pcg");
             f.extend([
                 ("adapter", s(ctx.adapter_name())),
+                ("lp_num_threads", optional(glatt_gpu::software_threads())),
                 ("precision", s(gpu.precision().name())),
                 (
                     "host_coarse_level",
@@ -666,6 +669,7 @@ fn natural(
                 f.extend([
                     ("preconditioner", s(pre.name())),
                     ("adapter", s(ctx.adapter_name())),
+                    ("lp_num_threads", optional(glatt_gpu::software_threads())),
                     ("precision", s(gpu.precision().name())),
                     ("storage", s(storage.name())),
                     ("stencil_form", stencil_matrices(gpu.plan())),

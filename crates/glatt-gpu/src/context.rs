@@ -49,6 +49,49 @@ impl std::fmt::Debug for GpuContext {
     }
 }
 
+/// The environment variable Mesa's software rasteriser (llvmpipe, which runs lavapipe's
+/// compute kernels) reads for its number of worker threads (Mesa's default: one per core).
+pub const SOFTWARE_THREADS_VAR: &str = "LP_NUM_THREADS";
+
+/// Worker threads per core that [`configure_software_threads`] asks lavapipe for.
+pub const SOFTWARE_THREADS_PER_CORE: usize = 2;
+
+/// Asks Mesa's software Vulkan driver (lavapipe) for [`SOFTWARE_THREADS_PER_CORE`] worker
+/// threads per core by setting [`SOFTWARE_THREADS_VAR`] (`LP_NUM_THREADS`) where it is unset or
+/// empty, and returns the value then in effect (`None` where it is set to something that is no
+/// number). Hardware drivers do not read the variable.
+///
+/// Why: lavapipe hands each worker thread an equal share of a dispatch's workgroups in one piece
+/// (Mesa's compute thread pool), and the dispatch ends with its slowest share; with one thread
+/// per core any pre-emption of a worker (by the host's own work, by another process) stalls
+/// the whole dispatch, and the multigrid V-cycles run thousands of dispatches. With two threads
+/// per core the system's scheduler evens the shares out. Measured on a 2-core machine
+/// (`examples/mg_bench.rs --only device --precision f32 --accept-roundoff`, disk with two holes,
+/// alternating runs, solve seconds, 2 threads / 4 threads): `laplacian` 512^2 (medians of three)
+/// 3.18 / 2.22, 2.62 / 2.42, 3.37 / 2.48; `hessian` 512^2 1.63 / 1.39, 1.61 / 1.41, 1.52 / 1.33;
+/// `hessian` 1024^2 6.64 / 5.40, 5.90 / 5.37; alpha re-solves of the device route at 256^2
+/// (`examples/interactive_bench.rs`) `laplacian` 0.84-1.36 s / 0.70-0.89 s.
+///
+/// Call it at the start of `main`, before the program starts threads (it changes the process's
+/// environment, which other threads may read at the same time: [`std::env::set_var`]) and
+/// before a GPU instance is created (lavapipe reads the variable when it enumerates its
+/// device). The glatt command line, demo and benchmark programs do; a library cannot know
+/// whether its process has threads yet, so [`GpuContext::new`] does not.
+pub fn configure_software_threads() -> Option<usize> {
+    let set = std::env::var_os(SOFTWARE_THREADS_VAR).filter(|v| !v.is_empty());
+    if set.is_none() {
+        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+        std::env::set_var(SOFTWARE_THREADS_VAR, (SOFTWARE_THREADS_PER_CORE * cores).to_string());
+    }
+    software_threads()
+}
+
+/// The worker threads [`SOFTWARE_THREADS_VAR`] (`LP_NUM_THREADS`) asks lavapipe for: `None`
+/// where it is unset (Mesa's default, one per core) or no number.
+pub fn software_threads() -> Option<usize> {
+    std::env::var(SOFTWARE_THREADS_VAR).ok()?.trim().parse().ok()
+}
+
 fn gpu_err(msg: impl Into<String>) -> GlattError {
     GlattError::Gpu(msg.into())
 }

@@ -26,6 +26,6 @@ pub mod shaders;
 pub mod stencil;
 pub mod system;
 
-pub use context::{GpuContext, GpuOptions};
+pub use context::{configure_software_threads, software_threads, GpuContext, GpuOptions};
 pub use cpu::{GridOperator, PcgState, Stage};
 pub use system::{GpuSystem, Precision};
