@@ -53,9 +53,13 @@
 //! `--repeat R`: the direct, device and CPU multigrid solves of `hessian` and `laplacian` run R
 //! times each; `seconds` / `solve_seconds` is the median, `*_min` the fastest.
 //!
+//! `--symmetric-coarse`: the f32 device solves apply the symmetric product with the host's
+//! coarse level from any start (`VcycleOptions::deflate_f32` false) instead of the deflated one;
+//! lines print `deflated`.
+//!
 //! `cargo run -p glatt-gpu --release --example mg_bench -- [--jacobi-cap K] [--tol T] [--accept-roundoff] [--repeat R]
 //! [--energy hessian|laplacian|laplacian-natural] [--cycle v|w|default] [--storage S]
-//! [--precision P] [--host-rows N] [--keep-host-copies] [--only L] [n ...]`
+//! [--precision P] [--host-rows N] [--symmetric-coarse] [--keep-host-copies] [--only L] [n ...]`
 //! (default 256 512).
 
 use glatt_core::gmg::{GridMultigrid, MultigridOptions};
@@ -286,6 +290,13 @@ fn main() -> Result<(), GlattError> {
         );
         args.drain(i..i + 2);
     }
+    // `--symmetric-coarse`: f32 device solves apply the symmetric product with the host's coarse
+    // level from any start rather than the deflated one (`VcycleOptions::deflate_f32` false).
+    let mut deflate = true;
+    if let Some(i) = args.iter().position(|a| a == "--symmetric-coarse") {
+        deflate = false;
+        args.remove(i);
+    }
     // `--cycle v|w`: V-cycles or W-cycles below level 1, CPU and device (default: the library's
     // choices: on the device a V-cycle, for Sigma a W-cycle in f64; on the CPU a W-cycle).
     let mut cycles: Option<usize> = None;
@@ -361,7 +372,15 @@ fn main() -> Result<(), GlattError> {
             })
             .collect();
         if energy == Energy::LaplacianNatural {
-            natural(&ctx, &g, (&a, &b), (alpha, tol), &storages, &precisions, cycles)?;
+            natural(
+                &ctx,
+                &g,
+                (&a, &b),
+                (alpha, tol),
+                &storages,
+                &precisions,
+                (cycles, deflate),
+            )?;
             continue;
         }
         let common = |solver: &str| {
@@ -462,6 +481,7 @@ fn main() -> Result<(), GlattError> {
                         stencil_form,
                         block_form,
                         keep_host_copies,
+                        deflate_f32: deflate,
                         ..VcycleOptions::grid()
                     };
                     if let Some(c) = cycles {
@@ -498,6 +518,7 @@ fn main() -> Result<(), GlattError> {
                     "host_coarse_level",
                     gpu.host_coarse_level().map_or("null".into(), |l| l.to_string()),
                 ),
+                ("deflated", gpu.is_deflated().to_string()),
                 ("levels", format!("{:?}", gpu.plan().level_sizes())),
                 ("storage", s(storage.name())),
                 ("stencil_form", stencil_matrices(gpu.plan())),
@@ -597,7 +618,7 @@ fn natural(
     (alpha, tol): (f64, f64),
     storages: &[Storage],
     precisions: &[Precision],
-    cycles: Option<usize>,
+    (cycles, deflate): (Option<usize>, bool),
 ) -> Result<(), GlattError> {
     let n = g.rows();
     let common = |solver: &str| {
@@ -655,6 +676,7 @@ fn natural(
                 let mut options = VcycleOptions {
                     stencil_form,
                     block_form,
+                    deflate_f32: deflate,
                     ..VcycleOptions::schur(glatt_gpu::multigrid::vcycle_precision(ctx, precision)?.0)
                 };
                 if let Some(c) = cycles {
@@ -671,6 +693,7 @@ fn natural(
                     ("adapter", s(ctx.adapter_name())),
                     ("lp_num_threads", optional(glatt_gpu::software_threads())),
                     ("precision", s(gpu.precision().name())),
+                    ("deflated", gpu.is_deflated().to_string()),
                     ("storage", s(storage.name())),
                     ("stencil_form", stencil_matrices(gpu.plan())),
                     ("block_rows", format!("{:?}", gpu.block_rows())),

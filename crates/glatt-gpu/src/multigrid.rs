@@ -300,6 +300,12 @@ pub struct VcycleOptions {
     /// levels `0..k` only ([`VcyclePlan::truncated`]; default true), the host's exact level
     /// taking the place of the device's coarse levels.
     pub truncate_f32: bool,
+    /// f32 V-cycles with the host's f64 coarse correction: [`GpuVcycle::solve`] and
+    /// [`GpuVcycle::solve_recursive`] start their PCG from a residual that restricts to zero on
+    /// the corrected level and apply the deflated product `x = V r`, `x += C (r - A_0 x)`, one
+    /// coarse solve and one product with `A_0` fewer than the symmetric product (default true;
+    /// module docs, "f32"). `false`: the symmetric product from any start.
+    pub deflate_f32: bool,
     /// Keep the plan's host copies of every matrix once the device holds them (default true).
     /// `false`: [`GpuVcycle::new`] drops, before its uploads, the copies of the matrices its
     /// device layout stores in a form of its own (the operators of the padded levels below the
@@ -336,6 +342,7 @@ impl Default for VcycleOptions {
             block_form: true,
             host_coarse_max_rows: HOST_COARSE_MAX_ROWS,
             truncate_f32: true,
+            deflate_f32: true,
             keep_host_copies: true,
             block_tile_rows: None,
         }
@@ -2853,6 +2860,12 @@ impl GpuVcycle {
         self.host_coarse.as_ref().map(|h| h.level)
     }
 
+    /// Whether the solves deflate the host's coarse level ([`VcycleOptions::deflate_f32`]: an
+    /// f32 V-cycle with a host coarse level, the option on).
+    pub fn is_deflated(&self) -> bool {
+        self.host_coarse.is_some() && self.plan.options.deflate_f32
+    }
+
     /// Per level, the rows the device smooths in regular blocks ([`crate::block`]; 0 for a level
     /// stored in the unknowns' order).
     pub fn block_rows(&self) -> Vec<usize> {
@@ -2982,6 +2995,7 @@ impl GpuVcycle {
         DeviceVcycle {
             vcycle: self,
             error: std::cell::RefCell::new(None),
+            deflated: false,
         }
         .hybrid(r)
     }
@@ -3211,17 +3225,39 @@ impl GpuVcycle {
             }
             None => vec![0.0; b.len()],
         };
-        let m = DeviceVcycle {
+        let mut m = DeviceVcycle {
             vcycle: self,
             error: std::cell::RefCell::new(None),
+            deflated: false,
         };
         if recursive_only {
-            // The CPU's inner recurrence (no true residual, no restarts).
-            let (iterations, relative_residual) =
-                glatt_core::solver::pcg_recursive(a0, &mut |r, z| m.apply(r, z), b, &mut x, rule.tol, max_iterations);
+            // The CPU's inner recurrence (no true residual, no restarts). With the host's coarse
+            // level, deflated as the outer solve below: `x = C b + y`, where PCG from zero solves
+            // `A_0 y = b - A_0 C b` (a residual that restricts to zero on the host level) to the
+            // same absolute target; the solution stays linear in `b`.
+            let mut offset = None;
+            let mut rhs = Cow::Borrowed(b);
+            if let Some(hc) = self.host_coarse.as_ref().filter(|_| self.plan.options.deflate_f32) {
+                let c = hc.correction(&self.plan, b)?;
+                let mut t = vec![0.0; b.len()];
+                a0.mul_vec_into(&c, &mut t);
+                t.iter_mut().zip(b).for_each(|(ti, bi)| *ti = bi - *ti);
+                offset = Some(c);
+                rhs = Cow::Owned(t);
+                m.deflated = true;
+            }
+            let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let (nb, nr) = (norm(b), norm(&rhs));
+            let tol = if nr > 0.0 { rule.tol * nb / nr } else { rule.tol };
+            let (iterations, relative) =
+                glatt_core::solver::pcg_recursive(a0, &mut |r, z| m.apply(r, z), &rhs, &mut x, tol, max_iterations);
             if let Some(e) = m.error.borrow_mut().take() {
                 return Err(e);
             }
+            if let Some(c) = offset {
+                x.iter_mut().zip(c).for_each(|(xi, ci)| *xi += ci);
+            }
+            let relative_residual = if nb > 0.0 { relative * nr / nb } else { relative };
             return Ok(VcycleSolve {
                 x,
                 iterations,
@@ -3230,6 +3266,17 @@ impl GpuVcycle {
                 seconds: t.elapsed().as_secs_f64(),
                 roundoff_floor: None,
             });
+        }
+        // With the host's coarse level: start from `x + C (b - A_0 x)`, whose residual restricts
+        // to zero on that level, and apply the deflated product ([`DeviceVcycle::deflated`]).
+        if let Some(hc) = self.host_coarse.as_ref().filter(|_| self.plan.options.deflate_f32) {
+            let mut t = vec![0.0; b.len()];
+            a0.mul_vec_into(&x, &mut t);
+            t.iter_mut().zip(b).for_each(|(ti, bi)| *ti = bi - *ti);
+            for (xi, yi) in x.iter_mut().zip(hc.correction(&self.plan, &t)?) {
+                *xi += yi;
+            }
+            m.deflated = true;
         }
         let out = glatt_core::solver::pcg(a0, &m, b, &mut x, rule, max_iterations, progress);
         if let Some(e) = m.error.borrow_mut().take() {
@@ -3250,11 +3297,14 @@ impl GpuVcycle {
 /// The f32 device V-cycle as a host [`Preconditioner`] (module docs, "f32"): `V(r) = V32(s r) / s`,
 /// `s` a power of two that brings `r`'s largest entry into `[0.5, 1)` (exact; keeps f32 clear
 /// of underflow). With the host's coarse correction `C = P A_k^-1 P^T` (f64) the application is
-/// the symmetric product `x = C r`, `x += V(r - A_0 x)`, `x += C (r - A_0 x)`. The first error
-/// is kept (a preconditioner cannot return one) and makes `z` NaN, which stops the PCG at once.
+/// the symmetric product `x = C r`, `x += V(r - A_0 x)`, `x += C (r - A_0 x)`, or, `deflated`,
+/// `x = V r`, `x += C (r - A_0 x)` ([`DeviceVcycle::deflated`]). The first error is kept (a
+/// preconditioner cannot return one) and makes `z` NaN, which stops the PCG at once.
 struct DeviceVcycle<'a> {
     vcycle: &'a GpuVcycle,
     error: std::cell::RefCell<Option<GlattError>>,
+    /// Apply [`DeviceVcycle::deflated`] rather than [`DeviceVcycle::hybrid`].
+    deflated: bool,
 }
 
 impl DeviceVcycle<'_> {
@@ -3288,6 +3338,36 @@ impl DeviceVcycle<'_> {
         }
         Ok(x)
     }
+
+    /// The symmetric product of [`DeviceVcycle::hybrid`] for residuals whose restriction to the
+    /// host level vanishes (`P^T r = 0`, `P = P_0 ... P_(k-1)`): then `C r = 0`, the product is
+    /// `x = V r`, `x += C (r - A_0 x)` (one coarse solve and one product with `A_0` less), and
+    /// PCG keeps the property when it starts from such a residual.
+    ///
+    /// Why (`A_k = P^T A_0 P`, so `C A_0 C = C` and `P^T (I - A_0 C) = 0`): the symmetric product
+    /// is `C r + (I - C A_0) V (I - A_0 C) r`, which for `C r = 0` is `z = (I - C A_0) V r`, the
+    /// product here; its `A_0 z = (I - A_0 C) A_0 V r` has `P^T A_0 z = 0`, so each search
+    /// direction's `P^T A_0 p = 0` and each new residual keeps `P^T r = 0`. This is the A-DEF2
+    /// two-level preconditioner of Tang, Nabben, Vuik and Erlangga (2009, "Comparison of
+    /// two-level preconditioners derived from deflation, domain decomposition and multigrid
+    /// methods"), equal in exact arithmetic to the symmetric (balancing) one from such a start,
+    /// with its rounding corrected at every application: for a residual with `C r != 0` it
+    /// gives `C r + (I - C A_0) V r`. [`GpuVcycle::solve`] starts its PCG from
+    /// `x_0 + C (b - A_0 x_0)`, whose residual has `P^T r = 0`.
+    fn deflated(&self, r: &[f64]) -> Result<Vec<f64>, GlattError> {
+        let Some(hc) = &self.vcycle.host_coarse else {
+            return self.device(r);
+        };
+        let plan = &self.vcycle.plan;
+        let mut x = self.device(r)?;
+        let mut t = vec![0.0; r.len()];
+        plan.pcg_operator().mul_vec_into(&x, &mut t);
+        t.iter_mut().zip(r).for_each(|(ti, ri)| *ti = ri - *ti);
+        for (xi, yi) in x.iter_mut().zip(hc.correction(plan, &t)?) {
+            *xi += yi;
+        }
+        Ok(x)
+    }
 }
 
 impl Preconditioner for DeviceVcycle<'_> {
@@ -3305,7 +3385,12 @@ impl Preconditioner for DeviceVcycle<'_> {
             z.fill(f64::NAN);
             return;
         }
-        match self.hybrid(r) {
+        let v = if self.deflated {
+            self.deflated(r)
+        } else {
+            self.hybrid(r)
+        };
+        match v {
             Ok(v) => z.copy_from_slice(&v),
             Err(e) => {
                 *self.error.borrow_mut() = Some(e);

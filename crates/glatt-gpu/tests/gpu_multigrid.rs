@@ -961,6 +961,94 @@ fn the_f32_hybrid_preconditioner_is_symmetric_through_several_levels() {
     );
 }
 
+/// The deflated f32 solve (`VcycleOptions::deflate_f32`, the default: PCG from a residual that
+/// restricts to zero on the host's coarse level, one coarse solve per iteration) meets the f64
+/// residual in no more iterations than the symmetric product (plus one), from zero, from a warm
+/// start and in the recursive inner form, and gives the same solution to the tolerance; plans
+/// without a host level (f64, screened Poisson) are never deflated.
+#[test]
+fn the_deflated_f32_solve_meets_the_residual_like_the_symmetric_product() {
+    use glatt_gpu::Precision;
+    let Some(ctx) = common::context() else { return };
+    let g = disk_two_holes(96);
+    let (a, b) = hessian_system(&g, 1e-3);
+    let mg = hierarchy(&g, &a);
+    let upload = |deflate_f32| {
+        let o = VcycleOptions {
+            deflate_f32,
+            ..VcycleOptions::grid()
+        };
+        let plan = VcyclePlan::from_multigrid(&a, &mg, &o).expect("plan");
+        GpuVcycle::with_precision(&ctx, plan, Precision::F32Refined).expect("upload")
+    };
+    let (def, sym) = (upload(true), upload(false));
+    assert!(def.host_coarse_level().is_some());
+    assert!(def.is_deflated() && !sym.is_deflated());
+    let norm = |v: &[f64]| dot(v, v).sqrt();
+    let diff = |x: &[f64], y: &[f64]| {
+        let d: Vec<f64> = x.iter().zip(y).map(|(p, q)| p - q).collect();
+        norm(&d) / norm(y)
+    };
+    // From zero.
+    let (d, s) = (
+        def.solve(&b, 1e-9, 200).expect("deflated"),
+        sym.solve(&b, 1e-9, 200).expect("symmetric"),
+    );
+    eprintln!(
+        "96x96 hessian f32: {} iterations deflated, {} symmetric",
+        d.iterations, s.iterations
+    );
+    for x in [&d.x, &s.x] {
+        assert!(relative_residual(&a, x, &b) <= 1e-9);
+    }
+    assert!(d.iterations <= s.iterations + 1, "{} vs {}", d.iterations, s.iterations);
+    assert!(diff(&d.x, &s.x) <= 1e-6, "{:e}", diff(&d.x, &s.x));
+    // From a warm start that is off in every component (its residual does not restrict to zero).
+    let mut rng = Rng::new(5);
+    let guess: Vec<f64> =
+        d.x.iter()
+            .zip(rng.vec(b.len()))
+            .map(|(x, e)| x + 1e-3 * (e - 0.5))
+            .collect();
+    let cold_iterations = d.iterations;
+    let (d, s) = (
+        def.solve_from(&b, Some(&guess), 1e-9, 200, &mut |_| true)
+            .expect("deflated"),
+        sym.solve_from(&b, Some(&guess), 1e-9, 200, &mut |_| true)
+            .expect("symmetric"),
+    );
+    for x in [&d.x, &s.x] {
+        assert!(relative_residual(&a, x, &b) <= 1e-9);
+    }
+    eprintln!(
+        "from a perturbed solution: {} iterations deflated, {} symmetric ({cold_iterations} from zero)",
+        d.iterations, s.iterations
+    );
+    assert!(
+        d.iterations <= s.iterations + 1,
+        "warm {} vs {}",
+        d.iterations,
+        s.iterations
+    );
+    // The recursive inner form: its recursive residual is the true one, as without deflation.
+    let (d, s) = (
+        def.solve_recursive(&b, 1e-10, 200).expect("deflated"),
+        sym.solve_recursive(&b, 1e-10, 200).expect("symmetric"),
+    );
+    assert!(d.relative_residual <= 1e-10 && d.iterations <= s.iterations + 1);
+    let true_res = relative_residual(&a, &d.x, &b);
+    assert!(
+        true_res <= 1e-8 && true_res >= 0.5 * d.relative_residual,
+        "{true_res:e}"
+    );
+    assert!(diff(&d.x, &s.x) <= 1e-6, "{:e}", diff(&d.x, &s.x));
+    // No host level, no deflation.
+    let one = VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::grid()).expect("plan");
+    if ctx.has_f64() {
+        assert!(!f64_vcycle(&ctx, one).expect("upload").is_deflated());
+    }
+}
+
 /// The f32 inner solve (`solve_recursive`, the Schur complement's `Sigma` solves): a zero
 /// right-hand side gives zero at once; a reachable tolerance is met by the recursive residual
 /// (and the true one follows); a cap is no error and reports the residual reached.
