@@ -175,7 +175,8 @@
 //! (default [`HOST_COARSE_MAX_ROWS`]), factored by
 //! Cholesky once and refactored for new values by [`GpuVcycle::update`]) in a symmetric product:
 //! `x = C r`, `x += V(r - A_0 x)`, `x += C (r - A_0 x)`; per application one device V-cycle,
-//! two host products with `A_0` and two coarse solves (screened Poisson plans, whose second-order
+//! two host products with `A_0` and two coarse solves (one of each in the deflated form below;
+//! screened Poisson plans, whose second-order
 //! operators lose little, and one-level plans go without). Measured on lavapipe (`hessian`, disk
 //! with two holes, alpha 1e-3, to 1e-8 or the round-off floor), first with the W-cycle below
 //! level 1: iterations f32 with the correction / f32 without / f64: 12 / 13 / 13 at 256^2,
@@ -195,6 +196,26 @@
 //! (`hessian` disk, alpha 1e-3, one process per size): per application 0.47 s -> 0.37 s at
 //! 1024^2 (corrected on level 3, 18 iterations either way), the solve 3.41 s -> 1.87 s at
 //! 512^2 (level 2, 16 iterations; visiting level 2 as well: 15 iterations, 2.55 s).
+//!
+//! The symmetric product costs two coarse solves and two products with `A_0` per application,
+//! and at 256^2 the two solves with the host level's factor (10,738 rows, 3.7 million factor
+//! non-zeros; about 7 ms each) took longer than the device cycle (about 12 ms). PCG does not
+//! need the first: started from `x_0 + C (b - A_0 x_0)`, whose residual restricts to zero on
+//! the host level (`P^T r = 0`), it keeps `P^T r = 0` when each application is
+//! `x = V r`, `x += C (r - A_0 x)`, which equals the symmetric product for such residuals and
+//! costs one coarse solve and one product with `A_0` (the deflated form A-DEF2 of Tang, Nabben,
+//! Vuik and Erlangga 2009; [`VcycleOptions::deflate_f32`], the default; the inner solves of
+//! [`GpuNaturalSchur`] solve for `x - C b` from zero, which keeps them linear in `b`). Measured
+//! on lavapipe (`examples/mg_bench.rs --accept-roundoff --precision f32`, against
+//! `--symmetric-coarse`, alternating runs, solve seconds): `hessian` 9 / 9 iterations, medians
+//! of three 0.14, 0.13 / 0.22, 0.17 s at 256^2; 13 / 14 iterations, 0.69, 0.55 / 0.86, 0.88 s at
+//! 512^2; 16 / 18 iterations, 2.08, 3.06 / 3.50, 3.10 s at 1024^2; `laplacian-natural` 26 / 25
+//! and 30 / 30 inner iterations in 0.34, 0.37 / 0.44, 0.43 s and 1.19, 1.23 / 1.53, 1.37 s at
+//! 256^2 and 512^2. Meshes (`examples/mesh_multigrid_bench.rs --paths gpu-amg --alphas 1e-2
+//! --precision f32`, one run each): the same iterations, `hessian` on `face` 0.41 / 0.48 s,
+//! `laplacian-natural` 0.85 / 1.23 s. Screened Poisson plans have no host level; deflating
+//! theirs with `P^T A_0 P` of the screened hierarchy's linear transfers (tried, not kept) took
+//! 13 / 21 / 24 iterations at 256^2 / 512^2 / 1024^2 against 15 / 19 / 22.
 //!
 //! Why not PCG itself on the device in f32 with refinement on the host, as the Jacobi path
 //! does: the assembled operators are not positive definite once rounded to f32 (the rows of the
