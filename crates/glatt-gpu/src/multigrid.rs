@@ -3269,9 +3269,13 @@ impl GpuVcycle {
             }
             let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
             let (nb, nr) = (norm(b), norm(&rhs));
-            let tol = if nr > 0.0 { rule.tol * nb / nr } else { rule.tol };
-            let (iterations, relative) =
-                glatt_core::solver::pcg_recursive(a0, &mut |r, z| m.apply(r, z), &rhs, &mut x, tol, max_iterations);
+            // Where `C b` alone meets the target, no iteration (and no tolerance beyond 1).
+            let (iterations, relative) = if offset.is_some() && nr <= rule.tol * nb {
+                (0, if nr > 0.0 { 1.0 } else { 0.0 })
+            } else {
+                let tol = if nr > 0.0 { rule.tol * nb / nr } else { rule.tol };
+                glatt_core::solver::pcg_recursive(a0, &mut |r, z| m.apply(r, z), &rhs, &mut x, tol, max_iterations)
+            };
             if let Some(e) = m.error.borrow_mut().take() {
                 return Err(e);
             }
