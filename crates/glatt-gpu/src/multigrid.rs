@@ -2251,6 +2251,19 @@ impl HostCoarse {
         }
         Ok(y)
     }
+
+    /// `x += C (r - A_0 x)` with `A_0` the plan's PCG operator (the residual by the plain
+    /// product: its f64 rounding is far below the f32 V-cycle's; the solve's own residuals are
+    /// the compensated ones).
+    fn correct(&self, plan: &VcyclePlan, r: &[f64], x: &mut [f64]) -> Result<(), GlattError> {
+        let mut t = vec![0.0; r.len()];
+        plan.pcg_operator().mul_vec_into(x, &mut t);
+        t.iter_mut().zip(r).for_each(|(ti, ri)| *ti = ri - *ti);
+        for (xi, yi) in x.iter_mut().zip(self.correction(plan, &t)?) {
+            *xi += yi;
+        }
+        Ok(())
+    }
 }
 
 impl GpuVcycle {
@@ -3295,12 +3308,7 @@ impl GpuVcycle {
         // With the host's coarse level: start from `x + C (b - A_0 x)`, whose residual restricts
         // to zero on that level, and apply the deflated product ([`DeviceVcycle::deflated`]).
         if let Some(hc) = self.host_coarse.as_ref().filter(|_| self.plan.options.deflate_f32) {
-            let mut t = vec![0.0; b.len()];
-            a0.mul_vec_into(&x, &mut t);
-            t.iter_mut().zip(b).for_each(|(ti, bi)| *ti = bi - *ti);
-            for (xi, yi) in x.iter_mut().zip(hc.correction(&self.plan, &t)?) {
-                *xi += yi;
-            }
+            hc.correct(&self.plan, b, &mut x)?;
             m.deflated = true;
         }
         let out = glatt_core::solver::pcg(a0, &m, b, &mut x, rule, max_iterations, progress);
@@ -3344,23 +3352,15 @@ impl DeviceVcycle<'_> {
             return self.device(r);
         };
         let plan = &self.vcycle.plan;
-        let a0 = plan.pcg_operator();
-        // `t = r - A_0 x` by the plain product: its f64 rounding is far below the f32 V-cycle's
-        // (the solve's own residuals are the compensated ones).
-        let residual = |x: &[f64], t: &mut Vec<f64>| {
-            a0.mul_vec_into(x, t);
-            t.iter_mut().zip(r).for_each(|(ti, ri)| *ti = ri - *ti);
-        };
         let mut x = hc.correction(plan, r)?;
+        // `t = r - A_0 x` by the plain product, as in `HostCoarse::correct`.
         let mut t = vec![0.0; r.len()];
-        residual(&x, &mut t);
+        plan.pcg_operator().mul_vec_into(&x, &mut t);
+        t.iter_mut().zip(r).for_each(|(ti, ri)| *ti = ri - *ti);
         for (xi, yi) in x.iter_mut().zip(self.device(&t)?) {
             *xi += yi;
         }
-        residual(&x, &mut t);
-        for (xi, yi) in x.iter_mut().zip(hc.correction(plan, &t)?) {
-            *xi += yi;
-        }
+        hc.correct(plan, r, &mut x)?;
         Ok(x)
     }
 
@@ -3383,14 +3383,8 @@ impl DeviceVcycle<'_> {
         let Some(hc) = &self.vcycle.host_coarse else {
             return self.device(r);
         };
-        let plan = &self.vcycle.plan;
         let mut x = self.device(r)?;
-        let mut t = vec![0.0; r.len()];
-        plan.pcg_operator().mul_vec_into(&x, &mut t);
-        t.iter_mut().zip(r).for_each(|(ti, ri)| *ti = ri - *ti);
-        for (xi, yi) in x.iter_mut().zip(hc.correction(plan, &t)?) {
-            *xi += yi;
-        }
+        hc.correct(&self.vcycle.plan, r, &mut x)?;
         Ok(x)
     }
 }
