@@ -2252,18 +2252,23 @@ impl HostCoarse {
         Ok(y)
     }
 
-    /// `x += C (r - A_0 x)` with `A_0` the plan's PCG operator (the residual by the plain
-    /// product: its f64 rounding is far below the f32 V-cycle's; the solve's own residuals are
-    /// the compensated ones).
+    /// `x += C (r - A_0 x)` with `A_0` the plan's PCG operator ([`plain_residual`]).
     fn correct(&self, plan: &VcyclePlan, r: &[f64], x: &mut [f64]) -> Result<(), GlattError> {
-        let mut t = vec![0.0; r.len()];
-        plan.pcg_operator().mul_vec_into(x, &mut t);
-        t.iter_mut().zip(r).for_each(|(ti, ri)| *ti = ri - *ti);
+        let t = plain_residual(plan.pcg_operator(), x, r);
         for (xi, yi) in x.iter_mut().zip(self.correction(plan, &t)?) {
             *xi += yi;
         }
         Ok(())
     }
+}
+
+/// `r - A x` by the plain f64 product: its rounding is far below the f32 V-cycle's (the solves'
+/// own residuals are the compensated ones, [`CsrMatrix::residual_into`]).
+fn plain_residual(a: &CsrMatrix, x: &[f64], r: &[f64]) -> Vec<f64> {
+    let mut t = vec![0.0; r.len()];
+    a.mul_vec_into(x, &mut t);
+    t.iter_mut().zip(r).for_each(|(ti, ri)| *ti = ri - *ti);
+    t
 }
 
 impl GpuVcycle {
@@ -2897,7 +2902,12 @@ impl GpuVcycle {
     /// Whether the solves deflate the host's coarse level ([`VcycleOptions::deflate_f32`]: an
     /// f32 V-cycle with a host coarse level, the option on).
     pub fn is_deflated(&self) -> bool {
-        self.host_coarse.is_some() && self.plan.options.deflate_f32
+        self.deflation().is_some()
+    }
+
+    /// The host level the solves deflate ([`GpuVcycle::is_deflated`]).
+    fn deflation(&self) -> Option<&HostCoarse> {
+        self.host_coarse.as_ref().filter(|_| self.plan.options.deflate_f32)
     }
 
     /// Per level, the rows the device smooths in regular blocks ([`crate::block`]; 0 for a level
@@ -3259,10 +3269,10 @@ impl GpuVcycle {
             }
             None => vec![0.0; b.len()],
         };
-        let mut m = DeviceVcycle {
+        let m = DeviceVcycle {
             vcycle: self,
             error: std::cell::RefCell::new(None),
-            deflated: false,
+            deflated: self.is_deflated(),
         };
         if recursive_only {
             // The CPU's inner recurrence (no true residual, no restarts). With the host's coarse
@@ -3271,14 +3281,10 @@ impl GpuVcycle {
             // same absolute target; the solution stays linear in `b`.
             let mut offset = None;
             let mut rhs = Cow::Borrowed(b);
-            if let Some(hc) = self.host_coarse.as_ref().filter(|_| self.plan.options.deflate_f32) {
+            if let Some(hc) = self.deflation() {
                 let c = hc.correction(&self.plan, b)?;
-                let mut t = vec![0.0; b.len()];
-                a0.mul_vec_into(&c, &mut t);
-                t.iter_mut().zip(b).for_each(|(ti, bi)| *ti = bi - *ti);
+                rhs = Cow::Owned(plain_residual(a0, &c, b));
                 offset = Some(c);
-                rhs = Cow::Owned(t);
-                m.deflated = true;
             }
             let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
             let (nb, nr) = (norm(b), norm(&rhs));
@@ -3307,9 +3313,8 @@ impl GpuVcycle {
         }
         // With the host's coarse level: start from `x + C (b - A_0 x)`, whose residual restricts
         // to zero on that level, and apply the deflated product ([`DeviceVcycle::deflated`]).
-        if let Some(hc) = self.host_coarse.as_ref().filter(|_| self.plan.options.deflate_f32) {
+        if let Some(hc) = self.deflation() {
             hc.correct(&self.plan, b, &mut x)?;
-            m.deflated = true;
         }
         let out = glatt_core::solver::pcg(a0, &m, b, &mut x, rule, max_iterations, progress);
         if let Some(e) = m.error.borrow_mut().take() {
@@ -3353,10 +3358,7 @@ impl DeviceVcycle<'_> {
         };
         let plan = &self.vcycle.plan;
         let mut x = hc.correction(plan, r)?;
-        // `t = r - A_0 x` by the plain product, as in `HostCoarse::correct`.
-        let mut t = vec![0.0; r.len()];
-        plan.pcg_operator().mul_vec_into(&x, &mut t);
-        t.iter_mut().zip(r).for_each(|(ti, ri)| *ti = ri - *ti);
+        let t = plain_residual(plan.pcg_operator(), &x, r);
         for (xi, yi) in x.iter_mut().zip(self.device(&t)?) {
             *xi += yi;
         }
