@@ -599,6 +599,91 @@ impl SolveStats {
     }
 }
 
+/// Early stopping at the round-off floor, for a solve under [`StopRule::accept_roundoff`] whose
+/// tolerance lies below the floor: there the recurrence residual of CG runs on far below what
+/// the true residual `b - A x` can reach, and the iterates it adds differ from each other by
+/// less than any residual can certify. Measured on the disk with two holes, alpha 1e-3,
+/// tolerance 1e-8, `laplacian` at 1024^2 (CPU screened multigrid PCG, f64, plain recurrence
+/// from zero): the true residual stops at 2.6e-6 from iteration 17 on while the recurrence needs
+/// 21 iterations to reach 5e-9; the 17th iterate differs from the 30th by 1.6e-11 (relative
+/// 2-norm), either from faer's direct solution by 2.3e-7. With the probe (`examples/mg_bench.rs
+/// --accept-roundoff`, 1024^2): `laplacian` 22 instead of 29 iterations on the CPU, 17 instead
+/// of 22 with the device's f32 V-cycles; `hessian` 11 instead of 15 and 12 instead of 16.
+///
+/// The probe watches the recurrence residual `rel` (relative to `|b|`): at `1e-3`
+/// ([`ROUNDOFF_FLOOR_LIMIT`]) and each further decade an estimate of [`roundoff_floor`] of the
+/// current iterate is due (one product with `A`: [`FloorProbe::estimate_due`],
+/// [`FloorProbe::record`]); once `rel` is at that estimate the true residual is to be judged
+/// ([`FloorProbe::judge_due`]), and a miss ([`FloorProbe::missed`]) restarts the solve the first
+/// time and lowers the next look by a decade after that. The estimate only decides when to
+/// look: acceptance is always [`StopRule::judge`] on the true residual. A strict rule, or a
+/// floor below half the tolerance, never looks.
+#[derive(Debug, Clone)]
+pub struct FloorProbe {
+    /// Whether the rule accepts the floor at all.
+    active: bool,
+    tol: f64,
+    /// The recurrence residual at or below which the next floor estimate is due.
+    estimate_at: f64,
+    /// The latest floor estimate (0: none yet, or below half the tolerance).
+    floor: f64,
+    /// The true residual is judged where the recurrence residual is at most `scale` times the
+    /// estimate (a decade less after each miss but the first).
+    scale: f64,
+    /// Whether a miss has restarted the solve.
+    restarted: bool,
+}
+
+impl FloorProbe {
+    /// The probe of a solve under `rule`.
+    pub fn new(rule: StopRule) -> Self {
+        Self {
+            active: rule.accept_roundoff,
+            tol: rule.tol,
+            estimate_at: ROUNDOFF_FLOOR_LIMIT,
+            floor: 0.0,
+            scale: 1.0,
+            restarted: false,
+        }
+    }
+
+    /// Whether an estimate of the floor is due at the recurrence residual `rel`.
+    pub fn estimate_due(&self, rel: f64) -> bool {
+        self.active && rel <= self.estimate_at
+    }
+
+    /// Records the estimate `floor` ([`roundoff_floor`] of the iterate) made at `rel`.
+    pub fn record(&mut self, rel: f64, floor: f64) {
+        self.estimate_at = rel / 10.0;
+        // A floor below half the tolerance: the solve's own target comes first.
+        self.floor = if floor.is_finite() && floor > 0.5 * self.tol && floor <= ROUNDOFF_FLOOR_LIMIT {
+            floor
+        } else {
+            0.0
+        };
+    }
+
+    /// Whether the iterate of recurrence residual `rel` is to be judged by its true residual.
+    pub fn judge_due(&self, rel: f64) -> bool {
+        self.active && rel <= self.scale * self.floor
+    }
+
+    /// The judged iterate missed. Returns `true` the first time: restart from the true residual
+    /// (the recurrence's drift, which a restart removes, often holds the true residual just
+    /// above the margin: 2.3e-6 against a floor of 1.1e-6 at 1024^2, `laplacian`, f32 V-cycles;
+    /// replacing the recurrence residual by the true one and going on with the same search
+    /// direction instead made PCG diverge there); later misses look again a decade further down
+    /// the recurrence.
+    pub fn missed(&mut self) -> bool {
+        if !self.restarted {
+            self.restarted = true;
+            return true;
+        }
+        self.scale /= 10.0;
+        false
+    }
+}
+
 /// Outcome of one conjugate-gradient solve.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CgInfo {
@@ -618,7 +703,10 @@ pub struct CgInfo {
 /// by `rule` (a plain `f64` is the tolerance; see [`StopRule`]); if it misses (round-off drift),
 /// the iteration restarts from it. Two restarts in a row that each ran the recurrence residual
 /// down to the target but left the true residual more than half of what it was stop the solve:
-/// the iterate sits at the round-off floor. `progress` is called every
+/// the iterate sits at the round-off floor. Under [`StopRule::accept_roundoff`] the true residual
+/// is also judged where the recurrence residual reaches an estimate of the floor
+/// ([`FloorProbe`]), so that a solve whose tolerance lies below the floor stops there rather
+/// than where the recurrence meets the tolerance. `progress` is called every
 /// [`Preconditioner::report_every`] iterations (10 by default) and may
 /// return `false` to cancel ([`GlattError::Cancelled`]). Returns [`GlattError::NotConverged`]
 /// with the figures (and the floor, when the residual lies at it) when `max_iterations` is
@@ -693,6 +781,11 @@ fn pcg_scaled(
     let mut last_true = f64::INFINITY;
     let mut stalls = 0usize;
     let report_every = precond.report_every().max(1);
+    let mut probe = FloorProbe::new(rule);
+    let mut true_r: Vec<f64> = Vec::new();
+    // Whether the last cycle ended at a missed floor check, not at the target: its restart
+    // is no stall.
+    let mut restart = false;
     loop {
         // (Re)start from the true residual.
         a.residual_into(x, b, &mut r);
@@ -713,7 +806,13 @@ fn pcg_scaled(
             }
             Verdict::Missed { roundoff_floor } => roundoff_floor,
         };
-        stalls = if true_rel > 0.5 * last_true { stalls + 1 } else { 0 };
+        stalls = if restart {
+            stalls
+        } else if true_rel > 0.5 * last_true {
+            stalls + 1
+        } else {
+            0
+        };
         last_true = last_true.min(true_rel);
         if it >= max_iterations || stalls >= 2 {
             return Err(rule.not_converged(&solver, it, true_rel, floor));
@@ -725,6 +824,7 @@ fn pcg_scaled(
         let target = 0.5 * tol * nb;
         let cycle_start = it;
         let mut diverged = false;
+        restart = false;
         let mut overflow = rz == f64::INFINITY;
         while it < max_iterations && rz > 0.0 && rz.is_finite() {
             a.apply(&p, &mut ap);
@@ -753,6 +853,27 @@ fn pcg_scaled(
             }
             if rn <= target {
                 break;
+            }
+            let rel = rn / nb;
+            if probe.estimate_due(rel) {
+                probe.record(rel, roundoff_floor(a, x, b));
+            }
+            if probe.judge_due(rel) {
+                // At the round-off floor by the recurrence: judge the true residual.
+                true_r.resize(n, 0.0);
+                a.residual_into(x, b, &mut true_r);
+                let rel = norm(&true_r) / nb;
+                if let Verdict::Met { roundoff_floor } = rule.judge(a, x, b, rel) {
+                    return Ok(CgInfo {
+                        iterations: it,
+                        relative_residual: rel,
+                        roundoff_floor,
+                    });
+                }
+                if probe.missed() {
+                    restart = true;
+                    break;
+                }
             }
             if rn > 1e6 * true_rel * nb {
                 // A million times where the cycle began: the residual of CG may rise before it
@@ -1369,6 +1490,40 @@ mod tests {
             assert!(scaled > 0.0 && scaled < 2f64.powi(100), "{m:e}: {scaled:e}");
         }
         assert_eq!(unit_scale(&[2f64.powi(300)]) * 2f64.powi(300), 0.5);
+    }
+
+    #[test]
+    fn the_floor_probe_estimates_per_decade_and_looks_at_the_estimate() {
+        let lenient = StopRule {
+            tol: 1e-8,
+            accept_roundoff: true,
+        };
+        let mut p = FloorProbe::new(lenient);
+        // Nothing is due above 1e-3; the first estimate at it.
+        assert!(!p.estimate_due(2e-3) && !p.judge_due(2e-3));
+        assert!(p.estimate_due(1e-3));
+        p.record(8e-4, 1e-6);
+        // The next estimate a decade below where the last was made; looks at the estimate.
+        assert!(!p.estimate_due(1e-4) && p.estimate_due(8e-5));
+        assert!(!p.judge_due(1.1e-6) && p.judge_due(1e-6));
+        // The first miss restarts, later ones look a decade further down each.
+        assert!(p.missed());
+        assert!(p.judge_due(9e-7));
+        assert!(!p.missed());
+        assert!(!p.judge_due(9e-7) && p.judge_due(1e-7));
+        assert!(!p.missed());
+        assert!(!p.judge_due(1e-7) && p.judge_due(1e-8));
+        // A floor below half the tolerance, or beyond the limit, is never looked at.
+        for f in [4e-9, 2e-3, f64::NAN] {
+            let mut q = FloorProbe::new(lenient);
+            q.record(1e-3, f);
+            assert!(!q.judge_due(1e-12), "{f:e}");
+        }
+        // A strict rule never estimates nor looks.
+        let mut strict = FloorProbe::new(StopRule::from(1e-8));
+        assert!(!strict.estimate_due(1e-9));
+        strict.record(1e-3, 1e-6);
+        assert!(!strict.judge_due(1e-9));
     }
 
     #[test]

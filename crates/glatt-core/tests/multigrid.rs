@@ -587,3 +587,46 @@ fn shifted_re_solves_work_at_any_data_scale() {
         );
     }
 }
+
+#[test]
+fn pcg_stops_at_the_roundoff_floor_before_the_recurrence_meets_the_tolerance() {
+    use glatt_core::gmg::{GridMultigrid, MultigridOptions};
+    use glatt_core::solver::{pcg, pcg_recursive, roundoff_floor, StopRule, ROUNDOFF_MARGIN};
+    use glatt_core::{CsrMatrix, Discretization, Preconditioner};
+    // hessian at 128^2 and alpha 0.5: a floor of several 1e-8 against a tolerance of 1e-10.
+    let (n, alpha, tol) = (128, 0.5, 1e-10);
+    let g = domain(n);
+    let mass = g.mass_diagonal();
+    let a = g
+        .energy_matrix(Energy::Hessian)
+        .expect("energy")
+        .add_scaled(alpha, &CsrMatrix::from_diagonal(&mass), 1.0 - alpha)
+        .expect("system");
+    let b: Vec<f64> = data(&g).iter().zip(&mass).map(|(f, m)| (1.0 - alpha) * m * f).collect();
+    let mg = GridMultigrid::new(n, n, g.nodes(), &a, &MultigridOptions::default()).expect("hierarchy");
+    let m = mg.preconditioner(&a);
+    // Where the recurrence alone meets half the tolerance (pcg's own target).
+    let mut y = vec![0.0; b.len()];
+    let (deep, _) = pcg_recursive(&a, &mut |r, z| m.apply(r, z), &b, &mut y, 0.5 * tol, 200);
+    let rule = StopRule {
+        tol,
+        accept_roundoff: true,
+    };
+    let mut x = vec![0.0; b.len()];
+    let info = pcg(&a, &m, &b, &mut x, rule, 200, &mut |_| true).expect("accepted at the floor");
+    let floor = info.roundoff_floor.expect("accepted at the floor, and said so");
+    assert!(floor > 100.0 * tol, "floor {floor:e}");
+    let res = relative_residual(&a, &x, &b);
+    assert!(
+        res <= ROUNDOFF_MARGIN * roundoff_floor(&a, &x, &b),
+        "{res:e} against {floor:e}"
+    );
+    // Stopped at the floor, iterations before the recurrence reached the target.
+    assert!(
+        info.iterations + 2 <= deep,
+        "{} iterations against the recurrence's {deep}",
+        info.iterations
+    );
+    // And the iterate agrees with the deeper one far closer than the floor can tell.
+    assert!(rel_diff(&x, &y) <= 1e-9, "{:e}", rel_diff(&x, &y));
+}

@@ -274,7 +274,7 @@ use glatt_core::amg::AggregationAmg;
 use glatt_core::gmg::{GridMultigrid, LevelGrid};
 use glatt_core::schur::NaturalSchur;
 use glatt_core::screened::ScreenedPoisson;
-use glatt_core::solver::{StopRule, Verdict};
+use glatt_core::solver::{roundoff_floor, FloorProbe, StopRule, Verdict};
 use glatt_core::{CsrMatrix, DirectSolver, GlattError, Preconditioner, Progress};
 use std::borrow::Cow;
 use std::sync::Arc;
@@ -3161,6 +3161,17 @@ impl GpuVcycle {
         let mut iterations = 0;
         let mut restarts = 0;
         let mut last_res = f64::INFINITY;
+        let read_x = || -> Result<Vec<f64>, GlattError> {
+            let enc = self.ctx.device.create_command_encoder(&Default::default());
+            let bytes = (self.device_len0() * self.real.size()) as u64;
+            let data = self.ctx.read_back(enc, &[(&pc.x, 0, bytes)], &pc.staging)?;
+            Ok(self.layout.extract0(from_real_bytes(&data, self.real)))
+        };
+        // The round-off floor's early look (as in `glatt_core::solver::pcg`); `probed`: the
+        // last cycle stopped for it, so its restart is no stall.
+        let mut probe = FloorProbe::new(rule);
+        let mut probed = false;
+        let mut looks = 0;
         loop {
             self.ctx.queue.write_buffer(
                 r_buf,
@@ -3204,11 +3215,16 @@ impl GpuVcycle {
                 let beta = d[0] / rz;
                 (rz, rr) = (d[0], d[1]);
                 self.write_params(&pc.u_p, beta, 1.0);
+                let rel = rr.sqrt() / b_norm;
+                if !recursive_only && probe.estimate_due(rel) {
+                    probe.record(rel, roundoff_floor(a0, &read_x()?, b));
+                }
+                if !recursive_only && probe.judge_due(rel) {
+                    probed = true;
+                    break;
+                }
             }
-            let enc = self.ctx.device.create_command_encoder(&Default::default());
-            let bytes = (self.device_len0() * self.real.size()) as u64;
-            let data = self.ctx.read_back(enc, &[(&pc.x, 0, bytes)], &pc.staging)?;
-            x = self.layout.extract0(from_real_bytes(&data, self.real));
+            x = read_x()?;
             if recursive_only {
                 return Ok(VcycleSolve {
                     x,
@@ -3234,12 +3250,20 @@ impl GpuVcycle {
                 }
                 Verdict::Missed { roundoff_floor } => roundoff_floor,
             };
-            let stalled = res > 0.5 * last_res;
-            last_res = last_res.min(res);
-            if iterations >= max_iterations || restarts >= 3 || stalled || !res.is_finite() {
-                return Err(rule.not_converged("gpu multigrid pcg", iterations, res, floor));
+            // A look at the floor that missed restarts the solve, as neither a stall nor one of
+            // the three restarts (the looks after the first come a decade lower each).
+            let stalled = res > 0.5 * last_res && !probed;
+            let capped = restarts - looks >= 3 && !probed;
+            if probed {
+                probe.missed();
+                looks += 1;
             }
             restarts += 1;
+            probed = false;
+            last_res = last_res.min(res);
+            if iterations >= max_iterations || capped || stalled || !res.is_finite() {
+                return Err(rule.not_converged("gpu multigrid pcg", iterations, res, floor));
+            }
         }
     }
 

@@ -1409,3 +1409,49 @@ fn an_update_that_breaks_a_block_form_uploads_anew() {
         }
     }
 }
+
+/// Under `accept_roundoff`, a tolerance far below the f64 round-off floor: the device solve (its
+/// own PCG loop in f64, the host's `glatt_core::solver::pcg` in f32) stops at the floor,
+/// iterations before the recurrence meets the tolerance, with a residual within the margin of
+/// the floor and the deeper iterate's values.
+#[test]
+fn a_device_solve_stops_at_the_roundoff_floor_before_the_recurrence_meets_the_tolerance() {
+    use glatt_core::solver::{roundoff_floor, StopRule, ROUNDOFF_MARGIN};
+    let Some(ctx) = common::f64_context() else { return };
+    // hessian at 128^2 and alpha 0.5: a floor of several 1e-8 against a tolerance of 1e-11.
+    let g = disk_two_holes(128);
+    let (a, b) = hessian_system(&g, 0.5);
+    let mg = hierarchy(&g, &a);
+    let rule = StopRule {
+        tol: 1e-11,
+        accept_roundoff: true,
+    };
+    for precision in [Precision::F64, Precision::F32Refined] {
+        let plan = VcyclePlan::from_multigrid(&a, &mg, &VcycleOptions::grid()).expect("plan");
+        let gpu = GpuVcycle::with_precision(&ctx, plan, precision).expect("upload");
+        // The recurrence alone to the tolerance (no look at the floor).
+        let deep = gpu.solve_recursive(&b, rule.tol, 200).expect("recursive solve");
+        let out = gpu
+            .solve_from(&b, None, rule, 200, &mut |_| true)
+            .expect("accepted at the floor");
+        let floor = out.roundoff_floor.expect("accepted at the floor, and said so");
+        assert!(floor > 1000.0 * rule.tol, "{precision:?}: floor {floor:e}");
+        let res = relative_residual(&a, &out.x, &b);
+        assert!(
+            res <= ROUNDOFF_MARGIN * roundoff_floor(&a, &out.x, &b),
+            "{precision:?}: {res:e} against {floor:e}"
+        );
+        assert!(
+            out.iterations + 2 <= deep.iterations,
+            "{precision:?}: {} iterations against the recurrence's {}",
+            out.iterations,
+            deep.iterations
+        );
+        let diff = rel_max_diff(&out.x, &deep.x);
+        eprintln!(
+            "{precision:?}: {} iterations at the floor {floor:.2e} (residual {res:.2e}), the recurrence {} to {:.0e}, values {diff:.1e} apart",
+            out.iterations, deep.iterations, rule.tol
+        );
+        assert!(diff <= 1e-7, "{precision:?}: {diff:e}");
+    }
+}
