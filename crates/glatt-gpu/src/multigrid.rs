@@ -330,12 +330,17 @@ pub struct VcycleOptions {
     /// Keep the plan's host copies of every matrix once the device holds them (default true).
     /// `false`: [`GpuVcycle::new`] drops, before its uploads, the copies of the matrices its
     /// device layout stores in a form of its own (the operators of the padded levels below the
-    /// finest, but the host's coarse level, and the transfers re-indexed to padded levels:
-    /// [`crate::block`]; the layout's re-indexed copy of a screened plan's smoothing system
-    /// where its stencil form holds the upload), which frees them where the plan is their only holder (the hierarchy
+    /// finest, but the host's coarse level, and the finest too in screened Poisson plans, whose
+    /// PCG operator is the system, not `S`; the transfers re-indexed to padded levels, but the
+    /// prolongations above the host's coarse level, whose correction multiplies by them:
+    /// [`crate::block`]; a screened plan's `M` where its program folds it into a smoothing
+    /// step, and the layout's re-indexed copy of its smoothing system where its stencil form
+    /// holds the upload), which frees them where the plan is their only holder (the hierarchy
     /// dropped after [`VcyclePlan::from_multigrid`]). For one-shot solves of large grids: the
     /// solve's peak memory falls by those matrices (at 1024^2, `hessian`, 0.29 GB: levels 1
-    /// and 2 and the three largest `P^T`), while the plan's CPU twin ([`VcyclePlan::apply`]),
+    /// and 2 and the three largest `P^T`); the plan's bytes after the upload at 1024^2 in f32:
+    /// `hessian` 103 MB, `laplacian` 50 MB (119 MB before `S`, the prolongations and `M` went;
+    /// the layout's 65 instead of 83 MB), while the plan's CPU twin ([`VcyclePlan::apply`]),
     /// new values ([`VcyclePlan::with_operators`], [`VcyclePlan::with_screened`],
     /// [`GpuVcycle::update`]) return an error: upload a plan for new values anew.
     pub keep_host_copies: bool,
@@ -934,7 +939,9 @@ impl DeviceLayout {
             (previous.map(|p| &p.pt), previous_plan.map(|p| &p.pt)),
             false,
         )?;
-        // Screened Poisson plans: the smoothing system and `M` on level 0's layout.
+        // Screened Poisson plans: the smoothing system and `M` on level 0's layout (no `M` where
+        // the program folds a uniform one into a smoothing step).
+        let with_mass = uses_mass(&plan.program);
         let (system, mass) = match (&plan.screened, &levels[0]) {
             (Some(sc), Some(l0)) => (
                 Some(DeviceMatrix::padded(
@@ -944,11 +951,13 @@ impl DeviceLayout {
                     stencil,
                     previous.and_then(|p| p.system.as_ref()),
                 )?),
-                Some(DeviceMatrix::padded(&sc.mass, Some(l0), Some(l0), false, None)?),
+                with_mass
+                    .then(|| DeviceMatrix::padded(&sc.mass, Some(l0), Some(l0), false, None))
+                    .transpose()?,
             ),
             (Some(_), None) => (
                 Some(DeviceMatrix::plain(plan.forms.system.as_ref())),
-                Some(DeviceMatrix::plain(None)),
+                with_mass.then(|| DeviceMatrix::plain(None)),
             ),
             _ => (None, None),
         };
@@ -1011,6 +1020,7 @@ impl DeviceLayout {
             (Some(a), Some(b), Some(sa), Some(sb)) => {
                 a.same_structure(b, &sa.system, &sb.system)
                     && match (&self.mass, &other.mass) {
+                        (None, None) => true,
                         (Some(m), Some(n)) => m.same_structure(n, &sa.mass, &sb.mass),
                         _ => false,
                     }
@@ -1053,6 +1063,12 @@ struct ScreenedParts {
     /// `m` where `M = m I` (grids: `h^2`), bit for bit: the program scales the first cycle's
     /// last step by `m` instead of multiplying by `M`.
     uniform_mass: Option<f64>,
+}
+
+/// Whether `program` multiplies by the mass matrix (a screened Poisson program whose `M` is not
+/// folded into a smoothing step).
+fn uses_mass(program: &[Op]) -> bool {
+    program.iter().any(|op| matches!(op, Op::Spmv { m: Matrix::Mass, .. }))
 }
 
 /// An empty matrix of `m`'s shape: the place of a host copy that was dropped
@@ -1569,7 +1585,9 @@ impl VcyclePlan {
     /// operators of its padded levels below the finest but `keep`, the transfers it
     /// re-indexed), leaving empty matrices of their shape ([`VcycleOptions::keep_host_copies`]).
     fn release(&mut self, layout: &DeviceLayout, keep: Option<usize>) -> Result<(), GlattError> {
-        for l in 1..self.ops.len() {
+        // The finest operator is the PCG operator, except in screened Poisson plans (`S`).
+        let first = if self.screened.is_some() { 0 } else { 1 };
+        for l in first..self.ops.len() {
             if layout.blocks.get(l).is_some_and(Option::is_some) && Some(l) != keep {
                 self.ops[l] = empty(&self.ops[l])?;
             }
@@ -1578,6 +1596,15 @@ impl VcyclePlan {
             if dm.csr.is_some() {
                 *pt = empty(pt)?;
             }
+        }
+        // The host's coarse correction multiplies by the prolongations above its level.
+        for (l, (p, dm)) in self.p.iter_mut().zip(&layout.p).enumerate() {
+            if dm.csr.is_some() && keep.is_none_or(|k| l >= k) {
+                *p = empty(p)?;
+            }
+        }
+        if let Some(sc) = self.screened.as_mut().filter(|_| !uses_mass(&self.program)) {
+            sc.mass = Arc::unwrap_or_clone(empty(&sc.mass)?);
         }
         self.released = true;
         Ok(())
@@ -1827,7 +1854,8 @@ impl VcyclePlan {
         &self.program
     }
 
-    /// The finest operator `A_0`.
+    /// The finest operator `A_0` (`S` in screened Poisson plans: there an empty matrix of its
+    /// shape once the plan dropped its host copies, [`VcycleOptions::keep_host_copies`]).
     pub fn fine_operator(&self) -> &CsrMatrix {
         &self.ops[0]
     }

@@ -1301,9 +1301,10 @@ fn a_plan_that_drops_its_host_copies_frees_them_and_solves_alike() {
         let released = lean.plan().memory_bytes();
         eprintln!("{precision:?}: plan bytes {held} before the upload, {released} after");
         assert!(lean.plan().released_host_copies() && !kept.plan().released_host_copies());
-        // At 96^2 the f32 cycle's host level is level 1, which stays (only P_0^T goes).
+        // At 96^2 the f32 cycle's host level is level 1, which stays with P_0 (only P_0^T
+        // goes); in f64 the coarse operators and the re-indexed transfers go.
         let most = if precision == Precision::F64 {
-            held * 7 / 10
+            held * 55 / 100
         } else {
             held * 95 / 100
         };
@@ -1323,7 +1324,8 @@ fn a_plan_that_drops_its_host_copies_frees_them_and_solves_alike() {
 
 /// A screened Poisson plan (`laplacian`) shares a shared smoothing system, and dropping its
 /// host copies at the upload drops the layout's re-indexed system too (its stencil form holds
-/// what the device uploads), with the same V-cycle and solve bit for bit.
+/// what the device uploads) and the plan's `S`, prolongations and `M` (folded into the first
+/// cycle: no product with it), with the same V-cycle and solve bit for bit.
 #[test]
 fn a_screened_plan_shares_its_system_and_drops_the_padded_copy() {
     use std::sync::Arc;
@@ -1334,21 +1336,36 @@ fn a_screened_plan_shares_its_system_and_drops_the_padded_copy() {
     let plan = VcyclePlan::from_screened(&shared, &sp, &VcycleOptions::screened()).expect("plan");
     assert_eq!(plan.memory_bytes() + a.memory_bytes(), copied.memory_bytes());
     let Some(ctx) = common::context() else { return };
+    assert!(!plan
+        .program()
+        .iter()
+        .any(|op| matches!(op, Op::Spmv { m: Matrix::Mass, .. })));
+    // The lean plan alone holds its hierarchy's matrices (its own hierarchy, dropped).
+    let own = screened_system(&g, 1e-3).2;
     let lean = VcyclePlan::from_screened(
         &shared,
-        &sp,
+        &own,
         &VcycleOptions {
             keep_host_copies: false,
             ..VcycleOptions::screened()
         },
     )
     .expect("plan");
+    drop(own);
+    let held = lean.memory_bytes();
     let (kept, lean) = (
         f64_vcycle(&ctx, plan).expect("upload"),
         f64_vcycle(&ctx, lean).expect("upload"),
     );
-    eprintln!("host bytes: kept {}, dropped {}", kept.host_bytes(), lean.host_bytes());
+    let released = lean.plan().memory_bytes();
+    eprintln!(
+        "host bytes: kept {}, dropped {}; lean plan {held} before the upload, {released} after",
+        kept.host_bytes(),
+        lean.host_bytes()
+    );
     assert!(lean.host_bytes() + a.memory_bytes() * 9 / 10 <= kept.host_bytes());
+    assert!(released < held / 2, "{released} of {held} bytes left");
+    assert_eq!(lean.device_bytes(), kept.device_bytes());
     let r: Vec<f64> = Rng::new(29).vec(a.nrows()).iter().map(|v| v - 0.5).collect();
     assert_same_cycle_and_solve(&lean, &kept, &a, (&r, &b));
 }
