@@ -215,7 +215,11 @@
 //! --precision f32`, one run each): the same iterations, `hessian` on `face` 0.41 / 0.48 s,
 //! `laplacian-natural` 0.85 / 1.23 s. Screened Poisson plans have no host level; deflating
 //! theirs with `P^T A_0 P` of the screened hierarchy's linear transfers (tried, not kept) took
-//! 13 / 21 / 24 iterations at 256^2 / 512^2 / 1024^2 against 15 / 19 / 22.
+//! 13 / 21 / 24 iterations at 256^2 / 512^2 / 1024^2 against 15 / 19 / 22. (These counts ran
+//! the recurrence to the tolerance; under `accept_roundoff` the solves now stop where it
+//! reaches the round-off floor, [`glatt_core::solver::FloorProbe`], which the f64 device loop of
+//! [`GpuVcycle::solve_from`] applies too: at 1024^2 `hessian` 12 instead of 16 iterations,
+//! `laplacian` 17 instead of 22.)
 //!
 //! Why not PCG itself on the device in f32 with refinement on the host, as the Jacobi path
 //! does: the assembled operators are not positive definite once rounded to f32 (the rows of the
@@ -262,7 +266,9 @@
 //! measured no lower peak (0.45 / 0.46 GB against 0.42 / 0.42 GB, alternating runs; the
 //! forms' detection adds to the set-up) and 3-6% more solve time, and was not kept.
 //! `laplacian` at 1024^2 0.52 GB (0.66 before the screened plans shared the system) against
-//! 1.12 / 0.82 GB.
+//! 1.12 / 0.82 GB; 0.49 GB once the plan dropped `S`, its prolongations and `M` at the upload
+//! (its plan, layout and device buffers 0.20 GB instead of 0.30 GB, against faer's factor of
+//! 0.92 GB; the peak is the screened hierarchy's set-up).
 
 use crate::block::{reindex, BlockForm, PaddedLevel, TransferForm};
 use crate::context::GpuContext;
