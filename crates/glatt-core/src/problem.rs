@@ -1036,7 +1036,11 @@ impl SmoothingProblem {
                 Ok(t)
             }
             None => {
-                let s = ScreenedPoisson::new(l, &self.mass, alpha, &layout)?;
+                let s = if self.one_shot {
+                    ScreenedPoisson::one_shot(l, &self.mass, alpha, &layout)?
+                } else {
+                    ScreenedPoisson::new(l, &self.mass, alpha, &layout)?
+                };
                 let t = s.setup_seconds();
                 self.screened = Some(s);
                 Ok(t)
@@ -1110,7 +1114,8 @@ impl SmoothingProblem {
     /// and `P^T M P` that make a new alpha an O(nnz) refill ([`GridMultigrid::set_weights`]):
     /// they take 16 bytes per coarse entry where the operators take 12, so the hierarchy then
     /// needs about half the memory (0.31 GB instead of 0.63 GB for the 1024^2 `hessian` disk,
-    /// [`GridMultigrid::memory_bytes`]). A new alpha still works, by recomputing the
+    /// [`GridMultigrid::memory_bytes`]); `laplacian` builds its screened Poisson preconditioner
+    /// likewise ([`ScreenedPoisson::one_shot`]). A new alpha still works, by recomputing the
     /// Galerkin products ([`GridMultigrid::rebuild`]). Takes effect for a hierarchy built after
     /// the call.
     pub fn set_one_shot(&mut self, one_shot: bool) {
@@ -1785,6 +1790,46 @@ mod tests {
         assert!(lean.multigrid().is_none());
         let again = lean.solve(1e-3, data, &opts, &mut |_| true).expect("rebuilt");
         assert!(again.stats.relative_residual <= 1e-8 && lean.multigrid().is_some());
+    }
+
+    /// `laplacian` one-shot: the screened Poisson preconditioner without components, the same
+    /// solutions (to the solves' accuracy) before and after a new alpha.
+    #[test]
+    fn one_shot_laplacian_builds_a_lean_screened_preconditioner() {
+        let g = crate::grid::disk_two_holes(64);
+        let f: Vec<f64> = g.positions().iter().map(|p| (5.0 * p[0]).sin() + p[1] * p[1]).collect();
+        let data = std::slice::from_ref(&f);
+        let opts = SolveOptions {
+            solver: SolverKind::Multigrid,
+            ..SolveOptions::default()
+        };
+        let (mut lean, mut full) = (
+            SmoothingProblem::new(&g, Energy::Laplacian).expect("problem"),
+            SmoothingProblem::new(&g, Energy::Laplacian).expect("problem"),
+        );
+        lean.set_one_shot(true);
+        for alpha in [1e-3, 3e-2] {
+            let solve = |p: &mut SmoothingProblem| p.solve(alpha, data, &opts, &mut |_| true).expect("solves");
+            let (a, b) = (solve(&mut lean), solve(&mut full));
+            assert!(a.stats.relative_residual <= 1e-8 && b.stats.relative_residual <= 1e-8);
+            assert_eq!(a.stats.preconditioner, ScreenedPoisson::NAME);
+            let scale = b.values[0].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let diff = a.values[0]
+                .iter()
+                .zip(&b.values[0])
+                .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+            assert!(diff <= 1e-6 * scale, "alpha {alpha}: {diff:e} of {scale:e}");
+        }
+        let (sl, sf) = (
+            lean.screened_poisson().expect("built"),
+            full.screened_poisson().expect("built"),
+        );
+        assert!(
+            sl.memory_bytes() * 10 < sf.memory_bytes() * 7,
+            "{} vs {}",
+            sl.memory_bytes(),
+            sf.memory_bytes()
+        );
     }
 
     /// The shared reduced matrix of an interpolation problem is the problem's own, not a copy.

@@ -80,6 +80,8 @@ impl Cycle {
     /// the kept components; meshes: a numeric AMG rebuild of `a0`).
     pub(crate) fn rebuild(&mut self, a0: &CsrMatrix, weights: &[f64]) -> Result<()> {
         match self {
+            // Built without components (one-shot): the Galerkin products again.
+            Cycle::Grid(mg) if mg.num_components() == 0 => mg.rebuild(a0),
             Cycle::Grid(mg) => mg.set_weights(a0, weights),
             Cycle::Mesh(amg) => amg.rebuild(a0),
         }
@@ -191,9 +193,11 @@ pub struct ScreenedPoisson {
     natural: Option<NaturalParts>,
     /// `S = c M - s L` on the pattern of `L` (which holds the diagonal).
     s: CsrMatrix,
-    /// `L` and `M` on the pattern of `s`.
+    /// `L` and `M` on the pattern of `s` (empty when built one-shot).
     l_values: Vec<f64>,
     m_values: Vec<f64>,
+    /// Built one-shot ([`ScreenedPoisson::one_shot`]): the mass of `s`'s rows (else empty).
+    s_mass: Vec<f64>,
     alpha: f64,
     cycle: Cycle,
     setup_seconds: f64,
@@ -216,7 +220,17 @@ impl ScreenedPoisson {
     /// negative semidefinite Laplacian of `Q_L = L^T M^-1 L` and `mass` the diagonal of `M` (the
     /// same `M` as the smoothing system's data term).
     pub fn new(l: &CsrMatrix, mass: &[f64], alpha: f64, layout: &ScreenedLayout<'_>) -> Result<Self> {
-        Self::build(l, mass, alpha, layout, None)
+        Self::build(l, mass, alpha, layout, None, false)
+    }
+
+    /// [`ScreenedPoisson::new`] for a solve at one alpha: on grids the hierarchy without the
+    /// components `P^T M P` and `P^T L P` that make a new alpha an O(nnz) refill, and without
+    /// `L`'s and `M`'s values on the pattern of `S` (at 1024^2, disk with two holes: 88 MB less
+    /// in the set-up's resident set, 0.18 instead of 0.26 GB). A new alpha still works
+    /// ([`ScreenedPoisson::set_alpha`]): `S` is refilled from itself, `S' = (s'/s) S + (c' - c s'/s) M`,
+    /// and the Galerkin products are recomputed. Meshes build the same AMG either way.
+    pub fn one_shot(l: &CsrMatrix, mass: &[f64], alpha: f64, layout: &ScreenedLayout<'_>) -> Result<Self> {
+        Self::build(l, mass, alpha, layout, None, true)
     }
 
     /// The triangular factor preconditioner of `laplacian-natural` smoothing (module docs):
@@ -229,7 +243,7 @@ impl ScreenedPoisson {
         alpha: f64,
         layout: &ScreenedLayout<'_>,
     ) -> Result<Self> {
-        Self::build(l, mass, alpha, layout, Some(interior))
+        Self::build(l, mass, alpha, layout, Some(interior), false)
     }
 
     fn build(
@@ -238,6 +252,7 @@ impl ScreenedPoisson {
         alpha: f64,
         layout: &ScreenedLayout<'_>,
         interior: Option<&[usize]>,
+        one_shot: bool,
     ) -> Result<Self> {
         let t = Instant::now();
         let n_full = l_full.nrows();
@@ -315,18 +330,21 @@ impl ScreenedPoisson {
                     coarse_cycles: 1,
                     ..Default::default()
                 };
-                Cycle::Grid(GridMultigrid::with_components(
-                    *rows,
-                    *cols,
-                    nodes,
-                    &s,
-                    &[&m_values, &l_values],
-                    &options,
-                )?)
+                Cycle::Grid(if one_shot {
+                    GridMultigrid::new(*rows, *cols, nodes, &s, &options)?
+                } else {
+                    GridMultigrid::with_components(*rows, *cols, nodes, &s, &[&m_values, &l_values], &options)?
+                })
             }
             ScreenedLayout::Mesh { near_null } => {
                 Cycle::Mesh(AggregationAmg::new(&s, near_null, &AmgOptions::default())?)
             }
+        };
+        // One-shot: no components; a new alpha refills S from itself and the mass of its rows.
+        let (l_values, m_values, s_mass) = if one_shot {
+            (Vec::new(), Vec::new(), mass.to_vec())
+        } else {
+            (l_values, m_values, Vec::new())
         };
         Ok(Self {
             mass: mass_full.to_vec(),
@@ -334,6 +352,7 @@ impl ScreenedPoisson {
             s,
             l_values,
             m_values,
+            s_mass,
             alpha,
             cycle,
             setup_seconds: t.elapsed().as_secs_f64(),
@@ -348,8 +367,27 @@ impl ScreenedPoisson {
         }
         let t = Instant::now();
         let (c, s_w) = weights(alpha)?;
-        for ((v, lv), mv) in self.s.values_mut().iter_mut().zip(&self.l_values).zip(&self.m_values) {
-            *v = c * mv - s_w * lv;
+        if self.s_mass.is_empty() {
+            for ((v, lv), mv) in self.s.values_mut().iter_mut().zip(&self.l_values).zip(&self.m_values) {
+                *v = c * mv - s_w * lv;
+            }
+        } else {
+            // S' = c' M - s' L = (s'/s) S + (c' - c s'/s) M, M diagonal.
+            let (c0, s0) = weights(self.alpha)?;
+            let ratio = s_w / s0;
+            let shift = c - c0 * ratio;
+            let (rows, cols) = (self.s.row_ptr(), self.s.col_idx());
+            // The pattern holds every diagonal entry (`with_diagonal_component`).
+            let diagonal: Vec<Option<usize>> = (0..self.s.nrows())
+                .map(|i| (rows[i]..rows[i + 1]).find(|&k| cols[k] as usize == i))
+                .collect();
+            let values = self.s.values_mut();
+            values.iter_mut().for_each(|v| *v *= ratio);
+            for (d, m) in diagonal.into_iter().zip(&self.s_mass) {
+                if let Some(k) = d {
+                    values[k] += shift * m;
+                }
+            }
         }
         self.cycle.rebuild(&self.s, &[c, -s_w])?;
         self.alpha = alpha;
@@ -403,11 +441,11 @@ impl ScreenedPoisson {
         self.rebuild_seconds
     }
 
-    /// Bytes held: `S` and its two component value arrays, the mass, and the grid hierarchy
-    /// beyond `S` (the AMG hierarchy of meshes is not counted).
+    /// Bytes held: `S` and its two component value arrays (one-shot: the mass of its rows), the
+    /// mass, and the grid hierarchy beyond `S` (the AMG hierarchy of meshes is not counted).
     pub fn memory_bytes(&self) -> usize {
         let s = self.s.memory_bytes();
-        let own = s + (self.l_values.len() + self.m_values.len() + self.mass.len()) * 8;
+        let own = s + (self.l_values.len() + self.m_values.len() + self.s_mass.len() + self.mass.len()) * 8;
         own + self.cycle.memory_bytes()
     }
 
@@ -594,6 +632,52 @@ mod tests {
         let scale = z2.iter().map(|v| v.abs()).fold(0.0, f64::max);
         assert!(diff <= 1e-10 * scale, "difference {diff} of {scale}");
         assert!(p.set_alpha(1.0).is_err() && p.set_alpha(f64::NAN).is_err());
+    }
+
+    /// A one-shot build holds less and applies the same V-cycles as the full one (its Galerkin
+    /// products summed otherwise: to rounding), before and after a new alpha.
+    #[test]
+    fn a_one_shot_build_is_leaner_and_applies_alike() {
+        let g = disk_two_holes(41);
+        let l = fd_graph_laplacian(&g).expect("K");
+        let mass = g.mass_diagonal();
+        let layout = ScreenedLayout::Grid {
+            rows: g.rows(),
+            cols: g.cols(),
+            nodes: g.nodes(),
+        };
+        let r = rhs(mass.len());
+        let close = |a: &ScreenedPoisson, b: &ScreenedPoisson| {
+            let (mut z1, mut z2) = (vec![0.0; r.len()], vec![0.0; r.len()]);
+            a.apply(&r, &mut z1);
+            b.apply(&r, &mut z2);
+            let diff = z1.iter().zip(&z2).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+            let scale = z2.iter().map(|v| v.abs()).fold(0.0, f64::max);
+            assert!(diff <= 1e-10 * scale, "difference {diff} of {scale}");
+        };
+        let mut lean = ScreenedPoisson::one_shot(&l, &mass, 1e-3, &layout).expect("one-shot");
+        let full = ScreenedPoisson::new(&l, &mass, 1e-3, &layout).expect("full");
+        assert!(
+            lean.memory_bytes() * 10 < full.memory_bytes() * 7,
+            "{} against {}",
+            lean.memory_bytes(),
+            full.memory_bytes()
+        );
+        close(&lean, &full);
+        for alpha in [2e-2, 0.4, 1e-3] {
+            lean.set_alpha(alpha).expect("new alpha");
+            let fresh = ScreenedPoisson::new(&l, &mass, alpha, &layout).expect("fresh");
+            let s_diff = lean
+                .operator()
+                .values()
+                .iter()
+                .zip(fresh.operator().values())
+                .map(|(a, b)| (a - b).abs() / b.abs().max(1e-300))
+                .fold(0.0, f64::max);
+            assert!(s_diff <= 1e-13, "alpha {alpha}: S differs by {s_diff:e}");
+            close(&lean, &fresh);
+        }
+        assert!(lean.set_alpha(1.0).is_err());
     }
 
     fn natural_iterations(n: usize, alpha: f64) -> usize {

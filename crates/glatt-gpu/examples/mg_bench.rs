@@ -440,8 +440,9 @@ fn main() -> Result<(), GlattError> {
                     cols: n,
                     nodes: g.nodes(),
                 };
+                // One-shot, as the library's one-shot solves build it (no components).
                 return Ok((
-                    Some(ScreenedPoisson::new(&k, &g.mass_diagonal(), alpha, &layout)?),
+                    Some(ScreenedPoisson::one_shot(&k, &g.mass_diagonal(), alpha, &layout)?),
                     None,
                 ));
             }
