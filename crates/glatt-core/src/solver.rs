@@ -365,7 +365,13 @@ pub enum SolverKind {
 /// (time and memory linear in the unknowns, against the factorisation's `n^1.5` time and the
 /// factor's `n log n` memory). Against faer's default minimum degree ordering (12.5 s
 /// at 1024^2 in `gmg_bench`) multigrid had won from about 200,000 unknowns on, the threshold
-/// before nested dissection. On a hardware GPU see [`AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS`].
+/// before nested dissection. Since PCG stops at the round-off floor ([`FloorProbe`]; one run
+/// each): 6.1 vs 5.2 s and 0.90 vs 2.1 s at 1024^2 (11 and 9 iterations instead of 15 and
+/// 11), 10.7 vs 10.1 s and 1.5 vs 3.9 s at 1448^2: the first solves now meet near 1,000,000
+/// unknowns, the re-solves stay 2.3-2.6x faster with the factor, and the threshold stays
+/// where the first solves of the direct solver's largest systems still win (re-solves after an
+/// alpha change are what an interactive session runs). On a hardware GPU see
+/// [`AUTO_DEVICE_MULTIGRID_MIN_UNKNOWNS`].
 /// (A V-cycle of `A` itself does not suit the other energies: for `laplacian` its iteration
 /// counts grow with the grid, 23 / 32 / 46 / 54 at 128^2 ... 1024^2 even with the W-cycle, and
 /// it does not converge for `laplacian-natural`; `laplacian` uses [`crate::screened`] instead,
@@ -379,6 +385,10 @@ pub const AUTO_MULTIGRID_MIN_UNKNOWNS: usize = 2_000_000;
 /// and 1.0 vs 2.2 s at 1024^2, 7.1 vs 7.0 s and 2.0 vs 5.4 s at 1448^2, 17.7 vs 15.1 s and
 /// 4.3 vs 11.3 s at 2048^2. The first solves are even up to 1448^2, the re-solves 2.5x faster
 /// with the factor; multigrid takes a third of the memory (0.22 against 0.62 GB at 1024^2).
+/// Since PCG stops at the round-off floor ([`FloorProbe`]; one run each): 2.5 vs 1.9 s and 0.67
+/// vs 1.4 s at 1024^2 (22 and 18 iterations instead of 29 and 25), 5.6 vs 4.0 s and 1.4 vs
+/// 2.8 s at 1448^2: the first solves favour multigrid by 20-30% from 1024^2 on, the re-solves
+/// the factor by 2x; the threshold stays between the two sizes.
 /// (Against faer's default ordering the threshold was 100,000.)
 pub const AUTO_SCREENED_MIN_UNKNOWNS: usize = 1_000_000;
 
