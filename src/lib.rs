@@ -343,8 +343,8 @@ impl Session {
     ///
     /// A one-shot solve ([`SmoothingProblem::set_one_shot`]): a grid multigrid hierarchy is
     /// built without the components that make new alphas cheap (about half its memory), and the
-    /// device V-cycle of a grid `hessian` system drops the hierarchy and the plan's host copies
-    /// before its uploads ([`VcycleOptions::keep_host_copies`]). Use [`Session::smoother`] for
+    /// device V-cycle of a grid `hessian` or `laplacian` system drops the hierarchy and the
+    /// plan's host copies before its uploads ([`VcycleOptions::keep_host_copies`]). Use [`Session::smoother`] for
     /// repeated solves.
     pub fn smooth_with_progress(
         &self,
@@ -1078,10 +1078,10 @@ impl Smoother<'_> {
             };
             // The V-cycle's arithmetic (f64, or f32 inside the host's f64 PCG).
             let precision = glatt_gpu::multigrid::vcycle_precision(ctx, session.precision)?.0;
-            // A one-shot grid `hessian` solve: the plan drops its host copies at the upload, and
-            // the problem its hierarchy once the plan is made (the plan then holds the matrices
-            // alone, so the drop frees them).
-            let lean = problem.is_one_shot() && grid && !screened && !natural;
+            // A one-shot grid `hessian` or `laplacian` solve: the plan drops its host copies at
+            // the upload, and the problem its hierarchy once the plan is made (the plan then
+            // holds the matrices alone, so the drop frees them).
+            let lean = problem.is_one_shot() && grid && !natural;
             let plan = |old: Option<&VcyclePlan>| -> Result<VcyclePlan> {
                 // The plans share the system matrix (no copy).
                 let shared = problem.shared_system_matrix();
@@ -1100,7 +1100,14 @@ impl Smoother<'_> {
                     let sp = problem.screened_poisson().ok_or_else(missing)?;
                     return match old {
                         Some(old) if old.is_screened() => old.with_screened(shared, sp),
-                        _ => VcyclePlan::from_screened(shared, sp, &VcycleOptions::screened()),
+                        _ => VcyclePlan::from_screened(
+                            shared,
+                            sp,
+                            &VcycleOptions {
+                                keep_host_copies: !lean,
+                                ..VcycleOptions::screened()
+                            },
+                        ),
                     };
                 }
                 match (grid, old) {

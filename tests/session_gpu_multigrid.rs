@@ -677,8 +677,9 @@ fn a_device_without_f64_runs_the_device_multigrid_in_f32_and_meets_the_f64_resid
 }
 
 /// `Session::smooth` is a one-shot solve (a hierarchy without components; on the device a plan
-/// that drops its host copies, the hierarchy dropped before the upload): its multigrid solutions
-/// equal those of a `Smoother` kept for further alphas bit for bit, on the device and on the CPU.
+/// that drops its host copies, the hierarchy dropped before the upload): its `hessian` multigrid
+/// solutions equal those of a `Smoother` kept for further alphas bit for bit, on the device and
+/// on the CPU, and its `laplacian` ones agree to the solves' accuracy.
 #[test]
 fn one_shot_multigrid_smoothing_equals_the_kept_smoother_bit_for_bit() {
     let bits = |s: &Solution| s.values[0].iter().map(|v| v.to_bits()).collect::<Vec<_>>();
@@ -707,5 +708,27 @@ fn one_shot_multigrid_smoothing_equals_the_kept_smoother_bit_for_bit() {
             .solve(2e-3, std::slice::from_ref(&f), &mg, &mut |_| true)
             .expect("re-solve");
         assert!(next.stats.relative_residual <= 1e-8);
+        // `laplacian`: the one-shot screened Poisson hierarchy sums its Galerkin products
+        // otherwise (no components), so the solutions agree to the solves' accuracy.
+        let once = session
+            .smooth(Domain::Grid(&g), Energy::Laplacian, 1e-3, std::slice::from_ref(&f), &mg)
+            .expect("one-shot");
+        let mut smoother = session.smoother(Domain::Grid(&g), Energy::Laplacian).expect("smoother");
+        let kept = smoother
+            .solve(1e-3, std::slice::from_ref(&f), &mg, &mut |_| true)
+            .expect("kept");
+        assert_eq!(once.stats.preconditioner, kept.stats.preconditioner);
+        assert!(once.stats.relative_residual <= 1e-8, "{}", once.stats.relative_residual);
+        assert!(
+            once.stats.iterations.abs_diff(kept.stats.iterations) <= 1,
+            "{}",
+            once.stats.backend
+        );
+        let scale = kept.values[0].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let diff = once.values[0]
+            .iter()
+            .zip(&kept.values[0])
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        assert!(diff <= 1e-6 * scale, "{}: {diff:e} of {scale:e}", once.stats.backend);
     }
 }

@@ -1127,11 +1127,13 @@ impl SmoothingProblem {
         self.one_shot
     }
 
-    /// Drops the grid hierarchy (a one-shot device solve, whose plan holds the matrices it
-    /// needs, frees them with it); a later multigrid solve builds it anew.
+    /// Drops the grid hierarchy and the screened Poisson preconditioner (a one-shot device
+    /// solve, whose plan holds the matrices it needs, frees them with it); a later multigrid
+    /// solve builds them anew.
     pub fn drop_multigrid(&mut self) {
         self.mg = None;
         self.mg_stale = true;
+        self.screened = None;
     }
 
     /// The aggregation AMG hierarchy (meshes), once a multigrid solve has built it.
