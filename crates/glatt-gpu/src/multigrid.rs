@@ -268,7 +268,8 @@
 //! `laplacian` at 1024^2 0.52 GB (0.66 before the screened plans shared the system) against
 //! 1.12 / 0.82 GB; 0.49 GB once the plan dropped `S`, its prolongations and `M` at the upload
 //! (its plan, layout and device buffers 0.20 GB instead of 0.30 GB, against faer's factor of
-//! 0.92 GB; the peak is the screened hierarchy's set-up).
+//! 0.92 GB), 0.42 GB with the one-shot screened hierarchy
+//! ([`glatt_core::screened::ScreenedPoisson::one_shot`]: 0.18 instead of 0.26 GB at its set-up).
 
 use crate::block::{reindex, BlockForm, PaddedLevel, TransferForm};
 use crate::context::GpuContext;
