@@ -536,7 +536,7 @@ mod tests {
     use crate::grid::disk_two_holes;
     use crate::mesh::TriMesh;
     use crate::solver::{dot, pcg, relative_residual, IdentityPreconditioner};
-    use crate::{Discretization, Energy};
+    use crate::{Discretization, Energy, GridDomain};
 
     fn system(d: &dyn Discretization, alpha: f64) -> CsrMatrix {
         let q = d.energy_matrix(Energy::Laplacian).expect("Q");
@@ -610,27 +610,36 @@ mod tests {
         assert!(pcg(&a, &IdentityPreconditioner, &b, &mut x, 1e-8, 4 * large, &mut |_| true).is_err());
     }
 
+    /// The layout of grid `g`'s unknowns.
+    fn grid_layout(g: &GridDomain) -> ScreenedLayout<'_> {
+        ScreenedLayout::Grid {
+            rows: g.rows(),
+            cols: g.cols(),
+            nodes: g.nodes(),
+        }
+    }
+
+    /// Asserts that `a` and `b` apply the same preconditioner to `r` (to `1e-10` of its size).
+    fn assert_applies_alike(a: &ScreenedPoisson, b: &ScreenedPoisson, r: &[f64]) {
+        let (mut z1, mut z2) = (vec![0.0; r.len()], vec![0.0; r.len()]);
+        a.apply(r, &mut z1);
+        b.apply(r, &mut z2);
+        let diff = z1.iter().zip(&z2).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        let scale = z2.iter().map(|v| v.abs()).fold(0.0, f64::max);
+        assert!(diff <= 1e-10 * scale, "difference {diff} of {scale}");
+    }
+
     /// A new alpha only refills values: the result equals a preconditioner built at that alpha.
     #[test]
     fn set_alpha_equals_a_fresh_build() {
         let g = disk_two_holes(41);
         let l = fd_graph_laplacian(&g).expect("K");
         let mass = g.mass_diagonal();
-        let layout = ScreenedLayout::Grid {
-            rows: g.rows(),
-            cols: g.cols(),
-            nodes: g.nodes(),
-        };
+        let layout = grid_layout(&g);
         let mut p = ScreenedPoisson::new(&l, &mass, 1e-3, &layout).expect("preconditioner");
         p.set_alpha(2e-2).expect("rebuild");
         let fresh = ScreenedPoisson::new(&l, &mass, 2e-2, &layout).expect("preconditioner");
-        let r = rhs(mass.len());
-        let (mut z1, mut z2) = (vec![0.0; r.len()], vec![0.0; r.len()]);
-        p.apply(&r, &mut z1);
-        fresh.apply(&r, &mut z2);
-        let diff = z1.iter().zip(&z2).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-        let scale = z2.iter().map(|v| v.abs()).fold(0.0, f64::max);
-        assert!(diff <= 1e-10 * scale, "difference {diff} of {scale}");
+        assert_applies_alike(&p, &fresh, &rhs(mass.len()));
         assert!(p.set_alpha(1.0).is_err() && p.set_alpha(f64::NAN).is_err());
     }
 
@@ -641,20 +650,8 @@ mod tests {
         let g = disk_two_holes(41);
         let l = fd_graph_laplacian(&g).expect("K");
         let mass = g.mass_diagonal();
-        let layout = ScreenedLayout::Grid {
-            rows: g.rows(),
-            cols: g.cols(),
-            nodes: g.nodes(),
-        };
+        let layout = grid_layout(&g);
         let r = rhs(mass.len());
-        let close = |a: &ScreenedPoisson, b: &ScreenedPoisson| {
-            let (mut z1, mut z2) = (vec![0.0; r.len()], vec![0.0; r.len()]);
-            a.apply(&r, &mut z1);
-            b.apply(&r, &mut z2);
-            let diff = z1.iter().zip(&z2).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
-            let scale = z2.iter().map(|v| v.abs()).fold(0.0, f64::max);
-            assert!(diff <= 1e-10 * scale, "difference {diff} of {scale}");
-        };
         let mut lean = ScreenedPoisson::one_shot(&l, &mass, 1e-3, &layout).expect("one-shot");
         let full = ScreenedPoisson::new(&l, &mass, 1e-3, &layout).expect("full");
         assert!(
@@ -663,7 +660,7 @@ mod tests {
             lean.memory_bytes(),
             full.memory_bytes()
         );
-        close(&lean, &full);
+        assert_applies_alike(&lean, &full, &r);
         for alpha in [2e-2, 0.4, 1e-3] {
             lean.set_alpha(alpha).expect("new alpha");
             let fresh = ScreenedPoisson::new(&l, &mass, alpha, &layout).expect("fresh");
@@ -675,7 +672,7 @@ mod tests {
                 .map(|(a, b)| (a - b).abs() / b.abs().max(1e-300))
                 .fold(0.0, f64::max);
             assert!(s_diff <= 1e-13, "alpha {alpha}: S differs by {s_diff:e}");
-            close(&lean, &fresh);
+            assert_applies_alike(&lean, &fresh, &r);
         }
         assert!(lean.set_alpha(1.0).is_err());
     }
