@@ -614,7 +614,7 @@ impl SolveStats {
 /// the true residual `b - A x` can reach, and the iterates it adds differ from each other by
 /// less than any residual can certify. Measured on the disk with two holes, alpha 1e-3,
 /// tolerance 1e-8, `laplacian` at 1024^2 (CPU screened multigrid PCG, f64, plain recurrence
-/// from zero): the true residual stops at 2.6e-6 from iteration 17 on while the recurrence needs
+/// from zero): the true residual stays at 2.6-2.8e-6 from iteration 17 on while the recurrence needs
 /// 21 iterations to reach 5e-9; the 17th iterate differs from the 30th by 1.6e-11 (relative
 /// 2-norm), either from faer's direct solution by 2.3e-7. With the probe (`examples/mg_bench.rs
 /// --accept-roundoff`, 1024^2): `laplacian` 22 instead of 29 iterations on the CPU, 17 instead
