@@ -344,8 +344,8 @@ impl Session {
     /// A one-shot solve ([`SmoothingProblem::set_one_shot`]): a grid multigrid hierarchy is
     /// built without the components that make new alphas cheap (about half its memory), and the
     /// device V-cycle of a grid `hessian` or `laplacian` system drops the hierarchy and the
-    /// plan's host copies before its uploads ([`VcycleOptions::keep_host_copies`]). Use [`Session::smoother`] for
-    /// repeated solves.
+    /// plan's host copies before its uploads ([`VcycleOptions::keep_host_copies`]). Use
+    /// [`Session::smoother`] for repeated solves.
     pub fn smooth_with_progress(
         &self,
         domain: Domain<'_>,

@@ -1740,20 +1740,35 @@ mod tests {
     /// new alpha its hierarchy (recomputed Galerkin products) equals a fresh one-shot problem's
     /// bit for bit, while the other's refilled components round differently, and both solves
     /// (warm-started) meet the tolerance and agree.
-    #[test]
-    fn one_shot_problems_build_a_lean_hierarchy_and_solve_alike() {
+    /// The 64^2 disk with two holes, smooth data, multigrid options, and a one-shot and a kept
+    /// `energy` smoothing problem on it.
+    fn one_shot_and_kept(
+        energy: Energy,
+    ) -> (
+        crate::GridDomain,
+        Vec<f64>,
+        SolveOptions,
+        SmoothingProblem,
+        SmoothingProblem,
+    ) {
         let g = crate::grid::disk_two_holes(64);
         let f: Vec<f64> = g.positions().iter().map(|p| (5.0 * p[0]).sin() + p[1] * p[1]).collect();
-        let data = std::slice::from_ref(&f);
         let opts = SolveOptions {
             solver: SolverKind::Multigrid,
             ..SolveOptions::default()
         };
-        let (mut lean, mut full) = (
-            SmoothingProblem::new(&g, Energy::Hessian).expect("problem"),
-            SmoothingProblem::new(&g, Energy::Hessian).expect("problem"),
+        let (mut lean, full) = (
+            SmoothingProblem::new(&g, energy).expect("problem"),
+            SmoothingProblem::new(&g, energy).expect("problem"),
         );
         lean.set_one_shot(true);
+        (g, f, opts, lean, full)
+    }
+
+    #[test]
+    fn one_shot_problems_build_a_lean_hierarchy_and_solve_alike() {
+        let (g, f, opts, mut lean, mut full) = one_shot_and_kept(Energy::Hessian);
+        let data = std::slice::from_ref(&f);
         assert!(lean.is_one_shot() && !full.is_one_shot());
         let bits = |s: &Solution| s.values[0].iter().map(|v| v.to_bits()).collect::<Vec<_>>();
         let solve = |p: &mut SmoothingProblem, alpha: f64| p.solve(alpha, data, &opts, &mut |_| true).expect("solves");
@@ -1798,18 +1813,8 @@ mod tests {
     /// solutions (to the solves' accuracy) before and after a new alpha.
     #[test]
     fn one_shot_laplacian_builds_a_lean_screened_preconditioner() {
-        let g = crate::grid::disk_two_holes(64);
-        let f: Vec<f64> = g.positions().iter().map(|p| (5.0 * p[0]).sin() + p[1] * p[1]).collect();
+        let (_, f, opts, mut lean, mut full) = one_shot_and_kept(Energy::Laplacian);
         let data = std::slice::from_ref(&f);
-        let opts = SolveOptions {
-            solver: SolverKind::Multigrid,
-            ..SolveOptions::default()
-        };
-        let (mut lean, mut full) = (
-            SmoothingProblem::new(&g, Energy::Laplacian).expect("problem"),
-            SmoothingProblem::new(&g, Energy::Laplacian).expect("problem"),
-        );
-        lean.set_one_shot(true);
         for alpha in [1e-3, 3e-2] {
             let solve = |p: &mut SmoothingProblem| p.solve(alpha, data, &opts, &mut |_| true).expect("solves");
             let (a, b) = (solve(&mut lean), solve(&mut full));

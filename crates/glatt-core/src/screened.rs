@@ -196,8 +196,9 @@ pub struct ScreenedPoisson {
     /// `L` and `M` on the pattern of `s` (empty when built one-shot).
     l_values: Vec<f64>,
     m_values: Vec<f64>,
-    /// Built one-shot ([`ScreenedPoisson::one_shot`]): the mass of `s`'s rows (else empty).
-    s_mass: Vec<f64>,
+    /// Built one-shot ([`ScreenedPoisson::one_shot`]): no components, `l_values` and `m_values`
+    /// empty.
+    one_shot: bool,
     alpha: f64,
     cycle: Cycle,
     setup_seconds: f64,
@@ -341,10 +342,10 @@ impl ScreenedPoisson {
             }
         };
         // One-shot: no components; a new alpha refills S from itself and the mass of its rows.
-        let (l_values, m_values, s_mass) = if one_shot {
-            (Vec::new(), Vec::new(), mass.to_vec())
+        let (l_values, m_values) = if one_shot {
+            (Vec::new(), Vec::new())
         } else {
-            (l_values, m_values, Vec::new())
+            (l_values, m_values)
         };
         Ok(Self {
             mass: mass_full.to_vec(),
@@ -352,7 +353,7 @@ impl ScreenedPoisson {
             s,
             l_values,
             m_values,
-            s_mass,
+            one_shot,
             alpha,
             cycle,
             setup_seconds: t.elapsed().as_secs_f64(),
@@ -367,7 +368,7 @@ impl ScreenedPoisson {
         }
         let t = Instant::now();
         let (c, s_w) = weights(alpha)?;
-        if self.s_mass.is_empty() {
+        if !self.one_shot {
             for ((v, lv), mv) in self.s.values_mut().iter_mut().zip(&self.l_values).zip(&self.m_values) {
                 *v = c * mv - s_w * lv;
             }
@@ -383,7 +384,12 @@ impl ScreenedPoisson {
                 .collect();
             let values = self.s.values_mut();
             values.iter_mut().for_each(|v| *v *= ratio);
-            for (d, m) in diagonal.into_iter().zip(&self.s_mass) {
+            // The mass of S's rows: all unknowns', or the interior ones'.
+            for (i, d) in diagonal.into_iter().enumerate() {
+                let m = self
+                    .natural
+                    .as_ref()
+                    .map_or(self.mass[i], |nat| self.mass[nat.interior[i]]);
                 if let Some(k) = d {
                     values[k] += shift * m;
                 }
@@ -441,11 +447,11 @@ impl ScreenedPoisson {
         self.rebuild_seconds
     }
 
-    /// Bytes held: `S` and its two component value arrays (one-shot: the mass of its rows), the
-    /// mass, and the grid hierarchy beyond `S` (the AMG hierarchy of meshes is not counted).
+    /// Bytes held: `S` and its two component value arrays (none one-shot), the mass, and the
+    /// grid hierarchy beyond `S` (the AMG hierarchy of meshes is not counted).
     pub fn memory_bytes(&self) -> usize {
         let s = self.s.memory_bytes();
-        let own = s + (self.l_values.len() + self.m_values.len() + self.s_mass.len() + self.mass.len()) * 8;
+        let own = s + (self.l_values.len() + self.m_values.len() + self.mass.len()) * 8;
         own + self.cycle.memory_bytes()
     }
 

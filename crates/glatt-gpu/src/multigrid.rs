@@ -3345,7 +3345,7 @@ impl GpuVcycle {
                 rhs = Cow::Owned(plain_residual(a0, &c, b));
                 offset = Some(c);
             }
-            let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let norm = glatt_core::solver::norm;
             let (nb, nr) = (norm(b), norm(&rhs));
             // Where `C b` alone meets the target, no iteration (and no tolerance beyond 1).
             let (iterations, relative) = if offset.is_some() && nr <= rule.tol * nb {
