@@ -497,6 +497,9 @@ fn main() -> Result<(), GlattError> {
             };
             let plan_seconds = t_plan.elapsed().as_secs_f64();
             drop(hierarchy);
+            // The plan's stencil forms, named before the upload (a plan without its host copies
+            // drops them there).
+            let stencil_form = stencil_matrices(&plan);
             let gpu = GpuVcycle::with_precision(&ctx, plan, precision)?;
             // One V-cycle first (the device's first dispatches), then the timed solve.
             gpu.apply(&b)?;
@@ -522,7 +525,7 @@ fn main() -> Result<(), GlattError> {
                 ("deflated", gpu.is_deflated().to_string()),
                 ("levels", format!("{:?}", gpu.plan().level_sizes())),
                 ("storage", s(storage.name())),
-                ("stencil_form", stencil_matrices(gpu.plan())),
+                ("stencil_form", stencil_form),
                 ("block_rows", format!("{:?}", gpu.block_rows())),
                 ("window_rows", format!("{:?}", gpu.window_rows())),
                 ("transfer_rows", pairs(&gpu.transfer_rows())),

@@ -24,6 +24,9 @@ pub struct GpuOptions {
     pub without_f64: bool,
 }
 
+/// Bytes of queue writes an upload stages before it submits them ([`GpuContext::buffer_with`]).
+pub(crate) const STAGING_FLUSH_BYTES: u64 = 8 << 20;
+
 /// A wgpu device and queue with what glatt needs to know about them.
 ///
 /// Cheap to clone (wgpu handles are reference counted). Build one with [`GpuContext::new`], or
@@ -375,6 +378,49 @@ impl GpuContext {
         })
     }
 
+    /// Creates a buffer holding `bytes` ([`Self::buffer`], then `write_buffer`) through `staged`,
+    /// the bytes written since the last flush: once they pass [`STAGING_FLUSH_BYTES`] the writes
+    /// are submitted and waited for, so that the queue's staging copies of an upload of many
+    /// buffers stay within about that size instead of the upload's whole size (on a software
+    /// adapter they are host memory beside the buffers: 82 MB more at the peak of a 1024^2
+    /// `laplacian` V-cycle upload).
+    pub(crate) fn buffer_with(
+        &self,
+        label: &str,
+        bytes: &[u8],
+        usage: wgpu::BufferUsages,
+        staged: &std::cell::Cell<u64>,
+    ) -> Result<wgpu::Buffer, GlattError> {
+        let b = self.buffer(label, bytes.len() as u64, usage | wgpu::BufferUsages::COPY_DST)?;
+        self.write_with(&b, bytes, staged)?;
+        Ok(b)
+    }
+
+    /// Writes `bytes` to the start of `buffer` through `staged` ([`Self::buffer_with`]).
+    pub(crate) fn write_with(
+        &self,
+        buffer: &wgpu::Buffer,
+        bytes: &[u8],
+        staged: &std::cell::Cell<u64>,
+    ) -> Result<(), GlattError> {
+        self.queue.write_buffer(buffer, 0, bytes);
+        staged.set(staged.get() + bytes.len() as u64);
+        if staged.get() >= STAGING_FLUSH_BYTES {
+            self.flush_writes(staged)?;
+        }
+        Ok(())
+    }
+
+    /// Submits the queue's pending writes and waits for them ([`Self::buffer_with`]).
+    pub(crate) fn flush_writes(&self, staged: &std::cell::Cell<u64>) -> Result<(), GlattError> {
+        if staged.get() > 0 {
+            self.queue.submit([]);
+            self.wait()?;
+            staged.set(0);
+        }
+        Ok(())
+    }
+
     /// Waits for all submitted work; a poll failure (device lost, timeout) is an error.
     pub(crate) fn wait(&self) -> Result<(), GlattError> {
         self.device
@@ -422,5 +468,53 @@ impl GpuContext {
         };
         staging.unmap();
         Ok(data)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::cell::Cell;
+
+    /// Writes through `buffer_with` submit once the staged bytes pass the threshold (the count
+    /// starts over) and every buffer holds what was written, flushed or not.
+    #[test]
+    fn staged_uploads_flush_past_the_threshold_and_keep_their_contents() {
+        let ctx = match GpuContext::new(&crate::GpuOptions::default()) {
+            Ok(c) => c,
+            Err(e) => {
+                let required = std::env::var("GLATT_REQUIRE_GPU").is_ok_and(|v| !v.is_empty() && v != "0");
+                assert!(!required, "GLATT_REQUIRE_GPU is set but no GPU adapter is usable: {e}");
+                return;
+            }
+        };
+        let quarter = (STAGING_FLUSH_BYTES / 4) as usize;
+        let staged = Cell::new(0u64);
+        let usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC;
+        let contents: Vec<Vec<u8>> = (0..6u8)
+            .map(|k| (0..quarter).map(|i| (i as u8) ^ k).collect())
+            .collect();
+        let mut buffers = Vec::new();
+        let mut counts = Vec::new();
+        for c in &contents {
+            buffers.push(ctx.buffer_with("staged", c, usage, &staged).expect("buffer"));
+            counts.push(staged.get());
+        }
+        let q = quarter as u64;
+        assert_eq!(counts, [q, 2 * q, 3 * q, 0, q, 2 * q]);
+        let staging = ctx
+            .buffer(
+                "readback",
+                q,
+                wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            )
+            .expect("staging");
+        for (b, c) in buffers.iter().zip(&contents) {
+            let enc = ctx.device.create_command_encoder(&Default::default());
+            let data = ctx.read_back(enc, &[(b, 0, q)], &staging).expect("read back");
+            assert!(data == *c);
+        }
+        ctx.flush_writes(&staged).expect("flush");
+        assert_eq!(staged.get(), 0);
     }
 }

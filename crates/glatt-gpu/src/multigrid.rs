@@ -846,6 +846,20 @@ impl DeviceLayout {
     fn new(
         plan: &VcyclePlan,
         previous: Option<(&DeviceLayout, &VcyclePlan)>,
+        limits: (usize, usize, usize),
+    ) -> Result<Self, GlattError> {
+        let mut layout = Self::without_system(plan, previous, limits)?;
+        layout.add_system(plan, previous.map(|p| p.0))?;
+        Ok(layout)
+    }
+
+    /// [`DeviceLayout::new`] but for a screened Poisson plan's smoothing system and `M`
+    /// ([`DeviceLayout::add_system`]), so that a plan that drops its host copies can drop them
+    /// (`S` among them) before the layout re-indexes the system (at 1024^2 `laplacian` a
+    /// 100 MB transient beside the plan's 57 MB of `S` and stencil form).
+    fn without_system(
+        plan: &VcyclePlan,
+        previous: Option<(&DeviceLayout, &VcyclePlan)>,
         (max_groups, max_reals, tile_rows): (usize, usize, usize),
     ) -> Result<Self, GlattError> {
         let (previous, previous_plan) = (previous.map(|p| p.0), previous.map(|p| p.1));
@@ -946,10 +960,24 @@ impl DeviceLayout {
             (previous.map(|p| &p.pt), previous_plan.map(|p| &p.pt)),
             false,
         )?;
-        // Screened Poisson plans: the smoothing system and `M` on level 0's layout (no `M` where
-        // the program folds a uniform one into a smoothing step).
+        Ok(Self {
+            levels,
+            blocks,
+            a,
+            p,
+            pt,
+            system: None,
+            mass: None,
+        })
+    }
+
+    /// Screened Poisson plans: the storage of the smoothing system and `M` on level 0's layout
+    /// (no `M` where the program folds a uniform one into a smoothing step); `previous` as for
+    /// [`DeviceLayout::new`]. Nothing for other plans.
+    fn add_system(&mut self, plan: &VcyclePlan, previous: Option<&DeviceLayout>) -> Result<(), GlattError> {
+        let stencil = plan.options.stencil_form;
         let with_mass = uses_mass(&plan.program);
-        let (system, mass) = match (&plan.screened, &levels[0]) {
+        (self.system, self.mass) = match (&plan.screened, &self.levels[0]) {
             (Some(sc), Some(l0)) => (
                 Some(DeviceMatrix::padded(
                     &sc.system,
@@ -968,15 +996,7 @@ impl DeviceLayout {
             ),
             _ => (None, None),
         };
-        Ok(Self {
-            levels,
-            blocks,
-            a,
-            p,
-            pt,
-            system,
-            mass,
-        })
+        Ok(())
     }
 
     /// Drops the re-indexed copy of a screened plan's smoothing system where its stencil form
@@ -989,6 +1009,17 @@ impl DeviceLayout {
             }
         }
         Ok(())
+    }
+
+    /// After the upload of a plan that dropped its host copies ([`VcyclePlan::drop_uploaded`]):
+    /// drops the re-indexed matrices, stencil forms and row lists, keeping the padded levels
+    /// (which embed and extract the solve's vectors) and the block and transfer forms' lists
+    /// (which [`GpuVcycle::block_rows`] and its siblings count).
+    fn drop_uploaded(&mut self) {
+        let matrices = self.a.iter_mut().chain(&mut self.p).chain(&mut self.pt);
+        for dm in matrices.chain(self.system.iter_mut()).chain(self.mass.iter_mut()) {
+            (dm.csr, dm.form, dm.list) = (None, None, None);
+        }
     }
 
     /// Length of level `l`'s device vectors.
@@ -1613,8 +1644,23 @@ impl VcyclePlan {
         if let Some(sc) = self.screened.as_mut().filter(|_| !uses_mass(&self.program)) {
             sc.mass = Arc::unwrap_or_clone(empty(&sc.mass)?);
         }
+        // On a padded level 0 the device stores the smoothing system in a form of its own.
+        if layout.levels.first().is_some_and(Option::is_some) {
+            self.forms.system = None;
+        }
         self.released = true;
         Ok(())
+    }
+
+    /// After the upload of a plan that dropped its host copies: drops what only the CPU twin,
+    /// new values and the device layout's construction read (the diagonals `D^-1`, the stencil,
+    /// block and transfer forms, of which the layout made the device's own), keeping the
+    /// shapes, the PCG operator and what the host's coarse correction multiplies by.
+    fn drop_uploaded(&mut self) {
+        self.inv_diag.iter_mut().for_each(|d| *d = Vec::new());
+        self.forms = Forms::default();
+        self.blocks.iter_mut().for_each(|b| *b = None);
+        self.transfers.iter_mut().for_each(|t| *t = (None, None));
     }
 
     /// The number of levels the cycle visits.
@@ -1869,7 +1915,8 @@ impl VcyclePlan {
 
     /// The plan's stencil form of `m` ([`crate::stencil`]), which the CPU twin multiplies by and
     /// the device stores where neither level of `m` is in block form (beside one, the device
-    /// re-encodes the re-indexed matrix itself).
+    /// re-encodes the re-indexed matrix itself). `None` once a plan that dropped its host copies
+    /// is uploaded ([`VcycleOptions::keep_host_copies`]).
     pub fn stencil_form(&self, m: Matrix) -> Option<&StencilForm> {
         self.forms.of(m)
     }
@@ -1884,7 +1931,7 @@ impl VcyclePlan {
     }
 
     /// The plan's stencil form of [`VcyclePlan::pcg_operator`] (the device's where level 0 is
-    /// not in block form).
+    /// not in block form; `None` as for [`VcyclePlan::stencil_form`]).
     pub fn pcg_operator_form(&self) -> Option<&StencilForm> {
         match &self.screened {
             Some(_) => self.forms.system.as_ref(),
@@ -2343,7 +2390,7 @@ impl GpuVcycle {
         let max_groups = ctx.device.limits().max_compute_workgroups_per_dimension as usize;
         let max_reals = (ctx.device.limits().max_storage_buffer_binding_size / size as u64) as usize;
         let tile_rows = tile_rows(ctx, &plan.options);
-        let mut layout = DeviceLayout::new(&plan, None, (max_groups, max_reals, tile_rows))?;
+        let mut layout = DeviceLayout::without_system(&plan, None, (max_groups, max_reals, tile_rows))?;
         // The window blocks' coefficients (from the level operators, which the plan may drop).
         let window_coefs: Vec<Option<Vec<f64>>> = layout
             .blocks
@@ -2358,9 +2405,15 @@ impl GpuVcycle {
             })
             .collect::<Result<_, _>>()?;
         let mut plan = plan;
-        if !plan.options.keep_host_copies {
+        // A plan that drops its host copies drops them before the layout re-indexes a screened
+        // Poisson plan's smoothing system, then the layout's re-indexed copy of it.
+        let release = !plan.options.keep_host_copies;
+        if release {
             let keep = HostCoarse::level(&plan).filter(|_| real == Real::F32);
             plan.release(&layout, keep)?;
+        }
+        layout.add_system(&plan, None)?;
+        if release {
             layout.release()?;
         }
         let max_rows = max_groups * MG_WG as usize;
@@ -2392,11 +2445,11 @@ impl GpuVcycle {
         .chain(tiled.then_some(&shaders::MG_BLOCK2))
         .map(|k| ctx.compute_pipeline(k, real, &[]))
         .collect::<Result<Vec<_>, _>>()?;
-        let storage = |label: &str, bytes: &[u8]| -> Result<wgpu::Buffer, GlattError> {
-            let b = ctx.buffer(label, bytes.len() as u64, STORAGE)?;
-            ctx.queue.write_buffer(&b, 0, bytes);
-            Ok(b)
-        };
+        // Uploads flush their staging copies every few MB (`GpuContext::buffer_with`); vectors
+        // that start at zero are not written at all (wgpu zero-initialises every buffer).
+        let staged = std::cell::Cell::new(0u64);
+        let storage = |label: &str, bytes: &[u8]| ctx.buffer_with(label, bytes, STORAGE, &staged);
+        let zeroed = |label: &str, reals: usize| ctx.buffer(label, (reals * size) as u64, STORAGE);
         // A matrix as the device stores it (`dm`; `m` the plan's).
         let upload = |label: &str, m: &CsrMatrix, dm: &DeviceMatrix| -> Result<DeviceCsr, GlattError> {
             let dev = dm.matrix(m);
@@ -2483,16 +2536,16 @@ impl GpuVcycle {
         }
         let vectors: Vec<[wgpu::Buffer; SLOTS]> = (0..plan.ops.len())
             .map(|l| {
-                let z = vec![0u8; layout.len(&plan, l) * size];
+                let z = layout.len(&plan, l);
                 // `Y` is used on level 0 of screened Poisson plans only (8 bytes elsewhere).
-                let y = if l == 0 && plan.screened.is_some() { z.len() } else { 8 };
+                let y = if l == 0 && plan.screened.is_some() { z } else { 8 / size };
                 Ok([
-                    storage("multigrid b", &z)?,
-                    storage("multigrid x", &z)?,
-                    storage("multigrid t1", &z)?,
-                    storage("multigrid t2", &z)?,
-                    storage("multigrid r", &z)?,
-                    storage("multigrid y", &vec![0u8; y])?,
+                    zeroed("multigrid b", z)?,
+                    zeroed("multigrid x", z)?,
+                    zeroed("multigrid t1", z)?,
+                    zeroed("multigrid t2", z)?,
+                    zeroed("multigrid r", z)?,
+                    zeroed("multigrid y", y)?,
                 ])
             })
             .collect::<Result<_, GlattError>>()?;
@@ -2634,18 +2687,17 @@ impl GpuVcycle {
         let n0 = layout.len(&plan, 0);
         let g0 = groups(n0) as usize;
         let (pcg_len, partial_len) = if real == Real::F32 { (1, 1) } else { (n0, g0) };
-        let zero = vec![0u8; pcg_len * size];
-        let xv = storage("pcg x", &zero)?;
-        let pv = storage("pcg p", &zero)?;
-        let qv = storage("pcg q", &zero)?;
+        let xv = zeroed("pcg x", pcg_len)?;
+        let pv = zeroed("pcg p", pcg_len)?;
+        let qv = zeroed("pcg q", pcg_len)?;
         // PCG on a level 0 in block form: q = -(0 - A p) by the smoothing kernels (the f32
         // PCG runs on the host, but its placeholders are bound the same way).
         let block_q = layout.blocks[0].is_some() && plan.screened.is_none();
         // The zero right-hand side of `q = -(0 - A p)` through the smoothing kernels.
-        let zv = storage("pcg zero", if block_q { &zero[..] } else { &[0u8; 16] })?;
+        let zv = zeroed("pcg zero", if block_q { pcg_len } else { 16 / size })?;
         let partials = [
-            storage("pcg partials", &vec![0u8; partial_len * size])?,
-            storage("pcg partials", &vec![0u8; partial_len * size])?,
+            zeroed("pcg partials", partial_len)?,
+            zeroed("pcg partials", partial_len)?,
         ];
         let staging = ctx.buffer(
             "pcg staging",
@@ -2766,6 +2818,12 @@ impl GpuVcycle {
         );
         resident.extend([xv, pv, qv, zv, u_q, u_dot, u_x, u_r, u_p, staging]);
         resident.extend(partials);
+        // Nothing the device holds is read from the host again once the plan dropped its host
+        // copies (the CPU twin and new values refuse such a plan).
+        if plan.released {
+            plan.drop_uploaded();
+            layout.drop_uploaded();
+        }
         Ok(Self {
             ctx: ctx.clone(),
             plan,
@@ -2905,9 +2963,11 @@ impl GpuVcycle {
             writes.push((buf, op_params(&plan, &layout, op).bytes(real)));
         }
         let host_coarse = self.host_coarse.as_ref().map(|h| h.refactored(&plan)).transpose()?;
-        let q = &self.ctx.queue;
+        // Staged a few MB at a time, each host copy freed once written (only losing the device
+        // can fail a write now).
+        let staged = std::cell::Cell::new(0u64);
         for (buf, data) in writes {
-            q.write_buffer(buf, 0, &data);
+            self.ctx.write_with(buf, &data, &staged)?;
         }
         self.host_coarse = host_coarse;
         self.ctx.scoped("multigrid update", || ())?;

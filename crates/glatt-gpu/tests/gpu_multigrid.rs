@@ -1299,16 +1299,28 @@ fn a_plan_that_drops_its_host_copies_frees_them_and_solves_alike() {
         let held = plan.memory_bytes();
         let lean = GpuVcycle::with_precision(&ctx, plan, precision).expect("upload");
         let released = lean.plan().memory_bytes();
-        eprintln!("{precision:?}: plan bytes {held} before the upload, {released} after");
+        eprintln!(
+            "{precision:?}: plan bytes {held} before the upload, {released} after; host bytes {} (kept {})",
+            lean.host_bytes(),
+            kept.host_bytes()
+        );
         assert!(lean.plan().released_host_copies() && !kept.plan().released_host_copies());
         // At 96^2 the f32 cycle's host level is level 1, which stays with P_0 (only P_0^T
         // goes); in f64 the coarse operators and the re-indexed transfers go.
         let most = if precision == Precision::F64 {
-            held * 55 / 100
+            held * 50 / 100
         } else {
-            held * 95 / 100
+            held * 90 / 100
         };
         assert!(released < most, "{released} of {held} bytes left");
+        // After the upload the layout keeps its padded maps and block lists only (in f32 beside
+        // the host level's factor, which both hold: 3.4 of 4.4 MB kept).
+        let (lean_host, kept_host) = (lean.host_bytes(), kept.host_bytes());
+        let fraction = if precision == Precision::F64 { 10 } else { 85 };
+        assert!(
+            lean_host * 100 < kept_host * fraction,
+            "host bytes {lean_host} of {kept_host}"
+        );
         assert_eq!(lean.device_bytes(), kept.device_bytes());
         assert_same_cycle_and_solve(&lean, &kept, &a, (&r, &b));
         let mut z = vec![0.0; n];
@@ -1363,8 +1375,11 @@ fn a_screened_plan_shares_its_system_and_drops_the_padded_copy() {
         kept.host_bytes(),
         lean.host_bytes()
     );
-    assert!(lean.host_bytes() + a.memory_bytes() * 9 / 10 <= kept.host_bytes());
-    assert!(released < held / 2, "{released} of {held} bytes left");
+    // After the upload the layout keeps its padded maps and block lists, the plan no diagonals
+    // and no stencil, block or transfer forms.
+    assert!(lean.host_bytes() * 10 < kept.host_bytes());
+    assert!(released * 10 < held * 3, "{released} of {held} bytes left");
+    assert!(lean.plan().pcg_operator_form().is_none() && kept.plan().pcg_operator_form().is_some());
     assert_eq!(lean.device_bytes(), kept.device_bytes());
     let r: Vec<f64> = Rng::new(29).vec(a.nrows()).iter().map(|v| v - 0.5).collect();
     assert_same_cycle_and_solve(&lean, &kept, &a, (&r, &b));
