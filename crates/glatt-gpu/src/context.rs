@@ -396,17 +396,22 @@ impl GpuContext {
         Ok(b)
     }
 
-    /// Writes `bytes` to the start of `buffer` through `staged` ([`Self::buffer_with`]).
+    /// Writes `bytes` to the start of `buffer` through `staged` ([`Self::buffer_with`]), in
+    /// pieces of at most [`STAGING_FLUSH_BYTES`], so that a buffer larger than that stages no
+    /// more of itself at once either.
     pub(crate) fn write_with(
         &self,
         buffer: &wgpu::Buffer,
         bytes: &[u8],
         staged: &std::cell::Cell<u64>,
     ) -> Result<(), GlattError> {
-        self.queue.write_buffer(buffer, 0, bytes);
-        staged.set(staged.get() + bytes.len() as u64);
-        if staged.get() >= STAGING_FLUSH_BYTES {
-            self.flush_writes(staged)?;
+        let piece = STAGING_FLUSH_BYTES as usize;
+        for (k, chunk) in bytes.chunks(piece).enumerate() {
+            self.queue.write_buffer(buffer, (k * piece) as u64, chunk);
+            staged.set(staged.get() + chunk.len() as u64);
+            if staged.get() >= STAGING_FLUSH_BYTES {
+                self.flush_writes(staged)?;
+            }
         }
         Ok(())
     }
@@ -477,7 +482,8 @@ mod tests {
     use std::cell::Cell;
 
     /// Writes through `buffer_with` submit once the staged bytes pass the threshold (the count
-    /// starts over) and every buffer holds what was written, flushed or not.
+    /// starts over), a buffer larger than the threshold is written in pieces, and every buffer
+    /// holds what was written, flushed or not.
     #[test]
     fn staged_uploads_flush_past_the_threshold_and_keep_their_contents() {
         let ctx = match GpuContext::new(&crate::GpuOptions::default()) {
@@ -491,8 +497,12 @@ mod tests {
         let quarter = (STAGING_FLUSH_BYTES / 4) as usize;
         let staged = Cell::new(0u64);
         let usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC;
-        let contents: Vec<Vec<u8>> = (0..6u8)
-            .map(|k| (0..quarter).map(|i| (i as u8) ^ k).collect())
+        // Five quarters of the threshold, then one of two and a half thresholds.
+        let sizes = [quarter, quarter, quarter, quarter, quarter, 10 * quarter];
+        let contents: Vec<Vec<u8>> = sizes
+            .iter()
+            .zip(0u8..)
+            .map(|(&len, k)| (0..len).map(|i| ((i / 4099) as u8) ^ (i as u8) ^ k).collect())
             .collect();
         let mut buffers = Vec::new();
         let mut counts = Vec::new();
@@ -501,17 +511,21 @@ mod tests {
             counts.push(staged.get());
         }
         let q = quarter as u64;
+        // The large buffer in pieces of 4, 4 and 2 quarters: the first two flush (the first with
+        // the quarter before it), 2 quarters stay.
         assert_eq!(counts, [q, 2 * q, 3 * q, 0, q, 2 * q]);
         let staging = ctx
             .buffer(
                 "readback",
-                q,
+                10 * q,
                 wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             )
             .expect("staging");
         for (b, c) in buffers.iter().zip(&contents) {
             let enc = ctx.device.create_command_encoder(&Default::default());
-            let data = ctx.read_back(enc, &[(b, 0, q)], &staging).expect("read back");
+            let data = ctx
+                .read_back(enc, &[(b, 0, c.len() as u64)], &staging)
+                .expect("read back");
             assert!(data == *c);
         }
         ctx.flush_writes(&staged).expect("flush");

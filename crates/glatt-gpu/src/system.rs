@@ -279,12 +279,11 @@ impl GpuSystem {
         }
         let row_ptr: Vec<u32> = a.row_ptr().iter().map(|&v| v as u32).collect();
         let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
-        let op_a = ctx.buffer("csr row_ptr", (row_ptr.len() * 4) as u64, storage)?;
-        let op_b = ctx.buffer("csr col_idx", (a.nnz() * 4) as u64, storage)?;
-        let op_c = ctx.buffer("csr values", (a.nnz() * real.size()) as u64, storage)?;
-        ctx.queue.write_buffer(&op_a, 0, bytemuck::cast_slice(&row_ptr));
-        ctx.queue.write_buffer(&op_b, 0, bytemuck::cast_slice(a.col_idx()));
-        ctx.queue.write_buffer(&op_c, 0, &to_bytes(a.values(), real));
+        // Staged a few MB at a time (`GpuContext::buffer_with`).
+        let staged = std::cell::Cell::new(0u64);
+        let op_a = ctx.buffer_with("csr row_ptr", bytemuck::cast_slice(&row_ptr), storage, &staged)?;
+        let op_b = ctx.buffer_with("csr col_idx", bytemuck::cast_slice(a.col_idx()), storage, &staged)?;
+        let op_c = ctx.buffer_with("csr values", &to_bytes(a.values(), real), storage, &staged)?;
         let op_groups = (n as u32).div_ceil(WG);
         let max_dim = ctx.device.limits().max_compute_workgroups_per_dimension;
         let op_dispatch = split_groups(op_groups, max_dim);
