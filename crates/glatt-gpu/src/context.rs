@@ -382,8 +382,8 @@ impl GpuContext {
     /// the bytes written since the last flush: once they pass [`STAGING_FLUSH_BYTES`] the writes
     /// are submitted and waited for, so that the queue's staging copies of an upload of many
     /// buffers stay within about that size instead of the upload's whole size (on a software
-    /// adapter they are host memory beside the buffers: 82 MB more at the peak of a 1024^2
-    /// `laplacian` V-cycle upload).
+    /// adapter they are host memory beside the buffers; with the zero vectors left unwritten,
+    /// the peak of a one-shot 1024^2 `laplacian` V-cycle solve fell from 0.41 to 0.35 GB).
     pub(crate) fn buffer_with(
         &self,
         label: &str,

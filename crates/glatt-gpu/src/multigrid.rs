@@ -276,12 +276,13 @@
 //! the buffers. It now submits and waits every 8 MB of writes and writes nothing into the
 //! vectors that start at zero (wgpu zero-initialises buffers); a screened plan that drops its
 //! host copies drops them (`S` among them) before the layout re-indexes the smoothing system,
-//! whose padded CSR copy is a 100 MB transient at 1024^2; and after the upload such a plan drops its diagonals and its stencil, block and
-//! transfer forms, the layout its re-indexed matrices, stencil forms and row lists (only the CPU
-//! twin and new values read them, and both refuse the plan). `laplacian` 1024^2 f32 (`mg_bench
-//! --only device`, two runs each, the previous build beside): peak 0.22 / 0.25 GB instead of
-//! 0.41 / 0.41 GB against faer's 1.14 GB (19-22%), plan 50 -> 21 MB, layout 65 -> 4.8 MB, the
-//! device's 82 MB unchanged (0.11 GB in all against the factor's 0.92 GB); at 2048^2 1.00
+//! whose padded CSR copy is a 100 MB transient at 1024^2; and after the upload such a plan
+//! drops its diagonals and its stencil, block and transfer forms, the layout its re-indexed
+//! matrices, stencil forms and row lists (only the CPU twin and new values read them, and both
+//! refuse the plan). The first two took the peak of `laplacian` 1024^2 f32 from 0.41 to 0.35
+//! GB, the others to 0.22 / 0.25 GB (`mg_bench --only device`, two runs, the previous build's
+//! 0.41 / 0.41 GB beside) against faer's 1.14 GB (19-22%); plan 50 -> 21 MB, layout 65 -> 4.8
+//! MB, the device's 82 MB unchanged (0.11 GB in all against the factor's 0.92 GB); at 2048^2 1.00
 //! instead of 1.42 GB against faer's 5.48 GB. `hessian`, whose peak is the hierarchy's set-up,
 //! keeps its 0.42 GB (plan 103 -> 92 MB, layout and host level's factor 94 -> 62 MB).
 
@@ -364,9 +365,9 @@ pub struct VcycleOptions {
     /// forms and row lists (module docs, "Host memory"): the plan's bytes after the upload at
     /// 1024^2 in f32 `hessian` 92 MB, `laplacian` 21 MB (119 MB before `S`, the prolongations
     /// and `M` went, 50 MB before the forms did; the layout's 4.8 MB), while the plan's CPU
-    /// twin ([`VcyclePlan::apply`]),
-    /// new values ([`VcyclePlan::with_operators`], [`VcyclePlan::with_screened`],
-    /// [`GpuVcycle::update`]) return an error: upload a plan for new values anew.
+    /// twin ([`VcyclePlan::apply`]), new values ([`VcyclePlan::with_operators`],
+    /// [`VcyclePlan::with_screened`], [`GpuVcycle::update`]) return an error: upload a plan for
+    /// new values anew.
     pub keep_host_copies: bool,
     /// Grid rows per invocation of the block kernel ([`BlockForm::tiled`]; 1: `mg_block.wgsl`, 2
     /// ([`crate::block::MAX_TILE_ROWS`]): `mg_block2.wgsl`). `None` (the default): by the adapter,
