@@ -1383,6 +1383,28 @@ fn a_screened_plan_shares_its_system_and_drops_the_padded_copy() {
     assert_eq!(lean.device_bytes(), kept.device_bytes());
     let r: Vec<f64> = Rng::new(29).vec(a.nrows()).iter().map(|v| v - 0.5).collect();
     assert_same_cycle_and_solve(&lean, &kept, &a, (&r, &b));
+    // Without block forms level 0 is not padded: the device stores the plan's stencil form of
+    // the system, which the lean plan keeps until the upload and drops after it.
+    let plain = VcycleOptions {
+        block_form: false,
+        ..VcycleOptions::screened()
+    };
+    let kept = f64_vcycle(&ctx, VcyclePlan::from_screened(&shared, &sp, &plain).expect("plan")).expect("upload");
+    let lean_plan = VcyclePlan::from_screened(
+        &shared,
+        &sp,
+        &VcycleOptions {
+            keep_host_copies: false,
+            ..plain
+        },
+    )
+    .expect("plan");
+    assert!(lean_plan.pcg_operator_form().is_some());
+    let lean = f64_vcycle(&ctx, lean_plan).expect("upload");
+    assert!(lean.plan().pcg_operator_form().is_none() && kept.plan().pcg_operator_form().is_some());
+    assert!(lean.host_bytes() <= kept.host_bytes() && lean.plan().memory_bytes() < kept.plan().memory_bytes());
+    assert_eq!(lean.device_bytes(), kept.device_bytes());
+    assert_same_cycle_and_solve(&lean, &kept, &a, (&r, &b));
 }
 
 /// New values that break a level's block form (one row of the fine operator perturbed, so
