@@ -1030,7 +1030,11 @@ impl SmoothingProblem {
         };
         match &self.natural_rows {
             Some(rows) => {
-                let s = NaturalSchur::new(l, &self.mass, rows, alpha, &layout)?;
+                let s = if self.one_shot {
+                    NaturalSchur::one_shot(l, &self.mass, rows, alpha, &layout)?
+                } else {
+                    NaturalSchur::new(l, &self.mass, rows, alpha, &layout)?
+                };
                 let t = s.setup_seconds();
                 self.schur = Some(s);
                 Ok(t)
@@ -1115,7 +1119,8 @@ impl SmoothingProblem {
     /// they take 16 bytes per coarse entry where the operators take 12, so the hierarchy then
     /// needs about half the memory (0.31 GB instead of 0.63 GB for the 1024^2 `hessian` disk,
     /// [`GridMultigrid::memory_bytes`]); `laplacian` builds its screened Poisson preconditioner
-    /// likewise ([`ScreenedPoisson::one_shot`]). A new alpha still works, by recomputing the
+    /// likewise ([`ScreenedPoisson::one_shot`]), `laplacian-natural` its Schur complement one
+    /// ([`NaturalSchur::one_shot`]). A new alpha still works, by recomputing the
     /// Galerkin products ([`GridMultigrid::rebuild`]). Takes effect for a hierarchy built after
     /// the call.
     pub fn set_one_shot(&mut self, one_shot: bool) {
@@ -1810,9 +1815,30 @@ mod tests {
     }
 
     /// `laplacian` one-shot: the screened Poisson preconditioner without components, the same
-    /// solutions (to the solves' accuracy) before and after a new alpha.
+    /// solutions (to the solves' accuracy) before and after a new alpha; `laplacian-natural`
+    /// likewise with the Schur complement one.
     #[test]
-    fn one_shot_laplacian_builds_a_lean_screened_preconditioner() {
+    fn one_shot_laplacian_energies_build_lean_preconditioners() {
+        let (_, f, opts, mut lean, mut full) = one_shot_and_kept(Energy::LaplacianNatural);
+        let data = std::slice::from_ref(&f);
+        for alpha in [1e-3, 3e-2] {
+            let solve = |p: &mut SmoothingProblem| p.solve(alpha, data, &opts, &mut |_| true).expect("solves");
+            let (a, b) = (solve(&mut lean), solve(&mut full));
+            assert!(a.stats.relative_residual <= 1e-8 && b.stats.relative_residual <= 1e-8);
+            assert_eq!(a.stats.preconditioner, NaturalSchur::NAME);
+            let scale = b.values[0].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let diff = a.values[0]
+                .iter()
+                .zip(&b.values[0])
+                .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+            assert!(diff <= 1e-6 * scale, "natural, alpha {alpha}: {diff:e} of {scale:e}");
+        }
+        let components = |p: &SmoothingProblem| {
+            p.natural_schur()
+                .and_then(NaturalSchur::grid_multigrid)
+                .map(GridMultigrid::num_components)
+        };
+        assert_eq!((components(&lean), components(&full)), (Some(0), Some(2)));
         let (_, f, opts, mut lean, mut full) = one_shot_and_kept(Energy::Laplacian);
         let data = std::slice::from_ref(&f);
         for alpha in [1e-3, 3e-2] {

@@ -147,6 +147,32 @@ impl NaturalSchur {
         alpha: f64,
         layout: &ScreenedLayout<'_>,
     ) -> Result<Self> {
+        Self::build(l, mass, interior, alpha, layout, false)
+    }
+
+    /// [`NaturalSchur::new`] for a solve at one alpha: on grids the hierarchy of `Sigma` without
+    /// the Galerkin products of its components `M_i` and `G` on every level (the products'
+    /// numeric work for one set of values instead of three, and 16 bytes less per coarse
+    /// entry). A new alpha still works: it refills `Sigma` and recomputes the Galerkin products
+    /// ([`GridMultigrid::rebuild`]). Meshes build the same AMG either way.
+    pub fn one_shot(
+        l: &CsrMatrix,
+        mass: &[f64],
+        interior: &[usize],
+        alpha: f64,
+        layout: &ScreenedLayout<'_>,
+    ) -> Result<Self> {
+        Self::build(l, mass, interior, alpha, layout, true)
+    }
+
+    fn build(
+        l: &CsrMatrix,
+        mass: &[f64],
+        interior: &[usize],
+        alpha: f64,
+        layout: &ScreenedLayout<'_>,
+        one_shot: bool,
+    ) -> Result<Self> {
         let t = Instant::now();
         let n = l.nrows();
         if l.ncols() != n || mass.len() != n {
@@ -178,14 +204,12 @@ impl NaturalSchur {
                 }
                 let nodes_i: Vec<(usize, usize)> = interior.iter().map(|&k| nodes[k]).collect();
                 // Fourth order: cubic prolongation and the W-cycle below level 1 (the defaults).
-                Cycle::Grid(GridMultigrid::with_components(
-                    *rows,
-                    *cols,
-                    &nodes_i,
-                    &sigma,
-                    &[&m_values, &g_values],
-                    &MultigridOptions::default(),
-                )?)
+                let options = MultigridOptions::default();
+                Cycle::Grid(if one_shot {
+                    GridMultigrid::new(*rows, *cols, &nodes_i, &sigma, &options)?
+                } else {
+                    GridMultigrid::with_components(*rows, *cols, &nodes_i, &sigma, &[&m_values, &g_values], &options)?
+                })
             }
             ScreenedLayout::Mesh { near_null } => {
                 let near_null_i = restrict_near_null(near_null, interior);
@@ -581,6 +605,58 @@ mod tests {
         assert!(diff <= 1e-10 * scale, "cycle differs by {diff:.3e} (scale {scale:.3e})");
         assert!(matches!(s.set_alpha(1.0), Err(GlattError::InvalidAlpha(_))));
         assert_eq!(s.alpha(), 0.2);
+    }
+
+    /// A one-shot build holds less (no components on the coarse levels) and applies the same
+    /// cycle as the full one (its Galerkin products summed otherwise: to rounding), before and
+    /// after new alphas, and its Woodbury application too.
+    #[test]
+    fn a_one_shot_build_is_leaner_and_applies_alike() {
+        let g = disk(64);
+        let (_, mass, full) = system(&g, 1e-3);
+        let l = fd_graph_laplacian(&g).unwrap();
+        let layout = ScreenedLayout::Grid {
+            rows: g.rows(),
+            cols: g.cols(),
+            nodes: g.nodes(),
+        };
+        let interior = g.laplacian_interior();
+        let mut lean = NaturalSchur::one_shot(&l, &mass, &interior, 1e-3, &layout).expect("one-shot");
+        assert_eq!(full.grid_multigrid().map(GridMultigrid::num_components), Some(2));
+        assert_eq!(lean.grid_multigrid().map(GridMultigrid::num_components), Some(0));
+        let (lb, fb) = (lean.memory_bytes(), full.memory_bytes());
+        assert!(lb * 10 < fb * 8, "{lb} against {fb}");
+        let r: Vec<f64> = (0..lean.sigma().nrows())
+            .map(|i| ((i * 7919) % 101) as f64 - 50.0)
+            .collect();
+        let close = |a: &[f64], b: &[f64], rel: f64, what: &str| {
+            let diff = a.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+            let scale = b.iter().map(|v| v.abs()).fold(0.0, f64::max);
+            assert!(diff <= rel * scale, "{what} differs by {diff:.3e} (scale {scale:.3e})");
+        };
+        let cycles = |a: &NaturalSchur, b: &NaturalSchur, what: &str| {
+            let (mut z1, mut z2) = (vec![0.0; r.len()], vec![0.0; r.len()]);
+            a.cycle(&r, &mut z1);
+            b.cycle(&r, &mut z2);
+            close(&z1, &z2, 1e-10, what);
+        };
+        cycles(&lean, &full, "the cycle at 1e-3");
+        let b: Vec<f64> = noisy(&g).iter().zip(&mass).map(|(f, m)| f * m).collect();
+        let (mut z1, mut z2) = (vec![0.0; b.len()], vec![0.0; b.len()]);
+        lean.apply(&b, &mut z1);
+        full.apply(&b, &mut z2);
+        close(&z1, &z2, 1e-6, "the Woodbury application");
+        for alpha in [2e-2, 0.4, 1e-3] {
+            lean.set_alpha(alpha).unwrap();
+            let (_, _, fresh) = system(&g, alpha);
+            let d = lean.sigma().frobenius_distance(fresh.sigma()).unwrap();
+            assert!(
+                d <= 1e-14 * fresh.sigma().frobenius_norm(),
+                "alpha {alpha}: distance {d:.3e}"
+            );
+            cycles(&lean, &fresh, &format!("the cycle at {alpha}"));
+        }
+        assert!(lean.set_alpha(1.0).is_err());
     }
 
     /// An inner solve that cannot reach its tolerance (capped at one iteration here, as the AMG of

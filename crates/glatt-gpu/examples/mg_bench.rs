@@ -654,7 +654,8 @@ fn natural(
         nodes: g.nodes(),
     };
     let k = fd_laplacian(g)?;
-    let schur = NaturalSchur::new(&k, &g.mass_diagonal(), &g.laplacian_interior(), alpha, &layout)?;
+    // One-shot, as the library's one-shot solves build it (no components).
+    let schur = NaturalSchur::one_shot(&k, &g.mass_diagonal(), &g.laplacian_interior(), alpha, &layout)?;
     let mg = schur
         .grid_multigrid()
         .ok_or_else(|| GlattError::InvalidInput("no grid hierarchy".into()))?;
