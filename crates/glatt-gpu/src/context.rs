@@ -438,10 +438,22 @@ impl GpuContext {
     /// maps it and returns the bytes: copy -> map_async -> poll, as in wgpu's compute examples.
     pub(crate) fn read_back(
         &self,
-        mut encoder: wgpu::CommandEncoder,
+        encoder: wgpu::CommandEncoder,
         copies: &[(&wgpu::Buffer, u64, u64)],
         staging: &wgpu::Buffer,
     ) -> Result<Vec<u8>, GlattError> {
+        self.read_back_with(encoder, copies, staging, <[u8]>::to_vec)
+    }
+
+    /// [`Self::read_back`], handing the mapped bytes to `read` instead of copying them (a
+    /// caller that converts them anyway saves the copy).
+    pub(crate) fn read_back_with<T>(
+        &self,
+        mut encoder: wgpu::CommandEncoder,
+        copies: &[(&wgpu::Buffer, u64, u64)],
+        staging: &wgpu::Buffer,
+        read: impl FnOnce(&[u8]) -> T,
+    ) -> Result<T, GlattError> {
         let mut total = 0u64;
         for &(src, offset, bytes) in copies {
             encoder.copy_buffer_to_buffer(src, offset, staging, total, bytes);
@@ -452,7 +464,7 @@ impl GpuContext {
         })?;
         if total == 0 {
             self.wait()?;
-            return Ok(Vec::new());
+            return Ok(read(&[]));
         }
         let slice = staging.slice(0..total);
         let (tx, rx) = std::sync::mpsc::channel();
@@ -469,7 +481,7 @@ impl GpuContext {
             let view = slice
                 .get_mapped_range()
                 .map_err(|e| gpu_err(format!("reading the mapped buffer failed: {e}")))?;
-            view.to_vec()
+            read(&view)
         };
         staging.unmap();
         Ok(data)

@@ -1106,6 +1106,58 @@ impl DeviceLayout {
             None => v,
         }
     }
+
+    /// `s v` as level 0's device vector in `real`'s bytes, in one pass: what
+    /// `real_bytes(&embed0(s v))` gives, without the scaled, padded and f32 copies. With
+    /// [`DeviceLayout::extract0_bytes`] on the mapped read-back, a V-cycle of the f32 host PCG
+    /// at 1024^2 copies about 9 MB on the host instead of about 40 MB (seven vectors of 4-9 MB
+    /// before: scaled, padded f64, f32, its bytes, the read-back's copy, padded f64, extracted).
+    /// `what` names the vector in the error for a value beyond f32's range.
+    fn embed0_bytes(&self, v: &[f64], s: f64, real: Real, what: &str) -> Result<Vec<u8>, GlattError> {
+        let size = real.size();
+        let len = self.levels[0].as_ref().map_or(v.len(), PaddedLevel::len);
+        let mut out = vec![0u8; len * size];
+        let mut put = |p: usize, x: f64| -> Result<(), GlattError> {
+            let x = x * s;
+            let at = p * size..(p + 1) * size;
+            match real {
+                Real::F64 => out[at].copy_from_slice(&x.to_le_bytes()),
+                Real::F32 => {
+                    let f = x as f32;
+                    if x.is_finite() && !f.is_finite() {
+                        return Err(beyond_f32(what, x));
+                    }
+                    out[at].copy_from_slice(&f.to_le_bytes());
+                }
+            }
+            Ok(())
+        };
+        match &self.levels[0] {
+            Some(l) => l.map().iter().zip(v).try_for_each(|(&p, &x)| put(p as usize, x))?,
+            None => v.iter().enumerate().try_for_each(|(p, &x)| put(p, x))?,
+        }
+        Ok(out)
+    }
+
+    /// The unknowns of level 0's device vector held in `bytes` (`real`s), divided by `s`: what
+    /// `extract0(from_bytes(bytes))` divided by `s` gives, in one pass.
+    fn extract0_bytes(&self, bytes: &[u8], s: f64, real: Real) -> Vec<f64> {
+        let size = real.size();
+        let get = |p: usize| -> f64 {
+            let Some(b) = bytes.get(p * size..(p + 1) * size) else {
+                return 0.0;
+            };
+            let value = match real {
+                Real::F64 => f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]),
+                Real::F32 => f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+            };
+            value / s
+        };
+        match &self.levels[0] {
+            Some(l) => l.map().iter().map(|&p| get(p as usize)).collect(),
+            None => (0..bytes.len() / size).map(get).collect(),
+        }
+    }
 }
 
 /// What a screened Poisson plan holds beyond the V-cycle of `S`.
@@ -2262,13 +2314,18 @@ fn tile_rows(ctx: &GpuContext, options: &VcycleOptions) -> usize {
 /// beyond f32's range (an f32 V-cycle of a matrix with entries beyond 3.4e38).
 fn real_bytes(v: &[f64], real: Real, what: &str) -> Result<Vec<u8>, GlattError> {
     if real == Real::F32 {
-        if let Some(x) = v.iter().find(|x| x.is_finite() && !(**x as f32).is_finite()) {
-            return Err(GlattError::InvalidInput(format!(
-                "{what}: the value {x:e} lies beyond f32's range; solve in f64 (--precision f64)"
-            )));
+        if let Some(&x) = v.iter().find(|x| x.is_finite() && !(**x as f32).is_finite()) {
+            return Err(beyond_f32(what, x));
         }
     }
     Ok(to_real_bytes(v, real))
+}
+
+/// The error for a finite value `x` of `what` that f32 cannot hold.
+fn beyond_f32(what: &str, x: f64) -> GlattError {
+    GlattError::InvalidInput(format!(
+        "{what}: the value {x:e} lies beyond f32's range; solve in f64 (--precision f64)"
+    ))
 }
 
 /// The arithmetic of a device V-cycle for `precision` on `ctx`: f64 for [`Precision::F64`]
@@ -3129,17 +3186,26 @@ impl GpuVcycle {
     /// it, a smoother without the coarse levels; [`GpuVcycle::precondition`] adds the host's
     /// coarse correction (what the solves apply).
     pub fn apply(&self, r: &[f64]) -> Result<Vec<f64>, GlattError> {
+        self.apply_scaled(r, 1.0)
+    }
+
+    /// `V(s r) / s` ([`GpuVcycle::apply`] of `s r`, divided by `s`), converting and padding
+    /// `r` and the result in one pass each (`s`: a power of two, so that both scalings are
+    /// exact).
+    fn apply_scaled(&self, r: &[f64], s: f64) -> Result<Vec<f64>, GlattError> {
         self.check_len(r)?;
         let r_buf = &self.vectors[0][slot_index(Slot::B)];
-        let r = self.layout.embed0(r);
-        self.ctx
-            .queue
-            .write_buffer(r_buf, 0, &real_bytes(&r, self.real, "multigrid input")?);
+        let up = self.layout.embed0_bytes(r, s, self.real, "multigrid input")?;
+        self.ctx.queue.write_buffer(r_buf, 0, &up);
         let enc = self.encode(&[], Some(0));
         let z = &self.vectors[0][slot_index(Slot::X)];
-        let bytes = (r.len() * self.real.size()) as u64;
-        let data = self.ctx.read_back(enc, &[(z, 0, bytes)], &self.pcg.staging)?;
-        Ok(self.layout.extract0(from_real_bytes(&data, self.real)))
+        let bytes = up.len() as u64;
+        drop(up);
+        let real = self.real;
+        self.ctx
+            .read_back_with(enc, &[(z, 0, bytes)], &self.pcg.staging, |data| {
+                self.layout.extract0_bytes(data, s, real)
+            })
     }
 
     /// The preconditioner [`GpuVcycle::solve`] applies: `V(r)` on the device in f64, or in f32
@@ -3485,8 +3551,7 @@ struct DeviceVcycle<'a> {
 impl DeviceVcycle<'_> {
     fn device(&self, r: &[f64]) -> Result<Vec<f64>, GlattError> {
         let s = glatt_core::solver::unit_scale_within(r, 0);
-        let scaled: Vec<f64> = r.iter().map(|v| v * s).collect();
-        Ok(self.vcycle.apply(&scaled)?.into_iter().map(|v| v / s).collect())
+        self.vcycle.apply_scaled(r, s)
     }
 
     fn hybrid(&self, r: &[f64]) -> Result<Vec<f64>, GlattError> {

@@ -915,6 +915,20 @@ fn an_f32_vcycle_refuses_values_beyond_f32() {
     let plan = VcyclePlan::from_multigrid(&big, &hierarchy(&g, &big), &VcycleOptions::default()).expect("plan");
     let e = GpuVcycle::with_precision(&ctx, plan, glatt_gpu::Precision::F32Refined).expect_err("beyond f32");
     assert!(e.to_string().contains("beyond f32's range"), "{e}");
+    // So is an input vector beyond it; one within it cycles, and a scaled one scales back.
+    let plan = VcyclePlan::from_multigrid(&a, &hierarchy(&g, &a), &VcycleOptions::default()).expect("plan");
+    let v = GpuVcycle::with_precision(&ctx, plan, glatt_gpu::Precision::F32Refined).expect("upload");
+    let mut r = vec![0.5; a.nrows()];
+    let z = v.apply(&r).expect("within f32");
+    r[a.nrows() / 2] = 1e300;
+    let e = v.apply(&r).expect_err("beyond f32");
+    assert!(
+        e.to_string().contains("multigrid input") && e.to_string().contains("beyond f32's range"),
+        "{e}"
+    );
+    let big: Vec<f64> = vec![0.5 * 2f64.powi(60); a.nrows()];
+    let zb = v.apply(&big).expect("within f32");
+    assert!(zb.iter().zip(&z).all(|(p, q)| *p == q * 2f64.powi(60)));
 }
 
 /// The f32 grid V-cycle with the host's coarse correction on an intermediate level (the
