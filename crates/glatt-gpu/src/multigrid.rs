@@ -280,11 +280,13 @@
 //! drops its diagonals and its stencil, block and transfer forms, the layout its re-indexed
 //! matrices, stencil forms and row lists (only the CPU twin and new values read them, and both
 //! refuse the plan). The first two took the peak of `laplacian` 1024^2 f32 from 0.41 to 0.35
-//! GB, the others to 0.22 / 0.25 GB (`mg_bench --only device`, two runs, the previous build's
-//! 0.41 / 0.41 GB beside) against faer's 1.14 GB (19-22%); plan 50 -> 21 MB, layout 65 -> 4.8
-//! MB, the device's 82 MB unchanged (0.11 GB in all against the factor's 0.92 GB); at 2048^2 1.00
-//! instead of 1.42 GB against faer's 5.48 GB. `hessian`, whose peak is the hierarchy's set-up,
-//! keeps its 0.42 GB (plan 103 -> 92 MB, layout and host level's factor 94 -> 62 MB).
+//! GB, the others to 0.22-0.30 GB, median 0.25 GB over 30 runs (`mg_bench --only device`; the
+//! previous build 0.41 GB in every run) against faer's 1.14 GB (19-26%, median 22%; the
+//! allocator's placement of freed memory varies the process's peak between runs); plan 50 ->
+//! 21 MB, layout 65 -> 4.8 MB, the device's 82 MB unchanged (0.11 GB in all against the
+//! factor's 0.92 GB); at 2048^2 1.00 instead of 1.42 GB against faer's 5.48 GB. `hessian`,
+//! whose peak is the hierarchy's set-up, keeps its 0.42 GB (plan 103 -> 92 MB, layout and host
+//! level's factor 94 -> 62 MB).
 
 use crate::block::{reindex, BlockForm, PaddedLevel, TransferForm};
 use crate::context::GpuContext;
@@ -1091,24 +1093,8 @@ impl DeviceLayout {
             && system
     }
 
-    /// Level 0's vector `v` in its device layout.
-    fn embed0<'a>(&self, v: &'a [f64]) -> Cow<'a, [f64]> {
-        match &self.levels[0] {
-            Some(l) => Cow::Owned(l.embed(v)),
-            None => Cow::Borrowed(v),
-        }
-    }
-
-    /// The unknowns of level 0's device vector `v`.
-    fn extract0(&self, v: Vec<f64>) -> Vec<f64> {
-        match &self.levels[0] {
-            Some(l) => l.extract(&v),
-            None => v,
-        }
-    }
-
-    /// `s v` as level 0's device vector in `real`'s bytes, in one pass: what
-    /// `real_bytes(&embed0(s v))` gives, without the scaled, padded and f32 copies. With
+    /// `s v` as level 0's device vector (in its padded layout) in `real`'s bytes, in one pass:
+    /// what `real_bytes(&level.embed(s v))` gives, without the scaled, padded and f32 copies. With
     /// [`DeviceLayout::extract0_bytes`] on the mapped read-back, a V-cycle of the f32 host PCG
     /// at 1024^2 copies about 9 MB on the host instead of about 40 MB (seven vectors of 4-9 MB
     /// before: scaled, padded f64, f32, its bytes, the read-back's copy, padded f64, extracted).
@@ -1140,7 +1126,7 @@ impl DeviceLayout {
     }
 
     /// The unknowns of level 0's device vector held in `bytes` (`real`s), divided by `s`: what
-    /// `extract0(from_bytes(bytes))` divided by `s` gives, in one pass.
+    /// `level.extract(from_bytes(bytes))` divided by `s` gives, in one pass.
     fn extract0_bytes(&self, bytes: &[u8], s: f64, real: Real) -> Vec<f64> {
         let size = real.size();
         let get = |p: usize| -> f64 {
@@ -3343,8 +3329,10 @@ impl GpuVcycle {
         let read_x = || -> Result<Vec<f64>, GlattError> {
             let enc = self.ctx.device.create_command_encoder(&Default::default());
             let bytes = (self.device_len0() * self.real.size()) as u64;
-            let data = self.ctx.read_back(enc, &[(&pc.x, 0, bytes)], &pc.staging)?;
-            Ok(self.layout.extract0(from_real_bytes(&data, self.real)))
+            let real = self.real;
+            self.ctx.read_back_with(enc, &[(&pc.x, 0, bytes)], &pc.staging, |data| {
+                self.layout.extract0_bytes(data, 1.0, real)
+            })
         };
         // The round-off floor's early look (as in `glatt_core::solver::pcg`); `probed`: the
         // last cycle stopped for it, so its restart is no stall.
@@ -3352,14 +3340,9 @@ impl GpuVcycle {
         let mut probed = false;
         let mut looks = 0;
         loop {
-            self.ctx.queue.write_buffer(
-                r_buf,
-                0,
-                &real_bytes(&self.layout.embed0(&r), self.real, "pcg residual")?,
-            );
-            self.ctx
-                .queue
-                .write_buffer(&pc.x, 0, &real_bytes(&self.layout.embed0(&x), self.real, "pcg x")?);
+            let embed = |v: &[f64], what: &str| self.layout.embed0_bytes(v, 1.0, self.real, what);
+            self.ctx.queue.write_buffer(r_buf, 0, &embed(&r, "pcg residual")?);
+            self.ctx.queue.write_buffer(&pc.x, 0, &embed(&x, "pcg x")?);
             // z = V(r), rz, rr; the first direction is p = 0 p + z.
             let enc = self.encode(&[&pc.dot_rz, &pc.dot_rr], Some(0));
             let d = self.read_dots(enc, 2)?;
