@@ -1819,50 +1819,39 @@ mod tests {
     /// likewise with the Schur complement one.
     #[test]
     fn one_shot_laplacian_energies_build_lean_preconditioners() {
-        let (_, f, opts, mut lean, mut full) = one_shot_and_kept(Energy::LaplacianNatural);
-        let data = std::slice::from_ref(&f);
-        for alpha in [1e-3, 3e-2] {
-            let solve = |p: &mut SmoothingProblem| p.solve(alpha, data, &opts, &mut |_| true).expect("solves");
-            let (a, b) = (solve(&mut lean), solve(&mut full));
-            assert!(a.stats.relative_residual <= 1e-8 && b.stats.relative_residual <= 1e-8);
-            assert_eq!(a.stats.preconditioner, NaturalSchur::NAME);
-            let scale = b.values[0].iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            let diff = a.values[0]
-                .iter()
-                .zip(&b.values[0])
-                .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
-            assert!(diff <= 1e-6 * scale, "natural, alpha {alpha}: {diff:e} of {scale:e}");
+        for (energy, name) in [
+            (Energy::LaplacianNatural, NaturalSchur::NAME),
+            (Energy::Laplacian, ScreenedPoisson::NAME),
+        ] {
+            let (_, f, opts, mut lean, mut full) = one_shot_and_kept(energy);
+            let data = std::slice::from_ref(&f);
+            for alpha in [1e-3, 3e-2] {
+                let solve = |p: &mut SmoothingProblem| p.solve(alpha, data, &opts, &mut |_| true).expect("solves");
+                let (a, b) = (solve(&mut lean), solve(&mut full));
+                assert!(a.stats.relative_residual <= 1e-8 && b.stats.relative_residual <= 1e-8);
+                assert_eq!(a.stats.preconditioner, name);
+                let scale = b.values[0].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                let diff = a.values[0]
+                    .iter()
+                    .zip(&b.values[0])
+                    .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+                assert!(diff <= 1e-6 * scale, "{name}, alpha {alpha}: {diff:e} of {scale:e}");
+            }
+            // The natural hierarchy without components; the screened one also under 70% of
+            // the bytes.
+            let components = |p: &SmoothingProblem| {
+                p.natural_schur()
+                    .and_then(NaturalSchur::grid_multigrid)
+                    .map(GridMultigrid::num_components)
+            };
+            let bytes = |p: &SmoothingProblem| p.screened_poisson().map(ScreenedPoisson::memory_bytes);
+            if energy == Energy::LaplacianNatural {
+                assert_eq!((components(&lean), components(&full)), (Some(0), Some(2)));
+            } else {
+                let (sl, sf) = (bytes(&lean).expect("built"), bytes(&full).expect("built"));
+                assert!(sl * 10 < sf * 7, "{sl} vs {sf}");
+            }
         }
-        let components = |p: &SmoothingProblem| {
-            p.natural_schur()
-                .and_then(NaturalSchur::grid_multigrid)
-                .map(GridMultigrid::num_components)
-        };
-        assert_eq!((components(&lean), components(&full)), (Some(0), Some(2)));
-        let (_, f, opts, mut lean, mut full) = one_shot_and_kept(Energy::Laplacian);
-        let data = std::slice::from_ref(&f);
-        for alpha in [1e-3, 3e-2] {
-            let solve = |p: &mut SmoothingProblem| p.solve(alpha, data, &opts, &mut |_| true).expect("solves");
-            let (a, b) = (solve(&mut lean), solve(&mut full));
-            assert!(a.stats.relative_residual <= 1e-8 && b.stats.relative_residual <= 1e-8);
-            assert_eq!(a.stats.preconditioner, ScreenedPoisson::NAME);
-            let scale = b.values[0].iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            let diff = a.values[0]
-                .iter()
-                .zip(&b.values[0])
-                .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
-            assert!(diff <= 1e-6 * scale, "alpha {alpha}: {diff:e} of {scale:e}");
-        }
-        let (sl, sf) = (
-            lean.screened_poisson().expect("built"),
-            full.screened_poisson().expect("built"),
-        );
-        assert!(
-            sl.memory_bytes() * 10 < sf.memory_bytes() * 7,
-            "{} vs {}",
-            sl.memory_bytes(),
-            sf.memory_bytes()
-        );
     }
 
     /// The shared reduced matrix of an interpolation problem is the problem's own, not a copy.
