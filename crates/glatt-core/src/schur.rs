@@ -66,9 +66,14 @@ pub struct NaturalSchur {
     mass: Vec<f64>,
     /// `Sigma = M_i + rho G` on the pattern of `G = L_i M^-1 L_i^T` plus the diagonal.
     sigma: CsrMatrix,
-    /// `G` and `M_i` on the pattern of `sigma`.
+    /// `G` and `M_i` on the pattern of `sigma` (empty when built one-shot).
     g_values: Vec<f64>,
     m_values: Vec<f64>,
+    /// Built one-shot ([`NaturalSchur::one_shot`]): `M_i` (one mass per interior unknown) in
+    /// place of the components; a new alpha rescales `sigma` from itself.
+    mass_i: Option<Vec<f64>>,
+    /// The weight `rho` of `G` in `sigma`'s values (which a failed rebuild leaves filled).
+    sigma_rho: f64,
     alpha: f64,
     cycle: Cycle,
     inner_tolerance: f64,
@@ -92,6 +97,8 @@ impl Clone for NaturalSchur {
             sigma: self.sigma.clone(),
             g_values: self.g_values.clone(),
             m_values: self.m_values.clone(),
+            mass_i: self.mass_i.clone(),
+            sigma_rho: self.sigma_rho,
             alpha: self.alpha,
             cycle: self.cycle.clone(),
             inner_tolerance: self.inner_tolerance,
@@ -153,8 +160,10 @@ impl NaturalSchur {
     /// [`NaturalSchur::new`] for a solve at one alpha: on grids the hierarchy of `Sigma` without
     /// the Galerkin products of its components `M_i` and `G` on every level (the products'
     /// numeric work for one set of values instead of three, and 16 bytes less per coarse
-    /// entry). A new alpha still works: it refills `Sigma` and recomputes the Galerkin products
-    /// ([`GridMultigrid::rebuild`]). Meshes build the same AMG either way.
+    /// entry), and on grids and meshes without `G`'s and `M_i`'s values on `Sigma`'s pattern
+    /// (16 bytes per entry of `Sigma`). A new alpha still works: `Sigma' = (rho'/rho) Sigma +
+    /// (1 - rho'/rho) M_i` (`M_i` diagonal), then the Galerkin products anew
+    /// ([`GridMultigrid::rebuild`]) or the AMG's values.
     pub fn one_shot(
         l: &CsrMatrix,
         mass: &[f64],
@@ -191,7 +200,8 @@ impl NaturalSchur {
         let inv_mass: Vec<f64> = mass.iter().map(|m| 1.0 / m).collect();
         let g = l_i_t.transpose_weighted_product(&inv_mass)?;
         let mass_i: Vec<f64> = interior.iter().map(|&k| mass[k]).collect();
-        let (mut sigma, g_values, m_values) = g.with_diagonal_component(&mass_i)?;
+        let (mut sigma, mut g_values, mut m_values) = g.with_diagonal_component(&mass_i)?;
+        drop(g);
         fill(&mut sigma, &g_values, &m_values, rho);
         let cycle = match layout {
             ScreenedLayout::Grid { rows, cols, nodes } => {
@@ -216,6 +226,11 @@ impl NaturalSchur {
                 Cycle::Mesh(AggregationAmg::new(&sigma, &near_null_i, &AmgOptions::default())?)
             }
         };
+        // One-shot: `M_i` instead of the two components on `sigma`'s pattern (at 1024^2 0.25 GB).
+        let mass_i = one_shot.then(|| {
+            (g_values, m_values) = (Vec::new(), Vec::new());
+            mass_i
+        });
         Ok(Self {
             l_i,
             l_i_t,
@@ -223,6 +238,8 @@ impl NaturalSchur {
             sigma,
             g_values,
             m_values,
+            mass_i,
+            sigma_rho: rho,
             alpha,
             cycle,
             inner_tolerance: Self::INNER_TOLERANCE,
@@ -245,7 +262,26 @@ impl NaturalSchur {
         // Until the hierarchy is rebuilt, the values belong to no alpha (a failed rebuild must
         // not let a later call with the old alpha return early).
         self.alpha = f64::NAN;
-        fill(&mut self.sigma, &self.g_values, &self.m_values, rho);
+        match &self.mass_i {
+            None => fill(&mut self.sigma, &self.g_values, &self.m_values, rho),
+            // Sigma' = M_i + rho' G = (rho'/rho) Sigma + (1 - rho'/rho) M_i, M_i diagonal.
+            Some(mass_i) => {
+                let ratio = rho / self.sigma_rho;
+                let (rows, cols) = (self.sigma.row_ptr(), self.sigma.col_idx());
+                // The pattern holds every diagonal entry (`with_diagonal_component`).
+                let diagonal: Vec<Option<usize>> = (0..self.sigma.nrows())
+                    .map(|i| (rows[i]..rows[i + 1]).find(|&k| cols[k] as usize == i))
+                    .collect();
+                let values = self.sigma.values_mut();
+                values.iter_mut().for_each(|v| *v *= ratio);
+                for (d, m) in diagonal.into_iter().zip(mass_i) {
+                    if let Some(k) = d {
+                        values[k] += (1.0 - ratio) * m;
+                    }
+                }
+            }
+        }
+        self.sigma_rho = rho;
         self.cycle.rebuild(&self.sigma, &[1.0, rho])?;
         self.alpha = alpha;
         self.rebuild_seconds = t.elapsed().as_secs_f64();
@@ -280,8 +316,11 @@ impl NaturalSchur {
     /// Bytes held: `L_i`, its transpose, `Sigma` with its components and the grid hierarchy.
     pub fn memory_bytes(&self) -> usize {
         let csr = CsrMatrix::memory_bytes;
-        let own =
-            csr(&self.l_i) + csr(&self.l_i_t) + csr(&self.sigma) + (self.g_values.len() * 2 + self.mass.len()) * 8;
+        let own = csr(&self.l_i)
+            + csr(&self.l_i_t)
+            + csr(&self.sigma)
+            + (self.g_values.len() * 2 + self.mass.len()) * 8
+            + self.mass_i.as_ref().map_or(0, |m| m.len() * 8);
         own + self.cycle.memory_bytes()
     }
 
@@ -607,9 +646,10 @@ mod tests {
         assert_eq!(s.alpha(), 0.2);
     }
 
-    /// A one-shot build holds less (no components on the coarse levels) and applies the same
-    /// cycle as the full one (its Galerkin products summed otherwise: to rounding), before and
-    /// after new alphas, and its Woodbury application too.
+    /// A one-shot build holds less (no components on the coarse levels or on `Sigma`) and
+    /// applies the same cycle as the full one (its Galerkin products summed otherwise: to
+    /// rounding), before and after new alphas (`Sigma` rescaled from itself), and its Woodbury
+    /// application too.
     #[test]
     fn a_one_shot_build_is_leaner_and_applies_alike() {
         let g = disk(64);
@@ -625,7 +665,9 @@ mod tests {
         assert_eq!(full.grid_multigrid().map(GridMultigrid::num_components), Some(2));
         assert_eq!(lean.grid_multigrid().map(GridMultigrid::num_components), Some(0));
         let (lb, fb) = (lean.memory_bytes(), full.memory_bytes());
-        assert!(lb * 10 < fb * 8, "{lb} against {fb}");
+        // No components on the coarse levels and no component values on Sigma's pattern: at
+        // 64^2 1.75 against 3.23 MB.
+        assert!(lb * 10 < fb * 6, "{lb} against {fb}");
         let r: Vec<f64> = (0..lean.sigma().nrows())
             .map(|i| ((i * 7919) % 101) as f64 - 50.0)
             .collect();
