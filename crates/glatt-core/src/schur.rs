@@ -48,7 +48,7 @@
 use crate::amg::{AggregationAmg, AmgOptions};
 use crate::error::{GlattError, Result};
 use crate::gmg::{GridMultigrid, MultigridOptions};
-use crate::screened::{check_interior, check_masses, restrict_near_null, Cycle, ScreenedLayout};
+use crate::screened::{check_interior, check_masses, rescale_with_diagonal, restrict_near_null, Cycle, ScreenedLayout};
 use crate::solver::{pcg, pcg_recursive, Preconditioner, Progress, SolveStats, StopRule};
 use crate::sparse::CsrMatrix;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
@@ -267,18 +267,7 @@ impl NaturalSchur {
             // Sigma' = M_i + rho' G = (rho'/rho) Sigma + (1 - rho'/rho) M_i, M_i diagonal.
             Some(mass_i) => {
                 let ratio = rho / self.sigma_rho;
-                let (rows, cols) = (self.sigma.row_ptr(), self.sigma.col_idx());
-                // The pattern holds every diagonal entry (`with_diagonal_component`).
-                let diagonal: Vec<Option<usize>> = (0..self.sigma.nrows())
-                    .map(|i| (rows[i]..rows[i + 1]).find(|&k| cols[k] as usize == i))
-                    .collect();
-                let values = self.sigma.values_mut();
-                values.iter_mut().for_each(|v| *v *= ratio);
-                for (d, m) in diagonal.into_iter().zip(mass_i) {
-                    if let Some(k) = d {
-                        values[k] += (1.0 - ratio) * m;
-                    }
-                }
+                rescale_with_diagonal(&mut self.sigma, ratio, |i| (1.0 - ratio) * mass_i[i]);
             }
         }
         self.sigma_rho = rho;

@@ -114,6 +114,24 @@ impl Cycle {
     }
 }
 
+/// `A' = ratio A + diag(shift)` in place, for a square `a` whose pattern holds every diagonal
+/// entry ([`CsrMatrix::with_diagonal_component`]): how a one-shot preconditioner refills
+/// `c M + s K` (`M` diagonal) for new weights from itself, without `K`'s and `M`'s values on
+/// its pattern.
+pub(crate) fn rescale_with_diagonal(a: &mut CsrMatrix, ratio: f64, shift: impl Fn(usize) -> f64) {
+    let (rows, cols) = (a.row_ptr(), a.col_idx());
+    let diagonal: Vec<Option<usize>> = (0..a.nrows())
+        .map(|i| (rows[i]..rows[i + 1]).find(|&k| cols[k] as usize == i))
+        .collect();
+    let values = a.values_mut();
+    values.iter_mut().for_each(|v| *v *= ratio);
+    for (i, d) in diagonal.into_iter().enumerate() {
+        if let Some(k) = d {
+            values[k] += shift(i);
+        }
+    }
+}
+
 /// Checks that `interior` lists distinct unknowns of `0..n` in ascending order, and at least one
 /// (`what` names the caller in the message).
 pub(crate) fn check_interior(interior: &[usize], n: usize, what: &str) -> Result<()> {
@@ -377,23 +395,11 @@ impl ScreenedPoisson {
             let (c0, s0) = weights(self.alpha)?;
             let ratio = s_w / s0;
             let shift = c - c0 * ratio;
-            let (rows, cols) = (self.s.row_ptr(), self.s.col_idx());
-            // The pattern holds every diagonal entry (`with_diagonal_component`).
-            let diagonal: Vec<Option<usize>> = (0..self.s.nrows())
-                .map(|i| (rows[i]..rows[i + 1]).find(|&k| cols[k] as usize == i))
-                .collect();
-            let values = self.s.values_mut();
-            values.iter_mut().for_each(|v| *v *= ratio);
             // The mass of S's rows: all unknowns', or the interior ones'.
-            for (i, d) in diagonal.into_iter().enumerate() {
-                let m = self
-                    .natural
-                    .as_ref()
-                    .map_or(self.mass[i], |nat| self.mass[nat.interior[i]]);
-                if let Some(k) = d {
-                    values[k] += shift * m;
-                }
-            }
+            let (mass, natural) = (&self.mass, self.natural.as_ref());
+            rescale_with_diagonal(&mut self.s, ratio, |i| {
+                shift * natural.map_or(mass[i], |nat| mass[nat.interior[i]])
+            });
         }
         self.cycle.rebuild(&self.s, &[c, -s_w])?;
         self.alpha = alpha;
