@@ -217,6 +217,9 @@ pub struct ScreenedPoisson {
     /// Built one-shot ([`ScreenedPoisson::one_shot`]): no components, `l_values` and `m_values`
     /// empty.
     one_shot: bool,
+    /// The alpha of `s`'s values (which a failed rebuild leaves filled; a one-shot refill
+    /// rescales from it).
+    s_alpha: f64,
     alpha: f64,
     cycle: Cycle,
     setup_seconds: f64,
@@ -372,6 +375,7 @@ impl ScreenedPoisson {
             l_values,
             m_values,
             one_shot,
+            s_alpha: alpha,
             alpha,
             cycle,
             setup_seconds: t.elapsed().as_secs_f64(),
@@ -386,13 +390,16 @@ impl ScreenedPoisson {
         }
         let t = Instant::now();
         let (c, s_w) = weights(alpha)?;
+        // Until the hierarchy is rebuilt, the values belong to no alpha (a failed rebuild must
+        // not let a later call with the old alpha return early).
+        self.alpha = f64::NAN;
         if !self.one_shot {
             for ((v, lv), mv) in self.s.values_mut().iter_mut().zip(&self.l_values).zip(&self.m_values) {
                 *v = c * mv - s_w * lv;
             }
         } else {
             // S' = c' M - s' L = (s'/s) S + (c' - c s'/s) M, M diagonal.
-            let (c0, s0) = weights(self.alpha)?;
+            let (c0, s0) = weights(self.s_alpha)?;
             let ratio = s_w / s0;
             let shift = c - c0 * ratio;
             // The mass of S's rows: all unknowns', or the interior ones'.
@@ -401,6 +408,7 @@ impl ScreenedPoisson {
                 shift * natural.map_or(mass[i], |nat| mass[nat.interior[i]])
             });
         }
+        self.s_alpha = alpha;
         self.cycle.rebuild(&self.s, &[c, -s_w])?;
         self.alpha = alpha;
         self.rebuild_seconds = t.elapsed().as_secs_f64();
