@@ -177,6 +177,11 @@ impl GpuContext {
             label: Some("glatt"),
             required_features: features,
             required_limits: limits,
+            // Memory blocks of 8-64 MB instead of 128-256 MB: the buffers are sized to the
+            // problem, and on software adapters (lavapipe) device memory is host memory that
+            // smaller blocks let the allocator take from memory the set-up freed (the 1024^2
+            // `laplacian` solve's peak resident set: median 0.21 GB instead of 0.24 GB).
+            memory_hints: wgpu::MemoryHints::MemoryUsage,
             ..Default::default()
         };
         let (device, queue) = pollster::block_on(adapter.request_device(&desc))
