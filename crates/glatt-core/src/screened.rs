@@ -57,6 +57,7 @@ use crate::error::{GlattError, Result};
 use crate::gmg::{GridMultigrid, MultigridOptions, Prolongation};
 use crate::solver::Preconditioner;
 use crate::sparse::CsrMatrix;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// The multigrid cycle of an inner operator (`S` here, `Sigma` of [`crate::schur`]): geometric
@@ -210,7 +211,7 @@ pub struct ScreenedPoisson {
     /// `laplacian-natural`: `S` is `S_ii` on the interior unknowns.
     natural: Option<NaturalParts>,
     /// `S = c M - s L` on the pattern of `L` (which holds the diagonal).
-    s: CsrMatrix,
+    s: Arc<CsrMatrix>,
     /// `L` and `M` on the pattern of `s` (empty when built one-shot).
     l_values: Vec<f64>,
     m_values: Vec<f64>,
@@ -371,7 +372,7 @@ impl ScreenedPoisson {
         Ok(Self {
             mass: mass_full.to_vec(),
             natural,
-            s,
+            s: Arc::new(s),
             l_values,
             m_values,
             one_shot,
@@ -394,7 +395,8 @@ impl ScreenedPoisson {
         // not let a later call with the old alpha return early).
         self.alpha = f64::NAN;
         if !self.one_shot {
-            for ((v, lv), mv) in self.s.values_mut().iter_mut().zip(&self.l_values).zip(&self.m_values) {
+            let s = Arc::make_mut(&mut self.s);
+            for ((v, lv), mv) in s.values_mut().iter_mut().zip(&self.l_values).zip(&self.m_values) {
                 *v = c * mv - s_w * lv;
             }
         } else {
@@ -404,7 +406,7 @@ impl ScreenedPoisson {
             let shift = c - c0 * ratio;
             // The mass of S's rows: all unknowns', or the interior ones'.
             let (mass, natural) = (&self.mass, self.natural.as_ref());
-            rescale_with_diagonal(&mut self.s, ratio, |i| {
+            rescale_with_diagonal(Arc::make_mut(&mut self.s), ratio, |i| {
                 shift * natural.map_or(mass[i], |nat| mass[nat.interior[i]])
             });
         }
@@ -434,6 +436,12 @@ impl ScreenedPoisson {
     /// [`ScreenedPoisson::natural`]: `S_ii` on the interior unknowns).
     pub fn operator(&self) -> &CsrMatrix {
         &self.s
+    }
+
+    /// [`ScreenedPoisson::operator`], shared: a device plan holds `S` without a copy (a later
+    /// [`ScreenedPoisson::set_alpha`] then refills a copy of its own).
+    pub fn shared_operator(&self) -> Arc<CsrMatrix> {
+        self.s.clone()
     }
 
     /// Levels of the hierarchy for `S`, the finest included.
@@ -650,6 +658,8 @@ mod tests {
     }
 
     /// A new alpha only refills values: the result equals a preconditioner built at that alpha.
+    /// `S` handed out shared ([`ScreenedPoisson::shared_operator`], as device plans hold it)
+    /// keeps the old alpha's values: the refill writes a copy of its own.
     #[test]
     fn set_alpha_equals_a_fresh_build() {
         let g = disk_two_holes(41);
@@ -657,7 +667,11 @@ mod tests {
         let mass = g.mass_diagonal();
         let layout = grid_layout(&g);
         let mut p = ScreenedPoisson::new(&l, &mass, 1e-3, &layout).expect("preconditioner");
+        let held = p.shared_operator();
+        assert!(std::ptr::eq(&*held, p.operator()));
         p.set_alpha(2e-2).expect("rebuild");
+        let first = ScreenedPoisson::new(&l, &mass, 1e-3, &layout).expect("preconditioner");
+        assert!(!std::ptr::eq(&*held, p.operator()) && *held == *first.operator());
         let fresh = ScreenedPoisson::new(&l, &mass, 2e-2, &layout).expect("preconditioner");
         assert_applies_alike(&p, &fresh, &rhs(mass.len()));
         assert!(p.set_alpha(1.0).is_err() && p.set_alpha(f64::NAN).is_err());

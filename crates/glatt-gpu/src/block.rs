@@ -136,15 +136,28 @@ pub fn reindex(
     rows: Option<&PaddedLevel>,
     cols: Option<&PaddedLevel>,
 ) -> Result<CsrMatrix, glatt_core::GlattError> {
-    let mismatch = || {
-        glatt_core::GlattError::InvalidInput(format!(
-            "block layout: a {}x{} matrix does not match the level layouts",
-            m.nrows(),
-            m.ncols()
-        ))
-    };
+    let (nrows, ncols, row_ptr, col_idx) = reindex_pattern(m, rows, cols)?;
+    CsrMatrix::from_csr(nrows, ncols, row_ptr, col_idx, m.values().to_vec()).map_err(|_| layout_mismatch(m))
+}
+
+/// The error of a matrix that does not match the level layouts it is re-indexed to.
+fn layout_mismatch(m: &CsrMatrix) -> glatt_core::GlattError {
+    glatt_core::GlattError::InvalidInput(format!(
+        "block layout: a {}x{} matrix does not match the level layouts",
+        m.nrows(),
+        m.ncols()
+    ))
+}
+
+/// The shape, row pointers and columns of [`reindex`]'s matrix, whose values are `m`'s in
+/// their order.
+pub fn reindex_pattern(
+    m: &CsrMatrix,
+    rows: Option<&PaddedLevel>,
+    cols: Option<&PaddedLevel>,
+) -> Result<(usize, usize, Vec<usize>, Vec<u32>), glatt_core::GlattError> {
     if rows.is_some_and(|r| r.map.len() != m.nrows()) || cols.is_some_and(|c| c.map.len() != m.ncols()) {
-        return Err(mismatch());
+        return Err(layout_mismatch(m));
     }
     let nrows = rows.map_or(m.nrows(), PaddedLevel::len);
     let ncols = cols.map_or(m.ncols(), PaddedLevel::len);
@@ -165,7 +178,9 @@ pub fn reindex(
             counts
         }
     };
-    CsrMatrix::from_csr(nrows, ncols, row_ptr, col_idx, m.values().to_vec()).map_err(|_| mismatch())
+    // Padded indices ascend with the unknowns' ([`PaddedLevel::new`]), so the rows keep their
+    // order and the values theirs.
+    Ok((nrows, ncols, row_ptr, col_idx))
 }
 
 /// A level operator's block form (module docs).

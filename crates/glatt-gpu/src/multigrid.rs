@@ -288,7 +288,7 @@
 //! whose peak is the hierarchy's set-up, keeps its 0.42 GB (plan 103 -> 92 MB, layout and host
 //! level's factor 94 -> 62 MB).
 
-use crate::block::{reindex, BlockForm, PaddedLevel, TransferForm};
+use crate::block::{reindex, reindex_pattern, BlockForm, PaddedLevel, TransferForm};
 use crate::context::GpuContext;
 use crate::layout::{MgParams, MG_DIAG, MG_ROW_LIST, MG_STENCIL, MG_WG, MG_X_ZERO};
 use crate::shaders::{self, Real};
@@ -754,6 +754,27 @@ impl DeviceMatrix {
         })
     }
 
+    /// [`DeviceMatrix::padded`] (rows and columns in `level`, a stencil form tried) for a
+    /// matrix whose re-indexed copy is not kept where its stencil form and row list hold all
+    /// the device uploads (an empty matrix of its shape stays, as [`DeviceLayout::release`]
+    /// leaves it): the form is detected on the re-indexed pattern with `m`'s values, which keep
+    /// their order, so that no copy of them is made.
+    fn padded_lean(m: &CsrMatrix, level: &PaddedLevel) -> Result<Self, GlattError> {
+        let (nrows, ncols, row_ptr, col_idx) = reindex_pattern(m, Some(level), Some(level))?;
+        let form = StencilForm::detect_parts(ncols, &row_ptr, &col_idx, m.values());
+        let csr = match form {
+            Some(_) => CsrMatrix::from_csr(nrows, ncols, vec![0; nrows + 1], Vec::new(), Vec::new())?,
+            // No form: the device multiplies by the re-indexed copy.
+            None => CsrMatrix::from_csr(nrows, ncols, row_ptr, col_idx, m.values().to_vec())?,
+        };
+        Ok(Self {
+            csr: Some(Arc::new(csr)),
+            form,
+            list: Some(Arc::from(level.map())),
+            transfer: None,
+        })
+    }
+
     /// The matrix the device multiplies by (`plan_m`: the plan's).
     fn matrix<'a>(&'a self, plan_m: &'a CsrMatrix) -> &'a CsrMatrix {
         self.csr.as_deref().unwrap_or(plan_m)
@@ -997,15 +1018,21 @@ impl DeviceLayout {
     fn add_system(&mut self, plan: &VcyclePlan, previous: Option<&DeviceLayout>) -> Result<(), GlattError> {
         let stencil = plan.options.stencil_form;
         let with_mass = uses_mass(&plan.program);
+        // A plan that drops its host copies keeps no re-indexed copy of the system either.
+        let lean = stencil && previous.is_none() && !plan.options.keep_host_copies;
         (self.system, self.mass) = match (&plan.screened, &self.levels[0]) {
             (Some(sc), Some(l0)) => (
-                Some(DeviceMatrix::padded(
-                    &sc.system,
-                    Some(l0),
-                    Some(l0),
-                    stencil,
-                    previous.and_then(|p| p.system.as_ref()),
-                )?),
+                Some(if lean {
+                    DeviceMatrix::padded_lean(&sc.system, l0)?
+                } else {
+                    DeviceMatrix::padded(
+                        &sc.system,
+                        Some(l0),
+                        Some(l0),
+                        stencil,
+                        previous.and_then(|p| p.system.as_ref()),
+                    )?
+                }),
                 with_mass
                     .then(|| DeviceMatrix::padded(&sc.mass, Some(l0), Some(l0), false, None))
                     .transpose()?,
@@ -1335,14 +1362,13 @@ fn dense_inverse(a: &CsrMatrix) -> Result<CsrMatrix, GlattError> {
     CsrMatrix::from_csr(n, n, row_ptr, col_idx, inv)
 }
 
-/// The level operators (finest: `S`), prolongations and kind of a screened Poisson hierarchy.
-/// Level operators, prolongations and kind of a screened Poisson preconditioner's hierarchy
-/// (a grid hierarchy's shared, an AMG's copied).
+/// Level operators (finest: `S`), prolongations and kind of a screened Poisson preconditioner's
+/// hierarchy (a grid hierarchy's and `S` shared, an AMG's copied).
 type Levels = (Vec<Arc<CsrMatrix>>, Vec<Arc<CsrMatrix>>, VcycleKind);
 
 fn screened_levels(sp: &ScreenedPoisson) -> Result<Levels, GlattError> {
     if let Some(mg) = sp.grid_multigrid() {
-        let mut ops = vec![Arc::new(sp.operator().clone())];
+        let mut ops = vec![sp.shared_operator()];
         ops.extend(mg.shared_coarse_operators());
         return Ok((ops, mg.shared_prolongations().collect(), VcycleKind::Geometric));
     }

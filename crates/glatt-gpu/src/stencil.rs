@@ -53,10 +53,10 @@ pub struct StencilForm {
     representatives: Vec<usize>,
 }
 
-/// Appends the run widths of row `i` of `a` (maximal runs of consecutive columns) to `out`.
-fn runs(a: &CsrMatrix, i: usize, out: &mut Vec<u32>) {
+/// Appends the run widths of a row with columns `cols` (maximal runs of consecutive columns)
+/// to `out`.
+fn runs(cols: &[u32], out: &mut Vec<u32>) {
     out.clear();
-    let cols = &a.col_idx()[a.row_ptr()[i]..a.row_ptr()[i + 1]];
     for (k, &j) in cols.iter().enumerate() {
         match out.last_mut() {
             Some(w) if k > 0 && cols[k - 1] + 1 == j => *w += 1,
@@ -86,9 +86,10 @@ fn same_bits(a: &[f64], b: &[f64]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
 }
 
-/// Bytes of `a` in CSR as the device stores it (u32 indices, f64 values).
-fn csr_bytes(a: &CsrMatrix) -> usize {
-    a.nnz() * 12 + (a.nrows() + 1) * 4
+/// Bytes of an `nrows`-row matrix with `nnz` entries in CSR as the device stores it (u32
+/// indices, f64 values).
+fn csr_bytes(nrows: usize, nnz: usize) -> usize {
+    nnz * 12 + (nrows + 1) * 4
 }
 
 impl StencilForm {
@@ -97,16 +98,27 @@ impl StencilForm {
     /// when the form would not be at most three quarters of the CSR bytes, or when it exceeds
     /// 32-bit indices.
     pub fn detect(a: &CsrMatrix) -> Option<Self> {
-        let n = a.nrows();
-        if n == 0 || a.ncols() > u32::MAX as usize || n >= IRREGULAR as usize {
+        Self::detect_parts(a.ncols(), a.row_ptr(), a.col_idx(), a.values())
+    }
+
+    /// [`StencilForm::detect`] for the CSR arrays of an `(row_ptr.len() - 1) x ncols` matrix
+    /// (`row_ptr` indexes `col_idx` and `values`), so that a re-indexed matrix whose values keep
+    /// their order is tried without a copy of them.
+    pub(crate) fn detect_parts(ncols: usize, rp: &[usize], ci: &[u32], vals: &[f64]) -> Option<Self> {
+        let n = rp.len().checked_sub(1)?;
+        if n == 0 || ncols > u32::MAX as usize || n >= IRREGULAR as usize {
             return None;
         }
-        let (rp, ci, vals) = (a.row_ptr(), a.col_idx(), a.values());
+        if rp.last().is_some_and(|&e| e > ci.len() || e > vals.len()) {
+            return None;
+        }
+        let nnz = rp[n] - rp[0];
+        let cols = |i: usize| &ci[rp[i]..rp[i + 1]];
         let mut widths = Vec::new();
         let mut counts: HashMap<u64, (usize, usize)> = HashMap::new();
         let hashes: Vec<u64> = (0..n)
             .map(|i| {
-                runs(a, i, &mut widths);
+                runs(cols(i), &mut widths);
                 let h = hash(&widths, &vals[rp[i]..rp[i + 1]]);
                 counts.entry(h).or_insert((0, i)).0 += 1;
                 h
@@ -129,7 +141,7 @@ impl StencilForm {
         let mut all_widths: Vec<Vec<u32>> = Vec::with_capacity(shared.len());
         let mut values = Vec::new();
         for &(_, _, first) in &shared {
-            runs(a, first, &mut widths);
+            runs(cols(first), &mut widths);
             table.push([widths.len() as u32, 0, u32::try_from(values.len()).ok()?]);
             all_widths.push(widths.clone());
             values.extend_from_slice(&vals[rp[first]..rp[first + 1]]);
@@ -143,7 +155,7 @@ impl StencilForm {
         for i in 0..n {
             let row = &vals[rp[i]..rp[i + 1]];
             let stencil = id.get(&hashes[i]).copied().filter(|&s| {
-                runs(a, i, &mut widths);
+                runs(cols(i), &mut widths);
                 let first = shared[s].2;
                 widths == all_widths[s] && same_bits(row, &vals[rp[first]..rp[first + 1]])
             });
@@ -199,11 +211,11 @@ impl StencilForm {
             col: col.into(),
             values,
             nrows: n,
-            ncols: a.ncols(),
+            ncols,
             regular,
             representatives: shared.iter().map(|&(_, _, first)| first).collect(),
         };
-        (4 * form.bytes() <= 3 * csr_bytes(a)).then_some(form)
+        (4 * form.bytes() <= 3 * csr_bytes(n, nnz)).then_some(form)
     }
 
     /// The form of `a` with this form's structure: `a` has the pattern of the matrix this form
@@ -231,7 +243,7 @@ impl StencilForm {
                     p[t + 3 * s + 2] as usize,
                 );
                 // The same runs at the same columns.
-                runs(a, i, &mut widths);
+                runs(&ci[rp[i]..rp[i + 1]], &mut widths);
                 if widths[..] != p[w0..w0 + d] {
                     return None;
                 }
@@ -385,6 +397,16 @@ mod tests {
         }
         assert!(formed.starts_with(&[0, 1]), "levels in stencil form: {formed:?}");
         let f0 = StencilForm::detect(&a0).expect("level 0");
+        // On a padded layout's pattern with the unpadded values (no copy of them), the form of
+        // the re-indexed matrix; a value array shorter than the pattern's has none.
+        let level = crate::block::PaddedLevel::new(mg.level_grids().next().expect("level 0")).expect("padded level 0");
+        let padded = crate::block::reindex(&a0, Some(&level), Some(&level)).expect("re-indexed");
+        let (_, ncols, rp, ci) = crate::block::reindex_pattern(&a0, Some(&level), Some(&level)).expect("pattern");
+        let parts = StencilForm::detect_parts(ncols, &rp, &ci, a0.values()).expect("a form");
+        assert_eq!(Some(&parts), StencilForm::detect(&padded).as_ref());
+        assert_eq!(parts.nrows(), level.len());
+        check_exact("padded A_0", &padded, &parts);
+        assert!(StencilForm::detect_parts(ncols, &rp, &ci, &a0.values()[1..]).is_none());
         assert!(
             f0.regular_rows() * 10 > a0.nrows() * 8,
             "{} of {}",
