@@ -1078,21 +1078,28 @@ impl Smoother<'_> {
             };
             // The V-cycle's arithmetic (f64, or f32 inside the host's f64 PCG).
             let precision = glatt_gpu::multigrid::vcycle_precision(ctx, session.precision)?.0;
-            // A one-shot grid `hessian` or `laplacian` solve: the plan drops its host copies at
-            // the upload, and the problem its hierarchy once the plan is made (the plan then
-            // holds the matrices alone, so the drop frees them).
-            let lean = problem.is_one_shot() && grid && !natural;
+            // A one-shot grid solve: the plan drops its host copies at the upload, and the
+            // problem its hierarchy once the plan is made (the plan then holds the matrices
+            // alone, so the drop frees them); `laplacian-natural` keeps the Woodbury parts of
+            // its Schur complement preconditioner and gives up the hierarchy of `Sigma`.
+            let lean = problem.is_one_shot() && grid;
             let plan = |old: Option<&VcyclePlan>| -> Result<VcyclePlan> {
                 // The plans share the system matrix (no copy).
                 let shared = problem.shared_system_matrix();
                 let missing = || GlattError::Gpu("multigrid hierarchy missing after set-up".into());
                 if natural {
                     let sc = problem.natural_schur().ok_or_else(missing)?;
+                    // The plans share Sigma (no copy).
                     return match (sc.grid_multigrid(), old) {
-                        (Some(mg), Some(old)) => old.with_operators(sc.sigma(), mg),
-                        (Some(mg), None) => {
-                            VcyclePlan::from_multigrid(sc.sigma(), mg, &VcycleOptions::schur(precision))
-                        }
+                        (Some(mg), Some(old)) => old.with_operators(sc.shared_sigma(), mg),
+                        (Some(mg), None) => VcyclePlan::from_multigrid(
+                            sc.shared_sigma(),
+                            mg,
+                            &VcycleOptions {
+                                keep_host_copies: !lean,
+                                ..VcycleOptions::schur(precision)
+                            },
+                        ),
                         (None, _) => VcyclePlan::from_amg(sc.amg().ok_or_else(missing)?, &VcycleOptions::default()),
                     };
                 }
@@ -1148,7 +1155,9 @@ impl Smoother<'_> {
                 }
                 None => {
                     let first = plan(None)?;
-                    if lean {
+                    if lean && natural {
+                        problem.release_natural_hierarchy();
+                    } else if lean {
                         problem.drop_multigrid();
                     }
                     let vcycle = GpuVcycle::with_precision(ctx, first, precision)?;

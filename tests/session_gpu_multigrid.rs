@@ -708,27 +708,35 @@ fn one_shot_multigrid_smoothing_equals_the_kept_smoother_bit_for_bit() {
             .solve(2e-3, std::slice::from_ref(&f), &mg, &mut |_| true)
             .expect("re-solve");
         assert!(next.stats.relative_residual <= 1e-8);
-        // `laplacian`: the one-shot screened Poisson hierarchy sums its Galerkin products
-        // otherwise (no components), so the solutions agree to the solves' accuracy.
-        let once = session
-            .smooth(Domain::Grid(&g), Energy::Laplacian, 1e-3, std::slice::from_ref(&f), &mg)
-            .expect("one-shot");
-        let mut smoother = session.smoother(Domain::Grid(&g), Energy::Laplacian).expect("smoother");
-        let kept = smoother
-            .solve(1e-3, std::slice::from_ref(&f), &mg, &mut |_| true)
-            .expect("kept");
-        assert_eq!(once.stats.preconditioner, kept.stats.preconditioner);
-        assert!(once.stats.relative_residual <= 1e-8, "{}", once.stats.relative_residual);
-        assert!(
-            once.stats.iterations.abs_diff(kept.stats.iterations) <= 1,
-            "{}",
-            once.stats.backend
-        );
-        let scale = kept.values[0].iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        let diff = once.values[0]
-            .iter()
-            .zip(&kept.values[0])
-            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
-        assert!(diff <= 1e-6 * scale, "{}: {diff:e} of {scale:e}", once.stats.backend);
+        // `laplacian` and `laplacian-natural`: the one-shot screened Poisson and Schur
+        // complement hierarchies sum their Galerkin products otherwise (no components), so the
+        // solutions agree to the solves' accuracy (on the device the one-shot natural solve
+        // also gives the hierarchy of Sigma up to its plan, which drops its host copies).
+        for energy in [Energy::Laplacian, Energy::LaplacianNatural] {
+            let once = session
+                .smooth(Domain::Grid(&g), energy, 1e-3, std::slice::from_ref(&f), &mg)
+                .expect("one-shot");
+            let mut smoother = session.smoother(Domain::Grid(&g), energy).expect("smoother");
+            let kept = smoother
+                .solve(1e-3, std::slice::from_ref(&f), &mg, &mut |_| true)
+                .expect("kept");
+            assert_eq!(once.stats.preconditioner, kept.stats.preconditioner);
+            assert!(once.stats.relative_residual <= 1e-8, "{}", once.stats.relative_residual);
+            assert!(
+                once.stats.iterations.abs_diff(kept.stats.iterations) <= 1,
+                "{energy}, {}",
+                once.stats.backend
+            );
+            let scale = kept.values[0].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let diff = once.values[0]
+                .iter()
+                .zip(&kept.values[0])
+                .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+            assert!(
+                diff <= 1e-6 * scale,
+                "{energy}, {}: {diff:e} of {scale:e}",
+                once.stats.backend
+            );
+        }
     }
 }

@@ -1001,6 +1001,10 @@ impl SmoothingProblem {
                 self.energy
             ))
         })?;
+        // A Schur complement whose hierarchy went to a device plan is built anew.
+        if self.schur.as_ref().is_some_and(NaturalSchur::hierarchy_released) {
+            self.schur = None;
+        }
         if let Some(s) = &mut self.schur {
             if s.alpha() == alpha {
                 return Ok(0.0);
@@ -1139,6 +1143,16 @@ impl SmoothingProblem {
         self.mg = None;
         self.mg_stale = true;
         self.screened = None;
+    }
+
+    /// `laplacian-natural`: gives the hierarchy of the Schur complement preconditioner up to a
+    /// one-shot device solve's plan ([`NaturalSchur::release_hierarchy`]), keeping the parts
+    /// its Woodbury identity applies; the next [`SmoothingProblem::natural_schur_at`] builds the
+    /// preconditioner anew.
+    pub fn release_natural_hierarchy(&mut self) {
+        if let Some(s) = &mut self.schur {
+            s.release_hierarchy();
+        }
     }
 
     /// The aggregation AMG hierarchy (meshes), once a multigrid solve has built it.
@@ -1847,6 +1861,16 @@ mod tests {
             let bytes = |p: &SmoothingProblem| p.screened_poisson().map(ScreenedPoisson::memory_bytes);
             if energy == Energy::LaplacianNatural {
                 assert_eq!((components(&lean), components(&full)), (Some(0), Some(2)));
+                // A hierarchy given up to a device plan is built anew when asked for again, at
+                // the same alpha or another.
+                for alpha in [3e-2, 1e-3] {
+                    lean.release_natural_hierarchy();
+                    assert!(lean.natural_schur().is_some_and(NaturalSchur::hierarchy_released));
+                    let (s, _) = lean.natural_schur_at(alpha).expect("built anew");
+                    assert!(!s.hierarchy_released() && s.grid_multigrid().is_some() && s.alpha() == alpha);
+                    let again = lean.solve(alpha, data, &opts, &mut |_| true).expect("solves");
+                    assert!(again.stats.relative_residual <= 1e-8);
+                }
             } else {
                 let (sl, sf) = (bytes(&lean).expect("built"), bytes(&full).expect("built"));
                 assert!(sl * 10 < sf * 7, "{sl} vs {sf}");

@@ -52,6 +52,7 @@ use crate::screened::{check_interior, check_masses, rescale_with_diagonal, restr
 use crate::solver::{pcg, pcg_recursive, Preconditioner, Progress, SolveStats, StopRule};
 use crate::sparse::CsrMatrix;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// The Schur complement preconditioner of `laplacian-natural` smoothing (module docs): `z = A~^-1 r`
@@ -65,7 +66,7 @@ pub struct NaturalSchur {
     /// The diagonal of `M` (`n`).
     mass: Vec<f64>,
     /// `Sigma = M_i + rho G` on the pattern of `G = L_i M^-1 L_i^T` plus the diagonal.
-    sigma: CsrMatrix,
+    sigma: Arc<CsrMatrix>,
     /// `G` and `M_i` on the pattern of `sigma` (empty when built one-shot).
     g_values: Vec<f64>,
     m_values: Vec<f64>,
@@ -235,7 +236,7 @@ impl NaturalSchur {
             l_i,
             l_i_t,
             mass: mass.to_vec(),
-            sigma,
+            sigma: Arc::new(sigma),
             g_values,
             m_values,
             mass_i,
@@ -259,15 +260,21 @@ impl NaturalSchur {
         }
         let t = Instant::now();
         let rho = sigma_weight(alpha)?;
+        if self.hierarchy_released() {
+            // Nothing to rebuild: Sigma keeps the values the device plan was made for.
+            return Err(GlattError::InvalidInput(
+                "schur complement: the hierarchy was released to a device plan; build the preconditioner anew".into(),
+            ));
+        }
         // Until the hierarchy is rebuilt, the values belong to no alpha (a failed rebuild must
         // not let a later call with the old alpha return early).
         self.alpha = f64::NAN;
         match &self.mass_i {
-            None => fill(&mut self.sigma, &self.g_values, &self.m_values, rho),
+            None => fill(Arc::make_mut(&mut self.sigma), &self.g_values, &self.m_values, rho),
             // Sigma' = M_i + rho' G = (rho'/rho) Sigma + (1 - rho'/rho) M_i, M_i diagonal.
             Some(mass_i) => {
                 let ratio = rho / self.sigma_rho;
-                rescale_with_diagonal(&mut self.sigma, ratio, |i| (1.0 - ratio) * mass_i[i]);
+                rescale_with_diagonal(Arc::make_mut(&mut self.sigma), ratio, |i| (1.0 - ratio) * mass_i[i]);
             }
         }
         self.sigma_rho = rho;
@@ -285,6 +292,26 @@ impl NaturalSchur {
     /// `Sigma` (`n_i x n_i`).
     pub fn sigma(&self) -> &CsrMatrix {
         &self.sigma
+    }
+
+    /// [`NaturalSchur::sigma`], shared: a device plan holds `Sigma` without a copy (a later
+    /// [`NaturalSchur::set_alpha`] then refills a copy of its own).
+    pub fn shared_sigma(&self) -> Arc<CsrMatrix> {
+        self.sigma.clone()
+    }
+
+    /// Gives up the hierarchy of `Sigma` to a device plan built from it (which shares its
+    /// matrices and, dropping its host copies at the upload, then holds the only ones the device
+    /// needs): what is left applies the Woodbury identity with the device's inner solves
+    /// (`GpuNaturalSchur`), while this preconditioner's own applications return NaN (the outer
+    /// PCG fails at once) and [`NaturalSchur::set_alpha`] errors. For one-shot device solves.
+    pub fn release_hierarchy(&mut self) {
+        self.cycle = Cycle::Released(self.cycle.levels());
+    }
+
+    /// Whether [`NaturalSchur::release_hierarchy`] gave the hierarchy up.
+    pub fn hierarchy_released(&self) -> bool {
+        matches!(self.cycle, Cycle::Released(_))
     }
 
     /// Levels of the hierarchy of `Sigma`, the finest included.
@@ -483,7 +510,7 @@ impl NaturalSchur {
     /// recursive relative residual.
     fn inner_solve(&self, g: &[f64], y: &mut [f64]) -> (usize, f64) {
         pcg_recursive(
-            &self.sigma,
+            &*self.sigma,
             &mut |r, z| self.cycle(r, z),
             g,
             y,
@@ -688,6 +715,59 @@ mod tests {
             cycles(&lean, &fresh, &format!("the cycle at {alpha}"));
         }
         assert!(lean.set_alpha(1.0).is_err());
+    }
+
+    /// A released hierarchy (given up to a device plan) leaves `Sigma` shared and the Woodbury
+    /// parts, which apply the identity with any inner solve exactly as before; the
+    /// preconditioner's own applications are NaN, the outer PCG errors with the inner figures,
+    /// and a new alpha errors instead of rebuilding.
+    #[test]
+    fn a_released_hierarchy_keeps_the_woodbury_parts_and_fails_its_own_cycles() {
+        let g = disk(48);
+        let (a, mass, mut s) = system(&g, 1e-3);
+        let kept = s.clone();
+        let held = s.shared_sigma();
+        assert!(std::ptr::eq(&*held, s.sigma()) && !s.hierarchy_released());
+        let levels = s.levels();
+        s.release_hierarchy();
+        assert!(s.hierarchy_released() && s.grid_multigrid().is_none() && s.amg().is_none());
+        assert_eq!(s.levels(), levels);
+        assert!(
+            s.memory_bytes() * 2 < kept.memory_bytes(),
+            "{} of {}",
+            s.memory_bytes(),
+            kept.memory_bytes()
+        );
+        let b: Vec<f64> = noisy(&g).iter().zip(&mass).map(|(f, m)| f * m).collect();
+        // The Woodbury identity with the kept preconditioner's inner solve: the same bits.
+        let (mut z1, mut z2) = (vec![0.0; b.len()], vec![0.0; b.len()]);
+        s.woodbury(&b, &mut z1, &mut |g, y| kept.inner_solve(g, y));
+        kept.apply(&b, &mut z2);
+        assert!(z1.iter().zip(&z2).all(|(p, q)| p.to_bits() == q.to_bits()));
+        let mut z = vec![0.0; b.len()];
+        s.apply(&b, &mut z);
+        assert!(z.iter().all(|v| v.is_nan()));
+        let mut stats = SolveStats::cpu("multigrid", "", a.nrows());
+        let rule = StopRule {
+            tol: 1e-8,
+            accept_roundoff: false,
+        };
+        let e = s
+            .solve_each(
+                &s,
+                &a,
+                std::slice::from_ref(&b),
+                None,
+                rule,
+                20,
+                &mut |_| true,
+                &mut stats,
+            )
+            .expect_err("no cycle");
+        assert!(e.to_string().contains("inner multigrid solve"), "{e}");
+        // A new alpha errors and leaves Sigma and the alpha as they were.
+        assert!(s.set_alpha(2e-2).is_err());
+        assert!(std::ptr::eq(&*held, s.sigma()) && s.alpha() == 1e-3);
     }
 
     /// An inner solve that cannot reach its tolerance (capped at one iteration here, as the AMG of

@@ -66,6 +66,9 @@ use std::time::Instant;
 pub(crate) enum Cycle {
     Grid(GridMultigrid),
     Mesh(AggregationAmg),
+    /// Given up to a device plan that holds its matrices ([`crate::schur::NaturalSchur::release_hierarchy`]):
+    /// the number of levels it had; it applies NaN and rebuilds nothing.
+    Released(usize),
 }
 
 impl Cycle {
@@ -74,6 +77,7 @@ impl Cycle {
         match self {
             Cycle::Grid(mg) => mg.vcycle(a0, r, z),
             Cycle::Mesh(amg) => amg.apply(r, z),
+            Cycle::Released(_) => z.iter_mut().for_each(|v| *v = f64::NAN),
         }
     }
 
@@ -85,6 +89,9 @@ impl Cycle {
             Cycle::Grid(mg) if mg.num_components() == 0 => mg.rebuild(a0),
             Cycle::Grid(mg) => mg.set_weights(a0, weights),
             Cycle::Mesh(amg) => amg.rebuild(a0),
+            Cycle::Released(_) => Err(GlattError::InvalidInput(
+                "the multigrid hierarchy was released to a device plan: build the preconditioner anew".into(),
+            )),
         }
     }
 
@@ -92,20 +99,21 @@ impl Cycle {
         match self {
             Cycle::Grid(mg) => mg.num_levels(),
             Cycle::Mesh(amg) => amg.levels(),
+            Cycle::Released(levels) => *levels,
         }
     }
 
     pub(crate) fn grid(&self) -> Option<&GridMultigrid> {
         match self {
             Cycle::Grid(mg) => Some(mg),
-            Cycle::Mesh(_) => None,
+            _ => None,
         }
     }
 
     pub(crate) fn amg(&self) -> Option<&AggregationAmg> {
         match self {
-            Cycle::Grid(_) => None,
             Cycle::Mesh(amg) => Some(amg),
+            _ => None,
         }
     }
 
@@ -494,8 +502,8 @@ impl ScreenedPoisson {
     /// are accurate enough with two (bump at alpha 1e-2: 41 iterations with two, three or four).
     fn inner_solve(&self, r: &[f64], z: &mut [f64]) {
         let cycles = match self.cycle {
-            Cycle::Grid(_) => 3,
             Cycle::Mesh(_) => 2,
+            _ => 3,
         };
         self.cycle(r, z);
         let mut res = vec![0.0; r.len()];

@@ -14,7 +14,12 @@
 //! outer PCG runs on the host; the device line solves `Sigma` by the device V-cycle PCG
 //! (`GpuNaturalSchur`), the CPU line by the CPU one; both report the inner iterations. Its
 //! tolerance is the larger of `--tol` and the faer direct solve's residual (printed too), as
-//! 1e-8 lies below the f64 round-off floor from 512^2 on.
+//! 1e-8 lies below the f64 round-off floor from 512^2 on; without the direct line (`--only
+//! device|cpu`) `--tol` with `--accept-roundoff`. Each line builds its own one-shot
+//! preconditioner and reports `peak_bytes` and `time_to_solution_seconds` as the other energies'
+//! lines do (`hierarchy_bytes`: `NaturalSchur::memory_bytes`); a device line's plan drops its
+//! host copies and the preconditioner its hierarchy of `Sigma` before the upload, unless
+//! `--keep-host-copies`.
 //!
 //! `--storage csr|stencil|block|all`: the device stores the V-cycle's matrices (level operators,
 //! transfers, the screened system) in stencil form where they have one (`glatt_gpu::stencil`),
@@ -376,10 +381,11 @@ fn main() -> Result<(), GlattError> {
                 &ctx,
                 &g,
                 (&a, &b),
-                (alpha, tol),
-                &storages,
-                &precisions,
-                (cycles, deflate),
+                (alpha, rule),
+                (&storages, &precisions),
+                (cycles, deflate, keep_host_copies),
+                &runs,
+                &mut fresh,
             )?;
             continue;
         }
@@ -614,15 +620,22 @@ fn main() -> Result<(), GlattError> {
 }
 
 /// `laplacian-natural`: the faer direct solve, then the Schur complement preconditioner with its
-/// inner solves on the device and on the CPU, to the larger of `tol` and the direct residual.
+/// inner solves on the device and on the CPU, to the larger of `rule.tol` and the direct residual
+/// where the direct line ran (`--only`: `rule` as given). Each line builds its own one-shot
+/// preconditioner, so that its `peak_bytes` (first line of the process) covers set-up, plan,
+/// upload and solve; a device line's plan drops its host copies at the upload and the
+/// preconditioner its hierarchy of `Sigma` (`NaturalSchur::release_hierarchy`), as a one-shot
+/// solve does, unless `keep_host_copies`.
+#[allow(clippy::too_many_arguments)]
 fn natural(
     ctx: &GpuContext,
     g: &GridDomain,
     (a, b): (&CsrMatrix, &[f64]),
-    (alpha, tol): (f64, f64),
-    storages: &[Storage],
-    precisions: &[Precision],
-    (cycles, deflate): (Option<usize>, bool),
+    (alpha, rule): (f64, StopRule),
+    (storages, precisions): (&[Storage], &[Precision]),
+    (cycles, deflate, keep_host_copies): (Option<usize>, bool, bool),
+    runs: &dyn Fn(&str) -> bool,
+    fresh: &mut bool,
 ) -> Result<(), GlattError> {
     let n = g.rows();
     let common = |solver: &str| {
@@ -633,47 +646,58 @@ fn natural(
             ("solver", s(solver)),
         ]
     };
-    let t = Instant::now();
-    let mut d = DirectSolver::analyze(a)?;
-    d.factorize(a)?;
-    let (_, _, direct_res) = d.solve(a, b, 1.0)?;
-    let mut f = common("cpu-direct");
-    f.extend([
-        ("relative_residual", format!("{direct_res:e}")),
-        ("seconds", format!("{:.4}", t.elapsed().as_secs_f64())),
-    ]);
-    json(&f);
-    drop(d);
-    let rule = StopRule {
-        tol: tol.max(direct_res),
-        accept_roundoff: false,
-    };
+    let mut rule = rule;
+    if runs("direct") {
+        let base = first_peak(fresh);
+        let t = Instant::now();
+        let mut d = DirectSolver::analyze(a)?;
+        d.factorize(a)?;
+        let (_, _, direct_res) = d.solve(a, b, 1.0)?;
+        let seconds = t.elapsed().as_secs_f64();
+        let mut f = common("cpu-direct");
+        f.extend([
+            ("relative_residual", format!("{direct_res:e}")),
+            ("seconds", format!("{seconds:.4}")),
+            ("factor_bytes", (d.nonzeros() * 8).to_string()),
+            ("peak_bytes", optional(peak_over(base))),
+        ]);
+        json(&f);
+        rule.tol = rule.tol.max(direct_res);
+    }
     let layout = ScreenedLayout::Grid {
         rows: n,
         cols: g.cols(),
         nodes: g.nodes(),
     };
-    let k = fd_laplacian(g)?;
     // One-shot, as the library's one-shot solves build it (no components).
-    let schur = NaturalSchur::one_shot(&k, &g.mass_diagonal(), &g.laplacian_interior(), alpha, &layout)?;
-    let mg = schur
-        .grid_multigrid()
-        .ok_or_else(|| GlattError::InvalidInput("no grid hierarchy".into()))?;
+    let build = || -> Result<NaturalSchur, GlattError> {
+        let k = fd_laplacian(g)?;
+        NaturalSchur::one_shot(&k, &g.mass_diagonal(), &g.laplacian_interior(), alpha, &layout)
+    };
     let rhs = [b.to_vec()];
-    // The device lines (one per storage of Sigma's levels), then the CPU line.
-    let mut runs: Vec<Option<(Storage, Precision)>> = storages
-        .iter()
-        .flat_map(|&st| precisions.iter().map(move |&p| Some((st, p))))
-        .collect();
-    runs.push(None);
-    for storage in runs {
+    // The device lines (one per storage of Sigma's levels and precision), then the CPU line.
+    let mut lines: Vec<Option<(Storage, Precision)>> = Vec::new();
+    if runs("device") {
+        lines.extend(
+            storages
+                .iter()
+                .flat_map(|&st| precisions.iter().map(move |&p| Some((st, p)))),
+        );
+    }
+    if runs("cpu") {
+        lines.push(None);
+    }
+    for line in lines {
+        let base = first_peak(fresh);
+        let mut schur = build()?;
+        let hierarchy_bytes = schur.memory_bytes();
         let mut stats = glatt_core::SolveStats::cpu("multigrid", "", a.nrows());
-        let mut f = common(if storage.is_some() {
+        let mut f = common(if line.is_some() {
             "gpu-schur-pcg"
         } else {
             "cpu-schur-pcg"
         });
-        let (r, seconds) = match storage {
+        let (r, seconds, upload) = match line {
             Some((storage, precision)) => {
                 let (stencil_form, block_form) = storage.flags();
                 let t = Instant::now();
@@ -682,12 +706,20 @@ fn natural(
                     stencil_form,
                     block_form,
                     deflate_f32: deflate,
+                    keep_host_copies,
                     ..VcycleOptions::schur(glatt_gpu::multigrid::vcycle_precision(ctx, precision)?.0)
                 };
                 if let Some(c) = cycles {
                     options.coarse_cycles = c;
                 }
-                let plan = VcyclePlan::from_multigrid(schur.sigma(), mg, &options)?;
+                let mg = schur
+                    .grid_multigrid()
+                    .ok_or_else(|| GlattError::InvalidInput("no grid hierarchy".into()))?;
+                let plan = VcyclePlan::from_multigrid(schur.shared_sigma(), mg, &options)?;
+                let stencil_form = stencil_matrices(&plan);
+                if !keep_host_copies {
+                    schur.release_hierarchy();
+                }
                 let gpu = GpuVcycle::with_precision(ctx, plan, precision)?;
                 let upload = t.elapsed().as_secs_f64();
                 let pre = GpuNaturalSchur::new(&schur, &gpu)?;
@@ -700,23 +732,29 @@ fn natural(
                     ("precision", s(gpu.precision().name())),
                     ("deflated", gpu.is_deflated().to_string()),
                     ("storage", s(storage.name())),
-                    ("stencil_form", stencil_matrices(gpu.plan())),
+                    ("stencil_form", stencil_form),
                     ("block_rows", format!("{:?}", gpu.block_rows())),
                     ("window_rows", format!("{:?}", gpu.window_rows())),
                     ("transfer_rows", pairs(&gpu.transfer_rows())),
                     ("upload_seconds", format!("{upload:.4}")),
                     ("device_bytes", gpu.device_bytes().to_string()),
+                    ("plan_bytes", gpu.plan().memory_bytes().to_string()),
+                    ("host_bytes", gpu.host_bytes().to_string()),
                 ]);
-                (r, t.elapsed().as_secs_f64())
+                (r, t.elapsed().as_secs_f64(), upload)
             }
             None => {
                 let t = Instant::now();
                 let r = schur.solve_each(&schur, a, &rhs, None, rule, 20, &mut |_| true, &mut stats);
                 f.push(("preconditioner", s(schur.name())));
-                (r, t.elapsed().as_secs_f64())
+                (r, t.elapsed().as_secs_f64(), 0.0)
             }
         };
-        f.push(("tol", format!("{:e}", rule.tol)));
+        let peak = peak_over(base);
+        f.extend([
+            ("tol", format!("{:e}", rule.tol)),
+            ("accept_roundoff", rule.accept_roundoff.to_string()),
+        ]);
         outcome(
             &mut f,
             r.as_ref().map(|x| (stats.iterations, relative_residual(a, &x[0], b))),
@@ -728,6 +766,14 @@ fn natural(
             ),
             ("setup_seconds", format!("{:.4}", schur.setup_seconds())),
             ("solve_seconds", format!("{seconds:.4}")),
+            // The preconditioner's bytes as built (`NaturalSchur::memory_bytes`: L_i, its
+            // transpose, Sigma and the hierarchy).
+            ("hierarchy_bytes", hierarchy_bytes.to_string()),
+            ("peak_bytes", optional(peak)),
+            (
+                "time_to_solution_seconds",
+                format!("{:.4}", schur.setup_seconds() + upload + seconds),
+            ),
         ]);
         json(&f);
     }
