@@ -59,10 +59,8 @@ use std::time::Instant;
 /// by the Woodbury identity with an inner multigrid-PCG solve of `Sigma`.
 #[derive(Debug)]
 pub struct NaturalSchur {
-    /// `L_i` (`n_i x n`).
+    /// `L_i` (`n_i x n`; `L_i^T y` by [`CsrMatrix::mul_transpose_vec`], without `L_i^T`).
     l_i: CsrMatrix,
-    /// `L_i^T` (`n x n_i`).
-    l_i_t: CsrMatrix,
     /// The diagonal of `M` (`n`).
     mass: Vec<f64>,
     /// `Sigma = M_i + rho G` on the pattern of `G = L_i M^-1 L_i^T` plus the diagonal.
@@ -93,7 +91,6 @@ impl Clone for NaturalSchur {
     fn clone(&self) -> Self {
         Self {
             l_i: self.l_i.clone(),
-            l_i_t: self.l_i_t.clone(),
             mass: self.mass.clone(),
             sigma: self.sigma.clone(),
             g_values: self.g_values.clone(),
@@ -197,13 +194,26 @@ impl NaturalSchur {
         let rho = sigma_weight(alpha)?;
         let all: Vec<usize> = (0..n).collect();
         let l_i = l.select(interior, &all)?;
-        let l_i_t = l_i.transpose();
         let inv_mass: Vec<f64> = mass.iter().map(|m| 1.0 / m).collect();
-        let g = l_i_t.transpose_weighted_product(&inv_mass)?;
+        let g = l_i.transpose().transpose_weighted_product(&inv_mass)?;
         let mass_i: Vec<f64> = interior.iter().map(|&k| mass[k]).collect();
-        let (mut sigma, mut g_values, mut m_values) = g.with_diagonal_component(&mass_i)?;
-        drop(g);
-        fill(&mut sigma, &g_values, &m_values, rho);
+        let (sigma, g_values, m_values) = if one_shot {
+            // `Sigma = rho G + M_i` in `G`'s own storage (the same values as `fill`'s), on the
+            // pattern `with_diagonal_component` gives: without the components, which would hold
+            // two more copies of its values while the hierarchy is built (0.13 GB at 1024^2).
+            let mut sigma = if (0..g.nrows()).all(|i| g.position(i, i).is_some()) {
+                g
+            } else {
+                g.add_scaled(1.0, &CsrMatrix::from_diagonal(&mass_i), 0.0)?
+            };
+            rescale_with_diagonal(&mut sigma, rho, |i| mass_i[i]);
+            (sigma, Vec::new(), Vec::new())
+        } else {
+            let (mut sigma, g_values, m_values) = g.with_diagonal_component(&mass_i)?;
+            drop(g);
+            fill(&mut sigma, &g_values, &m_values, rho);
+            (sigma, g_values, m_values)
+        };
         let cycle = match layout {
             ScreenedLayout::Grid { rows, cols, nodes } => {
                 if nodes.len() != n {
@@ -228,13 +238,9 @@ impl NaturalSchur {
             }
         };
         // One-shot: `M_i` instead of the two components on `sigma`'s pattern (at 1024^2 0.25 GB).
-        let mass_i = one_shot.then(|| {
-            (g_values, m_values) = (Vec::new(), Vec::new());
-            mass_i
-        });
+        let mass_i = one_shot.then_some(mass_i);
         Ok(Self {
             l_i,
-            l_i_t,
             mass: mass.to_vec(),
             sigma: Arc::new(sigma),
             g_values,
@@ -329,11 +335,10 @@ impl NaturalSchur {
         self.rebuild_seconds
     }
 
-    /// Bytes held: `L_i`, its transpose, `Sigma` with its components and the grid hierarchy.
+    /// Bytes held: `L_i`, `Sigma` with its components and the grid hierarchy.
     pub fn memory_bytes(&self) -> usize {
         let csr = CsrMatrix::memory_bytes;
         let own = csr(&self.l_i)
-            + csr(&self.l_i_t)
             + csr(&self.sigma)
             + (self.g_values.len() * 2 + self.mass.len()) * 8
             + self.mass_i.as_ref().map_or(0, |m| m.len() * 8);
@@ -494,7 +499,8 @@ impl NaturalSchur {
             z.iter_mut().for_each(|v| *v = f64::NAN);
             return;
         }
-        let ly = self.l_i_t.mul_vec(&y);
+        // Serial, and equal bit for bit to the product by `L_i^T` in CSR.
+        let ly = self.l_i.mul_transpose_vec(&y);
         for (((zi, ti), li), mi) in z.iter_mut().zip(&t).zip(&ly).zip(&self.mass) {
             *zi = ti - li / (c * mi);
         }
@@ -684,6 +690,8 @@ mod tests {
         // No components on the coarse levels and no component values on Sigma's pattern: at
         // 64^2 1.75 against 3.23 MB.
         assert!(lb * 10 < fb * 6, "{lb} against {fb}");
+        // Sigma filled in G's own storage: the full build's values exactly.
+        assert!(lean.sigma() == full.sigma());
         let r: Vec<f64> = (0..lean.sigma().nrows())
             .map(|i| ((i * 7919) % 101) as f64 - 50.0)
             .collect();
