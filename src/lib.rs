@@ -1155,9 +1155,7 @@ impl Smoother<'_> {
                 }
                 None => {
                     let first = plan(None)?;
-                    if lean && natural {
-                        problem.release_natural_hierarchy();
-                    } else if lean {
+                    if lean {
                         problem.drop_multigrid();
                     }
                     let vcycle = GpuVcycle::with_precision(ctx, first, precision)?;

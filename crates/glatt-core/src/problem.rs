@@ -1136,20 +1136,15 @@ impl SmoothingProblem {
         self.one_shot
     }
 
-    /// Drops the grid hierarchy and the screened Poisson preconditioner (a one-shot device
-    /// solve, whose plan holds the matrices it needs, frees them with it); a later multigrid
-    /// solve builds them anew.
+    /// Drops the grid hierarchy and the screened Poisson preconditioner, and gives the
+    /// hierarchy of the Schur complement preconditioner (`laplacian-natural`) up
+    /// ([`NaturalSchur::release_hierarchy`]), keeping the parts its Woodbury identity applies:
+    /// a one-shot device solve, whose plan holds the matrices it needs, frees them with it. A
+    /// later multigrid solve (or [`SmoothingProblem::natural_schur_at`]) builds them anew.
     pub fn drop_multigrid(&mut self) {
         self.mg = None;
         self.mg_stale = true;
         self.screened = None;
-    }
-
-    /// `laplacian-natural`: gives the hierarchy of the Schur complement preconditioner up to a
-    /// one-shot device solve's plan ([`NaturalSchur::release_hierarchy`]), keeping the parts
-    /// its Woodbury identity applies; the next [`SmoothingProblem::natural_schur_at`] builds the
-    /// preconditioner anew.
-    pub fn release_natural_hierarchy(&mut self) {
         if let Some(s) = &mut self.schur {
             s.release_hierarchy();
         }
@@ -1864,7 +1859,7 @@ mod tests {
                 // A hierarchy given up to a device plan is built anew when asked for again, at
                 // the same alpha or another.
                 for alpha in [3e-2, 1e-3] {
-                    lean.release_natural_hierarchy();
+                    lean.drop_multigrid();
                     assert!(lean.natural_schur().is_some_and(NaturalSchur::hierarchy_released));
                     let (s, _) = lean.natural_schur_at(alpha).expect("built anew");
                     assert!(!s.hierarchy_released() && s.grid_multigrid().is_some() && s.alpha() == alpha);

@@ -48,7 +48,9 @@
 use crate::amg::{AggregationAmg, AmgOptions};
 use crate::error::{GlattError, Result};
 use crate::gmg::{GridMultigrid, MultigridOptions};
-use crate::screened::{check_interior, check_masses, rescale_with_diagonal, restrict_near_null, Cycle, ScreenedLayout};
+use crate::screened::{
+    check_interior, check_masses, released_hierarchy, rescale_with_diagonal, restrict_near_null, Cycle, ScreenedLayout,
+};
 use crate::solver::{pcg, pcg_recursive, Preconditioner, Progress, SolveStats, StopRule};
 use crate::sparse::CsrMatrix;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
@@ -268,9 +270,7 @@ impl NaturalSchur {
         let rho = sigma_weight(alpha)?;
         if self.hierarchy_released() {
             // Nothing to rebuild: Sigma keeps the values the device plan was made for.
-            return Err(GlattError::InvalidInput(
-                "schur complement: the hierarchy was released to a device plan; build the preconditioner anew".into(),
-            ));
+            return Err(released_hierarchy());
         }
         // Until the hierarchy is rebuilt, the values belong to no alpha (a failed rebuild must
         // not let a later call with the old alpha return early).

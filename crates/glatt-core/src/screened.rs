@@ -89,9 +89,7 @@ impl Cycle {
             Cycle::Grid(mg) if mg.num_components() == 0 => mg.rebuild(a0),
             Cycle::Grid(mg) => mg.set_weights(a0, weights),
             Cycle::Mesh(amg) => amg.rebuild(a0),
-            Cycle::Released(_) => Err(GlattError::InvalidInput(
-                "the multigrid hierarchy was released to a device plan: build the preconditioner anew".into(),
-            )),
+            Cycle::Released(_) => Err(released_hierarchy()),
         }
     }
 
@@ -121,6 +119,13 @@ impl Cycle {
     pub(crate) fn memory_bytes(&self) -> usize {
         self.grid().map_or(0, GridMultigrid::memory_bytes)
     }
+}
+
+/// The error of a rebuild of a hierarchy given up to a device plan ([`Cycle::Released`]).
+pub(crate) fn released_hierarchy() -> GlattError {
+    GlattError::InvalidInput(
+        "the multigrid hierarchy was released to a device plan: build the preconditioner anew".into(),
+    )
 }
 
 /// `A' = ratio A + diag(shift)` in place, for a square `a` whose pattern holds every diagonal

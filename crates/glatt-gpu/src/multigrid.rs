@@ -756,19 +756,25 @@ impl DeviceMatrix {
 
     /// [`DeviceMatrix::padded`] (rows and columns in `level`, a stencil form tried) for a
     /// matrix whose re-indexed copy is not kept where its stencil form and row list hold all
-    /// the device uploads (an empty matrix of its shape stays, as [`DeviceLayout::release`]
-    /// leaves it): the form is detected on the re-indexed pattern with `m`'s values, which keep
-    /// their order, so that no copy of them is made.
+    /// the device uploads (an empty matrix of its shape stays;
+    /// [`VcycleOptions::keep_host_copies`]): the form is detected on the re-indexed pattern with
+    /// `m`'s values, which keep their order, so that no copy of them is made.
     fn padded_lean(m: &CsrMatrix, level: &PaddedLevel) -> Result<Self, GlattError> {
         let (nrows, ncols, row_ptr, col_idx) = reindex_pattern(m, Some(level), Some(level))?;
         let form = StencilForm::detect_parts(ncols, &row_ptr, &col_idx, m.values());
         let csr = match form {
-            Some(_) => CsrMatrix::from_csr(nrows, ncols, vec![0; nrows + 1], Vec::new(), Vec::new())?,
+            Some(_) => empty_shaped(nrows, ncols)?,
             // No form: the device multiplies by the re-indexed copy.
-            None => CsrMatrix::from_csr(nrows, ncols, row_ptr, col_idx, m.values().to_vec())?,
+            None => Arc::new(CsrMatrix::from_csr(
+                nrows,
+                ncols,
+                row_ptr,
+                col_idx,
+                m.values().to_vec(),
+            )?),
         };
         Ok(Self {
-            csr: Some(Arc::new(csr)),
+            csr: Some(csr),
             form,
             list: Some(Arc::from(level.map())),
             transfer: None,
@@ -1046,18 +1052,6 @@ impl DeviceLayout {
         Ok(())
     }
 
-    /// Drops the re-indexed copy of a screened plan's smoothing system where its stencil form
-    /// and row list hold all the device uploads (an empty matrix of its shape stays;
-    /// [`VcycleOptions::keep_host_copies`]).
-    fn release(&mut self) -> Result<(), GlattError> {
-        if let Some(dm) = self.system.as_mut().filter(|dm| dm.form.is_some() && dm.list.is_some()) {
-            if let Some(m) = &dm.csr {
-                dm.csr = Some(empty(m)?);
-            }
-        }
-        Ok(())
-    }
-
     /// After the upload of a plan that dropped its host copies ([`VcyclePlan::drop_uploaded`]):
     /// drops the re-indexed matrices, stencil forms and row lists, keeping the padded levels
     /// (which embed and extract the solve's vectors) and the block and transfer forms' lists
@@ -1195,7 +1189,12 @@ fn uses_mass(program: &[Op]) -> bool {
 /// An empty matrix of `m`'s shape: the place of a host copy that was dropped
 /// ([`VcycleOptions::keep_host_copies`]).
 fn empty(m: &CsrMatrix) -> Result<Arc<CsrMatrix>, GlattError> {
-    CsrMatrix::from_csr(m.nrows(), m.ncols(), vec![0; m.nrows() + 1], Vec::new(), Vec::new()).map(Arc::new)
+    empty_shaped(m.nrows(), m.ncols())
+}
+
+/// An empty `nrows x ncols` matrix ([`empty`]).
+fn empty_shaped(nrows: usize, ncols: usize) -> Result<Arc<CsrMatrix>, GlattError> {
+    CsrMatrix::from_csr(nrows, ncols, vec![0; nrows + 1], Vec::new(), Vec::new()).map(Arc::new)
 }
 
 /// `y = A x` in the row order of the kernels.
@@ -2492,17 +2491,13 @@ impl GpuVcycle {
             })
             .collect::<Result<_, _>>()?;
         let mut plan = plan;
-        // A plan that drops its host copies drops them before the layout re-indexes a screened
-        // Poisson plan's smoothing system, then the layout's re-indexed copy of it.
-        let release = !plan.options.keep_host_copies;
-        if release {
+        // A plan that drops its host copies drops them before the layout encodes a screened
+        // Poisson plan's smoothing system (which it then does without a re-indexed copy).
+        if !plan.options.keep_host_copies {
             let keep = HostCoarse::level(&plan).filter(|_| real == Real::F32);
             plan.release(&layout, keep)?;
         }
         layout.add_system(&plan, None)?;
-        if release {
-            layout.release()?;
-        }
         let max_rows = max_groups * MG_WG as usize;
         if let Some(n) = (0..plan.ops.len())
             .map(|l| layout.len(&plan, l))
