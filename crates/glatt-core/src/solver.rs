@@ -628,6 +628,19 @@ impl SolveStats {
 /// time and lowers the next look by a decade after that. The estimate only decides when to
 /// look: acceptance is always [`StopRule::judge`] on the true residual. A strict rule, or a
 /// floor below half the tolerance, never looks.
+///
+/// [`pcg`] also looks early, wherever `rel` lies above the look's threshold but within
+/// [`ROUNDOFF_MARGIN`] of it ([`FloorProbe::early_look_due`]): the judge accepts true residuals
+/// up to that margin over the floor, and a miss there only lets the recurrence go on (no
+/// restart). That saves an outer iteration of `laplacian-natural` (each a whole inner solve of
+/// the Schur complement): at 1024^2 with the device's inner solves the recurrence stood at
+/// 2.85e-6 after two outer iterations against an estimate of 2.31e-6, and the true residual,
+/// 3.69e-6, passed the judge (the direct solve's: 4.51e-6), so 2 outer iterations (37 inner,
+/// solve 4.65 s) instead of 3 (55 inner, 6.94 s; `examples/mg_bench.rs --energy
+/// laplacian-natural --jacobi-cap 0 --precision f32 --accept-roundoff --only device 1024`,
+/// lavapipe, one run each). `hessian` and `laplacian` kept their iterations and residuals at
+/// 1024^2 (device and CPU lines). The device's f64 loop (`GpuVcycle::solve` in `glatt-gpu`),
+/// where a look reads the iterate back and restarts, looks at the estimate only.
 #[derive(Debug, Clone)]
 pub struct FloorProbe {
     /// Whether the rule accepts the floor at all.
@@ -676,6 +689,17 @@ impl FloorProbe {
     /// Whether the iterate of recurrence residual `rel` is to be judged by its true residual.
     pub fn judge_due(&self, rel: f64) -> bool {
         self.active && rel <= self.scale * self.floor
+    }
+
+    /// Whether the iterate of recurrence residual `rel` is to be judged early: above the look's
+    /// threshold ([`FloorProbe::judge_due`]) but within [`ROUNDOFF_MARGIN`] of it, where the
+    /// judge may already accept it. A miss there changes nothing (no
+    /// [`FloorProbe::missed`]): the recurrence goes on. It costs two products with `A` (the true
+    /// residual and the judge's floor), worth one iteration less where each iteration is a whole
+    /// inner solve (`laplacian-natural`'s outer PCG, [`crate::schur::NaturalSchur`]).
+    pub fn early_look_due(&self, rel: f64) -> bool {
+        let at = self.scale * self.floor;
+        self.active && at > 0.0 && rel > at && rel <= ROUNDOFF_MARGIN * at
     }
 
     /// The judged iterate missed. Returns `true` the first time: restart from the true residual
@@ -868,8 +892,10 @@ fn pcg_scaled(
             if probe.estimate_due(rel) {
                 probe.record(rel, roundoff_floor(a, x, b));
             }
-            if probe.judge_due(rel) {
-                // At the round-off floor by the recurrence: judge the true residual.
+            let early = probe.early_look_due(rel);
+            if early || probe.judge_due(rel) {
+                // At the round-off floor by the recurrence (or within the judge's margin of it:
+                // an early look): judge the true residual.
                 true_r.resize(n, 0.0);
                 a.residual_into(x, b, &mut true_r);
                 let rel = norm(&true_r) / nb;
@@ -880,7 +906,7 @@ fn pcg_scaled(
                         roundoff_floor,
                     });
                 }
-                if probe.missed() {
+                if !early && probe.missed() {
                     restart = true;
                     break;
                 }
@@ -1516,24 +1542,28 @@ mod tests {
         // The next estimate a decade below where the last was made; looks at the estimate.
         assert!(!p.estimate_due(1e-4) && p.estimate_due(8e-5));
         assert!(!p.judge_due(1.1e-6) && p.judge_due(1e-6));
+        // Early looks within the judge's margin above the estimate, none at or below it.
+        assert!(!p.early_look_due(2.1e-6) && p.early_look_due(2e-6) && p.early_look_due(1.1e-6));
+        assert!(!p.early_look_due(1e-6) && !p.early_look_due(5e-7));
         // The first miss restarts, later ones look a decade further down each.
         assert!(p.missed());
         assert!(p.judge_due(9e-7));
         assert!(!p.missed());
         assert!(!p.judge_due(9e-7) && p.judge_due(1e-7));
+        assert!(p.early_look_due(1.5e-7) && !p.early_look_due(3e-7));
         assert!(!p.missed());
         assert!(!p.judge_due(1e-7) && p.judge_due(1e-8));
         // A floor below half the tolerance, or beyond the limit, is never looked at.
         for f in [4e-9, 2e-3, f64::NAN] {
             let mut q = FloorProbe::new(lenient);
             q.record(1e-3, f);
-            assert!(!q.judge_due(1e-12), "{f:e}");
+            assert!(!q.judge_due(1e-12) && !q.early_look_due(1e-12), "{f:e}");
         }
         // A strict rule never estimates nor looks.
         let mut strict = FloorProbe::new(StopRule::from(1e-8));
         assert!(!strict.estimate_due(1e-9));
         strict.record(1e-3, 1e-6);
-        assert!(!strict.judge_due(1e-9));
+        assert!(!strict.judge_due(1e-9) && !strict.early_look_due(1.5e-6));
     }
 
     #[test]
