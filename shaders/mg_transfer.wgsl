@@ -80,6 +80,64 @@ fn prolong_row(s: ptr<function, vec4<real>>, q: u32, wr: real) {
     *s = t;
 }
 
+// Component `j` (0 .. 15) of the four vec4s `v0 .. v3`.
+fn pick4(v0: vec4<real>, v1: vec4<real>, v2: vec4<real>, v3: vec4<real>, j: u32) -> real {
+    if j < 4u {
+        return v0[j];
+    } else if j < 8u {
+        return v1[j - 4u];
+    } else if j < 12u {
+        return v2[j - 8u];
+    }
+    return v3[j - 12u];
+}
+
+// One fine row's terms (row weight `wr`) of the restriction to coarse lane `l`, added to `acc`:
+// the taps at components `o + 2 l + (0, 2, 3, 4, 6)` of `v0 .. v3` with the column weights
+// (-1, 9, 16, 9, -1) / 16 (linear: the middle three, (1, 2, 1) / 2), columns ascending, as
+// the loop in `main` adds them. Called with constant `o` and `l`, so that the components fold.
+fn restrict_lane(acc: real, v0: vec4<real>, v1: vec4<real>, v2: vec4<real>, v3: vec4<real>, o: u32, l: u32, wr: real, lin: bool) -> real {
+    let outer = select(real(0.5625), real(0.5), lin);
+    let j = o + 2u * l;
+    var a = acc;
+    if !lin {
+        a = a + (wr * real(-0.0625)) * pick4(v0, v1, v2, v3, j);
+    }
+    a = a + (wr * outer) * pick4(v0, v1, v2, v3, j + 2u);
+    a = a + (wr * real(1.0)) * pick4(v0, v1, v2, v3, j + 3u);
+    a = a + (wr * outer) * pick4(v0, v1, v2, v3, j + 4u);
+    if !lin {
+        a = a + (wr * real(-0.0625)) * pick4(v0, v1, v2, v3, j + 6u);
+    }
+    return a;
+}
+
+// The restriction of coarse block `(rr, cc0)` from the fine rows, the first fine column at
+// component `o` of its aligned vec4 (`o` constant: 1 or 3 for the two even shifts).
+fn restrict_block(rr: u32, first: u32, fw: u32, o: u32, lin: bool) -> vec4<real> {
+    let offsets = array<u32, 5>(0u, 2u, 3u, 4u, 6u);
+    let first_tap = select(0u, 1u, lin);
+    let last_tap = select(5u, 4u, lin);
+    let outer = select(real(0.5625), real(0.5), lin);
+    var s = vec4<real>(0.0);
+    for (var d = first_tap; d < last_tap; d = d + 1u) {
+        let wr = select(select(outer, real(1.0), d == 2u), real(-0.0625), d == 0u || d == 4u);
+        let fr = 2u * rr + offsets[d] - 3u - tr.shift;
+        let base = (fr * fw + first) & ~3u;
+        let v0 = x[base / 4u];
+        let v1 = x[base / 4u + 1u];
+        let v2 = x[base / 4u + 2u];
+        let v3 = x[base / 4u + 3u];
+        s = vec4<real>(
+            restrict_lane(s.x, v0, v1, v2, v3, o, 0u, wr, lin),
+            restrict_lane(s.y, v0, v1, v2, v3, o, 1u, wr, lin),
+            restrict_lane(s.z, v0, v1, v2, v3, o, 2u, wr, lin),
+            restrict_lane(s.w, v0, v1, v2, v3, o, 3u, wr, lin),
+        );
+    }
+    return s;
+}
+
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if gid.x >= tr.count {
@@ -120,11 +178,21 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let first = 2u * cc0 + 1u - tr.shift;
         let offsets = array<u32, 5>(0u, 2u, 3u, 4u, 6u);
         let lin = tr.linear != 0u;
+        // Its component in the aligned vec4: the same for every block of the dispatch (C0 is a
+        // multiple of four), 1 or 3 for the even shifts, which get code with constant
+        // components (restrict_block; the loop below gathers them one lane at a time).
+        let o_all = first & 3u;
+        if o_all == 1u {
+            s = restrict_block(rr, first, fw, 1u, lin);
+        } else if o_all == 3u {
+            s = restrict_block(rr, first, fw, 3u, lin);
+        }
+        let generic = o_all != 1u && o_all != 3u;
         // The taps: all five (cubic) or the middle three (linear).
         let first_tap = select(0u, 1u, lin);
         let last_tap = select(5u, 4u, lin);
         let outer = select(real(0.5625), real(0.5), lin);
-        for (var d = first_tap; d < last_tap; d = d + 1u) {
+        for (var d = first_tap; d < last_tap && generic; d = d + 1u) {
             let wr = select(select(outer, real(1.0), d == 2u), real(-0.0625), d == 0u || d == 4u);
             let fr = 2u * rr + offsets[d] - 3u - tr.shift;
             let q = fr * fw + first;

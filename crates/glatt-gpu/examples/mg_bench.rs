@@ -533,6 +533,7 @@ fn main() -> Result<(), GlattError> {
                 ("storage", s(storage.name())),
                 ("stencil_form", stencil_form),
                 ("block_rows", format!("{:?}", gpu.block_rows())),
+                ("specialised_levels", format!("{:?}", gpu.specialised_levels())),
                 ("window_rows", format!("{:?}", gpu.window_rows())),
                 ("transfer_rows", pairs(&gpu.transfer_rows())),
             ]);
@@ -734,6 +735,7 @@ fn natural(
                     ("storage", s(storage.name())),
                     ("stencil_form", stencil_form),
                     ("block_rows", format!("{:?}", gpu.block_rows())),
+                    ("specialised_levels", format!("{:?}", gpu.specialised_levels())),
                     ("window_rows", format!("{:?}", gpu.window_rows())),
                     ("transfer_rows", pairs(&gpu.transfer_rows())),
                     ("upload_seconds", format!("{upload:.4}")),

@@ -242,6 +242,35 @@ fn load_mask(present: &[bool]) -> u32 {
         | u32::from(any(0..SPAN)) << 4
 }
 
+/// The WGSL expression of `x` at column offset `o` (`-5 ..= 5`) from block `l` (`0..4`) of a
+/// run, for its four lanes, from a padded row `row` as `x_row` loads it (`row.a`, `row.p`, the
+/// run's `row.q.v0 .. v3`, `row.n`, `row.z`): the vec4 itself where the offset is a multiple of
+/// four, else the four components that `add_row` in `shared/mg_block.wgsl` gathers.
+fn shifted_x(l: usize, o: isize) -> String {
+    let name = |v: isize| match v {
+        -2 => "row.a".to_string(),
+        -1 => "row.p".to_string(),
+        4 => "row.n".to_string(),
+        5 => "row.z".to_string(),
+        v => format!("row.q.v{v}"),
+    };
+    let first = 4 * l as isize + o;
+    if first.rem_euclid(4) == 0 {
+        return name(first.div_euclid(4));
+    }
+    let lanes: Vec<String> = (0..4)
+        .map(|j| {
+            let p = first + j;
+            format!(
+                "{}.{}",
+                name(p.div_euclid(4)),
+                ["x", "y", "z", "w"][p.rem_euclid(4) as usize]
+            )
+        })
+        .collect();
+    format!("vec4<real>({})", lanes.join(", "))
+}
+
 /// The vec4 loads of `mg_window.wgsl` for one window row of load mask `m`: x and coefficients.
 fn window_row_loads(m: u32) -> usize {
     if m & 16 == 0 {
@@ -681,13 +710,67 @@ impl BlockForm {
         self.coef[SPAN * self.radius + MAX_RADIUS]
     }
 
-    /// Whether both list the same blocks and rows (values may differ).
+    /// Whether both list the same blocks and rows and their stencils have values in the same
+    /// places (values may differ; a specialised kernel, [`BlockForm::specialised_rows`], adds
+    /// the terms of those places only).
     pub fn same_structure(&self, other: &BlockForm) -> bool {
         self.blocks == other.blocks
             && self.rows == other.rows
             && self.windows == other.windows
             && self.window_radius == other.window_radius
             && self.width == other.width
+            && self.radius == other.radius
+            && self
+                .coef
+                .iter()
+                .zip(other.coef.iter())
+                .all(|(a, b)| (*a == 0.0) == (*b == 0.0))
+    }
+
+    /// The statements that specialise `mg_block2.wgsl` to this stencil (`mg_block2s.wgsl`'s
+    /// `// #stencil` line; [`crate::shaders::compose_specialised`]): per padded row `t` of a
+    /// tile (`0 ..= 2 radius + 1`) whose stencil rows have values, one load of the row with the
+    /// constant mask of both (`x_row`), and for each of the tile's rows that lists blocks
+    /// (`u0`, `u1`) and each of its four blocks one term `coef[c] x` per non-zero coefficient
+    /// of the stencil row, the row's columns ascending: the terms and order of
+    /// [`BlockForm::spmv`], so that the kernel's sums are the generic kernel's without the
+    /// zero coefficients' terms. The coefficients stay in the uniform (forms of one pattern,
+    /// a new alpha's, share the kernel).
+    pub fn specialised_rows(&self) -> String {
+        use std::fmt::Write;
+        let rows = 2 * self.radius + 1;
+        let has = |d: usize| self.coef[SPAN * d..SPAN * (d + 1)].iter().any(|&c| c != 0.0);
+        let masks = self.row_masks();
+        let mut s = String::new();
+        let _ = writeln!(s, "let top = k0 - {}u * st.width4;", self.radius);
+        for t in 0..=rows {
+            let d0 = Some(t).filter(|&d| d < rows && has(d));
+            let d1 = t.checked_sub(1).filter(|&d| has(d));
+            if d0.is_none() && d1.is_none() {
+                continue;
+            }
+            let mask = d0.map_or(0, |d| masks[d]) | d1.map_or(0, |d| masks[d]);
+            let _ = writeln!(s, "{{\nlet row = x_row(top + {t}u * st.width4, {mask}u);");
+            for (which, d) in [(0, d0), (1, d1)] {
+                let Some(d) = d else { continue };
+                let _ = writeln!(s, "if u{which} {{");
+                if d == self.radius {
+                    let _ = writeln!(s, "xc{which} = row.q;");
+                }
+                for l in 0..4 {
+                    for e in 0..SPAN {
+                        if self.coef[SPAN * d + e] != 0.0 {
+                            let x = shifted_x(l, e as isize - MAX_RADIUS as isize);
+                            let c = SPAN * d + e;
+                            let _ = writeln!(s, "s{which}.v{l} = s{which}.v{l} + st.coef[{c}u] * {x};");
+                        }
+                    }
+                }
+                s.push_str("}\n");
+            }
+            s.push_str("}\n");
+        }
+        s
     }
 
     /// The irregular rows of `a` (the level operator this form was detected on) in the padded
@@ -1371,5 +1454,61 @@ mod tests {
         assert_eq!(l.extract(&l.embed(&[1.0, 2.0])), [1.0, 2.0]);
         let m = CsrMatrix::identity(3);
         assert!(reindex(&m, Some(&l), Some(&l)).is_err());
+    }
+
+    /// The specialised kernel of every block level of the three energies' hierarchies (the fine
+    /// 13- and 25-point stencils, the Galerkin levels' 81- and 121-point ones) is valid WGSL in
+    /// both precisions, adds each non-zero coefficient once per block of both rows of a tile
+    /// and no other, loads each padded row with values once, and a form with another zero
+    /// pattern is another structure.
+    #[test]
+    fn specialised_kernels_validate_and_add_the_stencils_terms() {
+        use crate::shaders::{compose_specialised, MG_BLOCK2S};
+        let d = disk(96);
+        let mut radii = Vec::new();
+        for energy in [Energy::Hessian, Energy::Laplacian, Energy::LaplacianNatural] {
+            let q = d.energy_matrix(energy).expect("Q");
+            let m = CsrMatrix::from_diagonal(&d.mass_diagonal());
+            let a0 = q.add_scaled(1e-3, &m, 1.0 - 1e-3).expect("A");
+            let mg = GridMultigrid::new(d.rows(), d.cols(), d.nodes(), &a0, &MultigridOptions::default()).expect("mg");
+            let ops: Vec<&CsrMatrix> = std::iter::once(&a0).chain(mg.coarse_operators()).collect();
+            for (a, grid) in ops.iter().zip(mg.level_grids()) {
+                let level = PaddedLevel::new(grid).expect("layout");
+                let Some(form) = BlockForm::detect(a, &level) else {
+                    continue;
+                };
+                let form = form.tiled(2);
+                radii.push(form.radius());
+                let body = form.specialised_rows();
+                let nnz = form.coef.iter().filter(|&&c| c != 0.0).count();
+                assert_eq!(body.matches("st.coef[").count(), 8 * nnz, "{energy:?}");
+                let rows_with_values = (0..2 * form.radius() + 1)
+                    .filter(|&r| form.coef[SPAN * r..SPAN * (r + 1)].iter().any(|&c| c != 0.0))
+                    .count();
+                // Padded rows 0 ..= rows: each row with values serves the tile's two rows.
+                let loads = body.matches("x_row(").count();
+                assert!((rows_with_values..=rows_with_values + 1).contains(&loads), "{loads}");
+                for real in [Real::F64, Real::F32] {
+                    let text = compose_specialised(&MG_BLOCK2S, real, &body).expect("compose");
+                    let module = naga::front::wgsl::parse_str(&text)
+                        .unwrap_or_else(|e| panic!("{energy:?}: {}", e.emit_to_string(&text)));
+                    let mut v = naga::valid::Validator::new(
+                        naga::valid::ValidationFlags::all(),
+                        naga::valid::Capabilities::all(),
+                    );
+                    v.validate(&module)
+                        .unwrap_or_else(|e| panic!("{energy:?}: {}", e.emit_to_string(&text)));
+                }
+                // The same values pattern is the same structure; a zero more is not.
+                let mut other = form.clone();
+                assert!(other.same_structure(&form));
+                let c = other.coef.iter().position(|&c| c != 0.0).expect("a value");
+                other.coef[c] = 0.0;
+                assert!(!other.same_structure(&form) && other.specialised_rows() != body);
+            }
+        }
+        radii.sort_unstable();
+        radii.dedup();
+        assert!(radii.contains(&2) && radii.contains(&4), "{radii:?}");
     }
 }

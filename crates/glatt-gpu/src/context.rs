@@ -307,7 +307,19 @@ impl GpuContext {
         real: crate::shaders::Real,
         constants: &[(&str, f64)],
     ) -> Result<wgpu::ComputePipeline, GlattError> {
-        let text = crate::shaders::compose(src, real).map_err(gpu_err)?;
+        self.compute_pipeline_specialised(src, real, "", constants)
+    }
+
+    /// [`GpuContext::compute_pipeline`] of `src` with its `// #stencil` line replaced by
+    /// `statements` ([`crate::shaders::compose_specialised`]).
+    pub(crate) fn compute_pipeline_specialised(
+        &self,
+        src: &crate::shaders::KernelSource,
+        real: crate::shaders::Real,
+        statements: &str,
+        constants: &[(&str, f64)],
+    ) -> Result<wgpu::ComputePipeline, GlattError> {
+        let text = crate::shaders::compose_specialised(src, real, statements).map_err(gpu_err)?;
         self.scoped(&format!("compiling shader {}", src.name), || {
             let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
                 label: Some(src.name),

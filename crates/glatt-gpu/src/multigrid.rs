@@ -115,6 +115,23 @@
 //! 10.98 / 13.15 s). The kernel writes its two rows out: the same code with
 //! per-row arrays indexed in loops took 2-3x the time of the one-row kernel on lavapipe.
 //!
+//! Levels whose stencil radius is at most [`SPECIALISED_MAX_RADIUS`] (the fine 13- and
+//! 25-point operators, the screened Poisson levels) run `mg_block2.wgsl` specialised to their
+//! stencil ([`VcycleOptions::specialise_blocks`]): `mg_block2s.wgsl` with the statements of
+//! [`BlockForm::specialised_rows`], straight-line code that adds only the stencil's non-zero
+//! terms with constant masks (the generic kernel adds five rows of nine terms for a 13-point
+//! stencil and branches on each row's mask), bit for bit the generic kernel's result. The
+//! restriction of `mg_transfer.wgsl` takes its taps with constant vec4 components where the
+//! level's shift makes them the same for every block (both even shifts) instead of gathering
+//! them one lane at a time. Per-dispatch timings of the f32 V-cycle of `laplacian-natural`'s
+//! `Sigma` at 1024^2 (lavapipe, each dispatch submitted and waited for alone, a throwaway
+//! probe): level 0's smoothing steps 5.5 -> 3.0 ms each, the restriction from level 0 7.8 ->
+//! 2.6 ms and from level 1 2.0 -> 0.7 ms, the V-cycle 82 -> 69 ms. `examples/mg_bench.rs
+//! --jacobi-cap 0 --precision f32 --accept-roundoff --only device 1024`, two rounds alternating
+//! with the previous build: `hessian` solve 1.46 / 1.27 s against 1.56 / 1.59 s (12 iterations,
+//! the same residual), `laplacian` 2.05 / 1.82 s against 3.02 / 2.79 s (17), time to solution
+//! 2.73 / 2.49 s against 3.66 / 3.47 s (faer 3.99 s in the same run).
+//!
 //! # Screened Poisson programs (`laplacian`)
 //! [`VcyclePlan::from_screened`] holds the hierarchy of the screened Poisson operator
 //! `S = sqrt(1 - alpha) M - sqrt(alpha) L` of a [`ScreenedPoisson`] preconditioner
@@ -376,7 +393,22 @@ pub struct VcycleOptions {
     /// [`SOFTWARE_TILE_ROWS`] on software adapters ([`GpuContext::is_software`]), whose kernels
     /// cost their loads, 1 on GPUs, which need the invocations.
     pub block_tile_rows: Option<usize>,
+    /// Levels in two-row block form whose stencil radius is at most
+    /// [`SPECIALISED_MAX_RADIUS`] (the fine operators: 13- and 25-point, and the screened
+    /// Poisson systems) smooth with `mg_block2.wgsl` specialised to their stencil
+    /// (`mg_block2s.wgsl`, [`BlockForm::specialised_rows`]: no branch on a mask, only the
+    /// stencil's non-zero terms; default true). `false`: every level runs the generic kernel.
+    pub specialise_blocks: bool,
 }
+
+/// The largest stencil radius whose levels get a specialised block kernel
+/// ([`VcycleOptions::specialise_blocks`]). Measured on lavapipe (`examples/mg_bench.rs --energy
+/// laplacian-natural --precision f32 --accept-roundoff --only device 1024`, the device
+/// V-cycle of `Sigma`, levels 0-2 of radius 2, 4 and 5): 91 ms per application with the generic
+/// kernel, 72.5 ms with level 0 specialised, 71.7 ms with all three, whose dense 81- and
+/// 121-point stencils have no zeros to skip; their kernels took 3.5 s more to compile the first
+/// time (Mesa's shader cache keeps them after) and 0.27 s more to create in every run.
+pub const SPECIALISED_MAX_RADIUS: usize = 2;
 
 /// The block kernel's grid rows per invocation on software adapters
 /// ([`VcycleOptions::block_tile_rows`]).
@@ -398,6 +430,7 @@ impl Default for VcycleOptions {
             deflate_f32: true,
             keep_host_copies: true,
             block_tile_rows: None,
+            specialise_blocks: true,
         }
     }
 }
@@ -2301,6 +2334,9 @@ pub struct GpuVcycle {
     precision: Precision,
     /// f32: the host's f64 coarse correction, where the plan has one.
     host_coarse: Option<HostCoarse>,
+    /// The levels whose block kernel is specialised to their stencil
+    /// ([`VcycleOptions::specialise_blocks`]).
+    specialised_levels: Vec<usize>,
     setup_seconds: f64,
 }
 
@@ -2527,6 +2563,30 @@ impl GpuVcycle {
         .chain(tiled.then_some(&shaders::MG_BLOCK2))
         .map(|k| ctx.compute_pipeline(k, real, &[]))
         .collect::<Result<Vec<_>, _>>()?;
+        // Each tiled level's stencil gets `mg_block2.wgsl` specialised to it (`mg_block2s.wgsl`;
+        // levels of one stencil pattern share theirs): its pipeline index per level.
+        let mut pipelines = pipelines;
+        let mut specialised: Vec<(String, usize)> = Vec::new();
+        let mut block2_pipeline = vec![P_BLOCK2; layout.blocks.len()];
+        let mut specialised_levels = Vec::new();
+        for (level, f) in layout.blocks.iter().enumerate() {
+            let specialise = |f: &&BlockForm| {
+                plan.options.specialise_blocks && f.tile_rows() == 2 && f.radius() <= SPECIALISED_MAX_RADIUS
+            };
+            let Some(f) = f.as_ref().filter(specialise) else {
+                continue;
+            };
+            let statements = f.specialised_rows();
+            specialised_levels.push(level);
+            block2_pipeline[level] = match specialised.iter().find(|(c, _)| *c == statements) {
+                Some(&(_, i)) => i,
+                None => {
+                    pipelines.push(ctx.compute_pipeline_specialised(&shaders::MG_BLOCK2S, real, &statements, &[])?);
+                    specialised.push((statements, pipelines.len() - 1));
+                    pipelines.len() - 1
+                }
+            };
+        }
         // Uploads flush their staging copies every few MB (`GpuContext::buffer_with`); vectors
         // that start at zero are not written at all (wgpu zero-initialises every buffer).
         let staged = std::cell::Cell::new(0u64);
@@ -2672,7 +2732,11 @@ impl GpuVcycle {
             let mut out = Vec::new();
             if let (Some(bu), Some(bl), Some(f)) = (&block_uniforms[level], &block_lists[level], &layout.blocks[level])
             {
-                let kernel = if f.tile_rows() == 2 { P_BLOCK2 } else { P_BLOCK };
+                let kernel = if f.tile_rows() == 2 {
+                    block2_pipeline[level]
+                } else {
+                    P_BLOCK
+                };
                 out.push(Dispatch {
                     pipeline: kernel,
                     bind_group: bind(kernel, &[u, bu, bl, bb, xb, xpb, ob]),
@@ -2919,6 +2983,7 @@ impl GpuVcycle {
             real,
             precision,
             host_coarse,
+            specialised_levels,
             setup_seconds: t.elapsed().as_secs_f64(),
         })
     }
@@ -3085,6 +3150,12 @@ impl GpuVcycle {
     /// The host level the solves deflate ([`GpuVcycle::is_deflated`]).
     fn deflation(&self) -> Option<&HostCoarse> {
         self.host_coarse.as_ref().filter(|_| self.plan.options.deflate_f32)
+    }
+
+    /// The levels whose regular blocks run a kernel specialised to their stencil
+    /// ([`VcycleOptions::specialise_blocks`], [`SPECIALISED_MAX_RADIUS`]).
+    pub fn specialised_levels(&self) -> &[usize] {
+        &self.specialised_levels
     }
 
     /// Per level, the rows the device smooths in regular blocks ([`crate::block`]; 0 for a level

@@ -76,6 +76,9 @@ pub const MG_BLOCK: KernelSource = kernel!("mg_block", true);
 /// [`MG_BLOCK`] with tiles of two grid rows of runs per invocation
 /// ([`crate::block::BlockForm::tiled`]; software adapters).
 pub const MG_BLOCK2: KernelSource = kernel!("mg_block2", true);
+/// The template of [`MG_BLOCK2`] specialised to one stencil: [`compose_specialised`] with
+/// [`crate::block::BlockForm::specialised_rows`] (software adapters).
+pub const MG_BLOCK2S: KernelSource = kernel!("mg_block2s", true);
 /// Multigrid smoother step on the window blocks of a grid level in block form (the boundary
 /// band; [`crate::block::BlockForm::windows`]): one block of four nodes per invocation, per-block
 /// coefficients.
@@ -96,7 +99,7 @@ pub const STREAM_VEC4: KernelSource = kernel!("stream_vec4", false);
 pub const STREAM_SCALAR: KernelSource = kernel!("stream_scalar", false);
 
 /// Every kernel, for validation.
-pub const ALL_KERNELS: [KernelSource; 21] = [
+pub const ALL_KERNELS: [KernelSource; 22] = [
     CSR_SPMV,
     GRID_HESSIAN,
     GRID_LAPLACIAN,
@@ -113,6 +116,7 @@ pub const ALL_KERNELS: [KernelSource; 21] = [
     MG_SMOOTH,
     MG_BLOCK,
     MG_BLOCK2,
+    MG_BLOCK2S,
     MG_WINDOW,
     MG_TRANSFER,
     MG_SPMV,
@@ -145,6 +149,12 @@ const PRELUDE_F32: &str = include_str!("../../../shaders/shared/real_f32.wgsl");
 /// for [`Real::F32`] (kernels that import it are not `generic`: their inner vectors are f32).
 /// Errors name an unknown `// #import`.
 pub fn compose(kernel: &KernelSource, real: Real) -> Result<String, String> {
+    compose_specialised(kernel, real, "")
+}
+
+/// [`compose`] with the line `// #stencil` of `kernel` replaced by `statements` (the specialised
+/// kernels' generated code, [`MG_BLOCK2S`]; kernels without the line are composed as they are).
+pub fn compose_specialised(kernel: &KernelSource, real: Real, statements: &str) -> Result<String, String> {
     let mut out = String::new();
     if kernel.generic {
         out.push_str(match real {
@@ -167,6 +177,8 @@ pub fn compose(kernel: &KernelSource, real: Real) -> Result<String, String> {
                 .map(|(_, s)| *s)
                 .ok_or_else(|| format!("shader {}: unknown import '{name}'", kernel.name))?;
             out.push_str(snippet);
+        } else if line.trim() == "// #stencil" {
+            out.push_str(statements);
         } else {
             out.push_str(line);
         }

@@ -1217,7 +1217,8 @@ fn the_block_form_is_used_and_equals_the_twin_in_both_precisions() {
 /// software adapters) gives the V-cycle of the one-row kernel (`mg_block.wgsl`, GPUs) bit for
 /// bit, in f64 (where it equals the CPU twin to round-off) and in f32, on the hessian hierarchy
 /// (its levels 0 to 2 in block form at 192^2: stencil radii 2, 4 and 5) and on the screened
-/// Poisson one of `laplacian` (radius 1).
+/// Poisson one of `laplacian` (radius 1); so does it with its fine levels' kernels specialised
+/// to their stencils (`mg_block2s.wgsl`, the default) and without.
 #[test]
 fn two_row_block_tiles_equal_the_one_row_kernel_bit_for_bit() {
     let Some(ctx) = common::context() else { return };
@@ -1233,14 +1234,16 @@ fn two_row_block_tiles_equal_the_one_row_kernel_bit_for_bit() {
             common::allow_missing_f64(&ctx);
             continue;
         }
-        let plans = |rows: usize| {
+        let plans = |rows: usize, specialise_blocks: bool| {
             let options = VcycleOptions {
                 truncate_f32: false,
                 block_tile_rows: Some(rows),
+                specialise_blocks,
                 ..VcycleOptions::grid()
             };
             let screened = VcycleOptions {
                 block_tile_rows: Some(rows),
+                specialise_blocks,
                 ..VcycleOptions::screened()
             };
             [
@@ -1248,15 +1251,31 @@ fn two_row_block_tiles_equal_the_one_row_kernel_bit_for_bit() {
                 VcyclePlan::from_screened(&al, &sp, &screened).expect("screened plan"),
             ]
         };
-        for (one, two) in plans(1).into_iter().zip(plans(2)) {
+        let pairs = plans(1, true).into_iter().zip(plans(2, true)).zip(plans(2, false));
+        for (((one, two), generic), screened) in pairs.zip([false, true]) {
             let mut twin = vec![0.0; n];
             one.apply(&r, &mut twin).expect("twin");
             let v1 = GpuVcycle::with_precision(&ctx, one, precision).expect("upload");
             let v2 = GpuVcycle::with_precision(&ctx, two, precision).expect("upload");
+            let v3 = GpuVcycle::with_precision(&ctx, generic, precision).expect("upload");
             eprintln!("{precision:?}: rows in regular blocks {:?}", v2.block_rows());
             assert!(v2.block_rows()[..3].iter().all(|&r| r > 0) && v2.block_rows() == v1.block_rows());
+            // The hessian plan's fine level (radius 2) only, every block level of the screened
+            // one (radius 1).
+            let radius_at_most_2: Vec<usize> = if screened {
+                (0..v2.block_rows().len()).filter(|&l| v2.block_rows()[l] > 0).collect()
+            } else {
+                vec![0]
+            };
+            assert_eq!(v2.specialised_levels(), &radius_at_most_2[..]);
+            assert!(v1.specialised_levels().is_empty() && v3.specialised_levels().is_empty());
             let (z1, z2) = (v1.apply(&r).expect("apply"), v2.apply(&r).expect("apply"));
             assert_eq!(bits(&z1), bits(&z2), "{precision:?}");
+            assert_eq!(
+                bits(&z2),
+                bits(&v3.apply(&r).expect("apply")),
+                "{precision:?}: specialised"
+            );
             let d = rel_l2(&z2, &twin);
             eprintln!("{precision:?}: two-row tiles vs twin {d:e}");
             assert!(d <= if precision == Precision::F64 { 1e-12 } else { 1e-3 }, "{d:e}");
