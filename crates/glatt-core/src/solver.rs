@@ -655,6 +655,9 @@ pub struct FloorProbe {
     scale: f64,
     /// Whether a miss has restarted the solve.
     restarted: bool,
+    /// The recurrence residual below which the next early look may come (halved after each
+    /// early miss).
+    early_below: f64,
 }
 
 impl FloorProbe {
@@ -667,6 +670,7 @@ impl FloorProbe {
             floor: 0.0,
             scale: 1.0,
             restarted: false,
+            early_below: f64::INFINITY,
         }
     }
 
@@ -693,13 +697,20 @@ impl FloorProbe {
 
     /// Whether the iterate of recurrence residual `rel` is to be judged early: above the look's
     /// threshold ([`FloorProbe::judge_due`]) but within [`ROUNDOFF_MARGIN`] of it, where the
-    /// judge may already accept it. A miss there changes nothing (no
-    /// [`FloorProbe::missed`]): the recurrence goes on. It costs two products with `A` (the true
-    /// residual and the judge's floor), worth one iteration less where each iteration is a whole
-    /// inner solve (`laplacian-natural`'s outer PCG, [`crate::schur::NaturalSchur`]).
+    /// judge may already accept it, and below half the residual of the last early look that
+    /// missed ([`FloorProbe::early_missed`]: one look per band of the margin's width, however
+    /// slowly a cheap preconditioner's recurrence crosses it). A miss there does not restart: the
+    /// recurrence goes on. It costs two products with `A` (the true residual and the judge's
+    /// floor), worth one iteration less where each iteration is a whole inner solve
+    /// (`laplacian-natural`'s outer PCG, [`crate::schur::NaturalSchur`]).
     pub fn early_look_due(&self, rel: f64) -> bool {
         let at = self.scale * self.floor;
-        self.active && at > 0.0 && rel > at && rel <= ROUNDOFF_MARGIN * at
+        self.active && at > 0.0 && rel > at && rel <= ROUNDOFF_MARGIN * at && rel < self.early_below
+    }
+
+    /// The early look at recurrence residual `rel` missed: the next one comes below `rel / 2`.
+    pub fn early_missed(&mut self, rel: f64) {
+        self.early_below = rel / 2.0;
     }
 
     /// The judged iterate missed. Returns `true` the first time: restart from the true residual
@@ -906,7 +917,9 @@ fn pcg_scaled(
                         roundoff_floor,
                     });
                 }
-                if !early && probe.missed() {
+                if early {
+                    probe.early_missed(rn / nb);
+                } else if probe.missed() {
                     restart = true;
                     break;
                 }
@@ -1542,9 +1555,16 @@ mod tests {
         // The next estimate a decade below where the last was made; looks at the estimate.
         assert!(!p.estimate_due(1e-4) && p.estimate_due(8e-5));
         assert!(!p.judge_due(1.1e-6) && p.judge_due(1e-6));
-        // Early looks within the judge's margin above the estimate, none at or below it.
+        // Early looks within the judge's margin above the estimate, none at or below it; after
+        // an early miss the next only below half its residual.
         assert!(!p.early_look_due(2.1e-6) && p.early_look_due(2e-6) && p.early_look_due(1.1e-6));
         assert!(!p.early_look_due(1e-6) && !p.early_look_due(5e-7));
+        let mut q = p.clone();
+        q.early_missed(1.9e-6);
+        assert!(!q.early_look_due(1.8e-6) && !q.early_look_due(1.1e-6));
+        // With a higher estimate later, its band lies above: looks again below 0.95e-6.
+        q.record(1e-5, 6e-7);
+        assert!(q.early_look_due(9e-7) && !q.early_look_due(9.6e-7));
         // The first miss restarts, later ones look a decade further down each.
         assert!(p.missed());
         assert!(p.judge_due(9e-7));
