@@ -2411,18 +2411,25 @@ struct HostCoarse {
 }
 
 impl HostCoarse {
-    /// The correction for `plan` (`None` for screened Poisson plans, whose hierarchy is not that
-    /// of the PCG operator, and for one-level plans, whose V-cycle is the exact inverse).
-    fn new(plan: &VcyclePlan) -> Result<Option<Self>, GlattError> {
-        let Some(level) = Self::level(plan) else {
-            return Ok(None);
-        };
-        let mut factor = DirectSolver::analyze(&plan.ops[level])?;
-        factor.factorize(&plan.ops[level])?;
-        Ok(Some(Self { level, factor }))
+    /// The correction for `plan`, factored on a thread of its own so that the factorisation runs
+    /// while the device's buffers are written and its pipelines made
+    /// ([`GpuVcycle::with_precision`]; the thread holds the level's operator, shared). `None`
+    /// for screened Poisson plans, whose hierarchy is not that of the PCG operator, and for
+    /// one-level plans, whose V-cycle is the exact inverse.
+    fn spawn(plan: &VcyclePlan) -> Option<PendingHostCoarse> {
+        let level = Self::level(plan)?;
+        let a = Arc::clone(&plan.ops[level]);
+        let handle = std::thread::Builder::new()
+            .name("glatt host coarse level".into())
+            .spawn(move || -> Result<DirectSolver, GlattError> {
+                let mut factor = DirectSolver::analyze(&a)?;
+                factor.factorize(&a)?;
+                Ok(factor)
+            });
+        Some(PendingHostCoarse { level, handle })
     }
 
-    /// The level of the correction for `plan` (see [`HostCoarse::new`]).
+    /// The level of the correction for `plan` (see [`HostCoarse::spawn`]).
     fn level(plan: &VcyclePlan) -> Option<usize> {
         if plan.screened.is_some() {
             return None;
@@ -2463,6 +2470,34 @@ impl HostCoarse {
             *xi += yi;
         }
         Ok(())
+    }
+}
+
+/// A host coarse level being factored ([`HostCoarse::spawn`]).
+struct PendingHostCoarse {
+    level: usize,
+    /// The thread, or the error of starting one.
+    handle: std::io::Result<std::thread::JoinHandle<Result<DirectSolver, GlattError>>>,
+}
+
+impl PendingHostCoarse {
+    /// The factored level (the factorisation's error as such; a thread that could not start or
+    /// panicked is an error naming it).
+    fn join(self) -> Result<HostCoarse, GlattError> {
+        let factor = match self.handle {
+            Ok(h) => h
+                .join()
+                .map_err(|_| GlattError::Factorization("the host coarse level's factorisation panicked".into()))??,
+            Err(e) => {
+                return Err(GlattError::Factorization(format!(
+                    "could not start the host coarse level's factorisation: {e}"
+                )))
+            }
+        };
+        Ok(HostCoarse {
+            level: self.level,
+            factor,
+        })
     }
 }
 
@@ -2508,6 +2543,12 @@ impl GpuVcycle {
                 plan.truncated(levels)
             }
             _ => plan,
+        };
+        // f32: the host's coarse level is factored meanwhile (on a thread of its own).
+        let pending_coarse = if real == Real::F32 {
+            HostCoarse::spawn(&plan)
+        } else {
+            None
         };
         let max_groups = ctx.device.limits().max_compute_workgroups_per_dimension as usize;
         let max_reals = (ctx.device.limits().max_storage_buffer_binding_size / size as u64) as usize;
@@ -2921,12 +2962,8 @@ impl GpuVcycle {
             }
         })?;
         ctx.wait()?;
-        // After the uploads, so that a device limit is met before the factorisation.
-        let host_coarse = if real == Real::F32 {
-            HostCoarse::new(&plan)?
-        } else {
-            None
-        };
+        // Joined after the uploads, so that a device limit is met before a factorisation error.
+        let host_coarse = pending_coarse.map(PendingHostCoarse::join).transpose()?;
         let values = NumericBuffers {
             a_values: a.iter().map(|m| m.values.clone()).collect(),
             p_values: p.iter().map(|m| m.values.clone()).collect(),
