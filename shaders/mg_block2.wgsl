@@ -7,6 +7,15 @@
 // takes 2 (2 radius + 1). For software adapters (lavapipe), whose kernels cost their loads; GPUs
 // run mg_block.wgsl (twice the invocations). Every row sums in the order of its CSR columns, as
 // mg_block.wgsl does (CPU twin: glatt_gpu::block::BlockForm::spmv).
+//
+// Specialised to one level's stencil (glatt_gpu::shaders::compose_specialised), the lines from
+// `// #stencil` to `// #end stencil` give way to the statements of
+// glatt_gpu::block::BlockForm::specialised_rows: per padded row `t` (0 .. 2 radius + 1) one load
+// of the row as the two stencil rows it serves need (x_row with a constant mask), and per listed
+// row and block one term `coef[11 d + e + 5] x` for each non-zero coefficient of stencil row
+// `d`, in the order of the CSR columns (d, then e, ascending), so that the sums equal the loop's
+// and the CPU twin's (which skips the zeros too). No branch on a mask is left, and a 13-point
+// stencil adds 13 terms per row instead of the loop's 45 (five rows of nine).
 // #import mg_params
 // #import mg_block
 
@@ -28,6 +37,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var xc1: Quad;
     var s1: Quad;
     if params.c2 != 0.0 && !x_zero {
+        // #stencil
         let top = k0 - st.radius * st.width4;
         for (var t = 0u; t < st.rows + 1u; t = t + 1u) {
             // Padded row t is stencil row t of the first row, t - 1 of the second: their masks
@@ -57,6 +67,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 s1 = add_rows(s1, 11u * (t - 1u), m1, row);
             }
         }
+        // #end stencil
     } else if params.c0 != 0.0 && !x_zero {
         xc0 = x_run(k0, r0);
         xc1 = x_run(k1, r1);

@@ -727,8 +727,8 @@ impl BlockForm {
                 .all(|(a, b)| (*a == 0.0) == (*b == 0.0))
     }
 
-    /// The statements that specialise `mg_block2.wgsl` to this stencil (`mg_block2s.wgsl`'s
-    /// `// #stencil` line; [`crate::shaders::compose_specialised`]): per padded row `t` of a
+    /// The statements that specialise `mg_block2.wgsl` to this stencil (in place of its generic
+    /// loop, [`crate::shaders::compose_specialised`]): per padded row `t` of a
     /// tile (`0 ..= 2 radius + 1`) whose stencil rows have values, one load of the row with the
     /// constant mask of both (`x_row`), and for each of the tile's rows that lists blocks
     /// (`u0`, `u1`) and each of its four blocks one term `coef[c] x` per non-zero coefficient
@@ -742,6 +742,7 @@ impl BlockForm {
         let has = |d: usize| self.coef[SPAN * d..SPAN * (d + 1)].iter().any(|&c| c != 0.0);
         let masks = self.row_masks();
         let mut s = String::new();
+        let _ = writeln!(s, "let u0 = r0 != 0u;\nlet u1 = r1 != 0u;");
         let _ = writeln!(s, "let top = k0 - {}u * st.width4;", self.radius);
         for t in 0..=rows {
             let d0 = Some(t).filter(|&d| d < rows && has(d));
@@ -1463,7 +1464,7 @@ mod tests {
     /// pattern is another structure.
     #[test]
     fn specialised_kernels_validate_and_add_the_stencils_terms() {
-        use crate::shaders::{compose_specialised, MG_BLOCK2S};
+        use crate::shaders::{compose, compose_specialised, MG_BLOCK2};
         let d = disk(96);
         let mut radii = Vec::new();
         for energy in [Energy::Hessian, Energy::Laplacian, Energy::LaplacianNatural] {
@@ -1489,7 +1490,8 @@ mod tests {
                 let loads = body.matches("x_row(").count();
                 assert!((rows_with_values..=rows_with_values + 1).contains(&loads), "{loads}");
                 for real in [Real::F64, Real::F32] {
-                    let text = compose_specialised(&MG_BLOCK2S, real, &body).expect("compose");
+                    let text = compose_specialised(&MG_BLOCK2, real, &body).expect("compose");
+                    assert!(!text.contains("for (var t") && text != compose(&MG_BLOCK2, real).expect("compose"));
                     let module = naga::front::wgsl::parse_str(&text)
                         .unwrap_or_else(|e| panic!("{energy:?}: {}", e.emit_to_string(&text)));
                     let mut v = naga::valid::Validator::new(

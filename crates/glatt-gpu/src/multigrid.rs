@@ -117,9 +117,9 @@
 //!
 //! Levels whose stencil radius is at most [`SPECIALISED_MAX_RADIUS`] (the fine 13- and
 //! 25-point operators, the screened Poisson levels) run `mg_block2.wgsl` specialised to their
-//! stencil ([`VcycleOptions::specialise_blocks`]): `mg_block2s.wgsl` with the statements of
-//! [`BlockForm::specialised_rows`], straight-line code that adds only the stencil's non-zero
-//! terms with constant masks (the generic kernel adds five rows of nine terms for a 13-point
+//! stencil ([`VcycleOptions::specialise_blocks`]): its loop over the padded rows replaced by
+//! the statements of [`BlockForm::specialised_rows`], straight-line code that adds only the
+//! stencil's non-zero terms with constant masks (the generic kernel adds five rows of nine terms for a 13-point
 //! stencil and branches on each row's mask), bit for bit the generic kernel's result. The
 //! restriction of `mg_transfer.wgsl` takes its taps with constant vec4 components where the
 //! level's shift makes them the same for every block (both even shifts) instead of gathering
@@ -396,7 +396,7 @@ pub struct VcycleOptions {
     /// Levels in two-row block form whose stencil radius is at most
     /// [`SPECIALISED_MAX_RADIUS`] (the fine operators: 13- and 25-point, and the screened
     /// Poisson systems) smooth with `mg_block2.wgsl` specialised to their stencil
-    /// (`mg_block2s.wgsl`, [`BlockForm::specialised_rows`]: no branch on a mask, only the
+    /// ([`BlockForm::specialised_rows`] in place of its loop: no branch on a mask, only the
     /// stencil's non-zero terms; default true). `false`: every level runs the generic kernel.
     pub specialise_blocks: bool,
 }
@@ -2604,8 +2604,8 @@ impl GpuVcycle {
         .chain(tiled.then_some(&shaders::MG_BLOCK2))
         .map(|k| ctx.compute_pipeline(k, real, &[]))
         .collect::<Result<Vec<_>, _>>()?;
-        // Each tiled level's stencil gets `mg_block2.wgsl` specialised to it (`mg_block2s.wgsl`;
-        // levels of one stencil pattern share theirs): its pipeline index per level.
+        // Each tiled level's stencil gets `mg_block2.wgsl` specialised to it (levels of one
+        // stencil pattern share theirs): its pipeline index per level.
         let mut pipelines = pipelines;
         let mut specialised: Vec<(String, usize)> = Vec::new();
         let mut block2_pipeline = vec![P_BLOCK2; layout.blocks.len()];
@@ -2622,7 +2622,7 @@ impl GpuVcycle {
             block2_pipeline[level] = match specialised.iter().find(|(c, _)| *c == statements) {
                 Some(&(_, i)) => i,
                 None => {
-                    pipelines.push(ctx.compute_pipeline_specialised(&shaders::MG_BLOCK2S, real, &statements, &[])?);
+                    pipelines.push(ctx.compute_pipeline_specialised(&shaders::MG_BLOCK2, real, &statements, &[])?);
                     specialised.push((statements, pipelines.len() - 1));
                     pipelines.len() - 1
                 }

@@ -76,9 +76,6 @@ pub const MG_BLOCK: KernelSource = kernel!("mg_block", true);
 /// [`MG_BLOCK`] with tiles of two grid rows of runs per invocation
 /// ([`crate::block::BlockForm::tiled`]; software adapters).
 pub const MG_BLOCK2: KernelSource = kernel!("mg_block2", true);
-/// The template of [`MG_BLOCK2`] specialised to one stencil: [`compose_specialised`] with
-/// [`crate::block::BlockForm::specialised_rows`] (software adapters).
-pub const MG_BLOCK2S: KernelSource = kernel!("mg_block2s", true);
 /// Multigrid smoother step on the window blocks of a grid level in block form (the boundary
 /// band; [`crate::block::BlockForm::windows`]): one block of four nodes per invocation, per-block
 /// coefficients.
@@ -99,7 +96,7 @@ pub const STREAM_VEC4: KernelSource = kernel!("stream_vec4", false);
 pub const STREAM_SCALAR: KernelSource = kernel!("stream_scalar", false);
 
 /// Every kernel, for validation.
-pub const ALL_KERNELS: [KernelSource; 22] = [
+pub const ALL_KERNELS: [KernelSource; 21] = [
     CSR_SPMV,
     GRID_HESSIAN,
     GRID_LAPLACIAN,
@@ -116,7 +113,6 @@ pub const ALL_KERNELS: [KernelSource; 22] = [
     MG_SMOOTH,
     MG_BLOCK,
     MG_BLOCK2,
-    MG_BLOCK2S,
     MG_WINDOW,
     MG_TRANSFER,
     MG_SPMV,
@@ -152,8 +148,10 @@ pub fn compose(kernel: &KernelSource, real: Real) -> Result<String, String> {
     compose_specialised(kernel, real, "")
 }
 
-/// [`compose`] with the line `// #stencil` of `kernel` replaced by `statements` (the specialised
-/// kernels' generated code, [`MG_BLOCK2S`]; kernels without the line are composed as they are).
+/// [`compose`] with the lines of `kernel` from `// #stencil` to `// #end stencil` replaced by
+/// `statements` where they are not empty ([`MG_BLOCK2`] specialised to a stencil by
+/// [`crate::block::BlockForm::specialised_rows`]); with empty statements, or for a kernel
+/// without the lines, the kernel as it is. Errors name a kernel whose region is not closed.
 pub fn compose_specialised(kernel: &KernelSource, real: Real, statements: &str) -> Result<String, String> {
     let mut out = String::new();
     if kernel.generic {
@@ -163,7 +161,17 @@ pub fn compose_specialised(kernel: &KernelSource, real: Real, statements: &str) 
         });
         out.push('\n');
     }
+    let mut in_region = false;
     for line in kernel.text.lines() {
+        if !statements.is_empty() && line.trim() == "// #stencil" {
+            in_region = true;
+            out.push_str(statements);
+            continue;
+        }
+        if in_region {
+            in_region = line.trim() != "// #end stencil";
+            continue;
+        }
         if let Some(name) = line.trim().strip_prefix("// #import ") {
             let name = name.trim();
             if name == "dd" {
@@ -177,12 +185,16 @@ pub fn compose_specialised(kernel: &KernelSource, real: Real, statements: &str) 
                 .map(|(_, s)| *s)
                 .ok_or_else(|| format!("shader {}: unknown import '{name}'", kernel.name))?;
             out.push_str(snippet);
-        } else if line.trim() == "// #stencil" {
-            out.push_str(statements);
         } else {
             out.push_str(line);
         }
         out.push('\n');
+    }
+    if in_region {
+        return Err(format!(
+            "shader {}: '// #stencil' without '// #end stencil'",
+            kernel.name
+        ));
     }
     Ok(out)
 }

@@ -1218,7 +1218,7 @@ fn the_block_form_is_used_and_equals_the_twin_in_both_precisions() {
 /// bit, in f64 (where it equals the CPU twin to round-off) and in f32, on the hessian hierarchy
 /// (its levels 0 to 2 in block form at 192^2: stencil radii 2, 4 and 5) and on the screened
 /// Poisson one of `laplacian` (radius 1); so does it with its fine levels' kernels specialised
-/// to their stencils (`mg_block2s.wgsl`, the default) and without.
+/// to their stencils (the default) and without.
 #[test]
 fn two_row_block_tiles_equal_the_one_row_kernel_bit_for_bit() {
     let Some(ctx) = common::context() else { return };
