@@ -198,3 +198,27 @@ pub fn compose_specialised(kernel: &KernelSource, real: Real, statements: &str) 
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The marked region gives way to the statements (markers included), empty statements keep
+    /// the kernel as it is, and an unclosed region is an error naming the kernel.
+    #[test]
+    fn specialised_composition_replaces_the_marked_region() {
+        let k = KernelSource {
+            name: "k",
+            text: "a\n// #stencil\nloop\n// #end stencil\nb\n",
+            generic: false,
+        };
+        assert_eq!(compose_specialised(&k, Real::F32, "s\n").expect("compose"), "a\ns\nb\n");
+        assert_eq!(compose(&k, Real::F32).expect("compose"), k.text);
+        let open = KernelSource {
+            text: "a\n// #stencil\nloop\n",
+            ..k
+        };
+        let e = compose_specialised(&open, Real::F32, "s\n").expect_err("unclosed");
+        assert!(e.contains("shader k") && e.contains("#end stencil"), "{e}");
+    }
+}
