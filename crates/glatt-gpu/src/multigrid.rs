@@ -119,8 +119,9 @@
 //! 25-point operators, the screened Poisson levels) run `mg_block2.wgsl` specialised to their
 //! stencil ([`VcycleOptions::specialise_blocks`]): its loop over the padded rows replaced by
 //! the statements of [`BlockForm::specialised_rows`], straight-line code that adds only the
-//! stencil's non-zero terms with constant masks (the generic kernel adds five rows of nine terms for a 13-point
-//! stencil and branches on each row's mask), bit for bit the generic kernel's result. The
+//! stencil's non-zero terms with constant masks (the generic kernel adds five rows of nine
+//! terms for a 13-point stencil and branches on each row's mask), bit for bit the generic
+//! kernel's result. The
 //! restriction of `mg_transfer.wgsl` takes its taps with constant vec4 components where the
 //! level's shift makes them the same for every block (both even shifts) instead of gathering
 //! them one lane at a time. Per-dispatch timings of the f32 V-cycle of `laplacian-natural`'s
@@ -2419,14 +2420,13 @@ impl HostCoarse {
     fn spawn(plan: &VcyclePlan) -> Option<PendingHostCoarse> {
         let level = Self::level(plan)?;
         let a = Arc::clone(&plan.ops[level]);
+        let thread_a = Arc::clone(&a);
+        // A thread that cannot be started only costs the overlap: `join` factors here then.
         let handle = std::thread::Builder::new()
             .name("glatt host coarse level".into())
-            .spawn(move || -> Result<DirectSolver, GlattError> {
-                let mut factor = DirectSolver::analyze(&a)?;
-                factor.factorize(&a)?;
-                Ok(factor)
-            });
-        Some(PendingHostCoarse { level, handle })
+            .spawn(move || factored(&thread_a))
+            .ok();
+        Some(PendingHostCoarse { level, a, handle })
     }
 
     /// The level of the correction for `plan` (see [`HostCoarse::spawn`]).
@@ -2473,26 +2473,31 @@ impl HostCoarse {
     }
 }
 
+/// The Cholesky factorisation of `a`.
+fn factored(a: &CsrMatrix) -> Result<DirectSolver, GlattError> {
+    let mut factor = DirectSolver::analyze(a)?;
+    factor.factorize(a)?;
+    Ok(factor)
+}
+
 /// A host coarse level being factored ([`HostCoarse::spawn`]).
 struct PendingHostCoarse {
     level: usize,
-    /// The thread, or the error of starting one.
-    handle: std::io::Result<std::thread::JoinHandle<Result<DirectSolver, GlattError>>>,
+    /// The level's operator.
+    a: Arc<CsrMatrix>,
+    /// The thread factoring it (`None`: none could be started).
+    handle: Option<std::thread::JoinHandle<Result<DirectSolver, GlattError>>>,
 }
 
 impl PendingHostCoarse {
-    /// The factored level (the factorisation's error as such; a thread that could not start or
-    /// panicked is an error naming it).
+    /// The factored level (the factorisation's error as such; a thread that panicked is an
+    /// error naming it; without a thread the level is factored here).
     fn join(self) -> Result<HostCoarse, GlattError> {
         let factor = match self.handle {
-            Ok(h) => h
+            Some(h) => h
                 .join()
                 .map_err(|_| GlattError::Factorization("the host coarse level's factorisation panicked".into()))??,
-            Err(e) => {
-                return Err(GlattError::Factorization(format!(
-                    "could not start the host coarse level's factorisation: {e}"
-                )))
-            }
+            None => factored(&self.a)?,
         };
         Ok(HostCoarse {
             level: self.level,
