@@ -112,8 +112,9 @@ fn restrict_lane(acc: real, v0: vec4<real>, v1: vec4<real>, v2: vec4<real>, v3: 
     return a;
 }
 
-// The restriction of coarse block `(rr, cc0)` from the fine rows, the first fine column at
-// component `o` of its aligned vec4 (`o` constant: 1 or 3 for the two even shifts).
+// The restriction of coarse block `rr`'s row from the fine rows (d = -3, -1, 0, 1, 3 around
+// it; linear: the middle three), the first fine column at component `o` of its aligned vec4
+// (called with a constant `o` where the shift allows, so that the components fold).
 fn restrict_block(rr: u32, first: u32, fw: u32, o: u32, lin: bool) -> vec4<real> {
     let offsets = array<u32, 5>(0u, 2u, 3u, 4u, 6u);
     let first_tap = select(0u, 1u, lin);
@@ -176,53 +177,17 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let cc0 = (4u * k) % cw - 4u;
         // Fine padded column of 2 C0 - shift - 3 (the first column any lane takes).
         let first = 2u * cc0 + 1u - tr.shift;
-        let offsets = array<u32, 5>(0u, 2u, 3u, 4u, 6u);
         let lin = tr.linear != 0u;
         // Its component in the aligned vec4: the same for every block of the dispatch (C0 is a
-        // multiple of four), 1 or 3 for the even shifts, which get code with constant
-        // components (restrict_block; the loop below gathers them one lane at a time).
-        let o_all = first & 3u;
-        if o_all == 1u {
+        // multiple of four), 1 or 3 for the even shifts, which get restrict_block with constant
+        // components (any other gathers them one lane at a time).
+        let o = first & 3u;
+        if o == 1u {
             s = restrict_block(rr, first, fw, 1u, lin);
-        } else if o_all == 3u {
+        } else if o == 3u {
             s = restrict_block(rr, first, fw, 3u, lin);
-        }
-        let generic = o_all != 1u && o_all != 3u;
-        // The taps: all five (cubic) or the middle three (linear).
-        let first_tap = select(0u, 1u, lin);
-        let last_tap = select(5u, 4u, lin);
-        let outer = select(real(0.5625), real(0.5), lin);
-        for (var d = first_tap; d < last_tap && generic; d = d + 1u) {
-            let wr = select(select(outer, real(1.0), d == 2u), real(-0.0625), d == 0u || d == 4u);
-            let fr = 2u * rr + offsets[d] - 3u - tr.shift;
-            let q = fr * fw + first;
-            let base = q & ~3u;
-            let o = q - base;
-            let v0 = x[base / 4u];
-            let v1 = x[base / 4u + 1u];
-            let v2 = x[base / 4u + 2u];
-            let v3 = x[base / 4u + 3u];
-            var t = s;
-            for (var l = 0u; l < 4u; l = l + 1u) {
-                var acc = t[l];
-                for (var e = first_tap; e < last_tap; e = e + 1u) {
-                    let we = select(select(outer, real(1.0), e == 2u), real(-0.0625), e == 0u || e == 4u);
-                    let j = o + 2u * l + offsets[e];
-                    var v: real;
-                    if j < 4u {
-                        v = v0[j];
-                    } else if j < 8u {
-                        v = v1[j - 4u];
-                    } else if j < 12u {
-                        v = v2[j - 8u];
-                    } else {
-                        v = v3[j - 12u];
-                    }
-                    acc = acc + (wr * we) * v;
-                }
-                t[l] = acc;
-            }
-            s = t;
+        } else {
+            s = restrict_block(rr, first, fw, o, lin);
         }
     }
     var out = params.c1 * s;

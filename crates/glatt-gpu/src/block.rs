@@ -739,8 +739,9 @@ impl BlockForm {
     pub fn specialised_rows(&self) -> String {
         use std::fmt::Write;
         let rows = 2 * self.radius + 1;
-        let has = |d: usize| self.coef[SPAN * d..SPAN * (d + 1)].iter().any(|&c| c != 0.0);
         let masks = self.row_masks();
+        // A stencil row with values: bit 4 of its mask.
+        let has = |d: usize| masks[d] & 16 != 0;
         let mut s = String::new();
         let _ = writeln!(s, "let u0 = r0 != 0u;\nlet u1 = r1 != 0u;");
         let _ = writeln!(s, "let top = k0 - {}u * st.width4;", self.radius);

@@ -310,8 +310,9 @@ impl GpuContext {
         self.compute_pipeline_specialised(src, real, "", constants)
     }
 
-    /// [`GpuContext::compute_pipeline`] of `src` with its `// #stencil` line replaced by
-    /// `statements` ([`crate::shaders::compose_specialised`]).
+    /// [`GpuContext::compute_pipeline`] of `src` with its region from `// #stencil` to
+    /// `// #end stencil` replaced by `statements` where they are not empty
+    /// ([`crate::shaders::compose_specialised`]).
     pub(crate) fn compute_pipeline_specialised(
         &self,
         src: &crate::shaders::KernelSource,

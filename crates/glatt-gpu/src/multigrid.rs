@@ -2615,10 +2615,10 @@ impl GpuVcycle {
         let mut specialised: Vec<(String, usize)> = Vec::new();
         let mut block2_pipeline = vec![P_BLOCK2; layout.blocks.len()];
         let mut specialised_levels = Vec::new();
+        let specialise = |f: &&BlockForm| {
+            plan.options.specialise_blocks && f.tile_rows() == 2 && f.radius() <= SPECIALISED_MAX_RADIUS
+        };
         for (level, f) in layout.blocks.iter().enumerate() {
-            let specialise = |f: &&BlockForm| {
-                plan.options.specialise_blocks && f.tile_rows() == 2 && f.radius() <= SPECIALISED_MAX_RADIUS
-            };
             let Some(f) = f.as_ref().filter(specialise) else {
                 continue;
             };
