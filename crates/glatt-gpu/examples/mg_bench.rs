@@ -768,8 +768,8 @@ fn natural(
             ),
             ("setup_seconds", format!("{:.4}", schur.setup_seconds())),
             ("solve_seconds", format!("{seconds:.4}")),
-            // The preconditioner's bytes as built (`NaturalSchur::memory_bytes`: L_i, its
-            // transpose, Sigma and the hierarchy).
+            // The preconditioner's bytes as built (`NaturalSchur::memory_bytes`: L_i,
+            // Sigma and the hierarchy).
             ("hierarchy_bytes", hierarchy_bytes.to_string()),
             ("peak_bytes", optional(peak)),
             (
