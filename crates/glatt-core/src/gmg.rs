@@ -14,7 +14,9 @@
 //!
 //! Only the rows of the level's unknowns are kept; the coarse unknowns are the coarse nodes
 //! reached by them (a nonzero column), so irregular masks and natural boundaries need no special
-//! code. Coarse operators are Galerkin products `A_{l+1} = P_l^T A_l P_l`. Coarsening stops at
+//! code. Coarse operators are Galerkin products `A_{l+1} = P_l^T A_l P_l`, computed for the rows
+//! near the mask, the edge or irregular values and copied, as translates of one computed row,
+//! in the interior (bit for bit the products' values; `galerkin`). Coarsening stops at
 //! [`MultigridOptions::coarsest_size`] unknowns; the coarsest system is factored by
 //! [`DirectSolver`] (sparse Cholesky).
 //!
@@ -69,6 +71,8 @@ use crate::par::{for_blocks, row_blocks, run_queue};
 use crate::solver::{DirectSolver, Preconditioner};
 use crate::sparse::CsrMatrix;
 use std::sync::Arc;
+
+mod galerkin;
 use std::time::Instant;
 
 /// The interpolation used between levels.
@@ -190,6 +194,11 @@ impl LevelGrid {
             // Grid sizes are far below 2^32 (a level's nodes index a `rows x cols` array).
             nodes: nodes.iter().map(|&(r, c)| (r as u32, c as u32)).collect(),
         }
+    }
+
+    /// The nodes' positions as `usize` pairs.
+    fn positions(&self) -> Vec<(usize, usize)> {
+        self.nodes.iter().map(|&(r, c)| (r as usize, c as usize)).collect()
     }
 }
 
@@ -515,9 +524,10 @@ impl GridMultigrid {
                 break; // no longer coarsening
             }
             // P^T A P and P^T C_k P in one pass (one pattern, the same values as separate
-            // products), by chunks of coarse rows (`A P` and `P^T` are never held whole).
+            // products), by chunks of coarse rows (`A P` and `P^T` are never held whole); the
+            // interior's rows are translates of one computed row (`galerkin`, the same bits).
             let sets: Vec<&[f64]> = std::iter::once(a.values()).chain(comps.iter().copied()).collect();
-            let (ac, cvals) = a.galerkin_sets(&p, &sets)?;
+            let (ac, cvals, _) = galerkin::grid_galerkin(a, &p, &sets, &cur_nodes, &coarse_nodes, (cr, cc))?;
             let inv_diag = smoothing_inverse_diagonal(&ac, options.smoothing_blocks)?;
             levels.push(CoarseLevel {
                 p: Arc::new(p),
@@ -608,8 +618,17 @@ impl GridMultigrid {
         for k in 0..self.levels.len() {
             let (above, rest) = self.levels.split_at_mut(k);
             let l = &mut rest[0];
-            let a = above.last().map_or(a0, |u| &u.a);
-            let (ac, _) = a.galerkin_sets(&l.p, &[])?;
+            let (a, fine) = above.last().map_or((a0, &self.fine_grid), |u| (&*u.a, &u.grid));
+            // The fine positions as the level lists them: before any margin's shift, an even
+            // one, which the translation does not see (see `galerkin`).
+            let (ac, _, _) = galerkin::grid_galerkin(
+                a,
+                &l.p,
+                &[],
+                &fine.positions(),
+                &l.grid.positions(),
+                (l.grid.rows, l.grid.cols),
+            )?;
             if ac.nnz() != l.a.nnz() {
                 return Err(GlattError::InvalidInput("multigrid rebuild: pattern changed".into()));
             }

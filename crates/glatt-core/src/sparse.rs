@@ -535,11 +535,29 @@ impl CsrMatrix {
     /// products run on the machine's cores. Errors on shape mismatches or value arrays of the
     /// wrong length.
     pub fn galerkin_sets(&self, p: &Self, sets: &[&[f64]]) -> Result<(Self, Vec<Vec<f64>>)> {
-        self.galerkin_chunked(p, sets, GALERKIN_CHUNK_ENTRIES)
+        self.galerkin_chunked(p, sets, None, GALERKIN_CHUNK_ENTRIES)
     }
 
-    /// [`CsrMatrix::galerkin_sets`] with chunks of at most `chunk_entries` entries of `P`.
-    fn galerkin_chunked(&self, p: &Self, sets: &[&[f64]], chunk_entries: usize) -> Result<(Self, Vec<Vec<f64>>)> {
+    /// The coarse rows `rows` (ascending, distinct, each below `P`'s number of columns) of the
+    /// Galerkin products of [`CsrMatrix::galerkin_sets`], as a `rows.len() x n_coarse` matrix
+    /// (its row `i` is coarse row `rows[i]`) and the other sets' values on its pattern: each row
+    /// equal bit for bit to that row of the whole product (a row is computed alone, from the
+    /// same terms in the same order). The fine rows of `A P` computed are only those the chosen
+    /// rows reach. Errors as [`CsrMatrix::galerkin_sets`] does, and on rows out of order or
+    /// range.
+    pub fn galerkin_rows(&self, p: &Self, sets: &[&[f64]], rows: &[u32]) -> Result<(Self, Vec<Vec<f64>>)> {
+        self.galerkin_chunked(p, sets, Some(rows), GALERKIN_CHUNK_ENTRIES)
+    }
+
+    /// [`CsrMatrix::galerkin_rows`] of `rows` (all coarse rows: `None`) with chunks of at most
+    /// `chunk_entries` entries of `P`.
+    fn galerkin_chunked(
+        &self,
+        p: &Self,
+        sets: &[&[f64]],
+        coarse_rows: Option<&[u32]>,
+        chunk_entries: usize,
+    ) -> Result<(Self, Vec<Vec<f64>>)> {
         let n = self.square_dim("Galerkin product")?;
         if p.nrows != n {
             return Err(GlattError::LengthMismatch {
@@ -558,28 +576,55 @@ impl CsrMatrix {
         let own = [self.values.as_slice()];
         let sets: &[&[f64]] = if sets.is_empty() { &own } else { sets };
         let nc = p.ncols;
-        // Each fine row's column range in P (which coarse chunks it reaches).
+        if let Some(rows) = coarse_rows {
+            if rows.windows(2).any(|w| w[0] >= w[1]) || rows.last().is_some_and(|&r| r as usize >= nc) {
+                return Err(GlattError::InvalidInput(format!(
+                    "Galerkin rows must ascend, distinct, below the {nc} coarse rows"
+                )));
+            }
+        }
+        // Each coarse column's position among the rows computed (u32::MAX: not computed); with
+        // all rows the position is the column.
+        let position: Vec<u32> = match coarse_rows {
+            None => (0..nc as u32).collect(),
+            Some(rows) => {
+                let mut position = vec![u32::MAX; nc];
+                rows.iter()
+                    .enumerate()
+                    .for_each(|(i, &r)| position[r as usize] = i as u32);
+                position
+            }
+        };
+        let m = coarse_rows.map_or(nc, <[u32]>::len);
+        // Each fine row's range of positions in P (which chunks it reaches; (MAX, 0): none).
         let span: Vec<(u32, u32)> = (0..n)
             .map(|k| {
                 let cols = &p.col_idx[p.row_ptr[k]..p.row_ptr[k + 1]];
-                cols.iter().fold((u32::MAX, 0), |(lo, hi), &c| (lo.min(c), hi.max(c)))
+                cols.iter()
+                    .map(|&c| position[c as usize])
+                    .filter(|&q| q != u32::MAX)
+                    .fold((u32::MAX, 0), |(lo, hi), q| (lo.min(q), hi.max(q)))
             })
             .collect();
-        // Coarse chunk bounds: at most GALERKIN_CHUNK_ENTRIES entries of P per chunk.
-        let mut per_col = vec![0usize; nc];
-        p.col_idx.iter().for_each(|&c| per_col[c as usize] += 1);
+        // Chunk bounds (in positions): at most `chunk_entries` entries of P per chunk.
+        let mut per_row = vec![0usize; m];
+        p.col_idx
+            .iter()
+            .map(|&c| position[c as usize])
+            .filter(|&q| q != u32::MAX)
+            .for_each(|q| per_row[q as usize] += 1);
         let mut bounds = vec![0];
         let mut acc = 0;
-        for (j, &count) in per_col.iter().enumerate() {
+        for (j, &count) in per_row.iter().enumerate() {
             if acc > 0 && acc + count > chunk_entries {
                 bounds.push(j);
                 acc = 0;
             }
             acc += count;
         }
-        bounds.push(nc);
-        drop(per_col);
-        let mut row_ptr = Vec::with_capacity(nc + 1);
+        bounds.push(m);
+        drop(per_row);
+        let mut row_ptr = Vec::with_capacity(m + 1);
         row_ptr.push(0);
         let mut col_idx: Vec<u32> = Vec::new();
         let mut values: Vec<Vec<f64>> = vec![Vec::new(); sets.len()];
@@ -601,11 +646,12 @@ impl CsrMatrix {
                     .zip(sets)
                     .for_each(|(v, s)| v.extend_from_slice(&s[range.clone()]));
                 a_ptr.push(a_col.len());
-                for &c in p.col_idx[p.row_ptr[k]..p.row_ptr[k + 1]]
+                for q in p.col_idx[p.row_ptr[k]..p.row_ptr[k + 1]]
                     .iter()
-                    .filter(|&&c| c >= c0 && c < c1)
+                    .map(|&c| position[c as usize])
+                    .filter(|&q| q >= c0 && q < c1)
                 {
-                    t_count[(c - c0) as usize + 1] += 1;
+                    t_count[(q - c0) as usize + 1] += 1;
                 }
             }
             for i in 0..(c1 - c0) as usize {
@@ -617,9 +663,9 @@ impl CsrMatrix {
             let mut t_val = vec![0.0; t_nnz];
             for (local, &k) in rows.iter().enumerate() {
                 for e in p.row_ptr[k]..p.row_ptr[k + 1] {
-                    let c = p.col_idx[e];
-                    if c >= c0 && c < c1 {
-                        let dst = &mut next[(c - c0) as usize];
+                    let q = position[p.col_idx[e] as usize];
+                    if q >= c0 && q < c1 {
+                        let dst = &mut next[(q - c0) as usize];
                         // local < rows.len() <= n <= MAX_DIMENSION.
                         t_col[*dst] = local as u32;
                         t_val[*dst] = p.values[e];
@@ -666,7 +712,7 @@ impl CsrMatrix {
         let rest = values.split_off(1);
         Ok((
             Self {
-                nrows: nc,
+                nrows: m,
                 ncols: nc,
                 row_ptr,
                 col_idx,
@@ -971,17 +1017,46 @@ mod tests {
             .matmul_sets(&[], &ap, &[ap.values(), &ap_rest[0], &ap_rest[1]])
             .expect("PtAP");
         for chunk in [1, 7, 60, usize::MAX] {
-            let (c, rest) = a.galerkin_chunked(&p, &sets, chunk).expect("chunked");
+            let (c, rest) = a.galerkin_chunked(&p, &sets, None, chunk).expect("chunked");
             assert!(same(&c, &whole), "chunk {chunk}");
             assert_eq!(rest.len(), 2);
             assert!(
                 rest.iter().zip(&whole_rest).all(|(r, w)| bits(r) == bits(w)),
                 "chunk {chunk}"
             );
-            let (single, none) = a.galerkin_chunked(&p, &[], chunk).expect("one set");
+            let (single, none) = a.galerkin_chunked(&p, &[], None, chunk).expect("one set");
             assert!(same(&single, &whole), "chunk {chunk}, own values");
             assert!(none.is_empty());
+            // Some rows alone (every third, the first and last among them): those rows of the
+            // whole products, bit for bit.
+            let picked: Vec<u32> = (0..100).filter(|r| r % 3 == 0 || *r == 99).collect();
+            let (part, part_rest) = a.galerkin_chunked(&p, &sets, Some(&picked), chunk).expect("rows");
+            assert_eq!((part.nrows(), part.ncols()), (picked.len(), 100), "chunk {chunk}");
+            for (i, &r) in picked.iter().enumerate() {
+                let (got, want) = (
+                    part.row_ptr()[i]..part.row_ptr()[i + 1],
+                    whole.row_ptr()[r as usize]..whole.row_ptr()[r as usize + 1],
+                );
+                assert_eq!(part.col_idx()[got.clone()], whole.col_idx()[want.clone()], "row {r}");
+                assert_eq!(
+                    bits(&part.values()[got.clone()]),
+                    bits(&whole.values()[want.clone()]),
+                    "row {r}"
+                );
+                for (pr, wr) in part_rest.iter().zip(&whole_rest) {
+                    assert_eq!(
+                        bits(&pr[got.clone()]),
+                        bits(&wr[want.clone()]),
+                        "row {r}, chunk {chunk}"
+                    );
+                }
+            }
         }
+        let (empty, _) = a.galerkin_rows(&p, &sets, &[]).expect("no rows");
+        assert_eq!((empty.nrows(), empty.nnz()), (0, 0));
+        assert!(a.galerkin_rows(&p, &[], &[3, 3]).is_err(), "rows repeated");
+        assert!(a.galerkin_rows(&p, &[], &[5, 2]).is_err(), "rows out of order");
+        assert!(a.galerkin_rows(&p, &[], &[100]).is_err(), "a row out of range");
         let plain = pt.matmul(&a.matmul(&p).expect("AP")).expect("PtAP");
         assert!(same(&a.galerkin_sets(&p, &[]).expect("default chunks").0, &plain));
         assert!(a.galerkin_sets(&pt, &[]).is_err(), "P with the wrong row count");
