@@ -1625,46 +1625,62 @@ impl VcyclePlan {
             inv_diag.push(d);
         }
         let coarsest = ops.len() - 1;
-        let lambda_max: Vec<f64> = ops[..coarsest]
-            .iter()
-            .zip(&inv_diag)
-            .map(|(a, d)| lambda_max(a, d, options.lanczos_steps))
-            .collect();
-        let coarse_inverse = dense_inverse(&ops[coarsest])?;
-        // Block forms of grid levels, the previous plan's first; the coarsest level has none.
-        let mut blocks: Vec<Option<(PaddedLevel, BlockForm)>> = vec![None; ops.len()];
-        if let Some(g) = grids.as_ref().filter(|g| options.block_form && g.len() == ops.len()) {
-            for l in 0..coarsest {
-                let Some(level) = PaddedLevel::new(&g[l]).filter(|p| p.map().len() == ops[l].nrows()) else {
-                    continue;
-                };
-                let old = previous.and_then(|p| p.blocks.get(l)).and_then(Option::as_ref);
-                blocks[l] = old
-                    .and_then(|(_, f)| f.with_values(&ops[l], &level))
-                    .or_else(|| BlockForm::detect(&ops[l], &level))
-                    .map(|f| (level, f));
+        // Block forms of grid levels (the previous plan's first; the coarsest level has none)
+        // and the transfers between two levels in block form (a grid's P stays with new values).
+        let detect_blocks = || {
+            let mut blocks: Vec<Option<(PaddedLevel, BlockForm)>> = vec![None; ops.len()];
+            if let Some(g) = grids.as_ref().filter(|g| options.block_form && g.len() == ops.len()) {
+                for l in 0..coarsest {
+                    let Some(level) = PaddedLevel::new(&g[l]).filter(|p| p.map().len() == ops[l].nrows()) else {
+                        continue;
+                    };
+                    let old = previous.and_then(|p| p.blocks.get(l)).and_then(Option::as_ref);
+                    blocks[l] = old
+                        .and_then(|(_, f)| f.with_values(&ops[l], &level))
+                        .or_else(|| BlockForm::detect(&ops[l], &level))
+                        .map(|f| (level, f));
+                }
             }
-        }
-        // Transfers between two levels in block form (a grid's P stays with new values).
-        let transfers = match previous {
-            Some(prev)
-                if prev
-                    .blocks
-                    .iter()
-                    .map(Option::is_some)
-                    .eq(blocks.iter().map(Option::is_some)) =>
-            {
-                prev.transfers.clone()
-            }
-            _ => (0..coarsest)
-                .map(|l| match (&blocks[l], &blocks[l + 1], &grids) {
-                    (Some((fl, _)), Some((cl, _)), Some(g)) => {
-                        TransferForm::detect_pair(&p[l], &pt[l], (&g[l], fl), (&g[l + 1], cl))
-                    }
-                    _ => (None, None),
-                })
-                .collect(),
+            let transfers = match previous {
+                Some(prev)
+                    if prev
+                        .blocks
+                        .iter()
+                        .map(Option::is_some)
+                        .eq(blocks.iter().map(Option::is_some)) =>
+                {
+                    prev.transfers.clone()
+                }
+                _ => (0..coarsest)
+                    .map(|l| match (&blocks[l], &blocks[l + 1], &grids) {
+                        (Some((fl, _)), Some((cl, _)), Some(g)) => {
+                            TransferForm::detect_pair(&p[l], &pt[l], (&g[l], fl), (&g[l + 1], cl))
+                        }
+                        _ => (None, None),
+                    })
+                    .collect(),
+            };
+            (blocks, transfers)
         };
+        // The detection (serial) runs on a thread of its own beside Lanczos' products (which run
+        // on the machine's cores): hessian's 1024^2 plan 0.48 -> 0.35 s on two cores. Where no
+        // thread starts, it runs after them.
+        let (lambda_max, coarse_inverse, (blocks, transfers)) = std::thread::scope(|scope| {
+            let detection = std::thread::Builder::new().spawn_scoped(scope, detect_blocks).ok();
+            let lambda_max: Vec<f64> = ops[..coarsest]
+                .iter()
+                .zip(&inv_diag)
+                .map(|(a, d)| lambda_max(a, d, options.lanczos_steps))
+                .collect();
+            let coarse_inverse = dense_inverse(&ops[coarsest]);
+            let blocks = match detection.map(|h| h.join()) {
+                Some(Ok(blocks)) => blocks,
+                Some(Err(panic)) => std::panic::resume_unwind(panic),
+                None => detect_blocks(),
+            };
+            (lambda_max, coarse_inverse, blocks)
+        });
+        let coarse_inverse = coarse_inverse?;
         let blocked: Vec<bool> = blocks.iter().map(Option::is_some).collect();
         let forms = if options.stencil_form {
             Forms::detect(
