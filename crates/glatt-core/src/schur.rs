@@ -197,7 +197,7 @@ impl NaturalSchur {
         let all: Vec<usize> = (0..n).collect();
         let l_i = l.select(interior, &all)?;
         let inv_mass: Vec<f64> = mass.iter().map(|m| 1.0 / m).collect();
-        let g = l_i.transpose().transpose_weighted_product(&inv_mass)?;
+        let g = l_i.weighted_gram(&inv_mass)?;
         let mass_i: Vec<f64> = interior.iter().map(|&k| mass[k]).collect();
         let (sigma, g_values, m_values) = if one_shot {
             // `Sigma = rho G + M_i` in `G`'s own storage (the same values as `fill`'s), on the

@@ -722,6 +722,25 @@ impl CsrMatrix {
         ))
     }
 
+    /// `A diag(w) A^T` (one weight per column of `A`; `L_i M^-1 L_i^T`), equal bit for bit to
+    /// `A^T`'s [`CsrMatrix::transpose_weighted_product`], with one transpose instead of two.
+    pub fn weighted_gram(&self, weights: &[f64]) -> Result<Self> {
+        if weights.len() != self.ncols {
+            return Err(GlattError::LengthMismatch {
+                what: "column weights".into(),
+                expected: self.ncols,
+                got: weights.len(),
+            });
+        }
+        let mut scaled = self.transpose();
+        for (r, w) in weights.iter().enumerate() {
+            for v in &mut scaled.values[scaled.row_ptr[r]..scaled.row_ptr[r + 1]] {
+                *v *= w;
+            }
+        }
+        self.matmul(&scaled)
+    }
+
     /// `A^T diag(w) A`, the form of every energy here (`H^T M^-1 H`, `L^T M^-1 L`).
     pub fn transpose_weighted_product(&self, weights: &[f64]) -> Result<Self> {
         if weights.len() != self.nrows {
@@ -830,22 +849,44 @@ impl CsrMatrix {
             }
             col_map[c] = j;
         }
-        let mut triplets = Vec::new();
-        for (i, &r) in rows.iter().enumerate() {
-            if r >= self.nrows {
-                return Err(GlattError::IndexOutOfRange {
-                    what: "row".into(),
-                    index: r,
-                    len: self.nrows,
-                });
-            }
-            for (c, v) in self.row(r) {
-                if col_map[c] != usize::MAX {
-                    triplets.push((i, col_map[c], v));
-                }
-            }
+        if let Some(&r) = rows.iter().find(|&&r| r >= self.nrows) {
+            return Err(GlattError::IndexOutOfRange {
+                what: "row".into(),
+                index: r,
+                len: self.nrows,
+            });
         }
-        Self::from_triplets(rows.len(), cols.len(), &triplets)
+        check_dimensions(rows.len(), cols.len())?;
+        // Row by row; the kept columns keep their order where `cols` ascends, and are sorted
+        // per row otherwise (a column listed twice maps to its last place, as before).
+        let ascending = cols.windows(2).all(|w| w[0] < w[1]);
+        let mut row_ptr = Vec::with_capacity(rows.len() + 1);
+        row_ptr.push(0);
+        let mut col_idx = Vec::new();
+        let mut values = Vec::new();
+        let mut entries: Vec<(u32, f64)> = Vec::new();
+        for &r in rows {
+            entries.clear();
+            // col_map's values are below cols.len() <= MAX_DIMENSION.
+            entries.extend(
+                self.row(r)
+                    .filter(|&(c, _)| col_map[c] != usize::MAX)
+                    .map(|(c, v)| (col_map[c] as u32, v)),
+            );
+            if !ascending {
+                entries.sort_unstable_by_key(|e| e.0);
+            }
+            col_idx.extend(entries.iter().map(|e| e.0));
+            values.extend(entries.iter().map(|e| e.1));
+            row_ptr.push(col_idx.len());
+        }
+        Ok(Self {
+            nrows: rows.len(),
+            ncols: cols.len(),
+            row_ptr,
+            col_idx,
+            values,
+        })
     }
 
     /// Drops stored entries with `|a_ij| <= threshold`.
@@ -1119,6 +1160,24 @@ mod tests {
         }
         assert_eq!(ata.asymmetry(), 0.0);
         let w = a.transpose_weighted_product(&[1.0, 2.0, 3.0]).unwrap();
+        let wt = a.transpose().weighted_gram(&[1.0, 2.0, 3.0]).unwrap();
+        assert!(w
+            .values()
+            .iter()
+            .zip(wt.values())
+            .all(|(x, y)| x.to_bits() == y.to_bits()));
+        assert_eq!((w.row_ptr(), w.col_idx()), (wt.row_ptr(), wt.col_idx()));
+        let band = banded(300, 120, 4);
+        let weights: Vec<f64> = (0..300).map(|i| 1.0 / (1.0 + (i % 7) as f64)).collect();
+        let slow = band.transpose_weighted_product(&weights).unwrap();
+        let fast = band.transpose().weighted_gram(&weights).unwrap();
+        assert_eq!((slow.row_ptr(), slow.col_idx()), (fast.row_ptr(), fast.col_idx()));
+        assert!(slow
+            .values()
+            .iter()
+            .zip(fast.values())
+            .all(|(x, y)| x.to_bits() == y.to_bits()));
+        assert!(band.weighted_gram(&weights).is_err(), "one weight per column");
         assert_eq!(w.get(0, 0), 2.0 + 3.0 * 16.0);
         let s = ata.add_scaled(2.0, &CsrMatrix::identity(4), -1.0).unwrap();
         assert_eq!(s.get(0, 0), 2.0 * ata.get(0, 0) - 1.0);
@@ -1131,6 +1190,36 @@ mod tests {
         let a = sample();
         let s = a.select(&[2, 0], &[3, 1]).unwrap();
         assert_eq!(s.to_dense(), vec![vec![1.0, 0.0], vec![0.0, 3.0]]);
+        // Row by row equals the assembly from triplets: ascending columns, columns in any
+        // order, a column listed twice (its last place), rows repeated, stored zeros kept.
+        let mut b = banded(40, 30, 2);
+        b.values_mut()[5] = 0.0;
+        let by_triplets = |rows: &[usize], cols: &[usize]| {
+            let mut map = vec![usize::MAX; b.ncols()];
+            cols.iter().enumerate().for_each(|(j, &c)| map[c] = j);
+            let t: Vec<(usize, usize, f64)> = rows
+                .iter()
+                .enumerate()
+                .flat_map(|(i, &r)| {
+                    b.row(r)
+                        .filter(|&(c, _)| map[c] != usize::MAX)
+                        .map(move |(c, v)| (i, c, v))
+                        .collect::<Vec<_>>()
+                })
+                .map(|(i, c, v)| (i, map[c], v))
+                .collect();
+            CsrMatrix::from_triplets(rows.len(), cols.len(), &t).unwrap()
+        };
+        let rows: Vec<usize> = vec![0, 3, 3, 7, 39, 12];
+        for cols in [
+            (0..30).collect::<Vec<_>>(),
+            vec![29, 4, 17, 0, 8, 9, 3],
+            vec![5, 6, 5, 1],
+        ] {
+            assert_eq!(b.select(&rows, &cols).unwrap(), by_triplets(&rows, &cols), "{cols:?}");
+        }
+        assert!(b.select(&[40], &[0]).is_err());
+        assert!(b.select(&[0], &[30]).is_err());
         assert_eq!(a.mul_vec(&[1.0, 2.0, 3.0, 4.0]), vec![6.0, -1.0, 8.0]);
         assert!(CsrMatrix::from_csr(1, 2, vec![0, 2], vec![1, 0], vec![1.0, 1.0]).is_err());
     }
