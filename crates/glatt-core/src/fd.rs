@@ -22,10 +22,15 @@ use crate::solver::LinearOperator;
 use crate::sparse::CsrMatrix;
 
 /// The 8-neighbour offsets `(dr, dc)` with their coefficients in `Hxx`, `Hyy`, `Hxy`
-/// (before the `1/h^2` scaling). Used by both the assembly and the matrix-free operator.
+/// (before the `1/h^2` scaling). Used by both the assembly and the matrix-free operator (whose
+/// sums take `HXY` in this order).
 const HXX: [(isize, isize, f64); 3] = [(0, -1, 1.0), (0, 0, -2.0), (0, 1, 1.0)];
 const HYY: [(isize, isize, f64); 3] = [(-1, 0, 1.0), (0, 0, -2.0), (1, 0, 1.0)];
 const HXY: [(isize, isize, f64); 4] = [(1, 1, 0.25), (-1, -1, 0.25), (1, -1, -0.25), (-1, 1, -0.25)];
+/// `HXY` in row-major order of the offsets, the order of the unknowns they reach (numbered
+/// row-major), as the assembly writes a row's columns (`HXX` and `HYY` are in that order).
+const HXY_ROW_MAJOR: [(isize, isize, f64); 4] = [HXY[1], HXY[3], HXY[2], HXY[0]];
+/// The 4-neighbour offsets in row-major order: two before the node itself, two after.
 const NEIGHBOURS4: [(isize, isize); 4] = [(-1, 0), (0, -1), (0, 1), (1, 0)];
 
 fn neighbour(g: &GridDomain, k: usize, dr: isize, dc: isize) -> Option<usize> {
@@ -42,17 +47,53 @@ pub fn fd_hessian(g: &GridDomain) -> Result<CsrMatrix> {
     let n = g.num_unknowns();
     let s = 1.0 / (g.spacing() * g.spacing());
     let sqrt2 = std::f64::consts::SQRT_2;
-    let mut triplets = Vec::with_capacity(ni * 10);
-    for (row, &k) in interior.iter().enumerate() {
-        for (block, stencil, scale) in [(0, &HXX[..], s), (1, &HYY[..], s), (2, &HXY[..], sqrt2 * s)] {
+    // Row by row, block by block; a row's offsets ascend row-major, so do its columns.
+    let mut rows = RowWriter::with_capacity(3 * ni, ni * 10);
+    for (stencil, scale) in [(&HXX[..], s), (&HYY[..], s), (&HXY_ROW_MAJOR[..], sqrt2 * s)] {
+        for &k in &interior {
             for &(dr, dc, w) in stencil {
                 if let Some(j) = neighbour(g, k, dr, dc) {
-                    triplets.push((block * ni + row, j, w * scale));
+                    rows.push(j, w * scale);
                 }
             }
+            rows.end_row();
         }
     }
-    CsrMatrix::from_triplets(3 * ni, n, &triplets)
+    rows.finish(n)
+}
+
+/// CSR rows written in order, each row's columns ascending (checked by
+/// [`CsrMatrix::from_csr`]): the assembly without the triplets' sort.
+struct RowWriter {
+    row_ptr: Vec<usize>,
+    col_idx: Vec<u32>,
+    values: Vec<f64>,
+}
+
+impl RowWriter {
+    fn with_capacity(rows: usize, entries: usize) -> Self {
+        let mut row_ptr = Vec::with_capacity(rows + 1);
+        row_ptr.push(0);
+        Self {
+            row_ptr,
+            col_idx: Vec::with_capacity(entries),
+            values: Vec::with_capacity(entries),
+        }
+    }
+
+    fn push(&mut self, col: usize, value: f64) {
+        // Unknown indices of a grid domain are below its node count, a u32 (`GridDomain`).
+        self.col_idx.push(col as u32);
+        self.values.push(value);
+    }
+
+    fn end_row(&mut self) {
+        self.row_ptr.push(self.col_idx.len());
+    }
+
+    fn finish(self, ncols: usize) -> Result<CsrMatrix> {
+        CsrMatrix::from_csr(self.row_ptr.len() - 1, ncols, self.row_ptr, self.col_idx, self.values)
+    }
 }
 
 /// The 5-point graph Laplacian `K` (`n x n`) of the mask: `(K u)_i = sum_j (u_j - u_i)` over the
@@ -69,18 +110,22 @@ pub fn fd_graph_laplacian_interior(g: &GridDomain) -> Result<CsrMatrix> {
 
 fn laplacian_rows(g: &GridDomain, rows: &[usize]) -> Result<CsrMatrix> {
     let n = g.num_unknowns();
-    let mut triplets = Vec::with_capacity(rows.len() * 5);
-    for (row, &k) in rows.iter().enumerate() {
-        let mut deg = 0.0;
-        for &(dr, dc) in &NEIGHBOURS4 {
-            if let Some(j) = neighbour(g, k, dr, dc) {
-                triplets.push((row, j, 1.0));
-                deg += 1.0;
+    let mut out = RowWriter::with_capacity(rows.len(), rows.len() * 5);
+    for &k in rows {
+        let found = NEIGHBOURS4.map(|(dr, dc)| neighbour(g, k, dr, dc));
+        let deg = found.iter().flatten().count() as f64;
+        // Columns ascending: the neighbours above and left, the node, right and below.
+        for (i, j) in found.iter().enumerate() {
+            if i == 2 {
+                out.push(k, -deg);
+            }
+            if let Some(j) = *j {
+                out.push(j, 1.0);
             }
         }
-        triplets.push((row, k, -deg));
+        out.end_row();
     }
-    CsrMatrix::from_triplets(rows.len(), n, &triplets)
+    out.finish(n)
 }
 
 /// The lumped mass diagonal `h^2` per domain node.
@@ -318,6 +363,64 @@ mod tests {
             dx * dx + 0.6 * dy * dy < 0.35 && (dx - 0.2).powi(2) + dy * dy > 0.02
         })
         .expect("non-empty")
+    }
+
+    /// The row-by-row assemblies equal the triplet assembly they replaced, bit for bit
+    /// (isolated nodes included: their `-deg` is `-0.0`).
+    #[test]
+    fn row_by_row_assembly_equals_the_triplets() {
+        let lonely = GridDomain::new(
+            3,
+            3,
+            0.5,
+            vec![true, false, false, false, false, false, false, true, true],
+        )
+        .expect("three nodes");
+        for g in [blob(), crate::grid::disk_two_holes(40), lonely] {
+            let s = 1.0 / (g.spacing() * g.spacing());
+            let interior = g.hessian_interior();
+            let ni = interior.len();
+            let mut t = Vec::new();
+            for (row, &k) in interior.iter().enumerate() {
+                for (block, stencil, scale) in [
+                    (0, &HXX[..], s),
+                    (1, &HYY[..], s),
+                    (2, &HXY[..], std::f64::consts::SQRT_2 * s),
+                ] {
+                    for &(dr, dc, w) in stencil {
+                        if let Some(j) = neighbour(&g, k, dr, dc) {
+                            t.push((block * ni + row, j, w * scale));
+                        }
+                    }
+                }
+            }
+            let want = CsrMatrix::from_triplets(3 * ni, g.num_unknowns(), &t).expect("H");
+            let bits = |m: &CsrMatrix| m.values().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            let got = fd_hessian(&g).expect("H");
+            assert_eq!(
+                (got.row_ptr(), got.col_idx(), bits(&got)),
+                (want.row_ptr(), want.col_idx(), bits(&want))
+            );
+            for rows in [(0..g.num_unknowns()).collect::<Vec<_>>(), g.laplacian_interior()] {
+                let mut t = Vec::new();
+                for (row, &k) in rows.iter().enumerate() {
+                    let mut deg = 0.0;
+                    for &(dr, dc) in &NEIGHBOURS4 {
+                        if let Some(j) = neighbour(&g, k, dr, dc) {
+                            t.push((row, j, 1.0));
+                            deg += 1.0;
+                        }
+                    }
+                    t.push((row, k, -deg));
+                }
+                let want = CsrMatrix::from_triplets(rows.len(), g.num_unknowns(), &t).expect("K");
+                let got = laplacian_rows(&g, &rows).expect("K");
+                assert_eq!(
+                    (got.row_ptr(), got.col_idx(), bits(&got)),
+                    (want.row_ptr(), want.col_idx(), bits(&want))
+                );
+            }
+        }
     }
 
     #[test]
