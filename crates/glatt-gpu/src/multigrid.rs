@@ -1155,27 +1155,21 @@ impl DeviceLayout {
     /// before: scaled, padded f64, f32, its bytes, the read-back's copy, padded f64, extracted).
     /// `what` names the vector in the error for a value beyond f32's range.
     fn embed0_bytes(&self, v: &[f64], s: f64, real: Real, what: &str) -> Result<Vec<u8>, GlattError> {
-        let size = real.size();
         let len = self.levels[0].as_ref().map_or(v.len(), PaddedLevel::len);
-        let mut out = vec![0u8; len * size];
-        let mut put = |p: usize, x: f64| -> Result<(), GlattError> {
-            let x = x * s;
-            let at = p * size..(p + 1) * size;
-            match real {
-                Real::F64 => out[at].copy_from_slice(&x.to_le_bytes()),
-                Real::F32 => {
-                    let f = x as f32;
-                    if x.is_finite() && !f.is_finite() {
-                        return Err(beyond_f32(what, x));
-                    }
-                    out[at].copy_from_slice(&f.to_le_bytes());
+        let map = self.levels[0].as_ref().map(PaddedLevel::map);
+        let mut out = vec![0u8; len * real.size()];
+        // Through a typed view of the bytes (native-endian: little-endian on every target wgpu
+        // runs on), one store per unknown; where the allocation is not aligned, a typed copy.
+        match real {
+            Real::F64 => scatter(&mut out, map, v, |x| Ok(x * s))?,
+            Real::F32 => scatter(&mut out, map, v, |x| {
+                let x = x * s;
+                let f = x as f32;
+                if x.is_finite() && !f.is_finite() {
+                    return Err(beyond_f32(what, x));
                 }
-            }
-            Ok(())
-        };
-        match &self.levels[0] {
-            Some(l) => l.map().iter().zip(v).try_for_each(|(&p, &x)| put(p as usize, x))?,
-            None => v.iter().enumerate().try_for_each(|(p, &x)| put(p, x))?,
+                Ok(f)
+            })?,
         }
         Ok(out)
     }
@@ -1183,21 +1177,42 @@ impl DeviceLayout {
     /// The unknowns of level 0's device vector held in `bytes` (`real`s), divided by `s`: what
     /// `level.extract(from_bytes(bytes))` divided by `s` gives, in one pass.
     fn extract0_bytes(&self, bytes: &[u8], s: f64, real: Real) -> Vec<f64> {
-        let size = real.size();
-        let get = |p: usize| -> f64 {
-            let Some(b) = bytes.get(p * size..(p + 1) * size) else {
-                return 0.0;
-            };
-            let value = match real {
-                Real::F64 => f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]),
-                Real::F32 => f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-            };
-            value / s
-        };
-        match &self.levels[0] {
-            Some(l) => l.map().iter().map(|&p| get(p as usize)).collect(),
-            None => (0..bytes.len() / size).map(get).collect(),
+        let map = self.levels[0].as_ref().map(PaddedLevel::map);
+        // A typed view where the bytes are aligned (mapped buffers are), else a typed copy.
+        match real {
+            Real::F64 => match bytemuck::try_cast_slice::<u8, f64>(bytes) {
+                Ok(t) => gather(t, map, |x| x / s),
+                Err(_) => {
+                    let t: Vec<f64> = bytes
+                        .chunks_exact(8)
+                        .map(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]))
+                        .collect();
+                    gather(&t, map, |x| x / s)
+                }
+            },
+            Real::F32 => match bytemuck::try_cast_slice::<u8, f32>(bytes) {
+                Ok(t) => gather(t, map, |x| f64::from(x) / s),
+                Err(_) => {
+                    let t: Vec<f32> = bytes
+                        .chunks_exact(4)
+                        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                        .collect();
+                    gather(&t, map, |x| f64::from(x) / s)
+                }
+            },
         }
+    }
+}
+
+/// `conv(t[map[i]])` for every entry of `map` (0 past `t`'s end), or `conv` of every entry of
+/// `t` without a map.
+fn gather<T: Copy>(t: &[T], map: Option<&[u32]>, conv: impl Fn(T) -> f64) -> Vec<f64> {
+    match map {
+        Some(map) => map
+            .iter()
+            .map(|&p| t.get(p as usize).map_or(0.0, |&x| conv(x)))
+            .collect(),
+        None => t.iter().map(|&x| conv(x)).collect(),
     }
 }
 
@@ -2386,6 +2401,42 @@ fn real_bytes(v: &[f64], real: Real, what: &str) -> Result<Vec<u8>, GlattError> 
 }
 
 /// The error for a finite value `x` of `what` that f32 cannot hold.
+/// `conv(v[i])` stored at `map[i]` (or at `i` without a map) of the `T`s that `bytes` (zeros)
+/// hold.
+fn scatter<T: bytemuck::Pod>(
+    bytes: &mut [u8],
+    map: Option<&[u32]>,
+    v: &[f64],
+    conv: impl Fn(f64) -> Result<T, GlattError>,
+) -> Result<(), GlattError> {
+    let store = |out: &mut [T]| -> Result<(), GlattError> {
+        match map {
+            Some(map) => {
+                for (&p, &x) in map.iter().zip(v) {
+                    if let Some(slot) = out.get_mut(p as usize) {
+                        *slot = conv(x)?;
+                    }
+                }
+            }
+            None => {
+                for (slot, &x) in out.iter_mut().zip(v) {
+                    *slot = conv(x)?;
+                }
+            }
+        }
+        Ok(())
+    };
+    match bytemuck::try_cast_slice_mut::<u8, T>(bytes) {
+        Ok(out) => store(out),
+        Err(_) => {
+            let mut out = vec![T::zeroed(); bytes.len() / std::mem::size_of::<T>()];
+            store(&mut out)?;
+            bytes.copy_from_slice(bytemuck::cast_slice(&out));
+            Ok(())
+        }
+    }
+}
+
 fn beyond_f32(what: &str, x: f64) -> GlattError {
     GlattError::InvalidInput(format!(
         "{what}: the value {x:e} lies beyond f32's range; solve in f64 (--precision f64)"
@@ -3847,5 +3898,59 @@ impl Preconditioner for GpuNaturalSchur<'_> {
                 }
             }
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The typed stores and loads of level 0's bytes equal the little-endian bytes element by
+    /// element (aligned: the typed views; one byte off: the typed copies), with and without a
+    /// padded map, and an f32 overflow is an error.
+    #[test]
+    fn typed_scatter_and_gather_equal_the_bytewise_layout() {
+        let v: Vec<f64> = (0..37).map(|i| (i as f64 - 11.5) * 0.37).collect();
+        let map: Vec<u32> = (0..37).map(|i| 3 + 2 * i).collect();
+        let len = 80;
+        for mapped in [false, true] {
+            let m = mapped.then_some(map.as_slice());
+            let at = |i: usize| if mapped { map[i] as usize } else { i };
+            let mut want64 = vec![0u8; len * 8];
+            let mut want32 = vec![0u8; len * 4];
+            for (i, &x) in v.iter().enumerate() {
+                want64[at(i) * 8..at(i) * 8 + 8].copy_from_slice(&(2.0 * x).to_le_bytes());
+                want32[at(i) * 4..at(i) * 4 + 4].copy_from_slice(&((2.0 * x) as f32).to_le_bytes());
+            }
+            for offset in [0, 1] {
+                let mut buf = vec![0u8; len * 8 + 1];
+                let bytes = &mut buf[offset..offset + len * 8];
+                scatter(bytes, m, &v, |x| Ok(2.0 * x)).expect("f64");
+                assert_eq!(bytes, &want64[..], "f64, mapped {mapped}, offset {offset}");
+                let mut buf = vec![0u8; len * 4 + 1];
+                let bytes = &mut buf[offset..offset + len * 4];
+                scatter(bytes, m, &v, |x| Ok((2.0 * x) as f32)).expect("f32");
+                assert_eq!(bytes, &want32[..], "f32, mapped {mapped}, offset {offset}");
+            }
+            let t: Vec<f64> = want64
+                .chunks_exact(8)
+                .map(|b| f64::from_le_bytes(b.try_into().expect("8")))
+                .collect();
+            let back = gather(&t, m, |x| x / 2.0);
+            let want: Vec<f64> = if mapped {
+                v.clone()
+            } else {
+                (0..len).map(|i| v.get(i).copied().unwrap_or(0.0)).collect()
+            };
+            assert_eq!(back, want, "mapped {mapped}");
+        }
+        let err = scatter(&mut [0u8; 8], None, &[1e300], |x| {
+            let f = x as f32;
+            if x.is_finite() && !f.is_finite() {
+                return Err(beyond_f32("test", x));
+            }
+            Ok(f)
+        });
+        assert!(matches!(err, Err(GlattError::InvalidInput(m)) if m.contains("f32")));
     }
 }
