@@ -137,24 +137,95 @@ pub fn fd_mass_diagonal(g: &GridDomain) -> Vec<f64> {
 /// (paper eq. (11) discretised as in Appendix A).
 pub fn hessian_energy(g: &GridDomain) -> Result<CsrMatrix> {
     let h = fd_hessian(g)?;
-    let w = vec![g.spacing() * g.spacing(); h.nrows()];
-    h.transpose_weighted_product(&w)
+    let w = g.spacing() * g.spacing();
+    // Every row of H touching a node lies in its 3x3 box; with the whole box Hessian-interior
+    // they are all there, each a full stencil.
+    let regular = |k: usize| {
+        let (r, c) = g.nodes()[k];
+        (-1..=1).all(|dr| {
+            (-1..=1).all(|dc| {
+                g.unknown(r as isize + dr, c as isize + dc)
+                    .is_some_and(|j| g.is_hessian_interior(j))
+            })
+        })
+    };
+    Ok(gram_by_translation(g, &h, w, regular)?.0)
+}
+
+/// `A^T w A` for a finite-difference operator `A` whose rows are stencils centred at grid nodes
+/// and a constant weight `w`, equal bit for bit to [`CsrMatrix::transpose_weighted_product`]:
+/// a row `k` of the product sums, over the rows of `A` touching `k` in ascending order, the
+/// scaled rows of `A`. Where `regular(k)` says those rows are all present and are full stencils
+/// (the interior), the row is the translate of any other such row, the same terms in the same
+/// order (rows and columns numbered row-major), so the first such row is computed and copied
+/// to the others; the rest are computed. Also returns how many rows were translates.
+fn gram_by_translation(
+    g: &GridDomain,
+    a: &CsrMatrix,
+    w: f64,
+    regular: impl Fn(usize) -> bool,
+) -> Result<(CsrMatrix, usize)> {
+    let n = g.num_unknowns();
+    let at = a.transpose();
+    let mut scaled = a.clone();
+    scaled.values_mut().iter_mut().for_each(|v| *v *= w);
+    let all: Vec<usize> = (0..at.ncols()).collect();
+    let Some(first) = (0..n).find(|&k| regular(k)) else {
+        return Ok((at.matmul(&scaled)?, 0));
+    };
+    let reference = at.select(&[first], &all)?.matmul(&scaled)?;
+    let nodes = g.nodes();
+    let at_node = |k: usize| (nodes[k].0 as isize, nodes[k].1 as isize);
+    let (r0, c0) = at_node(first);
+    let offsets: Vec<(isize, isize)> = reference
+        .col_idx()
+        .iter()
+        .map(|&j| (at_node(j as usize).0 - r0, at_node(j as usize).1 - c0))
+        .collect();
+    // Unknown indices are below the node count, a u32 (`GridDomain`); MAX: no such node.
+    let column = |k: usize, (dr, dc): (isize, isize)| {
+        let (r, c) = at_node(k);
+        g.unknown(r + dr, c + dc).map_or(u32::MAX, |j| j as u32)
+    };
+    let translated: Vec<bool> = (0..n)
+        .map(|k| regular(k) && offsets.iter().all(|&o| column(k, o) != u32::MAX))
+        .collect();
+    let computed: Vec<usize> = (0..n).filter(|&k| !translated[k]).collect();
+    let rest = at.select(&computed, &all)?.matmul(&scaled)?;
+    drop((at, scaled, all, computed));
+    let copies = n - rest.nrows();
+    let (q, _) = CsrMatrix::from_translates(
+        n,
+        &translated,
+        (|k, j| column(k, offsets[j]), &[reference.values()]),
+        (&rest, &[rest.values()]),
+    )?;
+    Ok((q, copies))
 }
 
 /// `Q_L = K^T M^-1 K = K^T K / h^2`, the squared Laplacian with zero-Neumann boundary
 /// (paper eq. (22)).
 pub fn laplacian_energy_neumann(g: &GridDomain) -> Result<CsrMatrix> {
     let k = fd_graph_laplacian(g)?;
-    let w = vec![1.0 / (g.spacing() * g.spacing()); k.nrows()];
-    k.transpose_weighted_product(&w)
+    Ok(gram_by_translation(g, &k, 1.0 / (g.spacing() * g.spacing()), |j| laplacian_regular(g, j))?.0)
+}
+
+/// Whether node `k` and its 4 neighbours have all 4 neighbours in the domain: the rows of `K`
+/// (or `K_i`) touching `k`, centred there, are all present and full.
+fn laplacian_regular(g: &GridDomain, k: usize) -> bool {
+    let (r, c) = g.nodes()[k];
+    g.is_laplacian_interior(k)
+        && NEIGHBOURS4.iter().all(|&(dr, dc)| {
+            g.unknown(r as isize + dr, c as isize + dc)
+                .is_some_and(|j| g.is_laplacian_interior(j))
+        })
 }
 
 /// `Q_Ln = K_i^T M_i^-1 K_i`, the squared Laplacian with its natural boundary conditions
 /// (paper eq. (23)); its null space holds every discrete harmonic function.
 pub fn laplacian_energy_natural(g: &GridDomain) -> Result<CsrMatrix> {
     let k = fd_graph_laplacian_interior(g)?;
-    let w = vec![1.0 / (g.spacing() * g.spacing()); k.nrows()];
-    k.transpose_weighted_product(&w)
+    Ok(gram_by_translation(g, &k, 1.0 / (g.spacing() * g.spacing()), |j| laplacian_regular(g, j))?.0)
 }
 
 impl Discretization for GridDomain {
@@ -419,6 +490,52 @@ mod tests {
                     (got.row_ptr(), got.col_idx(), bits(&got)),
                     (want.row_ptr(), want.col_idx(), bits(&want))
                 );
+            }
+        }
+    }
+
+    /// The energies by translation equal the products `A^T w A` bit for bit, on masked grids,
+    /// a full rectangle (whose interior is one block) and a domain too small for any interior.
+    #[test]
+    fn translated_energies_equal_the_products_bit_for_bit() {
+        let lonely = GridDomain::new(
+            3,
+            3,
+            0.5,
+            vec![true, false, false, false, false, false, false, true, true],
+        )
+        .expect("three nodes");
+        let rect = GridDomain::new(23, 31, 0.05, vec![true; 23 * 31]).expect("rectangle");
+        let bits = |m: &CsrMatrix| m.values().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for g in [blob(), crate::grid::disk_two_holes(61), rect, lonely] {
+            let h2 = g.spacing() * g.spacing();
+            let h = fd_hessian(&g).expect("H");
+            let k = fd_graph_laplacian(&g).expect("K");
+            let ki = fd_graph_laplacian_interior(&g).expect("K_i");
+            for (got, a, w) in [
+                (hessian_energy(&g), &h, h2),
+                (laplacian_energy_neumann(&g), &k, 1.0 / h2),
+                (laplacian_energy_natural(&g), &ki, 1.0 / h2),
+            ] {
+                let got = got.expect("energy");
+                let want = a.transpose_weighted_product(&vec![w; a.nrows()]).expect("product");
+                if g.num_unknowns() == 23 * 31 {
+                    // The rectangle's interior is translated (two rings short of the edge).
+                    let (sub, copies) = gram_by_translation(&g, a, w, |j| {
+                        let (r, c) = g.nodes()[j];
+                        (3..20).contains(&r) && (3..28).contains(&c)
+                    })
+                    .expect("translated");
+                    assert_eq!(copies, 17 * 25);
+                    assert_eq!((sub.col_idx(), bits(&sub)), (want.col_idx(), bits(&want)));
+                }
+                assert_eq!(
+                    (got.row_ptr(), got.col_idx()),
+                    (want.row_ptr(), want.col_idx()),
+                    "{}",
+                    g.describe()
+                );
+                assert_eq!(bits(&got), bits(&want), "{}", g.describe());
             }
         }
     }

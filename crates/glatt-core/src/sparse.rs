@@ -18,7 +18,7 @@ pub const MAX_DIMENSION: usize = u32::MAX as usize;
 pub const GALERKIN_CHUNK_ENTRIES: usize = 1 << 18;
 
 use crate::error::{GlattError, Result};
-use crate::par::{for_blocks, map_blocks, row_blocks, MIN_PARALLEL_NNZ, PRODUCT_BLOCKS};
+use crate::par::{for_blocks, map_blocks, row_blocks, run_queue, MIN_PARALLEL_NNZ, PRODUCT_BLOCKS};
 
 /// A sparse matrix in CSR form with sorted, unique column indices in every row.
 #[derive(Debug, Clone, PartialEq)]
@@ -722,6 +722,97 @@ impl CsrMatrix {
         ))
     }
 
+    /// Rows from two sources (square, `n x n` with `n = translated.len()`, or `ncols` columns):
+    /// each row `i` with `translated[i]` takes the columns `column(i, j)` for the `j`-th entry
+    /// of a reference row and that row's values (`reference`: one slice per value set, all of
+    /// one length, the row's width), each other row, in order, the next row of `computed`
+    /// (with its value sets `computed_sets`, the first its own values). Returns the matrix
+    /// (the first set's values) and the other sets' values on its pattern. The rows are written
+    /// in blocks on the machine's cores. Errors where the columns are not ascending and in range
+    /// ([`CsrMatrix::from_csr`]), where `computed` has too few rows, or on sets of unequal
+    /// number or length.
+    pub(crate) fn from_translates(
+        ncols: usize,
+        translated: &[bool],
+        (column, reference): (impl Fn(usize, usize) -> u32 + Sync, &[&[f64]]),
+        (computed, computed_sets): (&Self, &[&[f64]]),
+    ) -> Result<(Self, Vec<Vec<f64>>)> {
+        let n = translated.len();
+        let width = reference.first().map_or(0, |r| r.len());
+        let sets = reference.len().max(1);
+        let fits = computed_sets.len() == sets
+            && reference.iter().all(|r| r.len() == width)
+            && computed_sets.iter().all(|v| v.len() == computed.nnz())
+            && computed.nrows() >= translated.iter().filter(|&&t| !t).count();
+        if !fits {
+            return Err(GlattError::InvalidInput(
+                "translated rows: sources that do not fit".into(),
+            ));
+        }
+        // Each row's source: a computed row (its position among them) or the translate (MAX).
+        let mut source = vec![u32::MAX; n];
+        let mut row_ptr = Vec::with_capacity(n + 1);
+        row_ptr.push(0);
+        let mut next = 0;
+        for (i, &t) in translated.iter().enumerate() {
+            let len = if t {
+                width
+            } else {
+                // next < computed.nrows() <= MAX_DIMENSION.
+                source[i] = next as u32;
+                next += 1;
+                computed.row_ptr[next] - computed.row_ptr[next - 1]
+            };
+            row_ptr.push(row_ptr[i] + len);
+        }
+        let nnz = row_ptr[n];
+        let mut col_idx = vec![0u32; nnz];
+        let mut values: Vec<Vec<f64>> = vec![vec![0.0; nnz]; sets];
+        // Each block writes its own part of every array.
+        let bounds = row_blocks(&row_ptr, PRODUCT_BLOCKS);
+        let mut parts = Vec::with_capacity(bounds.len());
+        let mut cols_left = col_idx.as_mut_slice();
+        let mut vals_left: Vec<&mut [f64]> = values.iter_mut().map(Vec::as_mut_slice).collect();
+        for w in bounds.windows(2) {
+            let len = row_ptr[w[1]] - row_ptr[w[0]];
+            let (cols, tail) = std::mem::take(&mut cols_left).split_at_mut(len);
+            cols_left = tail;
+            let mut block_vals = Vec::with_capacity(vals_left.len());
+            for v in &mut vals_left {
+                let (head, tail) = std::mem::take(v).split_at_mut(len);
+                block_vals.push(head);
+                *v = tail;
+            }
+            parts.push((w[0]..w[1], cols, block_vals));
+        }
+        run_queue(parts, |(rows, cols, mut block_vals)| {
+            let base = row_ptr[rows.start];
+            for i in rows {
+                let dst = row_ptr[i] - base..row_ptr[i + 1] - base;
+                if source[i] == u32::MAX {
+                    cols[dst.clone()]
+                        .iter_mut()
+                        .enumerate()
+                        .for_each(|(j, c)| *c = column(i, j));
+                    for (out, v) in block_vals.iter_mut().zip(reference) {
+                        out[dst.clone()].copy_from_slice(v);
+                    }
+                } else {
+                    let s = source[i] as usize;
+                    let src = computed.row_ptr[s]..computed.row_ptr[s + 1];
+                    cols[dst.clone()].copy_from_slice(&computed.col_idx[src.clone()]);
+                    for (out, v) in block_vals.iter_mut().zip(computed_sets) {
+                        out[dst.clone()].copy_from_slice(&v[src.clone()]);
+                    }
+                }
+            }
+        });
+        let mut values = values.into_iter();
+        let first = values.next().unwrap_or_default();
+        let matrix = Self::from_csr(n, ncols, row_ptr, col_idx, first)?;
+        Ok((matrix, values.collect()))
+    }
+
     /// `A diag(w) A^T` (one weight per column of `A`; `L_i M^-1 L_i^T`), equal bit for bit to
     /// `A^T`'s [`CsrMatrix::transpose_weighted_product`], with one transpose instead of two.
     pub fn weighted_gram(&self, weights: &[f64]) -> Result<Self> {
@@ -1183,6 +1274,37 @@ mod tests {
         assert_eq!(s.get(0, 0), 2.0 * ata.get(0, 0) - 1.0);
         assert_eq!(s.get(1, 2), 0.0);
         assert!(a.matmul(&a).is_err());
+    }
+
+    /// Rows from translates and computed rows, in order; sources that do not fit are errors.
+    #[test]
+    fn rows_from_translates_and_computed_rows() {
+        let computed = CsrMatrix::from_triplets(2, 5, &[(0, 0, 1.0), (0, 4, 2.0), (1, 3, 3.0)]).expect("rows");
+        let other = [4.0, 5.0, 6.0];
+        let reference: [&[f64]; 2] = [&[7.0, 8.0], &[9.0, 10.0]];
+        let translated = [true, false, true, false];
+        let (m, rest) = CsrMatrix::from_translates(
+            5,
+            &translated,
+            (|i, j| (i + j) as u32, &reference),
+            (&computed, &[computed.values(), &other]),
+        )
+        .expect("fits");
+        assert_eq!(m.row_ptr(), &[0, 2, 4, 6, 7]);
+        assert_eq!(m.col_idx(), &[0, 1, 0, 4, 2, 3, 3]);
+        assert_eq!(m.values(), &[7.0, 8.0, 1.0, 2.0, 7.0, 8.0, 3.0]);
+        assert_eq!(rest, vec![vec![9.0, 10.0, 4.0, 5.0, 9.0, 10.0, 6.0]]);
+        let too_few = [false, false, false];
+        let one: [&[f64]; 1] = [&[7.0, 8.0]];
+        let bad = CsrMatrix::from_translates(5, &too_few, (|_, j| j as u32, &one), (&computed, &[computed.values()]));
+        assert!(bad.is_err(), "three computed rows from two");
+        let descending = CsrMatrix::from_translates(
+            5,
+            &[true],
+            (|_, j| 4 - j as u32, &one),
+            (&computed, &[computed.values()]),
+        );
+        assert!(descending.is_err(), "columns out of order");
     }
 
     #[test]

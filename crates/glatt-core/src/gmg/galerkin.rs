@@ -11,7 +11,7 @@
 //! writes the regular rows as translates: the interior, most of a large level, costs a copy.
 
 use crate::error::Result;
-use crate::par::{map_blocks, row_blocks, run_queue, PRODUCT_BLOCKS};
+use crate::par::{map_blocks, row_blocks, PRODUCT_BLOCKS};
 use crate::sparse::CsrMatrix;
 
 /// Rows of `A` sampled (evenly spaced) to find its interior stencil: the sampled row equal to
@@ -148,77 +148,20 @@ pub(super) fn grid_galerkin(
     let computed: Vec<u32> = (0..nc as u32).filter(|&i| !translated[i as usize]).collect();
     let (rest, rest_sets) = a.galerkin_rows(p, sets, &computed)?;
     drop(computed);
-    // Each row's source: a computed row (its position among them) or the translate (MAX).
-    let mut source = vec![u32::MAX; nc];
-    let mut row_ptr = Vec::with_capacity(nc + 1);
-    row_ptr.push(0);
-    let mut next = 0;
-    for (i, &t) in translated.iter().enumerate() {
-        let len = if t {
-            offsets.len()
-        } else {
-            source[i] = next as u32;
-            next += 1;
-            rest.row_ptr()[next] - rest.row_ptr()[next - 1]
-        };
-        row_ptr.push(row_ptr[i] + len);
-    }
-    drop(translated);
-    let copies = nc - next;
-    let nnz = row_ptr[nc];
-    let mut col_idx = vec![0u32; nnz];
-    let mut values: Vec<Vec<f64>> = vec![vec![0.0; nnz]; vals.len()];
+    let copies = translated.iter().filter(|&&t| t).count();
     let r0_sets: Vec<&[f64]> = std::iter::once(r0.values())
         .chain(r0_rest.iter().map(Vec::as_slice))
         .collect();
-    let rest_all: Vec<&[f64]> = std::iter::once(rest.values())
+    let rest_sets: Vec<&[f64]> = std::iter::once(rest.values())
         .chain(rest_sets.iter().map(Vec::as_slice))
         .collect();
-    // Rows written in blocks on the machine's cores, each block into its own part.
-    let bounds = row_blocks(&row_ptr, PRODUCT_BLOCKS);
-    let mut parts = Vec::with_capacity(bounds.len());
-    let mut cols_left = col_idx.as_mut_slice();
-    let mut vals_left: Vec<&mut [f64]> = values.iter_mut().map(Vec::as_mut_slice).collect();
-    for w in bounds.windows(2) {
-        let len = row_ptr[w[1]] - row_ptr[w[0]];
-        let (cols, tail) = std::mem::take(&mut cols_left).split_at_mut(len);
-        cols_left = tail;
-        let mut block_vals = Vec::with_capacity(vals_left.len());
-        for v in &mut vals_left {
-            let (head, tail) = std::mem::take(v).split_at_mut(len);
-            block_vals.push(head);
-            *v = tail;
-        }
-        parts.push((w[0]..w[1], cols, block_vals));
-    }
-    run_queue(parts, |(rows, cols, mut block_vals)| {
-        let base = row_ptr[rows.start];
-        for i in rows {
-            let dst = row_ptr[i] - base..row_ptr[i + 1] - base;
-            if source[i] == u32::MAX {
-                cols[dst.clone()]
-                    .iter_mut()
-                    .zip(&offsets)
-                    .for_each(|(c, &o)| *c = column(i, o));
-                for (out, v) in block_vals.iter_mut().zip(&r0_sets) {
-                    out[dst.clone()].copy_from_slice(v);
-                }
-            } else {
-                let s = source[i] as usize;
-                let src = rest.row_ptr()[s]..rest.row_ptr()[s + 1];
-                cols[dst.clone()].copy_from_slice(&rest.col_idx()[src.clone()]);
-                for (out, v) in block_vals.iter_mut().zip(&rest_all) {
-                    out[dst.clone()].copy_from_slice(&v[src.clone()]);
-                }
-            }
-        }
-    });
-    drop((rest_all, r0_sets));
-    drop((rest, rest_sets));
-    let mut values = values.into_iter();
-    let first_values = values.next().unwrap_or_default();
-    let product = CsrMatrix::from_csr(nc, nc, row_ptr, col_idx, first_values)?;
-    Ok((product, values.collect(), copies))
+    let (product, values) = CsrMatrix::from_translates(
+        nc,
+        &translated,
+        (|i, j| column(i, offsets[j]), &r0_sets),
+        (&rest, &rest_sets),
+    )?;
+    Ok((product, values, copies))
 }
 
 #[cfg(test)]
