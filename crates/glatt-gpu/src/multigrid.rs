@@ -1470,9 +1470,8 @@ impl VcyclePlan {
         ops.extend(mg.shared_coarse_operators());
         let p: Vec<Arc<CsrMatrix>> = mg.shared_prolongations().collect();
         Self::check_levels(&ops, &p, options)?;
-        let pt = p.iter().map(|m| Arc::new(m.transpose())).collect();
         let grids = Some(mg.level_grids().cloned().collect());
-        Self::assemble(ops, (p, pt), options, (None, grids), None)
+        Self::assemble(ops, (p, None), options, (None, grids), None)
     }
 
     /// The plan for the same hierarchy with new numeric values (a new alpha): the level operators
@@ -1508,11 +1507,10 @@ impl VcyclePlan {
     ) -> Result<Self, GlattError> {
         let (ops, p, kind) = screened_levels(sp)?;
         let parts = screened_parts(system.into_shared(), sp)?;
-        let pt = p.iter().map(|m| Arc::new(m.transpose())).collect();
         Self::check_levels(&ops, &p, options)?;
         // Grids: the levels' grids, for the block form.
         let grids = sp.grid_multigrid().map(|mg| mg.level_grids().cloned().collect());
-        let mut plan = Self::assemble(ops, (p, pt), options, (Some(parts), grids), None)?;
+        let mut plan = Self::assemble(ops, (p, None), options, (Some(parts), grids), None)?;
         plan.kind = kind;
         Ok(plan)
     }
@@ -1553,7 +1551,7 @@ impl VcyclePlan {
                 self.level_sizes()
             )));
         }
-        let (p, pt) = (self.p.clone(), self.pt.clone());
+        let (p, pt) = (self.p.clone(), Some(self.pt.clone()));
         let mut plan = Self::assemble(ops, (p, pt), &self.options, (screened, self.grids.clone()), Some(self))?;
         plan.kind = self.kind;
         Ok(plan)
@@ -1565,8 +1563,7 @@ impl VcyclePlan {
         let ops: Vec<Arc<CsrMatrix>> = ops.into_iter().map(Arc::new).collect();
         let p: Vec<Arc<CsrMatrix>> = p.into_iter().map(Arc::new).collect();
         Self::check_levels(&ops, &p, options)?;
-        let pt = p.iter().map(|m| Arc::new(m.transpose())).collect();
-        Self::assemble(ops, (p, pt), options, (None, None), None)
+        Self::assemble(ops, (p, None), options, (None, None), None)
     }
 
     /// Level operators and prolongations that fit together, and valid smoother options.
@@ -1598,12 +1595,13 @@ impl VcyclePlan {
         Ok(())
     }
 
-    /// Diagonals, smoother bounds, coarsest inverse and op list for checked levels.
+    /// Diagonals, smoother bounds, coarsest inverse and op list for checked levels, with the
+    /// restrictions `pt` (`None`: the transposes of `p`, made here).
     /// `previous`: the plan of the same hierarchy with other values (the same `p` and `pt`),
     /// whose stencil forms' structure the new forms keep where they can.
     fn assemble(
         ops: Vec<Arc<CsrMatrix>>,
-        (p, pt): (Vec<Arc<CsrMatrix>>, Vec<Arc<CsrMatrix>>),
+        (p, pt): (Vec<Arc<CsrMatrix>>, Option<Vec<Arc<CsrMatrix>>>),
         options: &VcycleOptions,
         (screened, grids): (Option<ScreenedParts>, Option<Vec<LevelGrid>>),
         previous: Option<&Self>,
@@ -1642,7 +1640,8 @@ impl VcyclePlan {
         let coarsest = ops.len() - 1;
         // Block forms of grid levels (the previous plan's first; the coarsest level has none)
         // and the transfers between two levels in block form (a grid's P stays with new values).
-        let detect_blocks = || {
+        let detect_blocks = |pt: Option<Vec<Arc<CsrMatrix>>>| {
+            let pt: Vec<Arc<CsrMatrix>> = pt.unwrap_or_else(|| p.iter().map(|m| Arc::new(m.transpose())).collect());
             let mut blocks: Vec<Option<(PaddedLevel, BlockForm)>> = vec![None; ops.len()];
             if let Some(g) = grids.as_ref().filter(|g| options.block_form && g.len() == ops.len()) {
                 for l in 0..coarsest {
@@ -1675,13 +1674,18 @@ impl VcyclePlan {
                     })
                     .collect(),
             };
-            (blocks, transfers)
+            (pt, blocks, transfers)
         };
-        // The detection (serial) runs on a thread of its own beside Lanczos' products (which run
-        // on the machine's cores): hessian's 1024^2 plan 0.48 -> 0.35 s on two cores. Where no
-        // thread starts, it runs after them.
-        let (lambda_max, coarse_inverse, (blocks, transfers)) = std::thread::scope(|scope| {
-            let detection = std::thread::Builder::new().spawn_scoped(scope, detect_blocks).ok();
+        // The transposes and the detection (serial) run on a thread of its own beside Lanczos'
+        // products (which run on the machine's cores): hessian's 1024^2 plan 0.48 -> 0.35 s on
+        // two cores with the detection there, 0.33-0.34 s with the transposes too. Where no thread
+        // starts, they run after the products.
+        let (lambda_max, coarse_inverse, (pt, blocks, transfers)) = std::thread::scope(|scope| {
+            // The thread takes its own list of the given restrictions (shared matrices).
+            let given = pt.clone();
+            let detection = std::thread::Builder::new()
+                .spawn_scoped(scope, move || detect_blocks(given))
+                .ok();
             let lambda_max: Vec<f64> = ops[..coarsest]
                 .iter()
                 .zip(&inv_diag)
@@ -1691,7 +1695,7 @@ impl VcyclePlan {
             let blocks = match detection.map(|h| h.join()) {
                 Some(Ok(blocks)) => blocks,
                 Some(Err(panic)) => std::panic::resume_unwind(panic),
-                None => detect_blocks(),
+                None => detect_blocks(pt),
             };
             (lambda_max, coarse_inverse, blocks)
         });
