@@ -40,7 +40,12 @@
 //! hierarchy, plan, upload and solves, on software adapters the device's buffers being host
 //! memory that counts too; CPU multigrid: hierarchy and solves), for the first line of the
 //! process only (null for the others, whose peaks the allocator's reuse of freed memory
-//! hides): one `--only` line and `--precision` per process measures each.
+//! hides): one `--only` line and `--precision` per process measures each. The first line's
+//! figure still depends on what the system's assembly left with the allocator before it
+//! (freed blocks a line reuses do not raise its resident set): with glibc's thresholds fixed
+//! (`MALLOC_MMAP_THRESHOLD_=131072 MALLOC_TRIM_THRESHOLD_=131072`, every large block returned
+//! when freed) it is the line's own, whatever ran before; the process's maximum resident set
+//! (`/usr/bin/time`) is the other honest figure.
 //!
 //! Each device line builds its hierarchy afresh and drops it once its plan is made, the plan
 //! dropping its host copies of the matrices the device holds at the upload
