@@ -436,18 +436,17 @@ mod tests {
         .expect("non-empty")
     }
 
+    /// Three nodes: one isolated, two side by side (no interior of either kind).
+    fn lonely() -> GridDomain {
+        let mask = vec![true, false, false, false, false, false, false, true, true];
+        GridDomain::new(3, 3, 0.5, mask).expect("three nodes")
+    }
+
     /// The row-by-row assemblies equal the triplet assembly they replaced, bit for bit
     /// (isolated nodes included: their `-deg` is `-0.0`).
     #[test]
     fn row_by_row_assembly_equals_the_triplets() {
-        let lonely = GridDomain::new(
-            3,
-            3,
-            0.5,
-            vec![true, false, false, false, false, false, false, true, true],
-        )
-        .expect("three nodes");
-        for g in [blob(), crate::grid::disk_two_holes(40), lonely] {
+        for g in [blob(), crate::grid::disk_two_holes(40), lonely()] {
             let s = 1.0 / (g.spacing() * g.spacing());
             let interior = g.hessian_interior();
             let ni = interior.len();
@@ -498,16 +497,9 @@ mod tests {
     /// a full rectangle (whose interior is one block) and a domain too small for any interior.
     #[test]
     fn translated_energies_equal_the_products_bit_for_bit() {
-        let lonely = GridDomain::new(
-            3,
-            3,
-            0.5,
-            vec![true, false, false, false, false, false, false, true, true],
-        )
-        .expect("three nodes");
         let rect = GridDomain::new(23, 31, 0.05, vec![true; 23 * 31]).expect("rectangle");
         let bits = |m: &CsrMatrix| m.values().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-        for g in [blob(), crate::grid::disk_two_holes(61), rect, lonely] {
+        for g in [blob(), crate::grid::disk_two_holes(61), rect, lonely()] {
             let h2 = g.spacing() * g.spacing();
             let h = fd_hessian(&g).expect("H");
             let k = fd_graph_laplacian(&g).expect("K");

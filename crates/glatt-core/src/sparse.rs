@@ -816,37 +816,32 @@ impl CsrMatrix {
     /// `A diag(w) A^T` (one weight per column of `A`; `L_i M^-1 L_i^T`), equal bit for bit to
     /// `A^T`'s [`CsrMatrix::transpose_weighted_product`], with one transpose instead of two.
     pub fn weighted_gram(&self, weights: &[f64]) -> Result<Self> {
-        if weights.len() != self.ncols {
-            return Err(GlattError::LengthMismatch {
-                what: "column weights".into(),
-                expected: self.ncols,
-                got: weights.len(),
-            });
-        }
         let mut scaled = self.transpose();
-        for (r, w) in weights.iter().enumerate() {
-            for v in &mut scaled.values[scaled.row_ptr[r]..scaled.row_ptr[r + 1]] {
-                *v *= w;
-            }
-        }
+        scaled.scale_rows(weights, "column weights")?;
         self.matmul(&scaled)
     }
 
-    /// `A^T diag(w) A`, the form of every energy here (`H^T M^-1 H`, `L^T M^-1 L`).
-    pub fn transpose_weighted_product(&self, weights: &[f64]) -> Result<Self> {
+    /// Row `r` times `weights[r]`; errors (naming `what`) unless there is one weight per row.
+    fn scale_rows(&mut self, weights: &[f64], what: &str) -> Result<()> {
         if weights.len() != self.nrows {
             return Err(GlattError::LengthMismatch {
-                what: "row weights".into(),
+                what: what.into(),
                 expected: self.nrows,
                 got: weights.len(),
             });
         }
-        let mut scaled = self.clone();
         for (r, w) in weights.iter().enumerate() {
-            for v in &mut scaled.values[self.row_ptr[r]..self.row_ptr[r + 1]] {
+            for v in &mut self.values[self.row_ptr[r]..self.row_ptr[r + 1]] {
                 *v *= w;
             }
         }
+        Ok(())
+    }
+
+    /// `A^T diag(w) A`, the form of every energy here (`H^T M^-1 H`, `L^T M^-1 L`).
+    pub fn transpose_weighted_product(&self, weights: &[f64]) -> Result<Self> {
+        let mut scaled = self.clone();
+        scaled.scale_rows(weights, "row weights")?;
         self.transpose().matmul(&scaled)
     }
 
