@@ -140,64 +140,55 @@ pub fn hessian_energy(g: &GridDomain) -> Result<CsrMatrix> {
     let w = g.spacing() * g.spacing();
     // Every row of H touching a node lies in its 3x3 box; with the whole box Hessian-interior
     // they are all there, each a full stencil.
-    let regular = |k: usize| {
-        let (r, c) = g.nodes()[k];
-        (-1..=1).all(|dr| {
-            (-1..=1).all(|dc| {
-                g.unknown(r as isize + dr, c as isize + dc)
-                    .is_some_and(|j| g.is_hessian_interior(j))
-            })
+    let interior: Vec<bool> = (0..g.num_unknowns()).map(|k| g.is_hessian_interior(k)).collect();
+    let regular: Vec<bool> = (0..g.num_unknowns())
+        .map(|k| {
+            let (r, c) = (g.nodes()[k].0 as isize, g.nodes()[k].1 as isize);
+            (-1..=1).all(|dr| (-1..=1).all(|dc| g.unknown(r + dr, c + dc).is_some_and(|j| interior[j])))
         })
-    };
-    Ok(gram_by_translation(g, &h, w, regular)?.0)
+        .collect();
+    Ok(gram_by_translation(g, &h, w, &regular)?.0)
 }
 
 /// `A^T w A` for a finite-difference operator `A` whose rows are stencils centred at grid nodes
 /// and a constant weight `w`, equal bit for bit to [`CsrMatrix::transpose_weighted_product`]:
 /// a row `k` of the product sums, over the rows of `A` touching `k` in ascending order, the
-/// scaled rows of `A`. Where `regular(k)` says those rows are all present and are full stencils
+/// scaled rows of `A`. Where `regular[k]` says those rows are all present and are full stencils
 /// (the interior), the row is the translate of any other such row, the same terms in the same
-/// order (rows and columns numbered row-major), so the first such row is computed and copied
-/// to the others; the rest are computed. Also returns how many rows were translates.
-fn gram_by_translation(
-    g: &GridDomain,
-    a: &CsrMatrix,
-    w: f64,
-    regular: impl Fn(usize) -> bool,
-) -> Result<(CsrMatrix, usize)> {
+/// order (rows and columns numbered row-major), so the first such row is computed
+/// ([`CsrMatrix::transpose_weighted_rows`], with every other row) and copied to the others
+/// (whose columns, the reference's offsets from them, are then in the domain: a column outside
+/// it is an error, not a wrong row). Also returns how many rows were translates.
+fn gram_by_translation(g: &GridDomain, a: &CsrMatrix, w: f64, regular: &[bool]) -> Result<(CsrMatrix, usize)> {
     let n = g.num_unknowns();
-    let at = a.transpose();
-    let mut scaled = a.clone();
-    scaled.values_mut().iter_mut().for_each(|v| *v *= w);
-    let all: Vec<usize> = (0..at.ncols()).collect();
-    let Some(first) = (0..n).find(|&k| regular(k)) else {
-        return Ok((at.matmul(&scaled)?, 0));
+    let weights = vec![w; a.nrows()];
+    let Some(first) = regular.iter().position(|&r| r) else {
+        return Ok((a.transpose_weighted_product(&weights)?, 0));
     };
-    let reference = at.select(&[first], &all)?.matmul(&scaled)?;
+    // Computed: the first regular row (the reference) and every irregular one.
+    let translated: Vec<bool> = (0..n).map(|k| regular[k] && k != first).collect();
+    let computed: Vec<usize> = (0..n).filter(|&k| !translated[k]).collect();
+    let rest = a.transpose_weighted_rows(&weights, &computed)?;
+    let at = computed.partition_point(|&k| k < first);
+    let range = rest.row_ptr()[at]..rest.row_ptr()[at + 1];
     let nodes = g.nodes();
     let at_node = |k: usize| (nodes[k].0 as isize, nodes[k].1 as isize);
     let (r0, c0) = at_node(first);
-    let offsets: Vec<(isize, isize)> = reference
-        .col_idx()
+    let offsets: Vec<(isize, isize)> = rest.col_idx()[range.clone()]
         .iter()
         .map(|&j| (at_node(j as usize).0 - r0, at_node(j as usize).1 - c0))
         .collect();
     // Unknown indices are below the node count, a u32 (`GridDomain`); MAX: no such node.
-    let column = |k: usize, (dr, dc): (isize, isize)| {
+    let column = |k: usize, j: usize| {
         let (r, c) = at_node(k);
-        g.unknown(r + dr, c + dc).map_or(u32::MAX, |j| j as u32)
+        g.unknown(r + offsets[j].0, c + offsets[j].1)
+            .map_or(u32::MAX, |u| u as u32)
     };
-    let translated: Vec<bool> = (0..n)
-        .map(|k| regular(k) && offsets.iter().all(|&o| column(k, o) != u32::MAX))
-        .collect();
-    let computed: Vec<usize> = (0..n).filter(|&k| !translated[k]).collect();
-    let rest = at.select(&computed, &all)?.matmul(&scaled)?;
-    drop((at, scaled, all, computed));
-    let copies = n - rest.nrows();
+    let copies = n - computed.len();
     let (q, _) = CsrMatrix::from_translates(
         n,
         &translated,
-        (|k, j| column(k, offsets[j]), &[reference.values()]),
+        (column, &[&rest.values()[range]]),
         (&rest, &[rest.values()]),
     )?;
     Ok((q, copies))
@@ -207,25 +198,29 @@ fn gram_by_translation(
 /// (paper eq. (22)).
 pub fn laplacian_energy_neumann(g: &GridDomain) -> Result<CsrMatrix> {
     let k = fd_graph_laplacian(g)?;
-    Ok(gram_by_translation(g, &k, 1.0 / (g.spacing() * g.spacing()), |j| laplacian_regular(g, j))?.0)
+    Ok(gram_by_translation(g, &k, 1.0 / (g.spacing() * g.spacing()), &laplacian_regular(g))?.0)
 }
 
-/// Whether node `k` and its 4 neighbours have all 4 neighbours in the domain: the rows of `K`
-/// (or `K_i`) touching `k`, centred there, are all present and full.
-fn laplacian_regular(g: &GridDomain, k: usize) -> bool {
-    let (r, c) = g.nodes()[k];
-    g.is_laplacian_interior(k)
-        && NEIGHBOURS4.iter().all(|&(dr, dc)| {
-            g.unknown(r as isize + dr, c as isize + dc)
-                .is_some_and(|j| g.is_laplacian_interior(j))
+/// Per node whether it and its 4 neighbours have all 4 neighbours in the domain: the rows of
+/// `K` (or `K_i`) touching it, centred there, are all present and full.
+fn laplacian_regular(g: &GridDomain) -> Vec<bool> {
+    let interior: Vec<bool> = (0..g.num_unknowns()).map(|k| g.is_laplacian_interior(k)).collect();
+    (0..g.num_unknowns())
+        .map(|k| {
+            let (r, c) = (g.nodes()[k].0 as isize, g.nodes()[k].1 as isize);
+            interior[k]
+                && NEIGHBOURS4
+                    .iter()
+                    .all(|&(dr, dc)| g.unknown(r + dr, c + dc).is_some_and(|j| interior[j]))
         })
+        .collect()
 }
 
 /// `Q_Ln = K_i^T M_i^-1 K_i`, the squared Laplacian with its natural boundary conditions
 /// (paper eq. (23)); its null space holds every discrete harmonic function.
 pub fn laplacian_energy_natural(g: &GridDomain) -> Result<CsrMatrix> {
     let k = fd_graph_laplacian_interior(g)?;
-    Ok(gram_by_translation(g, &k, 1.0 / (g.spacing() * g.spacing()), |j| laplacian_regular(g, j))?.0)
+    Ok(gram_by_translation(g, &k, 1.0 / (g.spacing() * g.spacing()), &laplacian_regular(g))?.0)
 }
 
 impl Discretization for GridDomain {
@@ -513,12 +508,14 @@ mod tests {
                 let want = a.transpose_weighted_product(&vec![w; a.nrows()]).expect("product");
                 if g.num_unknowns() == 23 * 31 {
                     // The rectangle's interior is translated (two rings short of the edge).
-                    let (sub, copies) = gram_by_translation(&g, a, w, |j| {
-                        let (r, c) = g.nodes()[j];
-                        (3..20).contains(&r) && (3..28).contains(&c)
-                    })
-                    .expect("translated");
-                    assert_eq!(copies, 17 * 25);
+                    let inner: Vec<bool> = g
+                        .nodes()
+                        .iter()
+                        .map(|&(r, c)| (3..20).contains(&r) && (3..28).contains(&c))
+                        .collect();
+                    let (sub, copies) = gram_by_translation(&g, a, w, &inner).expect("translated");
+                    // The first of them is the computed reference.
+                    assert_eq!(copies, 17 * 25 - 1);
                     assert_eq!((sub.col_idx(), bits(&sub)), (want.col_idx(), bits(&want)));
                 }
                 assert_eq!(

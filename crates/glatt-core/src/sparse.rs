@@ -838,6 +838,88 @@ impl CsrMatrix {
         Ok(())
     }
 
+    /// The rows `rows` (distinct columns of `A`, in the order given) of
+    /// [`CsrMatrix::transpose_weighted_product`], equal to them bit for bit (each row sums the
+    /// same terms in the same order: the rows of `A` that touch it, ascending), without `A^T`
+    /// or a scaled copy of `A`: two passes over `A` pick the columns' entries, and only the rows
+    /// of `A` they touch are scaled. Errors on a weight count other than `A`'s rows, or rows
+    /// out of range or repeated.
+    pub fn transpose_weighted_rows(&self, weights: &[f64], rows: &[usize]) -> Result<Self> {
+        if weights.len() != self.nrows {
+            return Err(GlattError::LengthMismatch {
+                what: "row weights".into(),
+                expected: self.nrows,
+                got: weights.len(),
+            });
+        }
+        // Each column's place among `rows` (MAX: not wanted).
+        let mut place = vec![u32::MAX; self.ncols];
+        for (i, &c) in rows.iter().enumerate() {
+            if c >= self.ncols || place[c] != u32::MAX {
+                return Err(GlattError::InvalidInput(format!(
+                    "weighted product rows: column {c} out of range or repeated"
+                )));
+            }
+            // i < rows.len() <= ncols <= MAX_DIMENSION.
+            place[c] = i as u32;
+        }
+        // Rows of A^T for the wanted columns (entries in ascending rows of A, as the transpose
+        // has them), and which rows of A they touch.
+        let mut t_ptr = vec![0usize; rows.len() + 1];
+        self.col_idx
+            .iter()
+            .filter(|&&c| place[c as usize] != u32::MAX)
+            .for_each(|&c| t_ptr[place[c as usize] as usize + 1] += 1);
+        for i in 0..rows.len() {
+            t_ptr[i + 1] += t_ptr[i];
+        }
+        let mut next = t_ptr.clone();
+        let mut t_col = vec![0u32; t_ptr[rows.len()]];
+        let mut t_val = vec![0.0; t_ptr[rows.len()]];
+        let mut touched = vec![false; self.nrows];
+        for (r, touches) in touched.iter_mut().enumerate() {
+            for k in self.row_ptr[r]..self.row_ptr[r + 1] {
+                let q = place[self.col_idx[k] as usize];
+                if q != u32::MAX {
+                    let dst = &mut next[q as usize];
+                    // r < nrows <= MAX_DIMENSION (renumbered below).
+                    t_col[*dst] = r as u32;
+                    t_val[*dst] = self.values[k];
+                    *dst += 1;
+                    *touches = true;
+                }
+            }
+        }
+        drop((place, next));
+        // The touched rows of A, scaled, numbered in ascending order (which keeps every sum's
+        // order); A^T's columns renumbered to them.
+        let mut number = vec![u32::MAX; self.nrows];
+        let (mut s_ptr, mut s_col, mut s_val) = (vec![0], Vec::new(), Vec::new());
+        for r in (0..self.nrows).filter(|&r| touched[r]) {
+            number[r] = (s_ptr.len() - 1) as u32;
+            let range = self.row_ptr[r]..self.row_ptr[r + 1];
+            s_col.extend_from_slice(&self.col_idx[range.clone()]);
+            s_val.extend(self.values[range].iter().map(|v| v * weights[r]));
+            s_ptr.push(s_col.len());
+        }
+        t_col.iter_mut().for_each(|c| *c = number[*c as usize]);
+        let scaled = Self {
+            nrows: s_ptr.len() - 1,
+            ncols: self.ncols,
+            row_ptr: s_ptr,
+            col_idx: s_col,
+            values: s_val,
+        };
+        let picked = Self {
+            nrows: rows.len(),
+            ncols: scaled.nrows,
+            row_ptr: t_ptr,
+            col_idx: t_col,
+            values: t_val,
+        };
+        picked.matmul(&scaled)
+    }
+
     /// `A^T diag(w) A`, the form of every energy here (`H^T M^-1 H`, `L^T M^-1 L`).
     pub fn transpose_weighted_product(&self, weights: &[f64]) -> Result<Self> {
         let mut scaled = self.clone();
@@ -1264,6 +1346,28 @@ mod tests {
             .zip(fast.values())
             .all(|(x, y)| x.to_bits() == y.to_bits()));
         assert!(band.weighted_gram(&weights).is_err(), "one weight per column");
+        // Chosen rows alone, in any order: those rows of the whole product, bit for bit.
+        let picked = [119, 0, 57, 58, 3];
+        let part = band.transpose_weighted_rows(&weights, &picked).unwrap();
+        assert_eq!((part.nrows(), part.ncols()), (5, 120));
+        for (i, &k) in picked.iter().enumerate() {
+            let (got, want) = (
+                part.row_ptr()[i]..part.row_ptr()[i + 1],
+                slow.row_ptr()[k]..slow.row_ptr()[k + 1],
+            );
+            assert_eq!(part.col_idx()[got.clone()], slow.col_idx()[want.clone()], "row {k}");
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&part.values()[got]), bits(&slow.values()[want]), "row {k}");
+        }
+        assert!(band.transpose_weighted_rows(&weights, &[3, 3]).is_err(), "a row twice");
+        assert!(
+            band.transpose_weighted_rows(&weights, &[120]).is_err(),
+            "a row out of range"
+        );
+        assert!(
+            band.transpose_weighted_rows(&weights[1..], &[0]).is_err(),
+            "too few weights"
+        );
         assert_eq!(w.get(0, 0), 2.0 + 3.0 * 16.0);
         let s = ata.add_scaled(2.0, &CsrMatrix::identity(4), -1.0).unwrap();
         assert_eq!(s.get(0, 0), 2.0 * ata.get(0, 0) - 1.0);
