@@ -378,7 +378,7 @@ impl SmoothingProblem {
             Energy::Hessian => (None, None),
         };
         // Union pattern of Q and M, with Q's values and the mass values on it.
-        let (system, q_values, m_values) = q.with_diagonal_component(&mass)?;
+        let (system, q_values, m_values) = q.into_with_diagonal_component(&mass)?;
         Ok(Self {
             energy,
             n,

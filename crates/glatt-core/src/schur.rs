@@ -211,8 +211,7 @@ impl NaturalSchur {
             rescale_with_diagonal(&mut sigma, rho, |i| mass_i[i]);
             (sigma, Vec::new(), Vec::new())
         } else {
-            let (mut sigma, g_values, m_values) = g.with_diagonal_component(&mass_i)?;
-            drop(g);
+            let (mut sigma, g_values, m_values) = g.into_with_diagonal_component(&mass_i)?;
             fill(&mut sigma, &g_values, &m_values, rho);
             (sigma, g_values, m_values)
         };

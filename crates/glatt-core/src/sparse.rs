@@ -952,6 +952,26 @@ impl CsrMatrix {
         Ok((pattern, a_values, d_values))
     }
 
+    /// [`CsrMatrix::with_diagonal_component`] taking `A`: where every row holds its diagonal
+    /// (the energies' matrices), the union is `A`'s own pattern and `A`'s arrays are kept rather
+    /// than copied; the values are those the union's sum gives, bit for bit.
+    pub fn into_with_diagonal_component(mut self, d: &[f64]) -> Result<(Self, Vec<f64>, Vec<f64>)> {
+        let diagonal: Option<Vec<usize>> = (0..self.nrows.min(d.len())).map(|i| self.position(i, i)).collect();
+        match diagonal {
+            Some(at) if d.len() == self.nrows && self.nrows == self.ncols => {
+                let mut d_values = vec![0.0; self.nnz()];
+                for (&p, &di) in at.iter().zip(d) {
+                    // As `add_scaled(1.0, D, 0.0)` sums a shared entry (other entries: `1.0 a`, `a`).
+                    self.values[p] = 1.0 * self.values[p] + 0.0 * di;
+                    d_values[p] = di;
+                }
+                let a_values = self.values.clone();
+                Ok((self, a_values, d_values))
+            }
+            _ => self.with_diagonal_component(d),
+        }
+    }
+
     /// `a A + b B` over the union of both patterns. Errors on a shape mismatch.
     pub fn add_scaled(&self, a: f64, other: &Self, b: f64) -> Result<Self> {
         if self.nrows != other.nrows || self.ncols != other.ncols {
@@ -1373,6 +1393,30 @@ mod tests {
         assert_eq!(s.get(0, 0), 2.0 * ata.get(0, 0) - 1.0);
         assert_eq!(s.get(1, 2), 0.0);
         assert!(a.matmul(&a).is_err());
+    }
+
+    /// The union with a diagonal taking `A`: where every row has its diagonal, `A`'s own pattern
+    /// with the values the borrowing union gives (bit for bit, a `-0.0` diagonal included);
+    /// where one lacks it, the borrowing union itself.
+    #[test]
+    fn diagonal_components_of_a_taken_matrix_equal_the_borrowed_ones() {
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let mut full = banded(60, 60, 1)
+            .add_scaled(1.0, &CsrMatrix::identity(60), 1.0)
+            .expect("diagonal");
+        let p0 = full.position(3, 3).expect("diagonal");
+        full.values_mut()[p0] = -0.0;
+        let d: Vec<f64> = (0..60).map(|i| 1.0 + i as f64 / 8.0).collect();
+        let holed =
+            CsrMatrix::from_triplets(3, 3, &[(0, 0, 2.0), (0, 1, -1.0), (1, 0, -1.0), (2, 2, 4.0)]).expect("holed");
+        for (m, d) in [(full, d.as_slice()), (holed, &[1.0, 2.0, 3.0][..])] {
+            let (p1, a1, d1) = m.with_diagonal_component(d).expect("borrowed");
+            let (p2, a2, d2) = m.into_with_diagonal_component(d).expect("taken");
+            assert_eq!((p1.row_ptr(), p1.col_idx()), (p2.row_ptr(), p2.col_idx()));
+            assert_eq!(bits(p1.values()), bits(p2.values()));
+            assert_eq!((bits(&a1), bits(&d1)), (bits(&a2), bits(&d2)));
+        }
+        assert!(CsrMatrix::identity(3).into_with_diagonal_component(&[1.0]).is_err());
     }
 
     /// Rows from translates and computed rows, in order; sources that do not fit are errors.
