@@ -1056,11 +1056,18 @@ impl DeviceLayout {
     /// (no `M` where the program folds a uniform one into a smoothing step); `previous` as for
     /// [`DeviceLayout::new`]. Nothing for other plans.
     fn add_system(&mut self, plan: &VcyclePlan, previous: Option<&DeviceLayout>) -> Result<(), GlattError> {
+        (self.system, self.mass) = self.system_parts(plan, previous)?;
+        Ok(())
+    }
+
+    /// What [`DeviceLayout::add_system`] adds: the screened Poisson plan's smoothing system and
+    /// `M` as the device stores them (`None` for other plans).
+    fn system_parts(&self, plan: &VcyclePlan, previous: Option<&DeviceLayout>) -> Result<SystemParts, GlattError> {
         let stencil = plan.options.stencil_form;
         let with_mass = uses_mass(&plan.program);
         // A plan that drops its host copies keeps no re-indexed copy of the system either.
         let lean = stencil && previous.is_none() && !plan.options.keep_host_copies;
-        (self.system, self.mass) = match (&plan.screened, &self.levels[0]) {
+        Ok(match (&plan.screened, &self.levels[0]) {
             (Some(sc), Some(l0)) => (
                 Some(if lean {
                     DeviceMatrix::padded_lean(&sc.system, l0)?
@@ -1082,8 +1089,7 @@ impl DeviceLayout {
                 with_mass.then(|| DeviceMatrix::plain(None)),
             ),
             _ => (None, None),
-        };
-        Ok(())
+        })
     }
 
     /// After the upload of a plan that dropped its host copies ([`VcyclePlan::drop_uploaded`]):
@@ -1215,6 +1221,9 @@ fn gather<T: Copy>(t: &[T], map: Option<&[u32]>, conv: impl Fn(T) -> f64) -> Vec
         None => t.iter().map(|&x| conv(x)).collect(),
     }
 }
+
+/// A screened Poisson plan's smoothing system and `M` in a [`DeviceLayout`].
+type SystemParts = (Option<DeviceMatrix>, Option<DeviceMatrix>);
 
 /// What a screened Poisson plan holds beyond the V-cycle of `S`.
 #[derive(Debug, Clone)]
@@ -2650,60 +2659,80 @@ impl GpuVcycle {
             let keep = HostCoarse::level(&plan).filter(|_| real == Real::F32);
             plan.release(&layout, keep)?;
         }
-        layout.add_system(&plan, None)?;
-        let max_rows = max_groups * MG_WG as usize;
-        if let Some(n) = (0..plan.ops.len())
-            .map(|l| layout.len(&plan, l))
-            .find(|&n| n > max_rows)
-        {
-            // One row per invocation, dispatched in x only.
-            return Err(ctx.too_large(
-                "a multigrid level",
-                n as u64,
-                "rows",
-                "max_compute_workgroups_per_dimension x 256",
-                max_rows as u64,
-            ));
-        }
-        // The two-row block kernel where a level's form has tiles of two rows.
-        let tiled = layout.blocks.iter().flatten().any(|f| f.tile_rows() == 2);
-        let pipelines = [
-            shaders::MG_SMOOTH,
-            shaders::MG_SPMV,
-            shaders::MG_AXPY,
-            shaders::MG_DOT,
-            shaders::MG_BLOCK,
-            shaders::MG_TRANSFER,
-            shaders::MG_WINDOW,
-        ]
-        .iter()
-        .chain(tiled.then_some(&shaders::MG_BLOCK2))
-        .map(|k| ctx.compute_pipeline(k, real, &[]))
-        .collect::<Result<Vec<_>, _>>()?;
-        // Each tiled level's stencil gets `mg_block2.wgsl` specialised to it (levels of one
-        // stencil pattern share theirs): its pipeline index per level.
-        let mut pipelines = pipelines;
-        let mut specialised: Vec<(String, usize)> = Vec::new();
-        let mut block2_pipeline = vec![P_BLOCK2; layout.blocks.len()];
-        let mut specialised_levels = Vec::new();
-        let specialise = |f: &&BlockForm| {
-            plan.options.specialise_blocks && f.tile_rows() == 2 && f.radius() <= SPECIALISED_MAX_RADIUS
-        };
-        for (level, f) in layout.blocks.iter().enumerate() {
-            let Some(f) = f.as_ref().filter(specialise) else {
-                continue;
-            };
-            let statements = f.specialised_rows();
-            specialised_levels.push(level);
-            block2_pipeline[level] = match specialised.iter().find(|(c, _)| *c == statements) {
-                Some(&(_, i)) => i,
-                None => {
-                    pipelines.push(ctx.compute_pipeline_specialised(&shaders::MG_BLOCK2, real, &statements, &[])?);
-                    specialised.push((statements, pipelines.len() - 1));
-                    pipelines.len() - 1
+        // The smoothing system of a screened Poisson plan is encoded (re-indexed, its stencil
+        // form found: 0.13 s at 1024^2) on a thread of its own while the pipelines are made
+        // (where no thread starts, after them).
+        let (system_parts, (pipelines, block2_pipeline, specialised_levels)) =
+            std::thread::scope(|scope| -> Result<_, GlattError> {
+                let encoding = std::thread::Builder::new()
+                    .spawn_scoped(scope, || layout.system_parts(&plan, None))
+                    .ok();
+                let max_rows = max_groups * MG_WG as usize;
+                if let Some(n) = (0..plan.ops.len())
+                    .map(|l| layout.len(&plan, l))
+                    .find(|&n| n > max_rows)
+                {
+                    // One row per invocation, dispatched in x only.
+                    return Err(ctx.too_large(
+                        "a multigrid level",
+                        n as u64,
+                        "rows",
+                        "max_compute_workgroups_per_dimension x 256",
+                        max_rows as u64,
+                    ));
                 }
-            };
-        }
+                // The two-row block kernel where a level's form has tiles of two rows.
+                let tiled = layout.blocks.iter().flatten().any(|f| f.tile_rows() == 2);
+                let pipelines = [
+                    shaders::MG_SMOOTH,
+                    shaders::MG_SPMV,
+                    shaders::MG_AXPY,
+                    shaders::MG_DOT,
+                    shaders::MG_BLOCK,
+                    shaders::MG_TRANSFER,
+                    shaders::MG_WINDOW,
+                ]
+                .iter()
+                .chain(tiled.then_some(&shaders::MG_BLOCK2))
+                .map(|k| ctx.compute_pipeline(k, real, &[]))
+                .collect::<Result<Vec<_>, _>>()?;
+                // Each tiled level's stencil gets `mg_block2.wgsl` specialised to it (levels of one
+                // stencil pattern share theirs): its pipeline index per level.
+                let mut pipelines = pipelines;
+                let mut specialised: Vec<(String, usize)> = Vec::new();
+                let mut block2_pipeline = vec![P_BLOCK2; layout.blocks.len()];
+                let mut specialised_levels = Vec::new();
+                let specialise = |f: &&BlockForm| {
+                    plan.options.specialise_blocks && f.tile_rows() == 2 && f.radius() <= SPECIALISED_MAX_RADIUS
+                };
+                for (level, f) in layout.blocks.iter().enumerate() {
+                    let Some(f) = f.as_ref().filter(specialise) else {
+                        continue;
+                    };
+                    let statements = f.specialised_rows();
+                    specialised_levels.push(level);
+                    block2_pipeline[level] = match specialised.iter().find(|(c, _)| *c == statements) {
+                        Some(&(_, i)) => i,
+                        None => {
+                            pipelines.push(ctx.compute_pipeline_specialised(
+                                &shaders::MG_BLOCK2,
+                                real,
+                                &statements,
+                                &[],
+                            )?);
+                            specialised.push((statements, pipelines.len() - 1));
+                            pipelines.len() - 1
+                        }
+                    };
+                }
+                let parts = match encoding.map(|h| h.join()) {
+                    Some(Ok(parts)) => parts?,
+                    Some(Err(panic)) => std::panic::resume_unwind(panic),
+                    None => layout.system_parts(&plan, None)?,
+                };
+                Ok((parts, (pipelines, block2_pipeline, specialised_levels)))
+            })?;
+        (layout.system, layout.mass) = system_parts;
         // Uploads flush their staging copies every few MB (`GpuContext::buffer_with`); vectors
         // that start at zero are not written at all (wgpu zero-initialises every buffer).
         let staged = std::cell::Cell::new(0u64);
