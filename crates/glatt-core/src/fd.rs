@@ -141,13 +141,19 @@ pub fn hessian_energy(g: &GridDomain) -> Result<CsrMatrix> {
     // Every row of H touching a node lies in its 3x3 box; with the whole box Hessian-interior
     // they are all there, each a full stencil.
     let interior: Vec<bool> = (0..g.num_unknowns()).map(|k| g.is_hessian_interior(k)).collect();
-    let regular: Vec<bool> = (0..g.num_unknowns())
+    let box3: Vec<(isize, isize)> = (-1..=1).flat_map(|dr| (-1..=1).map(move |dc| (dr, dc))).collect();
+    Ok(gram_by_translation(g, &h, w, &all_at(g, &interior, &box3))?.0)
+}
+
+/// Per node whether every node at `offsets` from it is in the domain with its flag set.
+fn all_at(g: &GridDomain, flags: &[bool], offsets: &[(isize, isize)]) -> Vec<bool> {
+    (0..g.num_unknowns())
         .map(|k| {
-            let (r, c) = (g.nodes()[k].0 as isize, g.nodes()[k].1 as isize);
-            (-1..=1).all(|dr| (-1..=1).all(|dc| g.unknown(r + dr, c + dc).is_some_and(|j| interior[j])))
+            offsets
+                .iter()
+                .all(|&(dr, dc)| neighbour(g, k, dr, dc).is_some_and(|j| flags[j]))
         })
-        .collect();
-    Ok(gram_by_translation(g, &h, w, &regular)?.0)
+        .collect()
 }
 
 /// `A^T w A` for a finite-difference operator `A` whose rows are stencils centred at grid nodes
@@ -179,11 +185,7 @@ fn gram_by_translation(g: &GridDomain, a: &CsrMatrix, w: f64, regular: &[bool]) 
         .map(|&j| (at_node(j as usize).0 - r0, at_node(j as usize).1 - c0))
         .collect();
     // Unknown indices are below the node count, a u32 (`GridDomain`); MAX: no such node.
-    let column = |k: usize, j: usize| {
-        let (r, c) = at_node(k);
-        g.unknown(r + offsets[j].0, c + offsets[j].1)
-            .map_or(u32::MAX, |u| u as u32)
-    };
+    let column = |k: usize, j: usize| neighbour(g, k, offsets[j].0, offsets[j].1).map_or(u32::MAX, |u| u as u32);
     let copies = n - computed.len();
     let (q, _) = CsrMatrix::from_translates(
         n,
@@ -205,15 +207,8 @@ pub fn laplacian_energy_neumann(g: &GridDomain) -> Result<CsrMatrix> {
 /// `K` (or `K_i`) touching it, centred there, are all present and full.
 fn laplacian_regular(g: &GridDomain) -> Vec<bool> {
     let interior: Vec<bool> = (0..g.num_unknowns()).map(|k| g.is_laplacian_interior(k)).collect();
-    (0..g.num_unknowns())
-        .map(|k| {
-            let (r, c) = (g.nodes()[k].0 as isize, g.nodes()[k].1 as isize);
-            interior[k]
-                && NEIGHBOURS4
-                    .iter()
-                    .all(|&(dr, dc)| g.unknown(r + dr, c + dc).is_some_and(|j| interior[j]))
-        })
-        .collect()
+    let plus: Vec<(isize, isize)> = std::iter::once((0, 0)).chain(NEIGHBOURS4).collect();
+    all_at(g, &interior, &plus)
 }
 
 /// `Q_Ln = K_i^T M_i^-1 K_i`, the squared Laplacian with its natural boundary conditions

@@ -821,8 +821,8 @@ impl CsrMatrix {
         self.matmul(&scaled)
     }
 
-    /// Row `r` times `weights[r]`; errors (naming `what`) unless there is one weight per row.
-    fn scale_rows(&mut self, weights: &[f64], what: &str) -> Result<()> {
+    /// An error (naming `what`) unless there is one weight per row.
+    fn check_row_weights(&self, weights: &[f64], what: &str) -> Result<()> {
         if weights.len() != self.nrows {
             return Err(GlattError::LengthMismatch {
                 what: what.into(),
@@ -830,6 +830,12 @@ impl CsrMatrix {
                 got: weights.len(),
             });
         }
+        Ok(())
+    }
+
+    /// Row `r` times `weights[r]`; errors (naming `what`) unless there is one weight per row.
+    fn scale_rows(&mut self, weights: &[f64], what: &str) -> Result<()> {
+        self.check_row_weights(weights, what)?;
         for (r, w) in weights.iter().enumerate() {
             for v in &mut self.values[self.row_ptr[r]..self.row_ptr[r + 1]] {
                 *v *= w;
@@ -845,13 +851,7 @@ impl CsrMatrix {
     /// of `A` they touch are scaled. Errors on a weight count other than `A`'s rows, or rows
     /// out of range or repeated.
     pub fn transpose_weighted_rows(&self, weights: &[f64], rows: &[usize]) -> Result<Self> {
-        if weights.len() != self.nrows {
-            return Err(GlattError::LengthMismatch {
-                what: "row weights".into(),
-                expected: self.nrows,
-                got: weights.len(),
-            });
-        }
+        self.check_row_weights(weights, "row weights")?;
         // Each column's place among `rows` (MAX: not wanted).
         let mut place = vec![u32::MAX; self.ncols];
         for (i, &c) in rows.iter().enumerate() {

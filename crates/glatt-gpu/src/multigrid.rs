@@ -1184,29 +1184,20 @@ impl DeviceLayout {
     /// `level.extract(from_bytes(bytes))` divided by `s` gives, in one pass.
     fn extract0_bytes(&self, bytes: &[u8], s: f64, real: Real) -> Vec<f64> {
         let map = self.levels[0].as_ref().map(PaddedLevel::map);
-        // A typed view where the bytes are aligned (mapped buffers are), else a typed copy.
+        // A typed view where the bytes are aligned (mapped buffers are), else their f64 copy.
         match real {
-            Real::F64 => match bytemuck::try_cast_slice::<u8, f64>(bytes) {
-                Ok(t) => gather(t, map, |x| x / s),
-                Err(_) => {
-                    let t: Vec<f64> = bytes
-                        .chunks_exact(8)
-                        .map(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]))
-                        .collect();
-                    gather(&t, map, |x| x / s)
+            Real::F64 => {
+                if let Ok(t) = bytemuck::try_cast_slice::<u8, f64>(bytes) {
+                    return gather(t, map, |x| x / s);
                 }
-            },
-            Real::F32 => match bytemuck::try_cast_slice::<u8, f32>(bytes) {
-                Ok(t) => gather(t, map, |x| f64::from(x) / s),
-                Err(_) => {
-                    let t: Vec<f32> = bytes
-                        .chunks_exact(4)
-                        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                        .collect();
-                    gather(&t, map, |x| f64::from(x) / s)
+            }
+            Real::F32 => {
+                if let Ok(t) = bytemuck::try_cast_slice::<u8, f32>(bytes) {
+                    return gather(t, map, |x| f64::from(x) / s);
                 }
-            },
+            }
         }
+        gather(&from_real_bytes(bytes, real), map, |x| x / s)
     }
 }
 
@@ -1689,25 +1680,18 @@ impl VcyclePlan {
         // products (which run on the machine's cores): hessian's 1024^2 plan 0.48 -> 0.35 s on
         // two cores with the detection there, 0.33-0.34 s with the transposes too. Where no thread
         // starts, they run after the products.
-        let (lambda_max, coarse_inverse, (pt, blocks, transfers)) = std::thread::scope(|scope| {
-            // The thread takes its own list of the given restrictions (shared matrices).
-            let given = pt.clone();
-            let detection = std::thread::Builder::new()
-                .spawn_scoped(scope, move || detect_blocks(given))
-                .ok();
-            let lambda_max: Vec<f64> = ops[..coarsest]
-                .iter()
-                .zip(&inv_diag)
-                .map(|(a, d)| lambda_max(a, d, options.lanczos_steps))
-                .collect();
-            let coarse_inverse = dense_inverse(&ops[coarsest]);
-            let blocks = match detection.map(|h| h.join()) {
-                Some(Ok(blocks)) => blocks,
-                Some(Err(panic)) => std::panic::resume_unwind(panic),
-                None => detect_blocks(pt),
-            };
-            (lambda_max, coarse_inverse, blocks)
-        });
+        let ((pt, blocks, transfers), (lambda_max, coarse_inverse)) = beside(
+            // The side's own list of the given restrictions (shared matrices).
+            || detect_blocks(pt.clone()),
+            || {
+                let lambda_max: Vec<f64> = ops[..coarsest]
+                    .iter()
+                    .zip(&inv_diag)
+                    .map(|(a, d)| lambda_max(a, d, options.lanczos_steps))
+                    .collect();
+                (lambda_max, dense_inverse(&ops[coarsest]))
+            },
+        );
         let coarse_inverse = coarse_inverse?;
         let blocked: Vec<bool> = blocks.iter().map(Option::is_some).collect();
         let forms = if options.stencil_form {
@@ -2413,7 +2397,21 @@ fn real_bytes(v: &[f64], real: Real, what: &str) -> Result<Vec<u8>, GlattError> 
     Ok(to_real_bytes(v, real))
 }
 
-/// The error for a finite value `x` of `what` that f32 cannot hold.
+/// `(side(), main())`, `side` on a thread of its own while `main` runs here (where no thread
+/// starts, after `main`); a panic in `side` is re-raised here.
+fn beside<A: Send, B>(side: impl Fn() -> A + Sync, main: impl FnOnce() -> B) -> (A, B) {
+    std::thread::scope(|scope| {
+        let handle = std::thread::Builder::new().spawn_scoped(scope, &side).ok();
+        let b = main();
+        let a = match handle.map(|h| h.join()) {
+            Some(Ok(a)) => a,
+            Some(Err(panic)) => std::panic::resume_unwind(panic),
+            None => side(),
+        };
+        (a, b)
+    })
+}
+
 /// `conv(v[i])` stored at `map[i]` (or at `i` without a map) of the `T`s that `bytes` (zeros)
 /// hold.
 fn scatter<T: bytemuck::Pod>(
@@ -2450,6 +2448,7 @@ fn scatter<T: bytemuck::Pod>(
     }
 }
 
+/// The error for a finite value `x` of `what` that f32 cannot hold.
 fn beyond_f32(what: &str, x: f64) -> GlattError {
     GlattError::InvalidInput(format!(
         "{what}: the value {x:e} lies beyond f32's range; solve in f64 (--precision f64)"
@@ -2662,11 +2661,9 @@ impl GpuVcycle {
         // The smoothing system of a screened Poisson plan is encoded (re-indexed, its stencil
         // form found: 0.13 s at 1024^2) on a thread of its own while the pipelines are made
         // (where no thread starts, after them).
-        let (system_parts, (pipelines, block2_pipeline, specialised_levels)) =
-            std::thread::scope(|scope| -> Result<_, GlattError> {
-                let encoding = std::thread::Builder::new()
-                    .spawn_scoped(scope, || layout.system_parts(&plan, None))
-                    .ok();
+        let (system_parts, made) = beside(
+            || layout.system_parts(&plan, None),
+            || -> Result<_, GlattError> {
                 let max_rows = max_groups * MG_WG as usize;
                 if let Some(n) = (0..plan.ops.len())
                     .map(|l| layout.len(&plan, l))
@@ -2725,14 +2722,12 @@ impl GpuVcycle {
                         }
                     };
                 }
-                let parts = match encoding.map(|h| h.join()) {
-                    Some(Ok(parts)) => parts?,
-                    Some(Err(panic)) => std::panic::resume_unwind(panic),
-                    None => layout.system_parts(&plan, None)?,
-                };
-                Ok((parts, (pipelines, block2_pipeline, specialised_levels)))
-            })?;
-        (layout.system, layout.mass) = system_parts;
+                Ok((pipelines, block2_pipeline, specialised_levels))
+            },
+        );
+        // The pipelines' errors first (as before the encoding ran beside them).
+        let (pipelines, block2_pipeline, specialised_levels) = made?;
+        (layout.system, layout.mass) = system_parts?;
         // Uploads flush their staging copies every few MB (`GpuContext::buffer_with`); vectors
         // that start at zero are not written at all (wgpu zero-initialises every buffer).
         let staged = std::cell::Cell::new(0u64);

@@ -115,16 +115,24 @@ pub(super) fn grid_galerkin(
         }
     }
     drop(regular);
-    let mut translated: Vec<bool> = (0..nc).map(|i| reach[i] == interior && good[i] == interior).collect();
+    let regular: Vec<bool> = (0..nc).map(|i| reach[i] == interior && good[i] == interior).collect();
     drop((reach, good));
-    let Some(first) = translated.iter().position(|&t| t) else {
+    let Some(first) = regular.iter().position(|&t| t) else {
         let (product, rest) = a.galerkin_sets(p, sets)?;
         return Ok((product, rest, 0));
     };
-    // The reference coarse row, computed, and its columns' coarse offsets.
-    let (r0, r0_rest) = a.galerkin_rows(p, sets, &[first as u32])?;
-    let offsets: Vec<(i64, i64)> = r0
-        .col_idx()
+    // Computed: the first regular row (the reference) and every irregular one.
+    let translated: Vec<bool> = (0..nc).map(|i| regular[i] && i != first).collect();
+    drop(regular);
+    let computed: Vec<u32> = (0..nc as u32).filter(|&i| !translated[i as usize]).collect();
+    let (rest, rest_sets) = a.galerkin_rows(p, sets, &computed)?;
+    let at = computed.partition_point(|&i| (i as usize) < first);
+    let copies = nc - computed.len();
+    drop(computed);
+    // The reference row's columns as coarse offsets; its translates' columns lie among the
+    // coarse nodes (a column outside them would be an error of `from_translates`, not a row).
+    let range = rest.row_ptr()[at]..rest.row_ptr()[at + 1];
+    let offsets: Vec<(i64, i64)> = rest.col_idx()[range.clone()]
         .iter()
         .map(|&j| offset(coarse[j as usize], coarse[first]))
         .collect();
@@ -141,20 +149,10 @@ pub(super) fn grid_galerkin(
         }
         index[r as usize * cc + c as usize]
     };
-    // A translate that would leave the coarse nodes is computed instead (it cannot be regular).
-    for (i, t) in translated.iter_mut().enumerate() {
-        *t = *t && offsets.iter().all(|&o| column(i, o) != u32::MAX);
-    }
-    let computed: Vec<u32> = (0..nc as u32).filter(|&i| !translated[i as usize]).collect();
-    let (rest, rest_sets) = a.galerkin_rows(p, sets, &computed)?;
-    drop(computed);
-    let copies = translated.iter().filter(|&&t| t).count();
-    let r0_sets: Vec<&[f64]> = std::iter::once(r0.values())
-        .chain(r0_rest.iter().map(Vec::as_slice))
-        .collect();
     let rest_sets: Vec<&[f64]> = std::iter::once(rest.values())
         .chain(rest_sets.iter().map(Vec::as_slice))
         .collect();
+    let r0_sets: Vec<&[f64]> = rest_sets.iter().map(|v| &v[range.clone()]).collect();
     let (product, values) = CsrMatrix::from_translates(
         nc,
         &translated,
